@@ -1,0 +1,36 @@
+# bipedsym: every target wraps the `bipedsym` command line or a script; see README.md.
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+export PYTHONHASHSEED := 0
+
+.PHONY: install test lint derive derive-check dataset train ocp bench clean
+
+install:            ## create .venv and install bipedsym with its test extras (torch pinned to CPU)
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[test]"
+
+test:               ## lint, check generated/ is current, run the test suite
+	$(PY) -m ruff check .
+	$(PY) -m pytest -q
+
+derive:             ## derive the equations, cross-check Appendix A, write generated/
+	$(PY) -m derive
+
+derive-check:       ## fail if generated/ differs from what derive writes today
+	$(PY) -m derive --check
+
+dataset:
+	@echo "make dataset: not built yet (issue 4)"; exit 1
+
+train:
+	@echo "make train: not built yet (issue 5)"; exit 1
+
+ocp:
+	@echo "make ocp: not built yet (issue 6)"; exit 1
+
+bench:
+	@echo "make bench: not built yet (issue 3)"; exit 1
+
+clean:
+	rm -rf .pytest_cache .ruff_cache .hypothesis build *.egg-info

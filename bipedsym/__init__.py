@@ -1,0 +1,21 @@
+"""bipedsym: the planar five-link (7-DOF) biped of Haavisto & Hyötyniemi (2004), derived
+symbolically, simulated on rough ground, learned by small networks, reused in optimal control.
+
+    >>> from bipedsym import Params, model
+    >>> p = Params()
+    >>> q, qd = model.standing_state(p)
+    >>> model.mass_matrix(q, p).shape
+    (7, 7)
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+from bipedsym import model
+from bipedsym.params import Params
+
+try:
+    __version__ = version("bipedsym")
+except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
+    __version__ = "0.0.0+unknown"
+
+__all__ = ["Params", "model", "__version__"]

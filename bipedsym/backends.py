@@ -1,0 +1,66 @@
+"""The two generated backends of the model: plain NumPy, and serialized CasADi functions.
+
+Both are emitted by `make derive` from the same SymPy expressions (generated/, never edited).
+The CasADi functions take the body parameters as an input, so one artefact serves every
+parameter set and can be embedded in users' own optimal-control problems::
+
+    import casadi
+    A = casadi.Function.load(str(casadi_path("mass_matrix")))   # A(q[7], p[13]) -> A[7x7]
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from importlib import resources
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from bipedsym._generated import numpy_model
+
+FUNCTIONS = (
+    "mass_matrix",
+    "rhs",
+    "foot_positions",
+    "foot_velocities",
+    "foot_jacobian",
+    "joint_positions",
+    "kinetic_energy",
+    "potential_energy",
+    "energy",
+)
+BACKENDS = ("numpy", "casadi")
+
+
+def casadi_path(name: str) -> Path:
+    """Path of the serialized CasADi function `name` (one of FUNCTIONS)."""
+    if name not in FUNCTIONS:
+        raise ValueError(f"no generated function {name!r}; available: {list(FUNCTIONS)}")
+    return Path(str(resources.files("bipedsym._generated") / "casadi" / f"{name}.casadi"))
+
+
+@cache
+def casadi_function(name: str) -> ca.Function:
+    """The generated CasADi function `name`, loaded once."""
+    return ca.Function.load(str(casadi_path(name)))
+
+
+def numpy_function(name: str):
+    return getattr(numpy_model, name)
+
+
+def evaluate(name: str, backend: str, *args: np.ndarray) -> np.ndarray:
+    """Evaluate generated function `name` on arrays with leading batch axes (already validated)."""
+    if backend == "numpy":
+        return numpy_function(name)(*args)
+    f = casadi_function(name)
+    batch = np.broadcast_shapes(*(a.shape[:-1] for a in args))
+    n = int(np.prod(batch, dtype=int))
+    columns = [np.broadcast_to(a, batch + a.shape[-1:]).reshape(n, a.shape[-1]).T for a in args]
+    rows, cols = f.size_out(0)
+    out = np.asarray(f(*columns)) if n else np.zeros((rows, 0))
+    # CasADi maps over columns: the result is (rows, cols * n), one (rows, cols) block per sample.
+    out = out.reshape(rows, n, cols).transpose(1, 0, 2)
+    shape = {(1, 1): (), (rows, 1): (rows,)}.get((rows, cols), (rows, cols))
+    return np.ascontiguousarray(out.reshape(batch + shape))

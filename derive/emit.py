@@ -1,0 +1,236 @@
+"""Code emission: the derived expressions as a NumPy module and as serialized CasADi functions.
+
+Both backends are emitted from the same common-subexpression elimination of the same SymPy
+expressions, so they differ only in floating-point rounding. Nothing here depends on time, paths
+or hash order, so emitting twice gives byte-identical files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import sympy as sp
+from sympy.printing.numpy import NumPyPrinter
+
+from . import kinematics as kin
+from . import lagrange
+from .symbols import COORDINATES, FORCES, MOMENTS, PARAMETERS, F, M, params, q, qd
+
+GENERATOR = "derive (python -m derive)"
+
+#: Inputs of the emitted functions, by name: (symbols, shape docstring).
+INPUTS = {
+    "q": (tuple(q), "(..., 7) generalised coordinates [x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R], m and rad"),
+    "qd": (tuple(qd), "(..., 7) their time derivatives, m/s and rad/s"),
+    "M": (tuple(M), "(..., 4) joint moments [M_L1, M_R1, M_L2, M_R2], N m"),
+    "F": (tuple(F), "(..., 4) tip forces [F_Lx, F_Ly, F_Rx, F_Ry], N"),
+    "p": (tuple(params), f"(..., {len(params)}) body parameters {[e.name for e in PARAMETERS]}, SI units"),
+}
+
+
+@dataclass(frozen=True)
+class Output:
+    """One emitted function: its name, inputs, value (a SymPy matrix) and what it returns."""
+
+    name: str
+    inputs: tuple[str, ...]
+    value: sp.Matrix
+    doc: str
+    result: str  # name of the CasADi function's output
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        rows, cols = self.value.shape
+        if (rows, cols) == (1, 1):
+            return ()
+        return (rows,) if cols == 1 else (rows, cols)
+
+
+def outputs() -> list[Output]:
+    """Every quantity the run time needs, in a fixed order."""
+    Jt = lagrange.tip_jacobian()
+    torso_top = kin.hip + kin.down(kin.theta_torso, -params[0])  # l0 up the torso from the hip
+    points = [torso_top, kin.hip, kin.knee["L"], kin.tip["L"], kin.knee["R"], kin.tip["R"]]
+    return [
+        Output(
+            "mass_matrix", ("q", "p"), lagrange.mass_matrix(), "A(q) of A q'' = b, shape (..., 7, 7), kg and kg m", "A"
+        ),
+        Output(
+            "rhs",
+            ("q", "qd", "M", "F", "p"),
+            lagrange.rhs(),
+            "b(q, q', M, F) of A q'' = b, shape (..., 7), N and N m",
+            "b",
+        ),
+        Output("foot_positions", ("q", "p"), kin.tips, "leg tips [x_L, y_L, x_R, y_R], shape (..., 4), m", "tips"),
+        Output(
+            "foot_velocities",
+            ("q", "qd", "p"),
+            Jt * qd,
+            "leg-tip velocities [xd_L, yd_L, xd_R, yd_R], shape (..., 4), m/s",
+            "tips_d",
+        ),
+        Output(
+            "foot_jacobian",
+            ("q", "p"),
+            Jt,
+            "d[x_L, y_L, x_R, y_R]/dq, shape (..., 4, 7); F enters b as J^T F",
+            "J",
+        ),
+        Output(
+            "joint_positions",
+            ("q", "p"),
+            sp.Matrix([c for point in points for c in point]),
+            "[torso top, hip, knee L, tip L, knee R, tip R] as (x, y) pairs, shape (..., 12), m",
+            "points",
+        ),
+        Output("kinetic_energy", ("q", "qd", "p"), sp.Matrix([lagrange.kinetic_energy()]), "T, shape (...), J", "T"),
+        Output("potential_energy", ("q", "p"), sp.Matrix([lagrange.potential_energy()]), "V, shape (...), J", "V"),
+        Output("energy", ("q", "qd", "p"), sp.Matrix([lagrange.energy()]), "T + V, shape (...), J", "E"),
+    ]
+
+
+def _cse(out: Output):
+    entries = [(idx, e) for idx, e in _indexed(out) if e != 0]
+    replacements, reduced = sp.cse([e for _, e in entries], symbols=sp.numbered_symbols("_c"), optimizations="basic")
+    return replacements, [(idx, r) for (idx, _), r in zip(entries, reduced, strict=True)]
+
+
+def _indexed(out: Output):
+    """(index, expression) pairs; for symmetric A only the upper triangle."""
+    rows, cols = out.value.shape
+    symmetric = out.name == "mass_matrix"
+    for i in range(rows):
+        for j in range(cols):
+            if symmetric and j < i:
+                continue
+            idx = (i, j) if len(out.shape) == 2 else ((i,) if out.shape else ())
+            yield idx, out.value[i, j]
+
+
+def header(comment: str, inputs_digest: str) -> str:
+    return (
+        f"{comment} GENERATED FILE - DO NOT EDIT.\n"
+        f"{comment} Written by {GENERATOR} from derive/*.py (sha256 {inputs_digest[:16]}),\n"
+        f"{comment} SymPy {sp.__version__}, CasADi {ca.__version__}. Regenerate with `make derive`.\n"
+    )
+
+
+def inputs_digest(derive_dir: Path) -> str:
+    """Hash of the derivation's sources, so a generated file names the exact inputs it came from."""
+    h = hashlib.sha256()
+    for path in sorted(derive_dir.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+_printer = NumPyPrinter({"fully_qualified_modules": False, "allow_unknown_functions": False})
+
+
+def numpy_module(outs: list[Output], digest: str) -> str:
+    """Source of `generated/numpy_model.py`: one vectorised function per output."""
+    lines = [
+        header("#", digest).rstrip("\n"),
+        '"""Equations of motion of the five-link biped, as plain NumPy (no SymPy at run time).',
+        "",
+        "Every function broadcasts over leading axes of its inputs. Inputs:",
+        "",
+    ]
+    for name, (_, doc) in INPUTS.items():
+        lines.append(f"- {name}: {doc}")
+    lines += [
+        '"""',
+        "",
+        "import numpy as np",
+        "from numpy import cos, sin",
+        "",
+        f"COORDINATES = {tuple(e.name for e in COORDINATES)!r}",
+        f"MOMENTS = {tuple(e.name for e in MOMENTS)!r}",
+        f"FORCES = {tuple(e.name for e in FORCES)!r}",
+        f"PARAMETERS = {tuple(e.name for e in PARAMETERS)!r}",
+        "",
+        "",
+        "def _unstack(a):",
+        "    return tuple(np.moveaxis(a, -1, 0))",
+        "",
+    ]
+    for out in outs:
+        replacements, entries = _cse(out)
+        args = ", ".join(out.inputs)
+        lines += ["", f"def {out.name}({args}):", f'    """{out.doc}."""']
+        for name in out.inputs:
+            symbols = INPUTS[name][0]
+            lines.append(f"    {', '.join(map(str, symbols))}, = _unstack({name})")
+        batch = ", ".join(f"{name}.shape[:-1]" for name in out.inputs)
+        lines.append(f"    out = np.zeros(np.broadcast_shapes({batch}) + {out.shape!r})")
+        for sym, expr in replacements:
+            lines.append(f"    {sym} = {_printer.doprint(expr)}")
+        for idx, expr in entries:
+            sub = ", ".join(["..."] + [str(i) for i in idx])
+            lines.append(f"    out[{sub}] = {_printer.doprint(expr)}")
+            if out.name == "mass_matrix" and idx[0] != idx[1]:
+                lines.append(f"    out[..., {idx[1]}, {idx[0]}] = out[..., {idx[0]}, {idx[1]}]")
+        lines.append("    return out")
+    lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def casadi_functions(outs: list[Output]) -> dict[str, ca.Function]:
+    """One SX Function per output, with named inputs (q, qd, M, F, p) and one named output."""
+    sx = {name: ca.SX.sym(name, len(symbols)) for name, (symbols, _) in INPUTS.items()}
+    functions = {}
+    for out in outs:
+        replacements, entries = _cse(out)
+        env = {}
+        for name in out.inputs:
+            for k, s in enumerate(INPUTS[name][0]):
+                env[s] = sx[name][k]
+        for sym, expr in replacements:
+            env[sym] = _to_casadi(expr, env)
+        rows, cols = out.value.shape
+        value = ca.SX.zeros(rows, cols)
+        for idx, expr in entries:
+            i, j = (*idx, 0, 0)[:2]
+            v = _to_casadi(expr, env)
+            value[i, j] = v
+            if out.name == "mass_matrix" and i != j:
+                value[j, i] = v
+        inputs = [sx[n] for n in out.inputs]
+        functions[out.name] = ca.Function(out.name, inputs, [value], list(out.inputs), [out.result])
+    return functions
+
+
+_CASADI_FUNCS = {sp.sin: ca.sin, sp.cos: ca.cos}
+
+
+def _to_casadi(expr: sp.Expr, env: dict):
+    """Translate a SymPy expression into CasADi SX, reusing already-translated subexpressions."""
+    if expr in env:
+        return env[expr]
+    if expr.is_Number:
+        return float(expr)
+    if expr.is_Add:
+        args = [_to_casadi(a, env) for a in expr.args]
+        total = args[0]
+        for a in args[1:]:
+            total = total + a
+        return total
+    if expr.is_Mul:
+        args = [_to_casadi(a, env) for a in expr.args]
+        total = args[0]
+        for a in args[1:]:
+            total = total * a
+        return total
+    if expr.is_Pow:
+        base, exponent = expr.args
+        if exponent == 2:
+            b = _to_casadi(base, env)
+            return b * b
+        return _to_casadi(base, env) ** float(exponent)
+    if expr.func in _CASADI_FUNCS:
+        return _CASADI_FUNCS[expr.func](_to_casadi(expr.args[0], env))
+    raise TypeError(f"no CasADi translation for {expr.func} in {expr}")
