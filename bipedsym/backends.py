@@ -62,5 +62,5 @@ def evaluate(name: str, backend: str, *args: np.ndarray) -> np.ndarray:
     out = np.asarray(f(*columns)) if n else np.zeros((rows, 0))
     # CasADi maps over columns: the result is (rows, cols * n), one (rows, cols) block per sample.
     out = out.reshape(rows, n, cols).transpose(1, 0, 2)
-    shape = {(1, 1): (), (rows, 1): (rows,)}.get((rows, cols), (rows, cols))
+    shape = () if (rows, cols) == (1, 1) else (rows,) if cols == 1 else (rows, cols)
     return np.ascontiguousarray(out.reshape(batch + shape))
