@@ -1,0 +1,5 @@
+import sys
+
+from bipedsym.cli import main
+
+sys.exit(main())

@@ -1,0 +1,45 @@
+"""Settings from a TOML file (`--config`), validated: unknown sections and keys are refused by name.
+
+A file holds one table per part of the pipeline, for example::
+
+    [params]          # body parameters, see bipedsym.Params
+    m0 = 25.0
+    I1 = 0.15
+
+Each table is handed to the `from_mapping` of the type that owns it, so defaults live only there.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from bipedsym.params import Params
+
+#: section name -> constructor taking the table's mapping. Later stages register theirs here.
+SECTIONS: dict[str, Callable[[Mapping[str, Any]], Any]] = {"params": Params.from_mapping}
+
+
+def load(path: str | Path) -> dict[str, Any]:
+    """Read and validate a config file; returns {section: validated object} for the sections present."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+    unknown = sorted(set(raw) - set(SECTIONS))
+    if unknown:
+        raise ValueError(f"{path}: unknown section(s) {unknown}; allowed: {sorted(SECTIONS)}")
+    out = {}
+    for name, table in raw.items():
+        if not isinstance(table, Mapping):
+            raise ValueError(f"{path}: [{name}] must be a table, got {table!r}")
+        try:
+            out[name] = SECTIONS[name](table)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: [{name}]: {exc}") from None
+    return out

@@ -1,0 +1,52 @@
+"""The command line: subcommands, config files, clear refusals."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from bipedsym import config
+from bipedsym.cli import main
+
+
+def test_params_shows_overrides_from_config(tmp_path, capsys):
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text("[params]\nm0 = 25.0\n")
+    assert main(["params", "--config", str(cfg)]) == 0
+    assert "m0 = 25.0" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[params]\nmass = 3\n", r"unknown parameter\(s\) \['mass'\]"),
+        ("[robot]\nm0 = 3\n", r"unknown section\(s\) \['robot'\]"),
+        ("[params]\nm0 = -3.0\n", r"Params.m0 == -3.0, must be > 0"),
+        ("[params\n", "not valid TOML"),
+    ],
+)
+def test_bad_config_is_refused_by_name(tmp_path, text, message):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        config.load(cfg)
+
+
+def test_cli_reports_errors_without_a_traceback(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[params]\nl1 = 0\n")
+    cmd = [sys.executable, "-m", "bipedsym", "params", "--config", str(cfg)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "Params.l1 == 0.0, must be > 0" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_every_subcommand_has_help():
+    from bipedsym.cli import parser
+
+    sub = next(a for a in parser()._actions if a.dest == "command")
+    for name in sub.choices:
+        r = subprocess.run([sys.executable, "-m", "bipedsym", name, "--help"], capture_output=True, text=True)
+        assert r.returncode == 0 and "usage" in r.stdout
