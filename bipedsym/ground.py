@@ -1,0 +1,251 @@
+"""The paper's ground: a polyline surface and the spring-damper contact law of its Eqs. 5-8.
+
+Terrain
+    Points (x, y) joined by straight lines (Fig. 2), x strictly increasing; beyond the first and
+    last point the end segments extend as straight lines.
+
+Contact law, per leg tip, in the frame of the segment under the tip (x' along the segment, y'
+its outward normal; origin at the segment's left point, as in Fig. 2):
+
+    F_n = max(0, -k_y y' - b_y y'_dot)                (Eq. 5, clipped: the ground never pulls)
+    F_t = -k_x (x' - x'_0) - b_x x'_dot               (Eq. 6, static friction: a spring to the anchor)
+    if |F_t| > mu_s F_n:                              (Eq. 7)
+        F_t = mu_k F_n sign(F_t), and the anchor follows the tip   (Eq. 8, sliding)
+
+Only a penetrating tip (y' < 0) feels a force. The anchor x'_0 is stored as the world point on the
+surface where the tip touched down (so it survives the tip crossing into the next segment); lifting
+off releases it. Contact state is explicit: `touching`, `anchor` per tip.
+
+The law is written once on an `ops` namespace (NumPy or CasADi), so the readable reference path
+and the compiled path evaluate the same formulas.
+
+Stable step: a tip's lightest effective mass m_e is about 0.4 kg with the default point-mass robot.
+An explicit step dt needs dt sqrt(k/m_e) and dt b/m_e well inside the integrator's stability region
+(RK4: about 2.8 on both axes; semi-implicit Euler: 2 for the spring): k = 1e5 N/m, b = 1e3 N s/m
+give 0.25 and 1.25 at dt = 0.5 ms. Damping above roughly 2e3 N s/m at 0.5 ms, or stiffer springs,
+need a smaller step (or the optional link inertias, which raise m_e).
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bipedsym._validate import finite_array
+
+#: Points of the terrain window handed to one integration sample per tip (WINDOW - 1 segments).
+WINDOW = 8
+
+
+def _spec(default: float, unit: str, meaning: str):
+    return field(default=default, metadata={"unit": unit, "meaning": meaning})
+
+
+@dataclass(frozen=True, kw_only=True)
+class ContactParams:
+    """Ground constants of Eqs. 5-8. Defaults carry the 52 kg robot's weight on one tip at 5 mm."""
+
+    k_y: float = _spec(1.0e5, "N/m", "normal stiffness")
+    b_y: float = _spec(1.0e3, "N s/m", "normal damping")
+    k_x: float = _spec(1.0e5, "N/m", "tangential (static friction) stiffness")
+    b_x: float = _spec(1.0e3, "N s/m", "tangential damping")
+    mu_s: float = _spec(0.9, "-", "static friction coefficient")
+    mu_k: float = _spec(0.7, "-", "kinetic friction coefficient")
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+                raise TypeError(f"ContactParams.{f.name} must be a real number, got {value!r}")
+            value = float(value)
+            object.__setattr__(self, f.name, value)
+            if not math.isfinite(value) or value <= 0:
+                raise ValueError(f"ContactParams.{f.name} == {value}, must be finite and > 0 ({f.metadata['unit']})")
+        if self.mu_k > self.mu_s:
+            raise ValueError(f"ContactParams.mu_k == {self.mu_k} exceeds mu_s == {self.mu_s}; need mu_k <= mu_s")
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def from_mapping(cls, values) -> ContactParams:
+        unknown = sorted(set(values) - set(cls.names()))
+        if unknown:
+            raise ValueError(f"unknown contact constant(s) {unknown}; allowed: {list(cls.names())}")
+        return cls(**values)
+
+    def as_dict(self) -> dict[str, float]:
+        return dataclasses.asdict(self)
+
+    def as_array(self) -> np.ndarray:
+        return np.array([getattr(self, n) for n in self.names()])
+
+
+class Terrain:
+    """A piecewise-linear ground surface y(x), from points with strictly increasing x (metres)."""
+
+    def __init__(self, points: np.ndarray, *, meta: dict | None = None):
+        xy = finite_array(points, "terrain points", 2)
+        if xy.ndim != 2 or len(xy) < 2:
+            raise ValueError(f"terrain points must have shape (n, 2) with n >= 2, got {xy.shape}")
+        steps = np.diff(xy[:, 0])
+        if np.any(steps <= 0):
+            i = int(np.argmax(steps <= 0))
+            raise ValueError(
+                f"terrain x must be strictly increasing; x[{i}] = {xy[i, 0]} is followed by x[{i + 1}] = {xy[i + 1, 0]}"
+            )
+        while len(xy) < WINDOW:  # subdivide: same surface, enough points for a full window
+            mid = (xy[:-1] + xy[1:]) / 2
+            xy = np.insert(xy, np.arange(1, len(xy)), mid, axis=0)
+        self.points = np.ascontiguousarray(xy)
+        self.points.setflags(write=False)
+        self.meta = dict(meta or {})
+        self._xs = self.points[:, 0].tolist()  # bisect on a list beats numpy for one scalar per sample
+
+    @classmethod
+    def flat(cls, height: float = 0.0, x_min: float = -100.0, x_max: float = 1000.0) -> Terrain:
+        return cls(np.array([[x_min, height], [x_max, height]]), meta={"kind": "flat", "height": height})
+
+    @classmethod
+    def from_points(cls, xy) -> Terrain:
+        return cls(np.asarray(xy, dtype=float), meta={"kind": "points"})
+
+    @classmethod
+    def slope(cls, angle: float, x_min: float = -100.0, x_max: float = 100.0) -> Terrain:
+        """A straight incline rising at `angle` rad (through the origin)."""
+        t = math.tan(angle)
+        return cls(np.array([[x_min, x_min * t], [x_max, x_max * t]]), meta={"kind": "slope", "angle": angle})
+
+    @classmethod
+    def rough(
+        cls,
+        seed: int,
+        *,
+        length: float = 80.0,
+        flat_until: float = 3.0,
+        amplitude: float = 0.02,
+        amplitude_at: float | None = None,
+        segment: tuple[float, float] = (0.1, 0.3),
+        x_start: float = -5.0,
+    ) -> Terrain:
+        """Seeded rough ground: flat up to `flat_until`, then ever rougher.
+
+        Heights are independent normal deviates whose standard deviation grows linearly from 0 at
+        `flat_until` to `amplitude` (m) at `amplitude_at` (default: `length`) and stays there;
+        segment lengths are uniform in `segment` (m). The same seed gives the same points.
+        """
+        lo, hi = segment
+        if not (0 < lo <= hi):
+            raise ValueError(f"segment == {segment}, must satisfy 0 < min <= max (m)")
+        if amplitude < 0 or not math.isfinite(amplitude):
+            raise ValueError(f"amplitude == {amplitude}, must be finite and >= 0 (m)")
+        if length <= flat_until:
+            raise ValueError(f"length == {length} must exceed flat_until == {flat_until} (m)")
+        end = length if amplitude_at is None else amplitude_at
+        rng = np.random.default_rng(seed)
+        xs = [x_start, flat_until]
+        while xs[-1] < length + 5.0:
+            xs.append(xs[-1] + rng.uniform(lo, hi))
+        x = np.array(xs)
+        sigma = amplitude * np.clip((x - flat_until) / (end - flat_until), 0.0, 1.0)
+        y = sigma * rng.standard_normal(len(x))
+        meta = {"kind": "rough", "seed": seed, "length": length, "flat_until": flat_until,
+                "amplitude": amplitude, "amplitude_at": end, "segment": list(segment)}
+        return cls(np.column_stack([x, y]), meta=meta)
+
+    def height(self, x) -> np.ndarray:
+        """Surface height y(x), extending the end segments linearly."""
+        x = np.asarray(x, dtype=float)
+        i = np.clip(np.searchsorted(self.points[:, 0], x, side="right") - 1, 0, len(self.points) - 2)
+        (x0, y0), (x1, y1) = self.points[i].T, self.points[i + 1].T
+        return y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+
+    def window_start(self, x: float) -> int:
+        """Index of the first of the WINDOW points handed to a sample for a tip at x."""
+        i = bisect.bisect_right(self._xs, x) - 2
+        return min(max(i, 0), len(self._xs) - WINDOW)
+
+    def window(self, x: float) -> np.ndarray:
+        """The WINDOW consecutive points around x, (WINDOW, 2), the segment under x second."""
+        i = self.window_start(x)
+        return self.points[i : i + WINDOW]
+
+    def height_at(self, x: float) -> float:
+        """y(x) for one abscissa (fast scalar version of `height`)."""
+        i = min(max(bisect.bisect_right(self._xs, x) - 1, 0), len(self._xs) - 2)
+        (x0, y0), (x1, y1) = self.points[i], self.points[i + 1]
+        return float(y0 + (y1 - y0) * (x - x0) / (x1 - x0))
+
+    def __repr__(self) -> str:
+        return f"Terrain({len(self.points)} points, x in [{self.points[0, 0]:g}, {self.points[-1, 0]:g}], {self.meta})"
+
+
+# --- the contact law, written once for NumPy and CasADi --------------------------------------
+
+
+def segment_frame(ops, window, x):
+    """Origin, unit tangent and outward normal of the window segment under abscissa x.
+
+    `window` is a flat sequence [x0, y0, x1, y1, ...] of WINDOW points; the first and last segments
+    extend beyond the window.
+    """
+    def seg(i):
+        ox, oy = window[2 * i], window[2 * i + 1]
+        dx, dy = window[2 * i + 2] - ox, window[2 * i + 3] - oy
+        n = ops.sqrt(dx * dx + dy * dy)
+        return ox, oy, dx / n, dy / n
+
+    ox, oy, tx, ty = seg(0)
+    for i in range(1, WINDOW - 1):
+        c = x >= window[2 * i]
+        sx, sy, stx, sty = seg(i)
+        ox, oy, tx, ty = ops.where(c, sx, ox), ops.where(c, sy, oy), ops.where(c, stx, tx), ops.where(c, sty, ty)
+    return ox, oy, tx, ty, -ty, tx
+
+
+def tip_force(ops, cp, window, pos, vel, touching, anchor):
+    """Ground force on one tip, Eqs. 5-8.
+
+    Arguments: `cp` ContactParams values (k_y, b_y, k_x, b_x, mu_s, mu_k); `window` the flat terrain
+    window; `pos`, `vel` the tip (x, y) and its velocity; `touching` 1.0 when the tip was in contact at
+    the start of the step, with `anchor` the stored touch-down point (x, y) on the surface.
+
+    Returns (F_x, F_y, penetration, sliding, foot_x, foot_y): the world-frame force, the penetration
+    depth -y' (positive inside the ground), 1.0 if the static limit is exceeded, and the tip's foot
+    point on the surface (where a new or sliding anchor goes).
+    """
+    k_y, b_y, k_x, b_x, mu_s, mu_k = cp
+    ox, oy, tx, ty, nx, ny = segment_frame(ops, window, pos[0])
+    rx, ry = pos[0] - ox, pos[1] - oy
+    y_ = rx * nx + ry * ny
+    yd_ = vel[0] * nx + vel[1] * ny
+    xd_ = vel[0] * tx + vel[1] * ty
+    inside = y_ < 0
+    F_n = ops.where(inside, ops.maximum(0.0, -k_y * y_ - b_y * yd_), 0.0)
+    foot_x, foot_y = pos[0] - y_ * nx, pos[1] - y_ * ny
+    # Stretch of the static-friction spring: tip minus anchor along the current tangent; a tip
+    # that was not touching yet is anchored where it is.
+    stretch = ops.where(touching > 0.5, (pos[0] - anchor[0]) * tx + (pos[1] - anchor[1]) * ty, 0.0)
+    F_stick = -k_x * stretch - b_x * xd_
+    sliding = ops.abs(F_stick) > mu_s * F_n
+    F_t = ops.where(inside, ops.where(sliding, mu_k * F_n * ops.sign(F_stick), F_stick), 0.0)
+    F_x = F_t * tx + F_n * nx
+    F_y = F_t * ty + F_n * ny
+    return F_x, F_y, -y_, ops.where(ops.and_(inside, sliding), 1.0, 0.0), foot_x, foot_y
+
+
+def next_contact_state(ops, cp, window, pos, vel, touching, anchor):
+    """Contact state after a step: touching iff penetrating; the anchor set on touch-down, moved
+    with the tip while sliding, kept while sticking."""
+    _, _, pen, sliding, foot_x, foot_y = tip_force(ops, cp, window, pos, vel, touching, anchor)
+    inside = pen > 0
+    move = ops.or_(touching < 0.5, sliding > 0.5)
+    new_touching = ops.where(inside, 1.0, 0.0)
+    ax = ops.where(inside, ops.where(move, foot_x, anchor[0]), 0.0)
+    ay = ops.where(inside, ops.where(move, foot_y, anchor[1]), 0.0)
+    return new_touching, ax, ay, sliding, pen

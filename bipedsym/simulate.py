@@ -1,0 +1,347 @@
+"""`simulate`: the biped on the paper's ground, a controller consulted once per sample.
+
+Timing convention. The controller is called at the start of every sample, t_k = k * sample_dt, with
+the state there; its command applies over [t_k, t_k + sample_dt), integrated in substeps of step_dt.
+Sample k of the trajectory is the state at the *end* of that interval, t[k] = (k + 1) * sample_dt,
+and M[k], F[k] are the moments and tip forces actually applied during it, averaged with the
+integrator's quadrature weights (so sample_dt * F[k] is the exact impulse of the sample, even when
+contact forces ring faster than a sample). q[k] is thus the consequence of q[k - 1] and M[k], the
+form y[k] = f(M[k], y[k - 1]) of the paper's networks. The initial state is `traj.q0`, `traj.qd0`.
+
+A controller returns either four moments (held over the sample) or a `JointCommand`: a PD law
+evaluated at every integration step (inside the compiled path). With the paper's point-mass links
+some joint directions have a tiny inertia (about 1.4e-3 kg m^2), so a PD law held for 5 ms is
+unstable at the gains needed to carry the body; evaluated every 0.5 ms it stands the robot up.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bipedsym import backends
+from bipedsym._validate import choice, finite_array
+from bipedsym.dynamics import N_COMMAND, contact_update, vector_field
+from bipedsym.ground import WINDOW, ContactParams, Terrain
+from bipedsym.integrate import INTEGRATORS
+from bipedsym.ops import NumpyOps
+from bipedsym.params import Params
+
+BACKENDS = ("compiled", "numpy")
+
+
+@dataclass(frozen=True)
+class JointCommand:
+    """PD law M = clip(feedforward + kp (target - q_joint) - kd q'_joint, -limit, limit), per joint.
+
+    Each field is a scalar or a length-4 sequence in joint order beta_L, beta_R, gamma_L, gamma_R.
+    Units: target rad, kp N m/rad, kd N m s/rad, feedforward and limit N m. Validated when built.
+    """
+
+    target: Sequence[float] | float
+    kp: Sequence[float] | float
+    kd: Sequence[float] | float
+    feedforward: Sequence[float] | float = 0.0
+    limit: Sequence[float] | float = math.inf
+
+    def __post_init__(self) -> None:
+        v = np.empty(N_COMMAND)
+        for k, name in enumerate(("target", "kp", "kd", "feedforward", "limit")):
+            try:
+                v[4 * k : 4 * k + 4] = getattr(self, name)
+            except (ValueError, TypeError):
+                raise ValueError(
+                    f"JointCommand.{name} must be a number or 4 numbers, got {getattr(self, name)!r}"
+                ) from None
+        if not np.isfinite(v[:16]).all():
+            bad = next(n for k, n in enumerate(("target", "kp", "kd", "feedforward")) if not np.isfinite(v[4 * k : 4 * k + 4]).all())
+            raise ValueError(f"JointCommand.{bad} == {getattr(self, bad)!r}, must be finite")
+        if (v[4:12] < 0).any():
+            raise ValueError(f"JointCommand gains must be >= 0, got kp == {self.kp!r}, kd == {self.kd!r}")
+        if not (v[16:] > 0).all():
+            raise ValueError(f"JointCommand.limit == {self.limit!r}, must be > 0 (N m)")
+        np.minimum(v[16:], 1e300, out=v[16:])  # compiled code needs a finite bound
+        v.setflags(write=False)
+        object.__setattr__(self, "_vector", v)
+
+    def as_vector(self) -> np.ndarray:
+        """(20,) [target, kp, kd, feedforward, limit]."""
+        return self._vector
+
+
+def command_vector(out, t: float) -> np.ndarray:
+    """Normalise a controller's return value to the (20,) command layout, or say what is wrong."""
+    if isinstance(out, JointCommand):
+        return out._vector
+    try:
+        M = np.asarray(out, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"controller returned {out!r} at t = {t:.4f} s; expected 4 moments or a bipedsym.JointCommand"
+        ) from None
+    if M.shape != (4,):
+        raise ValueError(f"controller returned moments of shape {M.shape} at t = {t:.4f} s; expected (4,)")
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"controller returned non-finite moments {M.tolist()} at t = {t:.4f} s")
+    cmd = np.zeros(N_COMMAND)
+    cmd[12:16] = M
+    cmd[16:20] = 1e300
+    return cmd
+
+
+class Outcome(str):
+    """How a run ended: "ok", "fell" or "diverged" (compares equal to the string), with a message."""
+
+    def __new__(cls, status: str, message: str = ""):
+        obj = super().__new__(cls, status)
+        obj.message = message
+        return obj
+
+    @property
+    def status(self) -> str:
+        return str(self)
+
+    def __repr__(self) -> str:
+        return f"Outcome({str(self)!r}, {self.message!r})"
+
+
+@dataclass(frozen=True, kw_only=True)
+class FallLimits:
+    """When a run stops: the torso centre below `min_height` (fraction of l1 + l2 + r0) above the
+    ground under it, |alpha| above `max_tilt` rad, or a tip deeper than `max_penetration` m."""
+
+    min_height: float = 0.5
+    max_tilt: float = 1.2
+    max_penetration: float = 0.05
+
+
+@dataclass
+class Trajectory:
+    """A simulated run, one row per sample (see the module docstring for the timing convention).
+
+    t (N,) s; q, qd (N, 7); M (N, 4) N m and F (N, 4) N applied during each sample (means);
+    contact (N, 2) bool, tips [L, R] touching at the sample's end; sliding (N, 2) bool; anchor
+    (N, 2, 2) stored touch-down points (x, y) (zero when not touching); penetration (N, 2) deepest
+    penetration during the sample, m.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    M: np.ndarray
+    F: np.ndarray
+    contact: np.ndarray
+    sliding: np.ndarray
+    anchor: np.ndarray
+    penetration: np.ndarray
+    outcome: Outcome
+    q0: np.ndarray
+    qd0: np.ndarray
+    settings: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def initial_contact(p: Params, terrain: Terrain, q0: np.ndarray, qd0: np.ndarray, cp: ContactParams) -> np.ndarray:
+    """Contact state (6,) of a robot placed at (q0, qd0): penetrating tips anchored where they are."""
+    windows = _windows(terrain, backends.numpy_function("foot_positions")(q0, p.as_array()))
+    state, _ = contact_update(NumpyOps, _NumpyModel, np.concatenate([q0, qd0]), np.zeros(6), windows,
+                              p.as_array(), list(cp.as_array()))
+    return state
+
+
+def _windows(terrain: Terrain, tips: np.ndarray) -> np.ndarray:
+    return np.concatenate([terrain.window(tips[0]).ravel(), terrain.window(tips[2]).ravel()])
+
+
+class _NumpyModel:
+    mass_matrix = staticmethod(backends.numpy_function("mass_matrix"))
+    rhs = staticmethod(backends.numpy_function("rhs"))
+    foot_positions = staticmethod(backends.numpy_function("foot_positions"))
+    foot_velocities = staticmethod(backends.numpy_function("foot_velocities"))
+
+
+def _numpy_sample(n_sub, integrator, dt):
+    """The reference path: the same formulas, stepped in Python with the generated NumPy model."""
+    integ = INTEGRATORS[integrator]
+
+    def run(x, contact, command, windows, p, cp):
+        acc = np.zeros(8)
+        worst = np.zeros(4)
+        cpl = list(cp)
+        for _ in range(n_sub):
+            f = vector_field(NumpyOps, _NumpyModel, command, contact, windows, p, cpl)
+            x, aux = integ.step(NumpyOps, f, x, dt)
+            contact, info = contact_update(NumpyOps, _NumpyModel, x, contact, windows, p, cpl)
+            acc += aux
+            worst = np.maximum(worst, info)
+        tips = _NumpyModel.foot_positions(x[:7], p)
+        return x, contact, acc[:4] / n_sub, acc[4:] / n_sub, np.concatenate([worst, [tips[0], tips[2]]])
+
+    return run
+
+
+def _check_settings(duration, sample_dt, step_dt, integrator, backend):
+    choice(integrator, "integrator", INTEGRATORS)
+    choice(backend, "backend", BACKENDS)
+    for name, v in (("duration", duration), ("sample_dt", sample_dt), ("step_dt", step_dt)):
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} == {v!r}, must be a finite number > 0 (s)")
+    n_sub = round(sample_dt / step_dt)
+    if n_sub < 1 or abs(n_sub * step_dt - sample_dt) > 1e-9 * sample_dt:
+        raise ValueError(f"sample_dt == {sample_dt} must be a whole multiple of step_dt == {step_dt}")
+    return n_sub, max(1, round(duration / sample_dt))
+
+
+def simulate(
+    p: Params,
+    terrain: Terrain,
+    controller: Callable,
+    q0,
+    qd0,
+    duration: float,
+    *,
+    sample_dt: float = 0.005,
+    step_dt: float = 0.0005,
+    integrator: str = "rk4",
+    backend: str = "compiled",
+    contact: ContactParams | None = None,
+    limits: FallLimits | None = None,
+    progress: bool = False,
+) -> Trajectory:
+    """Simulate one robot for `duration` s; see the module docstring for what each sample holds.
+
+    Arguments: `p` body parameters; `terrain` the ground; `controller(t, q, qd)` returns 4 moments
+    (N m) or a `JointCommand`; `q0`, `qd0` (7,) initial state; `integrator` "rk4" or "euler";
+    `backend` "compiled" (C, the fast path) or "numpy" (the readable reference); `contact` the ground
+    constants (default `ContactParams()`); `limits` when to stop as fallen or diverged.
+    """
+    if not isinstance(p, Params):
+        raise TypeError(f"p must be a bipedsym.Params, got {type(p).__name__}")
+    if not isinstance(terrain, Terrain):
+        raise TypeError(f"terrain must be a bipedsym.Terrain, got {type(terrain).__name__}")
+    if not callable(controller):
+        raise TypeError(f"controller must be callable as controller(t, q, qd), got {controller!r}")
+    n_sub, n = _check_settings(duration, sample_dt, step_dt, integrator, backend)
+    q0, qd0 = finite_array(q0, "q0", 7), finite_array(qd0, "qd0", 7)
+    if q0.shape != (7,) or qd0.shape != (7,):
+        raise ValueError(f"q0 and qd0 must have shape (7,), got {q0.shape} and {qd0.shape}")
+    cp = contact or ContactParams()
+    limits = limits or FallLimits()
+    settings = dict(sample_dt=sample_dt, step_dt=step_dt, integrator=integrator, backend=backend,
+                    params=p.as_dict(), contact=cp.as_dict(), terrain=terrain.meta)
+
+    flat = terrain.points.ravel()
+    W = 2 * WINDOW
+    if backend == "compiled":
+        from bipedsym.compiled import compiled_sample
+
+        cs = compiled_sample(n_sub, integrator, step_dt)
+        inp, out = cs.inputs, cs.outputs
+        inp["p"][:] = p.as_array()
+        inp["cp"][:] = cp.as_array()
+        x_in, c_in, cmd_in, win_in = inp["x"], inp["contact"], inp["command"], inp["windows"]
+        outs = (out["x_next"], out["contact_next"], out["F_mean"], out["M_mean"], out["info"])
+
+        def step(x, c, cmd, iL, iR):
+            x_in[:] = x
+            c_in[:] = c
+            cmd_in[:] = cmd
+            win_in[:W] = flat[2 * iL : 2 * iL + W]
+            win_in[W:] = flat[2 * iR : 2 * iR + W]
+            cs.run()
+            return outs
+    else:
+        run = _numpy_sample(n_sub, integrator, step_dt)
+        pa, cpa = p.as_array(), cp.as_array()
+
+        def step(x, c, cmd, iL, iR):
+            return run(x, c, cmd, np.concatenate([flat[2 * iL : 2 * iL + W], flat[2 * iR : 2 * iR + W]]), pa, cpa)
+
+    T = (np.arange(n) + 1) * sample_dt
+    X = np.empty((n, 14))
+    Mr, Fr = np.empty((n, 4)), np.empty((n, 4))
+    C = np.empty((n, 6))
+    info_r = np.empty((n, 4))
+    x = np.concatenate([q0, qd0])
+    c = initial_contact(p, terrain, q0, qd0, cp)
+    tips = backends.numpy_function("foot_positions")(q0, p.as_array())
+    iL, iR = terrain.window_start(tips[0]), terrain.window_start(tips[2])
+    stop = _Stopper(terrain, p, limits)
+    outcome = Outcome("ok", f"simulated {n * sample_dt:g} s")
+    bar = _progress(n, progress)
+    m = n
+    for k in range(n):
+        t = k * sample_dt
+        cmd = command_vector(controller(t, x[:7].copy(), x[7:].copy()), t)
+        x_new, c_new, F, M, info = step(x, c, cmd, iL, iR)
+        bad = stop(x_new, info, iL, iR, T[k])
+        if bad is not None:
+            outcome = bad
+            m = k if bad == "diverged" else k + 1  # a diverged sample is not recorded
+            if bad == "fell":
+                X[k], C[k], Fr[k], Mr[k], info_r[k] = x_new, c_new, F, M, info[:4]
+            break
+        X[k], C[k], Fr[k], Mr[k], info_r[k] = x_new, c_new, F, M, info[:4]
+        x, c = X[k], C[k]
+        iL, iR = terrain.window_start(info[4]), terrain.window_start(info[5])
+        if bar is not None and k % 200 == 199:
+            bar.update(200)
+    if bar is not None:
+        bar.close()
+    anchor = C[:m].reshape(m, 2, 3)[:, :, 1:]
+    return Trajectory(
+        t=T[:m], q=X[:m, :7].copy(), qd=X[:m, 7:].copy(), M=Mr[:m].copy(), F=Fr[:m].copy(),
+        contact=C[:m, [0, 3]] > 0.5, sliding=info_r[:m, [1, 3]] > 0.5, anchor=anchor.copy(),
+        penetration=info_r[:m, [0, 2]].copy(), outcome=outcome, q0=q0, qd0=qd0, settings=settings,
+    )
+
+
+class _Stopper:
+    """Per-sample checks that end a run: non-finite state, deep penetration, a fall."""
+
+    def __init__(self, terrain: Terrain, p: Params, limits: FallLimits):
+        self.terrain, self.limits = terrain, limits
+        self.min_height = limits.min_height * (p.l1 + p.l2 + p.r0)
+        self.last = len(terrain.points) - WINDOW
+        self.xs = terrain._xs
+
+    def __call__(self, x, info, iL, iR, t) -> Outcome | None:
+        if not math.isfinite(x.sum()):
+            return Outcome("diverged", f"non-finite state at t = {t:.3f} s")
+        pen = max(info[0], info[2])
+        if pen > self.limits.max_penetration:
+            return Outcome(
+                "diverged",
+                f"tip penetration {pen * 1e3:.1f} mm at t = {t:.3f} s exceeds "
+                f"{self.limits.max_penetration * 1e3:g} mm: ground too soft for this robot, or the step too large",
+            )
+        xs = self.xs
+        for side, i in ((0, iL), (1, iR)):
+            tip = info[4 + side]
+            inner = 0 < i < self.last  # at the ends the window's end segments extend, as the terrain's do
+            if inner and not (xs[i] <= tip <= xs[i + WINDOW - 1]):
+                return Outcome("diverged", f"{'LR'[side]} tip left its terrain window at t = {t:.3f} s: "
+                               "terrain segments too short for the tip's speed over one sample")
+        height = x[1] - self.terrain.height_at(x[0])
+        if height < self.min_height:
+            return Outcome("fell", f"torso centre {height:.2f} m above the ground at t = {t:.3f} s "
+                           f"(limit {self.min_height:.2f} m)")
+        if abs(x[2]) > self.limits.max_tilt:
+            return Outcome("fell", f"torso tilted {x[2]:.2f} rad at t = {t:.3f} s (limit {self.limits.max_tilt} rad)")
+        return None
+
+
+def _progress(n, enabled):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=n, unit="sample", desc="simulate")
+
+
+__all__ = ["JointCommand", "Outcome", "FallLimits", "Trajectory", "simulate", "WINDOW"]
