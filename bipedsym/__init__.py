@@ -11,11 +11,24 @@ symbolically, simulated on rough ground, learned by small networks, reused in op
 from importlib.metadata import PackageNotFoundError, version
 
 from bipedsym import model
+from bipedsym.ground import ContactParams, Terrain
 from bipedsym.params import Params
+from bipedsym.simulate import FallLimits, JointCommand, Outcome, Trajectory, simulate
 
 try:
     __version__ = version("bipedsym")
 except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
     __version__ = "0.0.0+unknown"
 
-__all__ = ["Params", "model", "__version__"]
+__all__ = [
+    "ContactParams",
+    "FallLimits",
+    "JointCommand",
+    "Outcome",
+    "Params",
+    "Terrain",
+    "Trajectory",
+    "__version__",
+    "model",
+    "simulate",
+]

@@ -105,8 +105,15 @@ def generalized_moments(M) -> np.ndarray:
     return np.concatenate([np.zeros(M.shape[:-1] + (3,)), M], axis=-1)
 
 
-def standing_state(p: Params, *, y_clearance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """A straight standing posture (q, qd) with both tips `y_clearance` above y = 0, at rest."""
-    q = np.zeros(7)
-    q[1] = p.l1 + p.l2 + p.r0 + y_clearance
+def standing_state(p: Params, *, knee: float = 0.2, y_clearance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """An upright standing posture (q, qd) at rest: knees bent by `knee` rad with the tips under the
+    hip, both tips `y_clearance` above y = 0.
+
+    Not the fully straight posture: with point masses, A(q) is singular when every mass lies on one
+    line (upright torso, straight legs under it) - the massless hip and knees can then move while
+    no mass does. The default 0.2 rad keeps A's smallest eigenvalue near 1e-2 kg m^2.
+    """
+    beta = knee / 2
+    q = np.array([0.0, p.r0 + p.l1 * np.cos(beta) + p.l2 * np.cos(knee - beta), 0.0, beta, beta, knee, knee])
+    q[1] += y_clearance
     return q, np.zeros(7)

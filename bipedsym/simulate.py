@@ -57,7 +57,8 @@ class JointCommand:
                     f"JointCommand.{name} must be a number or 4 numbers, got {getattr(self, name)!r}"
                 ) from None
         if not np.isfinite(v[:16]).all():
-            bad = next(n for k, n in enumerate(("target", "kp", "kd", "feedforward")) if not np.isfinite(v[4 * k : 4 * k + 4]).all())
+            names = ("target", "kp", "kd", "feedforward")
+            bad = next(n for k, n in enumerate(names) if not np.isfinite(v[4 * k : 4 * k + 4]).all())
             raise ValueError(f"JointCommand.{bad} == {getattr(self, bad)!r}, must be finite")
         if (v[4:12] < 0).any():
             raise ValueError(f"JointCommand gains must be >= 0, got kp == {self.kp!r}, kd == {self.kd!r}")
@@ -211,6 +212,7 @@ def simulate(
     backend: str = "compiled",
     contact: ContactParams | None = None,
     limits: FallLimits | None = None,
+    contact0=None,
     progress: bool = False,
 ) -> Trajectory:
     """Simulate one robot for `duration` s; see the module docstring for what each sample holds.
@@ -218,7 +220,9 @@ def simulate(
     Arguments: `p` body parameters; `terrain` the ground; `controller(t, q, qd)` returns 4 moments
     (N m) or a `JointCommand`; `q0`, `qd0` (7,) initial state; `integrator` "rk4" or "euler";
     `backend` "compiled" (C, the fast path) or "numpy" (the readable reference); `contact` the ground
-    constants (default `ContactParams()`); `limits` when to stop as fallen or diverged.
+    constants (default `ContactParams()`); `limits` when to stop as fallen or diverged; `contact0`
+    the initial contact state (6,) [touching_L, anchor_xL, anchor_yL, touching_R, ...] to continue
+    a run (default: penetrating tips anchored where they are).
     """
     if not isinstance(p, Params):
         raise TypeError(f"p must be a bipedsym.Params, got {type(p).__name__}")
@@ -268,7 +272,13 @@ def simulate(
     C = np.empty((n, 6))
     info_r = np.empty((n, 4))
     x = np.concatenate([q0, qd0])
-    c = initial_contact(p, terrain, q0, qd0, cp)
+    if contact0 is None:
+        c = initial_contact(p, terrain, q0, qd0, cp)
+    else:
+        c = finite_array(contact0, "contact0", 6)
+        if c.shape != (6,) or not set(c[[0, 3]]) <= {0.0, 1.0}:
+            raise ValueError(f"contact0 must be (6,) [touching_L, ax_L, ay_L, touching_R, ax_R, ay_R] "
+                             f"with touching 0 or 1, got {c.tolist()}")
     tips = backends.numpy_function("foot_positions")(q0, p.as_array())
     iL, iR = terrain.window_start(tips[0]), terrain.window_start(tips[2])
     stop = _Stopper(terrain, p, limits)

@@ -1,0 +1,182 @@
+"""The simulator: physics on the ground, both backends, and clear errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bipedsym import ContactParams, FallLimits, JointCommand, Params, Terrain, model, simulate
+
+P = Params()
+SPREAD = 0.25
+
+
+def splayed_stance(p=P, clearance=0.002):
+    """Legs spread +-0.25 rad, tips `clearance` above y = 0, at rest."""
+    q = np.array([0.0, p.r0 + (p.l1 + p.l2) * np.cos(SPREAD) + clearance, 0.0, SPREAD, -SPREAD, 0.0, 0.0])
+    return q, np.zeros(7)
+
+
+def hold(q, kp=2000.0, kd=3.0):
+    """PD posture controller holding the joints of q. kd is bounded by the stable step:
+    kd * step_dt / I_min < 2.8 for RK4, with I_min ~ 1.4e-3 kg m^2 for the point-mass robot."""
+    command = JointCommand(q[3:], kp=kp, kd=kd)
+    return lambda t, q_, qd_: command
+
+
+def test_posture_controller_settles_with_the_weight_on_the_ground():
+    q0, qd0 = splayed_stance()
+    traj = simulate(P, Terrain.flat(), hold(q0), q0, qd0, 3.0)
+    assert traj.outcome == "ok"
+    assert traj.contact[-1].all()
+    normal = traj.F[-100:, 1] + traj.F[-100:, 3]
+    np.testing.assert_allclose(normal, P.weight, rtol=0.01)
+    assert np.abs(traj.F[-100:, 0] + traj.F[-100:, 2]).max() < 0.01 * P.weight  # no net horizontal push
+    assert traj.penetration[-1].max() < 0.01  # carried at a few millimetres
+
+
+def test_compiled_and_numpy_backends_give_the_same_trajectory():
+    """Rough ground, touch-down, the PD law inside the substeps: 0.25 s, both paths, to 1e-9."""
+    q0, qd0 = splayed_stance(clearance=0.01)
+    qd0 = qd0 + np.array([0.3, 0, 0.2, 0.5, -0.5, 0.3, 0.0])
+    terrain = Terrain.rough(1, flat_until=-1.0, amplitude=0.02, amplitude_at=0.0)
+    for integrator in ("rk4", "euler"):
+        a = simulate(P, terrain, hold(q0), q0, qd0, 0.25, integrator=integrator)
+        b = simulate(P, terrain, hold(q0), q0, qd0, 0.25, integrator=integrator, backend="numpy")
+        assert a.contact.any()
+        for name in ("q", "qd", "M", "F", "contact", "anchor", "penetration"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9, atol=1e-9, err_msg=name)
+
+
+def _balanced_on_slope(angle, b=0.3):
+    """Legs together, knees bent, torso leaned so the COM is exactly above the tips, which are
+    pressed into a slope through the origin to their static depth, the friction springs pre-loaded
+    with the weight's tangential part (so the test starts without a loading transient)."""
+    from scipy.optimize import brentq
+
+    def q_of(a):
+        return np.array([0, 0, a, a + b, a + b, 2 * b, 2 * b])
+
+    def com_x(q):
+        hip, knee, tip = model.joint_positions(q, P)[1:4]
+        thigh = hip + P.r1 / P.l1 * (knee - hip)
+        shank = knee + P.r2 / P.l2 * (tip - knee)
+        return (P.m0 * q[0] + 2 * P.m1 * thigh[0] + 2 * P.m2 * shank[0]) / P.total_mass
+
+    q = q_of(brentq(lambda a: com_x(q_of(a)) - model.foot_positions(q_of(a), P)[0], -0.5, 0.5))
+    cp = ContactParams()
+    n, t = np.array([-np.sin(angle), np.cos(angle)]), np.array([np.cos(angle), np.sin(angle)])
+    tip = -(P.weight * np.cos(angle) / (2 * cp.k_y)) * n
+    q[:2] += tip - model.foot_positions(q, P)[:2]
+    anchor = t * P.weight * np.sin(angle) / (2 * cp.k_x)
+    return q, np.array([1.0, *anchor, 1.0, *anchor])
+
+
+def _slide_distance(angle):
+    """How far the tips of a stiffened robot (joint PD at kp = 2e4) move along the incline in 0.3 s."""
+    q0, c0 = _balanced_on_slope(angle)
+    traj = simulate(P, Terrain.slope(angle), hold(q0, kp=2e4), q0, np.zeros(7), 0.3, contact0=c0)
+    tips = model.foot_positions(traj.q, P)
+    along = tips[:, 0] * np.cos(angle) + tips[:, 1] * np.sin(angle)
+    return abs(along[-1] - along[0]), traj
+
+
+def test_robot_slides_on_a_slope_steeper_than_atan_mu_s_and_not_below():
+    """Above atan(mu_s) it must slide; below atan(mu_k) it must hold. In between the answer depends
+    on the loading history (once slipping, kinetic friction cannot stop it): stick-slip hysteresis."""
+    cp = ContactParams()
+    low = np.arctan(cp.mu_k) - np.deg2rad(1)
+    steep, traj_steep = _slide_distance(np.arctan(cp.mu_s) + np.deg2rad(3))
+    shallow, traj_shallow = _slide_distance(low)
+    assert steep > 0.05 and traj_steep.sliding[20:].all()
+    assert shallow < 3e-3 and not traj_shallow.sliding[20:].any()
+    # the tips carry the weight on the slope: tangential/normal = tan(angle)
+    t, n = np.array([np.cos(low), np.sin(low)]), np.array([-np.sin(low), np.cos(low)])
+    F = traj_shallow.F[-1, :2] + traj_shallow.F[-1, 2:]
+    assert (F @ t) / (F @ n) == pytest.approx(np.tan(low), rel=0.05)
+
+
+def test_free_flight_energy_drift():
+    """High above the ground, no moments: RK4 at 0.5 ms keeps T + V; symplectic Euler bounds its error."""
+    q0 = np.array([0.0, 5.0, 0.1, 0.4, -0.3, 0.5, 0.2])
+    qd0 = np.array([0.5, 1.0, 1.0, -2.0, 1.5, 2.0, -1.0])
+    terrain = Terrain.flat(height=-100.0)
+    E0 = model.energy(q0, qd0, P)
+    free = FallLimits(min_height=-np.inf, max_tilt=np.inf)
+    rk4 = simulate(P, terrain, lambda t, q, qd: np.zeros(4), q0, qd0, 1.0, integrator="rk4", limits=free)
+    drift = np.abs(model.energy(rk4.q, rk4.qd, P) - E0).max() / abs(E0)
+    assert rk4.outcome == "ok" and drift < 1e-7
+    eu = simulate(P, terrain, lambda t, q, qd: np.zeros(4), q0, qd0, 1.0, integrator="euler", step_dt=1e-4,
+                  limits=free)
+    err = np.abs(model.energy(eu.q, eu.qd, P) - E0) / abs(E0)
+    assert err.max() < 1e-2 and err[-200:].mean() < 3 * err[:200].mean() + 1e-6  # no secular drift
+
+
+def test_recorded_forces_are_the_sample_impulse():
+    """Momentum balance over the whole run: p_y(end) - p_y(0) = sum(F_y) dt - W T, to the
+    integrator's accuracy (p_y = A[1] q' depends on q, so RK4 matches the quadrature to O(dt^4))."""
+    q0, qd0 = splayed_stance(clearance=0.02)
+    traj = simulate(P, Terrain.flat(), hold(q0), q0, qd0, 0.6)
+    # Linear momentum of the whole robot: p = A[1, :] q' (row of y0 in the mass matrix).
+    A = model.mass_matrix(traj.q[-1], P)
+    A0 = model.mass_matrix(q0, P)
+    dp = A[1] @ traj.qd[-1] - A0[1] @ qd0
+    impulse = (traj.F[:, 1].sum() + traj.F[:, 3].sum()) * 0.005 - P.weight * traj.t[-1]
+    assert traj.contact.any()
+    assert abs(dp - impulse) < 1e-7 * P.weight * traj.t[-1]
+
+
+def test_unpowered_robot_falls_and_says_so():
+    q0, qd0 = splayed_stance()
+    traj = simulate(P, Terrain.flat(), lambda t, q, qd: np.zeros(4), q0, qd0, 5.0)
+    assert traj.outcome == "fell"
+    assert "torso" in traj.outcome.message
+    assert len(traj) < 1000 and np.isfinite(traj.q).all()
+
+
+def test_too_soft_ground_is_reported_as_diverged():
+    q0, qd0 = splayed_stance()
+    traj = simulate(P, Terrain.flat(), hold(q0), q0, qd0, 1.0, contact=ContactParams(k_y=2e3, b_y=50.0))
+    assert traj.outcome == "diverged" and "penetration" in traj.outcome.message
+
+
+@pytest.mark.parametrize(
+    ("controller", "message"),
+    [
+        (lambda t, q, qd: np.zeros(3), r"moments of shape \(3,\) at t = 0.0000 s; expected \(4,\)"),
+        (lambda t, q, qd: [0, np.nan, 0, 0], r"non-finite moments"),
+        (lambda t, q, qd: "stand", r"expected 4 moments or a bipedsym.JointCommand"),
+    ],
+)
+def test_bad_controller_output_is_refused(controller, message):
+    q0, qd0 = splayed_stance()
+    with pytest.raises(ValueError, match=message):
+        simulate(P, Terrain.flat(), controller, q0, qd0, 0.1)
+
+
+def test_bad_joint_commands_and_settings():
+    with pytest.raises(ValueError, match="JointCommand.kp must be a number or 4 numbers"):
+        JointCommand(np.zeros(4), kp=[1, 2, 3], kd=1.0)
+    with pytest.raises(ValueError, match="JointCommand.target == .*must be finite"):
+        JointCommand([0, 0, np.inf, 0], kp=1.0, kd=1.0)
+    with pytest.raises(ValueError, match="gains must be >= 0"):
+        JointCommand(0.0, kp=-1.0, kd=1.0)
+    q0, qd0 = splayed_stance()
+    ctrl = hold(q0)
+    with pytest.raises(ValueError, match="sample_dt == 0.005 must be a whole multiple of step_dt == 0.0003"):
+        simulate(P, Terrain.flat(), ctrl, q0, qd0, 0.1, step_dt=0.0003)
+    with pytest.raises(ValueError, match="integrator == 'rk45', must be one of"):
+        simulate(P, Terrain.flat(), ctrl, q0, qd0, 0.1, integrator="rk45")
+    with pytest.raises(ValueError, match="duration == -1.0, must be a finite number > 0"):
+        simulate(P, Terrain.flat(), ctrl, q0, qd0, -1.0)
+    with pytest.raises(ValueError, match="q0 must be finite"):
+        simulate(P, Terrain.flat(), ctrl, q0 * np.nan, qd0, 0.1)
+    with pytest.raises(TypeError, match="terrain must be a bipedsym.Terrain"):
+        simulate(P, np.zeros((3, 2)), ctrl, q0, qd0, 0.1)
+
+
+def test_timing_convention():
+    q0, qd0 = splayed_stance()
+    traj = simulate(P, Terrain.flat(), hold(q0), q0, qd0, 0.05)
+    np.testing.assert_allclose(traj.t, np.arange(1, 11) * 0.005)
+    assert traj.q.shape == (10, 7) and traj.M.shape == (10, 4) and traj.contact.shape == (10, 2)
