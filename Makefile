@@ -29,8 +29,8 @@ train:
 ocp:
 	@echo "make ocp: not built yet (issue 6)"; exit 1
 
-bench:
-	@echo "make bench: not built yet (issue 3)"; exit 1
+bench:              ## simulation speed against MuJoCo -> results/bench.json
+	$(VENV)/bin/bipedsym bench
 
 clean:
 	rm -rf .pytest_cache .ruff_cache .hypothesis build *.egg-info

@@ -13,7 +13,7 @@ from importlib.metadata import PackageNotFoundError, version
 from bipedsym import model
 from bipedsym.ground import ContactParams, Terrain
 from bipedsym.params import Params
-from bipedsym.simulate import FallLimits, JointCommand, Outcome, Trajectory, simulate
+from bipedsym.simulate import FallLimits, JointCommand, Outcome, Trajectory, simulate, simulate_batch
 
 try:
     __version__ = version("bipedsym")
@@ -31,4 +31,5 @@ __all__ = [
     "__version__",
     "model",
     "simulate",
+    "simulate_batch",
 ]

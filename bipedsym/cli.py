@@ -43,6 +43,16 @@ def cmd_derive(args) -> int:
     return subprocess.call([sys.executable, "-m", "derive", *extra], cwd=SOURCE_ROOT)
 
 
+def cmd_bench(args) -> int:
+    """Measure simulation speed side by side with MuJoCo; print and write results/bench.json."""
+    from bipedsym import bench
+
+    result = bench.run(out=args.out, repeats=args.repeats, batch=args.batch)
+    print(bench.report(result))
+    print(f"written to {args.out}")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     top = argparse.ArgumentParser(prog="bipedsym", description=__doc__.splitlines()[0])
     top.add_argument("--version", action="version", version=f"bipedsym {__version__}")
@@ -58,6 +68,10 @@ def parser() -> argparse.ArgumentParser:
     add("params", cmd_params, "show the body parameters in effect")
     d = add("derive", cmd_derive, "derive the equations and write generated/")
     d.add_argument("--check", action="store_true", help="only check that generated/ is current")
+    b = add("bench", cmd_bench, "measure simulation speed against MuJoCo")
+    b.add_argument("--out", type=Path, default=Path("results/bench.json"), help="result file")
+    b.add_argument("--repeats", type=int, default=3, help="timing repeats (best is kept)")
+    b.add_argument("--batch", type=int, default=64, help="robots in the batch measurements")
     return top
 
 

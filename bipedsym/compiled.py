@@ -12,7 +12,7 @@ Sample function, inputs -> outputs (flat float64 vectors, layouts in `bipedsym.d
         -> (x_next[14], contact_next[6], F_mean[4], M_mean[4], info[6])
 
 with info = [max penetration L, sliding L, max penetration R, sliding R, x_tipL, x_tipR] at the end.
-A batch variant maps the same function over B robots (inputs and outputs stacked column-wise).
+A batch entry point runs B robots (inputs and outputs stacked row-wise) split across OpenMP threads.
 """
 
 from __future__ import annotations
@@ -63,8 +63,8 @@ def substep_function(integrator: str, dt: float) -> ca.Function:
     return ca.Function("substep", [s, command, windows, p, cp], [s_next])
 
 
-def sample_function(n_sub: int, integrator: str, dt: float, batch: int = 1) -> ca.Function:
-    """The sample function (module docstring); with batch > 1 mapped over columns."""
+def sample_function(n_sub: int, integrator: str, dt: float) -> ca.Function:
+    """The sample function (module docstring)."""
     step = substep_function(integrator, dt)
     loop = step.mapaccum("loop", n_sub, [0], [0])
     x, contact, command, windows, p, cp = (ca.MX.sym(n, k) for n, k in zip(NAMES_IN, SIZES_IN, strict=True))
@@ -74,43 +74,77 @@ def sample_function(n_sub: int, integrator: str, dt: float, batch: int = 1) -> c
     model_tips = backends.casadi_function("foot_positions")(s[:14][:7], p)
     info = ca.vertcat(s[28:32], model_tips[0], model_tips[2])
     outs = [s[:14], s[14:20], s[20:24] / n_sub, s[24:28] / n_sub, info]
-    single = ca.Function("sample", [x, contact, command, windows, p, cp], outs, list(NAMES_IN), list(NAMES_OUT))
-    if batch == 1:
-        return single
-    mapped = single.map(batch, "openmp")
-    xs = [ca.MX.sym(n, k, batch) for n, k in zip(NAMES_IN, SIZES_IN, strict=True)]
-    return ca.Function("sample", xs, mapped(*xs), list(NAMES_IN), list(NAMES_OUT))
+    return ca.Function("sample", [x, contact, command, windows, p, cp], outs, list(NAMES_IN), list(NAMES_OUT))
+
+
+# A batch of robots: our own loop over the generated single-robot function, split across threads
+# with OpenMP (each thread with its own work arrays; the generated code is otherwise pure).
+_BATCH_C = r"""
+#include <stdlib.h>
+typedef long long int casadi_int;
+int sample(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int sample_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
+
+int sample_batch(int n, int nthreads, const double** in, double** out) {
+  static const int size_in[6] = {%(sizes_in)s};
+  static const int size_out[5] = {%(sizes_out)s};
+  casadi_int n_arg, n_res, n_iw, n_w;
+  sample_work(&n_arg, &n_res, &n_iw, &n_w);
+  int err = 0;
+  #pragma omp parallel num_threads(nthreads) reduction(|:err)
+  {
+    casadi_int* iw = malloc(sizeof(casadi_int) * (n_iw > 0 ? n_iw : 1));
+    double* w = malloc(sizeof(double) * (n_w > 0 ? n_w : 1));
+    /* the generated function uses arg[] and res[] beyond its own inputs as scratch for nested calls */
+    const double** arg = malloc(sizeof(double*) * (n_arg > 6 ? n_arg : 6));
+    double** res = malloc(sizeof(double*) * (n_res > 5 ? n_res : 5));
+    #pragma omp for schedule(static)
+    for (int i = 0; i < n; ++i) {
+      for (int k = 0; k < 6; ++k) arg[k] = in[k] + (casadi_int)size_in[k] * i;
+      for (int k = 0; k < 5; ++k) res[k] = out[k] + (casadi_int)size_out[k] * i;
+      err |= sample(arg, res, iw, w, 0);
+    }
+    free(iw);
+    free(w);
+    free(arg);
+    free(res);
+  }
+  return err;
+}
+"""
 
 
 def _cache_dir() -> Path:
     return Path(os.environ.get("BIPEDSYM_CACHE", Path.home() / ".cache" / "bipedsym"))
 
 
-def _key(n_sub: int, integrator: str, dt: float, batch: int) -> str:
+def _key(n_sub: int, integrator: str, dt: float) -> str:
     h = hashlib.sha256()
     here = Path(__file__).resolve().parent
     for name in ("compiled.py", "dynamics.py", "ground.py", "integrate.py", "ops.py"):
         h.update((here / name).read_bytes())
     h.update(backends.casadi_path("rhs").parent.parent.joinpath("manifest.json").read_bytes())
-    h.update(f"{ca.__version__}|{n_sub}|{integrator}|{dt!r}|{batch}".encode())
+    h.update(f"{ca.__version__}|{n_sub}|{integrator}|{dt!r}".encode())
     return h.hexdigest()[:20]
 
 
-def build(n_sub: int, integrator: str, dt: float, batch: int = 1) -> Path:
+def build(n_sub: int, integrator: str, dt: float) -> Path:
     """Generate and compile the sample function; returns the cached shared library's path."""
-    lib = _cache_dir() / f"sample_{integrator}_{n_sub}_{batch}_{_key(n_sub, integrator, dt, batch)}.so"
+    lib = _cache_dir() / f"sample_{integrator}_{n_sub}_{_key(n_sub, integrator, dt)}.so"
     if lib.exists():
         return lib
     lib.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         cg = ca.CodeGenerator("sample.c", {"with_header": False, "casadi_real": "double"})
-        cg.add(sample_function(n_sub, integrator, dt, batch))
+        cg.add(sample_function(n_sub, integrator, dt))
         cg.generate(tmp + os.sep)
-        flags = ["-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared"]
-        if batch > 1:
-            flags.append("-fopenmp")
+        batch_c = Path(tmp) / "batch.c"
+        batch_c.write_text(_BATCH_C % {"sizes_in": ", ".join(map(str, SIZES_IN)),
+                                       "sizes_out": ", ".join(map(str, SIZES_OUT))})
+        flags = ["-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared", "-fopenmp"]
         out = Path(tmp) / "sample.so"
-        cmd = [os.environ.get("CC", "gcc"), *flags, str(Path(tmp) / "sample.c"), "-o", str(out), "-lm"]
+        sources = [str(Path(tmp) / "sample.c"), str(batch_c)]
+        cmd = [os.environ.get("CC", "gcc"), *flags, *sources, "-o", str(out), "-lm"]
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode != 0:
             raise RuntimeError(f"compiling the sample function failed ({' '.join(cmd)}):\n{r.stderr[-2000:]}")
@@ -125,16 +159,17 @@ class CompiledSample:
     `self.outputs[name]`. Arrays have shape (size,) for one robot, (batch, size) for a batch.
     """
 
-    def __init__(self, n_sub: int, integrator: str, dt: float, batch: int = 1):
+    def __init__(self, n_sub: int, integrator: str, dt: float, batch: int = 1, threads: int | None = None):
         self.batch = batch
-        self._lib = ctypes.CDLL(str(build(n_sub, integrator, dt, batch)))
+        self.threads = threads or os.cpu_count() or 1
+        self._lib = ctypes.CDLL(str(build(n_sub, integrator, dt)))
         fn = self._lib.sample
         fn.restype = ctypes.c_int
         sz = [ctypes.c_longlong() for _ in range(4)]
         self._lib.sample_work(*(ctypes.byref(s) for s in sz))
         n_arg, n_res, n_iw, n_w = (s.value for s in sz)
         shape = (lambda k: (k,)) if batch == 1 else (lambda k: (batch, k))
-        # CasADi lays a (k, batch) matrix out column-major: the same bytes as a C-ordered (batch, k).
+        # One robot's vector after another: a C-ordered (batch, k) array is what sample_batch walks.
         self.inputs = {n: np.zeros(shape(k)) for n, k in zip(NAMES_IN, SIZES_IN, strict=True)}
         self.outputs = {n: np.zeros(shape(k)) for n, k in zip(NAMES_OUT, SIZES_OUT, strict=True)}
         ptr = ctypes.POINTER(ctypes.c_double)
@@ -143,10 +178,16 @@ class CompiledSample:
         self._iw = (ctypes.c_longlong * max(n_iw, 1))()
         self._w = (ctypes.c_double * max(n_w, 1))()
         self._fn = fn
+        self._batch_fn = self._lib.sample_batch
+        self._batch_fn.restype = ctypes.c_int
         self._lib.sample_incref()
 
     def run(self) -> None:
-        if self._fn(self._arg, self._res, self._iw, self._w, 0):
+        if self.batch == 1:
+            err = self._fn(self._arg, self._res, self._iw, self._w, 0)
+        else:
+            err = self._batch_fn(self.batch, min(self.threads, self.batch), self._arg, self._res)
+        if err:
             raise RuntimeError("compiled sample function reported an error")
 
 

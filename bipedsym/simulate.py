@@ -224,91 +224,174 @@ def simulate(
     the initial contact state (6,) [touching_L, anchor_xL, anchor_yL, touching_R, ...] to continue
     a run (default: penetrating tips anchored where they are).
     """
-    if not isinstance(p, Params):
-        raise TypeError(f"p must be a bipedsym.Params, got {type(p).__name__}")
-    if not isinstance(terrain, Terrain):
-        raise TypeError(f"terrain must be a bipedsym.Terrain, got {type(terrain).__name__}")
-    if not callable(controller):
-        raise TypeError(f"controller must be callable as controller(t, q, qd), got {controller!r}")
+    return simulate_batch(
+        [p], [terrain], [controller], np.asarray(q0, dtype=float)[None], np.asarray(qd0, dtype=float)[None],
+        duration, sample_dt=sample_dt, step_dt=step_dt, integrator=integrator, backend=backend,
+        contact=contact, limits=limits, contact0=None if contact0 is None else [contact0], progress=progress,
+    )[0]
+
+
+def simulate_batch(
+    p: Params | Sequence[Params],
+    terrain: Terrain | Sequence[Terrain],
+    controller: Callable | Sequence[Callable],
+    q0,
+    qd0,
+    duration: float,
+    *,
+    sample_dt: float = 0.005,
+    step_dt: float = 0.0005,
+    integrator: str = "rk4",
+    backend: str = "compiled",
+    contact: ContactParams | None = None,
+    limits: FallLimits | None = None,
+    contact0=None,
+    progress: bool = False,
+) -> list[Trajectory]:
+    """Simulate B robots side by side, one compiled call per sample for all of them (OpenMP threads).
+
+    `p`, `terrain`, `controller` are one value for all robots or a sequence of B; `q0`, `qd0` have
+    shape (B, 7) or (7,). A robot that falls or diverges stops being recorded while the others go on.
+    Returns B trajectories, as `simulate` would for each.
+    """
     n_sub, n = _check_settings(duration, sample_dt, step_dt, integrator, backend)
-    q0, qd0 = finite_array(q0, "q0", 7), finite_array(qd0, "qd0", 7)
-    if q0.shape != (7,) or qd0.shape != (7,):
-        raise ValueError(f"q0 and qd0 must have shape (7,), got {q0.shape} and {qd0.shape}")
+    q0 = finite_array(q0, "q0", 7)
+    qd0 = finite_array(qd0, "qd0", 7)
+    if q0.ndim > 2 or qd0.ndim > 2:
+        raise ValueError(f"q0 and qd0 must have shape (7,) or (B, 7), got {q0.shape} and {qd0.shape}")
+    sizes = {len(v) for v in (p, terrain, controller) if isinstance(v, Sequence)}
+    sizes |= {a.shape[0] for a in (q0, qd0) if a.ndim == 2}
+    if len(sizes) > 1:
+        raise ValueError(f"batch arguments disagree on the number of robots: {sorted(sizes)}")
+    B = sizes.pop() if sizes else 1
+
+    def each(v):
+        return list(v) if isinstance(v, Sequence) else [v] * B
+
     cp = contact or ContactParams()
     limits = limits or FallLimits()
-    settings = dict(sample_dt=sample_dt, step_dt=step_dt, integrator=integrator, backend=backend,
-                    params=p.as_dict(), contact=cp.as_dict(), terrain=terrain.meta)
-
-    flat = terrain.points.ravel()
-    W = 2 * WINDOW
-    if backend == "compiled":
-        from bipedsym.compiled import compiled_sample
-
-        cs = compiled_sample(n_sub, integrator, step_dt)
-        inp, out = cs.inputs, cs.outputs
-        inp["p"][:] = p.as_array()
-        inp["cp"][:] = cp.as_array()
-        x_in, c_in, cmd_in, win_in = inp["x"], inp["contact"], inp["command"], inp["windows"]
-        outs = (out["x_next"], out["contact_next"], out["F_mean"], out["M_mean"], out["info"])
-
-        def step(x, c, cmd, iL, iR):
-            x_in[:] = x
-            c_in[:] = c
-            cmd_in[:] = cmd
-            win_in[:W] = flat[2 * iL : 2 * iL + W]
-            win_in[W:] = flat[2 * iR : 2 * iR + W]
-            cs.run()
-            return outs
-    else:
-        run = _numpy_sample(n_sub, integrator, step_dt)
-        pa, cpa = p.as_array(), cp.as_array()
-
-        def step(x, c, cmd, iL, iR):
-            return run(x, c, cmd, np.concatenate([flat[2 * iL : 2 * iL + W], flat[2 * iR : 2 * iR + W]]), pa, cpa)
-
+    q0s, qd0s = np.broadcast_to(q0, (B, 7)), np.broadcast_to(qd0, (B, 7))
+    c0s = each(None) if contact0 is None else list(contact0)
+    runs = [
+        _Run(pi, ti, ci, q0s[i].copy(), qd0s[i].copy(), c0s[i], cp, limits, n)
+        for i, (pi, ti, ci) in enumerate(zip(each(p), each(terrain), each(controller), strict=True))
+    ]
     T = (np.arange(n) + 1) * sample_dt
-    X = np.empty((n, 14))
-    Mr, Fr = np.empty((n, 4)), np.empty((n, 4))
-    C = np.empty((n, 6))
-    info_r = np.empty((n, 4))
-    x = np.concatenate([q0, qd0])
-    if contact0 is None:
-        c = initial_contact(p, terrain, q0, qd0, cp)
+    bar = _progress(n * B, progress)
+    if backend == "compiled":
+        _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar)
     else:
-        c = finite_array(contact0, "contact0", 6)
-        if c.shape != (6,) or not set(c[[0, 3]]) <= {0.0, 1.0}:
-            raise ValueError(f"contact0 must be (6,) [touching_L, ax_L, ay_L, touching_R, ax_R, ay_R] "
-                             f"with touching 0 or 1, got {c.tolist()}")
-    tips = backends.numpy_function("foot_positions")(q0, p.as_array())
-    iL, iR = terrain.window_start(tips[0]), terrain.window_start(tips[2])
-    stop = _Stopper(terrain, p, limits)
-    outcome = Outcome("ok", f"simulated {n * sample_dt:g} s")
-    bar = _progress(n, progress)
-    m = n
-    for k in range(n):
-        t = k * sample_dt
-        cmd = command_vector(controller(t, x[:7].copy(), x[7:].copy()), t)
-        x_new, c_new, F, M, info = step(x, c, cmd, iL, iR)
-        bad = stop(x_new, info, iL, iR, T[k])
-        if bad is not None:
-            outcome = bad
-            m = k if bad == "diverged" else k + 1  # a diverged sample is not recorded
-            if bad == "fell":
-                X[k], C[k], Fr[k], Mr[k], info_r[k] = x_new, c_new, F, M, info[:4]
-            break
-        X[k], C[k], Fr[k], Mr[k], info_r[k] = x_new, c_new, F, M, info[:4]
-        x, c = X[k], C[k]
-        iL, iR = terrain.window_start(info[4]), terrain.window_start(info[5])
-        if bar is not None and k % 200 == 199:
-            bar.update(200)
+        _run_numpy(runs, n, n_sub, integrator, step_dt, sample_dt, bar)
     if bar is not None:
         bar.close()
-    anchor = C[:m].reshape(m, 2, 3)[:, :, 1:]
-    return Trajectory(
-        t=T[:m], q=X[:m, :7].copy(), qd=X[:m, 7:].copy(), M=Mr[:m].copy(), F=Fr[:m].copy(),
-        contact=C[:m, [0, 3]] > 0.5, sliding=info_r[:m, [1, 3]] > 0.5, anchor=anchor.copy(),
-        penetration=info_r[:m, [0, 2]].copy(), outcome=outcome, q0=q0, qd0=qd0, settings=settings,
-    )
+    base = dict(sample_dt=sample_dt, step_dt=step_dt, integrator=integrator, backend=backend, contact=cp.as_dict())
+    return [r.trajectory(T, base) for r in runs]
+
+
+class _Run:
+    """One robot's run: its state between samples, its recorded samples, its stop check."""
+
+    def __init__(self, p, terrain, controller, q0, qd0, contact0, cp, limits, n):
+        if not isinstance(p, Params):
+            raise TypeError(f"p must be a bipedsym.Params, got {type(p).__name__}")
+        if not isinstance(terrain, Terrain):
+            raise TypeError(f"terrain must be a bipedsym.Terrain, got {type(terrain).__name__}")
+        if not callable(controller):
+            raise TypeError(f"controller must be callable as controller(t, q, qd), got {controller!r}")
+        self.p, self.terrain, self.controller, self.q0, self.qd0 = p, terrain, controller, q0, qd0
+        self.cp = cp.as_array()
+        self.flat = terrain.points.ravel()
+        self.x = np.concatenate([q0, qd0])
+        if contact0 is None:
+            self.c = initial_contact(p, terrain, q0, qd0, cp)
+        else:
+            self.c = finite_array(contact0, "contact0", 6)
+            if self.c.shape != (6,) or not set(self.c[[0, 3]]) <= {0.0, 1.0}:
+                raise ValueError(f"contact0 must be (6,) [touching_L, ax_L, ay_L, touching_R, ax_R, ay_R] "
+                                 f"with touching 0 or 1, got {self.c.tolist()}")
+        tips = backends.numpy_function("foot_positions")(q0, p.as_array())
+        self.iL, self.iR = terrain.window_start(tips[0]), terrain.window_start(tips[2])
+        self.stop = _Stopper(terrain, p, limits)
+        self.X, self.C = np.empty((n, 14)), np.empty((n, 6))
+        self.M, self.F, self.info = np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 4))
+        self.m = n
+        self.active = True
+        self.outcome = Outcome("ok", f"simulated {n} samples")
+
+    def command(self, t: float) -> np.ndarray:
+        x = self.x
+        return command_vector(self.controller(t, x[:7].copy(), x[7:].copy()), t)
+
+    def windows_into(self, out: np.ndarray) -> None:
+        W = 2 * WINDOW
+        out[:W] = self.flat[2 * self.iL : 2 * self.iL + W]
+        out[W:] = self.flat[2 * self.iR : 2 * self.iR + W]
+
+    def record(self, k, t_end, x_new, c_new, F, M, info) -> None:
+        bad = self.stop(x_new, info, self.iL, self.iR, t_end)
+        if bad is None or bad == "fell":
+            self.X[k], self.C[k], self.F[k], self.M[k], self.info[k] = x_new, c_new, F, M, info[:4]
+            self.x, self.c = self.X[k], self.C[k]
+            self.iL, self.iR = self.terrain.window_start(info[4]), self.terrain.window_start(info[5])
+        if bad is not None:
+            self.outcome, self.active = bad, False
+            self.m = k if bad == "diverged" else k + 1  # a diverged sample is not recorded
+
+    def trajectory(self, T, base: dict) -> Trajectory:
+        m = self.m
+        if self.outcome == "ok":
+            self.outcome = Outcome("ok", f"simulated {T[m - 1]:g} s")
+        C = self.C[:m]
+        settings = dict(base, params=self.p.as_dict(), terrain=self.terrain.meta)
+        return Trajectory(
+            t=T[:m].copy(), q=self.X[:m, :7].copy(), qd=self.X[:m, 7:].copy(), M=self.M[:m].copy(),
+            F=self.F[:m].copy(), contact=C[:, [0, 3]] > 0.5, sliding=self.info[:m, [1, 3]] > 0.5,
+            anchor=C.reshape(m, 2, 3)[:, :, 1:].copy(), penetration=self.info[:m, [0, 2]].copy(),
+            outcome=self.outcome, q0=self.q0, qd0=self.qd0, settings=settings,
+        )
+
+
+def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
+    from bipedsym.compiled import compiled_sample
+
+    B = len(runs)
+    cs = compiled_sample(n_sub, integrator, step_dt, B)
+    inp = {k: v.reshape(B, -1) for k, v in cs.inputs.items()}  # views: (B, size) for B = 1 too
+    out = [cs.outputs[k].reshape(B, -1) for k in ("x_next", "contact_next", "F_mean", "M_mean", "info")]
+    x_in, c_in, cmd_in, win_in = inp["x"], inp["contact"], inp["command"], inp["windows"]
+    for i, r in enumerate(runs):
+        inp["p"][i] = r.p.as_array()
+        inp["cp"][i] = r.cp
+    for k in range(n):
+        t = k * sample_dt
+        live = [(i, r) for i, r in enumerate(runs) if r.active]
+        if not live:
+            break
+        for i, r in live:
+            x_in[i], c_in[i], cmd_in[i] = r.x, r.c, r.command(t)
+            r.windows_into(win_in[i])
+        cs.run()
+        x1, c1, F, M, info = out
+        for i, r in live:
+            r.record(k, t + sample_dt, x1[i], c1[i], F[i], M[i], info[i])
+        if bar is not None:
+            bar.update(len(live))
+
+
+def _run_numpy(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
+    step = _numpy_sample(n_sub, integrator, step_dt)
+    win = np.empty(4 * WINDOW)
+    for r in runs:
+        pa, cpa = r.p.as_array(), r.cp
+        for k in range(n):
+            if not r.active:
+                break
+            t = k * sample_dt
+            cmd = r.command(t)
+            r.windows_into(win)
+            r.record(k, t + sample_dt, *step(r.x, r.c, cmd, win, pa, cpa))
+            if bar is not None:
+                bar.update(1)
 
 
 class _Stopper:

@@ -1,0 +1,196 @@
+"""`bipedsym bench`: simulation speed measured side by side with MuJoCo, in one run.
+
+Measures (wall clock, best of `repeats`):
+
+1. the paper's 60 s at 5 ms samples through `simulate` (controller in Python included);
+2. substeps per second of the compiled sample function, one robot and a batch;
+3. the same 7-DOF point-mass robot in MuJoCo (an MJCF built to match: planar slide-slide-hinge
+   base, hinge hips and knees, tiny rotational inertia since MuJoCo needs some, sphere tips against
+   a ground plane, PD position actuators), same step, `mujoco.rollout`, one robot and a batch.
+
+Results are printed and written to `results/bench.json` (with the machine and versions).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bipedsym import __version__
+from bipedsym.ground import ContactParams, Terrain
+from bipedsym.params import Params
+from bipedsym.simulate import JointCommand, simulate
+
+SPREAD = 0.25
+KP, KD = 2000.0, 3.0
+
+
+def _stance(p: Params) -> np.ndarray:
+    return np.array([0.0, p.r0 + (p.l1 + p.l2) * np.cos(SPREAD) + 0.002, 0.0, SPREAD, -SPREAD, 0.0, 0.0])
+
+
+def _best(repeats: int, fn, *args, **kwargs) -> float:
+    """Smallest wall time of `repeats` calls fn(*args, **kwargs), s."""
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(*args, **kwargs)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _repeat(fn, n: int) -> None:
+    for _ in range(n):
+        fn()
+
+
+def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
+    q0 = _stance(p)
+    command = JointCommand(q0[3:], kp=KP, kd=KD)
+    terrain = Terrain.rough(0)
+    simulate(p, terrain, lambda t, q, qd: command, q0, np.zeros(7), 0.1)  # compile / warm the cache
+    out = {}
+    for integrator, step_dt in (("rk4", 0.0005), ("euler", 0.0005)):
+        args = (p, terrain, lambda t, q, qd: command, q0, np.zeros(7))
+        simulate(*args, 0.1, integrator=integrator)
+        wall = _best(repeats, simulate, *args, duration, integrator=integrator, step_dt=step_dt)
+        out[integrator] = {"wall_s": wall, "duration_s": duration, "step_dt": step_dt,
+                           "controller": "Python PD posture controller returning a JointCommand"}
+    return out
+
+
+def bench_compiled(p: Params, repeats: int, batch: int, n_samples: int = 2000) -> dict:
+    from bipedsym.compiled import compiled_sample
+
+    out = {}
+    q0 = _stance(p)
+    for integrator in ("rk4", "euler"):
+        for b in (1, batch):
+            cs = compiled_sample(10, integrator, 0.0005, b)
+            inp = cs.inputs
+            inp["x"][...] = np.concatenate([q0, np.zeros(7)])
+            inp["command"][...] = JointCommand(q0[3:], kp=KP, kd=KD).as_vector()
+            inp["windows"][...] = np.tile(Terrain.flat().window(0.0).ravel(), 2)
+            inp["p"][...] = p.as_array()
+            inp["cp"][...] = ContactParams().as_array()
+
+            calls = n_samples // b if b > 1 else n_samples
+            wall = _best(repeats, _repeat, cs.run, calls)
+            steps = 10 * calls * b
+            out[f"{integrator}_batch{b}"] = {"substeps_per_s": steps / wall, "us_per_substep": wall / steps * 1e6}
+    return out
+
+
+def mjcf(p: Params, integrator: str, step_dt: float) -> str:
+    """MJCF of the point-mass biped in the x-z plane; inertias 1e-6 kg m^2 (MuJoCo needs > 0)."""
+    tiny = "1e-6 1e-6 1e-6"
+
+    def leg(side):
+        return f"""
+      <body name="thigh_{side}" pos="0 0 {-p.r0}">
+        <joint name="hip_{side}" type="hinge" axis="0 1 0"/>
+        <inertial pos="0 0 {-p.r1}" mass="{p.m1}" diaginertia="{tiny}"/>
+        <body name="shank_{side}" pos="0 0 {-p.l1}">
+          <joint name="knee_{side}" type="hinge" axis="0 1 0"/>
+          <inertial pos="0 0 {-p.r2}" mass="{p.m2}" diaginertia="{tiny}"/>
+          <geom name="tip_{side}" type="sphere" size="0.005" pos="0 0 {-p.l2}" contype="1" conaffinity="0"/>
+        </body>
+      </body>"""
+
+    actuators = "".join(
+        f'<position joint="{j}" kp="{KP}" kv="{KD}"/>' for j in ("hip_L", "hip_R", "knee_L", "knee_R")
+    )
+    return f"""
+<mujoco model="bipedsym five-link">
+  <option timestep="{step_dt}" integrator="{integrator}" gravity="0 0 {-p.g}"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="100 100 0.1" contype="0" conaffinity="1"/>
+    <body name="torso" pos="0 0 0">
+      <joint name="x0" type="slide" axis="1 0 0"/>
+      <joint name="y0" type="slide" axis="0 0 1"/>
+      <joint name="alpha" type="hinge" axis="0 1 0"/>
+      <inertial pos="0 0 0" mass="{p.m0}" diaginertia="{tiny}"/>{leg("L")}{leg("R")}
+    </body>
+  </worldbody>
+  <actuator>{actuators}</actuator>
+</mujoco>"""
+
+
+def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000) -> dict:
+    import mujoco
+    from mujoco import rollout
+
+    out = {"version": mujoco.__version__}
+    q0 = _stance(p)
+    for integrator, step_dt in (("RK4", 0.0005), ("Euler", 0.0005), ("Euler", 0.001)):
+        model = mujoco.MjModel.from_xml_string(mjcf(p, integrator, step_dt))
+        data = mujoco.MjData(model)
+        # A MuJoCo hinge about +y swings a hanging link backward, like the paper's absolute angles:
+        # torso = alpha, hip = -beta, knee = +gamma (joint order x0, y0, alpha, hip_L, knee_L, hip_R, knee_R).
+        data.qpos[:] = [q0[0], q0[1], q0[2], -q0[3], q0[5], -q0[4], q0[6]]
+        mujoco.mj_forward(model, data)
+        nstate = mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        state = np.empty(nstate)
+        mujoco.mj_getState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        ctrl = np.array([-q0[3], -q0[4], q0[5], q0[6]])
+        for b in (1, batch):
+            datas = [mujoco.MjData(model) for _ in range(os.cpu_count() or 1)] if b > 1 else data
+            n = nstep if b == 1 else max(nstep // b, 100)
+            init = np.tile(state, (b, 1))
+            control = np.tile(ctrl, (b, n, 1))
+            rollout.rollout(model, datas, init, control[:, :10], nstep=10)
+
+            wall = _best(repeats, rollout.rollout, model, datas, init, control, nstep=n)
+            key = f"{integrator.lower()}_{step_dt * 1e3:g}ms_batch{b}"
+            out[key] = {"steps_per_s": n * b / wall, "us_per_step": wall / (n * b) * 1e6}
+        # sanity: the MuJoCo robot stands too (its torso height after the rollout)
+        final = rollout.rollout(model, data, state[None], np.tile(ctrl, (1, 4000, 1)), nstep=4000)[0][0, -1]
+        out[f"{integrator.lower()}_{step_dt * 1e3:g}ms_height_after_2s_m"] = float(final[1 + 1])
+    return out
+
+
+def run(out: Path = Path("results/bench.json"), repeats: int = 3, batch: int = 64) -> dict:
+    p = Params()
+    result = {
+        "bipedsym": __version__,
+        "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count()},
+        "simulate_60s": bench_simulate(p, repeats),
+        "compiled": bench_compiled(p, repeats, batch),
+    }
+    try:
+        result["mujoco"] = bench_mujoco(p, repeats, batch)
+    except ImportError:
+        result["mujoco"] = None
+    c, m = result["compiled"], result["mujoco"]
+    if m:
+        result["ratios"] = {
+            "rk4_0.5ms_single": c["rk4_batch1"]["substeps_per_s"] / m["rk4_0.5ms_batch1"]["steps_per_s"],
+            f"rk4_0.5ms_batch{batch}": c[f"rk4_batch{batch}"]["substeps_per_s"]
+            / m[f"rk4_0.5ms_batch{batch}"]["steps_per_s"],
+            "euler_0.5ms_single": c["euler_batch1"]["substeps_per_s"] / m["euler_0.5ms_batch1"]["steps_per_s"],
+        }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=1) + "\n")
+    tmp.replace(out)
+    return result
+
+
+def report(r: dict) -> str:
+    lines = ["bipedsym bench (wall clock, best of repeats)", ""]
+    for k, v in r["simulate_60s"].items():
+        lines.append(f"simulate 60 s paper run ({k}, 0.5 ms steps, 5 ms samples): {v['wall_s']:.3f} s")
+    for k, v in r["compiled"].items():
+        lines.append(f"compiled {k:<14}: {v['substeps_per_s'] / 1e3:8.1f} k substeps/s ({v['us_per_substep']:.2f} us)")
+    if r.get("mujoco"):
+        for k, v in r["mujoco"].items():
+            if isinstance(v, dict):
+                lines.append(f"mujoco   {k:<22}: {v['steps_per_s'] / 1e3:8.1f} k steps/s ({v['us_per_step']:.2f} us)")
+        for k, v in r["ratios"].items():
+            lines.append(f"ratio bipedsym / MuJoCo, {k}: {v:.1f}x")
+    return "\n".join(lines)
