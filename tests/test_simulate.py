@@ -180,3 +180,31 @@ def test_timing_convention():
     traj = simulate(P, Terrain.flat(), hold(q0), q0, qd0, 0.05)
     np.testing.assert_allclose(traj.t, np.arange(1, 11) * 0.005)
     assert traj.q.shape == (10, 7) and traj.M.shape == (10, 4) and traj.contact.shape == (10, 2)
+
+
+def test_batch_gives_each_robot_its_own_run():
+    """Different robots, terrains and starts in one batch: identical to running them one by one."""
+    q0, qd0 = splayed_stance(clearance=0.01)
+    robots = [P, Params(m0=25.0), Params(l1=0.45, r1=0.2)]
+    terrains = [Terrain.flat(), Terrain.rough(2, flat_until=-1.0, amplitude_at=0.0), Terrain.slope(0.05)]
+    starts = np.stack([q0, q0 + [0.0, 0.01, 0.02, 0, 0, 0, 0], q0])
+    from bipedsym import simulate_batch
+
+    batch = simulate_batch(robots, terrains, hold(q0), starts, qd0, 0.3)
+    for p, terrain, start, traj in zip(robots, terrains, starts, batch, strict=True):
+        alone = simulate(p, terrain, hold(q0), start, qd0, 0.3)
+        assert traj.outcome == alone.outcome
+        np.testing.assert_array_equal(traj.q, alone.q)
+        np.testing.assert_array_equal(traj.F, alone.F)
+
+
+def test_batch_continues_when_one_robot_falls():
+    from bipedsym import simulate_batch
+
+    q0, qd0 = splayed_stance()
+    limp = lambda t, q, qd: np.zeros(4)  # noqa: E731
+    trajs = simulate_batch(P, Terrain.flat(), [hold(q0), limp], q0, qd0, 2.0)
+    assert trajs[0].outcome == "ok" and len(trajs[0]) == 400
+    assert trajs[1].outcome == "fell" and len(trajs[1]) < 400
+    with pytest.raises(ValueError, match=r"disagree on the number of robots: \[2, 3\]"):
+        simulate_batch([P, P], Terrain.flat(), hold(q0), np.stack([q0] * 3), qd0, 0.1)
