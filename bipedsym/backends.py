@@ -26,6 +26,8 @@ FUNCTIONS = (
     "foot_velocities",
     "foot_jacobian",
     "joint_positions",
+    "center_of_mass",
+    "center_of_mass_velocity",
     "kinetic_energy",
     "potential_energy",
     "energy",

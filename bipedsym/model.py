@@ -84,6 +84,16 @@ def joint_positions(q, p, *, backend: str = "numpy") -> np.ndarray:
     return flat.reshape(flat.shape[:-1] + (6, 2))
 
 
+def center_of_mass(q, p, *, backend: str = "numpy") -> np.ndarray:
+    """Centre of mass of the whole robot (x, y), (..., 2), m."""
+    return _call("center_of_mass", backend, q=q, p=p)
+
+
+def center_of_mass_velocity(q, qd, p, *, backend: str = "numpy") -> np.ndarray:
+    """Velocity of the whole robot's centre of mass, (..., 2), m/s."""
+    return _call("center_of_mass_velocity", backend, q=q, qd=qd, p=p)
+
+
 def kinetic_energy(q, qd, p, *, backend: str = "numpy") -> np.ndarray:
     """T = 1/2 q'^T A q', (...), J."""
     return _call("kinetic_energy", backend, q=q, qd=qd, p=p)

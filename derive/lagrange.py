@@ -103,6 +103,14 @@ def rhs() -> sp.Matrix:
 
 
 @cache
+def center_of_mass() -> sp.Matrix:
+    """Whole-robot centre of mass (x, y)."""
+    points = _point_masses()
+    total = sum(m for m, _ in points)
+    return (sum((m * p for m, p in points), sp.zeros(2, 1)) / total).applyfunc(sp.expand)
+
+
+@cache
 def energy() -> sp.Expr:
     """Total mechanical energy T + V, J."""
     return kinetic_energy() + potential_energy()

@@ -1,5 +1,5 @@
 # GENERATED FILE - DO NOT EDIT.
-# Written by derive (python -m derive) from derive/*.py (sha256 acc4c569d9e92fd5),
+# Written by derive (python -m derive) from derive/*.py (sha256 cc4d44ccc7e386d9),
 # SymPy 1.14.0, CasADi 3.8.2. Regenerate with `make derive`.
 """Equations of motion of the five-link biped, as plain NumPy (no SymPy at run time).
 
@@ -323,6 +323,68 @@ def joint_positions(q, p):
     out[..., 9] = -_c12
     out[..., 10] = -_c11 - l2*sin(_c13)
     out[..., 11] = -_c12 - l2*cos(_c13)
+    return out
+
+def center_of_mass(q, p):
+    """whole-robot centre of mass (x, y), shape (..., 2), m."""
+    x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R, = _unstack(q)
+    l0, l1, l2, m0, m1, m2, r0, r1, r2, g, I0, I1, I2, = _unstack(p)
+    out = np.zeros(np.broadcast_shapes(q.shape[:-1], p.shape[:-1]) + (2,))
+    _c0 = 2*m1
+    _c1 = 2*m2
+    _c2 = (_c0 + _c1 + m0)**(-1.0)
+    _c3 = r0*sin(alpha)
+    _c4 = alpha - beta_L
+    _c5 = sin(_c4)
+    _c6 = l1*m2
+    _c7 = alpha - beta_R
+    _c8 = sin(_c7)
+    _c9 = m1*r1
+    _c10 = _c4 + gamma_L
+    _c11 = m2*r2
+    _c12 = _c7 + gamma_R
+    _c13 = r0*cos(alpha)
+    _c14 = cos(_c4)
+    _c15 = cos(_c7)
+    out[..., 0] = _c2*(-_c0*_c3 - _c1*_c3 - _c11*sin(_c10) - _c11*sin(_c12) - _c5*_c6 - _c5*_c9 - _c6*_c8 - _c8*_c9 + m0*x0 + 2*m1*x0 + 2*m2*x0)
+    out[..., 1] = _c2*(-_c0*_c13 - _c1*_c13 - _c11*cos(_c10) - _c11*cos(_c12) - _c14*_c6 - _c14*_c9 - _c15*_c6 - _c15*_c9 + m0*y0 + 2*m1*y0 + 2*m2*y0)
+    return out
+
+def center_of_mass_velocity(q, qd, p):
+    """velocity of the whole-robot centre of mass, shape (..., 2), m/s."""
+    x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R, = _unstack(q)
+    x0_d, y0_d, alpha_d, beta_L_d, beta_R_d, gamma_L_d, gamma_R_d, = _unstack(qd)
+    l0, l1, l2, m0, m1, m2, r0, r1, r2, g, I0, I1, I2, = _unstack(p)
+    out = np.zeros(np.broadcast_shapes(q.shape[:-1], qd.shape[:-1], p.shape[:-1]) + (2,))
+    _c0 = alpha - beta_L
+    _c1 = _c0 + gamma_L
+    _c2 = m2*r2
+    _c3 = _c2*cos(_c1)
+    _c4 = 2*m1
+    _c5 = 2*m2
+    _c6 = (_c4 + _c5 + m0)**(-1.0)
+    _c7 = _c6*gamma_L_d
+    _c8 = alpha - beta_R
+    _c9 = _c8 + gamma_R
+    _c10 = _c2*cos(_c9)
+    _c11 = _c6*gamma_R_d
+    _c12 = cos(_c0)
+    _c13 = l1*m2
+    _c14 = m1*r1
+    _c15 = _c12*_c13 + _c12*_c14 + _c3
+    _c16 = cos(_c8)
+    _c17 = _c10 + _c13*_c16 + _c14*_c16
+    _c18 = r0*cos(alpha)
+    _c19 = _c6*alpha_d
+    _c20 = _c2*sin(_c1)
+    _c21 = _c2*sin(_c9)
+    _c22 = sin(_c0)
+    _c23 = _c13*_c22 + _c14*_c22 + _c20
+    _c24 = sin(_c8)
+    _c25 = _c13*_c24 + _c14*_c24 + _c21
+    _c26 = r0*sin(alpha)
+    out[..., 0] = -_c10*_c11 + _c15*_c6*beta_L_d + _c17*_c6*beta_R_d - _c19*(_c15 + _c17 + _c18*_c4 + _c18*_c5) - _c3*_c7 + x0_d
+    out[..., 1] = _c11*_c21 + _c19*(_c23 + _c25 + _c26*_c4 + _c26*_c5) + _c20*_c7 - _c23*_c6*beta_L_d - _c25*_c6*beta_R_d + y0_d
     return out
 
 def kinetic_energy(q, qd, p):

@@ -17,6 +17,8 @@ FUNCTIONS = {
     "foot_velocities": ("q", "qd"),
     "foot_jacobian": ("q",),
     "joint_positions": ("q",),
+    "center_of_mass": ("q",),
+    "center_of_mass_velocity": ("q", "qd"),
     "kinetic_energy": ("q", "qd"),
     "potential_energy": ("q",),
     "energy": ("q", "qd"),
@@ -128,6 +130,15 @@ def test_foot_velocities_are_the_jacobian_times_qd():
     dq = np.eye(7)[3]
     fd = (model.foot_positions(args["q"] + h * dq, p) - model.foot_positions(args["q"] - h * dq, p)) / (2 * h)
     np.testing.assert_allclose(fd, J[..., 3], atol=1e-8)
+
+
+def test_center_of_mass_momentum():
+    """Total linear momentum = m_total * COM velocity = rows x0, y0 of A times qd."""
+    args = _args(4, 6)
+    p = Params()
+    v = model.center_of_mass_velocity(args["q"], args["qd"], p)
+    A = model.mass_matrix(args["q"], p)
+    np.testing.assert_allclose(p.total_mass * v, np.einsum("nij,nj->ni", A[:, :2], args["qd"]), rtol=1e-12)
 
 
 def test_joint_positions_end_at_the_tips():
