@@ -20,8 +20,8 @@ derive:             ## derive the equations, cross-check Appendix A, write gener
 derive-check:       ## fail if generated/ differs from what derive writes today
 	$(PY) -m derive --check
 
-dataset:
-	@echo "make dataset: not built yet (issue 4)"; exit 1
+dataset:            ## the paper's 60 s walk -> data/walk.npz, data/walk.json, results/figures/
+	$(VENV)/bin/bipedsym dataset --out data/walk.npz --figures results/figures
 
 train:
 	@echo "make train: not built yet (issue 5)"; exit 1

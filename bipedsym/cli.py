@@ -43,6 +43,57 @@ def cmd_derive(args) -> int:
     return subprocess.call([sys.executable, "-m", "derive", *extra], cwd=SOURCE_ROOT)
 
 
+def cmd_dataset(args) -> int:
+    """Walk the robot over roughening ground and write the data set (one seed), or sweep many seeds."""
+    from bipedsym import dataset
+    from bipedsym.controller import WalkGains
+    from bipedsym.ground import ContactParams
+
+    cfg = config.load(args.config) if args.config else {}
+    p = cfg.get("params", Params())
+    contact = cfg.get("contact", ContactParams())
+    gains = cfg.get("controller", WalkGains())
+    settings = cfg.get("dataset", dataset.DatasetSettings())
+    overrides = {k: v for k, v in (("seed", args.seed), ("duration", args.duration), ("amplitude", args.amplitude),
+                                   ("integrator", args.integrator), ("step_dt", args.step_dt)) if v is not None}
+    settings = settings.replace(**overrides)
+    if args.seeds is not None:
+        if args.out is not None:
+            raise ValueError("--seeds writes one file per seed under --out-dir; --out is for a single seed")
+        out_dir = args.out_dir or Path("data/sweep")
+        rows = dataset.sweep(dataset.parse_seeds(args.seeds), out_dir, settings=settings, p=p, contact=contact,
+                             gains=gains, workers=args.workers, scheduler=args.scheduler, progress=True)
+        print(dataset.summary_table(rows))
+        summary = Path(out_dir) / "summary.json"
+        dataset._atomic_write(summary, (__import__("json").dumps(rows, indent=1) + "\n").encode())
+        print(f"summary written to {summary}")
+        return 0
+    if args.out_dir is not None or args.scheduler is not None or args.workers is not None:
+        raise ValueError("--out-dir, --workers and --scheduler belong to a sweep: give --seeds too")
+    out = args.out or Path("data/walk.npz")
+    try:
+        traj, terrain, meta = dataset.make_walk(settings, p, contact, gains, progress=True)
+    except dataset.WalkFailed as exc:
+        print(f"bipedsym dataset: walk failed, nothing written: {exc}", file=sys.stderr)
+        return 1
+    dataset.write(out, traj, terrain, meta)
+    print(f"wrote {out} and {out.with_suffix('.json')}: {len(traj)} samples, {meta['steps']} steps, "
+          f"mean speed {meta['mean_speed']:.3f} m/s")
+    if args.figures is not None:
+        from bipedsym import plots
+
+        data = dataset.load(out)
+        for path in plots.walk_figures(data, p, args.figures):
+            print(f"figure {path}")
+        means = dataset.first_seconds_means(data)
+        lines = ["| coordinate | mean over the first 20 s | paper (Table 1: MAE / Modified MAPE) |", "|---|---|---|"]
+        lines += [f"| {k} | {v:.4f} | {dataset.PAPER_MEANS[k]:.4f} |" for k, v in means.items()]
+        report = Path(args.figures) / "walk_means.md"
+        dataset._atomic_write(report, ("\n".join(lines) + "\n").encode())
+        print("\n".join(lines))
+    return 0
+
+
 def cmd_bench(args) -> int:
     """Measure simulation speed side by side with MuJoCo; print and write results/bench.json."""
     from bipedsym import bench
@@ -68,6 +119,18 @@ def parser() -> argparse.ArgumentParser:
     add("params", cmd_params, "show the body parameters in effect")
     d = add("derive", cmd_derive, "derive the equations and write generated/")
     d.add_argument("--check", action="store_true", help="only check that generated/ is current")
+    ds = add("dataset", cmd_dataset, "walk 60 s over roughening ground and write data/walk.npz")
+    ds.add_argument("--seed", type=int, default=None, help="terrain seed (default 0)")
+    ds.add_argument("--duration", type=float, default=None, help="walk duration, s (default 60)")
+    ds.add_argument("--amplitude", type=float, default=None, help="final height deviation, m (default 0.02)")
+    ds.add_argument("--integrator", choices=("rk4", "euler"), default=None, help="default rk4")
+    ds.add_argument("--step-dt", type=float, default=None, help="integration step, s (default 0.0005)")
+    ds.add_argument("--out", type=Path, default=None, help="data set path (default data/walk.npz)")
+    ds.add_argument("--figures", type=Path, default=None, help="also write Figs. 4, 5 and the GIF here")
+    ds.add_argument("--seeds", default=None, help="sweep: seeds such as 0-999 or 1,5,7")
+    ds.add_argument("--out-dir", type=Path, default=None, help="sweep output folder (default data/sweep)")
+    ds.add_argument("--workers", type=int, default=None, help="sweep worker processes (default: CPUs)")
+    ds.add_argument("--scheduler", default=None, help="sweep on a Dask cluster, e.g. tcp://host:8786")
     b = add("bench", cmd_bench, "measure simulation speed against MuJoCo")
     b.add_argument("--out", type=Path, default=Path("results/bench.json"), help="result file")
     b.add_argument("--repeats", type=int, default=3, help="timing repeats (best is kept)")

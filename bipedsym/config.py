@@ -4,7 +4,12 @@ A file holds one table per part of the pipeline, for example::
 
     [params]          # body parameters, see bipedsym.Params
     m0 = 25.0
-    I1 = 0.15
+    [contact]         # ground constants, see bipedsym.ContactParams
+    k_y = 2e5
+    [dataset]         # walk generation, see bipedsym.dataset.DatasetSettings
+    amplitude = 0.03
+    [controller]      # walking-controller gains, see bipedsym.controller.WalkGains
+    speed = 0.8
 
 Each table is handed to the `from_mapping` of the type that owns it, so defaults live only there.
 """
@@ -16,10 +21,29 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from bipedsym.ground import ContactParams
 from bipedsym.params import Params
 
-#: section name -> constructor taking the table's mapping. Later stages register theirs here.
-SECTIONS: dict[str, Callable[[Mapping[str, Any]], Any]] = {"params": Params.from_mapping}
+
+def _dataset(table):
+    from bipedsym.dataset import DatasetSettings
+
+    return DatasetSettings.from_mapping(table)
+
+
+def _controller(table):
+    from bipedsym.controller import WalkGains
+
+    return WalkGains.from_mapping(table)
+
+
+#: section name -> constructor taking the table's mapping.
+SECTIONS: dict[str, Callable[[Mapping[str, Any]], Any]] = {
+    "params": Params.from_mapping,
+    "contact": ContactParams.from_mapping,
+    "dataset": _dataset,
+    "controller": _controller,
+}
 
 
 def load(path: str | Path) -> dict[str, Any]:

@@ -1,0 +1,190 @@
+"""A SIMBICON-style walking controller for the point-foot biped (Yin, Loken & van de Panne, 2007).
+
+Only the four joint moments act; the feet are points. Each sample the controller decides, per joint,
+a PD law that the simulator evaluates at every integration step (`JointCommand`):
+
+* finite-state machine: the stance leg switches when the swing tip touches the ground after a
+  minimum step time `t_min` while ahead of the stance tip (or at `t_max`);
+* swing hip: PD toward a *world-frame* thigh angle theta_d + c_d d + c_v v + c_s (v - speed),
+  where d and v are the centre of mass's horizontal position and velocity relative to the stance
+  tip (foot placement, SIMBICON's balance feedback; c_s regulates the speed toward `speed`);
+* stance hip: PD that holds the torso's world pitch alpha at alpha_d + c_a (speed - v) (leaning
+  forward when too slow); the swing hip's moment on the torso is subtracted, as in SIMBICON;
+* knees: stance knee nearly straight (`stance_knee`); swing knee flexed (`swing_knee`) during the
+  first `flex_fraction` of `t_min`, then extended to `late_knee` for touch-down, plus extra flexion
+  `clearance_gain` per metre of terrain rise in the `look_ahead` metres in front of the swing tip;
+* moment limits on every joint.
+
+Angles: the thigh's world-frame forward angle is beta - alpha (paper's Fig. 1: beta is relative to
+the torso, alpha the torso lean).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bipedsym.ground import Terrain
+from bipedsym.params import Params
+from bipedsym.simulate import JointCommand
+
+
+@dataclass(frozen=True, kw_only=True)
+class WalkGains:
+    """Gains of `WalkingController` (SI units: rad, N m/rad, N m s/rad, s, m/s).
+
+    Each PD law has an in-loop part (kp, kd: evaluated every integration step) and a slow damping
+    part (kd_*_slow) on rates measured over the last sample and held for the next: the point-mass
+    links leave some joint directions with ~1e-3 kg m^2 of inertia, which caps the in-loop kd at a
+    few N m s/rad (kd dt / I < 2.8 for RK4), far below what damps the heavy links.
+    """
+
+    speed: float = 0.9  # target walking speed
+    theta_d: float = 0.30  # swing thigh world angle target (forward), rad
+    c_d: float = 0.6  # foot-placement feedback on COM distance ahead of the stance tip
+    c_v: float = 0.25  # foot-placement feedback on COM velocity
+    c_s: float = 0.15  # speed regulation on the swing target, rad per m/s of speed error
+    alpha_d: float = 0.05  # torso lean target, rad
+    c_a: float = 0.0  # torso lean per m/s of speed deficit, rad s/m
+    kp_hip: float = 800.0
+    kd_hip: float = 3.0
+    kd_hip_slow: float = 60.0
+    kp_torso: float = 1500.0
+    kd_torso: float = 3.0
+    kd_torso_slow: float = 150.0
+    kp_knee: float = 1500.0  # stance knee
+    kd_knee: float = 2.0
+    kd_knee_slow: float = 30.0
+    kp_swing_knee: float = 300.0
+    kd_swing_knee_slow: float = 15.0
+    stance_knee: float = 0.2
+    swing_knee: float = 0.9  # early-swing knee flexion, rad
+    late_knee: float = 0.3  # knee flexion before touch-down, rad
+    flex_fraction: float = 0.55  # part of the minimum step time with the knee flexed
+    clearance_gain: float = 4.0  # extra knee flexion per metre of terrain rise ahead, rad/m
+    look_ahead: float = 0.4  # how far ahead of the swing tip the terrain is looked at, m
+    t_min: float = 0.25  # minimum step time, s
+    t_max: float = 0.6
+    limit: float = 400.0  # moment limit, N m
+
+    @classmethod
+    def from_mapping(cls, values) -> WalkGains:
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(values) - set(names))
+        if unknown:
+            raise ValueError(f"unknown controller gain(s) {unknown}; allowed: {names}")
+        return cls(**values)
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+RATE_MODE = 0
+
+
+class WalkingController:
+    """Callable controller(t, q, qd) -> JointCommand, with its finite-state machine as attributes.
+
+    `stance` is 0 (left) or 1 (right); `steps` counts stance switches. `sample_dt` must be the
+    simulation's sample period (the slow damping differentiates over it).
+    """
+
+    name = "simbicon-point-foot"
+
+    def __init__(self, p: Params, terrain: Terrain, gains: WalkGains | None = None, *, stance: int = 1,
+                 sample_dt: float = 0.005):
+        self.p, self.terrain, self.gains = p, terrain, gains or WalkGains()
+        self.sample_dt = sample_dt
+        self.stance = stance
+        self.t_switch = 0.0
+        self.steps = 0
+        self._prev = None
+        m = p.m0 + 2 * (p.m1 + p.m2)
+        self._w = (p.m0 / m, p.m1 / m, p.m2 / m)
+
+    def _kinematics(self, q, qd):
+        """Tips [xL, yL, xR, yR] and the COM's horizontal position and velocity (scalar math)."""
+        p = self.p
+        w0, w1, w2 = self._w
+        x0, y0, a = q[0], q[1], q[2]
+        xd0, ad = qd[0], qd[2]
+        sa, ca = math.sin(a), math.cos(a)
+        hx, hy = x0 - p.r0 * sa, y0 - p.r0 * ca
+        hxd = xd0 - p.r0 * ca * ad
+        com, comd = w0 * x0, w0 * xd0
+        tips = []
+        for j in (0, 1):
+            th = a - q[3 + j]
+            ts = th + q[5 + j]
+            thd = ad - qd[3 + j]
+            tsd = thd + qd[5 + j]
+            st, ct, ss, cs = math.sin(th), math.cos(th), math.sin(ts), math.cos(ts)
+            kx, ky = hx - p.l1 * st, hy - p.l1 * ct
+            kxd = hxd - p.l1 * ct * thd
+            tips += [kx - p.l2 * ss, ky - p.l2 * cs]
+            com += w1 * (hx - p.r1 * st) + w2 * (kx - p.r2 * ss)
+            comd += w1 * (hxd - p.r1 * ct * thd) + w2 * (kxd - p.r2 * cs * tsd)
+        return tips, com, comd
+
+    def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> JointCommand:
+        g = self.gains
+        q = q.tolist()
+        qd = qd.tolist()
+        prev = self._prev
+        if prev is None:
+            rate = qd
+        elif RATE_MODE == 1:
+            rate = qd
+        else:
+            inv = 1.0 / self.sample_dt
+            rate = [(a - b) * inv for a, b in zip(q, prev)]
+        self._prev = q
+        tips, com, v = self._kinematics(q, qd)
+        phase = t - self.t_switch
+        s = self.stance
+        w = 1 - s
+        height = self.terrain.height_at
+        # Stance switch: the swing tip is on the ground, ahead of the stance tip, after t_min.
+        swing_x, swing_y = tips[2 * w], tips[2 * w + 1]
+        if (phase > g.t_min and swing_x > tips[2 * s] and swing_y <= height(swing_x)) or phase > g.t_max:
+            s, w = w, s
+            self.stance = s
+            self.t_switch, phase = t, 0.0
+            self.steps += 1
+            swing_x = tips[2 * w]
+        d = com - tips[2 * s]
+        alpha, alpha_rate = q[2], rate[2]
+        hs, hw, ks, kw = 3 + s, 3 + w, 5 + s, 5 + w  # indices in q
+        lim = g.limit
+        target = [0.0] * 4
+        kp = [0.0] * 4
+        kd = [0.0] * 4
+        ff = [0.0] * 4
+
+        # Swing hip: world-frame thigh angle beta - alpha, with SIMBICON's balance feedback.
+        theta = g.theta_d + g.c_d * d + g.c_v * v + g.c_s * (v - g.speed)
+        target[w] = theta + alpha
+        kp[w], kd[w] = g.kp_hip, g.kd_hip
+        ff[w] = -g.kd_hip_slow * (rate[hw] - alpha_rate)
+        m_swing = g.kp_hip * (target[w] - q[hw]) - g.kd_hip * qd[hw] + ff[w]
+        # Stance hip carries the torso: PD on its world pitch, minus the swing hip's reaction.
+        alpha_t = g.alpha_d + g.c_a * (g.speed - v)
+        target[s] = q[hs] - alpha + alpha_t
+        kp[s], kd[s] = g.kp_torso, g.kd_torso
+        ff[s] = -g.kd_torso_slow * alpha_rate - min(max(m_swing, -lim), lim)
+        # Knees: stance nearly straight; swing flexed early, more where the ground ahead rises.
+        ahead = height(swing_x + g.look_ahead) - height(tips[2 * s])
+        lift = g.clearance_gain * max(ahead, 0.0)
+        target[2 + s], kp[2 + s], kd[2 + s] = g.stance_knee, g.kp_knee, g.kd_knee
+        ff[2 + s] = -g.kd_knee_slow * rate[ks]
+        flexed = phase < g.flex_fraction * g.t_min
+        target[2 + w] = (g.swing_knee if flexed else g.late_knee) + lift
+        kp[2 + w], kd[2 + w] = g.kp_swing_knee, g.kd_knee
+        ff[2 + w] = -g.kd_swing_knee_slow * rate[kw]
+        return JointCommand(target, kp, kd, ff, lim)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "gains": self.gains.as_dict()}

@@ -1,0 +1,285 @@
+"""The paper's walking data set: a 60 s walk at 5 ms samples over ground that roughens with time.
+
+`make_walk` runs the walking controller on a seeded rough terrain; `write` stores the run as
+``walk.npz`` (arrays) and ``walk.json`` (metadata) atomically; `load` reads both back; `sweep` runs
+many seeds in parallel for the robustness table. A walk that falls raises `WalkFailed` and writes
+nothing.
+
+``walk.npz`` arrays: t (N,) s; q, qd (N, 7); M (N, 4) N m; F (N, 4) N; contact (N, 2) bool [L, R];
+terrain (n, 2) m. ``walk.json``: params, contact, controller (name, gains), terrain, seed,
+sample_dt, step_dt, integrator, duration, outcome, version.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bipedsym import __version__, model
+from bipedsym.ground import ContactParams, Terrain
+from bipedsym.params import Params
+from bipedsym.simulate import Trajectory, simulate
+
+ARRAYS = ("t", "q", "qd", "M", "F", "contact", "terrain")
+
+
+class WalkFailed(RuntimeError):
+    """The robot fell or the simulation diverged; no data set was written."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class DatasetSettings:
+    """How the walk is generated (s, m). Terrain: flat for `flat_until` m, then roughness growing
+    linearly to `amplitude` (height standard deviation) at the distance the walk reaches."""
+
+    seed: int = 0
+    duration: float = 60.0
+    sample_dt: float = 0.005
+    step_dt: float = 0.0005
+    integrator: str = "rk4"
+    amplitude: float = 0.02
+    flat_until: float = 3.0
+    segment_min: float = 0.1
+    segment_max: float = 0.3
+    terrain_length: float | None = None  # default: where the walk ends at the target speed
+
+    def __post_init__(self):
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"seed == {self.seed!r}, must be an integer >= 0")
+        for name in ("duration", "sample_dt", "step_dt"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} == {v!r}, must be a finite number > 0 (s)")
+        if not (0 <= self.amplitude < 0.2):
+            raise ValueError(f"amplitude == {self.amplitude!r}, must be in [0, 0.2) m")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping) -> DatasetSettings:
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(values) - set(names))
+        if unknown:
+            raise ValueError(f"unknown dataset setting(s) {unknown}; allowed: {names}")
+        return cls(**values)
+
+    def replace(self, **changes) -> DatasetSettings:
+        return dataclasses.replace(self, **changes)
+
+
+def start_state(p: Params, terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
+    """Standing start: right leg behind as stance, left ahead, knees bent, tips on the ground, at rest."""
+    q = np.array([0.0, 0.0, 0.05, 0.15, -0.05, 0.2, 0.2])
+    tips = model.foot_positions(q, p)
+    ground = max(terrain.height_at(tips[0]), terrain.height_at(tips[2]))
+    q[1] = ground - min(tips[1], tips[3]) + 0.001
+    return q, np.zeros(7)
+
+
+def make_terrain(settings: DatasetSettings, speed: float) -> Terrain:
+    length = settings.terrain_length or max(settings.flat_until + 5.0, 1.1 * speed * settings.duration + 5.0)
+    return Terrain.rough(
+        settings.seed, length=length, flat_until=settings.flat_until, amplitude=settings.amplitude,
+        segment=(settings.segment_min, settings.segment_max),
+    )
+
+
+def make_walk(
+    settings: DatasetSettings | None = None,
+    p: Params | None = None,
+    contact: ContactParams | None = None,
+    gains=None,
+    *,
+    progress: bool = False,
+) -> tuple[Trajectory, Terrain, dict]:
+    """Walk the robot; returns (trajectory, terrain, metadata). Raises WalkFailed on a fall."""
+    from bipedsym.controller import WalkGains, WalkingController
+
+    settings = settings or DatasetSettings()
+    p, contact, gains = p or Params(), contact or ContactParams(), gains or WalkGains()
+    terrain = make_terrain(settings, gains.speed)
+    controller = WalkingController(p, terrain, gains, sample_dt=settings.sample_dt)
+    q0, qd0 = start_state(p, terrain)
+    traj = simulate(
+        p, terrain, controller, q0, qd0, settings.duration, sample_dt=settings.sample_dt,
+        step_dt=settings.step_dt, integrator=settings.integrator, contact=contact, progress=progress,
+    )
+    meta = {
+        "params": p.as_dict(),
+        "contact": contact.as_dict(),
+        "controller": controller.describe(),
+        "terrain": terrain.meta,
+        "seed": settings.seed,
+        "settings": dataclasses.asdict(settings),
+        "sample_dt": settings.sample_dt,
+        "step_dt": settings.step_dt,
+        "integrator": settings.integrator,
+        "duration": settings.duration,
+        "outcome": str(traj.outcome),
+        "outcome_message": traj.outcome.message,
+        "steps": controller.steps,
+        "mean_speed": float((traj.q[-1, 0] - q0[0]) / traj.t[-1]) if len(traj) else 0.0,
+        "max_abs_alpha": float(np.abs(traj.q[:, 2]).max()) if len(traj) else 0.0,
+        "version": __version__,
+    }
+    if traj.outcome != "ok":
+        raise WalkFailed(f"seed {settings.seed}: {traj.outcome}: {traj.outcome.message}")
+    return traj, terrain, meta
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> Path:
+    """Write PATH (.npz) and its .json sidecar, each atomically (temporary file, then rename)."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise ValueError(f"data set path {str(path)!r} must end in .npz")
+    arrays = {"t": traj.t, "q": traj.q, "qd": traj.qd, "M": traj.M, "F": traj.F, "contact": traj.contact,
+              "terrain": terrain.points}
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)  # zip entries carry a fixed 1980 timestamp: same data, same bytes
+    _atomic_write(path, buf.getvalue())
+    _atomic_write(path.with_suffix(".json"), (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode())
+    return path
+
+
+@dataclass
+class WalkData:
+    """A data set read back: the arrays of walk.npz as attributes, and the metadata of walk.json."""
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    M: np.ndarray
+    F: np.ndarray
+    contact: np.ndarray
+    terrain: np.ndarray
+    meta: dict
+
+
+def load(path: str | Path) -> WalkData:
+    """Read a data set (walk.npz and walk.json beside it)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no data set at {str(path)!r}; create it with `make dataset`")
+    with np.load(path) as z:
+        missing = [a for a in ARRAYS if a not in z]
+        if missing:
+            raise ValueError(f"{path} lacks arrays {missing}")
+        arrays = {a: z[a] for a in ARRAYS}
+    meta_path = path.with_suffix(".json")
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    return WalkData(**arrays, meta=meta)
+
+
+def first_seconds_means(data, seconds: float = 20.0) -> dict[str, float]:
+    """Means of y0, alpha, beta_L, gamma_L over the first `seconds` (the paper's test window)."""
+    n = int(round(seconds / (data.t[1] - data.t[0])))
+    q = data.q[:n]
+    return {"y0": float(q[:, 1].mean()), "alpha": float(q[:, 2].mean()),
+            "beta_L": float(q[:, 3].mean()), "gamma_L": float(q[:, 5].mean())}
+
+
+#: Means implied by the paper's Table 1 (Modified MAPE = MAE / mean).
+PAPER_MEANS = {"y0": 1.1168e-4 / 0.0081e-2, "alpha": 6.9002e-4 / 1.3053e-2,
+               "beta_L": 0.0020 / 0.9453e-2, "gamma_L": 0.0019 / 0.9433e-2}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-999' or '1,5,7' or '3' -> list of seeds."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            if "-" in part:
+                lo, hi = (int(v) for v in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds.extend(range(lo, hi + 1))
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise ValueError(f"--seeds {text!r}: expected e.g. '0-999' or '1,5,7', got part {part!r}") from None
+    if any(s < 0 for s in seeds):
+        raise ValueError(f"--seeds {text!r}: seeds must be >= 0")
+    return seeds
+
+
+def run_seed(seed: int, out_dir: str, settings: dict, params: dict, contact: dict, gains: dict) -> dict:
+    """One sweep job (top-level so worker processes can import it); returns its summary row."""
+    from bipedsym.controller import WalkGains
+
+    path = Path(out_dir) / f"walk_{seed:05d}.npz"
+    if path.exists() and path.with_suffix(".json").exists():
+        meta = json.loads(path.with_suffix(".json").read_text())
+        return {"seed": seed, "outcome": "ok (existing)", "speed": meta.get("mean_speed"),
+                "max_pitch": meta.get("max_abs_alpha"), "final_amplitude": meta["terrain"]["amplitude"]}
+    s = DatasetSettings.from_mapping({**settings, "seed": seed})
+    try:
+        traj, terrain, meta = make_walk(s, Params(**params), ContactParams(**contact), WalkGains(**gains))
+    except WalkFailed as exc:
+        return {"seed": seed, "outcome": "failed", "message": str(exc), "final_amplitude": s.amplitude}
+    write(path, traj, terrain, meta)
+    return {"seed": seed, "outcome": "ok", "speed": meta["mean_speed"], "max_pitch": meta["max_abs_alpha"],
+            "final_amplitude": s.amplitude}
+
+
+def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSettings, p: Params,
+          contact: ContactParams, gains, workers: int | None = None, scheduler: str | None = None,
+          progress: bool = True) -> list[dict]:
+    """Run many seeds in parallel (local processes, or a Dask cluster at `scheduler`); a failing
+    seed does not stop the sweep, and seeds already written are skipped."""
+    seeds = list(seeds)
+    job = (str(out_dir), {k: v for k, v in dataclasses.asdict(settings).items() if k != "seed"},
+           p.as_dict(), contact.as_dict(), gains.as_dict())
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    if scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise ValueError("--scheduler needs dask.distributed: pip install 'dask[distributed]'") from None
+        client = Client(scheduler)
+        futures = [client.submit(run_seed, s, *job, pure=False) for s in seeds]
+        return sorted(client.gather(futures), key=lambda r: r["seed"])
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm import tqdm
+
+    rows = []
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
+        futures = [pool.submit(run_seed, s, *job) for s in seeds]
+        for f in tqdm(as_completed(futures), total=len(futures), disable=not progress, desc="seeds"):
+            rows.append(f.result())
+    return sorted(rows, key=lambda r: r["seed"])
+
+
+def summary_table(rows: list[dict]) -> str:
+    ok = [r for r in rows if r["outcome"].startswith("ok")]
+    lines = [f"{len(ok)} of {len(rows)} seeds walked the full duration ({100 * len(ok) / max(len(rows), 1):.0f} %)"]
+    speeds = [r["speed"] for r in ok if r.get("speed") is not None]
+    pitches = [r["max_pitch"] for r in ok if r.get("max_pitch") is not None]
+    if speeds:
+        lines.append(f"mean speed {np.mean(speeds):.3f} m/s (min {np.min(speeds):.3f}, max {np.max(speeds):.3f})")
+    if pitches:
+        lines.append(f"worst torso pitch {np.max(pitches):.3f} rad")
+    for r in rows:
+        if not r["outcome"].startswith("ok"):
+            lines.append(f"  seed {r['seed']}: {r.get('message', r['outcome'])}")
+    return "\n".join(lines)

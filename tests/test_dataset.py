@@ -1,0 +1,96 @@
+"""The data set: reproducible bytes, metadata that round-trips, falls that write nothing."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bipedsym import Params, dataset, model
+from bipedsym.cli import main
+from bipedsym.controller import WalkGains
+
+SHORT = dataset.DatasetSettings(duration=0.3)
+
+
+def test_same_seed_same_bytes_and_another_seed_another_terrain(tmp_path):
+    paths = []
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        traj, terrain, meta = dataset.make_walk(SHORT.replace(seed=seed))
+        paths.append(dataset.write(tmp_path / f"{name}.npz", traj, terrain, meta))
+    a, b, c = (p.read_bytes() for p in paths)
+    assert a == b and paths[0].with_suffix(".json").read_bytes() == paths[1].with_suffix(".json").read_bytes()
+    assert not np.array_equal(dataset.load(paths[0]).terrain, dataset.load(paths[2]).terrain)
+
+
+def test_metadata_round_trips(tmp_path):
+    traj, terrain, meta = dataset.make_walk(SHORT)
+    path = dataset.write(tmp_path / "walk.npz", traj, terrain, meta)
+    data = dataset.load(path)
+    np.testing.assert_array_equal(data.q, traj.q)
+    np.testing.assert_array_equal(data.contact, traj.contact)
+    assert data.t.shape == (60,) and data.q.shape == (60, 7) and data.M.shape == (60, 4) and data.F.shape == (60, 4)
+    assert Params(**data.meta["params"]) == Params()
+    assert WalkGains(**data.meta["controller"]["gains"]) == WalkGains()
+    for key in ("contact", "seed", "sample_dt", "step_dt", "integrator", "version", "terrain"):
+        assert key in data.meta
+    assert json.loads(path.with_suffix(".json").read_text()) == data.meta
+
+
+def test_recorded_state_obeys_the_model():
+    """The recorded walk is the model: the NumPy reference path, stepped independently of the
+    compiled code, reproduces it, and the recorded tip forces account for the momentum change."""
+    from bipedsym import simulate
+    from bipedsym.controller import WalkingController
+
+    traj, terrain, _ = dataset.make_walk(SHORT)
+    p = Params()
+    q0, qd0 = dataset.start_state(p, terrain)
+    ref = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, SHORT.duration, backend="numpy")
+    np.testing.assert_allclose(traj.q, ref.q, atol=1e-9)
+    np.testing.assert_allclose(traj.F, ref.F, atol=1e-6)
+    A, A0 = model.mass_matrix(traj.q[-1], p), model.mass_matrix(q0, p)
+    dp = A[:2] @ traj.qd[-1] - A0[:2] @ qd0
+    impulse = (traj.F[:, [0, 1]] + traj.F[:, [2, 3]]).sum(0) * SHORT.sample_dt - [0.0, p.weight * traj.t[-1]]
+    # RK4 quadrature of the stage forces matches the momentum change only to the step's accuracy,
+    # and the walking PD laws run close to the step's stability limit: 0.5 % of the gross impulse.
+    np.testing.assert_allclose(dp, impulse, atol=5e-3 * p.weight * traj.t[-1])
+
+
+def test_a_fall_writes_nothing_and_says_why(tmp_path, capsys):
+    cfg = tmp_path / "weak.toml"
+    cfg.write_text("[controller]\nkp_knee = 5.0\nkp_torso = 5.0\n")
+    out = tmp_path / "walk.npz"
+    assert main(["dataset", "--config", str(cfg), "--duration", "5", "--out", str(out)]) == 1
+    assert "walk failed, nothing written" in capsys.readouterr().err
+    assert not out.exists() and not out.with_suffix(".json").exists()
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["dataset", "--duration", "-1"], "duration == -1.0, must be a finite number > 0"),
+        (["dataset", "--seed", "-3"], "seed == -3, must be an integer >= 0"),
+        (["dataset", "--seeds", "5-2"], "expected e.g. '0-999'"),
+        (["dataset", "--workers", "2"], "give --seeds too"),
+    ],
+)
+def test_bad_options(argv, message, capsys):
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_sweep_skips_written_seeds_and_survives_failures(tmp_path):
+    settings = SHORT
+    rows = dataset.sweep([0, 1], tmp_path, settings=settings, p=Params(), contact=dataset.ContactParams(),
+                         gains=WalkGains(), workers=1, progress=False)
+    assert [r["outcome"] for r in rows] == ["ok", "ok"]
+    rows = dataset.sweep([0, 1], tmp_path, settings=settings, p=Params(), contact=dataset.ContactParams(),
+                         gains=WalkGains(), workers=1, progress=False)
+    assert [r["outcome"] for r in rows] == ["ok (existing)"] * 2
+    weak = WalkGains(kp_knee=5.0, kp_torso=5.0)
+    rows = dataset.sweep([7], tmp_path, settings=settings.replace(duration=5.0), p=Params(),
+                         contact=dataset.ContactParams(), gains=weak, workers=1, progress=False)
+    assert rows[0]["outcome"] == "failed" and "fell" in rows[0]["message"]
