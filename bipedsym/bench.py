@@ -60,7 +60,22 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
         simulate(*args, 0.1, integrator=integrator)
         wall = _best(repeats, simulate, *args, duration, integrator=integrator, step_dt=step_dt)
         out[integrator] = {"wall_s": wall, "duration_s": duration, "step_dt": step_dt,
-                           "controller": "Python PD posture controller returning a JointCommand"}
+                           "controller": "PD posture controller"}
+    # The paper's walk: the walking controller (Python, once per sample) on the data set's terrain.
+    from bipedsym import dataset
+    from bipedsym.controller import WalkingController
+
+    settings = dataset.DatasetSettings(duration=duration)
+    walk_terrain = dataset.make_terrain(settings, WalkingController(p, terrain).gains.speed)
+    q0, qd0 = dataset.start_state(p, walk_terrain)
+    best, outcome = np.inf, None
+    for _ in range(repeats):
+        controller = WalkingController(p, walk_terrain)
+        t0 = time.perf_counter()
+        traj = simulate(p, walk_terrain, controller, q0, qd0, duration)
+        best, outcome = min(best, time.perf_counter() - t0), traj.outcome
+    out["walk"] = {"wall_s": best, "duration_s": duration, "step_dt": 0.0005, "outcome": str(outcome),
+                   "simulated_s": float(traj.t[-1]), "controller": "walking controller (the data set's)"}
     return out
 
 
@@ -178,6 +193,9 @@ def run(out: Path = Path("results/bench.json"), repeats: int = 3, batch: int = 6
     tmp = out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(result, indent=1) + "\n")
     tmp.replace(out)
+    md = out.with_suffix(".md")
+    md.with_suffix(".md.tmp").write_text(markdown(result))
+    md.with_suffix(".md.tmp").replace(md)
     return result
 
 
@@ -194,3 +212,32 @@ def report(r: dict) -> str:
         for k, v in r["ratios"].items():
             lines.append(f"ratio bipedsym / MuJoCo, {k}: {v:.1f}x")
     return "\n".join(lines)
+
+
+def markdown(r: dict) -> str:
+    """The README's speed table from a bench result."""
+    c, m, s = r["compiled"], r.get("mujoco") or {}, r["simulate_60s"]
+    batch = next(k for k in c if k.startswith("rk4_batch") and k != "rk4_batch1").removeprefix("rk4_batch")
+    rows = [
+        "| measured in one run (`make bench`, 2 cores) | bipedsym | MuJoCo | ratio |",
+        "|---|---|---|---|",
+    ]
+
+    def row(label, ours, key):
+        theirs = m.get(key, {}).get("steps_per_s")
+        ratio = f"**{ours / theirs:.1f}×**" if theirs else "—"
+        their_text = f"{theirs / 1e3:.0f} k/s" if theirs else "—"
+        rows.append(f"| {label} | {ours / 1e3:.0f} k/s | {their_text} | {ratio} |")
+
+    row("RK4 steps/s at 0.5 ms, one robot", c["rk4_batch1"]["substeps_per_s"], "rk4_0.5ms_batch1")
+    row(f"RK4 steps/s at 0.5 ms, batch of {batch}", c[f"rk4_batch{batch}"]["substeps_per_s"], f"rk4_0.5ms_batch{batch}")
+    row("semi-implicit Euler steps/s at 0.5 ms, one robot", c["euler_batch1"]["substeps_per_s"], "euler_0.5ms_batch1")
+    row(f"semi-implicit Euler steps/s at 0.5 ms, batch of {batch}", c[f"euler_batch{batch}"]["substeps_per_s"],
+        f"euler_0.5ms_batch{batch}")
+    if "euler_1ms_batch1" in m:
+        rows.append(f"| (MuJoCo Euler at 1 ms, one robot) | | {m['euler_1ms_batch1']['steps_per_s'] / 1e3:.0f} k/s | |")
+    for k, v in s.items():
+        note = "" if v.get("outcome", "ok") == "ok" else f", {v['outcome']} after {v['simulated_s']:.1f} s"
+        rows.append(f"| {v['duration_s']:g} s at 5 ms samples through `simulate` ({k}, {v['controller']}{note}) "
+                    f"| {v['wall_s']:.2f} s | | |")
+    return "\n".join(rows) + "\n"
