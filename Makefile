@@ -26,8 +26,8 @@ dataset:            ## the paper's 60 s walk -> data/walk.npz, data/walk.json, r
 train:
 	@echo "make train: not built yet (issue 5)"; exit 1
 
-ocp:
-	@echo "make ocp: not built yet (issue 6)"; exit 1
+ocp:                ## optimise a periodic step with IPOPT -> results/gait.{npz,json}, figures
+	$(VENV)/bin/bipedsym ocp --out results/gait.npz --figures results/figures
 
 bench:              ## simulation speed against MuJoCo -> results/bench.json
 	$(VENV)/bin/bipedsym bench

@@ -94,6 +94,29 @@ def cmd_dataset(args) -> int:
     return 0
 
 
+def cmd_ocp(args) -> int:
+    """Optimise one periodic walking step with IPOPT on the generated CasADi functions."""
+    from bipedsym import ocp
+
+    cfg = config.load(args.config) if args.config else {}
+    p = cfg.get("params", Params())
+    settings = cfg.get("ocp", ocp.GaitSettings())
+    overrides = {k: v for k, v in (("nodes", args.nodes), ("step_length", args.step_length),
+                                   ("step_time", args.step_time)) if v is not None}
+    settings = ocp.GaitSettings.from_mapping({**__import__("dataclasses").asdict(settings), **overrides})
+    gait = ocp.solve(p, settings)
+    residual = ocp.dynamics_residual(gait, p).max()
+    print(f"IPOPT: {gait.status} after {gait.iterations} iterations; {gait.solve_time_s:.2f} s in IPOPT, "
+          f"{gait.build_time_s:.2f} s to build; objective {gait.objective:.4g}; "
+          f"dynamics residual (NumPy backend) {residual:.2e}")
+    gait.save(args.out)
+    print(f"wrote {args.out} and {args.out.with_suffix('.json')}")
+    if args.figures is not None:
+        for path in ocp.figures(gait, p, args.figures):
+            print(f"figure {path}")
+    return 0 if gait.success else 1
+
+
 def cmd_bench(args) -> int:
     """Measure simulation speed side by side with MuJoCo; print and write results/bench.json."""
     from bipedsym import bench
@@ -131,6 +154,12 @@ def parser() -> argparse.ArgumentParser:
     ds.add_argument("--out-dir", type=Path, default=None, help="sweep output folder (default data/sweep)")
     ds.add_argument("--workers", type=int, default=None, help="sweep worker processes (default: CPUs)")
     ds.add_argument("--scheduler", default=None, help="sweep on a Dask cluster, e.g. tcp://host:8786")
+    o = add("ocp", cmd_ocp, "optimise a periodic walking step with IPOPT")
+    o.add_argument("--nodes", type=int, default=None, help="grid intervals (default 40)")
+    o.add_argument("--step-length", type=float, default=None, help="m (default 0.4)")
+    o.add_argument("--step-time", type=float, default=None, help="s (default 0.45)")
+    o.add_argument("--out", type=Path, default=Path("results/gait.npz"), help="gait file")
+    o.add_argument("--figures", type=Path, default=None, help="also write gait.png and gait.gif here")
     b = add("bench", cmd_bench, "measure simulation speed against MuJoCo")
     b.add_argument("--out", type=Path, default=Path("results/bench.json"), help="result file")
     b.add_argument("--repeats", type=int, default=3, help="timing repeats (best is kept)")

@@ -37,12 +37,19 @@ def _controller(table):
     return WalkGains.from_mapping(table)
 
 
+def _ocp(table):
+    from bipedsym.ocp import GaitSettings
+
+    return GaitSettings.from_mapping(table)
+
+
 #: section name -> constructor taking the table's mapping.
 SECTIONS: dict[str, Callable[[Mapping[str, Any]], Any]] = {
     "params": Params.from_mapping,
     "contact": ContactParams.from_mapping,
     "dataset": _dataset,
     "controller": _controller,
+    "ocp": _ocp,
 }
 
 
