@@ -109,6 +109,13 @@ def cmd_ocp(args) -> int:
     print(f"IPOPT: {gait.status} after {gait.iterations} iterations; {gait.solve_time_s:.2f} s in IPOPT, "
           f"{gait.build_time_s:.2f} s to build; objective {gait.objective:.4g}; "
           f"dynamics residual (NumPy backend) {residual:.2e}")
+    from bipedsym.tracking import check_in_simulator
+
+    traj, steps = check_in_simulator(gait, p)
+    gait.simulator_check = {"outcome": str(traj.outcome), "message": traj.outcome.message,
+                            "simulated_s": float(traj.t[-1]), "steps_forward": steps}
+    print(f"simulator check (moments + PD tracking + foot placement, compliant ground): {traj.outcome} after "
+          f"{traj.t[-1]:.2f} s, {steps:.1f} step lengths forward ({traj.outcome.message})")
     gait.save(args.out)
     print(f"wrote {args.out} and {args.out.with_suffix('.json')}")
     if args.figures is not None:

@@ -105,6 +105,7 @@ class Gait:
     objective: float
     params: dict
     settings: dict = field(default_factory=dict)
+    simulator_check: dict = field(default_factory=dict)
 
     def save(self, path: str | Path) -> Path:
         """Write PATH (.npz: t, q, qd, M, F, qdd, qd_plus, impulse) and PATH.json, atomically."""
@@ -115,7 +116,7 @@ class Gait:
                  impulse=self.impulse)
         tmp.replace(path)
         meta = {k: getattr(self, k) for k in ("status", "success", "iterations", "solve_time_s", "build_time_s",
-                                               "objective", "params", "settings")}
+                                               "objective", "params", "settings", "simulator_check")}
         meta["version"] = __version__
         jtmp = path.with_name(f".{path.stem}.tmp.json")
         jtmp.write_text(json.dumps(meta, indent=1) + "\n")

@@ -71,3 +71,13 @@ def test_bad_settings(change, message):
         ocp.GaitSettings(**change)
     with pytest.raises(ValueError, match=r"unknown gait setting\(s\) \['speed_x'\]"):
         ocp.GaitSettings.from_mapping({"speed_x": 1.0})
+
+
+def test_optimised_gait_walks_several_steps_in_the_simulator():
+    """Moments + PD tracking + foot placement on the compliant ground: at least 4 steps forward."""
+    from bipedsym.tracking import check_in_simulator
+
+    p = Params()
+    gait = ocp.solve(p, ocp.GaitSettings(print_level=0))
+    traj, steps = check_in_simulator(gait, p, duration=4.0)
+    assert steps > 4, (traj.outcome, traj.outcome.message, steps)
