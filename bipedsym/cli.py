@@ -106,8 +106,9 @@ def cmd_ocp(args) -> int:
     settings = ocp.GaitSettings.from_mapping({**__import__("dataclasses").asdict(settings), **overrides})
     gait = ocp.solve(p, settings)
     residual = ocp.dynamics_residual(gait, p).max()
-    print(f"IPOPT: {gait.status} after {gait.iterations} iterations; {gait.solve_time_s:.2f} s in IPOPT, "
-          f"{gait.build_time_s:.2f} s to build; objective {gait.objective:.4g}; "
+    print(f"IPOPT: {gait.status} after {gait.iterations} iterations; {gait.ipopt_time_s:.2f} s in IPOPT, "
+          f"{gait.solve_time_s:.2f} s for the whole solve call, {gait.build_time_s:.2f} s to build the problem; "
+          f"objective {gait.objective:.4g}; "
           f"dynamics residual (NumPy backend) {residual:.2e}")
     from bipedsym.tracking import check_in_simulator
 

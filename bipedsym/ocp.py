@@ -100,7 +100,8 @@ class Gait:
     status: str
     success: bool
     iterations: int
-    solve_time_s: float
+    solve_time_s: float  # wall time of the solve call (IPOPT plus CasADi's expansion of the problem)
+    ipopt_time_s: float  # time IPOPT reports for itself
     build_time_s: float
     objective: float
     params: dict
@@ -115,8 +116,9 @@ class Gait:
         np.savez(tmp, t=self.t, q=self.q, qd=self.qd, M=self.M, F=self.F, qdd=self.qdd, qd_plus=self.qd_plus,
                  impulse=self.impulse)
         tmp.replace(path)
-        meta = {k: getattr(self, k) for k in ("status", "success", "iterations", "solve_time_s", "build_time_s",
-                                               "objective", "params", "settings", "simulator_check")}
+        keys = ("status", "success", "iterations", "solve_time_s", "ipopt_time_s", "build_time_s", "objective",
+                "params", "settings", "simulator_check")
+        meta = {k: getattr(self, k) for k in keys}
         meta["version"] = __version__
         jtmp = path.with_name(f".{path.stem}.tmp.json")
         jtmp.write_text(json.dumps(meta, indent=1) + "\n")
@@ -225,7 +227,7 @@ def solve(p: Params | None = None, settings: GaitSettings | None = None) -> Gait
     opti.set_initial(Acc, np.gradient(vel, h, axis=0).T)
     opti.set_initial(Fs, np.tile([[0.0], [p.weight]], (1, N + 1)))
     opti.set_initial(V_plus, vel[-1])
-    opti.solver("ipopt", {"expand": True, "print_time": False},
+    opti.solver("ipopt", {"expand": True, "print_time": False, "record_time": True},
                 {"max_iter": s.max_iter, "tol": s.tol, "print_level": s.print_level, "sb": "yes"})
     build_time = time.perf_counter() - t_build
     t_solve = time.perf_counter()
@@ -242,7 +244,8 @@ def solve(p: Params | None = None, settings: GaitSettings | None = None) -> Gait
         M=np.asarray(value(U)).T, F=np.hstack([Fv, np.zeros((N + 1, 2))]),
         qd_plus=np.asarray(value(V_plus)).ravel(), impulse=np.asarray(value(Lam)).ravel(),
         status=stats["return_status"], success=bool(stats["success"]), iterations=int(stats["iter_count"]),
-        solve_time_s=solve_time, build_time_s=build_time, objective=float(value(cost)),
+        solve_time_s=solve_time, ipopt_time_s=float(stats.get("t_wall_total", float("nan"))),
+        build_time_s=build_time, objective=float(value(cost)),
         params=p.as_dict(), settings=dataclasses.asdict(s),
     )
 
