@@ -23,8 +23,11 @@ derive-check:       ## fail if generated/ differs from what derive writes today
 dataset:            ## the paper's 60 s walk -> data/walk.npz, data/walk.json, results/figures/
 	$(VENV)/bin/bipedsym dataset --out data/walk.npz --figures results/figures
 
-train:
-	@echo "make train: not built yet (issue 5)"; exit 1
+data/walk.npz:
+	$(MAKE) dataset
+
+train: data/walk.npz  ## seven networks by LM -> results/metrics.json, table1.md, predictions.npz, models/, figures/
+	$(VENV)/bin/bipedsym train --data data/walk.npz --out-dir results
 
 ocp:                ## optimise a periodic step with IPOPT -> results/gait.{npz,json}, figures
 	$(VENV)/bin/bipedsym ocp --out results/gait.npz --figures results/figures

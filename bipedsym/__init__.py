@@ -20,6 +20,15 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
     __version__ = "0.0.0+unknown"
 
+
+
+def load_surrogate(path):
+    """The seven trained networks saved by `make train` (results/models) as a one-step model."""
+    from bipedsym.train import load_surrogate as _load
+
+    return _load(path)
+
+
 __all__ = [
     "ContactParams",
     "FallLimits",
@@ -29,6 +38,7 @@ __all__ = [
     "Terrain",
     "Trajectory",
     "__version__",
+    "load_surrogate",
     "model",
     "simulate",
     "simulate_batch",

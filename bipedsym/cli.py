@@ -125,6 +125,22 @@ def cmd_ocp(args) -> int:
     return 0 if gait.success else 1
 
 
+def cmd_train(args) -> int:
+    """Train the seven networks on a data set and write results/ (metrics, Table 1, figures, models)."""
+    from bipedsym import dataset, train
+
+    if not args.data.exists():
+        raise ValueError(f"no data set at {args.data}; run `make dataset` (or `bipedsym dataset --out {args.data}`)")
+    data = dataset.load(args.data)
+    seeds = [int(s) for s in args.generalisation_seeds.split(",") if s.strip()] if args.generalisation_seeds else []
+    metrics = train.run(data, args.out_dir, seed=args.seed, n_restarts=args.restarts, max_epochs=args.max_epochs,
+                        workers=args.workers, study=not args.no_study, generalisation_seeds=seeds,
+                        compare=not args.no_compare)
+    print(train.table1(metrics))
+    print(f"wrote {args.out_dir}/metrics.json, table1.md, predictions.npz, models/, figures/")
+    return 0
+
+
 def cmd_bench(args) -> int:
     """Measure simulation speed side by side with MuJoCo; print and write results/bench.json."""
     from bipedsym import bench
@@ -168,6 +184,16 @@ def parser() -> argparse.ArgumentParser:
     o.add_argument("--step-time", type=float, default=None, help="s (default 0.45)")
     o.add_argument("--out", type=Path, default=Path("results/gait.npz"), help="gait file")
     o.add_argument("--figures", type=Path, default=None, help="also write gait.png and gait.gif here")
+    tr = add("train", cmd_train, "train the seven networks with Levenberg-Marquardt and evaluate them")
+    tr.add_argument("--data", type=Path, default=Path("data/walk.npz"), help="data set")
+    tr.add_argument("--out-dir", type=Path, default=Path("results"), help="results folder")
+    tr.add_argument("--seed", type=int, default=0, help="initialisation seed")
+    tr.add_argument("--restarts", type=int, default=3, help="random initialisations per network")
+    tr.add_argument("--max-epochs", type=int, default=1000, help="LM epochs at most")
+    tr.add_argument("--workers", type=int, default=None, help="processes (default: CPUs)")
+    tr.add_argument("--generalisation-seeds", default="1,2", help="unseen terrain seeds to test on ('' for none)")
+    tr.add_argument("--no-study", action="store_true", help="skip the input-set study")
+    tr.add_argument("--no-compare", action="store_true", help="skip LM vs Adam vs MINPACK")
     b = add("bench", cmd_bench, "measure simulation speed against MuJoCo")
     b.add_argument("--out", type=Path, default=Path("results/bench.json"), help="result file")
     b.add_argument("--repeats", type=int, default=3, help="timing repeats (best is kept)")

@@ -1,0 +1,491 @@
+"""The paper's one-step NARX networks: one 5-7-1 tanh network per coordinate, trained by LM.
+
+Pieces
+------
+`lagged_inputs`, `paper_inputs`
+    Input matrix and target of one coordinate: the joint moments M (N, 4) in N m at chosen lags and
+    the coordinate's own past values (m or rad), as in the paper (moments at k, coordinate at k-1).
+`MapMinMax`
+    Per-feature affine map of the training range onto [-1, 1], like MATLAB's mapminmax.
+`MLP`
+    n_inputs - n_hidden (tanh) - 1 (linear) torch module, float64, Nguyen-Widrow initialisation as
+    MATLAB's initnw. `mlp_forward_flat` / `mlp_jacobian_flat` give its output and exact Jacobian
+    from the flat parameter vector in closed form (tested against torch.func), which is what makes
+    LM on 8000 samples cheap.
+`NARXNetwork`
+    scikit-learn style estimator: normalise, several random initialisations, LM (trainlm rules,
+    `bipedsym.lm`), keep the best on validation; save/load to one .npz.
+
+The prediction is one step ahead (series-parallel): the measured q[k-1] is an input, as in the paper.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bipedsym._validate import finite_array
+from bipedsym.lm import LMResult, lm_minimize
+
+#: Coordinates of q, in column order (bipedsym.model).
+COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
+
+
+def _coordinate_index(j, n_coords: int) -> int:
+    if isinstance(j, str):
+        if j not in COORDINATES:
+            raise ValueError(f"j == {j!r}, must be one of {list(COORDINATES)} or a column index")
+        j = COORDINATES.index(j)
+    if int(j) != j or not 0 <= j < n_coords:
+        raise ValueError(f"j == {j!r}, must be an integer in [0, {n_coords - 1}]")
+    return int(j)
+
+
+def lagged_inputs(M, q, j, moment_lags=(0,), output_lags=(1,)) -> tuple[np.ndarray, np.ndarray]:
+    """Regressors and target of coordinate j from lagged moments and lagged outputs.
+
+    Parameters
+    ----------
+    M : array (N, n_moments)
+        Joint moments per sample, N m.
+    q : array (N, n_coords)
+        Coordinates per sample (m or rad).
+    j : int or str
+        Column of q to predict, or its name in `COORDINATES`.
+    moment_lags : sequence of int >= 0
+        Lags of M in the inputs (0 = the current sample k).
+    output_lags : sequence of int >= 1
+        Lags of q[:, j] in the inputs (lag 0 would hand the target to the network).
+
+    Returns
+    -------
+    X : array (N - L, n_moments * len(moment_lags) + len(output_lags))
+        Row for k = L..N-1, L the largest lag: [M[k - l] for l in moment_lags], then
+        [q[k - l, j] for l in output_lags].
+    y : array (N - L,)
+        q[k, j].
+    """
+    M = finite_array(M, "M")
+    q = finite_array(q, "q")
+    if M.ndim != 2 or q.ndim != 2:
+        raise ValueError(f"M and q must be 2-D (N, n), got shapes {M.shape} and {q.shape}")
+    if M.shape[0] != q.shape[0]:
+        raise ValueError(f"M and q must have the same number of samples, got {M.shape[0]} and {q.shape[0]}")
+    j = _coordinate_index(j, q.shape[1])
+    moment_lags, output_lags = tuple(moment_lags), tuple(output_lags)
+    if any(int(m) != m or m < 0 for m in moment_lags):
+        raise ValueError(f"moment_lags == {moment_lags!r}, must be integers >= 0")
+    if not output_lags or any(int(m) != m or m < 1 for m in output_lags):
+        raise ValueError(f"output_lags == {output_lags!r}, must be a non-empty sequence of integers >= 1")
+    n = M.shape[0]
+    lag = max(max(moment_lags, default=0), max(output_lags))
+    if n <= lag:
+        raise ValueError(f"need more than {lag} samples for lags up to {lag}, got N == {n}")
+    k = np.arange(lag, n)
+    cols = [M[k - m] for m in moment_lags] + [q[k - m, j:j + 1] for m in output_lags]
+    return np.concatenate(cols, axis=1), q[k, j].copy()
+
+
+def paper_inputs(M, q, j) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's inputs: X (N-1, 5) = [M[k] (4 moments, N m), q[k-1, j]], y (N-1,) = q[k, j], k = 1..N-1."""
+    return lagged_inputs(M, q, j, moment_lags=(0,), output_lags=(1,))
+
+
+class MapMinMax:
+    """Map each feature's training [min, max] onto [ymin, ymax] = [-1, 1], like MATLAB's mapminmax.
+
+    A constant training feature (max == min) gets gain 1 and is centred on (ymin + ymax) / 2, so it
+    neither divides by zero nor carries a large offset into the network. (MATLAB keeps gain 1 too
+    but passes the value through unshifted.)
+
+    Parameters
+    ----------
+    ymin, ymax : float
+        Target range, ymin < ymax.
+
+    Attributes
+    ----------
+    xmin_, xmax_ : array (F,)
+        Training minimum and maximum per feature.
+    gain_, offset_ : array (F,)
+        y = (x - offset_) * gain_ + ymin.
+    """
+
+    def __init__(self, ymin: float = -1.0, ymax: float = 1.0):
+        self.ymin = ymin
+        self.ymax = ymax
+
+    def fit(self, X) -> MapMinMax:
+        """Learn per-feature ranges of X (N, F) or (N,)."""
+        if not self.ymin < self.ymax:
+            raise ValueError(f"ymin == {self.ymin!r}, ymax == {self.ymax!r}: must satisfy ymin < ymax")
+        X = self._as_2d(X, "X")
+        if X.shape[0] == 0:
+            raise ValueError("X has 0 samples, need at least 1 to fit")
+        self.xmin_, self.xmax_ = X.min(axis=0), X.max(axis=0)
+        span = self.xmax_ - self.xmin_
+        const = span == 0
+        self.gain_ = np.where(const, 1.0, (self.ymax - self.ymin) / np.where(const, 1.0, span))
+        # For a constant feature put its value at the range centre: y = (x - xmin) + centre.
+        self.offset_ = np.where(const, self.xmin_ - 0.5 * (self.ymax - self.ymin), self.xmin_)
+        return self
+
+    def transform(self, X) -> np.ndarray:
+        """Normalised X, same shape as X."""
+        X2 = self._checked(X)
+        return ((X2 - self.offset_) * self.gain_ + self.ymin).reshape(np.shape(X))
+
+    def inverse_transform(self, Y) -> np.ndarray:
+        """Original units from normalised Y, same shape as Y."""
+        Y2 = self._checked(Y)
+        return ((Y2 - self.ymin) / self.gain_ + self.offset_).reshape(np.shape(Y))
+
+    def fit_transform(self, X) -> np.ndarray:
+        return self.fit(X).transform(X)
+
+    def _checked(self, X) -> np.ndarray:
+        if not hasattr(self, "gain_"):
+            raise RuntimeError("MapMinMax is not fitted yet; call fit(X) with the training data first")
+        X2 = self._as_2d(X, "X")
+        if X2.shape[1] != self.gain_.size:
+            raise ValueError(f"X has {X2.shape[1]} features, the normaliser was fitted on {self.gain_.size}")
+        return X2
+
+    @staticmethod
+    def _as_2d(X, name) -> np.ndarray:
+        X = finite_array(X, name)
+        if X.ndim == 1:
+            return X[:, None]
+        if X.ndim != 2:
+            raise ValueError(f"{name} must be (N,) or (N, F), got shape {X.shape}")
+        return X
+
+
+class MLP(torch.nn.Module):
+    """n_inputs - n_hidden (tanh) - 1 (linear) network, float64.
+
+    Parameters
+    ----------
+    n_inputs, n_hidden : int
+        Layer sizes (>= 1).
+    seed : int or None
+        Seed of the initialisation (None: torch's global generator).
+    init : {"nguyen-widrow", "small"}
+        "nguyen-widrow": MATLAB initnw for inputs in [-1, 1] -- hidden rows of norm
+        0.7 n_hidden**(1/n_inputs), biases spread over [-norm, norm] so the tanh active regions tile
+        the input box; output weights and bias uniform in [-1, 1] (rands). "small": all uniform in
+        [-0.1, 0.1].
+
+    Notes
+    -----
+    forward: X (N, n_inputs) -> (N,). Flat parameter order (`parameters()`): hidden.weight
+    (n_hidden, n_inputs) row-major, hidden.bias, out.weight, out.bias.
+    """
+
+    def __init__(self, n_inputs: int = 5, n_hidden: int = 7, seed: int | None = None, init: str = "nguyen-widrow"):
+        super().__init__()
+        for name, v in (("n_inputs", n_inputs), ("n_hidden", n_hidden)):
+            if int(v) != v or v < 1:
+                raise ValueError(f"{name} == {v!r}, must be an integer >= 1")
+        if init not in ("nguyen-widrow", "small"):
+            raise ValueError(f"init == {init!r}, must be one of ['nguyen-widrow', 'small']")
+        self.n_inputs, self.n_hidden = int(n_inputs), int(n_hidden)
+        self.hidden = torch.nn.Linear(self.n_inputs, self.n_hidden, dtype=torch.float64)
+        self.out = torch.nn.Linear(self.n_hidden, 1, dtype=torch.float64)
+        gen = torch.Generator().manual_seed(int(seed)) if seed is not None else None
+        with torch.no_grad():
+            self._initialise(init, gen)
+
+    def _initialise(self, init: str, gen) -> None:
+        h, i = self.n_hidden, self.n_inputs
+
+        def uniform(shape, scale):
+            return (torch.rand(shape, generator=gen, dtype=torch.float64) * 2 - 1) * scale
+
+        if init == "small":
+            for p in self.parameters():
+                p.copy_(uniform(p.shape, 0.1))
+            return
+        mag = 0.7 * h ** (1.0 / i)
+        w = torch.randn((h, i), generator=gen, dtype=torch.float64)
+        w = mag * w / w.norm(dim=1, keepdim=True).clamp_min(1e-12)
+        b = mag * torch.linspace(-1, 1, h, dtype=torch.float64) * torch.sign(w[:, 0]) if h > 1 else torch.zeros(1)
+        self.hidden.weight.copy_(w)
+        self.hidden.bias.copy_(b)
+        self.out.weight.copy_(uniform((1, h), 1.0))
+        self.out.bias.copy_(uniform((1,), 1.0))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out(torch.tanh(self.hidden(x))).squeeze(-1)
+
+
+def _split(theta: torch.Tensor, n_inputs: int, n_hidden: int):
+    h, i = n_hidden, n_inputs
+    w1 = theta[:h * i].reshape(h, i)
+    b1 = theta[h * i:h * i + h]
+    w2 = theta[h * i + h:h * i + 2 * h]
+    return w1, b1, w2, theta[h * i + 2 * h]
+
+
+def n_mlp_params(n_inputs: int, n_hidden: int) -> int:
+    """Number of parameters of an n_inputs - n_hidden - 1 MLP: (n_inputs + 2) n_hidden + 1."""
+    return (n_inputs + 2) * n_hidden + 1
+
+
+def mlp_forward_flat(theta: torch.Tensor, X: torch.Tensor, n_hidden: int) -> torch.Tensor:
+    """MLP output (N,) from the flat parameters theta (P,) on inputs X (N, n_inputs)."""
+    w1, b1, w2, b2 = _split(theta, X.shape[1], n_hidden)
+    return torch.tanh(torch.addmm(b1, X, w1.T)) @ w2 + b2
+
+
+def mlp_jacobian_flat(theta: torch.Tensor, X: torch.Tensor, n_hidden: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """MLP output (N,) and its exact Jacobian d out / d theta (N, P), closed form.
+
+    With a = tanh(W1 x + b1), out = w2 . a + b2: d out/dW1[h, i] = w2[h] (1 - a_h^2) x_i,
+    d out/db1[h] = w2[h] (1 - a_h^2), d out/dw2[h] = a_h, d out/db2 = 1.
+    """
+    w1, b1, w2, b2 = _split(theta, X.shape[1], n_hidden)
+    a = torch.tanh(torch.addmm(b1, X, w1.T))
+    d = (1 - a * a) * w2
+    n = X.shape[0]
+    jac = torch.cat([(d[:, :, None] * X[:, None, :]).reshape(n, -1), d, a, torch.ones((n, 1), dtype=X.dtype)], dim=1)
+    return a @ w2 + b2, jac
+
+
+class MLPNormalEquations:
+    """J^T J, J^T e and mean(e**2) of the MLP residual e = out(theta, X) - y, for `lm_minimize`.
+
+    The LM epoch cost is dominated by J^T J (N P^2 multiply-adds). The closed-form Jacobian of
+    `mlp_jacobian_flat` is written, transposed, into a reused (P, N) buffer so nothing of size N P
+    is allocated per epoch, and the product runs as one GEMM on contiguous rows.
+
+    Parameters
+    ----------
+    X : Tensor (N, n_inputs), float64
+    y : Tensor (N,), float64
+    n_hidden : int
+
+    Notes
+    -----
+    Call with theta (P,); returns (Tensor (P, P), Tensor (P,), float). Matches the J^T J of
+    `mlp_jacobian_flat` (and of torch.func) to rounding.
+    """
+
+    def __init__(self, X: torch.Tensor, y: torch.Tensor, n_hidden: int):
+        self.xt = X.to(torch.float64).T.contiguous()  # (I, N)
+        self.y = y.to(torch.float64)
+        self.n_hidden = int(n_hidden)
+        self.jt = torch.empty((n_mlp_params(self.xt.shape[0], self.n_hidden), self.xt.shape[1]), dtype=torch.float64)
+
+    def __call__(self, theta: torch.Tensor):
+        i, n = self.xt.shape
+        h = self.n_hidden
+        w1, b1, w2, b2 = _split(theta.detach(), i, h)
+        jt = self.jt
+        a = jt[h * i + h:h * i + 2 * h]  # the d out/d w2 rows are the activations themselves
+        torch.addmm(b1[:, None], w1, self.xt, out=a)
+        torch.tanh(a, out=a)
+        d = jt[h * i:h * i + h]
+        torch.mul(a, a, out=d)
+        d.neg_().add_(1.0).mul_(w2[:, None])
+        torch.mul(d[:, None, :], self.xt[None, :, :], out=jt[:h * i].view(h, i, n))
+        jt[-1] = 1.0
+        e = w2 @ a + b2 - self.y
+        return jt @ jt.T, jt @ e, float(e @ e) / n
+
+
+class NARXNetwork:
+    """One-step predictor y[k] = f(x[k]) by a 1-hidden-layer tanh network trained with LM.
+
+    Parameters
+    ----------
+    n_hidden : int
+        Hidden tanh neurons (paper: 7).
+    n_restarts : int
+        Random initialisations trained; the one with the lowest validation loss is kept.
+    seed : int
+        Seed of the initialisations and of the random validation split.
+    max_epochs, max_fail, mu, min_grad : LM settings (`bipedsym.lm.lm_minimize`); trainlm defaults.
+    val_fraction : float
+        Share of the samples given to `fit` held out for early stopping, in [0, 1).
+        0 disables validation (then restarts are compared on training loss).
+    split : {"random", "last"}
+        "random": a random subset, as MATLAB's dividerand; "last": the final block of samples.
+    init : {"nguyen-widrow", "small"}
+        Initialisation of `MLP`.
+    n_threads : int or None
+        torch intra-op threads during fit (the global setting is restored afterwards). With
+        N P^2 ~ 2e7 flops per epoch one thread is fastest; more threads spin-wait and collapse
+        (measured 12x slower with 2 threads on 2 shared cores). For the seven coordinates run
+        separate processes instead. None leaves torch's setting alone.
+
+    Attributes
+    ----------
+    model_ : MLP
+        The kept network, working on normalised inputs and output.
+    x_scaler_, y_scaler_ : MapMinMax
+        Normalisers fitted on all samples given to fit (training + validation, as MATLAB does).
+    result_ : LMResult
+        LM record of the kept network (losses in normalised units).
+    restarts_ : list of dict
+        Per initialisation: "seed", "loss", "val_loss", "n_epochs", "stop_reason".
+    n_features_in_ : int
+    fit_time_s_ : float
+        Wall time of fit, s.
+    """
+
+    _HYPER = ("n_hidden", "n_restarts", "seed", "max_epochs", "max_fail", "mu", "min_grad", "val_fraction",
+              "split", "init", "n_threads")
+
+    def __init__(self, n_hidden: int = 7, n_restarts: int = 3, seed: int = 0, max_epochs: int = 1000,
+                 max_fail: int = 6, mu: float = 1e-3, min_grad: float = 1e-7, val_fraction: float = 0.15,
+                 split: str = "random", init: str = "nguyen-widrow", n_threads: int | None = 1):
+        self.n_hidden = n_hidden
+        self.n_restarts = n_restarts
+        self.seed = seed
+        self.max_epochs = max_epochs
+        self.max_fail = max_fail
+        self.mu = mu
+        self.min_grad = min_grad
+        self.val_fraction = val_fraction
+        self.split = split
+        self.init = init
+        self.n_threads = n_threads
+
+    def get_params(self, deep: bool = True) -> dict:
+        """Hyper-parameters as a dict (scikit-learn convention)."""
+        return {k: getattr(self, k) for k in self._HYPER}
+
+    def set_params(self, **params) -> NARXNetwork:
+        for k, v in params.items():
+            if k not in self._HYPER:
+                raise ValueError(f"unknown parameter {k!r}, must be one of {list(self._HYPER)}")
+            setattr(self, k, v)
+        return self
+
+    def _check_hyper(self) -> None:
+        if int(self.n_restarts) != self.n_restarts or self.n_restarts < 1:
+            raise ValueError(f"n_restarts == {self.n_restarts!r}, must be an integer >= 1")
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in [0, 1)")
+        if self.split not in ("random", "last"):
+            raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
+        if self.n_threads is not None and (int(self.n_threads) != self.n_threads or self.n_threads < 1):
+            raise ValueError(f"n_threads == {self.n_threads!r}, must be None or an integer >= 1")
+
+    def fit(self, X, y) -> NARXNetwork:
+        """Train on X (N, F), y (N,); returns self."""
+        self._check_hyper()
+        if self.n_threads is None:
+            return self._fit(X, y)
+        previous = torch.get_num_threads()
+        torch.set_num_threads(int(self.n_threads))
+        try:
+            return self._fit(X, y)
+        finally:
+            torch.set_num_threads(previous)
+
+    def _fit(self, X, y) -> NARXNetwork:
+        X = finite_array(X, "X")
+        y = finite_array(y, "y")
+        if X.ndim != 2 or y.ndim != 1 or X.shape[0] != y.shape[0]:
+            raise ValueError(f"X must be (N, F) and y (N,) with the same N, got shapes {X.shape} and {y.shape}")
+        t0 = time.perf_counter()
+        n = X.shape[0]
+        self.x_scaler_ = MapMinMax().fit(X)
+        self.y_scaler_ = MapMinMax().fit(y)
+        xn = torch.from_numpy(self.x_scaler_.transform(X))
+        yn = torch.from_numpy(self.y_scaler_.transform(y))
+        seeds = np.random.SeedSequence(self.seed).generate_state(self.n_restarts + 1)
+        n_val = int(round(self.val_fraction * n))
+        if n - n_val < 1:
+            raise ValueError(f"only {n} samples: nothing left for training after val_fraction == {self.val_fraction}")
+        if self.split == "random":
+            order = np.random.default_rng(int(seeds[0])).permutation(n)
+        else:
+            order = np.arange(n)
+        tr, va = torch.from_numpy(np.sort(order[:n - n_val])), torch.from_numpy(np.sort(order[n - n_val:]))
+        xt, yt, xv, yv = xn[tr], yn[tr], xn[va], yn[va]
+        h = int(self.n_hidden)
+
+        normal_equations = MLPNormalEquations(xt, yt, h)
+
+        def residual(theta):
+            return mlp_forward_flat(theta, xt, h) - yt
+
+        def val_residual(theta):
+            return mlp_forward_flat(theta, xv, h) - yv
+
+        best, self.restarts_ = None, []
+        for r in range(self.n_restarts):
+            net = MLP(X.shape[1], h, seed=int(seeds[r + 1]), init=self.init)
+            theta0 = torch.cat([p.detach().reshape(-1) for p in net.parameters()])
+            res = lm_minimize(residual, theta0, normal_equations=normal_equations,
+                              val_residual=val_residual if n_val else None, mu=self.mu, min_grad=self.min_grad,
+                              max_epochs=self.max_epochs, max_fail=self.max_fail)
+            score = res.val_loss if n_val else res.loss
+            self.restarts_.append({"seed": int(seeds[r + 1]), "loss": res.loss, "val_loss": res.val_loss,
+                                   "n_epochs": res.n_epochs, "stop_reason": res.stop_reason})
+            if best is None or score < best[0]:
+                best = (score, res)
+        self.result_: LMResult = best[1]
+        self.model_ = self._model_from(best[1].params, X.shape[1])
+        self.n_features_in_ = X.shape[1]
+        self.fit_time_s_ = time.perf_counter() - t0
+        return self
+
+    def _model_from(self, theta: torch.Tensor, n_inputs: int) -> MLP:
+        net = MLP(n_inputs, int(self.n_hidden), seed=0, init=self.init)
+        with torch.no_grad():
+            torch.nn.utils.vector_to_parameters(torch.as_tensor(theta, dtype=torch.float64), net.parameters())
+        return net
+
+    def predict(self, X) -> np.ndarray:
+        """One-step predictions (N,) in the units of y from X (N, F)."""
+        if not hasattr(self, "model_"):
+            raise RuntimeError("NARXNetwork is not fitted yet; call fit(X, y) first or NARXNetwork.load(path)")
+        X = finite_array(X, "X")
+        if X.ndim != 2 or X.shape[1] != self.n_features_in_:
+            raise ValueError(f"X must be (N, {self.n_features_in_}), got shape {X.shape}")
+        with torch.no_grad():
+            out = self.model_(torch.from_numpy(self.x_scaler_.transform(X))).numpy()
+        return self.y_scaler_.inverse_transform(out)
+
+    def save(self, path) -> Path:
+        """Write weights, normalisers and metadata to one .npz (suffix added if missing); returns the path."""
+        if not hasattr(self, "model_"):
+            raise RuntimeError("NARXNetwork is not fitted yet; call fit(X, y) before save")
+        path = Path(path).with_suffix(".npz")
+        theta = torch.nn.utils.parameters_to_vector(self.model_.parameters()).detach().numpy()
+        meta = {"format": "bipedsym.NARXNetwork/1", "params": self.get_params(), "n_features_in": self.n_features_in_,
+                "restarts": self.restarts_, "fit_time_s": self.fit_time_s_,
+                "stop_reason": self.result_.stop_reason, "n_epochs": self.result_.n_epochs}
+        arrays = {"theta": theta, "meta": np.array(json.dumps(meta))}
+        for name, sc in (("x", self.x_scaler_), ("y", self.y_scaler_)):
+            for attr in ("xmin_", "xmax_", "gain_", "offset_"):
+                arrays[f"{name}_{attr}"] = getattr(sc, attr)
+        np.savez(path, **arrays)
+        return path
+
+    @classmethod
+    def load(cls, path) -> NARXNetwork:
+        """Read a network written by `save`; predictions are bit-identical to the saved one's."""
+        with np.load(Path(path), allow_pickle=False) as f:
+            meta = json.loads(str(f["meta"]))
+            if meta.get("format") != "bipedsym.NARXNetwork/1":
+                raise ValueError(f"{path} is not a saved NARXNetwork (format {meta.get('format')!r})")
+            est = cls(**meta["params"])
+            for name in ("x", "y"):
+                sc = MapMinMax()
+                for attr in ("xmin_", "xmax_", "gain_", "offset_"):
+                    setattr(sc, attr, f[f"{name}_{attr}"])
+                setattr(est, f"{name}_scaler_", sc)
+            est.n_features_in_ = int(meta["n_features_in"])
+            est.model_ = est._model_from(torch.from_numpy(f["theta"]), est.n_features_in_)
+        est.restarts_, est.fit_time_s_ = meta["restarts"], meta["fit_time_s"]
+        est.result_ = None  # the LM history is not saved; restarts_ keeps the summary
+        return est

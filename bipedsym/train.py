@@ -1,0 +1,375 @@
+"""`make train`: the paper's seven networks, evaluated as the paper does and beyond it.
+
+As in the paper: one 5-7-1 network per coordinate (inputs M[k] and the coordinate at k-1), trained
+with Levenberg-Marquardt on the last 40 s (8000 samples, 15 % of them held out for validation),
+tested on the first 20 s (4000 samples) with RMSE, MAE, MAPE and Modified MAPE (Table 1).
+
+Beyond it: baselines (persistence y[k-1], linear extrapolation 2 y[k-1] - y[k-2]) that tell learned
+dynamics from a copied input; the input-set study (moments and outputs up to 2 samples back);
+free-run evaluation (the networks fed their own predictions for the whole test window); walks on
+unseen terrain seeds; the cost of a network step against a physics step.
+
+Outputs (`results/`): metrics.json, table1.md, predictions.npz, models/ (one .npz per network and
+surrogate.json), figures/fig6..8 and fig_free_run.png.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from bipedsym import __version__
+from bipedsym.metrics import indices
+from bipedsym.networks import COORDINATES, NARXNetwork, lagged_inputs
+
+N_TEST = 4000  # the first 20 s at 5 ms
+PAPER_TABLE1 = {  # the paper's published Table 1 (y0, alpha, beta_L, gamma_L)
+    "y0": {"MAE": 1.1168e-4, "RMSE": 1.4316e-4, "ModifiedMAPE": 0.0081},
+    "alpha": {"MAE": 6.9002e-4, "RMSE": 8.8097e-4, "ModifiedMAPE": 1.3053},
+    "beta_L": {"MAE": 0.0020, "RMSE": 0.0025, "ModifiedMAPE": 0.9453},
+    "gamma_L": {"MAE": 0.0019, "RMSE": 0.0025, "ModifiedMAPE": 0.9433},
+}
+INPUT_SETS = {  # name -> (moment lags, output lags)
+    "M[k], y[k-1] (paper)": ((0,), (1,)),
+    "M[k], y[k-1], y[k-2]": ((0,), (1, 2)),
+    "M[k], M[k-1], y[k-1]": ((0, 1), (1,)),
+    "M[k], M[k-1], y[k-1], y[k-2]": ((0, 1), (1, 2)),
+    "M[k..k-2], y[k-1]": ((0, 1, 2), (1,)),
+    "M[k..k-2], y[k-1], y[k-2]": ((0, 1, 2), (1, 2)),
+    "y[k-1], y[k-2] (no moments)": ((), (1, 2)),
+}
+
+
+def _clean(obj):
+    """JSON-safe copy: non-finite floats become None."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def _atomic_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def split_rows(k: np.ndarray, n_test: int = N_TEST):
+    """Rows whose target sample k lies in the test window (k < n_test) and in the training part."""
+    return k < n_test, k >= n_test
+
+
+def fit_one(M, q, j, moment_lags=(0,), output_lags=(1,), n_test=N_TEST, seed=0, n_restarts=3, max_epochs=1000):
+    """Train one network for coordinate j; returns (network, test actual, test prediction, test rows' k)."""
+    X, y = lagged_inputs(M, q, j, moment_lags, output_lags)
+    lag = max(max(moment_lags, default=0), max(output_lags))
+    k = np.arange(lag, len(q))
+    test, train = split_rows(k, n_test)
+    net = NARXNetwork(n_hidden=7, n_restarts=n_restarts, seed=seed, max_epochs=max_epochs).fit(X[train], y[train])
+    return net, y[test], net.predict(X[test]), k[test]
+
+
+def _fit_job(args):
+    M, q, j, moment_lags, output_lags, n_test, seed, n_restarts, max_epochs = args
+    net, actual, pred, k = fit_one(M, q, j, moment_lags, output_lags, n_test, seed, n_restarts, max_epochs)
+    return j, net, actual, pred, k
+
+
+def _pool_map(jobs, workers):
+    if workers == 1:
+        return [_fit_job(a) for a in jobs]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(_fit_job, jobs))
+
+
+class Surrogate:
+    """The seven trained networks as a one-step model of the biped (the paper's use).
+
+    `step(M, q_prev)` maps moments (N, 4) N m and previous coordinates (N, 7) to the predicted
+    coordinates (N, 7). Each network sees the moments and its own coordinate only.
+    """
+
+    def __init__(self, networks: dict[str, NARXNetwork], meta: dict | None = None):
+        missing = [c for c in COORDINATES if c not in networks]
+        if missing:
+            raise ValueError(f"surrogate lacks networks for {missing}")
+        self.networks, self.meta = networks, meta or {}
+        self._weights = [_weights(networks[c]) for c in COORDINATES]
+
+    def step(self, M, q_prev) -> np.ndarray:
+        M = np.atleast_2d(np.asarray(M, dtype=float))
+        q_prev = np.atleast_2d(np.asarray(q_prev, dtype=float))
+        if M.shape[-1] != 4 or q_prev.shape[-1] != 7 or M.shape[0] != q_prev.shape[0]:
+            raise ValueError(f"step needs M (N, 4) and q_prev (N, 7), got {M.shape} and {q_prev.shape}")
+        return np.column_stack([_forward(w, np.column_stack([M, q_prev[:, j]])) for j, w in enumerate(self._weights)])
+
+    def free_run(self, M, q0) -> np.ndarray:
+        """Feed the predictions back: q[k] = step(M[k], q[k-1]) from q0 (7,), for M (N, 4) -> (N, 7)."""
+        out = np.empty((len(M), 7))
+        prev = np.asarray(q0, dtype=float)
+        for k in range(len(M)):
+            prev = self.step(M[k : k + 1], prev[None])[0]
+            out[k] = prev
+        return out
+
+
+def _weights(net: NARXNetwork):
+    """(xmin, gain_x, offset_x, W1, b1, w2, b2, y scaler) as NumPy arrays for a fast forward pass."""
+    theta = np.concatenate([p.detach().numpy().ravel() for p in net.model_.parameters()])
+    n_in, h = net.n_features_in_, int(net.n_hidden)
+    W1 = theta[: h * n_in].reshape(h, n_in)
+    b1 = theta[h * n_in : h * n_in + h]
+    w2 = theta[h * n_in + h : h * n_in + 2 * h]
+    b2 = theta[-1]
+    return net.x_scaler_, W1, b1, w2, b2, net.y_scaler_
+
+
+def _forward(w, X):
+    xs, W1, b1, w2, b2, ys = w
+    return ys.inverse_transform(np.tanh(xs.transform(X) @ W1.T + b1) @ w2 + b2)
+
+
+def load_surrogate(path: str | Path) -> Surrogate:
+    """The trained networks saved by `make train` under `path` (results/models)."""
+    path = Path(path)
+    manifest = path / "surrogate.json"
+    if not manifest.exists():
+        raise FileNotFoundError(f"no surrogate at {str(path)!r} (missing surrogate.json); run `make train`")
+    meta = json.loads(manifest.read_text())
+    nets = {c: NARXNetwork.load(path / f"{c}.npz") for c in COORDINATES}
+    return Surrogate(nets, meta)
+
+
+def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
+    """LM against full-batch Adam and SciPy's MINPACK LM on the same network and data: time and
+    epochs to reach the training loss LM reaches (normalised units)."""
+    import torch
+    from scipy.optimize import least_squares
+
+    from bipedsym.lm import lm_minimize
+    from bipedsym.networks import MLP, MapMinMax, MLPNormalEquations, mlp_forward_flat, mlp_jacobian_flat
+
+    X, y = lagged_inputs(M, q, j)
+    k = np.arange(1, len(q))
+    _, train = split_rows(k, n_test)
+    X, y = X[train], y[train]
+    xn = torch.from_numpy(MapMinMax().fit(X).transform(X))
+    yn = torch.from_numpy(MapMinMax().fit(y).transform(y))
+    theta0 = torch.cat([p.detach().reshape(-1) for p in MLP(5, 7, seed=seed).parameters()])
+    out = {}
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    res = lm_minimize(lambda th: mlp_forward_flat(th, xn, 7) - yn, theta0,
+                      normal_equations=MLPNormalEquations(xn, yn, 7), max_epochs=1000)
+    out["lm"] = {"wall_s": time.perf_counter() - t0, "epochs": res.n_epochs, "loss": res.loss}
+    target = res.loss * 1.01
+    # Adam, full batch, best of three learning rates
+    best = None
+    for lr in (1e-2, 3e-3, 1e-3):
+        th = theta0.clone().requires_grad_(True)
+        opt = torch.optim.Adam([th], lr=lr)
+        t0 = time.perf_counter()
+        reached, epochs, loss = None, 0, float("inf")
+        while epochs < 20000:
+            epochs += 1
+            opt.zero_grad()
+            e = mlp_forward_flat(th, xn, 7) - yn
+            lossv = torch.mean(e * e)
+            lossv.backward()
+            opt.step()
+            loss = float(lossv)
+            if loss <= target:
+                reached = time.perf_counter() - t0
+                break
+        rec = {"lr": lr, "epochs": epochs, "loss": loss, "reached": reached is not None,
+               "wall_s": reached if reached is not None else time.perf_counter() - t0}
+        if best is None or (rec["reached"], -rec["wall_s"]) > (best["reached"], -best["wall_s"]):
+            best = rec
+    out["adam"] = best
+
+    def fun(th):
+        return (mlp_forward_flat(torch.from_numpy(th), xn, 7) - yn).numpy()
+
+    def jac(th):
+        return mlp_jacobian_flat(torch.from_numpy(th), xn, 7)[1].numpy()
+
+    t0 = time.perf_counter()
+    sres = least_squares(fun, theta0.numpy(), jac=jac, method="lm", max_nfev=2000)
+    out["scipy_minpack_lm"] = {"wall_s": time.perf_counter() - t0, "evaluations": int(sres.nfev),
+                               "loss": float(np.mean(sres.fun**2))}
+    out["target_loss"] = target
+    return out
+
+
+def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int = 3, max_epochs: int = 1000,
+        workers: int | None = None, study: bool = True, generalisation_seeds=(1, 2), compare: bool = True,
+        figures: bool = True, progress=print) -> dict:
+    """The whole training report for a data set (`bipedsym.dataset.WalkData`)."""
+    out_dir = Path(out_dir)
+    M, q, t = data.M, data.q, data.t
+    n_test = min(N_TEST, len(q) // 3)
+    workers = workers or os.cpu_count() or 1
+    t0 = time.perf_counter()
+    jobs = [(M, q, j, (0,), (1,), n_test, seed, n_restarts, max_epochs) for j in range(7)]
+    results = _pool_map(jobs, workers)
+    train_time = time.perf_counter() - t0
+    progress(f"trained 7 networks in {train_time:.1f} s ({workers} processes)")
+    nets = {COORDINATES[j]: net for j, net, *_ in results}
+    metrics = {"paper_inputs": {}, "baselines": {"persistence": {}, "linear_extrapolation": {}}}
+    pred = {"t": t[1:n_test]}
+    for j, net, actual, p_, k in results:
+        name = COORDINATES[j]
+        metrics["paper_inputs"][name] = indices(actual, p_)
+        metrics["paper_inputs"][name]["epochs"] = net.result_.n_epochs
+        metrics["paper_inputs"][name]["stop_reason"] = net.result_.stop_reason
+        pred[name], pred[f"{name}_pred"] = actual, p_
+        metrics["baselines"]["persistence"][name] = indices(actual, q[k - 1, j])
+        k2 = k[k >= 2]
+        metrics["baselines"]["linear_extrapolation"][name] = indices(q[k2, j], 2 * q[k2 - 1, j] - q[k2 - 2, j])
+    models = out_dir / "models"
+    models.mkdir(parents=True, exist_ok=True)
+    for name, net in nets.items():
+        net.save(models / f"{name}.npz")
+    manifest = {"inputs": "M[k] (4 moments, N m) and the coordinate's own q[k-1]", "output": "q[k]",
+                "coordinates": list(COORDINATES), "hidden": 7, "activation": "tanh", "normalisation": "mapminmax",
+                "sample_dt": float(t[1] - t[0]), "data": data.meta.get("seed"), "version": __version__,
+                "train_samples": int(len(q) - n_test), "test_samples": int(n_test)}
+    _atomic_bytes(models / "surrogate.json", (json.dumps(manifest, indent=1) + "\n").encode())
+    surrogate = Surrogate(nets, manifest)
+
+    # Free run over the test window: the surrogate as a simulator.
+    free = surrogate.free_run(M[1:n_test], q[0])
+    actual = q[1:n_test]
+    metrics["free_run"] = {c: indices(actual[:, j], free[:, j]) for j, c in enumerate(COORDINATES)}
+    for j, c in enumerate(COORDINATES):
+        err = np.abs(free[:, j] - actual[:, j])
+        metrics["free_run"][c]["error_after_1s"] = float(err[min(199, len(err) - 1)])
+        metrics["free_run"][c]["error_after_10s"] = float(err[min(1999, len(err) - 1)])
+    # Cost of one step: seven networks against the physics.
+    metrics["cost"] = step_cost(surrogate, data)
+    if study:
+        t1 = time.perf_counter()
+        jobs = [(M, q, j, ml, ol, n_test, seed, 1, max_epochs) for ml, ol in INPUT_SETS.values() for j in range(7)]
+        rows = _pool_map(jobs, workers)
+        metrics["input_sets"] = {}
+        for i, name in enumerate(INPUT_SETS):
+            chunk = rows[7 * i : 7 * i + 7]
+            metrics["input_sets"][name] = {COORDINATES[j]: indices(a, p_) for j, _, a, p_, _ in chunk}
+        progress(f"input-set study: {len(jobs)} networks in {time.perf_counter() - t1:.1f} s")
+    if generalisation_seeds:
+        metrics["generalisation"] = generalisation(surrogate, data, generalisation_seeds, progress)
+    if compare:
+        metrics["optimizer_comparison"] = optimizer_comparison(M, q, n_test=n_test, seed=seed)
+    metrics["meta"] = {"train_time_s": train_time, "workers": workers, "n_restarts": n_restarts, "seed": seed,
+                       "data_seed": data.meta.get("seed"), "version": __version__, "n_test": n_test}
+    _atomic_bytes(out_dir / "metrics.json", (json.dumps(_clean(metrics), indent=1) + "\n").encode())
+    buf = out_dir / ".predictions.tmp.npz"
+    np.savez(buf, **pred)
+    os.replace(buf, out_dir / "predictions.npz")
+    _atomic_bytes(out_dir / "table1.md", table1(metrics).encode())
+    if figures:
+        from bipedsym import plots
+
+        plots.prediction_figures(pred["t"], pred, {c: pred[f"{c}_pred"] for c in COORDINATES}, out_dir / "figures")
+        free_run_figure(t[1:n_test], actual, free, out_dir / "figures" / "fig_free_run.png")
+    return metrics
+
+
+def step_cost(surrogate: Surrogate, data, repeats: int = 2000) -> dict:
+    """Wall time of one 5 ms step: the seven networks (NumPy) against the physics (compiled sample
+    function with its 10 RK4 substeps, and one NumPy evaluation of q'' = A^-1 b)."""
+    from bipedsym import model
+    from bipedsym.params import Params
+
+    M1, q1 = data.M[100:101], data.q[99:100]
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        surrogate.step(M1, q1)
+    nets = (time.perf_counter() - t0) / repeats
+    p = Params(**{k: v for k, v in data.meta.get("params", {}).items()}) if data.meta.get("params") else Params()
+    t0 = time.perf_counter()
+    for _ in range(repeats // 4):
+        model.accelerations(data.q[100], data.qd[100], data.M[100], data.F[100], p)
+    accel = (time.perf_counter() - t0) / (repeats // 4)
+    from bipedsym.compiled import compiled_sample
+
+    cs = compiled_sample(10, "rk4", 0.0005)
+    cs.inputs["x"][:] = np.concatenate([data.q[100], data.qd[100]])
+    cs.inputs["p"][:] = p.as_array()
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        cs.run()
+    physics = (time.perf_counter() - t0) / repeats
+    return {"networks_step_us": nets * 1e6, "physics_compiled_sample_us": physics * 1e6,
+            "physics_numpy_accelerations_us": accel * 1e6,
+            "note": "one 5 ms step: seven 5-7-1 networks vs the compiled 10-substep RK4 sample with contact"}
+
+
+def generalisation(surrogate: Surrogate, data, seeds, progress=print) -> dict:
+    """One-step and free-run indices on walks over terrain seeds the networks never saw."""
+    from bipedsym import dataset
+
+    out = {}
+    settings = dataset.DatasetSettings.from_mapping(data.meta.get("settings", {})) if data.meta.get("settings") \
+        else dataset.DatasetSettings()
+    for s in seeds:
+        try:
+            traj, _, _ = dataset.make_walk(settings.replace(seed=int(s)))
+        except dataset.WalkFailed as exc:
+            out[str(s)] = {"walk": f"failed: {exc}"}
+            continue
+        one = surrogate.step(traj.M[1:], traj.q[:-1])
+        out[str(s)] = {c: indices(traj.q[1:, j], one[:, j]) for j, c in enumerate(COORDINATES)}
+        progress(f"generalisation seed {s}: y0 RMSE {out[str(s)]['y0']['RMSE']:.3g} m")
+    return out
+
+
+def table1(metrics: dict) -> str:
+    """Markdown in the layout of the paper's Table 1, all seven coordinates, beside the paper's values."""
+    m, base = metrics["paper_inputs"], metrics["baselines"]["persistence"]
+    cols = list(COORDINATES)
+    lines = ["# Table 1: evaluation indices of the networks (test set: the first 20 s)", "",
+             "| index | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+
+    def fmt(v):
+        return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.4g}"
+
+    for key, label in (("MAE", "MAE"), ("RMSE", "RMSE"), ("MAPE", "MAPE (%)"), ("ModifiedMAPE", "Modified MAPE (%)")):
+        lines.append(f"| {label} | " + " | ".join(fmt(m[c][key]) for c in cols) + " |")
+    lines += ["", "The paper's published values (y0, alpha, beta_L, gamma_L only):", "",
+              "| index | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for key, label in (("MAE", "MAE"), ("RMSE", "RMSE"), ("ModifiedMAPE", "Modified MAPE (%)")):
+        lines.append(f"| {label} (paper) | " + " | ".join(fmt(PAPER_TABLE1.get(c, {}).get(key)) for c in cols) + " |")
+    lines += ["", "Persistence baseline y[k] = y[k-1] on the same test set:", "",
+              "| index | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    for key in ("MAE", "RMSE"):
+        lines.append(f"| {key} (persistence) | " + " | ".join(fmt(base[c][key]) for c in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def free_run_figure(t, actual, free, path):
+    from bipedsym import plots
+
+    plt = plots.plt
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for j, c in enumerate(COORDINATES[1:], start=1):
+        axes[0].semilogy(t, np.abs(free[:, j] - actual[:, j]) + 1e-12, lw=0.6, label=c)
+    axes[0].set_ylabel("|free-run error|")
+    axes[0].legend(ncol=3, fontsize=8)
+    axes[1].plot(t, actual[:, 1], lw=0.6, label="y0 actual")
+    axes[1].plot(t, free[:, 1], lw=0.6, ls="--", label="y0 free run")
+    axes[1].set_ylabel("y0 [m]")
+    axes[1].set_xlabel("t [s]")
+    axes[1].legend(fontsize=8)
+    axes[0].set_title("Networks fed their own predictions over the test window")
+    return plots.save(fig, path)

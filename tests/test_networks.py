@@ -1,0 +1,153 @@
+"""Normaliser, input matrices, the MLP's closed-form Jacobian and the NARX estimator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.func import functional_call, jacrev
+
+from bipedsym.networks import (
+    MLP,
+    MapMinMax,
+    MLPNormalEquations,
+    NARXNetwork,
+    lagged_inputs,
+    mlp_forward_flat,
+    mlp_jacobian_flat,
+    paper_inputs,
+)
+
+pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
+
+
+def test_mapminmax_maps_training_range_to_unit_box_and_round_trips():
+    rng = np.random.default_rng(0)
+    X = rng.normal([0, 100, -5], [1, 30, 0.01], size=(200, 3))
+    sc = MapMinMax().fit(X)
+    Y = sc.transform(X)
+    assert np.allclose(Y.min(axis=0), -1) and np.allclose(Y.max(axis=0), 1)
+    assert np.allclose(Y[X.argmin(axis=0), [0, 1, 2]], -1)
+    assert np.allclose(sc.inverse_transform(Y), X, rtol=0, atol=1e-12)
+    assert sc.transform(X[:, 0][:, None].repeat(3, 1)).shape == (200, 3)
+
+
+def test_mapminmax_constant_feature_and_1d():
+    X = np.column_stack([np.full(5, 7.0), np.arange(5.0)])
+    sc = MapMinMax().fit(X)
+    Y = sc.transform(X)
+    assert np.all(np.isfinite(Y)) and np.allclose(Y[:, 0], 0.0)
+    assert np.allclose(sc.inverse_transform(Y), X)
+    y = np.array([2.0, 4.0, 3.0])
+    assert np.allclose(MapMinMax().fit_transform(y), [-1.0, 1.0, 0.0])
+
+
+def test_mapminmax_errors():
+    with pytest.raises(RuntimeError, match="not fitted yet; call fit"):
+        MapMinMax().transform(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="3 features, the normaliser was fitted on 2"):
+        MapMinMax().fit(np.zeros((2, 2))).transform(np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="ymin == 1.0, ymax == -1.0"):
+        MapMinMax(1.0, -1.0).fit(np.zeros(3))
+
+
+def test_paper_inputs_rows():
+    n = 6
+    M = np.arange(n * 4, dtype=float).reshape(n, 4)
+    q = np.arange(n * 7, dtype=float).reshape(n, 7) * 10
+    X, y = paper_inputs(M, q, "alpha")
+    assert X.shape == (n - 1, 5) and y.shape == (n - 1,)
+    assert np.array_equal(X[0], [*M[1], q[0, 2]]) and y[0] == q[1, 2]
+    assert np.array_equal(X[-1], [*M[-1], q[-2, 2]]) and y[-1] == q[-1, 2]
+
+
+def test_lagged_inputs_columns_and_errors():
+    n = 8
+    M = np.random.default_rng(0).normal(size=(n, 4))
+    q = np.random.default_rng(1).normal(size=(n, 7))
+    X, y = lagged_inputs(M, q, 4, moment_lags=(0, 1, 2), output_lags=(1, 2))
+    assert X.shape == (n - 2, 14)
+    k = 5
+    assert np.array_equal(X[k - 2], [*M[k], *M[k - 1], *M[k - 2], q[k - 1, 4], q[k - 2, 4]]) and y[k - 2] == q[k, 4]
+    with pytest.raises(ValueError, match=r"output_lags == \(0,\), must be"):
+        lagged_inputs(M, q, 0, output_lags=(0,))
+    with pytest.raises(ValueError, match="j == 7, must be an integer in"):
+        lagged_inputs(M, q, 7)
+    with pytest.raises(ValueError, match="same number of samples"):
+        lagged_inputs(M[:-1], q, 0)
+
+
+def test_mlp_closed_form_jacobian_matches_torch_func():
+    net = MLP(5, 7, seed=3)
+    X = torch.from_numpy(np.random.default_rng(2).uniform(-1, 1, (40, 5)))
+    y = torch.from_numpy(np.random.default_rng(3).normal(size=40))
+    theta = torch.nn.utils.parameters_to_vector(net.parameters()).detach()
+    names = [n for n, _ in net.named_parameters()]
+    shapes = [p.shape for p in net.parameters()]
+
+    def module_out(th):
+        parts = torch.split(th, [s.numel() for s in shapes])
+        return functional_call(net, {n: p.reshape(s) for n, p, s in zip(names, parts, shapes, strict=True)}, (X,))
+
+    out, jac = mlp_jacobian_flat(theta, X, 7)
+    assert torch.allclose(out, net(X).detach(), atol=1e-14)
+    assert torch.allclose(mlp_forward_flat(theta, X, 7), out, atol=1e-14)
+    assert torch.allclose(jac, jacrev(module_out)(theta), atol=1e-13)
+    jtj, jte, loss = MLPNormalEquations(X, y, 7)(theta)
+    e = out - y
+    assert torch.allclose(jtj, jac.T @ jac, atol=1e-11) and torch.allclose(jte, jac.T @ e, atol=1e-11)
+    assert loss == pytest.approx(float(torch.mean(e * e)), rel=1e-13)
+
+
+def test_mlp_init_reproducible_and_nguyen_widrow_norms():
+    a, b = MLP(5, 7, seed=11), MLP(5, 7, seed=11)
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters(), strict=True))
+    assert not torch.equal(a.hidden.weight, MLP(5, 7, seed=12).hidden.weight)
+    norms = a.hidden.weight.norm(dim=1)
+    assert torch.allclose(norms, torch.full_like(norms, 0.7 * 7 ** (1 / 5)))
+
+
+def _second_order_data(n=1500, seed=0):
+    # y[k] = 1.8 y[k-1] - 0.81 y[k-2] + 0.05 tanh(u[k]) : a critically damped discrete oscillator.
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.normal(0, 1.5, n // 10 + 1), 10)[:n, None]
+    y = np.zeros((n, 1))
+    for k in range(2, n):
+        y[k] = 1.8 * y[k - 1] - 0.81 * y[k - 2] + 0.05 * np.tanh(u[k, 0])
+    return u, y
+
+
+def test_narx_beats_persistence_on_a_second_order_system(tmp_path):
+    u, y = _second_order_data()
+    X, t = lagged_inputs(u, y, 0, moment_lags=(0,), output_lags=(1, 2))
+    n_test = 300
+    est = NARXNetwork(n_hidden=7, n_restarts=2, seed=0, max_epochs=100).fit(X[n_test:], t[n_test:])
+    pred = est.predict(X[:n_test])
+    rmse = np.sqrt(np.mean((pred - t[:n_test]) ** 2))
+    persistence = np.sqrt(np.mean((X[:n_test, 1] - t[:n_test]) ** 2))
+    assert rmse < 0.05 * persistence, (rmse, persistence)
+    assert len(est.restarts_) == 2 and est.result_.stop_reason in ("max_fail", "mu_max", "min_grad", "max_epochs")
+
+    path = est.save(tmp_path / "net")
+    again = NARXNetwork.load(path)
+    assert np.array_equal(again.predict(X[:n_test]), pred)
+    assert again.get_params() == est.get_params()
+
+
+def test_narx_fit_is_deterministic_given_seed():
+    u, y = _second_order_data(n=400)
+    X, t = paper_inputs(np.repeat(u, 4, axis=1), np.repeat(y, 7, axis=1), 0)
+    a = NARXNetwork(n_restarts=1, seed=5, max_epochs=20).fit(X, t)
+    b = NARXNetwork(n_restarts=1, seed=5, max_epochs=20).fit(X, t)
+    assert np.array_equal(a.predict(X), b.predict(X))
+
+
+def test_narx_errors_say_how_to_fix():
+    with pytest.raises(RuntimeError, match=r"not fitted yet; call fit\(X, y\) first"):
+        NARXNetwork().predict(np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="val_fraction == 1.0, must be in"):
+        NARXNetwork(val_fraction=1.0).fit(np.zeros((10, 5)), np.zeros(10))
+    with pytest.raises(ValueError, match="X must be"):
+        NARXNetwork().fit(np.zeros((10, 5)), np.zeros(9))
+    with pytest.raises(ValueError, match="unknown parameter 'lr'"):
+        NARXNetwork().set_params(lr=0.1)

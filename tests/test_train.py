@@ -1,0 +1,70 @@
+"""`bipedsym train` end to end on a tiny data set, and the saved surrogate."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bipedsym import JointCommand, Params, Terrain, dataset, load_surrogate, simulate
+from bipedsym.cli import main
+from bipedsym.networks import COORDINATES, NARXNetwork, paper_inputs
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """8 s of a standing robot swaying under a PD controller with moving targets (1600 samples)."""
+    p = Params()
+    q0 = np.array([0.0, p.r0 + (p.l1 + p.l2) * np.cos(0.25) + 0.002, 0.0, 0.25, -0.25, 0.1, 0.1])
+    q0[1] = p.r0 + p.l1 * np.cos(0.25) + p.l2 * np.cos(0.15) + 0.002
+
+    def sway(t, q, qd):
+        target = q0[3:] + 0.08 * np.sin([2.1 * t, 1.7 * t + 1, 2.9 * t + 2, 2.3 * t + 3])
+        return JointCommand(target, kp=1500.0, kd=3.0)
+
+    terrain = Terrain.flat()
+    traj = simulate(p, terrain, sway, q0, np.zeros(7), 8.0)
+    assert traj.outcome == "ok", traj.outcome.message
+    root = tmp_path_factory.mktemp("tiny")
+    meta = {"params": p.as_dict(), "seed": None, "version": "test"}
+    return dataset.write(root / "walk.npz", traj, terrain, meta), root
+
+
+def test_train_runs_end_to_end(tiny):
+    path, root = tiny
+    out = root / "results"
+    argv = ["train", "--data", str(path), "--out-dir", str(out), "--restarts", "1", "--max-epochs", "40",
+            "--workers", "1", "--no-study", "--no-compare", "--generalisation-seeds", ""]
+    assert main(argv) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["paper_inputs"]) == set(COORDINATES)
+    for block in ("paper_inputs", "free_run"):
+        for name in COORDINATES:
+            assert set(metrics[block][name]) >= {"RMSE", "MAE", "MAPE", "ModifiedMAPE"}
+    assert set(metrics["baselines"]) == {"persistence", "linear_extrapolation"}
+    assert metrics["cost"]["networks_step_us"] > 0
+    assert "| MAE |" in (out / "table1.md").read_text()
+    with np.load(out / "predictions.npz") as z:
+        assert {"t", "y0", "y0_pred", "gamma_R_pred"} <= set(z)
+        assert len(z["t"]) == len(z["y0"]) == len(z["y0_pred"])
+    for fig in ("fig6_prediction.png", "fig7_abs_error.png", "fig8_error_cdf.png", "fig_free_run.png"):
+        assert (out / "figures" / fig).exists()
+
+
+def test_saved_surrogate_reloads_and_predicts_identically(tiny):
+    path, root = tiny
+    out = root / "results"
+    if not (out / "models" / "surrogate.json").exists():
+        pytest.skip("needs test_train_runs_end_to_end")
+    data = dataset.load(path)
+    s = load_surrogate(out / "models")
+    pred = s.step(data.M[1:], data.q[:-1])
+    assert pred.shape == (len(data.q) - 1, 7)
+    for j, name in enumerate(COORDINATES):
+        X, _ = paper_inputs(data.M, data.q, j)
+        np.testing.assert_allclose(pred[:, j], NARXNetwork.load(out / "models" / f"{name}.npz").predict(X), rtol=1e-12)
+    free = s.free_run(data.M[1:50], data.q[0])
+    np.testing.assert_allclose(free[0], pred[0], rtol=1e-12)  # the first free-run step is a one-step prediction
+    with pytest.raises(ValueError, match=r"step needs M \(N, 4\) and q_prev \(N, 7\)"):
+        s.step(np.zeros((2, 3)), np.zeros((2, 7)))
