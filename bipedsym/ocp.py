@@ -291,3 +291,33 @@ def figures(gait: Gait, p: Params, out_dir) -> list:
     ground = np.array([[-1.0, 0.0], [4 * L + 1.0, 0.0]])
     paths.append(plots.animation(q_all, ground, p, out_dir / "gait.gif", every=1, seconds=None, fps=20))
     return paths
+
+
+def surrogate_example(surrogate, q0, *, horizon: int = 40, target_dy0: float = -0.03, moment_limit: float = 150.0,
+                      print_level: int = 0) -> dict:
+    """A short optimal-control problem on the trained networks instead of the physics.
+
+    Over `horizon` samples (5 ms each), find the moments M_k that lower the torso by `target_dy0`
+    while spending the least sum of |M|^2, subject to q_k = surrogate(M_k, q_{k-1}) (the networks,
+    exported with `Surrogate.to_casadi`). Returns the moments, the predicted coordinates and IPOPT's
+    status.
+    """
+    step = surrogate.to_casadi()
+    opti = ca.Opti()
+    U = opti.variable(4, horizon)
+    Qs = [ca.DM(q0)]
+    for k in range(horizon):
+        Qs.append(step(U[:, k], Qs[-1]))
+    cost = 1e-4 * ca.sumsqr(U) + 1e4 * (Qs[-1][1] - (q0[1] + target_dy0)) ** 2
+    opti.minimize(cost)
+    opti.subject_to(opti.bounded(-moment_limit, ca.vec(U), moment_limit))
+    opti.solver("ipopt", {"print_time": False}, {"print_level": print_level, "sb": "yes", "max_iter": 300})
+    try:
+        sol = opti.solve()
+        value, stats = sol.value, sol.stats()
+    except RuntimeError:
+        value, stats = opti.debug.value, opti.stats()
+    M = np.asarray(value(U)).T
+    q = np.asarray(value(ca.horzcat(*Qs[1:]))).T
+    return {"M": M, "q": q, "status": stats["return_status"], "success": bool(stats["success"]),
+            "iterations": int(stats["iter_count"])}

@@ -113,6 +113,22 @@ class Surrogate:
             raise ValueError(f"step needs M (N, 4) and q_prev (N, 7), got {M.shape} and {q_prev.shape}")
         return np.column_stack([_forward(w, np.column_stack([M, q_prev[:, j]])) for j, w in enumerate(self._weights)])
 
+    def to_casadi(self):
+        """The one-step model as a CasADi function surrogate_step(M[4], q_prev[7]) -> q[7] (SX,
+        normalisation included), for optimal-control problems that use the networks in place of the
+        physics."""
+        import casadi as ca
+
+        M, q_prev = ca.SX.sym("M", 4), ca.SX.sym("q_prev", 7)
+        outs = []
+        for j, (xs, W1, b1, w2, b2, ys) in enumerate(self._weights):
+            x = ca.vertcat(M, q_prev[j])
+            xn = (x - ca.DM(xs.offset_)) * ca.DM(xs.gain_) + xs.ymin  # MapMinMax.transform
+            a = ca.tanh(ca.DM(W1) @ xn + ca.DM(b1))
+            yn = ca.dot(ca.DM(w2), a) + float(b2)
+            outs.append((yn - ys.ymin) / float(ys.gain_[0]) + float(ys.offset_[0]))  # inverse_transform
+        return ca.Function("surrogate_step", [M, q_prev], [ca.vertcat(*outs)], ["M", "q_prev"], ["q"])
+
     def free_run(self, M, q0) -> np.ndarray:
         """Feed the predictions back: q[k] = step(M[k], q[k-1]) from q0 (7,), for M (N, 4) -> (N, 7)."""
         out = np.empty((len(M), 7))

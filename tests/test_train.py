@@ -68,3 +68,23 @@ def test_saved_surrogate_reloads_and_predicts_identically(tiny):
     np.testing.assert_allclose(free[0], pred[0], rtol=1e-12)  # the first free-run step is a one-step prediction
     with pytest.raises(ValueError, match=r"step needs M \(N, 4\) and q_prev \(N, 7\)"):
         s.step(np.zeros((2, 3)), np.zeros((2, 7)))
+
+
+def test_surrogate_exports_to_casadi_and_serves_an_ocp(tiny):
+    """The networks as a CasADi function equal the NumPy surrogate, and a short OCP on them solves
+    with its predicted trajectory consistent with the NumPy surrogate stepped on the optimal moments."""
+    from bipedsym import ocp
+
+    path, root = tiny
+    out = root / "results"
+    if not (out / "models" / "surrogate.json").exists():
+        pytest.skip("needs test_train_runs_end_to_end")
+    data = dataset.load(path)
+    s = load_surrogate(out / "models")
+    f = s.to_casadi()
+    for k in (10, 200, 900):
+        np.testing.assert_allclose(np.asarray(f(data.M[k], data.q[k - 1])).ravel(), s.step(data.M[k], data.q[k - 1])[0],
+                                   rtol=1e-12, atol=1e-12)
+    res = ocp.surrogate_example(s, data.q[100], horizon=20, target_dy0=-0.005)
+    assert res["success"], res["status"]
+    np.testing.assert_allclose(res["q"], s.free_run(res["M"], data.q[100]), atol=1e-9)
