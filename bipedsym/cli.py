@@ -141,6 +141,30 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_robustness(args) -> int:
+    """Success rate of the walking controller against final roughness, over many terrain seeds."""
+    import json
+
+    from bipedsym import dataset
+    from bipedsym.controller import WalkGains
+    from bipedsym.ground import ContactParams
+
+    cfg = config.load(args.config) if args.config else {}
+    settings = cfg.get("dataset", dataset.DatasetSettings())
+    if args.duration is not None:
+        settings = settings.replace(duration=args.duration)
+    amplitudes = [float(a) / 100 for a in args.amplitudes_cm.split(",")]
+    table = dataset.robustness(dataset.parse_seeds(args.seeds), amplitudes, settings=settings,
+                               p=cfg.get("params", Params()), contact=cfg.get("contact", ContactParams()),
+                               gains=cfg.get("controller", WalkGains()), workers=args.workers)
+    md = dataset.robustness_markdown(table, settings.duration)
+    print(md)
+    dataset._atomic_write(args.out, (json.dumps(table, indent=1) + "\n").encode())
+    dataset._atomic_write(args.out.with_suffix(".md"), md.encode())
+    print(f"written to {args.out} and {args.out.with_suffix('.md')}")
+    return 0
+
+
 def cmd_bench(args) -> int:
     """Measure simulation speed side by side with MuJoCo; print and write results/bench.json."""
     from bipedsym import bench
@@ -184,6 +208,12 @@ def parser() -> argparse.ArgumentParser:
     o.add_argument("--step-time", type=float, default=None, help="s (default 0.45)")
     o.add_argument("--out", type=Path, default=Path("results/gait.npz"), help="gait file")
     o.add_argument("--figures", type=Path, default=None, help="also write gait.png and gait.gif here")
+    rb = add("robustness", cmd_robustness, "walking success rate against final roughness over terrain seeds")
+    rb.add_argument("--seeds", default="0-49", help="terrain seeds")
+    rb.add_argument("--amplitudes-cm", default="1,2,3,4", help="final height deviations, cm")
+    rb.add_argument("--duration", type=float, default=None, help="walk duration, s (default 60)")
+    rb.add_argument("--workers", type=int, default=None, help="processes (default: CPUs)")
+    rb.add_argument("--out", type=Path, default=Path("results/robustness.json"), help="result file (+ .md)")
     tr = add("train", cmd_train, "train the seven networks with Levenberg-Marquardt and evaluate them")
     tr.add_argument("--data", type=Path, default=Path("data/walk.npz"), help="data set")
     tr.add_argument("--out-dir", type=Path, default=Path("results"), help="results folder")

@@ -130,7 +130,8 @@ def make_walk(
         "version": __version__,
     }
     if traj.outcome != "ok":
-        raise WalkFailed(f"seed {settings.seed}: {traj.outcome}: {traj.outcome.message}")
+        walked = float(traj.t[-1]) if len(traj) else 0.0
+        raise WalkFailed(f"seed {settings.seed}: {traj.outcome}: {traj.outcome.message}", walked)
     return traj, terrain, meta
 
 
@@ -222,12 +223,13 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def run_seed(seed: int, out_dir: str, settings: dict, params: dict, contact: dict, gains: dict) -> dict:
-    """One sweep job (top-level so worker processes can import it); returns its summary row."""
+def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, contact: dict, gains: dict) -> dict:
+    """One sweep job (top-level so worker processes can import it); returns its summary row.
+    With out_dir None the walk is only evaluated, not written."""
     from bipedsym.controller import WalkGains
 
-    path = Path(out_dir) / f"walk_{seed:05d}.npz"
-    if path.exists() and path.with_suffix(".json").exists():
+    path = Path(out_dir or ".") / f"walk_{seed:05d}.npz"
+    if out_dir is not None and path.exists() and path.with_suffix(".json").exists():
         meta = json.loads(path.with_suffix(".json").read_text())
         return {"seed": seed, "outcome": "ok (existing)", "speed": meta.get("mean_speed"),
                 "max_pitch": meta.get("max_abs_alpha"), "final_amplitude": meta["terrain"]["amplitude"]}
@@ -235,8 +237,10 @@ def run_seed(seed: int, out_dir: str, settings: dict, params: dict, contact: dic
     try:
         traj, terrain, meta = make_walk(s, Params(**params), ContactParams(**contact), WalkGains(**gains))
     except WalkFailed as exc:
-        return {"seed": seed, "outcome": "failed", "message": str(exc), "final_amplitude": s.amplitude}
-    write(path, traj, terrain, meta)
+        return {"seed": seed, "outcome": "failed", "message": str(exc), "final_amplitude": s.amplitude,
+                "walked_s": float(exc.args[1]) if len(exc.args) > 1 else None}
+    if out_dir is not None:
+        write(path, traj, terrain, meta)
     return {"seed": seed, "outcome": "ok", "speed": meta["mean_speed"], "max_pitch": meta["max_abs_alpha"],
             "final_amplitude": s.amplitude}
 
@@ -247,9 +251,10 @@ def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSetting
     """Run many seeds in parallel (local processes, or a Dask cluster at `scheduler`); a failing
     seed does not stop the sweep, and seeds already written are skipped."""
     seeds = list(seeds)
-    job = (str(out_dir), {k: v for k, v in dataclasses.asdict(settings).items() if k != "seed"},
-           p.as_dict(), contact.as_dict(), gains.as_dict())
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    common = {k: v for k, v in dataclasses.asdict(settings).items() if k != "seed"}
+    job = (None if out_dir is None else str(out_dir), common, p.as_dict(), contact.as_dict(), gains.as_dict())
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
     if scheduler:
         try:
             from dask.distributed import Client
@@ -268,6 +273,35 @@ def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSetting
         for f in tqdm(as_completed(futures), total=len(futures), disable=not progress, desc="seeds"):
             rows.append(f.result())
     return sorted(rows, key=lambda r: r["seed"])
+
+
+def robustness(seeds, amplitudes, *, settings: DatasetSettings, p: Params, contact: ContactParams, gains,
+               workers: int | None = None) -> dict:
+    """Success rate, mean speed and worst pitch per final roughness, over `seeds` (nothing written)."""
+    table = {}
+    for a in amplitudes:
+        rows = sweep(seeds, None, settings=settings.replace(amplitude=float(a)), p=p, contact=contact, gains=gains,
+                     workers=workers, progress=False)
+        ok = [r for r in rows if r["outcome"] == "ok"]
+        table[f"{a:g}"] = {
+            "amplitude_m": float(a), "seeds": len(rows), "success_rate": len(ok) / len(rows),
+            "mean_speed": float(np.mean([r["speed"] for r in ok])) if ok else None,
+            "worst_pitch": float(np.max([r["max_pitch"] for r in ok])) if ok else None,
+            "failures": [{"seed": r["seed"], "walked_s": r.get("walked_s"), "message": r.get("message")}
+                         for r in rows if r["outcome"] != "ok"],
+        }
+    return table
+
+
+def robustness_markdown(table: dict, duration: float) -> str:
+    lines = [f"| final roughness (height std) | seeds | walked the full {duration:g} s | mean speed | worst pitch |",
+             "|---|---|---|---|---|"]
+    for row in table.values():
+        speed = "—" if row["mean_speed"] is None else f"{row['mean_speed']:.2f} m/s"
+        pitch = "—" if row["worst_pitch"] is None else f"{row['worst_pitch']:.2f} rad"
+        lines.append(f"| {100 * row['amplitude_m']:g} cm | {row['seeds']} | {100 * row['success_rate']:.0f} % | "
+                     f"{speed} | {pitch} |")
+    return "\n".join(lines) + "\n"
 
 
 def summary_table(rows: list[dict]) -> str:
