@@ -18,13 +18,14 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from bipedsym import __version__, model
+from bipedsym._settings import Settings
 from bipedsym.ground import ContactParams, Terrain
 from bipedsym.params import Params
 from bipedsym.simulate import Trajectory, simulate
@@ -37,7 +38,7 @@ class WalkFailed(RuntimeError):
 
 
 @dataclass(frozen=True, kw_only=True)
-class DatasetSettings:
+class DatasetSettings(Settings):
     """How the walk is generated (s, m). Terrain: flat for `flat_until` m, then roughness growing
     linearly to `amplitude` (height standard deviation) at the distance the walk reaches."""
 
@@ -52,6 +53,8 @@ class DatasetSettings:
     segment_max: float = 0.3
     terrain_length: float | None = None  # default: where the walk ends at the target speed
 
+    what = "dataset setting"
+
     def __post_init__(self):
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise ValueError(f"seed == {self.seed!r}, must be an integer >= 0")
@@ -61,17 +64,6 @@ class DatasetSettings:
                 raise ValueError(f"{name} == {v!r}, must be a finite number > 0 (s)")
         if not (0 <= self.amplitude < 0.2):
             raise ValueError(f"amplitude == {self.amplitude!r}, must be in [0, 0.2) m")
-
-    @classmethod
-    def from_mapping(cls, values: Mapping) -> DatasetSettings:
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(values) - set(names))
-        if unknown:
-            raise ValueError(f"unknown dataset setting(s) {unknown}; allowed: {names}")
-        return cls(**values)
-
-    def replace(self, **changes) -> DatasetSettings:
-        return dataclasses.replace(self, **changes)
 
 
 def start_state(p: Params, terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bipedsym._settings import Settings, real
 from bipedsym._validate import finite_array
 
 #: Points of the terrain window handed to one integration sample per tip (WINDOW - 1 segments).
@@ -46,7 +47,7 @@ def _spec(default: float, unit: str, meaning: str):
 
 
 @dataclass(frozen=True, kw_only=True)
-class ContactParams:
+class ContactParams(Settings):
     """Ground constants of Eqs. 5-8. Defaults carry the 52 kg robot's weight on one tip at 5 mm."""
 
     k_y: float = _spec(1.0e5, "N/m", "normal stiffness")
@@ -56,31 +57,16 @@ class ContactParams:
     mu_s: float = _spec(0.9, "-", "static friction coefficient")
     mu_k: float = _spec(0.7, "-", "kinetic friction coefficient")
 
+    what = "contact constant"
+
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-                raise TypeError(f"ContactParams.{f.name} must be a real number, got {value!r}")
-            value = float(value)
+            value = real("ContactParams", f.name, getattr(self, f.name))
             object.__setattr__(self, f.name, value)
-            if not math.isfinite(value) or value <= 0:
-                raise ValueError(f"ContactParams.{f.name} == {value}, must be finite and > 0 ({f.metadata['unit']})")
+            if value <= 0:
+                raise ValueError(f"ContactParams.{f.name} == {value}, must be > 0 ({f.metadata['unit']})")
         if self.mu_k > self.mu_s:
             raise ValueError(f"ContactParams.mu_k == {self.mu_k} exceeds mu_s == {self.mu_s}; need mu_k <= mu_s")
-
-    @classmethod
-    def names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in dataclasses.fields(cls))
-
-    @classmethod
-    def from_mapping(cls, values) -> ContactParams:
-        unknown = sorted(set(values) - set(cls.names()))
-        if unknown:
-            raise ValueError(f"unknown contact constant(s) {unknown}; allowed: {list(cls.names())}")
-        return cls(**values)
-
-    def as_dict(self) -> dict[str, float]:
-        return dataclasses.asdict(self)
 
     def as_array(self) -> np.ndarray:
         return np.array([getattr(self, n) for n in self.names()])

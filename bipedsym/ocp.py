@@ -36,13 +36,14 @@ import casadi as ca
 import numpy as np
 
 from bipedsym import __version__, backends, model
+from bipedsym._settings import Settings
 from bipedsym.params import Params
 
 SWAP = np.array([0, 1, 2, 4, 3, 6, 5])  # left <-> right in q
 
 
 @dataclass(frozen=True, kw_only=True)
-class GaitSettings:
+class GaitSettings(Settings):
     """Settings of the gait problem (SI units)."""
 
     nodes: int = 40  # grid intervals N
@@ -59,6 +60,8 @@ class GaitSettings:
     tol: float = 1e-6
     print_level: int = 5
 
+    what = "gait setting"
+
     def __post_init__(self):
         if not isinstance(self.nodes, int) or self.nodes < 4:
             raise ValueError(f"nodes == {self.nodes!r}, must be an integer >= 4")
@@ -70,14 +73,6 @@ class GaitSettings:
             raise ValueError(f"collocation == {self.collocation!r}, must be 'backward_euler' or 'trapezoidal'")
         if not (0 <= self.clearance < 0.5):
             raise ValueError(f"clearance == {self.clearance!r}, must be in [0, 0.5) m")
-
-    @classmethod
-    def from_mapping(cls, values) -> GaitSettings:
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(values) - set(names))
-        if unknown:
-            raise ValueError(f"unknown gait setting(s) {unknown}; allowed: {names}")
-        return cls(**values)
 
     @property
     def speed(self) -> float:

@@ -11,13 +11,12 @@ uniform-rod inertias m l^2 / 12 as an option.
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from bipedsym._generated import numpy_model
+from bipedsym._settings import Settings, real
 
 
 def _spec(default: float, unit: str, meaning: str, *, minimum: float = 0.0, strict: bool = True):
@@ -25,7 +24,7 @@ def _spec(default: float, unit: str, meaning: str, *, minimum: float = 0.0, stri
 
 
 @dataclass(frozen=True, kw_only=True)
-class Params:
+class Params(Settings):
     """Link lengths, masses, centre-of-mass distances, gravity and optional link inertias.
 
     Field names follow the paper (Fig. 1a). All values SI. Construction validates every field;
@@ -46,16 +45,13 @@ class Params:
     I1: float = _spec(0.0, "kg m^2", "thigh inertia about its centre of mass", strict=False)
     I2: float = _spec(0.0, "kg m^2", "shank inertia about its centre of mass", strict=False)
 
+    what = "parameter"
+
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-                raise TypeError(f"Params.{f.name} must be a real number, got {value!r} ({type(value).__name__})")
-            value = float(value)
+            value = real("Params", f.name, getattr(self, f.name))
             object.__setattr__(self, f.name, value)
             unit = f.metadata["unit"]
-            if not math.isfinite(value):
-                raise ValueError(f"Params.{f.name} == {value}, must be finite ({unit})")
             if f.metadata["strict"] and value <= f.metadata["min"]:
                 raise ValueError(f"Params.{f.name} == {value}, must be > 0 ({unit}, {f.metadata['meaning']})")
             if not f.metadata["strict"] and value < f.metadata["min"]:
@@ -67,28 +63,9 @@ class Params:
                     "a centre of mass must lie on its link"
                 )
 
-    @classmethod
-    def names(cls) -> tuple[str, ...]:
-        """Field names, in the order of the generated code's parameter vector."""
-        return tuple(f.name for f in dataclasses.fields(cls))
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, float]) -> Params:
-        """Build from a mapping (e.g. a TOML table), rejecting unknown keys by name."""
-        unknown = sorted(set(values) - set(cls.names()))
-        if unknown:
-            raise ValueError(f"unknown parameter(s) {unknown}; allowed: {list(cls.names())}")
-        return cls(**values)
-
-    def as_dict(self) -> dict[str, float]:
-        return dataclasses.asdict(self)
-
     def as_array(self) -> np.ndarray:
-        """Parameter vector (13,) in the order the generated functions take it."""
+        """Parameter vector (13,) in the order the generated functions take it (field order)."""
         return np.array([getattr(self, n) for n in self.names()], dtype=float)
-
-    def replace(self, **changes: float) -> Params:
-        return dataclasses.replace(self, **changes)
 
     def with_link_inertias(self) -> Params:
         """The same robot with uniform-rod inertias I = m l^2 / 12 instead of point masses."""

@@ -127,7 +127,7 @@ def test_rough_terrain_is_seeded_flat_at_first_then_rough():
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"k_y": -1.0}, r"ContactParams.k_y == -1.0, must be finite and > 0"),
+        ({"k_y": -1.0}, r"ContactParams.k_y == -1.0, must be > 0"),
         ({"mu_s": float("nan")}, r"ContactParams.mu_s == nan"),
         ({"mu_k": 1.0}, r"mu_k == 1.0 exceeds mu_s == 0.9"),
     ],
