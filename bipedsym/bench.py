@@ -13,7 +13,6 @@ Results are printed and written to `results/bench.json` (with the machine and ve
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import time
@@ -21,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bipedsym import __version__
+from bipedsym import __version__, _io
 from bipedsym.ground import ContactParams, Terrain
 from bipedsym.params import Params
 from bipedsym.simulate import JointCommand, simulate
@@ -189,13 +188,8 @@ def run(out: Path = Path("results/bench.json"), repeats: int = 3, batch: int = 6
             / m[f"rk4_0.5ms_batch{batch}"]["steps_per_s"],
             "euler_0.5ms_single": c["euler_batch1"]["substeps_per_s"] / m["euler_0.5ms_batch1"]["steps_per_s"],
         }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    tmp.replace(out)
-    md = out.with_suffix(".md")
-    md.with_suffix(".md.tmp").write_text(markdown(result))
-    md.with_suffix(".md.tmp").replace(md)
+    _io.write_json(out, result)
+    _io.write_text(out.with_suffix(".md"), markdown(result))
     return result
 
 

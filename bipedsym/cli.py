@@ -11,7 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from bipedsym import __version__, config
+from bipedsym import __version__, _io, config
 from bipedsym.params import Params
 
 SOURCE_ROOT = Path(__file__).resolve().parents[1]
@@ -64,8 +64,7 @@ def cmd_dataset(args) -> int:
         rows = dataset.sweep(dataset.parse_seeds(args.seeds), out_dir, settings=settings, p=p, contact=contact,
                              gains=gains, workers=args.workers, scheduler=args.scheduler, progress=True)
         print(dataset.summary_table(rows))
-        summary = Path(out_dir) / "summary.json"
-        dataset._atomic_write(summary, (__import__("json").dumps(rows, indent=1) + "\n").encode())
+        summary = _io.write_json(Path(out_dir) / "summary.json", rows)
         print(f"summary written to {summary}")
         return 0
     if args.out_dir is not None or args.scheduler is not None or args.workers is not None:
@@ -88,8 +87,7 @@ def cmd_dataset(args) -> int:
         means = dataset.first_seconds_means(data)
         lines = ["| coordinate | mean over the first 20 s | paper (Table 1: MAE / Modified MAPE) |", "|---|---|---|"]
         lines += [f"| {k} | {v:.4f} | {dataset.PAPER_MEANS[k]:.4f} |" for k, v in means.items()]
-        report = Path(args.figures) / "walk_means.md"
-        dataset._atomic_write(report, ("\n".join(lines) + "\n").encode())
+        _io.write_text(Path(args.figures) / "walk_means.md", "\n".join(lines) + "\n")
         print("\n".join(lines))
     return 0
 
@@ -143,8 +141,6 @@ def cmd_train(args) -> int:
 
 def cmd_robustness(args) -> int:
     """Success rate of the walking controller against final roughness, over many terrain seeds."""
-    import json
-
     from bipedsym import dataset
     from bipedsym.controller import WalkGains
     from bipedsym.ground import ContactParams
@@ -159,8 +155,8 @@ def cmd_robustness(args) -> int:
                                gains=cfg.get("controller", WalkGains()), workers=args.workers)
     md = dataset.robustness_markdown(table, settings.duration)
     print(md)
-    dataset._atomic_write(args.out, (json.dumps(table, indent=1) + "\n").encode())
-    dataset._atomic_write(args.out.with_suffix(".md"), md.encode())
+    _io.write_json(args.out, table)
+    _io.write_text(args.out.with_suffix(".md"), md)
     print(f"written to {args.out} and {args.out.with_suffix('.md')}")
     return 0
 

@@ -13,18 +13,16 @@ sample_dt, step_dt, integrator, duration, outcome, version.
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from bipedsym import __version__, model
+from bipedsym import __version__, _io, model
 from bipedsym._settings import Settings
 from bipedsym.ground import ContactParams, Terrain
 from bipedsym.params import Params
@@ -127,18 +125,6 @@ def make_walk(
     return traj, terrain, meta
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> Path:
     """Write PATH (.npz) and its .json sidecar, each atomically (temporary file, then rename)."""
     path = Path(path)
@@ -146,10 +132,8 @@ def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> P
         raise ValueError(f"data set path {str(path)!r} must end in .npz")
     arrays = {"t": traj.t, "q": traj.q, "qd": traj.qd, "M": traj.M, "F": traj.F, "contact": traj.contact,
               "terrain": terrain.points}
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)  # zip entries carry a fixed 1980 timestamp: same data, same bytes
-    _atomic_write(path, buf.getvalue())
-    _atomic_write(path.with_suffix(".json"), (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode())
+    _io.savez(path, **arrays)
+    _io.write_json(path.with_suffix(".json"), meta, sort_keys=True)
     return path
 
 

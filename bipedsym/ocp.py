@@ -26,7 +26,6 @@ second derivation. The problem, over one step of duration T on a grid of N inter
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -35,7 +34,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from bipedsym import __version__, backends, model
+from bipedsym import __version__, _io, backends, model
 from bipedsym._settings import Settings
 from bipedsym.params import Params
 
@@ -106,18 +105,13 @@ class Gait:
     def save(self, path: str | Path) -> Path:
         """Write PATH (.npz: t, q, qd, M, F, qdd, qd_plus, impulse) and PATH.json, atomically."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.tmp.npz")
-        np.savez(tmp, t=self.t, q=self.q, qd=self.qd, M=self.M, F=self.F, qdd=self.qdd, qd_plus=self.qd_plus,
-                 impulse=self.impulse)
-        tmp.replace(path)
+        _io.savez(path, t=self.t, q=self.q, qd=self.qd, M=self.M, F=self.F, qdd=self.qdd, qd_plus=self.qd_plus,
+                  impulse=self.impulse)
         keys = ("status", "success", "iterations", "solve_time_s", "ipopt_time_s", "build_time_s", "objective",
                 "params", "settings", "simulator_check")
         meta = {k: getattr(self, k) for k in keys}
         meta["version"] = __version__
-        jtmp = path.with_name(f".{path.stem}.tmp.json")
-        jtmp.write_text(json.dumps(meta, indent=1) + "\n")
-        jtmp.replace(path.with_suffix(".json"))
+        _io.write_json(path.with_suffix(".json"), meta)
         return path
 
 

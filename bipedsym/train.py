@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bipedsym import __version__
+from bipedsym import __version__, _io
 from bipedsym.metrics import indices
 from bipedsym.networks import COORDINATES, NARXNetwork, lagged_inputs
 
@@ -55,13 +55,6 @@ def _clean(obj):
     if isinstance(obj, float | np.floating):
         return float(obj) if math.isfinite(obj) else None
     return obj
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
 
 
 def split_rows(k: np.ndarray, n_test: int = N_TEST):
@@ -260,7 +253,7 @@ def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int
                 "coordinates": list(COORDINATES), "hidden": 7, "activation": "tanh", "normalisation": "mapminmax",
                 "sample_dt": float(t[1] - t[0]), "data": data.meta.get("seed"), "version": __version__,
                 "train_samples": int(len(q) - n_test), "test_samples": int(n_test)}
-    _atomic_bytes(models / "surrogate.json", (json.dumps(manifest, indent=1) + "\n").encode())
+    _io.write_json(models / "surrogate.json", manifest)
     surrogate = Surrogate(nets, manifest)
 
     # Free run over the test window: the surrogate as a simulator.
@@ -288,11 +281,9 @@ def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int
         metrics["optimizer_comparison"] = optimizer_comparison(M, q, n_test=n_test, seed=seed)
     metrics["meta"] = {"train_time_s": train_time, "workers": workers, "n_restarts": n_restarts, "seed": seed,
                        "data_seed": data.meta.get("seed"), "version": __version__, "n_test": n_test}
-    _atomic_bytes(out_dir / "metrics.json", (json.dumps(_clean(metrics), indent=1) + "\n").encode())
-    buf = out_dir / ".predictions.tmp.npz"
-    np.savez(buf, **pred)
-    os.replace(buf, out_dir / "predictions.npz")
-    _atomic_bytes(out_dir / "table1.md", table1(metrics).encode())
+    _io.write_json(out_dir / "metrics.json", _clean(metrics))
+    _io.savez(out_dir / "predictions.npz", **pred)
+    _io.write_text(out_dir / "table1.md", table1(metrics))
     if figures:
         from bipedsym import plots
 
