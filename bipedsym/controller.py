@@ -10,9 +10,12 @@ a PD law that the simulator evaluates at every integration step (`JointCommand`)
   tip (foot placement, SIMBICON's balance feedback; c_s regulates the speed toward `speed`);
 * stance hip: PD that holds the torso's world pitch alpha at alpha_d + c_a (speed - v) (leaning
   forward when too slow); the swing hip's moment on the torso is subtracted, as in SIMBICON;
-* knees: stance knee nearly straight (`stance_knee`); swing knee flexed (`swing_knee`) during the
+* knees: stance knee nearly straight (`stance_knee`, reached from the touch-down angle over
+  `knee_ramp` s, so a leg landing bent is not kicked straight); swing knee flexed (`swing_knee`) during the
   first `flex_fraction` of `t_min`, then extended to `late_knee` for touch-down, plus extra flexion
-  `clearance_gain` per metre of terrain rise in the `look_ahead` metres in front of the swing tip;
+  `clearance_gain` per metre of terrain rise (the highest ground in the `look_ahead` metres in
+  front of the swing tip, above the stance tip) and, in early swing, `clear_gain` per metre the
+  swing tip is below `clear_height` over that highest ground (terrain-aware clearance);
 * moment limits on every joint.
 
 Angles: the thigh's world-frame forward angle is beta - alpha (paper's Fig. 1: beta is relative to
@@ -21,6 +24,7 @@ the torso, alpha the torso lean).
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -43,31 +47,34 @@ class WalkGains:
     """
 
     speed: float = 0.9  # target walking speed
-    theta_d: float = 0.30  # swing thigh world angle target (forward), rad
-    c_d: float = 0.6  # foot-placement feedback on COM distance ahead of the stance tip
-    c_v: float = 0.25  # foot-placement feedback on COM velocity
-    c_s: float = 0.15  # speed regulation on the swing target, rad per m/s of speed error
-    alpha_d: float = 0.05  # torso lean target, rad
-    c_a: float = 0.0  # torso lean per m/s of speed deficit, rad s/m
-    kp_hip: float = 800.0
+    theta_d: float = 0.2853  # swing thigh world angle target (forward), rad
+    c_d: float = 0.5441  # foot-placement feedback on COM distance ahead of the stance tip
+    c_v: float = 0.0896  # foot-placement feedback on COM velocity
+    c_s: float = 0.1042  # speed regulation on the swing target, rad per m/s of speed error
+    alpha_d: float = 0.124  # torso lean target, rad
+    c_a: float = 0.0484  # torso lean per m/s of speed deficit, rad s/m
+    kp_hip: float = 316.4236
     kd_hip: float = 3.0
-    kd_hip_slow: float = 60.0
-    kp_torso: float = 1500.0
+    kd_hip_slow: float = 27.5025
+    kp_torso: float = 1458.6411
     kd_torso: float = 3.0
-    kd_torso_slow: float = 150.0
-    kp_knee: float = 1500.0  # stance knee
+    kd_torso_slow: float = 11.9111
+    kp_knee: float = 908.861  # stance knee
     kd_knee: float = 2.0
-    kd_knee_slow: float = 30.0
-    kp_swing_knee: float = 300.0
-    kd_swing_knee_slow: float = 15.0
+    kd_knee_slow: float = 17.3299
+    kp_swing_knee: float = 150.0
+    kd_swing_knee_slow: float = 9.6506
     stance_knee: float = 0.2
-    swing_knee: float = 0.9  # early-swing knee flexion, rad
+    swing_knee: float = 0.57  # early-swing knee flexion, rad
     late_knee: float = 0.3  # knee flexion before touch-down, rad
-    flex_fraction: float = 0.55  # part of the minimum step time with the knee flexed
-    clearance_gain: float = 4.0  # extra knee flexion per metre of terrain rise ahead, rad/m
+    flex_fraction: float = 0.6037  # part of the minimum step time with the knee flexed
+    clearance_gain: float = 3.3793  # extra knee flexion per metre of terrain rise ahead, rad/m
     look_ahead: float = 0.4  # how far ahead of the swing tip the terrain is looked at, m
+    clear_height: float = 0.05  # wanted swing-tip height above the highest ground ahead, m
+    clear_gain: float = 8.0  # extra early-swing knee flexion per metre of missing tip height, rad/m
+    knee_ramp: float = 0.0  # stance knee target: touch-down angle -> stance_knee over this time, s (0: off)
     t_min: float = 0.25  # minimum step time, s
-    t_max: float = 0.6
+    t_max: float = 0.5996
     limit: float = 400.0  # moment limit, N m
 
     @classmethod
@@ -82,9 +89,6 @@ class WalkGains:
         return dataclasses.asdict(self)
 
 
-RATE_MODE = 0
-
-
 class WalkingController:
     """Callable controller(t, q, qd) -> JointCommand, with its finite-state machine as attributes.
 
@@ -94,7 +98,7 @@ class WalkingController:
 
     name = "simbicon-point-foot"
 
-    def __init__(self, p: Params, terrain: Terrain, gains: WalkGains | None = None, *, stance: int = 1,
+    def __init__(self, p: Params, terrain: Terrain, gains: WalkGains | None = None, *, stance: int = 0,
                  sample_dt: float = 0.005):
         self.p, self.terrain, self.gains = p, terrain, gains or WalkGains()
         self.sample_dt = sample_dt
@@ -102,8 +106,30 @@ class WalkingController:
         self.t_switch = 0.0
         self.steps = 0
         self._prev = None
+        self._prev2 = None
+        self._knee0 = None
+        pts = terrain.points
+        self._tx, self._ty = pts[:, 0].tolist(), pts[:, 1].tolist()
         m = p.m0 + 2 * (p.m1 + p.m2)
         self._w = (p.m0 / m, p.m1 / m, p.m2 / m)
+
+    def _height(self, x: float) -> float:
+        """Terrain height at x (scalar, from cached lists: cheaper than Terrain.height_at)."""
+        tx, ty = self._tx, self._ty
+        i = min(max(bisect.bisect_right(tx, x) - 1, 0), len(tx) - 2)
+        x0, x1 = tx[i], tx[i + 1]
+        return ty[i] + (ty[i + 1] - ty[i]) * (x - x0) / (x1 - x0)
+
+    def _max_height(self, a: float, b: float) -> float:
+        """Highest terrain point over [a, b] (the polyline's maximum: its ends or the vertices inside)."""
+        tx, ty = self._tx, self._ty
+        h = max(self._height(a), self._height(b))
+        i = bisect.bisect_right(tx, a)
+        j = bisect.bisect_left(tx, b)
+        for k in range(i, min(j, len(ty))):
+            if ty[k] > h:
+                h = ty[k]
+        return h
 
     def _kinematics(self, q, qd):
         """Tips [xL, yL, xR, yR] and the COM's horizontal position and velocity (scalar math)."""
@@ -133,20 +159,21 @@ class WalkingController:
         g = self.gains
         q = q.tolist()
         qd = qd.tolist()
-        prev = self._prev
+        # Rates for the held (slow) damping: a difference over the last two samples, which has no
+        # gain at the sample rate's Nyquist frequency, so the light joint directions (which settle
+        # within a sample to the held moment) cannot feed a period-2 oscillation.
+        prev = self._prev2 or self._prev
         if prev is None:
             rate = qd
-        elif RATE_MODE == 1:
-            rate = qd
         else:
-            inv = 1.0 / self.sample_dt
-            rate = [(a - b) * inv for a, b in zip(q, prev)]
-        self._prev = q
+            inv = 1.0 / (self.sample_dt * (2 if self._prev2 else 1))
+            rate = [(a - b) * inv for a, b in zip(q, prev, strict=True)]
+        self._prev2, self._prev = self._prev, q
         tips, com, v = self._kinematics(q, qd)
         phase = t - self.t_switch
         s = self.stance
         w = 1 - s
-        height = self.terrain.height_at
+        height = self._height
         # Stance switch: the swing tip is on the ground, ahead of the stance tip, after t_min.
         swing_x, swing_y = tips[2 * w], tips[2 * w + 1]
         if (phase > g.t_min and swing_x > tips[2 * s] and swing_y <= height(swing_x)) or phase > g.t_max:
@@ -155,6 +182,7 @@ class WalkingController:
             self.t_switch, phase = t, 0.0
             self.steps += 1
             swing_x = tips[2 * w]
+            self._knee0 = q[5 + s]
         d = com - tips[2 * s]
         alpha, alpha_rate = q[2], rate[2]
         hs, hw, ks, kw = 3 + s, 3 + w, 5 + s, 5 + w  # indices in q
@@ -176,15 +204,46 @@ class WalkingController:
         kp[s], kd[s] = g.kp_torso, g.kd_torso
         ff[s] = -g.kd_torso_slow * alpha_rate - min(max(m_swing, -lim), lim)
         # Knees: stance nearly straight; swing flexed early, more where the ground ahead rises.
-        ahead = height(swing_x + g.look_ahead) - height(tips[2 * s])
-        lift = g.clearance_gain * max(ahead, 0.0)
-        target[2 + s], kp[2 + s], kd[2 + s] = g.stance_knee, g.kp_knee, g.kd_knee
+        top = self._max_height(swing_x, swing_x + g.look_ahead)
+        lift = g.clearance_gain * max(top - height(tips[2 * s]), 0.0)
+        knee_s = g.stance_knee
+        if self._knee0 is not None and phase < g.knee_ramp:
+            knee_s += (self._knee0 - g.stance_knee) * (1.0 - phase / g.knee_ramp)
+        target[2 + s], kp[2 + s], kd[2 + s] = knee_s, g.kp_knee, g.kd_knee
         ff[2 + s] = -g.kd_knee_slow * rate[ks]
-        flexed = phase < g.flex_fraction * g.t_min
-        target[2 + w] = (g.swing_knee if flexed else g.late_knee) + lift
+        if phase < g.flex_fraction * g.t_min:
+            # Early swing: flexed, more while the tip is lower than clear_height over the ground ahead.
+            miss = top + g.clear_height - tips[2 * w + 1]
+            target[2 + w] = g.swing_knee + lift + g.clear_gain * max(miss, 0.0)
+        else:
+            target[2 + w] = g.late_knee + lift
         kp[2 + w], kd[2 + w] = g.kp_swing_knee, g.kd_knee
         ff[2 + w] = -g.kd_swing_knee_slow * rate[kw]
         return JointCommand(target, kp, kd, ff, lim)
 
     def describe(self) -> dict:
         return {"name": self.name, "gains": self.gains.as_dict()}
+
+
+def start_state(p: Params, terrain: Terrain, *, lead: float = 0.04, alpha: float = 0.05, back: float = 0.35,
+                knee: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """A standing start for `WalkingController` (left leg stance): at rest, the centre of mass `lead`
+    m ahead of the left tip, the right thigh `back` rad behind the torso line with its knee bent so
+    both tips are level, both 1 mm above the terrain."""
+    from bipedsym import model
+
+    best = None
+    knees = np.linspace(0.15, 1.2, 211)
+    for phi in np.linspace(-0.4, 0.2, 601):
+        q = np.array([0.0, 1.0, alpha, phi + alpha, alpha - back, knee, 0.0])
+        left_y = model.foot_positions(q, p)[1]
+        qs = np.repeat(q[None], len(knees), 0)
+        qs[:, 6] = knees
+        q[6] = knees[int(np.argmin(np.abs(model.foot_positions(qs, p)[:, 3] - left_y)))]
+        d = model.center_of_mass(q, p)[0] - model.foot_positions(q, p)[0]
+        if best is None or abs(d - lead) < best[0]:
+            best = (abs(d - lead), q)
+    q = best[1]
+    tips = model.foot_positions(q, p)
+    q[1] += 0.001 - min(tips[1] - terrain.height_at(tips[0]), tips[3] - terrain.height_at(tips[2]))
+    return q, np.zeros(7)

@@ -65,12 +65,10 @@ class DatasetSettings(Settings):
 
 
 def start_state(p: Params, terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
-    """Standing start: right leg behind as stance, left ahead, knees bent, tips on the ground, at rest."""
-    q = np.array([0.0, 0.0, 0.05, 0.15, -0.05, 0.2, 0.2])
-    tips = model.foot_positions(q, p)
-    ground = max(terrain.height_at(tips[0]), terrain.height_at(tips[2]))
-    q[1] = ground - min(tips[1], tips[3]) + 0.001
-    return q, np.zeros(7)
+    """The walking controller's standing start (see `bipedsym.controller.start_state`)."""
+    from bipedsym.controller import start_state as walking_start
+
+    return walking_start(p, terrain)
 
 
 def make_terrain(settings: DatasetSettings, speed: float) -> Terrain:
