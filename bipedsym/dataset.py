@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bipedsym import __version__, _io, model
+from bipedsym import __version__, _io
 from bipedsym._settings import Settings
 from bipedsym.ground import ContactParams, Terrain
 from bipedsym.params import Params
