@@ -22,8 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bipedsym import Params, Terrain, simulate_batch  # noqa: E402
-from bipedsym.controller import WalkGains, WalkingController  # noqa: E402
-from bipedsym.controller import start_state  # noqa: E402
+from bipedsym.controller import WalkGains, WalkingController, start_state  # noqa: E402
 
 P = Params()
 
