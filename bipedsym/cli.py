@@ -70,13 +70,18 @@ def cmd_dataset(args) -> int:
     if args.out_dir is not None or args.scheduler is not None or args.workers is not None:
         raise ValueError("--out-dir, --workers and --scheduler belong to a sweep: give --seeds too")
     out = args.out or Path("data/walk.npz")
+    gait = None
+    if args.gait is not None:
+        from bipedsym.ocp import load_gait
+
+        gait = load_gait(args.gait)
     try:
-        traj, terrain, meta = dataset.make_walk(settings, p, contact, gains, progress=True)
+        traj, terrain, meta = dataset.make_walk(settings, p, contact, gains, gait=gait, progress=True)
     except dataset.WalkFailed as exc:
         print(f"bipedsym dataset: walk failed, nothing written: {exc}", file=sys.stderr)
         return 1
     dataset.write(out, traj, terrain, meta)
-    print(f"wrote {out} and {out.with_suffix('.json')}: {len(traj)} samples, {meta['steps']} steps, "
+    print(f"wrote {out} and {out.with_suffix('.json')}: {len(traj)} samples, {meta['steps'] or '?'} steps, "
           f"mean speed {meta['mean_speed']:.3f} m/s")
     if args.figures is not None:
         from bipedsym import plots
@@ -194,6 +199,8 @@ def parser() -> argparse.ArgumentParser:
     ds.add_argument("--step-dt", type=float, default=None, help="integration step, s (default 0.0005)")
     ds.add_argument("--out", type=Path, default=None, help="data set path (default data/walk.npz)")
     ds.add_argument("--figures", type=Path, default=None, help="also write Figs. 4, 5 and the GIF here")
+    ds.add_argument("--gait", type=Path, default=None,
+                    help="replay this optimised gait (from `make ocp`) instead of the walking controller")
     ds.add_argument("--seeds", default=None, help="sweep: seeds such as 0-999 or 1,5,7")
     ds.add_argument("--out-dir", type=Path, default=None, help="sweep output folder (default data/sweep)")
     ds.add_argument("--workers", type=int, default=None, help="sweep worker processes (default: CPUs)")

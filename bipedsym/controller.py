@@ -68,6 +68,7 @@ class WalkGains:
     swing_knee: float = 0.57  # early-swing knee flexion, rad
     late_knee: float = 0.3  # knee flexion before touch-down, rad
     flex_fraction: float = 0.6037  # part of the minimum step time with the knee flexed
+    extend_ahead: float = -1.0  # ...and until the swing tip is this far ahead of the stance tip, m
     clearance_gain: float = 3.3793  # extra knee flexion per metre of terrain rise ahead, rad/m
     look_ahead: float = 0.4  # how far ahead of the swing tip the terrain is looked at, m
     clear_height: float = 0.05  # wanted swing-tip height above the highest ground ahead, m
@@ -211,7 +212,7 @@ class WalkingController:
             knee_s += (self._knee0 - g.stance_knee) * (1.0 - phase / g.knee_ramp)
         target[2 + s], kp[2 + s], kd[2 + s] = knee_s, g.kp_knee, g.kd_knee
         ff[2 + s] = -g.kd_knee_slow * rate[ks]
-        if phase < g.flex_fraction * g.t_min:
+        if phase < g.flex_fraction * g.t_min or tips[2 * w] - tips[2 * s] < g.extend_ahead:
             # Early swing: flexed, more while the tip is lower than clear_height over the ground ahead.
             miss = top + g.clear_height - tips[2 * w + 1]
             target[2 + w] = g.swing_knee + lift + g.clear_gain * max(miss, 0.0)

@@ -32,7 +32,14 @@ ARRAYS = ("t", "q", "qd", "M", "F", "contact", "terrain")
 
 
 class WalkFailed(RuntimeError):
-    """The robot fell or the simulation diverged; no data set was written."""
+    """The robot fell, did not walk, or the simulation diverged; no data set was written."""
+
+    def __init__(self, message: str, walked_s: float | None = None):
+        super().__init__(message, walked_s)
+        self.message, self.walked_s = message, walked_s
+
+    def __str__(self) -> str:
+        return self.message
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,6 +57,7 @@ class DatasetSettings(Settings):
     segment_min: float = 0.1
     segment_max: float = 0.3
     terrain_length: float | None = None  # default: where the walk ends at the target speed
+    min_speed_fraction: float = 0.6  # a run (of 10 s or more) slower than this share of the target speed is no walk
 
     what = "dataset setting"
 
@@ -85,16 +93,27 @@ def make_walk(
     contact: ContactParams | None = None,
     gains=None,
     *,
+    gait=None,
     progress: bool = False,
 ) -> tuple[Trajectory, Terrain, dict]:
-    """Walk the robot; returns (trajectory, terrain, metadata). Raises WalkFailed on a fall."""
+    """Walk the robot; returns (trajectory, terrain, metadata). Raises WalkFailed on a fall.
+
+    With `gait` (a `bipedsym.ocp.Gait`) the optimised step is replayed by `GaitTracker` from the
+    gait's own initial state instead of the walking controller."""
     from bipedsym.controller import WalkGains, WalkingController
 
     settings = settings or DatasetSettings()
     p, contact, gains = p or Params(), contact or ContactParams(), gains or WalkGains()
     terrain = make_terrain(settings, gains.speed)
-    controller = WalkingController(p, terrain, gains, sample_dt=settings.sample_dt)
-    q0, qd0 = start_state(p, terrain)
+    if gait is None:
+        controller = WalkingController(p, terrain, gains, sample_dt=settings.sample_dt)
+        q0, qd0 = start_state(p, terrain)
+    else:
+        from bipedsym.tracking import GaitTracker
+
+        controller = GaitTracker(gait, p=p, terrain=terrain)
+        q0, qd0 = gait.q[0].copy(), gait.qd[0].copy()
+        q0[1] += terrain.height_at(0.0)
     traj = simulate(
         p, terrain, controller, q0, qd0, settings.duration, sample_dt=settings.sample_dt,
         step_dt=settings.step_dt, integrator=settings.integrator, contact=contact, progress=progress,
@@ -112,7 +131,7 @@ def make_walk(
         "duration": settings.duration,
         "outcome": str(traj.outcome),
         "outcome_message": traj.outcome.message,
-        "steps": controller.steps,
+        "steps": getattr(controller, "steps", None),
         "mean_speed": float((traj.q[-1, 0] - q0[0]) / traj.t[-1]) if len(traj) else 0.0,
         "max_abs_alpha": float(np.abs(traj.q[:, 2]).max()) if len(traj) else 0.0,
         "version": __version__,
@@ -120,6 +139,10 @@ def make_walk(
     if traj.outcome != "ok":
         walked = float(traj.t[-1]) if len(traj) else 0.0
         raise WalkFailed(f"seed {settings.seed}: {traj.outcome}: {traj.outcome.message}", walked)
+    if settings.duration >= 10.0 and meta["mean_speed"] < settings.min_speed_fraction * gains.speed:
+        # Marching on the spot (or backwards) is no walk: the terrain's roughness is never met.
+        raise WalkFailed(f"seed {settings.seed}: did not walk: mean speed {meta['mean_speed']:.2f} m/s is below "
+                         f"{settings.min_speed_fraction:g} x the target {gains.speed:g} m/s", float(traj.t[-1]))
     return traj, terrain, meta
 
 
@@ -212,7 +235,7 @@ def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, conta
         traj, terrain, meta = make_walk(s, Params(**params), ContactParams(**contact), WalkGains(**gains))
     except WalkFailed as exc:
         return {"seed": seed, "outcome": "failed", "message": str(exc), "final_amplitude": s.amplitude,
-                "walked_s": float(exc.args[1]) if len(exc.args) > 1 else None}
+                "walked_s": exc.walked_s}
     if out_dir is not None:
         write(path, traj, terrain, meta)
     return {"seed": seed, "outcome": "ok", "speed": meta["mean_speed"], "max_pitch": meta["max_abs_alpha"],

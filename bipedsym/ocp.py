@@ -26,6 +26,7 @@ second derivation. The problem, over one step of duration T on a grid of N inter
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -113,6 +114,19 @@ class Gait:
         meta["version"] = __version__
         _io.write_json(path.with_suffix(".json"), meta)
         return path
+
+
+def load_gait(path: str | Path) -> Gait:
+    """A gait written by `Gait.save` (PATH.npz and PATH.json)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no gait at {str(path)!r}; create it with `make ocp`")
+    meta = json.loads(path.with_suffix(".json").read_text())
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in ("t", "q", "qd", "qdd", "M", "F", "qd_plus", "impulse")}
+    keys = ("status", "success", "iterations", "solve_time_s", "ipopt_time_s", "build_time_s", "objective", "params",
+            "settings", "simulator_check")
+    return Gait(**arrays, **{k: meta.get(k) for k in keys})
 
 
 def _leg_ik(hip, tip, l1, l2):

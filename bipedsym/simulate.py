@@ -33,6 +33,9 @@ from bipedsym.params import Params
 BACKENDS = ("compiled", "numpy")
 
 
+_FIELDS = ("target", "kp", "kd", "feedforward", "limit")
+
+
 @dataclass(frozen=True)
 class JointCommand:
     """PD law M = clip(feedforward + kp (target - q_joint) - kd q'_joint, -limit, limit), per joint.
@@ -48,25 +51,42 @@ class JointCommand:
     limit: Sequence[float] | float = math.inf
 
     def __post_init__(self) -> None:
-        v = np.empty(N_COMMAND)
-        for k, name in enumerate(("target", "kp", "kd", "feedforward", "limit")):
-            try:
-                v[4 * k : 4 * k + 4] = getattr(self, name)
-            except (ValueError, TypeError):
-                raise ValueError(
-                    f"JointCommand.{name} must be a number or 4 numbers, got {getattr(self, name)!r}"
-                ) from None
-        if not np.isfinite(v[:16]).all():
-            names = ("target", "kp", "kd", "feedforward")
-            bad = next(n for k, n in enumerate(names) if not np.isfinite(v[4 * k : 4 * k + 4]).all())
-            raise ValueError(f"JointCommand.{bad} == {getattr(self, bad)!r}, must be finite")
-        if (v[4:12] < 0).any():
-            raise ValueError(f"JointCommand gains must be >= 0, got kp == {self.kp!r}, kd == {self.kd!r}")
-        if not (v[16:] > 0).all():
-            raise ValueError(f"JointCommand.limit == {self.limit!r}, must be > 0 (N m)")
+        # Called once per sample by every controller: one array build and three reductions on the
+        # common path; the slow path below only runs to say what is wrong.
+        parts = []
+        for name in _FIELDS:
+            value = getattr(self, name)
+            if isinstance(value, list | tuple) and len(value) == 4:
+                parts.extend(value)
+            elif isinstance(value, int | float) and not isinstance(value, bool):
+                parts.extend((value,) * 4)
+            else:
+                parts.extend(self._four(name, value))
+        try:
+            ok = all(map(math.isfinite, parts[:16])) and min(parts[4:12]) >= 0 and min(parts[16:]) > 0
+            v = np.array(parts, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"JointCommand fields must be numbers, got {self!r}") from None
+        if not ok:
+            self._explain(v)
         np.minimum(v[16:], 1e300, out=v[16:])  # compiled code needs a finite bound
         v.setflags(write=False)
         object.__setattr__(self, "_vector", v)
+
+    @staticmethod
+    def _four(name, value):
+        a = np.asarray(value, dtype=float) if not isinstance(value, str) else None
+        if a is None or a.shape not in ((), (4,)):
+            raise ValueError(f"JointCommand.{name} must be a number or 4 numbers, got {value!r}")
+        return np.broadcast_to(a, (4,)).tolist()
+
+    def _explain(self, v):
+        for k, name in enumerate(_FIELDS[:4]):
+            if not np.isfinite(v[4 * k : 4 * k + 4]).all():
+                raise ValueError(f"JointCommand.{name} == {getattr(self, name)!r}, must be finite")
+        if (v[4:12] < 0).any():
+            raise ValueError(f"JointCommand gains must be >= 0, got kp == {self.kp!r}, kd == {self.kd!r}")
+        raise ValueError(f"JointCommand.limit == {self.limit!r}, must be > 0 (N m)")
 
     def as_vector(self) -> np.ndarray:
         """(20,) [target, kp, kd, feedforward, limit]."""
