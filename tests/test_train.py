@@ -88,3 +88,17 @@ def test_surrogate_exports_to_casadi_and_serves_an_ocp(tiny):
     res = ocp.surrogate_example(s, data.q[100], horizon=20, target_dy0=-0.005)
     assert res["success"], res["status"]
     np.testing.assert_allclose(res["q"], s.free_run(res["M"], data.q[100]), atol=1e-9)
+
+
+def test_input_set_study_ranks_every_set_and_retrains_the_best(tiny):
+    from bipedsym import train
+
+    path, root = tiny
+    data = dataset.load(path)
+    metrics = train.run(data, root / "study", n_restarts=1, max_epochs=5, workers=1, study=True,
+                        generalisation_seeds=(), compare=False, figures=False, progress=lambda *_: None)
+    assert set(metrics["input_sets"]) == set(train.INPUT_SETS)
+    best = metrics["best_input_set"]
+    assert best["name"] == min(best["rmse_over_persistence"], key=best["rmse_over_persistence"].get)
+    assert set(best["metrics"]) == set(COORDINATES)
+    assert "Best input set" in (root / "study" / "table1.md").read_text()
