@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export PYTHONHASHSEED := 0
 
-.PHONY: install test lint derive derive-check dataset train ocp bench clean
+.PHONY: install test lint derive derive-check dataset train ocp bench paper clean
 
 install:            ## create .venv and install bipedsym with its test extras (torch pinned to CPU)
 	python3 -m venv $(VENV)
@@ -34,6 +34,8 @@ ocp:                ## optimise a periodic step with IPOPT -> results/gait.{npz,
 
 bench:              ## simulation speed against MuJoCo -> results/bench.json
 	$(VENV)/bin/bipedsym bench
+
+paper: dataset train ocp  ## the whole paper pipeline end to end
 
 clean:
 	rm -rf .pytest_cache .ruff_cache .hypothesis build *.egg-info

@@ -69,6 +69,10 @@ class WalkGains:
     late_knee: float = 0.3  # knee flexion before touch-down, rad
     flex_fraction: float = 0.6037  # part of the minimum step time with the knee flexed
     extend_ahead: float = -1.0  # ...and until the swing tip is this far ahead of the stance tip, m
+    reach_rate: float = 0.0  # late swing: the knee target keeps extending at this rate until touch-down, rad/s
+    reach_knee: float = 0.1  # ...down to this flexion, rad
+    air_tol: float = 1.0  # at t_max, switch only if the swing tip is within this height of the ground, m
+    t_air: float = 0.3  # ...or after this much longer, s
     clearance_gain: float = 3.3793  # extra knee flexion per metre of terrain rise ahead, rad/m
     look_ahead: float = 0.4  # how far ahead of the swing tip the terrain is looked at, m
     clear_height: float = 0.05  # wanted swing-tip height above the highest ground ahead, m
@@ -177,7 +181,10 @@ class WalkingController:
         height = self._height
         # Stance switch: the swing tip is on the ground, ahead of the stance tip, after t_min.
         swing_x, swing_y = tips[2 * w], tips[2 * w + 1]
-        if (phase > g.t_min and swing_x > tips[2 * s] and swing_y <= height(swing_x)) or phase > g.t_max:
+        gap = swing_y - height(swing_x)
+        landed = phase > g.t_min and swing_x > tips[2 * s] and gap <= 0.0
+        late = phase > g.t_max and (gap <= g.air_tol or phase > g.t_max + g.t_air)
+        if landed or late:
             s, w = w, s
             self.stance = s
             self.t_switch, phase = t, 0.0
@@ -217,7 +224,8 @@ class WalkingController:
             miss = top + g.clear_height - tips[2 * w + 1]
             target[2 + w] = g.swing_knee + lift + g.clear_gain * max(miss, 0.0)
         else:
-            target[2 + w] = g.late_knee + lift
+            t_late = phase - g.flex_fraction * g.t_min
+            target[2 + w] = max(g.late_knee - g.reach_rate * t_late, min(g.reach_knee, g.late_knee)) + lift
         kp[2 + w], kd[2 + w] = g.kp_swing_knee, g.kd_knee
         ff[2 + w] = -g.kd_swing_knee_slow * rate[kw]
         return JointCommand(target, kp, kd, ff, lim)

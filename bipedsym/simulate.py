@@ -457,4 +457,4 @@ def _progress(n, enabled):
     return tqdm(total=n, unit="sample", desc="simulate")
 
 
-__all__ = ["JointCommand", "Outcome", "FallLimits", "Trajectory", "simulate", "WINDOW"]
+__all__ = ["FallLimits", "JointCommand", "Outcome", "Trajectory", "simulate", "simulate_batch"]
