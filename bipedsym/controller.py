@@ -48,7 +48,7 @@ class WalkGains:
 
     speed: float = 0.9  # target walking speed
     theta_d: float = 0.2853  # swing thigh world angle target (forward), rad
-    c_d: float = 0.5441  # foot-placement feedback on COM distance ahead of the stance tip
+    c_d: float = 0.5251253877543653  # foot-placement feedback on COM distance ahead of the stance tip
     c_v: float = 0.0896  # foot-placement feedback on COM velocity
     c_s: float = 0.1042  # speed regulation on the swing target, rad per m/s of speed error
     alpha_d: float = 0.124  # torso lean target, rad
@@ -56,29 +56,29 @@ class WalkGains:
     kp_hip: float = 316.4236
     kd_hip: float = 3.0
     kd_hip_slow: float = 27.5025
-    kp_torso: float = 1458.6411
+    kp_torso: float = 1434.7583597065905
     kd_torso: float = 3.0
-    kd_torso_slow: float = 11.9111
+    kd_torso_slow: float = 9.861646891039477
     kp_knee: float = 908.861  # stance knee
     kd_knee: float = 2.0
     kd_knee_slow: float = 17.3299
     kp_swing_knee: float = 150.0
-    kd_swing_knee_slow: float = 9.6506
+    kd_swing_knee_slow: float = 10.755646144532308
     stance_knee: float = 0.2
-    swing_knee: float = 0.57  # early-swing knee flexion, rad
+    swing_knee: float = 0.9784264158567653  # early-swing knee flexion, rad
     late_knee: float = 0.3  # knee flexion before touch-down, rad
     flex_fraction: float = 0.6037  # part of the minimum step time with the knee flexed
     extend_ahead: float = -1.0  # ...and until the swing tip is this far ahead of the stance tip, m
     reach_rate: float = 0.0  # late swing: the knee target keeps extending at this rate until touch-down, rad/s
     reach_knee: float = 0.1  # ...down to this flexion, rad
-    air_tol: float = 1.0  # at t_max, switch only if the swing tip is within this height of the ground, m
+    air_tol: float = 0.005  # at t_max, switch only if the swing tip is within this height of the ground, m
     t_air: float = 0.3  # ...or after this much longer, s
-    clearance_gain: float = 3.3793  # extra knee flexion per metre of terrain rise ahead, rad/m
+    clearance_gain: float = 2.1735408252089496  # extra knee flexion per metre of terrain rise ahead, rad/m
     look_ahead: float = 0.4  # how far ahead of the swing tip the terrain is looked at, m
     clear_height: float = 0.05  # wanted swing-tip height above the highest ground ahead, m
     clear_gain: float = 8.0  # extra early-swing knee flexion per metre of missing tip height, rad/m
     knee_ramp: float = 0.0  # stance knee target: touch-down angle -> stance_knee over this time, s (0: off)
-    t_min: float = 0.25  # minimum step time, s
+    t_min: float = 0.2558046007091812  # minimum step time, s
     t_max: float = 0.5996
     limit: float = 400.0  # moment limit, N m
 

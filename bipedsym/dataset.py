@@ -47,7 +47,9 @@ class DatasetSettings(Settings):
     """How the walk is generated (s, m). Terrain: flat for `flat_until` m, then roughness growing
     linearly to `amplitude` (height standard deviation) at the distance the walk reaches."""
 
-    seed: int = 0
+    # The first of seeds 0-49 that the walking controller walks for 60 s at 2 cm (7 of 50 do: see the
+    # README's robustness table); the data set needs a walk that meets the full roughness.
+    seed: int = 12
     duration: float = 60.0
     sample_dt: float = 0.005
     step_dt: float = 0.0005
