@@ -47,9 +47,10 @@ class DatasetSettings(Settings):
     """How the walk is generated (s, m). Terrain: flat for `flat_until` m, then roughness growing
     linearly to `amplitude` (height standard deviation) at the distance the walk reaches."""
 
-    # The first of seeds 0-49 that the walking controller walks for 60 s at 2 cm (7 of 50 do: see the
-    # README's robustness table); the data set needs a walk that meets the full roughness.
-    seed: int = 12
+    # A seed the walking controller walks for 60 s at 2 cm (7 of seeds 0-49 do: see the README's
+    # robustness table): the data set needs a walk that meets the full roughness. Seed 12, the first,
+    # stumbles in its last 0.3 s; 16 is the first clean one.
+    seed: int = 16
     duration: float = 60.0
     sample_dt: float = 0.005
     step_dt: float = 0.0005
