@@ -224,7 +224,7 @@ def parser() -> argparse.ArgumentParser:
     tr.add_argument("--restarts", type=int, default=3, help="random initialisations per network")
     tr.add_argument("--max-epochs", type=int, default=1000, help="LM epochs at most")
     tr.add_argument("--workers", type=int, default=None, help="processes (default: CPUs)")
-    tr.add_argument("--generalisation-seeds", default="1,2", help="unseen terrain seeds to test on ('' for none)")
+    tr.add_argument("--generalisation-seeds", default="1,2,3", help="unseen terrain seeds to test on ('' for none)")
     tr.add_argument("--no-study", action="store_true", help="skip the input-set study")
     tr.add_argument("--no-compare", action="store_true", help="skip LM vs Adam vs MINPACK")
     b = add("bench", cmd_bench, "measure simulation speed against MuJoCo")

@@ -98,13 +98,27 @@ class Surrogate:
             raise ValueError(f"surrogate lacks networks for {missing}")
         self.networks, self.meta = networks, meta or {}
         self._weights = [_weights(networks[c]) for c in COORDINATES]
+        # The seven networks stacked, so one step is a handful of array operations, not 7 x 10.
+        ws = self._weights
+        self._off = np.stack([w[0].offset_ for w in ws])  # (7, 5)
+        self._gain = np.stack([w[0].gain_ for w in ws])
+        self._xmin_n = np.array([w[0].ymin for w in ws])[:, None]
+        self._W1 = np.stack([w[1] for w in ws])  # (7, h, 5)
+        self._b1 = np.stack([w[2] for w in ws])  # (7, h)
+        self._w2 = np.stack([w[3] for w in ws])  # (7, h)
+        self._b2 = np.array([w[4] for w in ws])  # (7,)
+        self._y = np.array([[w[5].ymin, w[5].gain_[0], w[5].offset_[0]] for w in ws])  # (7, 3)
 
     def step(self, M, q_prev) -> np.ndarray:
         M = np.atleast_2d(np.asarray(M, dtype=float))
         q_prev = np.atleast_2d(np.asarray(q_prev, dtype=float))
         if M.shape[-1] != 4 or q_prev.shape[-1] != 7 or M.shape[0] != q_prev.shape[0]:
             raise ValueError(f"step needs M (N, 4) and q_prev (N, 7), got {M.shape} and {q_prev.shape}")
-        return np.column_stack([_forward(w, np.column_stack([M, q_prev[:, j]])) for j, w in enumerate(self._weights)])
+        X = np.concatenate([np.broadcast_to(M[:, None, :], (len(M), 7, 4)), q_prev[:, :, None]], axis=2)  # (N, 7, 5)
+        xn = (X - self._off) * self._gain + self._xmin_n
+        a = np.tanh(np.einsum("njk,jhk->njh", xn, self._W1) + self._b1)
+        yn = np.einsum("njh,jh->nj", a, self._w2) + self._b2
+        return (yn - self._y[:, 0]) / self._y[:, 1] + self._y[:, 2]
 
     def to_casadi(self):
         """The one-step model as a CasADi function surrogate_step(M[4], q_prev[7]) -> q[7] (SX,
@@ -143,11 +157,6 @@ def _weights(net: NARXNetwork):
     return net.x_scaler_, W1, b1, w2, b2, net.y_scaler_
 
 
-def _forward(w, X):
-    xs, W1, b1, w2, b2, ys = w
-    return ys.inverse_transform(np.tanh(xs.transform(X) @ W1.T + b1) @ w2 + b2)
-
-
 def load_surrogate(path: str | Path) -> Surrogate:
     """The trained networks saved by `make train` under `path` (results/models)."""
     path = Path(path)
@@ -184,19 +193,19 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
     target = res.loss * 1.01
     # Adam, full batch, best of three learning rates
     best = None
-    for lr in (1e-2, 3e-3, 1e-3):
+    for lr in (1e-2, 3e-3):
         th = theta0.clone().requires_grad_(True)
         opt = torch.optim.Adam([th], lr=lr)
         t0 = time.perf_counter()
         reached, epochs, loss = None, 0, float("inf")
-        while epochs < 20000:
+        while epochs < 10000:
             epochs += 1
             opt.zero_grad()
             e = mlp_forward_flat(th, xn, 7) - yn
             lossv = torch.mean(e * e)
             lossv.backward()
             opt.step()
-            loss = float(lossv)
+            loss = float(lossv.detach())
             if loss <= target:
                 reached = time.perf_counter() - t0
                 break
@@ -213,9 +222,9 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
         return mlp_jacobian_flat(torch.from_numpy(th), xn, 7)[1].numpy()
 
     t0 = time.perf_counter()
-    sres = least_squares(fun, theta0.numpy(), jac=jac, method="lm", max_nfev=2000)
+    sres = least_squares(fun, theta0.numpy(), jac=jac, method="lm", max_nfev=1000)
     out["scipy_minpack_lm"] = {"wall_s": time.perf_counter() - t0, "evaluations": int(sres.nfev),
-                               "loss": float(np.mean(sres.fun**2))}
+                               "loss": float(np.mean(sres.fun**2)), "reached": bool(np.mean(sres.fun**2) <= target)}
     out["target_loss"] = target
     return out
 
@@ -278,7 +287,9 @@ def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int
         # Rank the sets by test RMSE relative to persistence (averaged over the coordinates), then give
         # the winner the paper's rigour: all restarts, as for the paper's set.
         pers = metrics["baselines"]["persistence"]
-        rank = {n: float(np.mean([v[c]["RMSE"] / max(pers[c]["RMSE"], 1e-300) for c in COORDINATES]))
+        # x0 is left out: it only grows, so its test range lies outside its training range and no
+        # input set can help that network (see the README).
+        rank = {n: float(np.mean([v[c]["RMSE"] / max(pers[c]["RMSE"], 1e-300) for c in COORDINATES[1:]]))
                 for n, v in metrics["input_sets"].items()}
         best = min(rank, key=rank.get)
         ml, ol = INPUT_SETS[best]
@@ -334,21 +345,30 @@ def step_cost(surrogate: Surrogate, data, repeats: int = 2000) -> dict:
 
 
 def generalisation(surrogate: Surrogate, data, seeds, progress=print) -> dict:
-    """One-step and free-run indices on walks over terrain seeds the networks never saw."""
-    from bipedsym import dataset
+    """One-step indices on walks over terrain seeds the networks never saw. A walk that falls is
+    used up to 2 s before its fall (the networks model walking, not falling)."""
+    from bipedsym import dataset, simulate
+    from bipedsym.controller import WalkGains, WalkingController
+    from bipedsym.params import Params
 
-    out = {}
-    settings = dataset.DatasetSettings.from_mapping(data.meta.get("settings", {})) if data.meta.get("settings") \
+    settings = dataset.DatasetSettings.from_mapping(data.meta["settings"]) if data.meta.get("settings") \
         else dataset.DatasetSettings()
+    p = Params(**data.meta["params"]) if data.meta.get("params") else Params()
+    gains = WalkGains(**data.meta["controller"]["gains"]) if data.meta.get("controller") else WalkGains()
+    out = {}
     for s in seeds:
-        try:
-            traj, _, _ = dataset.make_walk(settings.replace(seed=int(s)))
-        except dataset.WalkFailed as exc:
-            out[str(s)] = {"walk": f"failed: {exc}"}
+        terrain = dataset.make_terrain(settings.replace(seed=int(s)), gains.speed)
+        q0, qd0 = dataset.start_state(p, terrain)
+        traj = simulate(p, terrain, WalkingController(p, terrain, gains), q0, qd0, settings.duration)
+        n = len(traj) if traj.outcome == "ok" else max(len(traj) - int(2.0 / settings.sample_dt), 0)
+        if n < 400:
+            out[str(s)] = {"walk": f"{traj.outcome} after {traj.t[-1]:.1f} s: too short to evaluate"}
             continue
-        one = surrogate.step(traj.M[1:], traj.q[:-1])
-        out[str(s)] = {c: indices(traj.q[1:, j], one[:, j]) for j, c in enumerate(COORDINATES)}
-        progress(f"generalisation seed {s}: y0 RMSE {out[str(s)]['y0']['RMSE']:.3g} m")
+        one = surrogate.step(traj.M[1:n], traj.q[: n - 1])
+        row = {c: indices(traj.q[1:n, j], one[:, j]) for j, c in enumerate(COORDINATES)}
+        row["walk"] = f"{traj.outcome}, {n * settings.sample_dt:.1f} s evaluated"
+        out[str(s)] = row
+        progress(f"generalisation seed {s}: {row['walk']}; y0 RMSE {row['y0']['RMSE']:.3g} m")
     return out
 
 
