@@ -36,6 +36,11 @@ class Settings:
         return dataclasses.replace(self, **changes)
 
 
+def quantity(default: float, unit: str, meaning: str, **rules):
+    """A dataclass field carrying its unit, meaning and validation rules as metadata."""
+    return dataclasses.field(default=default, metadata={"unit": unit, "meaning": meaning, **rules})
+
+
 def real(owner: str, name: str, value) -> float:
     """`value` as a finite float, or a TypeError/ValueError naming `owner.name` and the value."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):

@@ -31,31 +31,27 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from bipedsym._settings import Settings, real
+from bipedsym._settings import Settings, quantity, real
 from bipedsym._validate import finite_array
 
 #: Points of the terrain window handed to one integration sample per tip (WINDOW - 1 segments).
 WINDOW = 8
 
 
-def _spec(default: float, unit: str, meaning: str):
-    return field(default=default, metadata={"unit": unit, "meaning": meaning})
-
-
 @dataclass(frozen=True, kw_only=True)
 class ContactParams(Settings):
     """Ground constants of Eqs. 5-8. Defaults carry the 52 kg robot's weight on one tip at 5 mm."""
 
-    k_y: float = _spec(1.0e5, "N/m", "normal stiffness")
-    b_y: float = _spec(1.0e3, "N s/m", "normal damping")
-    k_x: float = _spec(1.0e5, "N/m", "tangential (static friction) stiffness")
-    b_x: float = _spec(1.0e3, "N s/m", "tangential damping")
-    mu_s: float = _spec(0.9, "-", "static friction coefficient")
-    mu_k: float = _spec(0.7, "-", "kinetic friction coefficient")
+    k_y: float = quantity(1.0e5, "N/m", "normal stiffness")
+    b_y: float = quantity(1.0e3, "N s/m", "normal damping")
+    k_x: float = quantity(1.0e5, "N/m", "tangential (static friction) stiffness")
+    b_x: float = quantity(1.0e3, "N s/m", "tangential damping")
+    mu_s: float = quantity(0.9, "-", "static friction coefficient")
+    mu_k: float = quantity(0.7, "-", "kinetic friction coefficient")
 
     what = "contact constant"
 

@@ -11,16 +11,16 @@ uniform-rod inertias m l^2 / 12 as an option.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from bipedsym._generated import numpy_model
-from bipedsym._settings import Settings, real
+from bipedsym._settings import Settings, quantity, real
 
 
-def _spec(default: float, unit: str, meaning: str, *, minimum: float = 0.0, strict: bool = True):
-    return field(default=default, metadata={"unit": unit, "meaning": meaning, "min": minimum, "strict": strict})
+def _spec(default: float, unit: str, meaning: str, *, strict: bool = True):
+    return quantity(default, unit, meaning, min=0.0, strict=strict)
 
 
 @dataclass(frozen=True, kw_only=True)
