@@ -115,15 +115,20 @@ def generalized_moments(M) -> np.ndarray:
     return np.concatenate([np.zeros(M.shape[:-1] + (3,)), M], axis=-1)
 
 
-def standing_state(p: Params, *, knee: float = 0.2, y_clearance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """An upright standing posture (q, qd) at rest: knees bent by `knee` rad with the tips under the
-    hip, both tips `y_clearance` above y = 0.
+def standing_state(p: Params, *, knee: float = 0.2, spread: float = 0.0,
+                   y_clearance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """An upright standing posture (q, qd) at rest: knees bent by `knee` rad, the legs spread by
+    +-`spread` rad (left forward), the lower tip `y_clearance` above y = 0.
 
     Not the fully straight posture: with point masses, A(q) is singular when every mass lies on one
     line (upright torso, straight legs under it) - the massless hip and knees can then move while
-    no mass does. The default 0.2 rad keeps A's smallest eigenvalue near 1e-2 kg m^2.
+    no mass does. The default 0.2 rad keeps A's smallest eigenvalue near 1e-2 kg m^2. With
+    spread = 0 the tips meet under the hip (the robot balances on a point); spread > 0 gives it a
+    base to stand on.
     """
-    beta = knee / 2
-    q = np.array([0.0, p.r0 + p.l1 * np.cos(beta) + p.l2 * np.cos(knee - beta), 0.0, beta, beta, knee, knee])
-    q[1] += y_clearance
+    half = knee / 2
+    q = np.array([0.0, 0.0, 0.0, spread + half, -spread + half, knee, knee])
+    # Height of each tip below the hip: thigh at -(beta), shank at -(beta) + knee from the vertical.
+    drop = [p.l1 * np.cos(q[3 + j]) + p.l2 * np.cos(knee - q[3 + j]) for j in (0, 1)]
+    q[1] = p.r0 + max(drop) + y_clearance
     return q, np.zeros(7)

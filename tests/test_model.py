@@ -74,6 +74,16 @@ def test_leading_batch_axes_broadcast():
     np.testing.assert_allclose(model.mass_matrix(q[0, 0], P, backend="casadi"), A, rtol=1e-13)
 
 
+@pytest.mark.parametrize("spread", [0.0, 0.25])
+def test_standing_state_puts_the_lower_tip_at_the_clearance(spread):
+    p = Params(l2=0.45)
+    q, qd = model.standing_state(p, spread=spread, y_clearance=0.01)
+    tips = model.foot_positions(q, p)
+    assert min(tips[1], tips[3]) == pytest.approx(0.01)
+    assert (tips[0] - tips[2] > 0.1) == (spread > 0) and not qd.any()
+    assert np.linalg.eigvalsh(model.mass_matrix(q, p))[0] > 1e-3
+
+
 def test_free_fall_of_the_standing_robot(p):
     q, qd = model.standing_state(p)
     qdd = model.accelerations(q, qd, np.zeros(4), np.zeros(4), p)
