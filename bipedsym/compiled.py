@@ -20,6 +20,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import subprocess
 import tempfile
 from functools import cache
@@ -118,13 +119,25 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("BIPEDSYM_CACHE", Path.home() / ".cache" / "bipedsym"))
 
 
+def _cpu() -> str:
+    """What -march=native compiles for: the machine and its CPU model and flags (a shared cache
+    folder must not hand one CPU's library to another)."""
+    info = ""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        info = "|".join(line for line in text.splitlines() if line.startswith(("model name", "flags")))[:4000]
+    except OSError:
+        pass
+    return f"{platform.machine()}|{platform.processor()}|{hashlib.sha256(info.encode()).hexdigest()[:12]}"
+
+
 def _key(n_sub: int, integrator: str, dt: float) -> str:
     h = hashlib.sha256()
     here = Path(__file__).resolve().parent
     for name in ("compiled.py", "dynamics.py", "ground.py", "integrate.py", "ops.py"):
         h.update((here / name).read_bytes())
     h.update(backends.casadi_path("rhs").parent.parent.joinpath("manifest.json").read_bytes())
-    h.update(f"{ca.__version__}|{n_sub}|{integrator}|{dt!r}".encode())
+    h.update(f"{ca.__version__}|{n_sub}|{integrator}|{dt!r}|{_cpu()}".encode())
     return h.hexdigest()[:20]
 
 
