@@ -10,8 +10,7 @@ a PD law that the simulator evaluates at every integration step (`JointCommand`)
   tip (foot placement, SIMBICON's balance feedback; c_s regulates the speed toward `speed`);
 * stance hip: PD that holds the torso's world pitch alpha at alpha_d + c_a (speed - v) (leaning
   forward when too slow); the swing hip's moment on the torso is subtracted, as in SIMBICON;
-* knees: stance knee nearly straight (`stance_knee`, reached from the touch-down angle over
-  `knee_ramp` s, so a leg landing bent is not kicked straight); swing knee flexed (`swing_knee`) during the
+* knees: stance knee nearly straight (`stance_knee`); swing knee flexed (`swing_knee`) during the
   first `flex_fraction` of `t_min`, then extended to `late_knee` for touch-down, plus extra flexion
   `clearance_gain` per metre of terrain rise (the highest ground in the `look_ahead` metres in
   front of the swing tip, above the stance tip) and, in early swing, `clear_gain` per metre the
@@ -68,16 +67,12 @@ class WalkGains:
     swing_knee: float = 0.9784264158567653  # early-swing knee flexion, rad
     late_knee: float = 0.3  # knee flexion before touch-down, rad
     flex_fraction: float = 0.6037  # part of the minimum step time with the knee flexed
-    extend_ahead: float = -1.0  # ...and until the swing tip is this far ahead of the stance tip, m
-    reach_rate: float = 0.0  # late swing: the knee target keeps extending at this rate until touch-down, rad/s
-    reach_knee: float = 0.1  # ...down to this flexion, rad
     air_tol: float = 0.005  # at t_max, switch only if the swing tip is within this height of the ground, m
     t_air: float = 0.3  # ...or after this much longer, s
     clearance_gain: float = 2.1735408252089496  # extra knee flexion per metre of terrain rise ahead, rad/m
     look_ahead: float = 0.4  # how far ahead of the swing tip the terrain is looked at, m
     clear_height: float = 0.05  # wanted swing-tip height above the highest ground ahead, m
     clear_gain: float = 8.0  # extra early-swing knee flexion per metre of missing tip height, rad/m
-    knee_ramp: float = 0.0  # stance knee target: touch-down angle -> stance_knee over this time, s (0: off)
     t_min: float = 0.2558046007091812  # minimum step time, s
     t_max: float = 0.5996
     limit: float = 400.0  # moment limit, N m
@@ -112,7 +107,6 @@ class WalkingController:
         self.steps = 0
         self._prev = None
         self._prev2 = None
-        self._knee0 = None
         pts = terrain.points
         self._tx, self._ty = pts[:, 0].tolist(), pts[:, 1].tolist()
         m = p.m0 + 2 * (p.m1 + p.m2)
@@ -190,7 +184,6 @@ class WalkingController:
             self.t_switch, phase = t, 0.0
             self.steps += 1
             swing_x = tips[2 * w]
-            self._knee0 = q[5 + s]
         d = com - tips[2 * s]
         alpha, alpha_rate = q[2], rate[2]
         hs, hw, ks, kw = 3 + s, 3 + w, 5 + s, 5 + w  # indices in q
@@ -214,18 +207,14 @@ class WalkingController:
         # Knees: stance nearly straight; swing flexed early, more where the ground ahead rises.
         top = self._max_height(swing_x, swing_x + g.look_ahead)
         lift = g.clearance_gain * max(top - height(tips[2 * s]), 0.0)
-        knee_s = g.stance_knee
-        if self._knee0 is not None and phase < g.knee_ramp:
-            knee_s += (self._knee0 - g.stance_knee) * (1.0 - phase / g.knee_ramp)
-        target[2 + s], kp[2 + s], kd[2 + s] = knee_s, g.kp_knee, g.kd_knee
+        target[2 + s], kp[2 + s], kd[2 + s] = g.stance_knee, g.kp_knee, g.kd_knee
         ff[2 + s] = -g.kd_knee_slow * rate[ks]
-        if phase < g.flex_fraction * g.t_min or tips[2 * w] - tips[2 * s] < g.extend_ahead:
+        if phase < g.flex_fraction * g.t_min:
             # Early swing: flexed, more while the tip is lower than clear_height over the ground ahead.
             miss = top + g.clear_height - tips[2 * w + 1]
             target[2 + w] = g.swing_knee + lift + g.clear_gain * max(miss, 0.0)
         else:
-            t_late = phase - g.flex_fraction * g.t_min
-            target[2 + w] = max(g.late_knee - g.reach_rate * t_late, min(g.reach_knee, g.late_knee)) + lift
+            target[2 + w] = g.late_knee + lift
         kp[2 + w], kd[2 + w] = g.kp_swing_knee, g.kd_knee
         ff[2 + w] = -g.kd_swing_knee_slow * rate[kw]
         return JointCommand(target, kp, kd, ff, lim)
