@@ -106,7 +106,7 @@ def cmd_ocp(args) -> int:
     settings = cfg.get("ocp", ocp.GaitSettings())
     overrides = {k: v for k, v in (("nodes", args.nodes), ("step_length", args.step_length),
                                    ("step_time", args.step_time)) if v is not None}
-    settings = ocp.GaitSettings.from_mapping({**__import__("dataclasses").asdict(settings), **overrides})
+    settings = settings.replace(**overrides)
     gait = ocp.solve(p, settings)
     residual = ocp.dynamics_residual(gait, p).max()
     print(f"IPOPT: {gait.status} after {gait.iterations} iterations; {gait.ipopt_time_s:.2f} s in IPOPT, "

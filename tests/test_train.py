@@ -31,12 +31,19 @@ def tiny(tmp_path_factory):
     return dataset.write(root / "walk.npz", traj, terrain, meta), root
 
 
-def test_train_runs_end_to_end(tiny):
+@pytest.fixture(scope="module")
+def trained(tiny):
+    """`bipedsym train` on the tiny data set, once for the module: (data path, results folder)."""
     path, root = tiny
     out = root / "results"
     argv = ["train", "--data", str(path), "--out-dir", str(out), "--restarts", "1", "--max-epochs", "40",
             "--workers", "1", "--no-study", "--no-compare", "--generalisation-seeds", ""]
     assert main(argv) == 0
+    return path, out
+
+
+def test_train_runs_end_to_end(trained):
+    _, out = trained
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["paper_inputs"]) == set(COORDINATES)
     for block in ("paper_inputs", "free_run"):
@@ -52,11 +59,8 @@ def test_train_runs_end_to_end(tiny):
         assert (out / "figures" / fig).exists()
 
 
-def test_saved_surrogate_reloads_and_predicts_identically(tiny):
-    path, root = tiny
-    out = root / "results"
-    if not (out / "models" / "surrogate.json").exists():
-        pytest.skip("needs test_train_runs_end_to_end")
+def test_saved_surrogate_reloads_and_predicts_identically(trained):
+    path, out = trained
     data = dataset.load(path)
     s = load_surrogate(out / "models")
     pred = s.step(data.M[1:], data.q[:-1])
@@ -70,15 +74,12 @@ def test_saved_surrogate_reloads_and_predicts_identically(tiny):
         s.step(np.zeros((2, 3)), np.zeros((2, 7)))
 
 
-def test_surrogate_exports_to_casadi_and_serves_an_ocp(tiny):
+def test_surrogate_exports_to_casadi_and_serves_an_ocp(trained):
     """The networks as a CasADi function equal the NumPy surrogate, and a short OCP on them solves
     with its predicted trajectory consistent with the NumPy surrogate stepped on the optimal moments."""
     from bipedsym import ocp
 
-    path, root = tiny
-    out = root / "results"
-    if not (out / "models" / "surrogate.json").exists():
-        pytest.skip("needs test_train_runs_end_to_end")
+    path, out = trained
     data = dataset.load(path)
     s = load_surrogate(out / "models")
     f = s.to_casadi()
