@@ -38,7 +38,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
+from scipy.linalg.lapack import dpotrf, dpotrs
 from torch.func import functional_call, jacfwd, jacrev
 
 #: trainlm's floor on mu after an accepted step: below it the damping is numerically meaningless.
@@ -104,15 +106,24 @@ def solve_damped(jtj: torch.Tensor, jte: torch.Tensor, mu: float) -> tuple[torch
         n eps max(eigenvalue) was used instead.
     """
     a = jtj + mu * torch.eye(jtj.shape[0], dtype=jtj.dtype)
-    chol, info = torch.linalg.cholesky_ex(a)
     # A factorisation can "succeed" on a numerically singular matrix with a pivot made of rounding
     # error; such a pivot (below n eps max|A_ii|, the noise floor of the eigenvalues) yields a huge
     # arbitrary step along the null space, so it counts as a failure too.
     eps = torch.finfo(a.dtype).eps
-    if int(info) == 0 and bool(torch.diagonal(chol).min() ** 2 > a.shape[0] * eps * torch.diagonal(a).max()):
-        dx = torch.cholesky_solve(-jte.unsqueeze(-1), chol).squeeze(-1)
-        if bool(torch.isfinite(dx).all()):
-            return dx, False
+    if a.dtype == torch.float64 and a.device.type == "cpu":
+        # LAPACK directly: for P ~ 50 torch's per-call overhead is 3x the factorisation itself.
+        an = a.numpy()
+        chol, info = dpotrf(an, lower=0, clean=0)
+        if info == 0 and np.diagonal(chol).min() ** 2 > an.shape[0] * eps * np.diagonal(an).max():
+            dx = torch.from_numpy(dpotrs(chol, -jte.numpy(), lower=0)[0])
+            if bool(torch.isfinite(dx).all()):
+                return dx, False
+    else:
+        chol, info = torch.linalg.cholesky_ex(a)
+        if int(info) == 0 and bool(torch.diagonal(chol).min() ** 2 > a.shape[0] * eps * torch.diagonal(a).max()):
+            dx = torch.cholesky_solve(-jte.unsqueeze(-1), chol).squeeze(-1)
+            if bool(torch.isfinite(dx).all()):
+                return dx, False
     # Pseudo-inverse on the numerically non-zero eigenvalues: the step stays in the directions the
     # data determine, instead of blowing up along the null space.
     w, v = torch.linalg.eigh(0.5 * (a + a.T))

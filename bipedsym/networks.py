@@ -23,10 +23,13 @@ from __future__ import annotations
 
 import json
 import time
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from bipedsym._validate import finite_array
 from bipedsym.lm import LMResult, lm_minimize
@@ -261,7 +264,13 @@ class MLPNormalEquations:
 
     The LM epoch cost is dominated by J^T J (N P^2 multiply-adds). The closed-form Jacobian of
     `mlp_jacobian_flat` is written, transposed, into a reused (P, N) buffer so nothing of size N P
-    is allocated per epoch, and the product runs as one GEMM on contiguous rows.
+    is allocated per epoch, and the product runs as one GEMM on contiguous rows through NumPy's
+    BLAS (OpenBLAS: 1.3 ms against torch/MKL's 2.2 ms for P = 50, N = 6800 on one core, measured).
+
+    `residual(theta)` is the training residual for `lm_minimize`'s trial steps; it keeps the hidden
+    activations of the last theta it saw, and the next call of the instance at that same tensor
+    (the accepted step, which lm_minimize passes on unchanged) reuses them instead of running the
+    hidden layer again. Tensors are matched by identity, so theta must not be modified in place.
 
     Parameters
     ----------
@@ -280,22 +289,90 @@ class MLPNormalEquations:
         self.y = y.to(torch.float64)
         self.n_hidden = int(n_hidden)
         self.jt = torch.empty((n_mlp_params(self.xt.shape[0], self.n_hidden), self.xt.shape[1]), dtype=torch.float64)
+        self._jt_np = self.jt.numpy()  # shares memory
+        self._cached = (None, None, None)  # (theta, activations (H, N), residual (N,))
+
+    def _hidden(self, theta: torch.Tensor, out: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """r = 1 / (exp(2 z) + 1) (H, N) of the hidden pre-activations z, and the residual (N,).
+
+        tanh(z) = 1 - 2 r: torch's float64 exp is ~3x faster than its tanh, the form is exact to
+        rounding in absolute terms and saturates cleanly (exp overflow gives r = 0, tanh = 1), and
+        the output w2 . (1 - 2 r) + b2 needs no second pass over r.
+        """
+        h, i = self.n_hidden, self.xt.shape[0]
+        w1, b1, w2, b2 = _split(theta.detach(), i, h)
+        r = torch.addmm(b1[:, None], w1, self.xt, beta=2.0, alpha=2.0, out=out)
+        r.exp_().add_(1.0).reciprocal_()
+        return r, (w2.sum() + b2 - self.y) - 2.0 * (w2 @ r)
+
+    def residual(self, theta: torch.Tensor) -> torch.Tensor:
+        """Training residual e (N,) at theta (P,); remembers the activations for the next call."""
+        r, e = self._hidden(theta)
+        self._cached = (theta, r, e)
+        return e
 
     def __call__(self, theta: torch.Tensor):
         i, n = self.xt.shape
         h = self.n_hidden
-        w1, b1, w2, b2 = _split(theta.detach(), i, h)
         jt = self.jt
         a = jt[h * i + h:h * i + 2 * h]  # the d out/d w2 rows are the activations themselves
-        torch.addmm(b1[:, None], w1, self.xt, out=a)
-        torch.tanh(a, out=a)
+        seen, r, e = self._cached
+        if seen is not theta:
+            r, e = self._hidden(theta)
+        torch.mul(r, -2.0, out=a).add_(1.0)
+        w2 = _split(theta.detach(), i, h)[2]
         d = jt[h * i:h * i + h]
         torch.mul(a, a, out=d)
         d.neg_().add_(1.0).mul_(w2[:, None])
         torch.mul(d[:, None, :], self.xt[None, :, :], out=jt[:h * i].view(h, i, n))
         jt[-1] = 1.0
-        e = w2 @ a + b2 - self.y
-        return jt @ jt.T, jt @ e, float(e @ e) / n
+        jtj = torch.from_numpy(self._jt_np @ self._jt_np.T)
+        return jtj, jt @ e, float(e @ e) / n
+
+
+@dataclass(frozen=True)
+class RestartJob:
+    """One random initialisation of a `NARXNetwork` fit: normalised data, split and settings."""
+
+    seed: int
+    x_train: torch.Tensor
+    y_train: torch.Tensor
+    x_val: torch.Tensor | None
+    y_val: torch.Tensor | None
+    settings: dict
+
+
+def fit_restart(job: RestartJob) -> LMResult:
+    """Train one initialisation by LM on a single BLAS/torch thread (N P^2 ~ 2e7 flops per epoch:
+    more threads only spin-wait; restarts run in parallel as processes instead)."""
+    st = job.settings
+    h = int(st["n_hidden"])
+    normal_equations = MLPNormalEquations(job.x_train, job.y_train, h)
+    xv, yv = job.x_val, job.y_val
+
+    def val_residual(theta):
+        return mlp_forward_flat(theta, xv, h) - yv
+
+    net = MLP(job.x_train.shape[1], h, seed=job.seed, init=st["init"])
+    theta0 = torch.cat([p.detach().reshape(-1) for p in net.parameters()])
+    with _single_thread(st["n_threads"]):
+        return lm_minimize(normal_equations.residual, theta0, normal_equations=normal_equations,
+                           val_residual=None if xv is None else val_residual, mu=st["mu"], min_grad=st["min_grad"],
+                           max_epochs=st["max_epochs"], max_fail=st["max_fail"])
+
+
+@contextmanager
+def _single_thread(n_threads: int | None):
+    if n_threads is None:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(int(n_threads))
+    try:
+        with threadpool_limits(int(n_threads), user_api="blas"):
+            yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 class NARXNetwork:
@@ -318,7 +395,7 @@ class NARXNetwork:
     init : {"nguyen-widrow", "small"}
         Initialisation of `MLP`.
     n_threads : int or None
-        torch intra-op threads during fit (the global setting is restored afterwards). With
+        torch and BLAS threads during fit (the global settings are restored afterwards). With
         N P^2 ~ 2e7 flops per epoch one thread is fastest; more threads spin-wait and collapse
         (measured 12x slower with 2 threads on 2 shared cores). For the seven coordinates run
         separate processes instead. None leaves torch's setting alone.
@@ -378,23 +455,21 @@ class NARXNetwork:
             raise ValueError(f"n_threads == {self.n_threads!r}, must be None or an integer >= 1")
 
     def fit(self, X, y) -> NARXNetwork:
-        """Train on X (N, F), y (N,); returns self."""
-        self._check_hyper()
-        if self.n_threads is None:
-            return self._fit(X, y)
-        previous = torch.get_num_threads()
-        torch.set_num_threads(int(self.n_threads))
-        try:
-            return self._fit(X, y)
-        finally:
-            torch.set_num_threads(previous)
+        """Train on X (N, F), y (N,); returns self. The restarts run one after the other here;
+        `bipedsym.train` spreads the restarts of all seven networks over worker processes through
+        `restart_jobs` / `fit_restart` / `set_restarts`, with the same result."""
+        jobs = self.restart_jobs(X, y)
+        return self.set_restarts(jobs, [fit_restart(job) for job in jobs])
 
-    def _fit(self, X, y) -> NARXNetwork:
+    def restart_jobs(self, X, y) -> list[RestartJob]:
+        """Normalise, split and seed the restarts of `fit` on X (N, F), y (N,): one picklable
+        `RestartJob` per initialisation, to run by `fit_restart` anywhere (this process or a worker)."""
+        self._check_hyper()
         X = finite_array(X, "X")
         y = finite_array(y, "y")
         if X.ndim != 2 or y.ndim != 1 or X.shape[0] != y.shape[0]:
             raise ValueError(f"X must be (N, F) and y (N,) with the same N, got shapes {X.shape} and {y.shape}")
-        t0 = time.perf_counter()
+        self._t0 = time.perf_counter()
         n = X.shape[0]
         self.x_scaler_ = MapMinMax().fit(X)
         self.y_scaler_ = MapMinMax().fit(y)
@@ -409,33 +484,22 @@ class NARXNetwork:
         else:
             order = np.arange(n)
         tr, va = torch.from_numpy(np.sort(order[:n - n_val])), torch.from_numpy(np.sort(order[n - n_val:]))
-        xt, yt, xv, yv = xn[tr], yn[tr], xn[va], yn[va]
-        h = int(self.n_hidden)
-
-        normal_equations = MLPNormalEquations(xt, yt, h)
-
-        def residual(theta):
-            return mlp_forward_flat(theta, xt, h) - yt
-
-        def val_residual(theta):
-            return mlp_forward_flat(theta, xv, h) - yv
-
-        best, self.restarts_ = None, []
-        for r in range(self.n_restarts):
-            net = MLP(X.shape[1], h, seed=int(seeds[r + 1]), init=self.init)
-            theta0 = torch.cat([p.detach().reshape(-1) for p in net.parameters()])
-            res = lm_minimize(residual, theta0, normal_equations=normal_equations,
-                              val_residual=val_residual if n_val else None, mu=self.mu, min_grad=self.min_grad,
-                              max_epochs=self.max_epochs, max_fail=self.max_fail)
-            score = res.val_loss if n_val else res.loss
-            self.restarts_.append({"seed": int(seeds[r + 1]), "loss": res.loss, "val_loss": res.val_loss,
-                                   "n_epochs": res.n_epochs, "stop_reason": res.stop_reason})
-            if best is None or score < best[0]:
-                best = (score, res)
-        self.result_: LMResult = best[1]
-        self.model_ = self._model_from(best[1].params, X.shape[1])
         self.n_features_in_ = X.shape[1]
-        self.fit_time_s_ = time.perf_counter() - t0
+        settings = {k: getattr(self, k) for k in ("n_hidden", "init", "mu", "min_grad", "max_epochs", "max_fail",
+                                                  "n_threads")}
+        return [RestartJob(seed=int(seeds[r + 1]), x_train=xn[tr], y_train=yn[tr], x_val=xn[va] if n_val else None,
+                           y_val=yn[va] if n_val else None, settings=settings) for r in range(self.n_restarts)]
+
+    def set_restarts(self, jobs: list[RestartJob], results: list[LMResult]) -> NARXNetwork:
+        """Keep the best of the restarts' results (validation loss, else training loss); returns self."""
+        if len(results) != len(jobs) or not results:
+            raise ValueError(f"{len(results)} results for {len(jobs)} restart jobs")
+        self.restarts_ = [{"seed": job.seed, "loss": res.loss, "val_loss": res.val_loss, "n_epochs": res.n_epochs,
+                           "stop_reason": res.stop_reason} for job, res in zip(jobs, results, strict=True)]
+        scores = [res.loss if res.val_loss is None else res.val_loss for res in results]
+        self.result_: LMResult = results[int(np.argmin(scores))]  # first of equals, as a sequential loop keeps
+        self.model_ = self._model_from(self.result_.params, self.n_features_in_)
+        self.fit_time_s_ = time.perf_counter() - getattr(self, "_t0", time.perf_counter())
         return self
 
     def _model_from(self, theta: torch.Tensor, n_inputs: int) -> MLP:

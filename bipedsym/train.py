@@ -26,7 +26,7 @@ import numpy as np
 
 from bipedsym import __version__, _io
 from bipedsym.metrics import indices
-from bipedsym.networks import COORDINATES, NARXNetwork, lagged_inputs
+from bipedsym.networks import COORDINATES, NARXNetwork, fit_restart, lagged_inputs
 
 N_TEST = 4000  # the first 20 s at 5 ms
 PAPER_TABLE1 = {  # the paper's published Table 1 (y0, alpha, beta_L, gamma_L)
@@ -64,25 +64,60 @@ def split_rows(k: np.ndarray, n_test: int = N_TEST):
 
 def fit_one(M, q, j, moment_lags=(0,), output_lags=(1,), n_test=N_TEST, seed=0, n_restarts=3, max_epochs=1000):
     """Train one network for coordinate j; returns (network, test actual, test prediction, test rows' k)."""
-    X, y = lagged_inputs(M, q, j, moment_lags, output_lags)
-    lag = max(max(moment_lags, default=0), max(output_lags))
-    k = np.arange(lag, len(q))
-    test, train = split_rows(k, n_test)
-    net = NARXNetwork(n_hidden=7, n_restarts=n_restarts, seed=seed, max_epochs=max_epochs).fit(X[train], y[train])
-    return net, y[test], net.predict(X[test]), k[test]
+    (j, net, actual, pred, k), = fit_many(M, q, [(j, moment_lags, output_lags)], n_test=n_test, seed=seed,
+                                          n_restarts=n_restarts, max_epochs=max_epochs, workers=1)
+    return net, actual, pred, k
 
 
-def _fit_job(args):
-    M, q, j, moment_lags, output_lags, n_test, seed, n_restarts, max_epochs = args
-    net, actual, pred, k = fit_one(M, q, j, moment_lags, output_lags, n_test, seed, n_restarts, max_epochs)
-    return j, net, actual, pred, k
+def fit_many(M, q, specs, *, n_test=N_TEST, seed=0, n_restarts=3, max_epochs=1000, workers=1, desc=None):
+    """Train one network per spec (j, moment_lags, output_lags), all restarts of all networks spread over
+    `workers` processes (longest first: x0's restarts run the full epoch budget, the others stop early).
+
+    Returns a list, in spec order, of (j, network, test actual, test prediction, test rows' k).
+    """
+    nets, all_jobs, owner, tests = [], [], [], []
+    for i, (j, moment_lags, output_lags) in enumerate(specs):
+        X, y = lagged_inputs(M, q, j, moment_lags, output_lags)
+        lag = max(max(moment_lags, default=0), max(output_lags))
+        k = np.arange(lag, len(q))
+        test, train = split_rows(k, n_test)
+        net = NARXNetwork(n_hidden=7, n_restarts=n_restarts, seed=seed, max_epochs=max_epochs)
+        jobs = net.restart_jobs(X[train], y[train])
+        nets.append(net)
+        tests.append((X[test], y[test], k[test]))
+        all_jobs += jobs
+        owner += [i] * len(jobs)
+    order = sorted(range(len(all_jobs)), key=lambda r: specs[owner[r]][0] != 0)  # x0 first, stable otherwise
+    results = [None] * len(all_jobs)
+    for r, res in zip(order, _pool_map([all_jobs[r] for r in order], workers, desc), strict=True):
+        results[r] = res
+    out = []
+    for i, (net, (x_test, y_test, k_test)) in enumerate(zip(nets, tests, strict=True)):
+        mine = [r for r in range(len(all_jobs)) if owner[r] == i]
+        net.set_restarts([all_jobs[r] for r in mine], [results[r] for r in mine])
+        out.append((specs[i][0], net, y_test, net.predict(x_test), k_test))
+    return out
 
 
-def _pool_map(jobs, workers):
-    if workers == 1:
-        return [_fit_job(a) for a in jobs]
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(_fit_job, jobs))
+def _pool_map(jobs, workers, desc=None):
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc=desc, unit="restart", disable=desc is None, leave=False)
+    try:
+        if workers == 1:
+            out = []
+            for job in jobs:
+                out.append(fit_restart(job))
+                bar.update()
+            return out
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            out = []
+            for res in pool.map(fit_restart, jobs):
+                out.append(res)
+                bar.update()
+            return out
+    finally:
+        bar.close()
 
 
 class Surrogate:
@@ -238,8 +273,8 @@ def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int
     n_test = min(N_TEST, len(q) // 3)
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
-    jobs = [(M, q, j, (0,), (1,), n_test, seed, n_restarts, max_epochs) for j in range(7)]
-    results = _pool_map(jobs, workers)
+    fit = {"n_test": n_test, "seed": seed, "max_epochs": max_epochs, "workers": workers}
+    results = fit_many(M, q, [(j, (0,), (1,)) for j in range(7)], n_restarts=n_restarts, desc="train", **fit)
     train_time = time.perf_counter() - t0
     progress(f"trained 7 networks in {train_time:.1f} s ({workers} processes)")
     nets = {COORDINATES[j]: net for j, net, *_ in results}
@@ -277,13 +312,13 @@ def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int
     metrics["cost"] = step_cost(surrogate, data)
     if study:
         t1 = time.perf_counter()
-        jobs = [(M, q, j, ml, ol, n_test, seed, 1, max_epochs) for ml, ol in INPUT_SETS.values() for j in range(7)]
-        rows = _pool_map(jobs, workers)
+        specs = [(j, ml, ol) for ml, ol in INPUT_SETS.values() for j in range(7)]
+        rows = fit_many(M, q, specs, n_restarts=1, desc="input sets", **fit)
         metrics["input_sets"] = {}
         for i, name in enumerate(INPUT_SETS):
             chunk = rows[7 * i : 7 * i + 7]
             metrics["input_sets"][name] = {COORDINATES[j]: indices(a, p_) for j, _, a, p_, _ in chunk}
-        progress(f"input-set study: {len(jobs)} networks in {time.perf_counter() - t1:.1f} s")
+        progress(f"input-set study: {len(specs)} networks in {time.perf_counter() - t1:.1f} s")
         # Rank the sets by test RMSE relative to persistence (averaged over the coordinates), then give
         # the winner the paper's rigour: all restarts, as for the paper's set.
         pers = metrics["baselines"]["persistence"]
@@ -293,7 +328,7 @@ def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int
                 for n, v in metrics["input_sets"].items()}
         best = min(rank, key=rank.get)
         ml, ol = INPUT_SETS[best]
-        rows = _pool_map([(M, q, j, ml, ol, n_test, seed, n_restarts, max_epochs) for j in range(7)], workers)
+        rows = fit_many(M, q, [(j, ml, ol) for j in range(7)], n_restarts=n_restarts, desc="best set", **fit)
         metrics["best_input_set"] = {"name": best, "rmse_over_persistence": rank,
                                      "metrics": {COORDINATES[j]: indices(a, p_) for j, _, a, p_, _ in rows}}
         progress(f"best input set: {best}")
