@@ -13,6 +13,8 @@ Sample function, inputs -> outputs (flat float64 vectors, layouts in `bipedsym.d
 
 with info = [max penetration L, sliding L, max penetration R, sliding R, x_tipL, x_tipR] at the end.
 A batch entry point runs B robots (inputs and outputs stacked row-wise) split across OpenMP threads.
+A rows entry point (`CompiledSample.rows`) runs one robot's next sample in place in its recorded
+arrays (state row k in, row k + 1 out), so a simulation loop copies no state in or out.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import os
 import platform
 import subprocess
 import tempfile
-from functools import cache
+from functools import cache, partial
 from pathlib import Path
 
 import casadi as ca
@@ -78,9 +80,11 @@ def sample_function(n_sub: int, integrator: str, dt: float) -> ca.Function:
     return ca.Function("sample", [x, contact, command, windows, p, cp], outs, list(NAMES_IN), list(NAMES_OUT))
 
 
-# A batch of robots: our own loop over the generated single-robot function, split across threads
-# with OpenMP (each thread with its own work arrays; the generated code is otherwise pure).
+# Our own entry points around the generated single-robot function: a batch of robots split across
+# threads with OpenMP (each thread with its own work arrays; the generated code is otherwise pure),
+# and one robot stepped in place in its run's arrays.
 _BATCH_C = r"""
+#include <math.h>
 #include <stdlib.h>
 typedef long long int casadi_int;
 int sample(const double** arg, double** res, casadi_int* iw, double* w, int mem);
@@ -111,6 +115,46 @@ int sample_batch(int n, int nthreads, const double** in, double** out) {
     free(res);
   }
   return err;
+}
+
+/* One robot, in place in a run's arrays: sample k = r->k reads rows k of x (n + 1, 14) and
+   contact (n + 1, 6), writes their rows k + 1 and rows k of F, M (n, 4) and info (n, 6), then
+   advances r->k. The sample index lives here, not in an argument: each argument ctypes converts
+   costs about as much as the rest of a sample's Python bookkeeping.
+   Returns 0; 2 if the new state has a non-finite entry (the sample is still counted); 1 if the
+   generated code failed, 3 if k is outside [0, n) (neither counted). */
+typedef struct {
+  casadi_int k, n;
+  double *x, *contact;
+  const double *command, *windows, *p, *cp;
+  double *F, *M, *info;
+  const double** arg;
+  double** res;
+  casadi_int* iw;
+  double* w;
+} sample_rows_t;
+
+int sample_next(sample_rows_t* r) {
+  const casadi_int k = r->k;
+  if (k < 0 || k >= r->n) return 3;
+  const double** arg = r->arg;
+  double** res = r->res;
+  arg[0] = r->x + 14 * k;
+  arg[1] = r->contact + %(n_contact)d * k;
+  arg[2] = r->command;
+  arg[3] = r->windows;
+  arg[4] = r->p;
+  arg[5] = r->cp;
+  res[0] = r->x + 14 * (k + 1);
+  res[1] = r->contact + %(n_contact)d * (k + 1);
+  res[2] = r->F + 4 * k;
+  res[3] = r->M + 4 * k;
+  res[4] = r->info + 6 * k;
+  if (sample(arg, res, r->iw, r->w, 0)) return 1;
+  r->k = k + 1;
+  for (int i = 0; i < 14; ++i)
+    if (!isfinite(res[0][i])) return 2;
+  return 0;
 }
 """
 
@@ -153,8 +197,12 @@ def build(n_sub: int, integrator: str, dt: float) -> Path:
         cg.generate(tmp + os.sep)
         batch_c = Path(tmp) / "batch.c"
         batch_c.write_text(_BATCH_C % {"sizes_in": ", ".join(map(str, SIZES_IN)),
-                                       "sizes_out": ", ".join(map(str, SIZES_OUT))})
-        flags = ["-O3", "-march=native", "-ffp-contract=off", "-fPIC", "-shared", "-fopenmp"]
+                                       "sizes_out": ", ".join(map(str, SIZES_OUT)), "n_contact": N_CONTACT})
+        # -fno-semantic-interposition: CasADi emits its helpers (casadi_sq, casadi_fmax, ...) as global
+        # functions, which -fPIC alone must call through the PLT, one call per x*x; inlined, a sample
+        # takes ~20% less time, with the same results (-ffp-contract=off keeps every rounding as written).
+        flags = ["-O3", "-march=native", "-ffp-contract=off", "-fno-semantic-interposition", "-fPIC", "-shared",
+                 "-fopenmp"]
         out = Path(tmp) / "sample.so"
         sources = [str(Path(tmp) / "sample.c"), str(batch_c)]
         cmd = [os.environ.get("CC", "gcc"), *flags, *sources, "-o", str(out), "-lm"]
@@ -163,6 +211,12 @@ def build(n_sub: int, integrator: str, dt: float) -> Path:
             raise RuntimeError(f"compiling the sample function failed ({' '.join(cmd)}):\n{r.stderr[-2000:]}")
         os.replace(out, lib)  # atomic: a concurrent or interrupted build never leaves a half file
     return lib
+
+
+@cache
+def _library(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
+    """The loaded shared library (building it on first use); cached, since `build` hashes sources."""
+    return ctypes.CDLL(str(build(n_sub, integrator, dt)))
 
 
 class CompiledSample:
@@ -175,7 +229,7 @@ class CompiledSample:
     def __init__(self, n_sub: int, integrator: str, dt: float, batch: int = 1, threads: int | None = None):
         self.batch = batch
         self.threads = threads or os.cpu_count() or 1
-        self._lib = ctypes.CDLL(str(build(n_sub, integrator, dt)))
+        self._lib = _library(n_sub, integrator, dt)
         fn = self._lib.sample
         fn.restype = ctypes.c_int
         sz = [ctypes.c_longlong() for _ in range(4)]
@@ -193,7 +247,17 @@ class CompiledSample:
         self._fn = fn
         self._batch_fn = self._lib.sample_batch
         self._batch_fn.restype = ctypes.c_int
+        # No argtypes: ctypes then passes the byref() as is, measurably faster than checking it.
+        self._next_fn = self._lib.sample_next
+        self._next_fn.restype = ctypes.c_int
+        self._work = (n_arg, n_res, n_iw, n_w)
         self._lib.sample_incref()
+
+    def rows(self, x, contact, command, windows, p, cp, F, M, info) -> RowSampler:
+        """A `RowSampler` over one run's arrays (float64, C-contiguous): x (n + 1, 14), contact
+        (n + 1, 6), F and M (n, 4), info (n, 6) the recorded rows (row 0 of x, contact the
+        initial state); command (20,), windows (32,), p (13,), cp (6,) read at every call."""
+        return RowSampler(self, x, contact, command, windows, p, cp, F, M, info)
 
     def run(self) -> None:
         if self.batch == 1:
@@ -202,6 +266,63 @@ class CompiledSample:
             err = self._batch_fn(self.batch, min(self.threads, self.batch), self._arg, self._res)
         if err:
             raise RuntimeError("compiled sample function reported an error")
+
+
+class _Rows(ctypes.Structure):
+    """sample_rows_t of the C code."""
+
+    _fields_ = [("k", ctypes.c_longlong), ("n", ctypes.c_longlong)] + [
+        (name, ctypes.c_void_p)
+        for name in ("x", "contact", "command", "windows", "p", "cp", "F", "M", "info", "arg", "res", "iw", "w")
+    ]
+
+
+class RowSampler:
+    """One robot's samples in place in its recorded arrays (see `CompiledSample.rows`).
+
+    `step()` integrates the next sample, k = `k` (the samples taken so far, from 0): the state from
+    row k of x and contact, the new state into row k + 1, the sample's F, M, info into row k of
+    theirs. Returns 0, or 2 if the new state has a non-finite entry; raises RuntimeError if the
+    generated code fails or all n rows are used. Holds its own work arrays, so samplers over one
+    library may interleave (a controller may itself simulate).
+    """
+
+    def __init__(self, cs: CompiledSample, x, contact, command, windows, p, cp, F, M, info):
+        n = len(F)
+        shapes = dict(x=(n + 1, 14), contact=(n + 1, N_CONTACT), command=(N_COMMAND,), windows=(N_WINDOWS,),
+                      p=(13,), cp=(6,), F=(n, 4), M=(n, 4), info=(n, 6))
+        arrays = dict(x=x, contact=contact, command=command, windows=windows, p=p, cp=cp, F=F, M=M, info=info)
+        for name, a in arrays.items():
+            # C reads and writes through raw pointers: a wrong shape or a strided view would corrupt memory.
+            written = name in ("x", "contact", "F", "M", "info")
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
+                    and a.shape == shapes[name] and (a.flags.writeable or not written)):
+                raise ValueError(f"RowSampler {name} must be a C-contiguous float64 array of shape {shapes[name]}"
+                                 f"{' (writeable)' if written else ''}, got {getattr(a, 'shape', type(a).__name__)}")
+        n_arg, n_res, n_iw, n_w = cs._work
+        self._arg = (ctypes.c_void_p * max(n_arg, 6))()
+        self._res = (ctypes.c_void_p * max(n_res, 5))()
+        self._iw = (ctypes.c_longlong * max(n_iw, 1))()
+        self._w = (ctypes.c_double * max(n_w, 1))()
+        self._arrays = arrays  # the struct holds bare addresses: keep the arrays alive with it
+        work = [ctypes.addressof(b) for b in (self._arg, self._res, self._iw, self._w)]
+        self._rows = _Rows(0, n, *(a.ctypes.data for a in arrays.values()), *work)
+        # `raw()`: `step` without its checks (1: the generated code failed, 3: no rows left), a C-level
+        # partial, for a loop where every 100 ns of Python per sample shows.
+        self.raw = partial(cs._next_fn, ctypes.byref(self._rows))
+
+    @property
+    def k(self) -> int:
+        """Samples taken so far (the next one's index)."""
+        return self._rows.k
+
+    def step(self) -> int:
+        err = self.raw()
+        if err == 1:
+            raise RuntimeError("compiled sample function reported an error")
+        if err == 3:
+            raise RuntimeError(f"all {self._rows.n} rows of this run are used")
+        return err
 
 
 @cache

@@ -17,6 +17,9 @@ unstable at the gains needed to carry the body; evaluated every 0.5 ms it stands
 from __future__ import annotations
 
 import math
+import struct
+import sys
+from bisect import bisect_right
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -34,14 +37,38 @@ BACKENDS = ("compiled", "numpy")
 
 
 _FIELDS = ("target", "kp", "kd", "feedforward", "limit")
+_PACK = struct.Struct("20d")  # the (20,) command layout [target, kp, kd, feedforward, limit], native float64
+_BIG = 1e300  # compiled code needs a finite bound
+_PACK_MOMENTS = struct.Struct("4d")
+_NO_PD = bytes(12 * 8)  # moments alone: target, kp, kd all zero (0.0 is all zero bits)...
+_NO_LIMIT = struct.pack("4d", *(_BIG,) * 4)  # ...and no limit
+# The byte of each packed kp, kd (entries 4..11) that holds its sign bit: all < 0x80 iff no gain has its
+# sign bit set, one C-level test where min() over 8 floats costs more than the rest of the validation.
+_GAIN_SIGNS = slice(39, 96, 8) if sys.byteorder == "little" else slice(32, 96, 8)
 
 
-@dataclass(frozen=True)
+def _four(value, name: str):
+    """A field as 4 values (a list or tuple of 4 as it is); numbers are checked by the caller."""
+    if isinstance(value, list | tuple):
+        if len(value) == 4:
+            return value
+    elif isinstance(value, float | int):
+        return (value,) * 4
+    elif isinstance(value, np.ndarray) and value.shape == (4,):
+        return value.tolist()
+    a = np.asarray(value, dtype=float) if not isinstance(value, str) else None
+    if a is None or a.shape not in ((), (4,)):
+        raise ValueError(f"JointCommand.{name} must be a number or 4 numbers, got {value!r}")
+    return np.broadcast_to(a, (4,)).tolist()
+
+
+@dataclass(frozen=True, init=False)
 class JointCommand:
     """PD law M = clip(feedforward + kp (target - q_joint) - kd q'_joint, -limit, limit), per joint.
 
     Each field is a scalar or a length-4 sequence in joint order beta_L, beta_R, gamma_L, gamma_R.
-    Units: target rad, kp N m/rad, kd N m s/rad, feedforward and limit N m. Validated when built.
+    Units: target rad, kp N m/rad, kd N m s/rad, feedforward and limit N m. Validated when built:
+    target, kp, kd, feedforward finite, kp and kd >= 0, limit > 0 (inf allowed).
     """
 
     target: Sequence[float] | float
@@ -50,53 +77,86 @@ class JointCommand:
     feedforward: Sequence[float] | float = 0.0
     limit: Sequence[float] | float = math.inf
 
-    def __post_init__(self) -> None:
-        # Called once per sample by every controller: one array build and three reductions on the
-        # common path; the slow path below only runs to say what is wrong.
+    def __init__(self, target: Sequence[float] | float, kp: Sequence[float] | float, kd: Sequence[float] | float,
+                 feedforward: Sequence[float] | float = 0.0, limit: Sequence[float] | float = math.inf) -> None:
+        # Built by a controller at every sample, where the dataclass __init__ (object.__setattr__ per
+        # field), an array and NumPy reductions cost more than the whole of simulate's bookkeeping; so
+        # lists of 4 and floats take a few C-level calls here, and `_explain` only runs on bad input.
+        d = self.__dict__
+        d["target"], d["kp"], d["kd"], d["feedforward"], d["limit"] = target, kp, kd, feedforward, limit
         parts = []
-        for name in _FIELDS:
-            value = getattr(self, name)
-            if isinstance(value, list | tuple) and len(value) == 4:
-                parts.extend(value)
-            elif isinstance(value, int | float) and not isinstance(value, bool):
-                parts.extend((value,) * 4)
+        for value in (target, kp, kd, feedforward):
+            if type(value) is list and len(value) == 4:
+                parts += value
+            elif type(value) is float:
+                parts += (value,) * 4
             else:
-                parts.extend(self._four(name, value))
+                parts += _four(value, _FIELDS[len(parts) // 4])
+        if type(limit) is float and limit > 0:  # NaN fails the test
+            limits = (limit if limit < _BIG else _BIG,) * 4
+        else:
+            limits = self._limits()
         try:
-            ok = all(map(math.isfinite, parts[:16])) and min(parts[4:12]) >= 0 and min(parts[16:]) > 0
-            v = np.array(parts, dtype=float)
-        except (TypeError, ValueError):
+            packed = _PACK.pack(*parts, *limits)
+            # A non-finite entry makes the sum non-finite; a sum that merely overflows, or a gain of
+            # -0.0 (sign bit set, yet >= 0), goes on to _explain and passes there.
+            ok = math.isfinite(sum(parts)) and packed[_GAIN_SIGNS].isascii()
+        except (TypeError, struct.error):
             raise ValueError(f"JointCommand fields must be numbers, got {self!r}") from None
         if not ok:
-            self._explain(v)
-        np.minimum(v[16:], 1e300, out=v[16:])  # compiled code needs a finite bound
-        v.setflags(write=False)
-        object.__setattr__(self, "_vector", v)
+            self._explain(parts)
+        d["_packed"] = packed  # the (20,) vector's bytes: what the compiled path copies
 
-    @staticmethod
-    def _four(name, value):
-        a = np.asarray(value, dtype=float) if not isinstance(value, str) else None
-        if a is None or a.shape not in ((), (4,)):
-            raise ValueError(f"JointCommand.{name} must be a number or 4 numbers, got {value!r}")
-        return np.broadcast_to(a, (4,)).tolist()
+    def _limits(self) -> list:
+        """The 4 limits, checked > 0 and clipped to the finite bound compiled code needs."""
+        limits = _four(self.limit, "limit")
+        try:
+            ok = all(v > 0 for v in limits)  # written so that NaN fails too
+        except TypeError:
+            raise ValueError(f"JointCommand fields must be numbers, got {self!r}") from None
+        if not ok:
+            raise ValueError(f"JointCommand.limit == {self.limit!r}, must be > 0 (N m)")
+        return [v if v < _BIG else _BIG for v in limits]
 
-    def _explain(self, v):
+    def _explain(self, parts) -> None:
+        """Raise naming the bad field of `parts` (the first 16 entries); return if there is none."""
         for k, name in enumerate(_FIELDS[:4]):
-            if not np.isfinite(v[4 * k : 4 * k + 4]).all():
+            if not all(map(math.isfinite, parts[4 * k : 4 * k + 4])):
                 raise ValueError(f"JointCommand.{name} == {getattr(self, name)!r}, must be finite")
-        if (v[4:12] < 0).any():
+        if min(parts[4:12]) < 0:
             raise ValueError(f"JointCommand gains must be >= 0, got kp == {self.kp!r}, kd == {self.kd!r}")
-        raise ValueError(f"JointCommand.limit == {self.limit!r}, must be > 0 (N m)")
 
     def as_vector(self) -> np.ndarray:
-        """(20,) [target, kp, kd, feedforward, limit]."""
-        return self._vector
+        """(20,) [target, kp, kd, feedforward, limit], read-only; an infinite limit reads 1e300."""
+        v = self.__dict__.get("_vector")
+        if v is None:
+            v = np.frombuffer(self._packed, dtype=float)
+            self.__dict__["_vector"] = v
+        return v
+
+
+def _write_command(out, t: float, buf: memoryview, offset: int = 0) -> None:
+    """Write a controller's return value into buf[offset : offset + 160] (bytes of the (20,) command
+    layout), or raise saying what is wrong with it."""
+    if isinstance(out, JointCommand):
+        buf[offset : offset + _PACK.size] = out._packed
+        return
+    m = out.tolist() if type(out) is np.ndarray else out
+    if (type(m) is list or type(m) is tuple) and len(m) == 4:
+        # Shortcut for 4 plain numbers; anything it does not take goes through NumPy below, as before.
+        try:
+            if math.isfinite(sum(m)):  # a non-finite entry makes the sum non-finite
+                buf[offset : offset + _PACK.size] = _NO_PD + _PACK_MOMENTS.pack(*m) + _NO_LIMIT
+                return
+        except (TypeError, struct.error):
+            pass
+    buf[offset : offset + _PACK.size] = command_vector(out, t).tobytes()
 
 
 def command_vector(out, t: float) -> np.ndarray:
     """Normalise a controller's return value to the (20,) command layout, or say what is wrong."""
     if isinstance(out, JointCommand):
-        return out._vector
+        return out.as_vector()
     try:
         M = np.asarray(out, dtype=float)
     except (TypeError, ValueError):
@@ -109,7 +169,7 @@ def command_vector(out, t: float) -> np.ndarray:
         raise ValueError(f"controller returned non-finite moments {M.tolist()} at t = {t:.4f} s")
     cmd = np.zeros(N_COMMAND)
     cmd[12:16] = M
-    cmd[16:20] = 1e300
+    cmd[16:20] = _BIG
     return cmd
 
 
@@ -298,7 +358,9 @@ def simulate_batch(
     ]
     T = (np.arange(n) + 1) * sample_dt
     bar = _progress(n * B, progress)
-    if backend == "compiled":
+    if backend == "compiled" and B == 1:
+        _run_one_compiled(runs[0], n_sub, integrator, step_dt, sample_dt, bar)
+    elif backend == "compiled":
         _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar)
     else:
         _run_numpy(runs, n, n_sub, integrator, step_dt, sample_dt, bar)
@@ -309,7 +371,12 @@ def simulate_batch(
 
 
 class _Run:
-    """One robot's run: its state between samples, its recorded samples, its stop check."""
+    """One robot's run: its recorded samples, its current terrain windows and command, its stop check.
+
+    Row k + 1 of X (n + 1, 14) and C (n + 1, 6) is the state after sample k, row 0 the initial one,
+    so the compiled path integrates straight from one row into the next; info (n, 6) is the sample
+    function's info. `k` is the number of samples recorded so far, their state X[k], C[k].
+    """
 
     def __init__(self, p, terrain, controller, q0, qd0, contact0, cp, limits, n):
         if not isinstance(p, Params):
@@ -321,61 +388,139 @@ class _Run:
         self.p, self.terrain, self.controller, self.q0, self.qd0 = p, terrain, controller, q0, qd0
         self.cp = cp.as_array()
         self.flat = terrain.points.ravel()
-        self.x = np.concatenate([q0, qd0])
+        self.X, self.C = np.empty((n + 1, 14)), np.empty((n + 1, 6))
+        self.X[0, :7], self.X[0, 7:] = q0, qd0
         if contact0 is None:
-            self.c = initial_contact(p, terrain, q0, qd0, cp)
+            self.C[0] = initial_contact(p, terrain, q0, qd0, cp)
         else:
-            self.c = finite_array(contact0, "contact0", 6)
-            if self.c.shape != (6,) or not set(self.c[[0, 3]]) <= {0.0, 1.0}:
+            c0 = finite_array(contact0, "contact0", 6)
+            if c0.shape != (6,) or not set(c0[[0, 3]]) <= {0.0, 1.0}:
                 raise ValueError(f"contact0 must be (6,) [touching_L, ax_L, ay_L, touching_R, ax_R, ay_R] "
-                                 f"with touching 0 or 1, got {self.c.tolist()}")
+                                 f"with touching 0 or 1, got {c0.tolist()}")
+            self.C[0] = c0
+        self.M, self.F, self.info = np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 6))
+        self.cmd = np.zeros(N_COMMAND)
+        self.cmd_bytes = memoryview(self.cmd).cast("B")
+        self.win = np.empty(4 * WINDOW)
         tips = backends.numpy_function("foot_positions")(q0, p.as_array())
-        self.iL, self.iR = terrain.window_start(tips[0]), terrain.window_start(tips[2])
+        self.set_windows(terrain.window_start(tips[0]), terrain.window_start(tips[2]))
         self.stop = _Stopper(terrain, p, limits)
-        self.X, self.C = np.empty((n, 14)), np.empty((n, 6))
-        self.M, self.F, self.info = np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 4))
-        self.m = n
+        self.k = 0
         self.active = True
         self.outcome = Outcome("ok", f"simulated {n} samples")
 
-    def command(self, t: float) -> np.ndarray:
-        x = self.x
-        return command_vector(self.controller(t, x[:7].copy(), x[7:].copy()), t)
+    def command(self, t: float) -> None:
+        """Ask the controller at time t (s), with the current state, and write its command into `cmd`."""
+        x = self.X[self.k]
+        _write_command(self.controller(t, x[:7].copy(), x[7:].copy()), t, self.cmd_bytes)
 
-    def windows_into(self, out: np.ndarray) -> None:
+    def set_windows(self, iL: int, iR: int) -> None:
+        """Hand the terrain windows starting at points iL, iR to the following samples."""
+        self.iL, self.iR = iL, iR
         W = 2 * WINDOW
-        out[:W] = self.flat[2 * self.iL : 2 * self.iL + W]
-        out[W:] = self.flat[2 * self.iR : 2 * self.iR + W]
+        self.win[:W] = self.flat[2 * iL : 2 * iL + W]
+        self.win[W:] = self.flat[2 * iR : 2 * iR + W]
 
     def record(self, k, t_end, x_new, c_new, F, M, info) -> None:
+        """Check and keep sample k (its end at t_end, s), or stop the run."""
         bad = self.stop(x_new, info, self.iL, self.iR, t_end)
         if bad is None or bad == "fell":
-            self.X[k], self.C[k], self.F[k], self.M[k], self.info[k] = x_new, c_new, F, M, info[:4]
-            self.x, self.c = self.X[k], self.C[k]
-            self.iL, self.iR = self.terrain.window_start(info[4]), self.terrain.window_start(info[5])
+            self.X[k + 1], self.C[k + 1], self.F[k], self.M[k], self.info[k] = x_new, c_new, F, M, info
+            self.k = k + 1
+            iL, iR = self.terrain.window_start(info[4]), self.terrain.window_start(info[5])
+            if (iL, iR) != (self.iL, self.iR):
+                self.set_windows(iL, iR)
         if bad is not None:
-            self.outcome, self.active = bad, False
-            self.m = k if bad == "diverged" else k + 1  # a diverged sample is not recorded
+            self.finish(k, bad)
+
+    def finish(self, k, bad: Outcome) -> None:
+        """Stop at sample k: a fall is recorded, a diverged sample is not."""
+        self.outcome, self.active = bad, False
+        self.k = k if bad == "diverged" else k + 1
 
     def trajectory(self, T, base: dict) -> Trajectory:
-        m = self.m
+        m = self.k
         if self.outcome == "ok":
             self.outcome = Outcome("ok", f"simulated {T[m - 1]:g} s")
-        C = self.C[:m]
+        X, C, info = self.X[1 : m + 1], self.C[1 : m + 1], self.info[:m]
         settings = dict(base, params=self.p.as_dict(), terrain=self.terrain.meta)
         return Trajectory(
-            t=T[:m].copy(), q=self.X[:m, :7].copy(), qd=self.X[:m, 7:].copy(), M=self.M[:m].copy(),
-            F=self.F[:m].copy(), contact=C[:, [0, 3]] > 0.5, sliding=self.info[:m, [1, 3]] > 0.5,
-            anchor=C.reshape(m, 2, 3)[:, :, 1:].copy(), penetration=self.info[:m, [0, 2]].copy(),
+            t=T[:m].copy(), q=X[:, :7].copy(), qd=X[:, 7:].copy(), M=self.M[:m].copy(),
+            F=self.F[:m].copy(), contact=C[:, [0, 3]] > 0.5, sliding=info[:, [1, 3]] > 0.5,
+            anchor=C.reshape(m, 2, 3)[:, :, 1:].copy(), penetration=info[:, [0, 2]].copy(),
             outcome=self.outcome, q0=self.q0, qd0=self.qd0, settings=settings,
         )
 
 
-def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
+_STATE = struct.Struct("3d")  # x0, y0, alpha of a state row
+_INFO = struct.Struct("6d")  # an info row
+
+
+def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
+    """`simulate`'s loop: one robot, the compiled sample integrating in place in the run's arrays.
+
+    Per sample, besides the controller and the C call, only scalar work: the state goes to the
+    controller as two fresh (7,) copies, a `JointCommand` is copied as its 160 bytes, the stop
+    checks run on floats unpacked from the rows C just wrote, and the terrain lookups (tip windows,
+    ground under the torso) are redone only when a point leaves the interval its last one holds for.
+    `_Stopper` is consulted, and has the last word, only when a check trips.
+    """
     from bipedsym.compiled import compiled_sample
 
+    n = len(r.F)
+    sampler = compiled_sample(n_sub, integrator, step_dt).rows(
+        r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info)
+    step = sampler.raw
+    Xf = r.X.reshape(-1)
+    x_bytes, info_bytes = memoryview(r.X).cast("B"), memoryview(r.info).cast("B")
+    state, info_of = _STATE.unpack_from, _INFO.unpack_from
+    controller, cmd_bytes, stop = r.controller, r.cmd_bytes, r.stop
+    window_at, segment = stop.window_at, stop.segment
+    max_pen, min_height, max_tilt = stop.limits.max_penetration, stop.min_height, stop.limits.max_tilt
+    iL, iR = r.iL, r.iR
+    (loL, hiL), (loR, hiR) = stop.bounds(iL), stop.bounds(iR)
+    keep_L0 = keep_L1 = keep_R0 = keep_R1 = math.nan  # (first sample: look the windows up)
+    seg_lo, seg_hi, sx, sy, sdy, sdx = segment(r.X[0, 0])
+    for k in range(n):
+        t = k * sample_dt
+        o = 14 * k
+        out = controller(t, Xf[o : o + 7].copy(), Xf[o + 7 : o + 14].copy())
+        if type(out) is JointCommand:
+            cmd_bytes[:] = out._packed
+        else:
+            _write_command(out, t, cmd_bytes)
+        err = step()
+        if err == 1 or err == 3:
+            raise RuntimeError(f"compiled sample function reported an error ({err}) at sample {k}")
+        x0, y0, alpha = state(x_bytes, 8 * o + 112)
+        pen_L, _, pen_R, _, tip_L, tip_R = info_of(info_bytes, 48 * k)
+        if not (seg_lo <= x0 < seg_hi):
+            seg_lo, seg_hi, sx, sy, sdy, sdx = segment(x0)
+        # _Stopper's conditions on floats (a superset, with NaN); err == 2: a non-finite state.
+        if (err or pen_L > max_pen or pen_R > max_pen or not (loL <= tip_L <= hiL and loR <= tip_R <= hiR)
+                or y0 - (sy + sdy * (x0 - sx) / sdx) < min_height or abs(alpha) > max_tilt):
+            bad = stop(r.X[k + 1], r.info[k], iL, iR, t + sample_dt)
+            if bad is not None:
+                r.finish(k, bad)
+                break
+        if not (keep_L0 <= tip_L < keep_L1 and keep_R0 <= tip_R < keep_R1):
+            (jL, keep_L0, keep_L1), (jR, keep_R0, keep_R1) = window_at(tip_L), window_at(tip_R)
+            if jL != iL or jR != iR:
+                r.set_windows(jL, jR)
+                iL, iR = jL, jR
+                (loL, hiL), (loR, hiR) = stop.bounds(iL), stop.bounds(iR)
+        if bar is not None:
+            bar.update(1)
+    else:
+        r.k = n
+
+
+def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
+    """B robots, one batched compiled call per sample (its own buffers: a controller may simulate)."""
+    from bipedsym.compiled import CompiledSample
+
     B = len(runs)
-    cs = compiled_sample(n_sub, integrator, step_dt, B)
+    cs = CompiledSample(n_sub, integrator, step_dt, B)
     inp = {k: v.reshape(B, -1) for k, v in cs.inputs.items()}  # views: (B, size) for B = 1 too
     out = [cs.outputs[k].reshape(B, -1) for k in ("x_next", "contact_next", "F_mean", "M_mean", "info")]
     x_in, c_in, cmd_in, win_in = inp["x"], inp["contact"], inp["command"], inp["windows"]
@@ -387,9 +532,10 @@ def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
         live = [(i, r) for i, r in enumerate(runs) if r.active]
         if not live:
             break
+        for _, r in live:
+            r.command(t)
         for i, r in live:
-            x_in[i], c_in[i], cmd_in[i] = r.x, r.c, r.command(t)
-            r.windows_into(win_in[i])
+            x_in[i], c_in[i], cmd_in[i], win_in[i] = r.X[k], r.C[k], r.cmd, r.win
         cs.run()
         x1, c1, F, M, info = out
         for i, r in live:
@@ -400,31 +546,60 @@ def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
 
 def _run_numpy(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
     step = _numpy_sample(n_sub, integrator, step_dt)
-    win = np.empty(4 * WINDOW)
     for r in runs:
         pa, cpa = r.p.as_array(), r.cp
         for k in range(n):
             if not r.active:
                 break
             t = k * sample_dt
-            cmd = r.command(t)
-            r.windows_into(win)
-            r.record(k, t + sample_dt, *step(r.x, r.c, cmd, win, pa, cpa))
+            r.command(t)
+            r.record(k, t + sample_dt, *step(r.X[k], r.C[k], r.cmd, r.win, pa, cpa))
             if bar is not None:
                 bar.update(1)
 
 
 class _Stopper:
-    """Per-sample checks that end a run: non-finite state, deep penetration, a fall."""
+    """Per-sample checks that end a run: a non-finite state, deep penetration, a tip outside its
+    terrain window, a fall. The compiled loop inlines the same conditions and calls this when one trips."""
 
     def __init__(self, terrain: Terrain, p: Params, limits: FallLimits):
         self.terrain, self.limits = terrain, limits
         self.min_height = limits.min_height * (p.l1 + p.l2 + p.r0)
         self.last = len(terrain.points) - WINDOW
         self.xs = terrain._xs
+        self._ys = terrain.points[:, 1].tolist()
+
+    def segment(self, x: float) -> tuple[float, float, float, float, float, float]:
+        """(lo, hi, x0, y0, dy, dx): the terrain segment Terrain.height_at uses for every abscissa in
+        [lo, hi), m, and its start and rise and run, so that height = y0 + dy * (x - x0) / dx is
+        Terrain.height_at(x) to the bit (the same operations)."""
+        xs, ys = self.xs, self._ys
+        n = len(xs) - 2
+        i = min(max(bisect_right(xs, x) - 1, 0), n)
+        lo = xs[i] if i > 0 else -math.inf
+        hi = xs[i + 1] if i < n else math.inf
+        return lo, hi, xs[i], ys[i], ys[i + 1] - ys[i], xs[i + 1] - xs[i]
+
+    def height(self, x: float) -> float:
+        """Terrain.height_at(x), m."""
+        _, _, x0, y0, dy, dx = self.segment(x)
+        return y0 + dy * (x - x0) / dx
+
+    def window_at(self, x: float) -> tuple[int, float, float]:
+        """(i, lo, hi): Terrain.window_start(x), and the abscissae [lo, hi) m for which it is the same."""
+        xs, last = self.xs, self.last
+        i = min(max(bisect_right(xs, x) - 2, 0), last)
+        return i, xs[i + 1] if i > 0 else -math.inf, xs[i + 2] if i < last else math.inf
+
+    def bounds(self, i: int) -> tuple[float, float]:
+        """(lo, hi) m: where a tip must stay over a sample that used the window starting at point i
+        (the window check of `__call__`, unbounded at the terrain's ends)."""
+        if 0 < i < self.last:
+            return self.xs[i], self.xs[i + WINDOW - 1]
+        return -math.inf, math.inf
 
     def __call__(self, x, info, iL, iR, t) -> Outcome | None:
-        if not math.isfinite(x.sum()):
+        if not all(map(math.isfinite, x.tolist())):
             return Outcome("diverged", f"non-finite state at t = {t:.3f} s")
         pen = max(info[0], info[2])
         if pen > self.limits.max_penetration:
@@ -440,7 +615,7 @@ class _Stopper:
             if inner and not (xs[i] <= tip <= xs[i + WINDOW - 1]):
                 return Outcome("diverged", f"{'LR'[side]} tip left its terrain window at t = {t:.3f} s: "
                                "terrain segments too short for the tip's speed over one sample")
-        height = x[1] - self.terrain.height_at(x[0])
+        height = x[1] - self.height(x[0])
         if height < self.min_height:
             return Outcome("fell", f"torso centre {height:.2f} m above the ground at t = {t:.3f} s "
                            f"(limit {self.min_height:.2f} m)")

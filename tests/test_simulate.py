@@ -208,3 +208,68 @@ def test_batch_continues_when_one_robot_falls():
     assert trajs[1].outcome == "fell" and len(trajs[1]) < 400
     with pytest.raises(ValueError, match=r"disagree on the number of robots: \[2, 3\]"):
         simulate_batch([P, P], Terrain.flat(), hold(q0), np.stack([q0] * 3), qd0, 0.1)
+
+
+def test_joint_command_refuses_nan_anywhere_and_packs_what_it_was_given():
+    for bad in ([1.0, np.nan, 1.0, 1.0], np.nan):
+        with pytest.raises(ValueError, match="JointCommand.limit == .*must be > 0"):
+            JointCommand(0.0, kp=1.0, kd=1.0, limit=bad)
+    with pytest.raises(ValueError, match="JointCommand.kd == .*must be finite"):
+        JointCommand(0.0, kp=1.0, kd=[1.0, 1.0, np.nan, 1.0])
+    with pytest.raises(ValueError, match="JointCommand fields must be numbers"):
+        JointCommand(["a", 0.0, 0.0, 0.0], kp=1.0, kd=1.0)
+    command = JointCommand((0.1, 0.2, 0.3, 0.4), kp=[1, 2, 3, 4], kd=np.float64(0.5), feedforward=-0.0,
+                           limit=[1.0, 2.0, np.inf, 4.0])
+    expected = [0.1, 0.2, 0.3, 0.4, 1, 2, 3, 4, 0.5, 0.5, 0.5, 0.5, 0, 0, 0, 0, 1.0, 2.0, 1e300, 4.0]
+    assert command.as_vector().tolist() == expected
+    assert JointCommand(0.0, kp=-0.0, kd=0.0).as_vector()[4] == 0.0  # -0.0 is a gain >= 0
+
+
+def test_a_controller_may_itself_simulate():
+    """The compiled loop integrates in place in the run's own arrays: a nested run (same settings,
+    another robot) in the middle of it changes nothing."""
+    q0, qd0 = splayed_stance(clearance=0.01)
+    plain = simulate(P, Terrain.flat(), hold(q0), q0, qd0, 0.2)
+    inner = hold(q0)
+
+    def planning(t, q, qd):
+        if abs(t - 0.1) < 1e-9:
+            simulate(Params(m0=20.0, l1=0.45), Terrain.slope(0.1), inner, q0, qd0 + 0.1, 0.05)
+        return inner(t, q, qd)
+
+    nested = simulate(P, Terrain.flat(), planning, q0, qd0, 0.2)
+    for name in ("q", "qd", "M", "F", "contact", "anchor", "penetration"):
+        np.testing.assert_array_equal(getattr(nested, name), getattr(plain, name), err_msg=name)
+
+
+def test_compiled_and_numpy_backends_end_a_fall_alike():
+    q0, qd0 = splayed_stance()
+    terrain = Terrain.rough(3, flat_until=-1.0, amplitude=0.02, amplitude_at=0.0)
+    limp = lambda t, q, qd: (0.0, 0.0, 0.0, 0.0)  # noqa: E731
+    a = simulate(P, terrain, limp, q0, qd0, 2.0)
+    b = simulate(P, terrain, limp, q0, qd0, 2.0, backend="numpy")
+    assert a.outcome == b.outcome == "fell" and a.outcome.message == b.outcome.message
+    assert len(a) == len(b)
+    np.testing.assert_allclose(a.q, b.q, rtol=1e-9, atol=1e-9)
+
+
+def test_row_sampler_checks_its_arrays_and_rows():
+    from bipedsym.compiled import compiled_sample
+
+    n = 2
+    x, c = np.zeros((n + 1, 14)), np.zeros((n + 1, 6))
+    q0, _ = splayed_stance(clearance=0.05)
+    x[0, :7] = q0
+    args = [x, c, JointCommand(q0[3:], kp=2000.0, kd=3.0).as_vector(),
+            np.tile(Terrain.flat().window(0.0).ravel(), 2), P.as_array(), ContactParams().as_array(),
+            np.zeros((n, 4)), np.zeros((n, 4)), np.zeros((n, 6))]
+    cs = compiled_sample(10, "rk4", 0.0005)
+    with pytest.raises(ValueError, match=r"RowSampler x must be .* shape \(3, 14\)"):
+        cs.rows(x[:, ::2].copy(), *args[1:])
+    with pytest.raises(ValueError, match="RowSampler info must be"):
+        cs.rows(*args[:-1], np.zeros((n, 6))[:, :5])
+    sampler = cs.rows(*args)
+    assert sampler.step() == 0 and sampler.step() == 0 and sampler.k == 2
+    assert x[2, 1] < x[0, 1] and np.isfinite(x).all()  # dropped towards the ground
+    with pytest.raises(RuntimeError, match="all 2 rows"):
+        sampler.step()
