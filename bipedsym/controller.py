@@ -1,24 +1,30 @@
-"""A SIMBICON-style walking controller for the point-foot biped (Yin, Loken & van de Panne, 2007).
+"""A walking controller for the point-foot biped on rough ground: SIMBICON-style stance and torso
+control (Yin, Loken & van de Panne, 2007) with a planned, terrain-aware swing-tip path.
 
 Only the four joint moments act; the feet are points. Each sample the controller decides, per joint,
 a PD law that the simulator evaluates at every integration step (`JointCommand`):
 
 * finite-state machine: the stance leg switches when the swing tip touches the ground after a
   minimum step time `t_min` while ahead of the stance tip (or at `t_max`);
-* swing hip: PD toward a *world-frame* thigh angle theta_d + c_d d + c_v v + c_s (v - speed),
-  where d and v are the centre of mass's horizontal position and velocity relative to the stance
-  tip (foot placement, SIMBICON's balance feedback; c_s regulates the speed toward `speed`);
+* foot placement: the landing point lies ahead of the centre of mass by t_c v k, with
+  k = k0 + k_s (v - speed) (a fraction of the capture-point offset t_c v, t_c ~ sqrt(h/g); less
+  when too slow, more when too fast: the speed regulation), v low-pass filtered over `tau_v`.
+  A step the body is too slow to vault over (landing point within `min_step` of the stance tip)
+  is held back, the tip hovering, until the body has come forward; the point is frozen once the
+  tip starts its descent;
+* swing tip: from its lift-off point to the landing point along a smooth path (`swing_time`) that
+  rises to `clearance` above the highest ground it still has to pass (never below
+  `min_clearance` over it: terrain-aware, the controller reads the terrain) and descends onto the
+  landing point, `press` below the ground; two-link inverse kinematics turns the path point into
+  swing hip and knee targets, with the targets' rates fed forward to the held damping;
 * stance hip: PD that holds the torso's world pitch alpha at alpha_d + c_a (speed - v) (leaning
   forward when too slow); the swing hip's moment on the torso is subtracted, as in SIMBICON;
-* knees: stance knee nearly straight (`stance_knee`); swing knee flexed (`swing_knee`) during the
-  first `flex_fraction` of `t_min`, then extended to `late_knee` for touch-down, plus extra flexion
-  `clearance_gain` per metre of terrain rise (the highest ground in the `look_ahead` metres in
-  front of the swing tip, above the stance tip) and, in early swing, `clear_gain` per metre the
-  swing tip is below `clear_height` over that highest ground (terrain-aware clearance);
+* stance knee: from its touch-down angle to `stance_knee` over `knee_ramp` (a step change would
+  kick the body off the ground);
 * moment limits on every joint.
 
 Angles: the thigh's world-frame forward angle is beta - alpha (paper's Fig. 1: beta is relative to
-the torso, alpha the torso lean).
+the torso, alpha the torso lean); the knee flexion gamma puts the knee in front of the hip-tip line.
 """
 
 from __future__ import annotations
@@ -37,44 +43,52 @@ from bipedsym.simulate import JointCommand
 
 @dataclass(frozen=True, kw_only=True)
 class WalkGains:
-    """Gains of `WalkingController` (SI units: rad, N m/rad, N m s/rad, s, m/s).
+    """Gains of `WalkingController` (SI units: rad, N m/rad, N m s/rad, s, m, m/s).
 
     Each PD law has an in-loop part (kp, kd: evaluated every integration step) and a slow damping
-    part (kd_*_slow) on rates measured over the last sample and held for the next: the point-mass
-    links leave some joint directions with ~1e-3 kg m^2 of inertia, which caps the in-loop kd at a
-    few N m s/rad (kd dt / I < 2.8 for RK4), far below what damps the heavy links.
+    part (kd_*_slow) on rates measured over the last two samples and held for the next: the
+    point-mass links leave some joint directions with ~1e-3 kg m^2 of inertia, which caps the
+    in-loop kd at a few N m s/rad (kd dt / I < 2.8 for RK4), far below what damps the heavy links.
     """
 
     speed: float = 0.9  # target walking speed
-    theta_d: float = 0.2853  # swing thigh world angle target (forward), rad
-    c_d: float = 0.5251253877543653  # foot-placement feedback on COM distance ahead of the stance tip
-    c_v: float = 0.0896  # foot-placement feedback on COM velocity
-    c_s: float = 0.1042  # speed regulation on the swing target, rad per m/s of speed error
+    # foot placement
+    t_c: float = 0.2867030134487327  # capture-point time constant ~ sqrt(hip height / g), s
+    k0: float = 0.5806913339988046  # landing point ahead of the COM, as a fraction of t_c v
+    k_s: float = 0.23382966424461443  # ...plus this per m/s of speed excess
+    tau_v: float = 0.08819615178733958  # low-pass time constant of the COM velocity used for placement, s
+    min_step: float = 0.1083669401909857  # the landing point is at least this far ahead of the stance tip, m
+    # swing-tip path
+    swing_time: float = 0.31349562178262214
+    clearance: float = 0.06  # tip height above the highest ground still to pass, m
+    min_clearance: float = 0.019295647216705233  # never planned lower than this above that ground, m
+    rise_fraction: float = 0.23923801867008887  # part of the swing spent lifting the tip
+    descend_fraction: float = 0.6  # part of the swing after which the tip descends to the landing point
+    landing_zone: float = 0.04  # ground within this distance before the landing point is not cleared, m
+    press: float = 0.013420444284413857  # the landing target lies this far below the ground (a firm touch-down), m
+    # swing leg PD
+    kp_swing_hip: float = 479.44963764840924
+    kd_swing_hip_slow: float = 31.15404331222759
+    kp_swing_knee: float = 299.652765901152
+    kd_swing_knee_slow: float = 9.263286457919492
+    rate_feedforward: float = 0.8132572757566491  # share of the targets' rates fed forward to the held damping
+    # torso and stance leg
     alpha_d: float = 0.124  # torso lean target, rad
-    c_a: float = 0.0484  # torso lean per m/s of speed deficit, rad s/m
-    kp_hip: float = 316.4236
-    kd_hip: float = 3.0
-    kd_hip_slow: float = 27.5025
+    c_a: float = 0.07167911201635167  # torso lean per m/s of speed deficit, rad s/m
     kp_torso: float = 1434.7583597065905
     kd_torso: float = 3.0
-    kd_torso_slow: float = 9.861646891039477
-    kp_knee: float = 908.861  # stance knee
+    kd_torso_slow: float = 9.967214876576575
+    kp_knee: float = 1356.7472989148712  # stance knee
     kd_knee: float = 2.0
-    kd_knee_slow: float = 17.3299
-    kp_swing_knee: float = 150.0
-    kd_swing_knee_slow: float = 10.755646144532308
-    stance_knee: float = 0.2
-    swing_knee: float = 0.9784264158567653  # early-swing knee flexion, rad
-    late_knee: float = 0.3  # knee flexion before touch-down, rad
-    flex_fraction: float = 0.6037  # part of the minimum step time with the knee flexed
+    kd_knee_slow: float = 13.758368442405587
+    stance_knee: float = 0.21267318614408523
+    knee_ramp: float = 0.4473209449485489  # time from the touch-down knee angle to stance_knee, s
+    kd_hip: float = 3.0  # in-loop damping of the swing hip
+    # stance switching
     air_tol: float = 0.005  # at t_max, switch only if the swing tip is within this height of the ground, m
     t_air: float = 0.3  # ...or after this much longer, s
-    clearance_gain: float = 2.1735408252089496  # extra knee flexion per metre of terrain rise ahead, rad/m
-    look_ahead: float = 0.4  # how far ahead of the swing tip the terrain is looked at, m
-    clear_height: float = 0.05  # wanted swing-tip height above the highest ground ahead, m
-    clear_gain: float = 8.0  # extra early-swing knee flexion per metre of missing tip height, rad/m
-    t_min: float = 0.2558046007091812  # minimum step time, s
-    t_max: float = 0.5996
+    t_min: float = 0.26045728851253563  # minimum step time, s
+    t_max: float = 0.38667206549307886
     limit: float = 400.0  # moment limit, N m
 
     @classmethod
@@ -93,10 +107,11 @@ class WalkingController:
     """Callable controller(t, q, qd) -> JointCommand, with its finite-state machine as attributes.
 
     `stance` is 0 (left) or 1 (right); `steps` counts stance switches. `sample_dt` must be the
-    simulation's sample period (the slow damping differentiates over it).
+    simulation's sample period (the held damping differentiates over it). The terrain is read
+    (the swing path clears it); the state is the simulator's (q, qd), nothing is estimated.
     """
 
-    name = "simbicon-point-foot"
+    name = "simbicon-point-foot-swing-path"
 
     def __init__(self, p: Params, terrain: Terrain, gains: WalkGains | None = None, *, stance: int = 0,
                  sample_dt: float = 0.005):
@@ -105,8 +120,11 @@ class WalkingController:
         self.stance = stance
         self.t_switch = 0.0
         self.steps = 0
-        self._prev = None
+        self._prev = None  # q one and two samples ago
         self._prev2 = None
+        self._step = None  # per step: swing tip at lift-off, frozen landing point, stance knee at touch-down
+        self._v_filtered = None
+        self._last_targets = None  # swing (phi, gamma) of the previous sample
         pts = terrain.points
         self._tx, self._ty = pts[:, 0].tolist(), pts[:, 1].tolist()
         m = p.m0 + 2 * (p.m1 + p.m2)
@@ -152,7 +170,50 @@ class WalkingController:
             tips += [kx - p.l2 * ss, ky - p.l2 * cs]
             com += w1 * (hx - p.r1 * st) + w2 * (kx - p.r2 * ss)
             comd += w1 * (hxd - p.r1 * ct * thd) + w2 * (kxd - p.r2 * cs * tsd)
-        return tips, com, comd
+        return tips, (hx, hy), com, comd
+
+    def swing_path(self, phase: float, hip: tuple, tips: list, com: float, v: float) -> tuple[float, float, float]:
+        """The swing tip's planned point (x, y) at this phase of the step and the landing point x, m."""
+        g = self.gains
+        s, w = self.stance, 1 - self.stance
+        x_tip = tips[2 * w]
+        u = min(phase / g.swing_time, 1.0)
+        x_lo, y_lo, frozen, _ = self._step
+        if frozen is not None:
+            x_land = frozen
+        else:
+            k = min(max(g.k0 + g.k_s * (v - g.speed), 0.0), 0.9)
+            x_land = min(com + g.t_c * v * k, hip[0] + 0.45)
+            if x_land < tips[2 * s] + g.min_step:
+                u = min(u, g.descend_fraction)  # too slow to vault over this step: hover, the body comes forward
+                x_land = tips[2 * s] + g.min_step
+            elif u >= g.descend_fraction:
+                self._step[2] = x_land
+        su = u * u * (3 - 2 * u)
+        x_d = x_lo + (x_land - x_lo) * su
+        y_land = self._height(x_land)
+        a, b = min(x_tip, x_d), x_land - g.landing_zone
+        obstacle = self._max_height(a, b) if b > a else -math.inf
+        top = max(obstacle, y_land, y_lo) + g.clearance
+        r = min(u / g.rise_fraction, 1.0)
+        y_d = y_lo + (top - y_lo) * r * r * (3 - 2 * r)
+        if u > g.descend_fraction:
+            f = (u - g.descend_fraction) / (1 - g.descend_fraction)
+            y_d += (y_land - g.press - y_d) * f * f * (3 - 2 * f)
+        if obstacle > -math.inf:
+            y_d = max(y_d, obstacle + g.min_clearance)
+        return x_d, y_d, x_land
+
+    def _leg_angles(self, hip: tuple, x: float, y: float) -> tuple[float, float]:
+        """Two-link inverse kinematics: thigh forward angle phi and knee flexion gamma (knee in
+        front) that put the tip at (x, y), the reach clipped to what the leg can do."""
+        l1, l2 = self.p.l1, self.p.l2
+        dx, dy = x - hip[0], y - hip[1]
+        reach = min(max(math.hypot(dx, dy), abs(l1 - l2) + 0.05), 0.995 * (l1 + l2))
+        c = (reach * reach - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+        gamma = math.acos(min(max(c, -1.0), 1.0))
+        phi = math.atan2(dx, -dy) + math.atan2(l2 * math.sin(gamma), l1 + l2 * math.cos(gamma))
+        return phi, gamma
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> JointCommand:
         g = self.gains
@@ -168,14 +229,16 @@ class WalkingController:
             inv = 1.0 / (self.sample_dt * (2 if self._prev2 else 1))
             rate = [(a - b) * inv for a, b in zip(q, prev, strict=True)]
         self._prev2, self._prev = self._prev, q
-        tips, com, v = self._kinematics(q, qd)
+        tips, hip, com, v = self._kinematics(q, qd)
+        vf = self._v_filtered
+        vf = v if vf is None else vf + (v - vf) * min(self.sample_dt / g.tau_v, 1.0)
+        self._v_filtered = vf
         phase = t - self.t_switch
         s = self.stance
         w = 1 - s
-        height = self._height
         # Stance switch: the swing tip is on the ground, ahead of the stance tip, after t_min.
-        swing_x, swing_y = tips[2 * w], tips[2 * w + 1]
-        gap = swing_y - height(swing_x)
+        swing_x = tips[2 * w]
+        gap = tips[2 * w + 1] - self._height(swing_x)
         landed = phase > g.t_min and swing_x > tips[2 * s] and gap <= 0.0
         late = phase > g.t_max and (gap <= g.air_tol or phase > g.t_max + g.t_air)
         if landed or late:
@@ -183,8 +246,9 @@ class WalkingController:
             self.stance = s
             self.t_switch, phase = t, 0.0
             self.steps += 1
-            swing_x = tips[2 * w]
-        d = com - tips[2 * s]
+        if landed or late or self._step is None:
+            self._step = [tips[2 * w], tips[2 * w + 1], None, q[5 + s]]
+            self._last_targets = None
         alpha, alpha_rate = q[2], rate[2]
         hs, hw, ks, kw = 3 + s, 3 + w, 5 + s, 5 + w  # indices in q
         lim = g.limit
@@ -193,30 +257,28 @@ class WalkingController:
         kd = [0.0] * 4
         ff = [0.0] * 4
 
-        # Swing hip: world-frame thigh angle beta - alpha, with SIMBICON's balance feedback.
-        theta = g.theta_d + g.c_d * d + g.c_v * v + g.c_s * (v - g.speed)
-        target[w] = theta + alpha
-        kp[w], kd[w] = g.kp_hip, g.kd_hip
-        ff[w] = -g.kd_hip_slow * (rate[hw] - alpha_rate)
-        m_swing = g.kp_hip * (target[w] - q[hw]) - g.kd_hip * qd[hw] + ff[w]
+        # Swing leg: hip and knee targets that put the tip on its planned path, the targets'
+        # rates (differenced over the sample) fed forward to the held damping.
+        x_d, y_d, _ = self.swing_path(phase, hip, tips, com, vf)
+        phi, gamma = self._leg_angles(hip, x_d, y_d)
+        last = self._last_targets
+        phi_rate, gamma_rate = (0.0, 0.0) if last is None else ((phi - last[0]) / self.sample_dt,
+                                                                 (gamma - last[1]) / self.sample_dt)
+        self._last_targets = (phi, gamma)
+        target[w], kp[w], kd[w] = phi + alpha, g.kp_swing_hip, g.kd_hip
+        ff[w] = -g.kd_swing_hip_slow * (rate[hw] - alpha_rate - g.rate_feedforward * phi_rate)
+        m_swing = g.kp_swing_hip * (target[w] - q[hw]) - g.kd_hip * qd[hw] + ff[w]
+        target[2 + w], kp[2 + w], kd[2 + w] = gamma, g.kp_swing_knee, g.kd_knee
+        ff[2 + w] = -g.kd_swing_knee_slow * (rate[kw] - g.rate_feedforward * gamma_rate)
         # Stance hip carries the torso: PD on its world pitch, minus the swing hip's reaction.
         alpha_t = g.alpha_d + g.c_a * (g.speed - v)
-        target[s] = q[hs] - alpha + alpha_t
-        kp[s], kd[s] = g.kp_torso, g.kd_torso
+        target[s], kp[s], kd[s] = q[hs] - alpha + alpha_t, g.kp_torso, g.kd_torso
         ff[s] = -g.kd_torso_slow * alpha_rate - min(max(m_swing, -lim), lim)
-        # Knees: stance nearly straight; swing flexed early, more where the ground ahead rises.
-        top = self._max_height(swing_x, swing_x + g.look_ahead)
-        lift = g.clearance_gain * max(top - height(tips[2 * s]), 0.0)
-        target[2 + s], kp[2 + s], kd[2 + s] = g.stance_knee, g.kp_knee, g.kd_knee
+        # Stance knee: from its touch-down angle to nearly straight.
+        ramp = max(0.0, 1.0 - phase / g.knee_ramp)
+        target[2 + s] = g.stance_knee + (self._step[3] - g.stance_knee) * ramp
+        kp[2 + s], kd[2 + s] = g.kp_knee, g.kd_knee
         ff[2 + s] = -g.kd_knee_slow * rate[ks]
-        if phase < g.flex_fraction * g.t_min:
-            # Early swing: flexed, more while the tip is lower than clear_height over the ground ahead.
-            miss = top + g.clear_height - tips[2 * w + 1]
-            target[2 + w] = g.swing_knee + lift + g.clear_gain * max(miss, 0.0)
-        else:
-            target[2 + w] = g.late_knee + lift
-        kp[2 + w], kd[2 + w] = g.kp_swing_knee, g.kd_knee
-        ff[2 + w] = -g.kd_swing_knee_slow * rate[kw]
         return JointCommand(target, kp, kd, ff, lim)
 
     def describe(self) -> dict:

@@ -45,7 +45,10 @@ class WalkFailed(RuntimeError):
 @dataclass(frozen=True, kw_only=True)
 class DatasetSettings(Settings):
     """How the walk is generated (s, m). Terrain: flat for `flat_until` m, then roughness growing
-    linearly to `amplitude` (height standard deviation) at the distance the walk reaches."""
+    linearly to `amplitude` (height standard deviation), reached at `min_speed_fraction` x the
+    distance the walk covers at the target speed, and constant beyond. A walk of 10 s or more that
+    is slower than that share of the target speed is a failure, so every walk that counts has met
+    the full roughness before it ends."""
 
     # A seed the walking controller walks for 60 s at 2 cm (7 of seeds 0-49 do: see the README's
     # robustness table): the data set needs a walk that meets the full roughness. Seed 12, the first,
@@ -60,7 +63,7 @@ class DatasetSettings(Settings):
     segment_min: float = 0.1
     segment_max: float = 0.3
     terrain_length: float | None = None  # default: where the walk ends at the target speed
-    min_speed_fraction: float = 0.6  # a run (of 10 s or more) slower than this share of the target speed is no walk
+    min_speed_fraction: float = 0.8  # a run (of 10 s or more) slower than this share of the target speed is no walk
 
     what = "dataset setting"
 
@@ -71,6 +74,8 @@ class DatasetSettings(Settings):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} == {v!r}, must be a finite number > 0 (s)")
+        if not (0 < self.min_speed_fraction <= 1):
+            raise ValueError(f"min_speed_fraction == {self.min_speed_fraction!r}, must be in (0, 1]")
         if not (0 <= self.amplitude < 0.2):
             raise ValueError(f"amplitude == {self.amplitude!r}, must be in [0, 0.2) m")
 
@@ -83,10 +88,11 @@ def start_state(p: Params, terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_terrain(settings: DatasetSettings, speed: float) -> Terrain:
-    length = settings.terrain_length or max(settings.flat_until + 5.0, 1.1 * speed * settings.duration + 5.0)
+    length = settings.terrain_length or max(settings.flat_until + 5.0, 1.25 * speed * settings.duration + 5.0)
+    full_at = min(max(settings.flat_until + 1.0, settings.min_speed_fraction * speed * settings.duration), length)
     return Terrain.rough(
         settings.seed, length=length, flat_until=settings.flat_until, amplitude=settings.amplitude,
-        segment=(settings.segment_min, settings.segment_max),
+        amplitude_at=full_at, segment=(settings.segment_min, settings.segment_max),
     )
 
 
@@ -260,9 +266,9 @@ def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSetting
             from dask.distributed import Client
         except ImportError:
             raise ValueError("--scheduler needs dask.distributed: pip install 'dask[distributed]'") from None
-        client = Client(scheduler)
-        futures = [client.submit(run_seed, s, *job, pure=False) for s in seeds]
-        return sorted(client.gather(futures), key=lambda r: r["seed"])
+        with Client(scheduler) as client:
+            futures = [client.submit(run_seed, s, *job, pure=False) for s in seeds]
+            return sorted(client.gather(futures), key=lambda r: r["seed"])
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     from tqdm import tqdm

@@ -94,3 +94,16 @@ def test_sweep_skips_written_seeds_and_survives_failures(tmp_path):
     rows = dataset.sweep([7], tmp_path, settings=settings.replace(duration=5.0), p=Params(),
                          contact=dataset.ContactParams(), gains=weak, workers=1, progress=False)
     assert rows[0]["outcome"] == "failed" and "fell" in rows[0]["message"]
+
+
+def test_sweep_on_a_dask_cluster_matches_local_processes(tmp_path):
+    """`--scheduler`: the same seeds on a (local, in-process) Dask cluster write the same bytes."""
+    distributed = pytest.importorskip("distributed")
+    common = {"settings": SHORT, "p": Params(), "contact": dataset.ContactParams(), "gains": WalkGains(),
+              "progress": False}
+    local = dataset.sweep([0, 3], tmp_path / "local", workers=1, **common)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cl:
+        remote = dataset.sweep([0, 3], tmp_path / "dask", scheduler=cl.scheduler_address, **common)
+    assert [r["outcome"] for r in remote] == [r["outcome"] for r in local] == ["ok", "ok"]
+    for name in ("walk_00000.npz", "walk_00003.npz"):
+        assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()

@@ -1,0 +1,68 @@
+"""The walking controller: its inverse kinematics, its terrain-aware swing path, and that it walks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bipedsym import Params, Terrain, model, simulate
+from bipedsym.controller import WalkGains, WalkingController, start_state
+
+
+@settings(max_examples=60, deadline=None)
+@given(alpha=st.floats(-0.3, 0.3), dx=st.floats(-0.4, 0.4), dy=st.floats(-0.95, -0.45))
+def test_leg_angles_put_the_tip_where_asked(alpha, dx, dy):
+    """Two-link IK (knee in front) against the model's own forward kinematics."""
+    p = Params()
+    if np.hypot(dx, dy) > 0.99 * (p.l1 + p.l2):
+        return
+    c = WalkingController(p, Terrain.flat())
+    q = np.array([0.0, 1.2, alpha, 0.0, 0.0, 0.0, 0.0])
+    hip = model.joint_positions(q, p)[1]
+    phi, gamma = c._leg_angles(tuple(hip), hip[0] + dx, hip[1] + dy)
+    q[3], q[5] = phi + alpha, gamma  # beta = thigh forward angle + torso lean
+    assert gamma >= 0.0
+    np.testing.assert_allclose(model.foot_positions(q, p)[:2], hip + [dx, dy], atol=1e-9)
+
+
+def test_swing_path_clears_a_bump_and_lands_beyond_it():
+    """A 6 cm bump between the lift-off and landing points: the planned tip stays min_clearance
+    above it all the way past it, then comes down to the landing point below the ground (the
+    ground still ahead of the tip is what is cleared, so the tip must move along the plan)."""
+    p, g = Params(), WalkGains()
+    bump = Terrain.from_points([[-5.0, 0.0], [0.15, 0.0], [0.2, 0.06], [0.25, 0.0], [5.0, 0.0]])
+    c = WalkingController(p, bump, g)
+    tips = [-0.1, 0.0, 0.0, 0.0]  # swing (left) tip at lift-off, stance (right) tip
+    c.stance = 1
+    c._step = [tips[0], tips[1], None, 0.2]
+    path = []
+    for ph in np.linspace(0, 1.2 * g.swing_time, 200):
+        path.append(c.swing_path(ph, (0.15, 0.98), tips, 0.15, 0.9))
+        tips[0] = path[-1][0]  # the tip follows the plan
+    x, y, x_land = np.array(path).T
+    assert x_land[-1] > 0.29  # the landing point lies beyond the bump (placement at 0.9 m/s)
+    over = (x > 0.15) & (x < 0.25)
+    assert over.any() and np.all(y[over] >= bump.height(x[over]) + g.min_clearance - 1e-12)
+    np.testing.assert_allclose(y[-1], bump.height_at(x_land[-1]) - g.press, atol=1e-12)
+
+
+@pytest.mark.parametrize("terrain", [Terrain.flat(), Terrain.rough(5, length=20.0, flat_until=1.0, amplitude=0.02,
+                                                                   amplitude_at=6.0)],
+                         ids=["flat", "rough 2 cm"])
+def test_walks_forward_at_about_the_target_speed(terrain):
+    p = Params()
+    c = WalkingController(p, terrain)
+    q0, qd0 = start_state(p, terrain)
+    traj = simulate(p, terrain, c, q0, qd0, 12.0)
+    assert traj.outcome == "ok", traj.outcome.message
+    late = traj.t > 4.0  # after the start-up steps
+    speed = np.polyfit(traj.t[late], traj.q[late, 0], 1)[0]
+    assert 0.6 < speed < 1.1  # target 0.9 m/s (on flat ground it settles slower, ~0.7)
+    assert c.steps > 20 and np.abs(traj.q[:, 2]).max() < 0.6
+
+
+def test_unknown_gain_is_refused_by_name():
+    with pytest.raises(ValueError, match="kp_hip_typo"):
+        WalkGains.from_mapping({"kp_hip_typo": 1.0})
