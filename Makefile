@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export PYTHONHASHSEED := 0
 
-.PHONY: install test lint derive derive-check dataset train ocp bench paper clean
+.PHONY: install test lint derive derive-check dataset robustness train ocp bench paper clean
 
 install:            ## create .venv and install bipedsym with its test extras (torch pinned to CPU)
 	python3 -m venv $(VENV)
@@ -22,6 +22,9 @@ derive-check:       ## fail if generated/ differs from what derive writes today
 
 dataset:            ## the paper's 60 s walk -> data/walk.npz, data/walk.json, results/figures/
 	$(VENV)/bin/bipedsym dataset --out data/walk.npz --figures results/figures
+
+robustness:         ## walking success rate against final roughness, 50 seeds -> results/robustness.{json,md}, figure
+	$(VENV)/bin/bipedsym robustness --seeds 0-49 --amplitudes-cm 1,1.5,2,2.5,3,4 --figure results/figures/robustness.png
 
 data/walk.npz:
 	$(MAKE) dataset

@@ -163,6 +163,10 @@ def cmd_robustness(args) -> int:
     _io.write_json(args.out, table)
     _io.write_text(args.out.with_suffix(".md"), md)
     print(f"written to {args.out} and {args.out.with_suffix('.md')}")
+    if args.figure is not None:
+        from bipedsym import plots
+
+        print(f"figure: {plots.robustness_curve(table, args.figure, settings.duration)}")
     return 0
 
 
@@ -217,6 +221,7 @@ def parser() -> argparse.ArgumentParser:
     rb.add_argument("--duration", type=float, default=None, help="walk duration, s (default 60)")
     rb.add_argument("--workers", type=int, default=None, help="processes (default: CPUs)")
     rb.add_argument("--out", type=Path, default=Path("results/robustness.json"), help="result file (+ .md)")
+    rb.add_argument("--figure", type=Path, default=None, help="also plot the success rate against roughness (PNG)")
     tr = add("train", cmd_train, "train the seven networks with Levenberg-Marquardt and evaluate them")
     tr.add_argument("--data", type=Path, default=Path("data/walk.npz"), help="data set")
     tr.add_argument("--out-dir", type=Path, default=Path("results"), help="results folder")

@@ -127,13 +127,16 @@ class WalkingController:
         self._last_targets = None  # swing (phi, gamma) of the previous sample
         pts = terrain.points
         self._tx, self._ty = pts[:, 0].tolist(), pts[:, 1].tolist()
+        self._segment = 0
         m = p.m0 + 2 * (p.m1 + p.m2)
         self._w = (p.m0 / m, p.m1 / m, p.m2 / m)
 
     def _height(self, x: float) -> float:
         """Terrain height at x (scalar, from cached lists: cheaper than Terrain.height_at)."""
         tx, ty = self._tx, self._ty
-        i = min(max(bisect.bisect_right(tx, x) - 1, 0), len(tx) - 2)
+        i = self._segment
+        if not (tx[i] <= x < tx[i + 1]):  # the tips stay on a segment for many samples
+            i = self._segment = min(max(bisect.bisect_right(tx, x) - 1, 0), len(tx) - 2)
         x0, x1 = tx[i], tx[i + 1]
         return ty[i] + (ty[i + 1] - ty[i]) * (x - x0) / (x1 - x0)
 

@@ -50,10 +50,8 @@ class DatasetSettings(Settings):
     is slower than that share of the target speed is a failure, so every walk that counts has met
     the full roughness before it ends."""
 
-    # A seed the walking controller walks for 60 s at 2 cm (7 of seeds 0-49 do: see the README's
-    # robustness table): the data set needs a walk that meets the full roughness. Seed 12, the first,
-    # stumbles in its last 0.3 s; 16 is the first clean one.
-    seed: int = 16
+    # The first seed; the walking controller walks 60 s on 38 of seeds 0-49 at 2 cm (README).
+    seed: int = 0
     duration: float = 60.0
     sample_dt: float = 0.005
     step_dt: float = 0.0005

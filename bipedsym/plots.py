@@ -92,6 +92,22 @@ def animation(q, terrain_points, p: Params, path, *, every: int = 10, seconds: f
     return path
 
 
+def robustness_curve(table: dict, path, duration: float = 60.0) -> Path:
+    """Share of terrain seeds walked the whole duration against the final roughness (height std),
+    from `bipedsym.dataset.robustness`."""
+    rows = sorted(table.values(), key=lambda r: r["amplitude_m"])
+    cm = [100 * r["amplitude_m"] for r in rows]
+    rate = [100 * r["success_rate"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5, 3.2), layout="constrained")
+    ax.plot(cm, rate, "o-")
+    ax.axhline(95, color="0.6", ls="--", lw=0.8, label="target 95 % at 2 cm")
+    ax.set(xlabel="final roughness (height std) [cm]", ylabel=f"seeds walking {duration:g} s [%]", ylim=(-3, 103))
+    ax.set_title(f"{rows[0]['seeds']} terrain seeds per point", fontsize=9)
+    ax.legend(fontsize=8, loc="lower left")
+    ax.grid(alpha=0.3)
+    return save(fig, path)
+
+
 def walk_figures(data, p: Params, out_dir: str | Path) -> list[Path]:
     """Figs. 4 and 5 and the animation of a data set under out_dir."""
     out_dir = Path(out_dir)
