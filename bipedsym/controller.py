@@ -19,8 +19,9 @@ a PD law that the simulator evaluates at every integration step (`JointCommand`)
   swing hip and knee targets, with the targets' rates fed forward to the held damping;
 * stance hip: PD that holds the torso's world pitch alpha at alpha_d + c_a (speed - v) (leaning
   forward when too slow); the swing hip's moment on the torso is subtracted, as in SIMBICON;
-* stance knee: from its touch-down angle to `stance_knee` over `knee_ramp` (a step change would
-  kick the body off the ground);
+* stance knee: held near its touch-down angle (it would straighten to `stance_knee` over
+  `knee_ramp`; straightening it within the step, let alone a step change, pushes the body off the
+  ground in mid-stance, the main cause of falls on rough ground);
 * moment limits on every joint.
 
 Angles: the thigh's world-frame forward angle is beta - alpha (paper's Fig. 1: beta is relative to
@@ -54,7 +55,7 @@ class WalkGains:
     speed: float = 0.9  # target walking speed
     # foot placement
     t_c: float = 0.2867030134487327  # capture-point time constant ~ sqrt(hip height / g), s
-    k0: float = 0.5806913339988046  # landing point ahead of the COM, as a fraction of t_c v
+    k0: float = 0.545  # landing point ahead of the COM, as a fraction of t_c v (set by hand: ~0.9 m/s)
     k_s: float = 0.23382966424461443  # ...plus this per m/s of speed excess
     tau_v: float = 0.08819615178733958  # low-pass time constant of the COM velocity used for placement, s
     min_step: float = 0.1083669401909857  # the landing point is at least this far ahead of the stance tip, m
@@ -82,7 +83,9 @@ class WalkGains:
     kd_knee: float = 2.0
     kd_knee_slow: float = 13.758368442405587
     stance_knee: float = 0.21267318614408523
-    knee_ramp: float = 0.4473209449485489  # time from the touch-down knee angle to stance_knee, s
+    # Time from the touch-down knee angle to stance_knee, s. Long: the stance knee keeps its touch-down
+    # angle through the step; straightening it (0.45 s) made the body hop in mid-stance on rough ground.
+    knee_ramp: float = 10.0
     kd_hip: float = 3.0  # in-loop damping of the swing hip
     # stance switching
     air_tol: float = 0.005  # at t_max, switch only if the swing tip is within this height of the ground, m

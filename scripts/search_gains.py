@@ -6,8 +6,9 @@ Each candidate changes 1-3 gains by a log-normal factor (sigma `--step`) and is 
 better: the mean share of the `--duration` walked over the seeds (data-set terrain, roughness
 `--amplitude` reached at 80 % of the target-speed distance) minus half the mean speed error per
 m/s. The search seeds (100 and up) are not the ones the README's robustness table reports (0-49).
-The defaults of WalkGains came from two stages: 8 seeds at 2 cm from flat-ground gains, then 12
-seeds at 2.5 cm from those (the command above, random seed 3).
+The defaults of WalkGains came from a search on flat ground, then 8 seeds (100-107) at 2 cm, then
+two gains set by hand (knee_ramp, k0; see the README). A further stage at 2.5 cm over 12 seeds (the
+command above) improved its own seeds but not the held-out ones and was not kept.
 """
 
 from __future__ import annotations
