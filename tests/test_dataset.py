@@ -107,3 +107,14 @@ def test_sweep_on_a_dask_cluster_matches_local_processes(tmp_path):
     assert [r["outcome"] for r in remote] == [r["outcome"] for r in local] == ["ok", "ok"]
     for name in ("walk_00000.npz", "walk_00003.npz"):
         assert (tmp_path / "dask" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()
+
+
+def test_robustness_cli_writes_table_json_and_curve(tmp_path, capsys):
+    out = tmp_path / "rob.json"
+    assert main(["robustness", "--seeds", "0-1", "--amplitudes-cm", "1,2", "--duration", "0.5", "--workers", "1",
+                 "--out", str(out), "--figure", str(tmp_path / "rob.png")]) == 0
+    table = json.loads(out.read_text())
+    assert [row["seeds"] for row in table.values()] == [2, 2]
+    assert all(row["success_rate"] == 1.0 for row in table.values())  # 0.5 s: the start from rest, flat ground
+    assert (tmp_path / "rob.md").read_text().startswith("| final roughness")
+    assert (tmp_path / "rob.png").stat().st_size > 0
