@@ -179,7 +179,11 @@ class WalkingController:
         return tips, (hx, hy), com, comd
 
     def swing_path(self, phase: float, hip: tuple, tips: list, com: float, v: float) -> tuple[float, float, float]:
-        """The swing tip's planned point (x, y) at this phase of the step and the landing point x, m."""
+        """The swing tip's planned point (x, y) at this phase of the step and the landing point x, m.
+
+        phase: s since the step began; hip: (x, y) m; tips: [xL, yL, xR, yR] m; com: x m; v: filtered
+        COM speed m/s. Not pure: once the descent begins the landing point is frozen for the rest of
+        the step (so call it once per sample, as `__call__` does)."""
         g = self.gains
         s, w = self.stance, 1 - self.stance
         x_tip = tips[2 * w]
@@ -188,6 +192,8 @@ class WalkingController:
         if frozen is not None:
             x_land = frozen
         else:
+            # Below the capture point (k < 1) the body passes over the new stance tip; 0.45 m ahead of
+            # the hip is about what a 1 m leg reaches from ~0.95 m height.
             k = min(max(g.k0 + g.k_s * (v - g.speed), 0.0), 0.9)
             x_land = min(com + g.t_c * v * k, hip[0] + 0.45)
             if x_land < tips[2 * s] + g.min_step:
