@@ -105,22 +105,27 @@ def solve_damped(jtj: torch.Tensor, jte: torch.Tensor, mu: float) -> tuple[torch
         tiny mu on a rank-deficient J) and the minimum-norm solution on the eigenvalues above
         n eps max(eigenvalue) was used instead.
     """
-    a = jtj + mu * torch.eye(jtj.shape[0], dtype=jtj.dtype)
     # A factorisation can "succeed" on a numerically singular matrix with a pivot made of rounding
     # error; such a pivot (below n eps max|A_ii|, the noise floor of the eigenvalues) yields a huge
     # arbitrary step along the null space, so it counts as a failure too.
-    eps = torch.finfo(a.dtype).eps
-    if a.dtype == torch.float64 and a.device.type == "cpu":
-        # LAPACK directly: for P ~ 50 torch's per-call overhead is 3x the factorisation itself.
-        an = a.numpy()
-        chol, info = dpotrf(an, lower=0, clean=0)
-        if info == 0 and np.diagonal(chol).min() ** 2 > an.shape[0] * eps * np.diagonal(an).max():
-            dx = torch.from_numpy(dpotrs(chol, -jte.numpy(), lower=0)[0])
-            if bool(torch.isfinite(dx).all()):
-                return dx, False
+    n = jtj.shape[0]
+    eps = torch.finfo(jtj.dtype).eps
+    if jtj.dtype == torch.float64 and jtj.device.type == "cpu":
+        # LAPACK directly, on NumPy views: for P ~ 50 torch's per-call overhead is 3x the
+        # factorisation itself. Adding mu to the diagonal only is exactly jtj + mu I.
+        an = np.array(jtj.numpy(), order="F")
+        an.flat[:: n + 1] += mu
+        diag_max = an.diagonal().max()
+        chol, info = dpotrf(an, lower=0, clean=0, overwrite_a=1)
+        if info == 0 and chol.diagonal().min() ** 2 > n * eps * diag_max:
+            x = dpotrs(chol, -jte.numpy(), lower=0)[0]
+            if np.isfinite(x).all():
+                return torch.from_numpy(x), False
+        a = jtj + mu * torch.eye(n, dtype=jtj.dtype)
     else:
+        a = jtj + mu * torch.eye(n, dtype=jtj.dtype)
         chol, info = torch.linalg.cholesky_ex(a)
-        if int(info) == 0 and bool(torch.diagonal(chol).min() ** 2 > a.shape[0] * eps * torch.diagonal(a).max()):
+        if int(info) == 0 and bool(torch.diagonal(chol).min() ** 2 > n * eps * torch.diagonal(a).max()):
             dx = torch.cholesky_solve(-jte.unsqueeze(-1), chol).squeeze(-1)
             if bool(torch.isfinite(dx).all()):
                 return dx, False
