@@ -286,7 +286,7 @@ class WalkingController:
         alpha_t = g.alpha_d + g.c_a * (g.speed - v)
         target[s], kp[s], kd[s] = q[hs] - alpha + alpha_t, g.kp_torso, g.kd_torso
         ff[s] = -g.kd_torso_slow * alpha_rate - min(max(m_swing, -lim), lim)
-        # Stance knee: from its touch-down angle to nearly straight.
+        # Stance knee: held near its touch-down angle (straightening over knee_ramp, 10 s by default).
         ramp = max(0.0, 1.0 - phase / g.knee_ramp)
         target[2 + s] = g.stance_knee + (self._step[3] - g.stance_knee) * ramp
         kp[2 + s], kd[2 + s] = g.kp_knee, g.kd_knee
