@@ -139,7 +139,7 @@ class WalkingController:
         tx, ty = self._tx, self._ty
         i = self._segment
         if not (tx[i] <= x < tx[i + 1]):  # the tips stay on a segment for many samples
-            i = self._segment = min(max(bisect.bisect_right(tx, x) - 1, 0), len(tx) - 2)
+            i = self._segment = self.terrain.segment_index(x)
         x0, x1 = tx[i], tx[i + 1]
         return ty[i] + (ty[i + 1] - ty[i]) * (x - x0) / (x1 - x0)
 

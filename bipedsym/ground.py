@@ -157,9 +157,13 @@ class Terrain:
         i = self.window_start(x)
         return self.points[i : i + WINDOW]
 
+    def segment_index(self, x: float) -> int:
+        """Index i of the segment points[i] -> points[i + 1] under x (the end segments extend)."""
+        return min(max(bisect.bisect_right(self._xs, x) - 1, 0), len(self._xs) - 2)
+
     def height_at(self, x: float) -> float:
         """y(x) for one abscissa (fast scalar version of `height`)."""
-        i = min(max(bisect.bisect_right(self._xs, x) - 1, 0), len(self._xs) - 2)
+        i = self.segment_index(x)
         (x0, y0), (x1, y1) = self.points[i], self.points[i + 1]
         return float(y0 + (y1 - y0) * (x - x0) / (x1 - x0))
 

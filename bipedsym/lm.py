@@ -110,7 +110,8 @@ def solve_damped(jtj: torch.Tensor, jte: torch.Tensor, mu: float) -> tuple[torch
     # arbitrary step along the null space, so it counts as a failure too.
     n = jtj.shape[0]
     eps = torch.finfo(jtj.dtype).eps
-    if jtj.dtype == torch.float64 and jtj.device.type == "cpu":
+    lapack = jtj.dtype == torch.float64 and jtj.device.type == "cpu"
+    if lapack:
         # LAPACK directly, on NumPy views: for P ~ 50 torch's per-call overhead is 3x the
         # factorisation itself. Adding mu to the diagonal only is exactly jtj + mu I.
         an = np.array(jtj.numpy(), order="F")
@@ -121,9 +122,8 @@ def solve_damped(jtj: torch.Tensor, jte: torch.Tensor, mu: float) -> tuple[torch
             x = dpotrs(chol, -jte.numpy(), lower=0)[0]
             if np.isfinite(x).all():
                 return torch.from_numpy(x), False
-        a = jtj + mu * torch.eye(n, dtype=jtj.dtype)
-    else:
-        a = jtj + mu * torch.eye(n, dtype=jtj.dtype)
+    a = jtj + mu * torch.eye(n, dtype=jtj.dtype)
+    if not lapack:
         chol, info = torch.linalg.cholesky_ex(a)
         if int(info) == 0 and bool(torch.diagonal(chol).min() ** 2 > n * eps * torch.diagonal(a).max()):
             dx = torch.cholesky_solve(-jte.unsqueeze(-1), chol).squeeze(-1)

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 import struct
 import sys
-from bisect import bisect_right
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -575,7 +574,7 @@ class _Stopper:
         Terrain.height_at(x) to the bit (the same operations)."""
         xs, ys = self.xs, self._ys
         n = len(xs) - 2
-        i = min(max(bisect_right(xs, x) - 1, 0), n)
+        i = self.terrain.segment_index(x)
         lo = xs[i] if i > 0 else -math.inf
         hi = xs[i + 1] if i < n else math.inf
         return lo, hi, xs[i], ys[i], ys[i + 1] - ys[i], xs[i + 1] - xs[i]
@@ -588,7 +587,7 @@ class _Stopper:
     def window_at(self, x: float) -> tuple[int, float, float]:
         """(i, lo, hi): Terrain.window_start(x), and the abscissae [lo, hi) m for which it is the same."""
         xs, last = self.xs, self.last
-        i = min(max(bisect_right(xs, x) - 2, 0), last)
+        i = self.terrain.window_start(x)
         return i, xs[i + 1] if i > 0 else -math.inf, xs[i + 2] if i < last else math.inf
 
     def bounds(self, i: int) -> tuple[float, float]:
