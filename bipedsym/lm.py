@@ -181,6 +181,7 @@ def lm_minimize(
     *,
     jacobian: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]] | None = None,
     normal_equations: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, float]] | None = None,
+    trial_loss: Callable[[torch.Tensor, float], float] | None = None,
     val_residual: Callable[[torch.Tensor], torch.Tensor] | None = None,
     mu: float = 1e-3,
     mu_dec: float = 0.1,
@@ -205,6 +206,10 @@ def lm_minimize(
     normal_equations : callable, Tensor (P,) -> (Tensor (P, P), Tensor (P,), float), optional
         J^T J, J^T e and mean(e**2) in one call, for models that can form them faster than J itself
         (e.g. a symmetric rank-k update). Takes precedence over `jacobian`.
+    trial_loss : callable, (Tensor (P,), float) -> float, optional
+        ``trial_loss(theta, bound)``: the training loss mean(e**2) at a trial step, allowed to stop
+        early and return any value >= bound once the loss is certain to be >= bound (the step is
+        then rejected whatever the exact value). Default: mean(residual(theta)**2) in full.
     val_residual : callable, Tensor (P,) -> Tensor (M,), optional
         Validation residual: enables early stopping after `max_fail` non-improving epochs and the
         return of the best-validation parameters.
@@ -238,6 +243,10 @@ def lm_minimize(
     def loss_of(res):
         return float(torch.mean(res * res))
 
+    if trial_loss is None:
+        def trial_loss(th, bound):
+            return loss_of(residual(th).detach())
+
     def val_loss_of(th):
         return None if val_residual is None else loss_of(val_residual(th).detach())
 
@@ -268,9 +277,9 @@ def lm_minimize(
             dx, fell_back = solve_damped(jtj, jte, mu)
             n_fallback += fell_back
             trial = theta + dx
-            trial_loss = loss_of(residual(trial).detach())
-            if trial_loss < loss:  # NaN compares False: a blown-up step counts as rejected
-                theta, loss = trial, trial_loss
+            loss_trial = trial_loss(trial, loss)
+            if loss_trial < loss:  # NaN compares False: a blown-up step counts as rejected
+                theta, loss = trial, loss_trial
                 mu = max(mu * mu_dec, MU_MIN)
                 break
             mu *= mu_inc

@@ -22,6 +22,7 @@ The prediction is one step ahead (series-parallel): the measured q[k-1] is an in
 from __future__ import annotations
 
 import json
+import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
+from bipedsym import mlp_kernel
 from bipedsym._validate import finite_array
 from bipedsym.lm import LMResult, lm_minimize
 
@@ -262,10 +264,13 @@ def mlp_jacobian_flat(theta: torch.Tensor, X: torch.Tensor, n_hidden: int) -> tu
 class MLPNormalEquations:
     """J^T J, J^T e and mean(e**2) of the MLP residual e = out(theta, X) - y, for `lm_minimize`.
 
-    The LM epoch cost is dominated by J^T J (N P^2 multiply-adds). The closed-form Jacobian of
-    `mlp_jacobian_flat` is written, transposed, into a reused (P, N) buffer so nothing of size N P
-    is allocated per epoch, and the product runs as one GEMM on contiguous rows through NumPy's
-    BLAS (OpenBLAS: 1.3 ms against torch/MKL's 2.2 ms for P = 50, N = 6800 on one core, measured).
+    The LM epoch cost is dominated by J^T J (N P^2 multiply-adds). It runs as one syrk through
+    NumPy's BLAS (OpenBLAS: 1.3 ms against torch/MKL's 2.2 ms for P = 50, N = 6800 on one core,
+    measured) on the closed-form Jacobian of `mlp_jacobian_flat`, written transposed into a reused
+    (P, N) buffer so nothing of size N P is allocated per epoch. The Jacobian rows and the
+    activations come from the compiled kernels of `bipedsym.mlp_kernel` ("c", with e as an extra
+    row, so the one syrk gives J^T e too) or from torch operations ("torch", the reference; the
+    two agree to rounding, tested).
 
     `residual(theta)` is the training residual for `lm_minimize`'s trial steps; it keeps the hidden
     activations of the last theta it saw, and the next call of the instance at that same tensor
@@ -277,6 +282,8 @@ class MLPNormalEquations:
     X : Tensor (N, n_inputs), float64
     y : Tensor (N,), float64
     n_hidden : int
+    backend : {"auto", "c", "torch"}
+        "auto": "c" where the kernels compile (a C compiler is found), else "torch".
 
     Notes
     -----
@@ -284,13 +291,25 @@ class MLPNormalEquations:
     `mlp_jacobian_flat` (and of torch.func) to rounding.
     """
 
-    def __init__(self, X: torch.Tensor, y: torch.Tensor, n_hidden: int):
+    def __init__(self, X: torch.Tensor, y: torch.Tensor, n_hidden: int, backend: str = "auto"):
+        if backend not in ("auto", "c", "torch"):
+            raise ValueError(f"backend == {backend!r}, must be one of ['auto', 'c', 'torch']")
         self.xt = X.to(torch.float64).T.contiguous()  # (I, N)
-        self.y = y.to(torch.float64)
+        self.y = y.to(torch.float64).contiguous()
         self.n_hidden = int(n_hidden)
-        self.jt = torch.empty((n_mlp_params(self.xt.shape[0], self.n_hidden), self.xt.shape[1]), dtype=torch.float64)
-        self._jt_np = self.jt.numpy()  # shares memory
-        self._cached = (None, None, None)  # (theta, activations (H, N), residual (N,))
+        if backend == "auto":
+            backend = "c" if mlp_kernel.available() else "torch"
+        self.backend = backend
+        n_params = n_mlp_params(self.xt.shape[0], self.n_hidden)
+        if backend == "c":
+            self._kernel = mlp_kernel.MLPKernel(self.xt.numpy(), self.y.numpy(), self.n_hidden)
+            self._g = np.empty((n_params + 1, n_params + 1))
+            self.chunk = 1 << 30
+        else:
+            self.jt = torch.empty((n_params, self.xt.shape[1]), dtype=torch.float64)
+            self._jt_np = self.jt.numpy()  # shares memory
+        self._seen = None  # the theta of the last residual evaluation
+        self._cached = (None, None)  # torch backend: (activations (H, N), residual (N,))
 
     def _hidden(self, theta: torch.Tensor, out: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """r = 1 / (exp(2 z) + 1) (H, N) of the hidden pre-activations z, and the residual (N,).
@@ -307,18 +326,51 @@ class MLPNormalEquations:
 
     def residual(self, theta: torch.Tensor) -> torch.Tensor:
         """Training residual e (N,) at theta (P,); remembers the activations for the next call."""
-        r, e = self._hidden(theta)
-        self._cached = (theta, r, e)
+        self._seen = None
+        if self.backend == "c":
+            self._kernel.residual(theta.detach().numpy())
+            e = torch.from_numpy(self._kernel.e.copy())
+        else:
+            r, e = self._hidden(theta)
+            self._cached = (r, e)
+        self._seen = theta
         return e
 
+    def loss(self, theta: torch.Tensor, bound: float = math.inf) -> float:
+        """mean(e**2) at theta (P,), as `lm_minimize`'s ``trial_loss``: with the "c" backend it
+        stops once the sum of squares passes bound N (1 + 1e-12) and then returns a value > bound
+        (the margin covers the rounding of the division, so the accept/reject decision is exactly
+        that of the full sum). A complete evaluation is remembered like `residual`'s."""
+        if self.backend != "c":
+            e = self.residual(theta)
+            return float(e @ e) / e.numel()
+        self._seen = None
+        n = self._kernel.n
+        limit = bound * n * (1.0 + 1e-12)
+        sse = self._kernel.residual(theta.detach().numpy(), limit)
+        if not sse > limit:  # complete (NaN included: it never passes the limit)
+            self._seen = theta
+        return sse / n
+
     def __call__(self, theta: torch.Tensor):
+        if self._seen is not theta:
+            self.residual(theta)
         i, n = self.xt.shape
         h = self.n_hidden
+        if self.backend == "c":
+            p = n_mlp_params(i, h)
+            th = theta.detach().numpy()
+            g = self._g
+            for k, start in enumerate(range(0, n, self.chunk)):
+                rows = self._kernel.jacobian_rows(th, start, min(start + self.chunk, n))
+                if k == 0:
+                    np.matmul(rows, rows.T, out=g)  # a syrk: [[J^T J, J^T e], [e^T J, e^T e]]
+                else:
+                    g += rows @ rows.T
+            return torch.from_numpy(g[:p, :p]), torch.from_numpy(g[:p, p].copy()), float(g[p, p]) / n
+        r, e = self._cached
         jt = self.jt
         a = jt[h * i + h:h * i + 2 * h]  # the d out/d w2 rows are the activations themselves
-        seen, r, e = self._cached
-        if seen is not theta:
-            r, e = self._hidden(theta)
         torch.mul(r, -2.0, out=a).add_(1.0)
         w2 = _split(theta.detach(), i, h)[2]
         d = jt[h * i:h * i + h]
@@ -348,16 +400,13 @@ def fit_restart(job: RestartJob) -> LMResult:
     st = job.settings
     h = int(st["n_hidden"])
     normal_equations = MLPNormalEquations(job.x_train, job.y_train, h)
-    xv, yv = job.x_val, job.y_val
-
-    def val_residual(theta):
-        return mlp_forward_flat(theta, xv, h) - yv
-
+    val_residual = None if job.x_val is None else MLPNormalEquations(job.x_val, job.y_val, h).residual
     net = MLP(job.x_train.shape[1], h, seed=job.seed, init=st["init"])
     theta0 = torch.cat([p.detach().reshape(-1) for p in net.parameters()])
     with _single_thread(st["n_threads"]):
         return lm_minimize(normal_equations.residual, theta0, normal_equations=normal_equations,
-                           val_residual=None if xv is None else val_residual, mu=st["mu"], min_grad=st["min_grad"],
+                           trial_loss=normal_equations.loss,
+                           val_residual=val_residual, mu=st["mu"], min_grad=st["min_grad"],
                            max_epochs=st["max_epochs"], max_fail=st["max_fail"])
 
 

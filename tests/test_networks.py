@@ -7,6 +7,7 @@ import pytest
 import torch
 from torch.func import functional_call, jacrev
 
+from bipedsym.lm import lm_minimize
 from bipedsym.networks import (
     MLP,
     MapMinMax,
@@ -93,10 +94,66 @@ def test_mlp_closed_form_jacobian_matches_torch_func():
     assert torch.allclose(out, net(X).detach(), atol=1e-14)
     assert torch.allclose(mlp_forward_flat(theta, X, 7), out, atol=1e-14)
     assert torch.allclose(jac, jacrev(module_out)(theta), atol=1e-13)
-    jtj, jte, loss = MLPNormalEquations(X, y, 7)(theta)
     e = out - y
-    assert torch.allclose(jtj, jac.T @ jac, atol=1e-11) and torch.allclose(jte, jac.T @ e, atol=1e-11)
-    assert loss == pytest.approx(float(torch.mean(e * e)), rel=1e-13)
+    for backend in ("torch", "c"):
+        jtj, jte, loss = MLPNormalEquations(X, y, 7, backend=backend)(theta)
+        assert torch.allclose(jtj, jac.T @ jac, atol=1e-11) and torch.allclose(jte, jac.T @ e, atol=1e-11)
+        assert loss == pytest.approx(float(torch.mean(e * e)), rel=1e-13)
+
+
+@pytest.mark.parametrize("n, n_inputs", [(1, 5), (511, 2), (513, 9), (3000, 14)])
+def test_compiled_kernels_match_the_torch_path(n, n_inputs):
+    """Odd sizes cross the kernel's 512-sample blocks; saturated units (|z| ~ 400) stay finite."""
+    rng = np.random.default_rng(n)
+    X = torch.from_numpy(rng.uniform(-1, 1, (n, n_inputs)))
+    y = torch.from_numpy(rng.normal(size=n))
+    theta = torch.nn.utils.parameters_to_vector(MLP(n_inputs, 7, seed=n).parameters()).detach().clone()
+    theta[0] = 400.0  # the first hidden unit saturates: exp(2 z) overflows, tanh must come out as +-1
+    ref, c = MLPNormalEquations(X, y, 7, backend="torch"), MLPNormalEquations(X, y, 7, backend="c")
+    assert torch.allclose(c.residual(theta), ref.residual(theta), rtol=0, atol=1e-13)
+    (a, b, la), (a2, b2, lb) = ref(theta), c(theta)
+    assert torch.all(torch.isfinite(a2))
+    assert torch.allclose(a2, a, rtol=1e-13, atol=1e-11) and torch.allclose(b2, b, rtol=1e-13, atol=1e-11)
+    assert lb == pytest.approx(la, rel=1e-12)
+
+
+def test_bounded_trial_loss_decides_exactly_as_the_full_sum():
+    rng = np.random.default_rng(0)
+    X = torch.from_numpy(rng.uniform(-1, 1, (2000, 5)))
+    y = torch.from_numpy(rng.normal(size=2000))
+    theta = torch.nn.utils.parameters_to_vector(MLP(5, 7, seed=1).parameters()).detach()
+    ne = MLPNormalEquations(X, y, 7, backend="c")
+    full = ne.loss(theta)
+    assert full == pytest.approx(float(torch.mean(ne.residual(theta) ** 2)), rel=1e-13)
+    assert ne.loss(theta, bound=full * (1 + 1e-9)) == full  # below the bound: the exact value
+    early = ne.loss(theta, bound=full / 10)
+    assert full / 10 < early < full  # stopped after a partial sum that already passed the bound
+    assert ne.loss(theta, bound=full) >= full  # at the bound: rejected either way
+    # an early stop must not leave its partial activations behind for the normal equations
+    jtj, jte, loss = ne(theta)
+    assert loss == pytest.approx(full, rel=1e-13)
+
+
+def test_lm_results_do_not_depend_on_the_trial_loss_bound():
+    rng = np.random.default_rng(4)
+    X = torch.from_numpy(rng.uniform(-1, 1, (1500, 5)))
+    y = torch.tanh(X @ torch.from_numpy(rng.normal(size=5))) + 0.01 * torch.from_numpy(rng.normal(size=1500))
+    theta0 = torch.nn.utils.parameters_to_vector(MLP(5, 7, seed=2).parameters()).detach()
+    ne = MLPNormalEquations(X, y, 7, backend="c")
+    bounded = lm_minimize(ne.residual, theta0, normal_equations=ne, trial_loss=ne.loss, max_epochs=60)
+    ne2 = MLPNormalEquations(X, y, 7, backend="c")
+    full = lm_minimize(ne2.residual, theta0, normal_equations=ne2, trial_loss=lambda th, bound: ne2.loss(th),
+                       max_epochs=60)
+    assert torch.equal(bounded.params, full.params) and bounded.history["mu"] == full.history["mu"]
+
+
+def test_mlp_normal_equations_bad_backend_and_kernel_theta():
+    X, y = torch.zeros((4, 5), dtype=torch.float64), torch.zeros(4, dtype=torch.float64)
+    with pytest.raises(ValueError, match="backend == 'fortran'"):
+        MLPNormalEquations(X, y, 7, backend="fortran")
+    ne = MLPNormalEquations(X, y, 7, backend="c")
+    with pytest.raises(ValueError, match=r"shape \(50,\)"):
+        ne.residual(torch.zeros(49, dtype=torch.float64))
 
 
 def test_mlp_init_reproducible_and_nguyen_widrow_norms():
@@ -151,3 +208,24 @@ def test_narx_errors_say_how_to_fix():
         NARXNetwork().fit(np.zeros((10, 5)), np.zeros(9))
     with pytest.raises(ValueError, match="unknown parameter 'lr'"):
         NARXNetwork().set_params(lr=0.1)
+
+
+def test_shared_library_names_a_missing_compiler_and_a_failed_build(tmp_path, monkeypatch):
+    from bipedsym import cbuild
+
+    def sources(body):
+        def write(folder):
+            (folder / "k.c").write_text(body)
+            return [folder / "k.c"]
+        return write
+
+    monkeypatch.setenv("BIPEDSYM_CACHE", str(tmp_path))
+    lib = cbuild.shared_library("ok", ["v1"], sources("int f(void) { return 3; }\n"), ["-O2"])
+    assert lib.exists() and lib.parent == tmp_path
+    assert cbuild.shared_library("ok", ["v1"], sources("not C"), ["-O2"]) == lib  # cached: not rebuilt
+    with pytest.raises(RuntimeError, match="compiling bad failed"):
+        cbuild.shared_library("bad", ["v1"], sources("int f(void) { return }\n"), ["-O2"])
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    with pytest.raises(RuntimeError, match="cannot run the C compiler"):
+        cbuild.shared_library("ok", ["v2"], sources("int f(void) { return 3; }\n"), ["-O2"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == [lib.name]  # no half-written library left

@@ -1,0 +1,218 @@
+"""Compiled C kernels of the n_inputs - n_hidden (tanh) - 1 (linear) network for LM training.
+
+An LM epoch on the paper's data (N ~ 6800 samples, P = 50 parameters) is one J^T J (a BLAS syrk,
+~1.3 ms on one core here) plus elementwise work: the activations of every trial step and the
+Jacobian's N x P entries. Written as torch operations that work is ~40 small passes over memory
+(~2 ms, and slower still when two training processes share the caches); here it is two fused C
+loops. J^T J itself stays in BLAS (NumPy's, which runs ``A @ A.T`` as a syrk).
+
+Kernels (theta the flat parameter vector of `bipedsym.networks.MLP`: W1 (H, I) row-major, b1 (H),
+w2 (H), b2; X stored transposed as xt (I, N) so every loop runs along samples):
+
+``mlp_residual(I, H, N, theta, xt, y, r, e, bound) -> sum(e**2)``
+    e = w2 . tanh(W1 x + b1) + b2 - y (N,), keeping r = 1 / (exp(2 z) + 1) (H, N) of the hidden
+    pre-activations z (tanh z = 1 - 2 r, see `MLPNormalEquations._hidden`). Stops after the block
+    of samples where the running sum exceeds `bound` and returns that partial sum (> bound; e and
+    r then incomplete): an LM trial step that is bound to be rejected costs a fraction of a pass.
+``mlp_jacobian_rows(I, H, N, theta, xt, r, e, jt)``
+    the augmented rows jt = [J e]^T ((P + 1), N) from r: d out/dW1[h, i] = w2[h] (1 - a_h^2) x_i,
+    d out/db1[h] = w2[h] (1 - a_h^2), d out/dw2[h] = a_h, d out/db2 = 1, then e; so one syrk gives
+    [[J^T J, J^T e], [e^T J, e^T e]].
+
+Built with -ffp-contract=off (each rounding as written, the same operations as the torch path) and
+exp vectorised through glibc's libmvec where it exists (x86-64 glibc); elsewhere the scalar exp.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import platform
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from bipedsym.cbuild import shared_library
+
+_MLP_C = r"""
+#include <math.h>
+#if defined(__x86_64__) && defined(__GLIBC__) && !defined(BIPEDSYM_SCALAR_EXP)
+/* glibc ships vector variants of exp (libmvec) but declares them only under -ffast-math, which
+   would also let the compiler reorder sums; declared here, only exp gets vectorised. */
+double exp(double) __attribute__((__simd__("notinbranch")));
+#endif
+
+#define BLOCK 512 /* samples per block: the block's pre-activations stay in L1 */
+
+double mlp_residual(int I, int H, long N, const double* th, const double* xt, const double* y,
+                    double* r, double* e, double bound) {
+  const double* W1 = th;
+  const double* b1 = th + (long)H * I;
+  const double* w2 = b1 + H;
+  /* out = w2 . (1 - 2 r) + b2 = (sum(w2) + b2) - 2 w2 . r */
+  double c = w2[H];
+  for (int j = 0; j < H; ++j) c += w2[j];
+  double sse = 0.0;
+  for (long n0 = 0; n0 < N; n0 += BLOCK) {
+    const long nb = N - n0 < BLOCK ? N - n0 : BLOCK;
+    double* eb = e + n0;
+    for (long n = 0; n < nb; ++n) eb[n] = c - y[n0 + n];
+    for (int j = 0; j < H; ++j) {
+      double* z = r + (long)j * N + n0;
+      const double bj = 2.0 * b1[j];
+      for (long n = 0; n < nb; ++n) z[n] = bj;
+      for (int i = 0; i < I; ++i) {
+        const double wji = 2.0 * W1[(long)j * I + i];
+        const double* xi = xt + (long)i * N + n0;
+        for (long n = 0; n < nb; ++n) z[n] += wji * xi[n];
+      }
+      const double m = -2.0 * w2[j];
+      #pragma omp simd
+      for (long n = 0; n < nb; ++n) {
+        /* exp overflow (z > 709) gives r = 0, tanh = 1: saturates cleanly */
+        const double v = 1.0 / (exp(z[n]) + 1.0);
+        z[n] = v;
+        eb[n] += m * v;
+      }
+    }
+    for (long n = 0; n < nb; ++n) sse += eb[n] * eb[n];
+    if (sse > bound) break; /* terms are >= 0: the full sum is larger still */
+  }
+  return sse;
+}
+
+/* samples n0 .. n0 + C - 1 into jt ((P + 1), C) */
+void mlp_jacobian_rows(int I, int H, long N, long n0, long C, const double* th, const double* xt,
+                       const double* r, const double* e, double* jt) {
+  const double* w2 = th + (long)H * I + H;
+  const long P = (long)H * I + 2 * H + 1;
+  xt += n0;
+  r += n0;
+  e += n0;
+  for (int j = 0; j < H; ++j) {
+    const double* rj = r + (long)j * N;
+    double* d = jt + ((long)H * I + j) * C;
+    double* a = jt + ((long)H * I + H + j) * C;
+    const double wj = w2[j];
+    for (long n = 0; n < C; ++n) {
+      const double an = 1.0 - 2.0 * rj[n];
+      a[n] = an;
+      d[n] = (1.0 - an * an) * wj;
+    }
+    for (int i = 0; i < I; ++i) {
+      double* row = jt + ((long)j * I + i) * C;
+      const double* xi = xt + (long)i * N;
+      for (long n = 0; n < C; ++n) row[n] = d[n] * xi[n];
+    }
+  }
+  double* one = jt + (P - 1) * C;
+  double* er = jt + P * C;
+  for (long n = 0; n < C; ++n) {
+    one[n] = 1.0;
+    er[n] = e[n];
+  }
+}
+"""
+
+_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd")
+if platform.machine() in ("x86_64", "AMD64"):
+    # gcc's znver1 tuning splits vectors to 128 bits; 4-wide exp is ~1.4x faster there (measured).
+    _FLAGS += ("-mprefer-vector-width=256",)
+
+
+def build() -> Path:
+    """Compile the kernels (cached, `bipedsym.cbuild`); returns the shared library's path."""
+
+    def write_sources(tmp: Path) -> list[Path]:
+        src = tmp / "mlp_kernel.c"
+        src.write_text(_MLP_C)
+        return [src]
+
+    try:
+        return shared_library("mlp_kernel", [_MLP_C], write_sources, _FLAGS, ("-lm", "-lmvec"))
+    except RuntimeError:
+        # No libmvec (not glibc x86-64, or a stripped toolchain): the same code with the scalar exp.
+        return shared_library("mlp_kernel_scalar", [_MLP_C], write_sources, (*_FLAGS, "-DBIPEDSYM_SCALAR_EXP"))
+
+
+@cache
+def library() -> ctypes.CDLL:
+    """The loaded kernels (built on first use). Raises RuntimeError when no C compiler works."""
+    lib = ctypes.CDLL(str(build()))
+    lib.mlp_residual.restype = ctypes.c_double
+    lib.mlp_residual.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_long] + [ctypes.c_void_p] * 5 + [ctypes.c_double]
+    lib.mlp_jacobian_rows.restype = None
+    lib.mlp_jacobian_rows.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_long] * 3 + [ctypes.c_void_p] * 5
+    return lib
+
+
+@cache
+def available() -> bool:
+    """Whether the kernels compile and load on this machine."""
+    try:
+        library()
+    except (RuntimeError, OSError):
+        return False
+    return True
+
+
+class MLPKernel:
+    """The kernels bound to one data set, with their buffers.
+
+    Parameters
+    ----------
+    xt : array (I, N), float64, C-contiguous
+        Inputs, one row per feature.
+    y : array (N,), float64
+        Targets.
+    n_hidden : int
+
+    Attributes
+    ----------
+    r : array (H, N)
+        1 / (exp(2 z) + 1) of the last `residual` call.
+    e : array (N,)
+        Residual of the last `residual` call.
+    """
+
+    def __init__(self, xt: np.ndarray, y: np.ndarray, n_hidden: int):
+        self._lib = library()
+        self.xt = np.ascontiguousarray(xt, dtype=np.float64)
+        self.y = np.ascontiguousarray(y, dtype=np.float64)
+        self.n_inputs, self.n = self.xt.shape
+        self.n_hidden = int(n_hidden)
+        if self.y.shape != (self.n,):
+            raise ValueError(f"y must have shape ({self.n},) to match xt {self.xt.shape}, got {self.y.shape}")
+        self.n_params = (self.n_inputs + 2) * self.n_hidden + 1
+        self.r = np.empty((self.n_hidden, self.n))
+        self.e = np.empty(self.n)
+        self._jt: np.ndarray | None = None
+        self._fixed = (self.n_inputs, self.n_hidden, self.n)
+        self._data = tuple(a.ctypes.data for a in (self.xt, self.y, self.r, self.e))  # kept alive by self
+
+    def _theta_ptr(self, theta: np.ndarray) -> int:
+        if theta.dtype != np.float64 or theta.shape != (self.n_params,) or not theta.flags.c_contiguous:
+            raise ValueError(f"theta must be a contiguous float64 vector of shape ({self.n_params},), "
+                             f"got {theta.dtype} {theta.shape}")
+        return theta.ctypes.data
+
+    def residual(self, theta: np.ndarray, bound: float = math.inf) -> float:
+        """Fill `e` and `r` at theta (P,); returns sum(e**2). With a finite `bound` it may stop as soon
+        as the sum exceeds it and return that partial sum (> bound, `e` and `r` incomplete)."""
+        return self._lib.mlp_residual(*self._fixed, self._theta_ptr(theta), *self._data, bound)
+
+    def jacobian_rows(self, theta: np.ndarray, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """[J e]^T ((P + 1), stop - start) of samples start .. stop - 1 at theta, from the last
+        `residual` call (which must be at this theta and complete); a reused buffer, overwritten by
+        the next call."""
+        stop = self.n if stop is None else stop
+        if not 0 <= start < stop <= self.n:
+            raise ValueError(f"start == {start}, stop == {stop}: need 0 <= start < stop <= {self.n}")
+        c = stop - start
+        if self._jt is None or self._jt.size < (self.n_params + 1) * c:
+            self._jt = np.empty((self.n_params + 1) * c)
+        jt = self._jt[:(self.n_params + 1) * c].reshape(self.n_params + 1, c)
+        self._lib.mlp_jacobian_rows(*self._fixed, start, c, self._theta_ptr(theta), self._data[0], *self._data[2:4],
+                                    jt.ctypes.data)
+        return jt
