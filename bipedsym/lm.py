@@ -40,11 +40,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from scipy.linalg.lapack import dpotrf, dpotrs
+from scipy.linalg.lapack import dposv
 from torch.func import functional_call, jacfwd, jacrev
 
 #: trainlm's floor on mu after an accepted step: below it the damping is numerically meaningless.
 MU_MIN = 1e-20
+
+_EPS64 = float(np.finfo(np.float64).eps)
 
 STOP_REASONS = ("goal", "max_epochs", "mu_max", "min_grad", "max_fail")
 
@@ -109,19 +111,19 @@ def solve_damped(jtj: torch.Tensor, jte: torch.Tensor, mu: float) -> tuple[torch
     # error; such a pivot (below n eps max|A_ii|, the noise floor of the eigenvalues) yields a huge
     # arbitrary step along the null space, so it counts as a failure too.
     n = jtj.shape[0]
-    eps = torch.finfo(jtj.dtype).eps
     lapack = jtj.dtype == torch.float64 and jtj.device.type == "cpu"
     if lapack:
-        # LAPACK directly, on NumPy views: for P ~ 50 torch's per-call overhead is 3x the
-        # factorisation itself. Adding mu to the diagonal only is exactly jtj + mu I.
-        an = np.array(jtj.numpy(), order="F")
-        an.flat[:: n + 1] += mu
-        diag_max = an.diagonal().max()
-        chol, info = dpotrf(an, lower=0, clean=0, overwrite_a=1)
-        if info == 0 and chol.diagonal().min() ** 2 > n * eps * diag_max:
-            x = dpotrs(chol, -jte.numpy(), lower=0)[0]
-            if np.isfinite(x).all():
-                return torch.from_numpy(x), False
+        # LAPACK directly (one dposv: factor and solve), on NumPy views: for P ~ 50 torch's per-call
+        # overhead is 3x the factorisation itself. The transposed copy of the symmetric matrix is
+        # the Fortran-ordered array LAPACK wants; adding mu to the diagonal only is exactly jtj + mu I.
+        an = jtj.numpy().copy().T
+        diag = np.einsum("ii->i", an)  # a view
+        diag += mu
+        diag_max = diag.max()
+        chol, x, info = dposv(an, -jte.numpy(), lower=0, overwrite_a=1)
+        if info == 0 and np.einsum("ii->i", chol).min() ** 2 > n * _EPS64 * diag_max and np.isfinite(x).all():
+            return torch.from_numpy(x), False
+    eps = torch.finfo(jtj.dtype).eps
     a = jtj + mu * torch.eye(n, dtype=jtj.dtype)
     if not lapack:
         chol, info = torch.linalg.cholesky_ex(a)

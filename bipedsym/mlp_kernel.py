@@ -14,10 +14,11 @@ w2 (H), b2; X stored transposed as xt (I, N) so every loop runs along samples):
     pre-activations z (tanh z = 1 - 2 r, see `MLPNormalEquations._hidden`). Stops after the block
     of samples where the running sum exceeds `bound` and returns that partial sum (> bound; e and
     r then incomplete): an LM trial step that is bound to be rejected costs a fraction of a pass.
-``mlp_jacobian_rows(I, H, N, theta, xt, r, e, jt)``
-    the augmented rows jt = [J e]^T ((P + 1), N) from r: d out/dW1[h, i] = w2[h] (1 - a_h^2) x_i,
-    d out/db1[h] = w2[h] (1 - a_h^2), d out/dw2[h] = a_h, d out/db2 = 1, then e; so one syrk gives
-    [[J^T J, J^T e], [e^T J, e^T e]].
+``mlp_jacobian_rows(I, H, N, theta, xt, r, e, jt, sums)``
+    from r the rows jt (P, N) = [J' e]^T, J' the Jacobian without its b2 column (all ones):
+    d out/dW1[h, i] = w2[h] (1 - a_h^2) x_i, d out/db1[h] = w2[h] (1 - a_h^2), d out/dw2[h] = a_h;
+    and the sum of every row, which is what the ones column adds. One syrk of jt and these sums
+    give J^T J and J^T e (`normal_equations`).
 
 Built with -ffp-contract=off (each rounding as written, the same operations as the torch path) and
 exp vectorised through glibc's libmvec where it exists (x86-64 glibc); elsewhere the scalar exp.
@@ -82,36 +83,50 @@ double mlp_residual(int I, int H, long N, const double* th, const double* xt, co
   return sse;
 }
 
-/* samples n0 .. n0 + C - 1 into jt ((P + 1), C) */
-void mlp_jacobian_rows(int I, int H, long N, long n0, long C, const double* th, const double* xt,
-                       const double* r, const double* e, double* jt) {
+/* jt (P, N): the Jacobian's rows but b2's (all ones), then e; sums (P,) the sum of each row
+   (b2's entries of J^T J and J^T e, without a syrk row of ones: 51 rows cost ~10 % more than 50). */
+void mlp_jacobian_rows(int I, int H, long N, const double* th, const double* xt, const double* r,
+                       const double* e, double* jt, double* sums) {
   const double* w2 = th + (long)H * I + H;
   const long P = (long)H * I + 2 * H + 1;
-  xt += n0;
-  r += n0;
-  e += n0;
   for (int j = 0; j < H; ++j) {
     const double* rj = r + (long)j * N;
-    double* d = jt + ((long)H * I + j) * C;
-    double* a = jt + ((long)H * I + H + j) * C;
+    double* d = jt + ((long)H * I + j) * N;
+    double* a = jt + ((long)H * I + H + j) * N;
     const double wj = w2[j];
-    for (long n = 0; n < C; ++n) {
+    double sd = 0.0, sa = 0.0;
+    #pragma omp simd reduction(+:sd, sa)
+    for (long n = 0; n < N; ++n) {
       const double an = 1.0 - 2.0 * rj[n];
+      const double dn = (1.0 - an * an) * wj;
       a[n] = an;
-      d[n] = (1.0 - an * an) * wj;
+      d[n] = dn;
+      sa += an;
+      sd += dn;
     }
+    sums[H * I + j] = sd;
+    sums[H * I + H + j] = sa;
     for (int i = 0; i < I; ++i) {
-      double* row = jt + ((long)j * I + i) * C;
+      double* row = jt + ((long)j * I + i) * N;
       const double* xi = xt + (long)i * N;
-      for (long n = 0; n < C; ++n) row[n] = d[n] * xi[n];
+      double sr = 0.0;
+      #pragma omp simd reduction(+:sr)
+      for (long n = 0; n < N; ++n) {
+        const double v = d[n] * xi[n];
+        row[n] = v;
+        sr += v;
+      }
+      sums[j * I + i] = sr;
     }
   }
-  double* one = jt + (P - 1) * C;
-  double* er = jt + P * C;
-  for (long n = 0; n < C; ++n) {
-    one[n] = 1.0;
+  double* er = jt + (P - 1) * N;
+  double se = 0.0;
+  #pragma omp simd reduction(+:se)
+  for (long n = 0; n < N; ++n) {
     er[n] = e[n];
+    se += e[n];
   }
+  sums[P - 1] = se;
 }
 """
 
@@ -143,7 +158,7 @@ def library() -> ctypes.CDLL:
     lib.mlp_residual.restype = ctypes.c_double
     lib.mlp_residual.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_long] + [ctypes.c_void_p] * 5 + [ctypes.c_double]
     lib.mlp_jacobian_rows.restype = None
-    lib.mlp_jacobian_rows.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_long] * 3 + [ctypes.c_void_p] * 5
+    lib.mlp_jacobian_rows.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_long] + [ctypes.c_void_p] * 6
     return lib
 
 
@@ -187,7 +202,10 @@ class MLPKernel:
         self.n_params = (self.n_inputs + 2) * self.n_hidden + 1
         self.r = np.empty((self.n_hidden, self.n))
         self.e = np.empty(self.n)
-        self._jt: np.ndarray | None = None
+        self._jt = np.empty((self.n_params, self.n))
+        self._sums = np.empty(self.n_params)
+        self._jtj = np.empty((self.n_params, self.n_params))
+        self._jte = np.empty(self.n_params)
         self._fixed = (self.n_inputs, self.n_hidden, self.n)
         self._data = tuple(a.ctypes.data for a in (self.xt, self.y, self.r, self.e))  # kept alive by self
 
@@ -202,17 +220,18 @@ class MLPKernel:
         as the sum exceeds it and return that partial sum (> bound, `e` and `r` incomplete)."""
         return self._lib.mlp_residual(*self._fixed, self._theta_ptr(theta), *self._data, bound)
 
-    def jacobian_rows(self, theta: np.ndarray, start: int = 0, stop: int | None = None) -> np.ndarray:
-        """[J e]^T ((P + 1), stop - start) of samples start .. stop - 1 at theta, from the last
-        `residual` call (which must be at this theta and complete); a reused buffer, overwritten by
-        the next call."""
-        stop = self.n if stop is None else stop
-        if not 0 <= start < stop <= self.n:
-            raise ValueError(f"start == {start}, stop == {stop}: need 0 <= start < stop <= {self.n}")
-        c = stop - start
-        if self._jt is None or self._jt.size < (self.n_params + 1) * c:
-            self._jt = np.empty((self.n_params + 1) * c)
-        jt = self._jt[:(self.n_params + 1) * c].reshape(self.n_params + 1, c)
-        self._lib.mlp_jacobian_rows(*self._fixed, start, c, self._theta_ptr(theta), self._data[0], *self._data[2:4],
-                                    jt.ctypes.data)
-        return jt
+    def normal_equations(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """J^T J (P, P) and J^T e (P,) at theta, from the last `residual` call (which must be at this
+        theta and complete); reused buffers, overwritten by the next call."""
+        ptr = self._theta_ptr(theta)
+        self._lib.mlp_jacobian_rows(*self._fixed, ptr, self._data[0], *self._data[2:], self._jt.ctypes.data,
+                                    self._sums.ctypes.data)
+        b2 = self.n_params - 1
+        g = self._jt @ self._jt.T  # a syrk: [[J'^T J', J'^T e], [e^T J', e^T e]]
+        jtj, jte, sums = self._jtj, self._jte, self._sums
+        jtj[:b2, :b2] = g[:b2, :b2]
+        jtj[:b2, b2] = jtj[b2, :b2] = sums[:b2]
+        jtj[b2, b2] = self.n
+        jte[:b2] = g[:b2, b2]
+        jte[b2] = sums[b2]
+        return jtj, jte

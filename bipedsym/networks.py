@@ -303,8 +303,6 @@ class MLPNormalEquations:
         n_params = n_mlp_params(self.xt.shape[0], self.n_hidden)
         if backend == "c":
             self._kernel = mlp_kernel.MLPKernel(self.xt.numpy(), self.y.numpy(), self.n_hidden)
-            self._g = np.empty((n_params + 1, n_params + 1))
-            self.chunk = 1 << 30
         else:
             self.jt = torch.empty((n_params, self.xt.shape[1]), dtype=torch.float64)
             self._jt_np = self.jt.numpy()  # shares memory
@@ -358,16 +356,9 @@ class MLPNormalEquations:
         i, n = self.xt.shape
         h = self.n_hidden
         if self.backend == "c":
-            p = n_mlp_params(i, h)
-            th = theta.detach().numpy()
-            g = self._g
-            for k, start in enumerate(range(0, n, self.chunk)):
-                rows = self._kernel.jacobian_rows(th, start, min(start + self.chunk, n))
-                if k == 0:
-                    np.matmul(rows, rows.T, out=g)  # a syrk: [[J^T J, J^T e], [e^T J, e^T e]]
-                else:
-                    g += rows @ rows.T
-            return torch.from_numpy(g[:p, :p]), torch.from_numpy(g[:p, p].copy()), float(g[p, p]) / n
+            jtj, jte = self._kernel.normal_equations(theta.detach().numpy())
+            e = self._kernel.e
+            return torch.from_numpy(jtj.copy()), torch.from_numpy(jte.copy()), float(e @ e) / n
         r, e = self._cached
         jt = self.jt
         a = jt[h * i + h:h * i + 2 * h]  # the d out/d w2 rows are the activations themselves
