@@ -35,7 +35,7 @@ train: data/walk.npz  ## seven networks by LM -> results/metrics.json, table1.md
 ocp:                ## optimise a periodic step with IPOPT -> results/gait.{npz,json}, figures
 	$(VENV)/bin/bipedsym ocp --out results/gait.npz --figures results/figures
 
-bench:              ## simulation speed against MuJoCo -> results/bench.json
+bench: data/walk.npz  ## simulation speed against MuJoCo, training speed -> results/bench.{json,md}
 	$(VENV)/bin/bipedsym bench
 
 paper: dataset train ocp  ## the whole paper pipeline end to end

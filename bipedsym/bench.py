@@ -1,4 +1,4 @@
-"""`bipedsym bench`: simulation speed measured side by side with MuJoCo, in one run.
+"""`bipedsym bench`: simulation speed measured side by side with MuJoCo, and training speed, in one run.
 
 Measures (wall clock, best of `repeats`):
 
@@ -6,7 +6,9 @@ Measures (wall clock, best of `repeats`):
 2. substeps per second of the compiled sample function, one robot and a batch;
 3. the same 7-DOF point-mass robot in MuJoCo (an MJCF built to match: planar slide-slide-hinge
    base, hinge hips and knees, tiny rotational inertia since MuJoCo needs some, sphere tips against
-   a ground plane, PD position actuators), same step, `mujoco.rollout`, one robot and a batch.
+   a ground plane, PD position actuators), same step, `mujoco.rollout`, one robot and a batch;
+4. training the paper's seven networks (three initialisations each, LM, all CPUs) on the data set,
+   with the compiled LM kernels and with the torch path, interleaved run by run.
 
 Results are printed and written to `results/bench.json` (with the machine and versions).
 """
@@ -168,7 +170,36 @@ def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000) -> dic
     return out
 
 
-def run(out: Path = Path("results/bench.json"), repeats: int = 3, batch: int = 64) -> dict:
+def bench_training(data_path: Path, repeats: int) -> dict | None:
+    """Seven paper networks, 3 initialisations each, on all CPUs: compiled kernels against torch.
+    None when there is no data set at `data_path` (`make dataset` writes it)."""
+    from bipedsym import dataset, mlp_kernel
+    from bipedsym.train import fit_many
+
+    data_path = Path(data_path)
+    if not data_path.exists():
+        return None
+    data = dataset.load(data_path)
+    specs = [(j, (0,), (1,)) for j in range(7)]
+    workers = os.cpu_count() or 1
+    backends = ("c", "torch") if mlp_kernel.available() else ("torch",)
+    times: dict[str, list[float]] = {b: [] for b in backends}
+    epochs = {}
+    for _ in range(repeats):
+        for b in backends:  # interleaved: this machine's speed drifts by 10-20 % over minutes
+            t0 = time.perf_counter()
+            res = fit_many(data.M, data.q, specs, workers=workers, backend=b)
+            times[b].append(time.perf_counter() - t0)
+            epochs[b] = sum(r["n_epochs"] for _, net, *_ in res for r in net.restarts_)
+    out = {b: {"wall_s": min(times[b]), "runs_s": times[b], "epochs": epochs[b]} for b in backends}
+    out.update(workers=workers, data=str(data_path), data_seed=data.meta.get("seed"))
+    if "c" in out:
+        out["ratio_torch_over_c"] = out["torch"]["wall_s"] / out["c"]["wall_s"]
+    return out
+
+
+def run(out: Path = Path("results/bench.json"), repeats: int = 3, batch: int = 64,
+        data: Path | None = Path("data/walk.npz")) -> dict:
     p = Params()
     result = {
         "bipedsym": __version__,
@@ -180,6 +211,7 @@ def run(out: Path = Path("results/bench.json"), repeats: int = 3, batch: int = 6
         result["mujoco"] = bench_mujoco(p, repeats, batch)
     except ImportError:
         result["mujoco"] = None
+    result["training"] = None if data is None else bench_training(data, repeats)
     c, m = result["compiled"], result["mujoco"]
     if m:
         result["ratios"] = {
@@ -205,6 +237,14 @@ def report(r: dict) -> str:
                 lines.append(f"mujoco   {k:<22}: {v['steps_per_s'] / 1e3:8.1f} k steps/s ({v['us_per_step']:.2f} us)")
         for k, v in r["ratios"].items():
             lines.append(f"ratio bipedsym / MuJoCo, {k}: {v:.1f}x")
+    tr = r.get("training")
+    for b in ("c", "torch"):
+        if tr and b in tr:
+            runs = ", ".join(f"{x:.1f}" for x in tr[b]["runs_s"])
+            lines.append(f"train 7 networks ({b} LM kernels, {tr['workers']} processes): {tr[b]['wall_s']:.2f} s "
+                         f"(runs {runs} s; {tr[b]['epochs']} epochs)")
+    if tr and "ratio_torch_over_c" in tr:
+        lines.append(f"ratio torch / compiled kernels, training: {tr['ratio_torch_over_c']:.2f}x")
     return "\n".join(lines)
 
 
@@ -234,4 +274,11 @@ def markdown(r: dict) -> str:
         note = "" if v.get("outcome", "ok") == "ok" else f", {v['outcome']} after {v['simulated_s']:.1f} s"
         rows.append(f"| {v['duration_s']:g} s at 5 ms samples through `simulate` ({k}, {v['controller']}{note}) "
                     f"| {v['wall_s']:.2f} s | | |")
+    tr = r.get("training")
+    if tr and "c" in tr and "torch" in tr:
+        rows += ["", "| measured in one run (`make bench`) | compiled LM kernels | torch path | ratio |",
+                 "|---|---|---|---|",
+                 f"| seven 5-7-1 networks, 3 initialisations each, {tr['workers']} processes "
+                 f"({tr['c']['epochs']} LM epochs) | {tr['c']['wall_s']:.2f} s | {tr['torch']['wall_s']:.2f} s "
+                 f"| **{tr['ratio_torch_over_c']:.2f}×** |"]
     return "\n".join(rows) + "\n"

@@ -171,10 +171,10 @@ def cmd_robustness(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    """Measure simulation speed side by side with MuJoCo; print and write results/bench.json."""
+    """Measure simulation speed side by side with MuJoCo and training speed; print and write results/bench.json."""
     from bipedsym import bench
 
-    result = bench.run(out=args.out, repeats=args.repeats, batch=args.batch)
+    result = bench.run(out=args.out, repeats=args.repeats, batch=args.batch, data=args.data)
     print(bench.report(result))
     print(f"written to {args.out}")
     return 0
@@ -232,10 +232,12 @@ def parser() -> argparse.ArgumentParser:
     tr.add_argument("--generalisation-seeds", default="1,2,3", help="unseen terrain seeds to test on ('' for none)")
     tr.add_argument("--no-study", action="store_true", help="skip the input-set study")
     tr.add_argument("--no-compare", action="store_true", help="skip LM vs Adam vs MINPACK")
-    b = add("bench", cmd_bench, "measure simulation speed against MuJoCo")
+    b = add("bench", cmd_bench, "measure simulation speed against MuJoCo, and training speed")
     b.add_argument("--out", type=Path, default=Path("results/bench.json"), help="result file")
     b.add_argument("--repeats", type=int, default=3, help="timing repeats (best is kept)")
     b.add_argument("--batch", type=int, default=64, help="robots in the batch measurements")
+    b.add_argument("--data", type=Path, default=Path("data/walk.npz"),
+                   help="data set for the training measurement (skipped when the file is missing)")
     return top
 
 

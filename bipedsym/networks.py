@@ -390,8 +390,9 @@ def fit_restart(job: RestartJob) -> LMResult:
     more threads only spin-wait; restarts run in parallel as processes instead)."""
     st = job.settings
     h = int(st["n_hidden"])
-    normal_equations = MLPNormalEquations(job.x_train, job.y_train, h)
-    val_residual = None if job.x_val is None else MLPNormalEquations(job.x_val, job.y_val, h).residual
+    backend = st.get("backend", "auto")
+    normal_equations = MLPNormalEquations(job.x_train, job.y_train, h, backend=backend)
+    val_residual = None if job.x_val is None else MLPNormalEquations(job.x_val, job.y_val, h, backend=backend).residual
     net = MLP(job.x_train.shape[1], h, seed=job.seed, init=st["init"])
     theta0 = torch.cat([p.detach().reshape(-1) for p in net.parameters()])
     with _single_thread(st["n_threads"]):
@@ -439,6 +440,9 @@ class NARXNetwork:
         N P^2 ~ 2e7 flops per epoch one thread is fastest; more threads spin-wait and collapse
         (measured 12x slower with 2 threads on 2 shared cores). For the seven coordinates run
         separate processes instead. None leaves torch's setting alone.
+    backend : {"auto", "c", "torch"}
+        How the LM epochs are computed (`MLPNormalEquations`): compiled kernels or torch
+        operations; the same results to rounding. "auto": compiled where a C compiler is found.
 
     Attributes
     ----------
@@ -456,11 +460,12 @@ class NARXNetwork:
     """
 
     _HYPER = ("n_hidden", "n_restarts", "seed", "max_epochs", "max_fail", "mu", "min_grad", "val_fraction",
-              "split", "init", "n_threads")
+              "split", "init", "n_threads", "backend")
 
     def __init__(self, n_hidden: int = 7, n_restarts: int = 3, seed: int = 0, max_epochs: int = 1000,
                  max_fail: int = 6, mu: float = 1e-3, min_grad: float = 1e-7, val_fraction: float = 0.15,
-                 split: str = "random", init: str = "nguyen-widrow", n_threads: int | None = 1):
+                 split: str = "random", init: str = "nguyen-widrow", n_threads: int | None = 1,
+                 backend: str = "auto"):
         self.n_hidden = n_hidden
         self.n_restarts = n_restarts
         self.seed = seed
@@ -472,6 +477,7 @@ class NARXNetwork:
         self.split = split
         self.init = init
         self.n_threads = n_threads
+        self.backend = backend
 
     def get_params(self, deep: bool = True) -> dict:
         """Hyper-parameters as a dict (scikit-learn convention)."""
@@ -493,6 +499,8 @@ class NARXNetwork:
             raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
         if self.n_threads is not None and (int(self.n_threads) != self.n_threads or self.n_threads < 1):
             raise ValueError(f"n_threads == {self.n_threads!r}, must be None or an integer >= 1")
+        if self.backend not in ("auto", "c", "torch"):
+            raise ValueError(f"backend == {self.backend!r}, must be one of ['auto', 'c', 'torch']")
 
     def fit(self, X, y) -> NARXNetwork:
         """Train on X (N, F), y (N,); returns self. The restarts run one after the other here;
@@ -526,7 +534,7 @@ class NARXNetwork:
         tr, va = torch.from_numpy(np.sort(order[:n - n_val])), torch.from_numpy(np.sort(order[n - n_val:]))
         self.n_features_in_ = X.shape[1]
         settings = {k: getattr(self, k) for k in ("n_hidden", "init", "mu", "min_grad", "max_epochs", "max_fail",
-                                                  "n_threads")}
+                                                  "n_threads", "backend")}
         return [RestartJob(seed=int(seeds[r + 1]), x_train=xn[tr], y_train=yn[tr], x_val=xn[va] if n_val else None,
                            y_val=yn[va] if n_val else None, settings=settings) for r in range(self.n_restarts)]
 

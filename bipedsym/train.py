@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bipedsym import __version__, _io
+from bipedsym import __version__, _io, mlp_kernel
 from bipedsym.metrics import indices
 from bipedsym.networks import COORDINATES, NARXNetwork, fit_restart, lagged_inputs
 
@@ -69,19 +69,22 @@ def fit_one(M, q, j, moment_lags=(0,), output_lags=(1,), n_test=N_TEST, seed=0, 
     return net, actual, pred, k
 
 
-def fit_many(M, q, specs, *, n_test=N_TEST, seed=0, n_restarts=3, max_epochs=1000, workers=1, desc=None):
+def fit_many(M, q, specs, *, n_test=N_TEST, seed=0, n_restarts=3, max_epochs=1000, workers=1, desc=None,
+             backend="auto"):
     """Train one network per spec (j, moment_lags, output_lags), all restarts of all networks spread over
     `workers` processes (longest first: x0's restarts run the full epoch budget, the others stop early).
 
     Returns a list, in spec order, of (j, network, test actual, test prediction, test rows' k).
     """
+    if backend == "auto":  # decided (and the kernels compiled) here once, not in every worker
+        backend = "c" if mlp_kernel.available() else "torch"
     nets, all_jobs, owner, tests = [], [], [], []
     for i, (j, moment_lags, output_lags) in enumerate(specs):
         X, y = lagged_inputs(M, q, j, moment_lags, output_lags)
         lag = max(max(moment_lags, default=0), max(output_lags))
         k = np.arange(lag, len(q))
         test, train = split_rows(k, n_test)
-        net = NARXNetwork(n_hidden=7, n_restarts=n_restarts, seed=seed, max_epochs=max_epochs)
+        net = NARXNetwork(n_hidden=7, n_restarts=n_restarts, seed=seed, max_epochs=max_epochs, backend=backend)
         jobs = net.restart_jobs(X[train], y[train])
         nets.append(net)
         tests.append((X[test], y[test], k[test]))
