@@ -206,6 +206,11 @@ def load_surrogate(path: str | Path) -> Surrogate:
     return Surrogate(nets, meta)
 
 
+def _adam_score(rec: dict) -> tuple:
+    """Which Adam run to report: one that reached the target, the fastest; else the lowest loss."""
+    return (True, -rec["wall_s"]) if rec["reached"] else (False, -rec["loss"])
+
+
 def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
     """LM against full-batch Adam and SciPy's MINPACK LM on the same network and data: time and
     epochs to reach the training loss LM reaches (normalised units)."""
@@ -225,8 +230,8 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
     out = {}
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    res = lm_minimize(lambda th: mlp_forward_flat(th, xn, 7) - yn, theta0,
-                      normal_equations=MLPNormalEquations(xn, yn, 7), max_epochs=1000)
+    ne = MLPNormalEquations(xn, yn, 7)  # as the training runs it (compiled kernels where available)
+    res = lm_minimize(ne.residual, theta0, normal_equations=ne, trial_loss=ne.loss, max_epochs=1000)
     out["lm"] = {"wall_s": time.perf_counter() - t0, "epochs": res.n_epochs, "loss": res.loss}
     target = res.loss * 1.01
     # Adam, full batch, best of three learning rates
@@ -249,7 +254,7 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
                 break
         rec = {"lr": lr, "epochs": epochs, "loss": loss, "reached": reached is not None,
                "wall_s": reached if reached is not None else time.perf_counter() - t0}
-        if best is None or (rec["reached"], -rec["wall_s"]) > (best["reached"], -best["wall_s"]):
+        if best is None or _adam_score(rec) > _adam_score(best):
             best = rec
     out["adam"] = best
 

@@ -199,6 +199,14 @@ def test_narx_fit_is_deterministic_given_seed():
     assert np.array_equal(a.predict(X), b.predict(X))
 
 
+def test_narx_backends_train_the_same_network():
+    u, y = _second_order_data(n=600)
+    X, t = paper_inputs(np.repeat(u, 4, axis=1), np.repeat(y, 7, axis=1), 0)
+    fits = {b: NARXNetwork(n_restarts=2, seed=3, max_epochs=40, backend=b).fit(X, t) for b in ("c", "torch")}
+    assert [r["n_epochs"] for r in fits["c"].restarts_] == [r["n_epochs"] for r in fits["torch"].restarts_]
+    np.testing.assert_allclose(fits["c"].predict(X), fits["torch"].predict(X), rtol=0, atol=1e-9 * np.ptp(t))
+
+
 def test_narx_errors_say_how_to_fix():
     with pytest.raises(RuntimeError, match=r"not fitted yet; call fit\(X, y\) first"):
         NARXNetwork().predict(np.zeros((3, 5)))
@@ -208,6 +216,8 @@ def test_narx_errors_say_how_to_fix():
         NARXNetwork().fit(np.zeros((10, 5)), np.zeros(9))
     with pytest.raises(ValueError, match="unknown parameter 'lr'"):
         NARXNetwork().set_params(lr=0.1)
+    with pytest.raises(ValueError, match="backend == 'gpu', must be one of"):
+        NARXNetwork(backend="gpu").fit(np.zeros((10, 5)), np.zeros(10))
 
 
 def test_shared_library_names_a_missing_compiler_and_a_failed_build(tmp_path, monkeypatch):
