@@ -29,6 +29,7 @@ from __future__ import annotations
 import ctypes
 import math
 import platform
+import warnings
 from functools import cache
 from pathlib import Path
 
@@ -136,25 +137,27 @@ if platform.machine() in ("x86_64", "AMD64"):
     _FLAGS += ("-mprefer-vector-width=256",)
 
 
-def build() -> Path:
-    """Compile the kernels (cached, `bipedsym.cbuild`); returns the shared library's path."""
+def build(vector_exp: bool = True) -> Path:
+    """Compile the kernels (cached, `bipedsym.cbuild`); returns the shared library's path.
+    `vector_exp` False, or no libmvec to link: the same code with the scalar exp."""
 
     def write_sources(tmp: Path) -> list[Path]:
         src = tmp / "mlp_kernel.c"
         src.write_text(_MLP_C)
         return [src]
 
-    try:
-        return shared_library("mlp_kernel", [_MLP_C], write_sources, _FLAGS, ("-lm", "-lmvec"))
-    except RuntimeError:
-        # No libmvec (not glibc x86-64, or a stripped toolchain): the same code with the scalar exp.
-        return shared_library("mlp_kernel_scalar", [_MLP_C], write_sources, (*_FLAGS, "-DBIPEDSYM_SCALAR_EXP"))
+    if vector_exp:
+        try:
+            return shared_library("mlp_kernel", [_MLP_C], write_sources, _FLAGS, ("-lm", "-lmvec"))
+        except RuntimeError:
+            pass  # not glibc x86-64, or a toolchain without libmvec
+    return shared_library("mlp_kernel_scalar", [_MLP_C], write_sources, (*_FLAGS, "-DBIPEDSYM_SCALAR_EXP"))
 
 
 @cache
-def library() -> ctypes.CDLL:
+def library(vector_exp: bool = True) -> ctypes.CDLL:
     """The loaded kernels (built on first use). Raises RuntimeError when no C compiler works."""
-    lib = ctypes.CDLL(str(build()))
+    lib = ctypes.CDLL(str(build(vector_exp)))
     lib.mlp_residual.restype = ctypes.c_double
     lib.mlp_residual.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_long] + [ctypes.c_void_p] * 5 + [ctypes.c_double]
     lib.mlp_jacobian_rows.restype = None
@@ -167,7 +170,9 @@ def available() -> bool:
     """Whether the kernels compile and load on this machine."""
     try:
         library()
-    except (RuntimeError, OSError):
+    except (RuntimeError, OSError) as exc:
+        warnings.warn(f"the compiled LM kernels are unavailable, training uses the torch path (~1.35x slower): {exc}",
+                      RuntimeWarning, stacklevel=2)
         return False
     return True
 
@@ -182,6 +187,8 @@ class MLPKernel:
     y : array (N,), float64
         Targets.
     n_hidden : int
+    vector_exp : bool
+        Use the libmvec build where it exists (default); False: the scalar-exp build.
 
     Attributes
     ----------
@@ -191,8 +198,8 @@ class MLPKernel:
         Residual of the last `residual` call.
     """
 
-    def __init__(self, xt: np.ndarray, y: np.ndarray, n_hidden: int):
-        self._lib = library()
+    def __init__(self, xt: np.ndarray, y: np.ndarray, n_hidden: int, vector_exp: bool = True):
+        self._lib = library(vector_exp)
         self.xt = np.ascontiguousarray(xt, dtype=np.float64)
         self.y = np.ascontiguousarray(y, dtype=np.float64)
         self.n_inputs, self.n = self.xt.shape

@@ -117,6 +117,18 @@ def test_compiled_kernels_match_the_torch_path(n, n_inputs):
     assert lb == pytest.approx(la, rel=1e-12)
 
 
+def test_vector_and_scalar_exp_builds_agree():
+    from bipedsym.mlp_kernel import MLPKernel
+
+    rng = np.random.default_rng(7)
+    xt, y = rng.uniform(-1, 1, (5, 1000)), rng.normal(size=1000)
+    theta = rng.normal(size=50) * 2
+    vec, sca = MLPKernel(xt, y, 7), MLPKernel(xt, y, 7, vector_exp=False)
+    assert vec.residual(theta) == pytest.approx(sca.residual(theta), rel=1e-13)
+    np.testing.assert_allclose(vec.e, sca.e, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(vec.normal_equations(theta)[0], sca.normal_equations(theta)[0], rtol=1e-12, atol=1e-11)
+
+
 def test_bounded_trial_loss_decides_exactly_as_the_full_sum():
     rng = np.random.default_rng(0)
     X = torch.from_numpy(rng.uniform(-1, 1, (2000, 5)))
