@@ -211,9 +211,16 @@ def _adam_score(rec: dict) -> tuple:
     return (True, -rec["wall_s"]) if rec["reached"] else (False, -rec["loss"])
 
 
-def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
-    """LM against full-batch Adam and SciPy's MINPACK LM on the same network and data: time and
-    epochs to reach the training loss LM reaches (normalised units)."""
+def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0, lm_epochs=1000, adam_epochs=10000,
+                         minpack_evaluations=1000) -> dict:
+    """LM against full-batch Adam and SciPy's MINPACK LM on the same network and data (coordinate j,
+    paper inputs, no validation stopping; losses in normalised units).
+
+    Reports each optimiser's wall time, epochs (evaluations) and final loss, whether it reached LM's
+    final loss + 1 % ("target_loss"), and the other way round ("lm_to_match"): the epoch and wall time
+    at which LM first reached each competitor's final loss, and the competitor's time over LM's
+    ("speedup": time to the same training loss).
+    """
     import torch
     from scipy.optimize import least_squares
 
@@ -231,7 +238,13 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     ne = MLPNormalEquations(xn, yn, 7)  # as the training runs it (compiled kernels where available)
-    res = lm_minimize(ne.residual, theta0, normal_equations=ne, trial_loss=ne.loss, max_epochs=1000)
+    stamps = [0.0]  # wall time at the end of each epoch, s
+
+    def stamp(epoch, info):
+        stamps.append(time.perf_counter() - t0)
+
+    res = lm_minimize(ne.residual, theta0, normal_equations=ne, trial_loss=ne.loss, max_epochs=lm_epochs,
+                      callback=stamp)
     out["lm"] = {"wall_s": time.perf_counter() - t0, "epochs": res.n_epochs, "loss": res.loss}
     target = res.loss * 1.01
     # Adam, full batch, best of three learning rates
@@ -241,7 +254,7 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
         opt = torch.optim.Adam([th], lr=lr)
         t0 = time.perf_counter()
         reached, epochs, loss = None, 0, float("inf")
-        while epochs < 10000:
+        while epochs < adam_epochs:
             epochs += 1
             opt.zero_grad()
             e = mlp_forward_flat(th, xn, 7) - yn
@@ -265,10 +278,19 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0) -> dict:
         return mlp_jacobian_flat(torch.from_numpy(th), xn, 7)[1].numpy()
 
     t0 = time.perf_counter()
-    sres = least_squares(fun, theta0.numpy(), jac=jac, method="lm", max_nfev=1000)
+    sres = least_squares(fun, theta0.numpy(), jac=jac, method="lm", max_nfev=minpack_evaluations)
     out["scipy_minpack_lm"] = {"wall_s": time.perf_counter() - t0, "evaluations": int(sres.nfev),
                                "loss": float(np.mean(sres.fun**2)), "reached": bool(np.mean(sres.fun**2) <= target)}
     out["target_loss"] = target
+    # The other way round: when did LM first reach each competitor's final loss? Epochs and wall time
+    # to the same training loss, whoever got there first.
+    out["lm_to_match"] = {}
+    for name in ("adam", "scipy_minpack_lm"):
+        other = out[name]
+        k = next((i for i, loss in enumerate(res.history["loss"]) if loss <= other["loss"]), None)
+        if k is not None:
+            out["lm_to_match"][name] = {"loss": other["loss"], "epochs": k, "wall_s": stamps[k],
+                                        "speedup": other["wall_s"] / max(stamps[k], 1e-9)}
     return out
 
 

@@ -103,3 +103,17 @@ def test_input_set_study_ranks_every_set_and_retrains_the_best(tiny):
     assert best["name"] == min(best["rmse_over_persistence"], key=best["rmse_over_persistence"].get)
     assert set(best["metrics"]) == set(COORDINATES)
     assert "Best input set" in (root / "study" / "table1.md").read_text()
+
+
+def test_optimizer_comparison_reports_time_to_the_same_loss(tiny):
+    from bipedsym.train import optimizer_comparison
+
+    data = dataset.load(tiny[0])
+    r = optimizer_comparison(data.M, data.q, n_test=400, lm_epochs=60, adam_epochs=200, minpack_evaluations=60)
+    assert r["lm"]["epochs"] == 60 and r["target_loss"] == pytest.approx(1.01 * r["lm"]["loss"])
+    assert r["adam"]["epochs"] <= 200 and r["adam"]["reached"] == (r["adam"]["loss"] <= r["target_loss"])
+    for name, match in r["lm_to_match"].items():
+        assert match["loss"] == r[name]["loss"]
+        assert 0 <= match["epochs"] <= 60 and 0 <= match["wall_s"] <= r["lm"]["wall_s"]
+        assert match["speedup"] == pytest.approx(r[name]["wall_s"] / max(match["wall_s"], 1e-9))
+    assert "adam" in r["lm_to_match"]  # 60 LM epochs beat 200 of Adam's on this small problem
