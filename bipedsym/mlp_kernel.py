@@ -3,8 +3,7 @@
 An LM epoch on the paper's data (N ~ 6800 samples, P = 50 parameters) is one J^T J (a BLAS syrk,
 ~1.3 ms on one core here) plus elementwise work: the activations of every trial step and the
 Jacobian's N x P entries. Written as torch operations that work is ~40 small passes over memory
-(~2 ms, and slower still when two training processes share the caches); here it is two fused C
-loops. J^T J itself stays in BLAS (NumPy's, which runs ``A @ A.T`` as a syrk).
+(~2 ms); here it is two fused C loops (~0.4 ms). J^T J itself stays in BLAS (NumPy's, which runs ``A @ A.T`` as a syrk).
 
 Kernels (theta the flat parameter vector of `bipedsym.networks.MLP`: W1 (H, I) row-major, b1 (H),
 w2 (H), b2; X stored transposed as xt (I, N) so every loop runs along samples):
@@ -199,17 +198,21 @@ class MLPKernel:
     """
 
     def __init__(self, xt: np.ndarray, y: np.ndarray, n_hidden: int, vector_exp: bool = True):
-        self._lib = library(vector_exp)
         self.xt = np.ascontiguousarray(xt, dtype=np.float64)
         self.y = np.ascontiguousarray(y, dtype=np.float64)
+        if self.xt.ndim != 2 or self.xt.shape[1] < 1:
+            raise ValueError(f"xt must be (n_inputs, N) with N >= 1, got shape {self.xt.shape}")
         self.n_inputs, self.n = self.xt.shape
-        self.n_hidden = int(n_hidden)
         if self.y.shape != (self.n,):
             raise ValueError(f"y must have shape ({self.n},) to match xt {self.xt.shape}, got {self.y.shape}")
+        if int(n_hidden) != n_hidden or n_hidden < 1:
+            raise ValueError(f"n_hidden == {n_hidden!r}, must be an integer >= 1")
+        self.n_hidden = int(n_hidden)
+        self._lib = library(vector_exp)
         self.n_params = (self.n_inputs + 2) * self.n_hidden + 1
         self.r = np.empty((self.n_hidden, self.n))
         self.e = np.empty(self.n)
-        self._jt = np.empty((self.n_params, self.n))
+        self._jt: np.ndarray | None = None  # (P, N), on the first normal_equations call
         self._sums = np.empty(self.n_params)
         self._jtj = np.empty((self.n_params, self.n_params))
         self._jte = np.empty(self.n_params)
@@ -231,6 +234,8 @@ class MLPKernel:
         """J^T J (P, P) and J^T e (P,) at theta, from the last `residual` call (which must be at this
         theta and complete); reused buffers, overwritten by the next call."""
         ptr = self._theta_ptr(theta)
+        if self._jt is None:
+            self._jt = np.empty((self.n_params, self.n))
         self._lib.mlp_jacobian_rows(*self._fixed, ptr, self._data[0], *self._data[2:], self._jt.ctypes.data,
                                     self._sums.ctypes.data)
         b2 = self.n_params - 1

@@ -166,6 +166,14 @@ def test_mlp_normal_equations_bad_backend_and_kernel_theta():
     ne = MLPNormalEquations(X, y, 7, backend="c")
     with pytest.raises(ValueError, match=r"shape \(50,\)"):
         ne.residual(torch.zeros(49, dtype=torch.float64))
+    from bipedsym.mlp_kernel import MLPKernel
+
+    with pytest.raises(ValueError, match="xt must be"):
+        MLPKernel(np.zeros(5), np.zeros(5), 7)
+    with pytest.raises(ValueError, match=r"y must have shape \(4,\)"):
+        MLPKernel(np.zeros((5, 4)), np.zeros(3), 7)
+    with pytest.raises(ValueError, match="n_hidden == 0"):
+        MLPKernel(np.zeros((5, 4)), np.zeros(4), 0)
 
 
 def test_mlp_init_reproducible_and_nguyen_widrow_norms():
