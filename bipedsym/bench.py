@@ -184,14 +184,18 @@ def bench_training(data_path: Path, repeats: int) -> dict | None:
     workers = os.cpu_count() or 1
     backends = ("c", "torch") if mlp_kernel.available() else ("torch",)
     times: dict[str, list[float]] = {b: [] for b in backends}
-    epochs = {}
+    epochs: dict[str, list[int]] = {b: [] for b in backends}
     for _ in range(repeats):
         for b in backends:  # interleaved: this machine's speed drifts by 10-20 % over minutes
             t0 = time.perf_counter()
             res = fit_many(data.M, data.q, specs, workers=workers, backend=b)
             times[b].append(time.perf_counter() - t0)
-            epochs[b] = sum(r["n_epochs"] for _, net, *_ in res for r in net.restarts_)
-    out = {b: {"wall_s": min(times[b]), "runs_s": times[b], "epochs": epochs[b]} for b in backends}
+            epochs[b].append(sum(r["n_epochs"] for _, net, *_ in res for r in net.restarts_))
+    # The backends agree to rounding, which can still move an early stop by an epoch or two: the
+    # per-epoch time is the like-for-like figure beside the wall time.
+    out = {b: {"wall_s": min(times[b]), "runs_s": times[b], "epochs": epochs[b][0], "runs_epochs": epochs[b],
+               "ms_per_epoch_per_process": 1e3 * workers * min(t / e for t, e in zip(times[b], epochs[b], strict=True))}
+           for b in backends}
     out.update(workers=workers, data=str(data_path), data_seed=data.meta.get("seed"))
     if "c" in out:
         out["ratio_torch_over_c"] = out["torch"]["wall_s"] / out["c"]["wall_s"]
@@ -242,7 +246,8 @@ def report(r: dict) -> str:
         if tr and b in tr:
             runs = ", ".join(f"{x:.1f}" for x in tr[b]["runs_s"])
             lines.append(f"train 7 networks ({b} LM kernels, {tr['workers']} processes): {tr[b]['wall_s']:.2f} s "
-                         f"(runs {runs} s; {tr[b]['epochs']} epochs)")
+                         f"(runs {runs} s; {tr[b]['epochs']} epochs, "
+                         f"{tr[b]['ms_per_epoch_per_process']:.2f} ms per epoch per process)")
     if tr and "ratio_torch_over_c" in tr:
         lines.append(f"ratio torch / compiled kernels, training: {tr['ratio_torch_over_c']:.2f}x")
     return "\n".join(lines)
@@ -280,5 +285,7 @@ def markdown(r: dict) -> str:
                  "|---|---|---|---|",
                  f"| seven 5-7-1 networks, 3 initialisations each, {tr['workers']} processes "
                  f"({tr['c']['epochs']} LM epochs) | {tr['c']['wall_s']:.2f} s | {tr['torch']['wall_s']:.2f} s "
-                 f"| **{tr['ratio_torch_over_c']:.2f}×** |"]
+                 f"| **{tr['ratio_torch_over_c']:.2f}×** |",
+                 f"| the same, per LM epoch and process | {tr['c']['ms_per_epoch_per_process']:.2f} ms "
+                 f"| {tr['torch']['ms_per_epoch_per_process']:.2f} ms | |"]
     return "\n".join(rows) + "\n"

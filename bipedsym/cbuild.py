@@ -4,7 +4,7 @@ Both compiled paths of bipedsym use it: the simulator's sample function (`bipeds
 CasADi-generated code) and the network kernels of LM training (`bipedsym.mlp_kernel`). Libraries
 live under ``$BIPEDSYM_CACHE`` (default ``~/.cache/bipedsym``), named by a key the caller derives
 from everything that shapes the code; the key always includes the CPU (-march=native) and the
-compiler command.
+compiler and its version.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import platform
 import subprocess
 import tempfile
 from collections.abc import Callable, Sequence
+from functools import cache
 from pathlib import Path
 
 
@@ -26,6 +27,17 @@ def cache_dir() -> Path:
 def compiler() -> str:
     """The C compiler command: ``$CC`` or ``gcc``."""
     return os.environ.get("CC", "gcc")
+
+
+@cache
+def compiler_version() -> str:
+    """The compiler command and the first line of its ``--version`` ("" if it does not run)."""
+    try:
+        r = subprocess.run([compiler(), "--version"], capture_output=True, text=True, timeout=30)
+        first = r.stdout.splitlines()[0] if r.stdout else ""
+    except (OSError, subprocess.SubprocessError):
+        first = ""
+    return f"{compiler()}|{first}"
 
 
 def cpu_tag() -> str:
@@ -49,8 +61,8 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
     stem : str
         File name prefix.
     key_parts : sequence of bytes or str
-        Everything the code depends on (sources, versions, sizes); hashed with the flags, the
-        compiler and `cpu_tag` into the file name.
+        Everything the code depends on (sources, versions, sizes); hashed with this module's source,
+        the flags, the compiler and its version, and `cpu_tag` into the file name.
     write_sources : callable(folder) -> list of Path
         Writes the C sources into a fresh temporary folder and returns their paths.
     flags, libs : sequence of str
@@ -62,7 +74,7 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
         The compiler failed (its command and the end of its error output are in the message).
     """
     h = hashlib.sha256()
-    for part in (*key_parts, compiler(), *flags, *libs, cpu_tag()):
+    for part in (*key_parts, Path(__file__).read_bytes(), compiler_version(), *flags, *libs, cpu_tag()):
         h.update(part if isinstance(part, bytes) else part.encode())
         h.update(b"\0")
     lib = cache_dir() / f"{stem}_{h.hexdigest()[:20]}.so"

@@ -19,8 +19,10 @@ w2 (H), b2; X stored transposed as xt (I, N) so every loop runs along samples):
     and the sum of every row, which is what the ones column adds. One syrk of jt and these sums
     give J^T J and J^T e (`normal_equations`).
 
-Built with -ffp-contract=off (each rounding as written, the same operations as the torch path) and
-exp vectorised through glibc's libmvec where it exists (x86-64 glibc); elsewhere the scalar exp.
+Built with -ffp-contract=off and no -ffast-math (each rounding as written, the same operations as the
+torch path, except that the row sums are OpenMP SIMD reductions, summed in a vectorised order that is
+fixed for a given build) and exp vectorised through glibc's libmvec where it exists (x86-64 glibc);
+elsewhere the scalar exp.
 """
 
 from __future__ import annotations

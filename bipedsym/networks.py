@@ -534,7 +534,11 @@ class NARXNetwork:
         tr, va = torch.from_numpy(np.sort(order[:n - n_val])), torch.from_numpy(np.sort(order[n - n_val:]))
         self.n_features_in_ = X.shape[1]
         settings = {k: getattr(self, k) for k in ("n_hidden", "init", "mu", "min_grad", "max_epochs", "max_fail",
-                                                  "n_threads", "backend")}
+                                                  "n_threads")}
+        # "auto" is decided (and the kernels compiled) here, in the calling process, not in every worker;
+        # the estimator keeps "auto", so a saved network refits wherever it is loaded.
+        settings["backend"] = self.backend if self.backend != "auto" else (
+            "c" if mlp_kernel.available() else "torch")
         return [RestartJob(seed=int(seeds[r + 1]), x_train=xn[tr], y_train=yn[tr], x_val=xn[va] if n_val else None,
                            y_val=yn[va] if n_val else None, settings=settings) for r in range(self.n_restarts)]
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bipedsym import __version__, _io, mlp_kernel
+from bipedsym import __version__, _io
 from bipedsym.metrics import indices
 from bipedsym.networks import COORDINATES, NARXNetwork, fit_restart, lagged_inputs
 
@@ -76,8 +76,6 @@ def fit_many(M, q, specs, *, n_test=N_TEST, seed=0, n_restarts=3, max_epochs=100
 
     Returns a list, in spec order, of (j, network, test actual, test prediction, test rows' k).
     """
-    if backend == "auto":  # decided (and the kernels compiled) here once, not in every worker
-        backend = "c" if mlp_kernel.available() else "torch"
     nets, all_jobs, owner, tests = [], [], [], []
     for i, (j, moment_lags, output_lags) in enumerate(specs):
         X, y = lagged_inputs(M, q, j, moment_lags, output_lags)
@@ -207,8 +205,24 @@ def load_surrogate(path: str | Path) -> Surrogate:
 
 
 def _adam_score(rec: dict) -> tuple:
-    """Which Adam run to report: one that reached the target, the fastest; else the lowest loss."""
-    return (True, -rec["wall_s"]) if rec["reached"] else (False, -rec["loss"])
+    """Which Adam run to report: one that reached the target, the sooner; else the lowest loss."""
+    return (True, -rec["best_at_s"]) if rec["reached"] else (False, -rec["loss"])
+
+
+def _lm_timed(xn, yn, theta0, backend: str, epochs: int):
+    """LM as `fit_restart` runs it, without validation: (record, training loss per epoch, wall time at
+    the end of each epoch (index 0: the start), s). The clock includes setting up the kernels."""
+    from bipedsym.lm import lm_minimize
+    from bipedsym.networks import MLPNormalEquations
+
+    t0 = time.perf_counter()
+    ne = MLPNormalEquations(xn, yn, 7, backend=backend)
+    stamps = [0.0]
+    res = lm_minimize(ne.residual, theta0, normal_equations=ne, trial_loss=ne.loss, max_epochs=epochs,
+                      callback=lambda epoch, info: stamps.append(time.perf_counter() - t0))
+    record = {"backend": ne.backend, "wall_s": time.perf_counter() - t0, "epochs": res.n_epochs, "loss": res.loss,
+              "s_per_epoch": stamps[-1] / max(res.n_epochs, 1)}
+    return record, res.history["loss"], stamps
 
 
 def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0, lm_epochs=1000, adam_epochs=10000,
@@ -216,16 +230,17 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0, lm_epochs=1000, adam_
     """LM against full-batch Adam and SciPy's MINPACK LM on the same network and data (coordinate j,
     paper inputs, no validation stopping; losses in normalised units).
 
-    Reports each optimiser's wall time, epochs (evaluations) and final loss, whether it reached LM's
-    final loss + 1 % ("target_loss"), and the other way round ("lm_to_match"): the epoch and wall time
-    at which LM first reached each competitor's final loss, and the competitor's time over LM's
-    ("speedup": time to the same training loss).
+    Reports each optimiser's wall time, epochs (evaluations) and loss, and whether it reached LM's
+    final loss + 1 % ("target_loss"). Then the other way round ("lm_to_match"): for each competitor's
+    best loss and the time it first had it, the epoch and wall time at which LM first reached that
+    loss and the competitor's time over LM's ("speedup": time to the same training loss). LM runs
+    twice: "lm" as training runs it (compiled kernels where available) and "lm_torch" on the torch
+    path, the same framework as Adam's, so algorithm and implementation can be told apart.
     """
     import torch
     from scipy.optimize import least_squares
 
-    from bipedsym.lm import lm_minimize
-    from bipedsym.networks import MLP, MapMinMax, MLPNormalEquations, mlp_forward_flat, mlp_jacobian_flat
+    from bipedsym.networks import MLP, MapMinMax, mlp_forward_flat, mlp_jacobian_flat
 
     X, y = lagged_inputs(M, q, j)
     k = np.arange(1, len(q))
@@ -234,39 +249,31 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0, lm_epochs=1000, adam_
     xn = torch.from_numpy(MapMinMax().fit(X).transform(X))
     yn = torch.from_numpy(MapMinMax().fit(y).transform(y))
     theta0 = torch.cat([p.detach().reshape(-1) for p in MLP(5, 7, seed=seed).parameters()])
-    out = {}
+    out, curves = {}, {}
     torch.set_num_threads(1)
-    t0 = time.perf_counter()
-    ne = MLPNormalEquations(xn, yn, 7)  # as the training runs it (compiled kernels where available)
-    stamps = [0.0]  # wall time at the end of each epoch, s
-
-    def stamp(epoch, info):
-        stamps.append(time.perf_counter() - t0)
-
-    res = lm_minimize(ne.residual, theta0, normal_equations=ne, trial_loss=ne.loss, max_epochs=lm_epochs,
-                      callback=stamp)
-    out["lm"] = {"wall_s": time.perf_counter() - t0, "epochs": res.n_epochs, "loss": res.loss}
-    target = res.loss * 1.01
-    # Adam, full batch, best of three learning rates
+    for name, backend in (("lm", "auto"), ("lm_torch", "torch")):
+        out[name], losses, stamps = _lm_timed(xn, yn, theta0, backend, lm_epochs)
+        curves[name] = (losses, stamps)
+    target = out["lm"]["loss"] * 1.01
+    # Adam, full batch, two learning rates; a run is judged by the first time it had its best loss
     best = None
     for lr in (1e-2, 3e-3):
         th = theta0.clone().requires_grad_(True)
         opt = torch.optim.Adam([th], lr=lr)
         t0 = time.perf_counter()
-        reached, epochs, loss = None, 0, float("inf")
-        while epochs < adam_epochs:
+        epochs, best_loss, best_at = 0, float("inf"), 0.0
+        while epochs < adam_epochs and best_loss > target:
             epochs += 1
             opt.zero_grad()
             e = mlp_forward_flat(th, xn, 7) - yn
-            lossv = torch.mean(e * e)
+            lossv = torch.mean(e * e)  # the loss at the parameters before this step
             lossv.backward()
             opt.step()
             loss = float(lossv.detach())
-            if loss <= target:
-                reached = time.perf_counter() - t0
-                break
-        rec = {"lr": lr, "epochs": epochs, "loss": loss, "reached": reached is not None,
-               "wall_s": reached if reached is not None else time.perf_counter() - t0}
+            if loss < best_loss:
+                best_loss, best_at = loss, time.perf_counter() - t0
+        rec = {"lr": lr, "epochs": epochs, "loss": best_loss, "reached": best_loss <= target,
+               "wall_s": time.perf_counter() - t0, "best_at_s": best_at}
         if best is None or _adam_score(rec) > _adam_score(best):
             best = rec
     out["adam"] = best
@@ -279,18 +286,20 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0, lm_epochs=1000, adam_
 
     t0 = time.perf_counter()
     sres = least_squares(fun, theta0.numpy(), jac=jac, method="lm", max_nfev=minpack_evaluations)
-    out["scipy_minpack_lm"] = {"wall_s": time.perf_counter() - t0, "evaluations": int(sres.nfev),
-                               "loss": float(np.mean(sres.fun**2)), "reached": bool(np.mean(sres.fun**2) <= target)}
+    wall = time.perf_counter() - t0
+    loss = float(np.mean(sres.fun**2))  # MINPACK only accepts steps that lower the loss: its last is its best
+    out["scipy_minpack_lm"] = {"wall_s": wall, "evaluations": int(sres.nfev), "loss": loss,
+                               "reached": bool(loss <= target), "best_at_s": wall}
     out["target_loss"] = target
-    # The other way round: when did LM first reach each competitor's final loss? Epochs and wall time
-    # to the same training loss, whoever got there first.
     out["lm_to_match"] = {}
     for name in ("adam", "scipy_minpack_lm"):
         other = out[name]
-        k = next((i for i, loss in enumerate(res.history["loss"]) if loss <= other["loss"]), None)
-        if k is not None:
-            out["lm_to_match"][name] = {"loss": other["loss"], "epochs": k, "wall_s": stamps[k],
-                                        "speedup": other["wall_s"] / max(stamps[k], 1e-9)}
+        match = {"loss": other["loss"], "competitor_s": other["best_at_s"]}
+        for lm_name, (losses, stamps) in curves.items():
+            k = next((i for i, v in enumerate(losses) if v <= other["loss"]), None)
+            match[lm_name] = None if k is None else {
+                "epochs": k, "wall_s": stamps[k], "speedup": other["best_at_s"] / stamps[k] if k > 0 else None}
+        out["lm_to_match"][name] = match
     return out
 
 

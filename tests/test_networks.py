@@ -217,6 +217,7 @@ def test_narx_fit_is_deterministic_given_seed():
     a = NARXNetwork(n_restarts=1, seed=5, max_epochs=20).fit(X, t)
     b = NARXNetwork(n_restarts=1, seed=5, max_epochs=20).fit(X, t)
     assert np.array_equal(a.predict(X), b.predict(X))
+    assert a.get_params()["backend"] == "auto"  # decided per fit, not frozen into a saved network
 
 
 def test_narx_backends_train_the_same_network():

@@ -110,10 +110,18 @@ def test_optimizer_comparison_reports_time_to_the_same_loss(tiny):
 
     data = dataset.load(tiny[0])
     r = optimizer_comparison(data.M, data.q, n_test=400, lm_epochs=60, adam_epochs=200, minpack_evaluations=60)
-    assert r["lm"]["epochs"] == 60 and r["target_loss"] == pytest.approx(1.01 * r["lm"]["loss"])
-    assert r["adam"]["epochs"] <= 200 and r["adam"]["reached"] == (r["adam"]["loss"] <= r["target_loss"])
+    assert r["lm"]["epochs"] == r["lm_torch"]["epochs"] == 60 and r["lm_torch"]["backend"] == "torch"
+    assert r["lm"]["loss"] == pytest.approx(r["lm_torch"]["loss"], rel=1e-6)  # one algorithm, two backends
+    assert r["target_loss"] == pytest.approx(1.01 * r["lm"]["loss"])
+    adam = r["adam"]
+    assert adam["epochs"] <= 200 and adam["reached"] == (adam["loss"] <= r["target_loss"])
+    assert 0 < adam["best_at_s"] <= adam["wall_s"]
     for name, match in r["lm_to_match"].items():
-        assert match["loss"] == r[name]["loss"]
-        assert 0 <= match["epochs"] <= 60 and 0 <= match["wall_s"] <= r["lm"]["wall_s"]
-        assert match["speedup"] == pytest.approx(r[name]["wall_s"] / max(match["wall_s"], 1e-9))
-    assert "adam" in r["lm_to_match"]  # 60 LM epochs beat 200 of Adam's on this small problem
+        assert match["loss"] == r[name]["loss"] and match["competitor_s"] == r[name]["best_at_s"]
+        for lm_name in ("lm", "lm_torch"):
+            m = match[lm_name]
+            if m is not None:
+                assert 0 <= m["epochs"] <= 60 and 0 <= m["wall_s"] <= r[lm_name]["wall_s"]
+                if m["epochs"] > 0:
+                    assert m["speedup"] == pytest.approx(match["competitor_s"] / m["wall_s"])
+    assert r["lm_to_match"]["adam"]["lm"] is not None  # 60 LM epochs beat 200 of Adam's on this small problem
