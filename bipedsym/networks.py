@@ -268,9 +268,10 @@ class MLPNormalEquations:
     NumPy's BLAS (OpenBLAS: 1.3 ms against torch/MKL's 2.2 ms for P = 50, N = 6800 on one core,
     measured) on the closed-form Jacobian of `mlp_jacobian_flat`, written transposed into a reused
     (P, N) buffer so nothing of size N P is allocated per epoch. The Jacobian rows and the
-    activations come from the compiled kernels of `bipedsym.mlp_kernel` ("c", with e as an extra
-    row, so the one syrk gives J^T e too) or from torch operations ("torch", the reference; the
-    two agree to rounding, tested).
+    activations come from the compiled kernels of `bipedsym.mlp_kernel` ("c": e as an extra row, so
+    the one syrk gives J^T e too, and b2's all-ones column as row sums) or from torch operations
+    ("torch", the reference; the two agree to rounding, tested). `loss(theta, bound)` is the trial
+    loss for `lm_minimize` that may stop early once a step is sure to be rejected.
 
     `residual(theta)` is the training residual for `lm_minimize`'s trial steps; it keeps the hidden
     activations of the last theta it saw, and the next call of the instance at that same tensor
