@@ -261,6 +261,15 @@ def mlp_jacobian_flat(theta: torch.Tensor, X: torch.Tensor, n_hidden: int) -> tu
     return a @ w2 + b2, jac
 
 
+#: How LM epochs are computed (`MLPNormalEquations`): "auto" is "c" where the kernels compile.
+BACKENDS = ("auto", "c", "torch")
+
+
+def _check_backend(backend) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend == {backend!r}, must be one of {list(BACKENDS)}")
+
+
 class MLPNormalEquations:
     """J^T J, J^T e and mean(e**2) of the MLP residual e = out(theta, X) - y, for `lm_minimize`.
 
@@ -293,8 +302,7 @@ class MLPNormalEquations:
     """
 
     def __init__(self, X: torch.Tensor, y: torch.Tensor, n_hidden: int, backend: str = "auto"):
-        if backend not in ("auto", "c", "torch"):
-            raise ValueError(f"backend == {backend!r}, must be one of ['auto', 'c', 'torch']")
+        _check_backend(backend)
         self.xt = X.to(torch.float64).T.contiguous()  # (I, N)
         self.y = y.to(torch.float64).contiguous()
         self.n_hidden = int(n_hidden)
@@ -500,8 +508,7 @@ class NARXNetwork:
             raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
         if self.n_threads is not None and (int(self.n_threads) != self.n_threads or self.n_threads < 1):
             raise ValueError(f"n_threads == {self.n_threads!r}, must be None or an integer >= 1")
-        if self.backend not in ("auto", "c", "torch"):
-            raise ValueError(f"backend == {self.backend!r}, must be one of ['auto', 'c', 'torch']")
+        _check_backend(self.backend)
 
     def fit(self, X, y) -> NARXNetwork:
         """Train on X (N, F), y (N,); returns self. The restarts run one after the other here;
