@@ -37,8 +37,14 @@ def test_closed_form_jacobian_gives_the_same_path_as_torch_func():
 
     auto = lm_minimize(residual, [1.0, 1.0], max_epochs=15)
     closed = lm_minimize(residual, [1.0, 1.0], jacobian=jacobian, max_epochs=15)
-    assert np.allclose(auto.history["loss"], closed.history["loss"], rtol=1e-10, atol=1e-300)
-    assert torch.allclose(auto.params, closed.params, atol=1e-12)
+    # The two Jacobians round differently, so the paths differ by rounding: compared as RMS residuals
+    # (units of y) with an atol of a few hundred ulps of |y|, since the loss itself falls to ~1e-21,
+    # where its relative difference is noise (2e-6 between CPUs). The stop may come an epoch apart.
+    rms_auto, rms_closed = np.sqrt(auto.history["loss"]), np.sqrt(closed.history["loss"])
+    n = min(len(rms_auto), len(rms_closed))
+    assert abs(len(rms_auto) - len(rms_closed)) <= 1 and n >= 5
+    np.testing.assert_allclose(rms_auto[:n], rms_closed[:n], rtol=1e-10, atol=1e-13 * float(y.abs().max()))
+    assert torch.allclose(auto.params, closed.params, rtol=0, atol=1e-12)
 
 
 def _tiny_net(seed):

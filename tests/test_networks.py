@@ -223,9 +223,17 @@ def test_narx_fit_is_deterministic_given_seed():
 def test_narx_backends_train_the_same_network():
     u, y = _second_order_data(n=600)
     X, t = paper_inputs(np.repeat(u, 4, axis=1), np.repeat(y, 7, axis=1), 0)
-    fits = {b: NARXNetwork(n_restarts=2, seed=3, max_epochs=40, backend=b).fit(X, t) for b in ("c", "torch")}
-    assert [r["n_epochs"] for r in fits["c"].restarts_] == [r["n_epochs"] for r in fits["torch"].restarts_]
+    # Without validation LM runs its 40 epochs on both: the same path, apart from rounding.
+    fits = {b: NARXNetwork(n_restarts=2, seed=3, max_epochs=40, val_fraction=0.0, backend=b).fit(X, t)
+            for b in ("c", "torch")}
+    assert [r["n_epochs"] for r in fits["c"].restarts_] == [r["n_epochs"] for r in fits["torch"].restarts_] == [40, 40]
     np.testing.assert_allclose(fits["c"].predict(X), fits["torch"].predict(X), rtol=0, atol=1e-9 * np.ptp(t))
+    # With early stopping, validation losses that tie to ~1e-11 may end a restart an epoch apart on
+    # another CPU; the best validation losses still agree far above that noise.
+    fits = {b: NARXNetwork(n_restarts=2, seed=3, max_epochs=40, backend=b).fit(X, t) for b in ("c", "torch")}
+    for rc, rt in zip(fits["c"].restarts_, fits["torch"].restarts_, strict=True):
+        assert abs(rc["n_epochs"] - rt["n_epochs"]) <= 1
+        assert rc["val_loss"] == pytest.approx(rt["val_loss"], rel=1e-6)
 
 
 def test_narx_errors_say_how_to_fix():

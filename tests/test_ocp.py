@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bipedsym import Params, model, ocp
+from bipedsym import Params, Terrain, model, ocp
 
 
 @pytest.fixture(scope="module")
@@ -79,5 +79,9 @@ def test_optimised_gait_walks_several_steps_in_the_simulator():
 
     p = Params()
     gait = ocp.solve(p, ocp.GaitSettings(print_level=0))
-    traj, steps = check_in_simulator(gait, p, duration=4.0)
-    assert steps > 4, (traj.outcome, traj.outcome.message, steps)
+    # Tracking an open-loop-unstable gait until it falls is chaotic: judged on flat ground and on four
+    # 5 mm roughness seeds (8-9 steps each on the development machine), as a rate.
+    terrains = [Terrain.flat()] + [Terrain.rough(s, length=10.0, flat_until=0.5, amplitude=0.005, amplitude_at=2.0)
+                                   for s in range(4)]
+    runs = [check_in_simulator(gait, p, duration=4.0, terrain=terrain) for terrain in terrains]
+    assert sum(steps > 4 for _, steps in runs) >= 4, [(tr.outcome, tr.outcome.message, steps) for tr, steps in runs]

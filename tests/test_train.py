@@ -67,9 +67,13 @@ def test_saved_surrogate_reloads_and_predicts_identically(trained):
     assert pred.shape == (len(data.q) - 1, 7)
     for j, name in enumerate(COORDINATES):
         X, _ = paper_inputs(data.M, data.q, j)
-        np.testing.assert_allclose(pred[:, j], NARXNetwork.load(out / "models" / f"{name}.npz").predict(X), rtol=1e-12)
+        # NumPy einsum/tanh here, torch in predict: the same network rounded differently; an atol on the
+        # coordinate's range, since x0 and the angles pass through zero.
+        np.testing.assert_allclose(pred[:, j], NARXNetwork.load(out / "models" / f"{name}.npz").predict(X),
+                                   rtol=1e-10, atol=1e-10 * np.ptp(data.q[:, j]))
     free = s.free_run(data.M[1:50], data.q[0])
-    np.testing.assert_allclose(free[0], pred[0], rtol=1e-12)  # the first free-run step is a one-step prediction
+    # the first free-run step is a one-step prediction (the same NumPy code, so to the last bit)
+    np.testing.assert_array_equal(free[0], pred[0])
     with pytest.raises(ValueError, match=r"step needs M \(N, 4\) and q_prev \(N, 7\)"):
         s.step(np.zeros((2, 3)), np.zeros((2, 7)))
 
