@@ -1,27 +1,97 @@
-"""Compile C sources with the system compiler into a cached shared library (for ctypes).
+"""Compile C sources with the system compiler into a cached shared library, and load it (ctypes).
 
 Both compiled paths of bipedsym use it: the simulator's sample function (`bipedsym.compiled`,
-CasADi-generated code) and the network kernels of LM training (`bipedsym.mlp_kernel`). Libraries
-live under ``$BIPEDSYM_CACHE`` (default ``~/.cache/bipedsym``), named by a key the caller derives
-from everything that shapes the code; the key always includes the CPU (-march=native) and the
-compiler and its version.
+CasADi-generated code) and the network kernels of LM training (`bipedsym.mlp_kernel`).
+
+Builds (``$BIPEDSYM_BUILD``, see `build_mode`):
+
+``portable`` (the default)
+    Generic x86-64 code (``-march=x86-64 -mtune=generic``), no FMA contraction, no fast-math, and
+    in the LM kernels no CPU-dispatched library code (own exp, fixed-order sums, own J^T J and
+    Cholesky instead of BLAS/LAPACK): the same bits on every x86-64 CPU, so the data set and
+    Table 1 reproduce across machines. One library serves every CPU of a cluster.
+``native``
+    ``-march=native`` (the key then includes the CPU), libmvec's vector exp and OpenBLAS in LM:
+    results may move in the last bits, and chaotic LM paths in their third digit, between CPUs.
+
+Libraries live under ``$BIPEDSYM_CACHE`` (default ``~/.cache/bipedsym``, created private to the
+user), named by a key the caller derives from everything that shapes the code, with the compiler
+and its version and the build added here. Each library has a ``.sha256`` record beside it; a
+library that does not match its record (truncated, overwritten, foreign) or does not load is
+rebuilt. A cache folder that cannot be used (read-only, not a folder, owned by someone else) is
+replaced by a private temporary folder, with a warning.
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import platform
+import stat
 import subprocess
 import tempfile
+import warnings
 from collections.abc import Callable, Sequence
 from functools import cache
 from pathlib import Path
 
+BUILDS = ("portable", "native")
+
+
+def build_mode() -> str:
+    """The build of compiled code: ``$BIPEDSYM_BUILD``, ``"portable"`` (default) or ``"native"``.
+
+    Raises
+    ------
+    ValueError
+        Any other value (named, with the allowed ones).
+    """
+    mode = os.environ.get("BIPEDSYM_BUILD", "portable").strip() or "portable"
+    if mode not in BUILDS:
+        raise ValueError(f"BIPEDSYM_BUILD == {mode!r}, must be one of {BUILDS}")
+    return mode
+
+
+def arch_flags() -> tuple[str, ...]:
+    """Target flags of the current build: ``-march=native``, or generic code for the machine type."""
+    if build_mode() == "native":
+        return ("-march=native",)
+    if platform.machine() in ("x86_64", "AMD64"):
+        return ("-march=x86-64", "-mtune=generic")
+    return ()
+
 
 def cache_dir() -> Path:
-    """Folder of the compiled libraries: ``$BIPEDSYM_CACHE`` or ``~/.cache/bipedsym``."""
+    """Folder of the compiled libraries: ``$BIPEDSYM_CACHE`` or ``~/.cache/bipedsym`` (not created)."""
     return Path(os.environ.get("BIPEDSYM_CACHE", Path.home() / ".cache" / "bipedsym"))
+
+
+@cache
+def _fallback_dir(reason: str) -> Path:
+    folder = Path(tempfile.mkdtemp(prefix="bipedsym-cache-"))  # 0700, this process's user only
+    warnings.warn(f"the compiled-code cache {reason}; using the private temporary folder {folder} instead "
+                  f"(set BIPEDSYM_CACHE to a writable folder to keep compiled code between runs)",
+                  RuntimeWarning, stacklevel=3)
+    return folder
+
+
+def usable_cache_dir() -> Path:
+    """`cache_dir`, created private to the user (0700) if missing; when it cannot be used (not a
+    folder, not writable, owned by another user) a private temporary folder, with a warning."""
+    folder = cache_dir()
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = folder.stat()
+    except OSError as exc:
+        return _fallback_dir(f"{folder} cannot be created ({exc.strerror or exc})")
+    if not stat.S_ISDIR(st.st_mode):
+        return _fallback_dir(f"{folder} is not a folder")
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return _fallback_dir(f"{folder} belongs to another user (uid {st.st_uid})")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return _fallback_dir(f"{folder} is not writable")
+    return folder
 
 
 def compiler() -> str:
@@ -30,14 +100,18 @@ def compiler() -> str:
 
 
 @cache
-def compiler_version() -> str:
-    """The compiler command and the first line of its ``--version`` ("" if it does not run)."""
+def _compiler_version(cc: str) -> str:
     try:
-        r = subprocess.run([compiler(), "--version"], capture_output=True, text=True, timeout=30)
+        r = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
         first = r.stdout.splitlines()[0] if r.stdout else ""
     except (OSError, subprocess.SubprocessError):
         first = ""
-    return f"{compiler()}|{first}"
+    return f"{cc}|{first}"
+
+
+def compiler_version() -> str:
+    """The compiler command and the first line of its ``--version`` ("" if it does not run)."""
+    return _compiler_version(compiler())
 
 
 def cpu_tag() -> str:
@@ -52,9 +126,23 @@ def cpu_tag() -> str:
     return f"{platform.machine()}|{platform.processor()}|{hashlib.sha256(info.encode()).hexdigest()[:12]}"
 
 
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _recorded(lib: Path) -> bool:
+    """Whether `lib` exists and matches its ``.sha256`` record."""
+    try:
+        return lib.with_suffix(".sha256").read_text().strip() == _digest(lib)
+    except OSError:
+        return False
+
+
 def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: Callable[[Path], list[Path]],
-                   flags: Sequence[str], libs: Sequence[str] = ("-lm",)) -> Path:
-    """Path of the cached library ``<stem>_<key>.so``, compiling it first if it is missing.
+                   flags: Sequence[str], libs: Sequence[str] = ("-lm",), *, hint: str = "",
+                   rebuild: bool = False) -> Path:
+    """Path of the cached library ``<stem>_<key>.so``, compiling it first if it is missing or does
+    not match its record.
 
     Parameters
     ----------
@@ -62,34 +150,57 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
         File name prefix.
     key_parts : sequence of bytes or str
         Everything the code depends on (sources, versions, sizes); hashed with this module's source,
-        the flags, the compiler and its version, and `cpu_tag` into the file name.
+        the flags, the compiler and its version, the build, and in the native build `cpu_tag`.
     write_sources : callable(folder) -> list of Path
         Writes the C sources into a fresh temporary folder and returns their paths.
     flags, libs : sequence of str
         Compiler flags (``-shared -fPIC`` are added) and libraries to link.
+    hint : str
+        Appended to the message when no compiler runs (what the caller can do instead).
+    rebuild : bool
+        Compile even if a recorded library exists (it failed to load).
 
     Raises
     ------
     RuntimeError
-        The compiler failed (its command and the end of its error output are in the message).
+        The compiler does not run or failed (its command and the end of its error output are in
+        the message).
     """
+    mode = build_mode()
     h = hashlib.sha256()
-    for part in (*key_parts, Path(__file__).read_bytes(), compiler_version(), *flags, *libs, cpu_tag()):
+    tag = cpu_tag() if mode == "native" else platform.machine()
+    for part in (*key_parts, Path(__file__).read_bytes(), compiler_version(), mode, *flags, *libs, tag):
         h.update(part if isinstance(part, bytes) else part.encode())
         h.update(b"\0")
-    lib = cache_dir() / f"{stem}_{h.hexdigest()[:20]}.so"
-    if lib.exists():
+    folder = usable_cache_dir()
+    lib = folder / f"{stem}_{h.hexdigest()[:20]}.so"
+    if not rebuild and _recorded(lib):
         return lib
-    lib.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+    with tempfile.TemporaryDirectory(dir=folder, prefix=f".build-{stem}-") as tmp:
         sources = write_sources(Path(tmp))
         out = Path(tmp) / f"{stem}.so"
         cmd = [compiler(), *flags, "-fPIC", "-shared", *map(str, sources), "-o", str(out), *libs]
         try:
             r = subprocess.run(cmd, capture_output=True, text=True)
         except OSError as exc:
-            raise RuntimeError(f"cannot run the C compiler {compiler()!r} (set $CC): {exc}") from exc
+            raise RuntimeError(f"cannot run the C compiler {compiler()!r} ({exc.strerror or exc}): install gcc "
+                               f"or set CC to a C compiler{hint}") from exc
         if r.returncode != 0:
             raise RuntimeError(f"compiling {stem} failed ({' '.join(cmd)}):\n{r.stderr[-2000:]}")
-        os.replace(out, lib)  # atomic: a concurrent or interrupted build never leaves a half file
+        record = Path(tmp) / "record"
+        record.write_text(_digest(out) + "\n")
+        # Library first, then its record: a reader that sees the new record sees the new library;
+        # an interrupted build leaves at worst a library without a matching record (rebuilt).
+        os.replace(out, lib)
+        os.replace(record, lib.with_suffix(".sha256"))
     return lib
+
+
+def load_library(stem: str, key_parts: Sequence[bytes | str], write_sources: Callable[[Path], list[Path]],
+                 flags: Sequence[str], libs: Sequence[str] = ("-lm",), *, hint: str = "") -> ctypes.CDLL:
+    """`shared_library`, loaded; a cached library that fails to load is rebuilt once."""
+    args = (stem, key_parts, write_sources, flags, libs)
+    try:
+        return ctypes.CDLL(str(shared_library(*args, hint=hint)))
+    except OSError:
+        return ctypes.CDLL(str(shared_library(*args, hint=hint, rebuild=True)))

@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from bipedsym import backends
-from bipedsym.cbuild import shared_library
+from bipedsym.cbuild import arch_flags, build_mode, load_library
 from bipedsym.dynamics import N_COMMAND, N_CONTACT, N_WINDOWS, contact_update, vector_field
 from bipedsym.integrate import INTEGRATORS
 from bipedsym.ops import CasadiOps
@@ -164,8 +164,8 @@ def _key_parts(n_sub: int, integrator: str, dt: float) -> list[bytes | str]:
     return [*parts, f"{ca.__version__}|{n_sub}|{integrator}|{dt!r}"]
 
 
-def build(n_sub: int, integrator: str, dt: float) -> Path:
-    """Generate and compile the sample function; returns the cached shared library's path."""
+def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
+    """Generate and compile the sample function (cached, `bipedsym.cbuild`); returns it loaded."""
 
     def write_sources(tmp: Path) -> list[Path]:
         cg = ca.CodeGenerator("sample.c", {"with_header": False, "casadi_real": "double"})
@@ -179,14 +179,16 @@ def build(n_sub: int, integrator: str, dt: float) -> Path:
     # -fno-semantic-interposition: CasADi emits its helpers (casadi_sq, casadi_fmax, ...) as global
     # functions, which -fPIC alone must call through the PLT, one call per x*x; inlined, a sample
     # takes ~20% less time, with the same results (-ffp-contract=off keeps every rounding as written).
-    flags = ["-O3", "-march=native", "-ffp-contract=off", "-fno-semantic-interposition", "-fopenmp"]
-    return shared_library(f"sample_{integrator}_{n_sub}", _key_parts(n_sub, integrator, dt), write_sources, flags)
+    flags = ["-O3", *arch_flags(), "-ffp-contract=off", "-fno-semantic-interposition", "-fopenmp"]
+    return load_library(f"sample_{integrator}_{n_sub}", _key_parts(n_sub, integrator, dt), write_sources, flags,
+                        hint=", or simulate with backend='numpy' (no compiler needed, ~50x slower)")
 
 
 @cache
-def _library(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
-    """The loaded shared library (building it on first use); cached, since `build` hashes sources."""
-    return ctypes.CDLL(str(build(n_sub, integrator, dt)))
+def _library(n_sub: int, integrator: str, dt: float, mode: str) -> ctypes.CDLL:
+    """The loaded shared library of build `mode` (building it on first use); cached, since `build`
+    hashes sources."""
+    return build(n_sub, integrator, dt)
 
 
 class CompiledSample:
@@ -199,7 +201,7 @@ class CompiledSample:
     def __init__(self, n_sub: int, integrator: str, dt: float, batch: int = 1, threads: int | None = None):
         self.batch = batch
         self.threads = threads or os.cpu_count() or 1
-        self._lib = _library(n_sub, integrator, dt)
+        self._lib = _library(n_sub, integrator, dt, build_mode())
         fn = self._lib.sample
         fn.restype = ctypes.c_int
         sz = [ctypes.c_longlong() for _ in range(4)]

@@ -43,6 +43,8 @@ import torch
 from scipy.linalg.lapack import dposv
 from torch.func import functional_call, jacfwd, jacrev
 
+from bipedsym import mlp_kernel
+
 #: trainlm's floor on mu after an accepted step: below it the damping is numerically meaningless.
 MU_MIN = 1e-20
 
@@ -112,7 +114,13 @@ def solve_damped(jtj: torch.Tensor, jte: torch.Tensor, mu: float) -> tuple[torch
     # arbitrary step along the null space, so it counts as a failure too.
     n = jtj.shape[0]
     lapack = jtj.dtype == torch.float64 and jtj.device.type == "cpu"
-    if lapack:
+    if lapack and mlp_kernel.portable() and mlp_kernel.available():
+        # The portable build: a sequential Cholesky in place of LAPACK's CPU-dispatched one, so the
+        # accept/reject decisions, and LM's whole path, are the same on every CPU.
+        x, info, l_min, d_max = mlp_kernel.chol_solve(jtj.numpy(), mu, jte.numpy())
+        if info == 0 and l_min ** 2 > n * _EPS64 * d_max and np.isfinite(x).all():
+            return torch.from_numpy(x), False
+    elif lapack:
         # LAPACK directly (one dposv: factor and solve), on NumPy views: for P ~ 50 torch's per-call
         # overhead is 3x the factorisation itself. The transposed copy of the symmetric matrix is
         # the Fortran-ordered array LAPACK wants; adding mu to the diagonal only is exactly jtj + mu I.
@@ -185,6 +193,7 @@ def lm_minimize(
     normal_equations: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, float]] | None = None,
     trial_loss: Callable[[torch.Tensor, float], float] | None = None,
     val_residual: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    val_loss: Callable[[torch.Tensor], float] | None = None,
     mu: float = 1e-3,
     mu_dec: float = 0.1,
     mu_inc: float = 10.0,
@@ -215,6 +224,9 @@ def lm_minimize(
     val_residual : callable, Tensor (P,) -> Tensor (M,), optional
         Validation residual: enables early stopping after `max_fail` non-improving epochs and the
         return of the best-validation parameters.
+    val_loss : callable, Tensor (P,) -> float, optional
+        mean(val_residual(theta)**2) computed by the caller (e.g. in a fixed summation order);
+        default: from `val_residual` by torch. Needs `val_residual`.
     mu, mu_dec, mu_inc, mu_max : float
         Initial damping (> 0), its factor after an accepted step (in (0, 1)), after a rejected one
         (> 1), and the damping that stops training.
@@ -245,21 +257,29 @@ def lm_minimize(
     def loss_of(res):
         return float(torch.mean(res * res))
 
+    if val_loss is not None and val_residual is None:
+        raise ValueError("val_loss needs val_residual (it replaces only how the validation loss is summed)")
+    val_sum = val_loss  # the name val_loss is the running value below
     if trial_loss is None:
         def trial_loss(th, bound):
             return loss_of(residual(th).detach())
+        loss = loss_of(e)
+    else:
+        loss = trial_loss(theta, math.inf)  # the caller's own sum, so every loss compared is summed alike
 
     def val_loss_of(th):
-        return None if val_residual is None else loss_of(val_residual(th).detach())
+        if val_residual is None:
+            return None
+        return float(val_sum(th)) if val_sum is not None else loss_of(val_residual(th).detach())
 
-    loss = loss_of(e)
     val_loss = val_loss_of(theta)
     best = (theta.clone(), loss, val_loss, 0)
     history = {"loss": [loss], "val_loss": [val_loss], "mu": [], "grad_norm": []}
     n_fallback, val_fail, epoch, stop = 0, 0, 0, None
     while True:
         jtj, jte, _ = normal_equations(theta)
-        grad_norm = float(torch.linalg.vector_norm(jte))
+        # exactly rounded sum of squares: the min_grad test does not hang on the CPU's vector width
+        grad_norm = math.sqrt(math.fsum(v * v for v in jte.tolist()))
         history["mu"].append(mu)
         history["grad_norm"].append(grad_norm)
         if loss <= goal:

@@ -36,19 +36,80 @@ from pathlib import Path
 
 import numpy as np
 
-from bipedsym.cbuild import shared_library
+from bipedsym.cbuild import arch_flags, build_mode, load_library
 
 _MLP_C = r"""
 #include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#if defined(BIPEDSYM_PORTABLE) && defined(__x86_64__) && defined(__GNUC__) && !defined(BIPEDSYM_NO_CLONES)
+/* The portable build compiles for generic x86-64 and adds an AVX2 clone of each kernel, picked at
+   load time: with no FMA contraction and every sum in a fixed order, both give the same bits. */
+#define KERNEL __attribute__((target_clones("avx2", "default")))
+#else
+#define KERNEL
+#endif
+
+#if defined(BIPEDSYM_PORTABLE)
+/* exp by fixed operations (no libm: glibc picks an FMA or a plain variant by CPU, and libmvec's
+   variants differ too), so the same bits on every IEEE-754 machine, and vectorisable inline.
+   x = k ln2 + r (Cody-Waite, ln2_hi with 21 trailing zero bits: k ln2_hi exact), |r| <= 0.347;
+   exp(r) by its Taylor series to degree 13 (truncation < 5e-18), evaluated by Estrin's scheme;
+   2^k from the exponent bits.
+   Within ~2 ulp of exp on [-708, 709]; +inf above 709 (exp > 8e307), 0 below -708; NaN stays NaN.
+   The kernels only need 1 / (exp(z) + 1), which saturates to 0 and 1 at those ends. */
+static inline double kexp(double x) {
+  const double shift = 6755399441055744.0; /* 1.5 * 2^52: x + shift rounds x to an integer */
+  const double xc = x > 709.0 ? 709.0 : (x < -708.0 ? -708.0 : x);
+  const double t = xc * 1.4426950408889634 + shift;
+  const double k = t - shift;
+  const double r = (xc - k * 6.93147180369123816490e-01) - k * 1.90821492927058770002e-10;
+  /* Estrin's scheme: the same polynomial in a shallow tree (Horner's 13-deep chain of dependent
+     multiply-adds is latency-bound). */
+  const double r2 = r * r, r4 = r2 * r2, r8 = r4 * r4;
+  const double q0 = 1.0 + r, q1 = 0.5 + r * (1.0 / 6.0), q2 = 1.0 / 24.0 + r * (1.0 / 120.0);
+  const double q3 = 1.0 / 720.0 + r * (1.0 / 5040.0), q4 = 1.0 / 40320.0 + r * (1.0 / 362880.0);
+  const double q5 = 1.0 / 3628800.0 + r * (1.0 / 39916800.0), q6 = 1.0 / 479001600.0 + r * (1.0 / 6227020800.0);
+  const double s0 = q0 + r2 * q1, s1 = q2 + r2 * q3, s2 = q4 + r2 * q5;
+  const double p = (s0 + r4 * s1) + r8 * (s2 + r4 * q6);
+  int64_t ti, si;
+  memcpy(&ti, &t, 8);
+  memcpy(&si, &shift, 8);
+  const int64_t bits = (ti - si + 1023) << 52; /* k + 1023 in [1, 2046]: a normal 2^k */
+  double scale;
+  memcpy(&scale, &bits, 8);
+  const double v = p * scale;
+  return x > 709.0 ? INFINITY : (x < -708.0 ? 0.0 : v);
+}
+#else
 #if defined(__x86_64__) && defined(__GLIBC__) && !defined(BIPEDSYM_SCALAR_EXP)
 /* glibc ships vector variants of exp (libmvec) but declares them only under -ffast-math, which
    would also let the compiler reorder sums; declared here, only exp gets vectorised. */
 double exp(double) __attribute__((__simd__("notinbranch")));
 #endif
+#define kexp exp
+#endif
+
+/* Sums in LANES interleaved partial sums (sample n into lane n % LANES), added in a fixed order at
+   the end: the same bits whatever vector width the compiler chose (an omp simd reduction's order
+   depends on it, so on -march). */
+#define LANES 8
+/* BODY once per sample n, with l its lane: whole groups of LANES (vectorised), then the tail. */
+#define LANE_LOOP(N, ...)                                                        \
+  do {                                                                           \
+    const long nn_ = (N) - (N) % LANES;                                          \
+    for (long n0_ = 0; n0_ < nn_; n0_ += LANES)                                  \
+      for (int l = 0; l < LANES; ++l) { const long n = n0_ + l; __VA_ARGS__ }    \
+    for (int l = 0; nn_ + l < (N); ++l) { const long n = nn_ + l; __VA_ARGS__ }  \
+  } while (0)
+static inline double lanes_total(const double* s) {
+  return ((s[0] + s[4]) + (s[2] + s[6])) + ((s[1] + s[5]) + (s[3] + s[7]));
+}
 
 #define BLOCK 512 /* samples per block: the block's pre-activations stay in L1 */
 
-double mlp_residual(int I, int H, long N, const double* th, const double* xt, const double* y,
+KERNEL double mlp_residual(int I, int H, long N, const double* th, const double* xt, const double* y,
                     double* r, double* e, double bound) {
   const double* W1 = th;
   const double* b1 = th + (long)H * I;
@@ -74,7 +135,7 @@ double mlp_residual(int I, int H, long N, const double* th, const double* xt, co
       #pragma omp simd
       for (long n = 0; n < nb; ++n) {
         /* exp overflow (z > 709) gives r = 0, tanh = 1: saturates cleanly */
-        const double v = 1.0 / (exp(z[n]) + 1.0);
+        const double v = 1.0 / (kexp(z[n]) + 1.0);
         z[n] = v;
         eb[n] += m * v;
       }
@@ -87,7 +148,7 @@ double mlp_residual(int I, int H, long N, const double* th, const double* xt, co
 
 /* jt (P, N): the Jacobian's rows but b2's (all ones), then e; sums (P,) the sum of each row
    (b2's entries of J^T J and J^T e, without a syrk row of ones: 51 rows cost ~10 % more than 50). */
-void mlp_jacobian_rows(int I, int H, long N, const double* th, const double* xt, const double* r,
+KERNEL void mlp_jacobian_rows(int I, int H, long N, const double* th, const double* xt, const double* r,
                        const double* e, double* jt, double* sums) {
   const double* w2 = th + (long)H * I + H;
   const long P = (long)H * I + 2 * H + 1;
@@ -96,86 +157,209 @@ void mlp_jacobian_rows(int I, int H, long N, const double* th, const double* xt,
     double* d = jt + ((long)H * I + j) * N;
     double* a = jt + ((long)H * I + H + j) * N;
     const double wj = w2[j];
-    double sd = 0.0, sa = 0.0;
-    #pragma omp simd reduction(+:sd, sa)
-    for (long n = 0; n < N; ++n) {
+    double sd[LANES] = {0.0}, sa[LANES] = {0.0};
+    LANE_LOOP(N,
       const double an = 1.0 - 2.0 * rj[n];
       const double dn = (1.0 - an * an) * wj;
       a[n] = an;
       d[n] = dn;
-      sa += an;
-      sd += dn;
-    }
-    sums[H * I + j] = sd;
-    sums[H * I + H + j] = sa;
+      sa[l] += an;
+      sd[l] += dn;
+    );
+    sums[H * I + j] = lanes_total(sd);
+    sums[H * I + H + j] = lanes_total(sa);
     for (int i = 0; i < I; ++i) {
       double* row = jt + ((long)j * I + i) * N;
       const double* xi = xt + (long)i * N;
-      double sr = 0.0;
-      #pragma omp simd reduction(+:sr)
-      for (long n = 0; n < N; ++n) {
+      double sr[LANES] = {0.0};
+      LANE_LOOP(N,
         const double v = d[n] * xi[n];
         row[n] = v;
-        sr += v;
-      }
-      sums[j * I + i] = sr;
+        sr[l] += v;
+      );
+      sums[j * I + i] = lanes_total(sr);
     }
   }
   double* er = jt + (P - 1) * N;
-  double se = 0.0;
-  #pragma omp simd reduction(+:se)
-  for (long n = 0; n < N; ++n) {
+  double se[LANES] = {0.0};
+  LANE_LOOP(N,
     er[n] = e[n];
-    se += e[n];
+    se[l] += e[n];
+  );
+  sums[P - 1] = lanes_total(se);
+}
+
+/* G (R, R) = A A^T for A (R, N) row-major, every entry in 4 partial sums (sample n into lane n % 4,
+   the lanes added as (s0 + s2) + (s1 + s3)): a fixed order, unlike a BLAS syrk, whose kernel, and
+   so its rounding, OpenBLAS picks by CPU. Blocks of 4 x 2 rows, accumulators in registers. */
+typedef double v4d __attribute__((vector_size(32)));
+static inline v4d load4(const double* p) { v4d v; memcpy(&v, p, sizeof v); return v; }
+static inline double total4(v4d s) { return (s[0] + s[2]) + (s[1] + s[3]); }
+KERNEL void gram(int R, long N, const double* A, double* G) {
+  const long N4 = N - N % 4;
+  for (int i0 = 0; i0 < R; i0 += 4) {
+    const double* a[4];
+    for (int u = 0; u < 4; ++u) a[u] = A + (long)(i0 + u < R ? i0 + u : R - 1) * N;
+    for (int j0 = i0; j0 < R; j0 += 2) {
+      const double* b[2];
+      for (int v = 0; v < 2; ++v) b[v] = A + (long)(j0 + v < R ? j0 + v : R - 1) * N;
+      v4d s[4][2] = {{{0}}};
+      for (long n = 0; n < N4; n += 4) {
+        const v4d b0 = load4(b[0] + n), b1 = load4(b[1] + n);
+        for (int u = 0; u < 4; ++u) {
+          const v4d au = load4(a[u] + n);
+          s[u][0] += au * b0;
+          s[u][1] += au * b1;
+        }
+      }
+      for (long n = N4; n < N; ++n) /* the tail, sample n in lane n % 4 */
+        for (int u = 0; u < 4; ++u)
+          for (int v = 0; v < 2; ++v) s[u][v][n - N4] += a[u][n] * b[v][n];
+      for (int u = 0; u < 4 && i0 + u < R; ++u)
+        for (int v = 0; v < 2 && j0 + v < R; ++v)
+          G[(long)(i0 + u) * R + j0 + v] = G[(long)(j0 + v) * R + i0 + u] = total4(s[u][v]);
+    }
   }
-  sums[P - 1] = se;
+}
+
+/* Solve (A + mu I) x = -b, A (P, P) symmetric, by Cholesky with sequential sums (the same bits on
+   every CPU, unlike LAPACK's blocked, CPU-dispatched potrf). L (P, P) is workspace (lower
+   triangle). Returns 0, or j + 1 when pivot j is not positive; *lmin the smallest diagonal of L,
+   *dmax the largest diagonal of A + mu I (the caller's test for a pivot at rounding level). */
+int chol_solve(int P, const double* A, double mu, const double* b, double* L, double* x,
+               double* lmin, double* dmax) {
+  double dm = -INFINITY, lm = INFINITY;
+  for (int j = 0; j < P; ++j) dm = fmax(dm, A[(long)j * P + j] + mu);
+  *dmax = dm;
+  for (int j = 0; j < P; ++j) {
+    double s = A[(long)j * P + j] + mu;
+    for (int k = 0; k < j; ++k) s -= L[(long)j * P + k] * L[(long)j * P + k];
+    if (!(s > 0.0)) { *lmin = 0.0; return j + 1; }
+    const double ljj = sqrt(s);
+    lm = ljj < lm ? ljj : lm;
+    L[(long)j * P + j] = ljj;
+    for (int i = j + 1; i < P; ++i) {
+      double t = A[(long)i * P + j];
+      for (int k = 0; k < j; ++k) t -= L[(long)i * P + k] * L[(long)j * P + k];
+      L[(long)i * P + j] = t / ljj;
+    }
+  }
+  *lmin = lm;
+  for (int i = 0; i < P; ++i) { /* L y = -b */
+    double t = -b[i];
+    for (int k = 0; k < i; ++k) t -= L[(long)i * P + k] * x[k];
+    x[i] = t / L[(long)i * P + i];
+  }
+  for (int i = P - 1; i >= 0; --i) { /* L^T x = y */
+    double t = x[i];
+    for (int k = i + 1; k < P; ++k) t -= L[(long)k * P + i] * x[k];
+    x[i] = t / L[(long)i * P + i];
+  }
+  return 0;
 }
 """
 
-_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd")
+_FLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd")
 if platform.machine() in ("x86_64", "AMD64"):
     # gcc's znver1 tuning splits vectors to 128 bits; 4-wide exp is ~1.4x faster there (measured).
     _FLAGS += ("-mprefer-vector-width=256",)
+_HINT = "; training falls back to its torch path (~1.35x slower)"
 
 
-def build(vector_exp: bool = True) -> Path:
-    """Compile the kernels (cached, `bipedsym.cbuild`); returns the shared library's path.
-    `vector_exp` False, or no libmvec to link: the same code with the scalar exp."""
+def portable() -> bool:
+    """Whether the kernels are the portable build (`bipedsym.cbuild.build_mode`): own exp, fixed-order
+    sums, `gram` and `chol_solve` in place of BLAS/LAPACK, so LM's path is the same on every CPU."""
+    return build_mode() == "portable"
+
+
+def build(vector_exp: bool = True, extra_flags: tuple[str, ...] = ()) -> ctypes.CDLL:
+    """Compile the kernels (cached, `bipedsym.cbuild`) for the current build; returns them loaded.
+    Native build: `vector_exp` False, or no libmvec to link, gives the same code with the scalar
+    exp. The portable build has its own exp and ignores `vector_exp`. `extra_flags` (tests): added
+    to the compiler's flags, e.g. to build the portable kernels for one instruction set only."""
 
     def write_sources(tmp: Path) -> list[Path]:
         src = tmp / "mlp_kernel.c"
         src.write_text(_MLP_C)
         return [src]
 
+    flags = (*_FLAGS, *arch_flags(), *extra_flags)
+    if portable():
+        return load_library("mlp_kernel_portable", [_MLP_C], write_sources, (*flags, "-DBIPEDSYM_PORTABLE"),
+                            hint=_HINT)
     if vector_exp:
         try:
-            return shared_library("mlp_kernel", [_MLP_C], write_sources, _FLAGS, ("-lm", "-lmvec"))
-        except RuntimeError:
-            pass  # not glibc x86-64, or a toolchain without libmvec
-    return shared_library("mlp_kernel_scalar", [_MLP_C], write_sources, (*_FLAGS, "-DBIPEDSYM_SCALAR_EXP"))
+            return load_library("mlp_kernel", [_MLP_C], write_sources, flags, ("-lm", "-lmvec"), hint=_HINT)
+        except RuntimeError as exc:
+            if "cannot run the C compiler" in str(exc):
+                raise
+            # not glibc x86-64, or a toolchain without libmvec: the scalar exp below
+    return load_library("mlp_kernel_scalar", [_MLP_C], write_sources, (*flags, "-DBIPEDSYM_SCALAR_EXP"), hint=_HINT)
 
 
 @cache
-def library(vector_exp: bool = True) -> ctypes.CDLL:
-    """The loaded kernels (built on first use). Raises RuntimeError when no C compiler works."""
-    lib = ctypes.CDLL(str(build(vector_exp)))
+def _library(mode: str, vector_exp: bool, extra_flags: tuple[str, ...]) -> ctypes.CDLL:
+    lib = build(vector_exp, extra_flags)
     lib.mlp_residual.restype = ctypes.c_double
     lib.mlp_residual.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_long] + [ctypes.c_void_p] * 5 + [ctypes.c_double]
     lib.mlp_jacobian_rows.restype = None
     lib.mlp_jacobian_rows.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_long] + [ctypes.c_void_p] * 6
+    lib.gram.restype = None
+    lib.gram.argtypes = [ctypes.c_int, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p]
+    lib.chol_solve.restype = ctypes.c_int
+    lib.chol_solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_double] + [ctypes.c_void_p] * 5
     return lib
 
 
+def library(vector_exp: bool = True, extra_flags: tuple[str, ...] = ()) -> ctypes.CDLL:
+    """The loaded kernels of the current build (built on first use; `build` for the arguments).
+    Raises RuntimeError when no C compiler works."""
+    return _library(build_mode(), bool(vector_exp) or portable(), tuple(extra_flags))
+
+
 @cache
-def available() -> bool:
-    """Whether the kernels compile and load on this machine."""
+def _available(mode: str) -> bool:
     try:
         library()
     except (RuntimeError, OSError) as exc:
         warnings.warn(f"the compiled LM kernels are unavailable, training uses the torch path (~1.35x slower): {exc}",
-                      RuntimeWarning, stacklevel=2)
+                      RuntimeWarning, stacklevel=3)
         return False
     return True
+
+
+def available() -> bool:
+    """Whether the kernels compile and load on this machine (for the current build)."""
+    return _available(build_mode())
+
+
+def chol_solve(a: np.ndarray, mu: float, b: np.ndarray) -> tuple[np.ndarray, int, float, float]:
+    """The portable damped solve: x of (a + mu I) x = -b by the kernels' sequential Cholesky.
+
+    Parameters
+    ----------
+    a : array (P, P), float64, symmetric
+    mu : float
+    b : array (P,), float64
+
+    Returns
+    -------
+    x : array (P,)
+    info : int
+        0, or j + 1 when pivot j was not positive (x then undefined).
+    l_min, d_max : float
+        Smallest diagonal of the Cholesky factor; largest diagonal of a + mu I.
+    """
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    b = np.ascontiguousarray(b, dtype=np.float64)
+    n = a.shape[0]
+    if a.shape != (n, n) or b.shape != (n,):
+        raise ValueError(f"chol_solve needs a (P, P) and b (P,), got {a.shape} and {b.shape}")
+    work, x = np.empty((n, n)), np.empty(n)
+    l_min, d_max = ctypes.c_double(), ctypes.c_double()
+    info = library().chol_solve(n, a.ctypes.data, float(mu), b.ctypes.data, work.ctypes.data, x.ctypes.data,
+                                ctypes.byref(l_min), ctypes.byref(d_max))
+    return x, int(info), l_min.value, d_max.value
 
 
 class MLPKernel:
@@ -189,7 +373,9 @@ class MLPKernel:
         Targets.
     n_hidden : int
     vector_exp : bool
-        Use the libmvec build where it exists (default); False: the scalar-exp build.
+        Native build: use the libmvec build where it exists (default); False: the scalar-exp build.
+    extra_flags : tuple of str
+        Added compiler flags (`build`; tests).
 
     Attributes
     ----------
@@ -199,7 +385,8 @@ class MLPKernel:
         Residual of the last `residual` call.
     """
 
-    def __init__(self, xt: np.ndarray, y: np.ndarray, n_hidden: int, vector_exp: bool = True):
+    def __init__(self, xt: np.ndarray, y: np.ndarray, n_hidden: int, vector_exp: bool = True,
+                 extra_flags: tuple[str, ...] = ()):
         self.xt = np.ascontiguousarray(xt, dtype=np.float64)
         self.y = np.ascontiguousarray(y, dtype=np.float64)
         if self.xt.ndim != 2 or self.xt.shape[1] < 1:
@@ -210,13 +397,15 @@ class MLPKernel:
         if int(n_hidden) != n_hidden or n_hidden < 1:
             raise ValueError(f"n_hidden == {n_hidden!r}, must be an integer >= 1")
         self.n_hidden = int(n_hidden)
-        self._lib = library(vector_exp)
+        self._lib = library(vector_exp, extra_flags)
+        self._portable = portable()
         self.n_params = (self.n_inputs + 2) * self.n_hidden + 1
         self.r = np.empty((self.n_hidden, self.n))
         self.e = np.empty(self.n)
         self._jt: np.ndarray | None = None  # (P, N), on the first normal_equations call
         self._sums = np.empty(self.n_params)
         self._jtj = np.empty((self.n_params, self.n_params))
+        self._gram = np.empty((self.n_params, self.n_params))
         self._jte = np.empty(self.n_params)
         self._fixed = (self.n_inputs, self.n_hidden, self.n)
         self._data = tuple(a.ctypes.data for a in (self.xt, self.y, self.r, self.e))  # kept alive by self
@@ -241,7 +430,11 @@ class MLPKernel:
         self._lib.mlp_jacobian_rows(*self._fixed, ptr, self._data[0], *self._data[2:], self._jt.ctypes.data,
                                     self._sums.ctypes.data)
         b2 = self.n_params - 1
-        g = self._jt @ self._jt.T  # a syrk: [[J'^T J', J'^T e], [e^T J', e^T e]]
+        if self._portable:  # [[J'^T J', J'^T e], [e^T J', e^T e]]
+            g = self._gram
+            self._lib.gram(self.n_params, self.n, self._jt.ctypes.data, g.ctypes.data)
+        else:
+            g = self._jt @ self._jt.T  # a syrk
         jtj, jte, sums = self._jtj, self._jte, self._sums
         jtj[:b2, :b2] = g[:b2, :b2]
         jtj[:b2, b2] = jtj[b2, :b2] = sums[:b2]

@@ -401,13 +401,14 @@ def fit_restart(job: RestartJob) -> LMResult:
     h = int(st["n_hidden"])
     backend = st.get("backend", "auto")
     normal_equations = MLPNormalEquations(job.x_train, job.y_train, h, backend=backend)
-    val_residual = None if job.x_val is None else MLPNormalEquations(job.x_val, job.y_val, h, backend=backend).residual
+    val = None if job.x_val is None else MLPNormalEquations(job.x_val, job.y_val, h, backend=backend)
     net = MLP(job.x_train.shape[1], h, seed=job.seed, init=st["init"])
     theta0 = torch.cat([p.detach().reshape(-1) for p in net.parameters()])
     with _single_thread(st["n_threads"]):
         return lm_minimize(normal_equations.residual, theta0, normal_equations=normal_equations,
                            trial_loss=normal_equations.loss,
-                           val_residual=val_residual, mu=st["mu"], min_grad=st["min_grad"],
+                           val_residual=None if val is None else val.residual,
+                           val_loss=None if val is None else val.loss, mu=st["mu"], min_grad=st["min_grad"],
                            max_epochs=st["max_epochs"], max_fail=st["max_fail"])
 
 

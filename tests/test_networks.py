@@ -117,9 +117,10 @@ def test_compiled_kernels_match_the_torch_path(n, n_inputs):
     assert lb == pytest.approx(la, rel=1e-12)
 
 
-def test_vector_and_scalar_exp_builds_agree():
+def test_vector_and_scalar_exp_builds_agree(monkeypatch):
     from bipedsym.mlp_kernel import MLPKernel
 
+    monkeypatch.setenv("BIPEDSYM_BUILD", "native")  # libmvec's exp against libm's: the native build's choice
     rng = np.random.default_rng(7)
     xt, y = rng.uniform(-1, 1, (5, 1000)), rng.normal(size=1000)
     theta = rng.normal(size=50) * 2
@@ -267,4 +268,5 @@ def test_shared_library_names_a_missing_compiler_and_a_failed_build(tmp_path, mo
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     with pytest.raises(RuntimeError, match="cannot run the C compiler"):
         cbuild.shared_library("ok", ["v2"], sources("int f(void) { return 3; }\n"), ["-O2"])
-    assert sorted(p.name for p in tmp_path.iterdir()) == [lib.name]  # no half-written library left
+    # no half-written library left: the one library and its hash record
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([lib.name, lib.with_suffix(".sha256").name])

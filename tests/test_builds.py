@@ -1,0 +1,129 @@
+"""The portable and native builds of the compiled code (`bipedsym.cbuild`, `$BIPEDSYM_BUILD`).
+
+The portable build promises the same bits on every x86-64 CPU. That cannot be run on another CPU
+here, so it is checked where the CPU enters: the portable kernels compiled for SSE2 only, with
+their AVX2 clone, and for this machine's whole instruction set (-march=native, AVX-512 where
+present) give identical results; its own exp, J^T J and Cholesky match the libraries they replace
+to rounding; and LM training on them matches the native build's to rounding.
+"""
+
+from __future__ import annotations
+
+import platform
+
+import numpy as np
+import pytest
+import torch
+
+from bipedsym import cbuild, mlp_kernel
+from bipedsym.networks import MLPNormalEquations, NARXNetwork, n_mlp_params
+
+X86 = platform.machine() in ("x86_64", "AMD64")
+
+
+@pytest.fixture
+def portable(monkeypatch):
+    monkeypatch.setenv("BIPEDSYM_BUILD", "portable")
+
+
+def _problem(n=1531, n_inputs=5, n_hidden=7, seed=0):
+    rng = np.random.default_rng(seed)
+    xt = rng.normal(size=(n_inputs, n))
+    y = np.tanh(xt[0] - 0.5 * xt[1]) + 0.1 * rng.normal(size=n)
+    theta = rng.normal(size=n_mlp_params(n_inputs, n_hidden))
+    theta[: n_hidden * n_inputs] *= 4.0  # some units saturate (exp over- and underflow)
+    return xt, y, n_hidden, theta
+
+
+def test_build_mode_is_validated(monkeypatch):
+    monkeypatch.setenv("BIPEDSYM_BUILD", "fast")
+    with pytest.raises(ValueError, match=r"BIPEDSYM_BUILD == 'fast', must be one of \('portable', 'native'\)"):
+        cbuild.build_mode()
+    monkeypatch.delenv("BIPEDSYM_BUILD")
+    assert cbuild.build_mode() == "portable"  # the default, chosen for reproducibility (README)
+    assert "-march=native" not in cbuild.arch_flags()
+    monkeypatch.setenv("BIPEDSYM_BUILD", "native")
+    assert cbuild.arch_flags() == ("-march=native",)
+
+
+@pytest.mark.skipif(not X86, reason="instruction-set variants are x86-64's")
+def test_portable_kernels_give_the_same_bits_for_every_instruction_set(portable):
+    xt, y, h, theta = _problem()
+    variants = {"sse2 only": ("-DBIPEDSYM_NO_CLONES",), "sse2 + avx2 clone": (),
+                "this cpu (-march=native)": ("-DBIPEDSYM_NO_CLONES", "-march=native")}
+    outs = {}
+    for name, flags in variants.items():
+        k = mlp_kernel.MLPKernel(xt, y, h, extra_flags=flags)
+        sse = k.residual(theta)
+        jtj, jte = k.normal_equations(theta)
+        x, info, l_min, d_max = mlp_kernel.chol_solve(jtj, 1e-3, jte)  # the library() of the mode
+        outs[name] = [np.array([sse]), k.e.copy(), k.r.copy(), jtj.copy(), jte.copy()]
+    ref = outs.pop("sse2 + avx2 clone")
+    for name, arrays in outs.items():
+        for a, b in zip(arrays, ref, strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+def test_portable_exp_is_within_a_few_ulp_and_saturates(portable):
+    x = np.concatenate([np.linspace(-720.0, 720.0, 200_001), [np.nan, np.inf, -np.inf, 0.0, -0.0]])
+    k = mlp_kernel.MLPKernel(x[None, :] / 2.0, np.zeros(len(x)), 1)
+    k.residual(np.array([1.0, 0.0, 1.0, 0.0]))  # z = x, r = 1 / (exp(x) + 1)
+    r = k.r[0]
+    with np.errstate(over="ignore"):
+        ref = 1.0 / (np.exp(x) + 1.0)
+    inside = np.abs(x) < 700.0
+    ulp = np.spacing(ref[inside])
+    assert np.max(np.abs(r[inside] - ref[inside]) / ulp) <= 4.0
+    big = np.isfinite(x) & (np.abs(x) >= 700.0)
+    np.testing.assert_allclose(r[big], ref[big], rtol=0, atol=1e-300)  # 0 and 1 at the ends
+    assert np.isnan(r[-5]) and r[-4] == 0.0 and r[-3] == 1.0 and r[-2] == r[-1] == 0.5
+
+
+def test_gram_and_cholesky_match_blas_and_lapack_to_rounding(portable):
+    rng = np.random.default_rng(1)
+    for rows, n in ((1, 1), (3, 7), (50, 6801), (51, 4)):
+        a = rng.normal(size=(rows, n))
+        g = np.empty((rows, rows))
+        mlp_kernel.library().gram(rows, n, a.ctypes.data, g.ctypes.data)
+        ref = a @ a.T
+        scale = np.sqrt(np.outer(np.diag(ref), np.diag(ref)))  # |a_i| |a_j| bounds each entry
+        np.testing.assert_allclose(g, ref, rtol=0, atol=8 * n * np.finfo(float).eps * scale.max())
+        assert np.array_equal(g, g.T)  # symmetric to the bit: each pair summed once
+    a = rng.normal(size=(40, 12))
+    spd = a.T @ a
+    b = rng.normal(size=12)
+    x, info, l_min, d_max = mlp_kernel.chol_solve(spd, 1e-3, b)
+    assert info == 0 and d_max == pytest.approx(np.diag(spd).max() + 1e-3, rel=1e-15)
+    np.testing.assert_allclose(x, np.linalg.solve(spd + 1e-3 * np.eye(12), -b), rtol=1e-10, atol=0)
+    assert l_min == pytest.approx(np.diag(np.linalg.cholesky(spd + 1e-3 * np.eye(12))).min(), rel=1e-12)
+    _, info, _, _ = mlp_kernel.chol_solve(-spd, 0.0, b)
+    assert info == 1  # the first pivot is negative
+    with pytest.raises(ValueError, match=r"chol_solve needs a \(P, P\) and b \(P,\)"):
+        mlp_kernel.chol_solve(spd, 0.0, b[:3])
+
+
+def test_portable_and_native_normal_equations_agree_to_rounding(monkeypatch):
+    xt, y, h, theta = _problem()
+    out = {}
+    for mode in ("portable", "native"):
+        monkeypatch.setenv("BIPEDSYM_BUILD", mode)
+        ne = MLPNormalEquations(torch.from_numpy(xt.T.copy()), torch.from_numpy(y), h, backend="c")
+        th = torch.from_numpy(theta)
+        e = ne.residual(th).numpy().copy()
+        jtj, jte, _ = ne(th)
+        out[mode] = (e, jtj.numpy(), jte.numpy())
+    for a, b in zip(out["portable"], out["native"], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
+
+
+def test_training_on_either_build_reaches_the_same_network(monkeypatch):
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(600, 3))
+    t = np.tanh(X @ [0.7, -0.4, 0.2]) + 0.05 * X[:, 0] ** 2
+    preds = {}
+    for mode in ("portable", "native"):
+        monkeypatch.setenv("BIPEDSYM_BUILD", mode)
+        net = NARXNetwork(n_hidden=5, n_restarts=1, seed=1, max_epochs=30, val_fraction=0.0, backend="c").fit(X, t)
+        assert net.restarts_[0]["n_epochs"] == 30
+        preds[mode] = net.predict(X)
+    np.testing.assert_allclose(preds["portable"], preds["native"], rtol=0, atol=1e-8 * np.ptp(t))
