@@ -1,41 +1,346 @@
-"""Atomic file output: write a temporary file beside the target, then rename it over the target,
-so a reader never sees a half-written artefact and an interrupted run leaves the old one intact."""
+"""Every file bipedsym writes goes through here, so that no reader ever meets half of one.
+
+Three levels, each built on the one before:
+
+* **One file** (`replacing`, `write_bytes`, `write_text`, `write_json`, `savez`): the content goes to
+  a temporary file beside the target, ``.{stem}.{pid}.{random}.tmp{suffix}`` (created exclusively,
+  so two threads or processes never share one), which is given the permissions the umask allows
+  (``0o666 & ~umask``, as `open` would; `tempfile` alone makes 0600), flushed to disk, and renamed
+  over the target. On any exception, KeyboardInterrupt included, the temporary file is removed and
+  the old target is left as it was.
+* **A pair** (`write_pair`, `read_pair`): ``NAME.npz`` (arrays) with its ``NAME.json`` sidecar
+  (metadata). Both are written to temporaries before either is renamed, the npz first; the json,
+  renamed last, records the SHA-256 of the npz bytes (``npz_sha256``), so `read_pair` refuses an
+  npz without its json, a json without its npz, and a pair from two different runs, naming the
+  file. The npz's own format is unchanged; a json from before the hash was recorded is accepted
+  as it is.
+* **A result set** (`result_set`): the files of one run of a pipeline stage (`make train`: metrics,
+  table, predictions, models/, figures) are built in a hidden staging folder inside the output
+  folder, ``.{tag}.{pid}.{random}.tmp``, and only moved in when the whole set is written. The move
+  replaces the run's own files one by one (each rename atomic; a folder such as models/ is moved
+  aside, then the new one in) and leaves every other file of the output folder alone: results/
+  also holds the gait, the benchmark and the data set's figures. An own file the new run did not
+  write (figures skipped) is removed, as it belongs to the run before. Runs that finish at the same
+  time take turns (an exclusive `flock` on the output folder), and a reader that holds the shared
+  lock (`reading`) never sees a set half moved in; a failure while moving in puts the previous
+  files back. Why not one rename of a whole folder: it would have to replace results/
+  itself and with it the files of the other stages. A run killed outright (SIGKILL, power loss)
+  may leave its staging folder behind, hidden; it is safe to delete.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import io
 import json
 import os
+import shutil
 import tempfile
+import threading
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
 
+_UMASK_LOCK = threading.Lock()
 
-def write_bytes(path: str | Path, data: bytes) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+
+def umask() -> int:
+    """The process's file-creation mask. Read from /proc where the kernel shows it (Linux >= 4.7),
+    else by setting a restrictive mask and restoring the old one at once, under a lock, so that no
+    other thread of ours creates a file in between with a wider mask than the user's."""
     try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
+        with open("/proc/self/status", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        old = os.umask(0o077)
+        os.umask(old)
+    return old
+
+
+def file_mode() -> int:
+    """Permissions of a new file under the current umask, as `open(path, "w")` would give it."""
+    return 0o666 & ~umask()
+
+
+def _temp_beside(path: Path) -> Path:
+    """A new, empty, exclusively created temporary file beside `path` (same file system, so the
+    final rename is atomic), named after the target, this process and a random part."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.{os.getpid()}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    return Path(name)
+
+
+def _finish(tmp: Path) -> None:
+    """Give a written temporary file the umask's permissions and flush it to disk."""
+    os.chmod(tmp, file_mode())
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _sync_dir(path: Path) -> None:
+    """Flush a folder's entries (the renames into it) to disk, where the platform allows."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def replacing(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside `path` for a writer that needs a file name (matplotlib,
+    Pillow, np.savez); when the block ends normally it becomes `path`, on an exception it is removed.
+    The temporary name keeps the target's suffix, for writers that choose the format by it."""
+    path = Path(path)
+    tmp = _temp_beside(path)
+    try:
+        yield tmp
+        _finish(tmp)
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
-    return path
+    _sync_dir(path.parent)
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    with replacing(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
 
 
 def write_text(path: str | Path, text: str) -> Path:
     return write_bytes(path, text.encode())
 
 
+def json_bytes(obj, **kwargs) -> bytes:
+    """The JSON every bipedsym file uses: indent 1, a final newline."""
+    return (json.dumps(obj, indent=1, **kwargs) + "\n").encode()
+
+
 def write_json(path: str | Path, obj, **kwargs) -> Path:
-    return write_text(path, json.dumps(obj, indent=1, **kwargs) + "\n")
+    return write_bytes(path, json_bytes(obj, **kwargs))
+
+
+def npz_bytes(**arrays) -> bytes:
+    """np.savez into memory; zip entries carry numpy's fixed 1980 timestamp, so same arrays, same bytes."""
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
 
 
 def savez(path: str | Path, **arrays) -> Path:
-    """np.savez, atomically; zip entries carry numpy's fixed 1980 timestamp, so same arrays, same bytes."""
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    return write_bytes(path, buf.getvalue())
+    """np.savez, atomically."""
+    return write_bytes(path, npz_bytes(**arrays))
+
+
+def write_files(contents: Mapping[str | Path, bytes]) -> list[Path]:
+    """Write several files that belong together: every one to its temporary file first, then all
+    renamed, in the order given (put the file that vouches for the others last). Nothing is renamed
+    unless every file was written."""
+    temps: list[tuple[Path, Path]] = []
+    try:
+        for path, data in contents.items():
+            path = Path(path)
+            tmp = _temp_beside(path)
+            temps.append((tmp, path))
+            tmp.write_bytes(data)
+            _finish(tmp)
+        for tmp, path in temps:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in temps:
+            tmp.unlink(missing_ok=True)
+        raise
+    for parent in {path.parent for _, path in temps}:
+        _sync_dir(parent)
+    return [path for _, path in temps]
+
+
+def sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+# -- pairs: NAME.npz with its NAME.json ------------------------------------------------------------
+
+PAIR_HASH = "npz_sha256"
+
+
+def write_pair(path: str | Path, arrays: Mapping[str, np.ndarray], meta: Mapping, **json_kwargs) -> Path:
+    """PATH (.npz) and PATH.json written as a pair (see the module docstring); `meta` is not
+    changed, the json holds it plus ``npz_sha256``."""
+    path = Path(path)
+    data = npz_bytes(**arrays)
+    sidecar = json_bytes({**meta, PAIR_HASH: sha256(data)}, **json_kwargs)
+    write_files({path: data, path.with_suffix(".json"): sidecar})
+    return path
+
+
+def _read_pair_bytes(path: Path, what: str, remedy: str) -> tuple[bytes, dict]:
+    sidecar = path.with_suffix(".json")
+    has_npz, has_json = path.exists(), sidecar.exists()
+    if not has_npz and not has_json:
+        raise FileNotFoundError(f"no {what} at {str(path)!r}; {remedy}")
+    if not has_json:
+        raise ValueError(f"{sidecar} is missing: {path} has no metadata beside it (an interrupted write or "
+                         f"a partial copy); {remedy}")
+    if not has_npz:
+        raise ValueError(f"{path} is missing: {sidecar} is there without its arrays; {remedy}")
+    try:
+        meta = json.loads(sidecar.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{sidecar} is not valid JSON ({exc}); {remedy}") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{sidecar} holds {type(meta).__name__}, expected a JSON object; {remedy}")
+    data = path.read_bytes()
+    expected = meta.get(PAIR_HASH)
+    if expected is not None and sha256(data) != expected:
+        raise ValueError(f"{path} does not match {sidecar} (its SHA-256 differs from the recorded {PAIR_HASH}): "
+                         f"the two files come from different runs or the npz was changed; {remedy}")
+    return data, meta
+
+
+def pair_meta(path: str | Path, *, what: str = "file", remedy: str = "write it again") -> dict:
+    """The metadata of a pair written by `write_pair`, after checking that the pair is whole."""
+    return _read_pair_bytes(Path(path), what, remedy)[1]
+
+
+def read_pair(path: str | Path, *, what: str = "file", remedy: str = "write it again") -> tuple[dict, dict]:
+    """(arrays, metadata) of a pair written by `write_pair`; refuses an orphan or a mismatched pair
+    with a ValueError naming the file (FileNotFoundError when neither file exists). The arrays come
+    from the same bytes that were checked."""
+    data, meta = _read_pair_bytes(Path(path), what, remedy)
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (ValueError, OSError, EOFError) as exc:
+        raise ValueError(f"{path} is not a readable .npz ({exc}); {remedy}") from None
+    return arrays, meta
+
+
+# -- result sets ------------------------------------------------------------------------------------
+
+
+class SwapFailed(OSError):
+    """Moving a result set in failed and putting the previous files back failed too."""
+
+
+@contextlib.contextmanager
+def _locked(folder: Path, *, shared: bool = False) -> Iterator[None]:
+    """An advisory lock on a folder (POSIX flock on the folder itself, no lock file): exclusive for
+    moving a result set in, shared for reading one."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # no such folder (the reader reports what is missing) or not ours to open
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def reading(folder: str | Path):
+    """Hold off `result_set` from moving files into `folder` while the block reads them (a shared
+    lock; writers that do not take it, such as a copy by hand, are not held off)."""
+    return _locked(Path(folder), shared=True)
+
+
+def _move_aside(src: Path, dst: Path) -> None:
+    """Keep `src` at `dst` for a roll-back: a second hard link where possible, so `src` never goes
+    missing before its replacement arrives; a rename for folders (and where links are not allowed)."""
+    if src.is_dir() and not src.is_symlink():
+        os.rename(src, dst)
+        return
+    try:
+        os.link(src, dst, follow_symlinks=False)
+    except OSError:
+        os.rename(src, dst)
+
+
+def _swap_in(stage: Path, target: Path, names: Iterable[str]) -> None:
+    backup = stage / ".previous"
+    undo: list[tuple[Path, Path]] = []  # renames that put things back, in the order they are undone last-first
+    try:
+        for name in names:
+            new, dst, old = stage / name, target / name, backup / name
+            if os.path.lexists(dst):
+                old.parent.mkdir(parents=True, exist_ok=True)
+                _move_aside(dst, old)
+                undo.append((old, dst))
+            if os.path.lexists(new):
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(new, dst)
+                undo.append((dst, new))
+            elif os.path.lexists(dst):  # an own file of an earlier run that this run did not write
+                if dst.is_dir() and not dst.is_symlink():
+                    shutil.rmtree(dst)
+                else:
+                    dst.unlink()
+    except BaseException as exc:
+        try:
+            for src, dst in reversed(undo):
+                os.replace(src, dst)
+        except BaseException as again:
+            raise SwapFailed(f"moving the new files into {target} failed ({exc!r}) and so did putting the "
+                             f"previous ones back ({again!r}): they are kept in {backup}") from exc
+        raise
+
+
+@contextlib.contextmanager
+def result_set(target: str | Path, names: Iterable[str], *, tag: str = "run") -> Iterator[Path]:
+    """Build a run's files in a staging folder and move them into `target` as a whole.
+
+    Yields the staging folder; write every file of the set under it with the relative names in
+    `names` (files or folders; "figures/fig6.png" moves one file into target/figures/). When the
+    block ends normally, the staged names replace those in `target`, in the order given (put the
+    file that vouches for the others last) and an own name the run did not write is removed from
+    `target`; other files in `target` are not touched. On an exception nothing in `target` changes.
+    The staging folder is removed either way.
+    """
+    target = Path(target)
+    names = list(names)
+    target.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(dir=target, prefix=f".{tag}.{os.getpid()}.", suffix=".tmp"))
+    keep = False
+    try:
+        yield stage
+        with _locked(target):
+            _swap_in(stage, target, names)
+        for parent in {(target / n).parent for n in names}:
+            _sync_dir(parent)
+    except SwapFailed:
+        keep = True
+        raise
+    finally:
+        if not keep:
+            shutil.rmtree(stage, ignore_errors=True)

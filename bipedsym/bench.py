@@ -224,8 +224,7 @@ def run(out: Path = Path("results/bench.json"), repeats: int = 3, batch: int = 6
             / m[f"rk4_0.5ms_batch{batch}"]["steps_per_s"],
             "euler_0.5ms_single": c["euler_batch1"]["substeps_per_s"] / m["euler_0.5ms_batch1"]["steps_per_s"],
         }
-    _io.write_json(out, result)
-    _io.write_text(out.with_suffix(".md"), markdown(result))
+    _io.write_files({out: _io.json_bytes(result), out.with_suffix(".md"): markdown(result).encode()})
     return result
 
 

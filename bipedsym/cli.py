@@ -108,6 +108,10 @@ def cmd_ocp(args) -> int:
                                    ("step_time", args.step_time)) if v is not None}
     settings = settings.replace(**overrides)
     gait = ocp.solve(p, settings)
+    if not gait.success:
+        print(f"bipedsym ocp: IPOPT did not converge ({gait.status} after {gait.iterations} iterations); "
+              f"nothing written", file=sys.stderr)
+        return 1
     residual = ocp.dynamics_residual(gait, p).max()
     print(f"IPOPT: {gait.status} after {gait.iterations} iterations; {gait.ipopt_time_s:.2f} s in IPOPT, "
           f"{gait.solve_time_s:.2f} s for the whole solve call, {gait.build_time_s:.2f} s to build the problem; "
@@ -125,16 +129,16 @@ def cmd_ocp(args) -> int:
     if args.figures is not None:
         for path in ocp.figures(gait, p, args.figures):
             print(f"figure {path}")
-    return 0 if gait.success else 1
+    return 0
 
 
 def cmd_train(args) -> int:
     """Train the seven networks on a data set and write results/ (metrics, Table 1, figures, models)."""
     from bipedsym import dataset, train
 
-    if not args.data.exists():
+    if not args.data.exists() and not args.data.with_suffix(".json").exists():
         raise ValueError(f"no data set at {args.data}; run `make dataset` (or `bipedsym dataset --out {args.data}`)")
-    data = dataset.load(args.data)
+    data = dataset.load(args.data)  # refuses, by name, an npz without its json, or the other way round
     seeds = [int(s) for s in args.generalisation_seeds.split(",") if s.strip()] if args.generalisation_seeds else []
     metrics = train.run(data, args.out_dir, seed=args.seed, n_restarts=args.restarts, max_epochs=args.max_epochs,
                         workers=args.workers, study=not args.no_study, generalisation_seeds=seeds,
@@ -160,8 +164,7 @@ def cmd_robustness(args) -> int:
                                gains=cfg.get("controller", WalkGains()), workers=args.workers)
     md = dataset.robustness_markdown(table, settings.duration)
     print(md)
-    _io.write_json(args.out, table)
-    _io.write_text(args.out.with_suffix(".md"), md)
+    _io.write_files({args.out: _io.json_bytes(table), args.out.with_suffix(".md"): md.encode()})
     print(f"written to {args.out} and {args.out.with_suffix('.md')}")
     if args.figure is not None:
         from bipedsym import plots

@@ -1,19 +1,20 @@
 """The paper's walking data set: a 60 s walk at 5 ms samples over ground that roughens with time.
 
 `make_walk` runs the walking controller on a seeded rough terrain; `write` stores the run as
-``walk.npz`` (arrays) and ``walk.json`` (metadata) atomically; `load` reads both back; `sweep` runs
-many seeds in parallel for the robustness table. A walk that falls raises `WalkFailed` and writes
-nothing.
+``walk.npz`` (arrays) and ``walk.json`` (metadata), as a pair: both written to temporary files,
+then renamed, the json last, recording the SHA-256 of the npz (`bipedsym._io.write_pair`); `load`
+reads both back and refuses an npz without its json, a json without its npz, or a pair from two
+different runs, naming the file. `sweep` runs many seeds in parallel for the robustness table. A
+walk that falls raises `WalkFailed` and writes nothing.
 
 ``walk.npz`` arrays: t (N,) s; q, qd (N, 7); M (N, 4) N m; F (N, 4) N; contact (N, 2) bool [L, R];
 terrain (n, 2) m. ``walk.json``: params, contact, controller (name, gains), terrain, seed,
-sample_dt, step_dt, integrator, duration, outcome, version.
+sample_dt, step_dt, integrator, duration, outcome, version, npz_sha256.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from collections.abc import Iterable
@@ -29,6 +30,7 @@ from bipedsym.params import Params
 from bipedsym.simulate import Trajectory, simulate
 
 ARRAYS = ("t", "q", "qd", "M", "F", "contact", "terrain")
+REMEDY = "create it with `make dataset` (or `bipedsym dataset --out PATH`)"
 
 
 class WalkFailed(RuntimeError):
@@ -154,15 +156,14 @@ def make_walk(
 
 
 def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> Path:
-    """Write PATH (.npz) and its .json sidecar, each atomically (temporary file, then rename)."""
+    """Write PATH (.npz) and its .json sidecar as a pair: never one without the other, and the json
+    records the npz's SHA-256 (``npz_sha256``), so `load` can tell a pair from two runs."""
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"data set path {str(path)!r} must end in .npz")
     arrays = {"t": traj.t, "q": traj.q, "qd": traj.qd, "M": traj.M, "F": traj.F, "contact": traj.contact,
               "terrain": terrain.points}
-    _io.savez(path, **arrays)
-    _io.write_json(path.with_suffix(".json"), meta, sort_keys=True)
-    return path
+    return _io.write_pair(path, arrays, meta, sort_keys=True)
 
 
 @dataclass
@@ -180,18 +181,13 @@ class WalkData:
 
 
 def load(path: str | Path) -> WalkData:
-    """Read a data set (walk.npz and walk.json beside it)."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no data set at {str(path)!r}; create it with `make dataset`")
-    with np.load(path) as z:
-        missing = [a for a in ARRAYS if a not in z]
-        if missing:
-            raise ValueError(f"{path} lacks arrays {missing}")
-        arrays = {a: z[a] for a in ARRAYS}
-    meta_path = path.with_suffix(".json")
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-    return WalkData(**arrays, meta=meta)
+    """Read a data set (walk.npz and walk.json beside it). Raises FileNotFoundError when neither
+    file exists, ValueError naming the file when one is missing or the two come from different runs."""
+    arrays, meta = _io.read_pair(path, what="data set", remedy=REMEDY)
+    missing = [a for a in ARRAYS if a not in arrays]
+    if missing:
+        raise ValueError(f"{path} lacks arrays {missing}")
+    return WalkData(**{a: arrays[a] for a in ARRAYS}, meta=meta)
 
 
 def first_seconds_means(data, seconds: float = 20.0) -> dict[str, float]:
@@ -233,10 +229,14 @@ def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, conta
     from bipedsym.controller import WalkGains
 
     path = Path(out_dir or ".") / f"walk_{seed:05d}.npz"
-    if out_dir is not None and path.exists() and path.with_suffix(".json").exists():
-        meta = json.loads(path.with_suffix(".json").read_text())
-        return {"seed": seed, "outcome": "ok (existing)", "speed": meta.get("mean_speed"),
-                "max_pitch": meta.get("max_abs_alpha"), "final_amplitude": meta["terrain"]["amplitude"]}
+    if out_dir is not None:
+        try:  # a whole pair is skipped; an orphan or a mismatched pair is walked and written again
+            meta = _io.pair_meta(path)
+        except (OSError, ValueError):
+            pass
+        else:
+            return {"seed": seed, "outcome": "ok (existing)", "speed": meta.get("mean_speed"),
+                    "max_pitch": meta.get("max_abs_alpha"), "final_amplitude": meta["terrain"]["amplitude"]}
     s = DatasetSettings.from_mapping({**settings, "seed": seed})
     try:
         traj, terrain, meta = make_walk(s, Params(**params), ContactParams(**contact), WalkGains(**gains))

@@ -20,13 +20,14 @@ second derivation. The problem, over one step of duration T on a grid of N inter
 * cost: the integral of |M|^2 (trapezoidal), moment limits |M| <= M_max, knee stops gamma >= knee_min
   (straight legs under an upright torso make the point-mass A(q) singular).
 
-`solve()` returns a `Gait` (arrays on the grid) with IPOPT's status, iterations and timings.
+`solve()` returns a `Gait` (arrays on the grid) with IPOPT's status, iterations and timings;
+`Gait.save` writes PATH.npz and PATH.json as a pair, read back whole by `load_gait`. `bipedsym ocp`
+writes nothing when IPOPT does not converge (`Gait.success` false) and exits 1.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -79,6 +80,12 @@ class GaitSettings(Settings):
         return self.step_length / self.step_time
 
 
+#: What `Gait.save` writes: arrays to PATH.npz, the rest (and the version) to PATH.json.
+GAIT_ARRAYS = ("t", "q", "qd", "M", "F", "qdd", "qd_plus", "impulse")
+GAIT_META = ("status", "success", "iterations", "solve_time_s", "ipopt_time_s", "build_time_s", "objective", "params",
+             "settings", "simulator_check")
+
+
 @dataclass
 class Gait:
     """An optimised step on the grid: t (N+1,), q, qd (N+1, 7), M (N+1, 4), F (N+1, 4) with the
@@ -104,29 +111,22 @@ class Gait:
     simulator_check: dict = field(default_factory=dict)
 
     def save(self, path: str | Path) -> Path:
-        """Write PATH (.npz: t, q, qd, M, F, qdd, qd_plus, impulse) and PATH.json, atomically."""
-        path = Path(path)
-        _io.savez(path, t=self.t, q=self.q, qd=self.qd, M=self.M, F=self.F, qdd=self.qdd, qd_plus=self.qd_plus,
-                  impulse=self.impulse)
-        keys = ("status", "success", "iterations", "solve_time_s", "ipopt_time_s", "build_time_s", "objective",
-                "params", "settings", "simulator_check")
-        meta = {k: getattr(self, k) for k in keys}
+        """Write PATH (.npz: t, q, qd, M, F, qdd, qd_plus, impulse) and PATH.json as a pair (both to
+        temporary files, then renamed; the json records the npz's SHA-256, see `bipedsym._io`)."""
+        arrays = {k: getattr(self, k) for k in GAIT_ARRAYS}
+        meta = {k: getattr(self, k) for k in GAIT_META}
         meta["version"] = __version__
-        _io.write_json(path.with_suffix(".json"), meta)
-        return path
+        return _io.write_pair(path, arrays, meta)
 
 
 def load_gait(path: str | Path) -> Gait:
-    """A gait written by `Gait.save` (PATH.npz and PATH.json)."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"no gait at {str(path)!r}; create it with `make ocp`")
-    meta = json.loads(path.with_suffix(".json").read_text())
-    with np.load(path) as z:
-        arrays = {k: z[k] for k in ("t", "q", "qd", "qdd", "M", "F", "qd_plus", "impulse")}
-    keys = ("status", "success", "iterations", "solve_time_s", "ipopt_time_s", "build_time_s", "objective", "params",
-            "settings", "simulator_check")
-    return Gait(**arrays, **{k: meta.get(k) for k in keys})
+    """A gait written by `Gait.save` (PATH.npz and PATH.json); refuses one file without the other,
+    or two from different runs, with a ValueError naming the file."""
+    arrays, meta = _io.read_pair(path, what="gait", remedy="create it with `make ocp`")
+    missing = [k for k in GAIT_ARRAYS if k not in arrays]
+    if missing:
+        raise ValueError(f"{path} lacks arrays {missing}")
+    return Gait(**{k: arrays[k] for k in GAIT_ARRAYS}, **{k: meta.get(k) for k in GAIT_META})
 
 
 def _leg_ik(hip, tip, l1, l2):

@@ -1,12 +1,11 @@
 """Figures in the layout of the paper (Figs. 4-8) and a stick-figure animation of a walk.
 
-matplotlib with the Agg backend; every figure is written atomically (temporary file, rename).
+matplotlib with the Agg backend; every figure is written through `bipedsym._io.replacing`
+(a temporary file beside it, renamed over it when whole; the umask's permissions).
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -15,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bipedsym import model  # noqa: E402
+from bipedsym import _io, model  # noqa: E402
 from bipedsym.params import Params  # noqa: E402
 
 COORDS = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
@@ -24,15 +23,12 @@ LABELS = {"x0": "$x_0$ [m]", "y0": "$y_0$ [m]", "alpha": r"$\alpha$ [rad]", "bet
 
 
 def save(fig, path: str | Path, **kwargs) -> Path:
+    """Write `fig` to `path` (format from its suffix) and close it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=110, **kwargs)
-        os.replace(tmp, path)
+        with _io.replacing(path) as tmp:
+            fig.savefig(tmp, dpi=110, **kwargs)
     finally:
-        Path(tmp).unlink(missing_ok=True)
         plt.close(fig)
     return path
 
@@ -84,11 +80,11 @@ def animation(q, terrain_points, p: Params, path, *, every: int = 10, seconds: f
 
     anim = FuncAnimation(fig, draw, frames=len(frames), blit=False)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.gif")
-    anim.save(tmp, writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with _io.replacing(path) as tmp:
+            anim.save(tmp, writer=PillowWriter(fps=fps))
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -10,7 +10,14 @@ free-run evaluation (the networks fed their own predictions for the whole test w
 unseen terrain seeds; the cost of a network step against a physics step.
 
 Outputs (`results/`): metrics.json, table1.md, predictions.npz, models/ (one .npz per network and
-surrogate.json), figures/fig6..8 and fig_free_run.png.
+surrogate.json), figures/fig6..8 and fig_free_run.png (`OUTPUTS`). They are written as one result
+set (`bipedsym._io.result_set`): built in a hidden staging folder inside the output folder and
+moved in only when all are written, replacing the previous run's files and no others (results/
+also holds the gait, the benchmark and the data set's figures), so the folder never mixes two runs
+and a failed run leaves the previous set as it was. Each file records what vouches for it:
+models/surrogate.json the run id and the SHA-256 of each network file, metrics.json (moved in last)
+the run id and the SHA-256 of the other files. `load_surrogate` refuses a models folder that is
+incomplete or inconsistent, naming the file; `check_results` checks a whole folder.
 """
 
 from __future__ import annotations
@@ -19,6 +26,8 @@ import json
 import math
 import os
 import time
+import uuid
+import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -35,6 +44,10 @@ PAPER_TABLE1 = {  # the paper's published Table 1 (y0, alpha, beta_L, gamma_L)
     "beta_L": {"MAE": 0.0020, "RMSE": 0.0025, "ModifiedMAPE": 0.9453},
     "gamma_L": {"MAE": 0.0019, "RMSE": 0.0025, "ModifiedMAPE": 0.9433},
 }
+#: The files of one result set, relative to the output folder, in the order they are moved in
+#: (metrics.json, which records the SHA-256 of the others, last).
+OUTPUTS = ("models", "predictions.npz", "table1.md", "figures/fig6_prediction.png", "figures/fig7_abs_error.png",
+           "figures/fig8_error_cdf.png", "figures/fig_free_run.png", "metrics.json")
 INPUT_SETS = {  # name -> (moment lags, output lags)
     "M[k], y[k-1] (paper)": ((0,), (1,)),
     "M[k], y[k-1], y[k-2]": ((0,), (1, 2)),
@@ -193,15 +206,120 @@ def _weights(net: NARXNetwork):
     return net.x_scaler_, W1, b1, w2, b2, net.y_scaler_
 
 
-def load_surrogate(path: str | Path) -> Surrogate:
-    """The trained networks saved by `make train` under `path` (results/models)."""
-    path = Path(path)
-    manifest = path / "surrogate.json"
+def _save_models(folder: Path, networks: dict[str, NARXNetwork], meta: dict) -> Path:
+    """The networks (one .npz each) and surrogate.json, which lists each file's SHA-256, under folder."""
+    folder.mkdir(parents=True, exist_ok=True)
+    files = {}
+    for name in COORDINATES:
+        target = folder / f"{name}.npz"
+        with _io.replacing(target) as tmp:
+            networks[name].save(tmp)
+        files[target.name] = _io.file_sha256(target)
+    return _io.write_json(folder / "surrogate.json", {**meta, "files": files})
+
+
+def _read_manifest(manifest: Path) -> tuple[bytes, dict]:
     if not manifest.exists():
-        raise FileNotFoundError(f"no surrogate at {str(path)!r} (missing surrogate.json); run `make train`")
-    meta = json.loads(manifest.read_text())
-    nets = {c: NARXNetwork.load(path / f"{c}.npz") for c in COORDINATES}
-    return Surrogate(nets, meta)
+        raise FileNotFoundError(f"no surrogate at {str(manifest.parent)!r} (missing surrogate.json); run `make train`")
+    raw = manifest.read_bytes()
+    try:
+        meta = json.loads(raw)
+    except ValueError as exc:
+        raise ValueError(f"{manifest} is not valid JSON ({exc}); run `make train` again") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{manifest} holds {type(meta).__name__}, expected a JSON object; run `make train` again")
+    if list(meta.get("coordinates", COORDINATES)) != list(COORDINATES):
+        raise ValueError(f"{manifest} lists coordinates {meta['coordinates']}, expected {list(COORDINATES)}")
+    return raw, meta
+
+
+def _load_network(file: Path, manifest: Path, meta: dict) -> NARXNetwork:
+    """One network of a models folder, checked against the folder's manifest."""
+    if not file.exists():
+        raise ValueError(f"{file} is missing: the models folder is incomplete; run `make train` again")
+    try:
+        net = NARXNetwork.load(file)
+    except (ValueError, KeyError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{file} is not a readable network ({exc}); run `make train` again") from None
+    files = meta.get("files")  # absent in folders written before the hashes were recorded
+    if files is not None:
+        if file.name not in files:
+            raise ValueError(f"{file} is not listed in {manifest}: the folder mixes two runs; run `make train` again")
+        if _io.file_sha256(file) != files[file.name]:
+            raise ValueError(f"{file} does not match {manifest} (its SHA-256 differs from the recorded one): "
+                             f"written by another run or changed; run `make train` again")
+    if net.n_features_in_ != 5 or int(net.n_hidden) != int(meta.get("hidden", net.n_hidden)):
+        raise ValueError(f"{file} is a {net.n_features_in_}-{net.n_hidden}-1 network; {manifest} describes "
+                         f"5-{meta.get('hidden')}-1 networks")
+    return net
+
+
+def load_surrogate(path: str | Path) -> Surrogate:
+    """The trained networks saved by `make train` under `path` (results/models).
+
+    Refuses, with a ValueError naming the file, a folder that lacks a network, holds one that does
+    not load, or one whose SHA-256 differs from what surrogate.json records (from another run).
+    A run of `make train` finishing meanwhile waits until the networks are read; a folder replaced
+    by other means while it is read is read again.
+    """
+    path = Path(path)
+    for _ in range(3):
+        with _io.reading(path.parent):  # `make train` moving a new set in waits for this read
+            surrogate = _load_surrogate_once(path)
+        if surrogate is not None:
+            return surrogate
+    raise ValueError(f"{path / 'surrogate.json'} kept changing while the networks were read (something other "
+                     f"than `make train` writing {path}?); try again")
+
+
+def _load_surrogate_once(path: Path) -> Surrogate | None:
+    """The surrogate under path, or None when surrogate.json changed while the networks were read."""
+    manifest = path / "surrogate.json"
+
+    def unchanged(raw: bytes) -> bool:
+        try:
+            return manifest.read_bytes() == raw
+        except FileNotFoundError:  # models/ is being replaced this instant
+            return False
+
+    raw, meta = _read_manifest(manifest)
+    try:
+        nets = {c: _load_network(path / f"{c}.npz", manifest, meta) for c in COORDINATES}
+    except ValueError:
+        if not unchanged(raw):
+            return None
+        raise
+    return Surrogate(nets, meta) if unchanged(raw) else None
+
+
+def check_results(out_dir: str | Path) -> dict:
+    """Check that a `make train` folder holds one whole result set: every file metrics.json lists
+    has the SHA-256 recorded there, and models/ loads (as `load_surrogate` does) with metrics.json's
+    run id. Returns the metrics; raises ValueError naming the first file that does not belong."""
+    out_dir = Path(out_dir)
+    path = out_dir / "metrics.json"
+    with _io.reading(out_dir):  # the whole check sees one set, not a run's half moved in
+        if not path.exists():
+            raise FileNotFoundError(f"no training results at {str(out_dir)!r} (missing metrics.json); "
+                                    f"run `make train`")
+        metrics = json.loads(path.read_text())
+        meta = metrics.get("meta", {})
+        if "files" not in meta:
+            raise ValueError(f"{path} records no file hashes (written before this version); run `make train` again")
+        for name, digest in meta["files"].items():
+            file = out_dir / name
+            if not file.exists():
+                raise ValueError(f"{file} is missing: {path} lists it; run `make train` again")
+            if _io.file_sha256(file) != digest:
+                raise ValueError(f"{file} does not match {path} (its SHA-256 differs): it comes from another run")
+        surrogate = _load_surrogate_once(out_dir / "models")
+    if surrogate is None:
+        raise ValueError(f"{out_dir / 'models'} changed while it was checked (something other than `make train` "
+                         f"writing it?); check again")
+    if surrogate.meta.get("run_id") != meta.get("run_id"):
+        raise ValueError(f"{out_dir / 'models' / 'surrogate.json'} is from run {surrogate.meta.get('run_id')}, "
+                         f"{path} from run {meta.get('run_id')}")
+    return metrics
 
 
 def _adam_score(rec: dict) -> tuple:
@@ -328,15 +446,10 @@ def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int
         metrics["baselines"]["persistence"][name] = indices(actual, q[k - 1, j])
         k2 = k[k >= 2]
         metrics["baselines"]["linear_extrapolation"][name] = indices(q[k2, j], 2 * q[k2 - 1, j] - q[k2 - 2, j])
-    models = out_dir / "models"
-    models.mkdir(parents=True, exist_ok=True)
-    for name, net in nets.items():
-        net.save(models / f"{name}.npz")
     manifest = {"inputs": "M[k] (4 moments, N m) and the coordinate's own q[k-1]", "output": "q[k]",
                 "coordinates": list(COORDINATES), "hidden": 7, "activation": "tanh", "normalisation": "mapminmax",
                 "sample_dt": float(t[1] - t[0]), "data": data.meta.get("seed"), "version": __version__,
-                "train_samples": int(len(q) - n_test), "test_samples": int(n_test)}
-    _io.write_json(models / "surrogate.json", manifest)
+                "train_samples": int(len(q) - n_test), "test_samples": int(n_test), "run_id": uuid.uuid4().hex}
     surrogate = Surrogate(nets, manifest)
 
     # Free run over the test window: the surrogate as a simulator.
@@ -376,16 +489,34 @@ def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int
     if compare:
         metrics["optimizer_comparison"] = optimizer_comparison(M, q, n_test=n_test, seed=seed)
     metrics["meta"] = {"train_time_s": train_time, "workers": workers, "n_restarts": n_restarts, "seed": seed,
-                       "data_seed": data.meta.get("seed"), "version": __version__, "n_test": n_test}
-    _io.write_json(out_dir / "metrics.json", _clean(metrics))
-    _io.savez(out_dir / "predictions.npz", **pred)
-    _io.write_text(out_dir / "table1.md", table1(metrics))
-    if figures:
-        from bipedsym import plots
-
-        plots.prediction_figures(pred["t"], pred, {c: pred[f"{c}_pred"] for c in COORDINATES}, out_dir / "figures")
-        free_run_figure(t[1:n_test], actual, free, out_dir / "figures" / "fig_free_run.png")
+                       "data_seed": data.meta.get("seed"), "version": __version__, "n_test": n_test,
+                       "run_id": manifest["run_id"]}
+    write_results(out_dir, metrics, nets, manifest, pred, (t[1:n_test], actual, free) if figures else None)
     return metrics
+
+
+def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwork], manifest: dict, pred: dict,
+                  free_run: tuple | None = None) -> Path:
+    """Write one result set (`OUTPUTS`) into out_dir as a whole (see the module docstring).
+
+    `pred` holds the predictions.npz arrays (t, each coordinate and its "_pred"); `free_run`, the
+    free-run figure's (t, actual, predicted), or None for no figures (the previous run's figures are
+    then removed with the rest of its set). Adds the SHA-256 of every other file to metrics["meta"].
+    """
+    out_dir = Path(out_dir)
+    with _io.result_set(out_dir, OUTPUTS, tag="train") as stage:
+        _save_models(stage / "models", nets, manifest)
+        _io.savez(stage / "predictions.npz", **pred)
+        _io.write_text(stage / "table1.md", table1(metrics))
+        if free_run is not None:
+            from bipedsym import plots
+
+            plots.prediction_figures(pred["t"], pred, {c: pred[f"{c}_pred"] for c in COORDINATES}, stage / "figures")
+            free_run_figure(*free_run, stage / "figures" / "fig_free_run.png")
+        listed = ["models/surrogate.json", *(n for n in OUTPUTS[1:-1] if (stage / n).exists())]
+        metrics["meta"]["files"] = {n: _io.file_sha256(stage / n) for n in listed}
+        _io.write_json(stage / "metrics.json", _clean(metrics))
+    return out_dir
 
 
 def step_cost(surrogate: Surrogate, data, repeats: int = 2000) -> dict:

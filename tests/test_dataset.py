@@ -65,7 +65,7 @@ def test_a_fall_writes_nothing_and_says_why(tmp_path, capsys):
     assert main(["dataset", "--config", str(cfg), "--duration", "5", "--out", str(out)]) == 1
     assert "walk failed, nothing written" in capsys.readouterr().err
     assert not out.exists() and not out.with_suffix(".json").exists()
-    assert not list(tmp_path.glob(".*tmp"))
+    assert not list(tmp_path.glob(".*.tmp*"))
 
 
 @pytest.mark.parametrize(

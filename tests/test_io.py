@@ -1,0 +1,501 @@
+"""Output written as a whole: one file, a data set's npz + json pair, `make train`'s result set.
+
+Temporary names never collide between threads or processes, files get the umask's permissions, a
+failure at any point leaves the previous output as it was and no temporary file behind, loaders
+refuse what is incomplete or mixed, naming the file, and a failed optimisation writes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+from contextlib import contextmanager
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from bipedsym import JointCommand, Params, Terrain, _io, dataset, simulate, train
+from bipedsym.cli import main
+from bipedsym.networks import COORDINATES
+
+SIZE = 100_000  # bytes of each test version: large enough that a torn write would show
+
+
+def version(tag: int) -> bytes:
+    return bytes([tag]) * SIZE
+
+
+def is_whole(data: bytes) -> bool:
+    return len(data) == SIZE and data == data[:1] * SIZE
+
+
+def leftovers(folder: Path) -> list[Path]:
+    """Temporary files (`.{stem}.{pid}.{random}.tmp{suffix}`) and staging folders anywhere below."""
+    return [p for p in folder.rglob(".*") if ".tmp" in p.name]
+
+
+@contextmanager
+def umask(mask: int):
+    old = os.umask(mask)
+    try:
+        yield
+    finally:
+        os.umask(old)
+
+
+# -- one file ------------------------------------------------------------------------------------
+
+
+def test_temporary_names_carry_the_pid_and_differ_between_concurrent_writers(tmp_path):
+    target = tmp_path / "a.npz"
+    with _io.replacing(target) as t1, _io.replacing(target) as t2:
+        assert t1 != t2 and t1.parent == t2.parent == tmp_path
+        for t in (t1, t2):
+            assert t.name.startswith(f".a.{os.getpid()}.") and t.name.endswith(".tmp.npz")
+            t.write_bytes(version(1))
+    assert is_whole(target.read_bytes()) and not leftovers(tmp_path)
+
+
+WRITER = f"""
+import sys
+from bipedsym import _io
+path, tag, n = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+for _ in range(n):
+    _io.write_bytes(path, bytes([tag]) * {SIZE})
+"""
+
+
+def test_threads_and_processes_writing_one_file_leave_one_whole_version(tmp_path):
+    """Two threads and two processes write the same target 150 times each while a reader reads it:
+    every read and the final file are one whole version, and no temporary file is left."""
+    target = tmp_path / "shared.bin"
+    _io.write_bytes(target, version(0))
+    done, torn = threading.Event(), []
+
+    def read():
+        while not done.is_set():
+            data = target.read_bytes()
+            if not is_whole(data):
+                torn.append(len(data))
+
+    def write(tag):
+        for _ in range(150):
+            _io.write_bytes(target, version(tag))
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    procs = [subprocess.Popen([sys.executable, "-c", WRITER, str(target), str(tag), "150"]) for tag in (3, 4)]
+    threads = [threading.Thread(target=write, args=(tag,)) for tag in (1, 2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    codes = [p.wait(timeout=120) for p in procs]
+    done.set()
+    reader.join()
+    assert codes == [0, 0]
+    assert not torn, f"{len(torn)} reads saw a partial file"
+    data = target.read_bytes()
+    assert is_whole(data) and data[0] in (1, 2, 3, 4)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["shared.bin"]
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027, 0o077])
+def test_files_and_folders_get_the_permissions_the_umask_allows(tmp_path, mask):
+    from bipedsym import plots
+
+    with umask(mask):
+        paths = [_io.write_bytes(tmp_path / "a.bin", b"x"), _io.write_json(tmp_path / "b.json", {"a": 1}),
+                 _io.savez(tmp_path / "c.npz", x=np.zeros(3)),
+                 *_io.write_files({tmp_path / "d.json": b"{}", tmp_path / "d.md": b"#"}),
+                 _io.write_pair(tmp_path / "e.npz", {"x": np.ones(2)}, {"k": 1}), tmp_path / "e.json"]
+        fig, _ = plots.plt.subplots()
+        paths.append(plots.save(fig, tmp_path / "f.png"))
+        with _io.result_set(tmp_path / "set", ["models", "top.txt"]) as stage:
+            _io.write_text(stage / "models" / "m.txt", "m")
+            _io.write_text(stage / "top.txt", "t")
+        paths += [tmp_path / "set" / "top.txt", tmp_path / "set" / "models" / "m.txt"]
+        current = os.umask(0)
+        os.umask(current)
+        assert _io.umask() == current == mask
+    for path in paths:
+        assert path.stat().st_mode & 0o777 == 0o666 & ~mask, path
+    assert (tmp_path / "set" / "models").stat().st_mode & 0o777 == 0o777 & ~mask
+
+
+def test_an_exception_mid_write_keeps_the_old_file_and_no_temporary(tmp_path):
+    target = tmp_path / "a.bin"
+    _io.write_bytes(target, version(1))
+    for exc in (RuntimeError, KeyboardInterrupt):
+        with pytest.raises(exc), _io.replacing(target) as tmp:
+            tmp.write_bytes(version(2)[: SIZE // 2])
+            raise exc("interrupted")
+        assert target.read_bytes() == version(1)
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bin"]
+    from bipedsym import plots
+
+    fig, _ = plots.plt.subplots()
+    figure = plots.save(fig, tmp_path / "fig.png")
+    old = figure.read_bytes()
+    fig, _ = plots.plt.subplots()
+    with pytest.raises(ValueError, match="not supported"):  # the writer itself fails
+        plots.save(fig, figure, format="nope")
+    assert figure.read_bytes() == old and not plots.plt.fignum_exists(fig.number)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bin", "fig.png"]
+
+
+def test_files_written_together_are_renamed_only_when_all_are_written(tmp_path, monkeypatch):
+    a, b = tmp_path / "r.json", tmp_path / "r.md"
+    _io.write_files({a: b"old json", b: b"old md"})
+    real, calls = _io._finish, []
+
+    def finish(tmp):
+        calls.append(tmp)
+        if len(calls) == 2:
+            raise OSError("disk full")
+        real(tmp)
+
+    monkeypatch.setattr(_io, "_finish", finish)
+    with pytest.raises(OSError, match="disk full"):
+        _io.write_files({a: b"new json", b: b"new md"})
+    assert a.read_bytes() == b"old json" and b.read_bytes() == b"old md"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.json", "r.md"]
+
+
+# -- pairs: data sets and gaits -------------------------------------------------------------------
+
+
+def fake_walk(offset: float):
+    n = 20
+    t = np.arange(1, n + 1) * 0.005
+    traj = SimpleNamespace(t=t, q=np.full((n, 7), offset), qd=np.zeros((n, 7)), M=np.zeros((n, 4)),
+                           F=np.zeros((n, 4)), contact=np.ones((n, 2), bool))
+    return traj, Terrain.flat(), {"seed": int(offset), "version": "test"}
+
+
+def test_data_set_orphans_and_mixed_pairs_are_refused_by_name(tmp_path):
+    a = dataset.write(tmp_path / "a" / "walk.npz", *fake_walk(1.0))
+    b = dataset.write(tmp_path / "b" / "walk.npz", *fake_walk(2.0))
+    assert dataset.load(a).q[0, 0] == 1.0 and dataset.load(a).meta["seed"] == 1
+    meta = json.loads(a.with_suffix(".json").read_text())
+    assert meta["npz_sha256"] == _io.file_sha256(a)
+    # a pair from two runs: b's arrays beside a's metadata
+    shutil.copy(b, a)
+    with pytest.raises(ValueError, match=r"a/walk.npz does not match .*a/walk.json"):
+        dataset.load(a)
+    # orphans, each way round
+    a.with_suffix(".json").unlink()
+    with pytest.raises(ValueError, match=r"a/walk.json is missing"):
+        dataset.load(a)
+    b.unlink()
+    with pytest.raises(ValueError, match=r"b/walk.npz is missing: .*b/walk.json is there"):
+        dataset.load(b)
+    with pytest.raises(FileNotFoundError, match="no data set at"):
+        dataset.load(tmp_path / "none.npz")
+    assert not leftovers(tmp_path)
+
+
+def test_a_data_set_json_written_before_the_hash_still_loads(tmp_path):
+    path = dataset.write(tmp_path / "walk.npz", *fake_walk(1.0))
+    meta = json.loads(path.with_suffix(".json").read_text())
+    del meta["npz_sha256"]
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    assert dataset.load(path).meta == meta
+
+
+def test_an_interrupted_pair_write_leaves_the_old_pair_whole(tmp_path, monkeypatch):
+    path = dataset.write(tmp_path / "walk.npz", *fake_walk(1.0))
+    before = path.read_bytes(), path.with_suffix(".json").read_bytes()
+    real, calls = _io.os.replace, []
+
+    def replace(src, dst):  # the npz is renamed, then the process dies before the json is
+        calls.append(dst)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        real(src, dst)
+
+    monkeypatch.setattr(_io.os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        dataset.write(path, *fake_walk(2.0))
+    monkeypatch.undo()
+    assert not leftovers(tmp_path)
+    assert path.read_bytes() != before[0] and path.with_suffix(".json").read_bytes() == before[1]
+    with pytest.raises(ValueError, match="does not match"):  # the half-renamed pair is detected
+        dataset.load(path)
+
+
+def test_a_sweep_writes_again_a_seed_whose_pair_is_not_whole(tmp_path):
+    from bipedsym.controller import WalkGains
+
+    common = {"settings": dataset.DatasetSettings(duration=0.3), "p": Params(), "contact": dataset.ContactParams(),
+              "gains": WalkGains(), "workers": 1, "progress": False}
+    assert dataset.sweep([0], tmp_path, **common)[0]["outcome"] == "ok"
+    assert dataset.sweep([0], tmp_path, **common)[0]["outcome"] == "ok (existing)"
+    (tmp_path / "walk_00000.json").unlink()
+    assert dataset.sweep([0], tmp_path, **common)[0]["outcome"] == "ok"
+    dataset.load(tmp_path / "walk_00000.npz")
+
+
+def test_gait_orphans_are_refused_by_name(tmp_path):
+    from bipedsym import ocp
+
+    n = 5
+    gait = ocp.Gait(t=np.linspace(0, 1, n), q=np.zeros((n, 7)), qd=np.zeros((n, 7)), qdd=np.zeros((n, 7)),
+                    M=np.zeros((n, 4)), F=np.zeros((n, 4)), qd_plus=np.zeros(7), impulse=np.zeros(2),
+                    status="Solve_Succeeded", success=True, iterations=3, solve_time_s=0.1, ipopt_time_s=0.1,
+                    build_time_s=0.1, objective=1.0, params=Params().as_dict())
+    path = gait.save(tmp_path / "gait.npz")
+    assert ocp.load_gait(path).iterations == 3
+    path.with_suffix(".json").unlink()
+    with pytest.raises(ValueError, match=r"gait.json is missing"):
+        ocp.load_gait(path)
+
+
+def test_a_failed_optimisation_writes_nothing_and_exits_1(tmp_path, capsys):
+    cfg = tmp_path / "ocp.toml"
+    cfg.write_text("[ocp]\nmax_iter = 1\nprint_level = 0\n")
+    out = tmp_path / "out"
+    rc = main(["ocp", "--config", str(cfg), "--nodes", "8", "--out", str(out / "gait.npz"),
+               "--figures", str(out / "figures")])
+    assert rc == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("bipedsym ocp: IPOPT did not converge (Maximum_Iterations_Exceeded after 1 iterations)")
+    assert "nothing written" in err and len(err.splitlines()) == 1
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["ocp.toml"]
+
+
+# -- result sets ----------------------------------------------------------------------------------
+
+NAMES = ("models", "data.npz", "figures/f.png", "manifest.json")  # a set's own names, as `make train`'s OUTPUTS
+FILES = ("models/a.bin", "models/b.bin", "data.npz", "figures/f.png", "manifest.json")
+
+
+def write_set(stage: Path, tag: int) -> None:
+    for name in FILES:
+        _io.write_bytes(stage / name, version(tag))
+
+
+def set_versions(folder: Path) -> set[int]:
+    """The versions the set's files hold (-1 for a torn file)."""
+    data = [(folder / f).read_bytes() for f in FILES]
+    return {d[0] if is_whole(d) else -1 for d in data}
+
+
+def test_a_result_set_replaces_its_own_files_and_keeps_the_users(tmp_path):
+    out = tmp_path / "results"
+    with _io.result_set(out, NAMES) as stage:
+        assert stage.parent == out and stage.name.startswith(f".run.{os.getpid()}.")
+        write_set(stage, 1)
+    _io.write_text(out / "gait.json", "mine")
+    _io.write_text(out / "figures" / "gait.png", "mine too")
+    with _io.result_set(out, NAMES) as stage:
+        write_set(stage, 2)
+        (stage / "figures" / "f.png").unlink()  # this run makes no figure: the old one goes too
+    assert not (out / "figures" / "f.png").exists()
+    assert {(out / f).read_bytes()[0] for f in ("models/a.bin", "data.npz", "manifest.json")} == {2}
+    assert (out / "gait.json").read_text() == "mine" and (out / "figures" / "gait.png").read_text() == "mine too"
+    assert not leftovers(tmp_path)
+
+
+def test_a_failure_while_a_result_set_is_written_or_moved_in_keeps_the_previous_one(tmp_path, monkeypatch):
+    out = tmp_path / "results"
+    with _io.result_set(out, NAMES) as stage:
+        write_set(stage, 1)
+    # failing while the files are being written
+    with pytest.raises(RuntimeError), _io.result_set(out, NAMES) as stage:
+        _io.write_bytes(stage / "models" / "a.bin", version(2))
+        raise RuntimeError("training diverged")
+    assert set_versions(out) == {1} and not leftovers(tmp_path)
+    # failing while they are being moved in: the third rename fails, the first two are undone
+    real, calls = _io.os.replace, []
+
+    def replace(src, dst):
+        calls.append(dst)
+        if len(calls) == 3:
+            raise OSError("no space left on device")
+        real(src, dst)
+
+    with pytest.raises(OSError, match="no space"), _io.result_set(out, NAMES) as stage:
+        write_set(stage, 3)
+        monkeypatch.setattr(_io.os, "replace", replace)
+    monkeypatch.undo()
+    assert len(calls) > 3  # the roll-back ran
+    assert set_versions(out) == {1} and not leftovers(tmp_path)
+
+
+def test_result_sets_finishing_at_once_do_not_mix(tmp_path, monkeypatch):
+    """Three writers of one folder, each swap slowed down: the swaps take turns, and the folder ends
+    as one of the sets."""
+    import time
+
+    out = tmp_path / "results"
+    swap_in, active, most = _io._swap_in, [0], [0]
+
+    def slow(*args):
+        active[0] += 1
+        most[0] = max(most[0], active[0])
+        time.sleep(0.005)
+        try:
+            swap_in(*args)
+        finally:
+            active[0] -= 1
+
+    monkeypatch.setattr(_io, "_swap_in", slow)
+
+    def run(tag):
+        for _ in range(10):
+            with _io.result_set(out, NAMES) as stage:
+                write_set(stage, tag)
+
+    threads = [threading.Thread(target=run, args=(tag,)) for tag in (1, 2, 3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert most[0] == 1
+    assert len(set_versions(out)) == 1 and set_versions(out) <= {1, 2, 3}
+    assert not leftovers(tmp_path)
+
+
+# -- `make train` ---------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory):
+    """3 s of a standing robot swaying under a PD controller (600 samples) as a data set."""
+    p = Params()
+    q0 = np.array([0.0, 0.0, 0.0, 0.25, -0.25, 0.1, 0.1])
+    q0[1] = p.r0 + p.l1 * np.cos(0.25) + p.l2 * np.cos(0.15) + 0.002
+
+    def sway(t, q, qd):
+        return JointCommand(q0[3:] + 0.08 * np.sin([2.1 * t, 1.7 * t + 1, 2.9 * t + 2, 2.3 * t + 3]), kp=1500.0, kd=3.0)
+
+    terrain = Terrain.flat()
+    traj = simulate(p, terrain, sway, q0, np.zeros(7), 3.0)
+    assert traj.outcome == "ok", traj.outcome.message
+    path = dataset.write(tmp_path_factory.mktemp("walk") / "walk.npz", traj, terrain, {"params": p.as_dict()})
+    return dataset.load(path)
+
+
+def train_into(out: Path, data, **kw) -> dict:
+    kw = {"n_restarts": 1, "max_epochs": 5, "workers": 1, "study": False, "generalisation_seeds": (),
+          "compare": False, "progress": lambda *_: None, **kw}
+    return train.run(data, out, **kw)
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def results(walk, tmp_path_factory):
+    """A complete `make train` folder with files of the user's beside it."""
+    out = tmp_path_factory.mktemp("train") / "results"
+    train_into(out, walk)
+    _io.write_text(out / "gait.json", "{}")
+    _io.write_text(out / "figures" / "gait.png", "the gait's figure")
+    return out
+
+
+def test_a_train_folder_is_one_whole_result_set(results):
+    metrics = train.check_results(results)
+    assert set(metrics["meta"]["files"]) == {"models/surrogate.json", "predictions.npz", "table1.md",
+                                             "figures/fig6_prediction.png", "figures/fig7_abs_error.png",
+                                             "figures/fig8_error_cdf.png", "figures/fig_free_run.png"}
+    manifest = json.loads((results / "models" / "surrogate.json").read_text())
+    assert manifest["run_id"] == metrics["meta"]["run_id"]
+    assert set(manifest["files"]) == {f"{c}.npz" for c in COORDINATES}
+    assert not leftovers(results)
+
+
+def test_a_train_run_failing_midway_leaves_the_previous_results_intact(results, walk, tmp_path, monkeypatch):
+    out = tmp_path / "results"
+    shutil.copytree(results, out)
+    before = snapshot(out)
+
+    def fail(*args, **kwargs):  # models, predictions, table and Figs. 6-8 are written by now
+        raise RuntimeError("figure writer failed")
+
+    monkeypatch.setattr(train, "free_run_figure", fail)
+    with pytest.raises(RuntimeError, match="figure writer failed"):
+        train_into(out, walk)
+    assert snapshot(out) == before and not leftovers(out)
+    train.check_results(out)
+
+
+def test_a_new_train_run_replaces_the_whole_set_and_nothing_else(results, walk, tmp_path):
+    out = tmp_path / "results"
+    shutil.copytree(results, out)
+    old = train.check_results(out)["meta"]["run_id"]
+    metrics = train_into(out, walk, figures=False)
+    assert metrics["meta"]["run_id"] != old and train.check_results(out)["meta"]["run_id"] == metrics["meta"]["run_id"]
+    # the figures of the earlier run are gone with it; the user's files stay
+    assert sorted(p.name for p in (out / "figures").iterdir()) == ["gait.png"]
+    assert (out / "gait.json").read_text() == "{}" and not leftovers(out)
+
+
+def test_load_surrogate_refuses_an_incomplete_or_mixed_models_folder(results, tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(results / "models", other)
+    ok = train.load_surrogate(other)
+    assert set(ok.networks) == set(COORDINATES)
+    models = tmp_path / "models"
+
+    def fresh():
+        shutil.rmtree(models, ignore_errors=True)
+        shutil.copytree(results / "models", models)
+
+    fresh()
+    (models / "beta_R.npz").unlink()
+    with pytest.raises(ValueError, match=r"beta_R.npz is missing"):
+        train.load_surrogate(models)
+    fresh()
+    (models / "alpha.npz").write_bytes((models / "alpha.npz").read_bytes()[:200])
+    with pytest.raises(ValueError, match=r"alpha.npz is not a readable network"):
+        train.load_surrogate(models)
+    fresh()  # a network that is not the one this folder's manifest records
+    shutil.copy(models / "x0.npz", models / "y0.npz")
+    with pytest.raises(ValueError, match=r"y0.npz does not match .*surrogate.json"):
+        train.load_surrogate(models)
+    fresh()
+    (models / "surrogate.json").unlink()
+    with pytest.raises(FileNotFoundError, match="missing surrogate.json"):
+        train.load_surrogate(models)
+
+
+def test_load_surrogate_never_returns_a_mix_while_models_are_replaced(results, walk, tmp_path):
+    """A reader loads the surrogate over and over while the folder's models/ is swapped between two
+    runs': every surrogate it gets is one run's networks, never some of each."""
+    other = tmp_path / "other"
+    train_into(other, walk, figures=False, seed=1)
+    runs = {"a": results / "models", "b": other / "models"}
+    weights = {k: train.load_surrogate(v)._W1 for k, v in runs.items()}
+    assert not np.array_equal(weights["a"], weights["b"])
+    out = tmp_path / "results"
+    shutil.copytree(runs["a"], out / "models")
+    done, got, errors = threading.Event(), [], []
+
+    def read():
+        while not done.is_set():
+            try:
+                s = train.load_surrogate(out / "models")
+            except Exception as exc:  # noqa: BLE001 - any refusal is a failure of this test
+                errors.append(exc)
+                continue
+            got.append(next((k for k, w in weights.items() if np.array_equal(s._W1, w)), "mix"))
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    for i in range(30):
+        with _io.result_set(out, ["models"]) as stage:
+            shutil.copytree(runs["ab"[i % 2]], stage / "models")
+    done.set()
+    reader.join()
+    assert not errors, errors[:3]
+    assert got and "mix" not in got, got
