@@ -11,7 +11,12 @@ A file holds one table per part of the pipeline, for example::
     [controller]      # walking-controller gains, see bipedsym.controller.WalkGains
     speed = 0.8
 
-Each table is handed to the `from_mapping` of the type that owns it, so defaults live only there.
+Each table is handed to the `from_mapping` of the type that owns it, so defaults, and the rule each
+value must obey (declared once per field, listed by `Params.rules()`, `WalkGains.rules()`, ...),
+live only there. A bad value is refused naming the file, the section, the key, the value and what
+is allowed: ``robot.toml: [controller]: WalkGains.kp_torso == -5.0, must be > 0 and <= 100000
+(N m/rad, stance hip stiffness on the torso pitch)``. TOML booleans, strings and arrays are not
+numbers; integers are.
 """
 
 from __future__ import annotations

@@ -31,79 +31,100 @@ the torso, alpha the torso lean); the knee flexion gamma puts the knee in front 
 from __future__ import annotations
 
 import bisect
-import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from bipedsym._settings import Interval, Settings, quantity
 from bipedsym.ground import Terrain
 from bipedsym.params import Params
 from bipedsym.simulate import JointCommand
 
+# Ranges of the gains: wide enough for any tuning of this controller (a search multiplies the
+# defaults by log-normal factors), narrow enough to catch a slip of sign or unit. The controller
+# is built for a leg of about 1 m (its 0.45 m reach ahead of the hip is fixed), so none of its
+# gait distances exceeds 1 m and no time 10 s. The in-loop PD runs at every integration step on
+# joint directions with ~1.4e-3 kg m^2 of inertia: kp above 1e5 N m/rad (dt sqrt(kp/I) = 4.2 at
+# 0.5 ms) or kd above 100 N m s/rad (kd dt / I = 36) cannot be integrated at any step a walk uses.
+_TIME, _DISTANCE = {"gt": 0, "le": 10.0}, {"ge": 0, "le": 1.0}
+_KP, _KD, _KD_SLOW = {"gt": 0, "le": 1.0e5}, {"ge": 0, "le": 100.0}, {"ge": 0, "le": 1.0e3}
+
 
 @dataclass(frozen=True, kw_only=True)
-class WalkGains:
+class WalkGains(Settings):
     """Gains of `WalkingController` (SI units: rad, N m/rad, N m s/rad, s, m, m/s).
 
     Each PD law has an in-loop part (kp, kd: evaluated every integration step) and a slow damping
     part (kd_*_slow) on rates measured over the last two samples and held for the next: the
     point-mass links leave some joint directions with ~1e-3 kg m^2 of inertia, which caps the
     in-loop kd at a few N m s/rad (kd dt / I < 2.8 for RK4), far below what damps the heavy links.
+
+    Every gain is validated when built (`WalkGains.rules()` lists each range): times in (0, 10] s,
+    gait distances in [0, 1] m, kp in (0, 1e5] N m/rad, in-loop kd in [0, 100] and held kd in
+    [0, 1e3] N m s/rad, the swing's rise and descent fractions in (0, 1], t_min <= t_max; the
+    comments above the class say why.
     """
 
-    speed: float = 0.9  # target walking speed
+    speed: float = quantity(0.9, "m/s", "target walking speed", ge=0, le=5.0)
     # foot placement
-    t_c: float = 0.2867030134487327  # capture-point time constant ~ sqrt(hip height / g), s
-    k0: float = 0.545  # landing point ahead of the COM, as a fraction of t_c v (set by hand: ~0.9 m/s)
-    k_s: float = 0.23382966424461443  # ...plus this per m/s of speed excess
-    tau_v: float = 0.08819615178733958  # low-pass time constant of the COM velocity used for placement, s
-    min_step: float = 0.1083669401909857  # the landing point is at least this far ahead of the stance tip, m
+    t_c: float = quantity(0.2867030134487327, "s", "capture-point time constant ~ sqrt(hip height / g)", **_TIME)
+    k0: float = quantity(0.545, "-", "landing point ahead of the COM, as a fraction of t_c v (set by hand: "
+                         "~0.9 m/s)", ge=0, le=2.0)
+    k_s: float = quantity(0.23382966424461443, "s/m", "landing fraction added per m/s of speed excess", ge=0, le=10.0)
+    tau_v: float = quantity(0.08819615178733958, "s", "low-pass time constant of the COM velocity used for "
+                            "placement", **_TIME)
+    min_step: float = quantity(0.1083669401909857, "m", "the landing point is at least this far ahead of the "
+                               "stance tip", **_DISTANCE)
     # swing-tip path
-    swing_time: float = 0.31349562178262214
-    clearance: float = 0.06  # tip height above the highest ground still to pass, m
-    min_clearance: float = 0.019295647216705233  # never planned lower than this above that ground, m
-    rise_fraction: float = 0.23923801867008887  # part of the swing spent lifting the tip
-    descend_fraction: float = 0.6  # part of the swing after which the tip descends to the landing point
-    landing_zone: float = 0.04  # ground within this distance before the landing point is not cleared, m
-    press: float = 0.013420444284413857  # the landing target lies this far below the ground (a firm touch-down), m
+    swing_time: float = quantity(0.31349562178262214, "s", "duration of the planned swing path", **_TIME)
+    clearance: float = quantity(0.06, "m", "tip height above the highest ground still to pass", **_DISTANCE)
+    min_clearance: float = quantity(0.019295647216705233, "m", "never planned lower than this above that ground",
+                                    **_DISTANCE)
+    rise_fraction: float = quantity(0.23923801867008887, "-", "part of the swing spent lifting the tip",
+                                    gt=0, le=1.0)
+    descend_fraction: float = quantity(0.6, "-", "part of the swing after which the tip descends to the landing "
+                                       "point", gt=0, lt=1.0)
+    landing_zone: float = quantity(0.04, "m", "ground within this distance before the landing point is not cleared",
+                                   **_DISTANCE)
+    press: float = quantity(0.013420444284413857, "m", "the landing target lies this far below the ground (a firm "
+                            "touch-down)", **_DISTANCE)
     # swing leg PD
-    kp_swing_hip: float = 479.44963764840924
-    kd_swing_hip_slow: float = 31.15404331222759
-    kp_swing_knee: float = 299.652765901152
-    kd_swing_knee_slow: float = 9.263286457919492
-    rate_feedforward: float = 0.8132572757566491  # share of the targets' rates fed forward to the held damping
+    kp_swing_hip: float = quantity(479.44963764840924, "N m/rad", "swing hip stiffness", **_KP)
+    kd_swing_hip_slow: float = quantity(31.15404331222759, "N m s/rad", "swing hip held damping", **_KD_SLOW)
+    kp_swing_knee: float = quantity(299.652765901152, "N m/rad", "swing knee stiffness", **_KP)
+    kd_swing_knee_slow: float = quantity(9.263286457919492, "N m s/rad", "swing knee held damping", **_KD_SLOW)
+    rate_feedforward: float = quantity(0.8132572757566491, "-", "share of the targets' rates fed forward to the "
+                                       "held damping", ge=0, le=2.0)
     # torso and stance leg
-    alpha_d: float = 0.124  # torso lean target, rad
-    c_a: float = 0.07167911201635167  # torso lean per m/s of speed deficit, rad s/m
-    kp_torso: float = 1434.7583597065905
-    kd_torso: float = 3.0
-    kd_torso_slow: float = 9.967214876576575
-    kp_knee: float = 1356.7472989148712  # stance knee
-    kd_knee: float = 2.0
-    kd_knee_slow: float = 13.758368442405587
-    stance_knee: float = 0.21267318614408523
+    alpha_d: float = quantity(0.124, "rad", "torso lean target", ge=-1.0, le=1.0)
+    c_a: float = quantity(0.07167911201635167, "rad s/m", "torso lean per m/s of speed deficit", ge=0, le=2.0)
+    kp_torso: float = quantity(1434.7583597065905, "N m/rad", "stance hip stiffness on the torso pitch", **_KP)
+    kd_torso: float = quantity(3.0, "N m s/rad", "stance hip in-loop damping", **_KD)
+    kd_torso_slow: float = quantity(9.967214876576575, "N m s/rad", "stance hip held damping", **_KD_SLOW)
+    kp_knee: float = quantity(1356.7472989148712, "N m/rad", "stance knee stiffness", **_KP)
+    kd_knee: float = quantity(2.0, "N m s/rad", "knee in-loop damping (stance and swing)", **_KD)
+    kd_knee_slow: float = quantity(13.758368442405587, "N m s/rad", "stance knee held damping", **_KD_SLOW)
+    stance_knee: float = quantity(0.21267318614408523, "rad", "stance knee flexion it straightens to", ge=0, le=2.0)
     # Time from the touch-down knee angle to stance_knee, s. Long: the stance knee keeps its touch-down
     # angle through the step; straightening it (0.45 s) made the body hop in mid-stance on rough ground.
-    knee_ramp: float = 10.0
-    kd_hip: float = 3.0  # in-loop damping of the swing hip
+    knee_ramp: float = quantity(10.0, "s", "time from the touch-down knee angle to stance_knee (inf: never)",
+                                gt=0, infinite=True)
+    kd_hip: float = quantity(3.0, "N m s/rad", "in-loop damping of the swing hip", **_KD)
     # stance switching
-    air_tol: float = 0.005  # at t_max, switch only if the swing tip is within this height of the ground, m
-    t_air: float = 0.3  # ...or after this much longer, s
-    t_min: float = 0.26045728851253563  # minimum step time, s
-    t_max: float = 0.38667206549307886
-    limit: float = 400.0  # moment limit, N m
+    air_tol: float = quantity(0.005, "m", "at t_max, switch only if the swing tip is within this height of the "
+                              "ground", **_DISTANCE)
+    t_air: float = quantity(0.3, "s", "switch anyway this long after t_max", ge=0, le=10.0)
+    t_min: float = quantity(0.26045728851253563, "s", "minimum step time", **_TIME)
+    t_max: float = quantity(0.38667206549307886, "s", "step time after which the stance may switch in the air",
+                            **_TIME)
+    limit: float = quantity(400.0, "N m", "moment limit on every joint", gt=0, le=1.0e4)
 
-    @classmethod
-    def from_mapping(cls, values) -> WalkGains:
-        names = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(values) - set(names))
-        if unknown:
-            raise ValueError(f"unknown controller gain(s) {unknown}; allowed: {names}")
-        return cls(**values)
+    what = "controller gain"
+    order = (("t_min", "t_max", "the minimum step time cannot exceed the maximum"),)
 
-    def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
+
+_SAMPLE_DT = Interval(gt=0, le=1.0)
 
 
 class WalkingController:
@@ -118,9 +139,16 @@ class WalkingController:
 
     def __init__(self, p: Params, terrain: Terrain, gains: WalkGains | None = None, *, stance: int = 0,
                  sample_dt: float = 0.005):
-        self.p, self.terrain, self.gains = p, terrain, gains or WalkGains()
-        self.sample_dt = sample_dt
-        self.stance = stance
+        gains = WalkGains() if gains is None else gains
+        for name, value, kind in (("p", p, Params), ("terrain", terrain, Terrain), ("gains", gains, WalkGains)):
+            if not isinstance(value, kind):
+                how = " (WalkGains.from_mapping builds one from a dict)" if name == "gains" else ""
+                raise TypeError(f"{name} must be a bipedsym {kind.__name__}{how}, got {type(value).__name__}")
+        if isinstance(stance, bool) or not isinstance(stance, int | np.integer) or stance not in (0, 1):
+            raise ValueError(f"stance == {stance!r}, must be 0 (left) or 1 (right)")
+        self.p, self.terrain, self.gains = p, terrain, gains
+        self.sample_dt = _SAMPLE_DT.check("sample_dt", sample_dt, "s", "the simulation's sample period")
+        self.stance = int(stance)
         self.t_switch = 0.0
         self.steps = 0
         self._prev = None  # q one and two samples ago
@@ -301,8 +329,11 @@ def start_state(p: Params, terrain: Terrain, *, lead: float = 0.04, alpha: float
                 knee: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
     """A standing start for `WalkingController` (left leg stance): at rest, the centre of mass `lead`
     m ahead of the left tip, the right thigh `back` rad behind the torso line with its knee bent so
-    both tips are level, both 1 mm above the terrain."""
+    both tips are level, both 1 mm above the terrain. Lengths m, angles rad, each a finite number."""
     from bipedsym import model
+
+    for name, value in (("lead", lead), ("alpha", alpha), ("back", back), ("knee", knee)):
+        Interval().check(name, value, "m" if name == "lead" else "rad")
 
     best = None
     knees = np.linspace(0.15, 1.2, 211)

@@ -23,58 +23,151 @@ Stable step: a tip's lightest effective mass m_e is about 0.4 kg with the defaul
 An explicit step dt needs dt sqrt(k/m_e) and dt b/m_e well inside the integrator's stability region
 (RK4: about 2.8 on both axes; semi-implicit Euler: 2 for the spring): k = 1e5 N/m, b = 1e3 N s/m
 give 0.25 and 1.25 at dt = 0.5 ms. Damping above roughly 2e3 N s/m at 0.5 ms, or stiffer springs,
-need a smaller step (or the optional link inertias, which raise m_e).
+need a smaller step (or the optional link inertias, which raise m_e). `simulate` checks this before
+a run (`check_step`, with m_e from `lightest_tip_mass`): a spring beyond the limit is refused,
+damping beyond it warned of, each naming the limit, the step that fixes it and the softer ground.
 """
 
 from __future__ import annotations
 
 import bisect
-import dataclasses
+import functools
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from bipedsym._settings import Settings, quantity, real
-from bipedsym._validate import finite_array
+from bipedsym._settings import Interval, Settings, quantity, real_array
+from bipedsym.integrate import INTEGRATORS, damper_limit, largest_stable_step, spring_limit, stable
+from bipedsym.params import Params
 
 #: Points of the terrain window handed to one integration sample per tip (WINDOW - 1 segments).
 WINDOW = 8
 
 
+#: Stiffer or more damped ground than this is a unit slip (N/mm for N/m), not a ground: a steel
+#: contact carrying the 52 kg robot is about 1e8-1e9 N/m. A friction coefficient of 10 never slides.
+MAX_STIFFNESS, MAX_DAMPING, MAX_FRICTION = 1.0e9, 1.0e6, 10.0
+
+
 @dataclass(frozen=True, kw_only=True)
 class ContactParams(Settings):
-    """Ground constants of Eqs. 5-8. Defaults carry the 52 kg robot's weight on one tip at 5 mm."""
+    """Ground constants of Eqs. 5-8. Defaults carry the 52 kg robot's weight on one tip at 5 mm.
 
-    k_y: float = quantity(1.0e5, "N/m", "normal stiffness")
-    b_y: float = quantity(1.0e3, "N s/m", "normal damping")
-    k_x: float = quantity(1.0e5, "N/m", "tangential (static friction) stiffness")
-    b_x: float = quantity(1.0e3, "N s/m", "tangential damping")
-    mu_s: float = quantity(0.9, "-", "static friction coefficient")
-    mu_k: float = quantity(0.7, "-", "kinetic friction coefficient")
+    Allowed: stiffnesses in (0, 1e9] N/m, dampings in (0, 1e6] N s/m, friction coefficients in
+    (0, 10] with mu_k <= mu_s. Whether the integration step can carry them is checked where the
+    step is known (`check_step`, called by `simulate`).
+    """
+
+    k_y: float = quantity(1.0e5, "N/m", "normal stiffness", gt=0, le=MAX_STIFFNESS)
+    b_y: float = quantity(1.0e3, "N s/m", "normal damping", gt=0, le=MAX_DAMPING)
+    k_x: float = quantity(1.0e5, "N/m", "tangential (static friction) stiffness", gt=0, le=MAX_STIFFNESS)
+    b_x: float = quantity(1.0e3, "N s/m", "tangential damping", gt=0, le=MAX_DAMPING)
+    mu_s: float = quantity(0.9, "-", "static friction coefficient", gt=0, le=MAX_FRICTION)
+    mu_k: float = quantity(0.7, "-", "kinetic friction coefficient", gt=0, le=MAX_FRICTION)
 
     what = "contact constant"
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = real("ContactParams", f.name, getattr(self, f.name))
-            object.__setattr__(self, f.name, value)
-            if value <= 0:
-                raise ValueError(f"ContactParams.{f.name} == {value}, must be > 0 ({f.metadata['unit']})")
-        if self.mu_k > self.mu_s:
-            raise ValueError(f"ContactParams.mu_k == {self.mu_k} exceeds mu_s == {self.mu_s}; need mu_k <= mu_s")
+    order = (("mu_k", "mu_s", "kinetic friction cannot exceed static friction"),)
 
     def as_array(self) -> np.ndarray:
         return np.array([getattr(self, n) for n in self.names()])
 
 
+@functools.lru_cache(maxsize=64)
+def lightest_tip_mass(p: Params) -> float:
+    """The lightest effective mass at a leg tip, kg: 1 / the largest eigenvalue of a tip's 2 x 2 block
+    of J A^-1 J^T, in the reference posture `model.standing_state(p)` (knees bent 0.2 rad).
+
+    About 0.33 kg for the default point-mass robot (0.41 kg in the walking start, 1.2 kg with rod
+    inertias); it varies with the posture, down to a few hundredths of a kg near straight legs, so a
+    step judged stable with it is a necessary condition, not a guarantee.
+    """
+    from bipedsym import model
+
+    q, _ = model.standing_state(p)
+    J = model.foot_jacobian(q, p)
+    W = J @ np.linalg.solve(model.mass_matrix(q, p), J.T)
+    return float(min(1.0 / np.linalg.eigvalsh(W[i : i + 2, i : i + 2]).max() for i in (0, 2)))
+
+
+def check_step(cp: ContactParams, p: Params, integrator: str, step_dt: float, sample_dt: float | None = None) -> None:
+    """Refuse ground springs the fixed step cannot integrate; warn of dampers it cannot.
+
+    Each axis's spring-damper (k, b) on the lightest effective tip mass m_e (`lightest_tip_mass`) is
+    a linear oscillator y'' = -(k/m_e) y - (b/m_e) y'. A spring the method cannot integrate at
+    step_dt (RK4: dt sqrt(k/m_e) > 2.83; semi-implicit Euler: > 2) makes the contact force grow
+    without bound: a ValueError naming the limit, the largest stable step and the softest ground
+    that fixes it. A stable spring whose damping puts the step outside the stability region (about
+    dt b/m_e > 2.79 for RK4) makes the force ring from step to step; the clipping F_n >= 0 and the
+    friction cone keep it bounded (such runs can still walk, less accurately), so this warns
+    (RuntimeWarning) with the same remedies. With `sample_dt`, the suggested step divides it.
+    """
+    verdict = _step_verdict(cp, p, integrator, step_dt, sample_dt)
+    if verdict is not None:
+        error, message = verdict
+        if error:
+            raise ValueError(message)
+        warnings.warn(message, RuntimeWarning, stacklevel=3)
+
+
+@functools.lru_cache(maxsize=256)
+def _step_verdict(cp: ContactParams, p: Params, integrator: str, step_dt: float,
+                  sample_dt: float | None) -> tuple[bool, str] | None:
+    """(is an error, message) of `check_step`, or None when the step is stable."""
+    method = INTEGRATORS[integrator]
+    m = lightest_tip_mass(p)
+    for k_name, b_name in (("k_y", "b_y"), ("k_x", "b_x")):
+        k, b = getattr(cp, k_name), getattr(cp, b_name)
+        omega, c = math.sqrt(k / m), b / m
+        if stable(method, step_dt * omega, step_dt * c):
+            continue
+        dt_max = largest_stable_step(method, omega, c)
+        where = (f"ContactParams.{k_name} == {k:g} N/m, {b_name} == {b:g} N s/m on the lightest effective "
+                 f"tip mass m_e ~ {m:.2g} kg at step_dt == {step_dt:g} s ({integrator})")
+        step = f"step_dt <= {dt_max:.2g} s"
+        if sample_dt is not None:
+            n = math.ceil(sample_dt / dt_max)
+            step = f"step_dt == {sample_dt / n:.3g} s (sample_dt / {n})"
+        spring = spring_limit(method)
+        if step_dt * omega > spring:
+            return True, (f"ground too stiff for the integration step: {where}: dt sqrt({k_name}/m_e) == "
+                          f"{step_dt * omega:.3g} exceeds the stability limit {spring:.3g}; use {step}, or softer "
+                          f"ground ({k_name} <= {spring**2 * m / step_dt**2:.3g} N/m)")
+        damper = damper_limit(method)
+        return False, (f"ground damping beyond the stable step: {where}: dt {b_name}/m_e == {step_dt * c:.3g} (a "
+                       f"pure damper's limit is {damper:.3g}) puts the step outside the stability region, and the "
+                       f"contact force rings from step to step; use {step}, or less damping ({b_name} <= "
+                       f"{damper * m / step_dt:.3g} N s/m)")
+    return None
+
+
+#: Bounds on a terrain: at most MAX_POINTS points (1e6 points are 16 MB, and 100 km of the
+#: 0.1-0.3 m segments `rough` draws; a 60 s walk uses about 300), coordinates within
+#: MAX_COORDINATE m of the origin (float64 still resolves a tip to 1e-10 m there), and a roughness
+#: amplitude (height standard deviation) of at most MAX_AMPLITUDE m (for a leg of about 1 m, more
+#: is a field of cliffs; the data set itself stays below 0.2 m).
+MAX_POINTS, MAX_COORDINATE, MAX_AMPLITUDE = 1_000_000, 1.0e6, 1.0
+
+_COORDINATE = Interval(ge=-MAX_COORDINATE, le=MAX_COORDINATE)
+
+
 class Terrain:
-    """A piecewise-linear ground surface y(x), from points with strictly increasing x (metres)."""
+    """A piecewise-linear ground surface y(x), from points with strictly increasing x (metres).
+
+    At most MAX_POINTS points, every coordinate within MAX_COORDINATE m of the origin.
+    """
 
     def __init__(self, points: np.ndarray, *, meta: dict | None = None):
-        xy = finite_array(points, "terrain points", 2)
+        xy = real_array(points, "terrain points", 2)
         if xy.ndim != 2 or len(xy) < 2:
             raise ValueError(f"terrain points must have shape (n, 2) with n >= 2, got {xy.shape}")
+        if len(xy) > MAX_POINTS:
+            raise ValueError(f"terrain has {len(xy)} points, more than MAX_POINTS == {MAX_POINTS}")
+        far = np.abs(xy).max()
+        if far > MAX_COORDINATE:
+            raise ValueError(f"terrain points must lie within {MAX_COORDINATE:g} m of the origin (x and y), "
+                             f"got a coordinate of magnitude {far:g} m: shift the origin")
         steps = np.diff(xy[:, 0])
         if np.any(steps <= 0):
             i = int(np.argmax(steps <= 0))
@@ -91,15 +184,20 @@ class Terrain:
 
     @classmethod
     def flat(cls, height: float = 0.0, x_min: float = -100.0, x_max: float = 1000.0) -> Terrain:
+        for name, v in (("height", height), ("x_min", x_min), ("x_max", x_max)):
+            _COORDINATE.check(name, v, "m")
         return cls(np.array([[x_min, height], [x_max, height]]), meta={"kind": "flat", "height": height})
 
     @classmethod
     def from_points(cls, xy) -> Terrain:
-        return cls(np.asarray(xy, dtype=float), meta={"kind": "points"})
+        return cls(xy, meta={"kind": "points"})
 
     @classmethod
     def slope(cls, angle: float, x_min: float = -100.0, x_max: float = 100.0) -> Terrain:
-        """A straight incline rising at `angle` rad (through the origin)."""
+        """A straight incline rising at `angle` rad (through the origin), |angle| < pi/2."""
+        Interval(gt=-math.pi / 2, lt=math.pi / 2).check("angle", angle, "rad", "incline")
+        for name, v in (("x_min", x_min), ("x_max", x_max)):
+            _COORDINATE.check(name, v, "m")
         t = math.tan(angle)
         return cls(np.array([[x_min, x_min * t], [x_max, x_max * t]]), meta={"kind": "slope", "angle": angle})
 
@@ -120,14 +218,36 @@ class Terrain:
         Heights are independent normal deviates whose standard deviation grows linearly from 0 at
         `flat_until` to `amplitude` (m) at `amplitude_at` (default: `length`) and stays there;
         segment lengths are uniform in `segment` (m). The same seed gives the same points.
+
+        Refused before anything is drawn: a seed that is not an integer >= 0; x_start < flat_until <
+        length, amplitude_at > flat_until, all within MAX_COORDINATE m; 0 <= amplitude <=
+        MAX_AMPLITUDE m; 0 < min <= max segment; and a terrain of more than MAX_POINTS points
+        (a 1e-12 m segment; a length of 1e12 m is beyond MAX_COORDINATE already).
         """
-        lo, hi = segment
-        if not (0 < lo <= hi):
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"seed == {seed!r}, must be an integer >= 0")
+        try:
+            lo, hi = segment
+        except (TypeError, ValueError):
+            raise ValueError(f"segment == {segment!r}, must be a pair (min, max) of lengths, m") from None
+        shortest, longest = (_COORDINATE.check(f"segment[{i}]", v, "m") for i, v in enumerate((lo, hi)))
+        if not (0 < shortest <= longest):
             raise ValueError(f"segment == {segment}, must satisfy 0 < min <= max (m)")
-        if amplitude < 0 or not math.isfinite(amplitude):
-            raise ValueError(f"amplitude == {amplitude}, must be finite and >= 0 (m)")
-        if length <= flat_until:
+        Interval(ge=0, le=MAX_AMPLITUDE).check("amplitude", amplitude, "m", "height standard deviation")
+        start, flat, stop = (_COORDINATE.check(n, v, "m") for n, v in
+                             (("x_start", x_start), ("flat_until", flat_until), ("length", length)))
+        if stop <= flat:
             raise ValueError(f"length == {length} must exceed flat_until == {flat_until} (m)")
+        if start >= flat:
+            raise ValueError(f"x_start == {x_start} must be below flat_until == {flat_until} (m)")
+        if amplitude_at is not None and _COORDINATE.check("amplitude_at", amplitude_at, "m") <= flat:
+            raise ValueError(f"amplitude_at == {amplitude_at} must exceed flat_until == {flat_until} (m): the "
+                             "roughness grows from 0 at flat_until to amplitude there")
+        most = 2 + math.ceil((stop + 5.0 - flat) / shortest)  # every segment is at least that long
+        if most > MAX_POINTS:
+            raise ValueError(f"Terrain.rough(length == {length}, flat_until == {flat_until}, segment == {segment}) "
+                             f"would make up to {most:.3g} points, more than MAX_POINTS == {MAX_POINTS}: shorten "
+                             "length or lengthen the segments")
         end = length if amplitude_at is None else amplitude_at
         rng = np.random.default_rng(seed)
         xs = [x_start, flat_until]

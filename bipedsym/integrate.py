@@ -4,13 +4,22 @@
 and joint moments), returned as the step's quadrature-weighted mean so that dt * aux_mean is the
 impulse the step actually used. Explicit Runge-Kutta methods are data (a Butcher tableau, checked
 when constructed); semi-implicit Euler is its own one-screen class.
+
+Stability: `amplification` steps a method on the linear spring-damper y'' = -omega^2 y - c y' and
+returns the growth per step (`stable`: at most 1); `spring_limit`, `damper_limit` and
+`largest_stable_step` turn that into the limits the simulator checks its ground constants against
+(RK4: omega dt < 2.83, c dt < 2.79).
 """
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from bipedsym.ops import NumpyOps
 
 
 @dataclass(frozen=True)
@@ -62,3 +71,64 @@ class SemiImplicitEuler:
 RK4 = ExplicitRK("rk4", a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)), b=(1 / 6, 1 / 3, 1 / 3, 1 / 6))
 
 INTEGRATORS = {"rk4": RK4, "euler": SemiImplicitEuler()}
+
+
+# --- linear stability: what step a spring-damper allows --------------------------------------
+
+
+def amplification(method, omega_dt: float, damping_dt: float) -> float:
+    """Spectral radius of one step of `method` on the unit spring-damper y'' = -omega^2 y - c y',
+    given the dimensionless omega dt and c dt.
+
+    Built by stepping the method itself on the two basis states, so any tableau (and semi-implicit
+    Euler) is judged by the same code that integrates the robot.
+    """
+    a = np.array([[0.0, 1.0], [-omega_dt**2, -damping_dt]])  # in units of 1/dt, so dt = 1
+
+    def f(x):
+        return a @ x, np.zeros(1)
+
+    columns = [method.step(NumpyOps, f, e, 1.0)[0] for e in np.eye(2)]
+    return float(np.abs(np.linalg.eigvals(np.column_stack(columns))).max())
+
+
+def stable(method, omega_dt: float, damping_dt: float) -> bool:
+    """Whether one step of `method` does not amplify the spring-damper (see `amplification`). The
+    undamped spring under semi-implicit Euler has |eigenvalues| == 1 exactly: rounding may put it
+    a hair above, which still counts as stable."""
+    return amplification(method, omega_dt, damping_dt) <= 1 + 1e-9
+
+
+def _largest(ok) -> float:
+    """The largest h >= 0 with ok(h') for all h' <= h, to 1e-6 (bracketed by doubling, then bisection)."""
+    lo, hi = 0.0, 1.0
+    while ok(hi):
+        lo, hi = hi, 2 * hi
+        if hi > 1e6:
+            return math.inf
+    while hi - lo > 1e-6 * hi:
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return lo
+
+
+@functools.cache
+def spring_limit(method) -> float:
+    """Largest omega dt at which `method` keeps an undamped spring bounded: 2 sqrt(2) = 2.83 for
+    classical RK4, 2 for semi-implicit Euler."""
+    return _largest(lambda h: stable(method, h, 0.0))
+
+
+@functools.cache
+def damper_limit(method) -> float:
+    """Largest c dt at which `method` keeps a pure damper y'' = -c y' stable: 2.79 for RK4, 2 for
+    semi-implicit Euler."""
+    return _largest(lambda h: stable(method, 0.0, h))
+
+
+def largest_stable_step(method, omega: float, damping: float) -> float:
+    """Largest dt (s) at which `method` integrates y'' = -omega^2 y - c y' stably (omega, c in 1/s)."""
+    scale = max(omega, damping)
+    if scale == 0:
+        return math.inf
+    return _largest(lambda h: stable(method, h * omega / scale, h * damping / scale)) / scale

@@ -10,17 +10,30 @@ uniform-rod inertias m l^2 / 12 as an option.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from bipedsym._generated import numpy_model
-from bipedsym._settings import Settings, quantity, real
+from bipedsym._settings import Settings, quantity
+
+#: Largest values a field takes: lengths up to 10 m and masses up to 10 t cover every walking robot
+#: from a toy to a large machine; gravity up to 100 m/s^2 (about 10 Earth gravities; Jupiter's is 25);
+#: inertias up to 1e5 kg m^2 (a 10 t, 10 m rod has m l^2 / 12 = 8.3e4). Beyond them a value is a
+#: typo or a unit slip (a 1e308 kg torso), not a robot.
+MAX_LENGTH, MAX_MASS, MAX_GRAVITY, MAX_INERTIA = 10.0, 1.0e4, 100.0, 1.0e5
 
 
-def _spec(default: float, unit: str, meaning: str, *, strict: bool = True):
-    return quantity(default, unit, meaning, min=0.0, strict=strict)
+def _length(default: float, meaning: str):
+    return quantity(default, "m", meaning, gt=0, le=MAX_LENGTH)
+
+
+def _mass(default: float, meaning: str):
+    return quantity(default, "kg", meaning, gt=0, le=MAX_MASS)
+
+
+def _inertia(default: float, meaning: str):
+    return quantity(default, "kg m^2", meaning, ge=0, le=MAX_INERTIA)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -28,40 +41,28 @@ class Params(Settings):
     """Link lengths, masses, centre-of-mass distances, gravity and optional link inertias.
 
     Field names follow the paper (Fig. 1a). All values SI. Construction validates every field;
-    `Params(m0=25.0)` overrides one default.
+    `Params(m0=25.0)` overrides one default. Allowed: lengths and centre-of-mass distances in
+    (0, 10] m, each centre of mass on its link (r_i <= l_i); masses in (0, 1e4] kg; g in [0, 100]
+    m/s^2; inertias in [0, 1e5] kg m^2 (`Params.rules()` lists them).
     """
 
-    l0: float = _spec(0.6, "m", "torso length (drawing only)")
-    l1: float = _spec(0.5, "m", "thigh length")
-    l2: float = _spec(0.5, "m", "shank length")
-    m0: float = _spec(30.0, "kg", "torso mass")
-    m1: float = _spec(7.0, "kg", "thigh mass (each)")
-    m2: float = _spec(4.0, "kg", "shank mass (each)")
-    r0: float = _spec(0.3, "m", "hip to torso centre of mass")
-    r1: float = _spec(0.25, "m", "hip to thigh centre of mass")
-    r2: float = _spec(0.25, "m", "knee to shank centre of mass")
-    g: float = _spec(9.81, "m/s^2", "gravitational acceleration", strict=False)
-    I0: float = _spec(0.0, "kg m^2", "torso inertia about its centre of mass", strict=False)
-    I1: float = _spec(0.0, "kg m^2", "thigh inertia about its centre of mass", strict=False)
-    I2: float = _spec(0.0, "kg m^2", "shank inertia about its centre of mass", strict=False)
+    l0: float = _length(0.6, "torso length (drawing only)")
+    l1: float = _length(0.5, "thigh length")
+    l2: float = _length(0.5, "shank length")
+    m0: float = _mass(30.0, "torso mass")
+    m1: float = _mass(7.0, "thigh mass (each)")
+    m2: float = _mass(4.0, "shank mass (each)")
+    r0: float = _length(0.3, "hip to torso centre of mass")
+    r1: float = _length(0.25, "hip to thigh centre of mass")
+    r2: float = _length(0.25, "knee to shank centre of mass")
+    g: float = quantity(9.81, "m/s^2", "gravitational acceleration", ge=0, le=MAX_GRAVITY)
+    I0: float = _inertia(0.0, "torso inertia about its centre of mass")
+    I1: float = _inertia(0.0, "thigh inertia about its centre of mass")
+    I2: float = _inertia(0.0, "shank inertia about its centre of mass")
 
     what = "parameter"
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = real("Params", f.name, getattr(self, f.name))
-            object.__setattr__(self, f.name, value)
-            unit = f.metadata["unit"]
-            if f.metadata["strict"] and value <= f.metadata["min"]:
-                raise ValueError(f"Params.{f.name} == {value}, must be > 0 ({unit}, {f.metadata['meaning']})")
-            if not f.metadata["strict"] and value < f.metadata["min"]:
-                raise ValueError(f"Params.{f.name} == {value}, must be >= 0 ({unit}, {f.metadata['meaning']})")
-        for r, length in (("r0", "l0"), ("r1", "l1"), ("r2", "l2")):
-            if getattr(self, r) > getattr(self, length):
-                raise ValueError(
-                    f"Params.{r} == {getattr(self, r)} exceeds Params.{length} == {getattr(self, length)}: "
-                    "a centre of mass must lie on its link"
-                )
+    order = tuple((r, length, "a centre of mass must lie on its link") for r, length in
+                  (("r0", "l0"), ("r1", "l1"), ("r2", "l2")))
 
     def as_array(self) -> np.ndarray:
         """Parameter vector (13,) in the order the generated functions take it (field order)."""

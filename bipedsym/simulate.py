@@ -25,9 +25,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bipedsym import backends
-from bipedsym._validate import choice, finite_array
+from bipedsym._settings import Interval, Settings, quantity, real_array
+from bipedsym._validate import choice
 from bipedsym.dynamics import N_COMMAND, contact_update, vector_field
-from bipedsym.ground import WINDOW, ContactParams, Terrain
+from bipedsym.ground import WINDOW, ContactParams, Terrain, check_step
 from bipedsym.integrate import INTEGRATORS
 from bipedsym.ops import NumpyOps
 from bipedsym.params import Params
@@ -189,13 +190,20 @@ class Outcome(str):
 
 
 @dataclass(frozen=True, kw_only=True)
-class FallLimits:
+class FallLimits(Settings):
     """When a run stops: the torso centre below `min_height` (fraction of l1 + l2 + r0) above the
-    ground under it, |alpha| above `max_tilt` rad, or a tip deeper than `max_penetration` m."""
+    ground under it, |alpha| above `max_tilt` rad, or a tip deeper than `max_penetration` m.
 
-    min_height: float = 0.5
-    max_tilt: float = 1.2
-    max_penetration: float = 0.05
+    Allowed: min_height < 1 (at 1 a robot standing with straight legs has fallen), max_tilt > 0,
+    max_penetration > 0; -inf, inf respectively switch a check off.
+    """
+
+    min_height: float = quantity(0.5, "-", "torso-centre height that is a fall, as a fraction of l1 + l2 + r0",
+                                 lt=1, infinite=True)
+    max_tilt: float = quantity(1.2, "rad", "torso lean |alpha| that is a fall", gt=0, infinite=True)
+    max_penetration: float = quantity(0.05, "m", "tip penetration that ends a run as diverged", gt=0, infinite=True)
+
+    what = "fall limit"
 
 
 @dataclass
@@ -265,16 +273,54 @@ def _numpy_sample(n_sub, integrator, dt):
     return run
 
 
+#: Most samples one run records (83 min at 5 ms; its arrays take 272 bytes a sample, 0.3 GB in all),
+#: and most integration steps per sample (a step 1000 times shorter than the sample; past that,
+#: shorten sample_dt as well).
+MAX_SAMPLES, MAX_SUBSTEPS = 1_000_000, 1000
+
+_PERIOD = Interval(gt=0)
+
+
 def _check_settings(duration, sample_dt, step_dt, integrator, backend):
     choice(integrator, "integrator", INTEGRATORS)
     choice(backend, "backend", BACKENDS)
-    for name, v in (("duration", duration), ("sample_dt", sample_dt), ("step_dt", step_dt)):
-        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{name} == {v!r}, must be a finite number > 0 (s)")
+    duration, sample_dt, step_dt = (_PERIOD.check(name, v, "s") for name, v in
+                                    (("duration", duration), ("sample_dt", sample_dt), ("step_dt", step_dt)))
     n_sub = round(sample_dt / step_dt)
+    if n_sub > MAX_SUBSTEPS:
+        raise ValueError(f"sample_dt == {sample_dt} is {sample_dt / step_dt:.3g} steps of step_dt == {step_dt}, more "
+                         f"than MAX_SUBSTEPS == {MAX_SUBSTEPS}: use a shorter sample_dt or a longer step_dt")
     if n_sub < 1 or abs(n_sub * step_dt - sample_dt) > 1e-9 * sample_dt:
         raise ValueError(f"sample_dt == {sample_dt} must be a whole multiple of step_dt == {step_dt}")
-    return n_sub, max(1, round(duration / sample_dt))
+    n = max(1, round(duration / sample_dt))
+    if n > MAX_SAMPLES:
+        raise ValueError(f"duration == {duration} s is {n:.3g} samples of sample_dt == {sample_dt} s, more than "
+                         f"MAX_SAMPLES == {MAX_SAMPLES}: simulate in pieces (contact0= continues a run) or sample "
+                         "less often")
+    return n_sub, n, duration, sample_dt, step_dt
+
+
+def _check_start(run: _Run, robot: str) -> None:
+    """Refuse a start below the ground: the torso centre or the hip under the surface, or a tip deeper
+    (normal to the segment under it, as the run measures penetration) than the penetration that
+    would end the run as diverged at once. Shallower tips are anchored where they are, as a
+    continued run's are."""
+    p, terrain, (x0, y0, alpha) = run.p, run.terrain, run.q0[:3].tolist()
+    tips = backends.numpy_function("foot_positions")(run.q0, p.as_array()).tolist()
+    fix = "raise y0 (q0[1]); model.standing_state and controller.start_state place a robot above the ground"
+    hip = (x0 - p.r0 * math.sin(alpha), y0 - p.r0 * math.cos(alpha))
+    for name, (x, y) in (("torso centre", (x0, y0)), ("hip", hip)):
+        depth = terrain.height_at(x) - y
+        if depth > 0:
+            raise ValueError(f"{robot}q0 starts the {name} {depth:.3g} m below the ground (at x == {x:.3g} m): {fix}")
+    limit = run.stop.limits.max_penetration
+    for side, x, y in (("L", tips[0], tips[1]), ("R", tips[2], tips[3])):
+        i = terrain.segment_index(x)
+        (xa, ya), (xb, yb) = terrain.points[i].tolist(), terrain.points[i + 1].tolist()
+        depth = (terrain.height_at(x) - y) * (xb - xa) / math.hypot(xb - xa, yb - ya)
+        if depth > limit:
+            raise ValueError(f"{robot}q0 starts the {side} tip {depth:.3g} m below the ground (at x == {x:.3g} m), "
+                             f"deeper than FallLimits.max_penetration == {limit:g} m: {fix}")
 
 
 def simulate(
@@ -302,9 +348,14 @@ def simulate(
     constants (default `ContactParams()`); `limits` when to stop as fallen or diverged; `contact0`
     the initial contact state (6,) [touching_L, anchor_xL, anchor_yL, touching_R, ...] to continue
     a run (default: penetrating tips anchored where they are).
+
+    Refused before the run (ValueError naming the cause): a start with the torso centre or hip
+    below the ground, or a tip deeper than `limits.max_penetration`; more than MAX_SAMPLES samples
+    or MAX_SUBSTEPS steps per sample; ground springs the step cannot integrate
+    (`bipedsym.ground.check_step`, which warns of too much damping).
     """
     return simulate_batch(
-        [p], [terrain], [controller], np.asarray(q0, dtype=float)[None], np.asarray(qd0, dtype=float)[None],
+        [p], [terrain], [controller], real_array(q0, "q0", 7)[None], real_array(qd0, "qd0", 7)[None],
         duration, sample_dt=sample_dt, step_dt=step_dt, integrator=integrator, backend=backend,
         contact=contact, limits=limits, contact0=None if contact0 is None else [contact0], progress=progress,
     )[0]
@@ -333,9 +384,9 @@ def simulate_batch(
     shape (B, 7) or (7,). A robot that falls or diverges stops being recorded while the others go on.
     Returns B trajectories, as `simulate` would for each.
     """
-    n_sub, n = _check_settings(duration, sample_dt, step_dt, integrator, backend)
-    q0 = finite_array(q0, "q0", 7)
-    qd0 = finite_array(qd0, "qd0", 7)
+    n_sub, n, duration, sample_dt, step_dt = _check_settings(duration, sample_dt, step_dt, integrator, backend)
+    q0 = real_array(q0, "q0", 7)
+    qd0 = real_array(qd0, "qd0", 7)
     if q0.ndim > 2 or qd0.ndim > 2:
         raise ValueError(f"q0 and qd0 must have shape (7,) or (B, 7), got {q0.shape} and {qd0.shape}")
     sizes = {len(v) for v in (p, terrain, controller) if isinstance(v, Sequence)}
@@ -349,12 +400,19 @@ def simulate_batch(
 
     cp = contact or ContactParams()
     limits = limits or FallLimits()
+    for name, value, kind in (("contact", cp, ContactParams), ("limits", limits, FallLimits)):
+        if not isinstance(value, kind):
+            raise TypeError(f"{name} must be a bipedsym.{kind.__name__}, got {type(value).__name__}")
     q0s, qd0s = np.broadcast_to(q0, (B, 7)), np.broadcast_to(qd0, (B, 7))
     c0s = each(None) if contact0 is None else list(contact0)
     runs = [
         _Run(pi, ti, ci, q0s[i].copy(), qd0s[i].copy(), c0s[i], cp, limits, n)
         for i, (pi, ti, ci) in enumerate(zip(each(p), each(terrain), each(controller), strict=True))
     ]
+    for i, r in enumerate(runs):
+        _check_start(r, f"robot {i}: " if B > 1 else "")
+    for pi in {r.p for r in runs}:
+        check_step(cp, pi, integrator, step_dt, sample_dt)
     T = (np.arange(n) + 1) * sample_dt
     bar = _progress(n * B, progress)
     if backend == "compiled" and B == 1:
@@ -392,7 +450,7 @@ class _Run:
         if contact0 is None:
             self.C[0] = initial_contact(p, terrain, q0, qd0, cp)
         else:
-            c0 = finite_array(contact0, "contact0", 6)
+            c0 = real_array(contact0, "contact0", 6)
             if c0.shape != (6,) or not set(c0[[0, 3]]) <= {0.0, 1.0}:
                 raise ValueError(f"contact0 must be (6,) [touching_L, ax_L, ay_L, touching_R, ax_R, ay_R] "
                                  f"with touching 0 or 1, got {c0.tolist()}")

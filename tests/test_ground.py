@@ -129,7 +129,7 @@ def test_rough_terrain_is_seeded_flat_at_first_then_rough():
     [
         ({"k_y": -1.0}, r"ContactParams.k_y == -1.0, must be > 0"),
         ({"mu_s": float("nan")}, r"ContactParams.mu_s == nan"),
-        ({"mu_k": 1.0}, r"mu_k == 1.0 exceeds mu_s == 0.9"),
+        ({"mu_k": 1.0}, r"ContactParams.mu_k == 1.0 exceeds ContactParams.mu_s == 0.9"),
     ],
 )
 def test_bad_contact_constants(change, message):

@@ -168,7 +168,7 @@ def test_joint_positions_end_at_the_tips():
     [
         ({"m0": -1.0}, r"Params.m0 == -1.0, must be > 0"),
         ({"l1": 0.0}, r"Params.l1 == 0.0, must be > 0"),
-        ({"r2": float("nan")}, r"Params.r2 == nan, must be finite"),
+        ({"r2": float("nan")}, r"Params.r2 == nan, must be a finite number"),
         ({"g": -9.81}, r"Params.g == -9.81, must be >= 0"),
         ({"I1": -0.1}, r"Params.I1 == -0.1, must be >= 0"),
         ({"r1": 0.6}, r"Params.r1 == 0.6 exceeds Params.l1 == 0.5"),
@@ -182,7 +182,7 @@ def test_bad_parameters_are_refused_by_name(change, message):
 def test_parameters_reject_unknown_keys_and_wrong_types():
     with pytest.raises(ValueError, match=r"unknown parameter\(s\) \['mass'\]"):
         Params.from_mapping({"mass": 3.0})
-    with pytest.raises(TypeError, match="Params.m1 must be a real number"):
+    with pytest.raises(TypeError, match="Params.m1 == .7., must be a real number"):
         Params(m1="7")
     assert Params.from_mapping({"m0": 25}).m0 == 25.0
 

@@ -167,7 +167,7 @@ def test_bad_joint_commands_and_settings():
         simulate(P, Terrain.flat(), ctrl, q0, qd0, 0.1, step_dt=0.0003)
     with pytest.raises(ValueError, match="integrator == 'rk45', must be one of"):
         simulate(P, Terrain.flat(), ctrl, q0, qd0, 0.1, integrator="rk45")
-    with pytest.raises(ValueError, match="duration == -1.0, must be a finite number > 0"):
+    with pytest.raises(ValueError, match="duration == -1.0, must be > 0"):
         simulate(P, Terrain.flat(), ctrl, q0, qd0, -1.0)
     with pytest.raises(ValueError, match="q0 must be finite"):
         simulate(P, Terrain.flat(), ctrl, q0 * np.nan, qd0, 0.1)
