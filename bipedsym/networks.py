@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from bipedsym import mlp_kernel
+from bipedsym import _io, mlp_kernel
 from bipedsym._validate import finite_array
 from bipedsym.lm import LMResult, lm_minimize
 
@@ -217,8 +217,15 @@ class MLP(torch.nn.Module):
             return
         mag = 0.7 * h ** (1.0 / i)
         w = torch.randn((h, i), generator=gen, dtype=torch.float64)
-        w = mag * w / w.norm(dim=1, keepdim=True).clamp_min(1e-12)
-        b = mag * torch.linspace(-1, 1, h, dtype=torch.float64) * torch.sign(w[:, 0]) if h > 1 else torch.zeros(1)
+        # Row norms and the bias grid in plain Python: torch's vectorised norm and linspace round
+        # differently by CPU (linspace measured to), and the initial point decides LM's whole path.
+        norms = torch.tensor([[max(math.sqrt(math.fsum(v * v for v in row)), 1e-12)] for row in w.tolist()],
+                             dtype=torch.float64)
+        w = mag * w / norms
+        step = 2.0 / (h - 1) if h > 1 else 0.0
+        grid = torch.tensor([-1.0 + step * k if 2 * k < h else 1.0 - step * (h - 1 - k) for k in range(h)],
+                            dtype=torch.float64)
+        b = mag * grid * torch.sign(w[:, 0]) if h > 1 else torch.zeros(1)
         self.hidden.weight.copy_(w)
         self.hidden.bias.copy_(b)
         self.out.weight.copy_(uniform((1, h), 1.0))
@@ -593,7 +600,7 @@ class NARXNetwork:
         for name, sc in (("x", self.x_scaler_), ("y", self.y_scaler_)):
             for attr in ("xmin_", "xmax_", "gain_", "offset_"):
                 arrays[f"{name}_{attr}"] = getattr(sc, attr)
-        np.savez(path, **arrays)
+        _io.savez(path, **arrays)
         return path
 
     @classmethod
