@@ -15,14 +15,17 @@ Results are printed and written to `results/bench.json` (with the machine and ve
 
 from __future__ import annotations
 
+import hashlib
 import os
 import platform
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from bipedsym import __version__, _io
+from bipedsym.cbuild import BUILDS
 from bipedsym.ground import ContactParams, Terrain
 from bipedsym.params import Params
 from bipedsym.simulate import JointCommand, simulate
@@ -69,15 +72,38 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
     settings = dataset.DatasetSettings(duration=duration)
     walk_terrain = dataset.make_terrain(settings, WalkingController(p, terrain).gains.speed)
     q0, qd0 = dataset.start_state(p, walk_terrain)
-    best, outcome = np.inf, None
+    walls: dict[str, list[float]] = {mode: [] for mode in BUILDS}
+    digests = {}
     for _ in range(repeats):
-        controller = WalkingController(p, walk_terrain)
-        t0 = time.perf_counter()
-        traj = simulate(p, walk_terrain, controller, q0, qd0, duration)
-        best, outcome = min(best, time.perf_counter() - t0), traj.outcome
-    out["walk"] = {"wall_s": best, "duration_s": duration, "step_dt": 0.0005, "outcome": str(outcome),
-                   "simulated_s": float(traj.t[-1]), "controller": "walking controller (the data set's)"}
+        for mode in BUILDS:  # interleaved, the same walk in both builds
+            with _build(mode):
+                simulate(p, walk_terrain, WalkingController(p, walk_terrain), q0, qd0, 0.1)  # compile / warm
+                controller = WalkingController(p, walk_terrain)
+                t0 = time.perf_counter()
+                traj = simulate(p, walk_terrain, controller, q0, qd0, duration)
+                walls[mode].append(time.perf_counter() - t0)
+                digests[mode] = hashlib.sha256(traj.q.tobytes() + traj.qd.tobytes()).hexdigest()
+    for mode in BUILDS:
+        key = "walk" if mode == "portable" else f"walk_{mode}"
+        out[key] = {"wall_s": min(walls[mode]), "duration_s": duration, "step_dt": 0.0005, "outcome": str(traj.outcome),
+                    "simulated_s": float(traj.t[-1]), "build": mode, "sha256_q_qd": digests[mode],
+                    "controller": f"walking controller (the data set's), {mode} build"}
+    out["walk_native"]["same_trajectory_as_portable"] = digests["native"] == digests["portable"]
     return out
+
+
+@contextmanager
+def _build(mode: str):
+    """Run the enclosed code (and the worker processes it starts) with $BIPEDSYM_BUILD = mode."""
+    old = os.environ.get("BIPEDSYM_BUILD")
+    os.environ["BIPEDSYM_BUILD"] = mode
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["BIPEDSYM_BUILD"]
+        else:
+            os.environ["BIPEDSYM_BUILD"] = old
 
 
 def bench_compiled(p: Params, repeats: int, batch: int, n_samples: int = 2000) -> dict:
@@ -182,15 +208,21 @@ def bench_training(data_path: Path, repeats: int) -> dict | None:
     data = dataset.load(data_path)
     specs = [(j, (0,), (1,)) for j in range(7)]
     workers = os.cpu_count() or 1
-    backends = ("c", "torch") if mlp_kernel.available() else ("torch",)
+    # (row, backend, build): the compiled kernels in the default portable build and in the native
+    # one, and the torch path (which the build does not change).
+    variants = [("c", "c", "portable"), ("c_native", "c", "native"), ("torch", "torch", "portable")]
+    if not mlp_kernel.available():
+        variants = variants[2:]
+    backends = [row for row, *_ in variants]
     times: dict[str, list[float]] = {b: [] for b in backends}
     epochs: dict[str, list[int]] = {b: [] for b in backends}
     for _ in range(repeats):
-        for b in backends:  # interleaved: this machine's speed drifts by 10-20 % over minutes
-            t0 = time.perf_counter()
-            res = fit_many(data.M, data.q, specs, workers=workers, backend=b)
-            times[b].append(time.perf_counter() - t0)
-            epochs[b].append(sum(r["n_epochs"] for _, net, *_ in res for r in net.restarts_))
+        for row, backend, mode in variants:  # interleaved: this machine's speed drifts by 10-20 % over minutes
+            with _build(mode):
+                t0 = time.perf_counter()
+                res = fit_many(data.M, data.q, specs, workers=workers, backend=backend)
+                times[row].append(time.perf_counter() - t0)
+            epochs[row].append(sum(r["n_epochs"] for _, net, *_ in res for r in net.restarts_))
     # The backends agree to rounding, which can still move an early stop by an epoch or two: the
     # per-epoch time is the like-for-like figure beside the wall time.
     out = {b: {"wall_s": min(times[b]), "runs_s": times[b], "epochs": epochs[b][0], "runs_epochs": epochs[b],
@@ -199,6 +231,9 @@ def bench_training(data_path: Path, repeats: int) -> dict | None:
     out.update(workers=workers, data=str(data_path), data_seed=data.meta.get("seed"))
     if "c" in out:
         out["ratio_torch_over_c"] = out["torch"]["wall_s"] / out["c"]["wall_s"]
+        out["ratio_portable_over_native"] = out["c"]["wall_s"] / out["c_native"]["wall_s"]
+        out["ratio_portable_over_native_per_epoch"] = (out["c"]["ms_per_epoch_per_process"]
+                                                       / out["c_native"]["ms_per_epoch_per_process"])
     return out
 
 
@@ -241,14 +276,18 @@ def report(r: dict) -> str:
         for k, v in r["ratios"].items():
             lines.append(f"ratio bipedsym / MuJoCo, {k}: {v:.1f}x")
     tr = r.get("training")
-    for b in ("c", "torch"):
+    labels = {"c": "compiled LM kernels, portable build", "c_native": "compiled LM kernels, native build",
+              "torch": "torch path"}
+    for b in ("c", "c_native", "torch"):
         if tr and b in tr:
             runs = ", ".join(f"{x:.1f}" for x in tr[b]["runs_s"])
-            lines.append(f"train 7 networks ({b} LM kernels, {tr['workers']} processes): {tr[b]['wall_s']:.2f} s "
+            lines.append(f"train 7 networks ({labels[b]}, {tr['workers']} processes): {tr[b]['wall_s']:.2f} s "
                          f"(runs {runs} s; {tr[b]['epochs']} epochs, "
                          f"{tr[b]['ms_per_epoch_per_process']:.2f} ms per epoch per process)")
     if tr and "ratio_torch_over_c" in tr:
         lines.append(f"ratio torch / compiled kernels, training: {tr['ratio_torch_over_c']:.2f}x")
+        lines.append(f"ratio portable / native build, training: {tr['ratio_portable_over_native']:.2f}x "
+                     f"({tr['ratio_portable_over_native_per_epoch']:.2f}x per epoch)")
     return "\n".join(lines)
 
 
@@ -280,11 +319,13 @@ def markdown(r: dict) -> str:
                     f"| {v['wall_s']:.2f} s | | |")
     tr = r.get("training")
     if tr and "c" in tr and "torch" in tr:
-        rows += ["", "| measured in one run (`make bench`) | compiled LM kernels | torch path | ratio |",
-                 "|---|---|---|---|",
+        c_, n_, t_ = tr["c"], tr["c_native"], tr["torch"]
+        rows += ["", "| measured in one run (`make bench`) | compiled LM kernels, portable build (default) "
+                 "| the same, native build | torch path | torch / portable |",
+                 "|---|---|---|---|---|",
                  f"| seven 5-7-1 networks, 3 initialisations each, {tr['workers']} processes "
-                 f"({tr['c']['epochs']} LM epochs) | {tr['c']['wall_s']:.2f} s | {tr['torch']['wall_s']:.2f} s "
+                 f"({c_['epochs']} LM epochs) | {c_['wall_s']:.2f} s | {n_['wall_s']:.2f} s | {t_['wall_s']:.2f} s "
                  f"| **{tr['ratio_torch_over_c']:.2f}×** |",
-                 f"| the same, per LM epoch and process | {tr['c']['ms_per_epoch_per_process']:.2f} ms "
-                 f"| {tr['torch']['ms_per_epoch_per_process']:.2f} ms | |"]
+                 f"| the same, per LM epoch and process | {c_['ms_per_epoch_per_process']:.2f} ms "
+                 f"| {n_['ms_per_epoch_per_process']:.2f} ms | {t_['ms_per_epoch_per_process']:.2f} ms | |"]
     return "\n".join(rows) + "\n"

@@ -1,9 +1,9 @@
 """Compiled C kernels of the n_inputs - n_hidden (tanh) - 1 (linear) network for LM training.
 
-An LM epoch on the paper's data (N ~ 6800 samples, P = 50 parameters) is one J^T J (a BLAS syrk,
-~1.3 ms on one core here) plus elementwise work: the activations of every trial step and the
-Jacobian's N x P entries. Written as torch operations that work is ~40 small passes over memory
-(~2 ms); here it is two fused C loops (~0.4 ms). J^T J itself stays in BLAS (NumPy's, which runs ``A @ A.T`` as a syrk).
+An LM epoch on the paper's data (N ~ 6800 samples, P = 50 parameters) is one J^T J (N P^2 / 2
+multiply-adds) plus elementwise work: the activations of every trial step and the Jacobian's N x P
+entries. Written as torch operations that work is ~40 small passes over memory; here it is two fused
+C loops, and J^T J is ``gram`` (portable build) or NumPy's BLAS syrk (native build).
 
 Kernels (theta the flat parameter vector of `bipedsym.networks.MLP`: W1 (H, I) row-major, b1 (H),
 w2 (H), b2; X stored transposed as xt (I, N) so every loop runs along samples):
@@ -16,13 +16,27 @@ w2 (H), b2; X stored transposed as xt (I, N) so every loop runs along samples):
 ``mlp_jacobian_rows(I, H, N, theta, xt, r, e, jt, sums)``
     from r the rows jt (P, N) = [J' e]^T, J' the Jacobian without its b2 column (all ones):
     d out/dW1[h, i] = w2[h] (1 - a_h^2) x_i, d out/db1[h] = w2[h] (1 - a_h^2), d out/dw2[h] = a_h;
-    and the sum of every row, which is what the ones column adds. One syrk of jt and these sums
-    give J^T J and J^T e (`normal_equations`).
+    and the sum of every row, which is what the ones column adds. One Gram matrix of jt and these
+    sums give J^T J and J^T e (`normal_equations`).
+``gram(R, N, A, G)``, ``chol_solve(P, A, mu, b, L, x, lmin, dmax)``
+    G = A A^T in a fixed order; (A + mu I) x = -b by Cholesky (the portable build's LM).
 
-Built with -ffp-contract=off and no -ffast-math (each rounding as written, the same operations as the
-torch path, except that the row sums are OpenMP SIMD reductions, summed in a vectorised order that is
-fixed for a given build) and exp vectorised through glibc's libmvec where it exists (x86-64 glibc);
-elsewhere the scalar exp.
+Two builds (`bipedsym.cbuild.build_mode`), both with -ffp-contract=off and no -ffast-math (each
+rounding as written, the same operations as the torch path; sums in LANES interleaved partial sums
+added in a fixed order, so the vector width the compiler picks changes no bit):
+
+portable (default)
+    own exp (fixed operations, four at a time in GCC vector types), and ``gram`` (J^T J, explicit
+    fmas in a fixed order) and ``chol_solve`` (sequential Cholesky) in place of OpenBLAS's syrk and
+    LAPACK's dposv, which pick their kernels, and so their rounding, by CPU. Compiled twice, for
+    generic x86-64 and for AVX2 + FMA, the copy picked at load time; both give the same bits (a CPU
+    without FMA runs the explicit fmas in libm: same results, several times slower training, and a
+    warning). LM's whole path, and so Table 1, is then the same on every x86-64 CPU.
+native
+    -march=native, exp vectorised through glibc's libmvec where it exists (x86-64 glibc; elsewhere
+    the scalar exp), J^T J by NumPy's BLAS and the solve by LAPACK: ~1.5x faster training here, with
+    results that may move in their last bits, and through LM's chaotic path in their third digit,
+    between CPUs.
 """
 
 from __future__ import annotations
@@ -43,44 +57,50 @@ _MLP_C = r"""
 #include <stdint.h>
 #include <string.h>
 
-#if defined(BIPEDSYM_PORTABLE) && defined(__x86_64__) && defined(__GNUC__) && !defined(BIPEDSYM_NO_CLONES)
-/* The portable build compiles for generic x86-64 and adds an AVX2 clone of each kernel, picked at
-   load time: with no FMA contraction and every sum in a fixed order, both give the same bits. */
-#define KERNEL __attribute__((target_clones("avx2", "default")))
-#else
-#define KERNEL
+#ifndef KNAME
+#define KNAME(f) f /* the portable build compiles this file twice, as f_base and f_fma (see build) */
 #endif
+
+/* Helpers on vector types are always inlined: each kernel clone must compile them for its own
+   instruction set (a call between clones would pass the vectors by two different ABIs). */
+#define VINLINE static inline __attribute__((always_inline))
+typedef double v4d __attribute__((vector_size(32)));
+typedef long long v4i __attribute__((vector_size(32)));
+VINLINE v4d load4(const double* p) { v4d v; memcpy(&v, p, sizeof v); return v; }
+VINLINE void store4(double* p, v4d v) { memcpy(p, &v, sizeof v); }
+VINLINE v4d splat4(double x) { return (v4d){x, x, x, x}; }
+VINLINE v4d select4(v4i mask, v4d a, v4d b) { return (v4d)(((v4i)a & mask) | ((v4i)b & ~mask)); }
 
 #if defined(BIPEDSYM_PORTABLE)
 /* exp by fixed operations (no libm: glibc picks an FMA or a plain variant by CPU, and libmvec's
-   variants differ too), so the same bits on every IEEE-754 machine, and vectorisable inline.
+   variants differ too), so the same bits on every IEEE-754 machine; four at a time in GCC vector
+   types (the selections as bit masks, so every instruction set vectorises it the same way).
    x = k ln2 + r (Cody-Waite, ln2_hi with 21 trailing zero bits: k ln2_hi exact), |r| <= 0.347;
    exp(r) by its Taylor series to degree 13 (truncation < 5e-18), evaluated by Estrin's scheme;
-   2^k from the exponent bits.
-   Within ~2 ulp of exp on [-708, 709]; +inf above 709 (exp > 8e307), 0 below -708; NaN stays NaN.
-   The kernels only need 1 / (exp(z) + 1), which saturates to 0 and 1 at those ends. */
-static inline double kexp(double x) {
-  const double shift = 6755399441055744.0; /* 1.5 * 2^52: x + shift rounds x to an integer */
-  const double xc = x > 709.0 ? 709.0 : (x < -708.0 ? -708.0 : x);
-  const double t = xc * 1.4426950408889634 + shift;
-  const double k = t - shift;
-  const double r = (xc - k * 6.93147180369123816490e-01) - k * 1.90821492927058770002e-10;
-  /* Estrin's scheme: the same polynomial in a shallow tree (Horner's 13-deep chain of dependent
-     multiply-adds is latency-bound). */
-  const double r2 = r * r, r4 = r2 * r2, r8 = r4 * r4;
-  const double q0 = 1.0 + r, q1 = 0.5 + r * (1.0 / 6.0), q2 = 1.0 / 24.0 + r * (1.0 / 120.0);
-  const double q3 = 1.0 / 720.0 + r * (1.0 / 5040.0), q4 = 1.0 / 40320.0 + r * (1.0 / 362880.0);
-  const double q5 = 1.0 / 3628800.0 + r * (1.0 / 39916800.0), q6 = 1.0 / 479001600.0 + r * (1.0 / 6227020800.0);
-  const double s0 = q0 + r2 * q1, s1 = q2 + r2 * q3, s2 = q4 + r2 * q5;
-  const double p = (s0 + r4 * s1) + r8 * (s2 + r4 * q6);
-  int64_t ti, si;
-  memcpy(&ti, &t, 8);
-  memcpy(&si, &shift, 8);
-  const int64_t bits = (ti - si + 1023) << 52; /* k + 1023 in [1, 2046]: a normal 2^k */
-  double scale;
-  memcpy(&scale, &bits, 8);
-  const double v = p * scale;
-  return x > 709.0 ? INFINITY : (x < -708.0 ? 0.0 : v);
+   2^k from the exponent bits. Within ~2 ulp of exp on [-708, 709]; +inf above 709 (exp > 8e307),
+   0 below -708; NaN stays NaN. The kernels only need 1 / (exp(z) + 1), which saturates to 0 and 1
+   at those ends. */
+VINLINE v4d kexp4(v4d x) {
+  const v4d shift = splat4(6755399441055744.0); /* 1.5 * 2^52: x + shift rounds x to an integer */
+  const v4i hi = x > 709.0, lo = x < -708.0;
+  const v4d xc = select4(hi, splat4(709.0), select4(lo, splat4(-708.0), x));
+  const v4d t = xc * 1.4426950408889634 + shift;
+  const v4d k = t - shift;
+  const v4d r = (xc - k * 6.93147180369123816490e-01) - k * 1.90821492927058770002e-10;
+  const v4d r2 = r * r, r4 = r2 * r2, r8 = r4 * r4;
+  const v4d q0 = 1.0 + r, q1 = 0.5 + r * (1.0 / 6.0), q2 = 1.0 / 24.0 + r * (1.0 / 120.0);
+  const v4d q3 = 1.0 / 720.0 + r * (1.0 / 5040.0), q4 = 1.0 / 40320.0 + r * (1.0 / 362880.0);
+  const v4d q5 = 1.0 / 3628800.0 + r * (1.0 / 39916800.0), q6 = 1.0 / 479001600.0 + r * (1.0 / 6227020800.0);
+  const v4d s0 = q0 + r2 * q1, s1 = q2 + r2 * q3, s2 = q4 + r2 * q5;
+  const v4d p = (s0 + r4 * s1) + r8 * (s2 + r4 * q6);
+  const v4i bits = ((v4i)t - (v4i)shift + 1023) << 52; /* k + 1023 in [1, 2046]: a normal 2^k */
+  return select4(hi, splat4(INFINITY), select4(lo, splat4(0.0), p * (v4d)bits));
+}
+/* 1 / (exp(z) + 1) in place over z[0..n), four at a time; the tail through the same code. */
+VINLINE void logistic_neg(double* z, long n) {
+  long k = 0;
+  for (; k + 4 <= n; k += 4) store4(z + k, 1.0 / (kexp4(load4(z + k)) + 1.0));
+  for (; k < n; ++k) z[k] = (1.0 / (kexp4(splat4(z[k])) + 1.0))[0];
 }
 #else
 #if defined(__x86_64__) && defined(__GLIBC__) && !defined(BIPEDSYM_SCALAR_EXP)
@@ -88,7 +108,6 @@ static inline double kexp(double x) {
    would also let the compiler reorder sums; declared here, only exp gets vectorised. */
 double exp(double) __attribute__((__simd__("notinbranch")));
 #endif
-#define kexp exp
 #endif
 
 /* Sums in LANES interleaved partial sums (sample n into lane n % LANES), added in a fixed order at
@@ -103,13 +122,13 @@ double exp(double) __attribute__((__simd__("notinbranch")));
       for (int l = 0; l < LANES; ++l) { const long n = n0_ + l; __VA_ARGS__ }    \
     for (int l = 0; nn_ + l < (N); ++l) { const long n = nn_ + l; __VA_ARGS__ }  \
   } while (0)
-static inline double lanes_total(const double* s) {
+VINLINE double lanes_total(const double* s) {
   return ((s[0] + s[4]) + (s[2] + s[6])) + ((s[1] + s[5]) + (s[3] + s[7]));
 }
 
 #define BLOCK 512 /* samples per block: the block's pre-activations stay in L1 */
 
-KERNEL double mlp_residual(int I, int H, long N, const double* th, const double* xt, const double* y,
+double KNAME(mlp_residual)(int I, int H, long N, const double* th, const double* xt, const double* y,
                     double* r, double* e, double bound) {
   const double* W1 = th;
   const double* b1 = th + (long)H * I;
@@ -132,13 +151,18 @@ KERNEL double mlp_residual(int I, int H, long N, const double* th, const double*
         for (long n = 0; n < nb; ++n) z[n] += wji * xi[n];
       }
       const double m = -2.0 * w2[j];
+#if defined(BIPEDSYM_PORTABLE)
+      logistic_neg(z, nb);
+      for (long n = 0; n < nb; ++n) eb[n] += m * z[n];
+#else
       #pragma omp simd
       for (long n = 0; n < nb; ++n) {
         /* exp overflow (z > 709) gives r = 0, tanh = 1: saturates cleanly */
-        const double v = 1.0 / (kexp(z[n]) + 1.0);
+        const double v = 1.0 / (exp(z[n]) + 1.0);
         z[n] = v;
         eb[n] += m * v;
       }
+#endif
     }
     for (long n = 0; n < nb; ++n) sse += eb[n] * eb[n];
     if (sse > bound) break; /* terms are >= 0: the full sum is larger still */
@@ -148,7 +172,7 @@ KERNEL double mlp_residual(int I, int H, long N, const double* th, const double*
 
 /* jt (P, N): the Jacobian's rows but b2's (all ones), then e; sums (P,) the sum of each row
    (b2's entries of J^T J and J^T e, without a syrk row of ones: 51 rows cost ~10 % more than 50). */
-KERNEL void mlp_jacobian_rows(int I, int H, long N, const double* th, const double* xt, const double* r,
+void KNAME(mlp_jacobian_rows)(int I, int H, long N, const double* th, const double* xt, const double* r,
                        const double* e, double* jt, double* sums) {
   const double* w2 = th + (long)H * I + H;
   const long P = (long)H * I + 2 * H + 1;
@@ -190,12 +214,16 @@ KERNEL void mlp_jacobian_rows(int I, int H, long N, const double* th, const doub
 }
 
 /* G (R, R) = A A^T for A (R, N) row-major, every entry in 4 partial sums (sample n into lane n % 4,
-   the lanes added as (s0 + s2) + (s1 + s3)): a fixed order, unlike a BLAS syrk, whose kernel, and
-   so its rounding, OpenBLAS picks by CPU. Blocks of 4 x 2 rows, accumulators in registers. */
-typedef double v4d __attribute__((vector_size(32)));
-static inline v4d load4(const double* p) { v4d v; memcpy(&v, p, sizeof v); return v; }
-static inline double total4(v4d s) { return (s[0] + s[2]) + (s[1] + s[3]); }
-KERNEL void gram(int R, long N, const double* A, double* G) {
+   the lanes added as (s0 + s2) + (s1 + s3)) of explicit fused multiply-adds: a fixed order and
+   IEEE-754's exactly specified fma, the same bits whether the CPU has FMA units or libm emulates
+   them; unlike a BLAS syrk, whose kernel, and so its rounding, OpenBLAS picks by CPU. Blocks of
+   4 x 2 rows, accumulators in registers. */
+VINLINE v4d fma4(v4d a, v4d b, v4d c) {
+  return (v4d){__builtin_fma(a[0], b[0], c[0]), __builtin_fma(a[1], b[1], c[1]),
+               __builtin_fma(a[2], b[2], c[2]), __builtin_fma(a[3], b[3], c[3])};
+}
+VINLINE double total4(v4d s) { return (s[0] + s[2]) + (s[1] + s[3]); }
+void KNAME(gram)(int R, long N, const double* A, double* G) {
   const long N4 = N - N % 4;
   for (int i0 = 0; i0 < R; i0 += 4) {
     const double* a[4];
@@ -208,13 +236,13 @@ KERNEL void gram(int R, long N, const double* A, double* G) {
         const v4d b0 = load4(b[0] + n), b1 = load4(b[1] + n);
         for (int u = 0; u < 4; ++u) {
           const v4d au = load4(a[u] + n);
-          s[u][0] += au * b0;
-          s[u][1] += au * b1;
+          s[u][0] = fma4(au, b0, s[u][0]);
+          s[u][1] = fma4(au, b1, s[u][1]);
         }
       }
       for (long n = N4; n < N; ++n) /* the tail, sample n in lane n % 4 */
         for (int u = 0; u < 4; ++u)
-          for (int v = 0; v < 2; ++v) s[u][v][n - N4] += a[u][n] * b[v][n];
+          for (int v = 0; v < 2; ++v) s[u][v][n - N4] = __builtin_fma(a[u][n], b[v][n], s[u][v][n - N4]);
       for (int u = 0; u < 4 && i0 + u < R; ++u)
         for (int v = 0; v < 2 && j0 + v < R; ++v)
           G[(long)(i0 + u) * R + j0 + v] = G[(long)(j0 + v) * R + i0 + u] = total4(s[u][v]);
@@ -226,7 +254,7 @@ KERNEL void gram(int R, long N, const double* A, double* G) {
    every CPU, unlike LAPACK's blocked, CPU-dispatched potrf). L (P, P) is workspace (lower
    triangle). Returns 0, or j + 1 when pivot j is not positive; *lmin the smallest diagonal of L,
    *dmax the largest diagonal of A + mu I (the caller's test for a pivot at rounding level). */
-int chol_solve(int P, const double* A, double mu, const double* b, double* L, double* x,
+int KNAME(chol_solve)(int P, const double* A, double mu, const double* b, double* L, double* x,
                double* lmin, double* dmax) {
   double dm = -INFINITY, lm = INFINITY;
   for (int j = 0; j < P; ++j) dm = fmax(dm, A[(long)j * P + j] + mu);
@@ -259,6 +287,45 @@ int chol_solve(int P, const double* A, double mu, const double* b, double* L, do
 }
 """
 
+_DISPATCH_C = r"""
+/* The portable build's entry points: the AVX2 + FMA copy where the CPU has both, else the generic
+   x86-64 one (which computes the same bits; its explicit fmas then run in libm, slowly). */
+double mlp_residual_base(int, int, long, const double*, const double*, const double*, double*, double*, double);
+double mlp_residual_fma(int, int, long, const double*, const double*, const double*, double*, double*, double);
+void mlp_jacobian_rows_base(int, int, long, const double*, const double*, const double*, const double*, double*,
+                            double*);
+void mlp_jacobian_rows_fma(int, int, long, const double*, const double*, const double*, const double*, double*,
+                           double*);
+void gram_base(int, long, const double*, double*);
+void gram_fma(int, long, const double*, double*);
+int chol_solve_base(int, const double*, double, const double*, double*, double*, double*, double*);
+int chol_solve_fma(int, const double*, double, const double*, double*, double*, double*, double*);
+
+int bipedsym_hardware_fma(void) {
+  static int has = -1;
+  if (has < 0) {
+    __builtin_cpu_init();
+    has = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  }
+  return has;
+}
+double mlp_residual(int I, int H, long N, const double* th, const double* xt, const double* y, double* r,
+                    double* e, double bound) {
+  return (bipedsym_hardware_fma() ? mlp_residual_fma : mlp_residual_base)(I, H, N, th, xt, y, r, e, bound);
+}
+void mlp_jacobian_rows(int I, int H, long N, const double* th, const double* xt, const double* r, const double* e,
+                       double* jt, double* sums) {
+  (bipedsym_hardware_fma() ? mlp_jacobian_rows_fma : mlp_jacobian_rows_base)(I, H, N, th, xt, r, e, jt, sums);
+}
+void gram(int R, long N, const double* A, double* G) {
+  (bipedsym_hardware_fma() ? gram_fma : gram_base)(R, N, A, G);
+}
+int chol_solve(int P, const double* A, double mu, const double* b, double* L, double* x, double* lmin,
+               double* dmax) {
+  return (bipedsym_hardware_fma() ? chol_solve_fma : chol_solve_base)(P, A, mu, b, L, x, lmin, dmax);
+}
+"""
+
 _FLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd")
 if platform.machine() in ("x86_64", "AMD64"):
     # gcc's znver1 tuning splits vectors to 128 bits; 4-wide exp is ~1.4x faster there (measured).
@@ -283,10 +350,22 @@ def build(vector_exp: bool = True, extra_flags: tuple[str, ...] = ()) -> ctypes.
         src.write_text(_MLP_C)
         return [src]
 
+    def write_dispatched(tmp: Path) -> list[Path]:
+        (tmp / "mlp_kernel.h").write_text(_MLP_C)
+        (tmp / "base.c").write_text('#define KNAME(f) f##_base\n#include "mlp_kernel.h"\n')
+        (tmp / "fma.c").write_text('#pragma GCC target("avx2,fma")\n'
+                                   '#define KNAME(f) f##_fma\n#include "mlp_kernel.h"\n')
+        (tmp / "dispatch.c").write_text(_DISPATCH_C)
+        return [tmp / "base.c", tmp / "fma.c", tmp / "dispatch.c"]
+
     flags = (*_FLAGS, *arch_flags(), *extra_flags)
     if portable():
-        return load_library("mlp_kernel_portable", [_MLP_C], write_sources, (*flags, "-DBIPEDSYM_PORTABLE"),
-                            hint=_HINT)
+        # Generic x86-64 code plus an AVX2 + FMA copy, picked at load time by the CPU; both give the
+        # same bits (no contraction, fixed-order sums, the only fmas explicit). -DBIPEDSYM_NO_CLONES
+        # (tests) builds the one copy the flags ask for.
+        single = platform.machine() not in ("x86_64", "AMD64") or "-DBIPEDSYM_NO_CLONES" in extra_flags
+        return load_library("mlp_kernel_portable", [_MLP_C, _DISPATCH_C], write_sources if single else write_dispatched,
+                            (*flags, "-DBIPEDSYM_PORTABLE"), hint=_HINT)
     if vector_exp:
         try:
             return load_library("mlp_kernel", [_MLP_C], write_sources, flags, ("-lm", "-lmvec"), hint=_HINT)
@@ -308,6 +387,10 @@ def _library(mode: str, vector_exp: bool, extra_flags: tuple[str, ...]) -> ctype
     lib.gram.argtypes = [ctypes.c_int, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p]
     lib.chol_solve.restype = ctypes.c_int
     lib.chol_solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_double] + [ctypes.c_void_p] * 5
+    if hasattr(lib, "bipedsym_hardware_fma") and not lib.bipedsym_hardware_fma():
+        warnings.warn("this CPU has no AVX2/FMA: the portable LM kernels emulate their fused multiply-adds in libm "
+                      "(the same results, several times slower training); BIPEDSYM_BUILD=native trains faster here, "
+                      "with results reproducible on this machine only", RuntimeWarning, stacklevel=3)
     return lib
 
 
