@@ -7,6 +7,16 @@ reads both back and refuses an npz without its json, a json without its npz, or 
 different runs, naming the file. `sweep` runs many seeds in parallel for the robustness table. A
 walk that falls raises `WalkFailed` and writes nothing.
 
+A sweep into a folder (``walk_SEED.npz`` per seed) reuses a seed's file only when what it records
+-- the dataset settings, body parameters, contact constants, controller (name and gains) and the
+bipedsym version -- equals what is asked for (`recorded_differences`); any other file, an orphan
+or a mismatched pair included, is walked and written again, and the stale file of a seed whose
+new walk fails is removed, so the folder never holds a walk of other settings under a seed of the
+sweep. Each summary row says what happened to the file (``file``: new, skipped, rewritten,
+removed, none) and why (``reason``). `write_summary` merges the rows into the folder's
+``summary.json`` under a lock (``.summary.lock``), so sweeps into one folder at the same time
+keep each other's rows.
+
 ``walk.npz`` arrays: t (N,) s; q, qd (N, 7); M (N, 4) N m; F (N, 4) N; contact (N, 2) bool [L, R];
 terrain (n, 2) m. ``walk.json``: params, contact, controller (name, gains), terrain, seed,
 sample_dt, step_dt, integrator, duration, outcome, version, npz_sha256.
@@ -14,10 +24,15 @@ sample_dt, step_dt, integrator, duration, outcome, version, npz_sha256.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import hashlib
+import json
 import math
 import os
-from collections.abc import Iterable
+import re
+import signal
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,11 +41,20 @@ import numpy as np
 from bipedsym import __version__, _io
 from bipedsym._settings import Settings
 from bipedsym.ground import ContactParams, Terrain
+from bipedsym.integrate import INTEGRATORS
 from bipedsym.params import Params
 from bipedsym.simulate import Trajectory, simulate
 
 ARRAYS = ("t", "q", "qd", "M", "F", "contact", "terrain")
 REMEDY = "create it with `make dataset` (or `bipedsym dataset --out PATH`)"
+#: Most seeds one sweep (or robustness table) takes: `parse_seeds` refuses more, before any list is built.
+MAX_SEEDS = 100_000
+#: Seconds a sweep waits for a Dask scheduler to answer before giving up (an OSError naming it).
+CONNECT_TIMEOUT_S = 5.0
+SUMMARY = "summary.json"
+SUMMARY_LOCK = ".summary.lock"
+#: What a sweep compares before it reuses a seed's file: these entries of its .json.
+IDENTITY = ("settings", "params", "contact", "controller", "version")
 
 
 class WalkFailed(RuntimeError):
@@ -78,6 +102,8 @@ class DatasetSettings(Settings):
             raise ValueError(f"min_speed_fraction == {self.min_speed_fraction!r}, must be in (0, 1]")
         if not (0 <= self.amplitude < 0.2):
             raise ValueError(f"amplitude == {self.amplitude!r}, must be in [0, 0.2) m")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator == {self.integrator!r}, must be one of {sorted(INTEGRATORS)}")
 
 
 def start_state(p: Params, terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
@@ -204,57 +230,147 @@ PAPER_MEANS = {"y0": 1.1168e-4 / 0.0081e-2, "alpha": 6.9002e-4 / 1.3053e-2,
 
 
 def parse_seeds(text: str) -> list[int]:
-    """'0-999' or '1,5,7' or '3' -> list of seeds."""
-    seeds: list[int] = []
+    """'0-999' or '1,5,7' or '3' -> list of seeds, in the order given, each once. At most
+    `MAX_SEEDS` of them: a larger range is refused before it is expanded."""
+    seeds: dict[int, None] = {}  # ordered and without repeats: one job per seed, never two writing one file
     for part in text.split(","):
         part = part.strip()
-        try:
-            if "-" in part:
-                lo, hi = (int(v) for v in part.split("-", 1))
-                if hi < lo:
-                    raise ValueError
-                seeds.extend(range(lo, hi + 1))
-            else:
-                seeds.append(int(part))
-        except ValueError:
-            raise ValueError(f"--seeds {text!r}: expected e.g. '0-999' or '1,5,7', got part {part!r}") from None
-    if any(s < 0 for s in seeds):
-        raise ValueError(f"--seeds {text!r}: seeds must be >= 0")
-    return seeds
+        m = re.fullmatch(r"(-?\d+)(?:\s*-\s*(-?\d+))?", part)
+        if m is None:
+            raise ValueError(f"--seeds {text!r}: expected e.g. '0-999' or '1,5,7', got part {part!r}")
+        span = [int(m[1]), int(m[2] if m[2] is not None else m[1])]
+        if min(span) < 0:
+            raise ValueError(f"--seeds {text!r}: seeds must be >= 0, got part {part!r}")
+        if span[1] < span[0]:
+            raise ValueError(f"--seeds {text!r}: expected e.g. '0-999' or '1,5,7', got part {part!r} (a range "
+                             f"runs from low to high)")
+        if span[1] - span[0] + 1 + len(seeds) > MAX_SEEDS:
+            raise ValueError(f"--seeds {text!r} holds more than MAX_SEEDS == {MAX_SEEDS} seeds "
+                             f"(part {part!r} alone: {span[1] - span[0] + 1}); sweep in pieces of at most {MAX_SEEDS}")
+        seeds.update(dict.fromkeys(range(span[0], span[1] + 1)))
+    return list(seeds)
+
+
+def _plain(obj):
+    """`obj` as it reads back from JSON (tuples become lists, ints stay ints), for comparisons."""
+    return json.loads(json.dumps(obj))
+
+
+def requested_record(seed: int, settings: dict, params: dict, contact: dict, gains: dict) -> dict:
+    """The entries of a seed file's .json (those named in `IDENTITY`) that a sweep with these
+    settings would write, as they read back from JSON."""
+    from bipedsym.controller import WalkingController
+
+    return _plain({"settings": {**settings, "seed": seed}, "params": params, "contact": contact,
+                   "controller": {"name": WalkingController.name, "gains": gains}, "version": __version__})
+
+
+def settings_id(record: dict) -> str:
+    """A short fingerprint of a `requested_record` without its seed: rows of one sweep share it."""
+    plain = {**record, "settings": {k: v for k, v in record["settings"].items() if k != "seed"}}
+    return hashlib.sha256(json.dumps(plain, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def recorded_differences(meta: dict, requested: dict, *, most: int = 3) -> list[str]:
+    """What a seed file's metadata records differently from `requested` (a `requested_record`), as
+    phrases such as "contact.k_y == 200000.0, requested 100000.0"; empty when the file may be reused."""
+    out: list[str] = []
+
+    def walk(path: str, have, want):
+        if isinstance(want, dict) and isinstance(have, dict):
+            for key in sorted(set(want) | set(have)):
+                if key not in have:
+                    out.append(f"{path}{key} not recorded, requested {want[key]!r}")
+                elif key not in want:
+                    out.append(f"{path}{key} == {have[key]!r} recorded, not a requested setting")
+                else:
+                    walk(f"{path}{key}.", have[key], want[key])
+        elif have != want or type(have) is not type(want) and not (
+                isinstance(have, int | float) and isinstance(want, int | float)):
+            out.append(f"{path.rstrip('.')} == {have!r}, requested {want!r}")
+
+    for key in IDENTITY:
+        if key not in meta:
+            out.append(f"{key} not recorded")
+        else:
+            walk(f"{key}.", meta[key], requested[key])
+    if len(out) > most:
+        out = [*out[:most], f"and {len(out) - most} more"]
+    return out
+
+
+def _remove_pair(path: Path) -> None:
+    """Remove a seed file's pair, its json first (an npz left alone is never reused)."""
+    path.with_suffix(".json").unlink(missing_ok=True)
+    path.unlink(missing_ok=True)
 
 
 def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, contact: dict, gains: dict) -> dict:
     """One sweep job (top-level so worker processes can import it); returns its summary row.
-    With out_dir None the walk is only evaluated, not written."""
+    With out_dir None the walk is only evaluated, not written. Otherwise an existing file is
+    reused only when its recorded settings equal these (see the module docstring)."""
     from bipedsym.controller import WalkGains
 
     path = Path(out_dir or ".") / f"walk_{seed:05d}.npz"
+    extra: dict = {}
     if out_dir is not None:
-        try:  # a whole pair is skipped; an orphan or a mismatched pair is walked and written again
+        requested = requested_record(seed, settings, params, contact, gains)
+        extra = {"settings_id": settings_id(requested)}
+        try:  # a whole pair of the same settings is skipped; anything else is walked and written again
             meta = _io.pair_meta(path)
-        except (OSError, ValueError):
-            pass
+        except FileNotFoundError:
+            extra.update(file="new")
+        except (OSError, ValueError) as exc:
+            extra.update(file="rewritten", reason=f"unreadable: {exc}")
         else:
-            return {"seed": seed, "outcome": "ok (existing)", "speed": meta.get("mean_speed"),
-                    "max_pitch": meta.get("max_abs_alpha"), "final_amplitude": meta["terrain"]["amplitude"]}
+            differs = recorded_differences(meta, requested)
+            if not differs:
+                return {"seed": seed, "outcome": "ok (existing)", "speed": meta.get("mean_speed"),
+                        "max_pitch": meta.get("max_abs_alpha"), "final_amplitude": meta["terrain"]["amplitude"],
+                        **extra, "file": "skipped"}
+            extra.update(file="rewritten", reason="recorded " + "; ".join(differs))
     s = DatasetSettings.from_mapping({**settings, "seed": seed})
     try:
         traj, terrain, meta = make_walk(s, Params(**params), ContactParams(**contact), WalkGains(**gains))
     except WalkFailed as exc:
+        if extra.get("file") == "rewritten":  # the stale file must not stand in for this seed
+            _remove_pair(path)
+            extra["file"] = "removed"
+        elif out_dir is not None:
+            extra["file"] = "none"
         return {"seed": seed, "outcome": "failed", "message": str(exc), "final_amplitude": s.amplitude,
-                "walked_s": exc.walked_s}
+                "walked_s": exc.walked_s, **extra}
     if out_dir is not None:
         write(path, traj, terrain, meta)
     return {"seed": seed, "outcome": "ok", "speed": meta["mean_speed"], "max_pitch": meta["max_abs_alpha"],
-            "final_amplitude": s.amplitude}
+            "final_amplitude": s.amplitude, **extra}
+
+
+def check(settings: DatasetSettings, p: Params, contact: ContactParams, gains) -> None:
+    """Refuse, before any walk starts, what every walk of these settings would refuse: the ground
+    springs against the integration step, and the terrain's shape (a ValueError naming the value)."""
+    from bipedsym.ground import check_step
+
+    check_step(contact, p, settings.integrator, settings.step_dt, settings.sample_dt)
+    make_terrain(settings, gains.speed)
+
+
+def _ignore_interrupt() -> None:  # pragma: no cover - runs in the worker processes
+    """Worker initialiser: Ctrl-C is the parent's to handle (it cancels the sweep); a worker
+    finishes its seed and exits instead of printing a traceback of its own."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSettings, p: Params,
           contact: ContactParams, gains, workers: int | None = None, scheduler: str | None = None,
           progress: bool = True) -> list[dict]:
     """Run many seeds in parallel (local processes, or a Dask cluster at `scheduler`); a failing
-    seed does not stop the sweep, and seeds already written are skipped."""
+    seed does not stop the sweep, and seeds already written with the same settings are skipped
+    (others are rewritten: see the module docstring). Settings every walk would refuse are
+    refused first, with nothing started. Ctrl-C cancels the seeds not yet started and returns once
+    the seeds under way have finished (their files are whole)."""
     seeds = list(seeds)
+    check(settings, p, contact, gains)
     common = {k: v for k, v in dataclasses.asdict(settings).items() if k != "seed"}
     job = (None if out_dir is None else str(out_dir), common, p.as_dict(), contact.as_dict(), gains.as_dict())
     if out_dir is not None:
@@ -263,8 +379,8 @@ def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSetting
         try:
             from dask.distributed import Client
         except ImportError:
-            raise ValueError("--scheduler needs dask.distributed: pip install 'dask[distributed]'") from None
-        with Client(scheduler) as client:
+            raise ValueError("--scheduler needs dask.distributed: pip install 'bipedsym[cluster]'") from None
+        with Client(scheduler, timeout=CONNECT_TIMEOUT_S) as client:
             futures = [client.submit(run_seed, s, *job, pure=False) for s in seeds]
             return sorted(client.gather(futures), key=lambda r: r["seed"])
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -272,10 +388,24 @@ def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSetting
     from tqdm import tqdm
 
     rows = []
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
+    counts: dict[str, int] = {}
+    pool = ProcessPoolExecutor(max_workers=workers or os.cpu_count(), initializer=_ignore_interrupt)
+    try:
         futures = [pool.submit(run_seed, s, *job) for s in seeds]
-        for f in tqdm(as_completed(futures), total=len(futures), disable=not progress, desc="seeds"):
-            rows.append(f.result())
+        with tqdm(as_completed(futures), total=len(futures), disable=not progress, desc="seeds") as bar:
+            for f in bar:
+                row = f.result()
+                rows.append(row)
+                key = row.get("file", row["outcome"])
+                counts[key] = counts.get(key, 0) + 1
+                bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in sorted(counts.items())), refresh=False)
+    except BaseException:
+        # Cancel what has not started and wait for the seeds under way (a second Ctrl-C stops the
+        # wait): without the wait the executor could be collected before its manager thread cancels,
+        # and every queued seed would still run.
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown()
     return sorted(rows, key=lambda r: r["seed"])
 
 
@@ -308,7 +438,9 @@ def robustness_markdown(table: dict, duration: float) -> str:
     return "\n".join(lines) + "\n"
 
 
-def summary_table(rows: list[dict]) -> str:
+def summary_table(rows: list[dict], *, most: int = 10) -> str:
+    """The sweep in a few lines: how many seeds walked, speeds, worst pitch, what happened to each
+    seed's file (new, skipped, rewritten, removed) and why, and each failure (at most `most` of a kind)."""
     ok = [r for r in rows if r["outcome"].startswith("ok")]
     lines = [f"{len(ok)} of {len(rows)} seeds walked the full duration ({100 * len(ok) / max(len(rows), 1):.0f} %)"]
     speeds = [r["speed"] for r in ok if r.get("speed") is not None]
@@ -317,7 +449,71 @@ def summary_table(rows: list[dict]) -> str:
         lines.append(f"mean speed {np.mean(speeds):.3f} m/s (min {np.min(speeds):.3f}, max {np.max(speeds):.3f})")
     if pitches:
         lines.append(f"worst torso pitch {np.max(pitches):.3f} rad")
-    for r in rows:
-        if not r["outcome"].startswith("ok"):
-            lines.append(f"  seed {r['seed']}: {r.get('message', r['outcome'])}")
+    files = [r["file"] for r in rows if "file" in r]
+    if files:
+        words = {"new": "new", "skipped": "skipped (same settings recorded)", "rewritten": "rewritten (other settings "
+                 "recorded, or unreadable)", "removed": "removed (other settings recorded, and the new walk failed)",
+                 "none": "not written (the walk failed)"}
+        lines.append("files: " + ", ".join(f"{files.count(k)} {w}" for k, w in words.items() if k in files))
+        changed = [r for r in rows if r.get("file") in ("rewritten", "removed")]
+        lines += [f"  seed {r['seed']}: {r['file']}: {r.get('reason', '')}" for r in changed[:most]]
+        if len(changed) > most:
+            lines.append(f"  ... and {len(changed) - most} more rewritten (their reasons are in {SUMMARY})")
+    failed = [r for r in rows if not r["outcome"].startswith("ok")]
+    lines += [f"  seed {r['seed']}: {r.get('message', r['outcome'])}" for r in failed[:most]]
+    if len(failed) > most:
+        lines.append(f"  ... and {len(failed) - most} more failed (see {SUMMARY})")
     return "\n".join(lines)
+
+
+@contextlib.contextmanager
+def _summary_lock(folder: Path) -> Iterator[None]:
+    """An exclusive `flock` on ``folder/.summary.lock`` (created if need be), held for the block."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    fd = os.open(folder / SUMMARY_LOCK, os.O_RDWR | os.O_CREAT, _io.file_mode())
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def read_summary(out_dir: str | Path) -> list[dict]:
+    """The rows of ``out_dir/summary.json`` ([] when there is none); a ValueError naming the file
+    when it is not a JSON list of rows with integer seeds."""
+    path = Path(out_dir) / SUMMARY
+    try:
+        rows = json.loads(path.read_text())
+    except FileNotFoundError:
+        return []
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} is not valid JSON ({exc})") from None
+    if not (isinstance(rows, list) and all(isinstance(r, dict) and type(r.get("seed")) is int for r in rows)):
+        raise ValueError(f"{path} is not a list of rows with integer seeds")
+    return rows
+
+
+def write_summary(out_dir: str | Path, rows: list[dict]) -> tuple[Path, list[dict]]:
+    """Merge `rows` into ``out_dir/summary.json`` by seed (a new row replaces the old one of its
+    seed, rows of other seeds stay) and write it atomically, all under an exclusive lock on
+    ``out_dir/.summary.lock``, so sweeps finishing at the same time keep each other's rows.
+    Returns (path, merged rows, sorted by seed). An unreadable summary is not merged but kept
+    beside it as ``summary.json.unreadable`` (it would otherwise be lost)."""
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / SUMMARY
+    with _summary_lock(folder):
+        try:
+            old = read_summary(folder)
+        except ValueError:
+            os.replace(path, path.with_name(SUMMARY + ".unreadable"))
+            old = []
+        merged = {r["seed"]: r for r in old}
+        merged.update({r["seed"]: r for r in rows})
+        out = [merged[k] for k in sorted(merged)]
+        _io.write_json(path, out)
+    return path, out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -118,3 +119,108 @@ def test_robustness_cli_writes_table_json_and_curve(tmp_path, capsys):
     assert all(row["success_rate"] == 1.0 for row in table.values())  # 0.5 s: the start from rest, flat ground
     assert (tmp_path / "rob.md").read_text().startswith("| final roughness")
     assert (tmp_path / "rob.png").stat().st_size > 0
+
+
+# -- sweeps that never reuse the wrong file -------------------------------------------------------
+
+SWEEP = {"settings": SHORT, "p": Params(), "contact": dataset.ContactParams(), "gains": WalkGains(), "workers": 1,
+         "progress": False}
+
+
+@pytest.mark.parametrize(
+    ("change", "recorded"),
+    [
+        ({"p": Params(m0=31.0)}, "params.m0 == 30.0, requested 31.0"),
+        ({"contact": dataset.ContactParams(k_y=1.2e5)}, "contact.k_y == 100000.0, requested 120000.0"),
+        ({"gains": WalkGains(kp_torso=1400.0)}, "controller.gains.kp_torso == 1434.7583597065905, requested 1400.0"),
+        ({"settings": SHORT.replace(amplitude=0.01)}, "settings.amplitude == 0.02, requested 0.01"),
+    ],
+    ids=["params", "contact", "gains", "settings"],
+)
+def test_a_seed_file_of_other_settings_is_rewritten(tmp_path, change, recorded):
+    [row] = dataset.sweep([0], tmp_path, **SWEEP)
+    assert row["outcome"] == "ok" and row["file"] == "new"
+    [row] = dataset.sweep([0], tmp_path, **SWEEP)
+    assert row["outcome"] == "ok (existing)" and row["file"] == "skipped"
+    [row] = dataset.sweep([0], tmp_path, **{**SWEEP, **change})
+    assert row["outcome"] == "ok" and row["file"] == "rewritten"
+    assert row["reason"] == f"recorded {recorded}"
+    meta = dataset.load(tmp_path / "walk_00000.npz").meta
+    assert not dataset.recorded_differences(meta, dataset.requested_record(
+        0, {k: v for k, v in dataclasses.asdict(change.get("settings", SHORT)).items() if k != "seed"},
+        change.get("p", Params()).as_dict(), change.get("contact", dataset.ContactParams()).as_dict(),
+        change.get("gains", WalkGains()).as_dict()))
+    [again] = dataset.sweep([0], tmp_path, **{**SWEEP, **change})
+    assert again["file"] == "skipped" and again["settings_id"] == row["settings_id"]
+    assert "rewritten (other settings recorded" in dataset.summary_table([row])
+    assert f"seed 0: rewritten: recorded {recorded}" in dataset.summary_table([row])
+
+
+def test_an_unreadable_seed_file_is_rewritten_and_a_stale_one_removed_when_the_walk_fails(tmp_path):
+    dataset.sweep([0, 7], tmp_path, **SWEEP)
+    (tmp_path / "walk_00000.npz").write_bytes(b"damaged")
+    weak = {**SWEEP, "settings": SHORT.replace(duration=5.0), "gains": WalkGains(kp_knee=5.0, kp_torso=5.0)}
+    rows = dataset.sweep([0, 7], tmp_path, **weak)
+    assert [(r["outcome"], r["file"]) for r in rows] == [("failed", "removed"), ("failed", "removed")]
+    assert not list(tmp_path.glob("walk_*"))  # no walk of other settings stands in for a seed of this sweep
+    [row] = dataset.sweep([0], tmp_path, **SWEEP)
+    (tmp_path / "walk_00000.npz").write_bytes(b"damaged")
+    [row] = dataset.sweep([0], tmp_path, **SWEEP)
+    assert row["file"] == "rewritten" and row["reason"].startswith("unreadable: ") and row["outcome"] == "ok"
+    [row] = dataset.sweep([0], tmp_path, **SWEEP)
+    assert row["file"] == "skipped"
+
+
+def test_summary_rows_are_merged_by_seed(tmp_path):
+    dataset.write_summary(tmp_path, [{"seed": 3, "outcome": "ok"}, {"seed": 1, "outcome": "failed"}])
+    path, merged = dataset.write_summary(tmp_path, [{"seed": 1, "outcome": "ok"}, {"seed": 2, "outcome": "ok"}])
+    assert merged == json.loads(path.read_text()) == [
+        {"seed": 1, "outcome": "ok"}, {"seed": 2, "outcome": "ok"}, {"seed": 3, "outcome": "ok"}]
+    path.write_text("[{")
+    _, merged = dataset.write_summary(tmp_path, [{"seed": 5, "outcome": "ok"}])
+    assert merged == [{"seed": 5, "outcome": "ok"}]
+    assert (tmp_path / "summary.json.unreadable").read_text() == "[{"  # kept, not lost
+
+
+def test_summary_writers_at_the_same_time_keep_every_row(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(8) as pool:
+        list(pool.map(lambda s: dataset.write_summary(tmp_path, [{"seed": s, "outcome": "ok"}]), range(32)))
+    assert [r["seed"] for r in dataset.read_summary(tmp_path)] == list(range(32))
+    assert not list(tmp_path.glob(".*.tmp*"))
+
+
+def test_two_sweeps_into_one_folder_at_the_same_time(tmp_path):
+    """Seeds 0-1 and 2-3 swept by two processes at once: summary.json holds all four."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "sweep"
+    cmds = [[sys.executable, "-m", "bipedsym", "dataset", "--seeds", seeds, "--out-dir", str(out), "--duration",
+             "0.3", "--workers", "1"] for seeds in ("0-1", "2-3")]
+    procs = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for c in cmds]
+    results = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], results
+    rows = json.loads((out / "summary.json").read_text())
+    assert [r["seed"] for r in rows] == [0, 1, 2, 3] and all(r["file"] == "new" for r in rows)
+    assert sorted(p.name for p in out.glob("walk_*.npz")) == [f"walk_0000{s}.npz" for s in range(4)]
+    assert "files: 2 new" in results[0][0] and "4 seeds in all" in results[0][0] + results[1][0]
+
+
+def test_cli_sweep_says_what_it_did_with_each_file(tmp_path, capsys):
+    argv = ["dataset", "--seeds", "0-1", "--out-dir", str(tmp_path), "--duration", "0.3", "--workers", "1"]
+    assert main(argv) == 0
+    assert "files: 2 new" in capsys.readouterr().out
+    assert main([*argv[:2], "0-2", *argv[3:]]) == 0
+    assert "files: 1 new, 2 skipped (same settings recorded)" in capsys.readouterr().out
+    assert main([*argv, "--amplitude", "0.01"]) == 0
+    out = capsys.readouterr().out
+    assert "files: 2 rewritten" in out and "seed 0: rewritten: recorded settings.amplitude == 0.02" in out
+    assert "3 seeds in all; it now holds rows of 2 different settings" in out
+
+
+def test_parse_seeds_keeps_order_and_drops_repeats():
+    assert dataset.parse_seeds("3, 1-2,2,0") == [3, 1, 2, 0]
+    with pytest.raises(ValueError, match=r"holds more than MAX_SEEDS"):
+        dataset.parse_seeds(f"0-{dataset.MAX_SEEDS}")
