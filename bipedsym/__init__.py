@@ -10,10 +10,11 @@ symbolically, simulated on rough ground, learned by small networks, reused in op
 
 from importlib.metadata import PackageNotFoundError, version
 
-from bipedsym import model
-from bipedsym.ground import ContactParams, Terrain
-from bipedsym.params import Params
-from bipedsym.simulate import FallLimits, JointCommand, Outcome, Trajectory, simulate, simulate_batch
+from bipedsym import _compat, model
+from bipedsym.model import Params
+from bipedsym.sim import ContactParams, FallLimits, JointCommand, Outcome, Terrain, Trajectory, simulate, simulate_batch
+
+_compat.install()  # the 0.1 module paths (bipedsym.simulate, bipedsym.dataset, ...) as deprecated aliases
 
 try:
     __version__ = version("bipedsym")
@@ -24,7 +25,7 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree wi
 
 def load_surrogate(path):
     """The seven trained networks saved by `make train` (results/models) as a one-step model."""
-    from bipedsym.train import load_surrogate as _load
+    from bipedsym.learn.surrogate import load_surrogate as _load
 
     return _load(path)
 

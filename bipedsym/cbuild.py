@@ -1,7 +1,7 @@
 """Compile C sources with the system compiler into a cached shared library, and load it (ctypes).
 
-Both compiled paths of bipedsym use it: the simulator's sample function (`bipedsym.compiled`,
-CasADi-generated code) and the network kernels of LM training (`bipedsym.mlp_kernel`).
+Both compiled paths of bipedsym use it: the simulator's sample function (`bipedsym.sim.compiled`,
+CasADi-generated code) and the network kernels of LM training (`bipedsym.learn.mlp_kernel`).
 
 Builds (``$BIPEDSYM_BUILD``, see `build_mode`):
 

@@ -7,14 +7,14 @@ Failing early and cleanly
 -------------------------
 Every subcommand checks all of its options before any simulation, optimisation or training
 starts: option values and their combinations (``--workers`` with ``--scheduler`` is refused, so
-is ``--out`` with ``--seeds``), seed ranges (at most `bipedsym.dataset.MAX_SEEDS` seeds), the
+is ``--out`` with ``--seeds``), seed ranges (at most `bipedsym.pipeline.dataset.MAX_SEEDS` seeds), the
 ``--config`` file (it exists, is a file, is TOML, and every section, key and value is allowed),
 input files (they exist and are files, not folders), outputs (a file path is not a folder, and
 the folder it goes in exists or can be made: no file in the way, write permission), the optional
 packages the options need (matplotlib for figures, torch for `train`, MuJoCo for `bench`,
 dask.distributed for ``--scheduler``: the message says which ``pip install 'bipedsym[EXTRA]'``
 brings them), and last the Dask scheduler, which must answer within
-`bipedsym.dataset.CONNECT_TIMEOUT_S`. Nothing is written by a run that is refused.
+`bipedsym.pipeline.dataset.CONNECT_TIMEOUT_S`. Nothing is written by a run that is refused.
 
 An expected failure ends with one line on stderr, ``bipedsym COMMAND: what is wrong``, naming
 the value and what is allowed, and no traceback. Exit status:
@@ -51,7 +51,7 @@ import warnings
 from pathlib import Path
 
 from bipedsym import __version__, _io, config
-from bipedsym.params import Params
+from bipedsym.model.params import Params
 
 SOURCE_ROOT = Path(__file__).resolve().parents[1]
 #: Most worker processes an option may ask for (a typo such as 1000 for 10 is refused, not spawned).
@@ -199,7 +199,7 @@ def _figure_file(path: Path | None, option: str) -> None:
 
 
 def _seeds(text: str, option: str = "--seeds") -> list[int]:
-    from bipedsym import dataset
+    from bipedsym.pipeline import dataset
 
     try:
         return dataset.parse_seeds(text)
@@ -233,7 +233,7 @@ def _scheduler(address: str) -> None:
     `dataset.CONNECT_TIMEOUT_S` (a failed run), before any work starts."""
     import socket
 
-    from bipedsym.dataset import CONNECT_TIMEOUT_S
+    from bipedsym.pipeline.dataset import CONNECT_TIMEOUT_S
 
     _needs(("distributed",), "cluster", "--scheduler")
     scheme, sep, rest = address.partition("://")
@@ -288,9 +288,9 @@ def cmd_derive(args) -> int:
 
 def cmd_dataset(args) -> int:
     """Walk the robot over roughening ground and write the data set (one seed), or sweep many seeds."""
-    from bipedsym import dataset
-    from bipedsym.controller import WalkGains
-    from bipedsym.ground import ContactParams
+    from bipedsym.control.walking import WalkGains
+    from bipedsym.pipeline import dataset
+    from bipedsym.sim.ground import ContactParams
 
     # Everything is checked before the first walk starts.
     sweep = args.seeds is not None
@@ -335,7 +335,7 @@ def cmd_dataset(args) -> int:
     _figures(args.figures, "--figures")
     gait = None
     if args.gait is not None:
-        from bipedsym.ocp import load_gait
+        from bipedsym.ocp.gait import load_gait
 
         _input_file(args.gait, "--gait", "a gait file (.npz, from `make ocp`)", "create it with `make ocp`",
                     sidecar=".json")
@@ -348,7 +348,7 @@ def cmd_dataset(args) -> int:
     print(f"wrote {out} and {out.with_suffix('.json')}: {len(traj)} samples, {meta['steps'] or '?'} steps, "
           f"mean speed {meta['mean_speed']:.3f} m/s")
     if args.figures is not None:
-        from bipedsym import plots
+        from bipedsym.pipeline import figures as plots
 
         data = dataset.load(out)
         for path in plots.walk_figures(data, p, args.figures):
@@ -381,7 +381,7 @@ def cmd_ocp(args) -> int:
           f"{gait.solve_time_s:.2f} s for the whole solve call, {gait.build_time_s:.2f} s to build the problem; "
           f"objective {gait.objective:.4g}; "
           f"dynamics residual (NumPy backend) {residual:.2e}")
-    from bipedsym.tracking import check_in_simulator
+    from bipedsym.control.tracking import check_in_simulator
 
     traj, steps = check_in_simulator(gait, p)
     gait.simulator_check = {"outcome": str(traj.outcome), "message": traj.outcome.message,
@@ -398,7 +398,7 @@ def cmd_ocp(args) -> int:
 
 def cmd_train(args) -> int:
     """Train the seven networks on a data set and write results/ (metrics, Table 1, figures, models)."""
-    from bipedsym import dataset
+    from bipedsym.pipeline import dataset
 
     _needs(("torch", "threadpoolctl", "matplotlib", *(() if args.no_compare else ("scipy",))), "train",
            "bipedsym train")
@@ -407,7 +407,7 @@ def cmd_train(args) -> int:
                 f"run `make dataset` (or `bipedsym dataset --out {args.data}`)", sidecar=".json")
     _output_dir(args.out_dir, "--out-dir")
     data = _read_input(dataset.load, args.data)  # refuses, by name, an npz without its json, or the other way round
-    from bipedsym import train
+    from bipedsym.pipeline import train
 
     metrics = train.run(data, args.out_dir, seed=args.seed, n_restarts=args.restarts, max_epochs=args.max_epochs,
                         workers=args.workers, study=not args.no_study, generalisation_seeds=seeds,
@@ -438,9 +438,9 @@ def _amplitudes(text: str, settings) -> list[float]:
 
 def cmd_robustness(args) -> int:
     """Success rate of the walking controller against final roughness, over many terrain seeds."""
-    from bipedsym import dataset
-    from bipedsym.controller import WalkGains
-    from bipedsym.ground import ContactParams
+    from bipedsym.control.walking import WalkGains
+    from bipedsym.pipeline import dataset
+    from bipedsym.sim.ground import ContactParams
 
     cfg = _load_config(args)
     settings = cfg.get("dataset", dataset.DatasetSettings())
@@ -461,7 +461,7 @@ def cmd_robustness(args) -> int:
     _io.write_files({args.out: _io.json_bytes(table), args.out.with_suffix(".md"): md.encode()})
     print(f"written to {args.out} and {args.out.with_suffix('.md')}")
     if args.figure is not None:
-        from bipedsym import plots
+        from bipedsym.pipeline import figures as plots
 
         print(f"figure: {plots.robustness_curve(table, args.figure, settings.duration)}")
     return 0
@@ -475,7 +475,7 @@ def cmd_bench(args) -> int:
     if args.data.exists():
         _needs(("torch", "threadpoolctl"), "train", f"the training measurement on --data {_q(args.data)}")
     _output_file(args.out, "--out", sidecar=".md")
-    from bipedsym import bench
+    from bipedsym.pipeline import bench
 
     result = bench.run(out=args.out, repeats=args.repeats, batch=args.batch, data=args.data)
     print(bench.report(result))

@@ -6,9 +6,9 @@ A file holds one table per part of the pipeline, for example::
     m0 = 25.0
     [contact]         # ground constants, see bipedsym.ContactParams
     k_y = 2e5
-    [dataset]         # walk generation, see bipedsym.dataset.DatasetSettings
+    [dataset]         # walk generation, see bipedsym.pipeline.dataset.DatasetSettings
     amplitude = 0.03
-    [controller]      # walking-controller gains, see bipedsym.controller.WalkGains
+    [controller]      # walking-controller gains, see bipedsym.control.walking.WalkGains
     speed = 0.8
 
 Each table is handed to the `from_mapping` of the type that owns it, so defaults, and the rule each
@@ -26,24 +26,24 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from bipedsym.ground import ContactParams
-from bipedsym.params import Params
+from bipedsym.model.params import Params
+from bipedsym.sim.ground import ContactParams
 
 
 def _dataset(table):
-    from bipedsym.dataset import DatasetSettings
+    from bipedsym.pipeline.dataset import DatasetSettings
 
     return DatasetSettings.from_mapping(table)
 
 
 def _controller(table):
-    from bipedsym.controller import WalkGains
+    from bipedsym.control.walking import WalkGains
 
     return WalkGains.from_mapping(table)
 
 
 def _ocp(table):
-    from bipedsym.ocp import GaitSettings
+    from bipedsym.ocp.gait import GaitSettings
 
     return GaitSettings.from_mapping(table)
 

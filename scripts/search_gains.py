@@ -1,4 +1,4 @@
-"""Random search of the walking controller's gains (`bipedsym.controller.WalkGains`) for rough ground.
+"""Random search of the walking controller's gains (`bipedsym.control.walking.WalkGains`) for rough ground.
 
     python scripts/search_gains.py --seeds 100-111 --amplitude 0.025 --minutes 30 --out gains.json
 
@@ -26,8 +26,9 @@ FIXED = ("speed", "limit", "air_tol", "t_air", "kd_hip", "kd_torso", "kd_knee") 
 def walked(args) -> tuple[float, float]:
     """(time walked, distance) of one seed with the given gains."""
     gains, seed, amplitude, duration = args
-    from bipedsym import Params, dataset, simulate
-    from bipedsym.controller import WalkGains, WalkingController, start_state
+    from bipedsym import Params, simulate
+    from bipedsym.control.walking import WalkGains, WalkingController, start_state
+    from bipedsym.pipeline import dataset
 
     p = Params()
     terrain = dataset.make_terrain(dataset.DatasetSettings(seed=seed, amplitude=amplitude), gains["speed"])
@@ -47,8 +48,8 @@ def score(pool, gains, seeds, amplitude, duration) -> tuple[float, float, float]
 
 
 def main() -> None:
-    from bipedsym.controller import WalkGains
-    from bipedsym.dataset import parse_seeds
+    from bipedsym.control.walking import WalkGains
+    from bipedsym.pipeline.dataset import parse_seeds
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="100-111", help="terrain seeds, e.g. 100-111 (inclusive)")

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 import torch
 
-from bipedsym import cbuild, mlp_kernel
-from bipedsym.networks import MLPNormalEquations, NARXNetwork, n_mlp_params
+from bipedsym import cbuild
+from bipedsym.learn import mlp_kernel
+from bipedsym.learn.networks import MLPNormalEquations, NARXNetwork, n_mlp_params
 
 X86 = platform.machine() in ("x86_64", "AMD64")
 

@@ -85,8 +85,10 @@ def test_a_cache_owned_by_another_user_is_not_used(cache, monkeypatch):
 
 
 def test_without_a_compiler_training_falls_back_to_torch_and_simulate_says_what_to_do(cache, monkeypatch):
-    from bipedsym import Params, Terrain, compiled, mlp_kernel, simulate
-    from bipedsym.simulate import JointCommand
+    from bipedsym import Params, Terrain, simulate
+    from bipedsym.learn import mlp_kernel
+    from bipedsym.sim import compiled
+    from bipedsym.sim.run import JointCommand
 
     monkeypatch.setenv("CC", str(cache.parent / "no-such-cc"))
     mlp_kernel._available.cache_clear()

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bipedsym import Params, Terrain, model, simulate
-from bipedsym.controller import WalkGains, WalkingController, start_state
+from bipedsym.control.walking import WalkGains, WalkingController, start_state
 
 
 @settings(max_examples=60, deadline=None)

@@ -8,9 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from bipedsym import Params, dataset, model
+from bipedsym import Params, model
 from bipedsym.cli import main
-from bipedsym.controller import WalkGains
+from bipedsym.control.walking import WalkGains
+from bipedsym.pipeline import dataset
 
 SHORT = dataset.DatasetSettings(duration=0.3)
 
@@ -43,7 +44,7 @@ def test_recorded_state_obeys_the_model():
     """The recorded walk is the model: the NumPy reference path, stepped independently of the
     compiled code, reproduces it, and the recorded tip forces account for the momentum change."""
     from bipedsym import simulate
-    from bipedsym.controller import WalkingController
+    from bipedsym.control.walking import WalkingController
 
     traj, terrain, _ = dataset.make_walk(SHORT)
     p = Params()

@@ -15,8 +15,9 @@ import time
 
 import pytest
 
-from bipedsym import _io, cli, dataset
+from bipedsym import _io, cli
 from bipedsym.cli import main
+from bipedsym.pipeline import dataset
 
 # (id, argv with {t} for the test folder, exit status, a fragment the one line must contain,
 #  modules to hide as if not installed)

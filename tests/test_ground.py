@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from bipedsym import ContactParams, Terrain
-from bipedsym.ground import WINDOW, next_contact_state, tip_force
-from bipedsym.ops import NumpyOps as ops
+from bipedsym.model.ops import NumpyOps as ops
+from bipedsym.sim.ground import WINDOW, next_contact_state, tip_force
 
 CP = ContactParams()
 cp = list(CP.as_array())

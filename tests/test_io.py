@@ -20,9 +20,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bipedsym import JointCommand, Params, Terrain, _io, dataset, simulate, train
+from bipedsym import JointCommand, Params, Terrain, _io, load_surrogate, simulate
 from bipedsym.cli import main
-from bipedsym.networks import COORDINATES
+from bipedsym.learn.networks import COORDINATES
+from bipedsym.pipeline import dataset, train
 
 SIZE = 100_000  # bytes of each test version: large enough that a torn write would show
 
@@ -108,7 +109,7 @@ def test_threads_and_processes_writing_one_file_leave_one_whole_version(tmp_path
 
 @pytest.mark.parametrize("mask", [0o022, 0o027, 0o077])
 def test_files_and_folders_get_the_permissions_the_umask_allows(tmp_path, mask):
-    from bipedsym import plots
+    from bipedsym.pipeline import figures as plots
 
     with umask(mask):
         paths = [_io.write_bytes(tmp_path / "a.bin", b"x"), _io.write_json(tmp_path / "b.json", {"a": 1}),
@@ -138,7 +139,7 @@ def test_an_exception_mid_write_keeps_the_old_file_and_no_temporary(tmp_path):
             raise exc("interrupted")
         assert target.read_bytes() == version(1)
         assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bin"]
-    from bipedsym import plots
+    from bipedsym.pipeline import figures as plots
 
     fig, _ = plots.plt.subplots()
     figure = plots.save(fig, tmp_path / "fig.png")
@@ -231,7 +232,7 @@ def test_an_interrupted_pair_write_leaves_the_old_pair_whole(tmp_path, monkeypat
 
 
 def test_a_sweep_writes_again_a_seed_whose_pair_is_not_whole(tmp_path):
-    from bipedsym.controller import WalkGains
+    from bipedsym.control.walking import WalkGains
 
     common = {"settings": dataset.DatasetSettings(duration=0.3), "p": Params(), "contact": dataset.ContactParams(),
               "gains": WalkGains(), "workers": 1, "progress": False}
@@ -443,7 +444,7 @@ def test_a_new_train_run_replaces_the_whole_set_and_nothing_else(results, walk, 
 def test_load_surrogate_refuses_an_incomplete_or_mixed_models_folder(results, tmp_path):
     other = tmp_path / "other"
     shutil.copytree(results / "models", other)
-    ok = train.load_surrogate(other)
+    ok = load_surrogate(other)
     assert set(ok.networks) == set(COORDINATES)
     models = tmp_path / "models"
 
@@ -454,19 +455,19 @@ def test_load_surrogate_refuses_an_incomplete_or_mixed_models_folder(results, tm
     fresh()
     (models / "beta_R.npz").unlink()
     with pytest.raises(ValueError, match=r"beta_R.npz is missing"):
-        train.load_surrogate(models)
+        load_surrogate(models)
     fresh()
     (models / "alpha.npz").write_bytes((models / "alpha.npz").read_bytes()[:200])
     with pytest.raises(ValueError, match=r"alpha.npz is not a readable network"):
-        train.load_surrogate(models)
+        load_surrogate(models)
     fresh()  # a network that is not the one this folder's manifest records
     shutil.copy(models / "x0.npz", models / "y0.npz")
     with pytest.raises(ValueError, match=r"y0.npz does not match .*surrogate.json"):
-        train.load_surrogate(models)
+        load_surrogate(models)
     fresh()
     (models / "surrogate.json").unlink()
     with pytest.raises(FileNotFoundError, match="missing surrogate.json"):
-        train.load_surrogate(models)
+        load_surrogate(models)
 
 
 def test_load_surrogate_never_returns_a_mix_while_models_are_replaced(results, walk, tmp_path):
@@ -475,7 +476,7 @@ def test_load_surrogate_never_returns_a_mix_while_models_are_replaced(results, w
     other = tmp_path / "other"
     train_into(other, walk, figures=False, seed=1)
     runs = {"a": results / "models", "b": other / "models"}
-    weights = {k: train.load_surrogate(v)._W1 for k, v in runs.items()}
+    weights = {k: load_surrogate(v)._W1 for k, v in runs.items()}
     assert not np.array_equal(weights["a"], weights["b"])
     out = tmp_path / "results"
     shutil.copytree(runs["a"], out / "models")
@@ -484,7 +485,7 @@ def test_load_surrogate_never_returns_a_mix_while_models_are_replaced(results, w
     def read():
         while not done.is_set():
             try:
-                s = train.load_surrogate(out / "models")
+                s = load_surrogate(out / "models")
             except Exception as exc:  # noqa: BLE001 - any refusal is a failure of this test
                 errors.append(exc)
                 continue

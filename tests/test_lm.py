@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from bipedsym.lm import MU_MIN, levenberg_marquardt, lm_minimize, solve_damped
+from bipedsym.learn.lm import MU_MIN, levenberg_marquardt, lm_minimize, solve_damped
 
 # torch.func forward mode loads TorchScript decompositions on first use; the warning is torch's own.
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bipedsym.metrics import INDEX_NAMES, indices, mae, mape, modified_mape, rmse
+from bipedsym.learn.metrics import INDEX_NAMES, indices, mae, mape, modified_mape, rmse
 
 A = np.array([2.0, -4.0, 5.0, 1.0])
 P = np.array([3.0, -4.0, 3.0, 1.5])

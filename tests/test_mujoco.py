@@ -1,4 +1,4 @@
-"""MuJoCo as an independent engine: the same point-mass robot (bipedsym.bench.mjcf) in free flight."""
+"""MuJoCo as an independent engine: the same point-mass robot (bipedsym.pipeline.bench.mjcf) in free flight."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bipedsym import FallLimits, Params, Terrain, simulate
-from bipedsym.bench import mjcf
+from bipedsym.pipeline.bench import mjcf
 
 mujoco = pytest.importorskip("mujoco")
 

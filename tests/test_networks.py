@@ -7,8 +7,8 @@ import pytest
 import torch
 from torch.func import functional_call, jacrev
 
-from bipedsym.lm import lm_minimize
-from bipedsym.networks import (
+from bipedsym.learn.lm import lm_minimize
+from bipedsym.learn.networks import (
     MLP,
     MapMinMax,
     MLPNormalEquations,
@@ -118,7 +118,7 @@ def test_compiled_kernels_match_the_torch_path(n, n_inputs):
 
 
 def test_vector_and_scalar_exp_builds_agree(monkeypatch):
-    from bipedsym.mlp_kernel import MLPKernel
+    from bipedsym.learn.mlp_kernel import MLPKernel
 
     monkeypatch.setenv("BIPEDSYM_BUILD", "native")  # libmvec's exp against libm's: the native build's choice
     rng = np.random.default_rng(7)
@@ -167,7 +167,7 @@ def test_mlp_normal_equations_bad_backend_and_kernel_theta():
     ne = MLPNormalEquations(X, y, 7, backend="c")
     with pytest.raises(ValueError, match=r"shape \(50,\)"):
         ne.residual(torch.zeros(49, dtype=torch.float64))
-    from bipedsym.mlp_kernel import MLPKernel
+    from bipedsym.learn.mlp_kernel import MLPKernel
 
     with pytest.raises(ValueError, match="xt must be"):
         MLPKernel(np.zeros(5), np.zeros(5), 7)

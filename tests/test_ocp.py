@@ -75,7 +75,7 @@ def test_bad_settings(change, message):
 
 def test_optimised_gait_walks_several_steps_in_the_simulator():
     """Moments + PD tracking + foot placement on the compliant ground: at least 4 steps forward."""
-    from bipedsym.tracking import check_in_simulator
+    from bipedsym.control.tracking import check_in_simulator
 
     p = Params()
     gait = ocp.solve(p, ocp.GaitSettings(print_level=0))

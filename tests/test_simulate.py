@@ -254,7 +254,7 @@ def test_compiled_and_numpy_backends_end_a_fall_alike():
 
 
 def test_row_sampler_checks_its_arrays_and_rows():
-    from bipedsym.compiled import compiled_sample
+    from bipedsym.sim.compiled import compiled_sample
 
     n = 2
     x, c = np.zeros((n + 1, 14)), np.zeros((n + 1, 6))

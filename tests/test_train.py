@@ -7,9 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from bipedsym import JointCommand, Params, Terrain, dataset, load_surrogate, simulate
+from bipedsym import JointCommand, Params, Terrain, load_surrogate, simulate
 from bipedsym.cli import main
-from bipedsym.networks import COORDINATES, NARXNetwork, paper_inputs
+from bipedsym.learn.networks import COORDINATES, NARXNetwork, paper_inputs
+from bipedsym.pipeline import dataset
 
 
 @pytest.fixture(scope="module")
@@ -96,7 +97,7 @@ def test_surrogate_exports_to_casadi_and_serves_an_ocp(trained):
 
 
 def test_input_set_study_ranks_every_set_and_retrains_the_best(tiny):
-    from bipedsym import train
+    from bipedsym.pipeline import train
 
     path, root = tiny
     data = dataset.load(path)
@@ -110,7 +111,7 @@ def test_input_set_study_ranks_every_set_and_retrains_the_best(tiny):
 
 
 def test_optimizer_comparison_reports_time_to_the_same_loss(tiny):
-    from bipedsym.train import optimizer_comparison
+    from bipedsym.pipeline.train import optimizer_comparison
 
     data = dataset.load(tiny[0])
     r = optimizer_comparison(data.M, data.q, n_test=400, lm_epochs=60, adam_epochs=200, minpack_evaluations=60)

@@ -11,9 +11,9 @@ import pytest
 
 from bipedsym import ContactParams, FallLimits, Params, Terrain, config, model, simulate
 from bipedsym._settings import NotARealNumber
-from bipedsym.controller import WalkGains, WalkingController, start_state
-from bipedsym.ground import MAX_POINTS, check_step, lightest_tip_mass
-from bipedsym.integrate import INTEGRATORS, damper_limit, spring_limit
+from bipedsym.control.walking import WalkGains, WalkingController, start_state
+from bipedsym.sim.ground import MAX_POINTS, check_step, lightest_tip_mass
+from bipedsym.sim.integrators import INTEGRATORS, damper_limit, spring_limit
 
 P = Params()
 FLAT = Terrain.flat()

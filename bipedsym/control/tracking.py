@@ -1,6 +1,6 @@
 """Replaying an optimised gait in the simulator: feedforward moments plus PD tracking.
 
-`GaitTracker` turns a `bipedsym.ocp.Gait` (one step, left stance) into a controller for
+`GaitTracker` turns a `bipedsym.ocp.gait.Gait` (one step, left stance) into a controller for
 `simulate`: at time t it looks up the step's phase, swaps the legs on every other step, and returns
 a `JointCommand` with the gait's joint angles as targets and its moments as feedforward, so the PD
 part only corrects the difference between the rigid-contact optimisation and the compliant ground.
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bipedsym.simulate import JointCommand
+from bipedsym.sim.run import JointCommand
 
 _SWAP_JOINTS = [1, 0, 3, 2]  # beta_L, beta_R, gamma_L, gamma_R with the legs exchanged
 
@@ -91,8 +91,8 @@ class GaitTracker:
 
 def check_in_simulator(gait, p, *, duration: float = 10.0, terrain=None):
     """Simulate the gait tracked on flat ground from its initial state; returns (trajectory, steps walked)."""
-    from bipedsym.ground import Terrain
-    from bipedsym.simulate import simulate
+    from bipedsym.sim.ground import Terrain
+    from bipedsym.sim.run import simulate
 
     terrain = terrain or Terrain.flat()
     tracker = GaitTracker(gait, p=p, terrain=terrain)

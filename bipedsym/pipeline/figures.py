@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bipedsym import _io, model  # noqa: E402
-from bipedsym.params import Params  # noqa: E402
+from bipedsym.model.params import Params  # noqa: E402
 
 COORDS = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
 LABELS = {"x0": "$x_0$ [m]", "y0": "$y_0$ [m]", "alpha": r"$\alpha$ [rad]", "beta_L": r"$\beta_L$ [rad]",
@@ -90,7 +90,7 @@ def animation(q, terrain_points, p: Params, path, *, every: int = 10, seconds: f
 
 def robustness_curve(table: dict, path, duration: float = 60.0) -> Path:
     """Share of terrain seeds walked the whole duration against the final roughness (height std),
-    from `bipedsym.dataset.robustness`."""
+    from `bipedsym.pipeline.dataset.robustness`."""
     rows = sorted(table.values(), key=lambda r: r["amplitude_m"])
     cm = [100 * r["amplitude_m"] for r in rows]
     rate = [100 * r["success_rate"] for r in rows]

@@ -26,9 +26,9 @@ import numpy as np
 
 from bipedsym import __version__, _io
 from bipedsym.cbuild import BUILDS
-from bipedsym.ground import ContactParams, Terrain
-from bipedsym.params import Params
-from bipedsym.simulate import JointCommand, simulate
+from bipedsym.model.params import Params
+from bipedsym.sim.ground import ContactParams, Terrain
+from bipedsym.sim.run import JointCommand, simulate
 
 SPREAD = 0.25
 KP, KD = 2000.0, 3.0
@@ -66,8 +66,8 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
         out[integrator] = {"wall_s": wall, "duration_s": duration, "step_dt": step_dt,
                            "controller": "PD posture controller"}
     # The paper's walk: the walking controller (Python, once per sample) on the data set's terrain.
-    from bipedsym import dataset
-    from bipedsym.controller import WalkingController
+    from bipedsym.control.walking import WalkingController
+    from bipedsym.pipeline import dataset
 
     settings = dataset.DatasetSettings(duration=duration)
     walk_terrain = dataset.make_terrain(settings, WalkingController(p, terrain).gains.speed)
@@ -107,7 +107,7 @@ def _build(mode: str):
 
 
 def bench_compiled(p: Params, repeats: int, batch: int, n_samples: int = 2000) -> dict:
-    from bipedsym.compiled import compiled_sample
+    from bipedsym.sim.compiled import compiled_sample
 
     out = {}
     q0 = _stance(p)
@@ -199,8 +199,9 @@ def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000) -> dic
 def bench_training(data_path: Path, repeats: int) -> dict | None:
     """Seven paper networks, 3 initialisations each, on all CPUs: compiled kernels against torch.
     None when there is no data set at `data_path` (`make dataset` writes it)."""
-    from bipedsym import dataset, mlp_kernel
-    from bipedsym.train import fit_many
+    from bipedsym.learn import mlp_kernel
+    from bipedsym.pipeline import dataset
+    from bipedsym.pipeline.train import fit_many
 
     data_path = Path(data_path)
     if not data_path.exists():

@@ -40,10 +40,10 @@ import numpy as np
 
 from bipedsym import __version__, _io
 from bipedsym._settings import Settings
-from bipedsym.ground import ContactParams, Terrain
-from bipedsym.integrate import INTEGRATORS
-from bipedsym.params import Params
-from bipedsym.simulate import Trajectory, simulate
+from bipedsym.model.params import Params
+from bipedsym.sim.ground import ContactParams, Terrain
+from bipedsym.sim.integrators import INTEGRATORS
+from bipedsym.sim.run import Trajectory, simulate
 
 ARRAYS = ("t", "q", "qd", "M", "F", "contact", "terrain")
 REMEDY = "create it with `make dataset` (or `bipedsym dataset --out PATH`)"
@@ -107,8 +107,8 @@ class DatasetSettings(Settings):
 
 
 def start_state(p: Params, terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
-    """The walking controller's standing start (see `bipedsym.controller.start_state`)."""
-    from bipedsym.controller import start_state as walking_start
+    """The walking controller's standing start (see `bipedsym.control.walking.start_state`)."""
+    from bipedsym.control.walking import start_state as walking_start
 
     return walking_start(p, terrain)
 
@@ -133,9 +133,9 @@ def make_walk(
 ) -> tuple[Trajectory, Terrain, dict]:
     """Walk the robot; returns (trajectory, terrain, metadata). Raises WalkFailed on a fall.
 
-    With `gait` (a `bipedsym.ocp.Gait`) the optimised step is replayed by `GaitTracker` from the
+    With `gait` (a `bipedsym.ocp.gait.Gait`) the optimised step is replayed by `GaitTracker` from the
     gait's own initial state instead of the walking controller."""
-    from bipedsym.controller import WalkGains, WalkingController
+    from bipedsym.control.walking import WalkGains, WalkingController
 
     settings = settings or DatasetSettings()
     p, contact, gains = p or Params(), contact or ContactParams(), gains or WalkGains()
@@ -144,7 +144,7 @@ def make_walk(
         controller = WalkingController(p, terrain, gains, sample_dt=settings.sample_dt)
         q0, qd0 = start_state(p, terrain)
     else:
-        from bipedsym.tracking import GaitTracker
+        from bipedsym.control.tracking import GaitTracker
 
         controller = GaitTracker(gait, p=p, terrain=terrain)
         q0, qd0 = gait.q[0].copy(), gait.qd[0].copy()
@@ -259,7 +259,7 @@ def _plain(obj):
 def requested_record(seed: int, settings: dict, params: dict, contact: dict, gains: dict) -> dict:
     """The entries of a seed file's .json (those named in `IDENTITY`) that a sweep with these
     settings would write, as they read back from JSON."""
-    from bipedsym.controller import WalkingController
+    from bipedsym.control.walking import WalkingController
 
     return _plain({"settings": {**settings, "seed": seed}, "params": params, "contact": contact,
                    "controller": {"name": WalkingController.name, "gains": gains}, "version": __version__})
@@ -309,7 +309,7 @@ def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, conta
     """One sweep job (top-level so worker processes can import it); returns its summary row.
     With out_dir None the walk is only evaluated, not written. Otherwise an existing file is
     reused only when its recorded settings equal these (see the module docstring)."""
-    from bipedsym.controller import WalkGains
+    from bipedsym.control.walking import WalkGains
 
     path = Path(out_dir or ".") / f"walk_{seed:05d}.npz"
     extra: dict = {}
@@ -349,7 +349,7 @@ def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, conta
 def check(settings: DatasetSettings, p: Params, contact: ContactParams, gains) -> None:
     """Refuse, before any walk starts, what every walk of these settings would refuse: the ground
     springs against the integration step, and the terrain's shape (a ValueError naming the value)."""
-    from bipedsym.ground import check_step
+    from bipedsym.sim.ground import check_step
 
     check_step(contact, p, settings.integrator, settings.step_dt, settings.sample_dt)
     make_terrain(settings, gains.speed)

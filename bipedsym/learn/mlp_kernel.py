@@ -5,7 +5,7 @@ multiply-adds) plus elementwise work: the activations of every trial step and th
 entries. Written as torch operations that work is ~40 small passes over memory; here it is two fused
 C loops, and J^T J is ``gram`` (portable build) or NumPy's BLAS syrk (native build).
 
-Kernels (theta the flat parameter vector of `bipedsym.networks.MLP`: W1 (H, I) row-major, b1 (H),
+Kernels (theta the flat parameter vector of `bipedsym.learn.networks.MLP`: W1 (H, I) row-major, b1 (H),
 w2 (H), b2; X stored transposed as xt (I, N) so every loop runs along samples):
 
 ``mlp_residual(I, H, N, theta, xt, y, r, e, bound) -> sum(e**2)``

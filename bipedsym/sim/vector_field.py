@@ -1,6 +1,6 @@
 """The closed-loop vector field of one robot on the ground: PD law, contact law, A q'' = b.
 
-Written against `bipedsym.ops` so the same formulas serve the NumPy reference path and the
+Written against `bipedsym.model.ops` so the same formulas serve the NumPy reference path and the
 compiled CasADi path. Layouts (flat vectors):
 
 - x       (14,) [q, q']
@@ -12,7 +12,7 @@ compiled CasADi path. Layouts (flat vectors):
 
 from __future__ import annotations
 
-from bipedsym.ground import WINDOW, next_contact_state, tip_force
+from bipedsym.sim.ground import WINDOW, next_contact_state, tip_force
 
 N_CONTACT = 6
 N_COMMAND = 20

@@ -24,14 +24,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bipedsym import backends
 from bipedsym._settings import Interval, Settings, quantity, real_array
 from bipedsym._validate import choice
-from bipedsym.dynamics import N_COMMAND, contact_update, vector_field
-from bipedsym.ground import WINDOW, ContactParams, Terrain, check_step
-from bipedsym.integrate import INTEGRATORS
-from bipedsym.ops import NumpyOps
-from bipedsym.params import Params
+from bipedsym.model import backends
+from bipedsym.model.ops import NumpyOps
+from bipedsym.model.params import Params
+from bipedsym.sim.ground import WINDOW, ContactParams, Terrain, check_step
+from bipedsym.sim.integrators import INTEGRATORS
+from bipedsym.sim.vector_field import N_COMMAND, contact_update, vector_field
 
 BACKENDS = ("compiled", "numpy")
 
@@ -352,7 +352,7 @@ def simulate(
     Refused before the run (ValueError naming the cause): a start with the torso centre or hip
     below the ground, or a tip deeper than `limits.max_penetration`; more than MAX_SAMPLES samples
     or MAX_SUBSTEPS steps per sample; ground springs the step cannot integrate
-    (`bipedsym.ground.check_step`, which warns of too much damping).
+    (`bipedsym.sim.ground.check_step`, which warns of too much damping).
     """
     return simulate_batch(
         [p], [terrain], [controller], real_array(q0, "q0", 7)[None], real_array(qd0, "qd0", 7)[None],
@@ -522,7 +522,7 @@ def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
     ground under the torso) are redone only when a point leaves the interval its last one holds for.
     `_Stopper` is consulted, and has the last word, only when a check trips.
     """
-    from bipedsym.compiled import compiled_sample
+    from bipedsym.sim.compiled import compiled_sample
 
     n = len(r.F)
     sampler = compiled_sample(n_sub, integrator, step_dt).rows(
@@ -574,7 +574,7 @@ def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
 
 def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
     """B robots, one batched compiled call per sample (its own buffers: a controller may simulate)."""
-    from bipedsym.compiled import CompiledSample
+    from bipedsym.sim.compiled import CompiledSample
 
     B = len(runs)
     cs = CompiledSample(n_sub, integrator, step_dt, B)

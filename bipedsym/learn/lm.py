@@ -43,7 +43,7 @@ import torch
 from scipy.linalg.lapack import dposv
 from torch.func import functional_call, jacfwd, jacrev
 
-from bipedsym import mlp_kernel
+from bipedsym.learn import mlp_kernel
 
 #: trainlm's floor on mu after an accepted step: below it the damping is numerically meaningless.
 MU_MIN = 1e-20

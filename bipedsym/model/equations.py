@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from bipedsym import backends
 from bipedsym._validate import choice, finite_array
-from bipedsym.params import Params
+from bipedsym.model import backends
+from bipedsym.model.params import Params
 
 N_PARAMS = len(Params.names())
 

@@ -14,7 +14,7 @@ Pieces
     LM on 8000 samples cheap.
 `NARXNetwork`
     scikit-learn style estimator: normalise, several random initialisations, LM (trainlm rules,
-    `bipedsym.lm`), keep the best on validation; save/load to one .npz.
+    `bipedsym.learn.lm`), keep the best on validation; save/load to one .npz.
 
 The prediction is one step ahead (series-parallel): the measured q[k-1] is an input, as in the paper.
 """
@@ -32,9 +32,10 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from bipedsym import _io, mlp_kernel
+from bipedsym import _io
 from bipedsym._validate import finite_array
-from bipedsym.lm import LMResult, lm_minimize
+from bipedsym.learn import mlp_kernel
+from bipedsym.learn.lm import LMResult, lm_minimize
 
 #: Coordinates of q, in column order (bipedsym.model).
 COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
@@ -284,7 +285,7 @@ class MLPNormalEquations:
     NumPy's BLAS (OpenBLAS: 1.3 ms against torch/MKL's 2.2 ms for P = 50, N = 6800 on one core,
     measured) on the closed-form Jacobian of `mlp_jacobian_flat`, written transposed into a reused
     (P, N) buffer so nothing of size N P is allocated per epoch. The Jacobian rows and the
-    activations come from the compiled kernels of `bipedsym.mlp_kernel` ("c": e as an extra row, so
+    activations come from the compiled kernels of `bipedsym.learn.mlp_kernel` ("c": e as an extra row, so
     the one syrk gives J^T e too, and b2's all-ones column as row sums) or from torch operations
     ("torch", the reference; the two agree to rounding, tested). `loss(theta, bound)` is the trial
     loss for `lm_minimize` that may stop early once a step is sure to be rejected.
@@ -444,7 +445,7 @@ class NARXNetwork:
         Random initialisations trained; the one with the lowest validation loss is kept.
     seed : int
         Seed of the initialisations and of the random validation split.
-    max_epochs, max_fail, mu, min_grad : LM settings (`bipedsym.lm.lm_minimize`); trainlm defaults.
+    max_epochs, max_fail, mu, min_grad : LM settings (`bipedsym.learn.lm.lm_minimize`); trainlm defaults.
     val_fraction : float
         Share of the samples given to `fit` held out for early stopping, in [0, 1).
         0 disables validation (then restarts are compared on training loss).
@@ -520,7 +521,7 @@ class NARXNetwork:
 
     def fit(self, X, y) -> NARXNetwork:
         """Train on X (N, F), y (N,); returns self. The restarts run one after the other here;
-        `bipedsym.train` spreads the restarts of all seven networks over worker processes through
+        `bipedsym.pipeline.train` spreads the restarts of all seven networks over worker processes through
         `restart_jobs` / `fit_restart` / `set_restarts`, with the same result."""
         jobs = self.restart_jobs(X, y)
         return self.set_restarts(jobs, [fit_restart(job) for job in jobs])

@@ -36,9 +36,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from bipedsym import __version__, _io, backends, model
+from bipedsym import __version__, _io, model
 from bipedsym._settings import Settings
-from bipedsym.params import Params
+from bipedsym.model import backends
+from bipedsym.model.params import Params
 
 SWAP = np.array([0, 1, 2, 4, 3, 6, 5])  # left <-> right in q
 
@@ -262,7 +263,7 @@ def dynamics_residual(gait: Gait, p: Params) -> np.ndarray:
 
 def figures(gait: Gait, p: Params, out_dir) -> list:
     """Joint trajectories and moments of the gait, and an animation of a few steps."""
-    from bipedsym import plots
+    from bipedsym.pipeline import figures as plots
 
     plt = plots.plt
     out_dir = Path(out_dir)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bipedsym.ops import NumpyOps
+from bipedsym.model.ops import NumpyOps
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bipedsym._settings import Interval, Settings, quantity, real_array
-from bipedsym.integrate import INTEGRATORS, damper_limit, largest_stable_step, spring_limit, stable
-from bipedsym.params import Params
+from bipedsym.model.params import Params
+from bipedsym.sim.integrators import INTEGRATORS, damper_limit, largest_stable_step, spring_limit, stable
 
 #: Points of the terrain window handed to one integration sample per tip (WINDOW - 1 segments).
 WINDOW = 8

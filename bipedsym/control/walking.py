@@ -37,9 +37,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from bipedsym._settings import Interval, Settings, quantity
-from bipedsym.ground import Terrain
-from bipedsym.params import Params
-from bipedsym.simulate import JointCommand
+from bipedsym.model.params import Params
+from bipedsym.sim.ground import Terrain
+from bipedsym.sim.run import JointCommand
 
 # Ranges of the gains: wide enough for any tuning of this controller (a search multiplies the
 # defaults by log-normal factors), narrow enough to catch a slip of sign or unit. The controller

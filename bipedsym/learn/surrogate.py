@@ -1,0 +1,176 @@
+"""The trained one-step model: the seven networks of `make train` as `Surrogate`, and the models
+folder they are saved in (`save_models`, `load_surrogate`).
+
+A models folder holds one ``.npz`` per coordinate (`bipedsym.learn.networks.NARXNetwork.save`) and
+``surrogate.json``, which records the run id, the network shape and the SHA-256 of each file;
+`load_surrogate` refuses a folder that is incomplete or mixes two runs, naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from bipedsym import _io
+from bipedsym.learn.networks import COORDINATES, NARXNetwork
+
+
+class Surrogate:
+    """The seven trained networks as a one-step model of the biped (the paper's use).
+
+    `step(M, q_prev)` maps moments (N, 4) N m and previous coordinates (N, 7) to the predicted
+    coordinates (N, 7). Each network sees the moments and its own coordinate only.
+    """
+
+    def __init__(self, networks: dict[str, NARXNetwork], meta: dict | None = None):
+        missing = [c for c in COORDINATES if c not in networks]
+        if missing:
+            raise ValueError(f"surrogate lacks networks for {missing}")
+        self.networks, self.meta = networks, meta or {}
+        self._weights = [_weights(networks[c]) for c in COORDINATES]
+        # The seven networks stacked, so one step is a handful of array operations, not 7 x 10.
+        ws = self._weights
+        self._off = np.stack([w[0].offset_ for w in ws])  # (7, 5)
+        self._gain = np.stack([w[0].gain_ for w in ws])
+        self._xmin_n = np.array([w[0].ymin for w in ws])[:, None]
+        self._W1 = np.stack([w[1] for w in ws])  # (7, h, 5)
+        self._b1 = np.stack([w[2] for w in ws])  # (7, h)
+        self._w2 = np.stack([w[3] for w in ws])  # (7, h)
+        self._b2 = np.array([w[4] for w in ws])  # (7,)
+        self._y = np.array([[w[5].ymin, w[5].gain_[0], w[5].offset_[0]] for w in ws])  # (7, 3)
+
+    def step(self, M, q_prev) -> np.ndarray:
+        M = np.atleast_2d(np.asarray(M, dtype=float))
+        q_prev = np.atleast_2d(np.asarray(q_prev, dtype=float))
+        if M.shape[-1] != 4 or q_prev.shape[-1] != 7 or M.shape[0] != q_prev.shape[0]:
+            raise ValueError(f"step needs M (N, 4) and q_prev (N, 7), got {M.shape} and {q_prev.shape}")
+        X = np.concatenate([np.broadcast_to(M[:, None, :], (len(M), 7, 4)), q_prev[:, :, None]], axis=2)  # (N, 7, 5)
+        xn = (X - self._off) * self._gain + self._xmin_n
+        a = np.tanh(np.einsum("njk,jhk->njh", xn, self._W1) + self._b1)
+        yn = np.einsum("njh,jh->nj", a, self._w2) + self._b2
+        return (yn - self._y[:, 0]) / self._y[:, 1] + self._y[:, 2]
+
+    def to_casadi(self):
+        """The one-step model as a CasADi function surrogate_step(M[4], q_prev[7]) -> q[7] (SX,
+        normalisation included), for optimal-control problems that use the networks in place of the
+        physics."""
+        import casadi as ca
+
+        M, q_prev = ca.SX.sym("M", 4), ca.SX.sym("q_prev", 7)
+        outs = []
+        for j, (xs, W1, b1, w2, b2, ys) in enumerate(self._weights):
+            x = ca.vertcat(M, q_prev[j])
+            xn = (x - ca.DM(xs.offset_)) * ca.DM(xs.gain_) + xs.ymin  # MapMinMax.transform
+            a = ca.tanh(ca.DM(W1) @ xn + ca.DM(b1))
+            yn = ca.dot(ca.DM(w2), a) + float(b2)
+            outs.append((yn - ys.ymin) / float(ys.gain_[0]) + float(ys.offset_[0]))  # inverse_transform
+        return ca.Function("surrogate_step", [M, q_prev], [ca.vertcat(*outs)], ["M", "q_prev"], ["q"])
+
+    def free_run(self, M, q0) -> np.ndarray:
+        """Feed the predictions back: q[k] = step(M[k], q[k-1]) from q0 (7,), for M (N, 4) -> (N, 7)."""
+        out = np.empty((len(M), 7))
+        prev = np.asarray(q0, dtype=float)
+        for k in range(len(M)):
+            prev = self.step(M[k : k + 1], prev[None])[0]
+            out[k] = prev
+        return out
+
+
+def _weights(net: NARXNetwork):
+    """(xmin, gain_x, offset_x, W1, b1, w2, b2, y scaler) as NumPy arrays for a fast forward pass."""
+    theta = np.concatenate([p.detach().numpy().ravel() for p in net.model_.parameters()])
+    n_in, h = net.n_features_in_, int(net.n_hidden)
+    W1 = theta[: h * n_in].reshape(h, n_in)
+    b1 = theta[h * n_in : h * n_in + h]
+    w2 = theta[h * n_in + h : h * n_in + 2 * h]
+    b2 = theta[-1]
+    return net.x_scaler_, W1, b1, w2, b2, net.y_scaler_
+
+
+def save_models(folder: Path, networks: dict[str, NARXNetwork], meta: dict) -> Path:
+    """The networks (one .npz each) and surrogate.json, which lists each file's SHA-256, under folder."""
+    folder.mkdir(parents=True, exist_ok=True)
+    files = {}
+    for name in COORDINATES:
+        target = folder / f"{name}.npz"
+        with _io.replacing(target) as tmp:
+            networks[name].save(tmp)
+        files[target.name] = _io.file_sha256(target)
+    return _io.write_json(folder / "surrogate.json", {**meta, "files": files})
+
+
+def _read_manifest(manifest: Path) -> tuple[bytes, dict]:
+    if not manifest.exists():
+        raise FileNotFoundError(f"no surrogate at {str(manifest.parent)!r} (missing surrogate.json); run `make train`")
+    raw = manifest.read_bytes()
+    try:
+        meta = json.loads(raw)
+    except ValueError as exc:
+        raise ValueError(f"{manifest} is not valid JSON ({exc}); run `make train` again") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{manifest} holds {type(meta).__name__}, expected a JSON object; run `make train` again")
+    if list(meta.get("coordinates", COORDINATES)) != list(COORDINATES):
+        raise ValueError(f"{manifest} lists coordinates {meta['coordinates']}, expected {list(COORDINATES)}")
+    return raw, meta
+
+
+def _load_network(file: Path, manifest: Path, meta: dict) -> NARXNetwork:
+    """One network of a models folder, checked against the folder's manifest."""
+    if not file.exists():
+        raise ValueError(f"{file} is missing: the models folder is incomplete; run `make train` again")
+    try:
+        net = NARXNetwork.load(file)
+    except (ValueError, KeyError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{file} is not a readable network ({exc}); run `make train` again") from None
+    files = meta.get("files")  # absent in folders written before the hashes were recorded
+    if files is not None:
+        if file.name not in files:
+            raise ValueError(f"{file} is not listed in {manifest}: the folder mixes two runs; run `make train` again")
+        if _io.file_sha256(file) != files[file.name]:
+            raise ValueError(f"{file} does not match {manifest} (its SHA-256 differs from the recorded one): "
+                             f"written by another run or changed; run `make train` again")
+    if net.n_features_in_ != 5 or int(net.n_hidden) != int(meta.get("hidden", net.n_hidden)):
+        raise ValueError(f"{file} is a {net.n_features_in_}-{net.n_hidden}-1 network; {manifest} describes "
+                         f"5-{meta.get('hidden')}-1 networks")
+    return net
+
+
+def load_surrogate(path: str | Path) -> Surrogate:
+    """The trained networks saved by `make train` under `path` (results/models).
+
+    Refuses, with a ValueError naming the file, a folder that lacks a network, holds one that does
+    not load, or one whose SHA-256 differs from what surrogate.json records (from another run).
+    A run of `make train` finishing meanwhile waits until the networks are read; a folder replaced
+    by other means while it is read is read again.
+    """
+    path = Path(path)
+    for _ in range(3):
+        with _io.reading(path.parent):  # `make train` moving a new set in waits for this read
+            surrogate = _load_surrogate_once(path)
+        if surrogate is not None:
+            return surrogate
+    raise ValueError(f"{path / 'surrogate.json'} kept changing while the networks were read (something other "
+                     f"than `make train` writing {path}?); try again")
+
+
+def _load_surrogate_once(path: Path) -> Surrogate | None:
+    """The surrogate under path, or None when surrogate.json changed while the networks were read."""
+    manifest = path / "surrogate.json"
+
+    def unchanged(raw: bytes) -> bool:
+        try:
+            return manifest.read_bytes() == raw
+        except FileNotFoundError:  # models/ is being replaced this instant
+            return False
+
+    raw, meta = _read_manifest(manifest)
+    try:
+        nets = {c: _load_network(path / f"{c}.npz", manifest, meta) for c in COORDINATES}
+    except ValueError:
+        if not unchanged(raw):
+            return None
+        raise
+    return Surrogate(nets, meta) if unchanged(raw) else None
