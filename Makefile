@@ -3,16 +3,17 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export PYTHONHASHSEED := 0
 
-.PHONY: install test lint derive derive-check dataset robustness train ocp bench paper clean
+.PHONY: install test lint derive derive-check dataset robustness train ocp bench paper docs clean
 
 install:            ## create .venv and install bipedsym with its test extras (torch pinned to CPU)
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -c constraints.txt -e ".[test]"
 
-test:               ## lint, check generated/ is current, run the test suite
+test:               ## lint, check generated/ is current, run the test suite, build the docs strictly
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
+	$(PY) -m mkdocs build --strict --quiet --site-dir build/site
 
 derive:             ## derive the equations, cross-check Appendix A, write generated/
 	$(PY) -m derive
@@ -39,6 +40,9 @@ bench: data/walk.npz  ## simulation speed against MuJoCo, training speed -> resu
 	$(VENV)/bin/bipedsym bench
 
 paper: dataset train ocp  ## the whole paper pipeline end to end
+
+docs:               ## the documentation site (docs/, mkdocs.yml) -> build/site; `$(PY) -m mkdocs serve` to browse
+	$(PY) -m mkdocs build --strict --site-dir build/site
 
 clean:
 	rm -rf .pytest_cache .ruff_cache .hypothesis build *.egg-info
