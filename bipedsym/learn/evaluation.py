@@ -1,0 +1,332 @@
+"""One evaluation for every model of the biped's coordinates: `evaluate`.
+
+Every model `make train` reports (the paper's networks, the state models, the rollout model) is
+judged the same way: its one-step predictions of q (N, 7), aligned with the data's rows, per
+coordinate and per time window, by
+
+    RMSE  = sqrt(mean((q_hat - q)**2))      units of the coordinate (m or rad)
+    MAE   = mean(|q_hat - q|)
+    ratio = RMSE_baseline / RMSE            how many times smaller the model's error is
+
+against two baselines that use nothing but the coordinate's own past, so a model that only copies
+its input scores 1:
+
+    persistence             q_hat[k] = q[k-1]
+    linear extrapolation    q_hat[k] = 2 q[k-1] - q[k-2]
+
+All three are scored on the same rows: those in the window where the model gives a prediction
+(finite) and both baselines exist (k >= 2).
+
+Windows are in seconds of the data's own clock t, a row k counts when lo < t[k] <= hi (sample k is
+the state at the end of its interval, t[k] = (k + 1) dt, `bipedsym.sim.run`). `WINDOWS`:
+
+    paper     0-20 s    the paper's test window (the first 4000 samples)
+    walking   3-20 s    the same without the start-up (the terrain is flat until 3 m)
+    rough    20-60 s    the roughest part; on the training seed it is the training data, so report
+                        it for unseen terrain seeds (`bipedsym dataset --seed 1`)
+
+Inputs are labelled (`Input`): *causal* when known before sample k (anything at k-1 or earlier),
+*in-interval* when it is a mean over the very interval being predicted (M[k], F[k] of the data
+set): fine for replaying recorded data, not available to a simulator that has to choose M[k].
+
+    >>> import numpy as np
+    >>> t = np.arange(1, 11) * 0.5
+    >>> q = np.tile(t[:, None] ** 2, (1, 7))
+    >>> r = evaluate(q, q + 0.01, {"t": t, "q": q}, windows={"all": (0.0, 5.0)})
+    >>> round(r["windows"]["all"]["coordinates"]["alpha"]["ratio"]["linear_extrapolation"], 6)
+    50.0
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Coordinates of q, in column order (as `bipedsym.learn.networks.COORDINATES`, which needs torch).
+COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
+#: Joint moments M (N, 4), N m, and tip forces F (N, 4), N, in column order (`bipedsym.model.equations`).
+MOMENTS = ("M_L1", "M_R1", "M_L2", "M_R2")
+FORCES = ("F_Lx", "F_Ly", "F_Rx", "F_Ry")
+#: Column names of each signal of a data set.
+SIGNALS = {"q": COORDINATES, "qd": tuple(f"{c}_dot" for c in COORDINATES), "M": MOMENTS, "F": FORCES}
+#: Arrays of a walking data set and the trailing shape of each (t is (N,)).
+DATA_SHAPES = {"t": (), "q": (7,), "qd": (7,), "M": (4,), "F": (4,), "contact": (2,)}
+#: Evaluation windows (lo, hi] in seconds.
+WINDOWS = {"paper": (0.0, 20.0), "walking": (3.0, 20.0), "rough": (20.0, 60.0)}
+_T_TOL = 1e-6  # s: t is (k + 1) dt in floating point
+
+
+@dataclass(frozen=True)
+class Input:
+    """One input of a model: a column of a data set's signal at a lag.
+
+    Parameters
+    ----------
+    signal : {"q", "qd", "M", "F"}
+    column : str
+        Column name (`SIGNALS`), e.g. "alpha" for q, "alpha_dot" for qd, "M_L1" for M.
+    lag : int >= 0
+        Samples back from the predicted sample k: 0 is the interval mean M[k] or F[k] (in-interval),
+        1 is k-1.
+    """
+
+    signal: str
+    column: str
+    lag: int
+
+    def __post_init__(self):
+        if self.signal not in SIGNALS:
+            raise ValueError(f"signal == {self.signal!r}, must be one of {sorted(SIGNALS)}")
+        if self.column not in SIGNALS[self.signal]:
+            raise ValueError(f"column == {self.column!r}, must be one of {list(SIGNALS[self.signal])} for "
+                             f"signal {self.signal!r}")
+        if isinstance(self.lag, bool) or int(self.lag) != self.lag or self.lag < 0:
+            raise ValueError(f"lag == {self.lag!r}, must be an integer >= 0")
+        if self.lag == 0 and self.signal in ("q", "qd"):
+            raise ValueError(f"{self.signal}.{self.column} at lag 0 is the target itself; lag must be >= 1")
+
+    @property
+    def causal(self) -> bool:
+        """Known before sample k (lag >= 1); False for the interval means M[k], F[k]."""
+        return self.lag >= 1
+
+    @property
+    def index(self) -> int:
+        """Column index in the signal's array."""
+        return SIGNALS[self.signal].index(self.column)
+
+    @property
+    def label(self) -> str:
+        """E.g. "alpha[k-1]", "M_L1[k]"."""
+        return f"{self.column}[k]" if self.lag == 0 else f"{self.column}[k-{self.lag}]"
+
+    def as_dict(self) -> dict:
+        return {"signal": self.signal, "column": self.column, "lag": int(self.lag), "label": self.label,
+                "causal": self.causal}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> Input:
+        return cls(str(d["signal"]), str(d["column"]), int(d["lag"]))
+
+
+def describe_inputs(inputs: Sequence[Input]) -> dict:
+    """JSON-ready labels of a model's inputs: each one's label and causality, and the model's
+    ("causal" only when every input is)."""
+    inputs = list(inputs)
+    return {"inputs": [i.as_dict() for i in inputs],
+            "causal": all(i.causal for i in inputs),
+            "in_interval": [i.label for i in inputs if not i.causal]}
+
+
+def walk_arrays(data, keys: Sequence[str] = tuple(DATA_SHAPES), *, finite: bool = True) -> dict[str, np.ndarray]:
+    """The arrays `keys` of a data set as float64 (contact as bool), shapes checked.
+
+    Parameters
+    ----------
+    data : mapping or object
+        Anything with the arrays as items (``np.load("data/walk.npz")``, a dict) or attributes
+        (`bipedsym.pipeline.dataset.WalkData`, `bipedsym.sim.run.Trajectory`).
+    keys : names from `DATA_SHAPES`
+    finite : bool
+        Refuse NaN and infinities.
+
+    Raises
+    ------
+    ValueError naming the missing array, the expected and actual shape, or the first bad entry.
+    """
+    out, n = {}, None
+    missing = [k for k in keys if not _has(data, k)]
+    if missing:
+        have = sorted(data.keys()) if hasattr(data, "keys") else type(data).__name__
+        raise ValueError(f"data lacks arrays {missing} (has {have}); a walking data set has "
+                         f"{list(DATA_SHAPES)} (`bipedsym dataset --out PATH`)")
+    for k in keys:
+        if k not in DATA_SHAPES:
+            raise ValueError(f"unknown array {k!r}, must be one of {list(DATA_SHAPES)}")
+        raw = data[k] if hasattr(data, "keys") else getattr(data, k)
+        try:
+            a = np.asarray(raw, dtype=bool if k == "contact" else float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"data[{k!r}] must be an array of numbers, got {type(raw).__name__}") from exc
+        want = DATA_SHAPES[k]
+        if a.ndim != 1 + len(want) or a.shape[1:] != want:
+            raise ValueError(f"data[{k!r}] must have shape (N{''.join(f', {w}' for w in want)}), got {a.shape}")
+        if n is None:
+            n = a.shape[0]
+        elif a.shape[0] != n:
+            raise ValueError(f"data[{k!r}] has {a.shape[0]} samples, data[{keys[0]!r}] has {n}")
+        if finite and k != "contact" and not np.all(np.isfinite(a)):
+            bad = np.argwhere(~np.isfinite(a))[0].tolist()
+            raise ValueError(f"data[{k!r}] must be finite; non-finite entry at {bad} ({a[tuple(bad)]!r})")
+        out[k] = a
+    return out
+
+
+def _has(data, key: str) -> bool:
+    if hasattr(data, "keys"):
+        return key in data.keys()
+    return hasattr(data, key)
+
+
+def persistence(q: np.ndarray) -> np.ndarray:
+    """q_hat[k] = q[k-1], (N, ...) with NaN in row 0."""
+    out = np.full(q.shape, np.nan)
+    out[1:] = q[:-1]
+    return out
+
+
+def linear_extrapolation(q: np.ndarray) -> np.ndarray:
+    """q_hat[k] = 2 q[k-1] - q[k-2], (N, ...) with NaN in rows 0 and 1."""
+    out = np.full(q.shape, np.nan)
+    out[2:] = 2.0 * q[1:-1] - q[:-2]
+    return out
+
+
+#: Baselines by name: functions of the actual values (N, 7) giving predictions aligned with them.
+BASELINES: dict[str, Callable[[np.ndarray], np.ndarray]] = {"persistence": persistence,
+                                                            "linear_extrapolation": linear_extrapolation}
+
+
+def window_rows(t: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Boolean mask of the rows with lo < t <= hi (s)."""
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"window ({lo!r}, {hi!r}) must be finite with lo < hi (s)")
+    return (t > lo + _T_TOL) & (t <= hi + _T_TOL)
+
+
+def _ratio(base: float, model: float) -> float:
+    if model == 0.0:
+        return math.inf if base > 0.0 else math.nan
+    return base / model
+
+
+def evaluate(actual, predicted, data, *, windows: Mapping[str, tuple[float, float]] = WINDOWS,
+             baselines: Sequence[str] | Mapping[str, np.ndarray] = tuple(BASELINES), inputs=None,
+             coordinates: Sequence[str] = COORDINATES) -> dict:
+    """RMSE, MAE and the ratios to the baselines, per window and coordinate.
+
+    Parameters
+    ----------
+    actual : array (N, C)
+        Recorded values, aligned with data's rows (usually ``data["q"]``), m or rad.
+    predicted : array (N, C)
+        The model's one-step predictions of the same rows; NaN where the model gives none (its
+        lags reach before the data). Infinite entries are refused.
+    data : mapping or object with t (N,), s
+        Only t is used (and "seed" of ``data.meta`` / ``data["meta"]``, recorded when present).
+    windows : mapping name -> (lo, hi), s
+        Rows with lo < t <= hi. A window with no usable row is reported with n == 0 and None values.
+    baselines : names from `BASELINES`, or a mapping name -> array (N, C) of predictions
+        The references of the ratios; computed from `actual`.
+    inputs : sequence of `Input` or None
+        The model's inputs, recorded with their causality (`describe_inputs`).
+    coordinates : names of the C columns
+
+    Returns
+    -------
+    dict with
+        "windows": {name: {"t": [lo, hi], "n": rows scored, "coordinates": {coordinate: {
+            "RMSE", "MAE", "baselines": {baseline: {"RMSE", "MAE"}},
+            "ratio": {baseline: RMSE_baseline / RMSE}}}}}
+        "baselines": the baseline names; "data_seed" (or None);
+        "inputs", "causal", "in_interval" when `inputs` is given.
+    """
+    a = np.asarray(actual, dtype=float)
+    p = np.asarray(predicted, dtype=float)
+    coordinates = tuple(coordinates)
+    if a.ndim != 2 or a.shape[1] != len(coordinates):
+        raise ValueError(f"actual must have shape (N, {len(coordinates)}), got {a.shape}")
+    if p.shape != a.shape:
+        raise ValueError(f"predicted must have the shape of actual {a.shape}, got {p.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0].tolist()
+        raise ValueError(f"actual must be finite; non-finite entry at {bad}")
+    if np.any(np.isinf(p)):
+        bad = np.argwhere(np.isinf(p))[0].tolist()
+        raise ValueError(f"predicted holds an infinite entry at {bad}: the model diverged (NaN marks rows "
+                         f"without a prediction)")
+    t = walk_arrays(data, ("t",))["t"]
+    if t.shape[0] != a.shape[0]:
+        raise ValueError(f"data['t'] has {t.shape[0]} samples, actual has {a.shape[0]}")
+    if isinstance(baselines, Mapping):
+        refs = {name: np.asarray(v, dtype=float) for name, v in baselines.items()}
+        for name, v in refs.items():
+            if v.shape != a.shape:
+                raise ValueError(f"baseline {name!r} must have shape {a.shape}, got {v.shape}")
+    else:
+        unknown = [b for b in baselines if b not in BASELINES]
+        if unknown:
+            raise ValueError(f"baselines {unknown} unknown, must be among {list(BASELINES)} (or pass a mapping "
+                             f"name -> predictions)")
+        refs = {name: BASELINES[name](a) for name in baselines}
+    usable = np.isfinite(p)
+    for v in refs.values():
+        usable &= np.isfinite(v)
+    out = {"baselines": list(refs), "data_seed": _seed(data), "windows": {}}
+    for wname, (lo, hi) in windows.items():
+        rows = window_rows(t, float(lo), float(hi))
+        coords = {}
+        n_min = None
+        for j, c in enumerate(coordinates):
+            r = rows & usable[:, j]
+            n = int(r.sum())
+            n_min = n if n_min is None else min(n_min, n)
+            if n == 0:
+                coords[c] = {"RMSE": None, "MAE": None, "n": 0, "baselines": {b: {"RMSE": None, "MAE": None}
+                                                                             for b in refs},
+                             "ratio": {b: None for b in refs}}
+                continue
+            e = p[r, j] - a[r, j]
+            rmse, mae = float(np.sqrt(np.mean(e * e))), float(np.mean(np.abs(e)))
+            base = {}
+            for b, v in refs.items():
+                eb = v[r, j] - a[r, j]
+                base[b] = {"RMSE": float(np.sqrt(np.mean(eb * eb))), "MAE": float(np.mean(np.abs(eb)))}
+            coords[c] = {"RMSE": rmse, "MAE": mae, "n": n, "baselines": base,
+                         "ratio": {b: _ratio(base[b]["RMSE"], rmse) for b in refs}}
+        out["windows"][wname] = {"t": [float(lo), float(hi)], "n": n_min or 0, "coordinates": coords}
+    if inputs is not None:
+        out.update(describe_inputs(inputs))
+    return out
+
+
+def _seed(data):
+    meta = getattr(data, "meta", None)
+    if meta is None and hasattr(data, "keys") and "meta" in data.keys():
+        meta = data["meta"]
+    if isinstance(meta, Mapping) and isinstance(meta.get("seed"), int):
+        return meta["seed"]
+    return None
+
+
+def evaluate_model(model, data, **kwargs) -> dict:
+    """`evaluate` of a model's one-step predictions ``model.predict(data)`` against ``data["q"]``,
+    with the model's `inputs` recorded."""
+    q = walk_arrays(data, ("q",))["q"]
+    return evaluate(q, model.predict(data), data, inputs=getattr(model, "inputs", None), **kwargs)
+
+
+def ratio_table(result: Mapping, window: str, baseline: str = "persistence",
+                coordinates: Sequence[str] = COORDINATES[1:], title: str | None = None) -> str:
+    """Markdown table of one window of an `evaluate` result: RMSE, MAE and the ratio to `baseline`
+    for each coordinate (x0 left out by default: it only grows, its persistence error is the speed)."""
+    w = result["windows"][window]
+
+    def fmt(v, spec=".3g"):
+        return "—" if v is None or not math.isfinite(v) else format(v, spec)
+
+    lo, hi = w["t"]
+    head = title or f"{window} window ({lo:g}-{hi:g} s)"
+    lines = [f"{head}{' — causal inputs' if result.get('causal') else ''}", "",
+             "| | " + " | ".join(coordinates) + " |", "|---|" + "---|" * len(coordinates)]
+    cs = w["coordinates"]
+    lines.append("| RMSE | " + " | ".join(fmt(cs[c]["RMSE"]) for c in coordinates) + " |")
+    lines.append("| MAE | " + " | ".join(fmt(cs[c]["MAE"]) for c in coordinates) + " |")
+    lines.append(f"| RMSE {baseline} | " + " | ".join(fmt(cs[c]["baselines"][baseline]["RMSE"]) for c in coordinates)
+                 + " |")
+    lines.append(f"| ratio to {baseline} | " + " | ".join(fmt(cs[c]["ratio"][baseline], ".1f") + "×"
+                                                         for c in coordinates) + " |")
+    return "\n".join(lines) + "\n"
