@@ -6,10 +6,18 @@ import numpy as np
 
 
 def finite_array(value, name: str, trailing: int | None = None) -> np.ndarray:
-    """`value` as a float64 array, its last axis of length `trailing`, every entry finite.
+    """`value` as a float64 array, its last axis of length `trailing`, every entry finite and real
+    (complex, bool, string and object arrays are refused, not converted).
 
     Raises ValueError naming the argument, the expected and the actual shape or the bad entries.
     """
+    try:
+        kind = np.asarray(value).dtype.kind
+    except (TypeError, ValueError):  # ragged and the like: the conversion below says what is wrong
+        kind = "f"
+    if kind not in "iuf":  # NumPy would drop an imaginary part, or take True for 1.0, silently
+        what = {"c": "complex", "b": "bool", "U": "str", "S": "bytes", "O": "object"}.get(kind, kind)
+        raise ValueError(f"{name} must be an array of real numbers, got {what} entries")
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:

@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 
-from bipedsym import ContactParams, FallLimits, Params, Terrain, config, model, simulate
+from bipedsym import ContactParams, FallLimits, JointCommand, Params, Terrain, config, model, simulate
 from bipedsym._settings import NotARealNumber
 from bipedsym.control.walking import WalkGains, WalkingController, start_state
 from bipedsym.sim.ground import MAX_POINTS, check_step, lightest_tip_mass
@@ -294,3 +294,33 @@ def test_walking_controller_arguments_are_checked():
     c = WalkingController(P, FLAT, WalkGains(kp_torso=np.float64(1400.0)), stance=np.int64(1),
                           sample_dt=np.float64(0.005))
     assert c.stance == 1 and type(c.sample_dt) is float
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda a: a.update(q=a["q"][:, :6]), r"q has shape \(\d+, 6\), expected \(N, 7\)"),
+        (lambda a: a.update(M=a["M"][:-1]), r"M has \d+ rows, t has \d+"),
+        (lambda a: a["qd"].__setitem__((3, 2), np.nan), r"qd holds non-finite entries \(the first at index \[3, 2\]\)"),
+        (lambda a: a.update(F=a["F"].astype(complex)), r"F holds complex128 entries, expected real numbers"),
+        (lambda a: a.update(t=a["t"][::-1].copy()), r"t must hold at least 2 strictly increasing times"),
+        (lambda a: a.update(terrain=a["terrain"][:, :1]), r"terrain has shape \(\d+, 1\), expected \(N, 2\)"),
+    ],
+    ids=["q columns", "M rows", "qd NaN", "F complex", "t decreasing", "terrain columns"],
+)
+def test_a_data_set_with_a_bad_schema_is_refused_naming_the_file_and_array(tmp_path, change, message):
+    from bipedsym.pipeline import dataset
+
+    p = Params()
+    q0, qd0 = np.array([0.0, 1.3, 0.0, 0.2, -0.2, 0.1, 0.1]), np.zeros(7)
+    traj = simulate(p, Terrain.flat(), lambda t, q, qd: JointCommand(q0[3:], kp=300.0, kd=3.0), q0, qd0, 0.2)
+    good = dataset.write(tmp_path / "good.npz", traj, Terrain.flat(), {"params": p.as_dict()})
+    arrays = dict(np.load(good))
+    change(arrays)
+    from bipedsym import _io
+
+    bad = _io.write_pair(tmp_path / "bad.npz", arrays, {"params": p.as_dict()})
+    with pytest.raises(ValueError, match=message) as info:
+        dataset.load(bad)
+    assert "bad.npz" in str(info.value)
+    assert dataset.load(good).q.shape == traj.q.shape

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from bipedsym import __version__, _io
-from bipedsym._settings import Settings
+from bipedsym._settings import Settings, integer, one_of, quantity
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import ContactParams, Terrain
 from bipedsym.sim.integrators import INTEGRATORS
@@ -53,6 +53,8 @@ MAX_SEEDS = 100_000
 CONNECT_TIMEOUT_S = 5.0
 SUMMARY = "summary.json"
 SUMMARY_LOCK = ".summary.lock"
+#: Longest walk a data set may ask for, s (a day; a longer one is a slip of unit).
+MAX_DURATION = 1.0e5
 #: What a sweep compares before it reuses a seed's file: these entries of its .json.
 IDENTITY = ("settings", "params", "contact", "controller", "version")
 
@@ -76,34 +78,23 @@ class DatasetSettings(Settings):
     is slower than that share of the target speed is a failure, so every walk that counts has met
     the full roughness before it ends."""
 
-    # The first seed; the walking controller walks 60 s on 38 of seeds 0-49 at 2 cm (README).
-    seed: int = 0
-    duration: float = 60.0
-    sample_dt: float = 0.005
-    step_dt: float = 0.0005
-    integrator: str = "rk4"
-    amplitude: float = 0.02
-    flat_until: float = 3.0
-    segment_min: float = 0.1
-    segment_max: float = 0.3
-    terrain_length: float | None = None  # default: where the walk ends at the target speed
-    min_speed_fraction: float = 0.8  # a run (of 10 s or more) slower than this share of the target speed is no walk
+    seed: int = integer(0, "terrain seed (the first of a sweep's)", ge=0)
+    duration: float = quantity(60.0, "s", "walk duration", gt=0, le=MAX_DURATION)
+    sample_dt: float = quantity(0.005, "s", "sample period of the data set", gt=0, le=1.0)
+    step_dt: float = quantity(0.0005, "s", "integration step", gt=0, le=1.0)
+    integrator: str = one_of("rk4", INTEGRATORS, "integration scheme")
+    amplitude: float = quantity(0.02, "m", "final roughness: height standard deviation of the ground", ge=0, lt=0.2)
+    flat_until: float = quantity(3.0, "m", "flat ground before the roughness starts to grow", ge=0, le=1000.0)
+    segment_min: float = quantity(0.1, "m", "shortest terrain segment", gt=0, le=10.0)
+    segment_max: float = quantity(0.3, "m", "longest terrain segment", gt=0, le=10.0)
+    terrain_length: float | None = quantity(None, "m", "terrain length", gt=0, le=1.0e6,
+                                            auto="where the walk ends at the target speed, and 25 % more")
+    min_speed_fraction: float = quantity(0.8, "-", "a walk of 10 s or more slower than this share of the target "
+                                         "speed is no walk", gt=0, le=1.0)
 
     what = "dataset setting"
-
-    def __post_init__(self):
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"seed == {self.seed!r}, must be an integer >= 0")
-        for name in ("duration", "sample_dt", "step_dt"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} == {v!r}, must be a finite number > 0 (s)")
-        if not (0 < self.min_speed_fraction <= 1):
-            raise ValueError(f"min_speed_fraction == {self.min_speed_fraction!r}, must be in (0, 1]")
-        if not (0 <= self.amplitude < 0.2):
-            raise ValueError(f"amplitude == {self.amplitude!r}, must be in [0, 0.2) m")
-        if self.integrator not in INTEGRATORS:
-            raise ValueError(f"integrator == {self.integrator!r}, must be one of {sorted(INTEGRATORS)}")
+    order = (("step_dt", "sample_dt", "the integration step cannot exceed the sample period"),
+             ("segment_min", "segment_max", "the shortest segment cannot exceed the longest"))
 
 
 def start_state(p: Params, terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
@@ -213,7 +204,34 @@ def load(path: str | Path) -> WalkData:
     missing = [a for a in ARRAYS if a not in arrays]
     if missing:
         raise ValueError(f"{path} lacks arrays {missing}")
+    check_arrays(arrays, path)
     return WalkData(**{a: arrays[a] for a in ARRAYS}, meta=meta)
+
+
+#: The schema of a data set's arrays: trailing shape per array, N samples along the first axis
+#: (the terrain polyline has its own length).
+SHAPES = {"t": (), "q": (7,), "qd": (7,), "M": (4,), "F": (4,), "contact": None, "terrain": (2,)}
+
+
+def check_arrays(arrays, path) -> None:
+    """Refuse, naming the file and the array, a data set whose arrays are not real, finite and of
+    the schema `SHAPES` with one length N >= 2 along the samples, or whose times do not increase."""
+    n = len(np.asarray(arrays["t"]))
+    for name, trailing in SHAPES.items():
+        a = np.asarray(arrays[name])
+        if a.dtype.kind not in "iufb" or (a.dtype.kind == "b" and name != "contact"):
+            raise ValueError(f"{path}: {name} holds {a.dtype} entries, expected real numbers")
+        if trailing is not None and a.shape[1:] != trailing:
+            raise ValueError(f"{path}: {name} has shape {a.shape}, expected (N, {', '.join(map(str, trailing))})"
+                             if trailing else f"{path}: {name} has shape {a.shape}, expected (N,)")
+        if name != "terrain" and (a.ndim == 0 or len(a) != n):
+            raise ValueError(f"{path}: {name} has {len(a) if a.ndim else 0} rows, t has {n}")
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            first = np.argwhere(~np.isfinite(a))[0].tolist()
+            raise ValueError(f"{path}: {name} holds non-finite entries (the first at index {first})")
+    t = np.asarray(arrays["t"])
+    if n < 2 or not np.all(np.diff(t) > 0):
+        raise ValueError(f"{path}: t must hold at least 2 strictly increasing times, got {n} samples")
 
 
 def first_seconds_means(data, seconds: float = 20.0) -> dict[str, float]:
