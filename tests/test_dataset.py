@@ -73,7 +73,7 @@ def test_a_fall_writes_nothing_and_says_why(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["dataset", "--duration", "-1"], "duration == -1.0, must be a finite number > 0"),
+        (["dataset", "--duration", "-1"], "duration == -1.0, must be > 0"),
         (["dataset", "--seed", "-3"], "seed == -3, must be an integer >= 0"),
         (["dataset", "--seeds", "5-2"], "expected e.g. '0-999'"),
         (["dataset", "--workers", "2"], "give --seeds too"),

@@ -28,7 +28,6 @@ import contextlib
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import re
 import signal
@@ -78,7 +77,7 @@ class DatasetSettings(Settings):
     is slower than that share of the target speed is a failure, so every walk that counts has met
     the full roughness before it ends."""
 
-    seed: int = integer(0, "terrain seed (the first of a sweep's)", ge=0)
+    seed: int = integer(0, "terrain seed", ge=0)
     duration: float = quantity(60.0, "s", "walk duration", gt=0, le=MAX_DURATION)
     sample_dt: float = quantity(0.005, "s", "sample period of the data set", gt=0, le=1.0)
     step_dt: float = quantity(0.0005, "s", "integration step", gt=0, le=1.0)
