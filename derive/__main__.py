@@ -19,7 +19,8 @@ from pathlib import Path
 import casadi as ca
 import sympy as sp
 
-from . import crosscheck, emit
+from . import crosscheck, emit, regressor
+from .symbols import KNOWN
 
 DERIVE_DIR = Path(__file__).resolve().parent
 DEFAULT_OUT = DERIVE_DIR.parent / "generated"
@@ -28,12 +29,13 @@ DEFAULT_OUT = DERIVE_DIR.parent / "generated"
 def write_all(out: Path) -> list[str]:
     """Write every generated file under `out` (which must exist); return their relative paths."""
     digest = emit.inputs_digest(DERIVE_DIR)
-    outs = emit.outputs()
+    outs = emit.outputs() + regressor.outputs()
+    constants = {"KNOWN": tuple(s.name for s in KNOWN), "BASE_PARAMETERS": regressor.names()}
     files: dict[str, bytes] = {}
     files["__init__.py"] = (
         emit.header("#", digest) + '"""Generated model of the five-link biped: see generated/README.md."""\n'
     ).encode()
-    files["numpy_model.py"] = emit.numpy_module(outs, digest).encode()
+    files["numpy_model.py"] = emit.numpy_module(outs, digest, constants).encode()
 
     verdicts = crosscheck.check()
     files["appendix_a_check.json"] = (json.dumps([v.record() for v in verdicts], indent=1) + "\n").encode()
@@ -56,6 +58,8 @@ def write_all(out: Path) -> list[str]:
         "inputs_sha256": digest,
         "sympy": sp.__version__,
         "casadi": ca.__version__,
+        "known": list(constants["KNOWN"]),
+        "base_parameters": list(constants["BASE_PARAMETERS"]),
         "functions": {o.name: {"inputs": list(o.inputs), "output": o.result, "shape": list(o.shape)} for o in outs},
         "files": written,
     }

@@ -17,7 +17,7 @@ from sympy.printing.numpy import NumPyPrinter
 
 from . import kinematics as kin
 from . import lagrange
-from .symbols import COORDINATES, FORCES, MOMENTS, PARAMETERS, F, M, params, q, qd
+from .symbols import COORDINATES, FORCES, KNOWN, MOMENTS, PARAMETERS, F, M, params, q, qd, qdd
 
 GENERATOR = "derive (python -m derive)"
 
@@ -25,9 +25,11 @@ GENERATOR = "derive (python -m derive)"
 INPUTS = {
     "q": (tuple(q), "(..., 7) generalised coordinates [x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R], m and rad"),
     "qd": (tuple(qd), "(..., 7) their time derivatives, m/s and rad/s"),
+    "qdd": (tuple(qdd), "(..., 7) their second time derivatives, m/s^2 and rad/s^2 (regressor only)"),
     "M": (tuple(M), "(..., 4) joint moments [M_L1, M_R1, M_L2, M_R2], N m"),
     "F": (tuple(F), "(..., 4) tip forces [F_Lx, F_Ly, F_Rx, F_Ry], N"),
     "p": (tuple(params), f"(..., {len(params)}) body parameters {[e.name for e in PARAMETERS]}, SI units"),
+    "k": (KNOWN, f"(..., {len(KNOWN)}) the regressor's known constants {[s.name for s in KNOWN]}, m and m/s^2"),
 }
 
 
@@ -145,8 +147,9 @@ def inputs_digest(derive_dir: Path) -> str:
 _printer = NumPyPrinter({"fully_qualified_modules": False, "allow_unknown_functions": False})
 
 
-def numpy_module(outs: list[Output], digest: str) -> str:
-    """Source of `generated/numpy_model.py`: one vectorised function per output."""
+def numpy_module(outs: list[Output], digest: str, constants: dict[str, tuple[str, ...]] | None = None) -> str:
+    """Source of `generated/numpy_model.py`: one vectorised function per output, and after the
+    symbol-table tuples any further named tuples of strings in `constants`."""
     lines = [
         header("#", digest).rstrip("\n"),
         '"""Equations of motion of the five-link biped, as plain NumPy (no SymPy at run time).',
@@ -166,6 +169,7 @@ def numpy_module(outs: list[Output], digest: str) -> str:
         f"MOMENTS = {tuple(e.name for e in MOMENTS)!r}",
         f"FORCES = {tuple(e.name for e in FORCES)!r}",
         f"PARAMETERS = {tuple(e.name for e in PARAMETERS)!r}",
+        *(f"{name} = {tuple(value)!r}" for name, value in (constants or {}).items()),
         "",
         "",
         "def _unstack(a):",

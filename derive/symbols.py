@@ -75,6 +75,7 @@ def _symbols(entries, **assumptions):
 
 q = sp.Matrix(_symbols(COORDINATES, real=True))
 qd = sp.Matrix([sp.Symbol(f"{e.name}_d", real=True) for e in COORDINATES])
+qdd = sp.Matrix([sp.Symbol(f"{e.name}_dd", real=True) for e in COORDINATES])  # the regressor's q''
 M = sp.Matrix(_symbols(MOMENTS, real=True))
 F = sp.Matrix(_symbols(FORCES, real=True))
 params = _symbols(PARAMETERS, positive=True)
@@ -84,6 +85,12 @@ x0_d, y0_d, alpha_d, beta_L_d, beta_R_d, gamma_L_d, gamma_R_d = qd
 M_L1, M_R1, M_L2, M_R2 = M
 F_Lx, F_Ly, F_Rx, F_Ry = F
 l0, l1, l2, m0, m1, m2, r0, r1, r2, g, I0, I1, I2 = params
+
+#: The regressor's split of the parameters (derive/regressor.py): `KNOWN` are measured directly
+#: (lengths with a tape, g from the site) and are an input of the regressor; `UNKNOWN` are what the
+#: equations of motion identify, through products of them. l0 enters no term of A or b.
+KNOWN = (l1, l2, g)
+UNKNOWN = (m0, m1, m2, r0, r1, r2, I0, I1, I2)
 
 #: The paper's model has point-mass links: substituting this gives its Appendix A.
 POINT_MASSES = {I0: 0, I1: 0, I2: 0}

@@ -1,5 +1,5 @@
 # GENERATED FILE - DO NOT EDIT.
-# Written by derive (python -m derive) from derive/*.py (sha256 cc4d44ccc7e386d9),
+# Written by derive (python -m derive) from derive/*.py (sha256 fdb5543eba63cfde),
 # SymPy 1.14.0, CasADi 3.8.2. Regenerate with `make derive`.
 """Equations of motion of the five-link biped, as plain NumPy (no SymPy at run time).
 
@@ -7,9 +7,11 @@ Every function broadcasts over leading axes of its inputs. Inputs:
 
 - q: (..., 7) generalised coordinates [x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R], m and rad
 - qd: (..., 7) their time derivatives, m/s and rad/s
+- qdd: (..., 7) their second time derivatives, m/s^2 and rad/s^2 (regressor only)
 - M: (..., 4) joint moments [M_L1, M_R1, M_L2, M_R2], N m
 - F: (..., 4) tip forces [F_Lx, F_Ly, F_Rx, F_Ry], N
 - p: (..., 13) body parameters ['l0', 'l1', 'l2', 'm0', 'm1', 'm2', 'r0', 'r1', 'r2', 'g', 'I0', 'I1', 'I2'], SI units
+- k: (..., 3) the regressor's known constants ['l1', 'l2', 'g'], m and m/s^2
 """
 
 import numpy as np
@@ -19,6 +21,8 @@ COORDINATES = ('x0', 'y0', 'alpha', 'beta_L', 'beta_R', 'gamma_L', 'gamma_R')
 MOMENTS = ('M_L1', 'M_R1', 'M_L2', 'M_R2')
 FORCES = ('F_Lx', 'F_Ly', 'F_Rx', 'F_Ry')
 PARAMETERS = ('l0', 'l1', 'l2', 'm0', 'm1', 'm2', 'r0', 'r1', 'r2', 'g', 'I0', 'I1', 'I2')
+KNOWN = ('l1', 'l2', 'g')
+BASE_PARAMETERS = ('m0 + 2*m1 + 2*m2', 'r0', 'm1*r0 + m2*r0', 'I0 + 2*m1*r0**2 + 2*m2*r0**2', 'l1*m2 + m1*r1', 'I1 + l1**2*m2 + m1*r1**2', 'm2*r2', 'I2 + m2*r2**2', 'l1*m2*r0 + m1*r0*r1', 'm2*r0*r2')
 
 
 def _unstack(a):
@@ -602,5 +606,314 @@ def energy(q, qd, p):
     _c93 = _c78*_c92
     _c94 = _c24*r2
     out[...] = (1/2)*I0*_c2 + I1*_c2 + I2*_c2 - I2*_c6 - I2*_c7 - _c0*beta_L_d - _c0*beta_R_d + _c0*gamma_L_d + _c0*gamma_R_d + _c1*m0 + _c10*_c11 + _c10*_c9 + _c11*_c12 + _c11*_c41 + _c12*_c13 + _c12*_c14 + _c12*_c9 + _c13*_c47 + _c14*_c47 + _c15*_c3 + _c15*_c4 + _c16*_c24 + _c16*_c44 + _c16*_c46 - _c17*_c6 - _c17*_c7 - _c18*beta_L_d - _c18*beta_R_d + _c18*gamma_L_d + _c18*gamma_R_d - _c20*_c22 - _c20*_c32*m2 - _c21*_c32 - _c21*g + _c23*_c24 + _c23*_c44 + _c23*_c46 + _c24*_c25 + _c25*_c26 + _c26*_c27 - _c28*_c29 - _c28*_c30 - 2*_c28*_c38 - _c28*_c91 - _c29*_c31 + _c3*m1 + _c3*m2 - _c30*_c31 + _c30*_c43 + _c30*_c45 - 2*_c31*_c41 - _c31*_c93 - _c32*_c84 - _c32*_c86 + _c34*m1 + _c34*m2 + _c35*_c51 - _c36*_c53 - _c36*_c55 - _c36*_c58 - _c36*_c61 + _c36*_c67 + _c36*_c69 + _c38*_c39 - _c38*_c6 + _c38*_c9 + _c39*_c91 + _c4*m1 + _c4*m2 + _c40*_c51 + _c41*_c42 - _c41*_c7 + _c42*_c93 + _c48*_c49 + _c48*_c50 + _c49*_c52 - _c5*beta_L_d - _c5*beta_R_d + _c50*_c52 - _c53*_c54 - _c54*_c55 - _c54*_c58 - _c54*_c61 + _c54*_c67 + _c54*_c69 - _c57*_c75 - _c57*_c76 - _c60*_c75 - _c60*_c76 + _c62*_c63 + _c62*_c65 + _c63*_c64 + _c64*_c65 + _c66*_c84 + _c68*_c86 - _c71*_c72 - _c72*_c74 + _c77*_c79 + _c79*_c80 + _c8*m1 + _c8*m2 - _c81*_c82 - _c81*_c85 - _c82*_c83 - _c83*_c85 - _c84*gamma_L_d*x0_d - _c86*gamma_R_d*x0_d - _c88*beta_L_d + _c88*gamma_L_d - _c89*beta_R_d + _c89*gamma_R_d + _c90*_c94 + _c92*_c94
+    return out
+
+def regressor(q, qd, qdd, F, k):
+    """Y of A q'' - b = Y theta - y0, shape (..., 7, 10); theta from base_parameters(p)."""
+    x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R, = _unstack(q)
+    x0_d, y0_d, alpha_d, beta_L_d, beta_R_d, gamma_L_d, gamma_R_d, = _unstack(qd)
+    x0_dd, y0_dd, alpha_dd, beta_L_dd, beta_R_dd, gamma_L_dd, gamma_R_dd, = _unstack(qdd)
+    F_Lx, F_Ly, F_Rx, F_Ry, = _unstack(F)
+    l1, l2, g, = _unstack(k)
+    out = np.zeros(np.broadcast_shapes(q.shape[:-1], qd.shape[:-1], qdd.shape[:-1], F.shape[:-1], k.shape[:-1]) + (7, 10))
+    _c0 = cos(alpha)
+    _c1 = sin(alpha)
+    _c2 = alpha_d**2
+    _c3 = alpha - beta_L
+    _c4 = cos(_c3)
+    _c5 = alpha - beta_R
+    _c6 = cos(_c5)
+    _c7 = sin(_c3)
+    _c8 = sin(_c5)
+    _c9 = beta_L_d**2
+    _c10 = beta_R_d**2
+    _c11 = 2*alpha_d
+    _c12 = _c11*beta_L_d
+    _c13 = _c11*beta_R_d
+    _c14 = _c3 + gamma_L
+    _c15 = cos(_c14)
+    _c16 = _c5 + gamma_R
+    _c17 = cos(_c16)
+    _c18 = sin(_c14)
+    _c19 = sin(_c16)
+    _c20 = gamma_L_d**2
+    _c21 = gamma_R_d**2
+    _c22 = _c18*gamma_L_d
+    _c23 = _c19*gamma_R_d
+    _c24 = 2*beta_L_d
+    _c25 = 2*beta_R_d
+    _c26 = _c15*gamma_L_d
+    _c27 = _c17*gamma_R_d
+    _c28 = -_c4*x0_dd + _c7*g + _c7*y0_dd
+    _c29 = -_c6*x0_dd + _c8*g + _c8*y0_dd
+    _c30 = l1*cos(gamma_L)
+    _c31 = l1*sin(gamma_L)
+    _c32 = _c30*beta_L_dd
+    _c33 = 2*alpha_dd
+    _c34 = _c31*gamma_L_d
+    _c35 = -_c15*x0_dd + _c18*g + _c18*y0_dd
+    _c36 = -_c11*_c34 - _c20*_c31 + _c24*_c34 + _c30*_c33 + _c30*gamma_L_dd - 2*_c32 + _c35
+    _c37 = l1*cos(gamma_R)
+    _c38 = l1*sin(gamma_R)
+    _c39 = _c37*beta_R_dd
+    _c40 = _c38*gamma_R_d
+    _c41 = -_c17*x0_dd + _c19*g + _c19*y0_dd
+    _c42 = -_c11*_c40 - _c21*_c38 + _c25*_c40 + _c33*_c37 + _c37*gamma_R_dd - 2*_c39 + _c41
+    _c43 = -beta_L_dd
+    _c44 = -beta_R_dd
+    _c45 = cos(beta_L)
+    _c46 = cos(beta_R)
+    _c47 = sin(beta_L)
+    _c48 = sin(beta_R)
+    _c49 = beta_L - gamma_L
+    _c50 = cos(_c49)
+    _c51 = beta_R - gamma_R
+    _c52 = cos(_c51)
+    _c53 = sin(_c49)
+    _c54 = sin(_c51)
+    _c55 = _c53*gamma_L_d
+    _c56 = _c54*gamma_R_d
+    _c57 = _c43 + alpha_dd
+    _c58 = _c57 + gamma_L_dd
+    _c59 = _c2*_c53 - _c50*alpha_dd
+    _c60 = _c44 + alpha_dd
+    _c61 = _c60 + gamma_R_dd
+    _c62 = _c2*_c54 - _c52*alpha_dd
+    out[..., 0, 0] = x0_dd
+    out[..., 0, 2] = -2*_c0*alpha_dd + 2*_c1*_c2
+    out[..., 0, 4] = _c10*_c8 - _c12*_c7 - _c13*_c8 + _c2*_c7 + _c2*_c8 - _c4*alpha_dd + _c4*beta_L_dd - _c6*alpha_dd + _c6*beta_R_dd + _c7*_c9
+    out[..., 0, 6] = _c10*_c19 + _c11*_c22 + _c11*_c23 - _c12*_c18 - _c13*_c19 - _c15*alpha_dd + _c15*beta_L_dd - _c15*gamma_L_dd - _c17*alpha_dd + _c17*beta_R_dd - _c17*gamma_R_dd + _c18*_c2 + _c18*_c20 + _c18*_c9 + _c19*_c2 + _c19*_c21 - _c22*_c24 - _c23*_c25
+    out[..., 1, 0] = g + y0_dd
+    out[..., 1, 2] = 2*_c0*_c2 + 2*_c1*alpha_dd
+    out[..., 1, 4] = _c10*_c6 - _c12*_c4 - _c13*_c6 + _c2*_c4 + _c2*_c6 + _c4*_c9 + _c7*alpha_dd - _c7*beta_L_dd + _c8*alpha_dd - _c8*beta_R_dd
+    out[..., 1, 6] = _c10*_c17 + _c11*_c26 + _c11*_c27 - _c12*_c15 - _c13*_c17 + _c15*_c2 + _c15*_c20 + _c15*_c9 + _c17*_c2 + _c17*_c21 + _c18*alpha_dd - _c18*beta_L_dd + _c18*gamma_L_dd + _c19*alpha_dd - _c19*beta_R_dd + _c19*gamma_R_dd - _c24*_c26 - _c25*_c27
+    out[..., 2, 1] = F_Lx*_c0 - F_Ly*_c1 + F_Rx*_c0 - F_Ry*_c1
+    out[..., 2, 2] = -2*_c0*x0_dd + 2*_c1*g + 2*_c1*y0_dd
+    out[..., 2, 3] = alpha_dd
+    out[..., 2, 4] = _c28 + _c29
+    out[..., 2, 5] = 2*alpha_dd - beta_L_dd - beta_R_dd
+    out[..., 2, 6] = _c36 + _c42
+    out[..., 2, 7] = _c33 + _c43 + _c44 + gamma_L_dd + gamma_R_dd
+    out[..., 2, 8] = _c10*_c48 - _c12*_c47 - _c13*_c48 + 2*_c45*alpha_dd - _c45*beta_L_dd + 2*_c46*alpha_dd - _c46*beta_R_dd + _c47*_c9
+    out[..., 2, 9] = _c10*_c54 + _c11*_c55 + _c11*_c56 - _c12*_c53 - _c13*_c54 + _c20*_c53 + _c21*_c54 - _c24*_c55 - _c25*_c56 + _c33*_c50 + _c33*_c52 - _c50*beta_L_dd + _c50*gamma_L_dd - _c52*beta_R_dd + _c52*gamma_R_dd + _c53*_c9
+    out[..., 3, 4] = -_c28
+    out[..., 3, 5] = -_c57
+    out[..., 3, 6] = -_c36
+    out[..., 3, 7] = -_c58
+    out[..., 3, 8] = _c2*_c47 - _c45*alpha_dd
+    out[..., 3, 9] = _c59
+    out[..., 4, 4] = -_c29
+    out[..., 4, 5] = -_c60
+    out[..., 4, 6] = -_c42
+    out[..., 4, 7] = -_c61
+    out[..., 4, 8] = _c2*_c48 - _c46*alpha_dd
+    out[..., 4, 9] = _c62
+    out[..., 5, 6] = -_c12*_c31 + _c2*_c31 + _c30*alpha_dd + _c31*_c9 - _c32 + _c35
+    out[..., 5, 7] = _c58
+    out[..., 5, 9] = -_c59
+    out[..., 6, 6] = _c10*_c38 - _c13*_c38 + _c2*_c38 + _c37*alpha_dd - _c39 + _c41
+    out[..., 6, 7] = _c61
+    out[..., 6, 9] = -_c62
+    return out
+
+def regressor_known(q, M, F, k):
+    """y0 of A q'' - b = Y theta - y0: the parameter-free generalised force, shape (..., 7), N and N m."""
+    x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R, = _unstack(q)
+    M_L1, M_R1, M_L2, M_R2, = _unstack(M)
+    F_Lx, F_Ly, F_Rx, F_Ry, = _unstack(F)
+    l1, l2, g, = _unstack(k)
+    out = np.zeros(np.broadcast_shapes(q.shape[:-1], M.shape[:-1], F.shape[:-1], k.shape[:-1]) + (7,))
+    _c0 = alpha - beta_L
+    _c1 = _c0 + gamma_L
+    _c2 = F_Lx*l2*cos(_c1)
+    _c3 = F_Ly*l2*sin(_c1)
+    _c4 = F_Lx*l1*cos(_c0) - F_Ly*l1*sin(_c0) + _c2 - _c3
+    _c5 = alpha - beta_R
+    _c6 = _c5 + gamma_R
+    _c7 = F_Rx*l2*cos(_c6)
+    _c8 = F_Ry*l2*sin(_c6)
+    _c9 = F_Rx*l1*cos(_c5) - F_Ry*l1*sin(_c5) + _c7 - _c8
+    out[..., 0] = F_Lx + F_Rx
+    out[..., 1] = F_Ly + F_Ry
+    out[..., 2] = -_c4 - _c9
+    out[..., 3] = M_L1 + _c4
+    out[..., 4] = M_R1 + _c9
+    out[..., 5] = M_L2 - _c2 + _c3
+    out[..., 6] = M_R2 - _c7 + _c8
+    return out
+
+def momentum_regressor(q, qd, k):
+    """Y_p of the generalised momentum A(q) q' = Y_p theta, shape (..., 7, 10)."""
+    x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R, = _unstack(q)
+    x0_d, y0_d, alpha_d, beta_L_d, beta_R_d, gamma_L_d, gamma_R_d, = _unstack(qd)
+    l1, l2, g, = _unstack(k)
+    out = np.zeros(np.broadcast_shapes(q.shape[:-1], qd.shape[:-1], k.shape[:-1]) + (7, 10))
+    _c0 = cos(alpha)
+    _c1 = 2*alpha_d
+    _c2 = alpha - beta_L
+    _c3 = cos(_c2)
+    _c4 = alpha - beta_R
+    _c5 = cos(_c4)
+    _c6 = _c2 + gamma_L
+    _c7 = cos(_c6)
+    _c8 = _c4 + gamma_R
+    _c9 = cos(_c8)
+    _c10 = sin(alpha)
+    _c11 = sin(_c2)
+    _c12 = sin(_c4)
+    _c13 = sin(_c6)
+    _c14 = sin(_c8)
+    _c15 = -_c11*y0_d + _c3*x0_d
+    _c16 = -_c12*y0_d + _c5*x0_d
+    _c17 = l1*cos(gamma_L)
+    _c18 = _c17*beta_L_d
+    _c19 = _c13*y0_d - _c7*x0_d
+    _c20 = _c1*_c17 + _c17*gamma_L_d - 2*_c18 + _c19
+    _c21 = l1*cos(gamma_R)
+    _c22 = _c21*beta_R_d
+    _c23 = _c14*y0_d - _c9*x0_d
+    _c24 = _c1*_c21 + _c21*gamma_R_d - 2*_c22 + _c23
+    _c25 = -beta_L_d
+    _c26 = -beta_R_d
+    _c27 = cos(beta_L)
+    _c28 = cos(beta_R)
+    _c29 = cos(beta_L - gamma_L)
+    _c30 = cos(beta_R - gamma_R)
+    _c31 = _c25 + alpha_d
+    _c32 = _c31 + gamma_L_d
+    _c33 = _c29*alpha_d
+    _c34 = _c26 + alpha_d
+    _c35 = _c34 + gamma_R_d
+    _c36 = _c30*alpha_d
+    out[..., 0, 0] = x0_d
+    out[..., 0, 2] = -_c0*_c1
+    out[..., 0, 4] = -_c3*alpha_d + _c3*beta_L_d - _c5*alpha_d + _c5*beta_R_d
+    out[..., 0, 6] = -_c7*alpha_d + _c7*beta_L_d - _c7*gamma_L_d - _c9*alpha_d + _c9*beta_R_d - _c9*gamma_R_d
+    out[..., 1, 0] = y0_d
+    out[..., 1, 2] = _c1*_c10
+    out[..., 1, 4] = _c11*alpha_d - _c11*beta_L_d + _c12*alpha_d - _c12*beta_R_d
+    out[..., 1, 6] = _c13*alpha_d - _c13*beta_L_d + _c13*gamma_L_d + _c14*alpha_d - _c14*beta_R_d + _c14*gamma_R_d
+    out[..., 2, 2] = -2*_c0*x0_d + 2*_c10*y0_d
+    out[..., 2, 3] = alpha_d
+    out[..., 2, 4] = -_c15 - _c16
+    out[..., 2, 5] = 2*alpha_d - beta_L_d - beta_R_d
+    out[..., 2, 6] = _c20 + _c24
+    out[..., 2, 7] = _c1 + _c25 + _c26 + gamma_L_d + gamma_R_d
+    out[..., 2, 8] = _c1*_c27 + _c1*_c28 - _c27*beta_L_d - _c28*beta_R_d
+    out[..., 2, 9] = _c1*_c29 + _c1*_c30 - _c29*beta_L_d + _c29*gamma_L_d - _c30*beta_R_d + _c30*gamma_R_d
+    out[..., 3, 4] = _c15
+    out[..., 3, 5] = -_c31
+    out[..., 3, 6] = -_c20
+    out[..., 3, 7] = -_c32
+    out[..., 3, 8] = -_c27*alpha_d
+    out[..., 3, 9] = -_c33
+    out[..., 4, 4] = _c16
+    out[..., 4, 5] = -_c34
+    out[..., 4, 6] = -_c24
+    out[..., 4, 7] = -_c35
+    out[..., 4, 8] = -_c28*alpha_d
+    out[..., 4, 9] = -_c36
+    out[..., 5, 6] = _c17*alpha_d - _c18 + _c19
+    out[..., 5, 7] = _c32
+    out[..., 5, 9] = _c33
+    out[..., 6, 6] = _c21*alpha_d - _c22 + _c23
+    out[..., 6, 7] = _c35
+    out[..., 6, 9] = _c36
+    return out
+
+def force_regressor(q, qd, F, k):
+    """Y_f of f = dT/dq - dV/dq + Q = Y_f theta + y0 (A q'' - b = d/dt(A q') - f), shape (..., 7, 10)."""
+    x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R, = _unstack(q)
+    x0_d, y0_d, alpha_d, beta_L_d, beta_R_d, gamma_L_d, gamma_R_d, = _unstack(qd)
+    F_Lx, F_Ly, F_Rx, F_Ry, = _unstack(F)
+    l1, l2, g, = _unstack(k)
+    out = np.zeros(np.broadcast_shapes(q.shape[:-1], qd.shape[:-1], F.shape[:-1], k.shape[:-1]) + (7, 10))
+    _c0 = cos(alpha)
+    _c1 = sin(alpha)
+    _c2 = alpha_d*x0_d
+    _c3 = alpha_d*y0_d
+    _c4 = alpha - beta_L
+    _c5 = sin(_c4)
+    _c6 = beta_L_d*x0_d
+    _c7 = cos(_c4)
+    _c8 = beta_L_d*y0_d
+    _c9 = -_c2*_c5 - _c3*_c7 + _c5*_c6 + _c5*g + _c7*_c8
+    _c10 = alpha - beta_R
+    _c11 = sin(_c10)
+    _c12 = beta_R_d*x0_d
+    _c13 = cos(_c10)
+    _c14 = beta_R_d*y0_d
+    _c15 = _c11*_c12 - _c11*_c2 + _c11*g + _c13*_c14 - _c13*_c3
+    _c16 = _c4 + gamma_L
+    _c17 = sin(_c16)
+    _c18 = _c17*g
+    _c19 = _c17*_c2
+    _c20 = cos(_c16)
+    _c21 = _c20*_c3
+    _c22 = _c17*gamma_L_d*x0_d
+    _c23 = _c20*gamma_L_d*y0_d
+    _c24 = _c17*_c6
+    _c25 = _c20*_c8
+    _c26 = -_c18 + _c19 + _c21 + _c22 + _c23 - _c24 - _c25
+    _c27 = _c10 + gamma_R
+    _c28 = sin(_c27)
+    _c29 = _c28*g
+    _c30 = _c2*_c28
+    _c31 = cos(_c27)
+    _c32 = _c3*_c31
+    _c33 = _c28*gamma_R_d*x0_d
+    _c34 = _c31*gamma_R_d*y0_d
+    _c35 = _c12*_c28
+    _c36 = _c14*_c31
+    _c37 = -_c29 + _c30 + _c32 + _c33 + _c34 - _c35 - _c36
+    _c38 = alpha_d - beta_L_d
+    _c39 = _c38 + gamma_L_d
+    _c40 = alpha_d*sin(beta_L - gamma_L)
+    _c41 = alpha_d - beta_R_d
+    _c42 = _c41 + gamma_R_d
+    _c43 = alpha_d*sin(beta_R - gamma_R)
+    _c44 = sin(gamma_L)
+    _c45 = _c44*l1
+    _c46 = alpha_d**2
+    _c47 = sin(gamma_R)
+    _c48 = _c47*l1
+    out[..., 1, 0] = -g
+    out[..., 2, 1] = -F_Lx*_c0 + F_Ly*_c1 - F_Rx*_c0 + F_Ry*_c1
+    out[..., 2, 2] = 2*_c0*_c3 + 2*_c1*_c2 - 2*_c1*g
+    out[..., 2, 4] = -_c15 - _c9
+    out[..., 2, 6] = _c26 + _c37
+    out[..., 3, 4] = _c9
+    out[..., 3, 6] = -_c26
+    out[..., 3, 8] = -_c38*alpha_d*sin(beta_L)
+    out[..., 3, 9] = -_c39*_c40
+    out[..., 4, 4] = _c15
+    out[..., 4, 6] = -_c37
+    out[..., 4, 8] = -_c41*alpha_d*sin(beta_R)
+    out[..., 4, 9] = -_c42*_c43
+    out[..., 5, 6] = -_c18 + _c19 + _c21 + _c22 + _c23 - _c24 - _c25 + 2*_c44*alpha_d*beta_L_d*l1 + _c44*beta_L_d*gamma_L_d*l1 - _c45*_c46 - _c45*alpha_d*gamma_L_d - _c45*beta_L_d**2
+    out[..., 5, 9] = _c39*_c40
+    out[..., 6, 6] = -_c29 + _c30 + _c32 + _c33 + _c34 - _c35 - _c36 - _c46*_c48 + 2*_c47*alpha_d*beta_R_d*l1 + _c47*beta_R_d*gamma_R_d*l1 - _c48*alpha_d*gamma_R_d - _c48*beta_R_d**2
+    out[..., 6, 9] = _c42*_c43
+    return out
+
+def base_parameters(p):
+    """theta(p), the 10 identifiable products, shape (..., 10); names in BASE_PARAMETERS."""
+    l0, l1, l2, m0, m1, m2, r0, r1, r2, g, I0, I1, I2, = _unstack(p)
+    out = np.zeros(np.broadcast_shapes(p.shape[:-1]) + (10,))
+    _c0 = 2*m1
+    _c1 = 2*m2
+    _c2 = r0**2
+    _c3 = l1*m2 + m1*r1
+    _c4 = m2*r2
+    out[..., 0] = _c0 + _c1 + m0
+    out[..., 1] = r0
+    out[..., 2] = r0*(m1 + m2)
+    out[..., 3] = I0 + _c0*_c2 + _c1*_c2
+    out[..., 4] = _c3
+    out[..., 5] = I1 + l1**2*m2 + m1*r1**2
+    out[..., 6] = _c4
+    out[..., 7] = I2 + m2*r2**2
+    out[..., 8] = _c3*r0
+    out[..., 9] = _c4*r0
     return out
 
