@@ -62,7 +62,7 @@ def test_gait_files_carry_their_metadata(gait, tmp_path):
     ("change", "message"),
     [
         ({"nodes": 2}, "nodes == 2, must be an integer >= 4"),
-        ({"step_time": 0.0}, "step_time == 0.0, must be a finite number > 0"),
+        ({"step_time": 0.0}, "step_time == 0.0, must be > 0"),
         ({"collocation": "rk4"}, "collocation == 'rk4'"),
     ],
 )

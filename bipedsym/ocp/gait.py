@@ -37,44 +37,36 @@ import casadi as ca
 import numpy as np
 
 from bipedsym import __version__, _io, model
-from bipedsym._settings import Settings
+from bipedsym._settings import Settings, integer, one_of, quantity
 from bipedsym.model import backends
 from bipedsym.model.params import Params
 
 SWAP = np.array([0, 1, 2, 4, 3, 6, 5])  # left <-> right in q
+#: Most grid intervals a gait problem may ask for (the NLP grows linearly in N; 1000 is far past any need).
+MAX_NODES = 1000
 
 
 @dataclass(frozen=True, kw_only=True)
 class GaitSettings(Settings):
     """Settings of the gait problem (SI units)."""
 
-    nodes: int = 40  # grid intervals N
-    step_length: float = 0.4  # m
-    step_time: float = 0.45  # s (speed = step_length / step_time)
-    moment_limit: float = 150.0  # N m
-    mu: float = 0.7  # friction coefficient of the stance tip and the impact
-    clearance: float = 0.03  # swing-tip height at mid-step, m
-    collocation: str = "backward_euler"  # or "trapezoidal"
-    knee_min: float = 0.15  # knee stop, rad (also keeps A(q) away from its straight-leg singularity)
-    torso_height: float = 1.2  # initial guess of y0, m
-    force_weight: float = 1e-6  # regularisation of the stance force in the cost, 1/N^2 (N m)^2
-    max_iter: int = 1000
-    tol: float = 1e-6
-    print_level: int = 5
+    nodes: int = integer(40, "grid intervals N", ge=4, le=MAX_NODES)
+    step_length: float = quantity(0.4, "m", "step length", gt=0, le=2.0)
+    step_time: float = quantity(0.45, "s", "step duration T (speed = step_length / step_time)", gt=0, le=10.0)
+    moment_limit: float = quantity(150.0, "N m", "joint moment limit |M|", gt=0, le=1.0e4)
+    mu: float = quantity(0.7, "-", "friction coefficient of the stance tip and the impact", gt=0, le=10.0)
+    clearance: float = quantity(0.03, "m", "swing-tip height at mid-step", ge=0, lt=0.5)
+    collocation: str = one_of("backward_euler", ("backward_euler", "trapezoidal"), "collocation scheme")
+    knee_min: float = quantity(0.15, "rad", "knee stop (also keeps A(q) away from its straight-leg singularity)",
+                               ge=0, lt=math.pi)
+    torso_height: float = quantity(1.2, "m", "initial guess of y0", gt=0, le=10.0)
+    force_weight: float = quantity(1e-6, "(N m)^2/N^2", "weight of the stance force in the cost (regularisation)",
+                                   ge=0, le=1.0)
+    max_iter: int = integer(1000, "IPOPT iterations at most", ge=1, le=1_000_000)
+    tol: float = quantity(1e-6, "-", "IPOPT's convergence tolerance", gt=0, le=1.0)
+    print_level: int = integer(5, "IPOPT's output verbosity (0: silent)", ge=0, le=12)
 
     what = "gait setting"
-
-    def __post_init__(self):
-        if not isinstance(self.nodes, int) or self.nodes < 4:
-            raise ValueError(f"nodes == {self.nodes!r}, must be an integer >= 4")
-        for name in ("step_length", "step_time", "moment_limit", "mu", "torso_height"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} == {v!r}, must be a finite number > 0")
-        if self.collocation not in ("backward_euler", "trapezoidal"):
-            raise ValueError(f"collocation == {self.collocation!r}, must be 'backward_euler' or 'trapezoidal'")
-        if not (0 <= self.clearance < 0.5):
-            raise ValueError(f"clearance == {self.clearance!r}, must be in [0, 0.5) m")
 
     @property
     def speed(self) -> float:
