@@ -3,8 +3,9 @@ with unknown keys refused by name, plain-dict export, and a declared, validated 
 
 A field declares its rule once, where it is defined: `quantity(0.5, "m", "thigh length", gt=0, le=10)`
 for a real number, `integer(3, "random initialisations per network", ge=1)`, `one_of("rk4",
-("rk4", "euler"), "integration scheme")`, `flag(True, "the input-set study")`, `seeds((1, 2, 3),
-"unseen terrain seeds", ...)`, `numbers((1.0, 2.0), "cm", "final roughness", ge=0, lt=20)`; any of
+("rk4", "euler"), "integration scheme")`, `flag(True, "the input-set study")`, `seed_list((1, 2, 3),
+"unseen terrain seeds", ...)`, `number_list((1.0, 2.0), "cm", "final roughness", ge=0, lt=20)`,
+`workers("processes")`; any of
 them with ``auto="what it means"`` also takes None, written ``"auto"`` in a TOML file or on the
 command line (TOML has no null). Construction then checks every field (`Settings.__post_init__`),
 stores it in its one form (floats as float, integers as int, lists as tuples) and checks the
@@ -161,11 +162,8 @@ class Integer(Rule):
     cli_type: ClassVar = int
 
     def describe(self) -> str:
-        if self.ge is not None and self.le is not None:
-            return f"an integer from {self.ge} to {self.le}"
-        if self.ge is not None:
-            return f"an integer >= {self.ge}"
-        return f"an integer <= {self.le}" if self.le is not None else "an integer"
+        bounds = " and ".join(f"{op} {b}" for op, b in ((">=", self.ge), ("<=", self.le)) if b is not None)
+        return f"an integer {bounds}" if bounds else "an integer"
 
     def check(self, label: str, value, unit: str = "", meaning: str = "") -> int:
         rule = f"{self.describe()}{_note(unit, meaning)}"
@@ -350,14 +348,14 @@ class Auto(Rule):
         return json.dumps(self.WORD) if value is None else self.inner.toml(value)
 
     def show(self, value) -> str:
-        return f"{self.WORD} ({self.means})" if value is None else self.inner.show(value)
+        return self.WORD if value is None else self.inner.show(value)
 
 
 class Settings:
     """Mixin for frozen dataclasses; `what` names the record's entries in error messages.
 
-    Every field is made with `quantity`, `integer`, `one_of`, `flag`, `seeds`, `numbers` or
-    `setting`, and validated (and stored in its one form) when the record is built; `order` lists
+    Every field is made with `quantity`, `integer`, `one_of`, `flag`, `seed_list`, `number_list`,
+    `workers` or `setting`, and validated (and stored in its one form) when the record is built; `order` lists
     pairs (a, b, why) that must satisfy a <= b.
     """
 
@@ -448,16 +446,25 @@ def flag(default: bool, meaning: str):
     return setting(default, Flag(), "", meaning)
 
 
-def seeds(default: tuple[int, ...], meaning: str, *, parse: Callable[[str], list[int]], most: int,
+def seed_list(default: tuple[int, ...], meaning: str, *, parse: Callable[[str], list[int]], most: int,
           empty: bool = True):
     """A field of seeds (a tuple of integers >= 0; see `Seeds`)."""
     return setting(tuple(default), Seeds(parse, most, empty), "", meaning)
 
 
-def numbers(default: tuple[float, ...], unit: str, meaning: str, *, gt: float | None = None,
+def number_list(default: tuple[float, ...], unit: str, meaning: str, *, gt: float | None = None,
             ge: float | None = None, lt: float | None = None, le: float | None = None):
     """A field of real numbers (a non-empty tuple), each within the bounds."""
     return setting(tuple(float(v) for v in default), Numbers(Interval(gt=gt, ge=ge, lt=lt, le=le)), unit, meaning)
+
+
+#: Most worker processes a setting or option may ask for (a typo such as 1000 for 10 is refused, not spawned).
+MAX_WORKERS = 256
+
+
+def workers(meaning: str = "worker processes"):
+    """A number of worker processes, 1 to MAX_WORKERS, or None: "auto", one per CPU."""
+    return integer(None, meaning, ge=1, le=MAX_WORKERS, auto="one per CPU")
 
 
 def real_array(value, name: str, trailing: int | None = None) -> np.ndarray:

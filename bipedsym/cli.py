@@ -1,14 +1,33 @@
 """The `bipedsym` command line: one thin subcommand per pipeline stage, in pipeline order.
 
-Each subcommand loads and validates its settings (defaults, then `--config FILE`), then calls
-the library. `python -m bipedsym` is the same program.
+Each subcommand loads and validates its settings, then calls the library. `python -m bipedsym` is
+the same program.
+
+Settings
+--------
+Every setting has one default, declared on its field (`bipedsym.Params`, ...,
+`bipedsym.pipeline.train.TrainSettings`; see `bipedsym.config` for the sections). A value is taken,
+last one winning, from:
+
+1. the default declared on the field;
+2. the ``--config FILE`` (TOML), one section per stage: every command checks the whole file and
+   reads the sections it uses (`bipedsym.config.USES`; its ``--help`` names them), leaving the
+   others to their commands;
+3. an option given on the command line (``--duration 30`` overrides ``[dataset] duration``).
+
+``--help`` shows each option's default once, as ``(default: X)``: for an option that stands for a
+setting, the default declared on the field, with the section and key it overrides.
+``bipedsym config --defaults`` prints every section and key at its default, as TOML that every
+command takes back; ``--dry-run`` (every command that does work) runs every check below, prints
+the settings in effect as TOML and stops.
 
 Failing early and cleanly
 -------------------------
 Every subcommand checks all of its options before any simulation, optimisation or training
-starts: option values and their combinations (``--workers`` with ``--scheduler`` is refused, so
-is ``--out`` with ``--seeds``), seed ranges (at most `bipedsym.pipeline.dataset.MAX_SEEDS` seeds), the
-``--config`` file (it exists, is a file, is TOML, and every section, key and value is allowed),
+starts: option values (each against the rule declared on its setting) and their combinations
+(``--workers`` with ``--scheduler`` is refused, so is ``--out`` with ``--seeds``), seed ranges (at
+most `bipedsym.pipeline.dataset.MAX_SEEDS` seeds), the ``--config`` file (it exists, is a file, is
+TOML, and every section, key and value is allowed, in the sections the command reads and the others),
 input files (they exist and are files, not folders), outputs (a file path is not a folder, and
 the folder it goes in exists or can be made: no file in the way, write permission), the optional
 packages the options need (matplotlib for figures, torch for `train`, MuJoCo for `bench`,
@@ -42,7 +61,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import math
+import inspect
 import os
 import subprocess
 import sys
@@ -50,12 +69,13 @@ import traceback
 import warnings
 from pathlib import Path
 
-from bipedsym import __version__, _io, config
-from bipedsym.model.params import Params
+from bipedsym import __version__, _io, _settings, config
 
 SOURCE_ROOT = Path(__file__).resolve().parents[1]
 #: Most worker processes an option may ask for (a typo such as 1000 for 10 is refused, not spawned).
-MAX_WORKERS = 256
+MAX_WORKERS = _settings.MAX_WORKERS
+#: The rule of ``dataset --workers`` (a sweep's processes; the [train] and [robustness] workers declare the same).
+WORKERS = _settings.Auto(_settings.Integer(ge=1, le=MAX_WORKERS), "one per CPU")
 DEBUG_ENV = "BIPEDSYM_DEBUG"
 
 
@@ -83,11 +103,16 @@ class _Parser(argparse.ArgumentParser):
         return namespace
 
 
-class _Help(argparse.ArgumentDefaultsHelpFormatter):
-    """Defaults shown in the help, except None (those options say their default in words)."""
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Each default shown once, as ``(default: X)``: argparse's own default for a plain option
+    (a path), the declared default for an option that stands for a setting (whose argparse default
+    is None: "not given"); the description and epilog keep their line breaks."""
 
     def _get_help_string(self, action):
-        return action.help if action.default is None else super()._get_help_string(action)
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "(default: " in text:
+            return text
+        return f"{text} (default: %(default)s)"
 
 
 # -- checks shared by the subcommands ---------------------------------------------------------------
@@ -207,23 +232,6 @@ def _seeds(text: str, option: str = "--seeds") -> list[int]:
         raise UsageError(str(exc).replace("--seeds", option, 1)) from None
 
 
-def _count(lo: int, hi: int | None = None):
-    """An argparse type: an integer in [lo, hi]."""
-
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            v = None
-        if v is None or v < lo or (hi is not None and v > hi):
-            allowed = f"an integer from {lo} to {hi}" if hi is not None else f"an integer >= {lo}"
-            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
-        return v
-
-    parse.__name__ = "count"
-    return parse
-
-
 def _progress() -> bool:
     return sys.stderr.isatty()
 
@@ -257,18 +265,72 @@ def _scheduler(address: str) -> None:
                         f"start one (`dask scheduler`) or check --scheduler") from None
 
 
+# -- settings: declared defaults < --config FILE < options ---------------------------------------
+
+
+def _setting(parser, flag: str, section: str, key: str, help: str | None = None, **kwargs):
+    """An option that stands for the setting `key` of `section`: its type, choices, help and the
+    default shown come from the field's declaration; its argparse default is None ("not given",
+    so the file's value or the declared default applies)."""
+    cls = config.section_type(section)
+    rule, unit, meaning = cls.declared(key)
+    default = rule.show(getattr(cls(), key))
+    text = f"{help or config.describe(rule, unit, meaning)}; [{section}] {key} (default: {default})"
+    kwargs.setdefault("help", text.replace("%", "%%"))
+    if isinstance(rule, _settings.Flag):
+        action = parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, **kwargs)
+    else:
+        action = parser.add_argument(flag, type=rule.cli_type, choices=rule.choices, default=None, **kwargs)
+    parser.get_default("setting_options").append((section, key, flag, action.dest))
+    return action
+
+
+def _check(rule, option: str, value, unit: str = "", meaning: str = ""):
+    """An option's value through `rule`; a UsageError naming the option when it is refused."""
+    try:
+        return rule.check(option, value, unit, meaning)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def settings_in_effect(args) -> dict:
+    """{section: settings} for the sections `args.command` reads: each declared default, replaced
+    by the ``--config`` file's section, its keys replaced by the options given. The whole file is
+    checked (all sections); each option against its setting's rule, naming the option."""
+    sections = config.for_command(args.command, _load_config(args))
+    changes: dict[str, dict] = {}
+    for section, key, flag, dest in getattr(args, "setting_options", ()):
+        value = getattr(args, dest)
+        if value is not None:
+            rule, unit, meaning = type(sections[section]).declared(key)
+            changes.setdefault(section, {})[key] = _check(rule, flag, value, unit, meaning)
+    for section, values in changes.items():
+        try:
+            sections[section] = sections[section].replace(**values)  # the orderings between keys
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+    return sections
+
+
+def _dry_run(args, sections: dict) -> int:
+    """--dry-run: everything has been checked; print the settings in effect and stop."""
+    source = f"defaults, then {_q(args.config)}" if args.config is not None else "defaults"
+    others = [name for name in config.TYPES if name not in sections]
+    header = (f"# bipedsym {args.command} --dry-run: every option, the config file, inputs and outputs checked; "
+              f"nothing run.\n# The settings bipedsym {args.command} would run with ({source}, then the options "
+              f"given)" + (f"; it does not read [{'], ['.join(others)}]." if others else "."))
+    print(config.dumps(sections, header=header), end="")
+    return 0
+
+
 # -- subcommands ------------------------------------------------------------------------------------
-
-
-def _params_from(args) -> Params:
-    return _load_config(args).get("params", Params())
 
 
 def cmd_params(args) -> int:
     """Print the body parameters in effect, as a TOML table with units."""
     import dataclasses
 
-    p = _params_from(args)
+    p = settings_in_effect(args)["params"]
     print("[params]")
     for f in dataclasses.fields(p):
         print(f"{f.name} = {getattr(p, f.name)!r:<8}  # {f.metadata['unit']}, {f.metadata['meaning']}")
@@ -280,17 +342,17 @@ def cmd_derive(args) -> int:
     if not (SOURCE_ROOT / "derive" / "__main__.py").exists():
         raise UsageError(f"derive/ is build-time code and is not installed; run it in a source checkout "
                          f"(no {_q(SOURCE_ROOT / 'derive')})")
-    _load_config(args)
+    sections = settings_in_effect(args)  # derive reads no section, but the file is checked
     _needs(("sympy",), "derive", "bipedsym derive")
+    if args.dry_run:
+        return _dry_run(args, sections)
     extra = ["--check"] if args.check else []
     return subprocess.call([sys.executable, "-m", "derive", *extra], cwd=SOURCE_ROOT)
 
 
 def cmd_dataset(args) -> int:
     """Walk the robot over roughening ground and write the data set (one seed), or sweep many seeds."""
-    from bipedsym.control.walking import WalkGains
     from bipedsym.pipeline import dataset
-    from bipedsym.sim.ground import ContactParams
 
     # Everything is checked before the first walk starts.
     sweep = args.seeds is not None
@@ -307,14 +369,10 @@ def cmd_dataset(args) -> int:
                              f"the Dask cluster's workers run the seeds; give one of the two")
     elif args.out_dir is not None or args.scheduler is not None or args.workers is not None:
         raise UsageError("--out-dir, --workers and --scheduler belong to a sweep: give --seeds too")
-    cfg = _load_config(args)
-    p = cfg.get("params", Params())
-    contact = cfg.get("contact", ContactParams())
-    gains = cfg.get("controller", WalkGains())
-    settings = cfg.get("dataset", dataset.DatasetSettings())
-    overrides = {k: v for k, v in (("seed", args.seed), ("duration", args.duration), ("amplitude", args.amplitude),
-                                   ("integrator", args.integrator), ("step_dt", args.step_dt)) if v is not None}
-    settings = settings.replace(**overrides)
+    sections = settings_in_effect(args)
+    p, contact, gains, limits, settings = (sections[k] for k in ("params", "contact", "controller", "fall_limits",
+                                                                 "dataset"))
+    workers = None if args.workers is None else _check(WORKERS, "--workers", args.workers, "", "sweep processes")
     if sweep:
         seeds = _seeds(args.seeds)
         out_dir = args.out_dir or Path("data/sweep")
@@ -322,8 +380,10 @@ def cmd_dataset(args) -> int:
         dataset.check(settings, p, contact, gains)
         if args.scheduler is not None:
             _scheduler(args.scheduler)
+        if args.dry_run:
+            return _dry_run(args, sections)
         rows = dataset.sweep(seeds, out_dir, settings=settings, p=p, contact=contact, gains=gains,
-                             workers=args.workers, scheduler=args.scheduler, progress=_progress())
+                             workers=workers, scheduler=args.scheduler, progress=_progress(), limits=limits)
         print(dataset.summary_table(rows))
         summary, merged = dataset.write_summary(out_dir, rows)
         ids = sorted({r["settings_id"] for r in merged if "settings_id" in r})
@@ -340,8 +400,12 @@ def cmd_dataset(args) -> int:
         _input_file(args.gait, "--gait", "a gait file (.npz, from `make ocp`)", "create it with `make ocp`",
                     sidecar=".json")
         gait = _read_input(load_gait, args.gait)
+    if args.dry_run:
+        dataset.check(settings, p, contact, gains)  # what the walk would refuse as it starts
+        return _dry_run(args, sections)
     try:
-        traj, terrain, meta = dataset.make_walk(settings, p, contact, gains, gait=gait, progress=_progress())
+        traj, terrain, meta = dataset.make_walk(settings, p, contact, gains, limits=limits, gait=gait,
+                                                progress=_progress())
     except dataset.WalkFailed as exc:
         raise RunFailed(f"walk failed, nothing written: {exc}") from exc
     dataset.write(out, traj, terrain, meta)
@@ -365,14 +429,12 @@ def cmd_ocp(args) -> int:
     """Optimise one periodic walking step with IPOPT on the generated CasADi functions."""
     from bipedsym import ocp
 
-    cfg = _load_config(args)
-    p = cfg.get("params", Params())
-    settings = cfg.get("ocp", ocp.GaitSettings())
-    overrides = {k: v for k, v in (("nodes", args.nodes), ("step_length", args.step_length),
-                                   ("step_time", args.step_time)) if v is not None}
-    settings = settings.replace(**overrides)
+    sections = settings_in_effect(args)
+    p, settings = sections["params"], sections["ocp"]
     _output_file(args.out, "--out", sidecar=".json")
     _figures(args.figures, "--figures")
+    if args.dry_run:
+        return _dry_run(args, sections)
     gait = ocp.solve(p, settings)
     if not gait.success:
         raise RunFailed(f"IPOPT did not converge ({gait.status} after {gait.iterations} iterations); nothing written")
@@ -400,62 +462,40 @@ def cmd_train(args) -> int:
     """Train the seven networks on a data set and write results/ (metrics, Table 1, figures, models)."""
     from bipedsym.pipeline import dataset
 
-    _needs(("torch", "threadpoolctl", "matplotlib", *(() if args.no_compare else ("scipy",))), "train",
+    sections = settings_in_effect(args)
+    settings = sections["train"]
+    _needs(("torch", "threadpoolctl", "matplotlib", *(("scipy",) if settings.compare else ())), "train",
            "bipedsym train")
-    seeds = _seeds(args.generalisation_seeds, "--generalisation-seeds") if args.generalisation_seeds.strip() else []
     _input_file(args.data, "--data", "a data set file (.npz)",
                 f"run `make dataset` (or `bipedsym dataset --out {args.data}`)", sidecar=".json")
     _output_dir(args.out_dir, "--out-dir")
     data = _read_input(dataset.load, args.data)  # refuses, by name, an npz without its json, or the other way round
+    if args.dry_run:
+        return _dry_run(args, sections)
     from bipedsym.pipeline import train
 
-    metrics = train.run(data, args.out_dir, seed=args.seed, n_restarts=args.restarts, max_epochs=args.max_epochs,
-                        workers=args.workers, study=not args.no_study, generalisation_seeds=seeds,
-                        compare=not args.no_compare)
+    metrics = train.run(data, args.out_dir, **settings.run_kwargs())
     print(train.table1(metrics))
     print(f"wrote {args.out_dir}/metrics.json, table1.md, predictions.npz, models/, figures/")
     return 0
 
 
-def _amplitudes(text: str, settings) -> list[float]:
-    """--amplitudes-cm '1,2,3' -> [0.01, 0.02, 0.03] m, each checked against the dataset rule."""
-    out = []
-    for part in text.split(","):
-        try:
-            cm = float(part)
-        except ValueError:
-            raise UsageError(f"--amplitudes-cm {text!r}: {part.strip()!r} is not a number (cm); expected e.g. "
-                             f"'1,2,3'") from None
-        if not math.isfinite(cm):
-            raise UsageError(f"--amplitudes-cm {text!r}: {part.strip()!r} must be a finite number (cm)")
-        try:
-            settings.replace(amplitude=cm / 100)
-        except ValueError as exc:
-            raise UsageError(f"--amplitudes-cm {text!r}: {cm:g} cm is refused: {exc}") from None
-        out.append(cm / 100)
-    return out
-
-
 def cmd_robustness(args) -> int:
     """Success rate of the walking controller against final roughness, over many terrain seeds."""
-    from bipedsym.control.walking import WalkGains
     from bipedsym.pipeline import dataset
-    from bipedsym.sim.ground import ContactParams
 
-    cfg = _load_config(args)
-    settings = cfg.get("dataset", dataset.DatasetSettings())
-    if args.duration is not None:
-        settings = settings.replace(duration=args.duration)
-    seeds = _seeds(args.seeds)
-    amplitudes = _amplitudes(args.amplitudes_cm, settings)
-    p, contact, gains = cfg.get("params", Params()), cfg.get("contact", ContactParams()), \
-        cfg.get("controller", WalkGains())
+    sections = settings_in_effect(args)
+    p, contact, gains, limits, rob = (sections[k] for k in ("params", "contact", "controller", "fall_limits",
+                                                            "robustness"))
+    settings = sections["dataset"].replace(duration=rob.duration)  # its seed and amplitude: rob's, below
     _output_file(args.out, "--out", sidecar=".md")
     _figure_file(args.figure, "--figure")
-    for a in amplitudes:
+    for a in rob.amplitudes:
         dataset.check(settings.replace(amplitude=a), p, contact, gains)
-    table = dataset.robustness(seeds, amplitudes, settings=settings, p=p, contact=contact, gains=gains,
-                               workers=args.workers)
+    if args.dry_run:
+        return _dry_run(args, sections)
+    table = dataset.robustness(list(rob.seeds), list(rob.amplitudes), settings=settings, p=p, contact=contact,
+                               gains=gains, workers=rob.workers, limits=limits)
     md = dataset.robustness_markdown(table, settings.duration)
     print(md)
     _io.write_files({args.out: _io.json_bytes(table), args.out.with_suffix(".md"): md.encode()})
@@ -469,18 +509,51 @@ def cmd_robustness(args) -> int:
 
 def cmd_bench(args) -> int:
     """Measure simulation speed side by side with MuJoCo and training speed; print and write results/bench.json."""
+    settings = settings_in_effect(args)["bench"]
     _needs(("mujoco",), "bench", "bipedsym bench (simulation speed side by side with MuJoCo)")
     if args.data.is_dir():
         raise UsageError(f"--data {_q(args.data)} is a folder; expected a data set file (.npz)")
     if args.data.exists():
         _needs(("torch", "threadpoolctl"), "train", f"the training measurement on --data {_q(args.data)}")
     _output_file(args.out, "--out", sidecar=".md")
+    if args.dry_run:
+        return _dry_run(args, {"bench": settings})
     from bipedsym.pipeline import bench
 
-    result = bench.run(out=args.out, repeats=args.repeats, batch=args.batch, data=args.data)
+    result = bench.run(out=args.out, repeats=settings.repeats, batch=settings.batch, data=args.data)
     print(bench.report(result))
     print(f"written to {args.out}")
     return 0
+
+
+def cmd_config(args) -> int:
+    """Print the settings as TOML: every section and key, each with its meaning, unit and the
+    values allowed as a comment; the defaults, or with --config FILE the settings in effect. Every
+    command takes the output back as its --config file."""
+    if args.defaults and args.config is not None:
+        raise UsageError(f"--defaults and --config {_q(args.config)} do not go together: --defaults prints the "
+                         f"settings without any file; give one of the two")
+    if args.config is None:
+        print(config.defaults_toml(), end="")
+        return 0
+    header = (f"# bipedsym settings in effect: the defaults, then {_q(args.config)} (every section and every key).\n"
+              f"# Written by `bipedsym config --config {args.config}`.")
+    print(config.dumps(config.in_effect(_load_config(args)), header=header), end="")
+    return 0
+
+
+def _epilog(command: str) -> str:
+    import textwrap
+
+    uses = config.USES[command]
+    if command == "config":
+        text = "--config FILE: a TOML settings file; every section of it is checked and printed."
+    else:
+        read = f"reads [{'], ['.join(uses)}]" if uses else "reads no section"
+        text = (f"--config FILE: a TOML settings file (`bipedsym config --defaults` prints one with every section and "
+                f"key); bipedsym {command} checks all of it and {read}, leaving the other sections to the commands "
+                f"that read them. Precedence: an option given here > the file > the declared default.")
+    return textwrap.fill(text, 100)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -490,61 +563,67 @@ def parser() -> argparse.ArgumentParser:
                      help=f"let errors propagate with their full traceback (also: {DEBUG_ENV}=1)")
     sub = top.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def add(name, func, help):
-        p = sub.add_parser(name, help=help, description=func.__doc__,
-                           formatter_class=_Help)
-        p.add_argument("--config", type=Path, default=None, help="TOML settings file")
+    def add(name, func, help, *, dry_run=True):
+        p = sub.add_parser(name, help=help, description=inspect.cleandoc(func.__doc__), formatter_class=_Help,
+                           epilog=_epilog(name))
+        p.add_argument("--config", type=Path, default=None, help="TOML settings file (see the end of this help)")
+        if dry_run:
+            p.add_argument("--dry-run", action="store_true",
+                           help="check every option, the config file, inputs and outputs; print the settings in "
+                                "effect as TOML; run nothing")
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="let errors propagate with their full traceback")
-        p.set_defaults(func=func)
+        p.set_defaults(func=func, setting_options=[])
         return p
 
-    workers = _count(1, MAX_WORKERS)
-    add("params", cmd_params, "show the body parameters in effect")
+    add("params", cmd_params, "show the body parameters in effect", dry_run=False)
+    cf = add("config", cmd_config, "print the settings (every section and key) as TOML", dry_run=False)
+    cf.add_argument("--defaults", action="store_true", help="the defaults, without any file")
     d = add("derive", cmd_derive, "derive the equations and write generated/")
     d.add_argument("--check", action="store_true", help="only check that generated/ is current")
     ds = add("dataset", cmd_dataset, "walk 60 s over roughening ground and write data/walk.npz")
-    ds.add_argument("--seed", type=int, default=None, help="terrain seed (default 0)")
-    ds.add_argument("--duration", type=float, default=None, help="walk duration, s (default 60)")
-    ds.add_argument("--amplitude", type=float, default=None, help="final height deviation, m (default 0.02)")
-    ds.add_argument("--integrator", choices=("rk4", "euler"), default=None, help="default rk4")
-    ds.add_argument("--step-dt", type=float, default=None, help="integration step, s (default 0.0005)")
-    ds.add_argument("--out", type=Path, default=None, help="data set path (default data/walk.npz)")
+    _setting(ds, "--seed", "dataset", "seed")
+    _setting(ds, "--duration", "dataset", "duration")
+    _setting(ds, "--amplitude", "dataset", "amplitude")
+    _setting(ds, "--integrator", "dataset", "integrator")
+    _setting(ds, "--step-dt", "dataset", "step_dt")
+    ds.add_argument("--out", type=Path, default=None, help="data set path (default: data/walk.npz)")
     ds.add_argument("--figures", type=Path, default=None, help="also write Figs. 4, 5 and the GIF here")
     ds.add_argument("--gait", type=Path, default=None,
                     help="replay this optimised gait (from `make ocp`) instead of the walking controller")
     ds.add_argument("--seeds", default=None, help="sweep: seeds such as 0-999 or 1,5,7 (a seed's file is reused "
-                    "only when it records the same settings, parameters, contact constants and gains)")
-    ds.add_argument("--out-dir", type=Path, default=None, help="sweep output folder (default data/sweep)")
-    ds.add_argument("--workers", type=workers, default=None, help="sweep worker processes (default: CPUs)")
+                    "only when it records the same settings, parameters, contact constants, gains and fall limits)")
+    ds.add_argument("--out-dir", type=Path, default=None, help="sweep output folder (default: data/sweep)")
+    ds.add_argument("--workers", type=WORKERS.cli_type, default=None,
+                    help=f"sweep worker processes; {WORKERS.describe()} (default: auto)")
     ds.add_argument("--scheduler", default=None, help="sweep on a Dask cluster, e.g. tcp://host:8786")
     o = add("ocp", cmd_ocp, "optimise a periodic walking step with IPOPT")
-    o.add_argument("--nodes", type=int, default=None, help="grid intervals (default 40)")
-    o.add_argument("--step-length", type=float, default=None, help="m (default 0.4)")
-    o.add_argument("--step-time", type=float, default=None, help="s (default 0.45)")
-    o.add_argument("--out", type=Path, default=Path("results/gait.npz"), help="gait file")
+    _setting(o, "--nodes", "ocp", "nodes")
+    _setting(o, "--step-length", "ocp", "step_length")
+    _setting(o, "--step-time", "ocp", "step_time")
+    o.add_argument("--out", type=Path, default=Path("results/gait.npz"), help="gait file (+ .json)")
     o.add_argument("--figures", type=Path, default=None, help="also write gait.png and gait.gif here")
     rb = add("robustness", cmd_robustness, "walking success rate against final roughness over terrain seeds")
-    rb.add_argument("--seeds", default="0-49", help="terrain seeds")
-    rb.add_argument("--amplitudes-cm", default="1,2,3,4", help="final height deviations, cm")
-    rb.add_argument("--duration", type=float, default=None, help="walk duration, s (default 60)")
-    rb.add_argument("--workers", type=workers, default=None, help="processes (default: CPUs)")
+    _setting(rb, "--seeds", "robustness", "seeds")
+    _setting(rb, "--amplitudes-cm", "robustness", "amplitudes_cm")
+    _setting(rb, "--duration", "robustness", "duration")
+    _setting(rb, "--workers", "robustness", "workers")
     rb.add_argument("--out", type=Path, default=Path("results/robustness.json"), help="result file (+ .md)")
     rb.add_argument("--figure", type=Path, default=None, help="also plot the success rate against roughness (PNG)")
     tr = add("train", cmd_train, "train the seven networks with Levenberg-Marquardt and evaluate them")
     tr.add_argument("--data", type=Path, default=Path("data/walk.npz"), help="data set")
     tr.add_argument("--out-dir", type=Path, default=Path("results"), help="results folder")
-    tr.add_argument("--seed", type=_count(0), default=0, help="initialisation seed")
-    tr.add_argument("--restarts", type=_count(1), default=3, help="random initialisations per network")
-    tr.add_argument("--max-epochs", type=_count(1), default=1000, help="LM epochs at most")
-    tr.add_argument("--workers", type=workers, default=None, help="processes (default: CPUs)")
-    tr.add_argument("--generalisation-seeds", default="1,2,3", help="unseen terrain seeds to test on ('' for none)")
-    tr.add_argument("--no-study", action="store_true", help="skip the input-set study")
-    tr.add_argument("--no-compare", action="store_true", help="skip LM vs Adam vs MINPACK")
+    _setting(tr, "--seed", "train", "seed")
+    _setting(tr, "--restarts", "train", "restarts")
+    _setting(tr, "--max-epochs", "train", "max_epochs")
+    _setting(tr, "--workers", "train", "workers")
+    _setting(tr, "--generalisation-seeds", "train", "generalisation_seeds")
+    _setting(tr, "--study", "train", "study", help="the input-set study (--no-study skips it)")
+    _setting(tr, "--compare", "train", "compare", help="LM vs Adam vs MINPACK (--no-compare skips it)")
     b = add("bench", cmd_bench, "measure simulation speed against MuJoCo, and training speed")
-    b.add_argument("--out", type=Path, default=Path("results/bench.json"), help="result file")
-    b.add_argument("--repeats", type=_count(1), default=3, help="timing repeats (best is kept)")
-    b.add_argument("--batch", type=_count(1, 100_000), default=64, help="robots in the batch measurements")
+    b.add_argument("--out", type=Path, default=Path("results/bench.json"), help="result file (+ .md)")
+    _setting(b, "--repeats", "bench", "repeats")
+    _setting(b, "--batch", "bench", "batch")
     b.add_argument("--data", type=Path, default=Path("data/walk.npz"),
                    help="data set for the training measurement (skipped when the file is missing)")
     return top

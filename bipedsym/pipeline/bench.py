@@ -20,11 +20,13 @@ import os
 import platform
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from bipedsym import __version__, _io
+from bipedsym._settings import Settings, integer
 from bipedsym.cbuild import BUILDS
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import ContactParams, Terrain
@@ -32,6 +34,16 @@ from bipedsym.sim.run import JointCommand, simulate
 
 SPREAD = 0.25
 KP, KD = 2000.0, 3.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class BenchSettings(Settings):
+    """How `run` measures (the ``[bench]`` section of a settings file)."""
+
+    repeats: int = integer(3, "timing repeats (the best is kept)", ge=1, le=1000)
+    batch: int = integer(64, "robots in the batch measurements", ge=1, le=100_000)
+
+    what = "bench setting"
 
 
 def _stance(p: Params) -> np.ndarray:
@@ -66,12 +78,12 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
         out[integrator] = {"wall_s": wall, "duration_s": duration, "step_dt": step_dt,
                            "controller": "PD posture controller"}
     # The paper's walk: the walking controller (Python, once per sample) on the data set's terrain.
-    from bipedsym.control.walking import WalkingController
+    from bipedsym.control.walking import WalkingController, start_state
     from bipedsym.pipeline import dataset
 
     settings = dataset.DatasetSettings(duration=duration)
     walk_terrain = dataset.make_terrain(settings, WalkingController(p, terrain).gains.speed)
-    q0, qd0 = dataset.start_state(p, walk_terrain)
+    q0, qd0 = start_state(p, walk_terrain)
     walls: dict[str, list[float]] = {mode: [] for mode in BUILDS}
     digests = {}
     for _ in range(repeats):
@@ -238,7 +250,7 @@ def bench_training(data_path: Path, repeats: int) -> dict | None:
     return out
 
 
-def run(out: Path = Path("results/bench.json"), repeats: int = 3, batch: int = 64,
+def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.repeats, batch: int = BenchSettings.batch,
         data: Path | None = Path("data/walk.npz")) -> dict:
     p = Params()
     result = {

@@ -8,17 +8,18 @@ different runs, naming the file. `sweep` runs many seeds in parallel for the rob
 walk that falls raises `WalkFailed` and writes nothing.
 
 A sweep into a folder (``walk_SEED.npz`` per seed) reuses a seed's file only when what it records
--- the dataset settings, body parameters, contact constants, controller (name and gains) and the
-bipedsym version -- equals what is asked for (`recorded_differences`); any other file, an orphan
-or a mismatched pair included, is walked and written again, and the stale file of a seed whose
-new walk fails is removed, so the folder never holds a walk of other settings under a seed of the
-sweep. Each summary row says what happened to the file (``file``: new, skipped, rewritten,
-removed, none) and why (``reason``). `write_summary` merges the rows into the folder's
+-- the dataset settings, body parameters, contact constants, controller (name and gains), fall
+limits (a file that does not record them walked with the defaults) and the bipedsym version --
+equals what is asked for (`recorded_differences`); any other file, an orphan or a mismatched pair
+included, is walked and written again, and the stale file of a seed whose new walk fails is
+removed, so the folder never holds a walk of other settings under a seed of the sweep. Each
+summary row says what happened to the file (``file``: new, skipped, rewritten, removed, none) and
+why (``reason``). `write_summary` merges the rows into the folder's
 ``summary.json`` under a lock (``.summary.lock``), so sweeps into one folder at the same time
 keep each other's rows.
 
 ``walk.npz`` arrays: t (N,) s; q, qd (N, 7); M (N, 4) N m; F (N, 4) N; contact (N, 2) bool [L, R];
-terrain (n, 2) m. ``walk.json``: params, contact, controller (name, gains), terrain, seed,
+terrain (n, 2) m. ``walk.json``: params, contact, fall_limits, controller (name, gains), terrain, seed,
 sample_dt, step_dt, integrator, duration, outcome, version, npz_sha256.
 """
 
@@ -38,11 +39,11 @@ from pathlib import Path
 import numpy as np
 
 from bipedsym import __version__, _io
-from bipedsym._settings import Settings, integer, one_of, quantity
+from bipedsym._settings import Settings, integer, number_list, one_of, quantity, seed_list, workers
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import ContactParams, Terrain
 from bipedsym.sim.integrators import INTEGRATORS
-from bipedsym.sim.run import Trajectory, simulate
+from bipedsym.sim.run import FallLimits, Outcome, Trajectory, simulate
 
 ARRAYS = ("t", "q", "qd", "M", "F", "contact", "terrain")
 REMEDY = "create it with `make dataset` (or `bipedsym dataset --out PATH`)"
@@ -55,7 +56,9 @@ SUMMARY_LOCK = ".summary.lock"
 #: Longest walk a data set may ask for, s (a day; a longer one is a slip of unit).
 MAX_DURATION = 1.0e5
 #: What a sweep compares before it reuses a seed's file: these entries of its .json.
-IDENTITY = ("settings", "params", "contact", "controller", "version")
+IDENTITY = ("settings", "params", "contact", "controller", "fall_limits", "version")
+#: What a seed file written before an entry of `IDENTITY` was recorded walked with: the defaults.
+UNRECORDED = {"fall_limits": FallLimits().as_dict()}
 
 
 class WalkFailed(RuntimeError):
@@ -96,13 +99,6 @@ class DatasetSettings(Settings):
              ("segment_min", "segment_max", "the shortest segment cannot exceed the longest"))
 
 
-def start_state(p: Params, terrain: Terrain) -> tuple[np.ndarray, np.ndarray]:
-    """The walking controller's standing start (see `bipedsym.control.walking.start_state`)."""
-    from bipedsym.control.walking import start_state as walking_start
-
-    return walking_start(p, terrain)
-
-
 def make_terrain(settings: DatasetSettings, speed: float) -> Terrain:
     length = settings.terrain_length or max(settings.flat_until + 5.0, 1.25 * speed * settings.duration + 5.0)
     full_at = min(max(settings.flat_until + 1.0, settings.min_speed_fraction * speed * settings.duration), length)
@@ -118,17 +114,20 @@ def make_walk(
     contact: ContactParams | None = None,
     gains=None,
     *,
+    limits: FallLimits | None = None,
     gait=None,
     progress: bool = False,
 ) -> tuple[Trajectory, Terrain, dict]:
-    """Walk the robot; returns (trajectory, terrain, metadata). Raises WalkFailed on a fall.
+    """Walk the robot; returns (trajectory, terrain, metadata). Raises WalkFailed on a fall (as
+    `limits` tell it, default `FallLimits()`).
 
     With `gait` (a `bipedsym.ocp.gait.Gait`) the optimised step is replayed by `GaitTracker` from the
     gait's own initial state instead of the walking controller."""
-    from bipedsym.control.walking import WalkGains, WalkingController
+    from bipedsym.control.walking import WalkGains, WalkingController, start_state
 
     settings = settings or DatasetSettings()
     p, contact, gains = p or Params(), contact or ContactParams(), gains or WalkGains()
+    limits = limits or FallLimits()
     terrain = make_terrain(settings, gains.speed)
     if gait is None:
         controller = WalkingController(p, terrain, gains, sample_dt=settings.sample_dt)
@@ -141,11 +140,12 @@ def make_walk(
         q0[1] += terrain.height_at(0.0)
     traj = simulate(
         p, terrain, controller, q0, qd0, settings.duration, sample_dt=settings.sample_dt,
-        step_dt=settings.step_dt, integrator=settings.integrator, contact=contact, progress=progress,
+        step_dt=settings.step_dt, integrator=settings.integrator, contact=contact, limits=limits, progress=progress,
     )
     meta = {
         "params": p.as_dict(),
         "contact": contact.as_dict(),
+        "fall_limits": limits.as_dict(),
         "controller": controller.describe(),
         "terrain": terrain.meta,
         "seed": settings.seed,
@@ -183,17 +183,13 @@ def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> P
 
 
 @dataclass
-class WalkData:
-    """A data set read back: the arrays of walk.npz as attributes, and the metadata of walk.json."""
+class WalkData(Trajectory):
+    """A data set read back: the `Trajectory` walk.npz stores (t, q, qd, M, F, contact; what it does
+    not store, such as sliding and anchor, is None; the outcome is walk.json's), the terrain's points
+    (n, 2) m, and the metadata of walk.json."""
 
-    t: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    M: np.ndarray
-    F: np.ndarray
-    contact: np.ndarray
-    terrain: np.ndarray
-    meta: dict
+    terrain: np.ndarray | None = None
+    meta: dict = dataclasses.field(default_factory=dict)
 
 
 def load(path: str | Path) -> WalkData:
@@ -204,7 +200,8 @@ def load(path: str | Path) -> WalkData:
     if missing:
         raise ValueError(f"{path} lacks arrays {missing}")
     check_arrays(arrays, path)
-    return WalkData(**{a: arrays[a] for a in ARRAYS}, meta=meta)
+    return WalkData(**{a: arrays[a] for a in ARRAYS}, meta=meta,
+                    outcome=Outcome(meta.get("outcome", "ok"), meta.get("outcome_message", "")))
 
 
 #: The schema of a data set's arrays: trailing shape per array, N samples along the first axis
@@ -273,13 +270,15 @@ def _plain(obj):
     return json.loads(json.dumps(obj))
 
 
-def requested_record(seed: int, settings: dict, params: dict, contact: dict, gains: dict) -> dict:
+def requested_record(seed: int, settings: dict, params: dict, contact: dict, gains: dict,
+                     limits: dict | None = None) -> dict:
     """The entries of a seed file's .json (those named in `IDENTITY`) that a sweep with these
-    settings would write, as they read back from JSON."""
+    settings would write, as they read back from JSON (`limits` None: the default fall limits)."""
     from bipedsym.control.walking import WalkingController
 
     return _plain({"settings": {**settings, "seed": seed}, "params": params, "contact": contact,
-                   "controller": {"name": WalkingController.name, "gains": gains}, "version": __version__})
+                   "controller": {"name": WalkingController.name, "gains": gains},
+                   "fall_limits": FallLimits().as_dict() if limits is None else limits, "version": __version__})
 
 
 def settings_id(record: dict) -> str:
@@ -307,10 +306,10 @@ def recorded_differences(meta: dict, requested: dict, *, most: int = 3) -> list[
             out.append(f"{path.rstrip('.')} == {have!r}, requested {want!r}")
 
     for key in IDENTITY:
-        if key not in meta:
+        if key not in meta and key not in UNRECORDED:
             out.append(f"{key} not recorded")
         else:
-            walk(f"{key}.", meta[key], requested[key])
+            walk(f"{key}.", meta.get(key, UNRECORDED.get(key)), requested[key])
     if len(out) > most:
         out = [*out[:most], f"and {len(out) - most} more"]
     return out
@@ -322,7 +321,8 @@ def _remove_pair(path: Path) -> None:
     path.unlink(missing_ok=True)
 
 
-def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, contact: dict, gains: dict) -> dict:
+def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, contact: dict, gains: dict,
+             limits: dict | None = None) -> dict:
     """One sweep job (top-level so worker processes can import it); returns its summary row.
     With out_dir None the walk is only evaluated, not written. Otherwise an existing file is
     reused only when its recorded settings equal these (see the module docstring)."""
@@ -331,7 +331,7 @@ def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, conta
     path = Path(out_dir or ".") / f"walk_{seed:05d}.npz"
     extra: dict = {}
     if out_dir is not None:
-        requested = requested_record(seed, settings, params, contact, gains)
+        requested = requested_record(seed, settings, params, contact, gains, limits)
         extra = {"settings_id": settings_id(requested)}
         try:  # a whole pair of the same settings is skipped; anything else is walked and written again
             meta = _io.pair_meta(path)
@@ -348,7 +348,8 @@ def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, conta
             extra.update(file="rewritten", reason="recorded " + "; ".join(differs))
     s = DatasetSettings.from_mapping({**settings, "seed": seed})
     try:
-        traj, terrain, meta = make_walk(s, Params(**params), ContactParams(**contact), WalkGains(**gains))
+        traj, terrain, meta = make_walk(s, Params(**params), ContactParams(**contact), WalkGains(**gains),
+                                        limits=None if limits is None else FallLimits(**limits))
     except WalkFailed as exc:
         if extra.get("file") == "rewritten":  # the stale file must not stand in for this seed
             _remove_pair(path)
@@ -380,7 +381,7 @@ def _ignore_interrupt() -> None:  # pragma: no cover - runs in the worker proces
 
 def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSettings, p: Params,
           contact: ContactParams, gains, workers: int | None = None, scheduler: str | None = None,
-          progress: bool = True) -> list[dict]:
+          progress: bool = True, limits: FallLimits | None = None) -> list[dict]:
     """Run many seeds in parallel (local processes, or a Dask cluster at `scheduler`); a failing
     seed does not stop the sweep, and seeds already written with the same settings are skipped
     (others are rewritten: see the module docstring). Settings every walk would refuse are
@@ -389,7 +390,8 @@ def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSetting
     seeds = list(seeds)
     check(settings, p, contact, gains)
     common = {k: v for k, v in dataclasses.asdict(settings).items() if k != "seed"}
-    job = (None if out_dir is None else str(out_dir), common, p.as_dict(), contact.as_dict(), gains.as_dict())
+    job = (None if out_dir is None else str(out_dir), common, p.as_dict(), contact.as_dict(), gains.as_dict(),
+           (limits or FallLimits()).as_dict())
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
     if scheduler:
@@ -426,13 +428,35 @@ def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSetting
     return sorted(rows, key=lambda r: r["seed"])
 
 
+@dataclass(frozen=True, kw_only=True)
+class RobustnessSettings(Settings):
+    """The robustness table (`robustness`, ``bipedsym robustness``): walks of the data set's
+    settings over `seeds` at each final roughness of `amplitudes_cm`, each `duration` long. These
+    three replace the data set's seed, amplitude and duration; its other settings apply."""
+
+    seeds: tuple[int, ...] = seed_list(tuple(range(50)), "terrain seeds", parse=parse_seeds, most=MAX_SEEDS,
+                                       empty=False)
+    amplitudes_cm: tuple[float, ...] = number_list(
+        (1.0, 2.0, 3.0, 4.0), "cm", "final roughnesses: height standard deviations of the ground",
+        ge=0, lt=100 * DatasetSettings.declared("amplitude")[0].lt)
+    duration: float = quantity(60.0, "s", "walk duration", gt=0, le=MAX_DURATION)
+    workers: int | None = workers("worker processes")
+
+    what = "robustness setting"
+
+    @property
+    def amplitudes(self) -> tuple[float, ...]:
+        """The final roughnesses in m."""
+        return tuple(a / 100 for a in self.amplitudes_cm)
+
+
 def robustness(seeds, amplitudes, *, settings: DatasetSettings, p: Params, contact: ContactParams, gains,
-               workers: int | None = None) -> dict:
+               workers: int | None = None, limits: FallLimits | None = None) -> dict:
     """Success rate, mean speed and worst pitch per final roughness, over `seeds` (nothing written)."""
     table = {}
     for a in amplitudes:
         rows = sweep(seeds, None, settings=settings.replace(amplitude=float(a)), p=p, contact=contact, gains=gains,
-                     workers=workers, progress=False)
+                     workers=workers, progress=False, limits=limits)
         ok = [r for r in rows if r["outcome"] == "ok"]
         table[f"{a:g}"] = {
             "amplitude_m": float(a), "seeds": len(rows), "success_rate": len(ok) / len(rows),

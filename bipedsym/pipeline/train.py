@@ -36,8 +36,11 @@ from bipedsym import __version__, _io
 from bipedsym.learn.metrics import indices
 from bipedsym.learn.networks import COORDINATES, NARXNetwork, fit_restart, lagged_inputs
 from bipedsym.learn.surrogate import Surrogate, _load_surrogate_once, save_models
+from bipedsym.pipeline.train_settings import TrainSettings
 
-N_TEST = 4000  # the first 20 s at 5 ms
+_DEFAULT = TrainSettings()  # the defaults of `run` (and of ``bipedsym train``)
+
+N_TEST = _DEFAULT.n_test  # the first 20 s at 5 ms
 PAPER_TABLE1 = {  # the paper's published Table 1 (y0, alpha, beta_L, gamma_L)
     "y0": {"MAE": 1.1168e-4, "RMSE": 1.4316e-4, "ModifiedMAPE": 0.0081},
     "alpha": {"MAE": 6.9002e-4, "RMSE": 8.8097e-4, "ModifiedMAPE": 1.3053},
@@ -73,13 +76,6 @@ def _clean(obj):
 def split_rows(k: np.ndarray, n_test: int = N_TEST):
     """Rows whose target sample k lies in the test window (k < n_test) and in the training part."""
     return k < n_test, k >= n_test
-
-
-def fit_one(M, q, j, moment_lags=(0,), output_lags=(1,), n_test=N_TEST, seed=0, n_restarts=3, max_epochs=1000):
-    """Train one network for coordinate j; returns (network, test actual, test prediction, test rows' k)."""
-    (j, net, actual, pred, k), = fit_many(M, q, [(j, moment_lags, output_lags)], n_test=n_test, seed=seed,
-                                          n_restarts=n_restarts, max_epochs=max_epochs, workers=1)
-    return net, actual, pred, k
 
 
 def fit_many(M, q, specs, *, n_test=N_TEST, seed=0, n_restarts=3, max_epochs=1000, workers=1, desc=None,
@@ -263,13 +259,19 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0, lm_epochs=1000, adam_
     return out
 
 
-def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int = 3, max_epochs: int = 1000,
-        workers: int | None = None, study: bool = True, generalisation_seeds=(1, 2), compare: bool = True,
-        figures: bool = True, progress=print) -> dict:
-    """The whole training report for a data set (`bipedsym.pipeline.dataset.WalkData`)."""
+def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_restarts: int = _DEFAULT.restarts,
+        max_epochs: int = _DEFAULT.max_epochs, workers: int | None = _DEFAULT.workers, study: bool = _DEFAULT.study,
+        generalisation_seeds=_DEFAULT.generalisation_seeds, compare: bool = _DEFAULT.compare,
+        figures: bool = True, progress=print, n_test: int = _DEFAULT.n_test,
+        compare_lm_epochs: int = _DEFAULT.compare_lm_epochs, compare_adam_epochs: int = _DEFAULT.compare_adam_epochs,
+        compare_minpack_evaluations: int = _DEFAULT.compare_minpack_evaluations) -> dict:
+    """The whole training report for a data set (`bipedsym.pipeline.dataset.WalkData`).
+
+    The defaults are `TrainSettings()`'s; `run(data, out, **settings.run_kwargs())` runs a
+    `TrainSettings`. The test window is the first `n_test` samples, at most a third of the data."""
     out_dir = Path(out_dir)
     M, q, t = data.M, data.q, data.t
-    n_test = min(N_TEST, len(q) // 3)
+    n_test = min(n_test, len(q) // 3)
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
     fit = {"n_test": n_test, "seed": seed, "max_epochs": max_epochs, "workers": workers}
@@ -329,7 +331,9 @@ def run(data, out_dir: str | Path = "results", *, seed: int = 0, n_restarts: int
     if generalisation_seeds:
         metrics["generalisation"] = generalisation(surrogate, data, generalisation_seeds, progress)
     if compare:
-        metrics["optimizer_comparison"] = optimizer_comparison(M, q, n_test=n_test, seed=seed)
+        metrics["optimizer_comparison"] = optimizer_comparison(
+            M, q, n_test=n_test, seed=seed, lm_epochs=compare_lm_epochs, adam_epochs=compare_adam_epochs,
+            minpack_evaluations=compare_minpack_evaluations)
     metrics["meta"] = {"train_time_s": train_time, "workers": workers, "n_restarts": n_restarts, "seed": seed,
                        "data_seed": data.meta.get("seed"), "version": __version__, "n_test": n_test,
                        "run_id": manifest["run_id"]}
@@ -362,8 +366,9 @@ def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwor
 
 
 def step_cost(surrogate: Surrogate, data, repeats: int = 2000) -> dict:
-    """Wall time of one 5 ms step: the seven networks (NumPy) against the physics (compiled sample
-    function with its 10 RK4 substeps, and one NumPy evaluation of q'' = A^-1 b)."""
+    """Wall time of one step of the data set (5 ms by default): the seven networks (NumPy) against
+    the physics (the compiled sample function of the data set's sample period, step and integrator:
+    10 RK4 substeps by default; and one NumPy evaluation of q'' = A^-1 b)."""
     from bipedsym import model
     from bipedsym.model.params import Params
 
@@ -378,8 +383,11 @@ def step_cost(surrogate: Surrogate, data, repeats: int = 2000) -> dict:
         model.accelerations(data.q[100], data.qd[100], data.M[100], data.F[100], p)
     accel = (time.perf_counter() - t0) / (repeats // 4)
     from bipedsym.sim.compiled import compiled_sample
+    from bipedsym.sim.run import STEP_DT
 
-    cs = compiled_sample(10, "rk4", 0.0005)
+    sample_dt, step_dt = float(data.t[1] - data.t[0]), float(data.meta.get("step_dt", STEP_DT))
+    n_sub, integrator = round(sample_dt / step_dt), data.meta.get("integrator", "rk4")
+    cs = compiled_sample(n_sub, integrator, step_dt)
     cs.inputs["x"][:] = np.concatenate([data.q[100], data.qd[100]])
     cs.inputs["p"][:] = p.as_array()
     t0 = time.perf_counter()
@@ -388,26 +396,34 @@ def step_cost(surrogate: Surrogate, data, repeats: int = 2000) -> dict:
     physics = (time.perf_counter() - t0) / repeats
     return {"networks_step_us": nets * 1e6, "physics_compiled_sample_us": physics * 1e6,
             "physics_numpy_accelerations_us": accel * 1e6,
-            "note": "one 5 ms step: seven 5-7-1 networks vs the compiled 10-substep RK4 sample with contact"}
+            "note": f"one {sample_dt * 1e3:g} ms step: seven 5-7-1 networks vs the compiled {n_sub}-substep "
+                    f"{integrator.upper()} sample with contact"}
 
 
 def generalisation(surrogate: Surrogate, data, seeds, progress=print) -> dict:
-    """One-step indices on walks over terrain seeds the networks never saw. A walk that falls is
-    used up to 2 s before its fall (the networks model walking, not falling)."""
+    """One-step indices on walks over terrain seeds the networks never saw, walked as the data set
+    was (its recorded settings, parameters, contact constants, gains and fall limits). A walk that
+    falls is used up to 2 s before its fall (the networks model walking, not falling)."""
     from bipedsym import simulate
-    from bipedsym.control.walking import WalkGains, WalkingController
+    from bipedsym.control.walking import WalkGains, WalkingController, start_state
     from bipedsym.model.params import Params
     from bipedsym.pipeline import dataset
+    from bipedsym.sim.ground import ContactParams
+    from bipedsym.sim.run import FallLimits
 
     settings = dataset.DatasetSettings.from_mapping(data.meta["settings"]) if data.meta.get("settings") \
         else dataset.DatasetSettings()
     p = Params(**data.meta["params"]) if data.meta.get("params") else Params()
-    gains = WalkGains(**data.meta["controller"]["gains"]) if data.meta.get("controller") else WalkGains()
+    gains = WalkGains.from_mapping(data.meta["controller"]["gains"]) if data.meta.get("controller") else WalkGains()
+    contact = ContactParams(**data.meta["contact"]) if data.meta.get("contact") else ContactParams()
+    limits = FallLimits(**data.meta["fall_limits"]) if data.meta.get("fall_limits") else FallLimits()
     out = {}
     for s in seeds:
         terrain = dataset.make_terrain(settings.replace(seed=int(s)), gains.speed)
-        q0, qd0 = dataset.start_state(p, terrain)
-        traj = simulate(p, terrain, WalkingController(p, terrain, gains), q0, qd0, settings.duration)
+        q0, qd0 = start_state(p, terrain)
+        traj = simulate(p, terrain, WalkingController(p, terrain, gains, sample_dt=settings.sample_dt), q0, qd0,
+                        settings.duration, sample_dt=settings.sample_dt, step_dt=settings.step_dt,
+                        integrator=settings.integrator, contact=contact, limits=limits)
         n = len(traj) if traj.outcome == "ok" else max(len(traj) - int(2.0 / settings.sample_dt), 0)
         if n < 400:
             out[str(s)] = {"walk": f"{traj.outcome} after {traj.t[-1]:.1f} s: too short to evaluate"}
