@@ -50,8 +50,10 @@ COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
 #: Joint moments M (N, 4), N m, and tip forces F (N, 4), N, in column order (`bipedsym.model.equations`).
 MOMENTS = ("M_L1", "M_R1", "M_L2", "M_R2")
 FORCES = ("F_Lx", "F_Ly", "F_Rx", "F_Ry")
-#: Column names of each signal of a data set.
-SIGNALS = {"q": COORDINATES, "qd": tuple(f"{c}_dot" for c in COORDINATES), "M": MOMENTS, "F": FORCES}
+#: Column names of each signal: those of a data set, and "JtF", the tip forces as generalised forces
+#: J(q[k-1])^T F[k-lag] on each coordinate (J the leg tips' Jacobian, `bipedsym.model.foot_jacobian`).
+SIGNALS = {"q": COORDINATES, "qd": tuple(f"{c}_dot" for c in COORDINATES), "M": MOMENTS, "F": FORCES,
+           "JtF": tuple(f"JtF_{c}" for c in COORDINATES)}
 #: Arrays of a walking data set and the trailing shape of each (t is (N,)).
 DATA_SHAPES = {"t": (), "q": (7,), "qd": (7,), "M": (4,), "F": (4,), "contact": (2,)}
 #: Evaluation windows (lo, hi] in seconds.
@@ -65,12 +67,13 @@ class Input:
 
     Parameters
     ----------
-    signal : {"q", "qd", "M", "F"}
+    signal : {"q", "qd", "M", "F", "JtF"}
     column : str
-        Column name (`SIGNALS`), e.g. "alpha" for q, "alpha_dot" for qd, "M_L1" for M.
+        Column name (`SIGNALS`), e.g. "alpha" for q, "alpha_dot" for qd, "M_L1" for M, "JtF_alpha"
+        for the generalised tip force on alpha.
     lag : int >= 0
         Samples back from the predicted sample k: 0 is the interval mean M[k] or F[k] (in-interval),
-        1 is k-1.
+        1 is k-1. For JtF the lag is that of F; J is always taken at q[k-1].
     """
 
     signal: str

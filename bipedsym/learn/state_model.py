@@ -1,0 +1,572 @@
+"""A state surrogate of the biped: per-coordinate networks for q and q', trained by our LM.
+
+The paper's method, extended. The paper predicts each coordinate from the moments M[k] and its own
+q[k-1] (`bipedsym.learn.networks`). Here every coordinate of the state (q, q') has its own
+n-H-1 tanh network (`NARXNetwork`, trained by `lm_minimize` with the compiled normal equations),
+all fed the same inputs: the body's shape and velocity at k-1 and the moments and tip forces, and
+predicting the *increment* the kinematics leaves unexplained:
+
+    q[k]  = q[k-1] + dt q'[k-1] + f_q(x[k])        f_q  ~ dt^2 q''/2  (N, 7)
+    q'[k] = q'[k-1] + f_qd(x[k])                   f_qd ~ dt q''
+
+So the networks only learn the accelerations (what the equations of motion say), not the
+integration, and x0 and y0 stay out of the inputs: the model does not depend on where the robot is
+(x0 grows without bound; y0 carries the terrain's height).
+
+Two input sets (`VARIANTS`), labelled as `bipedsym.learn.evaluation.Input`:
+
+``"in_interval"``
+    alpha .. gamma_R and q' at k-1, M[k], M[k-1], and the tip forces F[k], F[k-1] as generalised
+    forces on the five angles, J(q[k-1])^T F (30 inputs; J the leg tips' Jacobian,
+    `bipedsym.model.foot_jacobian`, from the robot's recorded geometry). M[k] and F[k] are the
+    means over the very interval being predicted (`bipedsym.sim.run`): fine for replaying
+    recorded data, not available to a simulator that has to choose them.
+``"causal"``
+    everything known before sample k: alpha .. gamma_R and q' at k-1, q' at k-2, M and F at k-1
+    and k-2 (35 inputs).
+
+Why J^T F and not F: a touch-down's force acts on the angles through the leg's geometry, a
+product of F and functions of q that a 10-neuron tanh network approximates poorly over the range
+of impact forces; with the product formed in advance, alpha's walking-window ratio to persistence
+rose from 123-199x to 204-232x and gamma_R's from 63-107x to 91-117x (three initialisations
+each, unseen seed 1). In the causal set the same change made rare rows worse (alpha's rough-part
+ratio fell to 4x), so it keeps F.
+
+The hidden size of every network is chosen by validation (the held-out last 15 % of the training
+rows, `split="last"`) among `hidden`. Training uses the rows whose target lies in `train_window`
+(default 20-60 s: the paper's split, the first 20 s being its test window).
+
+One API for every model of `make train`:
+
+``predict(data) -> (N, 7)``
+    one-step predictions of q aligned with ``data["q"]``, NaN in the first rows whose lags reach
+    before the data; ``predict_state`` gives (q, q') as (N, 14);
+``rollout(data, start, steps) -> (steps, 7)``
+    q[start+1 .. start+steps] from the recorded state up to `start`, fed its own predictions of
+    q and q', driven by the recorded M and F;
+``inputs``
+    the `Input` list (names, lags, causality); ``to_casadi()`` the step as a CasADi function.
+
+The fourteen networks are evaluated as one fused step (`_Fused`): the input normalisation folded
+into the first layer, the output's into the second, the networks' hidden layers side by side, so
+a step is two small matrix products.
+
+``data`` is any mapping or object with t (N,) s, q, qd (N, 7), M (N, 4) N m, F (N, 4) N
+(``np.load("data/walk.npz")``, `bipedsym.pipeline.dataset.WalkData`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from bipedsym import __version__, _io
+from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, describe_inputs, walk_arrays
+
+ANGLES = COORDINATES[2:]
+#: Output networks, in the order of the fused step's outputs: the q increments, then the q' ones.
+OUTPUTS = tuple(f"q.{c}" for c in COORDINATES) + tuple(f"qd.{c}" for c in COORDINATES)
+_STATE = ("q", "qd")
+_SIGNAL_ORDER = ("q", "qd", "M", "F")
+_OFFSET = {"q": 0, "qd": 7, "M": 14, "F": 18}  # column of each signal in the stacked (N, 22) data
+
+
+def _inputs(spec: Sequence[tuple[str, Sequence[str], int]]) -> tuple[Input, ...]:
+    return tuple(Input(signal, column, lag) for signal, columns, lag in spec for column in columns)
+
+
+_JTF_ANGLES = tuple(f"JtF_{c}" for c in ANGLES)
+#: The input sets, by variant name.
+VARIANTS: dict[str, tuple[Input, ...]] = {
+    "in_interval": _inputs([("q", ANGLES, 1), ("qd", SIGNALS["qd"], 1), ("M", SIGNALS["M"], 0),
+                            ("M", SIGNALS["M"], 1), ("JtF", _JTF_ANGLES, 0), ("JtF", _JTF_ANGLES, 1)]),
+    "causal": _inputs([("q", ANGLES, 1), ("qd", SIGNALS["qd"], 1), ("qd", SIGNALS["qd"], 2),
+                       ("M", SIGNALS["M"], 1), ("M", SIGNALS["M"], 2), ("F", SIGNALS["F"], 1),
+                       ("F", SIGNALS["F"], 2)]),
+}
+FORMAT = "bipedsym.StateModel/1"
+MANIFEST = "state_model.json"
+WEIGHTS = "networks.npz"
+_SCALER = ("xmin_", "xmax_", "gain_", "offset_")
+
+
+def _stacked(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
+    """[q, qd, M, F] side by side, (N, 22)."""
+    return np.concatenate([arrays[s] for s in _SIGNAL_ORDER], axis=1)
+
+
+class _Fused:
+    """The output networks as one step: d = W2 tanh(W1 x + b1) + b2, normalisation folded in.
+
+    Network n with x_n = (x - o) g + ymin and y = (y_n - ymin_y) / g_y + o_y becomes
+    W1' = W1 diag(g), b1' = b1 + W1 (ymin - g o), w2' = w2 / g_y, b2' = (b2 - ymin_y) / g_y + o_y;
+    the hidden layers are stacked (sum of the hidden sizes rows) and W2 is block-diagonal.
+    """
+
+    def __init__(self, nets: Sequence[dict]):
+        w1s, b1s, rows, b2 = [], [], [], []
+        for net in nets:
+            h, theta = int(net["hidden"]), net["theta"]
+            n_in = net["x_gain_"].size
+            W1 = theta[:h * n_in].reshape(h, n_in)
+            b1 = theta[h * n_in:h * n_in + h]
+            w2 = theta[h * n_in + h:h * n_in + 2 * h]
+            xg, xo = net["x_gain_"], net["x_offset_"]
+            yg, yo = float(net["y_gain_"][0]), float(net["y_offset_"][0])
+            w1s.append(W1 * xg)
+            b1s.append(b1 + W1 @ (-1.0 - xg * xo))  # MapMinMax's ymin is -1
+            rows.append(w2 / yg)
+            b2.append((float(theta[-1]) + 1.0) / yg + yo)
+        self.W1 = np.concatenate(w1s)  # (sum H, F)
+        self.b1 = np.concatenate(b1s)
+        self.W2 = np.zeros((len(nets), self.W1.shape[0]))
+        at = 0
+        for n, w2 in enumerate(rows):
+            self.W2[n, at:at + w2.size] = w2
+            at += w2.size
+        self.b2 = np.array(b2)
+        self.W1T, self.W2T = self.W1.T.copy(), self.W2.T.copy()
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        """Increments (n, 14) of inputs X (n, F)."""
+        return np.tanh(X @ self.W1T + self.b1) @ self.W2T + self.b2
+
+
+class StateModel:
+    """Per-coordinate LM networks for the state (q, q') of the biped, one step ahead.
+
+    Parameters
+    ----------
+    variant : {"in_interval", "causal"}
+        Input set (`VARIANTS`).
+    hidden : sequence of int >= 1
+        Candidate hidden sizes; each network keeps the one of lowest validation loss.
+    n_restarts : int
+        Random initialisations per network and hidden size.
+    max_epochs, max_fail : LM settings (`lm_minimize`).
+    val_fraction : float in (0, 1)
+        Share of the training rows held out (the last block: `split="last"`) for early stopping and
+        the choice of the hidden size.
+    train_window : (lo, hi) in s, or None
+        Rows whose target time lies in (lo, hi]; None: all rows.
+    seed : int
+        Seed of the initialisations.
+    backend : {"auto", "c", "torch"}
+        How the LM epochs are computed (`MLPNormalEquations`).
+
+    Attributes
+    ----------
+    nets_ : list of dict
+        Per output (`OUTPUTS`): "hidden", "theta" (P,), the scalers' arrays ("x_gain_", ...), and
+        "val_loss" per candidate hidden size (normalised units).
+    dt_ : float
+        Sample interval of the training data, s.
+    fit_time_s_ : float
+    """
+
+    def __init__(self, variant: str = "in_interval", *, hidden: Sequence[int] = (6, 10),
+                 hidden_qd: Sequence[int] = (6,), n_restarts: int = 1, max_epochs: int = 150,
+                 max_epochs_qd: int = 60, max_fail: int = 12, val_fraction: float = 0.15, split: str = "random",
+                 train_window: tuple[float, float] | None = (20.0, 60.0), seed: int = 0, backend: str = "auto"):
+        self.variant = variant
+        self.hidden = tuple(hidden)
+        self.hidden_qd = tuple(hidden_qd)
+        self.n_restarts = n_restarts
+        self.max_epochs = max_epochs
+        self.max_epochs_qd = max_epochs_qd
+        self.max_fail = max_fail
+        self.val_fraction = val_fraction
+        self.split = split
+        self.train_window = None if train_window is None else tuple(float(v) for v in train_window)
+        self.seed = seed
+        self.backend = backend
+        self._check_hyper()
+
+    # -- hyper-parameters ---------------------------------------------------------------------------
+
+    def get_params(self) -> dict:
+        return {"variant": self.variant, "hidden": list(self.hidden), "hidden_qd": list(self.hidden_qd),
+                "n_restarts": self.n_restarts, "max_epochs": self.max_epochs, "max_epochs_qd": self.max_epochs_qd,
+                "max_fail": self.max_fail, "val_fraction": self.val_fraction, "split": self.split,
+                "train_window": None if self.train_window is None else list(self.train_window), "seed": self.seed,
+                "backend": self.backend}
+
+    def _check_hyper(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant == {self.variant!r}, must be one of {list(VARIANTS)}")
+        for name in ("hidden", "hidden_qd"):
+            v = getattr(self, name)
+            if not v or any(isinstance(h, bool) or int(h) != h or h < 1 for h in v):
+                raise ValueError(f"{name} == {v!r}, must be a non-empty sequence of integers >= 1")
+        if self.split not in ("random", "last"):
+            raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
+        for name in ("n_restarts", "max_epochs", "max_epochs_qd", "max_fail"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise ValueError(f"{name} == {v!r}, must be an integer >= 1")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in (0, 1)")
+        if self.train_window is not None:
+            lo, hi = self.train_window
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"train_window == {self.train_window!r}, must be None or (lo, hi) s with lo < hi")
+
+    # -- inputs -------------------------------------------------------------------------------------
+
+    @property
+    def inputs(self) -> tuple[Input, ...]:
+        """The networks' inputs (all fourteen see the same), with lags and causality."""
+        return VARIANTS[self.variant]
+
+    @property
+    def max_lag(self) -> int:
+        """Largest lag of the inputs (and 1, for the state at k-1): the first predicted row."""
+        return max(1, *(i.lag for i in self.inputs))
+
+    def _layout(self):
+        """Where each input comes from: (positions, stacked columns, lags) of the plain ones, and
+        per F lag the (positions, coordinates) of the JtF ones."""
+        plain = [(n, _OFFSET[i.signal] + i.index, i.lag) for n, i in enumerate(self.inputs) if i.signal != "JtF"]
+        pos, cols, lags = (np.array(v, dtype=int) for v in zip(*plain, strict=True))
+        jtf: dict[int, tuple[list, list]] = {}
+        for n, i in enumerate(self.inputs):
+            if i.signal == "JtF":
+                jtf.setdefault(i.lag, ([], []))[0].append(n)
+                jtf[i.lag][1].append(i.index)
+        return pos, cols, lags, jtf
+
+    def _features(self, S: np.ndarray, k: np.ndarray, layout=None) -> np.ndarray:
+        """Inputs X (n, F) of the target rows k (n,) of the stacked data S (N, 22); trusts its inputs."""
+        pos, cols, lags, jtf = layout or self._layout()
+        X = np.empty((len(k), len(self.inputs)))
+        X[:, pos] = S[k[:, None] - lags[None, :], cols[None, :]]
+        if jtf:
+            J = _foot_jacobian(S[k - 1, 0:7], self.robot_)  # (n, 4, 7) at q[k-1]
+            for lag, (where, coords) in jtf.items():
+                X[:, where] = np.einsum("nij,ni->nj", J[:, :, coords], S[k - lag, 18:22])
+        return X
+
+    def regressors(self, data, rows=None) -> tuple[np.ndarray, np.ndarray]:
+        """Inputs X (n, F) of the target rows k (default: every row from `max_lag` on) and the
+        increments Y (n, 14) the networks learn: q[k] - q[k-1] - dt q'[k-1], q'[k] - q'[k-1]."""
+        arrays, dt = self._arrays(data, check_dt=hasattr(self, "dt_"))
+        S = _stacked(arrays)
+        k = np.arange(self.max_lag, len(S)) if rows is None else np.asarray(rows)
+        X = self._features(S, k)
+        q, qd = arrays["q"], arrays["qd"]
+        Y = np.concatenate([q[k] - q[k - 1] - dt * qd[k - 1], qd[k] - qd[k - 1]], axis=1)
+        return X, Y
+
+    def _arrays(self, data, check_dt: bool = True) -> tuple[dict[str, np.ndarray], float]:
+        arrays = walk_arrays(data, ("t", "q", "qd", "M", "F"))
+        n = len(arrays["t"])
+        if n <= self.max_lag:
+            raise ValueError(f"data has {n} samples; the {self.variant} state model needs more than {self.max_lag}")
+        steps = np.diff(arrays["t"])
+        dt = float(np.median(steps))
+        if not dt > 0 or np.max(np.abs(steps - dt)) > 1e-6 * max(dt, 1e-300) + 1e-12:
+            raise ValueError(f"data['t'] must be evenly spaced and increasing, got steps from {steps.min()!r} to "
+                             f"{steps.max()!r} s")
+        if check_dt and abs(dt - self.dt_) > 1e-9:
+            raise ValueError(f"data is sampled every {dt!r} s, the model was trained at {self.dt_!r} s")
+        return arrays, dt
+
+    # -- training -----------------------------------------------------------------------------------
+
+    def restart_jobs(self, data, *, params=None) -> list:
+        """The LM runs of `fit` as picklable jobs (`bipedsym.learn.networks.fit_restart`), one per
+        output network, hidden size and initialisation, for a pool shared with other models
+        (`make train`); hand their results to `set_restarts`. `params`: the robot (`Params`), by
+        default the one the data records (``data.meta["params"]``), else `Params()`."""
+        from bipedsym.learn.networks import NARXNetwork
+
+        self._check_hyper()
+        self._t0 = time.perf_counter()
+        self.robot_ = _robot(data, params)
+        arrays, self.dt_ = self._arrays(data, check_dt=False)
+        X, Y = self.regressors(data)
+        k = np.arange(self.max_lag, len(arrays["t"]))
+        rows = np.ones(len(k), bool)
+        if self.train_window is not None:
+            t = arrays["t"][k]
+            rows = (t > self.train_window[0] + 1e-6) & (t <= self.train_window[1] + 1e-6)
+        if rows.sum() < 10 * X.shape[1]:
+            raise ValueError(f"train_window == {self.train_window!r} holds {int(rows.sum())} rows of the data; need "
+                             f"at least {10 * X.shape[1]} for {X.shape[1]} inputs")
+        self._candidates, jobs = [], []
+        for n, name in enumerate(OUTPUTS):
+            velocity = name.startswith("qd.")
+            for h in self.hidden_qd if velocity else self.hidden:
+                est = NARXNetwork(n_hidden=int(h), n_restarts=int(self.n_restarts), seed=self.seed + n,
+                                  max_epochs=int(self.max_epochs_qd if velocity else self.max_epochs),
+                                  max_fail=int(self.max_fail), val_fraction=self.val_fraction, split=self.split,
+                                  backend=self.backend)
+                mine = est.restart_jobs(X[rows], Y[rows, n])
+                self._candidates.append((name, int(h), est, len(mine)))
+                jobs += mine
+        self.n_train_rows_ = int(rows.sum())
+        return jobs
+
+    def set_restarts(self, jobs: list, results: list) -> StateModel:
+        """Keep, per output network, the hidden size and initialisation of lowest validation loss."""
+        if not hasattr(self, "_candidates") or len(jobs) != len(results) or \
+                len(jobs) != sum(c[3] for c in self._candidates):
+            raise ValueError(f"{len(results)} results for {len(jobs)} jobs; call restart_jobs(data) first and pass "
+                             f"its jobs with their results in the same order")
+        at, best = 0, {}
+        for name, h, est, n_jobs in self._candidates:
+            est.set_restarts(jobs[at:at + n_jobs], results[at:at + n_jobs])
+            at += n_jobs
+            val = est.result_.val_loss
+            best.setdefault(name, []).append((h, val, est))
+        self.nets_ = []
+        for name in OUTPUTS:
+            h, _, est = min(best[name], key=lambda c: (c[1], c[0]))
+            theta = np.concatenate([p.detach().numpy().ravel() for p in est.model_.parameters()])
+            net = {"name": name, "hidden": h, "theta": theta,
+                   "val_loss": {str(c[0]): c[1] for c in best[name]},
+                   "epochs": est.result_.n_epochs, "stop_reason": est.result_.stop_reason}
+            for side, sc in (("x", est.x_scaler_), ("y", est.y_scaler_)):
+                for attr in _SCALER:
+                    net[f"{side}_{attr}"] = np.asarray(getattr(sc, attr), dtype=float)
+            self.nets_.append(net)
+        del self._candidates
+        self.fit_time_s_ = time.perf_counter() - getattr(self, "_t0", time.perf_counter())
+        self._fused = _Fused(self.nets_)
+        return self
+
+    def fit(self, data, *, workers: int = 1, params=None) -> StateModel:
+        """Train on `data` (rows in `train_window`), the LM runs spread over `workers` processes;
+        `params` as for `restart_jobs`."""
+        jobs = self.restart_jobs(data, params=params)
+        return self.set_restarts(jobs, run_jobs(jobs, workers))
+
+    # -- prediction ---------------------------------------------------------------------------------
+
+    def _fitted(self) -> None:
+        if not hasattr(self, "_fused"):
+            raise RuntimeError("StateModel is not fitted yet; call fit(data) first or StateModel.load(folder)")
+
+    def _same_robot(self, data) -> None:
+        meta = getattr(data, "meta", None)
+        recorded = meta.get("params") if isinstance(meta, Mapping) else None
+        if recorded and not np.allclose(_robot(data), self.robot_, rtol=1e-12, atol=0):
+            raise ValueError(f"data records a robot {recorded} other than the one the model was trained for "
+                             f"({self.robot_.tolist()}); the tip-force inputs J^T F depend on it")
+
+    def step(self, X, q_prev, qd_prev) -> tuple[np.ndarray, np.ndarray]:
+        """One fused step for rows of inputs X (n, F) and the state at k-1, q_prev, qd_prev (n, 7):
+        returns q[k], q'[k] (n, 7). Inputs are not checked (the inner step of `predict`/`rollout`)."""
+        d = self._fused(X)
+        return q_prev + self.dt_ * qd_prev + d[:, :7], qd_prev + d[:, 7:]
+
+    def predict_state(self, data) -> np.ndarray:
+        """One-step predictions of (q, q'), (N, 14), aligned with the data's rows; NaN in rows < `max_lag`."""
+        self._fitted()
+        arrays, _ = self._arrays(data)
+        self._same_robot(data)
+        k = np.arange(self.max_lag, len(arrays["t"]))
+        X = self._features(_stacked(arrays), k)
+        out = np.full((len(arrays["t"]), 14), np.nan)
+        q, qd = self.step(X, arrays["q"][k - 1], arrays["qd"][k - 1])
+        out[k, :7], out[k, 7:] = q, qd
+        return out
+
+    def predict(self, data) -> np.ndarray:
+        """One-step predictions of q, (N, 7) m and rad, aligned with ``data["q"]``; NaN in rows < `max_lag`."""
+        return self.predict_state(data)[:, :7]
+
+    def rollout_state(self, data, start: int, steps: int) -> np.ndarray:
+        """(q, q') of samples start+1 .. start+steps, (steps, 14), fed back (see `rollout`)."""
+        self._fitted()
+        arrays, _ = self._arrays(data)
+        self._same_robot(data)
+        n = len(arrays["t"])
+        for name, v in (("start", start), ("steps", steps)):
+            if isinstance(v, bool) or not isinstance(v, int | np.integer):
+                raise ValueError(f"{name} == {v!r}, must be an integer")
+        if not self.max_lag - 1 <= start <= n - 2:
+            raise ValueError(f"start == {start}, must be in [{self.max_lag - 1}, {n - 2}] for data of {n} samples "
+                             f"(the {self.variant} inputs reach {self.max_lag} samples back)")
+        if not 1 <= steps <= n - 1 - start:
+            raise ValueError(f"steps == {steps}, must be in [1, {n - 1 - start}] from start == {start} "
+                             f"(the data ends at sample {n - 1})")
+        S = _stacked(arrays)[:start + steps + 1].copy()  # rows after start get the predicted state
+        layout = self._layout()
+        out = np.empty((steps, 14))
+        for i in range(steps):
+            k = start + 1 + i
+            x = self._features(S, np.array([k]), layout)
+            q, qd = self.step(x, S[k - 1:k, 0:7], S[k - 1:k, 7:14])
+            S[k, 0:7], S[k, 7:14] = q[0], qd[0]
+            out[i, :7], out[i, 7:] = q[0], qd[0]
+        return out
+
+    def rollout(self, data, start: int, steps: int) -> np.ndarray:
+        """q[start+1 .. start+steps], (steps, 7): from the recorded state up to `start`, each step
+        fed the model's own q and q' and the recorded M and F."""
+        return self.rollout_state(data, start, steps)[:, :7]
+
+    def to_casadi(self):
+        """The step as a CasADi function ``state_model_step``: named inputs, one per (signal, lag)
+        the model uses (``q_km1`` (7), ``qd_km1`` (7), ``M_k`` (4), ``M_km1``, ``F_k``, ...; the
+        state at k-1 is always among them), outputs ``q_k`` (7), ``qd_k`` (7)."""
+        import casadi as ca
+
+        self._fitted()
+        groups = [("q", 1), ("qd", 1)]
+        for i in self.inputs:
+            if (i.signal, i.lag) not in groups:
+                groups.append((i.signal, i.lag))
+        groups = [("F" if s == "JtF" else s, lag) for s, lag in groups]
+        groups = list(dict.fromkeys(groups))
+        syms = {g: ca.SX.sym(_group_name(*g), len(SIGNALS[g[0]])) for g in groups}
+        J = None
+        if any(i.signal == "JtF" for i in self.inputs):
+            from bipedsym.model import backends
+
+            J = backends.casadi_function("foot_jacobian")(syms[("q", 1)], ca.DM(self.robot_))  # (4, 7)
+        x = ca.vertcat(*[syms[(i.signal, i.lag)][i.index] if i.signal != "JtF"
+                         else ca.dot(J[:, i.index], syms[("F", i.lag)]) for i in self.inputs])
+        f = self._fused
+        d = ca.DM(f.W2) @ ca.tanh(ca.DM(f.W1) @ x + ca.DM(f.b1)) + ca.DM(f.b2)
+        q_prev, qd_prev = syms[("q", 1)], syms[("qd", 1)]
+        q = q_prev + self.dt_ * qd_prev + d[:7]
+        qd = qd_prev + d[7:]
+        return ca.Function("state_model_step", [syms[g] for g in groups], [q, qd], [_group_name(*g) for g in groups],
+                           ["q_k", "qd_k"])
+
+    # -- files --------------------------------------------------------------------------------------
+
+    def manifest(self) -> dict:
+        """What `save` writes as state_model.json (less the weights file's hash)."""
+        self._fitted()
+        return {"format": FORMAT, "version": __version__, "params": self.get_params(),
+                **describe_inputs(self.inputs), "outputs": list(OUTPUTS), "coordinates": list(COORDINATES),
+                "dt": self.dt_, "max_lag": self.max_lag, "robot": self.robot_.tolist(),
+                "targets": "q[k] - q[k-1] - dt q'[k-1] (q.*), q'[k] - q'[k-1] (qd.*)",
+                "networks": [{k: v for k, v in net.items() if k not in ("theta",) and not k.startswith(("x_", "y_"))}
+                             for net in self.nets_],
+                "n_train_rows": getattr(self, "n_train_rows_", None), "fit_time_s": getattr(self, "fit_time_s_", None)}
+
+    def save(self, folder, meta: Mapping | None = None) -> Path:
+        """Write the model into `folder`: networks.npz (weights and normalisers), then
+        state_model.json (settings, inputs, per-network hidden size and validation losses, the
+        SHA-256 of networks.npz, and `meta`), both replaced atomically as a pair."""
+        self._fitted()
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        arrays = {}
+        for net in self.nets_:
+            for key, v in net.items():
+                if key == "theta" or key.startswith(("x_", "y_")):
+                    arrays[f"{net['name']}/{key}"] = np.asarray(v, dtype=float)
+        weights = _io.npz_bytes(**arrays)
+        manifest = {**self.manifest(), **(dict(meta) if meta else {}), "files": {WEIGHTS: _io.sha256(weights)}}
+        _io.write_files({folder / WEIGHTS: weights, folder / MANIFEST: _io.json_bytes(_clean(manifest))})
+        return folder
+
+    @classmethod
+    def load(cls, folder) -> StateModel:
+        """Read a model written by `save`; it predicts bit-identically. Refuses, naming the file, a
+        folder without its manifest or weights, or whose weights are not the ones the manifest lists."""
+        folder = Path(folder)
+        path = folder / MANIFEST
+        if not path.exists():
+            raise FileNotFoundError(f"no state model at {str(folder)!r} (missing {MANIFEST}); run `make train`")
+        try:
+            meta = json.loads(path.read_bytes())
+        except ValueError as exc:
+            raise ValueError(f"{path} is not valid JSON ({exc}); run `make train` again") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise ValueError(f"{path} is not a saved StateModel (format "
+                             f"{meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
+        wpath = folder / WEIGHTS
+        if not wpath.exists():
+            raise ValueError(f"{wpath} is missing: the state model folder is incomplete; run `make train` again")
+        raw = wpath.read_bytes()
+        if _io.sha256(raw) != meta.get("files", {}).get(WEIGHTS):
+            raise ValueError(f"{wpath} does not match {path} (its SHA-256 differs from the recorded one): written by "
+                             f"another run or changed; run `make train` again")
+        params = dict(meta["params"])
+        model = cls(**params)
+        if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
+            raise ValueError(f"{path} lists inputs that differ from this version's {model.variant!r} variant")
+        import io
+
+        with np.load(io.BytesIO(raw), allow_pickle=False) as f:
+            nets = []
+            for info in meta["networks"]:
+                net = dict(info)
+                for key in ["theta"] + [f"{s}_{a}" for s in "xy" for a in _SCALER]:
+                    net[key] = f[f"{info['name']}/{key}"]
+                if net["theta"].size != (len(model.inputs) + 2) * int(net["hidden"]) + 1:
+                    raise ValueError(f"{wpath}: network {info['name']} has {net['theta'].size} weights, not those of "
+                                     f"a {len(model.inputs)}-{net['hidden']}-1 network")
+                nets.append(net)
+        if [n["name"] for n in nets] != list(OUTPUTS):
+            raise ValueError(f"{path} lists networks {[n['name'] for n in nets]}, expected {list(OUTPUTS)}")
+        model.nets_, model.dt_ = nets, float(meta["dt"])
+        model.robot_ = np.asarray(meta["robot"], dtype=float)
+        model.fit_time_s_, model.n_train_rows_ = meta.get("fit_time_s"), meta.get("n_train_rows")
+        model.meta_ = meta
+        model._fused = _Fused(nets)
+        return model
+
+
+def _robot(data, params=None) -> np.ndarray:
+    """The robot's parameter vector (13,): `params`, else the data's recorded one, else `Params()`."""
+    from bipedsym.model.params import Params
+
+    if params is None:
+        meta = getattr(data, "meta", None)
+        if meta is None and hasattr(data, "keys") and "meta" in data.keys():
+            meta = data["meta"]
+        recorded = meta.get("params") if isinstance(meta, Mapping) else None
+        params = Params(**recorded) if recorded else Params()
+    return params.as_array() if isinstance(params, Params) else np.asarray(params, dtype=float)
+
+
+def _foot_jacobian(q: np.ndarray, robot: np.ndarray) -> np.ndarray:
+    from bipedsym.model import backends
+
+    return backends.numpy_function("foot_jacobian")(q, robot)
+
+
+def _group_name(signal: str, lag: int) -> str:
+    return f"{signal}_k" if lag == 0 else f"{signal}_km{lag}"
+
+
+def _clean(obj):
+    """JSON-safe copy: non-finite floats become None, NumPy scalars plain numbers."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def run_jobs(jobs: list, workers: int = 1) -> list:
+    """`fit_restart` of each job, in order; over `workers` processes when workers > 1, the largest
+    networks first (they take longest)."""
+    from bipedsym.learn.networks import fit_restart
+
+    if workers <= 1 or len(jobs) <= 1:
+        return [fit_restart(job) for job in jobs]
+    from concurrent.futures import ProcessPoolExecutor
+
+    order = sorted(range(len(jobs)), key=lambda r: -int(jobs[r].settings["n_hidden"]))
+    results = [None] * len(jobs)
+    with ProcessPoolExecutor(max_workers=int(workers)) as pool:
+        for r, res in zip(order, pool.map(fit_restart, [jobs[r] for r in order]), strict=True):
+            results[r] = res
+    return results

@@ -1,0 +1,181 @@
+"""The per-coordinate state model: predict and rollout agree, a saved model predicts identically,
+bad data is refused with a clear message. Trained for a few epochs on a 6 s walk (the accuracy
+targets are measured by `make train`, not here)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bipedsym.learn.evaluation import evaluate_model
+from bipedsym.learn.state_model import FORMAT, MANIFEST, OUTPUTS, VARIANTS, WEIGHTS, StateModel
+from bipedsym.pipeline import dataset
+
+TINY = {"hidden": (2, 3), "hidden_qd": (2,), "max_epochs": 4, "max_epochs_qd": 2, "train_window": None}
+
+
+@pytest.fixture(scope="module")
+def walk():
+    traj, _, meta = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
+    data = {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}
+    return data, meta
+
+
+@pytest.fixture(scope="module", params=list(VARIANTS))
+def model(request, walk):
+    data, meta = walk
+    return StateModel(request.param, **TINY).fit(data, params=None)
+
+
+def test_inputs_are_labelled(model):
+    labels = [i.label for i in model.inputs]
+    if model.variant == "causal":
+        assert all(i.causal for i in model.inputs) and model.max_lag == 2
+    else:
+        assert "M_L1[k]" in labels and "JtF_gamma_R[k]" in labels and model.max_lag == 1
+        assert {i.label for i in model.inputs if not i.causal} == {f"{c}[k]" for c in
+                                                                  ("M_L1", "M_R1", "M_L2", "M_R2", "JtF_alpha",
+                                                                   "JtF_beta_L", "JtF_beta_R", "JtF_gamma_L",
+                                                                   "JtF_gamma_R")}
+    assert not any(i.signal == "q" and i.column in ("x0", "y0") for i in model.inputs)
+
+
+def test_hidden_size_is_the_validation_choice(model):
+    assert [n["name"] for n in model.nets_] == list(OUTPUTS)
+    for net in model.nets_:
+        losses = {int(h): v for h, v in net["val_loss"].items()}
+        assert set(losses) == ({2} if net["name"].startswith("qd.") else {2, 3})
+        assert net["hidden"] == min(losses, key=lambda h: (losses[h], h))
+
+
+def test_predict_is_aligned_with_q(model, walk):
+    data, _ = walk
+    p = model.predict(data)
+    assert p.shape == data["q"].shape
+    assert np.isnan(p[:model.max_lag]).all() and np.isfinite(p[model.max_lag:]).all()
+    state = model.predict_state(data)
+    assert state.shape == (len(data["t"]), 14) and np.array_equal(state[:, :7], p, equal_nan=True)
+    # A few LM epochs already beat persistence on y0 (the increment over dt q' is tiny).
+    r = evaluate_model(model, data, windows={"all": (0.0, 6.0)})
+    assert r["causal"] is (model.variant == "causal")
+    assert r["windows"]["all"]["coordinates"]["y0"]["ratio"]["persistence"] > 1
+
+
+def test_one_step_rollout_equals_predict(model, walk):
+    data, _ = walk
+    state = model.predict_state(data)
+    n = len(data["t"])
+    for start in (model.max_lag - 1, 300, n - 2):
+        one = model.rollout_state(data, start, 1)
+        np.testing.assert_allclose(one[0], state[start + 1], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(model.rollout(data, start, 1)[0], state[start + 1, :7], rtol=0, atol=1e-12)
+
+
+def test_rollout_feeds_its_own_state_back(model, walk):
+    data, _ = walk
+    start, steps = 400, 25
+    out = model.rollout_state(data, start, steps)
+    assert out.shape == (steps, 14) and np.isfinite(out).all()
+    # The same as predicting one step at a time on a copy of the data whose state after `start`
+    # is replaced by the predictions.
+    replay = {k: np.array(v, copy=True) for k, v in data.items()}
+    for i in range(steps):
+        k = start + 1 + i
+        row = model.predict_state(replay)[k]
+        replay["q"][k], replay["qd"][k] = row[:7], row[7:]
+        np.testing.assert_allclose(row, out[i], rtol=0, atol=1e-10)
+
+
+def test_saved_model_reloads_and_predicts_identically(model, walk, tmp_path):
+    data, _ = walk
+    folder = model.save(tmp_path / "state_model", meta={"run_id": "abc"})
+    assert sorted(p.name for p in folder.iterdir()) == sorted([MANIFEST, WEIGHTS])
+    manifest = json.loads((folder / MANIFEST).read_text())
+    assert manifest["format"] == FORMAT and manifest["run_id"] == "abc"
+    assert manifest["params"]["variant"] == model.variant and manifest["causal"] is (model.variant == "causal")
+    again = StateModel.load(folder)
+    assert np.array_equal(again.predict_state(data), model.predict_state(data), equal_nan=True)
+    assert np.array_equal(again.rollout_state(data, 200, 30), model.rollout_state(data, 200, 30))
+    assert again.get_params() == model.get_params()
+
+
+def test_load_refuses_incomplete_or_changed_folders(model, tmp_path):
+    folder = model.save(tmp_path / "m")
+    raw = bytearray((folder / WEIGHTS).read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    (folder / WEIGHTS).write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="SHA-256"):
+        StateModel.load(folder)
+    (folder / WEIGHTS).unlink()
+    with pytest.raises(ValueError, match="missing"):
+        StateModel.load(folder)
+    (folder / MANIFEST).write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(ValueError, match="not a saved StateModel"):
+        StateModel.load(folder)
+    with pytest.raises(FileNotFoundError, match="make train"):
+        StateModel.load(tmp_path / "nowhere")
+
+
+def test_casadi_step_matches_numpy(model, walk):
+    data, _ = walk
+    f = model.to_casadi()
+    assert f.name() == "state_model_step" and f.name_out() == ["q_k", "qd_k"]
+    k = 500
+    values = {"q": data["q"], "qd": data["qd"], "M": data["M"], "F": data["F"]}
+    args = {}
+    for name in f.name_in():
+        signal, lag = name.split("_k")
+        args[name] = values[signal][k - (int(lag[1:]) if lag else 0)]
+    out = f(**args)
+    state = model.predict_state(data)[k]
+    np.testing.assert_allclose(np.asarray(out["q_k"]).ravel(), state[:7], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(out["qd_k"]).ravel(), state[7:], rtol=0, atol=1e-9)
+
+
+def test_bad_data_gives_clear_errors(model, walk):
+    data, _ = walk
+    with pytest.raises(ValueError, match=r"lacks arrays \['F'\]"):
+        model.predict({k: v for k, v in data.items() if k != "F"})
+    with pytest.raises(ValueError, match=r"data\['M'\] must have shape \(N, 4\), got \(1200, 3\)"):
+        model.predict({**data, "M": data["M"][:, :3]})
+    bad = data["qd"].copy()
+    bad[17, 4] = np.nan
+    with pytest.raises(ValueError, match=r"data\['qd'\] must be finite; non-finite entry at \[17, 4\]"):
+        model.predict({**data, "qd": bad})
+    with pytest.raises(ValueError, match="sampled every"):
+        model.predict({**data, "t": data["t"] * 2})
+    t = data["t"].copy()
+    t[5] += 1e-3
+    with pytest.raises(ValueError, match="evenly spaced"):
+        model.predict({**data, "t": t})
+    n = len(data["t"])
+    with pytest.raises(ValueError, match=rf"start == {n - 1}, must be in \[{model.max_lag - 1}, {n - 2}\]"):
+        model.rollout(data, n - 1, 1)
+    with pytest.raises(ValueError, match="start == -1"):
+        model.rollout(data, -1, 1)
+    with pytest.raises(ValueError, match=r"steps == 10, must be in \[1, 5\]"):
+        model.rollout(data, n - 6, 10)
+    with pytest.raises(ValueError, match="steps == 0"):
+        model.rollout(data, 100, 0)
+    with pytest.raises(ValueError, match="must be an integer"):
+        model.rollout(data, 100.0, 3)
+
+
+def test_unfitted_and_bad_settings():
+    with pytest.raises(RuntimeError, match="not fitted"):
+        StateModel().predict({})
+    with pytest.raises(ValueError, match="variant == 'free'"):
+        StateModel("free")
+    with pytest.raises(ValueError, match="hidden == \\(\\)"):
+        StateModel(hidden=())
+    with pytest.raises(ValueError, match="train_window"):
+        StateModel(train_window=(5.0, 1.0))
+
+
+def test_npz_mapping_is_accepted(model, walk, tmp_path):
+    data, _ = walk
+    np.savez(tmp_path / "walk.npz", **data)
+    with np.load(tmp_path / "walk.npz") as f:
+        assert np.array_equal(model.predict(f), model.predict(data), equal_nan=True)
