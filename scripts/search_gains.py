@@ -1,14 +1,20 @@
 """Random search of the walking controller's gains (`bipedsym.control.walking.WalkGains`) for rough ground.
 
-    python scripts/search_gains.py --seeds 100-111 --amplitude 0.025 --minutes 30 --out gains.json
+    python scripts/search_gains.py --seeds 100-107 --amplitude 0.02 --minutes 30 --out gains.json
 
 Each candidate changes 1-3 gains by a log-normal factor (sigma `--step`) and is kept when it scores
 better: the mean share of the `--duration` walked over the seeds (data-set terrain, roughness
 `--amplitude` reached at 80 % of the target-speed distance) minus half the mean speed error per
-m/s. The search seeds (100 and up) are not the ones the README's robustness table reports (0-49).
-The defaults of WalkGains came from a search on flat ground, then 8 seeds (100-107) at 2 cm, then
-two gains set by hand (knee_ramp, k0; see the README). A further stage at 2.5 cm over 12 seeds (the
-command above) improved its own seeds but not the held-out ones and was not kept.
+m/s. `--out` holds the best gains so far (from the start on), as JSON for `--start` or
+`WalkGains.from_mapping`. The search seeds (100 and up) are not the ones the robustness table
+reports (0-49).
+
+The defaults of WalkGains came from a stage on flat ground (settings not recorded; ``--amplitude 0``
+walks the flat data-set terrain), then 8 seeds, 100-107, at 2 cm (the command above; its budget and
+random seed were not recorded), then two changes by hand (k0, and the stance-knee hold that is now
+`bipedsym.control.walking.KNEE_DRIFT_S`).
+A further stage at 2.5 cm over seeds 100-111 improved its own seeds but not held-out ones and was
+not kept. tests/test_search_gains.py runs the script on a tiny budget.
 """
 
 from __future__ import annotations
@@ -47,7 +53,7 @@ def score(pool, gains, seeds, amplitude, duration) -> tuple[float, float, float]
             float(np.mean(share >= 1)), float(np.mean(v)))
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     from bipedsym.control.walking import WalkGains
     from bipedsym.pipeline.dataset import parse_seeds
 
@@ -61,7 +67,7 @@ def main() -> None:
     ap.add_argument("--random-seed", type=int, default=3)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="gains.json")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     rng = np.random.default_rng(args.random_seed)
     seeds = parse_seeds(args.seeds)
     if args.start:
@@ -70,9 +76,14 @@ def main() -> None:
     else:
         gains = WalkGains().as_dict()
     keys = [k for k in gains if k not in FIXED]
+    def keep(candidate):
+        with open(args.out, "w") as f:
+            json.dump(candidate, f, indent=1)
+
     with ProcessPoolExecutor(args.workers) as pool:
         best = (score(pool, gains, seeds, args.amplitude, args.duration), gains)
         print("start", best[0], flush=True)
+        keep(gains)
         t0, it = time.time(), 0
         while time.time() - t0 < 60 * args.minutes:
             it += 1
@@ -88,8 +99,7 @@ def main() -> None:
                 best = (sc, cand)
                 print(f"iteration {it} after {time.time() - t0:.0f} s: score {sc[0]:.4f}, walked {sc[1]:.0%}, "
                       f"speed {sc[2]:.3f} m/s", flush=True)
-                with open(args.out, "w") as f:
-                    json.dump(cand, f, indent=1)
+                keep(cand)
         print("done", it, best[0])
 
 

@@ -1,30 +1,13 @@
-"""The walking controller: its inverse kinematics, its terrain-aware swing path, and that it walks."""
+"""The walking controller: its terrain-aware swing path, its terrain lookups, and that it walks (its
+kinematics: tests/test_kinematics.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from bipedsym import Params, Terrain, model, simulate
+from bipedsym import Params, Terrain, simulate
 from bipedsym.control.walking import WalkGains, WalkingController, start_state
-
-
-@settings(max_examples=60, deadline=None)
-@given(alpha=st.floats(-0.3, 0.3), dx=st.floats(-0.4, 0.4), dy=st.floats(-0.95, -0.45))
-def test_leg_angles_put_the_tip_where_asked(alpha, dx, dy):
-    """Two-link IK (knee in front) against the model's own forward kinematics."""
-    p = Params()
-    if np.hypot(dx, dy) > 0.99 * (p.l1 + p.l2):
-        return
-    c = WalkingController(p, Terrain.flat())
-    q = np.array([0.0, 1.2, alpha, 0.0, 0.0, 0.0, 0.0])
-    hip = model.joint_positions(q, p)[1]
-    phi, gamma = c._leg_angles(tuple(hip), hip[0] + dx, hip[1] + dy)
-    q[3], q[5] = phi + alpha, gamma  # beta = thigh forward angle + torso lean
-    assert gamma >= 0.0
-    np.testing.assert_allclose(model.foot_positions(q, p)[:2], hip + [dx, dy], atol=1e-9)
 
 
 def test_swing_path_clears_a_bump_and_lands_beyond_it():

@@ -12,6 +12,7 @@ from bipedsym import Params, model
 from bipedsym.cli import main
 from bipedsym.control.walking import WalkGains
 from bipedsym.pipeline import dataset
+from bipedsym.sim.run import Trajectory
 
 SHORT = dataset.DatasetSettings(duration=0.3)
 
@@ -38,17 +39,21 @@ def test_metadata_round_trips(tmp_path):
     for key in ("contact", "seed", "sample_dt", "step_dt", "integrator", "version", "terrain"):
         assert key in data.meta
     assert json.loads(path.with_suffix(".json").read_text()) == data.meta
+    # A data set is the recorded Trajectory (what walk.npz does not store is None) with its terrain.
+    assert isinstance(data, Trajectory) and len(data) == len(traj) and data.outcome == "ok"
+    assert data.sliding is None and data.anchor is None
+    np.testing.assert_array_equal(data.terrain, terrain.points)
 
 
 def test_recorded_state_obeys_the_model():
     """The recorded walk is the model: the NumPy reference path, stepped independently of the
     compiled code, reproduces it, and the recorded tip forces account for the momentum change."""
     from bipedsym import simulate
-    from bipedsym.control.walking import WalkingController
+    from bipedsym.control.walking import WalkingController, start_state
 
     traj, terrain, _ = dataset.make_walk(SHORT)
     p = Params()
-    q0, qd0 = dataset.start_state(p, terrain)
+    q0, qd0 = start_state(p, terrain)
     ref = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, SHORT.duration, backend="numpy")
     np.testing.assert_allclose(traj.q, ref.q, atol=1e-9)
     np.testing.assert_allclose(traj.F, ref.F, atol=1e-6)

@@ -7,7 +7,7 @@ import pytest
 
 from bipedsym import ContactParams, Terrain
 from bipedsym.model.ops import NumpyOps as ops
-from bipedsym.sim.ground import WINDOW, next_contact_state, tip_force
+from bipedsym.sim.ground import WINDOW, next_contact_state, segment_frame, tip_force
 
 CP = ContactParams()
 cp = list(CP.as_array())
@@ -135,3 +135,41 @@ def test_rough_terrain_is_seeded_flat_at_first_then_rough():
 def test_bad_contact_constants(change, message):
     with pytest.raises(ValueError, match=message):
         ContactParams(**change)
+
+
+def _abscissae(terrain, n=3000, seed=5):
+    """Points all over the terrain and beyond its ends, its vertices included."""
+    xs = terrain.points[:, 0]
+    rng = np.random.default_rng(seed)
+    return np.concatenate([rng.uniform(xs[0] - 2.0, xs[-1] + 2.0, n), xs, [xs[0] - 5.0, xs[-1] + 5.0]])
+
+
+def test_every_terrain_height_is_the_same_bits():
+    """The terrain's height is one formula (`line_height`): Terrain.height on arrays, height_at, the
+    run's fall check (`_Stopper.ground`) and the walking controller's cached lookup agree to the bit,
+    vertices and the extended end segments included."""
+    from bipedsym import Params
+    from bipedsym.control.walking import WalkingController
+    from bipedsym.sim.ground import line_height
+    from bipedsym.sim.run import FallLimits, _Stopper
+
+    terrain = Terrain.rough(11, length=30.0, flat_until=1.0, amplitude=0.05)
+    x = _abscissae(terrain)
+    at = np.array([terrain.height_at(v) for v in x.tolist()])
+    np.testing.assert_array_equal(terrain.height(x), at)
+    stop, walker = _Stopper(terrain, Params(), FallLimits()), WalkingController(Params(), terrain)
+    for v, h in zip(x.tolist(), at.tolist(), strict=True):
+        lo, hi, *segment = stop.ground(v)
+        assert lo <= v < hi and line_height(v, *segment) == h
+        assert walker._height(v) == h
+
+
+def test_window_segments_are_the_terrains_own():
+    """The window handed to a sample for a tip at x (`Terrain.window`) finds the terrain's segment
+    under x, and the surface point above x (at height_at) lies on it (normal distance 0), beyond the
+    terrain's ends too."""
+    terrain = Terrain.rough(12, length=30.0, flat_until=1.0, amplitude=0.05)
+    for v in _abscissae(terrain, n=1000).tolist():
+        ox, oy, tx, ty, nx, ny = segment_frame(ops, terrain.window(v).ravel(), v)
+        assert (ox, oy) == tuple(terrain.points[terrain.segment_index(v)])
+        assert abs((v - ox) * nx + (terrain.height_at(v) - oy) * ny) < 1e-12

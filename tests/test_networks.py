@@ -7,7 +7,9 @@ import pytest
 import torch
 from torch.func import functional_call, jacrev
 
+from bipedsym.learn import mlp_kernel
 from bipedsym.learn.lm import lm_minimize
+from bipedsym.learn.mlp_layout import MLPLayout
 from bipedsym.learn.networks import (
     MLP,
     MapMinMax,
@@ -16,10 +18,30 @@ from bipedsym.learn.networks import (
     lagged_inputs,
     mlp_forward_flat,
     mlp_jacobian_flat,
+    n_mlp_params,
     paper_inputs,
 )
 
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
+
+
+def test_one_flat_layout_for_the_module_the_kernels_and_the_surrogate():
+    """MLPLayout names the flat parameter vector: the torch module's parameters() in order, the
+    length the C kernels take, the views the surrogate evaluates (NumPy) and the closed form uses."""
+    net = MLP(5, 7, seed=3)
+    theta = torch.nn.utils.parameters_to_vector(net.parameters()).detach()
+    layout = MLPLayout(5, 7)
+    assert layout.size == n_mlp_params(5, 7) == theta.numel() == 50
+    assert mlp_kernel.MLPKernel(np.zeros((5, 3)), np.zeros(3), 7).n_params == layout.size
+    for th in (theta, theta.numpy()):
+        W1, b1, w2, b2 = layout.split(th)
+        np.testing.assert_array_equal(np.asarray(W1), net.hidden.weight.detach().numpy())
+        np.testing.assert_array_equal(np.asarray(b1), net.hidden.bias.detach().numpy())
+        np.testing.assert_array_equal(np.asarray(w2), net.out.weight.detach().numpy()[0])
+        assert float(b2) == float(net.out.bias.detach())
+    X = torch.linspace(-1, 1, 40, dtype=torch.float64).reshape(8, 5)
+    W1, b1, w2, b2 = layout.split(theta.numpy())
+    np.testing.assert_allclose(np.tanh(X.numpy() @ W1.T + b1) @ w2 + b2, net(X).detach().numpy(), atol=1e-14)
 
 
 def test_mapminmax_maps_training_range_to_unit_box_and_round_trips():

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from bipedsym import ContactParams, FallLimits, JointCommand, Params, Terrain, model, simulate
+from bipedsym.sim.ground import WINDOW
+from bipedsym.sim.run import simulate_batch
 
 P = Params()
 SPREAD = 0.25
@@ -251,6 +253,54 @@ def test_compiled_and_numpy_backends_end_a_fall_alike():
     assert a.outcome == b.outcome == "fell" and a.outcome.message == b.outcome.message
     assert len(a) == len(b)
     np.testing.assert_allclose(a.q, b.q, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("limits", "outcome", "message"),
+    [
+        (FallLimits(max_tilt=0.02), "fell", "torso tilted"),
+        (FallLimits(max_penetration=1e-3), "diverged", "tip penetration"),
+        (FallLimits(min_height=0.9), "fell", "torso centre"),
+    ],
+)
+def test_every_loop_stops_a_run_by_the_same_conditions(limits, outcome, message):
+    """The stop conditions are stated once (`_Stopper.check`): the one-robot compiled loop, the
+    batch loop and the NumPy loop end a run at the same sample with the same message."""
+    q0, qd0 = splayed_stance()
+    qd0[2] = 0.5  # the torso pitching forward
+    limp = lambda t, q, qd: (0.0, 0.0, 0.0, 0.0)  # noqa: E731
+    one = simulate(P, Terrain.flat(), limp, q0, qd0, 2.0, limits=limits)
+    batch = simulate_batch(P, Terrain.flat(), [limp, limp], q0, qd0, 2.0, limits=limits)
+    ref = simulate(P, Terrain.flat(), limp, q0, qd0, 2.0, limits=limits, backend="numpy")
+    for traj in (one, *batch, ref):
+        assert traj.outcome == outcome and message in traj.outcome.message, traj.outcome
+        assert traj.outcome.message == one.outcome.message and len(traj) == len(one)
+    assert len(one) < 400
+
+
+def test_stop_conditions_one_by_one():
+    from bipedsym.sim.run import _Stopper
+
+    terrain = Terrain.rough(3, length=10.0, flat_until=0.5, amplitude=0.02)
+    stop = _Stopper(terrain, P, FallLimits())
+    i = terrain.window_start(1.0)
+    inside = terrain.points[i + 1, 0] + 0.01
+    y0 = terrain.height_at(0.5) + 1.0
+    ok = dict(finite=True, x0=0.5, y0=y0, alpha=0.1, pen_L=0.001, pen_R=0.0, tip_L=inside, tip_R=inside, iL=i, iR=i,
+              t=1.0)
+    assert stop.check(**ok) is None
+    for change, outcome, message in [
+        ({"finite": False}, "diverged", "non-finite state at t = 1.000 s"),
+        ({"pen_R": 0.06}, "diverged", "tip penetration 60.0 mm at t = 1.000 s exceeds 50 mm"),
+        ({"tip_L": terrain.points[i + WINDOW, 0]}, "diverged", "L tip left its terrain window"),
+        ({"tip_R": terrain.points[i - 1, 0]}, "diverged", "R tip left its terrain window"),
+        ({"y0": terrain.height_at(0.5) + 0.4}, "fell", "torso centre 0.40 m above the ground"),
+        ({"alpha": -1.3}, "fell", "torso tilted -1.30 rad"),
+    ]:
+        got = stop.check(**{**ok, **change})
+        assert got == outcome and message in got.message, (change, got.message)
+    # at the terrain's first window the end segment extends: no window to leave
+    assert stop.check(**{**ok, "iL": 0, "tip_L": -50.0}) is None
 
 
 def test_row_sampler_checks_its_arrays_and_rows():

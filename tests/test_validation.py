@@ -98,14 +98,14 @@ def test_numpy_scalars_and_ints_are_numbers_stored_as_float(value):
 def test_bounds_themselves_and_switches_are_allowed():
     Params(m0=1e4, l0=10.0, g=0.0, I0=1e5)
     ContactParams(k_y=1e9, b_y=1e6, mu_s=10.0, mu_k=10.0)
-    WalkGains(speed=0.0, k0=0.0, rate_feedforward=2.0, alpha_d=-1.0, knee_ramp=math.inf)
+    WalkGains(speed=0.0, k0=0.0, rate_feedforward=2.0, alpha_d=-1.0)
     off = FallLimits(min_height=-np.inf, max_tilt=np.inf, max_penetration=np.inf)
     assert off.min_height == -math.inf and off.max_penetration == math.inf
 
 
 def test_defaults_are_unchanged_by_validation():
     assert WalkGains() == WalkGains(**WalkGains().as_dict())
-    assert WalkGains().as_dict()["kp_torso"] == 1434.7583597065905 and WalkGains().knee_ramp == 10.0
+    assert WalkGains().as_dict()["kp_torso"] == 1434.7583597065905 and WalkGains().stance_knee == 0.21267318614408523
     assert FallLimits().as_dict() == {"min_height": 0.5, "max_tilt": 1.2, "max_penetration": 0.05}
 
 

@@ -19,9 +19,9 @@ a PD law that the simulator evaluates at every integration step (`JointCommand`)
   swing hip and knee targets, with the targets' rates fed forward to the held damping;
 * stance hip: PD that holds the torso's world pitch alpha at alpha_d + c_a (speed - v) (leaning
   forward when too slow); the swing hip's moment on the torso is subtracted, as in SIMBICON;
-* stance knee: held near its touch-down angle (it would straighten to `stance_knee` over
-  `knee_ramp`; straightening it within the step, let alone a step change, pushes the body off the
-  ground in mid-stance, the main cause of falls on rough ground);
+* stance knee: held near its touch-down angle, drifting towards `stance_knee` by a tenth of the gap
+  per second of the step (KNEE_DRIFT_S); straightening it within the step, let alone a step change,
+  pushes the body off the ground in mid-stance, the main cause of falls on rough ground;
 * moment limits on every joint.
 
 Angles: the thigh's world-frame forward angle is beta - alpha (paper's Fig. 1: beta is relative to
@@ -32,14 +32,16 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from bipedsym._settings import Interval, Settings, quantity
+from bipedsym.model.kinematics import SampleKinematics, leg_ik
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import Terrain
-from bipedsym.sim.run import JointCommand
+from bipedsym.sim.run import SAMPLE_DT, JointCommand
 
 # Ranges of the gains: wide enough for any tuning of this controller (a search multiplies the
 # defaults by log-normal factors), narrow enough to catch a slip of sign or unit. The controller
@@ -49,6 +51,15 @@ from bipedsym.sim.run import JointCommand
 # 0.5 ms) or kd above 100 N m s/rad (kd dt / I = 36) cannot be integrated at any step a walk uses.
 _TIME, _DISTANCE = {"gt": 0, "le": 10.0}, {"ge": 0, "le": 1.0}
 _KP, _KD, _KD_SLOW = {"gt": 0, "le": 1.0e5}, {"ge": 0, "le": 100.0}, {"ge": 0, "le": 1.0e3}
+
+#: The stance knee's target moves from its touch-down angle to `WalkGains.stance_knee` over this many
+#: seconds of the step, s: 10 s, so within a step (at most t_max + t_air) it keeps about the angle it
+#: landed with. It was the gain `knee_ramp`, 0.45 s from the search, set to 10 s by hand (f9856e2);
+#: straightening the knee that fast made the body hop in mid-stance on rough ground.
+KNEE_DRIFT_S = 10.0
+
+#: Gains earlier versions had, now fixed: name -> the value they are fixed at (`WalkGains.from_mapping`).
+RETIRED = {"knee_ramp": KNEE_DRIFT_S}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -64,6 +75,19 @@ class WalkGains(Settings):
     gait distances in [0, 1] m, kp in (0, 1e5] N m/rad, in-loop kd in [0, 100] and held kd in
     [0, 1e3] N m s/rad, the swing's rise and descent fractions in (0, 1], t_min <= t_max; the
     comments above the class say why.
+
+    Where the defaults come from: the values with 16 digits are the best candidate of the random
+    search of scripts/search_gains.py, committed with them and the controller in c5e5859 (each
+    candidate multiplies 1-3 gains by a log-normal factor, sigma 0.15; score: the share of 60 s
+    walked minus half the speed error): a stage on flat ground, then the data-set terrain of seeds
+    100-107 at 2 cm final roughness (``--seeds 100-107 --amplitude 0.02``); the flat stage's
+    settings, the random seeds and the budgets were not recorded. Then by hand (f9856e2): k0 0.58 ->
+    0.545, and the stance-knee drift that is now KNEE_DRIFT_S. The round values are the search's
+    hand-set starting values: speed, limit, air_tol, t_air and the in-loop kd_hip, kd_torso, kd_knee
+    are not searched (the script's FIXED); clearance, descend_fraction, landing_zone, alpha_d were,
+    and the search kept them. A later stage at 2.5 cm over seeds 100-111 improved its own seeds, not
+    held-out ones, and was not kept. Rounded, the 16-digit values would change the walk: they stay
+    as found.
     """
 
     speed: float = quantity(0.9, "m/s", "target walking speed", ge=0, le=5.0)
@@ -105,11 +129,8 @@ class WalkGains(Settings):
     kp_knee: float = quantity(1356.7472989148712, "N m/rad", "stance knee stiffness", **_KP)
     kd_knee: float = quantity(2.0, "N m s/rad", "knee in-loop damping (stance and swing)", **_KD)
     kd_knee_slow: float = quantity(13.758368442405587, "N m s/rad", "stance knee held damping", **_KD_SLOW)
-    stance_knee: float = quantity(0.21267318614408523, "rad", "stance knee flexion it straightens to", ge=0, le=2.0)
-    # Time from the touch-down knee angle to stance_knee, s. Long: the stance knee keeps its touch-down
-    # angle through the step; straightening it (0.45 s) made the body hop in mid-stance on rough ground.
-    knee_ramp: float = quantity(10.0, "s", "time from the touch-down knee angle to stance_knee (inf: never)",
-                                gt=0, infinite=True)
+    stance_knee: float = quantity(0.21267318614408523, "rad", "stance knee flexion it drifts to (KNEE_DRIFT_S)",
+                                  ge=0, le=2.0)
     kd_hip: float = quantity(3.0, "N m s/rad", "in-loop damping of the swing hip", **_KD)
     # stance switching
     air_tol: float = quantity(0.005, "m", "at t_max, switch only if the swing tip is within this height of the "
@@ -123,22 +144,37 @@ class WalkGains(Settings):
     what = "controller gain"
     order = (("t_min", "t_max", "the minimum step time cannot exceed the maximum"),)
 
+    @classmethod
+    def from_mapping(cls, values: Mapping) -> WalkGains:
+        """Build from a mapping (a settings table, a walk.json's recorded gains), refusing unknown
+        keys by name. A retired gain (`RETIRED`) is accepted at the value it was fixed at, so gains
+        that earlier versions recorded still load; at any other value it is refused."""
+        values = dict(values)
+        for name, fixed in RETIRED.items():
+            if name in values:
+                value = values.pop(name)
+                if value != fixed:
+                    raise ValueError(f"WalkGains.{name} == {value!r} is no longer a gain: it is fixed at {fixed!r} "
+                                     f"(bipedsym.control.walking.RETIRED)")
+        return super().from_mapping(values)
 
-_SAMPLE_DT = Interval(gt=0, le=1.0)
+
+_SAMPLE_PERIOD = Interval(gt=0, le=1.0)
 
 
 class WalkingController:
     """Callable controller(t, q, qd) -> JointCommand, with its finite-state machine as attributes.
 
     `stance` is 0 (left) or 1 (right); `steps` counts stance switches. `sample_dt` must be the
-    simulation's sample period (the held damping differentiates over it). The terrain is read
-    (the swing path clears it); the state is the simulator's (q, qd), nothing is estimated.
+    simulation's sample period, s (the held damping differentiates over it; default
+    `bipedsym.sim.run.SAMPLE_DT`, simulate's default). The terrain is read (the swing path clears
+    it); the state is the simulator's (q, qd), nothing is estimated.
     """
 
     name = "simbicon-point-foot-swing-path"
 
     def __init__(self, p: Params, terrain: Terrain, gains: WalkGains | None = None, *, stance: int = 0,
-                 sample_dt: float = 0.005):
+                 sample_dt: float = SAMPLE_DT):
         gains = WalkGains() if gains is None else gains
         for name, value, kind in (("p", p, Params), ("terrain", terrain, Terrain), ("gains", gains, WalkGains)):
             if not isinstance(value, kind):
@@ -147,7 +183,7 @@ class WalkingController:
         if isinstance(stance, bool) or not isinstance(stance, int | np.integer) or stance not in (0, 1):
             raise ValueError(f"stance == {stance!r}, must be 0 (left) or 1 (right)")
         self.p, self.terrain, self.gains = p, terrain, gains
-        self.sample_dt = _SAMPLE_DT.check("sample_dt", sample_dt, "s", "the simulation's sample period")
+        self.sample_dt = _SAMPLE_PERIOD.check("sample_dt", sample_dt, "s", "the simulation's sample period")
         self.stance = int(stance)
         self.t_switch = 0.0
         self.steps = 0
@@ -159,17 +195,20 @@ class WalkingController:
         pts = terrain.points
         self._tx, self._ty = pts[:, 0].tolist(), pts[:, 1].tolist()
         self._segment = 0
-        m = p.m0 + 2 * (p.m1 + p.m2)
-        self._w = (p.m0 / m, p.m1 / m, p.m2 / m)
+        # Tips, hip and centre of mass in float math (the generated functions cost ~80 us a sample);
+        # the bound method, which calls faster than the instance.
+        self._kinematics = SampleKinematics(p).__call__
 
     def _height(self, x: float) -> float:
-        """Terrain height at x (scalar, from cached lists: cheaper than Terrain.height_at)."""
+        """Terrain height at x, m: Terrain.height_at's bits (tests/test_ground.py), from cached lists
+        and the last segment used."""
         tx, ty = self._tx, self._ty
         i = self._segment
         if not (tx[i] <= x < tx[i + 1]):  # the tips stay on a segment for many samples
             i = self._segment = self.terrain.segment_index(x)
-        x0, x1 = tx[i], tx[i + 1]
-        return ty[i] + (ty[i + 1] - ty[i]) * (x - x0) / (x1 - x0)
+        x0, y0 = tx[i], ty[i]
+        # `bipedsym.sim.ground.line_height` written out: called 4 times a sample, a call costs ~1 % of a walk
+        return y0 + (ty[i + 1] - y0) * (x - x0) / (tx[i + 1] - x0)
 
     def _max_height(self, a: float, b: float) -> float:
         """Highest terrain point over [a, b] (the polyline's maximum: its ends or the vertices inside)."""
@@ -181,30 +220,6 @@ class WalkingController:
             if ty[k] > h:
                 h = ty[k]
         return h
-
-    def _kinematics(self, q, qd):
-        """Tips [xL, yL, xR, yR] and the COM's horizontal position and velocity (scalar math)."""
-        p = self.p
-        w0, w1, w2 = self._w
-        x0, y0, a = q[0], q[1], q[2]
-        xd0, ad = qd[0], qd[2]
-        sa, ca = math.sin(a), math.cos(a)
-        hx, hy = x0 - p.r0 * sa, y0 - p.r0 * ca
-        hxd = xd0 - p.r0 * ca * ad
-        com, comd = w0 * x0, w0 * xd0
-        tips = []
-        for j in (0, 1):
-            th = a - q[3 + j]
-            ts = th + q[5 + j]
-            thd = ad - qd[3 + j]
-            tsd = thd + qd[5 + j]
-            st, ct, ss, cs = math.sin(th), math.cos(th), math.sin(ts), math.cos(ts)
-            kx, ky = hx - p.l1 * st, hy - p.l1 * ct
-            kxd = hxd - p.l1 * ct * thd
-            tips += [kx - p.l2 * ss, ky - p.l2 * cs]
-            com += w1 * (hx - p.r1 * st) + w2 * (kx - p.r2 * ss)
-            comd += w1 * (hxd - p.r1 * ct * thd) + w2 * (kxd - p.r2 * cs * tsd)
-        return tips, (hx, hy), com, comd
 
     def swing_path(self, phase: float, hip: tuple, tips: list, com: float, v: float) -> tuple[float, float, float]:
         """The swing tip's planned point (x, y) at this phase of the step and the landing point x, m.
@@ -243,17 +258,6 @@ class WalkingController:
         if obstacle > -math.inf:
             y_d = max(y_d, obstacle + g.min_clearance)
         return x_d, y_d, x_land
-
-    def _leg_angles(self, hip: tuple, x: float, y: float) -> tuple[float, float]:
-        """Two-link inverse kinematics: thigh forward angle phi and knee flexion gamma (knee in
-        front) that put the tip at (x, y), the reach clipped to what the leg can do."""
-        l1, l2 = self.p.l1, self.p.l2
-        dx, dy = x - hip[0], y - hip[1]
-        reach = min(max(math.hypot(dx, dy), abs(l1 - l2) + 0.05), 0.995 * (l1 + l2))
-        c = (reach * reach - l1 * l1 - l2 * l2) / (2 * l1 * l2)
-        gamma = math.acos(min(max(c, -1.0), 1.0))
-        phi = math.atan2(dx, -dy) + math.atan2(l2 * math.sin(gamma), l1 + l2 * math.cos(gamma))
-        return phi, gamma
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> JointCommand:
         g = self.gains
@@ -300,7 +304,7 @@ class WalkingController:
         # Swing leg: hip and knee targets that put the tip on its planned path, the targets'
         # rates (differenced over the sample) fed forward to the held damping.
         x_d, y_d, _ = self.swing_path(phase, hip, tips, com, vf)
-        phi, gamma = self._leg_angles(hip, x_d, y_d)
+        phi, gamma = leg_ik(x_d - hip[0], y_d - hip[1], self.p.l1, self.p.l2)
         last = self._last_targets
         phi_rate, gamma_rate = (0.0, 0.0) if last is None else ((phi - last[0]) / self.sample_dt,
                                                                  (gamma - last[1]) / self.sample_dt)
@@ -314,8 +318,8 @@ class WalkingController:
         alpha_t = g.alpha_d + g.c_a * (g.speed - v)
         target[s], kp[s], kd[s] = q[hs] - alpha + alpha_t, g.kp_torso, g.kd_torso
         ff[s] = -g.kd_torso_slow * alpha_rate - min(max(m_swing, -lim), lim)
-        # Stance knee: held near its touch-down angle (straightening over knee_ramp, 10 s by default).
-        ramp = max(0.0, 1.0 - phase / g.knee_ramp)
+        # Stance knee: held near its touch-down angle (drifting to stance_knee over KNEE_DRIFT_S).
+        ramp = max(0.0, 1.0 - phase / KNEE_DRIFT_S)
         target[2 + s] = g.stance_knee + (self._step[3] - g.stance_knee) * ramp
         kp[2 + s], kd[2 + s] = g.kp_knee, g.kd_knee
         ff[2 + s] = -g.kd_knee_slow * rate[ks]

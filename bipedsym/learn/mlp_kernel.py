@@ -5,8 +5,9 @@ multiply-adds) plus elementwise work: the activations of every trial step and th
 entries. Written as torch operations that work is ~40 small passes over memory; here it is two fused
 C loops, and J^T J is ``gram`` (portable build) or NumPy's BLAS syrk (native build).
 
-Kernels (theta the flat parameter vector of `bipedsym.learn.networks.MLP`: W1 (H, I) row-major, b1 (H),
-w2 (H), b2; X stored transposed as xt (I, N) so every loop runs along samples):
+Kernels (theta the flat parameter vector of `bipedsym.learn.networks.MLP`, laid out as
+`bipedsym.learn.mlp_layout.MLPLayout` names it: W1 (H, I) row-major, b1 (H), w2 (H), b2; the C code
+below reads it in that order. X stored transposed as xt (I, N) so every loop runs along samples):
 
 ``mlp_residual(I, H, N, theta, xt, y, r, e, bound) -> sum(e**2)``
     e = w2 . tanh(W1 x + b1) + b2 - y (N,), keeping r = 1 / (exp(2 z) + 1) (H, N) of the hidden
@@ -51,6 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from bipedsym.cbuild import arch_flags, build_mode, load_library
+from bipedsym.learn.mlp_layout import MLPLayout
 
 _MLP_C = r"""
 #include <math.h>
@@ -482,7 +484,8 @@ class MLPKernel:
         self.n_hidden = int(n_hidden)
         self._lib = library(vector_exp, extra_flags)
         self._portable = portable()
-        self.n_params = (self.n_inputs + 2) * self.n_hidden + 1
+        self.layout = MLPLayout(self.n_inputs, self.n_hidden)
+        self.n_params = self.layout.size
         self.r = np.empty((self.n_hidden, self.n))
         self.e = np.empty(self.n)
         self._jt: np.ndarray | None = None  # (P, N), on the first normal_equations call
@@ -512,7 +515,7 @@ class MLPKernel:
             self._jt = np.empty((self.n_params, self.n))
         self._lib.mlp_jacobian_rows(*self._fixed, ptr, self._data[0], *self._data[2:], self._jt.ctypes.data,
                                     self._sums.ctypes.data)
-        b2 = self.n_params - 1
+        b2 = self.layout.b2  # the last parameter: its all-ones column is left out of jt
         if self._portable:  # [[J'^T J', J'^T e], [e^T J', e^T e]]
             g = self._gram
             self._lib.gram(self.n_params, self.n, self._jt.ctypes.data, g.ctypes.data)

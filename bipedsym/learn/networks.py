@@ -36,6 +36,7 @@ from bipedsym import _io
 from bipedsym._validate import finite_array
 from bipedsym.learn import mlp_kernel
 from bipedsym.learn.lm import LMResult, lm_minimize
+from bipedsym.learn.mlp_layout import MLPLayout
 
 #: Coordinates of q, in column order (bipedsym.model).
 COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
@@ -189,7 +190,7 @@ class MLP(torch.nn.Module):
     Notes
     -----
     forward: X (N, n_inputs) -> (N,). Flat parameter order (`parameters()`): hidden.weight
-    (n_hidden, n_inputs) row-major, hidden.bias, out.weight, out.bias.
+    (n_hidden, n_inputs) row-major, hidden.bias, out.weight, out.bias (`MLPLayout`).
     """
 
     def __init__(self, n_inputs: int = 5, n_hidden: int = 7, seed: int | None = None, init: str = "nguyen-widrow"):
@@ -236,22 +237,14 @@ class MLP(torch.nn.Module):
         return self.out(torch.tanh(self.hidden(x))).squeeze(-1)
 
 
-def _split(theta: torch.Tensor, n_inputs: int, n_hidden: int):
-    h, i = n_hidden, n_inputs
-    w1 = theta[:h * i].reshape(h, i)
-    b1 = theta[h * i:h * i + h]
-    w2 = theta[h * i + h:h * i + 2 * h]
-    return w1, b1, w2, theta[h * i + 2 * h]
-
-
 def n_mlp_params(n_inputs: int, n_hidden: int) -> int:
     """Number of parameters of an n_inputs - n_hidden - 1 MLP: (n_inputs + 2) n_hidden + 1."""
-    return (n_inputs + 2) * n_hidden + 1
+    return MLPLayout(n_inputs, n_hidden).size
 
 
 def mlp_forward_flat(theta: torch.Tensor, X: torch.Tensor, n_hidden: int) -> torch.Tensor:
-    """MLP output (N,) from the flat parameters theta (P,) on inputs X (N, n_inputs)."""
-    w1, b1, w2, b2 = _split(theta, X.shape[1], n_hidden)
+    """MLP output (N,) from the flat parameters theta (P,) (`MLPLayout`) on inputs X (N, n_inputs)."""
+    w1, b1, w2, b2 = MLPLayout(X.shape[1], n_hidden).split(theta)
     return torch.tanh(torch.addmm(b1, X, w1.T)) @ w2 + b2
 
 
@@ -259,9 +252,9 @@ def mlp_jacobian_flat(theta: torch.Tensor, X: torch.Tensor, n_hidden: int) -> tu
     """MLP output (N,) and its exact Jacobian d out / d theta (N, P), closed form.
 
     With a = tanh(W1 x + b1), out = w2 . a + b2: d out/dW1[h, i] = w2[h] (1 - a_h^2) x_i,
-    d out/db1[h] = w2[h] (1 - a_h^2), d out/dw2[h] = a_h, d out/db2 = 1.
+    d out/db1[h] = w2[h] (1 - a_h^2), d out/dw2[h] = a_h, d out/db2 = 1 (columns in `MLPLayout` order).
     """
-    w1, b1, w2, b2 = _split(theta, X.shape[1], n_hidden)
+    w1, b1, w2, b2 = MLPLayout(X.shape[1], n_hidden).split(theta)
     a = torch.tanh(torch.addmm(b1, X, w1.T))
     d = (1 - a * a) * w2
     n = X.shape[0]
@@ -314,10 +307,11 @@ class MLPNormalEquations:
         self.xt = X.to(torch.float64).T.contiguous()  # (I, N)
         self.y = y.to(torch.float64).contiguous()
         self.n_hidden = int(n_hidden)
+        self.layout = MLPLayout(self.xt.shape[0], self.n_hidden)
         if backend == "auto":
             backend = "c" if mlp_kernel.available() else "torch"
         self.backend = backend
-        n_params = n_mlp_params(self.xt.shape[0], self.n_hidden)
+        n_params = self.layout.size
         if backend == "c":
             self._kernel = mlp_kernel.MLPKernel(self.xt.numpy(), self.y.numpy(), self.n_hidden)
         else:
@@ -333,8 +327,7 @@ class MLPNormalEquations:
         rounding in absolute terms and saturates cleanly (exp overflow gives r = 0, tanh = 1), and
         the output w2 . (1 - 2 r) + b2 needs no second pass over r.
         """
-        h, i = self.n_hidden, self.xt.shape[0]
-        w1, b1, w2, b2 = _split(theta.detach(), i, h)
+        w1, b1, w2, b2 = self.layout.split(theta.detach())
         r = torch.addmm(b1[:, None], w1, self.xt, beta=2.0, alpha=2.0, out=out)
         r.exp_().add_(1.0).reciprocal_()
         return r, (w2.sum() + b2 - self.y) - 2.0 * (w2 @ r)
@@ -371,21 +364,21 @@ class MLPNormalEquations:
         if self._seen is not theta:
             self.residual(theta)
         i, n = self.xt.shape
-        h = self.n_hidden
+        h, layout = self.n_hidden, self.layout
         if self.backend == "c":
             jtj, jte = self._kernel.normal_equations(theta.detach().numpy())
             e = self._kernel.e
             return torch.from_numpy(jtj.copy()), torch.from_numpy(jte.copy()), float(e @ e) / n
         r, e = self._cached
-        jt = self.jt
-        a = jt[h * i + h:h * i + 2 * h]  # the d out/d w2 rows are the activations themselves
+        jt = self.jt  # rows in MLPLayout order
+        a = jt[layout.w2]  # the d out/d w2 rows are the activations themselves
         torch.mul(r, -2.0, out=a).add_(1.0)
-        w2 = _split(theta.detach(), i, h)[2]
-        d = jt[h * i:h * i + h]
+        w2 = layout.split(theta.detach())[2]
+        d = jt[layout.b1]
         torch.mul(a, a, out=d)
         d.neg_().add_(1.0).mul_(w2[:, None])
-        torch.mul(d[:, None, :], self.xt[None, :, :], out=jt[:h * i].view(h, i, n))
-        jt[-1] = 1.0
+        torch.mul(d[:, None, :], self.xt[None, :, :], out=jt[layout.W1].view(h, i, n))
+        jt[layout.b2] = 1.0
         jtj = torch.from_numpy(self._jt_np @ self._jt_np.T)
         return jtj, jt @ e, float(e @ e) / n
 

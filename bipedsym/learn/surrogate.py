@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from bipedsym import _io
+from bipedsym.learn.mlp_layout import MLPLayout
 from bipedsym.learn.networks import COORDINATES, NARXNetwork
 
 
@@ -82,11 +83,7 @@ class Surrogate:
 def _weights(net: NARXNetwork):
     """(xmin, gain_x, offset_x, W1, b1, w2, b2, y scaler) as NumPy arrays for a fast forward pass."""
     theta = np.concatenate([p.detach().numpy().ravel() for p in net.model_.parameters()])
-    n_in, h = net.n_features_in_, int(net.n_hidden)
-    W1 = theta[: h * n_in].reshape(h, n_in)
-    b1 = theta[h * n_in : h * n_in + h]
-    w2 = theta[h * n_in + h : h * n_in + 2 * h]
-    b2 = theta[-1]
+    W1, b1, w2, b2 = MLPLayout(net.n_features_in_, int(net.n_hidden)).split(theta)
     return net.x_scaler_, W1, b1, w2, b2, net.y_scaler_
 
 

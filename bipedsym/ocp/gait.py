@@ -39,6 +39,7 @@ import numpy as np
 from bipedsym import __version__, _io, model
 from bipedsym._settings import Settings, integer, one_of, quantity
 from bipedsym.model import backends
+from bipedsym.model.kinematics import leg_ik
 from bipedsym.model.params import Params
 
 SWAP = np.array([0, 1, 2, 4, 3, 6, 5])  # left <-> right in q
@@ -122,19 +123,6 @@ def load_gait(path: str | Path) -> Gait:
     return Gait(**{k: arrays[k] for k in GAIT_ARRAYS}, **{k: meta.get(k) for k in GAIT_META})
 
 
-def _leg_ik(hip, tip, l1, l2):
-    """Absolute thigh and shank angles (from the downward vertical, positive backward) putting the
-    tip at `tip` with the knee bent forward (gamma > 0)."""
-    d = tip - hip
-    D = min(np.hypot(*d), 0.999 * (l1 + l2))
-    knee = math.acos((l1**2 + l2**2 - D**2) / (2 * l1 * l2))  # interior knee angle
-    gamma = math.pi - knee
-    direction = math.atan2(-d[0], -d[1])  # absolute angle of the hip->tip line
-    offset = math.asin(l2 * math.sin(gamma) / D) if D > 0 else 0.0
-    phi1 = direction - offset
-    return phi1, phi1 + gamma
-
-
 def initial_guess(p: Params, s: GaitSettings) -> np.ndarray:
     """q on the grid (N+1, 7): hip moving at constant speed over the pinned left tip, the right tip
     swinging from -L to +L along a parabola of height `clearance`."""
@@ -144,12 +132,11 @@ def initial_guess(p: Params, s: GaitSettings) -> np.ndarray:
         tau = k / N
         alpha = 0.05
         x0 = -L / 2 + tau * L
-        hip = np.array([x0 - p.r0 * math.sin(alpha), s.torso_height - p.r0 * math.cos(alpha)])
-        left = np.array([0.0, 0.0])
-        right = np.array([-L + 2 * L * tau, 4 * s.clearance * tau * (1 - tau)])
-        phiL1, phiL2 = _leg_ik(hip, left, p.l1, p.l2)
-        phiR1, phiR2 = _leg_ik(hip, right, p.l1, p.l2)
-        qs[k] = [x0, s.torso_height, alpha, alpha - phiL1, alpha - phiR1, phiL2 - phiL1, phiR2 - phiR1]
+        hip_x, hip_y = x0 - p.r0 * math.sin(alpha), s.torso_height - p.r0 * math.cos(alpha)
+        right_x, right_y = -L + 2 * L * tau, 4 * s.clearance * tau * (1 - tau)
+        phi_L, gamma_L = leg_ik(0.0 - hip_x, 0.0 - hip_y, p.l1, p.l2)  # the left tip at the origin
+        phi_R, gamma_R = leg_ik(right_x - hip_x, right_y - hip_y, p.l1, p.l2)
+        qs[k] = [x0, s.torso_height, alpha, alpha + phi_L, alpha + phi_R, gamma_L, gamma_R]
     return qs
 
 

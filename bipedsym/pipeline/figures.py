@@ -16,6 +16,7 @@ import numpy as np  # noqa: E402
 
 from bipedsym import _io, model  # noqa: E402
 from bipedsym.model.params import Params  # noqa: E402
+from bipedsym.sim.run import SAMPLE_DT  # noqa: E402
 
 COORDS = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
 LABELS = {"x0": "$x_0$ [m]", "y0": "$y_0$ [m]", "alpha": r"$\alpha$ [rad]", "beta_L": r"$\beta_L$ [rad]",
@@ -55,11 +56,13 @@ def fig5_coordinates(t, q, path):
     return save(fig, path)
 
 
-def animation(q, terrain_points, p: Params, path, *, every: int = 10, seconds: float | None = 6.0, fps: int = 20):
-    """Stick-figure GIF of a walk over its terrain (every `every`-th sample, first `seconds`)."""
+def animation(q, terrain_points, p: Params, path, *, every: int = 10, seconds: float | None = 6.0, fps: int = 20,
+              sample_dt: float = SAMPLE_DT):
+    """Stick-figure GIF of a walk over its terrain (every `every`-th sample, first `seconds` of
+    samples `sample_dt` s apart)."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    n = len(q) if seconds is None else min(len(q), int(seconds / 0.005))
+    n = len(q) if seconds is None else min(len(q), int(round(seconds / sample_dt)))
     frames = range(0, n, every)
     pts = model.joint_positions(q[:n:every], p)
     fig, ax = plt.subplots(figsize=(8, 3.2))
@@ -110,7 +113,7 @@ def walk_figures(data, p: Params, out_dir: str | Path) -> list[Path]:
     return [
         fig4_moments(data.t, data.M, out_dir / "fig4_moments.png"),
         fig5_coordinates(data.t, data.q, out_dir / "fig5_coordinates.png"),
-        animation(data.q, data.terrain, p, out_dir / "walk.gif"),
+        animation(data.q, data.terrain, p, out_dir / "walk.gif", sample_dt=float(data.t[1] - data.t[0])),
     ]
 
 

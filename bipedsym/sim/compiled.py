@@ -29,15 +29,41 @@ import numpy as np
 
 from bipedsym.cbuild import arch_flags, build_mode, load_library
 from bipedsym.model import backends
+from bipedsym.model.equations import N_PARAMS
 from bipedsym.model.ops import CasadiOps
+from bipedsym.sim.ground import ContactParams
 from bipedsym.sim.integrators import INTEGRATORS
-from bipedsym.sim.vector_field import N_COMMAND, N_CONTACT, N_WINDOWS, contact_update, vector_field
+from bipedsym.sim.vector_field import (
+    N_COMMAND,
+    N_CONTACT,
+    N_FORCES,
+    N_INFO,
+    N_JOINTS,
+    N_STATE,
+    N_STEP_INFO,
+    N_WINDOWS,
+    Q,
+    contact_update,
+    vector_field,
+)
 
-SIZES_IN = (14, N_CONTACT, N_COMMAND, N_WINDOWS, 13, 6)
-SIZES_OUT = (14, N_CONTACT, 4, 4, 6)
+N_CP = len(ContactParams.names())
+SIZES_IN = (N_STATE, N_CONTACT, N_COMMAND, N_WINDOWS, N_PARAMS, N_CP)
+SIZES_OUT = (N_STATE, N_CONTACT, N_FORCES, N_JOINTS, N_INFO)
 NAMES_IN = ("x", "contact", "command", "windows", "p", "cp")
 NAMES_OUT = ("x_next", "contact_next", "F_mean", "M_mean", "info")
-_ACC = 14 + N_CONTACT + 8 + 4  # accumulated: x, contact, sum of [F, M], running max penetration/sliding
+
+
+def _consecutive(*sizes) -> list[slice]:
+    ends = np.cumsum((0, *sizes)).tolist()
+    return [slice(a, b) for a, b in zip(ends[:-1], ends[1:], strict=True)]
+
+
+# The substep loop's accumulated state s: x, contact, the sums of the applied F and M, and the running
+# maximum of the contact update's [penetration, sliding] per tip (the first entries of the info layout).
+_S_X, _S_CONTACT, _S_F, _S_M, _S_WORST = _consecutive(N_STATE, N_CONTACT, N_FORCES, N_JOINTS, N_STEP_INFO)
+_S_AUX = slice(_S_F.start, _S_M.stop)  # [F, M], as the vector field's aux
+_ACC = _S_WORST.stop
 
 
 class _CasadiModel:
@@ -52,10 +78,10 @@ def substep_function(integrator: str, dt: float) -> ca.Function:
     ops, model = CasadiOps, _CasadiModel()
     s = ca.SX.sym("s", _ACC)
     command, windows = ca.SX.sym("command", N_COMMAND), ca.SX.sym("windows", N_WINDOWS)
-    p, cp = ca.SX.sym("p", 13), ca.SX.sym("cp", 6)
-    x, contact = s[:14], s[14:20]
-    acc, worst = s[20:28], s[28:32]
-    cpv = [cp[i] for i in range(6)]
+    p, cp = ca.SX.sym("p", N_PARAMS), ca.SX.sym("cp", N_CP)
+    x, contact = s[_S_X], s[_S_CONTACT]
+    acc, worst = s[_S_AUX], s[_S_WORST]
+    cpv = [cp[i] for i in range(N_CP)]
     f = vector_field(ops, model, command, contact, windows, p, cpv)
     x_next, aux = INTEGRATORS[integrator].step(ops, f, x, dt)
     contact_next, info = contact_update(ops, model, x_next, contact, windows, p, cpv)
@@ -68,12 +94,12 @@ def sample_function(n_sub: int, integrator: str, dt: float) -> ca.Function:
     step = substep_function(integrator, dt)
     loop = step.mapaccum("loop", n_sub, [0], [0])
     x, contact, command, windows, p, cp = (ca.MX.sym(n, k) for n, k in zip(NAMES_IN, SIZES_IN, strict=True))
-    s0 = ca.vertcat(x, contact, ca.MX.zeros(12, 1))
+    s0 = ca.vertcat(x, contact, ca.MX.zeros(_ACC - _S_AUX.start, 1))
     rep = [ca.repmat(v, 1, n_sub) for v in (command, windows, p, cp)]
     s = loop(s0, *rep)[:, -1]
-    model_tips = backends.casadi_function("foot_positions")(s[:14][:7], p)
-    info = ca.vertcat(s[28:32], model_tips[0], model_tips[2])
-    outs = [s[:14], s[14:20], s[20:24] / n_sub, s[24:28] / n_sub, info]
+    model_tips = backends.casadi_function("foot_positions")(s[_S_X][Q], p)
+    info = ca.vertcat(s[_S_WORST], model_tips[0], model_tips[2])  # then TIP_X: x_L, x_R at the end
+    outs = [s[_S_X], s[_S_CONTACT], s[_S_F] / n_sub, s[_S_M] / n_sub, info]
     return ca.Function("sample", [x, contact, command, windows, p, cp], outs, list(NAMES_IN), list(NAMES_OUT))
 
 
@@ -136,20 +162,20 @@ int sample_next(sample_rows_t* r) {
   if (k < 0 || k >= r->n) return 3;
   const double** arg = r->arg;
   double** res = r->res;
-  arg[0] = r->x + 14 * k;
+  arg[0] = r->x + %(n_state)d * k;
   arg[1] = r->contact + %(n_contact)d * k;
   arg[2] = r->command;
   arg[3] = r->windows;
   arg[4] = r->p;
   arg[5] = r->cp;
-  res[0] = r->x + 14 * (k + 1);
+  res[0] = r->x + %(n_state)d * (k + 1);
   res[1] = r->contact + %(n_contact)d * (k + 1);
-  res[2] = r->F + 4 * k;
-  res[3] = r->M + 4 * k;
-  res[4] = r->info + 6 * k;
+  res[2] = r->F + %(n_forces)d * k;
+  res[3] = r->M + %(n_joints)d * k;
+  res[4] = r->info + %(n_info)d * k;
   if (sample(arg, res, r->iw, r->w, 0)) return 1;
   r->k = k + 1;
-  for (int i = 0; i < 14; ++i)
+  for (int i = 0; i < %(n_state)d; ++i)
     if (!isfinite(res[0][i])) return 2;
   return 0;
 }
@@ -173,7 +199,9 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
         cg.generate(str(tmp) + os.sep)
         batch_c = tmp / "batch.c"
         batch_c.write_text(_BATCH_C % {"sizes_in": ", ".join(map(str, SIZES_IN)),
-                                       "sizes_out": ", ".join(map(str, SIZES_OUT)), "n_contact": N_CONTACT})
+                                       "sizes_out": ", ".join(map(str, SIZES_OUT)), "n_state": N_STATE,
+                                       "n_contact": N_CONTACT, "n_forces": N_FORCES, "n_joints": N_JOINTS,
+                                       "n_info": N_INFO})
         return [tmp / "sample.c", batch_c]
 
     # -fno-semantic-interposition: CasADi emits its helpers (casadi_sq, casadi_fmax, ...) as global
@@ -261,8 +289,8 @@ class RowSampler:
 
     def __init__(self, cs: CompiledSample, x, contact, command, windows, p, cp, F, M, info):
         n = len(F)
-        shapes = dict(x=(n + 1, 14), contact=(n + 1, N_CONTACT), command=(N_COMMAND,), windows=(N_WINDOWS,),
-                      p=(13,), cp=(6,), F=(n, 4), M=(n, 4), info=(n, 6))
+        shapes = dict(x=(n + 1, N_STATE), contact=(n + 1, N_CONTACT), command=(N_COMMAND,), windows=(N_WINDOWS,),
+                      p=(N_PARAMS,), cp=(N_CP,), F=(n, N_FORCES), M=(n, N_JOINTS), info=(n, N_INFO))
         arrays = dict(x=x, contact=contact, command=command, windows=windows, p=p, cp=cp, F=F, M=M, info=info)
         for name, a in arrays.items():
             # C reads and writes through raw pointers: a wrong shape or a strided view would corrupt memory.

@@ -46,6 +46,14 @@ from bipedsym.sim.integrators import INTEGRATORS, damper_limit, largest_stable_s
 WINDOW = 8
 
 
+def line_height(x, x0, y0, x1, y1):
+    """Height at abscissa x of the line through (x0, y0) and (x1, y1), m: the terrain's height,
+    written once. `Terrain.height` (arrays), `Terrain.height_at` and the run's fall check evaluate it
+    on the segment under x; the walking controller writes the same operations out (its hottest
+    line); tests/test_ground.py checks that all give the same bits."""
+    return y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+
+
 #: Stiffer or more damped ground than this is a unit slip (N/mm for N/m), not a ground: a steel
 #: contact carrying the 52 kg robot is about 1e8-1e9 N/m. A friction coefficient of 10 never slides.
 MAX_STIFFNESS, MAX_DAMPING, MAX_FRICTION = 1.0e9, 1.0e6, 10.0
@@ -261,11 +269,12 @@ class Terrain:
         return cls(np.column_stack([x, y]), meta=meta)
 
     def height(self, x) -> np.ndarray:
-        """Surface height y(x), extending the end segments linearly."""
+        """Surface height y(x), m, for an array of abscissae x, m (`line_height` on the segment under
+        each; the end segments extend): the same bits as `height_at` at every x."""
         x = np.asarray(x, dtype=float)
         i = np.clip(np.searchsorted(self.points[:, 0], x, side="right") - 1, 0, len(self.points) - 2)
         (x0, y0), (x1, y1) = self.points[i].T, self.points[i + 1].T
-        return y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+        return line_height(x, x0, y0, x1, y1)
 
     def window_start(self, x: float) -> int:
         """Index of the first of the WINDOW points handed to a sample for a tip at x."""
@@ -278,14 +287,21 @@ class Terrain:
         return self.points[i : i + WINDOW]
 
     def segment_index(self, x: float) -> int:
-        """Index i of the segment points[i] -> points[i + 1] under x (the end segments extend)."""
+        """Index i of the segment points[i] -> points[i + 1] under x (the end segments extend): the
+        last i with points[i, 0] <= x, clipped to the segments there are."""
         return min(max(bisect.bisect_right(self._xs, x) - 1, 0), len(self._xs) - 2)
 
+    def segment_span(self, i: int) -> tuple[float, float]:
+        """(lo, hi) m: the abscissae x in [lo, hi) whose segment (`segment_index`) is i; the end
+        segments reach to -inf and inf."""
+        xs = self._xs
+        return xs[i] if i > 0 else -math.inf, xs[i + 1] if i < len(xs) - 2 else math.inf
+
     def height_at(self, x: float) -> float:
-        """y(x) for one abscissa (fast scalar version of `height`)."""
+        """y(x) for one abscissa, m (`line_height` on the segment under x; scalar `height`)."""
         i = self.segment_index(x)
         (x0, y0), (x1, y1) = self.points[i], self.points[i + 1]
-        return float(y0 + (y1 - y0) * (x - x0) / (x1 - x0))
+        return float(line_height(x, x0, y0, x1, y1))
 
     def __repr__(self) -> str:
         return f"Terrain({len(self.points)} points, x in [{self.points[0, 0]:g}, {self.points[-1, 0]:g}], {self.meta})"
@@ -298,7 +314,9 @@ def segment_frame(ops, window, x):
     """Origin, unit tangent and outward normal of the window segment under abscissa x.
 
     `window` is a flat sequence [x0, y0, x1, y1, ...] of WINDOW points; the first and last segments
-    extend beyond the window.
+    extend beyond the window. For an x over the span of a terrain's window (`Terrain.window`), the
+    segment is the terrain's own (`Terrain.segment_index`), and the surface point above x lies at
+    the height `line_height` gives (tests/test_ground.py).
     """
     def seg(i):
         ox, oy = window[2 * i], window[2 * i + 1]

@@ -29,22 +29,50 @@ from bipedsym._validate import choice
 from bipedsym.model import backends
 from bipedsym.model.ops import NumpyOps
 from bipedsym.model.params import Params
-from bipedsym.sim.ground import WINDOW, ContactParams, Terrain, check_step
+from bipedsym.sim.ground import WINDOW, ContactParams, Terrain, check_step, line_height
 from bipedsym.sim.integrators import INTEGRATORS
-from bipedsym.sim.vector_field import N_COMMAND, contact_update, vector_field
+from bipedsym.sim.vector_field import (
+    ANCHOR,
+    COMMAND,
+    COMMAND_FIELDS,
+    N_COMMAND,
+    N_CONTACT,
+    N_FORCES,
+    N_INFO,
+    N_JOINTS,
+    N_Q,
+    N_STATE,
+    N_STEP_INFO,
+    N_WINDOWS,
+    PENETRATION,
+    QD,
+    SLIDING,
+    TIP_X,
+    TOUCHING,
+    WINDOWS,
+    Q,
+    contact_update,
+    vector_field,
+)
 
 BACKENDS = ("compiled", "numpy")
 
+#: The sample period, s: the controller is consulted every SAMPLE_DT (the paper's 5 ms); `simulate`'s
+#: default, and the period of the data set, of the networks' one-step model and of the walking
+#: controller unless told otherwise. STEP_DT, s: the integration step within a sample (10 per sample).
+SAMPLE_DT, STEP_DT = 0.005, 0.0005
 
-_FIELDS = ("target", "kp", "kd", "feedforward", "limit")
-_PACK = struct.Struct("20d")  # the (20,) command layout [target, kp, kd, feedforward, limit], native float64
+_FIELDS = COMMAND_FIELDS
+_PACK = struct.Struct(f"{N_COMMAND}d")  # the command layout, native float64
 _BIG = 1e300  # compiled code needs a finite bound
-_PACK_MOMENTS = struct.Struct("4d")
-_NO_PD = bytes(12 * 8)  # moments alone: target, kp, kd all zero (0.0 is all zero bits)...
-_NO_LIMIT = struct.pack("4d", *(_BIG,) * 4)  # ...and no limit
-# The byte of each packed kp, kd (entries 4..11) that holds its sign bit: all < 0x80 iff no gain has its
-# sign bit set, one C-level test where min() over 8 floats costs more than the rest of the validation.
-_GAIN_SIGNS = slice(39, 96, 8) if sys.byteorder == "little" else slice(32, 96, 8)
+_PACK_MOMENTS = struct.Struct(f"{N_JOINTS}d")
+_NO_PD = bytes(8 * COMMAND["feedforward"].start)  # moments alone: target, kp, kd all zero (0.0 is all zero bits)...
+_NO_LIMIT = _PACK_MOMENTS.pack(*(_BIG,) * N_JOINTS)  # ...and no limit
+_GAINS = slice(COMMAND["kp"].start, COMMAND["kd"].stop)  # kp and kd, adjacent in the command layout
+# The byte of each packed kp, kd that holds its sign bit: all < 0x80 iff no gain has its sign bit set,
+# one C-level test where min() over 8 floats costs more than the rest of the validation.
+_SIGN_BYTE = 7 if sys.byteorder == "little" else 0
+_GAIN_SIGNS = slice(8 * _GAINS.start + _SIGN_BYTE, 8 * _GAINS.stop, 8)
 
 
 def _four(value, name: str):
@@ -120,10 +148,10 @@ class JointCommand:
 
     def _explain(self, parts) -> None:
         """Raise naming the bad field of `parts` (the first 16 entries); return if there is none."""
-        for k, name in enumerate(_FIELDS[:4]):
-            if not all(map(math.isfinite, parts[4 * k : 4 * k + 4])):
+        for name in _FIELDS[:4]:
+            if not all(map(math.isfinite, parts[COMMAND[name]])):
                 raise ValueError(f"JointCommand.{name} == {getattr(self, name)!r}, must be finite")
-        if min(parts[4:12]) < 0:
+        if min(parts[_GAINS]) < 0:
             raise ValueError(f"JointCommand gains must be >= 0, got kp == {self.kp!r}, kd == {self.kd!r}")
 
     def as_vector(self) -> np.ndarray:
@@ -168,8 +196,8 @@ def command_vector(out, t: float) -> np.ndarray:
     if not np.all(np.isfinite(M)):
         raise ValueError(f"controller returned non-finite moments {M.tolist()} at t = {t:.4f} s")
     cmd = np.zeros(N_COMMAND)
-    cmd[12:16] = M
-    cmd[16:20] = _BIG
+    cmd[COMMAND["feedforward"]] = M
+    cmd[COMMAND["limit"]] = _BIG
     return cmd
 
 
@@ -213,7 +241,9 @@ class Trajectory:
     t (N,) s; q, qd (N, 7); M (N, 4) N m and F (N, 4) N applied during each sample (means);
     contact (N, 2) bool, tips [L, R] touching at the sample's end; sliding (N, 2) bool; anchor
     (N, 2, 2) stored touch-down points (x, y) (zero when not touching); penetration (N, 2) deepest
-    penetration during the sample, m.
+    penetration during the sample, m; q0, qd0 (7,) the initial state. `simulate` fills every
+    field; a run read back from a file that does not store sliding, anchor, penetration, q0 or
+    qd0 (`bipedsym.pipeline.dataset.WalkData`) has None there.
     """
 
     t: np.ndarray
@@ -222,12 +252,12 @@ class Trajectory:
     M: np.ndarray
     F: np.ndarray
     contact: np.ndarray
-    sliding: np.ndarray
-    anchor: np.ndarray
-    penetration: np.ndarray
-    outcome: Outcome
-    q0: np.ndarray
-    qd0: np.ndarray
+    sliding: np.ndarray | None = None
+    anchor: np.ndarray | None = None
+    penetration: np.ndarray | None = None
+    outcome: Outcome = Outcome("ok")
+    q0: np.ndarray | None = None
+    qd0: np.ndarray | None = None
     settings: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -237,7 +267,7 @@ class Trajectory:
 def initial_contact(p: Params, terrain: Terrain, q0: np.ndarray, qd0: np.ndarray, cp: ContactParams) -> np.ndarray:
     """Contact state (6,) of a robot placed at (q0, qd0): penetrating tips anchored where they are."""
     windows = _windows(terrain, backends.numpy_function("foot_positions")(q0, p.as_array()))
-    state, _ = contact_update(NumpyOps, _NumpyModel, np.concatenate([q0, qd0]), np.zeros(6), windows,
+    state, _ = contact_update(NumpyOps, _NumpyModel, np.concatenate([q0, qd0]), np.zeros(N_CONTACT), windows,
                               p.as_array(), list(cp.as_array()))
     return state
 
@@ -258,8 +288,8 @@ def _numpy_sample(n_sub, integrator, dt):
     integ = INTEGRATORS[integrator]
 
     def run(x, contact, command, windows, p, cp):
-        acc = np.zeros(8)
-        worst = np.zeros(4)
+        acc = np.zeros(N_FORCES + N_JOINTS)  # the sums of the applied [F, M]
+        worst = np.zeros(N_STEP_INFO)  # the running maximum of [penetration, sliding] per tip
         cpl = list(cp)
         for _ in range(n_sub):
             f = vector_field(NumpyOps, _NumpyModel, command, contact, windows, p, cpl)
@@ -267,8 +297,9 @@ def _numpy_sample(n_sub, integrator, dt):
             contact, info = contact_update(NumpyOps, _NumpyModel, x, contact, windows, p, cpl)
             acc += aux
             worst = np.maximum(worst, info)
-        tips = _NumpyModel.foot_positions(x[:7], p)
-        return x, contact, acc[:4] / n_sub, acc[4:] / n_sub, np.concatenate([worst, [tips[0], tips[2]]])
+        tips = _NumpyModel.foot_positions(x[Q], p)
+        info = np.concatenate([worst, [tips[0], tips[2]]])  # then TIP_X: x_L, x_R
+        return x, contact, acc[:N_FORCES] / n_sub, acc[N_FORCES:] / n_sub, info
 
     return run
 
@@ -331,8 +362,8 @@ def simulate(
     qd0,
     duration: float,
     *,
-    sample_dt: float = 0.005,
-    step_dt: float = 0.0005,
+    sample_dt: float = SAMPLE_DT,
+    step_dt: float = STEP_DT,
     integrator: str = "rk4",
     backend: str = "compiled",
     contact: ContactParams | None = None,
@@ -369,8 +400,8 @@ def simulate_batch(
     qd0,
     duration: float,
     *,
-    sample_dt: float = 0.005,
-    step_dt: float = 0.0005,
+    sample_dt: float = SAMPLE_DT,
+    step_dt: float = STEP_DT,
     integrator: str = "rk4",
     backend: str = "compiled",
     contact: ContactParams | None = None,
@@ -445,20 +476,20 @@ class _Run:
         self.p, self.terrain, self.controller, self.q0, self.qd0 = p, terrain, controller, q0, qd0
         self.cp = cp.as_array()
         self.flat = terrain.points.ravel()
-        self.X, self.C = np.empty((n + 1, 14)), np.empty((n + 1, 6))
-        self.X[0, :7], self.X[0, 7:] = q0, qd0
+        self.X, self.C = np.empty((n + 1, N_STATE)), np.empty((n + 1, N_CONTACT))
+        self.X[0, Q], self.X[0, QD] = q0, qd0
         if contact0 is None:
             self.C[0] = initial_contact(p, terrain, q0, qd0, cp)
         else:
-            c0 = real_array(contact0, "contact0", 6)
-            if c0.shape != (6,) or not set(c0[[0, 3]]) <= {0.0, 1.0}:
+            c0 = real_array(contact0, "contact0", N_CONTACT)
+            if c0.shape != (N_CONTACT,) or not set(c0[list(TOUCHING)]) <= {0.0, 1.0}:
                 raise ValueError(f"contact0 must be (6,) [touching_L, ax_L, ay_L, touching_R, ax_R, ay_R] "
                                  f"with touching 0 or 1, got {c0.tolist()}")
             self.C[0] = c0
-        self.M, self.F, self.info = np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 6))
+        self.M, self.F, self.info = np.empty((n, N_JOINTS)), np.empty((n, N_FORCES)), np.empty((n, N_INFO))
         self.cmd = np.zeros(N_COMMAND)
         self.cmd_bytes = memoryview(self.cmd).cast("B")
-        self.win = np.empty(4 * WINDOW)
+        self.win = np.empty(N_WINDOWS)
         tips = backends.numpy_function("foot_positions")(q0, p.as_array())
         self.set_windows(terrain.window_start(tips[0]), terrain.window_start(tips[2]))
         self.stop = _Stopper(terrain, p, limits)
@@ -469,22 +500,23 @@ class _Run:
     def command(self, t: float) -> None:
         """Ask the controller at time t (s), with the current state, and write its command into `cmd`."""
         x = self.X[self.k]
-        _write_command(self.controller(t, x[:7].copy(), x[7:].copy()), t, self.cmd_bytes)
+        _write_command(self.controller(t, x[Q].copy(), x[QD].copy()), t, self.cmd_bytes)
 
     def set_windows(self, iL: int, iR: int) -> None:
         """Hand the terrain windows starting at points iL, iR to the following samples."""
         self.iL, self.iR = iL, iR
-        W = 2 * WINDOW
-        self.win[:W] = self.flat[2 * iL : 2 * iL + W]
-        self.win[W:] = self.flat[2 * iR : 2 * iR + W]
+        for side, i in enumerate((iL, iR)):
+            self.win[WINDOWS[side]] = self.flat[2 * i : 2 * (i + WINDOW)]
 
     def record(self, k, t_end, x_new, c_new, F, M, info) -> None:
         """Check and keep sample k (its end at t_end, s), or stop the run."""
-        bad = self.stop(x_new, info, self.iL, self.iR, t_end)
+        x, row = x_new.tolist(), info.tolist()
+        bad = self.stop.check(all(map(math.isfinite, x)), x[0], x[1], x[2], row[PENETRATION[0]], row[PENETRATION[1]],
+                              row[TIP_X[0]], row[TIP_X[1]], self.iL, self.iR, t_end)
         if bad is None or bad == "fell":
             self.X[k + 1], self.C[k + 1], self.F[k], self.M[k], self.info[k] = x_new, c_new, F, M, info
             self.k = k + 1
-            iL, iR = self.terrain.window_start(info[4]), self.terrain.window_start(info[5])
+            iL, iR = (self.terrain.window_start(row[i]) for i in TIP_X)
             if (iL, iR) != (self.iL, self.iR):
                 self.set_windows(iL, iR)
         if bad is not None:
@@ -502,15 +534,19 @@ class _Run:
         X, C, info = self.X[1 : m + 1], self.C[1 : m + 1], self.info[:m]
         settings = dict(base, params=self.p.as_dict(), terrain=self.terrain.meta)
         return Trajectory(
-            t=T[:m].copy(), q=X[:, :7].copy(), qd=X[:, 7:].copy(), M=self.M[:m].copy(),
-            F=self.F[:m].copy(), contact=C[:, [0, 3]] > 0.5, sliding=info[:, [1, 3]] > 0.5,
-            anchor=C.reshape(m, 2, 3)[:, :, 1:].copy(), penetration=info[:, [0, 2]].copy(),
+            t=T[:m].copy(), q=X[:, Q].copy(), qd=X[:, QD].copy(), M=self.M[:m].copy(),
+            F=self.F[:m].copy(), contact=C[:, list(TOUCHING)] > 0.5, sliding=info[:, list(SLIDING)] > 0.5,
+            anchor=np.stack([C[:, a] for a in ANCHOR], axis=1), penetration=info[:, list(PENETRATION)],
             outcome=self.outcome, q0=self.q0, qd0=self.qd0, settings=settings,
         )
 
 
-_STATE = struct.Struct("3d")  # x0, y0, alpha of a state row
-_INFO = struct.Struct("6d")  # an info row
+_BASE = struct.Struct("3d")  # x0, y0, alpha: the first entries of a state row (of q)
+# What `_Stopper.check` reads of an info row, (pen_L, pen_R, tip_L, tip_R), in one unpack: the other
+# entries are pad bytes, and a struct reads in the row's order, which the assert checks is this one.
+_STOP_ENTRIES = (*PENETRATION, *TIP_X)
+assert list(_STOP_ENTRIES) == sorted(_STOP_ENTRIES)
+_STOP_INFO = struct.Struct("".join("d" if i in _STOP_ENTRIES else "8x" for i in range(N_INFO)))
 
 
 def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
@@ -518,9 +554,8 @@ def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
 
     Per sample, besides the controller and the C call, only scalar work: the state goes to the
     controller as two fresh (7,) copies, a `JointCommand` is copied as its 160 bytes, the stop
-    checks run on floats unpacked from the rows C just wrote, and the terrain lookups (tip windows,
-    ground under the torso) are redone only when a point leaves the interval its last one holds for.
-    `_Stopper` is consulted, and has the last word, only when a check trips.
+    conditions (`_Stopper.check`) are judged on floats unpacked from the rows C just wrote, and the
+    terrain windows are looked up again only when a tip leaves the interval its last lookup holds for.
     """
     from bipedsym.sim.compiled import compiled_sample
 
@@ -530,18 +565,17 @@ def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
     step = sampler.raw
     Xf = r.X.reshape(-1)
     x_bytes, info_bytes = memoryview(r.X).cast("B"), memoryview(r.info).cast("B")
-    state, info_of = _STATE.unpack_from, _INFO.unpack_from
+    base, stop_info, row_bytes, info_bytes_per_row = _BASE.unpack_from, _STOP_INFO.unpack_from, 8 * N_STATE, \
+        8 * N_INFO
+    n_q, n_state = N_Q, N_STATE
     controller, cmd_bytes, stop = r.controller, r.cmd_bytes, r.stop
-    window_at, segment = stop.window_at, stop.segment
-    max_pen, min_height, max_tilt = stop.limits.max_penetration, stop.min_height, stop.limits.max_tilt
+    check, window_at = stop.check, stop.window_at
     iL, iR = r.iL, r.iR
-    (loL, hiL), (loR, hiR) = stop.bounds(iL), stop.bounds(iR)
     keep_L0 = keep_L1 = keep_R0 = keep_R1 = math.nan  # (first sample: look the windows up)
-    seg_lo, seg_hi, sx, sy, sdy, sdx = segment(r.X[0, 0])
     for k in range(n):
         t = k * sample_dt
-        o = 14 * k
-        out = controller(t, Xf[o : o + 7].copy(), Xf[o + 7 : o + 14].copy())
+        o = n_state * k
+        out = controller(t, Xf[o : o + n_q].copy(), Xf[o + n_q : o + n_state].copy())
         if type(out) is JointCommand:
             cmd_bytes[:] = out._packed
         else:
@@ -549,23 +583,17 @@ def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
         err = step()
         if err == 1 or err == 3:
             raise RuntimeError(f"compiled sample function reported an error ({err}) at sample {k}")
-        x0, y0, alpha = state(x_bytes, 8 * o + 112)
-        pen_L, _, pen_R, _, tip_L, tip_R = info_of(info_bytes, 48 * k)
-        if not (seg_lo <= x0 < seg_hi):
-            seg_lo, seg_hi, sx, sy, sdy, sdx = segment(x0)
-        # _Stopper's conditions on floats (a superset, with NaN); err == 2: a non-finite state.
-        if (err or pen_L > max_pen or pen_R > max_pen or not (loL <= tip_L <= hiL and loR <= tip_R <= hiR)
-                or y0 - (sy + sdy * (x0 - sx) / sdx) < min_height or abs(alpha) > max_tilt):
-            bad = stop(r.X[k + 1], r.info[k], iL, iR, t + sample_dt)
-            if bad is not None:
-                r.finish(k, bad)
-                break
+        x0, y0, alpha = base(x_bytes, row_bytes * (k + 1))
+        pen_L, pen_R, tip_L, tip_R = stop_info(info_bytes, info_bytes_per_row * k)
+        bad = check(err != 2, x0, y0, alpha, pen_L, pen_R, tip_L, tip_R, iL, iR, t + sample_dt)  # 2: non-finite
+        if bad is not None:
+            r.finish(k, bad)
+            break
         if not (keep_L0 <= tip_L < keep_L1 and keep_R0 <= tip_R < keep_R1):
             (jL, keep_L0, keep_L1), (jR, keep_R0, keep_R1) = window_at(tip_L), window_at(tip_R)
             if jL != iL or jR != iR:
                 r.set_windows(jL, jR)
                 iL, iR = jL, jR
-                (loL, hiL), (loR, hiR) = stop.bounds(iL), stop.bounds(iR)
         if bar is not None:
             bar.update(1)
     else:
@@ -616,31 +644,23 @@ def _run_numpy(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
 
 
 class _Stopper:
-    """Per-sample checks that end a run: a non-finite state, deep penetration, a tip outside its
-    terrain window, a fall. The compiled loop inlines the same conditions and calls this when one trips."""
+    """The conditions that end a run, stated once (`check`) for every loop: a non-finite state, deep
+    penetration, a tip outside its terrain window, a fall (torso too low or tilted too far)."""
 
     def __init__(self, terrain: Terrain, p: Params, limits: FallLimits):
         self.terrain, self.limits = terrain, limits
         self.min_height = limits.min_height * (p.l1 + p.l2 + p.r0)
+        self.max_penetration, self.max_tilt = limits.max_penetration, limits.max_tilt
         self.last = len(terrain.points) - WINDOW
         self.xs = terrain._xs
         self._ys = terrain.points[:, 1].tolist()
+        self._ground = (math.inf, -math.inf, 0.0, 0.0, 1.0, 0.0)  # an empty span: looked up on first use
 
-    def segment(self, x: float) -> tuple[float, float, float, float, float, float]:
-        """(lo, hi, x0, y0, dy, dx): the terrain segment Terrain.height_at uses for every abscissa in
-        [lo, hi), m, and its start and rise and run, so that height = y0 + dy * (x - x0) / dx is
-        Terrain.height_at(x) to the bit (the same operations)."""
-        xs, ys = self.xs, self._ys
-        n = len(xs) - 2
+    def ground(self, x: float) -> tuple[float, float, float, float, float, float]:
+        """(lo, hi, x0, y0, x1, y1): the terrain segment (x0, y0) -> (x1, y1) under every abscissa in
+        [lo, hi), m (`Terrain.segment_index`, `Terrain.segment_span`)."""
         i = self.terrain.segment_index(x)
-        lo = xs[i] if i > 0 else -math.inf
-        hi = xs[i + 1] if i < n else math.inf
-        return lo, hi, xs[i], ys[i], ys[i + 1] - ys[i], xs[i + 1] - xs[i]
-
-    def height(self, x: float) -> float:
-        """Terrain.height_at(x), m."""
-        _, _, x0, y0, dy, dx = self.segment(x)
-        return y0 + dy * (x - x0) / dx
+        return (*self.terrain.segment_span(i), self.xs[i], self._ys[i], self.xs[i + 1], self._ys[i + 1])
 
     def window_at(self, x: float) -> tuple[int, float, float]:
         """(i, lo, hi): Terrain.window_start(x), and the abscissae [lo, hi) m for which it is the same."""
@@ -648,36 +668,45 @@ class _Stopper:
         i = self.terrain.window_start(x)
         return i, xs[i + 1] if i > 0 else -math.inf, xs[i + 2] if i < last else math.inf
 
-    def bounds(self, i: int) -> tuple[float, float]:
-        """(lo, hi) m: where a tip must stay over a sample that used the window starting at point i
-        (the window check of `__call__`, unbounded at the terrain's ends)."""
-        if 0 < i < self.last:
-            return self.xs[i], self.xs[i + WINDOW - 1]
-        return -math.inf, math.inf
+    @staticmethod
+    def _left_window(side: str, t: float) -> Outcome:
+        return Outcome("diverged", f"{side} tip left its terrain window at t = {t:.3f} s: terrain segments too "
+                       "short for the tip's speed over one sample")
 
-    def __call__(self, x, info, iL, iR, t) -> Outcome | None:
-        if not all(map(math.isfinite, x.tolist())):
+    def check(self, finite: bool, x0: float, y0: float, alpha: float, pen_L: float, pen_R: float, tip_L: float,
+              tip_R: float, iL: int, iR: int, t: float) -> Outcome | None:
+        """How the run ends after a sample, or None while it goes on.
+
+        Arguments: whether the new state is finite; its x0, y0 m and alpha rad; the sample's deepest
+        penetration of each tip, m, and the tips' x at its end, m; the starts iL, iR of the terrain
+        windows the sample used (`Terrain.window_start`); t the sample's end, s. A diverged sample is
+        not recorded, a fall is.
+        """
+        if not finite:
             return Outcome("diverged", f"non-finite state at t = {t:.3f} s")
-        pen = max(info[0], info[2])
-        if pen > self.limits.max_penetration:
+        limit = self.max_penetration
+        if pen_L > limit or pen_R > limit:
             return Outcome(
                 "diverged",
-                f"tip penetration {pen * 1e3:.1f} mm at t = {t:.3f} s exceeds "
-                f"{self.limits.max_penetration * 1e3:g} mm: ground too soft for this robot, or the step too large",
+                f"tip penetration {max(pen_L, pen_R) * 1e3:.1f} mm at t = {t:.3f} s exceeds {limit * 1e3:g} mm: "
+                "ground too soft for this robot, or the step too large",
             )
-        xs = self.xs
-        for side, i in ((0, iL), (1, iR)):
-            tip = info[4 + side]
-            inner = 0 < i < self.last  # at the ends the window's end segments extend, as the terrain's do
-            if inner and not (xs[i] <= tip <= xs[i + WINDOW - 1]):
-                return Outcome("diverged", f"{'LR'[side]} tip left its terrain window at t = {t:.3f} s: "
-                               "terrain segments too short for the tip's speed over one sample")
-        height = x[1] - self.height(x[0])
+        # Each tip within the window its sample used (at the terrain's ends the window's end segments
+        # extend, as the terrain's do); the two tips written out, a loop costs more than the rest here.
+        xs, last = self.xs, self.last
+        if 0 < iL < last and not (xs[iL] <= tip_L <= xs[iL + WINDOW - 1]):
+            return self._left_window("L", t)
+        if 0 < iR < last and not (xs[iR] <= tip_R <= xs[iR + WINDOW - 1]):
+            return self._left_window("R", t)
+        lo, hi, gx0, gy0, gx1, gy1 = self._ground
+        if not (lo <= x0 < hi):  # the torso stays over one segment for many samples
+            lo, hi, gx0, gy0, gx1, gy1 = self._ground = self.ground(x0)
+        height = y0 - line_height(x0, gx0, gy0, gx1, gy1)
         if height < self.min_height:
             return Outcome("fell", f"torso centre {height:.2f} m above the ground at t = {t:.3f} s "
                            f"(limit {self.min_height:.2f} m)")
-        if abs(x[2]) > self.limits.max_tilt:
-            return Outcome("fell", f"torso tilted {x[2]:.2f} rad at t = {t:.3f} s (limit {self.limits.max_tilt} rad)")
+        if abs(alpha) > self.max_tilt:
+            return Outcome("fell", f"torso tilted {alpha:.2f} rad at t = {t:.3f} s (limit {self.max_tilt} rad)")
         return None
 
 
