@@ -408,7 +408,8 @@ def test_a_train_folder_is_one_whole_result_set(results):
     metrics = train.check_results(results)
     assert set(metrics["meta"]["files"]) == {"models/surrogate.json", "predictions.npz", "table1.md",
                                              "figures/fig6_prediction.png", "figures/fig7_abs_error.png",
-                                             "figures/fig8_error_cdf.png", "figures/fig_free_run.png"}
+                                             "figures/fig8_error_cdf.png", "figures/fig_free_run.png",
+                                             "identified.json"}
     manifest = json.loads((results / "models" / "surrogate.json").read_text())
     assert manifest["run_id"] == metrics["meta"]["run_id"]
     assert set(manifest["files"]) == {f"{c}.npz" for c in COORDINATES}

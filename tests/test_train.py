@@ -58,6 +58,10 @@ def test_train_runs_end_to_end(trained):
         assert len(z["t"]) == len(z["y0"]) == len(z["y0_pred"])
     for fig in ("fig6_prediction.png", "fig7_abs_error.png", "fig8_error_cdf.png", "fig_free_run.png"):
         assert (out / "figures" / fig).exists()
+    identified = json.loads((out / "identified.json").read_text())
+    assert identified == metrics["identified"] and set(identified) >= {"noise_free", "noisy", "base_parameters"}
+    clean = identified["noise_free"]  # the swaying robot's 8 s identify it (measured: 2e-5)
+    assert max(abs(e) for e in clean["relative_errors"].values()) < 1e-3, clean  # issue #11 target: 1e-3
 
 
 def test_saved_surrogate_reloads_and_predicts_identically(trained):

@@ -31,6 +31,12 @@ FUNCTIONS = (
     "kinetic_energy",
     "potential_energy",
     "energy",
+    # the regressor of the equations of motion on the base parameters (`bipedsym.model.identify`)
+    "regressor",
+    "regressor_known",
+    "momentum_regressor",
+    "force_regressor",
+    "base_parameters",
 )
 BACKENDS = ("numpy", "casadi")
 

@@ -46,9 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from importlib import resources
 
-import casadi as ca
 import numpy as np
 
 from bipedsym._generated import numpy_model
@@ -72,25 +70,9 @@ POINT_MASS_PARAMETERS = ("m0", "m1", "m2", "r0", "r1", "r2")
 INERTIA_ESTIMATES = ("m0", "r0", "I0", "m1 + m2", *BASE_PARAMETERS[4:8])
 
 
-def _casadi(name: str) -> ca.Function:
-    if name in backends.FUNCTIONS:
-        return backends.casadi_function(name)
-    return ca.Function.load(str(resources.files("bipedsym._generated") / "casadi" / f"{name}.casadi"))
-
-
 def _evaluate(name: str, backend: str, *args: np.ndarray) -> np.ndarray:
-    """A regressor function on batched arrays, by either backend (as `backends.evaluate`)."""
-    if backend == "numpy" or name in backends.FUNCTIONS:
-        return backends.evaluate(name, backend, *args)
-    f = _casadi(name)
-    batch = np.broadcast_shapes(*(a.shape[:-1] for a in args))
-    n = int(np.prod(batch, dtype=int))
-    columns = [np.broadcast_to(a, batch + a.shape[-1:]).reshape(n, a.shape[-1]).T for a in args]
-    rows, cols = f.size_out(0)
-    out = np.asarray(f(*columns)) if n else np.zeros((rows, 0))
-    out = out.reshape(rows, n, cols).transpose(1, 0, 2)
-    shape = (rows,) if cols == 1 else (rows, cols)
-    return np.ascontiguousarray(out.reshape(batch + shape))
+    """A regressor function on batched arrays, by either backend."""
+    return backends.evaluate(name, backend, *args)
 
 
 def _known(known) -> np.ndarray:

@@ -50,7 +50,7 @@ PAPER_TABLE1 = {  # the paper's published Table 1 (y0, alpha, beta_L, gamma_L)
 #: The files of one result set, relative to the output folder, in the order they are moved in
 #: (metrics.json, which records the SHA-256 of the others, last).
 OUTPUTS = ("models", "predictions.npz", "table1.md", "figures/fig6_prediction.png", "figures/fig7_abs_error.png",
-           "figures/fig8_error_cdf.png", "figures/fig_free_run.png", "metrics.json")
+           "figures/fig8_error_cdf.png", "figures/fig_free_run.png", "identified.json", "metrics.json")
 INPUT_SETS = {  # name -> (moment lags, output lags)
     "M[k], y[k-1] (paper)": ((0,), (1,)),
     "M[k], y[k-1], y[k-2]": ((0,), (1, 2)),
@@ -334,6 +334,13 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
         metrics["optimizer_comparison"] = optimizer_comparison(
             M, q, n_test=n_test, seed=seed, lm_epochs=compare_lm_epochs, adam_epochs=compare_adam_epochs,
             minpack_evaluations=compare_minpack_evaluations)
+    from bipedsym.model.identify import report as identified_physics
+
+    metrics["identified"] = identified_physics(data)  # least squares on the regressor: ~0.2 s
+    clean = metrics["identified"]["noise_free"]
+    progress("identified physics: " + (clean["error"] if "error" in clean else
+                                       f"condition number {clean['condition']:.3g}, relative residual "
+                                       f"{clean['residual_relative']:.2g}"))
     metrics["meta"] = {"train_time_s": train_time, "workers": workers, "n_restarts": n_restarts, "seed": seed,
                        "data_seed": data.meta.get("seed"), "version": __version__, "n_test": n_test,
                        "run_id": manifest["run_id"]}
@@ -354,6 +361,8 @@ def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwor
         save_models(stage / "models", nets, manifest)
         _io.savez(stage / "predictions.npz", **pred)
         _io.write_text(stage / "table1.md", table1(metrics))
+        if "identified" in metrics:
+            _io.write_json(stage / "identified.json", _clean(metrics["identified"]))
         if free_run is not None:
             from bipedsym.pipeline import figures as plots
 
