@@ -85,6 +85,7 @@ class GaitTracker:
         return JointCommand(target, self.kp, self.kd, M + self.kd * rate, self.limit)
 
     def describe(self) -> dict:
+        """Name, gains and the gait's step time, JSON-ready."""
         return {"name": self.name, "kp": self.kp, "kd": self.kd, "limit": self.limit, "step_time": self.t_step,
                 "c_d": self.c_d, "c_v": self.c_v}
 

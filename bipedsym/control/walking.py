@@ -326,6 +326,7 @@ class WalkingController:
         return JointCommand(target, kp, kd, ff, lim)
 
     def describe(self) -> dict:
+        """Name and gains, JSON-ready (recorded in a data set's metadata)."""
         return {"name": self.name, "gains": self.gains.as_dict()}
 
 

@@ -152,6 +152,7 @@ class MapMinMax:
         return ((Y2 - self.ymin) / self.gain_ + self.offset_).reshape(np.shape(Y))
 
     def fit_transform(self, X) -> np.ndarray:
+        """`fit` on X, then `transform` it."""
         return self.fit(X).transform(X)
 
     def _checked(self, X) -> np.ndarray:
@@ -234,6 +235,7 @@ class MLP(torch.nn.Module):
         self.out.bias.copy_(uniform((1,), 1.0))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Outputs (N,) of inputs x (N, n_inputs), both normalised."""
         return self.out(torch.tanh(self.hidden(x))).squeeze(-1)
 
 
@@ -495,6 +497,7 @@ class NARXNetwork:
         return {k: getattr(self, k) for k in self._HYPER}
 
     def set_params(self, **params) -> NARXNetwork:
+        """Set hyper-parameters by name (scikit-learn style); unknown names are refused. Returns self."""
         for k, v in params.items():
             if k not in self._HYPER:
                 raise ValueError(f"unknown parameter {k!r}, must be one of {list(self._HYPER)}")

@@ -44,6 +44,7 @@ class Surrogate:
         self._y = np.array([[w[5].ymin, w[5].gain_[0], w[5].offset_[0]] for w in ws])  # (7, 3)
 
     def step(self, M, q_prev) -> np.ndarray:
+        """One step ahead: moments M (N, 4) N m and the previous coordinates q_prev (N, 7) -> q (N, 7)."""
         M = np.atleast_2d(np.asarray(M, dtype=float))
         q_prev = np.atleast_2d(np.asarray(q_prev, dtype=float))
         if M.shape[-1] != 4 or q_prev.shape[-1] != 7 or M.shape[0] != q_prev.shape[0]:

@@ -55,6 +55,7 @@ def casadi_function(name: str) -> ca.Function:
 
 
 def numpy_function(name: str):
+    """The generated NumPy function `name` (generated/numpy_model.py)."""
     return getattr(numpy_model, name)
 
 

@@ -100,6 +100,8 @@ class DatasetSettings(Settings):
 
 
 def make_terrain(settings: DatasetSettings, speed: float) -> Terrain:
+    """The data set's rough ground for a walk at `speed` m/s: flat for `flat_until` m, then full
+    roughness reached at `min_speed_fraction` of the distance the walk covers at that speed."""
     length = settings.terrain_length or max(settings.flat_until + 5.0, 1.25 * speed * settings.duration + 5.0)
     full_at = min(max(settings.flat_until + 1.0, settings.min_speed_fraction * speed * settings.duration), length)
     return Terrain.rough(
@@ -469,6 +471,7 @@ def robustness(seeds, amplitudes, *, settings: DatasetSettings, p: Params, conta
 
 
 def robustness_markdown(table: dict, duration: float) -> str:
+    """The robustness table (one row per final roughness) as Markdown."""
     lines = [f"| final roughness (height std) | seeds | walked the full {duration:g} s | mean speed | worst pitch |",
              "|---|---|---|---|---|"]
     for row in table.values():

@@ -475,6 +475,7 @@ def table1(metrics: dict) -> str:
 
 
 def free_run_figure(t, actual, free, path):
+    """Figure: each coordinate's recorded test window against the networks fed their own predictions."""
     from bipedsym.pipeline import figures as plots
 
     plt = plots.plt

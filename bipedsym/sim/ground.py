@@ -79,6 +79,7 @@ class ContactParams(Settings):
     order = (("mu_k", "mu_s", "kinetic friction cannot exceed static friction"),)
 
     def as_array(self) -> np.ndarray:
+        """The constants (6,) in `names()` order, as the compiled sample's ``cp`` input takes them."""
         return np.array([getattr(self, n) for n in self.names()])
 
 
@@ -192,12 +193,14 @@ class Terrain:
 
     @classmethod
     def flat(cls, height: float = 0.0, x_min: float = -100.0, x_max: float = 1000.0) -> Terrain:
+        """Level ground at `height` m from `x_min` to `x_max` m."""
         for name, v in (("height", height), ("x_min", x_min), ("x_max", x_max)):
             _COORDINATE.check(name, v, "m")
         return cls(np.array([[x_min, height], [x_max, height]]), meta={"kind": "flat", "height": height})
 
     @classmethod
     def from_points(cls, xy) -> Terrain:
+        """A polyline through the points `xy` (n, 2), m, x strictly increasing."""
         return cls(xy, meta={"kind": "points"})
 
     @classmethod

@@ -38,6 +38,7 @@ class ExplicitRK:
             raise ValueError(f"{self.name}: weights b must sum to 1, got {sum(self.b)}")
 
     def step(self, ops, f, x, dt):
+        """One step of the tableau: (x at t + dt, the stage-weighted mean of f's auxiliary outputs)."""
         ks, auxs = [], []
         for row in self.a:
             xi = x
@@ -62,6 +63,7 @@ class SemiImplicitEuler:
     name: str = "euler"
 
     def step(self, ops, f, x, dt):
+        """One step, velocities first then positions with the new velocities: (x at t + dt, aux)."""
         n = x.shape[0] // 2
         xdot, aux = f(x)
         v = x[n:] + dt * xdot[n:]
