@@ -333,3 +333,58 @@ def ratio_table(result: Mapping, window: str, baseline: str = "persistence",
     lines.append(f"| ratio to {baseline} | " + " | ".join(fmt(cs[c]["ratio"][baseline], ".1f") + "×"
                                                          for c in coordinates) + " |")
     return "\n".join(lines) + "\n"
+
+
+def touchdowns(data, *, min_air_s: float = 0.15) -> np.ndarray:
+    """Samples k (sorted) at which a leg tip touches down after at least `min_air_s` in the air.
+
+    The contact flags ring at a touch-down (the tip bounces for a few samples, and once more after
+    about 10-20 samples); a swing lasts 0.2-0.4 s at the data set's gait, so 0.15 s keeps one
+    touch-down per step."""
+    arrays = walk_arrays(data, ("t", "contact"))
+    t, c = arrays["t"], arrays["contact"]
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    need = max(1, int(round(min_air_s / dt)))
+    out = []
+    for leg in range(c.shape[1]):
+        on = c[:, leg]
+        air = 0
+        for k in range(len(on)):
+            if on[k]:
+                if air >= need and k > 0:
+                    out.append(k)
+                air = 0
+            else:
+                air += 1
+    return np.array(sorted(out), dtype=int)
+
+
+def evaluate_rollout(model, data, *, window: tuple[float, float] = WINDOWS["walking"], min_air_s: float = 0.15,
+                     coordinates: Sequence[str] = COORDINATES) -> dict:
+    """Rollouts of `model` from each touch-down to the next inside `window` (s), against the data.
+
+    Each segment starts at the recorded state of touch-down sample k_i and runs
+    ``model.rollout(data, k_i, k_{i+1} - k_i)``, fed its own state, driven by the recorded inputs.
+    Per coordinate: RMSE and the largest error over all segments' samples, the coordinate's range
+    (max - min of the recorded values in the window) and the RMSE as a percentage of that range.
+    """
+    arrays = walk_arrays(data, ("t", "q"))
+    t, q = arrays["t"], arrays["q"]
+    rows = window_rows(t, *window)
+    td = [k for k in touchdowns(data, min_air_s=min_air_s) if rows[k]]
+    lag = int(getattr(model, "max_lag", 1))
+    segments = [(a, b) for a, b in zip(td[:-1], td[1:], strict=True) if a >= lag - 1 and rows[b]]
+    if not segments:
+        raise ValueError(f"no touch-down to touch-down segment inside the window {window} s")
+    err = np.concatenate([model.rollout(data, a, b - a) - q[a + 1:b + 1] for a, b in segments])
+    span = q[rows].max(axis=0) - q[rows].min(axis=0)
+    out = {"window": [float(window[0]), float(window[1])], "segments": len(segments),
+           "samples": int(err.shape[0]), "mean_segment_s": float(err.shape[0] / len(segments) * (t[1] - t[0])),
+           "coordinates": {}}
+    for j, c in enumerate(coordinates):
+        rmse = float(np.sqrt(np.mean(err[:, j] ** 2)))
+        out["coordinates"][c] = {"RMSE": rmse, "max_error": float(np.max(np.abs(err[:, j]))), "range": float(span[j]),
+                                 "RMSE_percent_of_range": 100.0 * rmse / span[j] if span[j] > 0 else None}
+    if getattr(model, "inputs", None) is not None:
+        out.update(describe_inputs(model.inputs))
+    return out

@@ -47,7 +47,7 @@ One API for every model of `make train`:
 ``inputs``
     the `Input` list (names, lags, causality); ``to_casadi()`` the step as a CasADi function.
 
-The fourteen networks are evaluated as one fused step (`_Fused`): the input normalisation folded
+The fourteen networks are evaluated as one fused step (`joint_weights`, `_Fused`): the input normalisation folded
 into the first layer, the output's into the second, the networks' hidden layers side by side, so
 a step is two small matrix products.
 
@@ -57,6 +57,7 @@ a step is two small matrix products.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import time
@@ -100,36 +101,49 @@ def _stacked(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
     return np.concatenate([arrays[s] for s in _SIGNAL_ORDER], axis=1)
 
 
-class _Fused:
-    """The output networks as one step: d = W2 tanh(W1 x + b1) + b2, normalisation folded in.
+def joint_weights(nets: Sequence[dict]) -> dict[str, np.ndarray]:
+    """The output networks as one network on normalised values, side by side.
 
-    Network n with x_n = (x - o) g + ymin and y = (y_n - ymin_y) / g_y + o_y becomes
-    W1' = W1 diag(g), b1' = b1 + W1 (ymin - g o), w2' = w2 / g_y, b2' = (b2 - ymin_y) / g_y + o_y;
-    the hidden layers are stacked (sum of the hidden sizes rows) and W2 is block-diagonal.
+    All networks are fitted on the same inputs, so they share one input normaliser
+    x_n = (x - o) g - 1 (MapMinMax); their hidden layers are stacked (sum of the hidden sizes rows)
+    and the output layer is block-diagonal: y_n = W2 tanh(W1 x_n + b1) + b2, (14,), with each
+    output's own de-normalisation y = (y_n + 1) / g_y + o_y. The joint rollout model starts from
+    this and lets every weight move.
     """
+    x_gain, x_offset = nets[0]["x_gain_"], nets[0]["x_offset_"]
+    for net in nets[1:]:
+        if not (np.array_equal(net["x_gain_"], x_gain) and np.array_equal(net["x_offset_"], x_offset)):
+            raise ValueError(f"network {net['name']} has its own input normaliser; the networks must share one")
+    n_in = x_gain.size
+    w1s, b1s, w2s, b2 = [], [], [], []
+    for net in nets:
+        h, theta = int(net["hidden"]), net["theta"]
+        w1s.append(theta[:h * n_in].reshape(h, n_in))
+        b1s.append(theta[h * n_in:h * n_in + h])
+        w2s.append(theta[h * n_in + h:h * n_in + 2 * h])
+        b2.append(float(theta[-1]))
+    W2 = np.zeros((len(nets), sum(w.size for w in w2s)))
+    at = 0
+    for n, w2 in enumerate(w2s):
+        W2[n, at:at + w2.size] = w2
+        at += w2.size
+    return {"W1": np.concatenate(w1s), "b1": np.concatenate(b1s), "W2": W2, "b2": np.array(b2),
+            "x_gain": np.array(x_gain, dtype=float), "x_offset": np.array(x_offset, dtype=float),
+            "y_gain": np.array([float(net["y_gain_"][0]) for net in nets]),
+            "y_offset": np.array([float(net["y_offset_"][0]) for net in nets])}
 
-    def __init__(self, nets: Sequence[dict]):
-        w1s, b1s, rows, b2 = [], [], [], []
-        for net in nets:
-            h, theta = int(net["hidden"]), net["theta"]
-            n_in = net["x_gain_"].size
-            W1 = theta[:h * n_in].reshape(h, n_in)
-            b1 = theta[h * n_in:h * n_in + h]
-            w2 = theta[h * n_in + h:h * n_in + 2 * h]
-            xg, xo = net["x_gain_"], net["x_offset_"]
-            yg, yo = float(net["y_gain_"][0]), float(net["y_offset_"][0])
-            w1s.append(W1 * xg)
-            b1s.append(b1 + W1 @ (-1.0 - xg * xo))  # MapMinMax's ymin is -1
-            rows.append(w2 / yg)
-            b2.append((float(theta[-1]) + 1.0) / yg + yo)
-        self.W1 = np.concatenate(w1s)  # (sum H, F)
-        self.b1 = np.concatenate(b1s)
-        self.W2 = np.zeros((len(nets), self.W1.shape[0]))
-        at = 0
-        for n, w2 in enumerate(rows):
-            self.W2[n, at:at + w2.size] = w2
-            at += w2.size
-        self.b2 = np.array(b2)
+
+class _Fused:
+    """A joint network (`joint_weights`) as one step on raw values, d = W2 tanh(W1 x + b1) + b2,
+    normalisation folded in: W1' = W1 diag(g), b1' = b1 + W1 (-1 - g o), W2' = diag(1 / g_y) W2,
+    b2' = (b2 + 1) / g_y + o_y (MapMinMax's ymin is -1)."""
+
+    def __init__(self, joint: Mapping[str, np.ndarray]):
+        W1, g, o = joint["W1"], joint["x_gain"], joint["x_offset"]
+        self.W1 = W1 * g
+        self.b1 = joint["b1"] + W1 @ (-1.0 - g * o)
+        self.W2 = joint["W2"] / joint["y_gain"][:, None]
+        self.b2 = (joint["b2"] + 1.0) / joint["y_gain"] + joint["y_offset"]
         self.W1T, self.W2T = self.W1.T.copy(), self.W2.T.copy()
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
@@ -137,84 +151,11 @@ class _Fused:
         return np.tanh(X @ self.W1T + self.b1) @ self.W2T + self.b2
 
 
-class StateModel:
-    """Per-coordinate LM networks for the state (q, q') of the biped, one step ahead.
+class _StepModel:
+    """What every state model shares: inputs, the fused step, predict, rollout, to_casadi.
+    A subclass sets `variant`, and when fitted `dt_` (s), `robot_` (13,) and `_fused`."""
 
-    Parameters
-    ----------
-    variant : {"in_interval", "causal"}
-        Input set (`VARIANTS`).
-    hidden : sequence of int >= 1
-        Candidate hidden sizes; each network keeps the one of lowest validation loss.
-    n_restarts : int
-        Random initialisations per network and hidden size.
-    max_epochs, max_fail : LM settings (`lm_minimize`).
-    val_fraction : float in (0, 1)
-        Share of the training rows held out (the last block: `split="last"`) for early stopping and
-        the choice of the hidden size.
-    train_window : (lo, hi) in s, or None
-        Rows whose target time lies in (lo, hi]; None: all rows.
-    seed : int
-        Seed of the initialisations.
-    backend : {"auto", "c", "torch"}
-        How the LM epochs are computed (`MLPNormalEquations`).
-
-    Attributes
-    ----------
-    nets_ : list of dict
-        Per output (`OUTPUTS`): "hidden", "theta" (P,), the scalers' arrays ("x_gain_", ...), and
-        "val_loss" per candidate hidden size (normalised units).
-    dt_ : float
-        Sample interval of the training data, s.
-    fit_time_s_ : float
-    """
-
-    def __init__(self, variant: str = "in_interval", *, hidden: Sequence[int] = (6, 10),
-                 hidden_qd: Sequence[int] = (6,), n_restarts: int = 1, max_epochs: int = 150,
-                 max_epochs_qd: int = 60, max_fail: int = 12, val_fraction: float = 0.15, split: str = "random",
-                 train_window: tuple[float, float] | None = (20.0, 60.0), seed: int = 0, backend: str = "auto"):
-        self.variant = variant
-        self.hidden = tuple(hidden)
-        self.hidden_qd = tuple(hidden_qd)
-        self.n_restarts = n_restarts
-        self.max_epochs = max_epochs
-        self.max_epochs_qd = max_epochs_qd
-        self.max_fail = max_fail
-        self.val_fraction = val_fraction
-        self.split = split
-        self.train_window = None if train_window is None else tuple(float(v) for v in train_window)
-        self.seed = seed
-        self.backend = backend
-        self._check_hyper()
-
-    # -- hyper-parameters ---------------------------------------------------------------------------
-
-    def get_params(self) -> dict:
-        return {"variant": self.variant, "hidden": list(self.hidden), "hidden_qd": list(self.hidden_qd),
-                "n_restarts": self.n_restarts, "max_epochs": self.max_epochs, "max_epochs_qd": self.max_epochs_qd,
-                "max_fail": self.max_fail, "val_fraction": self.val_fraction, "split": self.split,
-                "train_window": None if self.train_window is None else list(self.train_window), "seed": self.seed,
-                "backend": self.backend}
-
-    def _check_hyper(self) -> None:
-        if self.variant not in VARIANTS:
-            raise ValueError(f"variant == {self.variant!r}, must be one of {list(VARIANTS)}")
-        for name in ("hidden", "hidden_qd"):
-            v = getattr(self, name)
-            if not v or any(isinstance(h, bool) or int(h) != h or h < 1 for h in v):
-                raise ValueError(f"{name} == {v!r}, must be a non-empty sequence of integers >= 1")
-        if self.split not in ("random", "last"):
-            raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
-        for name in ("n_restarts", "max_epochs", "max_epochs_qd", "max_fail"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or v < 1:
-                raise ValueError(f"{name} == {v!r}, must be an integer >= 1")
-        if not 0 < self.val_fraction < 1:
-            raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in (0, 1)")
-        if self.train_window is not None:
-            lo, hi = self.train_window
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise ValueError(f"train_window == {self.train_window!r}, must be None or (lo, hi) s with lo < hi")
+    variant: str
 
     # -- inputs -------------------------------------------------------------------------------------
 
@@ -276,81 +217,12 @@ class StateModel:
             raise ValueError(f"data is sampled every {dt!r} s, the model was trained at {self.dt_!r} s")
         return arrays, dt
 
-    # -- training -----------------------------------------------------------------------------------
-
-    def restart_jobs(self, data, *, params=None) -> list:
-        """The LM runs of `fit` as picklable jobs (`bipedsym.learn.networks.fit_restart`), one per
-        output network, hidden size and initialisation, for a pool shared with other models
-        (`make train`); hand their results to `set_restarts`. `params`: the robot (`Params`), by
-        default the one the data records (``data.meta["params"]``), else `Params()`."""
-        from bipedsym.learn.networks import NARXNetwork
-
-        self._check_hyper()
-        self._t0 = time.perf_counter()
-        self.robot_ = _robot(data, params)
-        arrays, self.dt_ = self._arrays(data, check_dt=False)
-        X, Y = self.regressors(data)
-        k = np.arange(self.max_lag, len(arrays["t"]))
-        rows = np.ones(len(k), bool)
-        if self.train_window is not None:
-            t = arrays["t"][k]
-            rows = (t > self.train_window[0] + 1e-6) & (t <= self.train_window[1] + 1e-6)
-        if rows.sum() < 10 * X.shape[1]:
-            raise ValueError(f"train_window == {self.train_window!r} holds {int(rows.sum())} rows of the data; need "
-                             f"at least {10 * X.shape[1]} for {X.shape[1]} inputs")
-        self._candidates, jobs = [], []
-        for n, name in enumerate(OUTPUTS):
-            velocity = name.startswith("qd.")
-            for h in self.hidden_qd if velocity else self.hidden:
-                est = NARXNetwork(n_hidden=int(h), n_restarts=int(self.n_restarts), seed=self.seed + n,
-                                  max_epochs=int(self.max_epochs_qd if velocity else self.max_epochs),
-                                  max_fail=int(self.max_fail), val_fraction=self.val_fraction, split=self.split,
-                                  backend=self.backend)
-                mine = est.restart_jobs(X[rows], Y[rows, n])
-                self._candidates.append((name, int(h), est, len(mine)))
-                jobs += mine
-        self.n_train_rows_ = int(rows.sum())
-        return jobs
-
-    def set_restarts(self, jobs: list, results: list) -> StateModel:
-        """Keep, per output network, the hidden size and initialisation of lowest validation loss."""
-        if not hasattr(self, "_candidates") or len(jobs) != len(results) or \
-                len(jobs) != sum(c[3] for c in self._candidates):
-            raise ValueError(f"{len(results)} results for {len(jobs)} jobs; call restart_jobs(data) first and pass "
-                             f"its jobs with their results in the same order")
-        at, best = 0, {}
-        for name, h, est, n_jobs in self._candidates:
-            est.set_restarts(jobs[at:at + n_jobs], results[at:at + n_jobs])
-            at += n_jobs
-            val = est.result_.val_loss
-            best.setdefault(name, []).append((h, val, est))
-        self.nets_ = []
-        for name in OUTPUTS:
-            h, _, est = min(best[name], key=lambda c: (c[1], c[0]))
-            theta = np.concatenate([p.detach().numpy().ravel() for p in est.model_.parameters()])
-            net = {"name": name, "hidden": h, "theta": theta,
-                   "val_loss": {str(c[0]): c[1] for c in best[name]},
-                   "epochs": est.result_.n_epochs, "stop_reason": est.result_.stop_reason}
-            for side, sc in (("x", est.x_scaler_), ("y", est.y_scaler_)):
-                for attr in _SCALER:
-                    net[f"{side}_{attr}"] = np.asarray(getattr(sc, attr), dtype=float)
-            self.nets_.append(net)
-        del self._candidates
-        self.fit_time_s_ = time.perf_counter() - getattr(self, "_t0", time.perf_counter())
-        self._fused = _Fused(self.nets_)
-        return self
-
-    def fit(self, data, *, workers: int = 1, params=None) -> StateModel:
-        """Train on `data` (rows in `train_window`), the LM runs spread over `workers` processes;
-        `params` as for `restart_jobs`."""
-        jobs = self.restart_jobs(data, params=params)
-        return self.set_restarts(jobs, run_jobs(jobs, workers))
-
     # -- prediction ---------------------------------------------------------------------------------
 
     def _fitted(self) -> None:
         if not hasattr(self, "_fused"):
-            raise RuntimeError("StateModel is not fitted yet; call fit(data) first or StateModel.load(folder)")
+            raise RuntimeError(f"{type(self).__name__} is not fitted yet; call fit(data) first or "
+                               f"{type(self).__name__}.load(folder)")
 
     def _same_robot(self, data) -> None:
         meta = getattr(data, "meta", None)
@@ -441,6 +313,155 @@ class StateModel:
         return ca.Function("state_model_step", [syms[g] for g in groups], [q, qd], [_group_name(*g) for g in groups],
                            ["q_k", "qd_k"])
 
+class StateModel(_StepModel):
+    """Per-coordinate LM networks for the state (q, q') of the biped, one step ahead.
+
+    Parameters
+    ----------
+    variant : {"in_interval", "causal"}
+        Input set (`VARIANTS`).
+    hidden : sequence of int >= 1
+        Candidate hidden sizes; each network keeps the one of lowest validation loss.
+    n_restarts : int
+        Random initialisations per network and hidden size.
+    max_epochs, max_fail : LM settings (`lm_minimize`).
+    val_fraction : float in (0, 1)
+        Share of the training rows held out (the last block: `split="last"`) for early stopping and
+        the choice of the hidden size.
+    train_window : (lo, hi) in s, or None
+        Rows whose target time lies in (lo, hi]; None: all rows.
+    seed : int
+        Seed of the initialisations.
+    backend : {"auto", "c", "torch"}
+        How the LM epochs are computed (`MLPNormalEquations`).
+
+    Attributes
+    ----------
+    nets_ : list of dict
+        Per output (`OUTPUTS`): "hidden", "theta" (P,), the scalers' arrays ("x_gain_", ...), and
+        "val_loss" per candidate hidden size (normalised units).
+    dt_ : float
+        Sample interval of the training data, s.
+    fit_time_s_ : float
+    """
+
+    def __init__(self, variant: str = "in_interval", *, hidden: Sequence[int] = (6, 10),
+                 hidden_qd: Sequence[int] = (6,), n_restarts: int = 1, max_epochs: int = 150,
+                 max_epochs_qd: int = 60, max_fail: int = 12, val_fraction: float = 0.15, split: str = "random",
+                 train_window: tuple[float, float] | None = (20.0, 60.0), seed: int = 0, backend: str = "auto"):
+        self.variant = variant
+        self.hidden = tuple(hidden)
+        self.hidden_qd = tuple(hidden_qd)
+        self.n_restarts = n_restarts
+        self.max_epochs = max_epochs
+        self.max_epochs_qd = max_epochs_qd
+        self.max_fail = max_fail
+        self.val_fraction = val_fraction
+        self.split = split
+        self.train_window = None if train_window is None else tuple(float(v) for v in train_window)
+        self.seed = seed
+        self.backend = backend
+        self._check_hyper()
+
+    # -- hyper-parameters ---------------------------------------------------------------------------
+
+    def get_params(self) -> dict:
+        return {"variant": self.variant, "hidden": list(self.hidden), "hidden_qd": list(self.hidden_qd),
+                "n_restarts": self.n_restarts, "max_epochs": self.max_epochs, "max_epochs_qd": self.max_epochs_qd,
+                "max_fail": self.max_fail, "val_fraction": self.val_fraction, "split": self.split,
+                "train_window": None if self.train_window is None else list(self.train_window), "seed": self.seed,
+                "backend": self.backend}
+
+    def _check_hyper(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant == {self.variant!r}, must be one of {list(VARIANTS)}")
+        for name in ("hidden", "hidden_qd"):
+            v = getattr(self, name)
+            if not v or any(isinstance(h, bool) or int(h) != h or h < 1 for h in v):
+                raise ValueError(f"{name} == {v!r}, must be a non-empty sequence of integers >= 1")
+        if self.split not in ("random", "last"):
+            raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
+        for name in ("n_restarts", "max_epochs", "max_epochs_qd", "max_fail"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise ValueError(f"{name} == {v!r}, must be an integer >= 1")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in (0, 1)")
+        if self.train_window is not None:
+            lo, hi = self.train_window
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"train_window == {self.train_window!r}, must be None or (lo, hi) s with lo < hi")
+
+    # -- training -----------------------------------------------------------------------------------
+
+    def restart_jobs(self, data, *, params=None) -> list:
+        """The LM runs of `fit` as picklable jobs (`bipedsym.learn.networks.fit_restart`), one per
+        output network, hidden size and initialisation, for a pool shared with other models
+        (`make train`); hand their results to `set_restarts`. `params`: the robot (`Params`), by
+        default the one the data records (``data.meta["params"]``), else `Params()`."""
+        from bipedsym.learn.networks import NARXNetwork
+
+        self._check_hyper()
+        self._t0 = time.perf_counter()
+        self.robot_ = _robot(data, params)
+        arrays, self.dt_ = self._arrays(data, check_dt=False)
+        X, Y = self.regressors(data)
+        k = np.arange(self.max_lag, len(arrays["t"]))
+        rows = np.ones(len(k), bool)
+        if self.train_window is not None:
+            t = arrays["t"][k]
+            rows = (t > self.train_window[0] + 1e-6) & (t <= self.train_window[1] + 1e-6)
+        if rows.sum() < 10 * X.shape[1]:
+            raise ValueError(f"train_window == {self.train_window!r} holds {int(rows.sum())} rows of the data; need "
+                             f"at least {10 * X.shape[1]} for {X.shape[1]} inputs")
+        self._candidates, jobs = [], []
+        for n, name in enumerate(OUTPUTS):
+            velocity = name.startswith("qd.")
+            for h in self.hidden_qd if velocity else self.hidden:
+                est = NARXNetwork(n_hidden=int(h), n_restarts=int(self.n_restarts), seed=self.seed + n,
+                                  max_epochs=int(self.max_epochs_qd if velocity else self.max_epochs),
+                                  max_fail=int(self.max_fail), val_fraction=self.val_fraction, split=self.split,
+                                  backend=self.backend)
+                mine = est.restart_jobs(X[rows], Y[rows, n])
+                self._candidates.append((name, int(h), est, len(mine)))
+                jobs += mine
+        self.n_train_rows_ = int(rows.sum())
+        return jobs
+
+    def set_restarts(self, jobs: list, results: list) -> StateModel:
+        """Keep, per output network, the hidden size and initialisation of lowest validation loss."""
+        if not hasattr(self, "_candidates") or len(jobs) != len(results) or \
+                len(jobs) != sum(c[3] for c in self._candidates):
+            raise ValueError(f"{len(results)} results for {len(jobs)} jobs; call restart_jobs(data) first and pass "
+                             f"its jobs with their results in the same order")
+        at, best = 0, {}
+        for name, h, est, n_jobs in self._candidates:
+            est.set_restarts(jobs[at:at + n_jobs], results[at:at + n_jobs])
+            at += n_jobs
+            val = est.result_.val_loss
+            best.setdefault(name, []).append((h, val, est))
+        self.nets_ = []
+        for name in OUTPUTS:
+            h, _, est = min(best[name], key=lambda c: (c[1], c[0]))
+            theta = np.concatenate([p.detach().numpy().ravel() for p in est.model_.parameters()])
+            net = {"name": name, "hidden": h, "theta": theta,
+                   "val_loss": {str(c[0]): c[1] for c in best[name]},
+                   "epochs": est.result_.n_epochs, "stop_reason": est.result_.stop_reason}
+            for side, sc in (("x", est.x_scaler_), ("y", est.y_scaler_)):
+                for attr in _SCALER:
+                    net[f"{side}_{attr}"] = np.asarray(getattr(sc, attr), dtype=float)
+            self.nets_.append(net)
+        del self._candidates
+        self.fit_time_s_ = time.perf_counter() - getattr(self, "_t0", time.perf_counter())
+        self._fused = _Fused(joint_weights(self.nets_))
+        return self
+
+    def fit(self, data, *, workers: int = 1, params=None) -> StateModel:
+        """Train on `data` (rows in `train_window`), the LM runs spread over `workers` processes;
+        `params` as for `restart_jobs`."""
+        jobs = self.restart_jobs(data, params=params)
+        return self.set_restarts(jobs, run_jobs(jobs, workers))
+
     # -- files --------------------------------------------------------------------------------------
 
     def manifest(self) -> dict:
@@ -459,46 +480,23 @@ class StateModel:
         state_model.json (settings, inputs, per-network hidden size and validation losses, the
         SHA-256 of networks.npz, and `meta`), both replaced atomically as a pair."""
         self._fitted()
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
         arrays = {}
         for net in self.nets_:
             for key, v in net.items():
                 if key == "theta" or key.startswith(("x_", "y_")):
                     arrays[f"{net['name']}/{key}"] = np.asarray(v, dtype=float)
-        weights = _io.npz_bytes(**arrays)
-        manifest = {**self.manifest(), **(dict(meta) if meta else {}), "files": {WEIGHTS: _io.sha256(weights)}}
-        _io.write_files({folder / WEIGHTS: weights, folder / MANIFEST: _io.json_bytes(_clean(manifest))})
-        return folder
+        return write_folder(folder, arrays, {**self.manifest(), **(dict(meta) if meta else {})})
 
     @classmethod
     def load(cls, folder) -> StateModel:
         """Read a model written by `save`; it predicts bit-identically. Refuses, naming the file, a
         folder without its manifest or weights, or whose weights are not the ones the manifest lists."""
-        folder = Path(folder)
-        path = folder / MANIFEST
-        if not path.exists():
-            raise FileNotFoundError(f"no state model at {str(folder)!r} (missing {MANIFEST}); run `make train`")
-        try:
-            meta = json.loads(path.read_bytes())
-        except ValueError as exc:
-            raise ValueError(f"{path} is not valid JSON ({exc}); run `make train` again") from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise ValueError(f"{path} is not a saved StateModel (format "
-                             f"{meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
-        wpath = folder / WEIGHTS
-        if not wpath.exists():
-            raise ValueError(f"{wpath} is missing: the state model folder is incomplete; run `make train` again")
-        raw = wpath.read_bytes()
-        if _io.sha256(raw) != meta.get("files", {}).get(WEIGHTS):
-            raise ValueError(f"{wpath} does not match {path} (its SHA-256 differs from the recorded one): written by "
-                             f"another run or changed; run `make train` again")
+        meta, raw = read_folder(folder, FORMAT, "StateModel")
         params = dict(meta["params"])
         model = cls(**params)
+        path, wpath = Path(folder) / MANIFEST, Path(folder) / WEIGHTS
         if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
             raise ValueError(f"{path} lists inputs that differ from this version's {model.variant!r} variant")
-        import io
-
         with np.load(io.BytesIO(raw), allow_pickle=False) as f:
             nets = []
             for info in meta["networks"]:
@@ -515,8 +513,43 @@ class StateModel:
         model.robot_ = np.asarray(meta["robot"], dtype=float)
         model.fit_time_s_, model.n_train_rows_ = meta.get("fit_time_s"), meta.get("n_train_rows")
         model.meta_ = meta
-        model._fused = _Fused(nets)
+        model._fused = _Fused(joint_weights(nets))
         return model
+
+
+def write_folder(folder, arrays: Mapping[str, np.ndarray], manifest: Mapping) -> Path:
+    """networks.npz and state_model.json into `folder`, the json recording the npz's SHA-256,
+    written as a pair (`bipedsym._io.write_files`: both to temporaries, then renamed, json last)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    weights = _io.npz_bytes(**arrays)
+    manifest = {**manifest, "files": {WEIGHTS: _io.sha256(weights)}}
+    _io.write_files({folder / WEIGHTS: weights, folder / MANIFEST: _io.json_bytes(_clean(manifest))})
+    return folder
+
+
+def read_folder(folder, fmt: str, what: str) -> tuple[dict, bytes]:
+    """The manifest and the weights' bytes of a model folder written by `write_folder`, checked:
+    the manifest exists, is JSON of format `fmt`, and the weights are the ones it lists."""
+    folder = Path(folder)
+    path = folder / MANIFEST
+    if not path.exists():
+        raise FileNotFoundError(f"no {what} at {str(folder)!r} (missing {MANIFEST}); run `make train`")
+    try:
+        meta = json.loads(path.read_bytes())
+    except ValueError as exc:
+        raise ValueError(f"{path} is not valid JSON ({exc}); run `make train` again") from None
+    if not isinstance(meta, dict) or meta.get("format") != fmt:
+        raise ValueError(f"{path} is not a saved {what} (format "
+                         f"{meta.get('format') if isinstance(meta, dict) else None!r}, expected {fmt!r})")
+    wpath = folder / WEIGHTS
+    if not wpath.exists():
+        raise ValueError(f"{wpath} is missing: the {what} folder is incomplete; run `make train` again")
+    raw = wpath.read_bytes()
+    if _io.sha256(raw) != meta.get("files", {}).get(WEIGHTS):
+        raise ValueError(f"{wpath} does not match {path} (its SHA-256 differs from the recorded one): written by "
+                         f"another run or changed; run `make train` again")
+    return meta, raw
 
 
 def _robot(data, params=None) -> np.ndarray:

@@ -1,0 +1,313 @@
+"""A joint model of the biped's full state (q, q'), trained on its own rollouts.
+
+The per-coordinate networks of `bipedsym.learn.state_model` are trained one step ahead; fed their
+own q and q', their errors in q' integrate, and a rollout over one step of the gait (touch-down
+to touch-down, about 0.3 s) leaves the data by several times each angle's range (measured). This
+model is the same fourteen networks taken as one (`joint_weights`: the hidden layers side by
+side, the output layer now full, so every output may use every hidden unit), started from a
+trained `StateModel` and trained further on the multi-step loss
+
+    L = mean over starts s, steps i = 1..H, coordinates c of ((q_hat[s+i, c] - q[s+i, c]) / range_c)^2
+
+where q_hat is the model's rollout from the recorded state at s, fed its own state and driven by
+the recorded M and F, and range_c the coordinate's range over the training rows (y0 and the five
+angles; x0 is left out). The starts are the touch-downs of the training rows and the samples half
+a step after them; H = `horizon_s`, the horizon grows from 2 samples to H over the first quarter of
+the iterations (a long rollout from the one-step networks diverges, and its gradient with it).
+
+The optimiser is Adam with back-propagation through the rollout, not LM: LM needs the Jacobian of
+every residual (starts x H x 6, ~1e5) by every weight (~5000), formed by one forward-mode pass per
+weight or one reverse pass per residual, and J^T J of 1e5 x 5000^2 = 2.5e12 multiply-adds per
+epoch; one Adam iteration costs one rollout and its backward pass. `fit` records both costs as
+measured on the problem (`lm_epoch_estimate_s`, `adam_iteration_s`).
+
+The tip forces' generalised forces J(q[k-1])^T F[k] use the model's own q[k-1] in the rollout;
+during training J is evaluated on the rolled-out q but not differentiated (the J^T F inputs count
+as constants of each step), which leaves out a small part of the gradient.
+
+The API is the state model's (`predict`, `predict_state`, `rollout`, `rollout_state`, `inputs`,
+`to_casadi`), inherited; `save`/`load` write one folder (networks.npz + state_model.json).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from bipedsym import __version__
+from bipedsym.learn.evaluation import COORDINATES, describe_inputs, touchdowns
+from bipedsym.learn.state_model import (
+    OUTPUTS,
+    StateModel,
+    _foot_jacobian,
+    _Fused,
+    _stacked,
+    _StepModel,
+    joint_weights,
+    read_folder,
+    write_folder,
+)
+
+FORMAT = "bipedsym.RolloutModel/1"
+_JOINT = ("W1", "b1", "W2", "b2", "x_gain", "x_offset", "y_gain", "y_offset")
+_TRAINED = ("W1", "b1", "W2", "b2")
+#: Coordinates in the loss (x0 only grows; its error is the distance walked).
+LOSS_COORDINATES = COORDINATES[1:]
+
+
+class RolloutModel(_StepModel):
+    """The joint model of the state, trained by Adam on the rollout loss (module docstring).
+
+    Parameters
+    ----------
+    horizon_s : float
+        Length of each training rollout, s.
+    iterations : int
+        Adam iterations (each one full batch: every start's rollout).
+    lr : float
+        Adam's initial learning rate, on the normalised weights (cosine decay to a tenth).
+    clip : float
+        Largest gradient norm (clipped beyond).
+    val_fraction : float in [0, 1)
+        Share of the starts (the last ones in time) held out; the weights of the lowest validation
+        loss (at the full horizon) are kept.
+    train_window : (lo, hi) s or None
+        Starts whose rollouts lie in (lo, hi].
+    min_air_s : float
+        Touch-down detection (`bipedsym.learn.evaluation.touchdowns`).
+    seed : int
+        Seed of the state model `fit` trains when it is given none.
+
+    Attributes
+    ----------
+    joint_ : dict of arrays
+        `joint_weights` layout: W1 (H, F), b1, W2 (14, H), b2, and the fixed normalisers.
+    history_ : dict
+        Per evaluation: "iteration", "horizon", "loss", "val_loss".
+    fit_time_s_, lm_epoch_estimate_s_, adam_iteration_s_ : float
+    """
+
+    def __init__(self, *, horizon_s: float = 0.3, iterations: int = 400, lr: float = 3e-3, clip: float = 1.0,
+                 val_fraction: float = 0.15, train_window: tuple[float, float] | None = (20.0, 60.0),
+                 min_air_s: float = 0.15, seed: int = 0):
+        self.horizon_s = horizon_s
+        self.iterations = iterations
+        self.lr = lr
+        self.clip = clip
+        self.val_fraction = val_fraction
+        self.train_window = None if train_window is None else tuple(float(v) for v in train_window)
+        self.min_air_s = min_air_s
+        self.seed = seed
+        self.variant = "in_interval"
+        self._check_hyper()
+
+    def get_params(self) -> dict:
+        return {"horizon_s": self.horizon_s, "iterations": self.iterations, "lr": self.lr, "clip": self.clip,
+                "val_fraction": self.val_fraction,
+                "train_window": None if self.train_window is None else list(self.train_window),
+                "min_air_s": self.min_air_s, "seed": self.seed}
+
+    def _check_hyper(self) -> None:
+        for name in ("horizon_s", "lr", "clip", "min_air_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} == {v!r}, must be a finite number > 0")
+        if isinstance(self.iterations, bool) or int(self.iterations) != self.iterations or self.iterations < 1:
+            raise ValueError(f"iterations == {self.iterations!r}, must be an integer >= 1")
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in [0, 1)")
+
+    # -- training -----------------------------------------------------------------------------------
+
+    def fit(self, data, init: StateModel | None = None, *, workers: int = 1, params=None) -> RolloutModel:
+        """Train on `data`, starting from the in-interval state model `init` (trained here on the
+        same data when None, `workers` processes)."""
+        import torch
+
+        self._check_hyper()
+        t0 = time.perf_counter()
+        if init is None:
+            init = StateModel("in_interval", seed=self.seed).fit(data, workers=workers, params=params)
+        if init.variant != self.variant or not hasattr(init, "nets_"):
+            raise ValueError(f"init must be a fitted StateModel of the {self.variant!r} variant, got "
+                             f"{type(init).__name__} {getattr(init, 'variant', None)!r}")
+        self.dt_, self.robot_ = init.dt_, init.robot_
+        arrays, _ = self._arrays(data)
+        self._same_robot(data)
+        joint = {k: np.array(v, dtype=float) for k, v in joint_weights(init.nets_).items()}
+        starts, val_starts, scale = self._starts(data, arrays)
+        steps = max(1, int(round(self.horizon_s / self.dt_)))
+        S = torch.from_numpy(_stacked(arrays))
+        fixed = {k: torch.from_numpy(joint[k]) for k in _JOINT if k not in _TRAINED}
+        weights = {k: torch.from_numpy(joint[k].copy()).requires_grad_(True) for k in _TRAINED}
+        scale_t = torch.from_numpy(scale)
+        opt = torch.optim.Adam(list(weights.values()), lr=self.lr)
+        layout = self._layout()
+
+        def loss_of(idx, horizon):
+            return self._rollout_loss(S, idx, horizon, weights, fixed, scale_t, layout)
+
+        with torch.no_grad():
+            best_val = float(loss_of(val_starts, steps)) if len(val_starts) else math.inf
+        best = {k: v.detach().clone() for k, v in weights.items()}
+        self.history_ = {"iteration": [0], "horizon": [steps], "loss": [None], "val_loss": [best_val]}
+        t_iter = time.perf_counter()
+        ramp = max(1, self.iterations // 4)
+        for it in range(1, self.iterations + 1):
+            horizon = min(steps, 2 + (steps - 2) * (it - 1) // ramp) if steps > 2 else steps
+            for group in opt.param_groups:  # cosine decay to a tenth over the iterations
+                group["lr"] = self.lr * (0.55 + 0.45 * math.cos(math.pi * (it - 1) / self.iterations))
+            opt.zero_grad()
+            loss = loss_of(starts, horizon)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(list(weights.values()), self.clip)
+            opt.step()
+            if it % 10 == 0 or it == self.iterations:
+                with torch.no_grad():
+                    val = float(loss_of(val_starts, steps)) if len(val_starts) else float(loss_of(starts, steps))
+                self.history_["iteration"].append(it)
+                self.history_["horizon"].append(horizon)
+                self.history_["loss"].append(float(loss.detach()))
+                self.history_["val_loss"].append(val)
+                if horizon == steps and val < best_val:
+                    best_val, best = val, {k: v.detach().clone() for k, v in weights.items()}
+        self.adam_iteration_s_ = (time.perf_counter() - t_iter) / self.iterations
+        self.lm_epoch_estimate_s_ = self._lm_cost(S, starts, steps, weights, fixed, scale_t, layout)
+        for k in _TRAINED:
+            joint[k] = best[k].numpy().copy()
+        self.joint_ = joint
+        self.best_val_loss_ = best_val
+        self.init_val_loss_ = self.history_["val_loss"][0]
+        self.n_starts_ = (len(starts), len(val_starts))
+        self.horizon_steps_ = steps
+        self._fused = _Fused(self.joint_)
+        self.fit_time_s_ = time.perf_counter() - t0
+        return self
+
+    def _starts(self, data, arrays) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Training and validation start samples, and the loss's per-coordinate ranges (6,)."""
+        t, q = arrays["t"], arrays["q"]
+        steps = max(1, int(round(self.horizon_s / self.dt_)))
+        lo, hi = self.train_window if self.train_window is not None else (-math.inf, math.inf)
+        td = touchdowns(data, min_air_s=self.min_air_s)
+        mids = (td[:-1] + td[1:]) // 2
+        cand = np.unique(np.concatenate([td, mids]))
+        ok = (cand >= self.max_lag - 1) & (cand + steps <= len(t) - 1)
+        cand = cand[ok]
+        cand = cand[(t[cand] > lo) & (t[np.minimum(cand + steps, len(t) - 1)] <= hi + 1e-6)]
+        if len(cand) < 4:
+            raise ValueError(f"only {len(cand)} rollout starts (touch-downs and mid-steps) inside train_window == "
+                             f"{self.train_window!r}; need at least 4")
+        n_val = int(round(self.val_fraction * len(cand)))
+        rows = (t > lo) & (t <= hi + 1e-6)
+        cols = [COORDINATES.index(c) for c in LOSS_COORDINATES]
+        span = q[rows][:, cols].max(axis=0) - q[rows][:, cols].min(axis=0)
+        return cand[:len(cand) - n_val], cand[len(cand) - n_val:], np.where(span > 0, span, 1.0)
+
+    def _rollout_loss(self, S, starts, horizon, weights, fixed, scale, layout):
+        """Mean squared rollout error (normalised by each coordinate's range) of the starts, torch."""
+        import torch
+
+        pos, cols, lags, jtf = layout
+        idx = torch.from_numpy(np.asarray(starts, dtype=np.int64))
+        state_cols = cols < 14  # inputs taken from the (rolled-out) state
+        n_in = len(self.inputs)
+        # history[-l] is the state at sample k - l: recorded up to the start, predicted after it
+        lag_max = self.max_lag
+        history = [S[idx - lag_max + 1 + j, :14] for j in range(lag_max)]
+        g, o = fixed["x_gain"], fixed["x_offset"]
+        yg, yo = fixed["y_gain"], fixed["y_offset"]
+        W1, b1, W2, b2 = (weights[k] for k in _TRAINED)
+        loss_cols = [COORDINATES.index(c) for c in LOSS_COORDINATES]
+        total = 0.0
+        for i in range(horizon):
+            k = idx + 1 + i
+            parts = [None] * n_in
+            for p_, c_, l_, st in zip(pos.tolist(), cols.tolist(), lags.tolist(), state_cols.tolist(), strict=True):
+                parts[p_] = history[-l_][:, c_] if st else S[k - l_, c_]
+            if jtf:
+                q_prev = history[-1][:, :7]
+                J = torch.from_numpy(_foot_jacobian(q_prev.detach().numpy(), self.robot_))
+                for lag, (where, coords) in jtf.items():
+                    gen = torch.einsum("nij,ni->nj", J[:, :, coords], S[k - lag, 18:22])
+                    for w, n in enumerate(where):
+                        parts[n] = gen[:, w]
+            x = torch.stack(parts, dim=1)
+            xn = (x - o) * g - 1.0
+            yn = torch.tanh(xn @ W1.T + b1) @ W2.T + b2
+            d = (yn + 1.0) / yg + yo
+            prev = history[-1]
+            q = prev[:, :7] + self.dt_ * prev[:, 7:] + d[:, :7]
+            qd = prev[:, 7:] + d[:, 7:]
+            state = torch.cat([q, qd], dim=1)
+            history = history[1:] + [state] if lag_max > 1 else [state]
+            err = (q[:, loss_cols] - S[k][:, loss_cols]) / scale
+            total = total + (err * err).mean()
+        return total / horizon
+
+    def _lm_cost(self, S, starts, steps, weights, fixed, scale, layout) -> float:
+        """Measured estimate of one LM epoch on this problem, s: the Jacobian of all residuals
+        (one forward-mode directional derivative per weight, timed on 5 and scaled) plus J^T J
+        (residuals x weights^2 multiply-adds at the rate of one timed matrix product)."""
+        import torch
+
+        n_w = sum(v.numel() for v in weights.values())
+        n_res = len(starts) * steps * len(LOSS_COORDINATES)
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            for _ in range(2):
+                self._rollout_loss(S, starts, steps, weights, fixed, scale, layout)
+        forward = (time.perf_counter() - t0) / 2
+        a = np.random.default_rng(0).standard_normal((2000, 500))
+        t0 = time.perf_counter()
+        a.T @ a
+        rate = 2000 * 500 * 500 / max(time.perf_counter() - t0, 1e-9)
+        # a forward-mode pass costs about 2-3 plain ones; count 2
+        return float(n_w * 2 * forward + n_res * n_w * n_w / rate)
+
+    # -- files --------------------------------------------------------------------------------------
+
+    def manifest(self) -> dict:
+        self._fitted()
+        return {"format": FORMAT, "version": __version__, "params": self.get_params(), "variant": self.variant,
+                **describe_inputs(self.inputs), "outputs": list(OUTPUTS), "coordinates": list(COORDINATES),
+                "dt": self.dt_, "max_lag": self.max_lag, "robot": self.robot_.tolist(),
+                "hidden_total": int(self.joint_["W1"].shape[0]), "optimiser": "Adam, back-propagation through the "
+                "rollout (LM's Jacobian does not fit: see lm_epoch_estimate_s)",
+                "loss": "mean ((q_hat - q) / range)^2 over rollouts of horizon_s from touch-downs and mid-steps, "
+                        f"coordinates {list(LOSS_COORDINATES)}",
+                "horizon_steps": getattr(self, "horizon_steps_", None), "n_starts": getattr(self, "n_starts_", None),
+                "init_val_loss": getattr(self, "init_val_loss_", None),
+                "best_val_loss": getattr(self, "best_val_loss_", None),
+                "adam_iteration_s": getattr(self, "adam_iteration_s_", None),
+                "lm_epoch_estimate_s": getattr(self, "lm_epoch_estimate_s_", None),
+                "fit_time_s": getattr(self, "fit_time_s_", None), "history": getattr(self, "history_", None)}
+
+    def save(self, folder, meta: Mapping | None = None) -> Path:
+        """networks.npz (the joint weights) and state_model.json, as a pair (see `StateModel.save`)."""
+        self._fitted()
+        return write_folder(folder, {k: self.joint_[k] for k in _JOINT}, {**self.manifest(), **(dict(meta or {}))})
+
+    @classmethod
+    def load(cls, folder) -> RolloutModel:
+        """Read a model written by `save`; it predicts bit-identically."""
+        meta, raw = read_folder(folder, FORMAT, "RolloutModel")
+        model = cls(**meta["params"])
+        if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
+            raise ValueError(f"{Path(folder) / 'state_model.json'} lists inputs that differ from this version's")
+        with np.load(io.BytesIO(raw), allow_pickle=False) as f:
+            model.joint_ = {k: f[k] for k in _JOINT}
+        n_h, n_in = model.joint_["W1"].shape
+        if n_in != len(model.inputs) or model.joint_["W2"].shape != (len(OUTPUTS), n_h):
+            raise ValueError(f"{Path(folder) / 'networks.npz'} holds weights of shape {model.joint_['W1'].shape}, "
+                             f"{model.joint_['W2'].shape}; expected (H, {len(model.inputs)}), ({len(OUTPUTS)}, H)")
+        model.dt_, model.robot_ = float(meta["dt"]), np.asarray(meta["robot"], dtype=float)
+        model.meta_ = meta
+        model._fused = _Fused(model.joint_)
+        return model
+

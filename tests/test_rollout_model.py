@@ -1,0 +1,84 @@
+"""The joint rollout model: trained a few Adam iterations on a 6 s walk, it keeps the state
+model's API (predict and rollout agree, a saved model predicts identically, bad input refused)
+and its training lowers the rollout loss it is trained on."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bipedsym.learn.evaluation import evaluate_rollout, touchdowns
+from bipedsym.learn.rollout_model import FORMAT, RolloutModel
+from bipedsym.learn.state_model import MANIFEST, StateModel
+from bipedsym.pipeline import dataset
+
+
+@pytest.fixture(scope="module")
+def walk():
+    traj, _, _ = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
+    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}
+
+
+@pytest.fixture(scope="module")
+def init(walk):
+    return StateModel("in_interval", hidden=(3,), hidden_qd=(3,), max_epochs=5, max_epochs_qd=5,
+                      train_window=None).fit(walk)
+
+
+@pytest.fixture(scope="module")
+def model(walk, init):
+    return RolloutModel(horizon_s=0.05, iterations=20, train_window=None).fit(walk, init=init)
+
+
+def test_training_lowers_the_rollout_loss(model):
+    assert model.best_val_loss_ < model.init_val_loss_
+    assert model.horizon_steps_ == 10 and model.history_["horizon"][-1] == 10
+    assert model.lm_epoch_estimate_s_ > model.adam_iteration_s_ > 0
+
+
+def test_starts_at_same_weights_as_the_state_model(walk, init):
+    # With one iteration at a tiny learning rate the joint model is the state model, to rounding.
+    m = RolloutModel(horizon_s=0.02, iterations=1, lr=1e-12, train_window=None).fit(walk, init=init)
+    np.testing.assert_allclose(m.predict(walk), init.predict(walk), rtol=0, atol=1e-9)
+
+
+def test_one_step_rollout_equals_predict(model, walk):
+    state = model.predict_state(walk)
+    for start in (0, 333, len(walk["t"]) - 2):
+        np.testing.assert_allclose(model.rollout_state(walk, start, 1)[0], state[start + 1], rtol=0, atol=1e-12)
+
+
+def test_saved_model_reloads_and_predicts_identically(model, walk, tmp_path):
+    folder = model.save(tmp_path / "rollout_model", meta={"run_id": "r1"})
+    manifest = json.loads((folder / MANIFEST).read_text())
+    assert manifest["format"] == FORMAT and manifest["run_id"] == "r1" and manifest["causal"] is False
+    again = RolloutModel.load(folder)
+    assert np.array_equal(again.predict_state(walk), model.predict_state(walk), equal_nan=True)
+    assert np.array_equal(again.rollout_state(walk, 100, 50), model.rollout_state(walk, 100, 50))
+    with pytest.raises(ValueError, match="not a saved StateModel"):
+        StateModel.load(folder)
+
+
+def test_touchdown_segments_are_evaluated(model, walk):
+    td = touchdowns(walk)
+    assert len(td) >= 8 and np.all(np.diff(td) > 20)
+    r = evaluate_rollout(model, walk, window=(1.0, 6.0))
+    assert r["segments"] >= 5 and r["coordinates"]["alpha"]["RMSE_percent_of_range"] > 0
+    with pytest.raises(ValueError, match="no touch-down"):
+        evaluate_rollout(model, walk, window=(5.9, 6.0))
+
+
+def test_bad_settings_and_data(walk, init):
+    with pytest.raises(ValueError, match="horizon_s == 0"):
+        RolloutModel(horizon_s=0)
+    with pytest.raises(ValueError, match="iterations"):
+        RolloutModel(iterations=0)
+    causal = StateModel("causal", hidden=(2,), hidden_qd=(2,), max_epochs=2, max_epochs_qd=2, train_window=None)
+    with pytest.raises(ValueError, match="in_interval"):
+        RolloutModel(iterations=1, train_window=None).fit(walk, init=causal.fit(walk))
+    with pytest.raises(ValueError, match="rollout starts"):
+        RolloutModel(iterations=1, train_window=(0.0, 0.5)).fit(walk, init=init)
+    with pytest.raises(RuntimeError, match="RolloutModel is not fitted"):
+        RolloutModel().rollout(walk, 10, 5)
