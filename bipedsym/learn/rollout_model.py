@@ -126,7 +126,19 @@ class RolloutModel(_StepModel):
 
     def fit(self, data, init: StateModel | None = None, *, workers: int = 1, params=None) -> RolloutModel:
         """Train on `data`, starting from the in-interval state model `init` (trained here on the
-        same data when None, `workers` processes)."""
+        same data when None, `workers` processes). Torch runs on one thread meanwhile (the
+        rollout's operations are small: a second thread only waits; 400 iterations took 23-34 s
+        on one thread, 91 s on two, 2 shared cores); its setting is restored afterwards."""
+        import torch
+
+        previous = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return self._fit(data, init, workers=workers, params=params)
+        finally:
+            torch.set_num_threads(previous)
+
+    def _fit(self, data, init, *, workers, params) -> RolloutModel:
         import torch
 
         self._check_hyper()
@@ -311,3 +323,72 @@ class RolloutModel(_StepModel):
         model._fused = _Fused(model.joint_)
         return model
 
+
+
+# -- make train -------------------------------------------------------------------------------------
+
+#: The models `make train` writes, by folder under its output folder.
+MODEL_FOLDERS = ("state_model", "state_model_causal", "rollout_model")
+
+
+def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print) -> dict[str, _StepModel]:
+    """The three models of `MODEL_FOLDERS` trained on `data`: both state models' LM runs in one
+    pool of `workers` processes, then the rollout model from the in-interval one."""
+    from bipedsym.learn.state_model import run_jobs
+
+    t0 = time.perf_counter()
+    state = StateModel("in_interval", seed=seed)
+    causal = StateModel("causal", seed=seed)
+    jobs_state, jobs_causal = state.restart_jobs(data), causal.restart_jobs(data)
+    results = run_jobs(jobs_state + jobs_causal, workers)
+    state.set_restarts(jobs_state, results[:len(jobs_state)])
+    causal.set_restarts(jobs_causal, results[len(jobs_state):])
+    t1 = time.perf_counter()
+    progress(f"state models: {len(results)} LM networks in {t1 - t0:.1f} s ({workers} processes)")
+    rollout = RolloutModel(seed=seed).fit(data, init=state)
+    progress(f"rollout model: {rollout.iterations} Adam iterations in {rollout.fit_time_s_:.1f} s")
+    state.fit_time_s_ = causal.fit_time_s_ = t1 - t0
+    return {"state_model": state, "state_model_causal": causal, "rollout_model": rollout}
+
+
+def report(models: Mapping[str, _StepModel], data, unseen: Mapping[str, object]) -> dict:
+    """Everything `make train` says about the models: per model its inputs and their causality,
+    `evaluate` on the training data set (paper and walking windows: not seen in training, as the
+    training rows are 20-60 s) and on each unseen walk (all windows), and on each unseen walk the
+    touch-down to touch-down rollouts of 3-20 s (`evaluate_rollout`)."""
+    from bipedsym.learn.evaluation import evaluate_model, evaluate_rollout
+
+    out = {}
+    for name, m in models.items():
+        row = {**describe_inputs(m.inputs), "fit_time_s": getattr(m, "fit_time_s_", None),
+               "training_data": evaluate_model(m, data, windows={"paper": (0.0, 20.0), "walking": (3.0, 20.0)}),
+               "unseen": {}}
+        for seed, walk in unseen.items():
+            row["unseen"][str(seed)] = {"one_step": evaluate_model(m, walk), "rollout": evaluate_rollout(m, walk)}
+        out[name] = row
+    return out
+
+
+def markdown(rep: Mapping) -> str:
+    """table1.md's section on the state models: one-step ratios to persistence per unseen seed
+    (walking and rough windows) and the rollouts' RMSE as % of each angle's range."""
+    cols = list(LOSS_COORDINATES)
+
+    def fmt(v, spec):
+        return "—" if v is None or not math.isfinite(v) else format(v, spec)
+
+    lines = ["## State models (one step ahead, unseen terrain seeds)", "",
+             "Ratio = persistence RMSE / model RMSE (higher is better); rollout: touch-down to next touch-down, "
+             "3-20 s, RMSE in % of the angle's range (lower is better).", "",
+             "| model | inputs | seed | measure | " + " | ".join(cols) + " |", "|---|---|---|---|" + "---|" * len(cols)]
+    for name, row in rep.items():
+        kind = "causal" if row["causal"] else "in-interval (" + ", ".join(row["in_interval"][:2]) + ", ...)"
+        for seed, u in row["unseen"].items():
+            for window in ("walking", "rough"):
+                cs = u["one_step"]["windows"][window]["coordinates"]
+                lines.append(f"| {name} | {kind} | {seed} | one step, {window} | " + " | ".join(
+                    fmt(cs[c]["ratio"]["persistence"], ".0f") + "×" for c in cols) + " |")
+            rc = u["rollout"]["coordinates"]
+            lines.append(f"| {name} | {kind} | {seed} | rollout ({u['rollout']['segments']} steps) | " + " | ".join(
+                fmt(rc[c]["RMSE_percent_of_range"], ".1f") + " %" for c in cols) + " |")
+    return "\n".join(lines) + "\n"

@@ -32,8 +32,9 @@ rose from 123-199x to 204-232x and gamma_R's from 63-107x to 91-117x (three init
 each, unseen seed 1). In the causal set the same change made rare rows worse (alpha's rough-part
 ratio fell to 4x), so it keeps F.
 
-The hidden size of every network is chosen by validation (the held-out last 15 % of the training
-rows, `split="last"`) among `hidden`. Training uses the rows whose target lies in `train_window`
+The hidden size of every network is chosen by validation (15 % of the training rows held out,
+at random as MATLAB's dividerand, `split="random"`; "last" holds out the final block) among
+`hidden` (q networks) and `hidden_qd` (q' networks). Training uses the rows whose target lies in `train_window`
 (default 20-60 s: the paper's split, the first 20 s being its test window).
 
 One API for every model of `make train`:
@@ -50,6 +51,10 @@ One API for every model of `make train`:
 The fourteen networks are evaluated as one fused step (`joint_weights`, `_Fused`): the input normalisation folded
 into the first layer, the output's into the second, the networks' hidden layers side by side, so
 a step is two small matrix products.
+
+Fed its own q', this model leaves the data within a fraction of a gait step (its q' networks
+are one-step fits); `bipedsym.learn.rollout_model.RolloutModel` is the same networks trained
+further on their rollouts.
 
 ``data`` is any mapping or object with t (N,) s, q, qd (N, 7), M (N, 4) N m, F (N, 4) N
 (``np.load("data/walk.npz")``, `bipedsym.pipeline.dataset.WalkData`).
@@ -320,14 +325,16 @@ class StateModel(_StepModel):
     ----------
     variant : {"in_interval", "causal"}
         Input set (`VARIANTS`).
-    hidden : sequence of int >= 1
-        Candidate hidden sizes; each network keeps the one of lowest validation loss.
+    hidden, hidden_qd : sequence of int >= 1
+        Candidate hidden sizes of the q and the q' networks; each network keeps the one of lowest
+        validation loss.
     n_restarts : int
         Random initialisations per network and hidden size.
-    max_epochs, max_fail : LM settings (`lm_minimize`).
+    max_epochs, max_epochs_qd, max_fail : LM settings (`lm_minimize`) of the q and q' networks.
     val_fraction : float in (0, 1)
-        Share of the training rows held out (the last block: `split="last"`) for early stopping and
-        the choice of the hidden size.
+        Share of the training rows held out for early stopping and the choice of the hidden size.
+    split : {"random", "last"}
+        Which rows are held out: a random subset (MATLAB's dividerand) or the final block.
     train_window : (lo, hi) in s, or None
         Rows whose target time lies in (lo, hi]; None: all rows.
     seed : int
