@@ -6,10 +6,14 @@ CasADi-generated code) and the network kernels of LM training (`bipedsym.learn.m
 Builds (``$BIPEDSYM_BUILD``, see `build_mode`):
 
 ``portable`` (the default)
-    Generic x86-64 code (``-march=x86-64 -mtune=generic``), no FMA contraction, no fast-math, and
-    in the LM kernels no CPU-dispatched library code (own exp, fixed-order sums, own J^T J and
-    Cholesky instead of BLAS/LAPACK): the same bits on every x86-64 CPU, so the data set and
-    Table 1 reproduce across machines. One library serves every CPU of a cluster.
+    Generic x86-64 code (``-march=x86-64 -mtune=generic``; the LM kernels add an AVX2 copy picked at
+    load time), no FMA contraction, no fast-math, and in the LM kernels no CPU-dispatched library
+    code at all (own exp, fixed-order sums, own J^T J and Cholesky instead of BLAS/LAPACK, no libm):
+    LM's path and Table 1 are the same bits on every x86-64 CPU for a given data set (tested down
+    an older CPU's library paths). The simulator's generated code, and the Python controller, still
+    call libm's sin, cos and exp, whose last bits glibc picks by CPU (FMA or not) and version: the
+    data set is the same on CPUs with FMA (Haswell, Zen and later) under one glibc, and a CPU
+    without FMA or another glibc may move a chaotic walk. One library serves every CPU of a cluster.
 ``native``
     ``-march=native`` (the key then includes the CPU), libmvec's vector exp and OpenBLAS in LM:
     results may move in the last bits, and chaotic LM paths in their third digit, between CPUs.
@@ -17,9 +21,10 @@ Builds (``$BIPEDSYM_BUILD``, see `build_mode`):
 Libraries live under ``$BIPEDSYM_CACHE`` (default ``~/.cache/bipedsym``, created private to the
 user), named by a key the caller derives from everything that shapes the code, with the compiler
 and its version and the build added here. Each library has a ``.sha256`` record beside it; a
-library that does not match its record (truncated, overwritten, foreign) or does not load is
-rebuilt. A cache folder that cannot be used (read-only, not a folder, owned by someone else) is
-replaced by a private temporary folder, with a warning.
+library that does not match its record (truncated, overwritten, foreign), that is a link or
+another user's file, or that does not load is rebuilt. A cache folder that cannot be used
+(read-only, not a folder, owned by someone else, writable by group or others) is replaced by a
+private temporary folder, with a warning.
 """
 
 from __future__ import annotations
@@ -63,8 +68,9 @@ def arch_flags() -> tuple[str, ...]:
 
 
 def cache_dir() -> Path:
-    """Folder of the compiled libraries: ``$BIPEDSYM_CACHE`` or ``~/.cache/bipedsym`` (not created)."""
-    return Path(os.environ.get("BIPEDSYM_CACHE", Path.home() / ".cache" / "bipedsym"))
+    """Folder of the compiled libraries: ``$BIPEDSYM_CACHE`` (unset or empty: ``~/.cache/bipedsym``),
+    not created here."""
+    return Path(os.environ.get("BIPEDSYM_CACHE") or Path.home() / ".cache" / "bipedsym")
 
 
 @cache
@@ -77,18 +83,25 @@ def _fallback_dir(reason: str) -> Path:
 
 
 def usable_cache_dir() -> Path:
-    """`cache_dir`, created private to the user (0700) if missing; when it cannot be used (not a
-    folder, not writable, owned by another user) a private temporary folder, with a warning."""
+    """`cache_dir`, resolved and created private to the user (0700) if missing; when it cannot be
+    used a private temporary folder, with a warning. Unusable: not a folder, not writable, owned by
+    another user, or writable by group or others (anyone who can write there could plant a library
+    that this process would load)."""
     folder = cache_dir()
     try:
-        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
-        st = folder.stat()
+        if not folder.exists():
+            folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        folder = folder.resolve(strict=True)
+        st = folder.lstat()
     except OSError as exc:
         return _fallback_dir(f"{folder} cannot be created ({exc.strerror or exc})")
     if not stat.S_ISDIR(st.st_mode):
         return _fallback_dir(f"{folder} is not a folder")
     if hasattr(os, "getuid") and st.st_uid != os.getuid():
         return _fallback_dir(f"{folder} belongs to another user (uid {st.st_uid})")
+    if st.st_mode & 0o022:
+        return _fallback_dir(f"{folder} is writable by group or others (mode {stat.S_IMODE(st.st_mode):o}; "
+                             f"chmod go-w it)")
     if not os.access(folder, os.W_OK | os.X_OK):
         return _fallback_dir(f"{folder} is not writable")
     return folder
@@ -130,10 +143,17 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _own_file(path: Path) -> bool:
+    """A regular file (not a link) of this process's user."""
+    st = path.lstat()
+    return stat.S_ISREG(st.st_mode) and (not hasattr(os, "getuid") or st.st_uid == os.getuid())
+
+
 def _recorded(lib: Path) -> bool:
-    """Whether `lib` exists and matches its ``.sha256`` record."""
+    """Whether `lib` and its ``.sha256`` record are this user's regular files and match."""
+    record = lib.with_suffix(".sha256")
     try:
-        return lib.with_suffix(".sha256").read_text().strip() == _digest(lib)
+        return _own_file(lib) and _own_file(record) and record.read_text().strip() == _digest(lib)
     except OSError:
         return False
 
@@ -203,4 +223,9 @@ def load_library(stem: str, key_parts: Sequence[bytes | str], write_sources: Cal
     try:
         return ctypes.CDLL(str(shared_library(*args, hint=hint)))
     except OSError:
-        return ctypes.CDLL(str(shared_library(*args, hint=hint, rebuild=True)))
+        lib = shared_library(*args, hint=hint, rebuild=True)
+        try:
+            return ctypes.CDLL(str(lib))
+        except OSError as exc:  # e.g. a cache on a noexec file system
+            raise RuntimeError(f"cannot load the compiled library {lib} ({exc}); set BIPEDSYM_CACHE to a folder "
+                               f"on a file system that allows running code{hint}") from exc

@@ -57,8 +57,9 @@ def test_portable_kernels_give_the_same_bits_for_every_instruction_set(portable)
         k = mlp_kernel.MLPKernel(xt, y, h, extra_flags=flags)
         sse = k.residual(theta)
         jtj, jte = k.normal_equations(theta)
-        x, info, l_min, d_max = mlp_kernel.chol_solve(jtj, 1e-3, jte)  # the library() of the mode
-        outs[name] = [np.array([sse]), k.e.copy(), k.r.copy(), jtj.copy(), jte.copy()]
+        x, info, l_min, d_max = mlp_kernel.chol_solve(jtj, 1e-3, jte, lib=k._lib)  # this build's Cholesky
+        assert info == 0
+        outs[name] = [np.array([sse, l_min, d_max]), k.e.copy(), k.r.copy(), jtj.copy(), jte.copy(), x]
     ref = outs.pop("sse2 + avx2 clone")
     for name, arrays in outs.items():
         for a, b in zip(arrays, ref, strict=True):
@@ -128,3 +129,42 @@ def test_training_on_either_build_reaches_the_same_network(monkeypatch):
         assert net.restarts_[0]["n_epochs"] == 30
         preds[mode] = net.predict(X)
     np.testing.assert_allclose(preds["portable"], preds["native"], rtol=0, atol=1e-8 * np.ptp(t))
+
+
+#: Environment that sends every library this process uses down the code path of an older CPU:
+#: glibc's libm without its FMA/AVX2 variants, torch's baseline kernels, MKL at SSE4.2, OpenBLAS's
+#: Nehalem kernels, NumPy without its AVX2/AVX-512 loops.
+OLDER_CPU = {"GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-FMA4,-AVX512F", "ATEN_CPU_CAPABILITY": "default",
+             "MKL_ENABLE_INSTRUCTIONS": "SSE4_2", "OPENBLAS_CORETYPE": "Nehalem",
+             "NPY_DISABLE_CPU_FEATURES": "X86_V3,X86_V4,AVX512_ICL,AVX512_SPR"}
+
+_TRAIN = """
+import hashlib, json
+import numpy as np
+from bipedsym.learn.networks import NARXNetwork
+rng = np.random.default_rng(4)
+X = rng.normal(size=(800, 5))
+# only exactly rounded operations here (no matmul, no tanh): the data must not depend on the CPU
+t = 0.7 * X[:, 0] * X[:, 1] - 0.3 * X[:, 2] ** 2 + 0.5 * np.abs(X[:, 3]) + 0.01 * rng.normal(size=800)
+net = NARXNetwork(n_hidden=7, n_restarts=2, seed=3, max_epochs=60).fit(X, t)
+h = hashlib.sha256(net.predict(X).tobytes())
+h.update(json.dumps(net.restarts_, sort_keys=True).encode())
+print(h.hexdigest())
+"""
+
+
+@pytest.mark.skipif(not X86, reason="the emulated CPU paths are x86-64's")
+def test_portable_training_gives_the_same_bits_down_an_older_cpus_library_paths(tmp_path):
+    """The whole portable LM path (initialisation, kernels, solve, early stopping, predictions) run
+    here and with every library on an older CPU's code path: the same networks to the bit."""
+    import os
+    import subprocess
+    import sys
+
+    def run(extra):
+        env = {**os.environ, "BIPEDSYM_BUILD": "portable", "PYTHONWARNINGS": "ignore", **extra}
+        r = subprocess.run([sys.executable, "-c", _TRAIN], capture_output=True, text=True, env=env, timeout=300)
+        assert r.returncode == 0, r.stderr
+        return r.stdout.strip()
+
+    assert run({}) == run(OLDER_CPU)

@@ -110,3 +110,33 @@ def test_without_a_compiler_training_falls_back_to_torch_and_simulate_says_what_
         mlp_kernel._available.cache_clear()
         mlp_kernel._library.cache_clear()
         compiled._library.cache_clear()
+
+
+@pytest.mark.parametrize("mode", [0o777, 0o1777, 0o720])
+def test_a_cache_others_can_write_to_is_not_used(cache, mode):
+    """Anyone who can write into the cache could plant a library (and its record) to be loaded."""
+    cache.mkdir()
+    cache.chmod(mode)
+    cbuild._fallback_dir.cache_clear()
+    with pytest.warns(RuntimeWarning, match="writable by group or others"):
+        lib = cbuild.shared_library("ok", ["v1"], _sources(), ["-O2"])
+    assert lib.parent != cache
+
+
+def test_a_library_that_is_a_link_or_not_this_users_is_rebuilt(cache, monkeypatch, tmp_path):
+    lib = cbuild.shared_library("ok", ["v1"], _sources(), ["-O2"])
+    planted = tmp_path / "planted.so"
+    planted.write_bytes(lib.read_bytes())
+    lib.unlink()
+    lib.symlink_to(planted)  # a link with a matching record
+    assert not cbuild._recorded(lib)
+    rebuilt = cbuild.shared_library("ok", ["v1"], _sources(), ["-O2"])
+    assert rebuilt == lib and not lib.is_symlink() and cbuild._recorded(lib)
+    uid = os.getuid()
+    monkeypatch.setattr(os, "getuid", lambda: uid + 1)  # now the files look like another user's
+    assert not cbuild._recorded(lib)
+
+
+def test_an_empty_cache_variable_means_the_default(monkeypatch):
+    monkeypatch.setenv("BIPEDSYM_CACHE", "")
+    assert cbuild.cache_dir() == cbuild.Path.home() / ".cache" / "bipedsym"

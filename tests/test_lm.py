@@ -102,8 +102,9 @@ def test_validation_early_stop_returns_best_validation_parameters():
     assert torch.equal(returned, res.params)
 
 
-def test_cholesky_fallback_on_rank_deficient_problem():
+def test_cholesky_fallback_on_rank_deficient_problem(monkeypatch):
     # y = (a + b) t: J^T J is singular, and with mu at the floor Cholesky breaks down.
+    monkeypatch.setenv("BIPEDSYM_BUILD", "native")  # the native build's pseudo-inverse fallback
     y = 1.5 * T
     res = lm_minimize(lambda th: (th[0] + th[1]) * T - y, [0.0, 0.0], mu=1e-20, mu_max=1e-5)
     assert res.n_fallback_solves >= 1
@@ -112,7 +113,23 @@ def test_cholesky_fallback_on_rank_deficient_problem():
     assert float(res.params[0]) == pytest.approx(float(res.params[1]), abs=1e-12)
 
 
-def test_solve_damped_matches_cholesky_and_pseudo_inverse():
+def test_portable_build_rejects_a_singular_system_and_lm_still_converges(monkeypatch):
+    """The portable build has no CPU-independent pseudo-inverse: a singular damped system gives a
+    NaN step, which LM rejects, raising mu until J^T J + mu I factors."""
+    monkeypatch.setenv("BIPEDSYM_BUILD", "portable")
+    rng = np.random.default_rng(0)
+    j = torch.from_numpy(rng.normal(size=(30, 2)))
+    js = torch.cat([j, j], dim=1)  # duplicated columns: rank 2
+    dx, fell_back = solve_damped(js.T @ js, js.T @ torch.from_numpy(rng.normal(size=30)), 0.0)
+    assert fell_back and torch.isnan(dx).all()
+    y = 1.5 * T
+    res = lm_minimize(lambda th: (th[0] + th[1]) * T - y, [0.0, 0.0], mu=1e-20, mu_max=1e-5)
+    assert res.n_fallback_solves >= 1
+    assert float(res.params.sum()) == pytest.approx(1.5, abs=1e-12)  # the identifiable combination
+
+
+def test_solve_damped_matches_cholesky_and_pseudo_inverse(monkeypatch):
+    monkeypatch.setenv("BIPEDSYM_BUILD", "native")
     rng = np.random.default_rng(0)
     j = torch.from_numpy(rng.normal(size=(30, 4)))
     e = torch.from_numpy(rng.normal(size=30))

@@ -107,7 +107,8 @@ def solve_damped(jtj: torch.Tensor, jte: torch.Tensor, mu: float) -> tuple[torch
     used_fallback : bool
         True when Cholesky failed or hit a pivot at rounding level (matrix numerically singular:
         tiny mu on a rank-deficient J) and the minimum-norm solution on the eigenvalues above
-        n eps max(eigenvalue) was used instead.
+        n eps max(eigenvalue) was used instead; in the portable build (`bipedsym.cbuild`), whose
+        solve must not depend on the CPU, dx is then NaN instead, a step that LM rejects.
     """
     # A factorisation can "succeed" on a numerically singular matrix with a pivot made of rounding
     # error; such a pivot (below n eps max|A_ii|, the noise floor of the eigenvalues) yields a huge
@@ -120,6 +121,10 @@ def solve_damped(jtj: torch.Tensor, jte: torch.Tensor, mu: float) -> tuple[torch
         x, info, l_min, d_max = mlp_kernel.chol_solve(jtj.numpy(), mu, jte.numpy())
         if info == 0 and l_min ** 2 > n * _EPS64 * d_max and np.isfinite(x).all():
             return torch.from_numpy(x), False
+        # No pseudo-inverse here: it would need LAPACK's eigensolver, CPU-dispatched. A system that
+        # cannot be factored gets no step (NaN: lm_minimize rejects it and raises mu, which makes
+        # J^T J + mu I factorable again).
+        return torch.full((n,), math.nan, dtype=jtj.dtype), True
     elif lapack:
         # LAPACK directly (one dposv: factor and solve), on NumPy views: for P ~ 50 torch's per-call
         # overhead is 3x the factorisation itself. The transposed copy of the symmetric matrix is

@@ -27,12 +27,11 @@ rounding as written, the same operations as the torch path; sums in LANES interl
 added in a fixed order, so the vector width the compiler picks changes no bit):
 
 portable (default)
-    own exp (fixed operations, four at a time in GCC vector types), and ``gram`` (J^T J, explicit
-    fmas in a fixed order) and ``chol_solve`` (sequential Cholesky) in place of OpenBLAS's syrk and
-    LAPACK's dposv, which pick their kernels, and so their rounding, by CPU. Compiled twice, for
-    generic x86-64 and for AVX2 + FMA, the copy picked at load time; both give the same bits (a CPU
-    without FMA runs the explicit fmas in libm: same results, several times slower training, and a
-    warning). LM's whole path, and so Table 1, is then the same on every x86-64 CPU.
+    own exp (fixed operations, four at a time in GCC vector types), and ``gram`` (J^T J in a fixed
+    order) and ``chol_solve`` (sequential Cholesky) in place of OpenBLAS's syrk and LAPACK's dposv,
+    which pick their kernels, and so their rounding, by CPU; no libm call at all. Compiled twice, for
+    generic x86-64 and for AVX2, the copy picked at load time; both give the same bits. The kernels'
+    arithmetic is then the same on every x86-64 CPU (what else LM needs is in `bipedsym.learn.lm`).
 native
     -march=native, exp vectorised through glibc's libmvec where it exists (x86-64 glibc; elsewhere
     the scalar exp), J^T J by NumPy's BLAS and the solve by LAPACK: ~1.5x faster training here, with
@@ -60,7 +59,7 @@ _MLP_C = r"""
 #include <string.h>
 
 #ifndef KNAME
-#define KNAME(f) f /* the portable build compiles this file twice, as f_base and f_fma (see build) */
+#define KNAME(f) f /* the portable build compiles this file twice, as f_base and f_avx2 (see build) */
 #endif
 
 /* Helpers on vector types are always inlined: each kernel clone must compile them for its own
@@ -216,14 +215,11 @@ void KNAME(mlp_jacobian_rows)(int I, int H, long N, const double* th, const doub
 }
 
 /* G (R, R) = A A^T for A (R, N) row-major, every entry in 4 partial sums (sample n into lane n % 4,
-   the lanes added as (s0 + s2) + (s1 + s3)) of explicit fused multiply-adds: a fixed order and
-   IEEE-754's exactly specified fma, the same bits whether the CPU has FMA units or libm emulates
-   them; unlike a BLAS syrk, whose kernel, and so its rounding, OpenBLAS picks by CPU. Blocks of
-   4 x 2 rows, accumulators in registers. */
-VINLINE v4d fma4(v4d a, v4d b, v4d c) {
-  return (v4d){__builtin_fma(a[0], b[0], c[0]), __builtin_fma(a[1], b[1], c[1]),
-               __builtin_fma(a[2], b[2], c[2]), __builtin_fma(a[3], b[3], c[3])};
-}
+   the lanes added as (s0 + s2) + (s1 + s3)) of a product and a sum each (no fma: with contraction
+   off they are rounded as written, so the same bits on every CPU at full speed, where an explicit
+   fma would run in software on CPUs without FMA units); unlike a BLAS syrk, whose kernel, and so
+   its rounding, OpenBLAS picks by CPU. Blocks of 4 x 2 rows, accumulators in registers. */
+VINLINE v4d muladd4(v4d a, v4d b, v4d c) { return a * b + c; }
 VINLINE double total4(v4d s) { return (s[0] + s[2]) + (s[1] + s[3]); }
 void KNAME(gram)(int R, long N, const double* A, double* G) {
   const long N4 = N - N % 4;
@@ -238,13 +234,13 @@ void KNAME(gram)(int R, long N, const double* A, double* G) {
         const v4d b0 = load4(b[0] + n), b1 = load4(b[1] + n);
         for (int u = 0; u < 4; ++u) {
           const v4d au = load4(a[u] + n);
-          s[u][0] = fma4(au, b0, s[u][0]);
-          s[u][1] = fma4(au, b1, s[u][1]);
+          s[u][0] = muladd4(au, b0, s[u][0]);
+          s[u][1] = muladd4(au, b1, s[u][1]);
         }
       }
       for (long n = N4; n < N; ++n) /* the tail, sample n in lane n % 4 */
         for (int u = 0; u < 4; ++u)
-          for (int v = 0; v < 2; ++v) s[u][v][n - N4] = __builtin_fma(a[u][n], b[v][n], s[u][v][n - N4]);
+          for (int v = 0; v < 2; ++v) s[u][v][n - N4] += a[u][n] * b[v][n];
       for (int u = 0; u < 4 && i0 + u < R; ++u)
         for (int v = 0; v < 2 && j0 + v < R; ++v)
           G[(long)(i0 + u) * R + j0 + v] = G[(long)(j0 + v) * R + i0 + u] = total4(s[u][v]);
@@ -290,43 +286,46 @@ int KNAME(chol_solve)(int P, const double* A, double mu, const double* b, double
 """
 
 _DISPATCH_C = r"""
-/* The portable build's entry points: the AVX2 + FMA copy where the CPU has both, else the generic
-   x86-64 one (which computes the same bits; its explicit fmas then run in libm, slowly). */
+/* The portable build's entry points: the AVX2 copy where the CPU has AVX2, else the generic x86-64
+   one; both compute the same bits (no contraction, fixed-order sums), the first four at a time. */
 double mlp_residual_base(int, int, long, const double*, const double*, const double*, double*, double*, double);
-double mlp_residual_fma(int, int, long, const double*, const double*, const double*, double*, double*, double);
+double mlp_residual_avx2(int, int, long, const double*, const double*, const double*, double*, double*, double);
 void mlp_jacobian_rows_base(int, int, long, const double*, const double*, const double*, const double*, double*,
                             double*);
-void mlp_jacobian_rows_fma(int, int, long, const double*, const double*, const double*, const double*, double*,
+void mlp_jacobian_rows_avx2(int, int, long, const double*, const double*, const double*, const double*, double*,
                            double*);
 void gram_base(int, long, const double*, double*);
-void gram_fma(int, long, const double*, double*);
+void gram_avx2(int, long, const double*, double*);
 int chol_solve_base(int, const double*, double, const double*, double*, double*, double*, double*);
-int chol_solve_fma(int, const double*, double, const double*, double*, double*, double*, double*);
+int chol_solve_avx2(int, const double*, double, const double*, double*, double*, double*, double*);
 
-int bipedsym_hardware_fma(void) {
+int bipedsym_hardware_avx2(void) {
   static int has = -1;
   if (has < 0) {
     __builtin_cpu_init();
-    has = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+    has = __builtin_cpu_supports("avx2");
   }
   return has;
 }
 double mlp_residual(int I, int H, long N, const double* th, const double* xt, const double* y, double* r,
                     double* e, double bound) {
-  return (bipedsym_hardware_fma() ? mlp_residual_fma : mlp_residual_base)(I, H, N, th, xt, y, r, e, bound);
+  return (bipedsym_hardware_avx2() ? mlp_residual_avx2 : mlp_residual_base)(I, H, N, th, xt, y, r, e, bound);
 }
 void mlp_jacobian_rows(int I, int H, long N, const double* th, const double* xt, const double* r, const double* e,
                        double* jt, double* sums) {
-  (bipedsym_hardware_fma() ? mlp_jacobian_rows_fma : mlp_jacobian_rows_base)(I, H, N, th, xt, r, e, jt, sums);
+  (bipedsym_hardware_avx2() ? mlp_jacobian_rows_avx2 : mlp_jacobian_rows_base)(I, H, N, th, xt, r, e, jt, sums);
 }
 void gram(int R, long N, const double* A, double* G) {
-  (bipedsym_hardware_fma() ? gram_fma : gram_base)(R, N, A, G);
+  (bipedsym_hardware_avx2() ? gram_avx2 : gram_base)(R, N, A, G);
 }
 int chol_solve(int P, const double* A, double mu, const double* b, double* L, double* x, double* lmin,
                double* dmax) {
-  return (bipedsym_hardware_fma() ? chol_solve_fma : chol_solve_base)(P, A, mu, b, L, x, lmin, dmax);
+  return (bipedsym_hardware_avx2() ? chol_solve_avx2 : chol_solve_base)(P, A, mu, b, L, x, lmin, dmax);
 }
 """
+
+_BASE_C = '#define KNAME(f) f##_base\n#include "mlp_kernel.h"\n'
+_AVX2_C = '#pragma GCC target("avx2")\n#define KNAME(f) f##_avx2\n#include "mlp_kernel.h"\n'
 
 _FLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd")
 if platform.machine() in ("x86_64", "AMD64"):
@@ -354,19 +353,19 @@ def build(vector_exp: bool = True, extra_flags: tuple[str, ...] = ()) -> ctypes.
 
     def write_dispatched(tmp: Path) -> list[Path]:
         (tmp / "mlp_kernel.h").write_text(_MLP_C)
-        (tmp / "base.c").write_text('#define KNAME(f) f##_base\n#include "mlp_kernel.h"\n')
-        (tmp / "fma.c").write_text('#pragma GCC target("avx2,fma")\n'
-                                   '#define KNAME(f) f##_fma\n#include "mlp_kernel.h"\n')
+        (tmp / "base.c").write_text(_BASE_C)
+        (tmp / "avx2.c").write_text(_AVX2_C)
         (tmp / "dispatch.c").write_text(_DISPATCH_C)
-        return [tmp / "base.c", tmp / "fma.c", tmp / "dispatch.c"]
+        return [tmp / "base.c", tmp / "avx2.c", tmp / "dispatch.c"]
 
     flags = (*_FLAGS, *arch_flags(), *extra_flags)
     if portable():
-        # Generic x86-64 code plus an AVX2 + FMA copy, picked at load time by the CPU; both give the
-        # same bits (no contraction, fixed-order sums, the only fmas explicit). -DBIPEDSYM_NO_CLONES
+        # Generic x86-64 code plus an AVX2 copy, picked at load time by the CPU; both give the same
+        # bits (no contraction, fixed-order sums). -DBIPEDSYM_NO_CLONES
         # (tests) builds the one copy the flags ask for.
         single = platform.machine() not in ("x86_64", "AMD64") or "-DBIPEDSYM_NO_CLONES" in extra_flags
-        return load_library("mlp_kernel_portable", [_MLP_C, _DISPATCH_C], write_sources if single else write_dispatched,
+        sources = write_sources if single else write_dispatched
+        return load_library("mlp_kernel_portable", [_MLP_C, _DISPATCH_C, _BASE_C, _AVX2_C], sources,
                             (*flags, "-DBIPEDSYM_PORTABLE"), hint=_HINT)
     if vector_exp:
         try:
@@ -389,10 +388,6 @@ def _library(mode: str, vector_exp: bool, extra_flags: tuple[str, ...]) -> ctype
     lib.gram.argtypes = [ctypes.c_int, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p]
     lib.chol_solve.restype = ctypes.c_int
     lib.chol_solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_double] + [ctypes.c_void_p] * 5
-    if hasattr(lib, "bipedsym_hardware_fma") and not lib.bipedsym_hardware_fma():
-        warnings.warn("this CPU has no AVX2/FMA: the portable LM kernels emulate their fused multiply-adds in libm "
-                      "(the same results, several times slower training); BIPEDSYM_BUILD=native trains faster here, "
-                      "with results reproducible on this machine only", RuntimeWarning, stacklevel=3)
     return lib
 
 
@@ -418,7 +413,8 @@ def available() -> bool:
     return _available(build_mode())
 
 
-def chol_solve(a: np.ndarray, mu: float, b: np.ndarray) -> tuple[np.ndarray, int, float, float]:
+def chol_solve(a: np.ndarray, mu: float, b: np.ndarray, lib: ctypes.CDLL | None = None
+               ) -> tuple[np.ndarray, int, float, float]:
     """The portable damped solve: x of (a + mu I) x = -b by the kernels' sequential Cholesky.
 
     Parameters
@@ -426,6 +422,7 @@ def chol_solve(a: np.ndarray, mu: float, b: np.ndarray) -> tuple[np.ndarray, int
     a : array (P, P), float64, symmetric
     mu : float
     b : array (P,), float64
+    lib : the loaded kernels to use (default `library()`; tests pass a build of their own)
 
     Returns
     -------
@@ -442,7 +439,7 @@ def chol_solve(a: np.ndarray, mu: float, b: np.ndarray) -> tuple[np.ndarray, int
         raise ValueError(f"chol_solve needs a (P, P) and b (P,), got {a.shape} and {b.shape}")
     work, x = np.empty((n, n)), np.empty(n)
     l_min, d_max = ctypes.c_double(), ctypes.c_double()
-    info = library().chol_solve(n, a.ctypes.data, float(mu), b.ctypes.data, work.ctypes.data, x.ctypes.data,
+    info = (lib or library()).chol_solve(n, a.ctypes.data, float(mu), b.ctypes.data, work.ctypes.data, x.ctypes.data,
                                 ctypes.byref(l_min), ctypes.byref(d_max))
     return x, int(info), l_min.value, d_max.value
 

@@ -26,6 +26,7 @@ import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
+from decimal import Decimal
 from pathlib import Path
 
 import numpy as np
@@ -218,10 +219,14 @@ class MLP(torch.nn.Module):
             for p in self.parameters():
                 p.copy_(uniform(p.shape, 0.1))
             return
-        mag = 0.7 * h ** (1.0 / i)
-        w = torch.randn((h, i), generator=gen, dtype=torch.float64)
-        # Row norms and the bias grid in plain Python: torch's vectorised norm and linspace round
-        # differently by CPU (linspace measured to), and the initial point decides LM's whole path.
+        # MATLAB's initnw: row directions from uniform draws (rands, normalised rows), magnitude
+        # 0.7 h^(1/i). Everything here is exact or correctly rounded in software, the same bits on
+        # every CPU: torch.rand is built from integer bits (randn would go through libm's log and
+        # cos, and a float power through libm's pow, whose last bits glibc picks by CPU); the row
+        # norms and the bias grid in plain Python, since torch's vectorised norm and linspace round
+        # differently by CPU (linspace measured to) -- and the initial point decides LM's whole path.
+        mag = 0.7 * float(Decimal(h) ** (Decimal(1) / Decimal(i)))
+        w = uniform((h, i), 1.0)
         norms = torch.tensor([[max(math.sqrt(math.fsum(v * v for v in row)), 1e-12)] for row in w.tolist()],
                              dtype=torch.float64)
         w = mag * w / norms
@@ -580,8 +585,15 @@ class NARXNetwork:
         X = finite_array(X, "X")
         if X.ndim != 2 or X.shape[1] != self.n_features_in_:
             raise ValueError(f"X must be (N, {self.n_features_in_}), got shape {X.shape}")
-        with torch.no_grad():
-            out = self.model_(torch.from_numpy(self.x_scaler_.transform(X))).numpy()
+        xn = self.x_scaler_.transform(X)
+        if mlp_kernel.portable() and mlp_kernel.available() and len(xn):
+            # the kernels' forward pass: the same bits on every CPU (torch's tanh and matmul are not)
+            k = mlp_kernel.MLPKernel(xn.T, np.zeros(len(xn)), int(self.n_hidden))
+            k.residual(torch.nn.utils.parameters_to_vector(self.model_.parameters()).detach().numpy().copy())
+            out = k.e.copy()
+        else:
+            with torch.no_grad():
+                out = self.model_(torch.from_numpy(xn)).numpy()
         return self.y_scaler_.inverse_transform(out)
 
     def save(self, path) -> Path:
