@@ -47,6 +47,9 @@ def test_a_damaged_library_is_detected_and_rebuilt(cache, damage):
         lib.write_bytes(other.read_bytes())
     else:
         lib.with_suffix(".sha256").unlink()
+    assert not cbuild._recorded(lib)
+    # the record check alone (no loading) finds the damage and rebuilds the library
+    assert cbuild.shared_library("ok", ["v1"], _sources(), ["-O2"]) == lib and lib.read_bytes() == good
     dll = cbuild.load_library("ok", ["v1"], _sources(), ["-O2"])
     dll.f.restype = ctypes.c_int
     assert dll.f() == 3 and cbuild._recorded(lib)
