@@ -169,12 +169,19 @@ class WalkingController:
     simulation's sample period, s (the held damping differentiates over it; default
     `bipedsym.sim.run.SAMPLE_DT`, simulate's default). The terrain is read (the swing path clears
     it); the state is the simulator's (q, qd), nothing is estimated.
+
+    This class is the readable reference. `simulate` (compiled backend, one robot) runs the same
+    logic compiled to C instead (`bipedsym.control.compiled_walking`, the same operations in the
+    same order: the same bits, tests/test_compiled_controller.py), controller and samples in one C
+    loop; the state machine is copied in before the run and back after it, so the attributes read
+    the same either way. `compiled=False` keeps the Python path (this `__call__`, once per sample);
+    so does a subclass, whose methods the C code would not know.
     """
 
     name = "simbicon-point-foot-swing-path"
 
     def __init__(self, p: Params, terrain: Terrain, gains: WalkGains | None = None, *, stance: int = 0,
-                 sample_dt: float = SAMPLE_DT):
+                 sample_dt: float = SAMPLE_DT, compiled: bool = True):
         gains = WalkGains() if gains is None else gains
         for name, value, kind in (("p", p, Params), ("terrain", terrain, Terrain), ("gains", gains, WalkGains)):
             if not isinstance(value, kind):
@@ -184,6 +191,9 @@ class WalkingController:
             raise ValueError(f"stance == {stance!r}, must be 0 (left) or 1 (right)")
         self.p, self.terrain, self.gains = p, terrain, gains
         self.sample_dt = _SAMPLE_PERIOD.check("sample_dt", sample_dt, "s", "the simulation's sample period")
+        if not isinstance(compiled, bool | np.bool_):
+            raise TypeError(f"compiled must be True or False, got {compiled!r}")
+        self.compiled = bool(compiled)
         self.stance = int(stance)
         self.t_switch = 0.0
         self.steps = 0
@@ -324,6 +334,18 @@ class WalkingController:
         kp[2 + s], kd[2 + s] = g.kp_knee, g.kd_knee
         ff[2 + s] = -g.kd_knee_slow * rate[ks]
         return JointCommand(target, kp, kd, ff, lim)
+
+    def compiled_controller(self):
+        """This controller as C code for simulate's compiled loop, with its current state (a
+        `bipedsym.sim.compiled.CompiledController`, whose `finish()` copies the state back), or None
+        for the Python path: `compiled=False`, or a subclass."""
+        if not self.compiled or type(self) is not WalkingController:
+            return None
+        from bipedsym.control.compiled_walking import CompiledWalking
+        from bipedsym.sim.compiled import CompiledController
+
+        c = CompiledWalking(self)
+        return CompiledController(c.function, c.state, lambda: c.store(self), keep=c)
 
     def describe(self) -> dict:
         """Name and gains, JSON-ready (recorded in a data set's metadata)."""

@@ -15,12 +15,18 @@ with info = [max penetration L, sliding L, max penetration R, sliding R, x_tipL,
 A batch entry point runs B robots (inputs and outputs stacked row-wise) split across OpenMP threads.
 A rows entry point (`CompiledSample.rows`) runs one robot's next sample in place in its recorded
 arrays (state row k in, row k + 1 out), so a simulation loop copies no state in or out.
+A loop entry point (`RowSampler.loop`) runs many such samples per call with a controller compiled
+to C (`CompiledController`, e.g. the walking controller's `bipedsym.control.compiled_walking`):
+the controller, the sample, the stop conditions and the terrain windows, with no Python between
+samples.
 """
 
 from __future__ import annotations
 
 import ctypes
 import os
+from collections.abc import Callable
+from dataclasses import dataclass
 from functools import cache, partial
 from pathlib import Path
 
@@ -31,7 +37,7 @@ from bipedsym.cbuild import arch_flags, build_mode, load_library
 from bipedsym.model import backends
 from bipedsym.model.equations import N_PARAMS
 from bipedsym.model.ops import CasadiOps
-from bipedsym.sim.ground import ContactParams
+from bipedsym.sim.ground import WINDOW, ContactParams
 from bipedsym.sim.integrators import INTEGRATORS
 from bipedsym.sim.vector_field import (
     N_COMMAND,
@@ -39,9 +45,12 @@ from bipedsym.sim.vector_field import (
     N_FORCES,
     N_INFO,
     N_JOINTS,
+    N_Q,
     N_STATE,
     N_STEP_INFO,
     N_WINDOWS,
+    PENETRATION,
+    TIP_X,
     Q,
     contact_update,
     vector_field,
@@ -109,6 +118,7 @@ def sample_function(n_sub: int, integrator: str, dt: float) -> ca.Function:
 _BATCH_C = r"""
 #include <math.h>
 #include <stdlib.h>
+#include <string.h>
 typedef long long int casadi_int;
 int sample(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 int sample_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
@@ -179,6 +189,85 @@ int sample_next(sample_rows_t* r) {
     if (!isfinite(res[0][i])) return 2;
   return 0;
 }
+
+/* A controller compiled to C: writes the command (20,) for time t and the state (q, qd); returns 0,
+   or nonzero when it has no valid command (the loop stops before the sample). */
+typedef int (*control_fn)(void* state, double t, const double* q, const double* qd, double* command);
+
+/* simulate's loop for one robot and a compiled controller (`SampleLoop`): per sample k, the
+   controller at t = k sample_dt on row k, `sample_next`, the stop conditions of _Stopper.check in
+   its order, and the terrain windows of the tips' new positions, until rows->k == k_end or a stop. */
+typedef struct {
+  sample_rows_t* rows;
+  control_fn control;
+  void* control_state;
+  double* command;        /* rows->command, written */
+  double* windows;        /* rows->windows, written */
+  const double* terrain;  /* (n_points, 2) */
+  casadi_int n_points;
+  casadi_int iL, iR;      /* the starts of the windows in `windows` (Terrain.window_start) */
+  casadi_int k_end;
+  double sample_dt, min_height, max_penetration, max_tilt;
+} sample_loop_t;
+
+/* bisect.bisect_right over the terrain's x. */
+static casadi_int terrain_bisect(const double* pts, casadi_int n, double x) {
+  casadi_int lo = 0, hi = n;
+  while (lo < hi) {
+    casadi_int mid = (lo + hi) / 2;
+    if (x < pts[2 * mid]) hi = mid; else lo = mid + 1;
+  }
+  return lo;
+}
+
+/* Terrain.window_start */
+static casadi_int window_start(const sample_loop_t* L, double x) {
+  casadi_int i = terrain_bisect(L->terrain, L->n_points, x) - 2;
+  i = i < 0 ? 0 : i;
+  return i > L->n_points - %(window)d ? L->n_points - %(window)d : i;
+}
+
+/* Whether _Stopper.check ends the run after the sample whose new state is x and info row info. */
+static int stops(const sample_loop_t* L, const double* x, const double* info) {
+  const double* xs = L->terrain;
+  const casadi_int last = L->n_points - %(window)d, iL = L->iL, iR = L->iR;
+  const double tip_L = info[%(tip_L)d], tip_R = info[%(tip_R)d];
+  if (info[%(pen_L)d] > L->max_penetration || info[%(pen_R)d] > L->max_penetration) return 1;
+  if (0 < iL && iL < last && !(xs[2 * iL] <= tip_L && tip_L <= xs[2 * (iL + %(window)d - 1)])) return 1;
+  if (0 < iR && iR < last && !(xs[2 * iR] <= tip_R && tip_R <= xs[2 * (iR + %(window)d - 1)])) return 1;
+  casadi_int i = terrain_bisect(xs, L->n_points, x[0]) - 1; /* Terrain.segment_index */
+  i = i < 0 ? 0 : i;
+  i = i > L->n_points - 2 ? L->n_points - 2 : i;
+  const double x0 = xs[2 * i], y0 = xs[2 * i + 1], x1 = xs[2 * i + 2], y1 = xs[2 * i + 3];
+  const double height = x[1] - (y0 + (y1 - y0) * (x[0] - x0) / (x1 - x0)); /* line_height */
+  if (height < L->min_height) return 1;
+  if (fabs(x[2]) > L->max_tilt) return 1;
+  return 0;
+}
+
+/* Returns 0 at k_end; 1 if the generated code failed or the rows ran out; 2 if the run stops after
+   sample rows->k - 1 (rows->k rows taken: _Stopper.check says how); 4 if the controller gave no
+   command for sample rows->k (not taken). */
+int sample_loop(sample_loop_t* L) {
+  sample_rows_t* r = L->rows;
+  while (r->k < L->k_end) {
+    const casadi_int k = r->k;
+    const double* x = r->x + %(n_state)d * k;
+    if (L->control(L->control_state, (double)k * L->sample_dt, x, x + %(n_q)d, L->command)) return 4;
+    const int err = sample_next(r);
+    if (err == 1 || err == 3) return 1;
+    if (err == 2 || stops(L, x + %(n_state)d, r->info + %(n_info)d * k)) return 2;
+    const double* info = r->info + %(n_info)d * k;
+    const casadi_int jL = window_start(L, info[%(tip_L)d]), jR = window_start(L, info[%(tip_R)d]);
+    if (jL != L->iL || jR != L->iR) {
+      memcpy(L->windows, L->terrain + 2 * jL, sizeof(double) * 2 * %(window)d);
+      memcpy(L->windows + 2 * %(window)d, L->terrain + 2 * jR, sizeof(double) * 2 * %(window)d);
+      L->iL = jL;
+      L->iR = jR;
+    }
+  }
+  return 0;
+}
 """
 
 
@@ -201,7 +290,8 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
         batch_c.write_text(_BATCH_C % {"sizes_in": ", ".join(map(str, SIZES_IN)),
                                        "sizes_out": ", ".join(map(str, SIZES_OUT)), "n_state": N_STATE,
                                        "n_contact": N_CONTACT, "n_forces": N_FORCES, "n_joints": N_JOINTS,
-                                       "n_info": N_INFO})
+                                       "n_info": N_INFO, "n_q": N_Q, "window": WINDOW, "tip_L": TIP_X[0],
+                                       "tip_R": TIP_X[1], "pen_L": PENETRATION[0], "pen_R": PENETRATION[1]})
         return [tmp / "sample.c", batch_c]
 
     # -fno-semantic-interposition: CasADi emits its helpers (casadi_sq, casadi_fmax, ...) as global
@@ -250,6 +340,8 @@ class CompiledSample:
         # No argtypes: ctypes then passes the byref() as is, measurably faster than checking it.
         self._next_fn = self._lib.sample_next
         self._next_fn.restype = ctypes.c_int
+        self._loop_fn = self._lib.sample_loop
+        self._loop_fn.restype = ctypes.c_int
         self._work = (n_arg, n_res, n_iw, n_w)
         self._lib.sample_incref()
 
@@ -310,6 +402,14 @@ class RowSampler:
         # `raw()`: `step` without its checks (1: the generated code failed, 3: no rows left), a C-level
         # partial, for a loop where every 100 ns of Python per sample shows.
         self.raw = partial(cs._next_fn, ctypes.byref(self._rows))
+        self._cs = cs
+
+    def loop(self, controller: CompiledController, terrain_points: np.ndarray, iL: int, iR: int, sample_dt: float,
+             min_height: float, max_penetration: float, max_tilt: float) -> SampleLoop:
+        """A `SampleLoop` over this sampler's rows: `controller` writes its command, the windows of
+        the terrain (`terrain_points` (n, 2) m) starting at points iL, iR are in its windows now; the
+        samples are sample_dt s apart; the fall limits as `bipedsym.sim.run._Stopper` holds them."""
+        return SampleLoop(self, controller, terrain_points, iL, iR, sample_dt, min_height, max_penetration, max_tilt)
 
     @property
     def k(self) -> int:
@@ -323,6 +423,79 @@ class RowSampler:
         if err == 3:
             raise RuntimeError(f"all {self._rows.n} rows of this run are used")
         return err
+
+
+@dataclass(frozen=True)
+class CompiledController:
+    """A controller as C code, for `SampleLoop`.
+
+    `function`: the address of ``int f(void* state, double t, const double* q, const double* qd,
+    double* command)``, which writes the (20,) command layout for the state (q (7,), qd (7,)) at
+    time t, s, and returns 0, or nonzero when it has no valid command; `state`: the address it is
+    handed; `finish()`: called once after the loop, also when it raised (a controller copies its
+    state back into its Python object there); `keep`: what must stay alive while C holds the
+    addresses.
+    """
+
+    function: int
+    state: int
+    finish: Callable[[], None]
+    keep: object = None
+
+
+class _Loop(ctypes.Structure):
+    """sample_loop_t of the C code."""
+
+    _fields_ = [(name, ctypes.c_void_p) for name in ("rows", "control", "control_state", "command", "windows",
+                                                     "terrain")] + [
+        (name, ctypes.c_longlong) for name in ("n_points", "iL", "iR", "k_end")] + [
+        (name, ctypes.c_double) for name in ("sample_dt", "min_height", "max_penetration", "max_tilt")]
+
+
+#: What `SampleLoop.run` returns: the end was reached; the generated code failed (or the rows ran out);
+#: the run stops after the last sample taken (`_Stopper.check` says how); the controller gave no command.
+LOOP_DONE, LOOP_FAILED, LOOP_STOPPED, LOOP_NO_COMMAND = 0, 1, 2, 4
+
+
+class SampleLoop:
+    """simulate's loop in C for one robot and a `CompiledController`, many samples per call.
+
+    Per sample k: the controller at t = k sample_dt on row k of the run's state, the sample
+    (`RowSampler`), the stop conditions of `bipedsym.sim.run._Stopper.check` (a non-finite state,
+    deep penetration, a tip outside its window, a fall), then the terrain windows for the tips'
+    new positions (copied into the sampler's windows, `Terrain.window_start`). The same decisions
+    as the Python loop, so the same rows. `run(k_end)` returns one of LOOP_DONE (k == k_end),
+    LOOP_FAILED, LOOP_STOPPED (the sample k - 1 ends the run: its verdict and message are
+    `_Stopper.check`'s) or LOOP_NO_COMMAND (none for sample k, which is not taken).
+    """
+
+    def __init__(self, sampler: RowSampler, controller: CompiledController, terrain_points: np.ndarray, iL: int,
+                 iR: int, sample_dt: float, min_height: float, max_penetration: float, max_tilt: float):
+        buffers = sampler._arrays["command"], sampler._arrays["windows"]
+        if not all(a.flags.writeable for a in buffers):
+            raise ValueError("SampleLoop writes the sampler's command and windows: they must be writeable")
+        pts = terrain_points
+        if not (isinstance(pts, np.ndarray) and pts.dtype == np.float64 and pts.flags.c_contiguous and pts.ndim == 2
+                and pts.shape[1] == 2 and len(pts) >= WINDOW):
+            raise ValueError(f"SampleLoop terrain points must be a C-contiguous float64 array (n >= {WINDOW}, 2), got "
+                             f"{getattr(pts, 'shape', type(pts).__name__)}")
+        if not (0 <= iL <= len(pts) - WINDOW and 0 <= iR <= len(pts) - WINDOW):
+            raise ValueError(f"SampleLoop window starts must lie in [0, {len(pts) - WINDOW}], got {iL}, {iR}")
+        self.sampler, self.controller, self._points = sampler, controller, pts  # kept alive with the struct
+        self._loop = _Loop(ctypes.addressof(sampler._rows), controller.function, controller.state,
+                           buffers[0].ctypes.data, buffers[1].ctypes.data, pts.ctypes.data, len(pts), iL, iR, 0,
+                           sample_dt, min_height, max_penetration, max_tilt)
+        self._run = partial(sampler._cs._loop_fn, ctypes.byref(self._loop))
+
+    @property
+    def window_starts(self) -> tuple[int, int]:
+        """(iL, iR): the starts of the windows the next sample uses."""
+        return self._loop.iL, self._loop.iR
+
+    def run(self, k_end: int) -> int:
+        """Take samples until `k_end` are taken in all, or the run stops; returns a LOOP_ code."""
+        self._loop.k_end = k_end
+        return self._run()
 
 
 @cache

@@ -12,6 +12,10 @@ A controller returns either four moments (held over the sample) or a `JointComma
 evaluated at every integration step (inside the compiled path). With the paper's point-mass links
 some joint directions have a tiny inertia (about 1.4e-3 kg m^2), so a PD law held for 5 ms is
 unstable at the gains needed to carry the body; evaluated every 0.5 ms it stands the robot up.
+
+A controller that also has a form compiled to C (`compiled_controller()`, as
+`bipedsym.control.walking.WalkingController` has) runs inside the compiled loop instead, with the
+same results: one robot's samples, stop checks and recording in C, no Python between samples.
 """
 
 from __future__ import annotations
@@ -552,16 +556,23 @@ _STOP_INFO = struct.Struct("".join("d" if i in _STOP_ENTRIES else "8x" for i in 
 def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
     """`simulate`'s loop: one robot, the compiled sample integrating in place in the run's arrays.
 
-    Per sample, besides the controller and the C call, only scalar work: the state goes to the
-    controller as two fresh (7,) copies, a `JointCommand` is copied as its 160 bytes, the stop
-    conditions (`_Stopper.check`) are judged on floats unpacked from the rows C just wrote, and the
-    terrain windows are looked up again only when a tip leaves the interval its last lookup holds for.
+    A controller with a compiled form (`compiled_controller()` returns one, as `WalkingController`'s
+    does) runs with the samples in C, many per call (`_run_one_looped`). Otherwise, per sample,
+    besides the controller and the C call, only scalar work: the state goes to the controller as two
+    fresh (7,) copies, a `JointCommand` is copied as its 160 bytes, the stop conditions
+    (`_Stopper.check`) are judged on floats unpacked from the rows C just wrote, and the terrain
+    windows are looked up again only when a tip leaves the interval its last lookup holds for.
     """
     from bipedsym.sim.compiled import compiled_sample
 
     n = len(r.F)
     sampler = compiled_sample(n_sub, integrator, step_dt).rows(
         r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info)
+    form = getattr(r.controller, "compiled_controller", None)
+    compiled = form() if callable(form) else None
+    if compiled is not None:
+        _run_one_looped(r, sampler, compiled, sample_dt, bar)
+        return
     step = sampler.raw
     Xf = r.X.reshape(-1)
     x_bytes, info_bytes = memoryview(r.X).cast("B"), memoryview(r.info).cast("B")
@@ -598,6 +609,54 @@ def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
             bar.update(1)
     else:
         r.k = n
+
+
+#: Samples per call of the compiled loop (about 0.15 s of a walk).
+LOOP_PIECE = 10_000
+
+
+def _run_one_looped(r: _Run, sampler, compiled, sample_dt, bar):
+    """`simulate`'s loop for a controller compiled to C (`controller.compiled_controller()`, a
+    `bipedsym.sim.compiled.CompiledController`): the run in C (`SampleLoop`), LOOP_PIECE samples
+    per call (a progress bar: 1 % of the run), so Python sees an interrupt within a fraction of a
+    second. C judges the stop conditions as `_Stopper.check` does; when it stops, `_Stopper.check`
+    on the same numbers names the outcome."""
+    from bipedsym.sim.compiled import LOOP_DONE, LOOP_NO_COMMAND, LOOP_STOPPED
+
+    n, stop = len(r.F), r.stop
+    loop = sampler.loop(compiled, r.terrain.points, r.iL, r.iR, sample_dt, stop.min_height, stop.max_penetration,
+                        stop.max_tilt)
+    piece = LOOP_PIECE if bar is None else max(1, n // 100)
+    try:
+        while True:
+            k = sampler.k
+            code = loop.run(min(k + piece, n))
+            if bar is not None:
+                bar.update(sampler.k - k)
+            if code == LOOP_DONE and sampler.k < n:
+                continue
+            break
+    finally:
+        compiled.finish()
+        r.iL, r.iR = loop.window_starts
+    k = sampler.k
+    if code == LOOP_DONE:
+        r.k = n
+    elif code == LOOP_STOPPED:
+        k -= 1
+        x, row = r.X[k + 1].tolist(), r.info[k].tolist()
+        iL, iR = loop.window_starts
+        bad = stop.check(all(map(math.isfinite, x)), x[0], x[1], x[2], row[PENETRATION[0]], row[PENETRATION[1]],
+                         row[TIP_X[0]], row[TIP_X[1]], iL, iR, k * sample_dt + sample_dt)
+        if bad is None:
+            raise RuntimeError(f"the compiled loop stopped after sample {k}, where _Stopper.check finds nothing wrong")
+        r.finish(k, bad)
+    elif code == LOOP_NO_COMMAND:
+        cmd = r.cmd
+        JointCommand(*(cmd[COMMAND[name]].tolist() for name in COMMAND_FIELDS))  # raises, naming the bad field
+        raise RuntimeError(f"the compiled controller gave no command at sample {k}: {cmd.tolist()}")
+    else:
+        raise RuntimeError(f"compiled sample function reported an error at sample {k}")
 
 
 def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
