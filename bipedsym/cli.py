@@ -31,9 +31,10 @@ TOML, and every section, key and value is allowed, in the sections the command r
 input files (they exist and are files, not folders), outputs (a file path is not a folder, and
 the folder it goes in exists or can be made: no file in the way, write permission), the optional
 packages the options need (matplotlib for figures, torch for `train`, MuJoCo for `bench`,
-dask.distributed for ``--scheduler``: the message says which ``pip install 'bipedsym[EXTRA]'``
-brings them), and last the Dask scheduler, which must answer within
-`bipedsym.pipeline.dataset.CONNECT_TIMEOUT_S`. Nothing is written by a run that is refused.
+dask.distributed for ``--scheduler``, onnx and onnxruntime for ``export --models``: the message
+says which ``pip install 'bipedsym[EXTRA]'`` brings them), and last the Dask scheduler, which
+must answer within `bipedsym.pipeline.dataset.CONNECT_TIMEOUT_S`. Nothing is written by a run that
+is refused.
 
 An expected failure ends with one line on stderr, ``bipedsym COMMAND: what is wrong``, naming
 the value and what is allowed, and no traceback. Exit status:
@@ -526,6 +527,40 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    """Write what other tools load into one folder, as a whole: every generated function as a C
+    source and header (c/NAME.c, c/NAME.h, CasADi's code generator; the parameter order in each
+    header), the robot for MuJoCo (biped.xml, the benchmark's MJCF), with --models the seven trained
+    networks as one ONNX model (surrogate.onnx, checked against the networks with onnxruntime before
+    it is written), and manifest.json naming every file, input and output with its shape and unit.
+    Other files in the folder are left alone."""
+    sections = settings_in_effect(args)  # export reads no section, but the file is checked
+    if args.models is not None:
+        _needs(("onnx", "onnxruntime"), "export", f"--models {_q(args.models)} (the networks as ONNX)")
+        _needs(("torch", "threadpoolctl"), "train", f"reading the networks of --models {_q(args.models)}")
+        if not args.models.exists():
+            raise UsageError(f"--models {_q(args.models)} does not exist; give the models folder `make train` "
+                             f"writes (results/models)")
+        if not args.models.is_dir():
+            raise UsageError(f"--models {_q(args.models)} is a file; expected the models folder `make train` "
+                             f"writes (results/models)")
+        if not (args.models / "surrogate.json").exists():
+            raise UsageError(f"--models {_q(args.models)} holds no surrogate.json: not a models folder of "
+                             f"`make train`")
+    _output_dir(args.out, "--out")
+    if args.dry_run:
+        return _dry_run(args, sections)
+    from bipedsym.pipeline import export
+
+    surrogate = None
+    if args.models is not None:
+        from bipedsym.learn.surrogate import load_surrogate
+
+        surrogate = _read_input(load_surrogate, args.models)
+    print(export.report(export.write(args.out, surrogate=surrogate, models=args.models)))
+    return 0
+
+
 def cmd_config(args) -> int:
     """Print the settings as TOML: every section and key, each with its meaning, unit and the
     values allowed as a comment; the defaults, or with --config FILE the settings in effect. Every
@@ -626,6 +661,11 @@ def parser() -> argparse.ArgumentParser:
     _setting(b, "--batch", "bench", "batch")
     b.add_argument("--data", type=Path, default=Path("data/walk.npz"),
                    help="data set for the training measurement (skipped when the file is missing)")
+    ex = add("export", cmd_export, "write the generated functions as C, the robot as MJCF and the networks as ONNX")
+    ex.add_argument("--out", type=Path, default=Path("results/export"), help="output folder, written as a whole")
+    ex.add_argument("--models", type=Path, default=None,
+                    help="also write the networks of this models folder (`make train` writes results/models) as "
+                         "surrogate.onnx; needs pip install 'bipedsym[export]' (default: no ONNX)")
     return top
 
 

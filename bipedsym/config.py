@@ -105,6 +105,7 @@ USES: dict[str, tuple[str, ...]] = {
     "robustness": ("params", "contact", "controller", "fall_limits", "dataset", "robustness"),
     "train": ("train",),
     "bench": ("bench",),
+    "export": (),  # C, MJCF and ONNX: the robot of the benchmark, Params() (the C functions take p as an input)
     "config": tuple(TYPES),
 }
 

@@ -52,15 +52,22 @@ def write_all(out: Path) -> list[str]:
         (out / rel).write_bytes(data)
 
     written = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+    arguments = emit.arguments()
     manifest = {
         "generated_by": emit.GENERATOR,
         "note": "GENERATED - DO NOT EDIT. Regenerate with `make derive`.",
         "inputs_sha256": digest,
         "sympy": sp.__version__,
         "casadi": ca.__version__,
+        # the order of the body parameters, the input p of every function (bipedsym.Params.as_array)
+        "parameters": [e["name"] for e in arguments["p"]["elements"]],
         "known": list(constants["KNOWN"]),
         "base_parameters": list(constants["BASE_PARAMETERS"]),
-        "functions": {o.name: {"inputs": list(o.inputs), "output": o.result, "shape": list(o.shape)} for o in outs},
+        "base_parameter_units": [emit.unit_of(e) for e in regressor.base()[1]],
+        # every input by name: its elements in order, each with its unit and meaning
+        "arguments": arguments,
+        "functions": {o.name: {"inputs": list(o.inputs), "output": o.result, "shape": list(o.shape),
+                               "unit": emit.OUTPUT_UNITS[o.name], "doc": o.doc} for o in outs},
         "files": written,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")

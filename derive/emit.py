@@ -32,6 +32,66 @@ INPUTS = {
     "k": (KNOWN, f"(..., {len(KNOWN)}) the regressor's known constants {[s.name for s in KNOWN]}, m and m/s^2"),
 }
 
+#: The unit of each emitted function's output (the manifest's ``unit``; `bipedsym export` copies it).
+#: Entries of a matrix or vector whose rows stand for different coordinates carry different units.
+OUTPUT_UNITS = {
+    "mass_matrix": "A[i, j]: kg where i and j are both positions (x0, y0), kg m where one is an angle, "
+                   "kg m^2 where both are",
+    "rhs": "N in the rows of x0, y0; N m in the rows of the angles",
+    "foot_positions": "m",
+    "foot_velocities": "m/s",
+    "foot_jacobian": "1 (m/m) in the columns of x0, y0; m/rad in the columns of the angles",
+    "joint_positions": "m",
+    "center_of_mass": "m",
+    "center_of_mass_velocity": "m/s",
+    "kinetic_energy": "J",
+    "potential_energy": "J",
+    "energy": "J",
+    "regressor": "Y[i, j] theta[j] in N (rows x0, y0) or N m (rows of the angles); "
+                 "theta's units in base_parameter_units",
+    "regressor_known": "N in the rows of x0, y0; N m in the rows of the angles",
+    "momentum_regressor": "Y_p[i, j] theta[j] in kg m/s (rows x0, y0) or kg m^2/s (rows of the angles)",
+    "force_regressor": "Y_f[i, j] theta[j] in N (rows x0, y0) or N m (rows of the angles)",
+    "base_parameters": "per entry, in base_parameter_units",
+}
+
+
+def _entries_of(name: str) -> list[dict[str, str]]:
+    """The elements of input `name`: each one's symbol name, unit and meaning, in order."""
+    by_name = {e.name: e for e in PARAMETERS}
+    entries = {"q": COORDINATES, "qd": COORDINATES, "qdd": COORDINATES, "M": MOMENTS, "F": FORCES,
+               "p": PARAMETERS, "k": tuple(by_name[s.name] for s in KNOWN)}[name]
+    suffix = {"qd": "/s", "qdd": "/s^2"}.get(name, "")
+    prefix = {"qd": "rate of change of the ", "qdd": "second derivative of the "}.get(name, "")
+    return [{"name": str(s), "unit": e.unit + suffix, "meaning": prefix + e.meaning}
+            for s, e in zip(INPUTS[name][0], entries, strict=True)]
+
+
+def arguments() -> dict[str, dict]:
+    """Every input of the emitted functions, for the manifest: its doc, size and elements in order
+    (for ``p``: the body parameters, the order `bipedsym.Params.as_array` gives them)."""
+    return {name: {"doc": doc, "size": len(symbols), "elements": _entries_of(name)}
+            for name, (symbols, doc) in INPUTS.items()}
+
+
+#: The SI unit of each body parameter, as a SymPy product of base units (for `unit_of`).
+_KG, _M, _S = sp.symbols("kg m s", positive=True)
+_PARAMETER_UNITS = {"m": _M, "kg": _KG, "m/s^2": _M / _S**2, "kg m^2": _KG * _M**2}
+
+
+def unit_of(expr: sp.Expr) -> str:
+    """The unit of a polynomial in the body parameters, e.g. 'kg m^2' for I0 + 2*m1*r0**2; every term
+    must have the same one."""
+    units = {e.name: _PARAMETER_UNITS[e.unit] for e in PARAMETERS}
+    found = set()
+    for term in sp.Add.make_args(sp.expand(expr)):
+        _, product = term.as_coeff_Mul()
+        found.add(sp.powsimp(product.subs({s: units[s.name] for s in product.free_symbols})))
+    if len(found) != 1:
+        raise ValueError(f"{expr} mixes units {sorted(map(str, found))}")
+    powers = found.pop().as_powers_dict()
+    return " ".join(str(b) if e == 1 else f"{b}^{e}" for b in (_KG, _M, _S) if (e := powers.get(b, 0)))
+
 
 @dataclass(frozen=True)
 class Output:

@@ -46,6 +46,7 @@ def _argv(command: str, tmp: Path, data: Path) -> list[str]:
         "robustness": ["--dry-run", "--out", str(tmp / "out" / "rob.json")],
         "train": ["--dry-run", "--data", str(data), "--out-dir", str(tmp / "out" / "results")],
         "bench": ["--dry-run", "--out", str(tmp / "out" / "bench.json"), "--data", str(tmp / "none.npz")],
+        "export": ["--dry-run", "--out", str(tmp / "out" / "export")],
     }[command]
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from bipedsym import __version__, _io
 from bipedsym._settings import Settings, integer
 from bipedsym.cbuild import BUILDS
+from bipedsym.model.mjcf import mjcf
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import ContactParams, Terrain
 from bipedsym.sim.run import JointCommand, simulate
@@ -138,41 +139,6 @@ def bench_compiled(p: Params, repeats: int, batch: int, n_samples: int = 2000) -
             steps = 10 * calls * b
             out[f"{integrator}_batch{b}"] = {"substeps_per_s": steps / wall, "us_per_substep": wall / steps * 1e6}
     return out
-
-
-def mjcf(p: Params, integrator: str, step_dt: float) -> str:
-    """MJCF of the point-mass biped in the x-z plane; inertias 1e-6 kg m^2 (MuJoCo needs > 0)."""
-    tiny = "1e-6 1e-6 1e-6"
-
-    def leg(side):
-        return f"""
-      <body name="thigh_{side}" pos="0 0 {-p.r0}">
-        <joint name="hip_{side}" type="hinge" axis="0 1 0"/>
-        <inertial pos="0 0 {-p.r1}" mass="{p.m1}" diaginertia="{tiny}"/>
-        <body name="shank_{side}" pos="0 0 {-p.l1}">
-          <joint name="knee_{side}" type="hinge" axis="0 1 0"/>
-          <inertial pos="0 0 {-p.r2}" mass="{p.m2}" diaginertia="{tiny}"/>
-          <geom name="tip_{side}" type="sphere" size="0.005" pos="0 0 {-p.l2}" contype="1" conaffinity="0"/>
-        </body>
-      </body>"""
-
-    actuators = "".join(
-        f'<position joint="{j}" kp="{KP}" kv="{KD}"/>' for j in ("hip_L", "hip_R", "knee_L", "knee_R")
-    )
-    return f"""
-<mujoco model="bipedsym five-link">
-  <option timestep="{step_dt}" integrator="{integrator}" gravity="0 0 {-p.g}"/>
-  <worldbody>
-    <geom name="floor" type="plane" size="100 100 0.1" contype="0" conaffinity="1"/>
-    <body name="torso" pos="0 0 0">
-      <joint name="x0" type="slide" axis="1 0 0"/>
-      <joint name="y0" type="slide" axis="0 0 1"/>
-      <joint name="alpha" type="hinge" axis="0 1 0"/>
-      <inertial pos="0 0 0" mass="{p.m0}" diaginertia="{tiny}"/>{leg("L")}{leg("R")}
-    </body>
-  </worldbody>
-  <actuator>{actuators}</actuator>
-</mujoco>"""
 
 
 def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000) -> dict:
