@@ -271,6 +271,24 @@ int sample_loop(sample_loop_t* L) {
 """
 
 
+# The generated code compiled through this file: CasADi's fmin and fmax calls become inline code
+# (about 50 library calls per substep otherwise, ~8 % of a sample). For ordered operands they are
+# what x86-64 glibc's fmin and fmax compute, the minsd and maxsd instructions (x < y ? x : y, and
+# y when both are zeros), so the same bits as the library calls there; a NaN goes to the library.
+_SAMPLE_C = r"""
+#include <math.h>
+static inline double bipedsym_fmin(double x, double y) {
+  return !isnan(x) && !isnan(y) ? (x < y ? x : y) : (fmin)(x, y);
+}
+static inline double bipedsym_fmax(double x, double y) {
+  return !isnan(x) && !isnan(y) ? (x > y ? x : y) : (fmax)(x, y);
+}
+#define fmin(x, y) bipedsym_fmin(x, y)
+#define fmax(x, y) bipedsym_fmax(x, y)
+#include "sample.c"
+"""
+
+
 def _key_parts(n_sub: int, integrator: str, dt: float) -> list[bytes | str]:
     here = Path(__file__).resolve().parent
     sources = ("sim/compiled.py", "sim/vector_field.py", "sim/ground.py", "sim/integrators.py", "model/ops.py")
@@ -292,12 +310,17 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
                                        "n_contact": N_CONTACT, "n_forces": N_FORCES, "n_joints": N_JOINTS,
                                        "n_info": N_INFO, "n_q": N_Q, "window": WINDOW, "tip_L": TIP_X[0],
                                        "tip_R": TIP_X[1], "pen_L": PENETRATION[0], "pen_R": PENETRATION[1]})
-        return [tmp / "sample.c", batch_c]
+        sample_c = tmp / "sample_inline.c"
+        sample_c.write_text(_SAMPLE_C)
+        return [sample_c, batch_c]
 
     # -fno-semantic-interposition: CasADi emits its helpers (casadi_sq, casadi_fmax, ...) as global
     # functions, which -fPIC alone must call through the PLT, one call per x*x; inlined, a sample
     # takes ~20% less time, with the same results (-ffp-contract=off keeps every rounding as written).
-    flags = ["-O3", *arch_flags(), "-ffp-contract=off", "-fno-semantic-interposition", "-fopenmp"]
+    # -fno-math-errno: sqrt without its errno branch; -fno-plt: sin and cos called through the GOT,
+    # not a PLT stub; together ~5 % of a sample, the same results (no operation changes).
+    flags = ["-O3", *arch_flags(), "-ffp-contract=off", "-fno-semantic-interposition", "-fno-math-errno", "-fno-plt",
+             "-fopenmp"]
     return load_library(f"sample_{integrator}_{n_sub}", _key_parts(n_sub, integrator, dt), write_sources, flags,
                         hint=", or simulate with backend='numpy' (no compiler needed, ~50x slower)")
 
