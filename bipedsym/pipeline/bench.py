@@ -2,11 +2,15 @@
 
 Measures (wall clock, best of `repeats`):
 
-1. the paper's 60 s at 5 ms samples through `simulate` (controller in Python included);
+1. the paper's 60 s at 5 ms samples through `simulate`: a PD posture controller, and the data
+   set's walk with the walking controller included (compiled to C, in both builds, and its Python
+   reference, `WalkingController(..., compiled=False)`, once per sample);
 2. substeps per second of the compiled sample function, one robot and a batch;
 3. the same 7-DOF point-mass robot in MuJoCo (an MJCF built to match: planar slide-slide-hinge
    base, hinge hips and knees, tiny rotational inertia since MuJoCo needs some, sphere tips against
-   a ground plane, PD position actuators), same step, `mujoco.rollout`, one robot and a batch;
+   a ground plane, PD position actuators), same step, `mujoco.rollout`, one robot and a batch, and
+   one rollout of the walk's number of RK4 steps (120,000 for 60 s at 0.5 ms) of the standing robot:
+   the walk, controller and contact included, against MuJoCo integrating the same steps;
 4. training the paper's seven networks (three initialisations each, LM, all CPUs) on the data set,
    with the compiled LM kernels and with the torch path, interleaved run by run.
 
@@ -78,30 +82,36 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
         wall = _best(repeats, simulate, *args, duration, integrator=integrator, step_dt=step_dt)
         out[integrator] = {"wall_s": wall, "duration_s": duration, "step_dt": step_dt,
                            "controller": "PD posture controller"}
-    # The paper's walk: the walking controller (Python, once per sample) on the data set's terrain.
+    # The paper's walk on the data set's terrain: the walking controller compiled to C, run with the
+    # samples in simulate's C loop, in both builds; and its Python reference, once per sample.
     from bipedsym.control.walking import WalkingController, start_state
     from bipedsym.pipeline import dataset
 
     settings = dataset.DatasetSettings(duration=duration)
     walk_terrain = dataset.make_terrain(settings, WalkingController(p, terrain).gains.speed)
     q0, qd0 = start_state(p, walk_terrain)
-    walls: dict[str, list[float]] = {mode: [] for mode in BUILDS}
-    digests = {}
+    variants = {f"walk_{mode}" if mode != "portable" else "walk": (mode, True) for mode in BUILDS}
+    variants["walk_python_controller"] = ("portable", False)
+    walls: dict[str, list[float]] = {key: [] for key in variants}
+    runs = {}
     for _ in range(repeats):
-        for mode in BUILDS:  # interleaved, the same walk in both builds
+        for key, (mode, compiled) in variants.items():  # interleaved, the same walk each way
             with _build(mode):
                 simulate(p, walk_terrain, WalkingController(p, walk_terrain), q0, qd0, 0.1)  # compile / warm
-                controller = WalkingController(p, walk_terrain)
+                controller = WalkingController(p, walk_terrain, compiled=compiled)
                 t0 = time.perf_counter()
                 traj = simulate(p, walk_terrain, controller, q0, qd0, duration)
-                walls[mode].append(time.perf_counter() - t0)
-                digests[mode] = hashlib.sha256(traj.q.tobytes() + traj.qd.tobytes()).hexdigest()
-    for mode in BUILDS:
-        key = "walk" if mode == "portable" else f"walk_{mode}"
-        out[key] = {"wall_s": min(walls[mode]), "duration_s": duration, "step_dt": 0.0005, "outcome": str(traj.outcome),
-                    "simulated_s": float(traj.t[-1]), "build": mode, "sha256_q_qd": digests[mode],
-                    "controller": f"walking controller (the data set's), {mode} build"}
-    out["walk_native"]["same_trajectory_as_portable"] = digests["native"] == digests["portable"]
+                walls[key].append(time.perf_counter() - t0)
+                runs[key] = traj, hashlib.sha256(traj.q.tobytes() + traj.qd.tobytes()).hexdigest()
+    for key, (mode, compiled) in variants.items():
+        traj, digest = runs[key]
+        how = "compiled to C" if compiled else "in Python, once per sample"
+        out[key] = {"wall_s": min(walls[key]), "duration_s": duration, "step_dt": 0.0005, "outcome": str(traj.outcome),
+                    "simulated_s": float(traj.t[-1]), "build": mode, "sha256_q_qd": digest,
+                    "controller": f"walking controller (the data set's) {how}, {mode} build"}
+    digests = {key: digest for key, (_, digest) in runs.items()}
+    out["walk_native"]["same_trajectory_as_portable"] = digests["walk_native"] == digests["walk"]
+    out["walk_python_controller"]["same_trajectory_as_compiled"] = digests["walk_python_controller"] == digests["walk"]
     return out
 
 
@@ -141,7 +151,10 @@ def bench_compiled(p: Params, repeats: int, batch: int, n_samples: int = 2000) -
     return out
 
 
-def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000) -> dict:
+def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000, walk_steps: int = 120_000) -> dict:
+    """MuJoCo rollouts of the standing robot: steps per second for each integrator and step, one
+    robot (`nstep` steps) and a batch; and, as ``rk4_0.5ms_walk``, the wall time of one rollout of
+    `walk_steps` RK4 steps at 0.5 ms (the 60 s walk's number of steps)."""
     import mujoco
     from mujoco import rollout
 
@@ -168,6 +181,11 @@ def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000) -> dic
             wall = _best(repeats, rollout.rollout, model, datas, init, control, nstep=n)
             key = f"{integrator.lower()}_{step_dt * 1e3:g}ms_batch{b}"
             out[key] = {"steps_per_s": n * b / wall, "us_per_step": wall / (n * b) * 1e6}
+        if integrator == "RK4" and step_dt == 0.0005:  # as many steps as the walk takes
+            control = np.tile(ctrl, (1, walk_steps, 1))
+            wall = _best(repeats, rollout.rollout, model, data, state[None], control, nstep=walk_steps)
+            out["rk4_0.5ms_walk"] = {"steps_per_s": walk_steps / wall, "us_per_step": wall / walk_steps * 1e6,
+                                     "wall_s": wall, "steps": walk_steps}
         # sanity: the MuJoCo robot stands too (its torso height after the rollout)
         final = rollout.rollout(model, data, state[None], np.tile(ctrl, (1, 4000, 1)), nstep=4000)[0][0, -1]
         out[f"{integrator.lower()}_{step_dt * 1e3:g}ms_height_after_2s_m"] = float(final[1 + 1])
@@ -225,8 +243,9 @@ def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.rep
         "simulate_60s": bench_simulate(p, repeats),
         "compiled": bench_compiled(p, repeats, batch),
     }
+    walk = result["simulate_60s"]["walk"]
     try:
-        result["mujoco"] = bench_mujoco(p, repeats, batch)
+        result["mujoco"] = bench_mujoco(p, repeats, batch, walk_steps=round(walk["duration_s"] / walk["step_dt"]))
     except ImportError:
         result["mujoco"] = None
     result["training"] = None if data is None else bench_training(data, repeats)
@@ -237,6 +256,10 @@ def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.rep
             f"rk4_0.5ms_batch{batch}": c[f"rk4_batch{batch}"]["substeps_per_s"]
             / m[f"rk4_0.5ms_batch{batch}"]["steps_per_s"],
             "euler_0.5ms_single": c["euler_batch1"]["substeps_per_s"] / m["euler_0.5ms_batch1"]["steps_per_s"],
+            # the whole walk, controller and contact included, against MuJoCo's rollout of as many steps
+            "walk_60s_vs_mujoco_rk4_steps": m["rk4_0.5ms_walk"]["wall_s"] / walk["wall_s"],
+            "walk_60s_python_controller_vs_mujoco_rk4_steps": m["rk4_0.5ms_walk"]["wall_s"]
+            / result["simulate_60s"]["walk_python_controller"]["wall_s"],
         }
     _io.write_files({out: _io.json_bytes(result), out.with_suffix(".md"): markdown(result).encode()})
     return result
@@ -292,6 +315,15 @@ def markdown(r: dict) -> str:
         f"euler_0.5ms_batch{batch}")
     if "euler_1ms_batch1" in m:
         rows.append(f"| (MuJoCo Euler at 1 ms, one robot) | | {m['euler_1ms_batch1']['steps_per_s'] / 1e3:.0f} k/s | |")
+    if "rk4_0.5ms_walk" in m:
+        mj, steps = m["rk4_0.5ms_walk"]["wall_s"], m["rk4_0.5ms_walk"]["steps"]
+        for key, what in (("walk", "walking controller compiled to C"),
+                          ("walk_python_controller", "walking controller in Python")):
+            if key in s:
+                w = s[key]
+                rows.append(f"| {w['duration_s']:g} s walk ({what}, contact, {steps:,} RK4 steps) against MuJoCo's "
+                            f"rollout of {steps:,} RK4 steps of the standing robot | {w['wall_s']:.3f} s | {mj:.3f} s "
+                            f"| **{mj / w['wall_s']:.1f}×** |")
     for k, v in s.items():
         note = "" if v.get("outcome", "ok") == "ok" else f", {v['outcome']} after {v['simulated_s']:.1f} s"
         rows.append(f"| {v['duration_s']:g} s at 5 ms samples through `simulate` ({k}, {v['controller']}{note}) "

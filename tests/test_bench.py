@@ -1,0 +1,52 @@
+"""`bipedsym bench`: the walk-against-MuJoCo rows (the 60 s walk, controller included, against a
+MuJoCo rollout of as many RK4 steps of the standing robot)."""
+
+from __future__ import annotations
+
+import pytest
+
+from bipedsym import Params
+from bipedsym.pipeline import bench
+
+
+def _result(walk_s=0.16, python_s=0.35, mujoco_s=1.8, steps=120_000):
+    walk = {"duration_s": 60.0, "step_dt": 0.0005, "outcome": "ok", "simulated_s": 60.0}
+    rate = {"substeps_per_s": 8e5, "us_per_substep": 1.25}
+    mj_rate = {"steps_per_s": 6e4, "us_per_step": 16.0}
+    return {
+        "simulate_60s": {
+            "rk4": {"wall_s": 0.2, "duration_s": 60.0, "step_dt": 0.0005, "controller": "PD posture controller"},
+            "walk": dict(walk, wall_s=walk_s, controller="walking controller compiled to C"),
+            "walk_python_controller": dict(walk, wall_s=python_s, controller="walking controller in Python"),
+        },
+        "compiled": {"rk4_batch1": rate, "rk4_batch8": rate, "euler_batch1": rate, "euler_batch8": rate},
+        "mujoco": {"version": "x", "rk4_0.5ms_batch1": mj_rate, "rk4_0.5ms_batch8": mj_rate,
+                   "euler_0.5ms_batch1": mj_rate, "euler_0.5ms_batch8": mj_rate,
+                   "rk4_0.5ms_walk": dict(mj_rate, wall_s=mujoco_s, steps=steps)},
+        "ratios": {"walk_60s_vs_mujoco_rk4_steps": mujoco_s / walk_s},
+        "training": None,
+    }
+
+
+def test_markdown_has_the_walk_against_mujoco_rows():
+    text = bench.markdown(_result())
+    rows = [line for line in text.splitlines() if "against MuJoCo's rollout of 120,000 RK4 steps" in line]
+    assert len(rows) == 2
+    assert "compiled to C" in rows[0] and "| 0.160 s | 1.800 s | **11.2×** |" in rows[0]
+    assert "in Python" in rows[1] and "**5.1×**" in rows[1]
+    assert "walk_60s_vs_mujoco_rk4_steps: 11.2x" in bench.report(_result())
+
+
+def test_markdown_of_a_result_without_the_walk_rollout():
+    """A bench.json written before the walk rows still renders."""
+    r = _result()
+    del r["mujoco"]["rk4_0.5ms_walk"]
+    assert "against MuJoCo" not in bench.markdown(r)
+
+
+def test_mujoco_rollout_of_the_walks_steps():
+    pytest.importorskip("mujoco")
+    m = bench.bench_mujoco(Params(), 1, 2, nstep=200, walk_steps=400)
+    walk = m["rk4_0.5ms_walk"]
+    assert walk["steps"] == 400 and walk["wall_s"] > 0
+    assert walk["steps_per_s"] == pytest.approx(400 / walk["wall_s"])
