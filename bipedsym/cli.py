@@ -655,6 +655,8 @@ def parser() -> argparse.ArgumentParser:
     _setting(tr, "--generalisation-seeds", "train", "generalisation_seeds")
     _setting(tr, "--study", "train", "study", help="the input-set study (--no-study skips it)")
     _setting(tr, "--compare", "train", "compare", help="LM vs Adam vs MINPACK (--no-compare skips it)")
+    _setting(tr, "--state-models", "train", "state_models",
+             help="the state and rollout models (--no-state-models skips them)")
     b = add("bench", cmd_bench, "measure simulation speed against MuJoCo, and training speed")
     b.add_argument("--out", type=Path, default=Path("results/bench.json"), help="result file (+ .md)")
     _setting(b, "--repeats", "bench", "repeats")

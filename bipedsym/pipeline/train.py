@@ -50,7 +50,8 @@ PAPER_TABLE1 = {  # the paper's published Table 1 (y0, alpha, beta_L, gamma_L)
 #: The files of one result set, relative to the output folder, in the order they are moved in
 #: (metrics.json, which records the SHA-256 of the others, last).
 OUTPUTS = ("models", "predictions.npz", "table1.md", "figures/fig6_prediction.png", "figures/fig7_abs_error.png",
-           "figures/fig8_error_cdf.png", "figures/fig_free_run.png", "identified.json", "metrics.json")
+           "figures/fig8_error_cdf.png", "figures/fig_free_run.png", "state_model", "state_model_causal",
+           "rollout_model", "identified.json", "metrics.json")
 INPUT_SETS = {  # name -> (moment lags, output lags)
     "M[k], y[k-1] (paper)": ((0,), (1,)),
     "M[k], y[k-1], y[k-2]": ((0,), (1, 2)),
@@ -264,13 +265,23 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
         generalisation_seeds=_DEFAULT.generalisation_seeds, compare: bool = _DEFAULT.compare,
         figures: bool = True, progress=print, n_test: int = _DEFAULT.n_test,
         compare_lm_epochs: int = _DEFAULT.compare_lm_epochs, compare_adam_epochs: int = _DEFAULT.compare_adam_epochs,
-        compare_minpack_evaluations: int = _DEFAULT.compare_minpack_evaluations) -> dict:
+        compare_minpack_evaluations: int = _DEFAULT.compare_minpack_evaluations,
+        state_models: bool = _DEFAULT.state_models) -> dict:
     """The whole training report for a data set (`bipedsym.pipeline.dataset.WalkData`).
 
     The defaults are `TrainSettings()`'s; `run(data, out, **settings.run_kwargs())` runs a
     `TrainSettings`. The test window is the first `n_test` samples, at most a third of the data."""
     out_dir = Path(out_dir)
     M, q, t = data.M, data.q, data.t
+    skipped = None
+    if state_models:  # checked before any training: a data set too short for them says so at once
+        from bipedsym.learn.state_model import StateModel
+
+        try:
+            StateModel("in_interval", seed=seed).restart_jobs(data)
+        except ValueError as exc:
+            skipped, state_models = f"state models skipped: {exc}", False
+            progress(skipped)
     n_test = min(n_test, len(q) // 3)
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
@@ -328,8 +339,18 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
         metrics["best_input_set"] = {"name": best, "rmse_over_persistence": rank,
                                      "metrics": {COORDINATES[j]: indices(a, p_) for j, _, a, p_, _ in rows}}
         progress(f"best input set: {best}")
+    walks: dict = {}
     if generalisation_seeds:
-        metrics["generalisation"] = generalisation(surrogate, data, generalisation_seeds, progress)
+        metrics["generalisation"] = generalisation(surrogate, data, generalisation_seeds, progress, walks=walks)
+    models = None
+    if skipped:
+        metrics["state_models_skipped"] = skipped
+    if state_models:
+        from bipedsym.learn.rollout_model import fit_models
+        from bipedsym.learn.rollout_model import report as model_report
+
+        models = fit_models(data, workers=workers, seed=seed, progress=progress)
+        metrics["state_models"] = model_report(models, data, walks)
     if compare:
         metrics["optimizer_comparison"] = optimizer_comparison(
             M, q, n_test=n_test, seed=seed, lm_epochs=compare_lm_epochs, adam_epochs=compare_adam_epochs,
@@ -344,12 +365,13 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     metrics["meta"] = {"train_time_s": train_time, "workers": workers, "n_restarts": n_restarts, "seed": seed,
                        "data_seed": data.meta.get("seed"), "version": __version__, "n_test": n_test,
                        "run_id": manifest["run_id"]}
-    write_results(out_dir, metrics, nets, manifest, pred, (t[1:n_test], actual, free) if figures else None)
+    write_results(out_dir, metrics, nets, manifest, pred, (t[1:n_test], actual, free) if figures else None,
+                  state_models=models)
     return metrics
 
 
 def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwork], manifest: dict, pred: dict,
-                  free_run: tuple | None = None) -> Path:
+                  free_run: tuple | None = None, state_models: dict | None = None) -> Path:
     """Write one result set (`OUTPUTS`) into out_dir as a whole (see the module docstring).
 
     `pred` holds the predictions.npz arrays (t, each coordinate and its "_pred"); `free_run`, the
@@ -363,12 +385,16 @@ def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwor
         _io.write_text(stage / "table1.md", table1(metrics))
         if "identified" in metrics:
             _io.write_json(stage / "identified.json", _clean(metrics["identified"]))
+        for name, model in (state_models or {}).items():  # results/state_model/, ... (learn.rollout_model)
+            model.save(stage / name, meta={"run_id": manifest["run_id"]})
         if free_run is not None:
             from bipedsym.pipeline import figures as plots
 
             plots.prediction_figures(pred["t"], pred, {c: pred[f"{c}_pred"] for c in COORDINATES}, stage / "figures")
             free_run_figure(*free_run, stage / "figures" / "fig_free_run.png")
-        listed = ["models/surrogate.json", *(n for n in OUTPUTS[1:-1] if (stage / n).exists())]
+        folders = {n: f"{n}/state_model.json" for n in ("state_model", "state_model_causal", "rollout_model")}
+        listed = ["models/surrogate.json", *(folders.get(n, n) for n in OUTPUTS[1:-1]
+                                              if (stage / folders.get(n, n)).exists())]
         metrics["meta"]["files"] = {n: _io.file_sha256(stage / n) for n in listed}
         _io.write_json(stage / "metrics.json", _clean(metrics))
     return out_dir
@@ -409,10 +435,11 @@ def step_cost(surrogate: Surrogate, data, repeats: int = 2000) -> dict:
                     f"{integrator.upper()} sample with contact"}
 
 
-def generalisation(surrogate: Surrogate, data, seeds, progress=print) -> dict:
+def generalisation(surrogate: Surrogate, data, seeds, progress=print, walks: dict | None = None) -> dict:
     """One-step indices on walks over terrain seeds the networks never saw, walked as the data set
     was (its recorded settings, parameters, contact constants, gains and fall limits). A walk that
-    falls is used up to 2 s before its fall (the networks model walking, not falling)."""
+    falls is used up to 2 s before its fall (the networks model walking, not falling). `walks`, if
+    given, receives each evaluated walk (t, q, qd, M, F, contact) by seed, for the other models."""
     from bipedsym import simulate
     from bipedsym.control.walking import WalkGains, WalkingController, start_state
     from bipedsym.model.params import Params
@@ -437,6 +464,8 @@ def generalisation(surrogate: Surrogate, data, seeds, progress=print) -> dict:
         if n < 400:
             out[str(s)] = {"walk": f"{traj.outcome} after {traj.t[-1]:.1f} s: too short to evaluate"}
             continue
+        if walks is not None:
+            walks[str(s)] = {k: getattr(traj, k)[:n] for k in ("t", "q", "qd", "M", "F", "contact")}
         one = surrogate.step(traj.M[1:n], traj.q[: n - 1])
         row = {c: indices(traj.q[1:n, j], one[:, j]) for j, c in enumerate(COORDINATES)}
         row["walk"] = f"{traj.outcome}, {n * settings.sample_dt:.1f} s evaluated"
@@ -457,6 +486,11 @@ def table1(metrics: dict) -> str:
 
     for key, label in (("MAE", "MAE"), ("RMSE", "RMSE"), ("MAPE", "MAPE (%)"), ("ModifiedMAPE", "Modified MAPE (%)")):
         lines.append(f"| {label} | " + " | ".join(fmt(m[c][key]) for c in cols) + " |")
+    # Ratios on the same rows: a network that only copies its input scores 1 against persistence.
+    for key, label in (("persistence", "RMSE ratio: persistence / network"),
+                       ("linear_extrapolation", "RMSE ratio: linear extrapolation / network")):
+        ref = metrics["baselines"][key]
+        lines.append(f"| {label} | " + " | ".join(fmt(ref[c]["RMSE"] / m[c]["RMSE"]) for c in cols) + " |")
     lines += ["", "The paper's published values (y0, alpha, beta_L, gamma_L only):", "",
               "| index | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for key, label in (("MAE", "MAE"), ("RMSE", "RMSE"), ("ModifiedMAPE", "Modified MAPE (%)")):
@@ -471,7 +505,12 @@ def table1(metrics: dict) -> str:
               "| index | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
     for key in ("MAE", "RMSE"):
         lines.append(f"| {key} (persistence) | " + " | ".join(fmt(base[c][key]) for c in cols) + " |")
-    return "\n".join(lines) + "\n"
+    text = "\n".join(lines) + "\n"
+    if "state_models" in metrics:
+        from bipedsym.learn.rollout_model import markdown
+
+        text += "\n" + markdown(metrics["state_models"])
+    return text
 
 
 def free_run_figure(t, actual, free, path):

@@ -38,6 +38,8 @@ class TrainSettings(Settings):
         (1, 2, 3), "unseen terrain seeds the networks are tested on", parse=parse_seeds,
         most=MAX_GENERALISATION_SEEDS)
     compare: bool = flag(True, "compare LM with Adam and SciPy's MINPACK on one network")
+    state_models: bool = flag(True, "train and evaluate the state models (per-coordinate in-interval and causal, "
+                                    "and the joint rollout model) beside the paper's networks")
     compare_lm_epochs: int = integer(1000, "LM epochs in the optimiser comparison", ge=1, le=1_000_000)
     compare_adam_epochs: int = integer(10000, "Adam epochs at most in the optimiser comparison", ge=1,
                                        le=10_000_000)
@@ -51,5 +53,6 @@ class TrainSettings(Settings):
         return {"seed": self.seed, "n_restarts": self.restarts, "max_epochs": self.max_epochs,
                 "workers": self.workers, "n_test": self.n_test, "study": self.study,
                 "generalisation_seeds": self.generalisation_seeds, "compare": self.compare,
+                "state_models": self.state_models,
                 "compare_lm_epochs": self.compare_lm_epochs, "compare_adam_epochs": self.compare_adam_epochs,
                 "compare_minpack_evaluations": self.compare_minpack_evaluations}
