@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 
 from bipedsym import Params
 
-
 # CI draws the same examples on every run (a failure there can be replayed anywhere); a developer's
 # runs keep exploring new ones. The examples database stays out of the repository.
 settings.register_profile("ci", derandomize=True, database=None)
