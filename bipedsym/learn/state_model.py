@@ -531,7 +531,7 @@ def write_folder(folder, arrays: Mapping[str, np.ndarray], manifest: Mapping) ->
     folder.mkdir(parents=True, exist_ok=True)
     weights = _io.npz_bytes(**arrays)
     manifest = {**manifest, "files": {WEIGHTS: _io.sha256(weights)}}
-    _io.write_files({folder / WEIGHTS: weights, folder / MANIFEST: _io.json_bytes(_clean(manifest))})
+    _io.write_files({folder / WEIGHTS: weights, folder / MANIFEST: _io.json_bytes(_io.json_safe(manifest))})
     return folder
 
 
@@ -580,19 +580,6 @@ def _foot_jacobian(q: np.ndarray, robot: np.ndarray) -> np.ndarray:
 
 def _group_name(signal: str, lag: int) -> str:
     return f"{signal}_k" if lag == 0 else f"{signal}_km{lag}"
-
-
-def _clean(obj):
-    """JSON-safe copy: non-finite floats become None, NumPy scalars plain numbers."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float | np.floating):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
 
 
 def run_jobs(jobs: list, workers: int = 1) -> list:

@@ -63,17 +63,6 @@ INPUT_SETS = {  # name -> (moment lags, output lags)
 }
 
 
-def _clean(obj):
-    """JSON-safe copy: non-finite floats become None."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float | np.floating):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
-
-
 def split_rows(k: np.ndarray, n_test: int = N_TEST):
     """Rows whose target sample k lies in the test window (k < n_test) and in the training part."""
     return k < n_test, k >= n_test
@@ -384,7 +373,7 @@ def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwor
         _io.savez(stage / "predictions.npz", **pred)
         _io.write_text(stage / "table1.md", table1(metrics))
         if "identified" in metrics:
-            _io.write_json(stage / "identified.json", _clean(metrics["identified"]))
+            _io.write_json(stage / "identified.json", _io.json_safe(metrics["identified"]))
         for name, model in (state_models or {}).items():  # results/state_model/, ... (learn.rollout_model)
             model.save(stage / name, meta={"run_id": manifest["run_id"]})
         if free_run is not None:
@@ -396,7 +385,7 @@ def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwor
         listed = ["models/surrogate.json", *(folders.get(n, n) for n in OUTPUTS[1:-1]
                                               if (stage / folders.get(n, n)).exists())]
         metrics["meta"]["files"] = {n: _io.file_sha256(stage / n) for n in listed}
-        _io.write_json(stage / "metrics.json", _clean(metrics))
+        _io.write_json(stage / "metrics.json", _io.json_safe(metrics))
     return out_dir
 
 
