@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -161,3 +163,21 @@ def test_stops_at_max_epochs_and_mu_max():
 def test_bad_hyper_parameters_named(kw, match):
     with pytest.raises(ValueError, match=match):
         lm_minimize(lambda th: th - 1.0, [0.0], **kw)
+
+
+def test_a_nan_initial_validation_loss_does_not_freeze_early_stopping():
+    """An initial point whose validation residual is NaN: the first finite validation loss counts
+    as an improvement, and training still stops on max_fail instead of running to max_epochs."""
+    y = 3.0 * torch.sin(0.7 * T)
+    first = {"done": False}
+
+    def val(th):
+        if not first["done"]:
+            first["done"] = True
+            return torch.full_like(T, math.nan)
+        return th[0] * torch.sin(th[1] * T) - y + 0.3  # a biased validation set: it stops improving
+
+    res = lm_minimize(lambda th: th[0] * torch.sin(th[1] * T) - y, [1.0, 1.0], val_residual=val, max_epochs=500,
+                      max_fail=3)
+    assert res.stop_reason in ("max_fail", "min_grad") and res.n_epochs < 500
+    assert res.val_loss is not None and math.isfinite(res.val_loss) and res.best_epoch >= 1

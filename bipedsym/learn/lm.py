@@ -278,7 +278,9 @@ def lm_minimize(
         return float(val_sum(th)) if val_sum is not None else loss_of(val_residual(th).detach())
 
     val_loss = val_loss_of(theta)
-    best = (theta.clone(), loss, val_loss, 0)
+    # A non-finite initial validation loss (an overflowing start) counts as infinitely bad, so the
+    # first finite one improves on it and early stopping still works.
+    best = (theta.clone(), loss, val_loss if val_loss is None or math.isfinite(val_loss) else math.inf, 0)
     history = {"loss": [loss], "val_loss": [val_loss], "mu": [], "grad_norm": []}
     n_fallback, val_fail, epoch, stop = 0, 0, 0, None
     while True:
