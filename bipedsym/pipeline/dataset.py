@@ -32,6 +32,7 @@ import json
 import os
 import re
 import signal
+import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -397,29 +398,14 @@ def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSetting
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
     if scheduler:
-        try:
-            from dask.distributed import Client
-        except ImportError:
-            raise ValueError("--scheduler needs dask.distributed: pip install 'bipedsym[cluster]'") from None
-        with Client(scheduler, timeout=CONNECT_TIMEOUT_S) as client:
-            futures = [client.submit(run_seed, s, *job, pure=False) for s in seeds]
-            return sorted(client.gather(futures), key=lambda r: r["seed"])
+        job = (None if out_dir is None else str(Path(out_dir).resolve()), *job[1:])  # the workers' cwd is not ours
+        return _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits, progress)
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    from tqdm import tqdm
-
-    rows = []
-    counts: dict[str, int] = {}
     pool = ProcessPoolExecutor(max_workers=workers or os.cpu_count(), initializer=_ignore_interrupt)
     try:
         futures = [pool.submit(run_seed, s, *job) for s in seeds]
-        with tqdm(as_completed(futures), total=len(futures), disable=not progress, desc="seeds") as bar:
-            for f in bar:
-                row = f.result()
-                rows.append(row)
-                key = row.get("file", row["outcome"])
-                counts[key] = counts.get(key, 0) + 1
-                bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in sorted(counts.items())), refresh=False)
+        rows = _collect(as_completed(futures), len(futures), progress)
     except BaseException:
         # Cancel what has not started and wait for the seeds under way (a second Ctrl-C stops the
         # wait): without the wait the executor could be collected before its manager thread cancels,
@@ -427,6 +413,144 @@ def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSetting
         pool.shutdown(wait=True, cancel_futures=True)
         raise
     pool.shutdown()
+    return sorted(rows, key=lambda r: r["seed"])
+
+
+def _collect(completed: Iterable, total: int, progress: bool) -> list[dict]:
+    """The rows of `completed` (futures, in the order they finish), with a progress bar counting
+    what happened to each seed's file."""
+    from tqdm import tqdm
+
+    rows: list[dict] = []
+    counts: dict[str, int] = {}
+    with tqdm(completed, total=total, disable=not progress, desc="seeds") as bar:
+        for f in bar:
+            row = f.result()
+            rows.append(row)
+            key = row.get("file", row["outcome"])
+            counts[key] = counts.get(key, 0) + 1
+            bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in sorted(counts.items())), refresh=False)
+    return rows
+
+
+# -- sweeps on a Dask cluster -------------------------------------------------------------------------
+
+
+class ClusterMismatch(RuntimeError):
+    """A Dask worker runs another bipedsym version, or another compiled-code build, than the client."""
+
+
+def worker_identity() -> dict[str, str]:
+    """What a worker must share with the client: the bipedsym version and the compiled-code build
+    (``$BIPEDSYM_BUILD``, as given when it is not a build `bipedsym.cbuild.build_mode` knows)."""
+    from bipedsym import cbuild
+
+    try:
+        build = cbuild.build_mode()
+    except ValueError:
+        build = os.environ.get("BIPEDSYM_BUILD", "")
+    return {"version": __version__, "build": build}
+
+
+def check_identity(worker: str, have: dict, want: dict) -> None:
+    """Refuse, in one line naming both, a worker whose `worker_identity` is not the client's."""
+    if have != want:
+        def name(i):
+            return f"bipedsym {i.get('version')} (build {i.get('build')!r})"
+
+        raise ClusterMismatch(f"the Dask worker {worker} runs {name(have)}, this client {name(want)}: install "
+                              f"the same bipedsym and set the same BIPEDSYM_BUILD on the client and every worker")
+
+
+def compiled_libraries(settings: DatasetSettings, p: Params, contact: ContactParams, gains,
+                       limits: FallLimits | None = None) -> dict[str, tuple[str, bytes]]:
+    """The compiled libraries a walk of these settings loads, built here if need be: a walk of two
+    samples, then every library of the compiled-code cache this process has mapped (Linux's
+    ``/proc/self/maps``; elsewhere none, and each worker builds its own). Returns
+    {file name: (sha256, bytes)}."""
+    from bipedsym import cbuild
+
+    with contextlib.suppress(WalkFailed):
+        make_walk(settings.replace(duration=2 * settings.sample_dt), p, contact, gains, limits=limits)
+    folder = cbuild.usable_cache_dir()
+    try:
+        maps = Path("/proc/self/maps").read_text().splitlines()
+    except OSError:
+        return {}
+    paths = sorted({Path(line.split(maxsplit=5)[5]) for line in maps if len(line.split(maxsplit=5)) == 6})
+    libs = {}
+    for path in paths:
+        if path.parent == folder and path.suffix == ".so":
+            data = path.read_bytes()
+            libs[path.name] = (hashlib.sha256(data).hexdigest(), data)
+    return libs
+
+
+_INSTALLED: set[str] = set()
+
+
+def install_libraries(libs: dict[str, tuple[str, bytes]]) -> list[str]:
+    """Write shipped libraries (`compiled_libraries`) into this process's compiled-code cache
+    (`bipedsym.cbuild.usable_cache_dir`) as `bipedsym.cbuild` writes its own: the library, then its
+    ``.sha256`` record, each renamed into place. Each one's bytes are checked against its SHA-256
+    first (a RuntimeError names a damaged one); one already there with its record is left alone.
+    A worker whose compiler, version or CPU (native build) differs derives other names, and builds
+    its own. Returns the names written."""
+    from bipedsym import cbuild
+
+    folder, written = None, []
+    for name, (digest, data) in sorted(libs.items()):
+        if digest in _INSTALLED:
+            continue
+        if not re.fullmatch(r"[A-Za-z0-9_.-]+\.so", name) or name.startswith("."):
+            raise ValueError(f"shipped library name {name!r} is not a plain file name")
+        if hashlib.sha256(data).hexdigest() != digest:
+            raise RuntimeError(f"the compiled library {name} arrived damaged: its SHA-256 is not the client's {digest}")
+        folder = folder or cbuild.usable_cache_dir()
+        lib, record = folder / name, (folder / name).with_suffix(".sha256")
+        try:
+            there = record.read_text().strip() == digest and hashlib.sha256(lib.read_bytes()).hexdigest() == digest
+        except OSError:
+            there = False
+        if not there:
+            for target, content in ((lib, data), (record, (digest + "\n").encode())):
+                fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".ship-{name}-")
+                with os.fdopen(fd, "wb") as fh:
+                    fh.write(content)
+                os.replace(tmp, target)  # the library first, then its record (as cbuild does)
+            written.append(name)
+        _INSTALLED.add(digest)
+    return written
+
+
+def run_seed_on_worker(seed: int, identity: dict, libs: dict, *job) -> dict:  # pragma: no cover - on a worker
+    """A cluster sweep's job: refuse a worker of another version or build (`check_identity`), put the
+    client's compiled libraries in its cache (`install_libraries`), then `run_seed`."""
+    check_identity("running this seed", worker_identity(), identity)
+    install_libraries(libs)
+    return run_seed(seed, *job)
+
+
+def _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits, progress) -> list[dict]:
+    """`sweep` on the Dask cluster at `scheduler`: the workers' identities checked (`check_identity`),
+    the compiled libraries built here and shipped once to every worker (`compiled_libraries`), one
+    task per seed, the rows collected as the tasks finish."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ValueError("--scheduler needs dask.distributed: pip install 'bipedsym[cluster]'") from None
+    identity = worker_identity()
+    libs = compiled_libraries(settings, p, contact, gains, limits)
+    with Client(scheduler, timeout=CONNECT_TIMEOUT_S) as client:
+        for worker, have in sorted(client.run(worker_identity).items()):
+            check_identity(worker, have, identity)
+        [shipped] = client.scatter([libs], broadcast=True) if libs else [{}]  # once per worker, not per seed
+        futures = [client.submit(run_seed_on_worker, s, identity, shipped, *job, pure=False) for s in seeds]
+        try:
+            rows = _collect(as_completed(futures), len(futures), progress)
+        except BaseException:
+            client.cancel(futures)
+            raise
     return sorted(rows, key=lambda r: r["seed"])
 
 
