@@ -29,6 +29,7 @@ nav:
   - Appendix A cross-check: appendix-a.md
   - Simulation on uneven ground: simulation.md
   - Walking controller and data set: walking.md
+  - Sweeps on a cluster: cluster.md
   - The networks: networks.md
   - Optimal control: ocp.md
   - Performance: performance.md

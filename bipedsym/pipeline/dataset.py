@@ -18,6 +18,12 @@ why (``reason``). `write_summary` merges the rows into the folder's
 ``summary.json`` under a lock (``.summary.lock``), so sweeps into one folder at the same time
 keep each other's rows.
 
+On a Dask cluster (`sweep`'s `scheduler`, ``bipedsym dataset --scheduler``) the out-dir is
+resolved on the client and must be shared by the workers; a worker of another bipedsym version
+or ``$BIPEDSYM_BUILD`` is refused (`ClusterMismatch`, naming both), and the compiled libraries are
+built on the client and shipped once to every worker, which checks their SHA-256 and writes them
+into its own cache (`compiled_libraries`, `install_libraries`; docs/cluster.md).
+
 ``walk.npz`` arrays: t (N,) s; q, qd (N, 7); M (N, 4) N m; F (N, 4) N; contact (N, 2) bool [L, R];
 terrain (n, 2) m. ``walk.json``: params, contact, fall_limits, controller (name, gains), terrain, seed,
 sample_dt, step_dt, integrator, duration, outcome, version, npz_sha256.
