@@ -614,19 +614,26 @@ class NARXNetwork:
 
     @classmethod
     def load(cls, path) -> NARXNetwork:
-        """Read a network written by `save`; predictions are bit-identical to the saved one's."""
+        """Read a network written by `save`; predictions are bit-identical to the saved one's.
+
+        (`bipedsym.learn.surrogate.SavedNetwork.read` reads the same file without torch.)"""
         with np.load(Path(path), allow_pickle=False) as f:
-            meta = json.loads(str(f["meta"]))
-            if meta.get("format") != "bipedsym.NARXNetwork/1":
-                raise ValueError(f"{path} is not a saved NARXNetwork (format {meta.get('format')!r})")
-            est = cls(**meta["params"])
-            for name in ("x", "y"):
-                sc = MapMinMax()
-                for attr in ("xmin_", "xmax_", "gain_", "offset_"):
-                    setattr(sc, attr, f[f"{name}_{attr}"])
-                setattr(est, f"{name}_scaler_", sc)
-            est.n_features_in_ = int(meta["n_features_in"])
-            est.model_ = est._model_from(torch.from_numpy(f["theta"]), est.n_features_in_)
+            return cls.from_arrays({k: f[k] for k in f.files}, source=str(path))
+
+    @classmethod
+    def from_arrays(cls, arrays, source="arrays") -> NARXNetwork:
+        """The network of the arrays `save` writes (theta, meta, x_/y_ scalers' xmin_, xmax_, gain_, offset_)."""
+        meta = json.loads(str(arrays["meta"]))
+        if meta.get("format") != "bipedsym.NARXNetwork/1":
+            raise ValueError(f"{source} is not a saved NARXNetwork (format {meta.get('format')!r})")
+        est = cls(**meta["params"])
+        for name in ("x", "y"):
+            sc = MapMinMax()
+            for attr in ("xmin_", "xmax_", "gain_", "offset_"):
+                setattr(sc, attr, arrays[f"{name}_{attr}"])
+            setattr(est, f"{name}_scaler_", sc)
+        est.n_features_in_ = int(meta["n_features_in"])
+        est.model_ = est._model_from(torch.from_numpy(arrays["theta"]), est.n_features_in_)
         est.restarts_, est.fit_time_s_ = meta["restarts"], meta["fit_time_s"]
         est.result_ = None  # the LM history is not saved; restarts_ keeps the summary
         return est

@@ -4,6 +4,10 @@ folder they are saved in (`save_models`, `load_surrogate`).
 A models folder holds one ``.npz`` per coordinate (`bipedsym.learn.networks.NARXNetwork.save`) and
 ``surrogate.json``, which records the run id, the network shape and the SHA-256 of each file;
 `load_surrogate` refuses a folder that is incomplete or mixes two runs, naming the file.
+
+Loading and stepping need NumPy only (no torch, which only training needs): `SavedNetwork` reads the
+arrays `NARXNetwork.save` writes, and builds the torch network (`SavedNetwork.to_network`) only when
+something asks for more than the forward pass (`bipedsym export --models`, `predict`).
 """
 
 from __future__ import annotations
@@ -11,12 +15,84 @@ from __future__ import annotations
 import json
 import zipfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bipedsym import _io
+from bipedsym.learn.evaluation import COORDINATES  # the same tuple as bipedsym.learn.networks's (tested)
 from bipedsym.learn.mlp_layout import MLPLayout
-from bipedsym.learn.networks import COORDINATES, NARXNetwork
+
+if TYPE_CHECKING:
+    from bipedsym.learn.networks import NARXNetwork
+
+#: The ``format`` entry of a saved network's metadata (`NARXNetwork.save`).
+NETWORK_FORMAT = "bipedsym.NARXNetwork/1"
+
+
+class SavedScaler:
+    """A fitted `MapMinMax` as saved: xmin_, xmax_, gain_, offset_ (F,) and the range [ymin, ymax] = [-1, 1]."""
+
+    ymin, ymax = -1.0, 1.0  # MapMinMax's defaults, which `NARXNetwork.fit` uses and `save` does not record
+
+    def __init__(self, xmin_, xmax_, gain_, offset_):
+        self.xmin_, self.xmax_, self.gain_, self.offset_ = xmin_, xmax_, gain_, offset_
+
+
+class SavedNetwork:
+    """One network as `NARXNetwork.save` wrote it (one .npz), read with NumPy only.
+
+    Attributes
+    ----------
+    theta : array (P,)
+        The flat parameters (`bipedsym.learn.mlp_layout.MLPLayout`).
+    n_features_in_, n_hidden : int
+        The network's shape, n_features_in_ - n_hidden - 1.
+    x_scaler_, y_scaler_ : SavedScaler
+        The input and output normalisers.
+    meta : dict
+        The saved metadata (format, hyper-parameters, restarts, fit time, stop reason).
+
+    Any other attribute of a `NARXNetwork` (``model_``, ``predict``, ``restarts_``, ...) is that of the
+    network rebuilt from the same arrays by `to_network`, which needs torch (the ``train`` extra).
+    """
+
+    def __init__(self, arrays: dict[str, np.ndarray], source: str = "arrays"):
+        meta = json.loads(str(arrays["meta"]))
+        if not isinstance(meta, dict) or meta.get("format") != NETWORK_FORMAT:
+            fmt = meta.get("format") if isinstance(meta, dict) else None
+            raise ValueError(f"{source} is not a saved NARXNetwork (format {fmt!r})")
+        self.arrays, self.meta, self.source = arrays, meta, source
+        self.n_features_in_ = int(meta["n_features_in"])
+        self.n_hidden = int(meta["params"]["n_hidden"])
+        self.theta = np.asarray(arrays["theta"], dtype=float)
+        size = MLPLayout(self.n_features_in_, self.n_hidden).size
+        if self.theta.shape != (size,):
+            raise ValueError(f"{source} holds theta of shape {self.theta.shape}, a {self.n_features_in_}-"
+                             f"{self.n_hidden}-1 network has ({size},)")
+        self.x_scaler_, self.y_scaler_ = (
+            SavedScaler(*(arrays[f"{name}_{attr}"] for attr in ("xmin_", "xmax_", "gain_", "offset_")))
+            for name in ("x", "y"))
+
+    @classmethod
+    def read(cls, path) -> SavedNetwork:
+        """The network in the .npz at path (as `NARXNetwork.load` reads it, without torch)."""
+        with np.load(Path(path), allow_pickle=False) as f:
+            return cls({k: f[k] for k in f.files}, source=str(path))
+
+    def to_network(self) -> NARXNetwork:
+        """The `NARXNetwork` of these arrays (needs torch), bit-identical to `NARXNetwork.load` of the file."""
+        net = self.__dict__.get("_network")
+        if net is None:
+            from bipedsym.learn.networks import NARXNetwork
+
+            net = self.__dict__["_network"] = NARXNetwork.from_arrays(self.arrays, source=self.source)
+        return net
+
+    def __getattr__(self, name):  # only called for attributes not set above
+        if name.startswith("__") or "arrays" not in self.__dict__:
+            raise AttributeError(name)
+        return getattr(self.to_network(), name)
 
 
 class Surrogate:
@@ -26,7 +102,7 @@ class Surrogate:
     coordinates (N, 7). Each network sees the moments and its own coordinate only.
     """
 
-    def __init__(self, networks: dict[str, NARXNetwork], meta: dict | None = None):
+    def __init__(self, networks: dict[str, NARXNetwork | SavedNetwork], meta: dict | None = None):
         missing = [c for c in COORDINATES if c not in networks]
         if missing:
             raise ValueError(f"surrogate lacks networks for {missing}")
@@ -81,9 +157,12 @@ class Surrogate:
         return out
 
 
-def _weights(net: NARXNetwork):
-    """(xmin, gain_x, offset_x, W1, b1, w2, b2, y scaler) as NumPy arrays for a fast forward pass."""
-    theta = np.concatenate([p.detach().numpy().ravel() for p in net.model_.parameters()])
+def _weights(net: NARXNetwork | SavedNetwork):
+    """(x scaler, W1, b1, w2, b2, y scaler) as NumPy arrays for a fast forward pass."""
+    if isinstance(net, SavedNetwork):
+        theta = net.theta
+    else:  # a NARXNetwork just trained (torch is loaded already)
+        theta = np.concatenate([p.detach().numpy().ravel() for p in net.model_.parameters()])
     W1, b1, w2, b2 = MLPLayout(net.n_features_in_, int(net.n_hidden)).split(theta)
     return net.x_scaler_, W1, b1, w2, b2, net.y_scaler_
 
@@ -115,13 +194,13 @@ def _read_manifest(manifest: Path) -> tuple[bytes, dict]:
     return raw, meta
 
 
-def _load_network(file: Path, manifest: Path, meta: dict) -> NARXNetwork:
+def _load_network(file: Path, manifest: Path, meta: dict) -> SavedNetwork:
     """One network of a models folder, checked against the folder's manifest."""
     if not file.exists():
         raise ValueError(f"{file} is missing: the models folder is incomplete; run `make train` again")
     try:
-        net = NARXNetwork.load(file)
-    except (ValueError, KeyError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        net = SavedNetwork.read(file)
+    except (ValueError, KeyError, TypeError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{file} is not a readable network ({exc}); run `make train` again") from None
     files = meta.get("files")  # absent in folders written before the hashes were recorded
     if files is not None:
