@@ -31,7 +31,10 @@ nav:
   - Walking controller and data set: walking.md
   - Sweeps on a cluster: cluster.md
   - The networks: networks.md
+  - State models: state-models.md
   - Optimal control: ocp.md
+  - Using the model in other tools: export.md
+  - Settings and the command line: settings.md
   - Performance: performance.md
   - Reliability and reproducibility: reliability.md
   - Changes: changes.md
@@ -48,16 +51,21 @@ nav:
       - control:
           - bipedsym.control.walking: api/bipedsym.control.walking.md
           - bipedsym.control.tracking: api/bipedsym.control.tracking.md
+          - bipedsym.control.compiled_walking: api/bipedsym.control.compiled_walking.md
       - learning:
           - bipedsym.learn.lm: api/bipedsym.learn.lm.md
           - bipedsym.learn.networks: api/bipedsym.learn.networks.md
           - bipedsym.learn.mlp_kernel: api/bipedsym.learn.mlp_kernel.md
           - bipedsym.learn.surrogate: api/bipedsym.learn.surrogate.md
+          - bipedsym.learn.state_model: api/bipedsym.learn.state_model.md
+          - bipedsym.learn.rollout_model: api/bipedsym.learn.rollout_model.md
+          - bipedsym.learn.evaluation: api/bipedsym.learn.evaluation.md
       - optimal control:
           - bipedsym.ocp.gait: api/bipedsym.ocp.gait.md
       - pipeline:
           - bipedsym.pipeline.dataset: api/bipedsym.pipeline.dataset.md
           - bipedsym.pipeline.train: api/bipedsym.pipeline.train.md
+          - bipedsym.pipeline.export: api/bipedsym.pipeline.export.md
       - compiled code:
           - bipedsym.cbuild: api/bipedsym.cbuild.md
 plugins:
