@@ -44,6 +44,7 @@ nav:
           - bipedsym.model.params: api/bipedsym.model.params.md
           - bipedsym.model.equations: api/bipedsym.model.equations.md
           - bipedsym.model.backends: api/bipedsym.model.backends.md
+          - bipedsym.model.identify: api/bipedsym.model.identify.md
       - simulation:
           - bipedsym.sim.ground: api/bipedsym.sim.ground.md
           - bipedsym.sim.run: api/bipedsym.sim.run.md
