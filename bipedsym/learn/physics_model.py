@@ -1,0 +1,422 @@
+"""Physics baselines for the one-step table (issue #11, part 3): the generated equations of motion
+with known parameters, and a grey box (that physics plus small residual networks).
+
+`PhysicsModel` predicts q[k] from the recorded state at k-1 by integrating A(q) q'' = b(q, q', M, F)
+(`bipedsym.model.accelerations`, paper Eq. 4) over one sample with classical RK4 in `n_sub`
+substeps (the data set's own step, ``meta["step_dt"]``: 10 of 0.5 ms per 5 ms sample), the inputs
+held over the sample:
+
+``"in_interval"``
+    M[k], F[k]: the means over the very interval being predicted (`bipedsym.sim.run`). Exact for
+    moments held over the sample; a tip force is a stiff spring-damper, so its mean over a
+    touch-down sample stands in for a force that rises and falls within it.
+``"causal"``
+    M[k-1], F[k-1]: the previous interval's means, known before sample k (a strictly causal
+    predictor, as a simulator choosing its inputs would have).
+
+Held over the sample, the mean of a force gives the right impulse but not the right path: the
+predictions are very close where contact is steady and limited at touch-downs.
+
+`GreyBoxModel` adds to the physics' step one small tanh network per state coordinate
+(`bipedsym.learn.networks.NARXNetwork`, LM-trained; 14 networks for q and q'), predicting the
+physics' one-step error from the physics' own inputs (the five angles and q' at k-1, M and F of
+the variant's lag; x0 and y0 left out, as in `bipedsym.learn.state_model`):
+
+    q[k]  = phi_q(q[k-1], q'[k-1], M, F)  + r_q(x[k])
+    q'[k] = phi_qd(q[k-1], q'[k-1], M, F) + r_qd(x[k])
+
+Both follow the model API of `bipedsym.learn.state_model` (``predict``, ``predict_state``,
+``rollout``, ``rollout_state``, ``inputs``, ``to_casadi``); ``data`` is any mapping or object
+with t (N,) s, q, qd (N, 7), M (N, 4) N m, F (N, 4) N, and optionally ``meta`` (its "params" and
+"step_dt" are used when the model is not told them).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, walk_arrays
+from bipedsym.learn.state_model import _SCALER, OUTPUTS, _Fused, _group_name, joint_weights, run_jobs
+from bipedsym.model import backends
+from bipedsym.model.params import Params
+
+ANGLES = COORDINATES[2:]
+#: The input lag of M and F per variant (the state always enters at lag 1).
+VARIANTS = {"in_interval": 0, "causal": 1}
+_DEFAULT_SUBSTEPS = 10
+
+
+def _physics_inputs(lag: int) -> tuple[Input, ...]:
+    return (tuple(Input("q", c, 1) for c in SIGNALS["q"]) + tuple(Input("qd", c, 1) for c in SIGNALS["qd"])
+            + tuple(Input("M", c, lag) for c in SIGNALS["M"]) + tuple(Input("F", c, lag) for c in SIGNALS["F"]))
+
+
+def _meta(data) -> Mapping:
+    meta = getattr(data, "meta", None)
+    if meta is None and hasattr(data, "keys") and "meta" in data.keys():
+        meta = data["meta"]
+    if isinstance(meta, np.ndarray) and meta.shape == ():  # np.load of an object entry
+        meta = meta.item()
+    return meta if isinstance(meta, Mapping) else {}
+
+
+def _check_int(name: str, v, lo: int = 1) -> None:
+    if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
+        raise ValueError(f"{name} == {v!r}, must be an integer >= {lo}")
+
+
+class PhysicsModel:
+    """One-step predictions from the equations of motion with known parameters, RK4 over a sample.
+
+    Parameters
+    ----------
+    params : Params, array (13,), or None
+        The robot; None: the one the data records (``data.meta["params"]``), else `Params()`.
+    variant : {"in_interval", "causal"}
+        M, F held over sample k: their means M[k], F[k] ("in_interval") or M[k-1], F[k-1] ("causal").
+    n_sub : int or None
+        RK4 substeps per sample; None: sample_dt / ``meta["step_dt"]`` of the data, else 10.
+
+    Nothing is fitted: the model predicts from any evenly sampled data set.
+    """
+
+    def __init__(self, params=None, *, variant: str = "in_interval", n_sub: int | None = None):
+        if variant not in VARIANTS:
+            raise ValueError(f"variant == {variant!r}, must be one of {list(VARIANTS)}")
+        if n_sub is not None:
+            _check_int("n_sub", n_sub)
+        if params is not None and not isinstance(params, Params):
+            a = np.asarray(params, dtype=float)
+            if a.shape != (len(Params.names()),) or not np.all(np.isfinite(a)):
+                raise ValueError(f"params must be a Params or a finite array of {len(Params.names())} values in the "
+                                 f"order {list(Params.names())}, got {params!r}")
+        self.params = params
+        self.variant = variant
+        self.n_sub = n_sub
+
+    # -- inputs -------------------------------------------------------------------------------------
+
+    @property
+    def input_lag(self) -> int:
+        """Lag of the held M and F: 0 (in-interval means) or 1 (causal)."""
+        return VARIANTS[self.variant]
+
+    @property
+    def inputs(self) -> tuple[Input, ...]:
+        """q and q' at k-1 and M, F at k ("in_interval": not causal) or k-1 ("causal")."""
+        return _physics_inputs(self.input_lag)
+
+    @property
+    def max_lag(self) -> int:
+        """The first predicted row: 1 (both variants reach one sample back)."""
+        return 1
+
+    # -- data ---------------------------------------------------------------------------------------
+
+    def robot(self, data=None) -> np.ndarray:
+        """The parameter vector (13,) used on `data`."""
+        p = self.params
+        if p is None:
+            recorded = _meta(data).get("params") if data is not None else None
+            p = Params(**recorded) if recorded else Params()
+        return p.as_array() if isinstance(p, Params) else np.asarray(p, dtype=float)
+
+    def _arrays(self, data) -> tuple[dict[str, np.ndarray], float, int]:
+        arrays = walk_arrays(data, ("t", "q", "qd", "M", "F"))
+        n = len(arrays["t"])
+        if n < 2:
+            raise ValueError(f"data has {n} samples; a one-step prediction needs at least 2")
+        steps = np.diff(arrays["t"])
+        dt = float(np.median(steps))
+        if not dt > 0 or np.max(np.abs(steps - dt)) > 1e-6 * dt + 1e-12:
+            raise ValueError(f"data['t'] must be evenly spaced and increasing, got steps from {steps.min()!r} to "
+                             f"{steps.max()!r} s")
+        n_sub = self.n_sub
+        if n_sub is None:
+            step_dt = _meta(data).get("step_dt")
+            n_sub = _DEFAULT_SUBSTEPS if not step_dt else max(1, int(round(dt / float(step_dt))))
+        return arrays, dt, int(n_sub)
+
+    # -- the step -----------------------------------------------------------------------------------
+
+    @staticmethod
+    def integrate(q, qd, M, F, robot, dt: float, n_sub: int) -> tuple[np.ndarray, np.ndarray]:
+        """RK4 over dt in n_sub substeps with M (n, 4), F (n, 4) held; q, qd (n, 7); returns q, q'
+        at the end, (n, 7). Batched over the rows; inputs are not checked (the inner step)."""
+        A_of, b_of = backends.numpy_function("mass_matrix"), backends.numpy_function("rhs")
+
+        def acc(q, qd):
+            return np.linalg.solve(A_of(q, robot), b_of(q, qd, M, F, robot)[..., None])[..., 0]
+
+        h = dt / n_sub
+        for _ in range(n_sub):
+            k1q, k1v = qd, acc(q, qd)
+            k2q, k2v = qd + 0.5 * h * k1v, acc(q + 0.5 * h * k1q, qd + 0.5 * h * k1v)
+            k3q, k3v = qd + 0.5 * h * k2v, acc(q + 0.5 * h * k2q, qd + 0.5 * h * k2v)
+            k4q, k4v = qd + h * k3v, acc(q + h * k3q, qd + h * k3v)
+            q = q + h / 6.0 * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
+            qd = qd + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        return q, qd
+
+    def _step_rows(self, arrays, k, robot, dt, n_sub):
+        lag = self.input_lag
+        return self.integrate(arrays["q"][k - 1], arrays["qd"][k - 1], arrays["M"][k - lag], arrays["F"][k - lag],
+                              robot, dt, n_sub)
+
+    # -- prediction ---------------------------------------------------------------------------------
+
+    def predict_state(self, data) -> np.ndarray:
+        """One-step predictions of (q, q'), (N, 14), aligned with the data's rows; NaN in row 0."""
+        arrays, dt, n_sub = self._arrays(data)
+        k = np.arange(1, len(arrays["t"]))
+        q, qd = self._step_rows(arrays, k, self.robot(data), dt, n_sub)
+        out = np.full((len(arrays["t"]), 14), np.nan)
+        out[k, :7], out[k, 7:] = q, qd
+        return out
+
+    def predict(self, data) -> np.ndarray:
+        """One-step predictions of q, (N, 7) m and rad, aligned with ``data["q"]``; NaN in row 0."""
+        return self.predict_state(data)[:, :7]
+
+    def _check_span(self, n: int, start, steps) -> None:
+        for name, v in (("start", start), ("steps", steps)):
+            if isinstance(v, bool) or not isinstance(v, int | np.integer):
+                raise ValueError(f"{name} == {v!r}, must be an integer")
+        if not 0 <= start <= n - 2:
+            raise ValueError(f"start == {start}, must be in [0, {n - 2}] for data of {n} samples")
+        if not 1 <= steps <= n - 1 - start:
+            raise ValueError(f"steps == {steps}, must be in [1, {n - 1 - start}] from start == {start} "
+                             f"(the data ends at sample {n - 1})")
+
+    def rollout_state(self, data, start: int, steps: int) -> np.ndarray:
+        """(q, q') of samples start+1 .. start+steps, (steps, 14): from the recorded state at
+        `start`, each step fed the model's own state and the recorded M and F."""
+        arrays, dt, n_sub = self._arrays(data)
+        self._check_span(len(arrays["t"]), start, steps)
+        robot, lag = self.robot(data), self.input_lag
+        q, qd = arrays["q"][start:start + 1], arrays["qd"][start:start + 1]
+        out = np.empty((steps, 14))
+        for i in range(steps):
+            k = start + 1 + i
+            q, qd = self._next(q, qd, arrays, k, lag, robot, dt, n_sub)
+            out[i, :7], out[i, 7:] = q[0], qd[0]
+        return out
+
+    def _next(self, q, qd, arrays, k, lag, robot, dt, n_sub):
+        return self.integrate(q, qd, arrays["M"][k - lag:k - lag + 1], arrays["F"][k - lag:k - lag + 1], robot, dt,
+                              n_sub)
+
+    def rollout(self, data, start: int, steps: int) -> np.ndarray:
+        """q[start+1 .. start+steps], (steps, 7), fed back (see `rollout_state`)."""
+        return self.rollout_state(data, start, steps)[:, :7]
+
+    # -- CasADi -------------------------------------------------------------------------------------
+
+    def to_casadi(self, *, dt: float = 0.005, n_sub: int | None = None, params=None):
+        """The step as a CasADi function ``physics_model_step``: inputs ``q_km1`` (7), ``qd_km1`` (7),
+        ``M_k``, ``F_k`` (4; ``M_km1``, ``F_km1`` for "causal"), outputs ``q_k``, ``qd_k`` (7): the
+        same RK4 on the generated CasADi functions (`bipedsym.model.backends.casadi_function`),
+        the robot's parameters `params` (default the model's, else `Params()`) built in."""
+        import casadi as ca
+
+        n_sub = int(n_sub or self.n_sub or _DEFAULT_SUBSTEPS)
+        robot = ca.DM(self.robot() if params is None else PhysicsModel(params).robot())
+        A_of, b_of = backends.casadi_function("mass_matrix"), backends.casadi_function("rhs")
+        q0, v0 = ca.MX.sym("q", 7), ca.MX.sym("qd", 7)
+        M, F = ca.MX.sym("M", 4), ca.MX.sym("F", 4)
+
+        def acc(q, qd):
+            return ca.solve(A_of(q, robot), b_of(q, qd, M, F, robot))
+
+        h = float(dt) / n_sub
+        q, qd = q0, v0
+        for _ in range(n_sub):
+            k1q, k1v = qd, acc(q, qd)
+            k2q, k2v = qd + 0.5 * h * k1v, acc(q + 0.5 * h * k1q, qd + 0.5 * h * k1v)
+            k3q, k3v = qd + 0.5 * h * k2v, acc(q + 0.5 * h * k2q, qd + 0.5 * h * k2v)
+            k4q, k4v = qd + h * k3v, acc(q + h * k3q, qd + h * k3v)
+            q = q + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
+            qd = qd + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        lag = self.input_lag
+        names = ["q_km1", "qd_km1", _group_name("M", lag), _group_name("F", lag)]
+        return ca.Function("physics_model_step", [q0, v0, M, F], [q, qd], names, ["q_k", "qd_k"])
+
+
+class GreyBoxModel(PhysicsModel):
+    """`PhysicsModel` plus one small LM-trained tanh network per state coordinate for its error.
+
+    Parameters
+    ----------
+    params, variant, n_sub : as `PhysicsModel`.
+    hidden : int >= 1
+        Hidden neurons of each of the 14 residual networks.
+    n_restarts, max_epochs, max_fail, val_fraction, split, seed, backend : `NARXNetwork` settings.
+    train_window : (lo, hi) in s, or None
+        Training rows: target time in (lo, hi] (default 20-60 s, the paper's split); None: all.
+
+    Attributes
+    ----------
+    nets_ : list of dict, per output (`bipedsym.learn.state_model.OUTPUTS`): "hidden", "theta",
+        the normalisers, "val_loss", "epochs", "stop_reason".
+    dt_, n_sub_, robot_ : the sample interval (s), substeps and robot (13,) of the training data.
+    fit_time_s_ : float
+    """
+
+    def __init__(self, params=None, *, variant: str = "in_interval", n_sub: int | None = None, hidden: int = 7,
+                 n_restarts: int = 1, max_epochs: int = 100, max_fail: int = 6, val_fraction: float = 0.15,
+                 split: str = "random", train_window: tuple[float, float] | None = (20.0, 60.0), seed: int = 0,
+                 backend: str = "auto"):
+        super().__init__(params, variant=variant, n_sub=n_sub)
+        for name, v in (("hidden", hidden), ("n_restarts", n_restarts), ("max_epochs", max_epochs),
+                        ("max_fail", max_fail)):
+            _check_int(name, v)
+        if not 0 < val_fraction < 1:
+            raise ValueError(f"val_fraction == {val_fraction!r}, must be in (0, 1)")
+        if train_window is not None:
+            lo, hi = (float(v) for v in train_window)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"train_window == {train_window!r}, must be None or (lo, hi) s with lo < hi")
+            train_window = (lo, hi)
+        self.hidden, self.n_restarts, self.max_epochs, self.max_fail = hidden, n_restarts, max_epochs, max_fail
+        self.val_fraction, self.split, self.train_window, self.seed = val_fraction, split, train_window, seed
+        self.backend = backend
+
+    @property
+    def network_inputs(self) -> tuple[Input, ...]:
+        """The residual networks' inputs: the five angles and q' at k-1, M and F at the variant's lag."""
+        lag = self.input_lag
+        return (tuple(Input("q", c, 1) for c in ANGLES) + tuple(Input("qd", c, 1) for c in SIGNALS["qd"])
+                + tuple(Input("M", c, lag) for c in SIGNALS["M"]) + tuple(Input("F", c, lag) for c in SIGNALS["F"]))
+
+    def _features(self, q, qd, M, F) -> np.ndarray:
+        return np.concatenate([q[:, 2:], qd, M, F], axis=1)
+
+    def _rows_features(self, arrays, k):
+        lag = self.input_lag
+        return self._features(arrays["q"][k - 1], arrays["qd"][k - 1], arrays["M"][k - lag], arrays["F"][k - lag])
+
+    # -- training -----------------------------------------------------------------------------------
+
+    def fit(self, data, *, workers: int = 1) -> GreyBoxModel:
+        """Train the 14 residual networks on the physics' one-step errors of rows in `train_window`."""
+        from bipedsym.learn.networks import NARXNetwork
+
+        t0 = time.perf_counter()
+        arrays, dt, n_sub = self._arrays(data)
+        robot = self.robot(data)
+        k = np.arange(1, len(arrays["t"]))
+        if self.train_window is not None:
+            t = arrays["t"][k]
+            k = k[(t > self.train_window[0] + 1e-6) & (t <= self.train_window[1] + 1e-6)]
+        X = self._rows_features(arrays, k)
+        if len(k) < 10 * X.shape[1]:
+            raise ValueError(f"train_window == {self.train_window!r} holds {len(k)} rows of the data; need at least "
+                             f"{10 * X.shape[1]} for {X.shape[1]} inputs")
+        q, qd = self._step_rows(arrays, k, robot, dt, n_sub)
+        Y = np.concatenate([arrays["q"][k] - q, arrays["qd"][k] - qd], axis=1)
+        ests, jobs, counts = [], [], []
+        for n in range(len(OUTPUTS)):
+            est = NARXNetwork(n_hidden=int(self.hidden), n_restarts=int(self.n_restarts), seed=self.seed + n,
+                              max_epochs=int(self.max_epochs), max_fail=int(self.max_fail),
+                              val_fraction=self.val_fraction, split=self.split, backend=self.backend)
+            mine = est.restart_jobs(X, Y[:, n])
+            ests.append(est)
+            counts.append(len(mine))
+            jobs += mine
+        results = run_jobs(jobs, workers)
+        at, self.nets_ = 0, []
+        for name, est, c in zip(OUTPUTS, ests, counts, strict=True):
+            est.set_restarts(jobs[at:at + c], results[at:at + c])
+            at += c
+            theta = np.concatenate([p.detach().numpy().ravel() for p in est.model_.parameters()])
+            net = {"name": name, "hidden": int(self.hidden), "theta": theta, "val_loss": est.result_.val_loss,
+                   "epochs": est.result_.n_epochs, "stop_reason": est.result_.stop_reason}
+            for side, sc in (("x", est.x_scaler_), ("y", est.y_scaler_)):
+                for attr in _SCALER:
+                    net[f"{side}_{attr}"] = np.asarray(getattr(sc, attr), dtype=float)
+            self.nets_.append(net)
+        self._fused = _Fused(joint_weights(self.nets_))
+        self.dt_, self.n_sub_, self.robot_ = dt, n_sub, robot
+        self.n_train_rows_ = int(len(k))
+        self.fit_time_s_ = time.perf_counter() - t0
+        return self
+
+    def _fitted(self) -> None:
+        if not hasattr(self, "_fused"):
+            raise RuntimeError("GreyBoxModel is not fitted yet; call fit(data) first")
+
+    def _arrays(self, data):
+        arrays, dt, n_sub = super()._arrays(data)
+        if hasattr(self, "dt_"):
+            if abs(dt - self.dt_) > 1e-9:
+                raise ValueError(f"data is sampled every {dt!r} s, the model was trained at {self.dt_!r} s")
+            n_sub = self.n_sub_
+        return arrays, dt, n_sub
+
+    def robot(self, data=None) -> np.ndarray:
+        if hasattr(self, "robot_"):
+            recorded = _meta(data).get("params") if data is not None and self.params is None else None
+            if recorded and not np.allclose(Params(**recorded).as_array(), self.robot_, rtol=1e-12, atol=0):
+                raise ValueError(f"data records a robot {recorded} other than the one the model was trained for "
+                                 f"({self.robot_.tolist()})")
+            return self.robot_
+        return super().robot(data)
+
+    # -- prediction ---------------------------------------------------------------------------------
+
+    def _step_rows(self, arrays, k, robot, dt, n_sub):
+        q, qd = super()._step_rows(arrays, k, robot, dt, n_sub)
+        if not hasattr(self, "_fused"):  # fit: the physics alone
+            return q, qd
+        d = self._fused(self._rows_features(arrays, k))
+        return q + d[:, :7], qd + d[:, 7:]
+
+    def predict_state(self, data) -> np.ndarray:
+        self._fitted()
+        return super().predict_state(data)
+
+    def rollout_state(self, data, start: int, steps: int) -> np.ndarray:
+        self._fitted()
+        return super().rollout_state(data, start, steps)
+
+    def _next(self, q, qd, arrays, k, lag, robot, dt, n_sub):
+        x = self._features(q, qd, arrays["M"][k - lag:k - lag + 1], arrays["F"][k - lag:k - lag + 1])
+        qn, qdn = super()._next(q, qd, arrays, k, lag, robot, dt, n_sub)
+        d = self._fused(x)
+        return qn + d[:, :7], qdn + d[:, 7:]
+
+    def to_casadi(self, **kwargs):
+        """The grey-box step ``grey_box_step`` (the physics' inputs and outputs, `PhysicsModel.to_casadi`)
+        with the residual networks added; the trained robot, sample interval and substeps built in."""
+        import casadi as ca
+
+        self._fitted()
+        phys = PhysicsModel(self.robot_, variant=self.variant).to_casadi(dt=self.dt_, n_sub=self.n_sub_)
+        syms = [ca.MX.sym(phys.name_in(i), phys.size1_in(i)) for i in range(4)]
+        q, qd = phys(*syms)
+        f = self._fused
+        x = ca.vertcat(syms[0][2:], syms[1], syms[2], syms[3])
+        d = ca.DM(f.W2) @ ca.tanh(ca.DM(f.W1) @ x + ca.DM(f.b1)) + ca.DM(f.b2)
+        return ca.Function("grey_box_step", syms, [q + d[:7], qd + d[7:]], [phys.name_in(i) for i in range(4)],
+                           ["q_k", "qd_k"])
+
+
+def evaluate_models(data, models: Mapping[str, PhysicsModel]) -> dict[str, dict]:
+    """`bipedsym.learn.evaluation.evaluate_model` of each model on `data`, by name, with its
+    prediction time (s) recorded as "predict_s"."""
+    from bipedsym.learn.evaluation import evaluate_model
+
+    out = {}
+    for name, m in models.items():
+        t0 = time.perf_counter()
+        m.predict(data)
+        dt = time.perf_counter() - t0
+        out[name] = {**evaluate_model(m, data), "predict_s": dt}
+    return out
+
+
+__all__: Sequence[str] = ("GreyBoxModel", "PhysicsModel", "VARIANTS", "evaluate_models")

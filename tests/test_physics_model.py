@@ -1,0 +1,150 @@
+"""The physics baselines: the generated equations with the true parameters reproduce a free flight
+(moments held over each sample, no tip force) to rounding; predict and rollout agree; the CasADi
+step is the NumPy one; the grey box trains and keeps the API; bad data is refused clearly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bipedsym import FallLimits, Params, Terrain, simulate
+from bipedsym.learn.evaluation import evaluate_model
+from bipedsym.learn.physics_model import GreyBoxModel, PhysicsModel
+from bipedsym.pipeline import dataset
+
+P = Params()
+
+
+def _arrays(traj, **meta):
+    return {"t": traj.t, "q": traj.q, "qd": traj.qd, "M": traj.M, "F": traj.F, "meta": meta}
+
+
+@pytest.fixture(scope="module")
+def flight():
+    """0.3 s in the air, 5 m above the ground, moments varying from sample to sample (held within one)."""
+    q0 = np.array([0.0, 5.0, 0.1, 0.4, -0.3, 0.5, 0.2])
+    qd0 = np.array([0.5, 1.0, 1.0, -2.0, 1.5, 2.0, -1.0])
+    free = FallLimits(min_height=-np.inf, max_tilt=np.inf)
+
+    def moments(t, q, qd):
+        return 3.0 * np.sin(7.0 * t + np.arange(4))
+
+    traj = simulate(P, Terrain.flat(height=-100.0), moments, q0, qd0, 0.3, limits=free)
+    assert traj.outcome == "ok" and not traj.contact.any() and np.all(traj.F == 0)
+    return _arrays(traj, params=dict(zip(Params.names(), P.as_array().tolist(), strict=True)), step_dt=5e-4)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    traj, _, meta = dataset.make_walk(dataset.DatasetSettings(duration=4.0))
+    return _arrays(traj, step_dt=meta["step_dt"], params=meta["params"])
+
+
+def test_free_flight_predicted_to_rounding(flight):
+    model = PhysicsModel(P)
+    pred = model.predict(flight)
+    assert np.isnan(pred[0]).all()
+    span = np.ptp(flight["q"], axis=0)
+    err = np.abs(pred[1:] - flight["q"][1:]) / span
+    assert err.max() < 1e-9
+    qd = model.predict_state(flight)[1:, 7:]
+    assert np.abs(qd - flight["qd"][1:]).max() / np.ptp(flight["qd"], axis=0).min() < 1e-9
+    # the held moments are those of the sample: the causal variant (the previous sample's) is worse
+    causal = PhysicsModel(P, variant="causal").predict(flight)
+    assert np.abs(causal[1:] - flight["q"][1:]).max() > 1e3 * np.abs(pred[1:] - flight["q"][1:]).max()
+
+
+def test_inputs_are_labelled():
+    labels = {i.label: i.causal for i in PhysicsModel().inputs}
+    assert labels["M_L1[k]"] is False and labels["F_Ry[k]"] is False and labels["x0[k-1]"] is True
+    assert all(i.causal for i in PhysicsModel(variant="causal").inputs)
+
+
+@pytest.mark.parametrize("variant", ["in_interval", "causal"])
+def test_rollout_of_one_step_is_predict(walk, variant):
+    model = PhysicsModel(variant=variant)
+    state = model.predict_state(walk)
+    for start in (0, 250, len(walk["t"]) - 2):
+        np.testing.assert_allclose(model.rollout_state(walk, start, 1)[0], state[start + 1], rtol=0, atol=1e-13)
+    r = model.rollout(walk, 300, 5)
+    assert r.shape == (5, 7) and np.all(np.isfinite(r))
+
+
+def test_walk_beats_persistence(walk):
+    res = evaluate_model(PhysicsModel(), walk)
+    ratios = res["windows"]["walking"]["coordinates"]
+    assert all(ratios[c]["ratio"]["persistence"] > 5 for c in ("alpha", "beta_L", "gamma_R"))
+    assert res["in_interval"] and not evaluate_model(PhysicsModel(variant="causal"), walk)["in_interval"]
+
+
+@pytest.mark.parametrize("variant", ["in_interval", "causal"])
+def test_casadi_step_is_the_numpy_step(walk, variant):
+    model = PhysicsModel(variant=variant)
+    f = model.to_casadi(dt=0.005, n_sub=10, params=Params(**walk["meta"]["params"]))
+    lag = 0 if variant == "in_interval" else 1
+    assert f.name_in() == ["q_km1", "qd_km1", f"M_k{'m1' * lag}", f"F_k{'m1' * lag}"]
+    state = model.predict_state(walk)
+    for k in (1, 200, 777):
+        q, qd = f(walk["q"][k - 1], walk["qd"][k - 1], walk["M"][k - lag], walk["F"][k - lag])
+        np.testing.assert_allclose(np.concatenate([q.full().ravel(), qd.full().ravel()]), state[k], rtol=0, atol=1e-10)
+
+
+def test_speed():
+    n = 12000
+    rng = np.random.default_rng(0)
+    q = np.tile([0.0, 1.0, 0.0, 0.3, -0.3, 0.4, 0.4], (n, 1)) + 0.05 * rng.standard_normal((n, 7))
+    data = {"t": 0.005 * np.arange(1, n + 1), "q": q, "qd": rng.standard_normal((n, 7)),
+            "M": rng.standard_normal((n, 4)), "F": rng.standard_normal((n, 4))}
+    import time
+
+    t0 = time.perf_counter()
+    PhysicsModel(n_sub=10).predict(data)
+    assert time.perf_counter() - t0 < 4.0  # < 1 s measured on 2 shared cores
+
+
+def test_bad_data_refused(walk):
+    model = PhysicsModel()
+    with pytest.raises(ValueError, match=r"data\['q'\] must have shape \(N, 7\)"):
+        model.predict({**walk, "q": walk["q"][:, :6]})
+    with pytest.raises(ValueError, match="lacks arrays"):
+        model.predict({k: v for k, v in walk.items() if k != "F"})
+    bad = walk["M"].copy()
+    bad[5, 2] = np.nan
+    with pytest.raises(ValueError, match=r"data\['M'\] must be finite"):
+        model.predict({**walk, "M": bad})
+    t = walk["t"].copy()
+    t[10] += 1e-3
+    with pytest.raises(ValueError, match="evenly spaced"):
+        model.predict({**walk, "t": t})
+    with pytest.raises(ValueError, match="at least 2"):
+        model.predict({k: v[:1] for k, v in walk.items() if k != "meta"})
+    with pytest.raises(ValueError, match=r"start == 99999"):
+        model.rollout(walk, 99999, 1)
+    with pytest.raises(ValueError, match=r"steps == 0"):
+        model.rollout(walk, 3, 0)
+    with pytest.raises(ValueError, match="variant =="):
+        PhysicsModel(variant="future")
+    with pytest.raises(ValueError, match="n_sub =="):
+        PhysicsModel(n_sub=0)
+    with pytest.raises(ValueError, match="params must be"):
+        PhysicsModel([1.0, 2.0])
+
+
+def test_grey_box(walk):
+    model = GreyBoxModel(hidden=2, max_epochs=3, train_window=None)
+    with pytest.raises(RuntimeError, match="not fitted"):
+        model.predict(walk)
+    model.fit(walk)
+    state = model.predict_state(walk)
+    assert np.isnan(state[0]).all() and np.all(np.isfinite(state[1:]))
+    np.testing.assert_allclose(model.rollout_state(walk, 250, 1)[0], state[251], rtol=0, atol=1e-12)
+    f = model.to_casadi()
+    q, qd = f(walk["q"][99], walk["qd"][99], walk["M"][100], walk["F"][100])
+    np.testing.assert_allclose(q.full().ravel(), state[100, :7], rtol=0, atol=1e-10)
+    other = {**walk, "meta": {**walk["meta"], "params": {**walk["meta"]["params"], "m0": 31.0}}}
+    with pytest.raises(ValueError, match="other than the one the model was trained for"):
+        model.predict(other)
+    with pytest.raises(ValueError, match="holds 0 rows"):
+        GreyBoxModel(train_window=(100.0, 200.0)).fit(walk)
+    with pytest.raises(ValueError, match="hidden =="):
+        GreyBoxModel(hidden=0)
