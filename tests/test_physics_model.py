@@ -9,14 +9,14 @@ import pytest
 
 from bipedsym import FallLimits, Params, Terrain, simulate
 from bipedsym.learn.evaluation import evaluate_model
-from bipedsym.learn.physics_model import GreyBoxModel, PhysicsModel
+from bipedsym.learn.physics_model import GreyBoxModel, PhysicsModel, fit_models
 from bipedsym.pipeline import dataset
 
 P = Params()
 
 
 def _arrays(traj, **meta):
-    return {"t": traj.t, "q": traj.q, "qd": traj.qd, "M": traj.M, "F": traj.F, "meta": meta}
+    return {"t": traj.t, "q": traj.q, "qd": traj.qd, "M": traj.M, "F": traj.F, "contact": traj.contact, "meta": meta}
 
 
 @pytest.fixture(scope="module")
@@ -148,3 +148,18 @@ def test_grey_box(walk):
         GreyBoxModel(train_window=(100.0, 200.0)).fit(walk)
     with pytest.raises(ValueError, match="hidden =="):
         GreyBoxModel(hidden=0)
+
+
+
+def test_fit_models_report_in_the_state_models_table(walk):
+    """`fit_models` gives the four baselines; they report through the state models' `report`/`markdown`,
+    on unseen walks that record no meta (robot and substeps from the training data)."""
+    from bipedsym.learn.rollout_model import markdown, report
+
+    models = fit_models(walk, hidden=2, max_epochs=2, train_window=None)
+    assert list(models) == ["physics", "physics_causal", "grey_box", "grey_box_causal"]
+    unseen = {"1": {k: v for k, v in walk.items() if k != "meta"}}
+    rep = report(models, walk, unseen)
+    text = markdown(rep)
+    assert "| physics | in-interval" in text and "| grey_box_causal | causal" in text
+    np.testing.assert_array_equal(models["physics"].predict(unseen["1"]), models["physics"].predict(walk))

@@ -194,16 +194,20 @@ class PhysicsModel:
 
     def rollout_state(self, data, start: int, steps: int) -> np.ndarray:
         """(q, q') of samples start+1 .. start+steps, (steps, 14): from the recorded state at
-        `start`, each step fed the model's own state and the recorded M and F."""
+        `start`, each step fed the model's own state and the recorded M and F; NaN from the step
+        on which it diverges (a non-finite state)."""
         arrays, dt, n_sub = self._arrays(data)
         self._check_span(len(arrays["t"]), start, steps)
         robot, lag = self.robot(data), self.input_lag
         q, qd = arrays["q"][start:start + 1], arrays["qd"][start:start + 1]
-        out = np.empty((steps, 14))
-        for i in range(steps):
-            k = start + 1 + i
-            q, qd = self._next(q, qd, arrays, k, lag, robot, dt, n_sub)
-            out[i, :7], out[i, 7:] = q[0], qd[0]
+        out = np.full((steps, 14), np.nan)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for i in range(steps):
+                k = start + 1 + i
+                q, qd = self._next(q, qd, arrays, k, lag, robot, dt, n_sub)
+                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+                    break  # diverged: NaN from here on (evaluate counts no prediction there)
+                out[i, :7], out[i, 7:] = q[0], qd[0]
         return out
 
     def _next(self, q, qd, arrays, k, lag, robot, dt, n_sub):
@@ -405,6 +409,25 @@ class GreyBoxModel(PhysicsModel):
                            ["q_k", "qd_k"])
 
 
+def fit_models(data, *, workers: int = 1, seed: int = 0, progress=None, **grey_box) -> dict[str, PhysicsModel]:
+    """The four baselines of `make train`'s table, the robot and substeps taken from ``data.meta``
+    (so they predict walks that record neither): "physics" and "physics_causal" (`PhysicsModel`),
+    "grey_box" and "grey_box_causal" (`GreyBoxModel`, trained on `data`'s 20-60 s; `grey_box`: more
+    of its settings)."""
+    meta = _meta(data)
+    robot = PhysicsModel().robot(data)
+    n_sub = PhysicsModel()._arrays(data)[2] if meta.get("step_dt") else None
+    out: dict[str, PhysicsModel] = {}
+    for suffix, variant in (("", "in_interval"), ("_causal", "causal")):
+        out["physics" + suffix] = PhysicsModel(robot, variant=variant, n_sub=n_sub)
+    for suffix, variant in (("", "in_interval"), ("_causal", "causal")):
+        m = GreyBoxModel(robot, variant=variant, n_sub=n_sub, seed=seed, **grey_box).fit(data, workers=workers)
+        if progress:
+            progress(f"grey box ({variant}): fitted in {m.fit_time_s_:.1f} s")
+        out["grey_box" + suffix] = m
+    return out
+
+
 def evaluate_models(data, models: Mapping[str, PhysicsModel]) -> dict[str, dict]:
     """`bipedsym.learn.evaluation.evaluate_model` of each model on `data`, by name, with its
     prediction time (s) recorded as "predict_s"."""
@@ -419,4 +442,4 @@ def evaluate_models(data, models: Mapping[str, PhysicsModel]) -> dict[str, dict]
     return out
 
 
-__all__: Sequence[str] = ("GreyBoxModel", "PhysicsModel", "VARIANTS", "evaluate_models")
+__all__: Sequence[str] = ("GreyBoxModel", "PhysicsModel", "VARIANTS", "evaluate_models", "fit_models")
