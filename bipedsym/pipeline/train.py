@@ -340,6 +340,7 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
 
         models = fit_models(data, workers=workers, seed=seed, progress=progress)
         metrics["state_models"] = model_report(models, data, walks)
+        metrics["physics_models"] = physics_report(data, walks, workers=workers, seed=seed, progress=progress)
     if compare:
         metrics["optimizer_comparison"] = optimizer_comparison(
             M, q, n_test=n_test, seed=seed, lm_epochs=compare_lm_epochs, adam_epochs=compare_adam_epochs,
@@ -357,6 +358,50 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     write_results(out_dir, metrics, nets, manifest, pred, (t[1:n_test], actual, free) if figures else None,
                   state_models=models)
     return metrics
+
+
+def physics_report(data, walks: dict, *, workers: int = 1, seed: int = 0, progress=print) -> dict:
+    """The physics baselines (`bipedsym.learn.physics_model`: the generated model with the data
+    set's true parameters, inputs held over the sample, in-interval and causal; and the same plus
+    residual networks, a grey box) judged one step ahead like the state models, on the training
+    data's paper and walking windows and on every unseen walk. Their open-loop rollouts, driven
+    by recorded inputs that do not react to the predicted state, are left out (measured: 100-900 %
+    of each angle's range, and ~35 s per model and walk)."""
+    from bipedsym.learn.evaluation import describe_inputs, evaluate_model
+    from bipedsym.learn.physics_model import fit_models as fit_physics
+
+    t0 = time.perf_counter()
+    models = fit_physics(data, workers=workers, seed=seed, progress=progress)
+    out = {}
+    for name, m in models.items():
+        out[name] = {**describe_inputs(m.inputs),
+                     "training_data": evaluate_model(m, data, windows={"paper": (0.0, 20.0), "walking": (3.0, 20.0)}),
+                     "unseen": {str(s): {"one_step": evaluate_model(m, w)} for s, w in walks.items()}}
+    progress(f"physics baselines: {len(models)} models fitted and evaluated in {time.perf_counter() - t0:.1f} s")
+    return out
+
+
+def physics_markdown(rep: dict) -> str:
+    """table1.md's section on the physics baselines: one-step ratios to persistence per unseen seed."""
+    from bipedsym.learn.rollout_model import LOSS_COORDINATES
+
+    cols = list(LOSS_COORDINATES)
+    lines = ["## Physics baselines (one step ahead, unseen terrain seeds)", "",
+             "physics: the generated equations with the data set's true parameters, RK4 over the sample with M and F "
+             "held (in-interval: M[k], F[k]; causal: M[k-1], F[k-1]); grey_box: the same plus residual networks "
+             "trained by LM on 20-60 s. Ratio = persistence RMSE / model RMSE.", "",
+             "| model | inputs | seed | window | " + " | ".join(cols) + " |", "|---|---|---|---|" + "---|" * len(cols)]
+    for name, row in rep.items():
+        kind = "causal" if row["causal"] else "in-interval"
+        for seed, u in row["unseen"].items():
+            for window in ("walking", "rough"):
+                cs = u["one_step"]["windows"][window]["coordinates"]
+                cells = []
+                for c in cols:
+                    v = cs[c]["ratio"]["persistence"]
+                    cells.append("—" if v is None or not math.isfinite(v) else f"{v:.0f}×")
+                lines.append(f"| {name} | {kind} | {seed} | {window} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwork], manifest: dict, pred: dict,
@@ -499,6 +544,8 @@ def table1(metrics: dict) -> str:
         from bipedsym.learn.rollout_model import markdown
 
         text += "\n" + markdown(metrics["state_models"])
+    if "physics_models" in metrics:
+        text += "\n" + physics_markdown(metrics["physics_models"])
     return text
 
 
