@@ -24,7 +24,9 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree wi
 
 
 def load_surrogate(path):
-    """The seven trained networks saved by `make train` (results/models) as a one-step model."""
+    """Any model folder `make train` writes (results/models, results/state_model,
+    results/state_model_causal, results/rollout_model), each with ``predict(data)``,
+    ``rollout(data, start, steps)``, ``inputs`` and ``to_casadi()`` (`bipedsym.learn.surrogate`)."""
     from bipedsym.learn.surrogate import load_surrogate as _load
 
     return _load(path)

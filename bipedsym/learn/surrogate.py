@@ -156,6 +156,45 @@ class Surrogate:
             out[k] = prev
         return out
 
+    # The API every model of `load_surrogate` offers (see `bipedsym.learn.state_model`).
+
+    @property
+    def inputs(self) -> tuple:
+        """The paper's inputs of each network, `bipedsym.learn.evaluation.Input`s: M[k] (in-interval,
+        the mean over the predicted sample) and the network's own coordinate at k-1 (causal)."""
+        from bipedsym.learn.evaluation import SIGNALS, Input
+
+        return (*(Input("M", m, 0) for m in SIGNALS["M"]), *(Input("q", c, 1) for c in COORDINATES))
+
+    max_lag = 1
+
+    def predict(self, data) -> np.ndarray:
+        """One-step predictions (N, 7) aligned with ``data["q"]``: row k from M[k] and q[k-1]; row 0,
+        which has no q[-1], NaN. `data`: any mapping or object with q and M (e.g. np.load of a data set)."""
+        from bipedsym.learn.evaluation import walk_arrays
+
+        a = walk_arrays(data, ("q", "M"))
+        out = np.full_like(a["q"], np.nan)
+        out[1:] = self.step(a["M"][1:], a["q"][:-1])
+        return out
+
+    def rollout(self, data, start: int, steps: int) -> np.ndarray:
+        """q[start+1 .. start+steps] (steps, 7) from the recorded q[start], each step fed the model's
+        own prediction and the recorded M (`free_run`)."""
+        from bipedsym.learn.evaluation import walk_arrays
+
+        a = walk_arrays(data, ("q", "M"))
+        n = len(a["q"])
+        for name, v in (("start", start), ("steps", steps)):
+            if isinstance(v, bool) or not isinstance(v, int | np.integer):
+                raise ValueError(f"{name} == {v!r}, must be an integer")
+        if not 0 <= start <= n - 2:
+            raise ValueError(f"start == {start}, must be in [0, {n - 2}] for data of {n} samples")
+        if not 1 <= steps <= n - 1 - start:
+            raise ValueError(f"steps == {steps}, must be in [1, {n - 1 - start}] from start == {start} "
+                             f"(the data ends at sample {n - 1})")
+        return self.free_run(a["M"][start + 1:start + 1 + steps], a["q"][start])
+
 
 def _weights(net: NARXNetwork | SavedNetwork):
     """(x scaler, W1, b1, w2, b2, y scaler) as NumPy arrays for a fast forward pass."""
@@ -215,8 +254,15 @@ def _load_network(file: Path, manifest: Path, meta: dict) -> SavedNetwork:
     return net
 
 
-def load_surrogate(path: str | Path) -> Surrogate:
-    """The trained networks saved by `make train` under `path` (results/models).
+def load_surrogate(path: str | Path):
+    """Any model folder `make train` writes, loaded: results/models (the paper's seven networks,
+    a `Surrogate`), results/state_model and results/state_model_causal
+    (`bipedsym.learn.state_model.StateModel`) or results/rollout_model
+    (`bipedsym.learn.rollout_model.RolloutModel`). Every one offers ``predict(data) -> (N, 7)``,
+    ``rollout(data, start, steps) -> (steps, 7)``, ``inputs`` and ``to_casadi()``. Only the state
+    and rollout models need torch to load.
+
+    The paper's networks (results/models):
 
     Refuses, with a ValueError naming the file, a folder that lacks a network, holds one that does
     not load, or one whose SHA-256 differs from what surrogate.json records (from another run).
@@ -224,6 +270,9 @@ def load_surrogate(path: str | Path) -> Surrogate:
     by other means while it is read is read again.
     """
     path = Path(path)
+    manifest = path / "state_model.json"
+    if manifest.is_file():
+        return _load_model_folder(manifest)
     for _ in range(3):
         with _io.reading(path.parent):  # `make train` moving a new set in waits for this read
             surrogate = _load_surrogate_once(path)
@@ -231,6 +280,24 @@ def load_surrogate(path: str | Path) -> Surrogate:
             return surrogate
     raise ValueError(f"{path / 'surrogate.json'} kept changing while the networks were read (something other "
                      f"than `make train` writing {path}?); try again")
+
+
+def _load_model_folder(manifest: Path):
+    """The state or rollout model whose folder holds `manifest`, by the format it records."""
+    try:
+        fmt = json.loads(manifest.read_text()).get("format")
+    except (ValueError, AttributeError) as exc:
+        raise ValueError(f"{manifest} is not a JSON object ({exc}); run `make train` again") from None
+    if fmt == "bipedsym.StateModel/1":
+        from bipedsym.learn.state_model import StateModel
+
+        return StateModel.load(manifest.parent)
+    if fmt == "bipedsym.RolloutModel/1":
+        from bipedsym.learn.rollout_model import RolloutModel
+
+        return RolloutModel.load(manifest.parent)
+    raise ValueError(f"{manifest} records format {fmt!r}, expected 'bipedsym.StateModel/1' or "
+                     f"'bipedsym.RolloutModel/1'")
 
 
 def _load_surrogate_once(path: Path) -> Surrogate | None:

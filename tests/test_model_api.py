@@ -1,0 +1,55 @@
+"""One API for every model `make train` writes: `load_surrogate` loads each committed folder, and
+every model predicts one step ahead, rolls out, names its inputs and exports to CasADi."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from bipedsym import Params, Terrain, load_surrogate, simulate
+from bipedsym.control.walking import WalkingController, start_state
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+FOLDERS = ["models", "state_model", "state_model_causal", "rollout_model"]
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """3 s of the walking controller on flat ground, as a plain mapping (what np.load gives)."""
+    p, terrain = Params(), Terrain.flat()
+    q0, qd0 = start_state(p, terrain)
+    traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
+    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}
+
+
+@pytest.mark.parametrize("folder", FOLDERS)
+def test_every_model_folder_loads_and_offers_the_same_api(folder, walk):
+    model = load_surrogate(RESULTS / folder)
+    pred = model.predict(walk)
+    n, lag = len(walk["q"]), model.max_lag
+    assert pred.shape == (n, 7)
+    assert np.isnan(pred[:lag]).all() and np.isfinite(pred[lag:]).all()
+    assert len(model.inputs) > 0 and all(i.lag >= 0 for i in model.inputs)
+    start = 50
+    one = model.rollout(walk, start, 1)
+    np.testing.assert_allclose(one[0], pred[start + 1], rtol=0, atol=1e-12)  # a one-step rollout is predict
+    assert model.rollout(walk, start, 20).shape == (20, 7)
+    assert isinstance(model.to_casadi(), ca.Function)
+    with pytest.raises(ValueError, match="start == "):
+        model.rollout(walk, n, 1)
+
+
+def test_the_paper_networks_step_as_they_predict(walk):
+    s = load_surrogate(RESULTS / "models")
+    np.testing.assert_array_equal(s.predict(walk)[1:], s.step(walk["M"][1:], walk["q"][:-1]))
+    with pytest.raises(ValueError, match="steps == 0, must be in"):
+        s.rollout(walk, 10, 0)
+
+
+def test_a_folder_of_an_unknown_format_is_refused_by_name(tmp_path):
+    (tmp_path / "state_model.json").write_text('{"format": "someone.Else/3"}')
+    with pytest.raises(ValueError, match=r"state_model.json records format 'someone.Else/3'"):
+        load_surrogate(tmp_path)
