@@ -67,7 +67,10 @@ import importlib
 import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from bipedsym._settings import Settings
 
 #: section -> (module, class): the type that declares the section's keys (imported when needed:
 #: reading a file never imports torch, and `bipedsym params` never imports CasADi).
@@ -110,10 +113,11 @@ USES: dict[str, tuple[str, ...]] = {
 }
 
 
-def section_type(name: str) -> type:
+def section_type(name: str) -> type[Settings]:
     """The settings type of section `name` (a `bipedsym._settings.Settings` dataclass)."""
     module, cls = TYPES[name]
-    return getattr(importlib.import_module(module), cls)
+    settings_type: type[Settings] = getattr(importlib.import_module(module), cls)
+    return settings_type
 
 
 def used_by(section: str) -> tuple[str, ...]:

@@ -34,6 +34,7 @@ import bisect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -43,14 +44,27 @@ from bipedsym.model.params import Params
 from bipedsym.sim.ground import Terrain
 from bipedsym.sim.run import SAMPLE_DT, JointCommand
 
+
 # Ranges of the gains: wide enough for any tuning of this controller (a search multiplies the
 # defaults by log-normal factors), narrow enough to catch a slip of sign or unit. The controller
 # is built for a leg of about 1 m (its 0.45 m reach ahead of the hip is fixed), so none of its
 # gait distances exceeds 1 m and no time 10 s. The in-loop PD runs at every integration step on
 # joint directions with ~1.4e-3 kg m^2 of inertia: kp above 1e5 N m/rad (dt sqrt(kp/I) = 4.2 at
 # 0.5 ms) or kd above 100 N m s/rad (kd dt / I = 36) cannot be integrated at any step a walk uses.
-_TIME, _DISTANCE = {"gt": 0, "le": 10.0}, {"ge": 0, "le": 1.0}
-_KP, _KD, _KD_SLOW = {"gt": 0, "le": 1.0e5}, {"ge": 0, "le": 100.0}, {"ge": 0, "le": 1.0e3}
+class _Bounds(TypedDict, total=False):
+    """Bounds keywords of `quantity` (a range shared by several gains)."""
+
+    gt: float
+    ge: float
+    lt: float
+    le: float
+
+
+_TIME: _Bounds = {"gt": 0, "le": 10.0}
+_DISTANCE: _Bounds = {"ge": 0, "le": 1.0}
+_KP: _Bounds = {"gt": 0, "le": 1.0e5}
+_KD: _Bounds = {"ge": 0, "le": 100.0}
+_KD_SLOW: _Bounds = {"ge": 0, "le": 1.0e3}
 
 #: The stance knee's target moves from its touch-down angle to `WalkGains.stance_knee` over this many
 #: seconds of the step, s: 10 s, so within a step (at most t_max + t_air) it keeps about the angle it
@@ -197,11 +211,12 @@ class WalkingController:
         self.stance = int(stance)
         self.t_switch = 0.0
         self.steps = 0
-        self._prev = None  # q one and two samples ago
-        self._prev2 = None
-        self._step = None  # per step: swing tip at lift-off, frozen landing point, stance knee at touch-down
-        self._v_filtered = None
-        self._last_targets = None  # swing (phi, gamma) of the previous sample
+        self._prev: list[float] | None = None  # q one and two samples ago
+        self._prev2: list[float] | None = None
+        # per step: swing tip at lift-off (x, y), frozen landing point (None until frozen), stance knee at touch-down
+        self._step: list[Any] | None = None
+        self._v_filtered: float | None = None
+        self._last_targets: tuple[float, float] | None = None  # swing (phi, gamma) of the previous sample
         pts = terrain.points
         self._tx, self._ty = pts[:, 0].tolist(), pts[:, 1].tolist()
         self._segment = 0
@@ -271,19 +286,19 @@ class WalkingController:
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> JointCommand:
         g = self.gains
-        q = q.tolist()
-        qd = qd.tolist()
+        qv: list[float] = q.tolist()
+        qdv: list[float] = qd.tolist()
         # Rates for the held (slow) damping: a difference over the last two samples, which has no
         # gain at the sample rate's Nyquist frequency, so the light joint directions (which settle
         # within a sample to the held moment) cannot feed a period-2 oscillation.
         prev = self._prev2 or self._prev
         if prev is None:
-            rate = qd
+            rate = qdv
         else:
             inv = 1.0 / (self.sample_dt * (2 if self._prev2 else 1))
-            rate = [(a - b) * inv for a, b in zip(q, prev, strict=True)]
-        self._prev2, self._prev = self._prev, q
-        tips, hip, com, v = self._kinematics(q, qd)
+            rate = [(a - b) * inv for a, b in zip(qv, prev, strict=True)]
+        self._prev2, self._prev = self._prev, qv
+        tips, hip, com, v = self._kinematics(qv, qdv)
         vf = self._v_filtered
         vf = v if vf is None else vf + (v - vf) * min(self.sample_dt / g.tau_v, 1.0)
         self._v_filtered = vf
@@ -301,9 +316,9 @@ class WalkingController:
             self.t_switch, phase = t, 0.0
             self.steps += 1
         if landed or late or self._step is None:
-            self._step = [tips[2 * w], tips[2 * w + 1], None, q[5 + s]]
+            self._step = [tips[2 * w], tips[2 * w + 1], None, qv[5 + s]]
             self._last_targets = None
-        alpha, alpha_rate = q[2], rate[2]
+        alpha, alpha_rate = qv[2], rate[2]
         hs, hw, ks, kw = 3 + s, 3 + w, 5 + s, 5 + w  # indices in q
         lim = g.limit
         target = [0.0] * 4
@@ -321,12 +336,12 @@ class WalkingController:
         self._last_targets = (phi, gamma)
         target[w], kp[w], kd[w] = phi + alpha, g.kp_swing_hip, g.kd_hip
         ff[w] = -g.kd_swing_hip_slow * (rate[hw] - alpha_rate - g.rate_feedforward * phi_rate)
-        m_swing = g.kp_swing_hip * (target[w] - q[hw]) - g.kd_hip * qd[hw] + ff[w]
+        m_swing = g.kp_swing_hip * (target[w] - qv[hw]) - g.kd_hip * qdv[hw] + ff[w]
         target[2 + w], kp[2 + w], kd[2 + w] = gamma, g.kp_swing_knee, g.kd_knee
         ff[2 + w] = -g.kd_swing_knee_slow * (rate[kw] - g.rate_feedforward * gamma_rate)
         # Stance hip carries the torso: PD on its world pitch, minus the swing hip's reaction.
         alpha_t = g.alpha_d + g.c_a * (g.speed - v)
-        target[s], kp[s], kd[s] = q[hs] - alpha + alpha_t, g.kp_torso, g.kd_torso
+        target[s], kp[s], kd[s] = qv[hs] - alpha + alpha_t, g.kp_torso, g.kd_torso
         ff[s] = -g.kd_torso_slow * alpha_rate - min(max(m_swing, -lim), lim)
         # Stance knee: held near its touch-down angle (drifting to stance_knee over KNEE_DRIFT_S).
         ramp = max(0.0, 1.0 - phase / KNEE_DRIFT_S)
@@ -373,6 +388,7 @@ def start_state(p: Params, terrain: Terrain, *, lead: float = 0.04, alpha: float
         d = model.center_of_mass(q, p)[0] - model.foot_positions(q, p)[0]
         if best is None or abs(d - lead) < best[0]:
             best = (abs(d - lead), q)
+    assert best is not None  # the loop above runs (601 values of phi) and sets it on its first pass
     q = best[1]
     tips = model.foot_positions(q, p)
     q[1] += 0.001 - min(tips[1] - terrain.height_at(tips[0]), tips[3] - terrain.height_at(tips[2]))

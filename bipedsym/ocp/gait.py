@@ -32,6 +32,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -120,7 +121,8 @@ def load_gait(path: str | Path) -> Gait:
     missing = [k for k in GAIT_ARRAYS if k not in arrays]
     if missing:
         raise ValueError(f"{path} lacks arrays {missing}")
-    return Gait(**{k: arrays[k] for k in GAIT_ARRAYS}, **{k: meta.get(k) for k in GAIT_META})
+    recorded: dict[str, Any] = {k: meta.get(k) for k in GAIT_META}  # values read from the JSON
+    return Gait(**{k: arrays[k] for k in GAIT_ARRAYS}, **recorded)
 
 
 def initial_guess(p: Params, s: GaitSettings) -> np.ndarray:
@@ -195,7 +197,7 @@ def solve(p: Params | None = None, settings: GaitSettings | None = None) -> Gait
     opti.subject_to(Q[:, 0] == Q[SWAP.tolist(), N] - shift)
     opti.subject_to(V[:, 0] == V_plus[SWAP.tolist()])
 
-    cost = 0
+    cost: ca.MX | int = 0
     for k in range(N):
         cost += h / 2 * (ca.sumsqr(U[:, k]) + ca.sumsqr(U[:, k + 1]))
     # A tiny weight on the stance force: near straight-leg postures the point-mass A(q) is nearly

@@ -26,6 +26,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -222,9 +223,10 @@ def bench_training(data_path: Path, repeats: int) -> dict | None:
             epochs[row].append(sum(r["n_epochs"] for _, net, *_ in res for r in net.restarts_))
     # The backends agree to rounding, which can still move an early stop by an epoch or two: the
     # per-epoch time is the like-for-like figure beside the wall time.
-    out = {b: {"wall_s": min(times[b]), "runs_s": times[b], "epochs": epochs[b][0], "runs_epochs": epochs[b],
-               "ms_per_epoch_per_process": 1e3 * workers * min(t / e for t, e in zip(times[b], epochs[b], strict=True))}
-           for b in backends}
+    out: dict[str, Any] = {
+        b: {"wall_s": min(times[b]), "runs_s": times[b], "epochs": epochs[b][0], "runs_epochs": epochs[b],
+            "ms_per_epoch_per_process": 1e3 * workers * min(t / e for t, e in zip(times[b], epochs[b], strict=True))}
+        for b in backends}
     out.update(workers=workers, data=str(data_path), data_seed=data.meta.get("seed"))
     if "c" in out:
         out["ratio_torch_over_c"] = out["torch"]["wall_s"] / out["c"]["wall_s"]
@@ -237,7 +239,7 @@ def bench_training(data_path: Path, repeats: int) -> dict | None:
 def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.repeats, batch: int = BenchSettings.batch,
         data: Path | None = Path("data/walk.npz")) -> dict:
     p = Params()
-    result = {
+    result: dict[str, Any] = {
         "bipedsym": __version__,
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count()},
         "simulate_60s": bench_simulate(p, repeats),

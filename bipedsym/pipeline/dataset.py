@@ -42,15 +42,19 @@ import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bipedsym import __version__, _io
-from bipedsym._settings import Settings, integer, number_list, one_of, quantity, seed_list, workers
+from bipedsym._settings import Interval, Settings, integer, number_list, one_of, quantity, seed_list, workers
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import ContactParams, Terrain
 from bipedsym.sim.integrators import INTEGRATORS
 from bipedsym.sim.run import FallLimits, Outcome, Trajectory, simulate
+
+if TYPE_CHECKING:
+    from bipedsym.control.tracking import GaitTracker
 
 ARRAYS = ("t", "q", "qd", "M", "F", "contact", "terrain")
 REMEDY = "create it with `make dataset` (or `bipedsym dataset --out PATH`)"
@@ -138,6 +142,7 @@ def make_walk(
     p, contact, gains = p or Params(), contact or ContactParams(), gains or WalkGains()
     limits = limits or FallLimits()
     terrain = make_terrain(settings, gains.speed)
+    controller: WalkingController | GaitTracker
     if gait is None:
         controller = WalkingController(p, terrain, gains, sample_dt=settings.sample_dt)
         q0, qd0 = start_state(p, terrain)
@@ -388,7 +393,7 @@ def _ignore_interrupt() -> None:  # pragma: no cover - runs in the worker proces
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def sweep(seeds: Iterable[int], out_dir: str | Path, *, settings: DatasetSettings, p: Params,
+def sweep(seeds: Iterable[int], out_dir: str | Path | None, *, settings: DatasetSettings, p: Params,
           contact: ContactParams, gains, workers: int | None = None, scheduler: str | None = None,
           progress: bool = True, limits: FallLimits | None = None) -> list[dict]:
     """Run many seeds in parallel (local processes, or a Dask cluster at `scheduler`); a failing
@@ -560,6 +565,13 @@ def _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits
     return sorted(rows, key=lambda r: r["seed"])
 
 
+def _amplitude_limit() -> float:
+    """The upper bound (exclusive) of `DatasetSettings.amplitude`, m."""
+    rule = DatasetSettings.declared("amplitude")[0]
+    assert isinstance(rule, Interval) and rule.lt is not None  # declared with quantity(..., lt=...)
+    return rule.lt
+
+
 @dataclass(frozen=True, kw_only=True)
 class RobustnessSettings(Settings):
     """The robustness table (`robustness`, ``bipedsym robustness``): walks of the data set's
@@ -570,7 +582,7 @@ class RobustnessSettings(Settings):
                                        empty=False)
     amplitudes_cm: tuple[float, ...] = number_list(
         (1.0, 2.0, 3.0, 4.0), "cm", "final roughnesses: height standard deviations of the ground",
-        ge=0, lt=100 * DatasetSettings.declared("amplitude")[0].lt)
+        ge=0, lt=100 * _amplitude_limit())
     duration: float = quantity(60.0, "s", "walk duration", gt=0, le=MAX_DURATION)
     workers: int | None = workers("worker processes")
 

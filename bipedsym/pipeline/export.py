@@ -37,6 +37,7 @@ import json
 import tempfile
 from importlib import resources
 from pathlib import Path
+from typing import TypedDict
 
 import casadi as ca
 import numpy as np
@@ -51,7 +52,8 @@ from bipedsym.sim.run import STEP_DT
 NAMES = ("c", "biped.xml", "surrogate.onnx", "manifest.json")
 FORMAT = "bipedsym.export/1"
 #: CasADi's code-generator options, all in one place.
-CODEGEN = {"with_header": True, "casadi_real": "double", "casadi_int": "long long int", "main": False, "mex": False}
+CODEGEN: dict[str, bool | str] = {"with_header": True, "casadi_real": "double", "casadi_int": "long long int",
+                                  "main": False, "mex": False}
 #: The MJCF's integrator and step: the benchmark's first measurement, the data set's default.
 MJCF_INTEGRATOR, MJCF_STEP_DT = "RK4", STEP_DT
 #: The ONNX model's operator set and IR version: what ONNX 1.12 (2022) and later read.
@@ -111,7 +113,7 @@ def _c_comment(name: str) -> str:
         f"bipedsym: {name} -- {io['doc']}.",
         "",
         f"GENERATED FILE - DO NOT EDIT. Written by `bipedsym export` (bipedsym {__version__}, CasADi "
-        f"{ca.__version__})",
+        f"{ca.__version__})",  # type: ignore[attr-defined]  # casadi's stubs omit __version__, set at import
         f"with CasADi's code generator from the generated function {name}; regenerate with",
         "`bipedsym export --out DIR`. Plain C, needs only <math.h> (link with -lm).",
         "",
@@ -191,12 +193,30 @@ def _mjcf_entry(p: Params) -> dict:
 # -- ONNX -------------------------------------------------------------------------------------------------
 
 
-def _network_arrays(surrogate) -> list[dict[str, np.ndarray]]:
+class _NetworkArrays(TypedDict):
+    """One coordinate's network as arrays (`_network_arrays`)."""
+
+    x_offset: np.ndarray
+    x_gain: np.ndarray
+    x_ymin: float
+    W1: np.ndarray
+    b1: np.ndarray
+    w2: np.ndarray
+    b2: float
+    y_offset: float
+    y_gain: float
+    y_ymin: float
+    x_min: np.ndarray
+    x_max: np.ndarray
+    y_range: float
+
+
+def _network_arrays(surrogate) -> list[_NetworkArrays]:
     """Per coordinate: the input normaliser (offset, gain, ymin), W1, b1, w2, b2, the output normaliser."""
     from bipedsym.learn.mlp_layout import MLPLayout
     from bipedsym.learn.networks import COORDINATES
 
-    out = []
+    out: list[_NetworkArrays] = []
     for c in COORDINATES:
         net = surrogate.networks[c]
         theta = np.concatenate([t.detach().numpy().ravel() for t in net.model_.parameters()])
@@ -364,7 +384,8 @@ def build(p: Params | None = None, surrogate=None, models: str | Path | None = N
     manifest = {
         "format": FORMAT,
         "written_by": f"bipedsym export (bipedsym {__version__})",
-        "versions": {"bipedsym": __version__, "casadi": ca.__version__, "generated_from": generated["inputs_sha256"]},
+        "versions": {"bipedsym": __version__, "casadi": ca.__version__,  # type: ignore[attr-defined]  # casadi's stubs omit __version__
+                     "generated_from": generated["inputs_sha256"]},
         "parameters": parameters(),
         "arguments": arguments(),
         "c": {"codegen_options": CODEGEN, "layout": "one source and one header per function; dense arrays of "

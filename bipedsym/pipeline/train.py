@@ -29,6 +29,7 @@ import time
 import uuid
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -242,9 +243,9 @@ def optimizer_comparison(M, q, j=1, n_test=N_TEST, seed=0, lm_epochs=1000, adam_
         other = out[name]
         match = {"loss": other["loss"], "competitor_s": other["best_at_s"]}
         for lm_name, (losses, stamps) in curves.items():
-            k = next((i for i, v in enumerate(losses) if v <= other["loss"]), None)
-            match[lm_name] = None if k is None else {
-                "epochs": k, "wall_s": stamps[k], "speedup": other["best_at_s"] / stamps[k] if k > 0 else None}
+            hit = next((i for i, v in enumerate(losses) if v <= other["loss"]), None)
+            match[lm_name] = None if hit is None else {
+                "epochs": hit, "wall_s": stamps[hit], "speedup": other["best_at_s"] / stamps[hit] if hit > 0 else None}
         out["lm_to_match"][name] = match
     return out
 
@@ -279,7 +280,7 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     train_time = time.perf_counter() - t0
     progress(f"trained 7 networks in {train_time:.1f} s ({workers} processes)")
     nets = {COORDINATES[j]: net for j, net, *_ in results}
-    metrics = {"paper_inputs": {}, "baselines": {"persistence": {}, "linear_extrapolation": {}}}
+    metrics: dict[str, Any] = {"paper_inputs": {}, "baselines": {"persistence": {}, "linear_extrapolation": {}}}
     pred = {"t": t[1:n_test]}
     for j, net, actual, p_, k in results:
         name = COORDINATES[j]
@@ -322,7 +323,7 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
         # input set can help that network (see the README).
         rank = {n: float(np.mean([v[c]["RMSE"] / max(pers[c]["RMSE"], 1e-300) for c in COORDINATES[1:]]))
                 for n, v in metrics["input_sets"].items()}
-        best = min(rank, key=rank.get)
+        best = min(rank, key=rank.__getitem__)
         ml, ol = INPUT_SETS[best]
         rows = fit_many(M, q, [(j, ml, ol) for j in range(7)], n_restarts=n_restarts, desc="best set", **fit)
         metrics["best_input_set"] = {"name": best, "rmse_over_persistence": rank,
@@ -405,7 +406,8 @@ def physics_markdown(rep: dict) -> str:
 
 
 def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwork], manifest: dict, pred: dict,
-                  free_run: tuple | None = None, state_models: dict | None = None) -> Path:
+                  free_run: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                  state_models: dict | None = None) -> Path:
     """Write one result set (`OUTPUTS`) into out_dir as a whole (see the module docstring).
 
     `pred` holds the predictions.npz arrays (t, each coordinate and its "_pred"); `free_run`, the
@@ -501,7 +503,7 @@ def generalisation(surrogate: Surrogate, data, seeds, progress=print, walks: dic
         if walks is not None:
             walks[str(s)] = {k: getattr(traj, k)[:n] for k in ("t", "q", "qd", "M", "F", "contact")}
         one = surrogate.step(traj.M[1:n], traj.q[: n - 1])
-        row = {c: indices(traj.q[1:n, j], one[:, j]) for j, c in enumerate(COORDINATES)}
+        row: dict[str, Any] = {c: indices(traj.q[1:n, j], one[:, j]) for j, c in enumerate(COORDINATES)}
         row["walk"] = f"{traj.outcome}, {n * settings.sample_dt:.1f} s evaluated"
         out[str(s)] = row
         progress(f"generalisation seed {s}: {row['walk']}; y0 RMSE {row['y0']['RMSE']:.3g} m")
