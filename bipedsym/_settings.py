@@ -69,9 +69,9 @@ class Rule:
     `cli_type` and `choices` say how values are written and read back."""
 
     #: argparse `type` for the command line's text (the rule itself validates the result)
-    cli_type: Callable[[str], Any] = str
+    cli_type: ClassVar[Callable[[str], Any]] = str
     #: argparse `choices`, or None
-    choices: tuple | None = None
+    choices: ClassVar[tuple | None] = None
 
     def describe(self) -> str:
         """The rule in words, e.g. '> 0 and <= 10'; '' when any value of the type will do."""
@@ -361,6 +361,8 @@ class Settings:
 
     what: ClassVar[str] = "setting"
     order: ClassVar[tuple[tuple[str, str, str], ...]] = ()
+    #: set by @dataclass on every subclass; declared so the type checker sees a dataclass
+    __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
 
     def __post_init__(self) -> None:
         self.validate()

@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -271,7 +272,7 @@ def evaluate(actual, predicted, data, *, windows: Mapping[str, tuple[float, floa
     out = {"baselines": list(refs), "data_seed": _seed(data), "windows": {}}
     for wname, (lo, hi) in windows.items():
         rows = window_rows(t, float(lo), float(hi))
-        coords = {}
+        coords: dict[str, dict[str, Any]] = {}
         n_min = None
         for j, c in enumerate(coordinates):
             r = rows & usable[:, j]
@@ -284,7 +285,7 @@ def evaluate(actual, predicted, data, *, windows: Mapping[str, tuple[float, floa
                 continue
             e = p[r, j] - a[r, j]
             rmse, mae = float(np.sqrt(np.mean(e * e))), float(np.mean(np.abs(e)))
-            base = {}
+            base: dict[str, dict[str, float]] = {}
             for b, v in refs.items():
                 eb = v[r, j] - a[r, j]
                 base[b] = {"RMSE": float(np.sqrt(np.mean(eb * eb))), "MAE": float(np.mean(np.abs(eb)))}
@@ -378,7 +379,7 @@ def evaluate_rollout(model, data, *, window: tuple[float, float] = WINDOWS["walk
         raise ValueError(f"no touch-down to touch-down segment inside the window {window} s")
     err = np.concatenate([model.rollout(data, a, b - a) - q[a + 1:b + 1] for a, b in segments])
     span = q[rows].max(axis=0) - q[rows].min(axis=0)
-    out = {"window": [float(window[0]), float(window[1])], "segments": len(segments),
+    out: dict[str, Any] = {"window": [float(window[0]), float(window[1])], "segments": len(segments),
            "samples": int(err.shape[0]), "mean_segment_s": float(err.shape[0] / len(segments) * (t[1] - t[0])),
            "coordinates": {}}
     for j, c in enumerate(coordinates):

@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -264,7 +265,7 @@ def lm_minimize(
 
     if val_loss is not None and val_residual is None:
         raise ValueError("val_loss needs val_residual (it replaces only how the validation loss is summed)")
-    val_sum = val_loss  # the name val_loss is the running value below
+    val_sum = val_loss  # `val` below is the running validation loss
     if trial_loss is None:
         def trial_loss(th, bound):
             return loss_of(residual(th).detach())
@@ -272,16 +273,19 @@ def lm_minimize(
     else:
         loss = trial_loss(theta, math.inf)  # the caller's own sum, so every loss compared is summed alike
 
-    def val_loss_of(th):
+    def val_loss_of(th) -> float | None:
         if val_residual is None:
             return None
         return float(val_sum(th)) if val_sum is not None else loss_of(val_residual(th).detach())
 
-    val_loss = val_loss_of(theta)
+    val = val_loss_of(theta)
     # A non-finite initial validation loss (an overflowing start) counts as infinitely bad, so the
     # first finite one improves on it and early stopping still works.
-    best = (theta.clone(), loss, val_loss if val_loss is None or math.isfinite(val_loss) else math.inf, 0)
-    history = {"loss": [loss], "val_loss": [val_loss], "mu": [], "grad_norm": []}
+    # (params, loss, validation loss, epoch); the validation loss is None only without validation,
+    # where `val` is None at every epoch too, so it is a float wherever it is compared
+    best: tuple[torch.Tensor, float, Any, int] = (
+        theta.clone(), loss, val if val is None or math.isfinite(val) else math.inf, 0)
+    history = {"loss": [loss], "val_loss": [val], "mu": [], "grad_norm": []}
     n_fallback, val_fail, epoch, stop = 0, 0, 0, None
     while True:
         jtj, jte, _ = normal_equations(theta)
@@ -312,16 +316,16 @@ def lm_minimize(
                 mu = max(mu * mu_dec, MU_MIN)
                 break
             mu *= mu_inc
-        val_loss = val_loss_of(theta)
+        val = val_loss_of(theta)
         history["loss"].append(loss)
-        history["val_loss"].append(val_loss)
-        if val_loss is None:
+        history["val_loss"].append(val)
+        if val is None:
             best = (theta, loss, None, epoch)
-        elif val_loss < best[2]:
-            best, val_fail = (theta, loss, val_loss, epoch), 0
-        elif val_loss > best[2]:
+        elif val < best[2]:
+            best, val_fail = (theta, loss, val, epoch), 0
+        elif val > best[2]:
             val_fail += 1
-        if callback is not None and callback(epoch, {"loss": loss, "val_loss": val_loss, "mu": mu,
+        if callback is not None and callback(epoch, {"loss": loss, "val_loss": val, "mu": mu,
                                                      "grad_norm": grad_norm, "params": theta}):
             stop = "callback"
             break

@@ -327,7 +327,7 @@ int chol_solve(int P, const double* A, double mu, const double* b, double* L, do
 _BASE_C = '#define KNAME(f) f##_base\n#include "mlp_kernel.h"\n'
 _AVX2_C = '#pragma GCC target("avx2")\n#define KNAME(f) f##_avx2\n#include "mlp_kernel.h"\n'
 
-_FLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd")
+_FLAGS: tuple[str, ...] = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd")
 if platform.machine() in ("x86_64", "AMD64"):
     # gcc's znver1 tuning splits vectors to 128 bits; 4-wide exp is ~1.4x faster there (measured).
     _FLAGS += ("-mprefer-vector-width=256",)
@@ -387,7 +387,7 @@ def _library(mode: str, vector_exp: bool, extra_flags: tuple[str, ...]) -> ctype
     lib.gram.restype = None
     lib.gram.argtypes = [ctypes.c_int, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p]
     lib.chol_solve.restype = ctypes.c_int
-    lib.chol_solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_double] + [ctypes.c_void_p] * 5
+    lib.chol_solve.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_double, *[ctypes.c_void_p] * 5]
     return lib
 
 

@@ -28,6 +28,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from decimal import Decimal
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import torch
@@ -324,8 +325,9 @@ class MLPNormalEquations:
         else:
             self.jt = torch.empty((n_params, self.xt.shape[1]), dtype=torch.float64)
             self._jt_np = self.jt.numpy()  # shares memory
-        self._seen = None  # the theta of the last residual evaluation
-        self._cached = (None, None)  # torch backend: (activations (H, N), residual (N,))
+        self._seen: torch.Tensor | None = None  # the theta of the last residual evaluation
+        # torch backend: (activations (H, N), residual (N,)) of the last residual evaluation
+        self._cached: tuple[torch.Tensor | None, torch.Tensor | None] = (None, None)
 
     def _hidden(self, theta: torch.Tensor, out: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """r = 1 / (exp(2 z) + 1) (H, N) of the hidden pre-activations z, and the residual (N,).
@@ -373,10 +375,12 @@ class MLPNormalEquations:
         i, n = self.xt.shape
         h, layout = self.n_hidden, self.layout
         if self.backend == "c":
-            jtj, jte = self._kernel.normal_equations(theta.detach().numpy())
-            e = self._kernel.e
-            return torch.from_numpy(jtj.copy()), torch.from_numpy(jte.copy()), float(e @ e) / n
+            jtj_np, jte_np = self._kernel.normal_equations(theta.detach().numpy())
+            e_np = self._kernel.e
+            return torch.from_numpy(jtj_np.copy()), torch.from_numpy(jte_np.copy()), float(e_np @ e_np) / n
         r, e = self._cached
+        if r is None or e is None:  # cannot happen: the residual call above fills the cache
+            raise RuntimeError("MLPNormalEquations: no activations cached for theta")
         jt = self.jt  # rows in MLPLayout order
         a = jt[layout.w2]  # the d out/d w2 rows are the activations themselves
         torch.mul(r, -2.0, out=a).add_(1.0)
@@ -409,7 +413,9 @@ def fit_restart(job: RestartJob) -> LMResult:
     h = int(st["n_hidden"])
     backend = st.get("backend", "auto")
     normal_equations = MLPNormalEquations(job.x_train, job.y_train, h, backend=backend)
-    val = None if job.x_val is None else MLPNormalEquations(job.x_val, job.y_val, h, backend=backend)
+    # y_val is set together with x_val (`NARXNetwork.restart_jobs`)
+    val = None if job.x_val is None else MLPNormalEquations(job.x_val, cast(torch.Tensor, job.y_val), h,
+                                                            backend=backend)
     net = MLP(job.x_train.shape[1], h, seed=job.seed, init=st["init"])
     theta0 = torch.cat([p.detach().reshape(-1) for p in net.parameters()])
     with _single_thread(st["n_threads"]):

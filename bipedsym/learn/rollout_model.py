@@ -167,7 +167,8 @@ class RolloutModel(_StepModel):
         with torch.no_grad():
             best_val = float(loss_of(val_starts, steps)) if len(val_starts) else math.inf
         best = {k: v.detach().clone() for k, v in weights.items()}
-        self.history_ = {"iteration": [0], "horizon": [steps], "loss": [None], "val_loss": [best_val]}
+        self.history_: dict[str, list[float | None]] = {"iteration": [0], "horizon": [steps], "loss": [None],
+                                                         "val_loss": [best_val]}
         t_iter = time.perf_counter()
         ramp = max(1, self.iterations // 4)
         for it in range(1, self.iterations + 1):

@@ -68,11 +68,15 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bipedsym import __version__, _io
 from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, describe_inputs, walk_arrays
+
+if TYPE_CHECKING:
+    from bipedsym.learn.lm import LMResult
 
 ANGLES = COORDINATES[2:]
 #: Output networks, in the order of the fused step's outputs: the q increments, then the q' ones.
@@ -161,6 +165,10 @@ class _StepModel:
     A subclass sets `variant`, and when fitted `dt_` (s), `robot_` (13,) and `_fused`."""
 
     variant: str
+    dt_: float
+    robot_: np.ndarray
+    _fused: _Fused
+    meta_: dict  # the manifest, when loaded
 
     # -- inputs -------------------------------------------------------------------------------------
 
@@ -174,7 +182,7 @@ class _StepModel:
         """Largest lag of the inputs (and 1, for the state at k-1): the first predicted row."""
         return max(1, *(i.lag for i in self.inputs))
 
-    def _layout(self):
+    def _layout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, tuple[list, list]]]:
         """Where each input comes from: (positions, stacked columns, lags) of the plain ones, and
         per F lag the (positions, coordinates) of the JtF ones."""
         plain = [(n, _OFFSET[i.signal] + i.index, i.lag) for n, i in enumerate(self.inputs) if i.signal != "JtF"]
@@ -352,6 +360,9 @@ class StateModel(_StepModel):
     fit_time_s_ : float
     """
 
+    fit_time_s_: float | None  # None when loaded from a manifest that does not record it
+    n_train_rows_: int | None
+
     def __init__(self, variant: str = "in_interval", *, hidden: Sequence[int] = (6, 10),
                  hidden_qd: Sequence[int] = (6,), n_restarts: int = 1, max_epochs: int = 150,
                  max_epochs_qd: int = 60, max_fail: int = 12, val_fraction: float = 0.15, split: str = "random",
@@ -441,7 +452,8 @@ class StateModel(_StepModel):
                 len(jobs) != sum(c[3] for c in self._candidates):
             raise ValueError(f"{len(results)} results for {len(jobs)} jobs; call restart_jobs(data) first and pass "
                              f"its jobs with their results in the same order")
-        at, best = 0, {}
+        at = 0
+        best: dict[str, list[tuple[int, Any, Any]]] = {}
         for name, h, est, n_jobs in self._candidates:
             est.set_restarts(jobs[at:at + n_jobs], results[at:at + n_jobs])
             at += n_jobs
@@ -592,7 +604,7 @@ def run_jobs(jobs: list, workers: int = 1) -> list:
     from concurrent.futures import ProcessPoolExecutor
 
     order = sorted(range(len(jobs)), key=lambda r: -int(jobs[r].settings["n_hidden"]))
-    results = [None] * len(jobs)
+    results: list[LMResult | None] = [None] * len(jobs)
     with ProcessPoolExecutor(max_workers=int(workers)) as pool:
         for r, res in zip(order, pool.map(fit_restart, [jobs[r] for r in order]), strict=True):
             results[r] = res

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -102,7 +103,7 @@ class Surrogate:
     coordinates (N, 7). Each network sees the moments and its own coordinate only.
     """
 
-    def __init__(self, networks: dict[str, NARXNetwork | SavedNetwork], meta: dict | None = None):
+    def __init__(self, networks: Mapping[str, NARXNetwork | SavedNetwork], meta: dict | None = None):
         missing = [c for c in COORDINATES if c not in networks]
         if missing:
             raise ValueError(f"surrogate lacks networks for {missing}")

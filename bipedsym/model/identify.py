@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -294,6 +295,9 @@ def identify(data, *, window: slice = slice(None), noise: float | None = None, s
                                          f"{MAX_RELATIVE_STD:.0%} of the estimate", names, len(loose), still))
     base = dict(zip(BASE_PARAMETERS, theta.tolist(), strict=True))
     base_std = dict(zip(BASE_PARAMETERS, std.tolist(), strict=True))
+    consistency: dict[str, float]
+    params: Params | None
+    not_identifiable: tuple[str, ...]
     if inertias:
         estimates, consistency, params = _inertia_model(theta, cov), {}, None
         not_identifiable = (
@@ -431,7 +435,9 @@ def report(data, *, noise: float = 0.01, seed: int = 0, noisy_intervals: int = 8
     recorded = getattr(data, "meta", None) or {}
     true = Params.from_mapping(recorded["params"]) if "params" in recorded else None
     out: dict = {"base_parameters": list(BASE_PARAMETERS), "known": list(KNOWN)}
-    for name, kwargs in (("noise_free", {}), ("noisy", {"noise": noise, "seed": seed, "intervals": noisy_intervals})):
+    runs: tuple[tuple[str, dict[str, Any]], ...] = (  # (name, keyword arguments of `identify`)
+        ("noise_free", {}), ("noisy", {"noise": noise, "seed": seed, "intervals": noisy_intervals}))
+    for name, kwargs in runs:
         try:
             r = identify(data, **kwargs)
         except ValueError as exc:

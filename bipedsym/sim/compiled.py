@@ -294,7 +294,8 @@ def _key_parts(n_sub: int, integrator: str, dt: float) -> list[bytes | str]:
     sources = ("sim/compiled.py", "sim/vector_field.py", "sim/ground.py", "sim/integrators.py", "model/ops.py")
     parts: list[bytes | str] = [(here.parent / name).read_bytes() for name in sources]
     parts.append(backends.casadi_path("rhs").parent.parent.joinpath("manifest.json").read_bytes())
-    return [*parts, f"{ca.__version__}|{n_sub}|{integrator}|{dt!r}"]
+    version = ca.__version__  # type: ignore[attr-defined]  # set at run time; casadi's stubs omit it
+    return [*parts, f"{version}|{n_sub}|{integrator}|{dt!r}"]
 
 
 def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:

@@ -25,6 +25,7 @@ import struct
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -108,6 +109,8 @@ class JointCommand:
     kd: Sequence[float] | float
     feedforward: Sequence[float] | float = 0.0
     limit: Sequence[float] | float = math.inf
+    if TYPE_CHECKING:  # set in __init__ (the (20,) vector's bytes); no dataclass field at run time
+        _packed: bytes = field(init=False, repr=False, compare=False)
 
     def __init__(self, target: Sequence[float] | float, kp: Sequence[float] | float, kd: Sequence[float] | float,
                  feedforward: Sequence[float] | float = 0.0, limit: Sequence[float] | float = math.inf) -> None:
@@ -125,7 +128,7 @@ class JointCommand:
             else:
                 parts += _four(value, _FIELDS[len(parts) // 4])
         if type(limit) is float and limit > 0:  # NaN fails the test
-            limits = (limit if limit < _BIG else _BIG,) * 4
+            limits: Sequence[float] = (limit if limit < _BIG else _BIG,) * 4
         else:
             limits = self._limits()
         try:
@@ -207,6 +210,8 @@ def command_vector(out, t: float) -> np.ndarray:
 
 class Outcome(str):
     """How a run ended: "ok", "fell" or "diverged" (compares equal to the string), with a message."""
+
+    message: str
 
     def __new__(cls, status: str, message: str = ""):
         obj = super().__new__(cls, status)
