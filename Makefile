@@ -10,8 +10,9 @@ install:            ## create .venv and install bipedsym with its test extras (t
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -c constraints.txt -e ".[test]"
 
-test:               ## lint, check generated/ is current, run the test suite, build the docs strictly
+test:               ## lint, type-check, check generated/ is current, run the test suite, build the docs strictly
 	$(PY) -m ruff check .
+	$(PY) -m mypy bipedsym
 	$(PY) -m pytest -q
 	$(PY) -m mkdocs build --strict --quiet --site-dir build/site
 

@@ -281,7 +281,10 @@ def _setting(parser, flag: str, section: str, key: str, help: str | None = None,
     if isinstance(rule, _settings.Flag):
         action = parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, **kwargs)
     else:
-        action = parser.add_argument(flag, type=rule.cli_type, choices=rule.choices, default=None, **kwargs)
+        # cli_type is a class attribute (a type such as float) or, on Auto, a property: read from the
+        # instance; mypy would bind a ClassVar callable as a method
+        parse = rule.cli_type  # type: ignore[misc]
+        action = parser.add_argument(flag, type=parse, choices=rule.choices, default=None, **kwargs)
     parser.get_default("setting_options").append((section, key, flag, action.dest))
     return action
 

@@ -292,3 +292,13 @@ def test_shared_library_names_a_missing_compiler_and_a_failed_build(tmp_path, mo
         cbuild.shared_library("ok", ["v2"], sources("int f(void) { return 3; }\n"), ["-O2"])
     # no half-written library left: the one library and its hash record
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([lib.name, lib.with_suffix(".sha256").name])
+
+
+def test_a_loaded_network_saves_again_with_its_recorded_summary(tmp_path):
+    u, y = _second_order_data(n=300)
+    X, t = paper_inputs(np.repeat(u, 4, axis=1), np.repeat(y, 7, axis=1), 0)
+    est = NARXNetwork(n_restarts=1, seed=2, max_epochs=10).fit(X, t)
+    again = NARXNetwork.load(est.save(tmp_path / "a"))
+    third = NARXNetwork.load(again.save(tmp_path / "b"))
+    assert np.array_equal(third.predict(X), est.predict(X))
+    assert third._loaded_result == {"stop_reason": est.result_.stop_reason, "n_epochs": est.result_.n_epochs}

@@ -256,6 +256,7 @@ class WalkingController:
         s, w = self.stance, 1 - self.stance
         x_tip = tips[2 * w]
         u = min(phase / g.swing_time, 1.0)
+        assert self._step is not None  # set at every stance switch, before the first swing sample
         x_lo, y_lo, frozen, _ = self._step
         if frozen is not None:
             x_land = frozen

@@ -475,6 +475,7 @@ class NARXNetwork:
     x_scaler_, y_scaler_ : MapMinMax
         Normalisers fitted on all samples given to fit (training + validation, as MATLAB does).
     result_ : LMResult
+        The kept restart's LM result (absent on a loaded network: its history is not saved).
         LM record of the kept network (losses in normalised units).
     restarts_ : list of dict
         Per initialisation: "seed", "loss", "val_loss", "n_epochs", "stop_reason".
@@ -483,6 +484,7 @@ class NARXNetwork:
         Wall time of fit, s.
     """
 
+    _loaded_result: dict | None = None  # a loaded network's recorded stop reason and epochs
     _HYPER = ("n_hidden", "n_restarts", "seed", "max_epochs", "max_fail", "mu", "min_grad", "val_fraction",
               "split", "init", "n_threads", "backend")
 
@@ -610,7 +612,8 @@ class NARXNetwork:
         theta = torch.nn.utils.parameters_to_vector(self.model_.parameters()).detach().numpy()
         meta = {"format": "bipedsym.NARXNetwork/1", "params": self.get_params(), "n_features_in": self.n_features_in_,
                 "restarts": self.restarts_, "fit_time_s": self.fit_time_s_,
-                "stop_reason": self.result_.stop_reason, "n_epochs": self.result_.n_epochs}
+                **(self._loaded_result if self._loaded_result is not None else
+                   {"stop_reason": self.result_.stop_reason, "n_epochs": self.result_.n_epochs})}
         arrays = {"theta": theta, "meta": np.array(json.dumps(meta))}
         for name, sc in (("x", self.x_scaler_), ("y", self.y_scaler_)):
             for attr in ("xmin_", "xmax_", "gain_", "offset_"):
@@ -641,5 +644,7 @@ class NARXNetwork:
         est.n_features_in_ = int(meta["n_features_in"])
         est.model_ = est._model_from(torch.from_numpy(arrays["theta"]), est.n_features_in_)
         est.restarts_, est.fit_time_s_ = meta["restarts"], meta["fit_time_s"]
-        est.result_ = None  # the LM history is not saved; restarts_ keeps the summary
+        # The LM history is not saved (no result_); restarts_ and this keep the summary, so a loaded
+        # network saves again (it raised AttributeError before).
+        est._loaded_result = {"stop_reason": meta.get("stop_reason"), "n_epochs": meta.get("n_epochs")}
         return est

@@ -72,7 +72,7 @@ class SemiImplicitEuler:
 
 RK4 = ExplicitRK("rk4", a=((), (0.5,), (0.0, 0.5), (0.0, 0.0, 1.0)), b=(1 / 6, 1 / 3, 1 / 3, 1 / 6))
 
-INTEGRATORS = {"rk4": RK4, "euler": SemiImplicitEuler()}
+INTEGRATORS: dict[str, ExplicitRK | SemiImplicitEuler] = {"rk4": RK4, "euler": SemiImplicitEuler()}
 
 
 # --- linear stability: what step a spring-damper allows --------------------------------------

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym._settings import Interval, Settings, quantity, real_array
 from bipedsym._validate import choice
@@ -104,16 +105,16 @@ class JointCommand:
     target, kp, kd, feedforward finite, kp and kd >= 0, limit > 0 (inf allowed).
     """
 
-    target: Sequence[float] | float
-    kp: Sequence[float] | float
-    kd: Sequence[float] | float
-    feedforward: Sequence[float] | float = 0.0
-    limit: Sequence[float] | float = math.inf
+    target: ArrayLike
+    kp: ArrayLike
+    kd: ArrayLike
+    feedforward: ArrayLike = 0.0
+    limit: ArrayLike = math.inf
     if TYPE_CHECKING:  # set in __init__ (the (20,) vector's bytes); no dataclass field at run time
         _packed: bytes = field(init=False, repr=False, compare=False)
 
-    def __init__(self, target: Sequence[float] | float, kp: Sequence[float] | float, kd: Sequence[float] | float,
-                 feedforward: Sequence[float] | float = 0.0, limit: Sequence[float] | float = math.inf) -> None:
+    def __init__(self, target: ArrayLike, kp: ArrayLike, kd: ArrayLike, feedforward: ArrayLike = 0.0,
+                 limit: ArrayLike = math.inf) -> None:
         # Built by a controller at every sample, where the dataclass __init__ (object.__setattr__ per
         # field), an array and NumPy reductions cost more than the whole of simulate's bookkeeping; so
         # lists of 4 and floats take a few C-level calls here, and `_explain` only runs on bad input.
