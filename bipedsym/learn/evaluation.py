@@ -125,6 +125,20 @@ def describe_inputs(inputs: Sequence[Input]) -> dict:
             "in_interval": [i.label for i in inputs if not i.causal]}
 
 
+def check_span(n: int, start, steps, *, first: int = 0, why: str = "") -> None:
+    """Refuse a rollout span that a data set of `n` samples cannot hold: `start` an integer in
+    [first, n - 2] (`first`: the earliest start a model's lags allow, `why` says so), `steps` an
+    integer in [1, n - 1 - start]. Raises ValueError naming the value and the allowed range."""
+    for name, v in (("start", start), ("steps", steps)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer):
+            raise ValueError(f"{name} == {v!r}, must be an integer")
+    if not first <= start <= n - 2:
+        raise ValueError(f"start == {start}, must be in [{first}, {n - 2}] for data of {n} samples{why}")
+    if not 1 <= steps <= n - 1 - start:
+        raise ValueError(f"steps == {steps}, must be in [1, {n - 1 - start}] from start == {start} "
+                         f"(the data ends at sample {n - 1})")
+
+
 def walk_arrays(data, keys: Sequence[str] = tuple(DATA_SHAPES), *, finite: bool = True) -> dict[str, np.ndarray]:
     """The arrays `keys` of a data set as float64 (contact as bool), shapes checked.
 

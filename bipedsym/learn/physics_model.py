@@ -39,7 +39,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, walk_arrays
+from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, check_span, walk_arrays
 from bipedsym.learn.state_model import _SCALER, OUTPUTS, _Fused, _group_name, joint_weights, run_jobs
 from bipedsym.model import backends
 from bipedsym.model.params import Params
@@ -183,14 +183,7 @@ class PhysicsModel:
         return self.predict_state(data)[:, :7]
 
     def _check_span(self, n: int, start, steps) -> None:
-        for name, v in (("start", start), ("steps", steps)):
-            if isinstance(v, bool) or not isinstance(v, int | np.integer):
-                raise ValueError(f"{name} == {v!r}, must be an integer")
-        if not 0 <= start <= n - 2:
-            raise ValueError(f"start == {start}, must be in [0, {n - 2}] for data of {n} samples")
-        if not 1 <= steps <= n - 1 - start:
-            raise ValueError(f"steps == {steps}, must be in [1, {n - 1 - start}] from start == {start} "
-                             f"(the data ends at sample {n - 1})")
+        check_span(n, start, steps)
 
     def rollout_state(self, data, start: int, steps: int) -> np.ndarray:
         """(q, q') of samples start+1 .. start+steps, (steps, 14): from the recorded state at

@@ -73,7 +73,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bipedsym import __version__, _io
-from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, describe_inputs, walk_arrays
+from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, check_span, describe_inputs, walk_arrays
 
 if TYPE_CHECKING:
     from bipedsym.learn.lm import LMResult
@@ -272,15 +272,8 @@ class _StepModel:
         arrays, _ = self._arrays(data)
         self._same_robot(data)
         n = len(arrays["t"])
-        for name, v in (("start", start), ("steps", steps)):
-            if isinstance(v, bool) or not isinstance(v, int | np.integer):
-                raise ValueError(f"{name} == {v!r}, must be an integer")
-        if not self.max_lag - 1 <= start <= n - 2:
-            raise ValueError(f"start == {start}, must be in [{self.max_lag - 1}, {n - 2}] for data of {n} samples "
-                             f"(the {self.variant} inputs reach {self.max_lag} samples back)")
-        if not 1 <= steps <= n - 1 - start:
-            raise ValueError(f"steps == {steps}, must be in [1, {n - 1 - start}] from start == {start} "
-                             f"(the data ends at sample {n - 1})")
+        check_span(n, start, steps, first=self.max_lag - 1,
+                   why=f" (the {self.variant} inputs reach {self.max_lag} samples back)")
         S = _stacked(arrays)[:start + steps + 1].copy()  # rows after start get the predicted state
         layout = self._layout()
         out = np.empty((steps, 14))

@@ -182,18 +182,10 @@ class Surrogate:
     def rollout(self, data, start: int, steps: int) -> np.ndarray:
         """q[start+1 .. start+steps] (steps, 7) from the recorded q[start], each step fed the model's
         own prediction and the recorded M (`free_run`)."""
-        from bipedsym.learn.evaluation import walk_arrays
+        from bipedsym.learn.evaluation import check_span, walk_arrays
 
         a = walk_arrays(data, ("q", "M"))
-        n = len(a["q"])
-        for name, v in (("start", start), ("steps", steps)):
-            if isinstance(v, bool) or not isinstance(v, int | np.integer):
-                raise ValueError(f"{name} == {v!r}, must be an integer")
-        if not 0 <= start <= n - 2:
-            raise ValueError(f"start == {start}, must be in [0, {n - 2}] for data of {n} samples")
-        if not 1 <= steps <= n - 1 - start:
-            raise ValueError(f"steps == {steps}, must be in [1, {n - 1 - start}] from start == {start} "
-                             f"(the data ends at sample {n - 1})")
+        check_span(len(a["q"]), start, steps)
         return self.free_run(a["M"][start + 1:start + 1 + steps], a["q"][start])
 
 
