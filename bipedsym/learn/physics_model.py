@@ -42,7 +42,9 @@ import numpy as np
 from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, check_span, walk_arrays
 from bipedsym.learn.state_model import _SCALER, OUTPUTS, _Fused, _group_name, joint_weights, run_jobs
 from bipedsym.model import backends
+from bipedsym.model.ops import CasadiOps, NumpyOps
 from bipedsym.model.params import Params
+from bipedsym.sim.integrators import RK4
 
 ANGLES = COORDINATES[2:]
 #: The input lag of M and F per variant (the state always enters at lag 1).
@@ -146,21 +148,19 @@ class PhysicsModel:
     @staticmethod
     def integrate(q, qd, M, F, robot, dt: float, n_sub: int) -> tuple[np.ndarray, np.ndarray]:
         """RK4 over dt in n_sub substeps with M (n, 4), F (n, 4) held; q, qd (n, 7); returns q, q'
-        at the end, (n, 7). Batched over the rows; inputs are not checked (the inner step)."""
+        at the end, (n, 7). Batched over the rows; inputs are not checked (the inner step). The
+        simulator's own tableau (`bipedsym.sim.integrators.RK4`) on the state x = [q, q'] (n, 14)."""
         A_of, b_of = backends.numpy_function("mass_matrix"), backends.numpy_function("rhs")
 
-        def acc(q, qd):
-            return np.linalg.solve(A_of(q, robot), b_of(q, qd, M, F, robot)[..., None])[..., 0]
+        def f(x):
+            q, qd = x[..., :7], x[..., 7:]
+            qdd = np.linalg.solve(A_of(q, robot), b_of(q, qd, M, F, robot)[..., None])[..., 0]
+            return np.concatenate([qd, qdd], axis=-1), 0.0
 
-        h = dt / n_sub
+        x = np.concatenate([q, qd], axis=-1)
         for _ in range(n_sub):
-            k1q, k1v = qd, acc(q, qd)
-            k2q, k2v = qd + 0.5 * h * k1v, acc(q + 0.5 * h * k1q, qd + 0.5 * h * k1v)
-            k3q, k3v = qd + 0.5 * h * k2v, acc(q + 0.5 * h * k2q, qd + 0.5 * h * k2v)
-            k4q, k4v = qd + h * k3v, acc(q + h * k3q, qd + h * k3v)
-            q = q + h / 6.0 * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
-            qd = qd + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-        return q, qd
+            x, _ = RK4.step(NumpyOps, f, x, dt / n_sub)
+        return x[..., :7], x[..., 7:]
 
     def _step_rows(self, arrays, k, robot, dt, n_sub):
         lag = self.input_lag
@@ -226,18 +226,13 @@ class PhysicsModel:
         q0, v0 = ca.MX.sym("q", 7), ca.MX.sym("qd", 7)
         M, F = ca.MX.sym("M", 4), ca.MX.sym("F", 4)
 
-        def acc(q, qd):
-            return ca.solve(A_of(q, robot), b_of(q, qd, M, F, robot))
+        def f(x):
+            return ca.vertcat(x[7:], ca.solve(A_of(x[:7], robot), b_of(x[:7], x[7:], M, F, robot))), 0.0
 
-        h = float(dt) / n_sub
-        q, qd = q0, v0
+        x = ca.vertcat(q0, v0)
         for _ in range(n_sub):
-            k1q, k1v = qd, acc(q, qd)
-            k2q, k2v = qd + 0.5 * h * k1v, acc(q + 0.5 * h * k1q, qd + 0.5 * h * k1v)
-            k3q, k3v = qd + 0.5 * h * k2v, acc(q + 0.5 * h * k2q, qd + 0.5 * h * k2v)
-            k4q, k4v = qd + h * k3v, acc(q + h * k3q, qd + h * k3v)
-            q = q + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
-            qd = qd + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
+            x, _ = RK4.step(CasadiOps, f, x, float(dt) / n_sub)  # the same tableau as integrate's
+        q, qd = x[:7], x[7:]
         lag = self.input_lag
         names = ["q_km1", "qd_km1", _group_name("M", lag), _group_name("F", lag)]
         return ca.Function("physics_model_step", [q0, v0, M, F], [q, qd], names, ["q_k", "qd_k"])
