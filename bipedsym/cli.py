@@ -75,7 +75,7 @@ from bipedsym import __version__, _io, _settings, config
 SOURCE_ROOT = Path(__file__).resolve().parents[1]
 #: Most worker processes an option may ask for (a typo such as 1000 for 10 is refused, not spawned).
 MAX_WORKERS = _settings.MAX_WORKERS
-#: The rule of ``dataset --workers`` (a sweep's processes; the [train] and [robustness] workers declare the same).
+#: The rule of ``dataset --workers`` (a local sweep's threads; the [train] and [robustness] workers declare the same).
 WORKERS = _settings.Auto(_settings.Integer(ge=1, le=MAX_WORKERS), "one per CPU")
 DEBUG_ENV = "BIPEDSYM_DEBUG"
 
@@ -376,7 +376,7 @@ def cmd_dataset(args) -> int:
     sections = settings_in_effect(args)
     p, contact, gains, limits, settings = (sections[k] for k in ("params", "contact", "controller", "fall_limits",
                                                                  "dataset"))
-    workers = None if args.workers is None else _check(WORKERS, "--workers", args.workers, "", "sweep processes")
+    workers = None if args.workers is None else _check(WORKERS, "--workers", args.workers, "", "sweep threads")
     if sweep:
         seeds = _seeds(args.seeds)
         out_dir = args.out_dir or Path("data/sweep")
@@ -633,7 +633,7 @@ def parser() -> argparse.ArgumentParser:
                     "only when it records the same settings, parameters, contact constants, gains and fall limits)")
     ds.add_argument("--out-dir", type=Path, default=None, help="sweep output folder (default: data/sweep)")
     ds.add_argument("--workers", type=WORKERS.cli_type, default=None,
-                    help=f"sweep worker processes; {WORKERS.describe()} (default: auto)")
+                    help=f"threads of a local sweep (walks side by side in C); {WORKERS.describe()} (default: auto)")
     ds.add_argument("--scheduler", default=None, help="sweep on a Dask cluster, e.g. tcp://host:8786")
     o = add("ocp", cmd_ocp, "optimise a periodic walking step with IPOPT")
     _setting(o, "--nodes", "ocp", "nodes")

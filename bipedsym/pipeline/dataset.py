@@ -37,12 +37,11 @@ import hashlib
 import json
 import os
 import re
-import signal
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -51,7 +50,7 @@ from bipedsym._settings import Interval, Settings, integer, number_list, one_of,
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import ContactParams, Terrain
 from bipedsym.sim.integrators import INTEGRATORS
-from bipedsym.sim.run import FallLimits, Outcome, Trajectory, simulate
+from bipedsym.sim.run import FallLimits, Outcome, Trajectory, simulate, simulate_batch
 
 if TYPE_CHECKING:
     from bipedsym.control.tracking import GaitTracker
@@ -136,53 +135,91 @@ def make_walk(
 
     With `gait` (a `bipedsym.ocp.gait.Gait`) the optimised step is replayed by `GaitTracker` from the
     gait's own initial state instead of the walking controller."""
-    from bipedsym.control.walking import WalkGains, WalkingController, start_state
+    w = _Walk(settings, p, contact, gains, limits=limits, gait=gait)
+    traj = simulate(w.p, w.terrain, w.controller, w.q0, w.qd0, w.settings.duration, progress=progress, **w.options)
+    return w.result(traj)
 
-    settings = settings or DatasetSettings()
-    p, contact, gains = p or Params(), contact or ContactParams(), gains or WalkGains()
-    limits = limits or FallLimits()
-    terrain = make_terrain(settings, gains.speed)
-    controller: WalkingController | GaitTracker
-    if gait is None:
-        controller = WalkingController(p, terrain, gains, sample_dt=settings.sample_dt)
-        q0, qd0 = start_state(p, terrain)
-    else:
-        from bipedsym.control.tracking import GaitTracker
 
-        controller = GaitTracker(gait, p=p, terrain=terrain)
-        q0, qd0 = gait.q[0].copy(), gait.qd[0].copy()
-        q0[1] += terrain.height_at(0.0)
-    traj = simulate(
-        p, terrain, controller, q0, qd0, settings.duration, sample_dt=settings.sample_dt,
-        step_dt=settings.step_dt, integrator=settings.integrator, contact=contact, limits=limits, progress=progress,
-    )
-    meta = {
-        "params": p.as_dict(),
-        "contact": contact.as_dict(),
-        "fall_limits": limits.as_dict(),
-        "controller": controller.describe(),
-        "terrain": terrain.meta,
-        "seed": settings.seed,
-        "settings": dataclasses.asdict(settings),
-        "sample_dt": settings.sample_dt,
-        "step_dt": settings.step_dt,
-        "integrator": settings.integrator,
-        "duration": settings.duration,
-        "outcome": str(traj.outcome),
-        "outcome_message": traj.outcome.message,
-        "steps": getattr(controller, "steps", None),
-        "mean_speed": float((traj.q[-1, 0] - q0[0]) / traj.t[-1]) if len(traj) else 0.0,
-        "max_abs_alpha": float(np.abs(traj.q[:, 2]).max()) if len(traj) else 0.0,
-        "version": __version__,
-    }
-    if traj.outcome != "ok":
-        walked = float(traj.t[-1]) if len(traj) else 0.0
-        raise WalkFailed(f"seed {settings.seed}: {traj.outcome}: {traj.outcome.message}", walked)
-    if settings.duration >= 10.0 and meta["mean_speed"] < settings.min_speed_fraction * gains.speed:
-        # Marching on the spot (or backwards) is no walk: the terrain's roughness is never met.
-        raise WalkFailed(f"seed {settings.seed}: did not walk: mean speed {meta['mean_speed']:.2f} m/s is below "
-                         f"{settings.min_speed_fraction:g} x the target {gains.speed:g} m/s", float(traj.t[-1]))
-    return traj, terrain, meta
+def make_walks(walks: Sequence[_Walk], *, threads: int | None = None) -> list[tuple[Trajectory, Terrain, dict]
+                                                                           | WalkFailed]:
+    """Walk many robots side by side (`simulate_batch`: whole walks in C, OpenMP threads), each the
+    same bits `make_walk` gives it; per walk its (trajectory, terrain, metadata) or its WalkFailed."""
+    if not walks:
+        return []
+    options = {key: walks[0].options[key] for key in walks[0].options}
+    if any(w.options != options or w.settings.duration != walks[0].settings.duration for w in walks):
+        raise ValueError("make_walks: the walks of one batch must share duration, sample_dt, step_dt, integrator, "
+                         "contact and fall limits")
+    trajs = simulate_batch([w.p for w in walks], [w.terrain for w in walks], [w.controller for w in walks],
+                           np.stack([w.q0 for w in walks]), np.stack([w.qd0 for w in walks]),
+                           walks[0].settings.duration, threads=threads, **options)
+    out: list = []
+    for w, traj in zip(walks, trajs, strict=True):
+        try:
+            out.append(w.result(traj))
+        except WalkFailed as exc:
+            out.append(exc)
+    return out
+
+
+class _Walk:
+    """One walk of the data set set up (terrain, controller, start) before it is simulated, and
+    judged after (`result`): what `make_walk` and the batched sweeps share."""
+
+    def __init__(self, settings: DatasetSettings | None = None, p: Params | None = None,
+                 contact: ContactParams | None = None, gains=None, *, limits: FallLimits | None = None, gait=None):
+        from bipedsym.control.walking import WalkGains, WalkingController, start_state
+
+        self.settings = settings = settings or DatasetSettings()
+        self.p, self.contact = p or Params(), contact or ContactParams()
+        self.gains = gains = gains or WalkGains()
+        self.limits = limits or FallLimits()
+        self.terrain = make_terrain(settings, gains.speed)
+        self.controller: WalkingController | GaitTracker
+        if gait is None:
+            self.controller = WalkingController(self.p, self.terrain, gains, sample_dt=settings.sample_dt)
+            self.q0, self.qd0 = start_state(self.p, self.terrain)
+        else:
+            from bipedsym.control.tracking import GaitTracker
+
+            self.controller = GaitTracker(gait, p=self.p, terrain=self.terrain)
+            self.q0, self.qd0 = gait.q[0].copy(), gait.qd[0].copy()
+            self.q0[1] += self.terrain.height_at(0.0)
+        self.options: dict[str, Any] = dict(sample_dt=settings.sample_dt, step_dt=settings.step_dt,
+                                            integrator=settings.integrator, contact=self.contact, limits=self.limits)
+
+    def result(self, traj: Trajectory) -> tuple[Trajectory, Terrain, dict]:
+        """(trajectory, terrain, metadata) of the simulated walk; raises WalkFailed on a fall, or
+        when the robot did not walk (mean speed below `min_speed_fraction` of the target)."""
+        settings, q0 = self.settings, self.q0
+        meta: dict[str, Any] = {
+            "params": self.p.as_dict(),
+            "contact": self.contact.as_dict(),
+            "fall_limits": self.limits.as_dict(),
+            "controller": self.controller.describe(),
+            "terrain": self.terrain.meta,
+            "seed": settings.seed,
+            "settings": dataclasses.asdict(settings),
+            "sample_dt": settings.sample_dt,
+            "step_dt": settings.step_dt,
+            "integrator": settings.integrator,
+            "duration": settings.duration,
+            "outcome": str(traj.outcome),
+            "outcome_message": traj.outcome.message,
+            "steps": getattr(self.controller, "steps", None),
+            "mean_speed": float((traj.q[-1, 0] - q0[0]) / traj.t[-1]) if len(traj) else 0.0,
+            "max_abs_alpha": float(np.abs(traj.q[:, 2]).max()) if len(traj) else 0.0,
+            "version": __version__,
+        }
+        if traj.outcome != "ok":
+            walked = float(traj.t[-1]) if len(traj) else 0.0
+            raise WalkFailed(f"seed {settings.seed}: {traj.outcome}: {traj.outcome.message}", walked)
+        if settings.duration >= 10.0 and meta["mean_speed"] < settings.min_speed_fraction * self.gains.speed:
+            # Marching on the spot (or backwards) is no walk: the terrain's roughness is never met.
+            raise WalkFailed(f"seed {settings.seed}: did not walk: mean speed {meta['mean_speed']:.2f} m/s is below "
+                             f"{settings.min_speed_fraction:g} x the target {self.gains.speed:g} m/s",
+                             float(traj.t[-1]))
+        return traj, self.terrain, meta
 
 
 def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> Path:
@@ -340,38 +377,81 @@ def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, conta
     """One sweep job (top-level so worker processes can import it); returns its summary row.
     With out_dir None the walk is only evaluated, not written. Otherwise an existing file is
     reused only when its recorded settings equal these (see the module docstring)."""
+    done, extra = _reusable(seed, out_dir, settings, params, contact, gains, limits)
+    if done is not None:
+        return done
+    w = _seed_walk(seed, settings, params, contact, gains, limits)
+    try:
+        result = make_walk(w.settings, w.p, w.contact, w.gains, limits=w.limits)
+    except WalkFailed as exc:
+        return _seed_row(seed, out_dir, w.settings, exc, extra)
+    return _seed_row(seed, out_dir, w.settings, result, extra)
+
+
+def run_seeds(seeds: Sequence[int], out_dir: str | None, settings: dict, params: dict, contact: dict, gains: dict,
+              limits: dict | None = None, *, threads: int | None = None) -> list[dict]:
+    """`run_seed` for many seeds, the walks side by side in one process (`make_walks`: whole walks
+    in C on `threads` OpenMP threads); the same rows and the same files, in the seeds' order."""
+    rows: dict[int, dict] = {}
+    todo: list[tuple[int, dict]] = []
+    for seed in seeds:
+        done, extra = _reusable(seed, out_dir, settings, params, contact, gains, limits)
+        if done is not None:
+            rows[seed] = done
+        else:
+            todo.append((seed, extra))
+    walks = [_seed_walk(seed, settings, params, contact, gains, limits) for seed, _ in todo]
+    for (seed, extra), w, result in zip(todo, walks, make_walks(walks, threads=threads), strict=True):
+        rows[seed] = _seed_row(seed, out_dir, w.settings, result, extra)
+    return [rows[seed] for seed in seeds]
+
+
+def _seed_walk(seed: int, settings: dict, params: dict, contact: dict, gains: dict, limits: dict | None) -> _Walk:
     from bipedsym.control.walking import WalkGains
 
+    return _Walk(DatasetSettings.from_mapping({**settings, "seed": seed}), Params(**params), ContactParams(**contact),
+                 WalkGains(**gains), limits=None if limits is None else FallLimits(**limits))
+
+
+def _reusable(seed: int, out_dir: str | None, settings: dict, params: dict, contact: dict, gains: dict,
+              limits: dict | None) -> tuple[dict | None, dict]:
+    """(the summary row of a seed file that can stand as it is, or None; what the row records of
+    the file otherwise)."""
+    if out_dir is None:
+        return None, {}
+    path = Path(out_dir) / f"walk_{seed:05d}.npz"
+    requested = requested_record(seed, settings, params, contact, gains, limits)
+    extra: dict = {"settings_id": settings_id(requested)}
+    try:  # a whole pair of the same settings is skipped; anything else is walked and written again
+        meta = _io.pair_meta(path)
+    except FileNotFoundError:
+        extra.update(file="new")
+    except (OSError, ValueError) as exc:
+        extra.update(file="rewritten", reason=f"unreadable: {exc}")
+    else:
+        differs = recorded_differences(meta, requested)
+        if not differs:
+            return {"seed": seed, "outcome": "ok (existing)", "speed": meta.get("mean_speed"),
+                    "max_pitch": meta.get("max_abs_alpha"), "final_amplitude": meta["terrain"]["amplitude"],
+                    **extra, "file": "skipped"}, extra
+        extra.update(file="rewritten", reason="recorded " + "; ".join(differs))
+    return None, extra
+
+
+def _seed_row(seed: int, out_dir: str | None, s: DatasetSettings, result, extra: dict) -> dict:
+    """Write a walked seed's file (if out_dir) and return its summary row; `result` is
+    make_walk's (trajectory, terrain, metadata) or its WalkFailed."""
     path = Path(out_dir or ".") / f"walk_{seed:05d}.npz"
-    extra: dict = {}
-    if out_dir is not None:
-        requested = requested_record(seed, settings, params, contact, gains, limits)
-        extra = {"settings_id": settings_id(requested)}
-        try:  # a whole pair of the same settings is skipped; anything else is walked and written again
-            meta = _io.pair_meta(path)
-        except FileNotFoundError:
-            extra.update(file="new")
-        except (OSError, ValueError) as exc:
-            extra.update(file="rewritten", reason=f"unreadable: {exc}")
-        else:
-            differs = recorded_differences(meta, requested)
-            if not differs:
-                return {"seed": seed, "outcome": "ok (existing)", "speed": meta.get("mean_speed"),
-                        "max_pitch": meta.get("max_abs_alpha"), "final_amplitude": meta["terrain"]["amplitude"],
-                        **extra, "file": "skipped"}
-            extra.update(file="rewritten", reason="recorded " + "; ".join(differs))
-    s = DatasetSettings.from_mapping({**settings, "seed": seed})
-    try:
-        traj, terrain, meta = make_walk(s, Params(**params), ContactParams(**contact), WalkGains(**gains),
-                                        limits=None if limits is None else FallLimits(**limits))
-    except WalkFailed as exc:
+    extra = dict(extra)
+    if isinstance(result, WalkFailed):
         if extra.get("file") == "rewritten":  # the stale file must not stand in for this seed
             _remove_pair(path)
             extra["file"] = "removed"
         elif out_dir is not None:
             extra["file"] = "none"
-        return {"seed": seed, "outcome": "failed", "message": str(exc), "final_amplitude": s.amplitude,
-                "walked_s": exc.walked_s, **extra}
+        return {"seed": seed, "outcome": "failed", "message": str(result), "final_amplitude": s.amplitude,
+                "walked_s": result.walked_s, **extra}
+    traj, terrain, meta = result
     if out_dir is not None:
         write(path, traj, terrain, meta)
     return {"seed": seed, "outcome": "ok", "speed": meta["mean_speed"], "max_pitch": meta["max_abs_alpha"],
@@ -387,21 +467,17 @@ def check(settings: DatasetSettings, p: Params, contact: ContactParams, gains) -
     make_terrain(settings, gains.speed)
 
 
-def _ignore_interrupt() -> None:  # pragma: no cover - runs in the worker processes
-    """Worker initialiser: Ctrl-C is the parent's to handle (it cancels the sweep); a worker
-    finishes its seed and exits instead of printing a traceback of its own."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def sweep(seeds: Iterable[int], out_dir: str | Path | None, *, settings: DatasetSettings, p: Params,
           contact: ContactParams, gains, workers: int | None = None, scheduler: str | None = None,
           progress: bool = True, limits: FallLimits | None = None) -> list[dict]:
-    """Run many seeds in parallel (local processes, or a Dask cluster at `scheduler`); a failing
-    seed does not stop the sweep, and seeds already written with the same settings are skipped
-    (others are rewritten: see the module docstring). Settings every walk would refuse are
-    refused first, with nothing started. Ctrl-C cancels the seeds not yet started and returns once
-    the seeds under way have finished (their files are whole)."""
-    seeds = list(seeds)
+    """Run many seeds in parallel (locally: batches of walks side by side in C on `workers` OpenMP
+    threads, default every CPU; or on a Dask cluster at `scheduler`); a failing seed does not stop
+    the sweep, and seeds already written with the same settings are skipped (others are rewritten:
+    see the module docstring). Settings every walk would refuse are refused first, with nothing
+    started. Ctrl-C stops the sweep; every file written is whole (locally, those of the batches
+    walked before it; on a cluster, the seeds under way finish first). Rows in the seeds' order,
+    each seed once."""
+    seeds = list(dict.fromkeys(seeds))
     check(settings, p, contact, gains)
     common = {k: v for k, v in dataclasses.asdict(settings).items() if k != "seed"}
     job = (None if out_dir is None else str(out_dir), common, p.as_dict(), contact.as_dict(), gains.as_dict(),
@@ -411,20 +487,34 @@ def sweep(seeds: Iterable[int], out_dir: str | Path | None, *, settings: Dataset
     if scheduler:
         job = (None if out_dir is None else str(Path(out_dir).resolve()), *job[1:])  # the workers' cwd is not ours
         return _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits, progress)
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    return sorted(_sweep_local(seeds, job, settings, workers, progress), key=lambda r: r["seed"])
 
-    pool = ProcessPoolExecutor(max_workers=workers or os.cpu_count(), initializer=_ignore_interrupt)
-    try:
-        futures = [pool.submit(run_seed, s, *job) for s in seeds]
-        rows = _collect(as_completed(futures), len(futures), progress)
-    except BaseException:
-        # Cancel what has not started and wait for the seeds under way (a second Ctrl-C stops the
-        # wait): without the wait the executor could be collected before its manager thread cancels,
-        # and every queued seed would still run.
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    pool.shutdown()
-    return sorted(rows, key=lambda r: r["seed"])
+
+#: Most robot-samples one batch of a local sweep holds (~0.3 kB each while recorded): 64 walks of 60 s.
+BATCH_SAMPLES = 64 * 12_000
+
+
+def _sweep_local(seeds: list[int], job: tuple, settings: DatasetSettings, threads: int | None,
+                 progress: bool) -> list[dict]:
+    """`sweep` on this machine: the seeds in batches of up to 64 walks (`run_seeds`: whole walks in
+    C, side by side on `threads` OpenMP threads), each batch's files written when it ends. Ctrl-C
+    ends the sweep after the files of the batches already walked are written; none of the batch
+    under way is."""
+    from tqdm import tqdm
+
+    n_samples = max(1, round(settings.duration / settings.sample_dt))
+    size = max(1, min(64, BATCH_SAMPLES // n_samples))
+    rows: list[dict] = []
+    counts: dict[str, int] = {}
+    with tqdm(total=len(seeds), disable=not progress, desc="seeds") as bar:
+        for i in range(0, len(seeds), size):
+            for row in run_seeds(seeds[i:i + size], *job, threads=threads):
+                rows.append(row)
+                key = row.get("file", row["outcome"])
+                counts[key] = counts.get(key, 0) + 1
+            bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in sorted(counts.items())), refresh=False)
+            bar.update(min(size, len(seeds) - i))
+    return rows
 
 
 def _collect(completed: Iterable, total: int, progress: bool) -> list[dict]:
@@ -584,7 +674,7 @@ class RobustnessSettings(Settings):
         (1.0, 2.0, 3.0, 4.0), "cm", "final roughnesses: height standard deviations of the ground",
         ge=0, lt=100 * _amplitude_limit())
     duration: float = quantity(60.0, "s", "walk duration", gt=0, le=MAX_DURATION)
-    workers: int | None = workers("worker processes")
+    workers: int | None = workers("threads walking seeds side by side")
 
     what = "robustness setting"
 

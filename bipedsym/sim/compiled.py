@@ -18,7 +18,7 @@ arrays (state row k in, row k + 1 out), so a simulation loop copies no state in 
 A loop entry point (`RowSampler.loop`) runs many such samples per call with a controller compiled
 to C (`CompiledController`, e.g. the walking controller's `bipedsym.control.compiled_walking`):
 the controller, the sample, the stop conditions and the terrain windows, with no Python between
-samples.
+samples; `LoopBatch` runs many robots' loops in one call, split across OpenMP threads.
 """
 
 from __future__ import annotations
@@ -268,6 +268,15 @@ int sample_loop(sample_loop_t* L) {
   }
   return 0;
 }
+
+/* Many robots' loops side by side (`LoopBatch`): robot i's `sample_loop` on one of `nthreads`
+   OpenMP threads, its return in codes[i]. Each loop has its own rows, work arrays and controller
+   state, so a robot's samples are the same bits as when it runs alone. Dynamic scheduling: robots
+   that stop early leave their thread to the others. */
+void sample_loop_batch(int n, int nthreads, sample_loop_t** loops, int* codes) {
+  #pragma omp parallel for num_threads(nthreads) schedule(dynamic, 1)
+  for (int i = 0; i < n; ++i) codes[i] = sample_loop(loops[i]);
+}
 """
 
 
@@ -366,6 +375,8 @@ class CompiledSample:
         self._next_fn.restype = ctypes.c_int
         self._loop_fn = self._lib.sample_loop
         self._loop_fn.restype = ctypes.c_int
+        self._loop_batch_fn = self._lib.sample_loop_batch
+        self._loop_batch_fn.restype = None
         self._work = (n_arg, n_res, n_iw, n_w)
         self._lib.sample_incref()
 
@@ -520,6 +531,43 @@ class SampleLoop:
         """Take samples until `k_end` are taken in all, or the run stops; returns a LOOP_ code."""
         self._loop.k_end = k_end
         return self._run()
+
+
+class LoopBatch:
+    """Many robots' `SampleLoop`s run side by side, one C call for all of them (OpenMP threads).
+
+    `run(k_end, which)` advances the loops `which` (indices, default all) until each has taken
+    `k_end` samples or stopped, on up to `threads` threads, and returns their LOOP_ codes (in the
+    order of `which`). The loops must be distinct, over samplers of one library, and must not share
+    a controller state: each robot is then the same bits as it is alone (`SampleLoop.run`).
+    """
+
+    def __init__(self, loops: list[SampleLoop], threads: int | None = None):
+        if len({id(loop) for loop in loops}) < len(loops):
+            raise ValueError("LoopBatch: a loop appears twice")
+        states = [loop.controller.state for loop in loops]
+        if len(set(states)) < len(states):
+            raise ValueError("LoopBatch: two loops share one controller state; each robot needs its own controller")
+        libs = {id(loop.sampler._cs._lib) for loop in loops}
+        if len(libs) > 1:
+            raise ValueError("LoopBatch: the loops' samplers come from different sample libraries")
+        self.loops = loops
+        self.threads = max(1, threads or os.cpu_count() or 1)
+        self._fn = loops[0].sampler._cs._loop_batch_fn if loops else (lambda *_: None)
+        self._ptrs = (ctypes.c_void_p * max(len(loops), 1))(*(ctypes.addressof(loop._loop) for loop in loops))
+
+    def run(self, k_end: int, which: list[int] | None = None) -> list[int]:
+        """Advance the loops `which` (default all) to `k_end` samples each; their LOOP_ codes."""
+        which = list(range(len(self.loops))) if which is None else list(which)
+        if not which:
+            return []
+        for i in which:
+            self.loops[i]._loop.k_end = k_end
+        ptrs = self._ptrs if len(which) == len(self.loops) else \
+            (ctypes.c_void_p * len(which))(*(self._ptrs[i] for i in which))
+        codes = (ctypes.c_int * len(which))()
+        self._fn(len(which), min(self.threads, len(which)), ptrs, codes)  # ctypes releases the GIL meanwhile
+        return list(codes)
 
 
 @cache

@@ -418,14 +418,25 @@ def simulate_batch(
     limits: FallLimits | None = None,
     contact0=None,
     progress: bool = False,
+    threads: int | None = None,
 ) -> list[Trajectory]:
-    """Simulate B robots side by side, one compiled call per sample for all of them (OpenMP threads).
+    """Simulate B robots side by side in compiled code, split across `threads` OpenMP threads
+    (default: every CPU).
 
     `p`, `terrain`, `controller` are one value for all robots or a sequence of B; `q0`, `qd0` have
     shape (B, 7) or (7,). A robot that falls or diverges stops being recorded while the others go on.
-    Returns B trajectories, as `simulate` would for each.
+    Returns B trajectories, the same bits `simulate` gives each robot alone.
+
+    When every controller has a compiled form (`WalkingController`), whole walks run in C: one call
+    advances all robots by 10,000 samples (controller, sample, stop checks, recording), with no
+    Python between samples. Other controllers are called from Python once per sample and robot,
+    and one compiled call per sample steps all robots. A controller that keeps state
+    (`WalkingController`) is one object per robot: passing the same one for two robots is refused.
     """
     n_sub, n, duration, sample_dt, step_dt = _check_settings(duration, sample_dt, step_dt, integrator, backend)
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int | np.integer)
+                                or not 1 <= threads <= 4096):
+        raise ValueError(f"threads == {threads!r}, must be an integer from 1 to 4096 (or None: every CPU)")
     q0 = real_array(q0, "q0", 7)
     qd0 = real_array(qd0, "qd0", 7)
     if q0.ndim > 2 or qd0.ndim > 2:
@@ -452,14 +463,24 @@ def simulate_batch(
     ]
     for i, r in enumerate(runs):
         _check_start(r, f"robot {i}: " if B > 1 else "")
+    seen: dict[int, int] = {}
+    for i, r in enumerate(runs):
+        if callable(getattr(r.controller, "compiled_controller", None)):
+            j = seen.setdefault(id(r.controller), i)
+            if j != i:
+                raise ValueError(f"robots {j} and {i} share one {type(r.controller).__name__}, which keeps the "
+                                 f"gait's state: give each robot its own controller")
     for pi in {r.p for r in runs}:
         check_step(cp, pi, integrator, step_dt, sample_dt)
     T = (np.arange(n) + 1) * sample_dt
     bar = _progress(n * B, progress)
+    forms = _compiled_forms(runs) if backend == "compiled" and B > 1 else None
     if backend == "compiled" and B == 1:
         _run_one_compiled(runs[0], n_sub, integrator, step_dt, sample_dt, bar)
+    elif forms is not None:
+        _run_batch_looped(runs, forms, n_sub, integrator, step_dt, sample_dt, bar, threads)
     elif backend == "compiled":
-        _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar)
+        _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar, threads)
     else:
         _run_numpy(runs, n, n_sub, integrator, step_dt, sample_dt, bar)
     if bar is not None:
@@ -627,7 +648,7 @@ def _run_one_looped(r: _Run, sampler, compiled, sample_dt, bar):
     per call (a progress bar: 1 % of the run), so Python sees an interrupt within a fraction of a
     second. C judges the stop conditions as `_Stopper.check` does; when it stops, `_Stopper.check`
     on the same numbers names the outcome."""
-    from bipedsym.sim.compiled import LOOP_DONE, LOOP_NO_COMMAND, LOOP_STOPPED
+    from bipedsym.sim.compiled import LOOP_DONE
 
     n, stop = len(r.F), r.stop
     loop = sampler.loop(compiled, r.terrain.points, r.iL, r.iR, sample_dt, stop.min_height, stop.max_penetration,
@@ -645,7 +666,15 @@ def _run_one_looped(r: _Run, sampler, compiled, sample_dt, bar):
     finally:
         compiled.finish()
         r.iL, r.iR = loop.window_starts
-    k = sampler.k
+    _loop_ended(r, loop, code, sample_dt)
+
+
+def _loop_ended(r: _Run, loop, code: int, sample_dt: float) -> None:
+    """Record how robot r's compiled loop ended (a LOOP_ code of `SampleLoop.run`, after which it
+    takes no more samples): done, stopped (`_Stopper.check` names the outcome), or an error raised."""
+    from bipedsym.sim.compiled import LOOP_DONE, LOOP_NO_COMMAND, LOOP_STOPPED
+
+    n, stop, k = len(r.F), r.stop, loop.sampler.k
     if code == LOOP_DONE:
         r.k = n
     elif code == LOOP_STOPPED:
@@ -665,12 +694,61 @@ def _run_one_looped(r: _Run, sampler, compiled, sample_dt, bar):
         raise RuntimeError(f"compiled sample function reported an error at sample {k}")
 
 
-def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar):
+def _run_batch_looped(runs: list[_Run], forms: list, n_sub, integrator, step_dt, sample_dt, bar, threads) -> None:
+    """`simulate_batch`'s loop when every robot's controller is compiled to C (`forms`, their
+    `CompiledController`s): each robot's `SampleLoop` over its own rows, all of them advanced by one
+    C call (`LoopBatch`, OpenMP threads) per LOOP_PIECE samples; a robot that stops leaves the
+    batch, the others go on. Each robot gives the bits `simulate` gives it alone."""
+    from bipedsym.sim.compiled import LOOP_DONE, LoopBatch, compiled_sample
+
+    cs = compiled_sample(n_sub, integrator, step_dt)
+    n = len(runs[0].F)
+    loops = []
+    for r, compiled in zip(runs, forms, strict=True):
+        sampler = cs.rows(r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info)
+        stop = r.stop
+        loops.append(sampler.loop(compiled, r.terrain.points, r.iL, r.iR, sample_dt, stop.min_height,
+                                  stop.max_penetration, stop.max_tilt))
+    batch = LoopBatch(loops, threads)
+    piece = LOOP_PIECE if bar is None else max(1, n // 100)
+    live, ended = list(range(len(runs))), {}
+    try:
+        k_end = 0
+        while live:
+            # about LOOP_PIECE samples per thread and call, so Python sees an interrupt as soon as alone
+            k_end = min(k_end + max(1, piece * batch.threads // len(live)), n)
+            before = sum(loops[i].sampler.k for i in live)
+            codes = batch.run(k_end, live)
+            if bar is not None:
+                bar.update(sum(loops[i].sampler.k for i in live) - before)
+            for i, code in zip(live, codes, strict=True):
+                if code != LOOP_DONE or loops[i].sampler.k >= n:
+                    ended[i] = code
+            live = [i for i in live if i not in ended]
+    finally:
+        for r, loop, compiled in zip(runs, loops, forms, strict=True):
+            compiled.finish()
+            r.iL, r.iR = loop.window_starts
+    for i, r in enumerate(runs):
+        _loop_ended(r, loops[i], ended[i], sample_dt)
+
+
+def _compiled_forms(runs: list[_Run]) -> list | None:
+    """Every robot's controller compiled to C (`compiled_controller()`), or None when one has no
+    compiled form (the batch then calls the controllers from Python)."""
+    makers = [getattr(r.controller, "compiled_controller", None) for r in runs]
+    if not all(callable(m) for m in makers):
+        return None
+    forms = [m() for m in makers]  # type: ignore[misc]
+    return forms if all(f is not None for f in forms) else None
+
+
+def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar, threads=None):
     """B robots, one batched compiled call per sample (its own buffers: a controller may simulate)."""
     from bipedsym.sim.compiled import CompiledSample
 
     B = len(runs)
-    cs = CompiledSample(n_sub, integrator, step_dt, B)
+    cs = CompiledSample(n_sub, integrator, step_dt, B, threads)
     inp = {k: v.reshape(B, -1) for k, v in cs.inputs.items()}  # views: (B, size) for B = 1 too
     out = [cs.outputs[k].reshape(B, -1) for k in ("x_next", "contact_next", "F_mean", "M_mean", "info")]
     x_in, c_in, cmd_in, win_in = inp["x"], inp["contact"], inp["command"], inp["windows"]
