@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export PYTHONHASHSEED := 0
 
-.PHONY: install test lint derive derive-check dataset robustness train ocp bench paper docs clean
+.PHONY: install test test-lowest lint derive derive-check dataset robustness train ocp bench paper docs clean
 
 install:            ## create .venv and install bipedsym with its test extras (torch pinned to CPU)
 	python3 -m venv $(VENV)
@@ -15,6 +15,14 @@ test:               ## lint, type-check, check generated/ is current, run the te
 	$(PY) -m mypy bipedsym
 	$(PY) -m pytest -q
 	$(PY) -m mkdocs build --strict --quiet --site-dir build/site
+
+# test-lowest: a fresh venv in build/lowest with every floor of pyproject.toml as `==` (setuptools, the core
+# dependencies, the plots and cluster extras), the wheel built from the sdist and installed, a smoke test run from
+# outside the checkout (walk, dataset, figures, the paper networks, ocp, a Dask sweep): scripts/lowest_versions.py.
+# The train extra's torch>=2.2 is the one floor NOT tested: PyPI has only multi-GB CUDA torch wheels and the CPU
+# ones (download.pytorch.org) are out of reach, so no torch is installed there (nor scipy, threadpoolctl).
+test-lowest:        ## install the lowest allowed versions (not torch) in build/lowest and smoke-test them
+	$(PY) scripts/lowest_versions.py
 
 derive:             ## derive the equations, cross-check Appendix A, write generated/
 	$(PY) -m derive
