@@ -77,8 +77,11 @@ def test_saved_surrogate_reloads_and_predicts_identically(trained):
         np.testing.assert_allclose(pred[:, j], NARXNetwork.load(out / "models" / f"{name}.npz").predict(X),
                                    rtol=1e-10, atol=1e-10 * np.ptp(data.q[:, j]))
     free = s.free_run(data.M[1:50], data.q[0])
-    # the first free-run step is a one-step prediction (the same NumPy code, so to the last bit)
-    np.testing.assert_array_equal(free[0], pred[0])
+    # the first free-run step is a one-step prediction: the NumPy loop's to the last bit, the
+    # compiled run's (the default, `bipedsym.learn.rollout_kernel`) to rounding
+    loop = s.free_run(data.M[1:50], data.q[0], backend="numpy")
+    np.testing.assert_array_equal(loop[0], s.step(data.M[1], data.q[0])[0])
+    np.testing.assert_allclose(free[0], pred[0], rtol=1e-13, atol=1e-15)
     with pytest.raises(ValueError, match=r"step needs M \(N, 4\) and q_prev \(N, 7\)"):
         s.step(np.zeros((2, 3)), np.zeros((2, 7)))
 

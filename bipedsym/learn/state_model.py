@@ -44,13 +44,16 @@ One API for every model of `make train`:
     before the data; ``predict_state`` gives (q, q') as (N, 14);
 ``rollout(data, start, steps) -> (steps, 7)``
     q[start+1 .. start+steps] from the recorded state up to `start`, fed its own predictions of
-    q and q', driven by the recorded M and F;
+    q and q', driven by the recorded M and F; the whole rollout in one compiled call
+    (`bipedsym.learn.rollout_kernel`, ~0.35 us a step), ``backend="numpy"`` the Python loop over
+    `step` it is tested against; ``rollout_state`` gives (q, q') as (steps, 14);
 ``inputs``
     the `Input` list (names, lags, causality); ``to_casadi()`` the step as a CasADi function.
 
 The fourteen networks are evaluated as one fused step (`joint_weights`, `_Fused`): the input normalisation folded
 into the first layer, the output's into the second, the networks' hidden layers side by side, so
-a step is two small matrix products.
+a step is two small matrix products (NumPy `step` on one row: ~4 us, the state update folded into
+the second product).
 
 Fed its own q', this model leaves the data within a fraction of a gait step (its q' networks
 are one-step fits); `bipedsym.learn.rollout_model.RolloutModel` is the same networks trained
@@ -66,6 +69,7 @@ import io
 import json
 import math
 import time
+import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -103,6 +107,10 @@ FORMAT = "bipedsym.StateModel/1"
 MANIFEST = "state_model.json"
 WEIGHTS = "networks.npz"
 _SCALER = ("xmin_", "xmax_", "gain_", "offset_")
+_ONE = np.ones(1)
+#: The compiled rollout of each fused network (`_StepModel._compiled_rollout`), kept beside the model,
+#: which stays picklable: (dt and robot it was built for, kernel).
+_KERNELS: weakref.WeakKeyDictionary[_Fused, tuple[tuple, Any]] = weakref.WeakKeyDictionary()
 
 
 def _stacked(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -154,10 +162,34 @@ class _Fused:
         self.W2 = joint["W2"] / joint["y_gain"][:, None]
         self.b2 = (joint["b2"] + 1.0) / joint["y_gain"] + joint["y_offset"]
         self.W1T, self.W2T = self.W1.T.copy(), self.W2.T.copy()
+        self._one: tuple[float, np.ndarray] | None = None  # (dt, the one-row step's second layer)
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         """Increments (n, 14) of inputs X (n, F)."""
         return np.tanh(X @ self.W1T + self.b1) @ self.W2T + self.b2
+
+    def state_step(self, X: np.ndarray, q_prev: np.ndarray, qd_prev: np.ndarray, dt: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """q[k], q'[k] (n, 7) = q_prev + dt qd_prev + d[:, :7], qd_prev + d[:, 7:] of the increments d.
+
+        One row (n = 1, a rollout's step) costs the interpreter's overhead per array operation, not
+        arithmetic: there the state update is folded into the second layer, one product of
+        [tanh(W1 x + b1), q_prev, qd_prev, 1] (H + 15) with [[W2^T], [I, 0], [dt I, I], [b2]]: five
+        NumPy calls in all, ~4 us (its sums in BLAS's order, so its last bits may differ from the
+        batched rows')."""
+        if len(X) != 1:
+            d = self(X)
+            return q_prev + dt * qd_prev + d[:, :7], qd_prev + d[:, 7:]
+        one = self._one
+        if one is None or one[0] != dt:
+            eye = np.eye(7)
+            aug = np.vstack([self.W2T, np.hstack([eye, 0 * eye]), np.hstack([dt * eye, eye]), self.b2[None]])
+            one = self._one = (dt, aug)
+        z = np.dot(X[0], self.W1T)
+        z += self.b1
+        np.tanh(z, out=z)
+        out = np.dot(np.concatenate((z, q_prev[0], qd_prev[0], _ONE)), one[1])
+        return out[None, :7], out[None, 7:]
 
 
 class _StepModel:
@@ -246,9 +278,9 @@ class _StepModel:
 
     def step(self, X, q_prev, qd_prev) -> tuple[np.ndarray, np.ndarray]:
         """One fused step for rows of inputs X (n, F) and the state at k-1, q_prev, qd_prev (n, 7):
-        returns q[k], q'[k] (n, 7). Inputs are not checked (the inner step of `predict`/`rollout`)."""
-        d = self._fused(X)
-        return q_prev + self.dt_ * qd_prev + d[:, :7], qd_prev + d[:, 7:]
+        returns q[k], q'[k] (n, 7). Inputs are not checked (the inner step of `predict`/`rollout`);
+        one fused evaluation (`_Fused.state_step`)."""
+        return self._fused.state_step(X, q_prev, qd_prev, self.dt_)
 
     def predict_state(self, data) -> np.ndarray:
         """One-step predictions of (q, q'), (N, 14), aligned with the data's rows; NaN in rows < `max_lag`."""
@@ -266,15 +298,26 @@ class _StepModel:
         """One-step predictions of q, (N, 7) m and rad, aligned with ``data["q"]``; NaN in rows < `max_lag`."""
         return self.predict_state(data)[:, :7]
 
-    def rollout_state(self, data, start: int, steps: int) -> np.ndarray:
+    def rollout_state(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
         """(q, q') of samples start+1 .. start+steps, (steps, 14), fed back (see `rollout`)."""
+        from bipedsym.learn.rollout_kernel import use_compiled
+
         self._fitted()
+        compiled = use_compiled(backend)
         arrays, _ = self._arrays(data)
         self._same_robot(data)
         n = len(arrays["t"])
         check_span(n, start, steps, first=self.max_lag - 1,
                    why=f" (the {self.variant} inputs reach {self.max_lag} samples back)")
-        S = _stacked(arrays)[:start + steps + 1].copy()  # rows after start get the predicted state
+        lo = start + 1 - self.max_lag  # the rows the rollout reads: lo .. start+steps
+        S = np.concatenate([arrays[s][lo:start + steps + 1] for s in _SIGNAL_ORDER], axis=1)
+        if compiled:
+            return self._compiled_rollout().run(S, [start - lo], steps)[0]
+        return self._rollout_numpy(S, start - lo, steps)
+
+    def _rollout_numpy(self, S: np.ndarray, start: int, steps: int) -> np.ndarray:
+        """The rollout as a Python loop over `step` (the reference of the compiled one): S (N, 22) the
+        stacked rows, overwritten after `start` by the predicted state."""
         layout = self._layout()
         out = np.empty((steps, 14))
         for i in range(steps):
@@ -285,10 +328,31 @@ class _StepModel:
             out[i, :7], out[i, 7:] = q[0], qd[0]
         return out
 
-    def rollout(self, data, start: int, steps: int) -> np.ndarray:
+    def _compiled_rollout(self):
+        """The compiled rollout (`bipedsym.learn.rollout_kernel.CompiledRollout`) of this model's fused
+        network, built once per network, sample interval and robot."""
+        from bipedsym.learn.rollout_kernel import CompiledRollout
+
+        f = self._fused
+        key = (self.dt_, tuple(np.asarray(self.robot_, dtype=float).tolist()))
+        cached = _KERNELS.get(f)
+        if cached is None or cached[0] != key:
+            pos, cols, lags, jtf = self._layout()
+            where = [p for lag in jtf for p in jtf[lag][0]]
+            coords = [c for lag in jtf for c in jtf[lag][1]]
+            jlags = [lag for lag in jtf for _ in jtf[lag][0]]
+            kernel = CompiledRollout(f.W1, f.b1, f.W2, f.b2, n_state=14, mode="increment", plain=(pos, cols, lags),
+                                     width=22, jtf=(where, coords, jlags), f_col=_OFFSET["F"], robot=self.robot_,
+                                     dt=self.dt_)
+            cached = _KERNELS[f] = (key, kernel)
+        return cached[1]
+
+    def rollout(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
         """q[start+1 .. start+steps], (steps, 7): from the recorded state up to `start`, each step
-        fed the model's own q and q' and the recorded M and F."""
-        return self.rollout_state(data, start, steps)[:, :7]
+        fed the model's own q and q' and the recorded M and F. `backend`: ``"auto"`` the compiled
+        rollout (`bipedsym.learn.rollout_kernel`; the NumPy loop, with a warning once, where no C
+        compiler works), ``"c"`` only that, ``"numpy"`` the NumPy loop over `step` (the reference)."""
+        return self.rollout_state(data, start, steps, backend=backend)[:, :7]
 
     def to_casadi(self):
         """The step as a CasADi function ``state_model_step``: named inputs, one per (signal, lag)

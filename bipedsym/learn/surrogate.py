@@ -13,6 +13,7 @@ something asks for more than the forward pass (`bipedsym export --models`, `pred
 from __future__ import annotations
 
 import json
+import weakref
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -29,6 +30,8 @@ if TYPE_CHECKING:
 
 #: The ``format`` entry of a saved network's metadata (`NARXNetwork.save`).
 NETWORK_FORMAT = "bipedsym.NARXNetwork/1"
+#: Each surrogate's compiled rollout (`Surrogate._compiled_rollout`), kept beside it so that it pickles.
+_KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 class SavedScaler:
@@ -100,7 +103,9 @@ class Surrogate:
     """The seven trained networks as a one-step model of the biped (the paper's use).
 
     `step(M, q_prev)` maps moments (N, 4) N m and previous coordinates (N, 7) to the predicted
-    coordinates (N, 7). Each network sees the moments and its own coordinate only.
+    coordinates (N, 7). Each network sees the moments and its own coordinate only; `W1` (7 H, 11),
+    `b1`, `W2` (7, 7 H), `b2` are the seven as one network on raw values x = [M, q_prev] (`_fused`),
+    which `step` evaluates in NumPy and `free_run`/`rollout` in C (`bipedsym.learn.rollout_kernel`).
     """
 
     def __init__(self, networks: Mapping[str, NARXNetwork | SavedNetwork], meta: dict | None = None):
@@ -109,28 +114,31 @@ class Surrogate:
             raise ValueError(f"surrogate lacks networks for {missing}")
         self.networks, self.meta = networks, meta or {}
         self._weights = [_weights(networks[c]) for c in COORDINATES]
-        # The seven networks stacked, so one step is a handful of array operations, not 7 x 10.
-        ws = self._weights
-        self._off = np.stack([w[0].offset_ for w in ws])  # (7, 5)
-        self._gain = np.stack([w[0].gain_ for w in ws])
-        self._xmin_n = np.array([w[0].ymin for w in ws])[:, None]
-        self._W1 = np.stack([w[1] for w in ws])  # (7, h, 5)
-        self._b1 = np.stack([w[2] for w in ws])  # (7, h)
-        self._w2 = np.stack([w[3] for w in ws])  # (7, h)
-        self._b2 = np.array([w[4] for w in ws])  # (7,)
-        self._y = np.array([[w[5].ymin, w[5].gain_[0], w[5].offset_[0]] for w in ws])  # (7, 3)
+        # The seven networks as one (`_fused`), so one step is a handful of array operations, not 7 x 10.
+        self.W1, self.b1, self.W2, self.b2 = _fused(self._weights)
+        self._W1T, self._W2T = self.W1.T.copy(), self.W2.T.copy()
 
     def step(self, M, q_prev) -> np.ndarray:
-        """One step ahead: moments M (N, 4) N m and the previous coordinates q_prev (N, 7) -> q (N, 7)."""
-        M = np.atleast_2d(np.asarray(M, dtype=float))
-        q_prev = np.atleast_2d(np.asarray(q_prev, dtype=float))
-        if M.shape[-1] != 4 or q_prev.shape[-1] != 7 or M.shape[0] != q_prev.shape[0]:
+        """One step ahead: moments M (N, 4) N m and the previous coordinates q_prev (N, 7) -> q (N, 7).
+
+        One fused evaluation of the seven networks: q = W2 tanh(W1 [M, q_prev] + b1) + b2 (`W1`, ...),
+        the normalisation folded into the weights."""
+        M = np.asarray(M, dtype=float)
+        q_prev = np.asarray(q_prev, dtype=float)
+        if M.size == 4 and q_prev.size == 7 and M.shape[-1] == 4 and q_prev.shape[-1] == 7 and M.ndim < 3 \
+                and q_prev.ndim < 3:  # one row, (4,) and (7,) or (1, 4) and (1, 7): ~2 us less in 1-D
+            x = np.concatenate((M.ravel(), q_prev.ravel()))
+            z = np.dot(x, self._W1T)
+            z += self.b1
+            np.tanh(z, out=z)
+            out = np.dot(z, self._W2T)
+            out += self.b2
+            return out[None]
+        M, q_prev = np.atleast_2d(M), np.atleast_2d(q_prev)
+        if M.ndim != 2 or q_prev.ndim != 2 or M.shape[-1] != 4 or q_prev.shape[-1] != 7 or \
+                M.shape[0] != q_prev.shape[0]:
             raise ValueError(f"step needs M (N, 4) and q_prev (N, 7), got {M.shape} and {q_prev.shape}")
-        X = np.concatenate([np.broadcast_to(M[:, None, :], (len(M), 7, 4)), q_prev[:, :, None]], axis=2)  # (N, 7, 5)
-        xn = (X - self._off) * self._gain + self._xmin_n
-        a = np.tanh(np.einsum("njk,jhk->njh", xn, self._W1) + self._b1)
-        yn = np.einsum("njh,jh->nj", a, self._w2) + self._b2
-        return (yn - self._y[:, 0]) / self._y[:, 1] + self._y[:, 2]
+        return np.tanh(np.concatenate((M, q_prev), axis=1) @ self._W1T + self.b1) @ self._W2T + self.b2
 
     def to_casadi(self):
         """The one-step model as a CasADi function surrogate_step(M[4], q_prev[7]) -> q[7] (SX,
@@ -148,14 +156,45 @@ class Surrogate:
             outs.append((yn - ys.ymin) / float(ys.gain_[0]) + float(ys.offset_[0]))  # inverse_transform
         return ca.Function("surrogate_step", [M, q_prev], [ca.vertcat(*outs)], ["M", "q_prev"], ["q"])
 
-    def free_run(self, M, q0) -> np.ndarray:
-        """Feed the predictions back: q[k] = step(M[k], q[k-1]) from q0 (7,), for M (N, 4) -> (N, 7)."""
+    def free_run(self, M, q0, *, backend: str = "auto") -> np.ndarray:
+        """Feed the predictions back: q[k] = step(M[k], q[k-1]) from q0 (7,), for M (N, 4) -> (N, 7).
+
+        `backend`: ``"auto"`` the whole run in one compiled call (`bipedsym.learn.rollout_kernel`; the
+        NumPy loop, with a warning once, where no C compiler works), ``"c"`` only that, ``"numpy"``
+        the loop over `step` (the reference)."""
+        from bipedsym.learn.rollout_kernel import use_compiled
+
+        compiled = use_compiled(backend)
+        M = np.asarray(M, dtype=float)
+        q0 = np.asarray(q0, dtype=float)
+        if M.ndim != 2 or M.shape[1] != 4 or q0.shape != (7,):
+            raise ValueError(f"free_run needs M (N, 4) and q0 (7,), got {M.shape} and {q0.shape}")
+        if len(M) == 0:
+            return np.empty((0, 7))
+        if compiled:
+            S = np.zeros((len(M) + 1, 11))  # rows [q, M]: q0 in row 0, M[k] in row k + 1
+            S[0, :7] = q0
+            S[1:, 7:] = M
+            return self._compiled_rollout().run(S, [0], len(M))[0]
         out = np.empty((len(M), 7))
-        prev = np.asarray(q0, dtype=float)
+        prev = q0
         for k in range(len(M)):
-            prev = self.step(M[k : k + 1], prev[None])[0]
+            prev = self.step(M[k], prev)[0]
             out[k] = prev
         return out
+
+    def _compiled_rollout(self):
+        """The seven fused networks as a `bipedsym.learn.rollout_kernel.CompiledRollout` on rows [q, M]."""
+        kernel = _KERNELS.get(self)
+        if kernel is None:
+            from bipedsym.learn.rollout_kernel import CompiledRollout
+
+            pos = np.arange(11)
+            cols = np.r_[7:11, 0:7]  # x = [M[k], q[k-1]]
+            lags = np.r_[np.zeros(4, int), np.ones(7, int)]
+            kernel = _KERNELS[self] = CompiledRollout(self.W1, self.b1, self.W2, self.b2, n_state=7, mode="direct",
+                                                      plain=(pos, cols, lags), width=11)
+        return kernel
 
     # The API every model of `load_surrogate` offers (see `bipedsym.learn.state_model`).
 
@@ -179,14 +218,36 @@ class Surrogate:
         out[1:] = self.step(a["M"][1:], a["q"][:-1])
         return out
 
-    def rollout(self, data, start: int, steps: int) -> np.ndarray:
+    def rollout(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
         """q[start+1 .. start+steps] (steps, 7) from the recorded q[start], each step fed the model's
-        own prediction and the recorded M (`free_run`)."""
+        own prediction and the recorded M (`free_run`, `backend` as there)."""
         from bipedsym.learn.evaluation import check_span, walk_arrays
 
         a = walk_arrays(data, ("q", "M"))
         check_span(len(a["q"]), start, steps)
-        return self.free_run(a["M"][start + 1:start + 1 + steps], a["q"][start])
+        return self.free_run(a["M"][start + 1:start + 1 + steps], a["q"][start], backend=backend)
+
+
+def _fused(ws) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The seven networks (`_weights` each) as one on raw values, x = [M (4), q_prev (7)] (11,):
+    q = W2 tanh(W1 x + b1) + b2, W1 (7 H, 11), W2 (7, 7 H) block-diagonal, the normalisers folded in.
+    Network j's x_n = (x_j - o) g + ymin (MapMinMax) gives W1_j diag(g) and b1_j + W1_j (ymin - g o);
+    its y = (y_n - ymin_y) / g_y + o_y gives w2_j / g_y and (b2_j - ymin_y) / g_y + o_y."""
+    hs = [len(w[2]) for w in ws]
+    W1, b1 = np.zeros((sum(hs), 11)), np.zeros(sum(hs))
+    W2, b2 = np.zeros((len(ws), sum(hs))), np.zeros(len(ws))
+    at = 0
+    for j, (xs, w1, bb1, w2, bb2, ys) in enumerate(ws):
+        h, g, o = hs[j], np.asarray(xs.gain_, dtype=float), np.asarray(xs.offset_, dtype=float)
+        rows = slice(at, at + h)
+        scaled = w1 * g  # (h, 5): columns M_0..M_3, then the network's own coordinate
+        W1[rows, :4], W1[rows, 4 + j] = scaled[:, :4], scaled[:, 4]
+        b1[rows] = bb1 + w1 @ (xs.ymin - g * o)
+        gy = float(ys.gain_[0])
+        W2[j, rows] = w2 / gy
+        b2[j] = (float(bb2) - ys.ymin) / gy + float(ys.offset_[0])
+        at += h
+    return W1, b1, W2, b2
 
 
 def _weights(net: NARXNetwork | SavedNetwork):

@@ -1,0 +1,205 @@
+"""The compiled rollout (bipedsym.learn.rollout_kernel) against the NumPy reference loops.
+
+Tolerances, relative to each coordinate's range over the walk:
+
+- one compiled step is the NumPy step of the compiled rollout's own previous state to 1e-13 of
+  max(range, |value|) (rounding: the kernel's tanh is within 3.9e-16 of NumPy's, the sums are in
+  another order, FMA; measured <= 1.2e-14);
+- whole rollouts of 60 steps (0.3 s) agree to 1e-12 of the range plus ten times what the NumPy
+  rollout itself makes of a 1e-15 change of its start state: the rounding differences of every
+  step are carried by the rollout as such a change is. The joint rollout model and the paper's
+  networks agree to 1e-12 of the range outright (the issue's bound; measured 1e-14 and 9e-14); the
+  one-step state models, whose rollouts leave the data within the 0.3 s, to ~1e-11 (measured).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bipedsym import Params, Terrain, load_surrogate, simulate
+from bipedsym.control.walking import WalkingController, start_state
+from bipedsym.learn import rollout_kernel as rk
+from bipedsym.learn.state_model import _stacked
+from bipedsym.model import foot_jacobian
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+FOLDERS = ["models", "state_model", "state_model_causal", "rollout_model"]
+STARTS = (100, 250, 400, 520)
+STEPS = 60
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """3 s of the walking controller on flat ground, as a plain mapping (what np.load gives)."""
+    p, terrain = Params(), Terrain.flat()
+    q0, qd0 = start_state(p, terrain)
+    traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
+    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}
+
+
+def _ranges(walk, n_state):
+    return np.concatenate([np.ptp(walk["q"], axis=0), np.ptp(walk["qd"], axis=0)])[:n_state]
+
+
+def _rollout(model, walk, start, backend):
+    """(q, q') or, for the paper's networks, q of the rollout."""
+    if hasattr(model, "rollout_state"):
+        return model.rollout_state(walk, start, STEPS, backend=backend)
+    return model.rollout(walk, start, STEPS, backend=backend)
+
+
+def test_tanh_is_within_4e16_of_numpys_in_every_copy():
+    rng = np.random.default_rng(0)
+    z = np.concatenate([rng.uniform(-1, 1, 200_000), rng.uniform(-20, 20, 200_000), np.linspace(-1e-3, 1e-3, 2001)])
+    for isa in _copies():
+        with _running(isa):
+            assert np.max(np.abs(rk.tanh(z) - np.tanh(z))) <= 4e-16, isa
+            nan, inf, minf, zero, tiny, big, mbig = rk.tanh([np.nan, np.inf, -np.inf, 0.0, 1e-300, 30.0, -1e300])
+            assert np.isnan(nan) and (inf, minf, zero, big, mbig) == (1.0, -1.0, 0.0, 1.0, -1.0), isa
+            assert abs(tiny) <= 4e-16
+
+
+@pytest.mark.parametrize("folder", FOLDERS)
+def test_each_compiled_step_is_the_numpy_step_of_its_own_state(folder, walk):
+    model = load_surrogate(RESULTS / folder)
+    for start in STARTS:
+        c = _rollout(model, walk, start, "c")
+        k = np.arange(start + 1, start + 1 + STEPS)
+        if c.shape[1] == 14:
+            S = _stacked(walk).copy()
+            S[k, :14] = c  # the rows the compiled rollout predicted, in place of the recorded ones
+            q, qd = model.step(model._features(S, k), S[k - 1, :7], S[k - 1, 7:14])
+            local = np.concatenate([q, qd], axis=1)
+        else:
+            local = model.step(walk["M"][k], np.vstack([walk["q"][start], c[:-1]]))
+        scale = np.maximum(_ranges(walk, c.shape[1]), np.abs(c))
+        assert np.max(np.abs(local - c) / scale) <= 1e-13, (folder, start)
+
+
+@pytest.mark.parametrize("folder", FOLDERS)
+def test_compiled_rollout_equals_the_numpy_rollout(folder, walk):
+    model = load_surrogate(RESULTS / folder)
+    for start in STARTS:
+        c, n = _rollout(model, walk, start, "c"), _rollout(model, walk, start, "numpy")
+        r = _ranges(walk, c.shape[1])
+        changed = {key: np.array(v, copy=True) for key, v in walk.items()}
+        changed["q"][start] += 1e-15 * r[:7]
+        if c.shape[1] == 14:
+            changed["qd"][start] += 1e-15 * r[7:]
+        spread = np.abs(_rollout(model, changed, start, "numpy") - n)
+        assert np.all(np.abs(c - n) <= 1e-12 * r + 10 * spread), (folder, start)
+        if folder in ("models", "rollout_model"):  # the models meant to be rolled out
+            assert np.max(np.abs(c - n) / r) <= 1e-12, (folder, start)
+        assert np.array_equal(_rollout(model, walk, start, "auto"), c)  # the default
+
+
+def test_the_paper_networks_free_run_compiled_as_in_numpy(walk):
+    s = load_surrogate(RESULTS / "models")
+    M, q0 = walk["M"][1:], walk["q"][0]
+    c, n = s.free_run(M, q0), s.free_run(M, q0, backend="numpy")
+    assert c.shape == (len(M), 7)
+    assert np.max(np.abs(c - n) / np.ptp(walk["q"], axis=0)) <= 1e-12
+    assert s.free_run(M[:0], q0).shape == (0, 7)
+    with pytest.raises(ValueError, match=r"free_run needs M \(N, 4\) and q0 \(7,\)"):
+        s.free_run(M[:, :3], q0)
+
+
+def _copies():
+    """The copies of the kernel this CPU can run (all three on an AVX-512 machine; None: one copy)."""
+    here = rk.isa()
+    return rk.ISAS[:rk.ISAS.index(here) + 1] if here in rk.ISAS else (None,)
+
+
+def _running(isa):
+    return rk.forced_isa(isa) if isa else contextlib.nullcontext()
+
+
+def _reference(W1, b1, W2, b2, S, start, steps, n_state, mode, plain, jtf, robot, dt):
+    """The kernel's definition, step by step in NumPy."""
+    S = S.copy()
+    out = np.empty((steps, n_state))
+    for i in range(steps):
+        k = start + 1 + i
+        x = np.empty(W1.shape[1])
+        for p, c, lag in zip(*plain, strict=True):
+            x[p] = S[k - lag, c]
+        if jtf:
+            J = foot_jacobian(S[k - 1, :7], robot)
+            for p, c, lag in zip(*jtf, strict=True):
+                x[p] = J[:, c] @ S[k - lag, n_state:n_state + 4]
+        d = W2 @ np.tanh(W1 @ x + b1) + b2
+        prev = S[k - 1, :n_state]
+        h = n_state // 2
+        now = d if mode == "direct" else np.concatenate([prev[:h] + dt * prev[h:] + d[:h], prev[h:] + d[h:]])
+        S[k, :n_state] = out[i] = now
+    return out
+
+
+@pytest.mark.parametrize("mode", ["increment", "direct"])
+def test_a_random_network_rolls_out_as_its_definition_in_every_copy(mode):
+    """13 hidden units (padded to 16), JtF inputs at lags 0 and 1, a state input at lag 2 (read
+    from the predictions), two starts in one call."""
+    rng = np.random.default_rng(1)
+    n_state = 14 if mode == "increment" else 7
+    width = n_state + 4 + 2
+    plain = ([0, 1, 2, 3, 4], [2, 3, n_state - 1, n_state + 4, n_state + 5], [1, 2, 1, 0, 1])
+    jtf = ([5, 6, 7], [2, 3, 6], [0, 1, 0])
+    H, n_in = 13, 8
+    W1, b1 = rng.normal(0, 0.5, (H, n_in)), rng.normal(0, 0.5, H)
+    W2, b2 = rng.normal(0, 0.01, (n_state, H)), rng.normal(0, 0.01, n_state)
+    S = rng.normal(0, 0.3, (200, width))
+    S[:, n_state:n_state + 4] *= 100  # tip forces
+    robot, dt = Params().as_array(), 0.005
+    kernel = rk.CompiledRollout(W1, b1, W2, b2, n_state=n_state, mode=mode, plain=plain, width=width, jtf=jtf,
+                                f_col=n_state, robot=robot, dt=dt)
+    before = S.copy()
+    results = {}
+    for isa in _copies():
+        with _running(isa):
+            results[isa] = kernel.run(S, [10, 120], 50)
+    assert np.array_equal(S, before)  # the recorded rows are not touched
+    for isa, got in results.items():
+        for n, start in enumerate((10, 120)):
+            want = _reference(W1, b1, W2, b2, S, start, 50, n_state, mode, plain, jtf, robot, dt)
+            np.testing.assert_allclose(got[n], want, rtol=1e-12, atol=1e-13, err_msg=str(isa))
+    if "avx2" in results and "avx512" in results:  # the same operations, FMA in both: the same bits
+        assert np.array_equal(results["avx2"], results["avx512"])
+    with pytest.raises(ValueError, match="do not fit"):
+        kernel.run(S, [0], 5)  # lag 2 reaches before the data
+    with pytest.raises(ValueError, match="do not fit"):
+        kernel.run(S, [190], 10)
+    with pytest.raises(ValueError, match="do not cover"):
+        rk.CompiledRollout(W1, b1, W2, b2, n_state=n_state, mode=mode, plain=plain, width=width)
+
+
+def test_bad_backend_is_refused(walk):
+    model = load_surrogate(RESULTS / "rollout_model")
+    with pytest.raises(ValueError, match=r"backend == 'fortran', must be one of \['auto', 'c', 'numpy'\]"):
+        model.rollout(walk, 100, 5, backend="fortran")
+    with pytest.raises(ValueError, match="backend == 'torch'"):
+        load_surrogate(RESULTS / "models").rollout(walk, 100, 5, backend="torch")
+
+
+def test_without_a_compiler_rollouts_fall_back_to_numpy_warning_once(walk, tmp_path, monkeypatch):
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    monkeypatch.setenv("BIPEDSYM_CACHE", str(tmp_path / "cache"))
+    rk._library.cache_clear()
+    rk._available.cache_clear()
+    try:
+        model = load_surrogate(RESULTS / "rollout_model")
+        with pytest.warns(RuntimeWarning, match="compiled rollout is unavailable.*cannot run the C compiler"):
+            got = model.rollout(walk, 100, 10)
+        np.testing.assert_array_equal(got, model.rollout(walk, 100, 10, backend="numpy"))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # once: no second warning
+            load_surrogate(RESULTS / "models").rollout(walk, 100, 10)
+        with pytest.raises(RuntimeError, match="cannot run the C compiler"):
+            model.rollout(walk, 100, 10, backend="c")
+    finally:
+        rk._library.cache_clear()
+        rk._available.cache_clear()
