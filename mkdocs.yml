@@ -66,6 +66,7 @@ nav:
       - pipeline:
           - bipedsym.pipeline.dataset: api/bipedsym.pipeline.dataset.md
           - bipedsym.pipeline.train: api/bipedsym.pipeline.train.md
+          - bipedsym.pipeline.model_figures: api/bipedsym.pipeline.model_figures.md
           - bipedsym.pipeline.export: api/bipedsym.pipeline.export.md
       - compiled code:
           - bipedsym.cbuild: api/bipedsym.cbuild.md

@@ -10,7 +10,9 @@ free-run evaluation (the networks fed their own predictions for the whole test w
 unseen terrain seeds; the cost of a network step against a physics step.
 
 Outputs (`results/`): metrics.json, table1.md, predictions.npz, models/ (one .npz per network and
-surrogate.json), figures/fig6..8 and fig_free_run.png (`OUTPUTS`). They are written as one result
+surrogate.json), figures/fig6..8 and fig_free_run.png, and with the state models their folders and
+the figures of every model (`bipedsym.pipeline.model_figures`: fig_touchdown_error.png,
+fig_rollout_horizon.png, fig_ratio_bars.png) (`OUTPUTS`). They are written as one result
 set (`bipedsym._io.result_set`): built in a hidden staging folder inside the output folder and
 moved in only when all are written, replacing the previous run's files and no others (results/
 also holds the gait, the benchmark and the data set's figures), so the folder never mixes two runs
@@ -48,11 +50,13 @@ PAPER_TABLE1 = {  # the paper's published Table 1 (y0, alpha, beta_L, gamma_L)
     "beta_L": {"MAE": 0.0020, "RMSE": 0.0025, "ModifiedMAPE": 0.9453},
     "gamma_L": {"MAE": 0.0019, "RMSE": 0.0025, "ModifiedMAPE": 0.9433},
 }
+#: The figures of every model (`bipedsym.pipeline.model_figures`), made when the state models are.
+MODEL_FIGURES = ("figures/fig_touchdown_error.png", "figures/fig_rollout_horizon.png", "figures/fig_ratio_bars.png")
 #: The files of one result set, relative to the output folder, in the order they are moved in
 #: (metrics.json, which records the SHA-256 of the others, last).
 OUTPUTS = ("models", "predictions.npz", "table1.md", "figures/fig6_prediction.png", "figures/fig7_abs_error.png",
-           "figures/fig8_error_cdf.png", "figures/fig_free_run.png", "state_model", "state_model_causal",
-           "rollout_model", "identified.json", "metrics.json")
+           "figures/fig8_error_cdf.png", "figures/fig_free_run.png", *MODEL_FIGURES, "state_model",
+           "state_model_causal", "rollout_model", "identified.json", "metrics.json")
 INPUT_SETS = {  # name -> (moment lags, output lags)
     "M[k], y[k-1] (paper)": ((0,), (1,)),
     "M[k], y[k-1], y[k-2]": ((0,), (1, 2)),
@@ -332,7 +336,9 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     walks: dict = {}
     if generalisation_seeds:
         metrics["generalisation"] = generalisation(surrogate, data, generalisation_seeds, progress, walks=walks)
+    metrics["paper_networks"] = paper_report(surrogate, data, walks)
     models = None
+    physics: dict = {}
     if skipped:
         metrics["state_models_skipped"] = skipped
     if state_models:
@@ -341,7 +347,8 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
 
         models = fit_models(data, workers=workers, seed=seed, progress=progress)
         metrics["state_models"] = model_report(models, data, walks)
-        metrics["physics_models"] = physics_report(data, walks, workers=workers, seed=seed, progress=progress)
+        metrics["physics_models"] = physics_report(data, walks, workers=workers, seed=seed, progress=progress,
+                                                   models=physics)
     if compare:
         metrics["optimizer_comparison"] = optimizer_comparison(
             M, q, n_test=n_test, seed=seed, lm_epochs=compare_lm_epochs, adam_epochs=compare_adam_epochs,
@@ -356,29 +363,56 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     metrics["meta"] = {"train_time_s": train_time, "workers": workers, "n_restarts": n_restarts, "seed": seed,
                        "data_seed": data.meta.get("seed"), "version": __version__, "n_test": n_test,
                        "run_id": manifest["run_id"]}
+    drawn = figure_inputs({"paper_networks": surrogate, **models, **physics}, data, walks) if figures and models \
+        else None
     write_results(out_dir, metrics, nets, manifest, pred, (t[1:n_test], actual, free) if figures else None,
-                  state_models=models)
+                  state_models=models, model_figures=drawn, progress=progress)
     return metrics
 
 
-def physics_report(data, walks: dict, *, workers: int = 1, seed: int = 0, progress=print) -> dict:
+def figure_inputs(models: dict, data, walks: dict) -> dict:
+    """`draw_model_figures`' inputs: the models, and the walk the touch-down and rollout figures use,
+    the first unseen one ({seed: walk} as `generalisation` fills it), else the training data (its
+    0-20 s, which no model trained on)."""
+    if walks:
+        seed, walk = next(iter(walks.items()))
+        return {"models": models, "walk": walk, "source": f"unseen seed {seed}"}
+    return {"models": models, "walk": data, "source": f"training seed {data.meta.get('seed')}"}
+
+
+def paper_report(surrogate: Surrogate, data, walks: dict) -> dict:
+    """The paper's networks judged as every other model (`bipedsym.learn.evaluation.evaluate_model`):
+    the training data's paper and walking windows (the test window: not trained on) and every
+    window of each unseen walk, one step ahead."""
+    from bipedsym.learn.evaluation import describe_inputs, evaluate_model
+
+    return {**describe_inputs(surrogate.inputs),
+            "training_data": evaluate_model(surrogate, data, windows={"paper": (0.0, 20.0), "walking": (3.0, 20.0)}),
+            "unseen": {str(s): {"one_step": evaluate_model(surrogate, w)} for s, w in walks.items()}}
+
+
+def physics_report(data, walks: dict, *, workers: int = 1, seed: int = 0, progress=print,
+                   models: dict | None = None) -> dict:
     """The physics baselines (`bipedsym.learn.physics_model`: the generated model with the data
     set's true parameters, inputs held over the sample, in-interval and causal; and the same plus
     residual networks, a grey box) judged one step ahead like the state models, on the training
     data's paper and walking windows and on every unseen walk. Their open-loop rollouts, driven
     by recorded inputs that do not react to the predicted state, are left out (measured: 100-900 %
-    of each angle's range, and ~35 s per model and walk)."""
+    of each angle's range, and ~35 s per model and walk). `models`, if given, receives the fitted
+    models by name (for the figures)."""
     from bipedsym.learn.evaluation import describe_inputs, evaluate_model
     from bipedsym.learn.physics_model import fit_models as fit_physics
 
     t0 = time.perf_counter()
-    models = fit_physics(data, workers=workers, seed=seed, progress=progress)
+    fitted = fit_physics(data, workers=workers, seed=seed, progress=progress)
+    if models is not None:
+        models.update(fitted)
     out = {}
-    for name, m in models.items():
+    for name, m in fitted.items():
         out[name] = {**describe_inputs(m.inputs),
                      "training_data": evaluate_model(m, data, windows={"paper": (0.0, 20.0), "walking": (3.0, 20.0)}),
                      "unseen": {str(s): {"one_step": evaluate_model(m, w)} for s, w in walks.items()}}
-    progress(f"physics baselines: {len(models)} models fitted and evaluated in {time.perf_counter() - t0:.1f} s")
+    progress(f"physics baselines: {len(fitted)} models fitted and evaluated in {time.perf_counter() - t0:.1f} s")
     return out
 
 
@@ -407,12 +441,13 @@ def physics_markdown(rep: dict) -> str:
 
 def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwork], manifest: dict, pred: dict,
                   free_run: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-                  state_models: dict | None = None) -> Path:
+                  state_models: dict | None = None, model_figures: dict | None = None, progress=None) -> Path:
     """Write one result set (`OUTPUTS`) into out_dir as a whole (see the module docstring).
 
     `pred` holds the predictions.npz arrays (t, each coordinate and its "_pred"); `free_run`, the
     free-run figure's (t, actual, predicted), or None for no figures (the previous run's figures are
-    then removed with the rest of its set). Adds the SHA-256 of every other file to metrics["meta"].
+    then removed with the rest of its set); `model_figures`, the inputs of `draw_model_figures`
+    ("models", "walk", "source"), or None. Adds the SHA-256 of every other file to metrics["meta"].
     """
     out_dir = Path(out_dir)
     with _io.result_set(out_dir, OUTPUTS, tag="train") as stage:
@@ -428,12 +463,55 @@ def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwor
 
             plots.prediction_figures(pred["t"], pred, {c: pred[f"{c}_pred"] for c in COORDINATES}, stage / "figures")
             free_run_figure(*free_run, stage / "figures" / "fig_free_run.png")
+        if model_figures is not None:
+            draw_model_figures(stage / "figures", metrics, progress=progress, **model_figures)
         folders = {n: f"{n}/state_model.json" for n in ("state_model", "state_model_causal", "rollout_model")}
         listed = ["models/surrogate.json", *(folders.get(n, n) for n in OUTPUTS[1:-1]
                                               if (stage / folders.get(n, n)).exists())]
         metrics["meta"]["files"] = {n: _io.file_sha256(stage / n) for n in listed}
         _io.write_json(stage / "metrics.json", _io.json_safe(metrics))
     return out_dir
+
+
+def draw_model_figures(folder: Path, metrics: dict, *, models: dict, walk, source: str, progress=None) -> dict:
+    """The figures of every model (`MODEL_FIGURES`, `bipedsym.pipeline.model_figures`) into `folder`:
+    the one-step error around the touch-downs of `walk`'s walking window (every model in `models`),
+    the rollout error against horizon from those touch-downs (every model but the physics
+    baselines, whose NumPy rollout costs ~10 ms a step: 8.6 s for 10 starts of 0.4 s, measured),
+    and the ratio-to-persistence bars of the report's unseen seeds (`metrics`, not recomputed).
+    A figure the data cannot give (`model_figures.NoFigure`: no touch-down in the window, no unseen
+    seed) is left out and recorded in metrics["figures_skipped"] with the reason. Returns {figure: seconds taken}."""
+    from bipedsym.learn.physics_model import PhysicsModel
+    from bipedsym.pipeline import model_figures as mf
+
+    rows = {"paper_networks": metrics.get("paper_networks"), **metrics.get("state_models", {}),
+            **metrics.get("physics_models", {})}
+    cheap = {n: m for n, m in models.items() if not isinstance(m, PhysicsModel)}  # the grey box is one too
+    left_out = sorted(set(models) - set(cheap))
+    jobs = {
+        "fig_touchdown_error.png": lambda path: mf.touchdown_error_figure(models, walk, path, source=source),
+        "fig_rollout_horizon.png": lambda path: mf.rollout_horizon_figure(
+            cheap, walk, path, source=source,
+            note=f"not shown: {', '.join(left_out)} (NumPy rollouts, ~10 ms a step)" if left_out else ""),
+        "fig_ratio_bars.png": lambda path: mf.ratio_bars_figure({n: r for n, r in rows.items() if r}, path),
+    }
+    took, skipped = {}, {}
+    for name, draw in jobs.items():
+        t0 = time.perf_counter()
+        try:
+            draw(folder / name)
+        except mf.NoFigure as exc:
+            skipped[name] = str(exc)
+            if progress:
+                progress(f"figure {name} left out: {exc}")
+            continue
+        took[name] = time.perf_counter() - t0
+    if skipped:
+        metrics["figures_skipped"] = skipped
+    if progress:
+        progress(f"model figures: {len(took)} in {sum(took.values()):.1f} s")
+    metrics["meta"]["model_figures_s"] = took
+    return took
 
 
 def step_cost(surrogate: Surrogate, data, repeats: int = 2000) -> dict:
