@@ -378,19 +378,19 @@ def start_state(p: Params, terrain: Terrain, *, lead: float = 0.04, alpha: float
     for name, value in (("lead", lead), ("alpha", alpha), ("back", back), ("knee", knee)):
         Interval().check(name, value, "m" if name == "lead" else "rad")
 
-    best = None
+    # A grid search, all at once: per stance-hip angle phi (601), the right knee (211 values) that
+    # brings the right tip level with the left one; then the phi whose centre of mass leads the left
+    # tip by closest to `lead` (the first such, as a loop over phi would keep it).
     knees = np.linspace(0.15, 1.2, 211)
-    for phi in np.linspace(-0.4, 0.2, 601):
-        q = np.array([0.0, 1.0, alpha, phi + alpha, alpha - back, knee, 0.0])
-        left_y = model.foot_positions(q, p)[1]
-        qs = np.repeat(q[None], len(knees), 0)
-        qs[:, 6] = knees
-        q[6] = knees[int(np.argmin(np.abs(model.foot_positions(qs, p)[:, 3] - left_y)))]
-        d = model.center_of_mass(q, p)[0] - model.foot_positions(q, p)[0]
-        if best is None or abs(d - lead) < best[0]:
-            best = (abs(d - lead), q)
-    assert best is not None  # the loop above runs (601 values of phi) and sets it on its first pass
-    q = best[1]
+    phis = np.linspace(-0.4, 0.2, 601)
+    Q = np.zeros((len(phis), 7))
+    Q[:, 1], Q[:, 2], Q[:, 3], Q[:, 4], Q[:, 5] = 1.0, alpha, phis + alpha, alpha - back, knee
+    left_y = model.foot_positions(Q, p)[:, 1]
+    QK = np.repeat(Q[:, None, :], len(knees), 1)
+    QK[:, :, 6] = knees
+    Q[:, 6] = knees[np.argmin(np.abs(model.foot_positions(QK, p)[:, :, 3] - left_y[:, None]), axis=1)]
+    d = model.center_of_mass(Q, p)[:, 0] - model.foot_positions(Q, p)[:, 0]
+    q = Q[int(np.argmin(np.abs(d - lead)))].copy()
     tips = model.foot_positions(q, p)
     q[1] += 0.001 - min(tips[1] - terrain.height_at(tips[0]), tips[3] - terrain.height_at(tips[2]))
     return q, np.zeros(7)

@@ -392,18 +392,32 @@ def run_seeds(seeds: Sequence[int], out_dir: str | None, settings: dict, params:
               limits: dict | None = None, *, threads: int | None = None) -> list[dict]:
     """`run_seed` for many seeds, the walks side by side in one process (`make_walks`: whole walks
     in C on `threads` OpenMP threads); the same rows and the same files, in the seeds' order."""
-    rows: dict[int, dict] = {}
-    todo: list[tuple[int, dict]] = []
-    for seed in seeds:
-        done, extra = _reusable(seed, out_dir, settings, params, contact, gains, limits)
-        if done is not None:
-            rows[seed] = done
-        else:
-            todo.append((seed, extra))
-    walks = [_seed_walk(seed, settings, params, contact, gains, limits) for seed, _ in todo]
-    for (seed, extra), w, result in zip(todo, walks, make_walks(walks, threads=threads), strict=True):
-        rows[seed] = _seed_row(seed, out_dir, w.settings, result, extra)
-    return [rows[seed] for seed in seeds]
+    batch = _SeedBatch(seeds, out_dir, settings, params, contact, gains, limits)
+    return batch.finish(make_walks(batch.walks, threads=threads))
+
+
+class _SeedBatch:
+    """Seeds of a local sweep around their walks: which files stand as they are, and the walks
+    set up for the others (made on construction); `finish` writes the walked ones and gives
+    every seed's row."""
+
+    def __init__(self, seeds: Sequence[int], out_dir: str | None, settings: dict, params: dict, contact: dict,
+                 gains: dict, limits: dict | None):
+        self.seeds, self.out_dir = list(seeds), out_dir
+        self.rows: dict[int, dict] = {}
+        self.todo: list[tuple[int, dict]] = []
+        for seed in self.seeds:
+            done, extra = _reusable(seed, out_dir, settings, params, contact, gains, limits)
+            if done is not None:
+                self.rows[seed] = done
+            else:
+                self.todo.append((seed, extra))
+        self.walks = [_seed_walk(seed, settings, params, contact, gains, limits) for seed, _ in self.todo]
+
+    def finish(self, results: list) -> list[dict]:
+        for (seed, extra), w, result in zip(self.todo, self.walks, results, strict=True):
+            self.rows[seed] = _seed_row(seed, self.out_dir, w.settings, result, extra)
+        return [self.rows[seed] for seed in self.seeds]
 
 
 def _seed_walk(seed: int, settings: dict, params: dict, contact: dict, gains: dict, limits: dict | None) -> _Walk:
@@ -496,24 +510,48 @@ BATCH_SAMPLES = 64 * 12_000
 
 def _sweep_local(seeds: list[int], job: tuple, settings: DatasetSettings, threads: int | None,
                  progress: bool) -> list[dict]:
-    """`sweep` on this machine: the seeds in batches of up to 64 walks (`run_seeds`: whole walks in
-    C, side by side on `threads` OpenMP threads), each batch's files written when it ends. Ctrl-C
-    ends the sweep after the files of the batches already walked are written; none of the batch
-    under way is."""
+    """`sweep` on this machine: the seeds in batches of up to 64 walks (`make_walks`: whole walks in
+    C, side by side on `threads` OpenMP threads). While C walks one batch (it releases the GIL), a
+    Python thread writes the previous batch's files and sets up the next batch's walks (terrain,
+    start, controller): the two overlap instead of taking turns. Ctrl-C ends the sweep once the
+    file being written is whole; the batch under way writes nothing."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from tqdm import tqdm
 
     n_samples = max(1, round(settings.duration / settings.sample_dt))
     size = max(1, min(64, BATCH_SAMPLES // n_samples))
+    pieces = [seeds[i:i + size] for i in range(0, len(seeds), size)]
     rows: list[dict] = []
     counts: dict[str, int] = {}
-    with tqdm(total=len(seeds), disable=not progress, desc="seeds") as bar:
-        for i in range(0, len(seeds), size):
-            for row in run_seeds(seeds[i:i + size], *job, threads=threads):
-                rows.append(row)
-                key = row.get("file", row["outcome"])
-                counts[key] = counts.get(key, 0) + 1
-            bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in sorted(counts.items())), refresh=False)
-            bar.update(min(size, len(seeds) - i))
+
+    def tally(new_rows: list[dict]) -> None:
+        for row in new_rows:
+            rows.append(row)
+            key = row.get("file", row["outcome"])
+            counts[key] = counts.get(key, 0) + 1
+        bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in sorted(counts.items())), refresh=False)
+        bar.update(len(new_rows))
+
+    side = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bipedsym-sweep")
+    try:
+        with tqdm(total=len(seeds), disable=not progress, desc="seeds") as bar:
+            upcoming = side.submit(_SeedBatch, pieces[0], *job) if pieces else None
+            written = None
+            for i in range(len(pieces)):
+                assert upcoming is not None
+                batch = upcoming.result()
+                upcoming = side.submit(_SeedBatch, pieces[i + 1], *job) if i + 1 < len(pieces) else None
+                results = make_walks(batch.walks, threads=threads)
+                if written is not None:
+                    tally(written.result())
+                written = side.submit(batch.finish, results)
+            if written is not None:
+                tally(written.result())
+    except BaseException:
+        side.shutdown(wait=True, cancel_futures=True)  # the file being written is finished, nothing else starts
+        raise
+    side.shutdown()
     return rows
 
 
