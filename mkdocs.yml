@@ -60,6 +60,7 @@ nav:
           - bipedsym.learn.surrogate: api/bipedsym.learn.surrogate.md
           - bipedsym.learn.state_model: api/bipedsym.learn.state_model.md
           - bipedsym.learn.rollout_model: api/bipedsym.learn.rollout_model.md
+          - bipedsym.learn.rollout_kernel: api/bipedsym.learn.rollout_kernel.md
           - bipedsym.learn.evaluation: api/bipedsym.learn.evaluation.md
       - optimal control:
           - bipedsym.ocp.gait: api/bipedsym.ocp.gait.md

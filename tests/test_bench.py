@@ -50,3 +50,21 @@ def test_mujoco_rollout_of_the_walks_steps():
     walk = m["rk4_0.5ms_walk"]
     assert walk["steps"] == 400 and walk["wall_s"] > 0
     assert walk["steps_per_s"] == pytest.approx(400 / walk["wall_s"])
+
+
+def test_learned_models_cost_rows():
+    """bench_surrogates times every committed model folder (a 3 s walk without the data set) and its
+    table sits between the snippet markers docs/state-models.md includes."""
+    su = bench.bench_surrogates(Params(), 1, None, starts=3, steps=5)
+    assert set(su["models"]) == set(bench.SURROGATES)
+    for v in su["models"].values():
+        assert v["compiled_rollout_us_per_step"] > 0 and v["numpy_step_us"] > 0
+        ratio = su["sample_us"] / v["compiled_rollout_us_per_step"]
+        assert v["ratio_sample_over_rolled_out_step"] == pytest.approx(ratio)
+    rows = bench.surrogates_markdown(su)
+    assert rows[1] == "<!-- --8<-- [start:surrogates] -->" and rows[-1] == "<!-- --8<-- [end:surrogates] -->"
+    assert sum("fused) |" in row for row in rows) == 4
+    r = _result()
+    r["surrogates"] = su
+    assert "<!-- --8<-- [start:surrogates] -->" in bench.markdown(r) and "rollout_model (30-104-14)" in bench.report(r)
+    assert bench.surrogates_markdown(None) == [] and "surrogates" not in bench.markdown(_result())

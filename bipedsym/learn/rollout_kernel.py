@@ -470,8 +470,8 @@ class CompiledRollout:
 
     Parameters
     ----------
-    W1 : array (H, I); b1 (H,); W2 (O, H), O <= 16; b2 (O,)
-        The network, normalisation folded in (`bipedsym.learn.state_model._Fused`).
+    W1, b1, W2, b2 : arrays (H, I), (H,), (O, H), (O,)
+        The network, normalisation folded in (`bipedsym.learn.state_model._Fused`); O <= 16.
     n_state : int
         Width of the state: the first n_state columns of the stacked rows, fed back.
     mode : {"increment", "direct"}
@@ -484,6 +484,10 @@ class CompiledRollout:
         `f_col`, q the first seven state columns; needs `robot` (13,).
     width : int
         Columns of the stacked rows.
+    f_col : int
+        First of the four tip-force columns (after the state's), for the JtF inputs.
+    robot : array (13,), optional
+        The robot's parameters (`bipedsym.model.params.Params.as_array`), for the JtF inputs.
     dt : float
         Sample interval (the "increment" update), s.
     """

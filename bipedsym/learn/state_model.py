@@ -65,6 +65,7 @@ further on their rollouts.
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import math
@@ -272,7 +273,7 @@ class _StepModel:
     def _same_robot(self, data) -> None:
         meta = getattr(data, "meta", None)
         recorded = meta.get("params") if isinstance(meta, Mapping) else None
-        if recorded and not np.allclose(_robot(data), self.robot_, rtol=1e-12, atol=0):
+        if recorded and not np.allclose(_recorded_robot(recorded), self.robot_, rtol=1e-12, atol=0):
             raise ValueError(f"data records a robot {recorded} other than the one the model was trained for "
                              f"({self.robot_.tolist()}); the tip-force inputs J^T F depend on it")
 
@@ -639,6 +640,29 @@ def _robot(data, params=None) -> np.ndarray:
         recorded = meta.get("params") if isinstance(meta, Mapping) else None
         params = Params(**recorded) if recorded else Params()
     return params.as_array() if isinstance(params, Params) else np.asarray(params, dtype=float)
+
+
+def _recorded_robot(recorded: Mapping) -> np.ndarray:
+    """`Params(**recorded).as_array()`, remembered for the last few records (a rollout checks the
+    data's robot on every call, and building `Params` validates every field: ~0.2 ms)."""
+    try:
+        key = tuple(sorted((str(k), float(v)) for k, v in recorded.items()))
+    except (TypeError, ValueError):
+        key = None
+    if key is None:
+        return _robot(None, _params(recorded))
+    return _robot_of(key).copy()
+
+
+@functools.lru_cache(maxsize=8)
+def _robot_of(key: tuple) -> np.ndarray:
+    return _robot(None, _params(dict(key)))
+
+
+def _params(recorded: Mapping):
+    from bipedsym.model.params import Params
+
+    return Params(**recorded)
 
 
 def _foot_jacobian(q: np.ndarray, robot: np.ndarray) -> np.ndarray:

@@ -12,7 +12,11 @@ Measures (wall clock, best of `repeats`):
    one rollout of the walk's number of RK4 steps (120,000 for 60 s at 0.5 ms) of the standing robot:
    the walk, controller and contact included, against MuJoCo integrating the same steps;
 4. training the paper's seven networks (three initialisations each, LM, all CPUs) on the data set,
-   with the compiled LM kernels and with the torch path, interleaved run by run.
+   with the compiled LM kernels and with the torch path, interleaved run by run;
+5. the learned models of results/ (the paper's networks, the state models, the joint rollout model):
+   a step of a compiled rollout (`bipedsym.learn.rollout_kernel`), NumPy's one-row `step` and its
+   rollout loop, against the compiled physics sample of one 5 ms sample, timed in the same rounds
+   (`bench_surrogates`).
 
 Results are printed and written to `results/bench.json` (with the machine and versions).
 """
@@ -25,6 +29,7 @@ import platform
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -130,21 +135,27 @@ def _build(mode: str):
             os.environ["BIPEDSYM_BUILD"] = old
 
 
-def bench_compiled(p: Params, repeats: int, batch: int, n_samples: int = 2000) -> dict:
+def _sample(p: Params, integrator: str, b: int):
+    """The compiled sample function (10 substeps of 0.5 ms: one 5 ms sample) of `b` standing robots
+    on flat ground under the PD posture controller, its inputs written."""
     from bipedsym.sim.compiled import compiled_sample
 
-    out = {}
     q0 = _stance(p)
+    cs = compiled_sample(10, integrator, 0.0005, b)
+    inp = cs.inputs
+    inp["x"][...] = np.concatenate([q0, np.zeros(7)])
+    inp["command"][...] = JointCommand(q0[3:], kp=KP, kd=KD).as_vector()
+    inp["windows"][...] = np.tile(Terrain.flat().window(0.0).ravel(), 2)
+    inp["p"][...] = p.as_array()
+    inp["cp"][...] = ContactParams().as_array()
+    return cs
+
+
+def bench_compiled(p: Params, repeats: int, batch: int, n_samples: int = 2000) -> dict:
+    out = {}
     for integrator in ("rk4", "euler"):
         for b in (1, batch):
-            cs = compiled_sample(10, integrator, 0.0005, b)
-            inp = cs.inputs
-            inp["x"][...] = np.concatenate([q0, np.zeros(7)])
-            inp["command"][...] = JointCommand(q0[3:], kp=KP, kd=KD).as_vector()
-            inp["windows"][...] = np.tile(Terrain.flat().window(0.0).ravel(), 2)
-            inp["p"][...] = p.as_array()
-            inp["cp"][...] = ContactParams().as_array()
-
+            cs = _sample(p, integrator, b)
             calls = n_samples // b if b > 1 else n_samples
             wall = _best(repeats, _repeat, cs.run, calls)
             steps = 10 * calls * b
@@ -236,6 +247,118 @@ def bench_training(data_path: Path, repeats: int) -> dict | None:
     return out
 
 
+#: The model folders `bench_surrogates` times (under results/), and how its table names them.
+SURROGATES = {"models": "the paper's seven 5-7-1 networks", "state_model": "state model, in-interval inputs",
+              "state_model_causal": "state model, causal inputs", "rollout_model": "joint rollout model"}
+
+
+def _per_call(repeats: int, fn, n: int) -> float:
+    """Smallest mean wall time of one call fn(), of `repeats` runs of n calls each, s."""
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
+def _walk_arrays(p: Params, data_path: Path | None) -> tuple[Any, str]:
+    """The data set at `data_path` if there is one, else 3 s of the walking controller on flat ground."""
+    from bipedsym.pipeline import dataset
+
+    if data_path is not None and Path(data_path).exists():
+        return dataset.load(data_path), str(data_path)
+    from bipedsym.control.walking import WalkingController, start_state
+
+    terrain = Terrain.flat()
+    q0, qd0 = start_state(p, terrain)
+    traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
+    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "a 3 s walk on flat ground"
+
+
+def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, models: Path = Path("results"),
+                     starts: int = 150, steps: int = 60) -> dict:
+    """Cost of the learned models of `models` (`SURROGATES`, those present) beside the compiled
+    physics: per step of a compiled rollout (one C call of `starts` rollouts of `steps` steps,
+    `bipedsym.learn.rollout_kernel`; also in the kernel's other copies, as a CPU without AVX-512 or
+    AVX2 runs them), the NumPy `step` on one row, the NumPy rollout loop (``backend="numpy"``) per
+    step (the loop alone), one ``rollout(data, start, steps)`` call (the data's checks included), and the compiled
+    sample function of one data-set sample (5 ms: 10 RK4 substeps of 0.5 ms, contact, one robot, as
+    `bench_compiled` calls it). Each figure is the best of max(3 repeats, 5) rounds, every round
+    timing everything once, so that a busy spell of the machine does not tilt the ratios."""
+    from bipedsym.learn import rollout_kernel
+    from bipedsym.learn.state_model import _stacked
+    from bipedsym.learn.surrogate import load_surrogate
+
+    walk, source = _walk_arrays(p, data_path)
+
+    def arr(name):
+        return np.asarray(walk[name] if isinstance(walk, dict) else getattr(walk, name), dtype=float)
+
+    q, M = arr("q"), arr("M")
+    rows = np.linspace(10, len(q) - steps - 2, starts).astype(np.int64)
+    k0 = int(rows[len(rows) // 2])
+    here = rollout_kernel.isa()
+    others = rollout_kernel.ISAS[:rollout_kernel.ISAS.index(here)] if here in rollout_kernel.ISAS else ()
+    sample = _sample(p, "rk4", 1)
+    timers: dict[str, Any] = {"sample": lambda: _per_call(1, sample.run, 2000)}
+    sizes = {}
+    for folder in SURROGATES:
+        if not (Path(models) / folder).exists():
+            continue
+        model = load_surrogate(Path(models) / folder)
+        kernel = model._compiled_rollout()
+        if hasattr(model, "_fused"):  # a state model: inputs (1, F) and the state at k0 - 1
+            S = _stacked({"q": q, "qd": arr("qd"), "M": M, "F": arr("F")})
+            step = partial(model.step, model._features(S, np.array([k0])), q[k0 - 1:k0], arr("qd")[k0 - 1:k0])
+            # the NumPy loop itself (rollout's data checks left out): it rewrites only rows after k0
+            loop = partial(model._rollout_numpy, S.copy(), k0, steps)
+            sizes[folder] = (kernel.n_in, model._fused.W1.shape[0], kernel.n_state)
+        else:  # the paper's networks: M[k] (1, 4) and q[k-1] (1, 7)
+            S = np.concatenate([q, M], axis=1)
+            step = partial(model.step, M[k0:k0 + 1], q[k0 - 1:k0])
+            loop = partial(model.free_run, M[k0 + 1:k0 + 1 + steps], q[k0], backend="numpy")
+            sizes[folder] = (kernel.n_in, model.W1.shape[0], 7)
+        buf = np.empty((starts, steps, kernel.n_state))
+        run = partial(kernel.run_into, S, rows, steps, buf)
+        run()  # warm
+
+        def in_copy(name, run=run):
+            with rollout_kernel.forced_isa(name):
+                return _best(1, run)
+
+        timers[folder] = {
+            "compiled": partial(_best, 1, run),
+            **{f"copy_{name}": partial(in_copy, name) for name in others},
+            "step": partial(_per_call, 1, step, 2000),
+            "loop": partial(_per_call, 1, loop, 2),
+            "call": partial(_per_call, 1, partial(model.rollout, walk, k0, steps), 20)}
+    best: dict[str, Any] = {}
+    for _ in range(max(3 * repeats, 5)):  # rounds, everything timed once in each
+        for name, timer in timers.items():
+            if callable(timer):
+                best[name] = min(best.get(name, np.inf), timer())
+            else:
+                mine = best.setdefault(name, {})
+                for key, fn in timer.items():
+                    mine[key] = min(mine.get(key, np.inf), fn())
+    sample_us = best.pop("sample") * 1e6
+    out: dict[str, Any] = {"sample_us": sample_us, "kernel_copy": here, "starts": starts, "steps": steps,
+                           "data": source, "models": {}}
+    per_step = starts * steps
+    for folder, t in best.items():
+        compiled = t["compiled"] / per_step * 1e6
+        out["models"][folder] = {
+            "label": SURROGATES[folder], "network": "-".join(map(str, sizes[folder])),
+            "compiled_rollout_us_per_step": compiled,
+            "compiled_rollout_us_per_step_other_copies": {n: t[f"copy_{n}"] / per_step * 1e6 for n in others},
+            "numpy_step_us": t["step"] * 1e6, "numpy_rollout_us_per_step": t["loop"] / steps * 1e6,
+            "rollout_call_us": t["call"] * 1e6, "ratio_sample_over_rolled_out_step": sample_us / compiled,
+            "ratio_numpy_loop_over_compiled": t["loop"] / steps * 1e6 / compiled}
+    return out
+
+
 def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.repeats, batch: int = BenchSettings.batch,
         data: Path | None = Path("data/walk.npz")) -> dict:
     p = Params()
@@ -251,6 +374,7 @@ def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.rep
     except ImportError:
         result["mujoco"] = None
     result["training"] = None if data is None else bench_training(data, repeats)
+    result["surrogates"] = bench_surrogates(p, repeats, data)
     c, m = result["compiled"], result["mujoco"]
     if m:
         result["ratios"] = {
@@ -292,6 +416,12 @@ def report(r: dict) -> str:
         lines.append(f"ratio torch / compiled kernels, training: {tr['ratio_torch_over_c']:.2f}x")
         lines.append(f"ratio portable / native build, training: {tr['ratio_portable_over_native']:.2f}x "
                      f"({tr['ratio_portable_over_native_per_epoch']:.2f}x per epoch)")
+    su = r.get("surrogates") or {}
+    for name, v in su.get("models", {}).items():
+        lines.append(f"{name} ({v['network']}): compiled rollout {v['compiled_rollout_us_per_step']:.3f} us/step, "
+                     f"NumPy step {v['numpy_step_us']:.2f} us, NumPy rollout loop {v['numpy_rollout_us_per_step']:.1f} "
+                     f"us/step; compiled physics sample {su['sample_us']:.1f} us = "
+                     f"{v['ratio_sample_over_rolled_out_step']:.0f}x a rolled-out step")
     return "\n".join(lines)
 
 
@@ -341,4 +471,31 @@ def markdown(r: dict) -> str:
                  f"| **{tr['ratio_torch_over_c']:.2f}×** |",
                  f"| the same, per LM epoch and process | {c_['ms_per_epoch_per_process']:.2f} ms "
                  f"| {n_['ms_per_epoch_per_process']:.2f} ms | {t_['ms_per_epoch_per_process']:.2f} ms | |"]
+    rows += surrogates_markdown(r.get("surrogates"))
     return "\n".join(rows) + "\n"
+
+
+def surrogates_markdown(su: dict | None) -> list[str]:
+    """The learned models' cost table (`bench_surrogates`), between snippet section markers
+    (``surrogates``) so that a docs page can include it alone; no lines without the measurement."""
+    if not su or not su.get("models"):
+        return []
+    copy = {"avx512": "AVX-512 copy", "avx2": "AVX2 copy", "x86-64": "generic x86-64 copy"}.get(
+        su["kernel_copy"], "one-copy build")
+    rows = ["", "<!-- --8<-- [start:surrogates] -->",
+            f"| measured in one run (`make bench`, 2 cores; compiled: `bipedsym.learn.rollout_kernel`, {copy}) "
+            f"| compiled rollout, per step | NumPy `step`, one row | NumPy rollout loop, per step "
+            f"| `rollout(data, start, {su['steps']})`, one call | compiled physics sample (5 ms: 10 RK4 substeps, "
+            f"contact) | sample / rolled-out step |",
+            "|---|---|---|---|---|---|---|"]
+    names = {"avx2": "AVX2", "x86-64": "x86-64"}
+    for v in su["models"].values():
+        others = ", ".join(f"{names.get(k, k)} {us:.2f}" for k, us in
+                           reversed(v.get("compiled_rollout_us_per_step_other_copies", {}).items()))
+        rows.append(f"| {v['label']} ({v['network']} fused) | {v['compiled_rollout_us_per_step']:.2f} µs"
+                    f"{f' ({others})' if others else ''} "
+                    f"| {v['numpy_step_us']:.1f} µs | {v['numpy_rollout_us_per_step']:.0f} µs "
+                    f"| {v['rollout_call_us']:.0f} µs | {su['sample_us']:.1f} µs "
+                    f"| **{v['ratio_sample_over_rolled_out_step']:.0f}×** |")
+    rows.append("<!-- --8<-- [end:surrogates] -->")
+    return rows
