@@ -68,3 +68,25 @@ def test_learned_models_cost_rows():
     r["surrogates"] = su
     assert "<!-- --8<-- [start:surrogates] -->" in bench.markdown(r) and "rollout_model (30-104-14)" in bench.report(r)
     assert bench.surrogates_markdown(None) == [] and "surrogates" not in bench.markdown(_result())
+
+
+def test_batched_walks_row_against_mujocos_batched_rollout():
+    """The batched-walks row: `bench_walk_batch` walks robots side by side (a short run here) and
+    the table divides its steps per second by MuJoCo's batched rollout's."""
+    wb = bench.bench_walk_batch(Params(), 1, 2, duration=0.5)
+    assert wb["robots"] == 2 and wb["walked"] == 2 and wb["rk4_steps"] == 2 * 100 * 10
+    assert wb["steps_per_s"] == pytest.approx(wb["rk4_steps"] / wb["wall_s"])
+    r = _result()
+    r["walk_batch"] = dict(wb, wall_s=2.0, steps_per_s=wb["rk4_steps"] / 2.0)
+    r["mujoco"]["rk4_0.5ms_walk_batch"] = {"steps_per_s": wb["rk4_steps"] / 40.0, "wall_s": 40.0,
+                                            "steps": wb["rk4_steps"], "robots": 2, "threads": 2}
+    table = bench.markdown(r)
+    assert "2 walks of 0.5 s side by side" in table and "| 2.00 s | 40.00 s | **20.0×** |" in table
+
+
+def test_mujoco_batched_rollout_of_the_walks_steps():
+    pytest.importorskip("mujoco")
+    m = bench.bench_mujoco(Params(), 1, 2, nstep=200, walk_steps=400, walk_batch_steps=300)
+    wb = m["rk4_0.5ms_walk_batch"]
+    assert wb["steps"] == 600 and wb["robots"] == 2
+    assert wb["steps_per_s"] == pytest.approx(600 / wb["wall_s"])

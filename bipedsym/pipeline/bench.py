@@ -121,6 +121,36 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
     return out
 
 
+#: Each walk of the batched-walks row, s (20,000 RK4 steps: MuJoCo's side of the row takes ~10 s at 64 robots).
+WALK_BATCH_S = 10.0
+
+
+def bench_walk_batch(p: Params, repeats: int, batch: int, duration: float = WALK_BATCH_S) -> dict:
+    """`batch` walks of `duration` s side by side, each on its own terrain seed of the data set's
+    kind (0 .. batch-1, full roughness reached within the walk), through `simulate_batch`: whole
+    walks in C, the robots split over every CPU's thread. Wall time (best of `repeats`, controllers
+    built before the clock starts) and the RK4 steps taken (a robot that falls takes fewer)."""
+    from bipedsym.control.walking import WalkGains, WalkingController, start_state
+    from bipedsym.pipeline import dataset
+    from bipedsym.sim.run import simulate_batch
+
+    settings = dataset.DatasetSettings(duration=duration)
+    terrains = [dataset.make_terrain(settings.replace(seed=s), WalkGains().speed) for s in range(batch)]
+    q0 = np.stack([start_state(p, t)[0] for t in terrains])
+    simulate_batch(p, terrains[:2], [WalkingController(p, t) for t in terrains[:2]], q0[:2], np.zeros(7), 0.1)
+    best, trajs = np.inf, []
+    for _ in range(repeats):
+        controllers = [WalkingController(p, t) for t in terrains]
+        t0 = time.perf_counter()
+        trajs = simulate_batch(p, terrains, controllers, q0, np.zeros(7), duration)
+        best = min(best, time.perf_counter() - t0)
+    n_sub = round(settings.sample_dt / settings.step_dt)
+    steps = sum(len(t) for t in trajs) * n_sub
+    return {"wall_s": best, "robots": batch, "duration_s": duration, "threads": os.cpu_count(),
+            "walked": sum(t.outcome == "ok" for t in trajs), "rk4_steps": steps, "steps_per_s": steps / best,
+            "controller": "walking controller (the data set's) compiled to C"}
+
+
 @contextmanager
 def _build(mode: str):
     """Run the enclosed code (and the worker processes it starts) with $BIPEDSYM_BUILD = mode."""
@@ -163,10 +193,13 @@ def bench_compiled(p: Params, repeats: int, batch: int, n_samples: int = 2000) -
     return out
 
 
-def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000, walk_steps: int = 120_000) -> dict:
+def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000, walk_steps: int = 120_000,
+                 walk_batch_steps: int | None = None) -> dict:
     """MuJoCo rollouts of the standing robot: steps per second for each integrator and step, one
-    robot (`nstep` steps) and a batch; and, as ``rk4_0.5ms_walk``, the wall time of one rollout of
-    `walk_steps` RK4 steps at 0.5 ms (the 60 s walk's number of steps)."""
+    robot (`nstep` steps) and a batch; as ``rk4_0.5ms_walk``, the wall time of one rollout of
+    `walk_steps` RK4 steps at 0.5 ms (the 60 s walk's number of steps); and, with
+    `walk_batch_steps`, as ``rk4_0.5ms_walk_batch``, a batched rollout of `batch` robots of that
+    many steps each (the batched walks' row), on one MjData per CPU."""
     import mujoco
     from mujoco import rollout
 
@@ -198,6 +231,15 @@ def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000, walk_s
             wall = _best(repeats, rollout.rollout, model, data, state[None], control, nstep=walk_steps)
             out["rk4_0.5ms_walk"] = {"steps_per_s": walk_steps / wall, "us_per_step": wall / walk_steps * 1e6,
                                      "wall_s": wall, "steps": walk_steps}
+            if walk_batch_steps:
+                datas = [mujoco.MjData(model) for _ in range(os.cpu_count() or 1)]
+                init = np.tile(state, (batch, 1))
+                control = np.tile(ctrl, (batch, walk_batch_steps, 1))
+                wall = _best(repeats, rollout.rollout, model, datas, init, control, nstep=walk_batch_steps)
+                total = batch * walk_batch_steps
+                out["rk4_0.5ms_walk_batch"] = {"steps_per_s": total / wall, "us_per_step": wall / total * 1e6,
+                                               "wall_s": wall, "steps": total, "robots": batch,
+                                               "threads": len(datas)}
         # sanity: the MuJoCo robot stands too (its torso height after the rollout)
         final = rollout.rollout(model, data, state[None], np.tile(ctrl, (1, 4000, 1)), nstep=4000)[0][0, -1]
         out[f"{integrator.lower()}_{step_dt * 1e3:g}ms_height_after_2s_m"] = float(final[1 + 1])
@@ -369,8 +411,11 @@ def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.rep
         "compiled": bench_compiled(p, repeats, batch),
     }
     walk = result["simulate_60s"]["walk"]
+    result["walk_batch"] = bench_walk_batch(p, repeats, batch)
+    wb = result["walk_batch"]
     try:
-        result["mujoco"] = bench_mujoco(p, repeats, batch, walk_steps=round(walk["duration_s"] / walk["step_dt"]))
+        result["mujoco"] = bench_mujoco(p, repeats, batch, walk_steps=round(walk["duration_s"] / walk["step_dt"]),
+                                        walk_batch_steps=round(wb["duration_s"] / walk["step_dt"]))
     except ImportError:
         result["mujoco"] = None
     result["training"] = None if data is None else bench_training(data, repeats)
@@ -386,6 +431,8 @@ def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.rep
             "walk_60s_vs_mujoco_rk4_steps": m["rk4_0.5ms_walk"]["wall_s"] / walk["wall_s"],
             "walk_60s_python_controller_vs_mujoco_rk4_steps": m["rk4_0.5ms_walk"]["wall_s"]
             / result["simulate_60s"]["walk_python_controller"]["wall_s"],
+            # batched walks against MuJoCo's batched rollout: steps per second (a walk that falls takes fewer)
+            f"walk_batch{batch}_vs_mujoco_rk4_batch": wb["steps_per_s"] / m["rk4_0.5ms_walk_batch"]["steps_per_s"],
         }
     _io.write_files({out: _io.json_bytes(result), out.with_suffix(".md"): markdown(result).encode()})
     return result
@@ -456,6 +503,15 @@ def markdown(r: dict) -> str:
                 rows.append(f"| {w['duration_s']:g} s walk ({what}, contact, {steps:,} RK4 steps) against MuJoCo's "
                             f"rollout of {steps:,} RK4 steps of the standing robot | {w['wall_s']:.3f} s | {mj:.3f} s "
                             f"| **{mj / w['wall_s']:.1f}×** |")
+    wb, mb = r.get("walk_batch"), m.get("rk4_0.5ms_walk_batch")
+    if wb and mb:
+        each = round(wb["duration_s"] / s["walk"]["step_dt"]) if "walk" in s else None
+        fell = "" if wb["walked"] == wb["robots"] else f"; {wb['robots'] - wb['walked']} fell, their steps not counted"
+        ratio = wb["steps_per_s"] / mb["steps_per_s"]
+        rows.append(f"| {wb['robots']} walks of {wb['duration_s']:g} s side by side (`simulate_batch`, walking "
+                    f"controller compiled to C, contact, {wb['robots']} × {each:,} RK4 steps on {wb['threads']} "
+                    f"threads{fell}) against MuJoCo's batched rollout of as many steps of the standing robot "
+                    f"| {wb['wall_s']:.2f} s | {mb['wall_s']:.2f} s | **{ratio:.1f}×** |")
     for k, v in s.items():
         note = "" if v.get("outcome", "ok") == "ok" else f", {v['outcome']} after {v['simulated_s']:.1f} s"
         rows.append(f"| {v['duration_s']:g} s at 5 ms samples through `simulate` ({k}, {v['controller']}{note}) "
