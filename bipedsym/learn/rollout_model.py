@@ -34,7 +34,7 @@ from __future__ import annotations
 import io
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -332,9 +332,12 @@ class RolloutModel(_StepModel):
 MODEL_FOLDERS = ("state_model", "state_model_causal", "rollout_model")
 
 
-def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print) -> dict[str, _StepModel]:
+def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
+               beside: Callable[[], object] | None = None) -> dict[str, _StepModel]:
     """The three models of `MODEL_FOLDERS` trained on `data`: both state models' LM runs in one
-    pool of `workers` processes, then the rollout model from the in-interval one."""
+    pool of `workers` processes, then the rollout model from the in-interval one. `beside`, if
+    given, is called when the LM runs are done, just before the rollout model's training, which
+    runs on one thread: a caller starts other work there for the CPUs it leaves idle."""
     from bipedsym.learn.state_model import run_jobs
 
     t0 = time.perf_counter()
@@ -346,6 +349,8 @@ def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print) -> dict
     causal.set_restarts(jobs_causal, results[len(jobs_state):])
     t1 = time.perf_counter()
     progress(f"state models: {len(results)} LM networks in {t1 - t0:.1f} s ({workers} processes)")
+    if beside is not None:
+        beside()
     rollout = RolloutModel(seed=seed).fit(data, init=state)
     progress(f"rollout model: {rollout.iterations} Adam iterations in {rollout.fit_time_s_:.1f} s")
     state.fit_time_s_ = causal.fit_time_s_ = t1 - t0

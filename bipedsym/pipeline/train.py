@@ -30,6 +30,7 @@ import os
 import time
 import uuid
 from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -341,18 +342,36 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     physics: dict = {}
     if skipped:
         metrics["state_models_skipped"] = skipped
-    if state_models:
-        from bipedsym.learn.rollout_model import fit_models
-        from bipedsym.learn.rollout_model import report as model_report
+    compare_job = partial(optimizer_comparison, M, q, n_test=n_test, seed=seed, lm_epochs=compare_lm_epochs,
+                          adam_epochs=compare_adam_epochs, minpack_evaluations=compare_minpack_evaluations)
+    comparison = None
+    # The optimiser comparison and the rollout model's training each run on one thread: with two
+    # CPUs or more the comparison runs in a process of its own beside that training (~30 s off
+    # `make train` on 2 cores), and neither times the other's work on its CPU.
+    side = ProcessPoolExecutor(max_workers=1) if compare and state_models and workers > 1 else None
+    try:
+        if state_models:
+            from bipedsym.learn.rollout_model import fit_models
+            from bipedsym.learn.rollout_model import report as model_report
 
-        models = fit_models(data, workers=workers, seed=seed, progress=progress)
-        metrics["state_models"] = model_report(models, data, walks)
-        metrics["physics_models"] = physics_report(data, walks, workers=workers, seed=seed, progress=progress,
-                                                   models=physics)
-    if compare:
-        metrics["optimizer_comparison"] = optimizer_comparison(
-            M, q, n_test=n_test, seed=seed, lm_epochs=compare_lm_epochs, adam_epochs=compare_adam_epochs,
-            minpack_evaluations=compare_minpack_evaluations)
+            def beside() -> None:
+                nonlocal comparison
+                assert side is not None
+                comparison = side.submit(compare_job)
+
+            models = fit_models(data, workers=workers, seed=seed, progress=progress,
+                                beside=beside if side is not None else None)
+            metrics["state_models"] = model_report(models, data, walks)
+            metrics["physics_models"] = physics_report(data, walks, workers=workers, seed=seed, progress=progress,
+                                                       models=physics)
+        if compare:
+            metrics["optimizer_comparison"] = comparison.result() if comparison is not None else compare_job()
+    except BaseException:
+        if side is not None:
+            side.shutdown(wait=False, cancel_futures=True)
+        raise
+    if side is not None:
+        side.shutdown()
     from bipedsym.model.identify import report as identified_physics
 
     metrics["identified"] = identified_physics(data)  # least squares on the regressor: ~0.2 s
