@@ -107,3 +107,16 @@ def test_a_local_sweep_walks_seeds_side_by_side_and_writes_what_make_walk_writes
             assert path.exists() == (r["outcome"] == "ok")
             if path.exists():
                 assert path.read_bytes() == (tmp_path / "alone" / (name + suffix)).read_bytes()
+
+
+def test_robots_of_different_bodies_walk_side_by_side_as_alone():
+    """Different parameters per robot (a heavier torso, longer shanks): each its own bits."""
+    ts = _terrains([0, 1], duration=6.0)
+    bodies = [b.Params(m0=P.m0 * 1.1), b.Params(l2=P.l2 * 1.05)]
+    alone = [b.simulate(p, t, WalkingController(p, t), start_state(p, t)[0], np.zeros(7), 6.0)
+             for p, t in zip(bodies, ts, strict=True)]
+    batch = b.simulate_batch(bodies, ts, [WalkingController(p, t) for p, t in zip(bodies, ts, strict=True)],
+                             np.array([start_state(p, t)[0] for p, t in zip(bodies, ts, strict=True)]),
+                             np.zeros(7), 6.0)
+    assert all(_same(x, y) for x, y in zip(alone, batch, strict=True))
+    assert not np.array_equal(batch[0].q, batch[1].q)
