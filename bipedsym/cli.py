@@ -207,14 +207,14 @@ def _load_config(args) -> dict:
 
 def _figures(path: Path | None, option: str) -> None:
     if path is not None:
-        _needs(("matplotlib",), "train", option)
+        _needs(("matplotlib",), "plots", option)
         _output_dir(path, option)
 
 
 def _figure_file(path: Path | None, option: str) -> None:
     if path is None:
         return
-    _needs(("matplotlib",), "train", option)
+    _needs(("matplotlib",), "plots", option)
     from matplotlib.backend_bases import FigureCanvasBase
 
     formats = FigureCanvasBase.get_supported_filetypes()

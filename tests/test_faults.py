@@ -88,7 +88,7 @@ CASES = [
     # -- optional packages
     ("scheduler-without-dask", "dataset --seeds 0 --out-dir {t}/s --scheduler tcp://127.0.0.1:1", 2,
      "pip install 'bipedsym[cluster]'", ("distributed",)),
-    ("figures-without-matplotlib", "dataset --out {t}/w.npz --figures {t}/figs", 2, "pip install 'bipedsym[train]'",
+    ("figures-without-matplotlib", "dataset --out {t}/w.npz --figures {t}/figs", 2, "pip install 'bipedsym[plots]'",
      ("matplotlib",)),
     ("figure-without-matplotlib", "robustness --figure {t}/rob.png", 2, "--figure needs matplotlib",
      ("matplotlib",)),
