@@ -460,12 +460,14 @@ def number_list(default: tuple[float, ...], unit: str, meaning: str, *, gt: floa
     return setting(tuple(float(v) for v in default), Numbers(Interval(gt=gt, ge=ge, lt=lt, le=le)), unit, meaning)
 
 
-#: Most worker processes a setting or option may ask for (a typo such as 1000 for 10 is refused, not spawned).
+#: Most workers (processes or threads) a setting or option may ask for (a typo such as 1000 for 10 is refused,
+#: not spawned).
 MAX_WORKERS = 256
 
 
 def workers(meaning: str = "worker processes"):
-    """A number of worker processes, 1 to MAX_WORKERS, or None: "auto", one per CPU."""
+    """A number of workers, 1 to MAX_WORKERS, or None: "auto", one per CPU; `meaning` says what they are
+    (processes for training, threads for a local sweep)."""
     return integer(None, meaning, ge=1, le=MAX_WORKERS, auto="one per CPU")
 
 

@@ -73,7 +73,7 @@ from pathlib import Path
 from bipedsym import __version__, _io, _settings, config
 
 SOURCE_ROOT = Path(__file__).resolve().parents[1]
-#: Most worker processes an option may ask for (a typo such as 1000 for 10 is refused, not spawned).
+#: Most workers (processes or threads) an option may ask for (a typo such as 1000 for 10 is refused, not spawned).
 MAX_WORKERS = _settings.MAX_WORKERS
 #: The rule of ``dataset --workers`` (a local sweep's threads; the [train] and [robustness] workers declare the same).
 WORKERS = _settings.Auto(_settings.Integer(ge=1, le=MAX_WORKERS), "one per CPU")

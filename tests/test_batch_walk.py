@@ -120,3 +120,65 @@ def test_robots_of_different_bodies_walk_side_by_side_as_alone():
                              np.zeros(7), 6.0)
     assert all(_same(x, y) for x, y in zip(alone, batch, strict=True))
     assert not np.array_equal(batch[0].q, batch[1].q)
+
+
+def test_a_sweep_of_several_batches_writes_what_each_seed_alone_writes(tmp_path, monkeypatch):
+    """Batches of two (the side thread writing one batch and setting up the next while C walks),
+    walks and falls mixed: the rows and files of each seed walked alone (`run_seed`)."""
+    from bipedsym.pipeline import dataset
+
+    monkeypatch.setattr(dataset, "BATCH_WALKS", 2)
+    settings = dataset.DatasetSettings(duration=20.0, amplitude=0.04)
+    common = {k: v for k, v in dataclasses.asdict(settings).items() if k != "seed"}
+    job = (common, P.as_dict(), b.ContactParams().as_dict(), WalkGains().as_dict(), b.FallLimits().as_dict())
+    seeds = [5, 0, 4, 1, 3]
+    rows = dataset.sweep(seeds, tmp_path / "sweep", settings=settings, p=P, contact=b.ContactParams(),
+                         gains=WalkGains(), workers=1, progress=False)
+    (tmp_path / "alone").mkdir()
+    alone = [dataset.run_seed(s, str(tmp_path / "alone"), *job) for s in sorted(seeds)]
+    assert rows == alone and {r["outcome"] for r in rows} == {"ok", "failed"}
+    assert sorted(p.name for p in (tmp_path / "sweep").glob("walk_*")) == \
+        sorted(p.name for p in (tmp_path / "alone").glob("walk_*"))
+    for path in (tmp_path / "alone").glob("walk_*"):
+        assert path.read_bytes() == (tmp_path / "sweep" / path.name).read_bytes()
+
+
+class _BadAfter(WalkingController):
+    """A Python controller (a subclass: no compiled form) whose command turns invalid at t_bad."""
+
+    def __init__(self, *args, t_bad=0.5, **kw):
+        super().__init__(*args, **kw)
+        self.t_bad = t_bad
+
+    def __call__(self, t, q, qd):
+        cmd = super().__call__(t, q, qd)
+        if t >= self.t_bad:
+            return b.JointCommand(np.full(4, np.nan), 100.0, 1.0)
+        return cmd
+
+
+def test_an_error_in_one_robot_of_a_batch_names_the_robot():
+    ts = _terrains([0, 1], duration=2.0)
+    q0 = np.array([start_state(P, t)[0] for t in ts])
+    with pytest.raises(ValueError, match=r"^robot 1: .*target"):
+        b.simulate_batch(P, ts, [WalkingController(P, ts[0]), _BadAfter(P, ts[1])], q0, np.zeros(7), 1.0)
+
+
+def test_loop_batch_refuses_repeated_or_foreign_indices():
+    from bipedsym.sim.compiled import LoopBatch, compiled_sample
+
+    t = b.Terrain.flat()
+    loops = []
+    for _ in range(2):
+        n = 4
+        arrays = [np.zeros((n + 1, 14)), np.zeros((n + 1, 6)), np.zeros(20), np.zeros(32), P.as_array(),
+                  b.ContactParams().as_array(), np.zeros((n, 4)), np.zeros((n, 4)), np.zeros((n, 6))]
+        sampler = compiled_sample(10, "rk4", 0.0005).rows(*arrays)
+        form = WalkingController(P, t).compiled_controller()
+        loops.append((sampler.loop(form, t.points, 0, 0, 0.005, 0.1, 0.05, 1.2), arrays, form))
+    batch = LoopBatch([lp for lp, *_ in loops])
+    for which in ([1, 1], [0, 2], [-1]):
+        with pytest.raises(ValueError, match="which == "):
+            batch.run(2, which)
+    with pytest.raises(ValueError, match="share one loop"):
+        LoopBatch([loops[0][0], loops[0][0]])

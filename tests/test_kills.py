@@ -31,7 +31,7 @@ def _kill_after(proc: subprocess.Popen, seconds: float) -> None:
     try:
         proc.wait(timeout=seconds)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)  # the whole group: a sweep's worker processes too
+        os.killpg(proc.pid, signal.SIGKILL)  # the whole group: any processes it started too
         proc.wait()
 
 

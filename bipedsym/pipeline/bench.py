@@ -132,6 +132,7 @@ def bench_walk_batch(p: Params, repeats: int, batch: int, duration: float = WALK
     built before the clock starts) and the RK4 steps taken (a robot that falls takes fewer)."""
     from bipedsym.control.walking import WalkGains, WalkingController, start_state
     from bipedsym.pipeline import dataset
+    from bipedsym.sim.compiled import cpus
     from bipedsym.sim.run import simulate_batch
 
     settings = dataset.DatasetSettings(duration=duration)
@@ -146,7 +147,8 @@ def bench_walk_batch(p: Params, repeats: int, batch: int, duration: float = WALK
         best = min(best, time.perf_counter() - t0)
     n_sub = round(settings.sample_dt / settings.step_dt)
     steps = sum(len(t) for t in trajs) * n_sub
-    return {"wall_s": best, "robots": batch, "duration_s": duration, "threads": os.cpu_count(),
+    return {"wall_s": best, "robots": batch, "duration_s": duration, "threads": cpus(),
+            "steps_each": round(duration / settings.sample_dt) * n_sub,
             "walked": sum(t.outcome == "ok" for t in trajs), "rk4_steps": steps, "steps_per_s": steps / best,
             "controller": "walking controller (the data set's) compiled to C"}
 
@@ -415,7 +417,7 @@ def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.rep
     wb = result["walk_batch"]
     try:
         result["mujoco"] = bench_mujoco(p, repeats, batch, walk_steps=round(walk["duration_s"] / walk["step_dt"]),
-                                        walk_batch_steps=round(wb["duration_s"] / walk["step_dt"]))
+                                        walk_batch_steps=wb["steps_each"])
     except ImportError:
         result["mujoco"] = None
     result["training"] = None if data is None else bench_training(data, repeats)
@@ -505,8 +507,9 @@ def markdown(r: dict) -> str:
                             f"| **{mj / w['wall_s']:.1f}×** |")
     wb, mb = r.get("walk_batch"), m.get("rk4_0.5ms_walk_batch")
     if wb and mb:
-        each = round(wb["duration_s"] / s["walk"]["step_dt"]) if "walk" in s else None
-        fell = "" if wb["walked"] == wb["robots"] else f"; {wb['robots'] - wb['walked']} fell, their steps not counted"
+        each = wb["steps_each"]
+        fell = "" if wb["walked"] == wb["robots"] else \
+            f"; {wb['robots'] - wb['walked']} fell, the steps after a fall not taken: compare steps/s"
         ratio = wb["steps_per_s"] / mb["steps_per_s"]
         rows.append(f"| {wb['robots']} walks of {wb['duration_s']:g} s side by side (`simulate_batch`, walking "
                     f"controller compiled to C, contact, {wb['robots']} × {each:,} RK4 steps on {wb['threads']} "

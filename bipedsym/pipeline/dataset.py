@@ -135,24 +135,28 @@ def make_walk(
 
     With `gait` (a `bipedsym.ocp.gait.Gait`) the optimised step is replayed by `GaitTracker` from the
     gait's own initial state instead of the walking controller."""
-    w = _Walk(settings, p, contact, gains, limits=limits, gait=gait)
-    traj = simulate(w.p, w.terrain, w.controller, w.q0, w.qd0, w.settings.duration, progress=progress, **w.options)
-    return w.result(traj)
+    return WalkSetup(settings, p, contact, gains, limits=limits, gait=gait).walk(progress=progress)
 
 
-def make_walks(walks: Sequence[_Walk], *, threads: int | None = None) -> list[tuple[Trajectory, Terrain, dict]
+def make_walks(walks: Sequence[WalkSetup], *, threads: int | None = None) -> list[tuple[Trajectory, Terrain, dict]
                                                                            | WalkFailed]:
     """Walk many robots side by side (`simulate_batch`: whole walks in C, OpenMP threads), each the
     same bits `make_walk` gives it; per walk its (trajectory, terrain, metadata) or its WalkFailed."""
     if not walks:
         return []
-    options = {key: walks[0].options[key] for key in walks[0].options}
+    options = dict(walks[0].options)
     if any(w.options != options or w.settings.duration != walks[0].settings.duration for w in walks):
         raise ValueError("make_walks: the walks of one batch must share duration, sample_dt, step_dt, integrator, "
                          "contact and fall limits")
-    trajs = simulate_batch([w.p for w in walks], [w.terrain for w in walks], [w.controller for w in walks],
-                           np.stack([w.q0 for w in walks]), np.stack([w.qd0 for w in walks]),
-                           walks[0].settings.duration, threads=threads, **options)
+    try:
+        trajs = simulate_batch([w.p for w in walks], [w.terrain for w in walks], [w.controller for w in walks],
+                               np.stack([w.q0 for w in walks]), np.stack([w.qd0 for w in walks]),
+                               walks[0].settings.duration, threads=threads, **options)
+    except (ValueError, TypeError, RuntimeError) as exc:
+        i = getattr(exc, "robot", None)
+        if i is None:
+            raise
+        raise type(exc)(f"seed {walks[i].settings.seed}: {exc}") from exc  # the batch's robot i
     out: list = []
     for w, traj in zip(walks, trajs, strict=True):
         try:
@@ -162,9 +166,10 @@ def make_walks(walks: Sequence[_Walk], *, threads: int | None = None) -> list[tu
     return out
 
 
-class _Walk:
-    """One walk of the data set set up (terrain, controller, start) before it is simulated, and
-    judged after (`result`): what `make_walk` and the batched sweeps share."""
+class WalkSetup:
+    """One walk of the data set set up (terrain, controller, start; `options` for `simulate`)
+    before it is simulated, alone (`walk`) or side by side with others (`make_walks`), and judged
+    after (`result`): what `make_walk` and the batched sweeps share."""
 
     def __init__(self, settings: DatasetSettings | None = None, p: Params | None = None,
                  contact: ContactParams | None = None, gains=None, *, limits: FallLimits | None = None, gait=None):
@@ -187,6 +192,12 @@ class _Walk:
             self.q0[1] += self.terrain.height_at(0.0)
         self.options: dict[str, Any] = dict(sample_dt=settings.sample_dt, step_dt=settings.step_dt,
                                             integrator=settings.integrator, contact=self.contact, limits=self.limits)
+
+    def walk(self, progress: bool = False) -> tuple[Trajectory, Terrain, dict]:
+        """Simulate this walk alone (`simulate`) and judge it (`result`)."""
+        traj = simulate(self.p, self.terrain, self.controller, self.q0, self.qd0, self.settings.duration,
+                        progress=progress, **self.options)
+        return self.result(traj)
 
     def result(self, traj: Trajectory) -> tuple[Trajectory, Terrain, dict]:
         """(trajectory, terrain, metadata) of the simulated walk; raises WalkFailed on a fall, or
@@ -374,7 +385,7 @@ def _remove_pair(path: Path) -> None:
 
 def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, contact: dict, gains: dict,
              limits: dict | None = None) -> dict:
-    """One sweep job (top-level so worker processes can import it); returns its summary row.
+    """One sweep job, one walk (top-level so a Dask worker can import it); returns its summary row.
     With out_dir None the walk is only evaluated, not written. Otherwise an existing file is
     reused only when its recorded settings equal these (see the module docstring)."""
     done, extra = _reusable(seed, out_dir, settings, params, contact, gains, limits)
@@ -382,7 +393,7 @@ def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, conta
         return done
     w = _seed_walk(seed, settings, params, contact, gains, limits)
     try:
-        result = make_walk(w.settings, w.p, w.contact, w.gains, limits=w.limits)
+        result = w.walk()
     except WalkFailed as exc:
         return _seed_row(seed, out_dir, w.settings, exc, extra)
     return _seed_row(seed, out_dir, w.settings, result, extra)
@@ -420,11 +431,12 @@ class _SeedBatch:
         return [self.rows[seed] for seed in self.seeds]
 
 
-def _seed_walk(seed: int, settings: dict, params: dict, contact: dict, gains: dict, limits: dict | None) -> _Walk:
+def _seed_walk(seed: int, settings: dict, params: dict, contact: dict, gains: dict, limits: dict | None) -> WalkSetup:
     from bipedsym.control.walking import WalkGains
 
-    return _Walk(DatasetSettings.from_mapping({**settings, "seed": seed}), Params(**params), ContactParams(**contact),
-                 WalkGains(**gains), limits=None if limits is None else FallLimits(**limits))
+    fall = None if limits is None else FallLimits(**limits)
+    return WalkSetup(DatasetSettings.from_mapping({**settings, "seed": seed}), Params(**params),
+                     ContactParams(**contact), WalkGains(**gains), limits=fall)
 
 
 def _reusable(seed: int, out_dir: str | None, settings: dict, params: dict, contact: dict, gains: dict,
@@ -489,8 +501,8 @@ def sweep(seeds: Iterable[int], out_dir: str | Path | None, *, settings: Dataset
     the sweep, and seeds already written with the same settings are skipped (others are rewritten:
     see the module docstring). Settings every walk would refuse are refused first, with nothing
     started. Ctrl-C stops the sweep; every file written is whole (locally, those of the batches
-    walked before it; on a cluster, the seeds under way finish first). Rows in the seeds' order,
-    each seed once."""
+    walked before it; on a cluster, the seeds under way finish first). One row per seed, sorted
+    by seed."""
     seeds = list(dict.fromkeys(seeds))
     check(settings, p, contact, gains)
     common = {k: v for k, v in dataclasses.asdict(settings).items() if k != "seed"}
@@ -504,23 +516,30 @@ def sweep(seeds: Iterable[int], out_dir: str | Path | None, *, settings: Dataset
     return sorted(_sweep_local(seeds, job, settings, workers, progress), key=lambda r: r["seed"])
 
 
-#: Most robot-samples one batch of a local sweep holds (~0.3 kB each while recorded): 64 walks of 60 s.
-BATCH_SAMPLES = 64 * 12_000
+#: Most walks one batch of a local sweep walks side by side.
+BATCH_WALKS = 64
+#: Most robot-samples one batch holds, ~0.75 kB each while recorded (run arrays, the trajectories, and the
+#: previous batch's while its files are written): BATCH_WALKS walks of the 60 s data set, ~0.6 GB. Longer walks
+#: make smaller batches, but never fewer walks than threads.
+BATCH_SAMPLES = BATCH_WALKS * 12_000
 
 
 def _sweep_local(seeds: list[int], job: tuple, settings: DatasetSettings, threads: int | None,
                  progress: bool) -> list[dict]:
-    """`sweep` on this machine: the seeds in batches of up to 64 walks (`make_walks`: whole walks in
-    C, side by side on `threads` OpenMP threads). While C walks one batch (it releases the GIL), a
-    Python thread writes the previous batch's files and sets up the next batch's walks (terrain,
-    start, controller): the two overlap instead of taking turns. Ctrl-C ends the sweep once the
-    file being written is whole; the batch under way writes nothing."""
+    """`sweep` on this machine: the seeds in batches of up to `BATCH_WALKS` walks (`make_walks`:
+    whole walks in C, side by side on `threads` OpenMP threads, default every CPU). While C walks
+    one batch (it releases the GIL), a Python thread writes the previous batch's files and sets up
+    the next batch's walks (terrain, start, controller): the two overlap instead of taking turns.
+    Ctrl-C ends the sweep once the previous batch's files are written (each whole); the batch
+    under way writes nothing."""
     from concurrent.futures import ThreadPoolExecutor
 
     from tqdm import tqdm
 
+    from bipedsym.sim.compiled import cpus
+
     n_samples = max(1, round(settings.duration / settings.sample_dt))
-    size = max(1, min(64, BATCH_SAMPLES // n_samples))
+    size = max(threads or cpus(), min(BATCH_WALKS, BATCH_SAMPLES // n_samples))
     pieces = [seeds[i:i + size] for i in range(0, len(seeds), size)]
     rows: list[dict] = []
     counts: dict[str, int] = {}

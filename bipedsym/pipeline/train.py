@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import time
 import uuid
 from concurrent.futures import ProcessPoolExecutor
@@ -344,11 +345,12 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
         metrics["state_models_skipped"] = skipped
     compare_job = partial(optimizer_comparison, M, q, n_test=n_test, seed=seed, lm_epochs=compare_lm_epochs,
                           adam_epochs=compare_adam_epochs, minpack_evaluations=compare_minpack_evaluations)
-    comparison = None
     # The optimiser comparison and the rollout model's training each run on one thread: with two
     # CPUs or more the comparison runs in a process of its own beside that training (~30 s off
-    # `make train` on 2 cores), and neither times the other's work on its CPU.
-    side = ProcessPoolExecutor(max_workers=1) if compare and state_models and workers > 1 else None
+    # `make train` on 2 cores), awaited before anything else starts, so that neither times the
+    # other's work on its CPU. The process ignores Ctrl-C (the run's to handle) and is ended with it.
+    side = _side_process() if compare and state_models and workers > 1 else None
+    comparison = None
     try:
         if state_models:
             from bipedsym.learn.rollout_model import fit_models
@@ -357,21 +359,21 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
             def beside() -> None:
                 nonlocal comparison
                 assert side is not None
-                comparison = side.submit(compare_job)
+                comparison = side.apply_async(compare_job)
 
             models = fit_models(data, workers=workers, seed=seed, progress=progress,
                                 beside=beside if side is not None else None)
+            if comparison is not None:
+                metrics["optimizer_comparison"] = comparison.get()
             metrics["state_models"] = model_report(models, data, walks)
             metrics["physics_models"] = physics_report(data, walks, workers=workers, seed=seed, progress=progress,
                                                        models=physics)
-        if compare:
-            metrics["optimizer_comparison"] = comparison.result() if comparison is not None else compare_job()
-    except BaseException:
+        if compare and "optimizer_comparison" not in metrics:
+            metrics["optimizer_comparison"] = compare_job()
+    finally:
         if side is not None:
-            side.shutdown(wait=False, cancel_futures=True)
-        raise
-    if side is not None:
-        side.shutdown()
+            side.terminate()  # done by now, or abandoned with the run
+            side.join()
     from bipedsym.model.identify import report as identified_physics
 
     metrics["identified"] = identified_physics(data)  # least squares on the regressor: ~0.2 s
@@ -387,6 +389,17 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     write_results(out_dir, metrics, nets, manifest, pred, (t[1:n_test], actual, free) if figures else None,
                   state_models=models, model_figures=drawn, progress=progress)
     return metrics
+
+
+def _side_process():
+    """A pool of one worker process that ignores Ctrl-C (`multiprocessing.Pool`: `terminate` ends it)."""
+    import multiprocessing
+
+    return multiprocessing.Pool(1, initializer=_ignore_interrupt)
+
+
+def _ignore_interrupt() -> None:  # pragma: no cover - runs in the side process
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def figure_inputs(models: dict, data, walks: dict) -> dict:

@@ -351,7 +351,7 @@ class CompiledSample:
 
     def __init__(self, n_sub: int, integrator: str, dt: float, batch: int = 1, threads: int | None = None):
         self.batch = batch
-        self.threads = threads or os.cpu_count() or 1
+        self.threads = threads or cpus()
         self._lib = _library(n_sub, integrator, dt, build_mode())
         fn = self._lib.sample
         fn.restype = ctypes.c_int
@@ -533,38 +533,51 @@ class SampleLoop:
         return self._run()
 
 
+def cpus() -> int:
+    """The CPUs this process may run on (its affinity: taskset, a SLURM or container cpuset), >= 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
 class LoopBatch:
     """Many robots' `SampleLoop`s run side by side, one C call for all of them (OpenMP threads).
 
-    `run(k_end, which)` advances the loops `which` (indices, default all) until each has taken
-    `k_end` samples or stopped, on up to `threads` threads, and returns their LOOP_ codes (in the
-    order of `which`). The loops must be distinct, over samplers of one library, and must not share
-    a controller state: each robot is then the same bits as it is alone (`SampleLoop.run`).
+    `run(k_end, which)` advances the loops `which` (distinct indices, default all) until each has
+    taken `k_end` samples or stopped, on up to `threads` threads (default `cpus()`), and returns
+    their LOOP_ codes in the order of `which`. The loops must be over samplers of one library, each
+    over its own rows and with its own controller state: each robot is then the same bits as it is
+    alone (`SampleLoop.run`), provided the threads run in the caller's floating-point mode (the
+    default; a flush-to-zero mode set on the calling thread only would not reach them).
     """
 
     def __init__(self, loops: list[SampleLoop], threads: int | None = None):
-        if len({id(loop) for loop in loops}) < len(loops):
-            raise ValueError("LoopBatch: a loop appears twice")
-        states = [loop.controller.state for loop in loops]
-        if len(set(states)) < len(states):
-            raise ValueError("LoopBatch: two loops share one controller state; each robot needs its own controller")
-        libs = {id(loop.sampler._cs._lib) for loop in loops}
-        if len(libs) > 1:
+        for what, keys in (("loop", [id(loop) for loop in loops]),
+                           ("sampler (its rows and work arrays)", [id(loop.sampler) for loop in loops]),
+                           ("controller state", [loop.controller.state for loop in loops])):
+            if len(set(keys)) < len(keys):
+                raise ValueError(f"LoopBatch: two loops share one {what}; each robot needs its own")
+        if len({id(loop.sampler._cs._lib) for loop in loops}) > 1:
             raise ValueError("LoopBatch: the loops' samplers come from different sample libraries")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise ValueError(f"LoopBatch: threads == {threads!r}, must be an integer >= 1 or None (every CPU)")
         self.loops = loops
-        self.threads = max(1, threads or os.cpu_count() or 1)
+        self.threads = threads or cpus()
         self._fn = loops[0].sampler._cs._loop_batch_fn if loops else (lambda *_: None)
-        self._ptrs = (ctypes.c_void_p * max(len(loops), 1))(*(ctypes.addressof(loop._loop) for loop in loops))
+        self._ptrs = [ctypes.addressof(loop._loop) for loop in loops]
 
     def run(self, k_end: int, which: list[int] | None = None) -> list[int]:
         """Advance the loops `which` (default all) to `k_end` samples each; their LOOP_ codes."""
-        which = list(range(len(self.loops))) if which is None else list(which)
+        which = list(range(len(self.loops))) if which is None else [int(i) for i in which]
+        if len(set(which)) < len(which) or not all(0 <= i < len(self.loops) for i in which):
+            # one loop on two threads at once would write the same rows
+            raise ValueError(f"LoopBatch.run: which == {which!r}, must be distinct indices in [0, {len(self.loops)})")
         if not which:
             return []
         for i in which:
             self.loops[i]._loop.k_end = k_end
-        ptrs = self._ptrs if len(which) == len(self.loops) else \
-            (ctypes.c_void_p * len(which))(*(self._ptrs[i] for i in which))
+        ptrs = (ctypes.c_void_p * len(which))(*(self._ptrs[i] for i in which))
         codes = (ctypes.c_int * len(which))()
         self._fn(len(which), min(self.threads, len(which)), ptrs, codes)  # ctypes releases the GIL meanwhile
         return list(codes)

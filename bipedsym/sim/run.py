@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from bipedsym._settings import Interval, Settings, quantity, real_array
+from bipedsym._settings import MAX_WORKERS, Interval, Settings, quantity, real_array
 from bipedsym._validate import choice
 from bipedsym.model import backends
 from bipedsym.model.ops import NumpyOps
@@ -421,22 +421,26 @@ def simulate_batch(
     threads: int | None = None,
 ) -> list[Trajectory]:
     """Simulate B robots side by side in compiled code, split across `threads` OpenMP threads
-    (default: every CPU).
+    (default: every CPU this process may use; ignored for one robot and for backend "numpy").
 
     `p`, `terrain`, `controller` are one value for all robots or a sequence of B; `q0`, `qd0` have
     shape (B, 7) or (7,). A robot that falls or diverges stops being recorded while the others go on.
-    Returns B trajectories, the same bits `simulate` gives each robot alone.
+    Returns B trajectories, the same bits `simulate` gives each robot alone. An error in one robot
+    (a controller's invalid command, say) is raised once the others are done, naming the robot
+    (``exc.robot``).
 
-    When every controller has a compiled form (`WalkingController`), whole walks run in C: one call
-    advances all robots by 10,000 samples (controller, sample, stop checks, recording), with no
-    Python between samples. Other controllers are called from Python once per sample and robot,
-    and one compiled call per sample steps all robots. A controller that keeps state
-    (`WalkingController`) is one object per robot: passing the same one for two robots is refused.
+    When every controller has a compiled form (`WalkingController`), whole walks run in C: each call
+    advances every robot by many samples (controller, sample, stop checks, recording; about
+    `LOOP_PIECE` per thread and call), with no Python between samples. Otherwise every controller,
+    compiled ones included, is called from Python once per sample and robot, and one compiled call
+    per sample steps all robots. A controller that keeps state (`WalkingController`) is one object
+    per robot: passing the same one for two robots is refused.
     """
     n_sub, n, duration, sample_dt, step_dt = _check_settings(duration, sample_dt, step_dt, integrator, backend)
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int | np.integer)
-                                or not 1 <= threads <= 4096):
-        raise ValueError(f"threads == {threads!r}, must be an integer from 1 to 4096 (or None: every CPU)")
+                                or not 1 <= threads <= MAX_WORKERS):
+        raise ValueError(f"threads == {threads!r}, must be an integer from 1 to {MAX_WORKERS} (or None: every CPU)")
+    threads = None if threads is None else int(threads)
     q0 = real_array(q0, "q0", 7)
     qd0 = real_array(qd0, "qd0", 7)
     if q0.ndim > 2 or qd0.ndim > 2:
@@ -716,7 +720,7 @@ def _run_batch_looped(runs: list[_Run], forms: list, n_sub, integrator, step_dt,
         k_end = 0
         while live:
             # about LOOP_PIECE samples per thread and call, so Python sees an interrupt as soon as alone
-            k_end = min(k_end + max(1, piece * batch.threads // len(live)), n)
+            k_end = min(k_end + max(1, piece * min(batch.threads, len(live)) // len(live)), n)
             before = sum(loops[i].sampler.k for i in live)
             codes = batch.run(k_end, live)
             if bar is not None:
@@ -729,8 +733,23 @@ def _run_batch_looped(runs: list[_Run], forms: list, n_sub, integrator, step_dt,
         for r, loop, compiled in zip(runs, loops, forms, strict=True):
             compiled.finish()
             r.iL, r.iR = loop.window_starts
+    failed = None
     for i, r in enumerate(runs):
-        _loop_ended(r, loops[i], ended[i], sample_dt)
+        try:
+            _loop_ended(r, loops[i], ended[i], sample_dt)
+        except (ValueError, RuntimeError) as exc:  # the others' outcomes are recorded first
+            failed = failed or _robot_error(exc, i)
+    if failed is not None:
+        raise failed
+
+
+def _robot_error(exc: Exception, i: int) -> Exception:
+    """`exc` (a ValueError, TypeError or RuntimeError of robot i in a batch) again, its message
+    prefixed with the robot and its index in ``.robot``."""
+    new = type(exc)(f"robot {i}: {exc}")
+    new.robot = i  # type: ignore[attr-defined]
+    new.__cause__ = exc
+    return new
 
 
 def _compiled_forms(runs: list[_Run]) -> list | None:
@@ -760,8 +779,11 @@ def _run_compiled(runs, n, n_sub, integrator, step_dt, sample_dt, bar, threads=N
         live = [(i, r) for i, r in enumerate(runs) if r.active]
         if not live:
             break
-        for _, r in live:
-            r.command(t)
+        for i, r in live:
+            try:
+                r.command(t)
+            except (ValueError, TypeError, RuntimeError) as exc:
+                raise _robot_error(exc, i) from exc
         for i, r in live:
             x_in[i], c_in[i], cmd_in[i], win_in[i] = r.X[k], r.C[k], r.cmd, r.win
         cs.run()
