@@ -82,3 +82,21 @@ def test_bad_settings_and_data(walk, init):
         RolloutModel(iterations=1, train_window=(0.0, 0.5)).fit(walk, init=init)
     with pytest.raises(RuntimeError, match="RolloutModel is not fitted"):
         RolloutModel().rollout(walk, 10, 5)
+
+
+def test_models_share_identical_lm_runs(walk):
+    """`fit_models` runs an LM job once where two models need the same one (same inputs, output, size
+    and seed): the rollout model's start and the in-interval model differ in alpha's and beta_R's
+    networks only; the causal model, with other inputs, shares none."""
+    from bipedsym.learn.rollout_model import START_HIDDEN, _job_key
+    from bipedsym.learn.state_model import HIDDEN
+
+    tiny = {"max_epochs": 1, "max_epochs_qd": 1, "train_window": None}
+    state = StateModel("in_interval", **tiny).restart_jobs(walk)
+    start = StateModel("in_interval", hidden=START_HIDDEN, **tiny).restart_jobs(walk)
+    causal = StateModel("causal", **tiny).restart_jobs(walk)
+    differ = {c for c in START_HIDDEN if START_HIDDEN[c] != HIDDEN["in_interval"][c]}
+    assert differ == {"alpha", "beta_R"}
+    keys = {_job_key(j) for j in state}
+    assert sum(_job_key(j) not in keys for j in start) == len(differ)
+    assert not keys & {_job_key(j) for j in causal}

@@ -9,8 +9,8 @@ import json
 import numpy as np
 import pytest
 
-from bipedsym.learn.evaluation import evaluate_model
-from bipedsym.learn.state_model import FORMAT, MANIFEST, OUTPUTS, VARIANTS, WEIGHTS, StateModel
+from bipedsym.learn.evaluation import COORDINATES, evaluate_model
+from bipedsym.learn.state_model import FORMAT, HIDDEN, MANIFEST, OUTPUTS, VARIANTS, WEIGHTS, StateModel
 from bipedsym.pipeline import dataset
 
 TINY = {"hidden": (2, 3), "hidden_qd": (2,), "max_epochs": 4, "max_epochs_qd": 2, "train_window": None}
@@ -161,6 +161,24 @@ def test_bad_data_gives_clear_errors(model, walk):
         model.rollout(data, 100, 0)
     with pytest.raises(ValueError, match="must be an integer"):
         model.rollout(data, 100.0, 3)
+
+
+def test_hidden_sizes_per_coordinate(walk):
+    """`hidden` by coordinate sizes each q network on its own; None is the variant's `HIDDEN`; a
+    mapping must name every coordinate; the sizes survive save and load."""
+    data, _ = walk
+    for variant in VARIANTS:
+        assert StateModel(variant).hidden == HIDDEN[variant]
+    sizes = {c: (2,) for c in COORDINATES} | {"alpha": (3, 4)}
+    m = StateModel("in_interval", **{**TINY, "hidden": sizes}).fit(data)
+    assert {n["name"]: int(n["hidden"]) for n in m.nets_}["q.beta_L"] == 2
+    alpha = next(n for n in m.nets_ if n["name"] == "q.alpha")
+    assert set(alpha["val_loss"]) == {"3", "4"} and alpha["hidden"] in (3, 4)
+    assert m.get_params()["hidden"] == {c: list(h) for c, h in sizes.items()}
+    with pytest.raises(ValueError, match="every coordinate"):
+        StateModel(hidden={"alpha": (3,)})
+    with pytest.raises(ValueError, match=r"hidden\['alpha'\] == \(\)"):
+        StateModel(hidden={c: (2,) for c in COORDINATES} | {"alpha": ()})
 
 
 def test_unfitted_and_bad_settings():

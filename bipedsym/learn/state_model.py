@@ -34,8 +34,38 @@ ratio fell to 4x), so it keeps F.
 
 The hidden size of every network is chosen by validation (15 % of the training rows held out,
 at random as MATLAB's dividerand, `split="random"`; "last" holds out the final block) among
-`hidden` (q networks) and `hidden_qd` (q' networks). Training uses the rows whose target lies in `train_window`
-(default 20-60 s: the paper's split, the first 20 s being its test window).
+`hidden` (q networks, per coordinate) and `hidden_qd` (q' networks). Training uses the rows whose target lies in
+`train_window` (default 20-60 s: the paper's split, the first 20 s being its test window).
+
+Hidden sizes (`HIDDEN`). A q network's size decides its coordinate's one-step error alone (the
+one-step prediction of q uses the recorded q'), so each coordinate was sized on its own: one LM run
+per size, the ratio to persistence on unseen seeds 1-3 (worst seed; walking 3-20 s / rough 20-60 s)
+and the run's time on one core:
+
+- alpha (in-interval): 10 units 88x/37x (3.5 s), 14: 230x/73x (7.9 s), 16: 230x/81x (19 s),
+  20: 231x/86x (11 s). Other initialisations (seeds 100, 200): 14 units 198x, 215x; 16: 43x, 285x;
+  20: 212x, 185x; the best of three restarts at 16 units 235x and 228x, at 45-48 s. More epochs do
+  not rescue a poor start (16 units, 300 epochs, max_fail 30: 43x -> 54x, 87 s); at 10 units they
+  help (158x/56x) at 23 s. Kept: 14.
+- beta_R (in-interval): 10 units 176x/76x (4.8 s; three restarts or 300 epochs: the same), 14:
+  241x/100x (12 s; seeds 100, 200: 200x, 200x), 16: 175x, 20: 223x/96x (26 s). Kept: 14. beta_L at
+  10 units 210x/97x (14: 178x): kept.
+- the knees (in-interval): more units raise the walking ratio and lower the rough one (gamma_R
+  10: 79x/52x, 12: 86x/32x, 14: 87x/46x, 16: 117x/37x; gamma_L 6: 82x/48x, 10: 81x/45x, 12:
+  95x/40x, 16: 101x/48x), so they keep the size the validation chose between 6 and 10 (gamma_L 6,
+  gamma_R 10).
+- the causal knees stay at 13-15x walking / 9-10x rough whatever the size (10 or 16 units) or the
+  tip forces' form (J^T F at k-1 and k-2 instead of F, both, or F plus J^T F at k-1).
+- elsewhere too the size the validation chose between 6 and 10 units is now the only candidate
+  (x0 6, y0 10, and in the causal set alpha 6, the others 10; causal x0 had picked 10 by 0.5 % of
+  validation loss: 6 now). y0 at 6 units would do (664x/412x, 0.7 s instead of 9 s) but the rollout
+  model's start needs the 10-unit one anyway.
+
+With these the LM phase of `make train` runs 30 networks instead of 42 (28, and the two of the rollout
+model's start, `bipedsym.learn.rollout_model.START_HIDDEN`, that differ): 93 instead of 98 s of one
+core's time, 47 instead of 49 s on the 2 shared cores (measured back to back; whole `fit_models`
+runs of either scatter by ~10 s): the larger alpha and beta_R networks are paid for by the
+candidates dropped.
 
 One API for every model of `make train`:
 
@@ -95,6 +125,28 @@ def _inputs(spec: Sequence[tuple[str, Sequence[str], int]]) -> tuple[Input, ...]
     return tuple(Input(signal, column, lag) for signal, columns, lag in spec for column in columns)
 
 
+def _per_coordinate(hidden) -> dict[str, tuple[int, ...]]:
+    """Candidate hidden sizes by coordinate: a sequence for all seven q networks, or a mapping
+    with every coordinate of `COORDINATES` as key."""
+    if isinstance(hidden, Mapping):
+        if set(hidden) != set(COORDINATES):
+            raise ValueError(f"hidden == {dict(hidden)!r}: a mapping must give the candidates of every coordinate "
+                             f"{list(COORDINATES)}, and no other key")
+        return {c: tuple(hidden[c]) for c in COORDINATES}
+    if isinstance(hidden, str | bytes) or not _sizes(hidden):
+        raise ValueError(f"hidden == {hidden!r}, must be a non-empty sequence of integers >= 1 or a mapping of such "
+                         f"sequences by coordinate")
+    return {c: tuple(hidden) for c in COORDINATES}
+
+
+def _sizes(v) -> bool:
+    """Whether `v` is a non-empty sequence of integers >= 1 (candidate hidden sizes)."""
+    try:
+        return len(v) > 0 and all(not isinstance(h, bool) and int(h) == h and h >= 1 for h in v)
+    except (TypeError, ValueError):
+        return False
+
+
 _JTF_ANGLES = tuple(f"JtF_{c}" for c in ANGLES)
 #: The input sets, by variant name.
 VARIANTS: dict[str, tuple[Input, ...]] = {
@@ -103,6 +155,15 @@ VARIANTS: dict[str, tuple[Input, ...]] = {
     "causal": _inputs([("q", ANGLES, 1), ("qd", SIGNALS["qd"], 1), ("qd", SIGNALS["qd"], 2),
                        ("M", SIGNALS["M"], 1), ("M", SIGNALS["M"], 2), ("F", SIGNALS["F"], 1),
                        ("F", SIGNALS["F"], 2)]),
+}
+#: Candidate hidden sizes of the q networks by variant and coordinate (`StateModel`'s default): the
+#: larger networks only where the one-step targets needed them, one candidate where the validation's
+#: choice between 6 and 10 was always the same (module docstring, "Hidden sizes").
+HIDDEN: dict[str, dict[str, tuple[int, ...]]] = {
+    "in_interval": {"x0": (6,), "y0": (10,), "alpha": (14,), "beta_L": (10,), "beta_R": (14,),
+                    "gamma_L": (6,), "gamma_R": (10,)},
+    "causal": {"x0": (6,), "y0": (10,), "alpha": (6,), "beta_L": (10,), "beta_R": (10,), "gamma_L": (10,),
+               "gamma_R": (10,)},
 }
 FORMAT = "bipedsym.StateModel/1"
 MANIFEST = "state_model.json"
@@ -391,9 +452,12 @@ class StateModel(_StepModel):
     ----------
     variant : {"in_interval", "causal"}
         Input set (`VARIANTS`).
-    hidden, hidden_qd : sequence of int >= 1
-        Candidate hidden sizes of the q and the q' networks; each network keeps the one of lowest
-        validation loss.
+    hidden : sequence of int >= 1, mapping of such by coordinate, or None
+        Candidate hidden sizes of the q networks: one sequence for all seven, or per coordinate
+        ({"x0": (6,), "y0": (10,), ...}, every coordinate of `COORDINATES`); None: the variant's
+        `HIDDEN`. Each network keeps the candidate of lowest validation loss.
+    hidden_qd : sequence of int >= 1
+        Candidate hidden sizes of the q' networks.
     n_restarts : int
         Random initialisations per network and hidden size.
     max_epochs, max_epochs_qd, max_fail : LM settings (`lm_minimize`) of the q and q' networks.
@@ -421,12 +485,13 @@ class StateModel(_StepModel):
     fit_time_s_: float | None  # None when loaded from a manifest that does not record it
     n_train_rows_: int | None
 
-    def __init__(self, variant: str = "in_interval", *, hidden: Sequence[int] = (6, 10),
+    def __init__(self, variant: str = "in_interval", *,
+                 hidden: Sequence[int] | Mapping[str, Sequence[int]] | None = None,
                  hidden_qd: Sequence[int] = (6,), n_restarts: int = 1, max_epochs: int = 150,
                  max_epochs_qd: int = 60, max_fail: int = 12, val_fraction: float = 0.15, split: str = "random",
                  train_window: tuple[float, float] | None = (20.0, 60.0), seed: int = 0, backend: str = "auto"):
         self.variant = variant
-        self.hidden = tuple(hidden)
+        self.hidden = _per_coordinate(HIDDEN.get(variant, HIDDEN["in_interval"]) if hidden is None else hidden)
         self.hidden_qd = tuple(hidden_qd)
         self.n_restarts = n_restarts
         self.max_epochs = max_epochs
@@ -442,7 +507,8 @@ class StateModel(_StepModel):
     # -- hyper-parameters ---------------------------------------------------------------------------
 
     def get_params(self) -> dict:
-        return {"variant": self.variant, "hidden": list(self.hidden), "hidden_qd": list(self.hidden_qd),
+        return {"variant": self.variant, "hidden": {c: list(h) for c, h in self.hidden.items()},
+                "hidden_qd": list(self.hidden_qd),
                 "n_restarts": self.n_restarts, "max_epochs": self.max_epochs, "max_epochs_qd": self.max_epochs_qd,
                 "max_fail": self.max_fail, "val_fraction": self.val_fraction, "split": self.split,
                 "train_window": None if self.train_window is None else list(self.train_window), "seed": self.seed,
@@ -451,9 +517,8 @@ class StateModel(_StepModel):
     def _check_hyper(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"variant == {self.variant!r}, must be one of {list(VARIANTS)}")
-        for name in ("hidden", "hidden_qd"):
-            v = getattr(self, name)
-            if not v or any(isinstance(h, bool) or int(h) != h or h < 1 for h in v):
+        for name, v in [*((f"hidden[{c!r}]", h) for c, h in self.hidden.items()), ("hidden_qd", self.hidden_qd)]:
+            if not _sizes(v):
                 raise ValueError(f"{name} == {v!r}, must be a non-empty sequence of integers >= 1")
         if self.split not in ("random", "last"):
             raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
@@ -493,7 +558,7 @@ class StateModel(_StepModel):
         self._candidates, jobs = [], []
         for n, name in enumerate(OUTPUTS):
             velocity = name.startswith("qd.")
-            for h in self.hidden_qd if velocity else self.hidden:
+            for h in self.hidden_qd if velocity else self.hidden[name[2:]]:
                 est = NARXNetwork(n_hidden=int(h), n_restarts=int(self.n_restarts), seed=self.seed + n,
                                   max_epochs=int(self.max_epochs_qd if velocity else self.max_epochs),
                                   max_fail=int(self.max_fail), val_fraction=self.val_fraction, split=self.split,
