@@ -97,6 +97,7 @@ def test_without_a_compiler_training_falls_back_to_torch_and_simulate_says_what_
     mlp_kernel._available.cache_clear()
     mlp_kernel._library.cache_clear()
     compiled._library.cache_clear()
+    compiled.compiled_sample.cache_clear()  # an earlier test's sampler would hold its library
     try:
         with pytest.warns(RuntimeWarning, match="training uses the torch path"):
             assert not mlp_kernel.available()
@@ -113,6 +114,7 @@ def test_without_a_compiler_training_falls_back_to_torch_and_simulate_says_what_
         mlp_kernel._available.cache_clear()
         mlp_kernel._library.cache_clear()
         compiled._library.cache_clear()
+        compiled.compiled_sample.cache_clear()
 
 
 @pytest.mark.parametrize("mode", [0o777, 0o1777, 0o720])

@@ -477,7 +477,7 @@ def test_load_surrogate_never_returns_a_mix_while_models_are_replaced(results, w
     other = tmp_path / "other"
     train_into(other, walk, figures=False, seed=1)
     runs = {"a": results / "models", "b": other / "models"}
-    weights = {k: load_surrogate(v)._W1 for k, v in runs.items()}
+    weights = {k: load_surrogate(v).W1 for k, v in runs.items()}
     assert not np.array_equal(weights["a"], weights["b"])
     out = tmp_path / "results"
     shutil.copytree(runs["a"], out / "models")
@@ -490,7 +490,7 @@ def test_load_surrogate_never_returns_a_mix_while_models_are_replaced(results, w
             except Exception as exc:  # noqa: BLE001 - any refusal is a failure of this test
                 errors.append(exc)
                 continue
-            got.append(next((k for k, w in weights.items() if np.array_equal(s._W1, w)), "mix"))
+            got.append(next((k for k, w in weights.items() if np.array_equal(s.W1, w)), "mix"))
 
     reader = threading.Thread(target=read)
     reader.start()
