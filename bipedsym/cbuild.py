@@ -229,3 +229,15 @@ def load_library(stem: str, key_parts: Sequence[bytes | str], write_sources: Cal
         except OSError as exc:  # e.g. a cache on a noexec file system
             raise RuntimeError(f"cannot load the compiled library {lib} ({exc}); set BIPEDSYM_CACHE to a folder "
                                f"on a file system that allows running code{hint}") from exc
+
+
+def loads_or_warns(load: Callable[[], object], fallback: str, *, stacklevel: int = 2) -> bool:
+    """Whether `load()` builds and loads its library here; if it cannot (no working C compiler, a
+    failed build), a RuntimeWarning says that `fallback` is used instead, and why. Callers cache the
+    answer per build, so the warning comes once."""
+    try:
+        load()
+    except (RuntimeError, OSError) as exc:
+        warnings.warn(f"{fallback}: {exc}", RuntimeWarning, stacklevel=stacklevel + 1)
+        return False
+    return True

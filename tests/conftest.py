@@ -9,7 +9,7 @@ import pytest
 from hypothesis import settings
 from hypothesis import strategies as st
 
-from bipedsym import Params
+from bipedsym import Params, Terrain, simulate
 
 # CI draws the same examples on every run (a failure there can be replayed anywhere); a developer's
 # runs keep exploring new ones. The examples database stays out of the repository.
@@ -42,3 +42,15 @@ def states(seed: int, n: int, speed: float = 3.0) -> tuple[np.ndarray, np.ndarra
     rng = np.random.default_rng(seed)
     q = np.concatenate([rng.normal(0, 1, (n, 2)) + [0, 1.3], rng.uniform(-np.pi, np.pi, (n, 5))], axis=1)
     return q, rng.normal(0, speed, (n, 7))
+
+
+@pytest.fixture(scope="session")
+def flat_walk() -> dict[str, np.ndarray]:
+    """3 s of the walking controller on flat ground, as a plain mapping (what np.load gives): t, q,
+    qd, M, F, contact."""
+    from bipedsym.control.walking import WalkingController, start_state
+
+    p, terrain = Params(), Terrain.flat()
+    q0, qd0 = start_state(p, terrain)
+    traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
+    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}

@@ -9,20 +9,16 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from bipedsym import Params, Terrain, load_surrogate, simulate
-from bipedsym.control.walking import WalkingController, start_state
+from bipedsym import load_surrogate
+from bipedsym.learn.rollout_model import MODEL_FOLDERS
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-FOLDERS = ["models", "state_model", "state_model_causal", "rollout_model"]
+FOLDERS = ["models", *MODEL_FOLDERS]
 
 
 @pytest.fixture(scope="module")
-def walk():
-    """3 s of the walking controller on flat ground, as a plain mapping (what np.load gives)."""
-    p, terrain = Params(), Terrain.flat()
-    q0, qd0 = start_state(p, terrain)
-    traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
-    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}
+def walk(flat_walk):
+    return flat_walk
 
 
 @pytest.mark.parametrize("folder", FOLDERS)

@@ -21,25 +21,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bipedsym import Params, Terrain, load_surrogate, simulate
-from bipedsym.control.walking import WalkingController, start_state
+from bipedsym import Params, load_surrogate
 from bipedsym.learn import rollout_kernel as rk
+from bipedsym.learn.rollout_model import MODEL_FOLDERS
 from bipedsym.learn.state_model import _stacked
 from bipedsym.model import foot_jacobian
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-FOLDERS = ["models", "state_model", "state_model_causal", "rollout_model"]
+FOLDERS = ["models", *MODEL_FOLDERS]
 STARTS = (100, 250, 400, 520)
 STEPS = 60
 
 
 @pytest.fixture(scope="module")
-def walk():
-    """3 s of the walking controller on flat ground, as a plain mapping (what np.load gives)."""
-    p, terrain = Params(), Terrain.flat()
-    q0, qd0 = start_state(p, terrain)
-    traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
-    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}
+def walk(flat_walk):
+    return flat_walk
 
 
 def _ranges(walk, n_state):

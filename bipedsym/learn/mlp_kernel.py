@@ -44,13 +44,12 @@ from __future__ import annotations
 import ctypes
 import math
 import platform
-import warnings
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 
-from bipedsym.cbuild import arch_flags, build_mode, load_library
+from bipedsym.cbuild import arch_flags, build_mode, load_library, loads_or_warns
 from bipedsym.learn.mlp_layout import MLPLayout
 
 _MLP_C = r"""
@@ -399,13 +398,8 @@ def library(vector_exp: bool = True, extra_flags: tuple[str, ...] = ()) -> ctype
 
 @cache
 def _available(mode: str) -> bool:
-    try:
-        library()
-    except (RuntimeError, OSError) as exc:
-        warnings.warn(f"the compiled LM kernels are unavailable, training uses the torch path (~1.35x slower): {exc}",
-                      RuntimeWarning, stacklevel=3)
-        return False
-    return True
+    return loads_or_warns(library, "the compiled LM kernels are unavailable, training uses the torch path (~1.35x "
+                          "slower)", stacklevel=3)
 
 
 def available() -> bool:

@@ -50,7 +50,6 @@ from __future__ import annotations
 import ctypes
 import os
 import platform
-import warnings
 from collections.abc import Sequence
 from contextlib import contextmanager
 from functools import cache
@@ -58,7 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bipedsym.cbuild import arch_flags, build_mode, load_library
+from bipedsym.cbuild import arch_flags, build_mode, load_library, loads_or_warns
 
 #: Vector lanes of the kernel (hidden units are padded to a multiple); the most outputs and state columns.
 LANES, OUT_MAX = 8, 16
@@ -392,13 +391,8 @@ def library() -> ctypes.CDLL:
 
 @cache
 def _available(mode: str) -> bool:
-    try:
-        library()
-    except (RuntimeError, OSError) as exc:
-        warnings.warn(f"the compiled rollout is unavailable, rollouts use their NumPy loops (~100x slower): {exc}",
-                      RuntimeWarning, stacklevel=4)
-        return False
-    return True
+    return loads_or_warns(library, "the compiled rollout is unavailable, rollouts use their NumPy loops (~100x slower)",
+                          stacklevel=4)
 
 
 def available() -> bool:
