@@ -70,6 +70,26 @@ def test_rollout_of_one_step_is_predict(walk, variant):
     assert r.shape == (5, 7) and np.all(np.isfinite(r))
 
 
+@pytest.mark.parametrize("variant", ["in_interval", "causal"])
+def test_rollouts_side_by_side_are_each_rollout(walk, variant):
+    """`rollouts` advances many starts together (one batched RK4 per step): each is the rollout
+    from its start alone, to rounding (the same operations row by row), and a start that diverges
+    is NaN from then on while the others go on."""
+    model = PhysicsModel(variant=variant)
+    starts = [40, 250, 300, 41]
+    many = model.rollouts_state(walk, starts, 12)
+    assert many.shape == (4, 12, 14)
+    for i, s in enumerate(starts):
+        np.testing.assert_allclose(many[i], model.rollout_state(walk, s, 12), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(model.rollouts(walk, starts, 12), many[:, :, :7])
+    bad = {**walk, "M": walk["M"].copy()}
+    bad["M"][252] = 1e200  # the start at 250 meets that row at step 1 + lag and blows up; 40 never does
+    out = model.rollouts_state(bad, [250, 40], 5)
+    first = 1 + model.input_lag
+    assert np.isfinite(out[0, :first]).all() and np.isnan(out[0, first:]).all()
+    np.testing.assert_allclose(out[1], many[0, :5], rtol=0, atol=1e-12)
+
+
 def test_walk_beats_persistence(walk):
     res = evaluate_model(PhysicsModel(), walk)
     ratios = res["windows"]["walking"]["coordinates"]

@@ -189,27 +189,41 @@ class PhysicsModel:
         """(q, q') of samples start+1 .. start+steps, (steps, 14): from the recorded state at
         `start`, each step fed the model's own state and the recorded M and F; NaN from the step
         on which it diverges (a non-finite state)."""
+        return self.rollouts_state(data, [start], steps)[0]
+
+    def rollouts_state(self, data, starts, steps: int) -> np.ndarray:
+        """`rollout_state` from many starts at once, (len(starts), steps, 14): the rollouts advanced
+        side by side, one batched RK4 per step (the same operations, row by row, as one rollout);
+        one that diverges is NaN from that step on while the others go on."""
         arrays, dt, n_sub = self._arrays(data)
-        self._check_span(len(arrays["t"]), start, steps)
+        starts = np.asarray(starts, dtype=np.int64).reshape(-1)
+        for start in starts.tolist():
+            self._check_span(len(arrays["t"]), start, steps)
         robot, lag = self.robot(data), self.input_lag
-        q, qd = arrays["q"][start:start + 1], arrays["qd"][start:start + 1]
-        out = np.full((steps, 14), np.nan)
+        q, qd = arrays["q"][starts], arrays["qd"][starts]
+        out = np.full((len(starts), steps, 14), np.nan)
+        alive = np.arange(len(starts))
         with np.errstate(over="ignore", invalid="ignore"):
             for i in range(steps):
-                k = start + 1 + i
-                q, qd = self._next(q, qd, arrays, k, lag, robot, dt, n_sub)
-                if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
-                    break  # diverged: NaN from here on (evaluate counts no prediction there)
-                out[i, :7], out[i, 7:] = q[0], qd[0]
+                q, qd = self._next(q, qd, arrays, starts[alive] + 1 + i, lag, robot, dt, n_sub)
+                ok = np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(qd), axis=1)
+                alive, q, qd = alive[ok], q[ok], qd[ok]  # diverged: NaN from here on (evaluate counts none)
+                out[alive, i, :7], out[alive, i, 7:] = q, qd
+                if not len(alive):
+                    break
         return out
 
     def _next(self, q, qd, arrays, k, lag, robot, dt, n_sub):
-        return self.integrate(q, qd, arrays["M"][k - lag:k - lag + 1], arrays["F"][k - lag:k - lag + 1], robot, dt,
-                              n_sub)
+        """The state after the samples k (n,) from q, qd (n, 7), driven by the recorded inputs."""
+        return self.integrate(q, qd, arrays["M"][k - lag], arrays["F"][k - lag], robot, dt, n_sub)
 
     def rollout(self, data, start: int, steps: int) -> np.ndarray:
         """q[start+1 .. start+steps], (steps, 7), fed back (see `rollout_state`)."""
         return self.rollout_state(data, start, steps)[:, :7]
+
+    def rollouts(self, data, starts, steps: int) -> np.ndarray:
+        """`rollout` from many starts at once, (len(starts), steps, 7) (see `rollouts_state`)."""
+        return self.rollouts_state(data, starts, steps)[:, :, :7]
 
     # -- CasADi -------------------------------------------------------------------------------------
 
@@ -371,12 +385,12 @@ class GreyBoxModel(PhysicsModel):
         self._fitted()
         return super().predict_state(data)
 
-    def rollout_state(self, data, start: int, steps: int) -> np.ndarray:
+    def rollouts_state(self, data, starts, steps: int) -> np.ndarray:
         self._fitted()
-        return super().rollout_state(data, start, steps)
+        return super().rollouts_state(data, starts, steps)
 
     def _next(self, q, qd, arrays, k, lag, robot, dt, n_sub):
-        x = self._features(q, qd, arrays["M"][k - lag:k - lag + 1], arrays["F"][k - lag:k - lag + 1])
+        x = self._features(q, qd, arrays["M"][k - lag], arrays["F"][k - lag])
         qn, qdn = super()._next(q, qd, arrays, k, lag, robot, dt, n_sub)
         d = self._fused(x)
         return qn + d[:, :7], qdn + d[:, 7:]

@@ -208,8 +208,7 @@ def rollout_errors(models: Mapping[str, Any], data, *, window: tuple[float, floa
     cols = [COORDINATES.index(c) for c in coordinates]
     span = q[rows].max(axis=0) - q[rows].min(axis=0)
     actual = np.stack([q[s + 1:s + steps + 1] for s in starts])  # (S, H, 7)
-    rolled = {name: np.stack([np.asarray(m.rollout(data, s, steps), dtype=float) for s in starts])
-              for name, m in models.items()}
+    rolled = {name: _rollouts(m, data, starts, steps) for name, m in models.items()}
     rolled["hold"] = np.repeat(q[starts][:, None, :], steps, axis=1)
     percent: dict[str, dict[str, np.ndarray]] = {}
     diverged: dict[str, float | None] = {}
@@ -226,6 +225,15 @@ def rollout_errors(models: Mapping[str, Any], data, *, window: tuple[float, floa
             "window": tuple(window)}
 
 
+def _rollouts(model, data, starts: list[int], steps: int) -> np.ndarray:
+    """(S, H, 7) rollouts of `model` from `starts`: side by side where the model offers it
+    (``rollouts``: the physics baselines, whose steps are batched NumPy), else one by one."""
+    many = getattr(model, "rollouts", None)
+    if callable(many):
+        return np.asarray(many(data, starts, steps), dtype=float)
+    return np.stack([np.asarray(model.rollout(data, s, steps), dtype=float) for s in starts])
+
+
 def rollout_horizon_figure(models: Mapping[str, Any], data, path: str | Path, *, source: str = "",
                            note: str = "", **kwargs) -> Path:
     """Figure: `rollout_errors` of each model, one panel per coordinate (`SHOWN`), log scale, the
@@ -236,11 +244,13 @@ def rollout_horizon_figure(models: Mapping[str, Any], data, path: str | Path, *,
     coords = list(curves["range"])
     ncol = 3
     nrow = -(-len(coords) // ncol)
-    height = 3.0 * nrow + 1.9
-    fig, axes = plt.subplots(nrow, ncol, figsize=(11, height), sharex=True, sharey=True, squeeze=False)
-    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.75 / height, bottom=1.15 / height, wspace=0.12, hspace=0.2)
-    h = curves["horizon_s"]
     names = list(models)
+    legend_rows = -(-(len(names) + 2) // 3)  # the models, the held start and the mean step, 3 to a row
+    bottom = 0.55 + 0.2 * legend_rows  # inches under the axes: the x label, then the legend
+    height = 3.0 * nrow + 0.75 + bottom
+    fig, axes = plt.subplots(nrow, ncol, figsize=(11, height), sharex=True, sharey=True, squeeze=False)
+    fig.subplots_adjust(left=0.07, right=0.98, top=1 - 0.75 / height, bottom=bottom / height, wspace=0.12, hspace=0.2)
+    h = curves["horizon_s"]
     for ax, c in zip(axes.ravel(), coords, strict=False):
         for name in [*names, "hold"]:
             y = curves["percent"][name][c]

@@ -507,24 +507,19 @@ def write_results(out_dir: str | Path, metrics: dict, nets: dict[str, NARXNetwor
 
 def draw_model_figures(folder: Path, metrics: dict, *, models: dict, walk, source: str, progress=None) -> dict:
     """The figures of every model (`MODEL_FIGURES`, `bipedsym.pipeline.model_figures`) into `folder`:
-    the one-step error around the touch-downs of `walk`'s walking window (every model in `models`),
-    the rollout error against horizon from those touch-downs (every model but the physics
-    baselines, whose NumPy rollout costs ~10 ms a step: 8.6 s for 10 starts of 0.4 s, measured),
-    and the ratio-to-persistence bars of the report's unseen seeds (`metrics`, not recomputed).
+    the one-step error around the touch-downs of `walk`'s walking window and the rollout error
+    against horizon from those touch-downs (every model in `models`; the physics baselines' rollouts
+    from all starts side by side, `PhysicsModel.rollouts`), and the ratio-to-persistence bars of
+    the report's unseen seeds (`metrics`, not recomputed).
     A figure the data cannot give (`model_figures.NoFigure`: no touch-down in the window, no unseen
     seed) is left out and recorded in metrics["figures_skipped"] with the reason. Returns {figure: seconds taken}."""
-    from bipedsym.learn.physics_model import PhysicsModel
     from bipedsym.pipeline import model_figures as mf
 
     rows = {"paper_networks": metrics.get("paper_networks"), **metrics.get("state_models", {}),
             **metrics.get("physics_models", {})}
-    cheap = {n: m for n, m in models.items() if not isinstance(m, PhysicsModel)}  # the grey box is one too
-    left_out = sorted(set(models) - set(cheap))
     jobs = {
         "fig_touchdown_error.png": lambda path: mf.touchdown_error_figure(models, walk, path, source=source),
-        "fig_rollout_horizon.png": lambda path: mf.rollout_horizon_figure(
-            cheap, walk, path, source=source,
-            note=f"not shown: {', '.join(left_out)} (NumPy rollouts, ~10 ms a step)" if left_out else ""),
+        "fig_rollout_horizon.png": lambda path: mf.rollout_horizon_figure(models, walk, path, source=source),
         "fig_ratio_bars.png": lambda path: mf.ratio_bars_figure({n: r for n, r in rows.items() if r}, path),
     }
     took, skipped = {}, {}
