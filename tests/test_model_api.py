@@ -36,6 +36,18 @@ def test_every_model_folder_loads_and_offers_the_same_api(folder, walk):
     assert isinstance(model.to_casadi(), ca.Function)
     with pytest.raises(ValueError, match="start == "):
         model.rollout(walk, n, 1)
+    # many starts at once: each the bits of its rollout alone (the same kernel on the same rows),
+    # in the compiled path and in the NumPy reference
+    starts = [50, 120, 300]
+    for backend in ("auto", "numpy"):
+        many = model.rollouts(walk, starts, 20, backend=backend)
+        alone = np.stack([model.rollout(walk, s, 20, backend=backend) for s in starts])
+        np.testing.assert_array_equal(many, alone)
+    assert model.rollouts(walk, [], 5).shape == (0, 5, 7)
+    with pytest.raises(ValueError, match="start == "):
+        model.rollouts(walk, [50, n], 1)
+    with pytest.raises(ValueError, match="starts must be a sequence of sample indices"):
+        model.rollouts(walk, [50.5], 1)
 
 
 def test_the_paper_networks_step_as_they_predict(walk):

@@ -175,6 +175,14 @@ _ONE = np.ones(1)
 _KERNELS: weakref.WeakKeyDictionary[_Fused, tuple[tuple, Any]] = weakref.WeakKeyDictionary()
 
 
+def _start_list(starts) -> list[int]:
+    """Rollout starts as a list of ints (refusing floats, bools, nested lists)."""
+    a = np.asarray(starts)
+    if a.ndim > 1 or (a.size and (a.dtype.kind not in "iu")):
+        raise ValueError(f"starts must be a sequence of sample indices (integers), got {starts!r}")
+    return [int(v) for v in a.reshape(-1)]
+
+
 def _stacked(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
     """[q, qd, M, F] side by side, (N, 22)."""
     return np.concatenate([arrays[s] for s in _SIGNAL_ORDER], axis=1)
@@ -415,6 +423,31 @@ class _StepModel:
         rollout (`bipedsym.learn.rollout_kernel`; the NumPy loop, with a warning once, where no C
         compiler works), ``"c"`` only that, ``"numpy"`` the NumPy loop over `step` (the reference)."""
         return self.rollout_state(data, start, steps, backend=backend)[:, :7]
+
+    def rollouts_state(self, data, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
+        """`rollout_state` from many starts at once, (len(starts), steps, 14): the data checked
+        once and, compiled, every rollout in one C call (each the bits of its rollout alone)."""
+        from bipedsym.learn.rollout_kernel import use_compiled
+
+        self._fitted()
+        compiled = use_compiled(backend)
+        arrays, _ = self._arrays(data)
+        self._same_robot(data)
+        n = len(arrays["t"])
+        starts = _start_list(starts)
+        for start in starts:
+            check_span(n, start, steps, first=self.max_lag - 1,
+                       why=f" (the {self.variant} inputs reach {self.max_lag} samples back)")
+        S = _stacked(arrays)
+        if not starts:
+            return np.empty((0, steps, 14))
+        if compiled:
+            return self._compiled_rollout().run(S, starts, steps)
+        return np.stack([self._rollout_numpy(S[:start + steps + 1].copy(), start, steps) for start in starts])
+
+    def rollouts(self, data, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
+        """`rollout` from many starts at once, (len(starts), steps, 7) (see `rollouts_state`)."""
+        return self.rollouts_state(data, starts, steps, backend=backend)[:, :, :7]
 
     def to_casadi(self):
         """The step as a CasADi function ``state_model_step``: named inputs, one per (signal, lag)

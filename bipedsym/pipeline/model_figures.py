@@ -226,8 +226,8 @@ def rollout_errors(models: Mapping[str, Any], data, *, window: tuple[float, floa
 
 
 def _rollouts(model, data, starts: list[int], steps: int) -> np.ndarray:
-    """(S, H, 7) rollouts of `model` from `starts`: side by side where the model offers it
-    (``rollouts``: the physics baselines, whose steps are batched NumPy), else one by one."""
+    """(S, H, 7) rollouts of `model` from `starts`: all at once where the model offers it
+    (``rollouts``: every model of `make train`), else one by one."""
     many = getattr(model, "rollouts", None)
     if callable(many):
         return np.asarray(many(data, starts, steps), dtype=float)
