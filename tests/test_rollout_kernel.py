@@ -171,6 +171,23 @@ def test_a_random_network_rolls_out_as_its_definition_in_every_copy(mode):
         kernel.run(S, [190], 10)
     with pytest.raises(ValueError, match="do not cover"):
         rk.CompiledRollout(W1, b1, W2, b2, n_state=n_state, mode=mode, plain=plain, width=width)
+    # what C would read out of bounds, or before it is written, is refused before the call
+    common = dict(n_state=n_state, mode=mode, width=width, jtf=jtf, f_col=n_state, robot=robot, dt=dt)
+    with pytest.raises(ValueError, match="differ in length"):
+        rk.CompiledRollout(W1, b1, W2, b2, plain=(plain[0], plain[1][:-1], plain[2]), **common)
+    with pytest.raises(ValueError, match="small integer"):
+        rk.CompiledRollout(W1, b1, W2, b2, plain=(plain[0], [0.7, *plain[1][1:]], plain[2]), **common)
+    with pytest.raises(ValueError, match="state column at lag 0"):
+        rk.CompiledRollout(W1, b1, W2, b2, plain=(plain[0], plain[1], [0, *plain[2][1:]]), **common)
+    out = np.zeros((1, 5, n_state))
+    starts = np.array([20], dtype=np.int64)
+    for bad in (dict(out=out.astype(np.float32)), dict(starts=starts.astype(np.int32)),
+                dict(S=np.asfortranarray(S)), dict(S=S[:, :-1].copy())):
+        args = {"S": S, "starts": starts, "out": out, **bad}
+        with pytest.raises(ValueError, match="run_into"):
+            kernel.run_into(args["S"], args["starts"], 5, args["out"])
+    with pytest.raises(ValueError, match="do not fit"):
+        kernel.run_into(S, np.array([2**62], dtype=np.int64), 2**62, out)  # no wrap-around past the check
 
 
 def test_bad_backend_is_refused(walk):

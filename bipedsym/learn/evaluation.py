@@ -139,6 +139,20 @@ def check_span(n: int, start, steps, *, first: int = 0, why: str = "") -> None:
                          f"(the data ends at sample {n - 1})")
 
 
+def check_spans(n: int, starts, steps, *, first: int = 0, why: str = "") -> list[int]:
+    """`check_span` for each of many rollout starts (a sequence of integers; none is fine, `steps`
+    still checked); returns them as a list of ints. Raises ValueError naming the value."""
+    a = np.asarray(starts)
+    if a.ndim > 1 or (a.size and a.dtype.kind not in "iu"):
+        raise ValueError(f"starts must be a sequence of sample indices (integers), got {starts!r}")
+    out = [int(v) for v in a.reshape(-1)]
+    for start in out:
+        check_span(n, start, steps, first=first, why=why)
+    if not out and (isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1):
+        raise ValueError(f"steps == {steps!r}, must be an integer >= 1")
+    return out
+
+
 def walk_arrays(data, keys: Sequence[str] = tuple(DATA_SHAPES), *, finite: bool = True) -> dict[str, np.ndarray]:
     """The arrays `keys` of a data set as float64 (contact as bool), shapes checked.
 

@@ -39,7 +39,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, check_span, walk_arrays
+from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, check_spans, walk_arrays
 from bipedsym.learn.state_model import _SCALER, OUTPUTS, _Fused, _group_name, joint_weights, run_jobs
 from bipedsym.model import backends
 from bipedsym.model.ops import CasadiOps, NumpyOps
@@ -182,9 +182,6 @@ class PhysicsModel:
         """One-step predictions of q, (N, 7) m and rad, aligned with ``data["q"]``; NaN in row 0."""
         return self.predict_state(data)[:, :7]
 
-    def _check_span(self, n: int, start, steps) -> None:
-        check_span(n, start, steps)
-
     def rollout_state(self, data, start: int, steps: int) -> np.ndarray:
         """(q, q') of samples start+1 .. start+steps, (steps, 14): from the recorded state at
         `start`, each step fed the model's own state and the recorded M and F; NaN from the step
@@ -193,12 +190,11 @@ class PhysicsModel:
 
     def rollouts_state(self, data, starts, steps: int) -> np.ndarray:
         """`rollout_state` from many starts at once, (len(starts), steps, 14): the rollouts advanced
-        side by side, one batched RK4 per step (the same operations, row by row, as one rollout);
-        one that diverges is NaN from that step on while the others go on."""
+        side by side, one batched RK4 per step (the same operations, row by row, as one rollout: the
+        same bits for the physics; the grey box's residual networks to rounding, BLAS summing a batch
+        in its own order); one that diverges is NaN from that step on while the others go on."""
         arrays, dt, n_sub = self._arrays(data)
-        starts = np.asarray(starts, dtype=np.int64).reshape(-1)
-        for start in starts.tolist():
-            self._check_span(len(arrays["t"]), start, steps)
+        starts = np.array(check_spans(len(arrays["t"]), starts, steps), dtype=np.int64)
         robot, lag = self.robot(data), self.input_lag
         q, qd = arrays["q"][starts], arrays["qd"][starts]
         out = np.full((len(starts), steps, 14), np.nan)

@@ -31,8 +31,9 @@ sums to FMA and give the same bits (measured on the committed models); the gener
 differs from them in the last bits, and is ~4x slower. libm's sin and cos in ``foot_jacobian``
 may also differ in their last bit between CPUs and glibc versions, as in the simulator, so a rollout
 is reproducible to rounding across machines, not to the bit. Cost on this project's 2-core machine
-(AVX-512; `make bench`, results/bench.md): ~0.35 us per step of the 30-104-14 state models, ~0.1 us
-of the paper's seven 5-7-1 networks; the AVX2 copy ~1.5x that.
+(AVX-512; `make bench`, results/bench.md): ~0.3-0.4 us per step of the state models (30 or 35 inputs,
+~110 hidden units, 14 outputs), ~0.12 us of the paper's seven 5-7-1 networks; the AVX2 copy
+1.2-1.4x that, the generic copy ~4-5x.
 
 Against the NumPy reference (`backend="numpy"`: np.tanh, BLAS's order of the sums) each step
 differs by rounding, ~1e-15 of a coordinate's range, which a rollout then carries: the joint
@@ -271,8 +272,8 @@ int KNAME(rollout)(const rollout_model* m, const double* S, long n_rows, long n_
 
 _DISPATCH_C = r"""
 /* The portable x86-64 build's entry points: the AVX-512 copy where the CPU has AVX-512F, else the
-   AVX2 one where it has AVX2, else generic x86-64; all compute the same bits (no contraction, the
-   same operations in the same order, only the vector width of the instructions differs). */
+   AVX2 + FMA one where it has both, else generic x86-64. The two AVX copies contract products and
+   sums to FMA and give the same bits; the generic one (no FMA) differs from them in the last bits. */
 struct rollout_model;
 int rollout_base(const struct rollout_model*, const double*, long, long, const long*, long, double*);
 int rollout_avx2(const struct rollout_model*, const double*, long, long, const long*, long, double*);
@@ -383,6 +384,22 @@ def _library(mode: str) -> ctypes.CDLL:
     return lib
 
 
+def _index_triple(triple: Sequence, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An input layout's (positions, columns or coordinates, lags) as three C-int arrays of one
+    length, each entry an integer (C indexes rows and columns with them)."""
+    if len(triple) != 3:
+        raise ValueError(f"{name} must be (positions, columns, lags), got {len(triple)} sequences")
+    arrays = []
+    for part in triple:
+        a = np.asarray(part)
+        if a.ndim != 1 or (a.size and a.dtype.kind not in "iu") or (a.size and np.abs(a).max() > 2**30):
+            raise ValueError(f"{name}: every entry must be a small integer, got {part!r}")
+        arrays.append(np.ascontiguousarray(a, dtype=np.intc))
+    if len({len(a) for a in arrays}) > 1:
+        raise ValueError(f"{name}: positions, columns and lags differ in length ({[len(a) for a in arrays]})")
+    return arrays[0], arrays[1], arrays[2]
+
+
 def library() -> ctypes.CDLL:
     """The loaded kernel of the current build (`bipedsym.cbuild.build_mode`), built on first use.
     Raises RuntimeError when no C compiler works."""
@@ -391,8 +408,8 @@ def library() -> ctypes.CDLL:
 
 @cache
 def _available(mode: str) -> bool:
-    return loads_or_warns(library, "the compiled rollout is unavailable, rollouts use their NumPy loops (~100x slower)",
-                          stacklevel=4)
+    return loads_or_warns(library, "the compiled rollout is unavailable, rollouts use their NumPy loops "
+                          "(30-170x slower)", stacklevel=4)
 
 
 def available() -> bool:
@@ -508,8 +525,8 @@ class CompiledRollout:
         w2[:, :H] = W2
         self._w1, self._b1, self._w2, self._b2 = (_aligned(a) for a in (w1t, b1p, w2, np.asarray(b2, dtype=float)))
         self.n_in, self.n_state, self.width, self.mode = n_in, int(n_state), int(width), mode
-        plain_pos, plain_col, plain_lag = (np.ascontiguousarray(v, dtype=np.intc) for v in plain)
-        jtf_pos, jtf_coord, jtf_lag = (np.ascontiguousarray(v, dtype=np.intc) for v in (jtf or ([], [], [])))
+        plain_pos, plain_col, plain_lag = _index_triple(plain, "plain")
+        jtf_pos, jtf_coord, jtf_lag = _index_triple(jtf or ([], [], []), "jtf")
         if len(jtf_pos) and (robot is None or np.shape(robot) != (13,) or n_state < 7):
             raise ValueError("JtF inputs need the robot (13,) and q among the state columns")
         used = np.concatenate([plain_pos, jtf_pos])
@@ -520,6 +537,9 @@ class CompiledRollout:
                 (len(jtf_pos) and not n_state <= f_col <= width - 4) or ((jtf_coord < 0) | (jtf_coord >= 7)).any():
             raise ValueError(f"input columns {plain_col.tolist()}, F at {f_col}, coordinates {jtf_coord.tolist()} or "
                              f"lags {lags.tolist()} outside the rows' {width} columns (F after the state's {n_state})")
+        if ((plain_col < n_state) & (plain_lag == 0)).any():  # the step's own prediction, not yet made
+            raise ValueError(f"a state column at lag 0 among the inputs (columns {plain_col.tolist()}, lags "
+                             f"{plain_lag.tolist()}): the state enters at lags >= 1")
         self.max_lag = max(1, int(lags.max(initial=0)))
         self._robot = np.zeros(13) if robot is None else np.ascontiguousarray(robot, dtype=float)
         self._ints = (plain_pos, plain_col, plain_lag, jtf_pos, jtf_coord, jtf_lag)
@@ -535,15 +555,23 @@ class CompiledRollout:
         starts = np.ascontiguousarray(np.atleast_1d(starts), dtype=np.int64)
         if S.ndim != 2 or S.shape[1] != self.width:
             raise ValueError(f"S must be (N, {self.width}), got {S.shape}")
+        if not isinstance(steps, int | np.integer) or not 1 <= steps <= len(S):
+            raise ValueError(f"steps == {steps!r}, must be an integer in [1, {len(S)}] (the rows of S)")
         out = np.empty((len(starts), steps, self.n_state))
         self.run_into(S, starts, steps, out)
         return out
 
     def run_into(self, S: np.ndarray, starts: np.ndarray, steps: int, out: np.ndarray) -> None:
-        """`run` into a preallocated out (n_starts, steps, n_state), S and starts (int64) as `run`
-        makes them (contiguous; not checked beyond what keeps the C code inside the arrays)."""
-        if steps < 1 or (len(starts) and (starts.min() + 1 - self.max_lag < 0 or starts.max() + steps >= len(S))) \
-                or out.shape != (len(starts), steps, self.n_state) or not out.flags.c_contiguous:
+        """`run` into a preallocated out (n_starts, steps, n_state) float64: S (N, width) float64 and
+        starts (int64), C-contiguous, as `run` makes them (checked, not converted: C reads them raw)."""
+        for name, a, dtype in (("S", S, np.float64), ("starts", starts, np.int64), ("out", out, np.float64)):
+            if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.flags.c_contiguous):
+                raise ValueError(f"run_into: {name} must be a C-contiguous {np.dtype(dtype).name} array")
+        if S.ndim != 2 or S.shape[1] != self.width or starts.ndim != 1:
+            raise ValueError(f"run_into: S must be (N, {self.width}) and starts 1-D, got {S.shape} and {starts.shape}")
+        if not isinstance(steps, int | np.integer) or steps < 1 or (len(starts) and (
+                starts.min() + 1 - self.max_lag < 0 or starts.max() >= len(S) - steps)) \
+                or out.shape != (len(starts), steps, self.n_state):
             raise ValueError(f"starts {starts.min(initial=0)}..{starts.max(initial=0)} with {steps} steps do not fit "
                              f"{len(S)} rows and lags of {self.max_lag}, or out is not ({len(starts)}, {steps}, "
                              f"{self.n_state})")

@@ -108,7 +108,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bipedsym import __version__, _io
-from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, check_span, describe_inputs, walk_arrays
+from bipedsym.learn.evaluation import (
+    COORDINATES,
+    SIGNALS,
+    Input,
+    check_span,
+    check_spans,
+    describe_inputs,
+    walk_arrays,
+)
 
 if TYPE_CHECKING:
     from bipedsym.learn.lm import LMResult
@@ -173,14 +181,6 @@ _ONE = np.ones(1)
 #: The compiled rollout of each fused network (`_StepModel._compiled_rollout`), kept beside the model,
 #: which stays picklable: (dt and robot it was built for, kernel).
 _KERNELS: weakref.WeakKeyDictionary[_Fused, tuple[tuple, Any]] = weakref.WeakKeyDictionary()
-
-
-def _start_list(starts) -> list[int]:
-    """Rollout starts as a list of ints (refusing floats, bools, nested lists)."""
-    a = np.asarray(starts)
-    if a.ndim > 1 or (a.size and (a.dtype.kind not in "iu")):
-        raise ValueError(f"starts must be a sequence of sample indices (integers), got {starts!r}")
-    return [int(v) for v in a.reshape(-1)]
 
 
 def _stacked(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -433,17 +433,16 @@ class _StepModel:
         compiled = use_compiled(backend)
         arrays, _ = self._arrays(data)
         self._same_robot(data)
-        n = len(arrays["t"])
-        starts = _start_list(starts)
-        for start in starts:
-            check_span(n, start, steps, first=self.max_lag - 1,
-                       why=f" (the {self.variant} inputs reach {self.max_lag} samples back)")
+        starts = check_spans(len(arrays["t"]), starts, steps, first=self.max_lag - 1,
+                             why=f" (the {self.variant} inputs reach {self.max_lag} samples back)")
         S = _stacked(arrays)
         if not starts:
             return np.empty((0, steps, 14))
         if compiled:
             return self._compiled_rollout().run(S, starts, steps)
-        return np.stack([self._rollout_numpy(S[:start + steps + 1].copy(), start, steps) for start in starts])
+        lo = [start + 1 - self.max_lag for start in starts]  # the rows each rollout reads
+        return np.stack([self._rollout_numpy(S[a:start + steps + 1].copy(), start - a, steps)
+                         for a, start in zip(lo, starts, strict=True)])
 
     def rollouts(self, data, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
         """`rollout` from many starts at once, (len(starts), steps, 7) (see `rollouts_state`)."""

@@ -230,20 +230,17 @@ class Surrogate:
     def rollouts(self, data, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
         """`rollout` from many starts at once, (len(starts), steps, 7): the data checked once and,
         compiled, every rollout in one C call (each the bits of its rollout alone)."""
-        from bipedsym.learn.evaluation import check_span, walk_arrays
+        from bipedsym.learn.evaluation import check_spans, walk_arrays
         from bipedsym.learn.rollout_kernel import use_compiled
-        from bipedsym.learn.state_model import _start_list
 
         compiled = use_compiled(backend)
         a = walk_arrays(data, ("q", "M"))
-        starts = _start_list(starts)
-        for start in starts:
-            check_span(len(a["q"]), start, steps)
+        starts = check_spans(len(a["q"]), starts, steps)
         if not starts:
             return np.empty((0, steps, 7))
         if compiled:  # rows [q, M]: a rollout from s reads q[s] and M[s + 1 ..], as free_run's rows
             return self._compiled_rollout().run(np.concatenate([a["q"], a["M"]], axis=1), starts, steps)
-        return np.stack([self.rollout(data, start, steps, backend="numpy") for start in starts])
+        return np.stack([self.free_run(a["M"][s + 1:s + 1 + steps], a["q"][s], backend="numpy") for s in starts])
 
 
 def _fused(ws) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
