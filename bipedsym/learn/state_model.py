@@ -370,20 +370,33 @@ class _StepModel:
 
     def rollout_state(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
         """(q, q') of samples start+1 .. start+steps, (steps, 14), fed back (see `rollout`)."""
-        from bipedsym.learn.rollout_kernel import use_compiled
+        arrays = self._rollout_arrays(data)
+        check_span(len(arrays["t"]), start, steps, first=self.max_lag - 1, why=self._lag_note())
+        return self._rollouts(arrays, [start], steps, backend)[0]
 
+    def _rollout_arrays(self, data) -> dict[str, np.ndarray]:
         self._fitted()
-        compiled = use_compiled(backend)
         arrays, _ = self._arrays(data)
         self._same_robot(data)
-        n = len(arrays["t"])
-        check_span(n, start, steps, first=self.max_lag - 1,
-                   why=f" (the {self.variant} inputs reach {self.max_lag} samples back)")
-        lo = start + 1 - self.max_lag  # the rows the rollout reads: lo .. start+steps
-        S = np.concatenate([arrays[s][lo:start + steps + 1] for s in _SIGNAL_ORDER], axis=1)
+        return arrays
+
+    def _lag_note(self) -> str:
+        return f" (the {self.variant} inputs reach {self.max_lag} samples back)"
+
+    def _rollouts(self, arrays, starts: list[int], steps: int, backend: str) -> np.ndarray:
+        """Rollouts (len(starts), steps, 14) from checked arrays and spans: compiled, all in one C
+        call on the rows they read; else the NumPy loop per start."""
+        from bipedsym.learn.rollout_kernel import use_compiled
+
+        compiled = use_compiled(backend)
+        if not starts:
+            return np.empty((0, steps, 14))
+        lo, hi = min(starts) + 1 - self.max_lag, max(starts) + steps + 1  # the rows the rollouts read
+        S = np.concatenate([arrays[s][lo:hi] for s in _SIGNAL_ORDER], axis=1)
         if compiled:
-            return self._compiled_rollout().run(S, [start - lo], steps)[0]
-        return self._rollout_numpy(S, start - lo, steps)
+            return self._compiled_rollout().run(S, [start - lo for start in starts], steps)
+        return np.stack([self._rollout_numpy(S[start + 1 - self.max_lag - lo:start + steps + 1 - lo].copy(),
+                                             self.max_lag - 1, steps) for start in starts])
 
     def _rollout_numpy(self, S: np.ndarray, start: int, steps: int) -> np.ndarray:
         """The rollout as a Python loop over `step` (the reference of the compiled one): S (N, 22) the
@@ -427,22 +440,9 @@ class _StepModel:
     def rollouts_state(self, data, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
         """`rollout_state` from many starts at once, (len(starts), steps, 14): the data checked
         once and, compiled, every rollout in one C call (each the bits of its rollout alone)."""
-        from bipedsym.learn.rollout_kernel import use_compiled
-
-        self._fitted()
-        compiled = use_compiled(backend)
-        arrays, _ = self._arrays(data)
-        self._same_robot(data)
-        starts = check_spans(len(arrays["t"]), starts, steps, first=self.max_lag - 1,
-                             why=f" (the {self.variant} inputs reach {self.max_lag} samples back)")
-        S = _stacked(arrays)
-        if not starts:
-            return np.empty((0, steps, 14))
-        if compiled:
-            return self._compiled_rollout().run(S, starts, steps)
-        lo = [start + 1 - self.max_lag for start in starts]  # the rows each rollout reads
-        return np.stack([self._rollout_numpy(S[a:start + steps + 1].copy(), start - a, steps)
-                         for a, start in zip(lo, starts, strict=True)])
+        arrays = self._rollout_arrays(data)
+        starts = check_spans(len(arrays["t"]), starts, steps, first=self.max_lag - 1, why=self._lag_note())
+        return self._rollouts(arrays, starts, steps, backend)
 
     def rollouts(self, data, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
         """`rollout` from many starts at once, (len(starts), steps, 7) (see `rollouts_state`)."""
