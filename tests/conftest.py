@@ -47,10 +47,10 @@ def states(seed: int, n: int, speed: float = 3.0) -> tuple[np.ndarray, np.ndarra
 @pytest.fixture(scope="session")
 def flat_walk() -> dict[str, np.ndarray]:
     """3 s of the walking controller on flat ground, as a plain mapping (what np.load gives): t, q,
-    qd, M, F, contact."""
+    qd, M, F, contact, terrain."""
     from bipedsym.control.walking import WalkingController, start_state
 
     p, terrain = Params(), Terrain.flat()
     q0, qd0 = start_state(p, terrain)
     traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
-    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}
+    return {**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "terrain": terrain.points}

@@ -25,7 +25,8 @@ from bipedsym import Params, load_surrogate
 from bipedsym.learn import rollout_kernel as rk
 from bipedsym.learn.rollout_model import MODEL_FOLDERS
 from bipedsym.learn.state_model import _stacked
-from bipedsym.model import foot_jacobian
+from bipedsym.model import foot_jacobian, foot_positions, foot_velocities, standing_state
+from bipedsym.sim.ground import Terrain
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 FOLDERS = ["models", *MODEL_FOLDERS]
@@ -69,7 +70,7 @@ def test_each_compiled_step_is_the_numpy_step_of_its_own_state(folder, walk):
         if c.shape[1] == 14:
             S = _stacked(walk).copy()
             S[k, :14] = c  # the rows the compiled rollout predicted, in place of the recorded ones
-            q, qd = model.step(model._features(S, k), S[k - 1, :7], S[k - 1, 7:14])
+            q, qd = model.step(model._features(S, k, ground=walk["terrain"]), S[k - 1, :7], S[k - 1, 7:14])
             local = np.concatenate([q, qd], axis=1)
         else:
             local = model.step(walk["M"][k], np.vstack([walk["q"][start], c[:-1]]))
@@ -134,6 +135,70 @@ def _reference(W1, b1, W2, b2, S, start, steps, n_state, mode, plain, jtf, robot
         now = d if mode == "direct" else np.concatenate([prev[:h] + dt * prev[h:] + d[:h], prev[h:] + d[h:]])
         S[k, :n_state] = out[i] = now
     return out
+
+
+def test_tip_inputs_roll_out_as_their_definition_on_rough_ground():
+    """Tip inputs (heights above the ground, vertical velocities) beside JtF and plain ones: the
+    kernel's kinematics and its binary search of the terrain against `foot_positions`,
+    `foot_velocities` and `Terrain.height_at`, in every copy, from starts whose tips stand over
+    many segments of a rough ground (also left of its first point and right of its last)."""
+    rng = np.random.default_rng(2)
+    p = Params()
+    terrain = Terrain.rough(3, length=4.0, flat_until=0.5, x_start=-0.5)  # x from -0.5 to ~9 m
+    n, width = 300, 14 + 4
+    q0, _ = standing_state(p)
+    S = np.zeros((n, width))
+    S[:, :7] = q0 + rng.normal(0, 0.05, (n, 7))
+    S[:, 0] = np.linspace(-1.0, 12.0, n)  # x0 beyond both ends of the terrain
+    S[:, 7:14] = rng.normal(0, 0.3, (n, 7))
+    S[:, 14:18] = rng.normal(0, 50.0, (n, 4))
+    plain = ([0, 1, 2], [2, 6, 7], [1, 1, 1])
+    jtf = ([3], [6], [0])
+    tip = ([4, 5, 6, 7, 8], [0, 1, 2, 3, 1])
+    H, n_in = 9, 9
+    W1, b1 = rng.normal(0, 0.5, (H, n_in)), rng.normal(0, 0.5, H)
+    W1[:, 4:9] *= 20  # heights of a few cm matter
+    W2, b2 = rng.normal(0, 0.002, (14, H)), rng.normal(0, 0.002, 14)
+    robot, dt = p.as_array(), 0.005
+    kernel = rk.CompiledRollout(W1, b1, W2, b2, n_state=14, mode="increment", plain=plain, width=width, jtf=jtf,
+                                tip=tip, f_col=14, robot=robot, dt=dt)
+
+    def reference(start, steps):
+        R, out = S.copy(), np.empty((steps, 14))
+        for i in range(steps):
+            k = start + 1 + i
+            x = np.empty(n_in)
+            for pos, c, lag in zip(*plain, strict=True):
+                x[pos] = R[k - lag, c]
+            J = foot_jacobian(R[k - 1, :7], robot)
+            x[3] = J[:, 6] @ R[k, 14:18]
+            tips, vel = foot_positions(R[k - 1, :7], p), foot_velocities(R[k - 1, :7], R[k - 1, 7:14], p)
+            values = [tips[1] - terrain.height_at(tips[0]), tips[3] - terrain.height_at(tips[2]), vel[1], vel[3]]
+            for pos, c in zip(*tip, strict=True):
+                x[pos] = values[c]
+            d = W2 @ np.tanh(W1 @ x + b1) + b2
+            prev = R[k - 1, :14]
+            R[k, :14] = out[i] = np.concatenate([prev[:7] + dt * prev[7:] + d[:7], prev[7:] + d[7:]])
+        return out
+
+    starts = list(range(2, n - 2, 7))
+    want = np.stack([reference(start, 1) for start in starts])
+    assert np.ptp(want[:, 0, 1]) > 0  # the steps' inputs differ
+    long = np.stack([reference(start, 30) for start in (5, 150)])
+    for isa in _copies():
+        with _running(isa):
+            np.testing.assert_allclose(kernel.run(S, starts, 1, terrain.points), want, rtol=1e-12, atol=1e-13,
+                                       err_msg=str(isa))
+            np.testing.assert_allclose(kernel.run(S, [5, 150], 30, terrain.points), long, rtol=1e-11, atol=1e-12,
+                                       err_msg=str(isa))
+    out = np.empty((1, 3, 14))
+    with pytest.raises(ValueError, match="tip inputs need ground"):
+        kernel.run_into(S, np.array([5], dtype=np.int64), 3, out)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        kernel.run_into(S, np.array([5], dtype=np.int64), 3, out, np.ascontiguousarray(terrain.points[::-1]))
+    with pytest.raises(ValueError, match="must be 0-3"):
+        rk.CompiledRollout(W1, b1, W2, b2, n_state=14, mode="increment", plain=plain, width=width, jtf=jtf,
+                           tip=(tip[0], [0, 1, 2, 4, 1]), f_col=14, robot=robot, dt=dt)
 
 
 @pytest.mark.parametrize("mode", ["increment", "direct"])

@@ -17,8 +17,8 @@ from bipedsym.pipeline import dataset
 
 @pytest.fixture(scope="module")
 def walk():
-    traj, _, _ = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
-    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}
+    traj, terrain, _ = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
+    return {**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "terrain": terrain.points}
 
 
 @pytest.fixture(scope="module")
@@ -86,17 +86,18 @@ def test_bad_settings_and_data(walk, init):
 
 def test_models_share_identical_lm_runs(walk):
     """`fit_models` runs an LM job once where two models need the same one (same inputs, output, size
-    and seed): the rollout model's start and the in-interval model differ in alpha's and beta_R's
-    networks only; the causal model, with other inputs, shares none."""
+    and seed): the rollout model's start and the in-interval model differ only in the networks
+    whose size differs (`START_HIDDEN` against `HIDDEN`; the start, as `fit_models` builds it, with
+    one initialisation each); the causal model, with other inputs, shares none."""
     from bipedsym.learn.rollout_model import START_HIDDEN, _job_key
     from bipedsym.learn.state_model import HIDDEN
 
     tiny = {"max_epochs": 1, "max_epochs_qd": 1, "train_window": None}
     state = StateModel("in_interval", **tiny).restart_jobs(walk)
-    start = StateModel("in_interval", hidden=START_HIDDEN, **tiny).restart_jobs(walk)
+    start = StateModel("in_interval", hidden=START_HIDDEN, restarts={}, **tiny).restart_jobs(walk)
     causal = StateModel("causal", **tiny).restart_jobs(walk)
     differ = {c for c in START_HIDDEN if START_HIDDEN[c] != HIDDEN["in_interval"][c]}
-    assert differ == {"alpha", "beta_R"}
+    assert differ and len(start) == 14
     keys = {_job_key(j) for j in state}
     assert sum(_job_key(j) not in keys for j in start) == len(differ)
     assert not keys & {_job_key(j) for j in causal}

@@ -10,16 +10,18 @@ import numpy as np
 import pytest
 
 from bipedsym.learn.evaluation import COORDINATES, evaluate_model
-from bipedsym.learn.state_model import FORMAT, HIDDEN, MANIFEST, OUTPUTS, VARIANTS, WEIGHTS, StateModel
+from bipedsym.learn.state_model import FORMAT, HIDDEN, MANIFEST, OUTPUTS, VARIANTS, WEIGHTS, StateModel, _stacked
+from bipedsym.model import Params, foot_positions, foot_velocities
 from bipedsym.pipeline import dataset
+from bipedsym.sim.ground import Terrain
 
 TINY = {"hidden": (2, 3), "hidden_qd": (2,), "max_epochs": 4, "max_epochs_qd": 2, "train_window": None}
 
 
 @pytest.fixture(scope="module")
 def walk():
-    traj, _, meta = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
-    data = {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}
+    traj, terrain, meta = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
+    data = {**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "terrain": terrain.points}
     return data, meta
 
 
@@ -122,8 +124,12 @@ def test_casadi_step_matches_numpy(model, walk):
     data, _ = walk
     f = model.to_casadi()
     assert f.name() == "state_model_step" and f.name_out() == ["q_k", "qd_k"]
-    k = 500
-    values = {"q": data["q"], "qd": data["qd"], "M": data["M"], "F": data["F"]}
+    k = 1100  # 5.5 s: past 3 m, on rough ground
+    # the ground's height under each tip, from the generated kinematics and the terrain (the caller's part)
+    tips = foot_positions(data["q"], Params())
+    ground = Terrain(data["terrain"]).height(tips[:, [0, 2]])
+    assert np.ptp(ground[k - 100:k]) > 1e-4  # the step sees a rough ground
+    values = {"q": data["q"], "qd": data["qd"], "M": data["M"], "F": data["F"], "ground": ground}
     args = {}
     for name in f.name_in():
         signal, lag = name.split("_k")
@@ -163,6 +169,64 @@ def test_bad_data_gives_clear_errors(model, walk):
         model.rollout(data, 100.0, 3)
 
 
+def test_tip_inputs_are_the_tips_height_above_the_ground_and_vertical_velocity(model, walk):
+    """The "tip" inputs against the generated kinematics and the terrain, on the rough part."""
+    data, _ = walk
+    k = np.arange(700, 1200)  # 3.5-6 s: the tips over rough ground
+    X = model._features(_stacked(data), k, ground=Terrain(data["terrain"]).points)
+    tips, vel = foot_positions(data["q"][k - 1], Params()), foot_velocities(data["q"][k - 1], data["qd"][k - 1],
+                                                                           Params())
+    ground = Terrain(data["terrain"])
+    want = {"h_L": tips[:, 1] - ground.height(tips[:, 0]), "h_R": tips[:, 3] - ground.height(tips[:, 2]),
+            "yd_L": vel[:, 1], "yd_R": vel[:, 3]}
+    tip = [(n, i.column) for n, i in enumerate(model.inputs) if i.signal == "tip"]
+    assert [c for _, c in tip] == list(want) and all(model.inputs[n].lag == 1 for n, _ in tip)
+    for n, c in tip:
+        np.testing.assert_allclose(X[:, n], want[c], rtol=0, atol=1e-12 * max(1.0, np.abs(want[c]).max()))
+    assert np.ptp(ground.height(tips[:, 0])) > 1e-3  # the ground under the tips is not level
+    assert (want["h_L"].min() < 1e-3) and (want["h_L"].max() > 0.02)  # steps: on the ground and in the air
+
+
+def test_tip_signals_gradient_is_their_derivative(walk):
+    """`tip_signals(..., gradient=True)` against central differences: heights by q, velocities by q'
+    (exact: linear in q'); the velocities' dJ/dq q' term is left out, so not compared."""
+    from bipedsym.learn.state_model import _foot_jacobian, tip_signals
+
+    data, _ = walk
+    ground = Terrain(data["terrain"]).points
+    robot = Params().as_array()
+    k = np.arange(800, 1200, 37)
+    q, qd = data["q"][k], data["qd"][k]
+    values, G = tip_signals(q, qd, _foot_jacobian(q, robot), robot, ground, gradient=True)
+    h = 1e-7
+    for j in range(14):
+        dq, dqd = np.zeros(7), np.zeros(7)
+        (dq if j < 7 else dqd)[j % 7] = h
+
+        def at(sign, dq=dq, dqd=dqd):
+            q2, qd2 = q + sign * dq, qd + sign * dqd
+            return tip_signals(q2, qd2, _foot_jacobian(q2, robot), robot, ground)
+
+        numeric = (at(1) - at(-1)) / (2 * h)
+        rows = slice(0, 2) if j < 7 else slice(0, 4)
+        np.testing.assert_allclose(G[:, rows, j], numeric[:, rows], rtol=1e-5, atol=1e-6)
+
+
+def test_tip_inputs_need_the_terrain(model, walk):
+    data, _ = walk
+    no_terrain = {k: v for k, v in data.items() if k != "terrain"}
+    for call in (lambda d: model.predict(d), lambda d: model.rollout(d, 100, 5), lambda d: model.rollouts(d, [100], 5)):
+        with pytest.raises(ValueError, match=r"data has no terrain .*data\['terrain'\] \(m, 2\)"):
+            call(no_terrain)
+    with pytest.raises(ValueError, match=r"data\['terrain'\]: terrain x must be strictly increasing"):
+        model.predict({**data, "terrain": data["terrain"][::-1]})
+    with pytest.raises(ValueError, match=r"data\['terrain'\]: .*finite"):
+        model.predict({**data, "terrain": np.where(data["terrain"] > 1, np.nan, data["terrain"])})
+    # a Terrain object is taken as its points
+    np.testing.assert_array_equal(model.predict({**no_terrain, "terrain": Terrain(data["terrain"])}),
+                                  model.predict(data))
+
+
 def test_hidden_sizes_per_coordinate(walk):
     """`hidden` by coordinate sizes each q network on its own; None is the variant's `HIDDEN`; a
     mapping must name every coordinate; the sizes survive save and load."""
@@ -190,6 +254,21 @@ def test_unfitted_and_bad_settings():
         StateModel(hidden=())
     with pytest.raises(ValueError, match="train_window"):
         StateModel(train_window=(5.0, 1.0))
+    with pytest.raises(ValueError, match=r"restarts\['alpha'\] == 0, must be an integer >= 1"):
+        StateModel(restarts={"alpha": 0})
+    with pytest.raises(ValueError, match=r"restarts == \{'knee': 2\}, must map coordinates"):
+        StateModel(restarts={"knee": 2})
+    with pytest.raises(ValueError, match=r"restarts\['alpha'\] == 'three'"):
+        StateModel(restarts={"alpha": "three"})
+    assert StateModel().restarts == {"alpha": 3} and StateModel("causal").restarts == {}
+
+
+def test_restarts_per_coordinate(walk):
+    """`restarts` sets the initialisations of chosen q networks: one LM job each, the others one."""
+    data, _ = walk
+    tiny = {"hidden": (2,), "hidden_qd": (2,), "max_epochs": 1, "max_epochs_qd": 1, "train_window": None}
+    assert len(StateModel("causal", restarts={"gamma_L": 3, "y0": 2}, **tiny).restart_jobs(data)) == 14 + 3
+    assert len(StateModel("causal", n_restarts=2, restarts={"gamma_L": 1}, **tiny).restart_jobs(data)) == 28 - 1
 
 
 def test_npz_mapping_is_accepted(model, walk, tmp_path):

@@ -51,10 +51,13 @@ COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
 #: Joint moments M (N, 4), N m, and tip forces F (N, 4), N, in column order (`bipedsym.model.equations`).
 MOMENTS = ("M_L1", "M_R1", "M_L2", "M_R2")
 FORCES = ("F_Lx", "F_Ly", "F_Rx", "F_Ry")
-#: Column names of each signal: those of a data set, and "JtF", the tip forces as generalised forces
-#: J(q[k-1])^T F[k-lag] on each coordinate (J the leg tips' Jacobian, `bipedsym.model.foot_jacobian`).
+#: Column names of each signal: those of a data set; "JtF", the tip forces as generalised forces
+#: J(q[k-1])^T F[k-lag] on each coordinate (J the leg tips' Jacobian, `bipedsym.model.foot_jacobian`);
+#: and "tip", each leg tip's height above the ground beneath it, h_L, h_R (m: the tip's y less the
+#: terrain's height at its x), and its vertical velocity, yd_L, yd_R (m/s), from q and q' at k-lag and
+#: the data's terrain (`bipedsym.model.foot_positions`, `bipedsym.sim.ground.Terrain.height`).
 SIGNALS = {"q": COORDINATES, "qd": tuple(f"{c}_dot" for c in COORDINATES), "M": MOMENTS, "F": FORCES,
-           "JtF": tuple(f"JtF_{c}" for c in COORDINATES)}
+           "JtF": tuple(f"JtF_{c}" for c in COORDINATES), "tip": ("h_L", "h_R", "yd_L", "yd_R")}
 #: Arrays of a walking data set and the trailing shape of each (t is (N,)).
 DATA_SHAPES = {"t": (), "q": (7,), "qd": (7,), "M": (4,), "F": (4,), "contact": (2,)}
 #: Evaluation windows (lo, hi] in seconds.
@@ -68,13 +71,14 @@ class Input:
 
     Parameters
     ----------
-    signal : {"q", "qd", "M", "F", "JtF"}
+    signal : {"q", "qd", "M", "F", "JtF", "tip"}
     column : str
         Column name (`SIGNALS`), e.g. "alpha" for q, "alpha_dot" for qd, "M_L1" for M, "JtF_alpha"
-        for the generalised tip force on alpha.
+        for the generalised tip force on alpha, "h_L" for the left tip's height above the ground.
     lag : int >= 0
         Samples back from the predicted sample k: 0 is the interval mean M[k] or F[k] (in-interval),
-        1 is k-1. For JtF the lag is that of F; J is always taken at q[k-1].
+        1 is k-1. For JtF the lag is that of F; J is always taken at q[k-1]. The tips' heights and
+        velocities are functions of the state (and the terrain), so, like q, lag >= 1.
     """
 
     signal: str
@@ -89,7 +93,7 @@ class Input:
                              f"signal {self.signal!r}")
         if isinstance(self.lag, bool) or int(self.lag) != self.lag or self.lag < 0:
             raise ValueError(f"lag == {self.lag!r}, must be an integer >= 0")
-        if self.lag == 0 and self.signal in ("q", "qd"):
+        if self.lag == 0 and self.signal in ("q", "qd", "tip"):
             raise ValueError(f"{self.signal}.{self.column} at lag 0 is the target itself; lag must be >= 1")
 
     @property

@@ -11,6 +11,9 @@ Per step k = start+1 .. start+steps, for every start:
    generalised forces J(q[k-1])^T F[k-lag] (JtF inputs), J the leg tips' Jacobian at the predicted
    q[k-1], by the generated CasADi function ``foot_jacobian`` code-generated to C
    (`bipedsym.model.backends`; the robot's parameters are its input, so one library serves every robot);
+   the tips' heights above the ground and vertical velocities at k-1 (tip inputs) from the generated
+   ``foot_positions`` and J at the predicted state, the ground's height by a binary search of the
+   terrain's points handed to the call;
 2. the fused network d = W2 tanh(W1 x + b1) + b2, the normalisation folded into the weights
    (`bipedsym.learn.state_model._Fused`): W1 stored input-major (I, H), the hidden units' sums
    (up to 128 at once) kept in vector registers through one pass over the inputs, each sum in input
@@ -209,21 +212,35 @@ VINLINE void fused(int I, int H, int O, const double* w1t, const double* b1, con
 
 typedef long long int casadi_int;
 int foot_jacobian(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int foot_positions(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 
 typedef struct {
   int n_in, n_hidden, n_out, n_state, mode, width;
-  int n_plain, n_jtf, f_col, _pad;
+  int n_plain, n_jtf, f_col, n_tip;
   double dt;
   const double *w1, *b1, *w2, *b2, *robot;
-  const int *plain_pos, *plain_col, *plain_lag, *jtf_pos, *jtf_coord, *jtf_lag;
+  const int *plain_pos, *plain_col, *plain_lag, *jtf_pos, *jtf_coord, *jtf_lag, *tip_pos, *tip_which;
 } rollout_model;
+
+/* The ground's height at x: the polyline g (n >= 2 points x0 y0 x1 y1 ..., x increasing) on the
+   segment under x, the end segments extended (`bipedsym.sim.ground.Terrain.height`'s operations). */
+static double ground_height(const double* g, long n, double x) {
+  long lo = 0, hi = n - 1; /* the last i with x_i <= x, in [0, n - 2] */
+  while (hi - lo > 1) {
+    const long mid = lo + (hi - lo) / 2;
+    if (g[2 * mid] <= x) lo = mid; else hi = mid;
+  }
+  const double x0 = g[2 * lo], y0 = g[2 * lo + 1], x1 = g[2 * lo + 2], y1 = g[2 * lo + 3];
+  return y0 + (y1 - y0) * (x - x0) / (x1 - x0);
+}
 
 /* For each of n_starts starts: steps rows of the state (n_state each) into out, row i the
    prediction of sample start + 1 + i. S (n_rows, width) the recorded rows; state columns
-   0 .. n_state-1 of rows after the start come from out. Returns 0, 1 if a start leaves too few
-   rows back for the lags or forward for the steps, 2 if foot_jacobian failed. */
+   0 .. n_state-1 of rows after the start come from out; ground (n_ground, 2) the terrain's points
+   (for the tip inputs). Returns 0, 1 if a start leaves too few rows back for the lags or forward
+   for the steps, 2 if foot_jacobian or foot_positions failed. */
 int KNAME(rollout)(const rollout_model* m, const double* S, long n_rows, long n_starts, const long* starts,
-                   long steps, double* out) {
+                   long steps, const double* ground, long n_ground, double* out) {
   const int I = m->n_in, H = m->n_hidden, ns = m->n_state, W = m->width;
   int max_lag = 1;
   for (int j = 0; j < m->n_plain; ++j) max_lag = m->plain_lag[j] > max_lag ? m->plain_lag[j] : max_lag;
@@ -243,10 +260,27 @@ int KNAME(rollout)(const rollout_model* m, const double* S, long n_rows, long n_
         const int c = m->plain_col[j];
         x[m->plain_pos[j]] = c < ns && r > start ? o[(r - start - 1) * ns + c] : S[r * W + c];
       }
-      if (m->n_jtf) {
+      if (m->n_jtf || m->n_tip) {
         const double* arg[2] = {prev, m->robot};
         double* res[1] = {J};
         if (foot_jacobian(arg, res, 0, wj, 0)) return 2;
+      }
+      if (m->n_tip) { /* the tips' heights above the ground and vertical velocities (J q') at k-1 */
+        double P[4], tip[4];
+        const double* arg[2] = {prev, m->robot};
+        double* res[1] = {P};
+        if (foot_positions(arg, res, 0, wj, 0)) return 2;
+        const double* qd = prev + ns / 2;
+        tip[0] = P[1] - ground_height(ground, n_ground, P[0]);
+        tip[1] = P[3] - ground_height(ground, n_ground, P[2]);
+        for (int side = 0; side < 2; ++side) {
+          double v = 0.0;
+          for (int c = 0; c < 7; ++c) v += J[4 * c + 2 * side + 1] * qd[c];
+          tip[2 + side] = v;
+        }
+        for (int j = 0; j < m->n_tip; ++j) x[m->tip_pos[j]] = tip[m->tip_which[j]];
+      }
+      if (m->n_jtf) {
         for (int j = 0; j < m->n_jtf; ++j) {
           const double* F = S + (k - m->jtf_lag[j]) * W + m->f_col;
           const double* Jc = J + 4 * m->jtf_coord[j]; /* column-major (4, 7): column c is d tips / d q_c */
@@ -275,9 +309,12 @@ _DISPATCH_C = r"""
    AVX2 + FMA one where it has both, else generic x86-64. The two AVX copies contract products and
    sums to FMA and give the same bits; the generic one (no FMA) differs from them in the last bits. */
 struct rollout_model;
-int rollout_base(const struct rollout_model*, const double*, long, long, const long*, long, double*);
-int rollout_avx2(const struct rollout_model*, const double*, long, long, const long*, long, double*);
-int rollout_avx512(const struct rollout_model*, const double*, long, long, const long*, long, double*);
+int rollout_base(const struct rollout_model*, const double*, long, long, const long*, long, const double*, long,
+                 double*);
+int rollout_avx2(const struct rollout_model*, const double*, long, long, const long*, long, const double*, long,
+                 double*);
+int rollout_avx512(const struct rollout_model*, const double*, long, long, const long*, long, const double*, long,
+                   double*);
 void tanh_array_base(long, const double*, double*);
 void tanh_array_avx2(long, const double*, double*);
 void tanh_array_avx512(long, const double*, double*);
@@ -297,10 +334,10 @@ static int level(void) {
 }
 int rollout_isa(void) { return level(); }
 int rollout(const struct rollout_model* m, const double* S, long n_rows, long n_starts, const long* starts,
-            long steps, double* out) {
+            long steps, const double* ground, long n_ground, double* out) {
   const int l = level();
   return (l == 2 ? rollout_avx512 : l == 1 ? rollout_avx2 : rollout_base)(m, S, n_rows, n_starts, starts, steps,
-                                                                          out);
+                                                                          ground, n_ground, out);
 }
 void tanh_array(long n, const double* z, double* out) {
   const int l = level();
@@ -323,10 +360,11 @@ _HINT = "; rollouts fall back to their NumPy loops"
 
 class _Model(ctypes.Structure):
     _fields_ = [(name, ctypes.c_int) for name in ("n_in", "n_hidden", "n_out", "n_state", "mode", "width", "n_plain",
-                                                 "n_jtf", "f_col", "_pad")] + \
+                                                 "n_jtf", "f_col", "n_tip")] + \
                [("dt", ctypes.c_double)] + \
                [(name, ctypes.c_void_p) for name in ("w1", "b1", "w2", "b2", "robot", "plain_pos", "plain_col",
-                                                    "plain_lag", "jtf_pos", "jtf_coord", "jtf_lag")]
+                                                    "plain_lag", "jtf_pos", "jtf_coord", "jtf_lag", "tip_pos",
+                                                    "tip_which")]
 
 
 def _x86() -> bool:
@@ -334,23 +372,25 @@ def _x86() -> bool:
 
 
 def build() -> ctypes.CDLL:
-    """Compile the rollout kernel and the generated ``foot_jacobian`` (cached, `bipedsym.cbuild`) for
-    the current build; returns them loaded. Raises RuntimeError when no C compiler works."""
+    """Compile the rollout kernel and the generated ``foot_jacobian`` and ``foot_positions`` (cached,
+    `bipedsym.cbuild`) for the current build; returns them loaded. Raises RuntimeError when no C compiler works."""
     import casadi as ca
 
     from bipedsym.model import backends
 
-    jac = backends.casadi_function("foot_jacobian")
-    if jac.sz_w() > 64 or jac.sz_iw() > 0 or jac.sz_arg() > 2 or jac.sz_res() > 1:
-        raise RuntimeError(f"the generated foot_jacobian needs more work space ({jac.sz_w()} reals, {jac.sz_iw()} "
-                           f"integers) than the rollout kernel provides")
+    funs = [backends.casadi_function(name) for name in ("foot_jacobian", "foot_positions")]
+    for f in funs:
+        if f.sz_w() > 64 or f.sz_iw() > 0 or f.sz_arg() > 2 or f.sz_res() > 1:
+            raise RuntimeError(f"the generated {f.name()} needs more work space ({f.sz_w()} reals, {f.sz_iw()} "
+                               f"integers) than the rollout kernel provides")
     dispatched = build_mode() == "portable" and _x86()
 
     def write_sources(tmp: Path) -> list[Path]:
-        cg = ca.CodeGenerator("foot_jacobian.c", {"with_header": False, "casadi_real": "double"})
-        cg.add(jac)
+        cg = ca.CodeGenerator("tips.c", {"with_header": False, "casadi_real": "double"})
+        for f in funs:
+            cg.add(f)
         cg.generate(str(tmp) + os.sep)
-        sources = [tmp / "foot_jacobian.c"]
+        sources = [tmp / "tips.c"]
         if dispatched:
             (tmp / "rollout_kernel.h").write_text(_KERNEL_C)
             for name, text in (("base.c", _BASE_C), ("avx2.c", _AVX2_C), ("avx512.c", _AVX512_C),
@@ -374,7 +414,7 @@ def _library(mode: str) -> ctypes.CDLL:
     lib = build()
     lib.rollout.restype = ctypes.c_int
     lib.rollout.argtypes = [ctypes.POINTER(_Model), ctypes.c_void_p, ctypes.c_long, ctypes.c_long, ctypes.c_void_p,
-                            ctypes.c_long, ctypes.c_void_p]
+                            ctypes.c_long, ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p]
     lib.tanh_array.restype = None
     lib.tanh_array.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p]
     lib.rollout_isa.restype = ctypes.c_int
@@ -497,14 +537,20 @@ class CompiledRollout:
         Columns of the stacked rows.
     f_col : int
         First of the four tip-force columns (after the state's), for the JtF inputs.
+    tip : (positions, which), optional
+        x[positions[j]] = the leg tips' [h_L, h_R, yd_L, yd_R][which[j]] at k-1 (`SIGNALS["tip"]` of
+        `bipedsym.learn.evaluation`: heights above the ground, from ``foot_positions`` at q[k-1] and
+        the terrain handed to `run`, and vertical velocities J(q[k-1]) q'[k-1]); needs `robot` and a
+        state of (q, q') (n_state 14).
     robot : array (13,), optional
-        The robot's parameters (`bipedsym.model.params.Params.as_array`), for the JtF inputs.
+        The robot's parameters (`bipedsym.model.params.Params.as_array`), for the JtF and tip inputs.
     dt : float
         Sample interval (the "increment" update), s.
     """
 
     def __init__(self, W1, b1, W2, b2, *, n_state: int, mode: str, plain: Sequence, width: int,
-                 jtf: Sequence | None = None, f_col: int = 0, robot=None, dt: float = 0.0):
+                 jtf: Sequence | None = None, tip: Sequence | None = None, f_col: int = 0, robot=None,
+                 dt: float = 0.0):
         W1, W2 = np.asarray(W1, dtype=float), np.asarray(W2, dtype=float)
         H, n_in = W1.shape
         n_out = W2.shape[0]
@@ -529,7 +575,13 @@ class CompiledRollout:
         jtf_pos, jtf_coord, jtf_lag = _index_triple(jtf or ([], [], []), "jtf")
         if len(jtf_pos) and (robot is None or np.shape(robot) != (13,) or n_state < 7):
             raise ValueError("JtF inputs need the robot (13,) and q among the state columns")
-        used = np.concatenate([plain_pos, jtf_pos])
+        tip_pos, tip_which, _ = _index_triple((*tip, [1] * len(tip[0])) if tip else ([], [], []), "tip")
+        if len(tip_pos) and (robot is None or np.shape(robot) != (13,) or n_state != 14):
+            raise ValueError("tip inputs need the robot (13,) and a state of (q, q'), 14 columns")
+        if ((tip_which < 0) | (tip_which > 3)).any():
+            raise ValueError(f"tip inputs {tip_which.tolist()}: each must be 0-3 (h_L, h_R, yd_L, yd_R)")
+        self.n_tip = len(tip_pos)
+        used = np.concatenate([plain_pos, jtf_pos, tip_pos])
         if sorted(used.tolist()) != list(range(n_in)):
             raise ValueError(f"the input positions {sorted(used.tolist())} do not cover the {n_in} inputs once each")
         lags = np.concatenate([plain_lag, jtf_lag])
@@ -542,15 +594,18 @@ class CompiledRollout:
                              f"{plain_lag.tolist()}): the state enters at lags >= 1")
         self.max_lag = max(1, int(lags.max(initial=0)))
         self._robot = np.zeros(13) if robot is None else np.ascontiguousarray(robot, dtype=float)
-        self._ints = (plain_pos, plain_col, plain_lag, jtf_pos, jtf_coord, jtf_lag)
-        self._model = _Model(n_in, hp, n_out, n_state, MODES[mode], width, len(plain_pos), len(jtf_pos), f_col, 0,
+        self._ints = (plain_pos, plain_col, plain_lag, jtf_pos, jtf_coord, jtf_lag, tip_pos, tip_which)
+        self._model = _Model(n_in, hp, n_out, n_state, MODES[mode], width, len(plain_pos), len(jtf_pos), f_col,
+                             self.n_tip,
                              float(dt), *(a.ctypes.data for a in (self._w1, self._b1, self._w2, self._b2, self._robot,
                                                                   *self._ints)))
         self._lib = library()
 
-    def run(self, S: np.ndarray, starts, steps: int) -> np.ndarray:
+    def run(self, S: np.ndarray, starts, steps: int, ground=None) -> np.ndarray:
         """Rollouts (n_starts, steps, n_state) from each start of `starts`: row i the prediction of
-        sample start + 1 + i. S (N, width) float64: the recorded rows (not changed)."""
+        sample start + 1 + i. S (N, width) float64: the recorded rows (not changed); `ground`
+        (n, 2) the terrain's points, x increasing (`bipedsym.sim.ground.Terrain.points`), for the
+        tip inputs."""
         S = np.ascontiguousarray(S, dtype=np.float64)
         starts = np.ascontiguousarray(np.atleast_1d(starts), dtype=np.int64)
         if S.ndim != 2 or S.shape[1] != self.width:
@@ -558,12 +613,24 @@ class CompiledRollout:
         if not isinstance(steps, int | np.integer) or not 1 <= steps <= len(S):
             raise ValueError(f"steps == {steps!r}, must be an integer in [1, {len(S)}] (the rows of S)")
         out = np.empty((len(starts), steps, self.n_state))
-        self.run_into(S, starts, steps, out)
+        if ground is not None:
+            ground = np.ascontiguousarray(ground, dtype=np.float64)
+        self.run_into(S, starts, steps, out, ground)
         return out
 
-    def run_into(self, S: np.ndarray, starts: np.ndarray, steps: int, out: np.ndarray) -> None:
-        """`run` into a preallocated out (n_starts, steps, n_state) float64: S (N, width) float64 and
-        starts (int64), C-contiguous, as `run` makes them (checked, not converted: C reads them raw)."""
+    def run_into(self, S: np.ndarray, starts: np.ndarray, steps: int, out: np.ndarray,
+                 ground: np.ndarray | None = None) -> None:
+        """`run` into a preallocated out (n_starts, steps, n_state) float64: S (N, width) float64,
+        starts (int64) and ground (n, 2) float64, C-contiguous, as `run` makes them (checked, not
+        converted: C reads them raw)."""
+        if self.n_tip or ground is not None:
+            if not (isinstance(ground, np.ndarray) and ground.dtype == np.float64 and ground.flags.c_contiguous
+                    and ground.ndim == 2 and ground.shape[1] == 2 and len(ground) >= 2):
+                raise ValueError("run_into: the tip inputs need ground, the terrain's points as a C-contiguous "
+                                 f"float64 array (n, 2) with n >= 2, got {type(ground).__name__} "
+                                 f"{getattr(ground, 'shape', '')}")
+            if not (np.isfinite(ground).all() and (np.diff(ground[:, 0]) > 0).all()):
+                raise ValueError("run_into: ground must be finite points with strictly increasing x")
         for name, a, dtype in (("S", S, np.float64), ("starts", starts, np.int64), ("out", out, np.float64)):
             if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.flags.c_contiguous):
                 raise ValueError(f"run_into: {name} must be a C-contiguous {np.dtype(dtype).name} array")
@@ -575,7 +642,8 @@ class CompiledRollout:
             raise ValueError(f"starts {starts.min(initial=0)}..{starts.max(initial=0)} with {steps} steps do not fit "
                              f"{len(S)} rows and lags of {self.max_lag}, or out is not ({len(starts)}, {steps}, "
                              f"{self.n_state})")
+        g, n_g = (ground.ctypes.data, len(ground)) if ground is not None else (None, 0)
         err = self._lib.rollout(ctypes.byref(self._model), S.ctypes.data, len(S), len(starts), starts.ctypes.data,
-                                steps, out.ctypes.data)
+                                steps, g, n_g, out.ctypes.data)
         if err:
             raise RuntimeError(f"the compiled rollout failed (code {err})")

@@ -21,9 +21,11 @@ weight or one reverse pass per residual, and J^T J of 1e5 x 5000^2 = 2.5e12 mult
 epoch; one Adam iteration costs one rollout and its backward pass. `fit` records both costs as
 measured on the problem (`lm_epoch_estimate_s`, `adam_iteration_s`).
 
-The tip forces' generalised forces J(q[k-1])^T F[k] use the model's own q[k-1] in the rollout;
-during training J is evaluated on the rolled-out q but not differentiated (the J^T F inputs count
-as constants of each step), which leaves out a small part of the gradient.
+The tip forces' generalised forces J(q[k-1])^T F[k] and the tips' heights above the ground and
+vertical velocities use the model's own state at k-1 in the rollout. During training J is
+evaluated on the rolled-out q but not differentiated (the J^T F inputs count as constants of each
+step), which leaves out a small part of the gradient; the tips' inputs, which change quickly with
+q, are differentiated to first order (`tip_signals` with ``gradient``: d h / d q = J_y - slope J_x).
 
 The API is the state model's (`predict`, `predict_state`, `rollout`, `rollout_state`, `inputs`,
 `to_casadi`), inherited; `save`/`load` write one folder (networks.npz + state_model.json).
@@ -51,6 +53,7 @@ from bipedsym.learn.state_model import (
     _StepModel,
     joint_weights,
     read_folder,
+    tip_signals,
     write_folder,
 )
 
@@ -154,8 +157,8 @@ class RolloutModel(_StepModel):
         self._check_hyper()
         t0 = time.perf_counter()
         if init is None:
-            init = StateModel("in_interval", hidden=START_HIDDEN, seed=self.seed).fit(data, workers=workers,
-                                                                                      params=params)
+            start = StateModel("in_interval", hidden=START_HIDDEN, restarts={}, seed=self.seed)
+            init = start.fit(data, workers=workers, params=params)
         if init.variant != self.variant or not hasattr(init, "nets_"):
             raise ValueError(f"init must be a fitted StateModel of the {self.variant!r} variant, got "
                              f"{type(init).__name__} {getattr(init, 'variant', None)!r}")
@@ -171,9 +174,10 @@ class RolloutModel(_StepModel):
         scale_t = torch.from_numpy(scale)
         opt = torch.optim.Adam(list(weights.values()), lr=self.lr)
         layout = self._layout()
+        ground = arrays.get("terrain")
 
         def loss_of(idx, horizon):
-            return self._rollout_loss(S, idx, horizon, weights, fixed, scale_t, layout)
+            return self._rollout_loss(S, idx, horizon, weights, fixed, scale_t, layout, ground)
 
         with torch.no_grad():
             best_val = float(loss_of(val_starts, steps)) if len(val_starts) else math.inf
@@ -201,7 +205,7 @@ class RolloutModel(_StepModel):
                 if horizon == steps and val < best_val:
                     best_val, best = val, {k: v.detach().clone() for k, v in weights.items()}
         self.adam_iteration_s_ = (time.perf_counter() - t_iter) / self.iterations
-        self.lm_epoch_estimate_s_ = self._lm_cost(S, starts, steps, weights, fixed, scale_t, layout)
+        self.lm_epoch_estimate_s_ = self._lm_cost(S, starts, steps, weights, fixed, scale_t, layout, ground)
         for k in _TRAINED:
             joint[k] = best[k].numpy().copy()
         self.joint_ = joint
@@ -233,11 +237,12 @@ class RolloutModel(_StepModel):
         span = q[rows][:, cols].max(axis=0) - q[rows][:, cols].min(axis=0)
         return cand[:len(cand) - n_val], cand[len(cand) - n_val:], np.where(span > 0, span, 1.0)
 
-    def _rollout_loss(self, S, starts, horizon, weights, fixed, scale, layout):
-        """Mean squared rollout error (normalised by each coordinate's range) of the starts, torch."""
+    def _rollout_loss(self, S, starts, horizon, weights, fixed, scale, layout, ground=None):
+        """Mean squared rollout error (normalised by each coordinate's range) of the starts, torch;
+        `ground` the terrain's points for the tip inputs."""
         import torch
 
-        pos, cols, lags, jtf = layout
+        pos, cols, lags, jtf, tip = layout
         idx = torch.from_numpy(np.asarray(starts, dtype=np.int64))
         state_cols = cols < 14  # inputs taken from the (rolled-out) state
         n_in = len(self.inputs)
@@ -254,13 +259,22 @@ class RolloutModel(_StepModel):
             parts = [None] * n_in
             for p_, c_, l_, st in zip(pos.tolist(), cols.tolist(), lags.tolist(), state_cols.tolist(), strict=True):
                 parts[p_] = history[-l_][:, c_] if st else S[k - l_, c_]
-            if jtf:
+            if jtf or tip[0]:
                 q_prev = history[-1][:, :7]
-                J = torch.from_numpy(_foot_jacobian(q_prev.detach().numpy(), self.robot_))
+                J_np = _foot_jacobian(q_prev.detach().numpy(), self.robot_)
+                J = torch.from_numpy(J_np)
                 for lag, (where, coords) in jtf.items():
                     gen = torch.einsum("nij,ni->nj", J[:, :, coords], S[k - lag, 18:22])
                     for w, n in enumerate(where):
                         parts[n] = gen[:, w]
+                if tip[0]:  # the values, and their first-order dependence on the rolled-out state
+                    prev = history[-1]
+                    values, G = tip_signals(prev[:, :7].detach().numpy(), prev[:, 7:].detach().numpy(), J_np,
+                                            self.robot_, ground, gradient=True)
+                    tips = torch.from_numpy(values) + torch.einsum("nij,nj->ni", torch.from_numpy(G),
+                                                                   prev - prev.detach())
+                    for n, c in zip(*tip, strict=True):
+                        parts[n] = tips[:, c]
             x = torch.stack(parts, dim=1)
             xn = (x - o) * g - 1.0
             yn = torch.tanh(xn @ W1.T + b1) @ W2.T + b2
@@ -274,7 +288,7 @@ class RolloutModel(_StepModel):
             total = total + (err * err).mean()
         return total / horizon
 
-    def _lm_cost(self, S, starts, steps, weights, fixed, scale, layout) -> float:
+    def _lm_cost(self, S, starts, steps, weights, fixed, scale, layout, ground=None) -> float:
         """Measured estimate of one LM epoch on this problem, s: the Jacobian of all residuals
         (one forward-mode directional derivative per weight, timed on 5 and scaled) plus J^T J
         (residuals x weights^2 multiply-adds at the rate of one timed matrix product)."""
@@ -285,7 +299,7 @@ class RolloutModel(_StepModel):
         t0 = time.perf_counter()
         with torch.no_grad():
             for _ in range(2):
-                self._rollout_loss(S, starts, steps, weights, fixed, scale, layout)
+                self._rollout_loss(S, starts, steps, weights, fixed, scale, layout, ground)
         forward = (time.perf_counter() - t0) / 2
         a = np.random.default_rng(0).standard_normal((2000, 500))
         t0 = time.perf_counter()
@@ -355,7 +369,7 @@ def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
     t0 = time.perf_counter()
     state = StateModel("in_interval", seed=seed)
     causal = StateModel("causal", seed=seed)
-    start = StateModel("in_interval", hidden=START_HIDDEN, seed=seed)  # the rollout model's start
+    start = StateModel("in_interval", hidden=START_HIDDEN, restarts={}, seed=seed)  # the rollout model's start
     models = (state, causal, start)
     jobs = [m.restart_jobs(data) for m in models]
     # the start shares all but two networks with `state` (same inputs, output, size and seed: the

@@ -16,14 +16,29 @@ integration, and x0 and y0 stay out of the inputs: the model does not depend on 
 Two input sets (`VARIANTS`), labelled as `bipedsym.learn.evaluation.Input`:
 
 ``"in_interval"``
-    alpha .. gamma_R and q' at k-1, M[k], M[k-1], and the tip forces F[k], F[k-1] as generalised
-    forces on the five angles, J(q[k-1])^T F (30 inputs; J the leg tips' Jacobian,
-    `bipedsym.model.foot_jacobian`, from the robot's recorded geometry). M[k] and F[k] are the
-    means over the very interval being predicted (`bipedsym.sim.run`): fine for replaying
-    recorded data, not available to a simulator that has to choose them.
+    alpha .. gamma_R and q' at k-1, M[k], M[k-1], the tip forces F[k], F[k-1] as generalised
+    forces on the five angles, J(q[k-1])^T F (J the leg tips' Jacobian,
+    `bipedsym.model.foot_jacobian`, from the robot's recorded geometry), and the tips (below) at
+    k-1 (34 inputs). M[k] and F[k] are the means over the very interval being predicted
+    (`bipedsym.sim.run`): fine for replaying recorded data, not available to a simulator that has
+    to choose them.
 ``"causal"``
     everything known before sample k: alpha .. gamma_R and q' at k-1, q' at k-2, M and F at k-1
-    and k-2 (35 inputs).
+    and k-2, and the tips at k-1 (39 inputs).
+
+The tips: each leg tip's height above the ground beneath it and its vertical velocity at k-1
+(`tip_signals`: the generated foot kinematics and the data's terrain, ``data["terrain"]``), what
+says whether and how hard a tip lands within the interval. The knees' one-step errors lay within
+a few samples of the touch-downs (75-90 % of their squared error); with these inputs (knee
+networks alone, 10 units, three initialisations, unseen seeds 1-3, walking 3-20 s / rough 20-60 s)
+the causal knees rose from 13-14x/10-12x persistence to 13-25x/9-20x (19-25x walking in five of
+six fits), and their error no longer gathers at the touch-downs (33-41 % of it within +-3 samples
+of a contact change, which hold 28 % of the rows). What limits the causal knees now is M[k]:
+given it as well, they reach 44-88x. The PD law runs inside the interval (0.5 ms) on a knee whose
+in-loop damping relaxes its velocity in ~0.7 ms (kd_knee 2 N m s/rad on ~1.4e-3 kg m^2), so
+q[k] depends on the moment the interval applies more than on q'[k-1]. In-interval, the knees
+rose from 72-92x/44-66x (6 units) to 91-143x/39-83x (10 units; the rough ratio still varies with
+the initialisation).
 
 Why J^T F and not F: a touch-down's force acts on the angles through the leg's geometry, a
 product of F and functions of q that a 10-neuron tanh network approximates poorly over the range
@@ -103,7 +118,7 @@ import time
 import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -159,20 +174,25 @@ _JTF_ANGLES = tuple(f"JtF_{c}" for c in ANGLES)
 #: The input sets, by variant name.
 VARIANTS: dict[str, tuple[Input, ...]] = {
     "in_interval": _inputs([("q", ANGLES, 1), ("qd", SIGNALS["qd"], 1), ("M", SIGNALS["M"], 0),
-                            ("M", SIGNALS["M"], 1), ("JtF", _JTF_ANGLES, 0), ("JtF", _JTF_ANGLES, 1)]),
+                            ("M", SIGNALS["M"], 1), ("JtF", _JTF_ANGLES, 0), ("JtF", _JTF_ANGLES, 1),
+                            ("tip", SIGNALS["tip"], 1)]),
     "causal": _inputs([("q", ANGLES, 1), ("qd", SIGNALS["qd"], 1), ("qd", SIGNALS["qd"], 2),
                        ("M", SIGNALS["M"], 1), ("M", SIGNALS["M"], 2), ("F", SIGNALS["F"], 1),
-                       ("F", SIGNALS["F"], 2)]),
+                       ("F", SIGNALS["F"], 2), ("tip", SIGNALS["tip"], 1)]),
 }
 #: Candidate hidden sizes of the q networks by variant and coordinate (`StateModel`'s default): the
 #: larger networks only where the one-step targets needed them, one candidate where the validation's
 #: choice between 6 and 10 was always the same (module docstring, "Hidden sizes").
 HIDDEN: dict[str, dict[str, tuple[int, ...]]] = {
     "in_interval": {"x0": (6,), "y0": (10,), "alpha": (14,), "beta_L": (10,), "beta_R": (14,),
-                    "gamma_L": (6,), "gamma_R": (10,)},
+                    "gamma_L": (10,), "gamma_R": (10,)},
     "causal": {"x0": (6,), "y0": (10,), "alpha": (6,), "beta_L": (10,), "beta_R": (10,), "gamma_L": (10,),
                "gamma_R": (10,)},
 }
+#: Initialisations of the q networks by variant and coordinate (`StateModel`'s default; the others
+#: take `n_restarts`, 1): alpha's 14-unit in-interval network lands far from its best in one
+#: initialisation of three (module docstring, "Hidden sizes"), and the validation loss picks it out.
+RESTARTS: dict[str, dict[str, int]] = {"in_interval": {"alpha": 3}, "causal": {}}
 FORMAT = "bipedsym.StateModel/1"
 MANIFEST = "state_model.json"
 WEIGHTS = "networks.npz"
@@ -181,6 +201,72 @@ _ONE = np.ones(1)
 #: The compiled rollout of each fused network (`_StepModel._compiled_rollout`), kept beside the model,
 #: which stays picklable: (dt and robot it was built for, kernel).
 _KERNELS: weakref.WeakKeyDictionary[_Fused, tuple[tuple, Any]] = weakref.WeakKeyDictionary()
+
+
+class _Layout(NamedTuple):
+    """Where a model's inputs come from: x[pos] = S[k - lags, cols] for the plain ones (S the stacked
+    rows); per F lag the (positions, coordinates) of the JtF ones; the (positions, columns of
+    `tip_signals`) of the tip ones."""
+
+    pos: np.ndarray
+    cols: np.ndarray
+    lags: np.ndarray
+    jtf: dict[int, tuple[list, list]]
+    tip: tuple[list, list]
+
+
+def tip_signals(q: np.ndarray, qd: np.ndarray, J: np.ndarray, robot: np.ndarray, ground: np.ndarray, *,
+                gradient: bool = False):
+    """The leg tips' [h_L, h_R, yd_L, yd_R], (n, 4): heights above the ground beneath them, m (the
+    tip's y less the terrain's height at its x), and vertical velocities, m/s (rows y_L, y_R of
+    J q'), of the states q, qd (n, 7), J (n, 4, 7) the tips' Jacobian at q, `ground` the terrain's
+    points (m, 2) (`terrain_points`). The compiled rollout computes the same
+    (`bipedsym.learn.rollout_kernel`).
+
+    With `gradient`, also their derivatives by (q, q'), (n, 4, 14), to first order in J: the
+    heights' J_y - slope J_x (the ground's slope under the tip), the velocities' J_y by q' (their
+    term dJ/dq q' left out); what the rollout model's training back-propagates through."""
+    from bipedsym.model import backends
+    from bipedsym.sim.ground import line_height
+
+    P = backends.numpy_function("foot_positions")(q, robot)  # (n, 4): x_L, y_L, x_R, y_R
+    x = P[:, [0, 2]]
+    i = np.clip(np.searchsorted(ground[:, 0], x, side="right") - 1, 0, len(ground) - 2)
+    x0, y0, x1, y1 = ground[i, 0], ground[i, 1], ground[i + 1, 0], ground[i + 1, 1]
+    out = np.empty((len(q), 4))
+    out[:, :2] = P[:, [1, 3]] - line_height(x, x0, y0, x1, y1)
+    out[:, 2:] = np.einsum("nij,nj->ni", J[:, [1, 3], :], qd)
+    if not gradient:
+        return out
+    slope = (y1 - y0) / (x1 - x0)  # (n, 2)
+    G = np.zeros((len(q), 4, 14))
+    G[:, :2, :7] = J[:, [1, 3], :] - slope[:, :, None] * J[:, [0, 2], :]
+    G[:, 2:, 7:] = J[:, [1, 3], :]
+    return out, G
+
+
+def terrain_points(data, who: str = "this model") -> np.ndarray:
+    """The terrain's points (m, 2), m, of a data set: ``data["terrain"]`` or ``data.terrain``
+    (points, or a `bipedsym.sim.ground.Terrain`), as the polyline `bipedsym.sim.ground.Terrain`
+    makes of them (validated: finite, x strictly increasing). Raises ValueError when absent."""
+    from bipedsym.sim.ground import Terrain
+
+    if hasattr(data, "keys") and "terrain" in data.keys():
+        raw = data["terrain"]
+    else:
+        raw = getattr(data, "terrain", None)
+    if raw is None:
+        have = sorted(data.keys()) if hasattr(data, "keys") else type(data).__name__
+        raise ValueError(f"data has no terrain (has {have}): {who} takes the leg tips' heights above the ground "
+                         f"as inputs, so it needs the ground's points, data['terrain'] (m, 2), as a walking data "
+                         f"set stores them (np.load('data/walk.npz')); for a simulated run pass "
+                         f"dict(t=run.t, q=run.q, qd=run.qd, M=run.M, F=run.F, terrain=terrain.points)")
+    if isinstance(raw, Terrain):
+        return raw.points
+    try:
+        return Terrain(raw).points
+    except ValueError as exc:
+        raise ValueError(f"data['terrain']: {exc}") from None
 
 
 def _stacked(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -284,27 +370,44 @@ class _StepModel:
         """Largest lag of the inputs (and 1, for the state at k-1): the first predicted row."""
         return max(1, *(i.lag for i in self.inputs))
 
-    def _layout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, tuple[list, list]]]:
-        """Where each input comes from: (positions, stacked columns, lags) of the plain ones, and
-        per F lag the (positions, coordinates) of the JtF ones."""
-        plain = [(n, _OFFSET[i.signal] + i.index, i.lag) for n, i in enumerate(self.inputs) if i.signal != "JtF"]
+    def _layout(self) -> _Layout:
+        """Where each input comes from (`_Layout`)."""
+        plain = [(n, _OFFSET[i.signal] + i.index, i.lag) for n, i in enumerate(self.inputs)
+                 if i.signal not in ("JtF", "tip")]
         pos, cols, lags = (np.array(v, dtype=int) for v in zip(*plain, strict=True))
         jtf: dict[int, tuple[list, list]] = {}
+        tip: tuple[list, list] = ([], [])
         for n, i in enumerate(self.inputs):
             if i.signal == "JtF":
                 jtf.setdefault(i.lag, ([], []))[0].append(n)
                 jtf[i.lag][1].append(i.index)
-        return pos, cols, lags, jtf
+            elif i.signal == "tip":
+                if i.lag != 1:  # the compiled rollout computes them from the state at k-1 only
+                    raise ValueError(f"tip input {i.label}: the tips' inputs are taken at lag 1")
+                tip[0].append(n)
+                tip[1].append(i.index)
+        return _Layout(pos, cols, lags, jtf, tip)
 
-    def _features(self, S: np.ndarray, k: np.ndarray, layout=None) -> np.ndarray:
-        """Inputs X (n, F) of the target rows k (n,) of the stacked data S (N, 22); trusts its inputs."""
-        pos, cols, lags, jtf = layout or self._layout()
+    @property
+    def needs_terrain(self) -> bool:
+        """Whether the inputs include the tips' heights above the ground (the data must then carry
+        its terrain, ``data["terrain"]``)."""
+        return any(i.signal == "tip" for i in self.inputs)
+
+    def _features(self, S: np.ndarray, k: np.ndarray, layout=None, ground: np.ndarray | None = None) -> np.ndarray:
+        """Inputs X (n, F) of the target rows k (n,) of the stacked data S (N, 22), `ground` the
+        terrain's points (n, 2) for the tip inputs; trusts its inputs."""
+        pos, cols, lags, jtf, tip = layout or self._layout()
         X = np.empty((len(k), len(self.inputs)))
         X[:, pos] = S[k[:, None] - lags[None, :], cols[None, :]]
-        if jtf:
+        if jtf or tip[0]:
             J = _foot_jacobian(S[k - 1, 0:7], self.robot_)  # (n, 4, 7) at q[k-1]
             for lag, (where, coords) in jtf.items():
                 X[:, where] = np.einsum("nij,ni->nj", J[:, :, coords], S[k - lag, 18:22])
+            if tip[0]:
+                if ground is None:
+                    raise ValueError("the tip inputs need the terrain's points (ground)")
+                X[:, tip[0]] = tip_signals(S[k - 1, 0:7], S[k - 1, 7:14], J, self.robot_, ground)[:, tip[1]]
         return X
 
     def regressors(self, data, rows=None) -> tuple[np.ndarray, np.ndarray]:
@@ -313,13 +416,17 @@ class _StepModel:
         arrays, dt = self._arrays(data, check_dt=hasattr(self, "dt_"))
         S = _stacked(arrays)
         k = np.arange(self.max_lag, len(S)) if rows is None else np.asarray(rows)
-        X = self._features(S, k)
+        X = self._features(S, k, ground=arrays.get("terrain"))
         q, qd = arrays["q"], arrays["qd"]
         Y = np.concatenate([q[k] - q[k - 1] - dt * qd[k - 1], qd[k] - qd[k - 1]], axis=1)
         return X, Y
 
     def _arrays(self, data, check_dt: bool = True) -> tuple[dict[str, np.ndarray], float]:
+        """The data's arrays (t, q, qd, M, F, and the terrain's points when the inputs need them),
+        checked, and its sample interval, s."""
         arrays = walk_arrays(data, ("t", "q", "qd", "M", "F"))
+        if self.needs_terrain:
+            arrays["terrain"] = terrain_points(data, f"the {self.variant} state model")
         n = len(arrays["t"])
         if n <= self.max_lag:
             raise ValueError(f"data has {n} samples; the {self.variant} state model needs more than {self.max_lag}")
@@ -358,7 +465,7 @@ class _StepModel:
         arrays, _ = self._arrays(data)
         self._same_robot(data)
         k = np.arange(self.max_lag, len(arrays["t"]))
-        X = self._features(_stacked(arrays), k)
+        X = self._features(_stacked(arrays), k, ground=arrays.get("terrain"))
         out = np.full((len(arrays["t"]), 14), np.nan)
         q, qd = self.step(X, arrays["q"][k - 1], arrays["qd"][k - 1])
         out[k, :7], out[k, 7:] = q, qd
@@ -393,19 +500,20 @@ class _StepModel:
             return np.empty((0, steps, 14))
         lo, hi = min(starts) + 1 - self.max_lag, max(starts) + steps + 1  # the rows the rollouts read
         S = np.concatenate([arrays[s][lo:hi] for s in _SIGNAL_ORDER], axis=1)
+        ground = arrays.get("terrain")
         if compiled:
-            return self._compiled_rollout().run(S, [start - lo for start in starts], steps)
+            return self._compiled_rollout().run(S, [start - lo for start in starts], steps, ground)
         return np.stack([self._rollout_numpy(S[start + 1 - self.max_lag - lo:start + steps + 1 - lo].copy(),
-                                             self.max_lag - 1, steps) for start in starts])
+                                             self.max_lag - 1, steps, ground) for start in starts])
 
-    def _rollout_numpy(self, S: np.ndarray, start: int, steps: int) -> np.ndarray:
+    def _rollout_numpy(self, S: np.ndarray, start: int, steps: int, ground: np.ndarray | None = None) -> np.ndarray:
         """The rollout as a Python loop over `step` (the reference of the compiled one): S (N, 22) the
-        stacked rows, overwritten after `start` by the predicted state."""
+        stacked rows, overwritten after `start` by the predicted state; `ground` the terrain's points."""
         layout = self._layout()
         out = np.empty((steps, 14))
         for i in range(steps):
             k = start + 1 + i
-            x = self._features(S, np.array([k]), layout)
+            x = self._features(S, np.array([k]), layout, ground)
             q, qd = self.step(x, S[k - 1:k, 0:7], S[k - 1:k, 7:14])
             S[k, 0:7], S[k, 7:14] = q[0], qd[0]
             out[i, :7], out[i, 7:] = q[0], qd[0]
@@ -420,13 +528,13 @@ class _StepModel:
         key = (self.dt_, tuple(np.asarray(self.robot_, dtype=float).tolist()))
         cached = _KERNELS.get(f)
         if cached is None or cached[0] != key:
-            pos, cols, lags, jtf = self._layout()
+            pos, cols, lags, jtf, tip = self._layout()
             where = [p for lag in jtf for p in jtf[lag][0]]
             coords = [c for lag in jtf for c in jtf[lag][1]]
             jlags = [lag for lag in jtf for _ in jtf[lag][0]]
             kernel = CompiledRollout(f.W1, f.b1, f.W2, f.b2, n_state=14, mode="increment", plain=(pos, cols, lags),
-                                     width=22, jtf=(where, coords, jlags), f_col=_OFFSET["F"], robot=self.robot_,
-                                     dt=self.dt_)
+                                     width=22, jtf=(where, coords, jlags), tip=tip, f_col=_OFFSET["F"],
+                                     robot=self.robot_, dt=self.dt_)
             cached = _KERNELS[f] = (key, kernel)
         return cached[1]
 
@@ -451,7 +559,9 @@ class _StepModel:
     def to_casadi(self):
         """The step as a CasADi function ``state_model_step``: named inputs, one per (signal, lag)
         the model uses (``q_km1`` (7), ``qd_km1`` (7), ``M_k`` (4), ``M_km1``, ``F_k``, ...; the
-        state at k-1 is always among them), outputs ``q_k`` (7), ``qd_k`` (7)."""
+        state at k-1 is always among them; with tip inputs ``ground_km1`` (2), m, the ground's height
+        under the left and right tips at k-1, which the caller's terrain gives), outputs ``q_k`` (7),
+        ``qd_k`` (7)."""
         import casadi as ca
 
         self._fitted()
@@ -459,16 +569,29 @@ class _StepModel:
         for i in self.inputs:
             if (i.signal, i.lag) not in groups:
                 groups.append((i.signal, i.lag))
-        groups = [("F" if s == "JtF" else s, lag) for s, lag in groups]
+        groups = [("F" if s == "JtF" else "ground" if s == "tip" else s, lag) for s, lag in groups]
         groups = list(dict.fromkeys(groups))
-        syms = {g: ca.SX.sym(_group_name(*g), len(SIGNALS[g[0]])) for g in groups}
-        J = None
-        if any(i.signal == "JtF" for i in self.inputs):
+        syms = {g: ca.SX.sym(_group_name(*g), 2 if g[0] == "ground" else len(SIGNALS[g[0]])) for g in groups}
+        J = tips = None
+        if any(i.signal in ("JtF", "tip") for i in self.inputs):
             from bipedsym.model import backends
 
-            J = backends.casadi_function("foot_jacobian")(syms[("q", 1)], ca.DM(self.robot_))  # (4, 7)
-        x = ca.vertcat(*[syms[(i.signal, i.lag)][i.index] if i.signal != "JtF"
-                         else ca.dot(J[:, i.index], syms[("F", i.lag)]) for i in self.inputs])
+            q_prev, robot = syms[("q", 1)], ca.DM(self.robot_)
+            J = backends.casadi_function("foot_jacobian")(q_prev, robot)  # (4, 7)
+            if self.needs_terrain:
+                P = backends.casadi_function("foot_positions")(q_prev, robot)
+                v = J @ syms[("qd", 1)]
+                g = syms[("ground", 1)]
+                tips = [P[1] - g[0], P[3] - g[1], v[1], v[3]]
+
+        def value(i):
+            if i.signal == "JtF":
+                return ca.dot(J[:, i.index], syms[("F", i.lag)])
+            if i.signal == "tip":
+                return tips[i.index]
+            return syms[(i.signal, i.lag)][i.index]
+
+        x = ca.vertcat(*[value(i) for i in self.inputs])
         f = self._fused
         d = ca.DM(f.W2) @ ca.tanh(ca.DM(f.W1) @ x + ca.DM(f.b1)) + ca.DM(f.b2)
         q_prev, qd_prev = syms[("q", 1)], syms[("qd", 1)]
@@ -491,7 +614,10 @@ class StateModel(_StepModel):
     hidden_qd : sequence of int >= 1
         Candidate hidden sizes of the q' networks.
     n_restarts : int
-        Random initialisations per network and hidden size.
+        Random initialisations per network and hidden size (the one of lowest validation loss kept).
+    restarts : mapping of coordinate to int >= 1, or None
+        Initialisations of the q networks of these coordinates instead (others: `n_restarts`);
+        None: the variant's `RESTARTS`.
     max_epochs, max_epochs_qd, max_fail : LM settings (`lm_minimize`) of the q and q' networks.
     val_fraction : float in (0, 1)
         Share of the training rows held out for early stopping and the choice of the hidden size.
@@ -519,13 +645,15 @@ class StateModel(_StepModel):
 
     def __init__(self, variant: str = "in_interval", *,
                  hidden: Sequence[int] | Mapping[str, Sequence[int]] | None = None,
-                 hidden_qd: Sequence[int] = (6,), n_restarts: int = 1, max_epochs: int = 150,
+                 hidden_qd: Sequence[int] = (6,), n_restarts: int = 1, restarts: Mapping[str, int] | None = None,
+                 max_epochs: int = 150,
                  max_epochs_qd: int = 60, max_fail: int = 12, val_fraction: float = 0.15, split: str = "random",
                  train_window: tuple[float, float] | None = (20.0, 60.0), seed: int = 0, backend: str = "auto"):
         self.variant = variant
         self.hidden = _per_coordinate(HIDDEN.get(variant, HIDDEN["in_interval"]) if hidden is None else hidden)
         self.hidden_qd = tuple(hidden_qd)
         self.n_restarts = n_restarts
+        self.restarts = dict(RESTARTS.get(variant, {}) if restarts is None else restarts)
         self.max_epochs = max_epochs
         self.max_epochs_qd = max_epochs_qd
         self.max_fail = max_fail
@@ -541,7 +669,8 @@ class StateModel(_StepModel):
     def get_params(self) -> dict:
         return {"variant": self.variant, "hidden": {c: list(h) for c, h in self.hidden.items()},
                 "hidden_qd": list(self.hidden_qd),
-                "n_restarts": self.n_restarts, "max_epochs": self.max_epochs, "max_epochs_qd": self.max_epochs_qd,
+                "n_restarts": self.n_restarts, "restarts": dict(self.restarts), "max_epochs": self.max_epochs,
+                "max_epochs_qd": self.max_epochs_qd,
                 "max_fail": self.max_fail, "val_fraction": self.val_fraction, "split": self.split,
                 "train_window": None if self.train_window is None else list(self.train_window), "seed": self.seed,
                 "backend": self.backend}
@@ -554,9 +683,16 @@ class StateModel(_StepModel):
                 raise ValueError(f"{name} == {v!r}, must be a non-empty sequence of integers >= 1")
         if self.split not in ("random", "last"):
             raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
-        for name in ("n_restarts", "max_epochs", "max_epochs_qd", "max_fail"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or v < 1:
+        checked = [(name, getattr(self, name)) for name in ("n_restarts", "max_epochs", "max_epochs_qd", "max_fail")]
+        if not isinstance(self.restarts, Mapping) or set(self.restarts) - set(COORDINATES):
+            raise ValueError(f"restarts == {self.restarts!r}, must map coordinates of {list(COORDINATES)} to integers "
+                             f">= 1")
+        for name, v in [*checked, *((f"restarts[{c!r}]", v) for c, v in self.restarts.items())]:
+            try:
+                ok = not isinstance(v, bool) and int(v) == v and v >= 1
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
                 raise ValueError(f"{name} == {v!r}, must be an integer >= 1")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in (0, 1)")
@@ -591,7 +727,8 @@ class StateModel(_StepModel):
         for n, name in enumerate(OUTPUTS):
             velocity = name.startswith("qd.")
             for h in self.hidden_qd if velocity else self.hidden[name[2:]]:
-                est = NARXNetwork(n_hidden=int(h), n_restarts=int(self.n_restarts), seed=self.seed + n,
+                tries = self.n_restarts if velocity else self.restarts.get(name[2:], self.n_restarts)
+                est = NARXNetwork(n_hidden=int(h), n_restarts=int(tries), seed=self.seed + n,
                                   max_epochs=int(self.max_epochs_qd if velocity else self.max_epochs),
                                   max_fail=int(self.max_fail), val_fraction=self.val_fraction, split=self.split,
                                   backend=self.backend)

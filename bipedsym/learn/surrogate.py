@@ -328,8 +328,10 @@ def load_surrogate(path: str | Path):
     a `Surrogate`), results/state_model and results/state_model_causal
     (`bipedsym.learn.state_model.StateModel`) or results/rollout_model
     (`bipedsym.learn.rollout_model.RolloutModel`). Every one offers ``predict(data) -> (N, 7)``,
-    ``rollout(data, start, steps) -> (steps, 7)``, ``inputs`` and ``to_casadi()``. Only the state
-    and rollout models need torch to load.
+    ``rollout(data, start, steps) -> (steps, 7)``, ``inputs`` and ``to_casadi()``; ``data`` a
+    walking data set (``np.load("data/walk.npz")``: t, q, qd, M, F, contact, and the terrain's
+    points, which the state and rollout models read for the tips' heights above the ground). Only
+    the state and rollout models need torch to load.
 
     The paper's networks (results/models):
 

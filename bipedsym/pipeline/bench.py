@@ -318,7 +318,8 @@ def _walk_arrays(p: Params, data_path: Path | None) -> tuple[Any, str]:
     terrain = Terrain.flat()
     q0, qd0 = start_state(p, terrain)
     traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
-    return {k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "a 3 s walk on flat ground"
+    return ({**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "terrain": terrain.points},
+            "a 3 s walk on flat ground")
 
 
 def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, models: Path = Path("results"),
@@ -332,7 +333,7 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
     `bench_compiled` calls it). Each figure is the best of max(3 repeats, 5) rounds, every round
     timing everything once, so that a busy spell of the machine does not tilt the ratios."""
     from bipedsym.learn import rollout_kernel
-    from bipedsym.learn.state_model import _stacked
+    from bipedsym.learn.state_model import _stacked, terrain_points
     from bipedsym.learn.surrogate import load_surrogate
 
     walk, source = _walk_arrays(p, data_path)
@@ -355,17 +356,19 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
         kernel = model._compiled_rollout()
         if hasattr(model, "_fused"):  # a state model: inputs (1, F) and the state at k0 - 1
             S = _stacked({"q": q, "qd": arr("qd"), "M": M, "F": arr("F")})
-            step = partial(model.step, model._features(S, np.array([k0])), q[k0 - 1:k0], arr("qd")[k0 - 1:k0])
+            ground = terrain_points(walk) if model.needs_terrain else None
+            step = partial(model.step, model._features(S, np.array([k0]), ground=ground), q[k0 - 1:k0],
+                           arr("qd")[k0 - 1:k0])
             # the NumPy loop itself (rollout's data checks left out): it rewrites only rows after k0
-            loop = partial(model._rollout_numpy, S.copy(), k0, steps)
+            loop = partial(model._rollout_numpy, S.copy(), k0, steps, ground)
             sizes[folder] = (kernel.n_in, model._fused.W1.shape[0], kernel.n_state)
         else:  # the paper's networks: M[k] (1, 4) and q[k-1] (1, 7)
-            S = np.concatenate([q, M], axis=1)
+            S, ground = np.concatenate([q, M], axis=1), None
             step = partial(model.step, M[k0:k0 + 1], q[k0 - 1:k0])
             loop = partial(model.free_run, M[k0 + 1:k0 + 1 + steps], q[k0], backend="numpy")
             sizes[folder] = (kernel.n_in, model.W1.shape[0], 7)
         buf = np.empty((starts, steps, kernel.n_state))
-        run = partial(kernel.run_into, S, rows, steps, buf)
+        run = partial(kernel.run_into, S, rows, steps, buf, ground)
         run()  # warm
 
         def in_copy(name, run=run):

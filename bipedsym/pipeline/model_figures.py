@@ -66,9 +66,13 @@ def colour(name: str, names: Sequence[str]) -> str:
 
 
 def _head(data, stop: int) -> dict:
-    """The first `stop` rows of a data set's arrays (and its meta, for the models that read it)."""
+    """The first `stop` rows of a data set's arrays (and its terrain and meta, for the models that read
+    them)."""
     arrays = walk_arrays(data, ("t", "q", "qd", "M", "F", "contact"))
     out: dict[str, Any] = {k: v[:stop] for k, v in arrays.items()}
+    terrain = data["terrain"] if hasattr(data, "keys") and "terrain" in data.keys() else getattr(data, "terrain", None)
+    if terrain is not None:
+        out["terrain"] = terrain
     meta = getattr(data, "meta", None)
     if meta is None and hasattr(data, "keys") and "meta" in data.keys():
         meta = data["meta"]

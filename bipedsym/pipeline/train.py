@@ -606,7 +606,8 @@ def generalisation(surrogate: Surrogate, data, seeds, progress=print, walks: dic
             out[str(s)] = {"walk": f"{traj.outcome} after {traj.t[-1]:.1f} s: too short to evaluate"}
             continue
         if walks is not None:
-            walks[str(s)] = {k: getattr(traj, k)[:n] for k in ("t", "q", "qd", "M", "F", "contact")}
+            walks[str(s)] = {**{k: getattr(traj, k)[:n] for k in ("t", "q", "qd", "M", "F", "contact")},
+                             "terrain": terrain.points}
         one = surrogate.step(traj.M[1:n], traj.q[: n - 1])
         row: dict[str, Any] = {c: indices(traj.q[1:n, j], one[:, j]) for j, c in enumerate(COORDINATES)}
         row["walk"] = f"{traj.outcome}, {n * settings.sample_dt:.1f} s evaluated"

@@ -272,12 +272,11 @@ class Terrain:
         return cls(np.column_stack([x, y]), meta=meta)
 
     def height(self, x) -> np.ndarray:
-        """Surface height y(x), m, for an array of abscissae x, m (`line_height` on the segment under
+        """Surface height y(x), m, for an array of abscissae x of any shape, m (`line_height` on the segment under
         each; the end segments extend): the same bits as `height_at` at every x."""
         x = np.asarray(x, dtype=float)
         i = np.clip(np.searchsorted(self.points[:, 0], x, side="right") - 1, 0, len(self.points) - 2)
-        (x0, y0), (x1, y1) = self.points[i].T, self.points[i + 1].T
-        return line_height(x, x0, y0, x1, y1)
+        return line_height(x, self.points[i, 0], self.points[i, 1], self.points[i + 1, 0], self.points[i + 1, 1])
 
     def window_start(self, x: float) -> int:
         """Index of the first of the WINDOW points handed to a sample for a tip at x."""
