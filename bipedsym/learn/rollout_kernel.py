@@ -12,7 +12,8 @@ Per step k = start+1 .. start+steps, for every start:
    q[k-1], by the generated CasADi function ``foot_jacobian`` code-generated to C
    (`bipedsym.model.backends`; the robot's parameters are its input, so one library serves every robot);
    the tips' heights above the ground and vertical velocities at k-1 (tip inputs) from the generated
-   ``foot_positions`` and J at the predicted state, the ground's height by a binary search of the
+   ``foot_positions`` and J at the predicted state (one C function of both, their common
+   subexpressions once), the ground's height by a binary search of the
    terrain's points handed to the call;
 2. the fused network d = W2 tanh(W1 x + b1) + b2, the normalisation folded into the weights
    (`bipedsym.learn.state_model._Fused`): W1 stored input-major (I, H), the hidden units' sums
@@ -212,7 +213,7 @@ VINLINE void fused(int I, int H, int O, const double* w1t, const double* b1, con
 
 typedef long long int casadi_int;
 int foot_jacobian(const double** arg, double** res, casadi_int* iw, double* w, int mem);
-int foot_positions(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int foot_kinematics(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 
 typedef struct {
   int n_in, n_hidden, n_out, n_state, mode, width;
@@ -238,7 +239,7 @@ static double ground_height(const double* g, long n, double x) {
    prediction of sample start + 1 + i. S (n_rows, width) the recorded rows; state columns
    0 .. n_state-1 of rows after the start come from out; ground (n_ground, 2) the terrain's points
    (for the tip inputs). Returns 0, 1 if a start leaves too few rows back for the lags or forward
-   for the steps, 2 if foot_jacobian or foot_positions failed. */
+   for the steps, 2 if foot_jacobian or foot_kinematics failed. */
 int KNAME(rollout)(const rollout_model* m, const double* S, long n_rows, long n_starts, const long* starts,
                    long steps, const double* ground, long n_ground, double* out) {
   const int I = m->n_in, H = m->n_hidden, ns = m->n_state, W = m->width;
@@ -260,16 +261,18 @@ int KNAME(rollout)(const rollout_model* m, const double* S, long n_rows, long n_
         const int c = m->plain_col[j];
         x[m->plain_pos[j]] = c < ns && r > start ? o[(r - start - 1) * ns + c] : S[r * W + c];
       }
-      if (m->n_jtf || m->n_tip) {
+      double P[4];
+      if (m->n_tip) { /* J and the tips' positions in one call (their sines and cosines shared) */
+        const double* arg[2] = {prev, m->robot};
+        double* res[2] = {J, P};
+        if (foot_kinematics(arg, res, 0, wj, 0)) return 2;
+      } else if (m->n_jtf) {
         const double* arg[2] = {prev, m->robot};
         double* res[1] = {J};
         if (foot_jacobian(arg, res, 0, wj, 0)) return 2;
       }
       if (m->n_tip) { /* the tips' heights above the ground and vertical velocities (J q') at k-1 */
-        double P[4], tip[4];
-        const double* arg[2] = {prev, m->robot};
-        double* res[1] = {P};
-        if (foot_positions(arg, res, 0, wj, 0)) return 2;
+        double tip[4];
         const double* qd = prev + ns / 2;
         tip[0] = P[1] - ground_height(ground, n_ground, P[0]);
         tip[1] = P[3] - ground_height(ground, n_ground, P[2]);
@@ -378,9 +381,14 @@ def build() -> ctypes.CDLL:
 
     from bipedsym.model import backends
 
-    funs = [backends.casadi_function(name) for name in ("foot_jacobian", "foot_positions")]
+    jac, pos = (backends.casadi_function(name) for name in ("foot_jacobian", "foot_positions"))
+    q, p = ca.SX.sym("q", 7), ca.SX.sym("p", 13)
+    # J and the tips' positions as one function, common subexpressions (the links' sines and
+    # cosines) computed once: a rollout step with tip inputs needs both
+    both = ca.Function("foot_kinematics", [q, p], ca.cse([jac(q, p), pos(q, p)]), ["q", "p"], ["J", "tips"])
+    funs = [jac, both]
     for f in funs:
-        if f.sz_w() > 64 or f.sz_iw() > 0 or f.sz_arg() > 2 or f.sz_res() > 1:
+        if f.sz_w() > 64 or f.sz_iw() > 0 or f.sz_arg() > 2 or f.sz_res() > 2:
             raise RuntimeError(f"the generated {f.name()} needs more work space ({f.sz_w()} reals, {f.sz_iw()} "
                                f"integers) than the rollout kernel provides")
     dispatched = build_mode() == "portable" and _x86()
@@ -405,7 +413,7 @@ def build() -> ctypes.CDLL:
     manifest = backends.casadi_path("foot_jacobian").parent.parent / "manifest.json"
     version = ca.__version__  # type: ignore[attr-defined]  # set at run time; casadi's stubs omit it
     key = [_KERNEL_C, _DISPATCH_C, _BASE_C, _AVX2_C, _AVX512_C, _ISA_C, manifest.read_bytes(), version,
-           str(dispatched)]
+           str(dispatched), both.serialize()]
     return load_library("rollout_kernel", key, write_sources, (*_FLAGS, *arch_flags()), hint=_HINT)
 
 

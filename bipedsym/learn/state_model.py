@@ -65,12 +65,19 @@ and the run's time on one core:
 - beta_R (in-interval): 10 units 176x/76x (4.8 s; three restarts or 300 epochs: the same), 14:
   241x/100x (12 s; seeds 100, 200: 200x, 200x), 16: 175x, 20: 223x/96x (26 s). Kept: 14. beta_L at
   10 units 210x/97x (14: 178x): kept.
-- the knees (in-interval): more units raise the walking ratio and lower the rough one (gamma_R
-  10: 79x/52x, 12: 86x/32x, 14: 87x/46x, 16: 117x/37x; gamma_L 6: 82x/48x, 10: 81x/45x, 12:
-  95x/40x, 16: 101x/48x), so they keep the size the validation chose between 6 and 10 (gamma_L 6,
-  gamma_R 10).
-- the causal knees stay at 13-15x walking / 9-10x rough whatever the size (10 or 16 units) or the
-  tip forces' form (J^T F at k-1 and k-2 instead of F, both, or F plus J^T F at k-1).
+- the knees (in-interval, before the tip inputs): more units raise the walking ratio and lower
+  the rough one (gamma_R 10: 79x/52x, 12: 86x/32x, 14: 87x/46x, 16: 117x/37x; gamma_L 6: 82x/48x,
+  10: 81x/45x, 12: 95x/40x, 16: 101x/48x). With the tips (three initialisations): gamma_L 6 units
+  79-107x/48-66x, 10: 91-143x/39-83x; gamma_R 6: 100-124x/46-76x, 10: 84-131x/45-74x. Kept: 10
+  for both.
+- alpha (in-interval) with the tips, 14 units: 67x/32x, 230x/69x, 239x/69x over three
+  initialisations; the best of three by validation loss (`RESTARTS`) 245x/83x. 20 units: 82x/32x
+  and 165x/65x (two initialisations).
+- the causal knees, before the tip inputs, stayed at 13-15x walking / 9-10x rough whatever the size
+  (10 or 16 units) or the tip forces' form (J^T F at k-1 and k-2 instead of F, both, or F plus
+  J^T F at k-1); with the tips 13-25x at 10 units, 22-27x at 14 (three restarts, 3x the time), and
+  other additions did not help (q at k-2, M at k-3, the contact flags, the heights extrapolated
+  to k, the share of the interval after a touch-down).
 - elsewhere too the size the validation chose between 6 and 10 units is now the only candidate
   (x0 6, y0 10, and in the causal set alpha 6, the others 10; causal x0 had picked 10 by 0.5 % of
   validation loss: 6 now). y0 at 6 units would do (664x/412x, 0.7 s instead of 9 s) but the rollout
