@@ -66,7 +66,8 @@ def test_learned_models_cost_rows():
     assert sum("fused) |" in row for row in rows) == 4
     r = _result()
     r["surrogates"] = su
-    assert "<!-- --8<-- [start:surrogates] -->" in bench.markdown(r) and f"rollout_model ({su['models']['rollout_model']['network']})" in bench.report(r)
+    net = su["models"]["rollout_model"]["network"]
+    assert "<!-- --8<-- [start:surrogates] -->" in bench.markdown(r) and f"rollout_model ({net})" in bench.report(r)
     assert bench.surrogates_markdown(None) == [] and "surrogates" not in bench.markdown(_result())
 
 
