@@ -38,9 +38,42 @@ def test_training_lowers_the_rollout_loss(model):
     assert model.lm_epoch_estimate_s_ > model.adam_iteration_s_ > 0
 
 
+def test_lm_phase_lowers_the_loss(model):
+    """Each accepted LM step on the knees' output rows lowers the training rollout loss."""
+    log = model.lm_log_
+    assert log and all(a["loss"] > b["loss"] for a, b in zip(log, log[1:], strict=False))
+    assert model.best_val_loss_ <= model.adam_val_loss_ and model.lm_phase_s_ > 0
+
+
+def test_lm_normal_equations_give_the_rollout_losss_gradient(walk, model):
+    """J^T r of `_normal_equations` (forward sensitivities through the rollout, the tips' inputs
+    included) is half the gradient back-propagation gives, times the residuals' count."""
+    import torch
+
+    from bipedsym.learn.rollout_model import _JOINT, _TRAINED, LM_ROWS
+    from bipedsym.learn.state_model import _stacked
+
+    arrays, _ = model._arrays(walk)
+    starts, _, scale = model._starts(walk, arrays)
+    starts = starts[:12]
+    S, scale = torch.from_numpy(_stacked(arrays)), torch.from_numpy(scale)
+    fixed = {k: torch.from_numpy(model.joint_[k]) for k in _JOINT if k not in _TRAINED}
+    w = {k: torch.from_numpy(model.joint_[k].copy()).requires_grad_(True) for k in _TRAINED}
+    layout, ground, steps = model._layout(), arrays["terrain"], 8
+    model._rollout_loss(S, starts, steps, w, fixed, scale, layout, ground).backward()
+    with torch.no_grad():
+        JtJ, Jtr, loss = model._normal_equations(S, starts, steps, w, fixed, scale, layout, ground, list(LM_ROWS))
+        again = float(model._rollout_loss(S, starts, steps, w, fixed, scale, layout, ground))
+    grad = torch.cat([torch.cat([w["W2"].grad[r], w["b2"].grad[r:r + 1]]) for r in LM_ROWS]).numpy()
+    n_res = len(starts) * 6
+    np.testing.assert_allclose(2 * Jtr.numpy() / (steps * n_res), grad, rtol=1e-8, atol=1e-12 * np.abs(grad).max())
+    assert loss == pytest.approx(again, rel=1e-12)
+    assert np.all(np.linalg.eigvalsh(JtJ.numpy()) > -1e-9 * np.abs(JtJ.numpy()).max())  # J^T J: positive semi-definite
+
+
 def test_starts_at_same_weights_as_the_state_model(walk, init):
     # With one iteration at a tiny learning rate the joint model is the state model, to rounding.
-    m = RolloutModel(horizon_s=0.02, iterations=1, lr=1e-12, train_window=None).fit(walk, init=init)
+    m = RolloutModel(horizon_s=0.02, iterations=1, lr=1e-12, lm_iterations=0, train_window=None).fit(walk, init=init)
     np.testing.assert_allclose(m.predict(walk), init.predict(walk), rtol=0, atol=1e-9)
 
 

@@ -62,6 +62,9 @@ _JOINT = ("W1", "b1", "W2", "b2", "x_gain", "x_offset", "y_gain", "y_offset")
 _TRAINED = ("W1", "b1", "W2", "b2")
 #: Coordinates in the loss (x0 only grows; its error is the distance walked).
 LOSS_COORDINATES = COORDINATES[1:]
+#: Output rows the LM phase trains (`RolloutModel.lm_iterations`): the knees' q and q' networks
+#: (q.gamma_L, q.gamma_R, qd.gamma_L, qd.gamma_R of `OUTPUTS`), whose rollouts err most.
+LM_ROWS = tuple(OUTPUTS.index(name) for name in ("q.gamma_L", "q.gamma_R", "qd.gamma_L", "qd.gamma_R"))
 #: Hidden sizes of the in-interval state model this model starts from (`fit_models`, `fit` without
 #: `init`): those the one-step model's validation chose among 6 and 10 units before its alpha and
 #: beta_R networks grew to 14 (`HIDDEN`); they share the others. Started from the 14-unit ones, the
@@ -106,10 +109,12 @@ class RolloutModel(_StepModel):
     """
 
     def __init__(self, *, horizon_s: float = 0.3, iterations: int = 400, lr: float = 3e-3, clip: float = 1.0,
-                 val_fraction: float = 0.15, train_window: tuple[float, float] | None = (20.0, 60.0),
-                 min_air_s: float = 0.15, seed: int = 0):
+                 lm_iterations: int = 5, lm_mu: float = 1e-2, val_fraction: float = 0.15,
+                 train_window: tuple[float, float] | None = (20.0, 60.0), min_air_s: float = 0.15, seed: int = 0):
         self.horizon_s = horizon_s
         self.iterations = iterations
+        self.lm_iterations = lm_iterations
+        self.lm_mu = lm_mu
         self.lr = lr
         self.clip = clip
         self.val_fraction = val_fraction
@@ -121,17 +126,20 @@ class RolloutModel(_StepModel):
 
     def get_params(self) -> dict:
         return {"horizon_s": self.horizon_s, "iterations": self.iterations, "lr": self.lr, "clip": self.clip,
-                "val_fraction": self.val_fraction,
+                "lm_iterations": self.lm_iterations, "lm_mu": self.lm_mu, "val_fraction": self.val_fraction,
                 "train_window": None if self.train_window is None else list(self.train_window),
                 "min_air_s": self.min_air_s, "seed": self.seed}
 
     def _check_hyper(self) -> None:
-        for name in ("horizon_s", "lr", "clip", "min_air_s"):
+        for name in ("horizon_s", "lr", "clip", "min_air_s", "lm_mu"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} == {v!r}, must be a finite number > 0")
         if isinstance(self.iterations, bool) or int(self.iterations) != self.iterations or self.iterations < 1:
             raise ValueError(f"iterations == {self.iterations!r}, must be an integer >= 1")
+        if isinstance(self.lm_iterations, bool) or int(self.lm_iterations) != self.lm_iterations or \
+                self.lm_iterations < 0:
+            raise ValueError(f"lm_iterations == {self.lm_iterations!r}, must be an integer >= 0")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in [0, 1)")
 
@@ -206,6 +214,12 @@ class RolloutModel(_StepModel):
                     best_val, best = val, {k: v.detach().clone() for k, v in weights.items()}
         self.adam_iteration_s_ = (time.perf_counter() - t_iter) / self.iterations
         self.lm_epoch_estimate_s_ = self._lm_cost(S, starts, steps, weights, fixed, scale_t, layout, ground)
+        t_lm = time.perf_counter()
+        self.adam_val_loss_, self.lm_log_ = best_val, []
+        if self.lm_iterations:
+            best, best_val, self.lm_log_ = self._lm_phase(S, starts, val_starts, steps, best, fixed, scale_t, layout,
+                                                          ground, best_val)
+        self.lm_phase_s_ = time.perf_counter() - t_lm
         for k in _TRAINED:
             joint[k] = best[k].numpy().copy()
         self.joint_ = joint
@@ -244,8 +258,24 @@ class RolloutModel(_StepModel):
 
         pos, cols, lags, jtf, tip = layout
         idx = torch.from_numpy(np.asarray(starts, dtype=np.int64))
+        # The inputs gathered by blocks (one per source and lag: the rolled-out state, the recorded
+        # rows, J^T F, the tips), side by side, then put in the inputs' order by one index: a handful
+        # of tensor operations per step instead of one per input.
         state_cols = cols < 14  # inputs taken from the (rolled-out) state
-        n_in = len(self.inputs)
+        blocks: list[tuple[str, int, list[int]]] = []
+        order: list[int] = []
+        for st in (True, False):
+            for lag in sorted(set(lags[state_cols == st].tolist())):
+                mine = (state_cols == st) & (lags == lag)
+                blocks.append(("state" if st else "data", lag, cols[mine].tolist()))
+                order += pos[mine].tolist()
+        for lag, (where, coords) in jtf.items():
+            blocks.append(("jtf", lag, list(coords)))
+            order += list(where)
+        if tip[0]:
+            blocks.append(("tip", 1, list(tip[1])))
+            order += list(tip[0])
+        inverse = torch.from_numpy(np.argsort(np.asarray(order)))
         # history[-l] is the state at sample k - l: recorded up to the start, predicted after it
         lag_max = self.max_lag
         history = [S[idx - lag_max + 1 + j, :14] for j in range(lag_max)]
@@ -256,30 +286,29 @@ class RolloutModel(_StepModel):
         total = 0.0
         for i in range(horizon):
             k = idx + 1 + i
-            parts = [None] * n_in
-            for p_, c_, l_, st in zip(pos.tolist(), cols.tolist(), lags.tolist(), state_cols.tolist(), strict=True):
-                parts[p_] = history[-l_][:, c_] if st else S[k - l_, c_]
+            prev = history[-1]
+            J_np = J = None
             if jtf or tip[0]:
-                q_prev = history[-1][:, :7]
-                J_np = _foot_jacobian(q_prev.detach().numpy(), self.robot_)
+                J_np = _foot_jacobian(prev[:, :7].detach().numpy(), self.robot_)
                 J = torch.from_numpy(J_np)
-                for lag, (where, coords) in jtf.items():
-                    gen = torch.einsum("nij,ni->nj", J[:, :, coords], S[k - lag, 18:22])
-                    for w, n in enumerate(where):
-                        parts[n] = gen[:, w]
-                if tip[0]:  # the values, and their first-order dependence on the rolled-out state
-                    prev = history[-1]
+            parts = []
+            for source, lag, columns in blocks:
+                if source == "state":
+                    parts.append(history[-lag][:, columns])
+                elif source == "data":
+                    parts.append(S[k - lag][:, columns])
+                elif source == "jtf":
+                    parts.append(torch.einsum("nij,ni->nj", J[:, :, columns], S[k - lag, 18:22]))
+                else:  # the tips: their values, and their first-order dependence on the rolled-out state
                     values, G = tip_signals(prev[:, :7].detach().numpy(), prev[:, 7:].detach().numpy(), J_np,
                                             self.robot_, ground, gradient=True)
                     tips = torch.from_numpy(values) + torch.einsum("nij,nj->ni", torch.from_numpy(G),
                                                                    prev - prev.detach())
-                    for n, c in zip(*tip, strict=True):
-                        parts[n] = tips[:, c]
-            x = torch.stack(parts, dim=1)
+                    parts.append(tips[:, columns])
+            x = torch.cat(parts, dim=1)[:, inverse]
             xn = (x - o) * g - 1.0
             yn = torch.tanh(xn @ W1.T + b1) @ W2.T + b2
             d = (yn + 1.0) / yg + yo
-            prev = history[-1]
             q = prev[:, :7] + self.dt_ * prev[:, 7:] + d[:, :7]
             qd = prev[:, 7:] + d[:, 7:]
             state = torch.cat([q, qd], dim=1)
@@ -287,6 +316,110 @@ class RolloutModel(_StepModel):
             err = (q[:, loss_cols] - S[k][:, loss_cols]) / scale
             total = total + (err * err).mean()
         return total / horizon
+
+    def _normal_equations(self, S, starts, horizon, weights, fixed, scale, layout, ground, rows):
+        """LM's normal equations on the rollout residual, by forward sensitivities: J^T J (P, P),
+        J^T r (P,) and the loss (as `_rollout_loss`), J the residuals' derivative by the output
+        layer's rows `rows` (W2[r, :], b2[r]; P = len(rows) (H + 1)). The sensitivities T = d
+        state / d theta (n, 14, P) are carried through the rollout: the inputs from the state and
+        the tips (to first order, `tip_signals`) depend on them, J^T F counts as a constant."""
+        import torch
+
+        pos, cols, lags, jtf, tip = layout
+        if self.max_lag != 1:
+            raise ValueError("the LM phase takes inputs at lags 0 and 1 only")
+        idx = torch.from_numpy(np.asarray(starts, dtype=np.int64))
+        W1, b1, W2, b2 = (weights[k] for k in _TRAINED)
+        g, o, yg, yo = fixed["x_gain"], fixed["x_offset"], fixed["y_gain"], fixed["y_offset"]
+        state_mask = cols < 14
+        s_pos = torch.from_numpy(pos[state_mask])
+        s_col = torch.from_numpy(cols[state_mask])
+        W1n = W1 * g  # d (W1 x_n) / d x
+        W1x = torch.cat([W1n[:, s_pos], W1n[:, torch.as_tensor(tip[0], dtype=torch.long)]], dim=1)
+        tip_cols = torch.as_tensor(tip[1], dtype=torch.long)
+        H = W1.shape[0]
+        n, P = len(starts), len(rows) * (H + 1)
+        loss_cols = [COORDINATES.index(c) for c in LOSS_COORDINATES]
+        state = S[idx, :14].clone()
+        T = torch.zeros(n, 14, P, dtype=S.dtype)
+        JtJ, Jtr, total = torch.zeros(P, P, dtype=S.dtype), torch.zeros(P, dtype=S.dtype), 0.0
+        x = torch.empty(n, len(self.inputs), dtype=S.dtype)
+        for i in range(horizon):
+            k = idx + 1 + i
+            J_np = _foot_jacobian(state[:, :7].numpy(), self.robot_)
+            for p_, c_, l_, st in zip(pos.tolist(), cols.tolist(), lags.tolist(), state_mask.tolist(), strict=True):
+                x[:, p_] = state[:, c_] if st else S[k - l_, c_]
+            J = torch.from_numpy(J_np)
+            for lag, (where, coords) in jtf.items():
+                x[:, where] = torch.einsum("nij,ni->nj", J[:, :, coords], S[k - lag, 18:22])
+            dx_tip = None
+            if tip[0]:
+                values, G = tip_signals(state[:, :7].numpy(), state[:, 7:].numpy(), J_np, self.robot_, ground,
+                                        gradient=True)
+                x[:, tip[0]] = torch.from_numpy(values[:, tip[1]])
+                dx_tip = torch.from_numpy(G)[:, tip_cols, :] @ T  # (n, tips, P)
+            h = torch.tanh(((x - o) * g - 1.0) @ W1.T + b1)
+            d = (h @ W2.T + b2 + 1.0) / yg + yo
+            # d y / d theta through the inputs: (W2 diag(1 - h^2) W1) (n, 14, inputs) times the inputs'
+            # sensitivities (n, inputs, P), in that order (the (n, H, P) product would be ~80 MB a step)
+            dx = torch.cat([T[:, s_col, :], dx_tip], dim=1) if dx_tip is not None else T[:, s_col, :]
+            A = (W2[None] * (1.0 - h * h)[:, None, :]) @ W1x
+            dy = A @ dx  # (n, 14, P)
+            for j, r in enumerate(rows):  # the direct part: y[r] = W2[r] . h + b2[r]
+                dy[:, r, j * (H + 1):j * (H + 1) + H] += h
+                dy[:, r, j * (H + 1) + H] += 1.0
+            dy = dy / yg[None, :, None]
+            T = torch.cat([T[:, :7] + self.dt_ * T[:, 7:] + dy[:, :7], T[:, 7:] + dy[:, 7:]], dim=1)
+            q = state[:, :7] + self.dt_ * state[:, 7:] + d[:, :7]
+            state = torch.cat([q, state[:, 7:] + d[:, 7:]], dim=1)
+            r = ((q[:, loss_cols] - S[k][:, loss_cols]) / scale).reshape(-1)
+            Jk = (T[:, loss_cols, :] / scale[None, :, None]).reshape(-1, P)
+            JtJ += Jk.T @ Jk
+            Jtr += Jk.T @ r
+            total += float(r @ r) / r.numel()
+        return JtJ, Jtr, total / horizon
+
+    def _lm_phase(self, S, starts, val_starts, steps, best, fixed, scale, layout, ground, best_val):
+        """`lm_iterations` LM steps on the output rows `LM_ROWS` from the Adam run's best weights,
+        each accepted when it lowers the training loss (the damping mu x 3 down, else x 4 up and
+        tried again, Marquardt's diagonal scaling); the weights of the lowest validation loss kept.
+        Returns (weights, validation loss, log of (training loss, validation loss, mu))."""
+        import torch
+
+        rows = list(LM_ROWS)
+        w = {k: v.detach().clone() for k, v in best.items()}
+        H = w["W1"].shape[0]
+        mu, log = self.lm_mu, []
+
+        def theta_of(w):
+            return torch.cat([torch.cat([w["W2"][r], w["b2"][r:r + 1]]) for r in rows])
+
+        def with_theta(w, theta):
+            out = {k: v.clone() for k, v in w.items()}
+            for j, r in enumerate(rows):
+                out["W2"][r], out["b2"][r] = theta[j * (H + 1):j * (H + 1) + H], theta[j * (H + 1) + H]
+            return out
+
+        with torch.no_grad():
+            for _ in range(self.lm_iterations):
+                JtJ, Jtr, loss = self._normal_equations(S, starts, steps, w, fixed, scale, layout, ground, rows)
+                diag = torch.diagonal(JtJ)
+                theta, accepted = theta_of(w), False
+                for _ in range(6):
+                    step = torch.linalg.solve(JtJ + mu * torch.diag(diag + 1e-12 * diag.max()), Jtr)
+                    trial = with_theta(w, theta - step)
+                    if float(self._rollout_loss(S, starts, steps, trial, fixed, scale, layout, ground)) < loss:
+                        w, mu, accepted = trial, mu / 3, True
+                        break
+                    mu *= 4
+                if not accepted:
+                    break
+                val = float(self._rollout_loss(S, val_starts if len(val_starts) else starts, steps, w, fixed, scale,
+                                               layout, ground))
+                log.append({"loss": loss, "val_loss": val, "mu": mu})
+                if val < best_val:
+                    best_val, best = val, {k: v.clone() for k, v in w.items()}
+        return best, best_val, log
 
     def _lm_cost(self, S, starts, steps, weights, fixed, scale, layout, ground=None) -> float:
         """Measured estimate of one LM epoch on this problem, s: the Jacobian of all residuals
@@ -316,7 +449,8 @@ class RolloutModel(_StepModel):
                 **describe_inputs(self.inputs), "outputs": list(OUTPUTS), "coordinates": list(COORDINATES),
                 "dt": self.dt_, "max_lag": self.max_lag, "robot": self.robot_.tolist(),
                 "hidden_total": int(self.joint_["W1"].shape[0]), "optimiser": "Adam, back-propagation through the "
-                "rollout (LM's Jacobian does not fit: see lm_epoch_estimate_s)",
+                "rollout (LM on every weight does not fit: see lm_epoch_estimate_s), then LM on the knees' output "
+                f"rows {[OUTPUTS[r] for r in LM_ROWS]} (forward sensitivities)",
                 "loss": "mean ((q_hat - q) / range)^2 over rollouts of horizon_s from touch-downs and mid-steps, "
                         f"coordinates {list(LOSS_COORDINATES)}",
                 "horizon_steps": getattr(self, "horizon_steps_", None), "n_starts": getattr(self, "n_starts_", None),
@@ -324,6 +458,9 @@ class RolloutModel(_StepModel):
                 "best_val_loss": getattr(self, "best_val_loss_", None),
                 "adam_iteration_s": getattr(self, "adam_iteration_s_", None),
                 "lm_epoch_estimate_s": getattr(self, "lm_epoch_estimate_s_", None),
+                "adam_val_loss": getattr(self, "adam_val_loss_", None),
+                "lm_phase_s": getattr(self, "lm_phase_s_", None),
+                "lm_log": getattr(self, "lm_log_", None),
                 "fit_time_s": getattr(self, "fit_time_s_", None), "history": getattr(self, "history_", None)}
 
     def save(self, folder, meta: Mapping | None = None) -> Path:
