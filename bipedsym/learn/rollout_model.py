@@ -15,11 +15,22 @@ angles; x0 is left out). The starts are the touch-downs of the training rows and
 a step after them; H = `horizon_s`, the horizon grows from 2 samples to H over the first quarter of
 the iterations (a long rollout from the one-step networks diverges, and its gradient with it).
 
-The optimiser is Adam with back-propagation through the rollout, not LM: LM needs the Jacobian of
-every residual (starts x H x 6, ~1e5) by every weight (~5000), formed by one forward-mode pass per
-weight or one reverse pass per residual, and J^T J of 1e5 x 5000^2 = 2.5e12 multiply-adds per
-epoch; one Adam iteration costs one rollout and its backward pass. `fit` records both costs as
-measured on the problem (`lm_epoch_estimate_s`, `adam_iteration_s`).
+The optimiser is Adam with back-propagation through the rollout, then LM on a part of the
+weights. LM on every weight does not fit: it needs the Jacobian of every residual (starts x H x 6,
+~1e5) by every weight (~5000), formed by one forward-mode pass per weight or one reverse pass per
+residual, and J^T J of 1e5 x 5000^2 = 2.5e12 multiply-adds per epoch, where one Adam iteration
+costs one rollout and its backward pass; `fit` records both costs as measured on the problem
+(`lm_epoch_estimate_s`, `adam_iteration_s`). It does fit on the output layer's rows of the knees'
+four networks (`LM_ROWS`, P = 4 (H + 1) ~ 420 weights): their sensitivities d state / d theta
+(starts x 14 x P) are carried forward through the rollout (`_normal_equations`), J^T J is P^2 per
+residual, and `lm_iterations` LM steps (Marquardt's damping and scaling, each accepted only when
+it lowers the training loss; the weights of the lowest validation loss kept) follow the Adam run
+at ~2 s each. Measured on unseen seeds 1-3 (worst seed), the knees' rollout RMSE in % of their
+range: after Adam alone (400 iterations) 4.5 % and 3.6 % from the starts of state-model seeds 0
+and 400; with 5 LM steps after it 2.1-4.07 % from the starts of seeds 0, 100, 200, 300, 400 (under
+4 % for four of the five; 10 LM steps: the same); 600 Adam iterations instead reached 2.6-4.2 % on
+four and diverged on the fifth (12-38 %). Without the tips' inputs (six
+starts) Adam alone gave 4.0-7.4 %, with the LM steps 3.3-5.1 %.
 
 The tip forces' generalised forces J(q[k-1])^T F[k] and the tips' heights above the ground and
 vertical velocities use the model's own state at k-1 in the rollout. During training J is
