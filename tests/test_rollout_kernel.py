@@ -195,7 +195,10 @@ def test_tip_inputs_roll_out_as_their_definition_on_rough_ground():
     with pytest.raises(ValueError, match="tip inputs need ground"):
         kernel.run_into(S, np.array([5], dtype=np.int64), 3, out)
     with pytest.raises(ValueError, match="strictly increasing"):
-        kernel.run_into(S, np.array([5], dtype=np.int64), 3, out, np.ascontiguousarray(terrain.points[::-1]))
+        kernel.run(S, [5], 3, terrain.points[::-1])
+    with pytest.raises(ValueError, match="width == 10"):
+        rk.CompiledRollout(W1, b1, W2, b2, n_state=14, mode="increment", plain=([0, 1, 2], [2, 6, 7], [1, 1, 1]),
+                           width=10, jtf=jtf, tip=tip, f_col=6, robot=robot, dt=dt)
     with pytest.raises(ValueError, match="must be 0-3"):
         rk.CompiledRollout(W1, b1, W2, b2, n_state=14, mode="increment", plain=plain, width=width, jtf=jtf,
                            tip=(tip[0], [0, 1, 2, 4, 1]), f_col=14, robot=robot, dt=dt)

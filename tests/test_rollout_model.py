@@ -38,14 +38,26 @@ def test_training_lowers_the_rollout_loss(model):
     assert model.lm_epoch_estimate_s_ > model.adam_iteration_s_ > 0
 
 
-def test_lm_phase_lowers_the_loss(model):
-    """Each accepted LM step on the knees' output rows lowers the training rollout loss."""
-    log = model.lm_log_
-    assert log and all(a["loss"] > b["loss"] for a, b in zip(log, log[1:], strict=False))
-    assert model.best_val_loss_ <= model.adam_val_loss_ and model.lm_phase_s_ > 0
+def test_lm_phase_trains_the_knees_rows_only_and_lowers_the_validation_loss(walk, init, model):
+    """The LM phase moves W2's and b2's `LM_ROWS` only (W1, b1 and the other rows are Adam's, to
+    the bit) and lowers the validation rollout loss below Adam's; each logged step lowered the
+    training loss."""
+    from bipedsym.learn.rollout_model import LM_ROWS
+
+    adam = RolloutModel(horizon_s=0.05, iterations=20, lm_iterations=0, train_window=None).fit(walk, init=init)
+    mine, theirs = model.joint_, adam.joint_
+    others = [r for r in range(14) if r not in LM_ROWS]
+    assert np.array_equal(mine["W1"], theirs["W1"]) and np.array_equal(mine["b1"], theirs["b1"])
+    assert np.array_equal(mine["W2"][others], theirs["W2"][others])
+    assert np.array_equal(mine["b2"][others], theirs["b2"][others])
+    assert not np.array_equal(mine["W2"][list(LM_ROWS)], theirs["W2"][list(LM_ROWS)])
+    assert model.adam_val_loss_ == adam.best_val_loss_ and model.best_val_loss_ < adam.best_val_loss_
+    assert model.lm_log_ and all(step["loss"] < step["loss_before"] for step in model.lm_log_)
+    with pytest.raises(ValueError, match=r"lm_iterations == 2.0, must be an integer >= 0"):
+        RolloutModel(lm_iterations=2.0)
 
 
-def test_lm_normal_equations_give_the_rollout_losss_gradient(walk, model):
+def test_lm_normal_equations_give_the_rollout_loss_gradient(walk, model):
     """J^T r of `_normal_equations` (forward sensitivities through the rollout, the tips' inputs
     included) is half the gradient back-propagation gives, times the residuals' count."""
     import torch

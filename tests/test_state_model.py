@@ -138,6 +138,12 @@ def test_casadi_step_matches_numpy(model, walk):
     state = model.predict_state(data)[k]
     np.testing.assert_allclose(np.asarray(out["q_k"]).ravel(), state[:7], rtol=0, atol=1e-10)
     np.testing.assert_allclose(np.asarray(out["qd_k"]).ravel(), state[7:], rtol=0, atol=1e-9)
+    # with the terrain inside: the ground's height by pw_lin, no ground input, the same step
+    inside = model.to_casadi(terrain=data["terrain"])
+    assert "ground_km1" not in inside.name_in() and set(inside.name_in()) == set(f.name_in()) - {"ground_km1"}
+    again = inside(**{name: v for name, v in args.items() if name != "ground_km1"})
+    np.testing.assert_allclose(np.asarray(again["q_k"]).ravel(), state[:7], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(again["qd_k"]).ravel(), state[7:], rtol=0, atol=1e-9)
 
 
 def test_bad_data_gives_clear_errors(model, walk):
@@ -256,11 +262,17 @@ def test_unfitted_and_bad_settings():
         StateModel(train_window=(5.0, 1.0))
     with pytest.raises(ValueError, match=r"restarts\['alpha'\] == 0, must be an integer >= 1"):
         StateModel(restarts={"alpha": 0})
-    with pytest.raises(ValueError, match=r"restarts == \{'knee': 2\}, must map coordinates"):
+    with pytest.raises(ValueError, match=r"restarts == \{'knee': 2\}, must be None or map coordinates"):
         StateModel(restarts={"knee": 2})
     with pytest.raises(ValueError, match=r"restarts\['alpha'\] == 'three'"):
         StateModel(restarts={"alpha": "three"})
-    assert StateModel().restarts == {"alpha": 3} and StateModel("causal").restarts == {}
+    with pytest.raises(ValueError, match=r"restarts == 3, must be None or map coordinates"):
+        StateModel(restarts=3)
+    # the variant's RESTARTS where it asks for more than n_restarts; an explicit mapping as given
+    assert [StateModel()._tries(c) for c in ("alpha", "beta_L")] == [3, 1]
+    assert [StateModel(n_restarts=5)._tries(c) for c in ("alpha", "beta_L")] == [5, 5]
+    assert [StateModel(restarts={"beta_L": 2})._tries(c) for c in ("alpha", "beta_L")] == [1, 2]
+    assert StateModel("causal")._tries("alpha") == 1
 
 
 def test_restarts_per_coordinate(walk):

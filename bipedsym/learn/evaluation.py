@@ -78,7 +78,8 @@ class Input:
     lag : int >= 0
         Samples back from the predicted sample k: 0 is the interval mean M[k] or F[k] (in-interval),
         1 is k-1. For JtF the lag is that of F; J is always taken at q[k-1]. The tips' heights and
-        velocities are functions of the state (and the terrain), so, like q, lag >= 1.
+        velocities are functions of the state (and the terrain), so, like q, lag >= 1 (the state
+        models take them at lag 1).
     """
 
     signal: str

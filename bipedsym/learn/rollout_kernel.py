@@ -568,6 +568,8 @@ class CompiledRollout:
         if mode not in MODES or not 1 <= n_state <= OUT_MAX or (mode == "increment" and (n_out != n_state
                                                                                           or n_state % 2)):
             raise ValueError(f"mode {mode!r} with {n_out} outputs and a state of {n_state}")
+        if width < n_state:
+            raise ValueError(f"width == {width}: the rows must hold the state's {n_state} columns first")
         if n_in > 512 or H > 1024:
             raise ValueError(f"a {n_in}-{H} network; the kernel takes at most 512 inputs and 1024 hidden units")
         hp = -(-H // LANES) * LANES  # hidden units padded with zero weights (tanh 0 = 0, times 0)
@@ -623,22 +625,24 @@ class CompiledRollout:
         out = np.empty((len(starts), steps, self.n_state))
         if ground is not None:
             ground = np.ascontiguousarray(ground, dtype=np.float64)
+            if ground.ndim != 2 or ground.shape[1:] != (2,) or not (np.isfinite(ground).all() and
+                                                                   (np.diff(ground[:, 0]) > 0).all()):
+                raise ValueError("ground must be finite points (n, 2) with strictly increasing x")
         self.run_into(S, starts, steps, out, ground)
         return out
 
     def run_into(self, S: np.ndarray, starts: np.ndarray, steps: int, out: np.ndarray,
                  ground: np.ndarray | None = None) -> None:
         """`run` into a preallocated out (n_starts, steps, n_state) float64: S (N, width) float64,
-        starts (int64) and ground (n, 2) float64, C-contiguous, as `run` makes them (checked, not
-        converted: C reads them raw)."""
+        starts (int64) and ground (n, 2) float64, C-contiguous, as `run` makes them (their types,
+        layouts and shapes checked, not converted: C reads them raw; the ground's values are `run`'s
+        to check, as a binary search of bad points reads no memory outside them)."""
         if self.n_tip or ground is not None:
             if not (isinstance(ground, np.ndarray) and ground.dtype == np.float64 and ground.flags.c_contiguous
                     and ground.ndim == 2 and ground.shape[1] == 2 and len(ground) >= 2):
                 raise ValueError("run_into: the tip inputs need ground, the terrain's points as a C-contiguous "
                                  f"float64 array (n, 2) with n >= 2, got {type(ground).__name__} "
                                  f"{getattr(ground, 'shape', '')}")
-            if not (np.isfinite(ground).all() and (np.diff(ground[:, 0]) > 0).all()):
-                raise ValueError("run_into: ground must be finite points with strictly increasing x")
         for name, a, dtype in (("S", S, np.float64), ("starts", starts, np.int64), ("out", out, np.float64)):
             if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.flags.c_contiguous):
                 raise ValueError(f"run_into: {name} must be a C-contiguous {np.dtype(dtype).name} array")

@@ -68,7 +68,7 @@ from bipedsym.learn.state_model import (
     write_folder,
 )
 
-FORMAT = "bipedsym.RolloutModel/1"
+FORMAT = "bipedsym.RolloutModel/2"  # /2: the tips' inputs, the LM phase
 _JOINT = ("W1", "b1", "W2", "b2", "x_gain", "x_offset", "y_gain", "y_offset")
 _TRAINED = ("W1", "b1", "W2", "b2")
 #: Coordinates in the loss (x0 only grows; its error is the distance walked).
@@ -78,8 +78,10 @@ LOSS_COORDINATES = COORDINATES[1:]
 LM_ROWS = tuple(OUTPUTS.index(name) for name in ("q.gamma_L", "q.gamma_R", "qd.gamma_L", "qd.gamma_R"))
 #: Hidden sizes of the in-interval state model this model starts from (`fit_models`, `fit` without
 #: `init`): those the one-step model's validation chose among 6 and 10 units before its alpha and
-#: beta_R networks grew to 14 (`HIDDEN`); they share the others. Started from the 14-unit ones, the
-#: knees' rollout RMSE was 5.9 % / 6.1 % of their range instead of 4.2 % / 4.2 % (unseen seeds 1-3, worst seed);
+#: beta_R networks grew to 14 and gamma_L's to 10 (`HIDDEN`); they share the others (x0, y0, beta_L,
+#: gamma_R and the seven q' networks). Started from the 14-unit alpha and beta_R (before the tips'
+#: inputs), the knees' rollout RMSE was 5.9 % / 6.1 % of their range instead of 4.2 % / 4.2 % (unseen
+#: seeds 1-3, worst seed); gamma_L's start at 10 units was not measured;
 #: the outcome of the Adam run scatters with the start and its settings (the knees 3.7-6.1 % over
 #: lr 1.5e-3 and 6e-3, clip 0.3, 500-600 iterations, horizon 0.35 s, q' networks of 10 units or 120
 #: epochs, from either start), so this keeps the measured start, not a better one in general.
@@ -88,7 +90,8 @@ START_HIDDEN = {"x0": (6,), "y0": (10,), "alpha": (10,), "beta_L": (10,), "beta_
 
 
 class RolloutModel(_StepModel):
-    """The joint model of the state, trained by Adam on the rollout loss (module docstring).
+    """The joint model of the state, trained by Adam on the rollout loss, then by LM on the knees'
+    output rows (module docstring).
 
     Parameters
     ----------
@@ -100,6 +103,10 @@ class RolloutModel(_StepModel):
         Adam's initial learning rate, on the normalised weights (cosine decay to a tenth).
     clip : float
         Largest gradient norm (clipped beyond).
+    lm_iterations : int >= 0
+        LM steps on the output rows `LM_ROWS` after Adam (0: none).
+    lm_mu : float
+        LM's initial damping (Marquardt's, relative to J^T J's diagonal).
     val_fraction : float in [0, 1)
         Share of the starts (the last ones in time) held out; the weights of the lowest validation
         loss (at the full horizon) are kept.
@@ -115,8 +122,14 @@ class RolloutModel(_StepModel):
     joint_ : dict of arrays
         `joint_weights` layout: W1 (H, F), b1, W2 (14, H), b2, and the fixed normalisers.
     history_ : dict
-        Per evaluation: "iteration", "horizon", "loss", "val_loss".
-    fit_time_s_, lm_epoch_estimate_s_, adam_iteration_s_ : float
+        Per evaluation of the Adam run: "iteration", "horizon", "loss", "val_loss".
+    lm_log_ : list of dict
+        Per accepted LM step: the training loss before and after it ("loss_before", "loss"), the
+        validation loss after it, and the damping mu then.
+    adam_val_loss_, best_val_loss_ : float
+        The lowest validation loss of the Adam run, and after the LM steps.
+    fit_time_s_, lm_epoch_estimate_s_, adam_iteration_s_, lm_phase_s_ : float
+        s: the whole fit, an estimated LM epoch on every weight, an Adam iteration, the LM steps.
     """
 
     def __init__(self, *, horizon_s: float = 0.3, iterations: int = 400, lr: float = 3e-3, clip: float = 1.0,
@@ -148,7 +161,7 @@ class RolloutModel(_StepModel):
                 raise ValueError(f"{name} == {v!r}, must be a finite number > 0")
         if isinstance(self.iterations, bool) or int(self.iterations) != self.iterations or self.iterations < 1:
             raise ValueError(f"iterations == {self.iterations!r}, must be an integer >= 1")
-        if isinstance(self.lm_iterations, bool) or int(self.lm_iterations) != self.lm_iterations or \
+        if isinstance(self.lm_iterations, bool) or not isinstance(self.lm_iterations, int | np.integer) or \
                 self.lm_iterations < 0:
             raise ValueError(f"lm_iterations == {self.lm_iterations!r}, must be an integer >= 0")
         if not 0 <= self.val_fraction < 1:
@@ -419,7 +432,8 @@ class RolloutModel(_StepModel):
                 for _ in range(6):
                     step = torch.linalg.solve(JtJ + mu * torch.diag(diag + 1e-12 * diag.max()), Jtr)
                     trial = with_theta(w, theta - step)
-                    if float(self._rollout_loss(S, starts, steps, trial, fixed, scale, layout, ground)) < loss:
+                    after = float(self._rollout_loss(S, starts, steps, trial, fixed, scale, layout, ground))
+                    if after < loss:
                         w, mu, accepted = trial, mu / 3, True
                         break
                     mu *= 4
@@ -427,7 +441,7 @@ class RolloutModel(_StepModel):
                     break
                 val = float(self._rollout_loss(S, val_starts if len(val_starts) else starts, steps, w, fixed, scale,
                                                layout, ground))
-                log.append({"loss": loss, "val_loss": val, "mu": mu})
+                log.append({"loss_before": loss, "loss": after, "val_loss": val, "mu": mu})
                 if val < best_val:
                     best_val, best = val, {k: v.clone() for k, v in w.items()}
         return best, best_val, log
@@ -485,7 +499,8 @@ class RolloutModel(_StepModel):
         meta, raw = read_folder(folder, FORMAT, "RolloutModel")
         model = cls(**meta["params"])
         if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
-            raise ValueError(f"{Path(folder) / 'state_model.json'} lists inputs that differ from this version's")
+            raise ValueError(f"{Path(folder) / 'state_model.json'} lists inputs that differ from this version's; "
+                             f"retrain it with `make train`")
         with np.load(io.BytesIO(raw), allow_pickle=False) as f:
             model.joint_ = {k: f[k] for k in _JOINT}
         n_h, n_in = model.joint_["W1"].shape
@@ -508,7 +523,7 @@ MODEL_FOLDERS = ("state_model", "state_model_causal", "rollout_model")
 def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
                beside: Callable[[], object] | None = None) -> dict[str, _StepModel]:
     """The three models of `MODEL_FOLDERS` trained on `data`: both state models' LM runs in one
-    pool of `workers` processes (with the two networks of the rollout model's start, `START_HIDDEN`),
+    pool of `workers` processes (with the networks of the rollout model's start, `START_HIDDEN`, that differ),
     then the rollout model from that start. `beside`, if
     given, is called when the LM runs are done, just before the rollout model's training, which
     runs on one thread: a caller starts other work there for the CPUs it leaves idle."""
@@ -520,7 +535,7 @@ def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
     start = StateModel("in_interval", hidden=START_HIDDEN, restarts={}, seed=seed)  # the rollout model's start
     models = (state, causal, start)
     jobs = [m.restart_jobs(data) for m in models]
-    # the start shares all but two networks with `state` (same inputs, output, size and seed: the
+    # the start shares all but three networks with `state` (same inputs, output, size and seed: the
     # same LM run), so each distinct run is made once
     flat = {_job_key(job): job for mine in jobs for job in mine}
     results = dict(zip(flat, run_jobs(list(flat.values()), workers), strict=True))
@@ -531,7 +546,8 @@ def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
     if beside is not None:
         beside()
     rollout = RolloutModel(seed=seed).fit(data, init=start)
-    progress(f"rollout model: {rollout.iterations} Adam iterations in {rollout.fit_time_s_:.1f} s")
+    progress(f"rollout model: {rollout.iterations} Adam iterations and {len(rollout.lm_log_)} LM steps in "
+             f"{rollout.fit_time_s_:.1f} s")
     state.fit_time_s_ = causal.fit_time_s_ = t1 - t0
     return {"state_model": state, "state_model_causal": causal, "rollout_model": rollout}
 

@@ -97,7 +97,7 @@ One API for every model of `make train`:
 ``rollout(data, start, steps) -> (steps, 7)``
     q[start+1 .. start+steps] from the recorded state up to `start`, fed its own predictions of
     q and q', driven by the recorded M and F; the whole rollout in one compiled call
-    (`bipedsym.learn.rollout_kernel`, ~0.35 us a step), ``backend="numpy"`` the Python loop over
+    (`bipedsym.learn.rollout_kernel`, ~0.4-0.5 us a step), ``backend="numpy"`` the Python loop over
     `step` it is tested against; ``rollout_state`` gives (q, q') as (steps, 14);
 ``inputs``
     the `Input` list (names, lags, causality); ``to_casadi()`` the step as a CasADi function.
@@ -111,8 +111,9 @@ Fed its own q', this model leaves the data within a fraction of a gait step (its
 are one-step fits); `bipedsym.learn.rollout_model.RolloutModel` is the same networks trained
 further on their rollouts.
 
-``data`` is any mapping or object with t (N,) s, q, qd (N, 7), M (N, 4) N m, F (N, 4) N
-(``np.load("data/walk.npz")``, `bipedsym.pipeline.dataset.WalkData`).
+``data`` is any mapping or object with t (N,) s, q, qd (N, 7), M (N, 4) N m, F (N, 4) N and,
+for the tips' inputs, terrain (m, 2) m, the ground's points (``np.load("data/walk.npz")``,
+`bipedsym.pipeline.dataset.WalkData`).
 """
 
 from __future__ import annotations
@@ -200,7 +201,7 @@ HIDDEN: dict[str, dict[str, tuple[int, ...]]] = {
 #: take `n_restarts`, 1): alpha's 14-unit in-interval network lands far from its best in one
 #: initialisation of three (module docstring, "Hidden sizes"), and the validation loss picks it out.
 RESTARTS: dict[str, dict[str, int]] = {"in_interval": {"alpha": 3}, "causal": {}}
-FORMAT = "bipedsym.StateModel/1"
+FORMAT = "bipedsym.StateModel/2"  # /2: the tips' inputs (/1 folders, without them, are refused)
 MANIFEST = "state_model.json"
 WEIGHTS = "networks.npz"
 _SCALER = ("xmin_", "xmax_", "gain_", "offset_")
@@ -226,13 +227,14 @@ def tip_signals(q: np.ndarray, qd: np.ndarray, J: np.ndarray, robot: np.ndarray,
                 gradient: bool = False):
     """The leg tips' [h_L, h_R, yd_L, yd_R], (n, 4): heights above the ground beneath them, m (the
     tip's y less the terrain's height at its x), and vertical velocities, m/s (rows y_L, y_R of
-    J q'), of the states q, qd (n, 7), J (n, 4, 7) the tips' Jacobian at q, `ground` the terrain's
-    points (m, 2) (`terrain_points`). The compiled rollout computes the same
-    (`bipedsym.learn.rollout_kernel`).
+    J q'), of the states q, qd (n, 7), J (n, 4, 7) the tips' Jacobian at q, `robot` (13,) the
+    parameters (`bipedsym.model.params.Params.as_array`), `ground` the terrain's points (m, 2)
+    (`terrain_points`). The compiled rollout computes the same (`bipedsym.learn.rollout_kernel`).
 
-    With `gradient`, also their derivatives by (q, q'), (n, 4, 14), to first order in J: the
-    heights' J_y - slope J_x (the ground's slope under the tip), the velocities' J_y by q' (their
-    term dJ/dq q' left out); what the rollout model's training back-propagates through."""
+    With `gradient`, also their derivatives by (q, q'), (n, 4, 14): the heights' by q exactly,
+    J_y - slope J_x (the ground's slope under the tip; within a segment), the velocities' by q'
+    exactly, J_y, and the velocities' by q, the term dJ/dq q', left out (zero); what the rollout
+    model's training back-propagates through."""
     from bipedsym.model import backends
     from bipedsym.sim.ground import line_height
 
@@ -403,7 +405,7 @@ class _StepModel:
 
     def _features(self, S: np.ndarray, k: np.ndarray, layout=None, ground: np.ndarray | None = None) -> np.ndarray:
         """Inputs X (n, F) of the target rows k (n,) of the stacked data S (N, 22), `ground` the
-        terrain's points (n, 2) for the tip inputs; trusts its inputs."""
+        terrain's points (m, 2) for the tip inputs; trusts its inputs."""
         pos, cols, lags, jtf, tip = layout or self._layout()
         X = np.empty((len(k), len(self.inputs)))
         X[:, pos] = S[k[:, None] - lags[None, :], cols[None, :]]
@@ -563,21 +565,27 @@ class _StepModel:
         """`rollout` from many starts at once, (len(starts), steps, 7) (see `rollouts_state`)."""
         return self.rollouts_state(data, starts, steps, backend=backend)[:, :, :7]
 
-    def to_casadi(self):
+    def to_casadi(self, terrain=None):
         """The step as a CasADi function ``state_model_step``: named inputs, one per (signal, lag)
         the model uses (``q_km1`` (7), ``qd_km1`` (7), ``M_k`` (4), ``M_km1``, ``F_k``, ...; the
-        state at k-1 is always among them; with tip inputs ``ground_km1`` (2), m, the ground's height
-        under the left and right tips at k-1, which the caller's terrain gives), outputs ``q_k`` (7),
-        ``qd_k`` (7)."""
+        state at k-1 is always among them), outputs ``q_k`` (7), ``qd_k`` (7).
+
+        With tip inputs the ground's height under the tips enters as well: from `terrain` (its
+        points (m, 2) or a `bipedsym.sim.ground.Terrain`), as the piecewise-linear ``pw_lin`` of the
+        tips' x at q_km1, end segments extended (so its slope is part of the derivatives an optimiser
+        sees); or, with `terrain` None, as the input ``ground_km1`` (2), m, the ground's height at the
+        left and right tips' x at q_km1 (`bipedsym.model.foot_positions`), which the caller computes."""
         import casadi as ca
 
         self._fitted()
+        points = None if terrain is None or not self.needs_terrain else terrain_points({"terrain": terrain},
+                                                                                      "to_casadi")
         groups = [("q", 1), ("qd", 1)]
         for i in self.inputs:
             if (i.signal, i.lag) not in groups:
                 groups.append((i.signal, i.lag))
         groups = [("F" if s == "JtF" else "ground" if s == "tip" else s, lag) for s, lag in groups]
-        groups = list(dict.fromkeys(groups))
+        groups = [g for g in dict.fromkeys(groups) if not (g[0] == "ground" and points is not None)]
         syms = {g: ca.SX.sym(_group_name(*g), 2 if g[0] == "ground" else len(SIGNALS[g[0]])) for g in groups}
         J = tips = None
         if any(i.signal in ("JtF", "tip") for i in self.inputs):
@@ -588,7 +596,11 @@ class _StepModel:
             if self.needs_terrain:
                 P = backends.casadi_function("foot_positions")(q_prev, robot)
                 v = J @ syms[("qd", 1)]
-                g = syms[("ground", 1)]
+                if points is None:
+                    g = syms[("ground", 1)]
+                else:
+                    xs, ys = ca.DM(points[:, 0]), ca.DM(points[:, 1])
+                    g = [ca.pw_lin(P[0], xs, ys), ca.pw_lin(P[2], xs, ys)]
                 tips = [P[1] - g[0], P[3] - g[1], v[1], v[3]]
 
         def value(i):
@@ -624,7 +636,7 @@ class StateModel(_StepModel):
         Random initialisations per network and hidden size (the one of lowest validation loss kept).
     restarts : mapping of coordinate to int >= 1, or None
         Initialisations of the q networks of these coordinates instead (others: `n_restarts`);
-        None: the variant's `RESTARTS`.
+        None: the variant's `RESTARTS` where it asks for more than `n_restarts`.
     max_epochs, max_epochs_qd, max_fail : LM settings (`lm_minimize`) of the q and q' networks.
     val_fraction : float in (0, 1)
         Share of the training rows held out for early stopping and the choice of the hidden size.
@@ -660,7 +672,7 @@ class StateModel(_StepModel):
         self.hidden = _per_coordinate(HIDDEN.get(variant, HIDDEN["in_interval"]) if hidden is None else hidden)
         self.hidden_qd = tuple(hidden_qd)
         self.n_restarts = n_restarts
-        self.restarts = dict(RESTARTS.get(variant, {}) if restarts is None else restarts)
+        self.restarts = None if restarts is None else restarts  # resolved per coordinate by `_tries`
         self.max_epochs = max_epochs
         self.max_epochs_qd = max_epochs_qd
         self.max_fail = max_fail
@@ -676,7 +688,8 @@ class StateModel(_StepModel):
     def get_params(self) -> dict:
         return {"variant": self.variant, "hidden": {c: list(h) for c, h in self.hidden.items()},
                 "hidden_qd": list(self.hidden_qd),
-                "n_restarts": self.n_restarts, "restarts": dict(self.restarts), "max_epochs": self.max_epochs,
+                "n_restarts": self.n_restarts, "restarts": None if self.restarts is None else dict(self.restarts),
+                "max_epochs": self.max_epochs,
                 "max_epochs_qd": self.max_epochs_qd,
                 "max_fail": self.max_fail, "val_fraction": self.val_fraction, "split": self.split,
                 "train_window": None if self.train_window is None else list(self.train_window), "seed": self.seed,
@@ -691,10 +704,11 @@ class StateModel(_StepModel):
         if self.split not in ("random", "last"):
             raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
         checked = [(name, getattr(self, name)) for name in ("n_restarts", "max_epochs", "max_epochs_qd", "max_fail")]
-        if not isinstance(self.restarts, Mapping) or set(self.restarts) - set(COORDINATES):
-            raise ValueError(f"restarts == {self.restarts!r}, must map coordinates of {list(COORDINATES)} to integers "
-                             f">= 1")
-        for name, v in [*checked, *((f"restarts[{c!r}]", v) for c, v in self.restarts.items())]:
+        if self.restarts is not None and (not isinstance(self.restarts, Mapping) or
+                                          set(self.restarts) - set(COORDINATES)):
+            raise ValueError(f"restarts == {self.restarts!r}, must be None or map coordinates of {list(COORDINATES)} "
+                             f"to integers >= 1")
+        for name, v in [*checked, *((f"restarts[{c!r}]", v) for c, v in (self.restarts or {}).items())]:
             try:
                 ok = not isinstance(v, bool) and int(v) == v and v >= 1
             except (TypeError, ValueError):
@@ -707,6 +721,13 @@ class StateModel(_StepModel):
             lo, hi = self.train_window
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise ValueError(f"train_window == {self.train_window!r}, must be None or (lo, hi) s with lo < hi")
+
+    def _tries(self, coordinate: str) -> int:
+        """Initialisations of the coordinate's q network: `restarts`' entry, else `n_restarts`; with
+        `restarts` None, the larger of `n_restarts` and the variant's `RESTARTS` entry."""
+        if self.restarts is not None:
+            return int(self.restarts.get(coordinate, self.n_restarts))
+        return max(int(self.n_restarts), RESTARTS.get(self.variant, {}).get(coordinate, 1))
 
     # -- training -----------------------------------------------------------------------------------
 
@@ -734,7 +755,7 @@ class StateModel(_StepModel):
         for n, name in enumerate(OUTPUTS):
             velocity = name.startswith("qd.")
             for h in self.hidden_qd if velocity else self.hidden[name[2:]]:
-                tries = self.n_restarts if velocity else self.restarts.get(name[2:], self.n_restarts)
+                tries = self.n_restarts if velocity else self._tries(name[2:])
                 est = NARXNetwork(n_hidden=int(h), n_restarts=int(tries), seed=self.seed + n,
                                   max_epochs=int(self.max_epochs_qd if velocity else self.max_epochs),
                                   max_fail=int(self.max_fail), val_fraction=self.val_fraction, split=self.split,
@@ -814,7 +835,8 @@ class StateModel(_StepModel):
         model = cls(**params)
         path, wpath = Path(folder) / MANIFEST, Path(folder) / WEIGHTS
         if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
-            raise ValueError(f"{path} lists inputs that differ from this version's {model.variant!r} variant")
+            raise ValueError(f"{path} lists inputs that differ from this version's {model.variant!r} variant; "
+                             f"retrain it with `make train`")
         with np.load(io.BytesIO(raw), allow_pickle=False) as f:
             nets = []
             for info in meta["networks"]:
@@ -857,9 +879,12 @@ def read_folder(folder, fmt: str, what: str) -> tuple[dict, bytes]:
         meta = json.loads(path.read_bytes())
     except ValueError as exc:
         raise ValueError(f"{path} is not valid JSON ({exc}); run `make train` again") from None
-    if not isinstance(meta, dict) or meta.get("format") != fmt:
-        raise ValueError(f"{path} is not a saved {what} (format "
-                         f"{meta.get('format') if isinstance(meta, dict) else None!r}, expected {fmt!r})")
+    found = meta.get("format") if isinstance(meta, dict) else None
+    if isinstance(found, str) and found.split("/")[0] == fmt.split("/")[0] and found != fmt:
+        raise ValueError(f"{path} is a {what} of format {found!r}, written by another version of bipedsym (this "
+                         f"one reads {fmt!r}; /2 added the leg tips' inputs); retrain it with `make train`")
+    if found != fmt:
+        raise ValueError(f"{path} is not a saved {what} (format {found!r}, expected {fmt!r})")
     wpath = folder / WEIGHTS
     if not wpath.exists():
         raise ValueError(f"{wpath} is missing: the {what} folder is incomplete; run `make train` again")
