@@ -20,17 +20,24 @@ weights. LM on every weight does not fit: it needs the Jacobian of every residua
 ~1e5) by every weight (~5000), formed by one forward-mode pass per weight or one reverse pass per
 residual, and J^T J of 1e5 x 5000^2 = 2.5e12 multiply-adds per epoch, where one Adam iteration
 costs one rollout and its backward pass; `fit` records both costs as measured on the problem
-(`lm_epoch_estimate_s`, `adam_iteration_s`). It does fit on the output layer's rows of the knees'
-four networks (`LM_ROWS`, P = 4 (H + 1) ~ 420 weights): their sensitivities d state / d theta
-(starts x 14 x P) are carried forward through the rollout (`_normal_equations`), J^T J is P^2 per
-residual, and `lm_iterations` LM steps (Marquardt's damping and scaling, each accepted only when
-it lowers the training loss; the weights of the lowest validation loss kept) follow the Adam run
-at ~2 s each. Measured on unseen seeds 1-3 (worst seed), the knees' rollout RMSE in % of their
-range: after Adam alone (400 iterations) 4.5 % and 3.6 % from the starts of state-model seeds 0
-and 400; with 5 LM steps after it 2.1-4.07 % from the starts of seeds 0, 100, 200, 300, 400 (under
-4 % for four of the five; 10 LM steps: the same); 600 Adam iterations instead reached 2.6-4.2 % on
-four and diverged on the fifth (12-38 %). Without the tips' inputs (six
-starts) Adam alone gave 4.0-7.4 %, with the LM steps 3.3-5.1 %.
+(`lm_epoch_estimate_s`, `adam_iteration_s`). It does fit on seven rows of the output layer
+(`LM_ROWS`: the q networks of the five angles and the knees' q' networks, P = 7 (H + 1) ~ 735
+weights): their sensitivities d state / d theta (starts x 14 x P) are carried forward through the
+rollout (`_normal_equations`, one (14 x 14) x (14 x P) product per start and step, in single
+precision, as J^T J, P^2 per residual), and `lm_iterations` LM steps (Marquardt's damping and
+scaling, each accepted only when it lowers the training loss, computed in double precision; the
+weights of the lowest validation loss kept) follow the Adam run at ~1.3 s each.
+
+Measured on unseen seeds 1-3 (worst seed), the rollout RMSE in % of each angle's range, from the
+starts of state-model seeds 0, 1, 2, 3 (400 Adam iterations, then 5 LM steps): the knees 4.5, 7.2,
+3.9, 5.2 % after Adam alone (the other angles up to 2.9, 5.6, 2.4, 3.5 %); LM on the knees' four
+rows alone 3.2, 4.0, 2.9, 5.2 % (on seed 3 the validation loss rose: Adam's weights kept; the
+others up to 4.4 %); on the seven rows 2.7, 3.3, 2.4, 3.5 % (the others up to 2.6, 3.1, 1.5,
+2.4 %), for 6.0-6.8 s of LM. Fewer steps on the seven rows missed 4 % on some start (3 steps:
+4.3, 4.5, 2.9, 3.5 %; 4: 2.9, 3.8, 2.6, 4.1 %), as did the five angles' q rows alone (3.3, 4.9,
+2.9, 3.6 %) and the knees' four rows after Adam at lr 1.5e-3 (seeds 1, 3: 3.5, 4.3 %). Without the
+tips' inputs (six starts) Adam alone gave 4.0-7.4 %, with 5 LM steps on the knees' rows 3.3-5.1 %;
+weighting the knees 2x in the loss instead, 3.7-4.9 % (four starts).
 
 The tip forces' generalised forces J(q[k-1])^T F[k] and the tips' heights above the ground and
 vertical velocities use the model's own state at k-1 in the rollout. During training J is
@@ -73,9 +80,11 @@ _JOINT = ("W1", "b1", "W2", "b2", "x_gain", "x_offset", "y_gain", "y_offset")
 _TRAINED = ("W1", "b1", "W2", "b2")
 #: Coordinates in the loss (x0 only grows; its error is the distance walked).
 LOSS_COORDINATES = COORDINATES[1:]
-#: Output rows the LM phase trains (`RolloutModel.lm_iterations`): the knees' q and q' networks
-#: (q.gamma_L, q.gamma_R, qd.gamma_L, qd.gamma_R of `OUTPUTS`), whose rollouts err most.
-LM_ROWS = tuple(OUTPUTS.index(name) for name in ("q.gamma_L", "q.gamma_R", "qd.gamma_L", "qd.gamma_R"))
+#: Output rows the LM phase trains (`RolloutModel.lm_iterations`): the five angles' q networks and
+#: the knees' q' networks (`OUTPUTS`); the knees' four rows alone left some starts above 4 % (module
+#: docstring).
+LM_ROWS = tuple(OUTPUTS.index(name) for name in ("q.alpha", "q.beta_L", "q.beta_R", "q.gamma_L", "q.gamma_R",
+                                                 "qd.gamma_L", "qd.gamma_R"))
 #: Hidden sizes of the in-interval state model this model starts from (`fit_models`, `fit` without
 #: `init`): those the one-step model's validation chose among 6 and 10 units before its alpha and
 #: beta_R networks grew to 14 and gamma_L's to 10 (`HIDDEN`); they share the others (x0, y0, beta_L,
@@ -90,8 +99,8 @@ START_HIDDEN = {"x0": (6,), "y0": (10,), "alpha": (10,), "beta_L": (10,), "beta_
 
 
 class RolloutModel(_StepModel):
-    """The joint model of the state, trained by Adam on the rollout loss, then by LM on the knees'
-    output rows (module docstring).
+    """The joint model of the state, trained by Adam on the rollout loss, then by LM on seven
+    output rows (`LM_ROWS`, module docstring).
 
     Parameters
     ----------
@@ -341,12 +350,15 @@ class RolloutModel(_StepModel):
             total = total + (err * err).mean()
         return total / horizon
 
-    def _normal_equations(self, S, starts, horizon, weights, fixed, scale, layout, ground, rows):
+    def _normal_equations(self, S, starts, horizon, weights, fixed, scale, layout, ground, rows, dtype=None):
         """LM's normal equations on the rollout residual, by forward sensitivities: J^T J (P, P),
         J^T r (P,) and the loss (as `_rollout_loss`), J the residuals' derivative by the output
         layer's rows `rows` (W2[r, :], b2[r]; P = len(rows) (H + 1)). The sensitivities T = d
         state / d theta (n, 14, P) are carried through the rollout: the inputs from the state and
-        the tips (to first order, `tip_signals`) depend on them, J^T F counts as a constant."""
+        the tips (to first order, `tip_signals`) depend on them, J^T F counts as a constant. T and
+        J^T J are computed in `dtype` (default: S's); the LM phase takes single precision, half the
+        memory traffic and the products that cost this pass (its steps are checked on the loss, in
+        double precision)."""
         import torch
 
         pos, cols, lags, jtf, tip = layout
@@ -365,7 +377,11 @@ class RolloutModel(_StepModel):
         n, P = len(starts), len(rows) * (H + 1)
         loss_cols = [COORDINATES.index(c) for c in LOSS_COORDINATES]
         state = S[idx, :14].clone()
-        T = torch.zeros(n, 14, P, dtype=S.dtype)
+        tdt = S.dtype if dtype is None else dtype
+        T = torch.zeros(n, 14, P, dtype=tdt)
+        step_matrix = torch.eye(14, dtype=S.dtype)  # q[k] = q[k-1] + dt q'[k-1] + d_q, q'[k] = q'[k-1] + d_q'
+        step_matrix[:7, 7:] += self.dt_ * torch.eye(7, dtype=S.dtype)
+        inv_scale = (1.0 / scale).to(tdt)
         JtJ, Jtr, total = torch.zeros(P, P, dtype=S.dtype), torch.zeros(P, dtype=S.dtype), 0.0
         x = torch.empty(n, len(self.inputs), dtype=S.dtype)
         for i in range(horizon):
@@ -376,30 +392,32 @@ class RolloutModel(_StepModel):
             J = torch.from_numpy(J_np)
             for lag, (where, coords) in jtf.items():
                 x[:, where] = torch.einsum("nij,ni->nj", J[:, :, coords], S[k - lag, 18:22])
-            dx_tip = None
+            G_tip = None
             if tip[0]:
                 values, G = tip_signals(state[:, :7].numpy(), state[:, 7:].numpy(), J_np, self.robot_, ground,
                                         gradient=True)
                 x[:, tip[0]] = torch.from_numpy(values[:, tip[1]])
-                dx_tip = torch.from_numpy(G)[:, tip_cols, :] @ T  # (n, tips, P)
+                G_tip = torch.from_numpy(G)[:, tip_cols, :]  # (n, tips, 14)
             h = torch.tanh(((x - o) * g - 1.0) @ W1.T + b1)
             d = (h @ W2.T + b2 + 1.0) / yg + yo
-            # d y / d theta through the inputs: (W2 diag(1 - h^2) W1) (n, 14, inputs) times the inputs'
-            # sensitivities (n, inputs, P), in that order (the (n, H, P) product would be ~80 MB a step)
-            dx = torch.cat([T[:, s_col, :], dx_tip], dim=1) if dx_tip is not None else T[:, s_col, :]
-            A = (W2[None] * (1.0 - h * h)[:, None, :]) @ W1x
-            dy = A @ dx  # (n, 14, P)
+            # d y / d theta through the inputs, (W2 diag(1 - h^2) W1) (n, 14, inputs) times the inputs'
+            # derivatives by the state at k-1 (n, inputs, 14), with the integration's: one (n, 14, 14)
+            # matrix times the sensitivities T (n, 14, P) (the (n, H, P) product would be ~80 MB a step)
+            A = (W2[None] * (1.0 - h * h)[:, None, :] / yg[None, :, None]) @ W1x
+            M = torch.zeros(n, 14, 14, dtype=S.dtype)
+            M[:, :, s_col] += A[:, :, :len(s_col)]
+            if G_tip is not None:
+                M += A[:, :, len(s_col):] @ G_tip
+            T = (M + step_matrix).to(tdt) @ T
             for j, r in enumerate(rows):  # the direct part: y[r] = W2[r] . h + b2[r]
-                dy[:, r, j * (H + 1):j * (H + 1) + H] += h
-                dy[:, r, j * (H + 1) + H] += 1.0
-            dy = dy / yg[None, :, None]
-            T = torch.cat([T[:, :7] + self.dt_ * T[:, 7:] + dy[:, :7], T[:, 7:] + dy[:, 7:]], dim=1)
+                T[:, r, j * (H + 1):j * (H + 1) + H] += (h / yg[r]).to(tdt)
+                T[:, r, j * (H + 1) + H] += float(1.0 / yg[r])
             q = state[:, :7] + self.dt_ * state[:, 7:] + d[:, :7]
             state = torch.cat([q, state[:, 7:] + d[:, 7:]], dim=1)
             r = ((q[:, loss_cols] - S[k][:, loss_cols]) / scale).reshape(-1)
-            Jk = (T[:, loss_cols, :] / scale[None, :, None]).reshape(-1, P)
-            JtJ += Jk.T @ Jk
-            Jtr += Jk.T @ r
+            Jk = (T[:, loss_cols, :] * inv_scale[None, :, None]).reshape(-1, P)
+            JtJ += (Jk.T @ Jk).to(JtJ.dtype)
+            Jtr += (Jk.T @ r.to(tdt)).to(Jtr.dtype)
             total += float(r @ r) / r.numel()
         return JtJ, Jtr, total / horizon
 
@@ -426,7 +444,8 @@ class RolloutModel(_StepModel):
 
         with torch.no_grad():
             for _ in range(self.lm_iterations):
-                JtJ, Jtr, loss = self._normal_equations(S, starts, steps, w, fixed, scale, layout, ground, rows)
+                JtJ, Jtr, loss = self._normal_equations(S, starts, steps, w, fixed, scale, layout, ground, rows,
+                                                        dtype=torch.float32)
                 diag = torch.diagonal(JtJ)
                 theta, accepted = theta_of(w), False
                 for _ in range(6):
@@ -474,7 +493,7 @@ class RolloutModel(_StepModel):
                 **describe_inputs(self.inputs), "outputs": list(OUTPUTS), "coordinates": list(COORDINATES),
                 "dt": self.dt_, "max_lag": self.max_lag, "robot": self.robot_.tolist(),
                 "hidden_total": int(self.joint_["W1"].shape[0]), "optimiser": "Adam, back-propagation through the "
-                "rollout (LM on every weight does not fit: see lm_epoch_estimate_s), then LM on the knees' output "
+                "rollout (LM on every weight does not fit: see lm_epoch_estimate_s), then LM on the output "
                 f"rows {[OUTPUTS[r] for r in LM_ROWS]} (forward sensitivities)",
                 "loss": "mean ((q_hat - q) / range)^2 over rollouts of horizon_s from touch-downs and mid-steps, "
                         f"coordinates {list(LOSS_COORDINATES)}",

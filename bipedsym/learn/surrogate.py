@@ -359,16 +359,17 @@ def _load_model_folder(manifest: Path):
         fmt = json.loads(manifest.read_text()).get("format")
     except (ValueError, AttributeError) as exc:
         raise ValueError(f"{manifest} is not a JSON object ({exc}); run `make train` again") from None
-    if fmt == "bipedsym.StateModel/1":
+    family = fmt.split("/")[0] if isinstance(fmt, str) else None
+    if family == "bipedsym.StateModel":  # its `load` names the versions it reads
         from bipedsym.learn.state_model import StateModel
 
         return StateModel.load(manifest.parent)
-    if fmt == "bipedsym.RolloutModel/1":
+    if family == "bipedsym.RolloutModel":
         from bipedsym.learn.rollout_model import RolloutModel
 
         return RolloutModel.load(manifest.parent)
-    raise ValueError(f"{manifest} records format {fmt!r}, expected 'bipedsym.StateModel/1' or "
-                     f"'bipedsym.RolloutModel/1'")
+    raise ValueError(f"{manifest} records format {fmt!r}, expected a bipedsym.StateModel or bipedsym.RolloutModel "
+                     f"folder")
 
 
 def _load_surrogate_once(path: Path) -> Surrogate | None:

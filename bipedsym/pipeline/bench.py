@@ -406,9 +406,20 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
     return out
 
 
+def _check_model_folders(models: Path = Path("results")) -> None:
+    """Load each learned model's folder of `SURROGATES` that is present (what `bench_surrogates`
+    times); raises its ValueError, naming the file."""
+    from bipedsym.learn.surrogate import load_surrogate
+
+    for folder in SURROGATES:
+        if (Path(models) / folder).exists():
+            load_surrogate(Path(models) / folder)
+
+
 def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.repeats, batch: int = BenchSettings.batch,
         data: Path | None = Path("data/walk.npz")) -> dict:
     p = Params()
+    _check_model_folders()  # a folder that will not load is refused before minutes of timing, not after
     result: dict[str, Any] = {
         "bipedsym": __version__,
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count()},
