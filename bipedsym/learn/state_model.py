@@ -254,16 +254,20 @@ def tip_signals(q: np.ndarray, qd: np.ndarray, J: np.ndarray, robot: np.ndarray,
     return out, G
 
 
+def raw_terrain(data):
+    """A data set's terrain as stored, unchecked: ``data["terrain"]`` or ``data.terrain``, else None."""
+    if hasattr(data, "keys") and "terrain" in data.keys():
+        return data["terrain"]
+    return getattr(data, "terrain", None)
+
+
 def terrain_points(data, who: str = "this model") -> np.ndarray:
     """The terrain's points (m, 2), m, of a data set: ``data["terrain"]`` or ``data.terrain``
     (points, or a `bipedsym.sim.ground.Terrain`), as the polyline `bipedsym.sim.ground.Terrain`
     makes of them (validated: finite, x strictly increasing). Raises ValueError when absent."""
     from bipedsym.sim.ground import Terrain
 
-    if hasattr(data, "keys") and "terrain" in data.keys():
-        raw = data["terrain"]
-    else:
-        raw = getattr(data, "terrain", None)
+    raw = raw_terrain(data)
     if raw is None:
         have = sorted(data.keys()) if hasattr(data, "keys") else type(data).__name__
         raise ValueError(f"data has no terrain (has {have}): {who} takes the leg tips' heights above the ground "

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from bipedsym.learn.evaluation import COORDINATES, WINDOWS, persistence, touchdowns, walk_arrays, window_rows
+from bipedsym.learn.state_model import raw_terrain
 from bipedsym.pipeline import figures as plots
 
 #: Coordinates the figures show: y0 and the five angles (x0 only grows; its error is the distance walked).
@@ -70,7 +71,7 @@ def _head(data, stop: int) -> dict:
     them)."""
     arrays = walk_arrays(data, ("t", "q", "qd", "M", "F", "contact"))
     out: dict[str, Any] = {k: v[:stop] for k, v in arrays.items()}
-    terrain = data["terrain"] if hasattr(data, "keys") and "terrain" in data.keys() else getattr(data, "terrain", None)
+    terrain = raw_terrain(data)
     if terrain is not None:
         out["terrain"] = terrain
     meta = getattr(data, "meta", None)
