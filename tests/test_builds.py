@@ -66,6 +66,28 @@ def test_portable_kernels_give_the_same_bits_for_every_instruction_set(portable)
             np.testing.assert_array_equal(a, b, err_msg=name)
 
 
+@pytest.mark.skipif(not X86, reason="instruction-set variants are x86-64's")
+def test_portable_gram_gives_the_same_bits_for_every_block_size(portable):
+    """gram's blocks differ by instruction set (4 x 2 rows with SSE2, 6 x 2 AVX2, 8 x 4 AVX-512):
+    every row count around those blocks and every sample tail (N mod 4), one copy per set."""
+    variants = {"sse2": ("-DBIPEDSYM_NO_CLONES",), "avx2": ("-DBIPEDSYM_NO_CLONES", "-mavx2"),
+                "dispatched": (), "this cpu": ("-DBIPEDSYM_NO_CLONES", "-march=native")}
+    libs = {name: mlp_kernel.library(extra_flags=flags) for name, flags in variants.items()}
+    rng = np.random.default_rng(3)
+    for rows in (1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 13, 25, 50):
+        for n in (1, 3, 4, 6, 9, 402):
+            a = rng.normal(size=(rows, n))
+            out = {}
+            for name, lib in libs.items():
+                g = np.full((rows, rows), np.nan)
+                lib.gram(rows, n, a.ctypes.data, g.ctypes.data)
+                out[name] = g
+            ref = out.pop("sse2")
+            assert np.isfinite(ref).all()  # every entry written
+            for name, g in out.items():
+                np.testing.assert_array_equal(g, ref, err_msg=f"{name}, {rows} x {n}")
+
+
 def test_portable_exp_is_within_a_few_ulp_and_saturates(portable):
     x = np.concatenate([np.linspace(-720.0, 720.0, 200_001), [np.nan, np.inf, -np.inf, 0.0, -0.0]])
     k = mlp_kernel.MLPKernel(x[None, :] / 2.0, np.zeros(len(x)), 1)

@@ -29,9 +29,10 @@ added in a fixed order, so the vector width the compiler picks changes no bit):
 portable (default)
     own exp (fixed operations, four at a time in GCC vector types), and ``gram`` (J^T J in a fixed
     order) and ``chol_solve`` (sequential Cholesky) in place of OpenBLAS's syrk and LAPACK's dposv,
-    which pick their kernels, and so their rounding, by CPU; no libm call at all. Compiled twice, for
-    generic x86-64 and for AVX2, the copy picked at load time; both give the same bits. The kernels'
-    arithmetic is then the same on every x86-64 CPU (what else LM needs is in `bipedsym.learn.lm`).
+    which pick their kernels, and so their rounding, by CPU; no libm call at all. Compiled for
+    generic x86-64, for AVX2 and (``gram`` alone) for AVX-512, the copy picked at load time; all give
+    the same bits. The kernels' arithmetic is then the same on every x86-64 CPU (what else LM needs
+    is in `bipedsym.learn.lm`).
 native
     -march=native, exp vectorised through glibc's libmvec where it exists (x86-64 glibc; elsewhere
     the scalar exp), J^T J by NumPy's BLAS and the solve by LAPACK: ~1.5x faster training here, with
@@ -217,35 +218,87 @@ void KNAME(mlp_jacobian_rows)(int I, int H, long N, const double* th, const doub
    the lanes added as (s0 + s2) + (s1 + s3)) of a product and a sum each (no fma: with contraction
    off they are rounded as written, so the same bits on every CPU at full speed, where an explicit
    fma would run in software on CPUs without FMA units); unlike a BLAS syrk, whose kernel, and so
-   its rounding, OpenBLAS picks by CPU. Blocks of 4 x 2 rows, accumulators in registers. */
+   its rounding, OpenBLAS picks by CPU. Blocks of GRAM_U x GRAM_V rows, accumulators in registers:
+   the block size only decides which entries share a pass over the samples, never an entry's
+   operations, so every copy gives the same bits. J^T J is ~90 % of an LM epoch of the state models'
+   networks (P ~ 360-500), and the loop is bound by the arithmetic units, hence a block as large as
+   the registers hold: 4 x 2 in SSE2's 16 registers of 2 lanes, 6 x 2 with AVX2 (1.3x faster than
+   4 x 2, measured), and with AVX-512 8 x 4, two entries' four lanes in one 8-lane register (2.1x). */
 VINLINE v4d muladd4(v4d a, v4d b, v4d c) { return a * b + c; }
 VINLINE double total4(v4d s) { return (s[0] + s[2]) + (s[1] + s[3]); }
+#if defined(__AVX512F__)
+#define GRAM_U 8
+#define GRAM_V 4
+typedef double v8d __attribute__((vector_size(64)));
+/* [p[0..3] | q[0..3]]: the four lanes of two entries side by side; [p[0..3] | p[0..3]] */
+VINLINE v8d load44(const double* p, const double* q) {
+  return __builtin_shufflevector(load4(p), load4(q), 0, 1, 2, 3, 4, 5, 6, 7);
+}
+VINLINE v8d dup4(const double* p) {
+  const v4d x = load4(p);
+  return __builtin_shufflevector(x, x, 0, 1, 2, 3, 0, 1, 2, 3);
+}
+#define GRAM_BLOCK(s, a, b, N4)                                                            \
+  do {                                                                                     \
+    v8d s8[GRAM_U][GRAM_V / 2] = {{{0}}};                                                  \
+    for (long n = 0; n < (N4); n += 4) {                                                   \
+      v8d bb[GRAM_V / 2];                                                                  \
+      for (int w = 0; w < GRAM_V / 2; ++w) bb[w] = load44((b)[2 * w] + n, (b)[2 * w + 1] + n); \
+      for (int u = 0; u < GRAM_U; ++u) {                                                   \
+        const v8d au = dup4((a)[u] + n);                                                   \
+        for (int w = 0; w < GRAM_V / 2; ++w) s8[u][w] = au * bb[w] + s8[u][w];             \
+      }                                                                                    \
+    }                                                                                      \
+    for (int u = 0; u < GRAM_U; ++u)                                                       \
+      for (int w = 0; w < GRAM_V / 2; ++w) {                                               \
+        (s)[u][2 * w] = __builtin_shufflevector(s8[u][w], s8[u][w], 0, 1, 2, 3);           \
+        (s)[u][2 * w + 1] = __builtin_shufflevector(s8[u][w], s8[u][w], 4, 5, 6, 7);       \
+      }                                                                                    \
+  } while (0)
+#else
+#if defined(__AVX2__)
+#define GRAM_U 6
+#else
+#define GRAM_U 4
+#endif
+#define GRAM_V 2
+#define GRAM_BLOCK(s, a, b, N4)                                                            \
+  do {                                                                                     \
+    for (int u = 0; u < GRAM_U; ++u)                                                       \
+      for (int v = 0; v < GRAM_V; ++v) (s)[u][v] = splat4(0.0);                            \
+    for (long n = 0; n < (N4); n += 4) {                                                   \
+      v4d bb[GRAM_V];                                                                      \
+      for (int v = 0; v < GRAM_V; ++v) bb[v] = load4((b)[v] + n);                          \
+      for (int u = 0; u < GRAM_U; ++u) {                                                   \
+        const v4d au = load4((a)[u] + n);                                                  \
+        for (int v = 0; v < GRAM_V; ++v) (s)[u][v] = muladd4(au, bb[v], (s)[u][v]);        \
+      }                                                                                    \
+    }                                                                                      \
+  } while (0)
+#endif
 void KNAME(gram)(int R, long N, const double* A, double* G) {
   const long N4 = N - N % 4;
-  for (int i0 = 0; i0 < R; i0 += 4) {
-    const double* a[4];
-    for (int u = 0; u < 4; ++u) a[u] = A + (long)(i0 + u < R ? i0 + u : R - 1) * N;
-    for (int j0 = i0; j0 < R; j0 += 2) {
-      const double* b[2];
-      for (int v = 0; v < 2; ++v) b[v] = A + (long)(j0 + v < R ? j0 + v : R - 1) * N;
-      v4d s[4][2] = {{{0}}};
-      for (long n = 0; n < N4; n += 4) {
-        const v4d b0 = load4(b[0] + n), b1 = load4(b[1] + n);
-        for (int u = 0; u < 4; ++u) {
-          const v4d au = load4(a[u] + n);
-          s[u][0] = muladd4(au, b0, s[u][0]);
-          s[u][1] = muladd4(au, b1, s[u][1]);
-        }
-      }
+  for (int i0 = 0; i0 < R; i0 += GRAM_U) {
+    const double* a[GRAM_U];
+    for (int u = 0; u < GRAM_U; ++u) a[u] = A + (long)(i0 + u < R ? i0 + u : R - 1) * N;
+    /* blocks from the one holding the diagonal entry (i0, i0) on; entries below it are skipped */
+    for (int j0 = i0 - i0 % GRAM_V; j0 < R; j0 += GRAM_V) {
+      const double* b[GRAM_V];
+      for (int v = 0; v < GRAM_V; ++v) b[v] = A + (long)(j0 + v < R ? j0 + v : R - 1) * N;
+      v4d s[GRAM_U][GRAM_V];
+      GRAM_BLOCK(s, a, b, N4);
       for (long n = N4; n < N; ++n) /* the tail, sample n in lane n % 4 */
-        for (int u = 0; u < 4; ++u)
-          for (int v = 0; v < 2; ++v) s[u][v][n - N4] += a[u][n] * b[v][n];
-      for (int u = 0; u < 4 && i0 + u < R; ++u)
-        for (int v = 0; v < 2 && j0 + v < R; ++v)
-          G[(long)(i0 + u) * R + j0 + v] = G[(long)(j0 + v) * R + i0 + u] = total4(s[u][v]);
+        for (int u = 0; u < GRAM_U; ++u)
+          for (int v = 0; v < GRAM_V; ++v) s[u][v][n - N4] += a[u][n] * b[v][n];
+      for (int u = 0; u < GRAM_U && i0 + u < R; ++u)
+        for (int v = 0; v < GRAM_V && j0 + v < R; ++v)
+          if (j0 + v >= i0 + u) G[(long)(i0 + u) * R + j0 + v] = G[(long)(j0 + v) * R + i0 + u] = total4(s[u][v]);
     }
   }
 }
+#undef GRAM_U
+#undef GRAM_V
+#undef GRAM_BLOCK
 
 /* Solve (A + mu I) x = -b, A (P, P) symmetric, by Cholesky with sequential sums (the same bits on
    every CPU, unlike LAPACK's blocked, CPU-dispatched potrf). L (P, P) is workspace (lower
@@ -286,7 +339,8 @@ int KNAME(chol_solve)(int P, const double* A, double mu, const double* b, double
 
 _DISPATCH_C = r"""
 /* The portable build's entry points: the AVX2 copy where the CPU has AVX2, else the generic x86-64
-   one; both compute the same bits (no contraction, fixed-order sums), the first four at a time. */
+   one, and for gram the AVX-512 copy where the CPU (and the OS) has AVX-512F; all compute the same
+   bits (no contraction, fixed-order sums), the vector ones four at a time. */
 double mlp_residual_base(int, int, long, const double*, const double*, const double*, double*, double*, double);
 double mlp_residual_avx2(int, int, long, const double*, const double*, const double*, double*, double*, double);
 void mlp_jacobian_rows_base(int, int, long, const double*, const double*, const double*, const double*, double*,
@@ -295,6 +349,7 @@ void mlp_jacobian_rows_avx2(int, int, long, const double*, const double*, const 
                            double*);
 void gram_base(int, long, const double*, double*);
 void gram_avx2(int, long, const double*, double*);
+void gram_avx512(int, long, const double*, double*);
 int chol_solve_base(int, const double*, double, const double*, double*, double*, double*, double*);
 int chol_solve_avx2(int, const double*, double, const double*, double*, double*, double*, double*);
 
@@ -303,6 +358,14 @@ int bipedsym_hardware_avx2(void) {
   if (has < 0) {
     __builtin_cpu_init();
     has = __builtin_cpu_supports("avx2");
+  }
+  return has;
+}
+int bipedsym_hardware_avx512(void) {
+  static int has = -1;
+  if (has < 0) {
+    __builtin_cpu_init();
+    has = __builtin_cpu_supports("avx512f"); /* libgcc also checks that the OS saves the zmm state */
   }
   return has;
 }
@@ -315,7 +378,7 @@ void mlp_jacobian_rows(int I, int H, long N, const double* th, const double* xt,
   (bipedsym_hardware_avx2() ? mlp_jacobian_rows_avx2 : mlp_jacobian_rows_base)(I, H, N, th, xt, r, e, jt, sums);
 }
 void gram(int R, long N, const double* A, double* G) {
-  (bipedsym_hardware_avx2() ? gram_avx2 : gram_base)(R, N, A, G);
+  (bipedsym_hardware_avx512() ? gram_avx512 : bipedsym_hardware_avx2() ? gram_avx2 : gram_base)(R, N, A, G);
 }
 int chol_solve(int P, const double* A, double mu, const double* b, double* L, double* x, double* lmin,
                double* dmax) {
@@ -325,6 +388,8 @@ int chol_solve(int P, const double* A, double mu, const double* b, double* L, do
 
 _BASE_C = '#define KNAME(f) f##_base\n#include "mlp_kernel.h"\n'
 _AVX2_C = '#pragma GCC target("avx2")\n#define KNAME(f) f##_avx2\n#include "mlp_kernel.h"\n'
+# only its gram is called (`_DISPATCH_C`): the other kernels' time is in exp and memory, not in vector width
+_AVX512_C = '#pragma GCC target("avx512f")\n#define KNAME(f) f##_avx512\n#include "mlp_kernel.h"\n'
 
 _FLAGS: tuple[str, ...] = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd")
 if platform.machine() in ("x86_64", "AMD64"):
@@ -354,17 +419,18 @@ def build(vector_exp: bool = True, extra_flags: tuple[str, ...] = ()) -> ctypes.
         (tmp / "mlp_kernel.h").write_text(_MLP_C)
         (tmp / "base.c").write_text(_BASE_C)
         (tmp / "avx2.c").write_text(_AVX2_C)
+        (tmp / "avx512.c").write_text(_AVX512_C)
         (tmp / "dispatch.c").write_text(_DISPATCH_C)
-        return [tmp / "base.c", tmp / "avx2.c", tmp / "dispatch.c"]
+        return [tmp / "base.c", tmp / "avx2.c", tmp / "avx512.c", tmp / "dispatch.c"]
 
     flags = (*_FLAGS, *arch_flags(), *extra_flags)
     if portable():
-        # Generic x86-64 code plus an AVX2 copy, picked at load time by the CPU; both give the same
-        # bits (no contraction, fixed-order sums). -DBIPEDSYM_NO_CLONES
+        # Generic x86-64 code plus an AVX2 copy (and an AVX-512 gram), picked at load time by the
+        # CPU; all give the same bits (no contraction, fixed-order sums). -DBIPEDSYM_NO_CLONES
         # (tests) builds the one copy the flags ask for.
         single = platform.machine() not in ("x86_64", "AMD64") or "-DBIPEDSYM_NO_CLONES" in extra_flags
         sources = write_sources if single else write_dispatched
-        return load_library("mlp_kernel_portable", [_MLP_C, _DISPATCH_C, _BASE_C, _AVX2_C], sources,
+        return load_library("mlp_kernel_portable", [_MLP_C, _DISPATCH_C, _BASE_C, _AVX2_C, _AVX512_C], sources,
                             (*flags, "-DBIPEDSYM_PORTABLE"), hint=_HINT)
     if vector_exp:
         try:
