@@ -345,29 +345,38 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
         metrics["state_models_skipped"] = skipped
     compare_job = partial(optimizer_comparison, M, q, n_test=n_test, seed=seed, lm_epochs=compare_lm_epochs,
                           adam_epochs=compare_adam_epochs, minpack_evaluations=compare_minpack_evaluations)
-    # The optimiser comparison and the rollout model's training each run on one thread: with two
-    # CPUs or more the comparison runs in a process of its own beside that training (~30 s off
-    # `make train` on 2 cores), awaited before anything else starts, so that neither times the
-    # other's work on its CPU. The process ignores Ctrl-C (the run's to handle) and is ended with it.
-    side = _side_process() if compare and state_models and workers > 1 else None
-    comparison = None
+    # The rollout model's training runs on one thread: with two CPUs or more the optimiser
+    # comparison and then the physics baselines (~20 s and ~20 s on one CPU, within the ~50 s of
+    # that training) run in a process of their own beside it, awaited before anything else starts,
+    # so that neither times the other's work on its CPU. The process ignores Ctrl-C (the run's to
+    # handle) and is ended with it.
+    side = _side_process() if state_models and workers > 1 else None
+    comparison = physics_job = None
     try:
         if state_models:
             from bipedsym.learn.rollout_model import fit_models
             from bipedsym.learn.rollout_model import report as model_report
 
             def beside() -> None:
-                nonlocal comparison
+                nonlocal comparison, physics_job
                 assert side is not None
-                comparison = side.apply_async(compare_job)
+                if compare:
+                    comparison = side.apply_async(compare_job)
+                physics_job = side.apply_async(partial(_physics_beside, data, walks, seed=seed))
 
             models = fit_models(data, workers=workers, seed=seed, progress=progress,
                                 beside=beside if side is not None else None)
             if comparison is not None:
                 metrics["optimizer_comparison"] = comparison.get()
+            if physics_job is not None:
+                metrics["physics_models"], fitted, said = physics_job.get()
+                physics.update(fitted)
+                for line in said:
+                    progress(line)
             metrics["state_models"] = model_report(models, data, walks)
-            metrics["physics_models"] = physics_report(data, walks, workers=workers, seed=seed, progress=progress,
-                                                       models=physics)
+            if physics_job is None:
+                metrics["physics_models"] = physics_report(data, walks, workers=workers, seed=seed,
+                                                           progress=progress, models=physics)
         if compare and "optimizer_comparison" not in metrics:
             metrics["optimizer_comparison"] = compare_job()
     finally:
@@ -389,6 +398,18 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     write_results(out_dir, metrics, nets, manifest, pred, (t[1:n_test], actual, free) if figures else None,
                   state_models=models, model_figures=drawn, progress=progress)
     return metrics
+
+
+def _physics_beside(data, walks: dict, *, seed: int) -> tuple[dict, dict, list[str]]:
+    """`physics_report` on one CPU in the side process: the report, the fitted models and what it
+    said (`progress` lines, printed by the caller: a caller's `progress` need not pickle)."""
+    from bipedsym.learn.networks import _single_thread
+
+    said: list[str] = []
+    fitted: dict = {}
+    with _single_thread(1):  # the other CPU is the rollout model's
+        rep = physics_report(data, walks, workers=1, seed=seed, progress=said.append, models=fitted)
+    return rep, fitted, said
 
 
 def _side_process():
