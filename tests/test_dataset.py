@@ -43,6 +43,17 @@ def test_metadata_round_trips(tmp_path):
     assert isinstance(data, Trajectory) and len(data) == len(traj) and data.outcome == "ok"
     assert data.sliding is None and data.anchor is None
     np.testing.assert_array_equal(data.terrain, terrain.points)
+    np.testing.assert_array_equal(data.command, traj.command)
+    # a file written before the commands were recorded still loads, without them
+    older = dict(np.load(path))
+    del older["command"]
+    plain = Trajectory(**{k: older[k] for k in ("t", "q", "qd", "M", "F", "contact")})
+    old = dataset.write(tmp_path / "old.npz", plain, terrain, meta)
+    assert "command" not in np.load(old).files and dataset.load(old).command is None
+    bad = dict(older, command=np.zeros((60, 19)))
+    np.savez(tmp_path / "bad.npz", **bad)
+    with pytest.raises(ValueError, match=r"bad.npz: command has shape \(60, 19\), expected \(N, 20\)"):
+        dataset.check_arrays(bad, tmp_path / "bad.npz")
 
 
 def test_recorded_state_obeys_the_model():

@@ -323,3 +323,35 @@ def test_row_sampler_checks_its_arrays_and_rows():
     assert x[2, 1] < x[0, 1] and np.isfinite(x).all()  # dropped towards the ground
     with pytest.raises(RuntimeError, match="all 2 rows"):
         sampler.step()
+
+
+def test_each_samples_command_is_recorded_as_the_controller_gave_it():
+    """`Trajectory.command` row k is the command sample k ran under: what the controller returned at
+    t_k (through the Python loop, the compiled controller's loop and a batch alike), and a
+    controller's four moments as feedforward with kp = kd = 0."""
+    from bipedsym.pipeline.dataset import DatasetSettings, WalkSetup, make_walks
+
+    settings = DatasetSettings(seed=1, duration=1.0)
+    w, logged = WalkSetup(settings), []
+
+    def python_loop(t, q, qd):  # a plain callable: the Python loop, with the same controller inside
+        out = w.controller(t, q, qd)
+        logged.append(out.as_vector())
+        return out
+
+    by_python = simulate(w.p, w.terrain, python_loop, w.q0, w.qd0, 1.0, **w.options)
+    fresh = WalkSetup(settings)
+    compiled = simulate(fresh.p, fresh.terrain, fresh.controller, fresh.q0, fresh.qd0, 1.0, **fresh.options)
+    (batch, _, _), = make_walks([WalkSetup(settings)])
+    assert by_python.command.shape == (200, 20)
+    np.testing.assert_array_equal(by_python.command, np.array(logged))
+    np.testing.assert_array_equal(compiled.command, by_python.command)
+    np.testing.assert_array_equal(batch.command, by_python.command)
+    assert len(np.unique(by_python.command[:, 0])) > 100  # the hip target moves: rows are per sample
+
+    def moments(t, q, qd):
+        return [1.0, -2.0, 3.0, -4.0 + t]
+
+    held = simulate(w.p, w.terrain, moments, w.q0, w.qd0, 0.02, **w.options)
+    np.testing.assert_array_equal(held.command[:, 4:12], 0.0)  # kp, kd
+    np.testing.assert_array_equal(held.command[:, 12:16], [[1.0, -2.0, 3.0, -4.0 + k * 0.005] for k in range(4)])

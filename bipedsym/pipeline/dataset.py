@@ -25,8 +25,10 @@ built on the client and shipped once to every worker, which checks their SHA-256
 into its own cache (`compiled_libraries`, `install_libraries`; docs/cluster.md).
 
 ``walk.npz`` arrays: t (N,) s; q, qd (N, 7); M (N, 4) N m; F (N, 4) N; contact (N, 2) bool [L, R];
-terrain (n, 2) m. ``walk.json``: params, contact, fall_limits, controller (name, gains), terrain, seed,
-sample_dt, step_dt, integrator, duration, outcome, version, npz_sha256.
+terrain (n, 2) m; command (N, 20), the controller's command each sample ran under
+(`bipedsym.sim.run.Trajectory`; absent from files written before it). ``walk.json``: params,
+contact, fall_limits, controller (name, gains), terrain, seed, sample_dt, step_dt, integrator,
+duration, outcome, version, npz_sha256.
 """
 
 from __future__ import annotations
@@ -51,11 +53,15 @@ from bipedsym.model.params import Params
 from bipedsym.sim.ground import ContactParams, Terrain
 from bipedsym.sim.integrators import INTEGRATORS
 from bipedsym.sim.run import FallLimits, Outcome, Trajectory, simulate, simulate_batch
+from bipedsym.sim.vector_field import N_COMMAND
 
 if TYPE_CHECKING:
     from bipedsym.control.tracking import GaitTracker
 
 ARRAYS = ("t", "q", "qd", "M", "F", "contact", "terrain")
+#: Arrays a data set may lack (files written before them): "command", each sample's controller
+#: command (N, 20), `Trajectory.command`, which the causal state model takes.
+OPTIONAL_ARRAYS = ("command",)
 REMEDY = "create it with `make dataset` (or `bipedsym dataset --out PATH`)"
 #: Most seeds one sweep (or robustness table) takes: `parse_seeds` refuses more, before any list is built.
 MAX_SEEDS = 100_000
@@ -241,13 +247,16 @@ def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> P
         raise ValueError(f"data set path {str(path)!r} must end in .npz")
     arrays = {"t": traj.t, "q": traj.q, "qd": traj.qd, "M": traj.M, "F": traj.F, "contact": traj.contact,
               "terrain": terrain.points}
+    if getattr(traj, "command", None) is not None:  # any object with the Trajectory's arrays
+        arrays["command"] = traj.command
     return _io.write_pair(path, arrays, meta, sort_keys=True)
 
 
 @dataclass
 class WalkData(Trajectory):
-    """A data set read back: the `Trajectory` walk.npz stores (t, q, qd, M, F, contact; what it does
-    not store, such as sliding and anchor, is None; the outcome is walk.json's), the terrain's points
+    """A data set read back: the `Trajectory` walk.npz stores (t, q, qd, M, F, contact, command
+    (None in files written before it); what it does not store, such as sliding and anchor, is None;
+    the outcome is walk.json's), the terrain's points
     (n, 2) m, and the metadata of walk.json."""
 
     terrain: np.ndarray | None = None
@@ -262,13 +271,15 @@ def load(path: str | Path) -> WalkData:
     if missing:
         raise ValueError(f"{path} lacks arrays {missing}")
     check_arrays(arrays, path)
-    return WalkData(**{a: arrays[a] for a in ARRAYS}, meta=meta,
+    return WalkData(**{a: arrays[a] for a in ARRAYS}, **{a: arrays[a] for a in OPTIONAL_ARRAYS if a in arrays},
+                    meta=meta,
                     outcome=Outcome(meta.get("outcome", "ok"), meta.get("outcome_message", "")))
 
 
 #: The schema of a data set's arrays: trailing shape per array, N samples along the first axis
 #: (the terrain polyline has its own length).
-SHAPES = {"t": (), "q": (7,), "qd": (7,), "M": (4,), "F": (4,), "contact": None, "terrain": (2,)}
+SHAPES = {"t": (), "q": (7,), "qd": (7,), "M": (4,), "F": (4,), "contact": None, "terrain": (2,),
+          "command": (N_COMMAND,)}
 
 
 def check_arrays(arrays, path) -> None:
@@ -276,6 +287,8 @@ def check_arrays(arrays, path) -> None:
     the schema `SHAPES` with one length N >= 2 along the samples, or whose times do not increase."""
     n = len(np.asarray(arrays["t"]))
     for name, trailing in SHAPES.items():
+        if name in OPTIONAL_ARRAYS and name not in arrays:
+            continue
         a = np.asarray(arrays[name])
         if a.dtype.kind not in "iufb" or (a.dtype.kind == "b" and name != "contact"):
             raise ValueError(f"{path}: {name} holds {a.dtype} entries, expected real numbers")

@@ -152,8 +152,9 @@ int sample_batch(int n, int nthreads, const double** in, double** out) {
 
 /* One robot, in place in a run's arrays: sample k = r->k reads rows k of x (n + 1, 14) and
    contact (n + 1, 6), writes their rows k + 1 and rows k of F, M (n, 4) and info (n, 6), then
-   advances r->k. The sample index lives here, not in an argument: each argument ctypes converts
-   costs about as much as the rest of a sample's Python bookkeeping.
+   advances r->k (and, if r->commands, copies the command into its row k). The sample index
+   lives here, not in an argument: each argument ctypes converts costs about as much as the rest
+   of a sample's Python bookkeeping.
    Returns 0; 2 if the new state has a non-finite entry (the sample is still counted); 1 if the
    generated code failed, 3 if k is outside [0, n) (neither counted). */
 typedef struct {
@@ -161,6 +162,7 @@ typedef struct {
   double *x, *contact;
   const double *command, *windows, *p, *cp;
   double *F, *M, *info;
+  double* commands; /* (n, 20) the command of every sample taken, or NULL: not recorded */
   const double** arg;
   double** res;
   casadi_int* iw;
@@ -184,6 +186,7 @@ int sample_next(sample_rows_t* r) {
   res[3] = r->M + %(n_joints)d * k;
   res[4] = r->info + %(n_info)d * k;
   if (sample(arg, res, r->iw, r->w, 0)) return 1;
+  if (r->commands) memcpy(r->commands + %(n_command)d * k, r->command, sizeof(double) * %(n_command)d);
   r->k = k + 1;
   for (int i = 0; i < %(n_state)d; ++i)
     if (!isfinite(res[0][i])) return 2;
@@ -318,8 +321,9 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
         batch_c.write_text(_BATCH_C % {"sizes_in": ", ".join(map(str, SIZES_IN)),
                                        "sizes_out": ", ".join(map(str, SIZES_OUT)), "n_state": N_STATE,
                                        "n_contact": N_CONTACT, "n_forces": N_FORCES, "n_joints": N_JOINTS,
-                                       "n_info": N_INFO, "n_q": N_Q, "window": WINDOW, "tip_L": TIP_X[0],
-                                       "tip_R": TIP_X[1], "pen_L": PENETRATION[0], "pen_R": PENETRATION[1]})
+                                       "n_info": N_INFO, "n_q": N_Q, "n_command": N_COMMAND, "window": WINDOW,
+                                       "tip_L": TIP_X[0], "tip_R": TIP_X[1], "pen_L": PENETRATION[0],
+                                       "pen_R": PENETRATION[1]})
         sample_c = tmp / "sample_inline.c"
         sample_c.write_text(_SAMPLE_C)
         return [sample_c, batch_c]
@@ -380,11 +384,12 @@ class CompiledSample:
         self._work = (n_arg, n_res, n_iw, n_w)
         self._lib.sample_incref()
 
-    def rows(self, x, contact, command, windows, p, cp, F, M, info) -> RowSampler:
+    def rows(self, x, contact, command, windows, p, cp, F, M, info, commands=None) -> RowSampler:
         """A `RowSampler` over one run's arrays (float64, C-contiguous): x (n + 1, 14), contact
         (n + 1, 6), F and M (n, 4), info (n, 6) the recorded rows (row 0 of x, contact the
-        initial state); command (20,), windows (32,), p (13,), cp (6,) read at every call."""
-        return RowSampler(self, x, contact, command, windows, p, cp, F, M, info)
+        initial state); command (20,), windows (32,), p (13,), cp (6,) read at every call;
+        commands (n, 20), if given, receives each sample's command in its row."""
+        return RowSampler(self, x, contact, command, windows, p, cp, F, M, info, commands)
 
     def run(self) -> None:
         if self.batch == 1:
@@ -400,7 +405,8 @@ class _Rows(ctypes.Structure):
 
     _fields_ = [("k", ctypes.c_longlong), ("n", ctypes.c_longlong)] + [
         (name, ctypes.c_void_p)
-        for name in ("x", "contact", "command", "windows", "p", "cp", "F", "M", "info", "arg", "res", "iw", "w")
+        for name in ("x", "contact", "command", "windows", "p", "cp", "F", "M", "info", "commands", "arg", "res",
+                     "iw", "w")
     ]
 
 
@@ -414,14 +420,17 @@ class RowSampler:
     library may interleave (a controller may itself simulate).
     """
 
-    def __init__(self, cs: CompiledSample, x, contact, command, windows, p, cp, F, M, info):
+    def __init__(self, cs: CompiledSample, x, contact, command, windows, p, cp, F, M, info, commands=None):
         n = len(F)
         shapes = dict(x=(n + 1, N_STATE), contact=(n + 1, N_CONTACT), command=(N_COMMAND,), windows=(N_WINDOWS,),
-                      p=(N_PARAMS,), cp=(N_CP,), F=(n, N_FORCES), M=(n, N_JOINTS), info=(n, N_INFO))
+                      p=(N_PARAMS,), cp=(N_CP,), F=(n, N_FORCES), M=(n, N_JOINTS), info=(n, N_INFO),
+                      commands=(n, N_COMMAND))
         arrays = dict(x=x, contact=contact, command=command, windows=windows, p=p, cp=cp, F=F, M=M, info=info)
+        if commands is not None:
+            arrays["commands"] = commands
         for name, a in arrays.items():
             # C reads and writes through raw pointers: a wrong shape or a strided view would corrupt memory.
-            written = name in ("x", "contact", "F", "M", "info")
+            written = name in ("x", "contact", "F", "M", "info", "commands")
             if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
                     and a.shape == shapes[name] and (a.flags.writeable or not written)):
                 raise ValueError(f"RowSampler {name} must be a C-contiguous float64 array of shape {shapes[name]}"
@@ -433,7 +442,8 @@ class RowSampler:
         self._w = (ctypes.c_double * max(n_w, 1))()
         self._arrays = arrays  # the struct holds bare addresses: keep the arrays alive with it
         work = [ctypes.addressof(b) for b in (self._arg, self._res, self._iw, self._w)]
-        self._rows = _Rows(0, n, *(a.ctypes.data for a in arrays.values()), *work)
+        addresses = [a.ctypes.data for a in arrays.values()] + ([] if commands is not None else [None])
+        self._rows = _Rows(0, n, *addresses, *work)
         # `raw()`: `step` without its checks (1: the generated code failed, 3: no rows left), a C-level
         # partial, for a loop where every 100 ns of Python per sample shows.
         self.raw = partial(cs._next_fn, ctypes.byref(self._rows))

@@ -249,9 +249,13 @@ class Trajectory:
     """A simulated run, one row per sample (see the module docstring for the timing convention).
 
     t (N,) s; q, qd (N, 7); M (N, 4) N m and F (N, 4) N applied during each sample (means);
-    contact (N, 2) bool, tips [L, R] touching at the sample's end; sliding (N, 2) bool; anchor
-    (N, 2, 2) stored touch-down points (x, y) (zero when not touching); penetration (N, 2) deepest
-    penetration during the sample, m; q0, qd0 (7,) the initial state. `simulate` fills every
+    command (N, 20) the `JointCommand` each sample ran under, decided by the controller at the
+    sample's start (`bipedsym.sim.vector_field.COMMAND` layout: target rad, kp N m/rad, kd
+    N m s/rad, feedforward N m, limit N m, each for beta_L, beta_R, gamma_L, gamma_R; a controller
+    that returns four moments gives kp = kd = 0, feedforward = the moments); contact (N, 2) bool,
+    tips [L, R] touching at the sample's end; sliding (N, 2) bool; anchor (N, 2, 2) stored
+    touch-down points (x, y) (zero when not touching); penetration (N, 2) deepest penetration
+    during the sample, m; q0, qd0 (7,) the initial state. `simulate` fills every
     field; a run read back from a file that does not store sliding, anchor, penetration, q0 or
     qd0 (`bipedsym.pipeline.dataset.WalkData`) has None there.
     """
@@ -262,6 +266,7 @@ class Trajectory:
     M: np.ndarray
     F: np.ndarray
     contact: np.ndarray
+    command: np.ndarray | None = None
     sliding: np.ndarray | None = None
     anchor: np.ndarray | None = None
     penetration: np.ndarray | None = None
@@ -522,6 +527,7 @@ class _Run:
                                  f"with touching 0 or 1, got {c0.tolist()}")
             self.C[0] = c0
         self.M, self.F, self.info = np.empty((n, N_JOINTS)), np.empty((n, N_FORCES)), np.empty((n, N_INFO))
+        self.U = np.empty((n, N_COMMAND))  # each sample's command (`Trajectory.command`)
         self.cmd = np.zeros(N_COMMAND)
         self.cmd_bytes = memoryview(self.cmd).cast("B")
         self.win = np.empty(N_WINDOWS)
@@ -550,6 +556,7 @@ class _Run:
                               row[TIP_X[0]], row[TIP_X[1]], self.iL, self.iR, t_end)
         if bad is None or bad == "fell":
             self.X[k + 1], self.C[k + 1], self.F[k], self.M[k], self.info[k] = x_new, c_new, F, M, info
+            self.U[k] = self.cmd
             self.k = k + 1
             iL, iR = (self.terrain.window_start(row[i]) for i in TIP_X)
             if (iL, iR) != (self.iL, self.iR):
@@ -570,7 +577,8 @@ class _Run:
         settings = dict(base, params=self.p.as_dict(), terrain=self.terrain.meta)
         return Trajectory(
             t=T[:m].copy(), q=X[:, Q].copy(), qd=X[:, QD].copy(), M=self.M[:m].copy(),
-            F=self.F[:m].copy(), contact=C[:, list(TOUCHING)] > 0.5, sliding=info[:, list(SLIDING)] > 0.5,
+            F=self.F[:m].copy(), command=self.U[:m].copy(), contact=C[:, list(TOUCHING)] > 0.5,
+            sliding=info[:, list(SLIDING)] > 0.5,
             anchor=np.stack([C[:, a] for a in ANCHOR], axis=1), penetration=info[:, list(PENETRATION)],
             outcome=self.outcome, q0=self.q0, qd0=self.qd0, settings=settings,
         )
@@ -598,7 +606,7 @@ def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
 
     n = len(r.F)
     sampler = compiled_sample(n_sub, integrator, step_dt).rows(
-        r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info)
+        r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info, r.U)
     form = getattr(r.controller, "compiled_controller", None)
     compiled = form() if callable(form) else None
     if compiled is not None:
@@ -709,7 +717,7 @@ def _run_batch_looped(runs: list[_Run], forms: list, n_sub, integrator, step_dt,
     n = len(runs[0].F)
     loops = []
     for r, compiled in zip(runs, forms, strict=True):
-        sampler = cs.rows(r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info)
+        sampler = cs.rows(r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info, r.U)
         stop = r.stop
         loops.append(sampler.loop(compiled, r.terrain.points, r.iL, r.iR, sample_dt, stop.min_height,
                                   stop.max_penetration, stop.max_tilt))
