@@ -247,8 +247,9 @@ def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> P
         raise ValueError(f"data set path {str(path)!r} must end in .npz")
     arrays = {"t": traj.t, "q": traj.q, "qd": traj.qd, "M": traj.M, "F": traj.F, "contact": traj.contact,
               "terrain": terrain.points}
-    if getattr(traj, "command", None) is not None:  # any object with the Trajectory's arrays
-        arrays["command"] = traj.command
+    command = getattr(traj, "command", None)  # any object with the Trajectory's arrays will do
+    if command is not None:
+        arrays["command"] = command
     return _io.write_pair(path, arrays, meta, sort_keys=True)
 
 
