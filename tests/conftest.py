@@ -53,4 +53,5 @@ def flat_walk() -> dict[str, np.ndarray]:
     p, terrain = Params(), Terrain.flat()
     q0, qd0 = start_state(p, terrain)
     traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
-    return {**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "terrain": terrain.points}
+    return {**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact", "command")},
+            "terrain": terrain.points}

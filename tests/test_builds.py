@@ -126,6 +126,42 @@ def test_gram_and_cholesky_match_blas_and_lapack_to_rounding(portable):
         mlp_kernel.chol_solve(spd, 0.0, b[:3])
 
 
+def test_cholesky_takes_each_entrys_products_in_order(portable):
+    """The column-oriented factorisation (vectorised across rows) rounds every entry as the plain
+    row-by-row loop does, products in the order k = 0 .. j-1: the same bits as that loop in Python."""
+    import math
+
+    rng = np.random.default_rng(4)
+    for p in (1, 2, 5, 13, 30):
+        a = rng.normal(size=(p, p + 2))
+        spd, b, mu = a @ a.T, rng.normal(size=p), 1e-3
+        L = [[0.0] * p for _ in range(p)]
+        for j in range(p):
+            s = spd[j, j] + mu
+            for k in range(j):
+                s -= L[j][k] * L[j][k]
+            L[j][j] = math.sqrt(s)
+            for i in range(j + 1, p):
+                t = spd[i, j]
+                for k in range(j):
+                    t -= L[i][k] * L[j][k]
+                L[i][j] = t / L[j][j]
+        y = [0.0] * p
+        for i in range(p):
+            t = -b[i]
+            for k in range(i):
+                t -= L[i][k] * y[k]
+            y[i] = t / L[i][i]
+        for i in reversed(range(p)):
+            t = y[i]
+            for k in range(i + 1, p):
+                t -= L[k][i] * y[k]
+            y[i] = t / L[i][i]
+        x, info, l_min, _ = mlp_kernel.chol_solve(spd, mu, b)
+        assert info == 0 and l_min == min(L[j][j] for j in range(p))
+        np.testing.assert_array_equal(x, y)
+
+
 def test_portable_and_native_normal_equations_agree_to_rounding(monkeypatch):
     xt, y, h, theta = _problem()
     out = {}

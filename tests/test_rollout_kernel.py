@@ -6,8 +6,9 @@ Tolerances, relative to each coordinate's range over the walk:
   max(range, |value|) (rounding: the kernel's tanh is within 3.9e-16 of NumPy's, the sums are in
   another order, FMA; measured <= 1.2e-14);
 - whole rollouts of 60 steps (0.3 s) agree to 1e-12 of the range plus ten times what the NumPy
-  rollout itself makes of a 1e-15 change of its start state: the rounding differences of every
-  step are carried by the rollout as such a change is. The joint rollout model and the paper's
+  rollout itself makes of a 1e-15 change of its start state (per step, the largest share of the
+  range it moved any coordinate by): the rounding differences of every step are carried by the
+  rollout as such a change is. The joint rollout model and the paper's
   networks agree to 1e-12 of the range outright (the issue's bound; measured 1e-14 and 9e-14); the
   one-step state models, whose rollouts leave the data within the 0.3 s, to ~1e-11 (measured).
 """
@@ -88,8 +89,10 @@ def test_compiled_rollout_equals_the_numpy_rollout(folder, walk):
         changed["q"][start] += 1e-15 * r[:7]
         if c.shape[1] == 14:
             changed["qd"][start] += 1e-15 * r[7:]
-        spread = np.abs(_rollout(model, changed, start, "numpy") - n)
-        assert np.all(np.abs(c - n) <= 1e-12 * r + 10 * spread), (folder, start)
+        # per step, the largest share of its range by which that change moved any coordinate: one entry's
+        # own spread can pass near zero where the rounding path still differs (a chaotic rollout)
+        spread = np.max(np.abs(_rollout(model, changed, start, "numpy") - n) / r, axis=1, keepdims=True)
+        assert np.all(np.abs(c - n) <= (1e-12 + 10 * spread) * r), (folder, start)
         if folder in ("models", "rollout_model"):  # the models meant to be rolled out
             assert np.max(np.abs(c - n) / r) <= 1e-12, (folder, start)
         assert np.array_equal(_rollout(model, walk, start, "auto"), c)  # the default

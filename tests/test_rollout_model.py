@@ -18,7 +18,8 @@ from bipedsym.pipeline import dataset
 @pytest.fixture(scope="module")
 def walk():
     traj, terrain, _ = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
-    return {**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "terrain": terrain.points}
+    return {**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact", "command")},
+            "terrain": terrain.points}
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +135,8 @@ def test_models_share_identical_lm_runs(walk):
     and seed): the rollout model's start and the in-interval model differ only in the networks
     whose size differs (`START_HIDDEN` against `HIDDEN`; the start, as `fit_models` builds it, with
     one initialisation each); the causal model, with other inputs, shares none."""
-    from bipedsym.learn.rollout_model import START_HIDDEN, _job_key
+    from bipedsym.learn.networks import job_key
+    from bipedsym.learn.rollout_model import START_HIDDEN
     from bipedsym.learn.state_model import HIDDEN
 
     tiny = {"max_epochs": 1, "max_epochs_qd": 1, "train_window": None}
@@ -143,6 +145,6 @@ def test_models_share_identical_lm_runs(walk):
     causal = StateModel("causal", **tiny).restart_jobs(walk)
     differ = {c for c in START_HIDDEN if START_HIDDEN[c] != HIDDEN["in_interval"][c]}
     assert differ and len(start) == 14
-    keys = {_job_key(j) for j in state}
-    assert sum(_job_key(j) not in keys for j in start) == len(differ)
-    assert not keys & {_job_key(j) for j in causal}
+    keys = {job_key(j) for j in state}
+    assert sum(job_key(j) not in keys for j in start) == len(differ)
+    assert not keys & {job_key(j) for j in causal}

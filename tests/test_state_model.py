@@ -21,7 +21,8 @@ TINY = {"hidden": (2, 3), "hidden_qd": (2,), "max_epochs": 4, "max_epochs_qd": 2
 @pytest.fixture(scope="module")
 def walk():
     traj, terrain, meta = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
-    data = {**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "terrain": terrain.points}
+    data = {**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact", "command")},
+            "terrain": terrain.points}
     return data, meta
 
 
@@ -35,6 +36,9 @@ def test_inputs_are_labelled(model):
     labels = [i.label for i in model.inputs]
     if model.variant == "causal":
         assert all(i.causal for i in model.inputs) and model.max_lag == 2
+        # the command of sample k, decided at its start: causal at lag 0, unlike M[k]
+        assert {"target_L2[k]", "kp_R2[k]", "feedforward_L1[k]"} <= set(labels) and model.needs_command
+        assert not any(i.signal in ("M", "F") and i.lag == 0 for i in model.inputs)
     else:
         assert "M_L1[k]" in labels and "JtF_gamma_R[k]" in labels and model.max_lag == 1
         assert {i.label for i in model.inputs if not i.causal} == {f"{c}[k]" for c in
@@ -129,7 +133,8 @@ def test_casadi_step_matches_numpy(model, walk):
     tips = foot_positions(data["q"], Params())
     ground = Terrain(data["terrain"]).height(tips[:, [0, 2]])
     assert np.ptp(ground[k - 100:k]) > 1e-4  # the step sees a rough ground
-    values = {"q": data["q"], "qd": data["qd"], "M": data["M"], "F": data["F"], "ground": ground}
+    values = {"q": data["q"], "qd": data["qd"], "M": data["M"], "F": data["F"], "ground": ground,
+              "command": data["command"]}
     args = {}
     for name in f.name_in():
         signal, lag = name.split("_k")
@@ -231,6 +236,33 @@ def test_tip_inputs_need_the_terrain(model, walk):
     # a Terrain object is taken as its points
     np.testing.assert_array_equal(model.predict({**no_terrain, "terrain": Terrain(data["terrain"])}),
                                   model.predict(data))
+
+
+def test_the_causal_model_needs_the_commands(model, walk):
+    """The causal variant reads each sample's command (`Trajectory.command`); data without it, or
+    with it of another shape or not finite, is refused naming the array; the other variant ignores it."""
+    data, _ = walk
+    no_command = {k: v for k, v in data.items() if k != "command"}
+    if not model.needs_command:
+        np.testing.assert_array_equal(model.predict(no_command), model.predict(data))
+        return
+    for call in (lambda d: model.predict(d), lambda d: model.rollout(d, 100, 5), lambda d: model.rollouts(d, [100], 5)):
+        with pytest.raises(ValueError, match=r"data has no command .*data\['command'\] \(N, 20\).*make dataset"):
+            call(no_command)
+    with pytest.raises(ValueError, match=r"data\['command'\] must have shape \(N, 20\), got \(1200, 16\)"):
+        model.predict({**data, "command": data["command"][:, :16]})
+    with pytest.raises(ValueError, match=r"data\['command'\] has 1199 samples"):
+        model.predict({**data, "command": data["command"][1:]})
+    bad = data["command"].copy()
+    bad[7, 2] = np.nan
+    with pytest.raises(ValueError, match=r"data\['command'\] must be finite; non-finite entry at \[7, 2\]"):
+        model.predict({**data, "command": bad})
+    # the commands drive the prediction: another target for one sample moves that sample alone
+    moved = data["command"].copy()
+    moved[500, 2] += 0.1  # gamma_L's target
+    p0, p1 = model.predict(data), model.predict({**data, "command": moved})
+    assert np.array_equal(np.delete(p0, 500, 0), np.delete(p1, 500, 0), equal_nan=True)
+    assert not np.array_equal(p0[500], p1[500])
 
 
 def test_hidden_sizes_per_coordinate(walk):

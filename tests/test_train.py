@@ -6,11 +6,13 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from bipedsym import JointCommand, Params, Terrain, load_surrogate, simulate
 from bipedsym.cli import main
 from bipedsym.learn.networks import COORDINATES, NARXNetwork, paper_inputs
 from bipedsym.pipeline import dataset
+from bipedsym.sim.run import Trajectory
 
 
 @pytest.fixture(scope="module")
@@ -139,3 +141,44 @@ def test_optimizer_comparison_reports_time_to_the_same_loss(tiny):
                 if m["epochs"] > 0:
                     assert m["speedup"] == pytest.approx(match["competitor_s"] / m["wall_s"])
     assert r["lm_to_match"]["adam"]["lm"] is not None  # 60 LM epochs beat 200 of Adam's on this small problem
+
+
+def test_a_data_set_without_commands_is_refused_before_training(tiny, capsys):
+    """A data/walk.npz written before data sets recorded the commands: `train` says how to re-make
+    it (or to train without the state models) before any training, and writes nothing."""
+    path, root = tiny
+    arrays = dict(np.load(path))
+    del arrays["command"]
+    old = root / "old" / "walk.npz"
+    old.parent.mkdir()
+    dataset.write(old, Trajectory(**{k: arrays[k] for k in ("t", "q", "qd", "M", "F", "contact")}),
+                  Terrain(arrays["terrain"]), json.loads(path.with_suffix(".json").read_text()))
+    out = root / "old_results"
+    assert main(["train", "--data", str(old), "--out-dir", str(out), "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "data has no command" in err and "make dataset" in err and "--no-state-models" in err
+    assert "trained" not in err and not out.exists()
+
+
+def test_fit_many_makes_each_lm_run_once(tiny, monkeypatch):
+    """With a shared cache, the restart runs made before (the first restart of any n_restarts is
+    the same run) are not made again, and the networks are those of runs made afresh."""
+    from bipedsym.pipeline import train
+
+    path, _ = tiny
+    data = dataset.load(path)
+    made = []
+    real = train.fit_restart
+    monkeypatch.setattr(train, "fit_restart", lambda job: made.append(job.seed) or real(job))
+    kw = dict(n_test=400, seed=0, max_epochs=5, workers=1)
+    specs = [(3, (0,), (1,)), (5, (0,), (1,))]
+    cache: dict = {}
+    train.fit_many(data.M, data.q, specs, n_restarts=1, cache=cache, **kw)
+    assert len(made) == 2
+    again = train.fit_many(data.M, data.q, specs + [(3, (0,), (1,))], n_restarts=3, cache=cache, **kw)
+    assert len(made) == 2 + 4  # restarts 1 and 2 of the two networks; the repeated spec adds none
+    fresh = train.fit_many(data.M, data.q, specs, n_restarts=3, **kw)
+    for (_, a, *_), (_, b, *_) in zip(again[:2], fresh, strict=True):
+        for pa, pb in zip(a.model_.parameters(), b.model_.parameters(), strict=True):
+            assert torch.equal(pa, pb)
+    np.testing.assert_array_equal(again[0][3], again[2][3])  # the same spec twice: the same network

@@ -46,6 +46,8 @@ from typing import Any
 
 import numpy as np
 
+from bipedsym.sim.vector_field import COMMAND_FIELDS
+
 #: Coordinates of q, in column order (as `bipedsym.learn.networks.COORDINATES`, which needs torch).
 COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
 #: Joint moments M (N, 4), N m, and tip forces F (N, 4), N, in column order (`bipedsym.model.equations`).
@@ -55,11 +57,19 @@ FORCES = ("F_Lx", "F_Ly", "F_Rx", "F_Ry")
 #: J(q[k-1])^T F[k-lag] on each coordinate (J the leg tips' Jacobian, `bipedsym.model.foot_jacobian`);
 #: and "tip", each leg tip's height above the ground beneath it, h_L, h_R (m: the tip's y less the
 #: terrain's height at its x), and its vertical velocity, yd_L, yd_R (m/s), from q and q' at k-lag and
-#: the data's terrain (`bipedsym.model.foot_positions`, `bipedsym.sim.ground.Terrain.height`).
+#: the data's terrain (`bipedsym.model.foot_positions`, `bipedsym.sim.ground.Terrain.height`);
+#: "command", the controller's command each sample ran under (``data["command"]``, (N, 20),
+#: `bipedsym.sim.run.Trajectory.command`): per field of `bipedsym.sim.vector_field.COMMAND_FIELDS`
+#: (target rad, kp N m/rad, kd N m s/rad, feedforward N m, limit N m) one column per joint, named as
+#: the joint's moment (target_L1 ... limit_R2).
 SIGNALS = {"q": COORDINATES, "qd": tuple(f"{c}_dot" for c in COORDINATES), "M": MOMENTS, "F": FORCES,
-           "JtF": tuple(f"JtF_{c}" for c in COORDINATES), "tip": ("h_L", "h_R", "yd_L", "yd_R")}
+           "JtF": tuple(f"JtF_{c}" for c in COORDINATES), "tip": ("h_L", "h_R", "yd_L", "yd_R"),
+           "command": tuple(f"{f}_{m[2:]}" for f in COMMAND_FIELDS for m in MOMENTS)}
 #: Arrays of a walking data set and the trailing shape of each (t is (N,)).
 DATA_SHAPES = {"t": (), "q": (7,), "qd": (7,), "M": (4,), "F": (4,), "contact": (2,)}
+#: Arrays a data set may carry beside those, for the models that take them (`walk_arrays` checks
+#: them when asked for).
+OPTIONAL_SHAPES = {"command": (len(SIGNALS["command"]),)}
 #: Evaluation windows (lo, hi] in seconds.
 WINDOWS = {"paper": (0.0, 20.0), "walking": (3.0, 20.0), "rough": (20.0, 60.0)}
 _T_TOL = 1e-6  # s: t is (k + 1) dt in floating point
@@ -71,7 +81,7 @@ class Input:
 
     Parameters
     ----------
-    signal : {"q", "qd", "M", "F", "JtF", "tip"}
+    signal : {"q", "qd", "M", "F", "JtF", "tip", "command"}
     column : str
         Column name (`SIGNALS`), e.g. "alpha" for q, "alpha_dot" for qd, "M_L1" for M, "JtF_alpha"
         for the generalised tip force on alpha, "h_L" for the left tip's height above the ground.
@@ -79,7 +89,8 @@ class Input:
         Samples back from the predicted sample k: 0 is the interval mean M[k] or F[k] (in-interval),
         1 is k-1. For JtF the lag is that of F; J is always taken at q[k-1]. The tips' heights and
         velocities are functions of the state (and the terrain), so, like q, lag >= 1 (the state
-        models take them at lag 1).
+        models take them at lag 1). The command of sample k (lag 0) is decided by the controller at
+        the sample's start, from the state at k-1: causal, unlike M[k] and F[k].
     """
 
     signal: str
@@ -99,8 +110,9 @@ class Input:
 
     @property
     def causal(self) -> bool:
-        """Known before sample k (lag >= 1); False for the interval means M[k], F[k]."""
-        return self.lag >= 1
+        """Known before sample k (lag >= 1, or the command of sample k); False for the interval
+        means M[k], F[k] and J^T F[k]."""
+        return self.lag >= 1 or self.signal == "command"
 
     @property
     def index(self) -> int:
@@ -166,7 +178,7 @@ def walk_arrays(data, keys: Sequence[str] = tuple(DATA_SHAPES), *, finite: bool 
     data : mapping or object
         Anything with the arrays as items (``np.load("data/walk.npz")``, a dict) or attributes
         (`bipedsym.pipeline.dataset.WalkData`, `bipedsym.sim.run.Trajectory`).
-    keys : names from `DATA_SHAPES`
+    keys : names from `DATA_SHAPES` and `OPTIONAL_SHAPES`
     finite : bool
         Refuse NaN and infinities.
 
@@ -175,20 +187,21 @@ def walk_arrays(data, keys: Sequence[str] = tuple(DATA_SHAPES), *, finite: bool 
     ValueError naming the missing array, the expected and actual shape, or the first bad entry.
     """
     out, n = {}, None
-    missing = [k for k in keys if not _has(data, k)]
+    missing = [k for k in keys if not has_array(data, k)]
     if missing:
         have = sorted(data.keys()) if hasattr(data, "keys") else type(data).__name__
         raise ValueError(f"data lacks arrays {missing} (has {have}); a walking data set has "
                          f"{list(DATA_SHAPES)} (`bipedsym dataset --out PATH`)")
+    shapes = {**DATA_SHAPES, **OPTIONAL_SHAPES}
     for k in keys:
-        if k not in DATA_SHAPES:
-            raise ValueError(f"unknown array {k!r}, must be one of {list(DATA_SHAPES)}")
+        if k not in shapes:
+            raise ValueError(f"unknown array {k!r}, must be one of {list(shapes)}")
         raw = data[k] if hasattr(data, "keys") else getattr(data, k)
         try:
             a = np.asarray(raw, dtype=bool if k == "contact" else float)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"data[{k!r}] must be an array of numbers, got {type(raw).__name__}") from exc
-        want = DATA_SHAPES[k]
+        want = shapes[k]
         if a.ndim != 1 + len(want) or a.shape[1:] != want:
             raise ValueError(f"data[{k!r}] must have shape (N{''.join(f', {w}' for w in want)}), got {a.shape}")
         if n is None:
@@ -202,10 +215,11 @@ def walk_arrays(data, keys: Sequence[str] = tuple(DATA_SHAPES), *, finite: bool 
     return out
 
 
-def _has(data, key: str) -> bool:
+def has_array(data, key: str) -> bool:
+    """Whether a data set (a mapping, or an object with the arrays as attributes) holds `key`."""
     if hasattr(data, "keys"):
         return key in data.keys()
-    return hasattr(data, key)
+    return getattr(data, key, None) is not None  # a WalkData of a file without the array holds None
 
 
 def persistence(q: np.ndarray) -> np.ndarray:

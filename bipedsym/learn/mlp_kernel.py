@@ -301,36 +301,43 @@ void KNAME(gram)(int R, long N, const double* A, double* G) {
 #undef GRAM_BLOCK
 
 /* Solve (A + mu I) x = -b, A (P, P) symmetric, by Cholesky with sequential sums (the same bits on
-   every CPU, unlike LAPACK's blocked, CPU-dispatched potrf). L (P, P) is workspace (lower
-   triangle). Returns 0, or j + 1 when pivot j is not positive; *lmin the smallest diagonal of L,
-   *dmax the largest diagonal of A + mu I (the caller's test for a pivot at rounding level). */
+   every CPU, unlike LAPACK's blocked, CPU-dispatched potrf). L (P, P) is workspace: the factor by
+   columns, L[k P + i] = L_ik, so that the update of column j by each earlier column k runs along
+   contiguous rows i, vectorised across i; every entry still takes its products in the order
+   k = 0, 1, ..., j - 1, as a row-by-row loop would (~5x faster for P ~ 500, where the solve was a
+   quarter of an LM epoch). Returns 0, or j + 1 when pivot j is not positive; *lmin the smallest
+   diagonal of L, *dmax the largest diagonal of A + mu I (the caller's test for a pivot at rounding
+   level). */
 int KNAME(chol_solve)(int P, const double* A, double mu, const double* b, double* L, double* x,
                double* lmin, double* dmax) {
   double dm = -INFINITY, lm = INFINITY;
   for (int j = 0; j < P; ++j) dm = fmax(dm, A[(long)j * P + j] + mu);
   *dmax = dm;
   for (int j = 0; j < P; ++j) {
+    double* restrict col = L + (long)j * P;
     double s = A[(long)j * P + j] + mu;
-    for (int k = 0; k < j; ++k) s -= L[(long)j * P + k] * L[(long)j * P + k];
+    for (int k = 0; k < j; ++k) s -= L[(long)k * P + j] * L[(long)k * P + j];
     if (!(s > 0.0)) { *lmin = 0.0; return j + 1; }
     const double ljj = sqrt(s);
     lm = ljj < lm ? ljj : lm;
-    L[(long)j * P + j] = ljj;
-    for (int i = j + 1; i < P; ++i) {
-      double t = A[(long)i * P + j];
-      for (int k = 0; k < j; ++k) t -= L[(long)i * P + k] * L[(long)j * P + k];
-      L[(long)i * P + j] = t / ljj;
+    col[j] = ljj;
+    for (int i = j + 1; i < P; ++i) col[i] = A[(long)i * P + j];
+    for (int k = 0; k < j; ++k) {
+      const double* restrict ck = L + (long)k * P;
+      const double ljk = ck[j];
+      for (int i = j + 1; i < P; ++i) col[i] -= ck[i] * ljk;
     }
+    for (int i = j + 1; i < P; ++i) col[i] /= ljj;
   }
   *lmin = lm;
   for (int i = 0; i < P; ++i) { /* L y = -b */
     double t = -b[i];
-    for (int k = 0; k < i; ++k) t -= L[(long)i * P + k] * x[k];
+    for (int k = 0; k < i; ++k) t -= L[(long)k * P + i] * x[k];
     x[i] = t / L[(long)i * P + i];
   }
   for (int i = P - 1; i >= 0; --i) { /* L^T x = y */
     double t = x[i];
-    for (int k = i + 1; k < P; ++k) t -= L[(long)k * P + i] * x[k];
+    for (int k = i + 1; k < P; ++k) t -= L[(long)i * P + k] * x[k];
     x[i] = t / L[(long)i * P + i];
   }
   return 0;

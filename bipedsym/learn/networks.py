@@ -21,6 +21,7 @@ The prediction is one step ahead (series-parallel): the measured q[k-1] is an in
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -404,6 +405,14 @@ class RestartJob:
     x_val: torch.Tensor | None
     y_val: torch.Tensor | None
     settings: dict
+
+
+def job_key(job: RestartJob) -> tuple:
+    """What makes an LM run (`RestartJob`): its seed, settings and data. Two jobs of one key give
+    the same result, so a pool runs each key once."""
+    data = b"".join(np.ascontiguousarray(a.numpy()).tobytes() + repr(tuple(a.shape)).encode()
+                    for a in (job.x_train, job.y_train, job.x_val, job.y_val) if a is not None)
+    return job.seed, tuple(sorted(job.settings.items())), hashlib.sha256(data).hexdigest()
 
 
 def fit_restart(job: RestartJob) -> LMResult:

@@ -51,7 +51,6 @@ The API is the state model's (`predict`, `predict_state`, `rollout`, `rollout_st
 
 from __future__ import annotations
 
-import hashlib
 import io
 import math
 import time
@@ -546,6 +545,7 @@ def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
     then the rollout model from that start. `beside`, if
     given, is called when the LM runs are done, just before the rollout model's training, which
     runs on one thread: a caller starts other work there for the CPUs it leaves idle."""
+    from bipedsym.learn.networks import job_key
     from bipedsym.learn.state_model import run_jobs
 
     t0 = time.perf_counter()
@@ -556,10 +556,10 @@ def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
     jobs = [m.restart_jobs(data) for m in models]
     # the start shares all but three networks with `state` (same inputs, output, size and seed: the
     # same LM run), so each distinct run is made once
-    flat = {_job_key(job): job for mine in jobs for job in mine}
+    flat = {job_key(job): job for mine in jobs for job in mine}
     results = dict(zip(flat, run_jobs(list(flat.values()), workers), strict=True))
     for m, mine in zip(models, jobs, strict=True):
-        m.set_restarts(mine, [results[_job_key(job)] for job in mine])
+        m.set_restarts(mine, [results[job_key(job)] for job in mine])
     t1 = time.perf_counter()
     progress(f"state models: {len(flat)} LM networks in {t1 - t0:.1f} s ({workers} processes)")
     if beside is not None:
@@ -569,13 +569,6 @@ def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
              f"{rollout.fit_time_s_:.1f} s")
     state.fit_time_s_ = causal.fit_time_s_ = t1 - t0
     return {"state_model": state, "state_model_causal": causal, "rollout_model": rollout}
-
-
-def _job_key(job) -> tuple:
-    """What makes an LM run (`RestartJob`): its seed, settings and data."""
-    data = b"".join(np.ascontiguousarray(a.numpy()).tobytes() + repr(tuple(a.shape)).encode()
-                    for a in (job.x_train, job.y_train, job.x_val, job.y_val) if a is not None)
-    return job.seed, tuple(sorted(job.settings.items())), hashlib.sha256(data).hexdigest()
 
 
 def report(models: Mapping[str, _StepModel], data, unseen: Mapping[str, object]) -> dict:

@@ -23,8 +23,10 @@ Two input sets (`VARIANTS`), labelled as `bipedsym.learn.evaluation.Input`:
     (`bipedsym.sim.run`): fine for replaying recorded data, not available to a simulator that has
     to choose them.
 ``"causal"``
-    everything known before sample k: alpha .. gamma_R and q' at k-1, q' at k-2, M and F at k-1
-    and k-2, and the tips at k-1 (39 inputs).
+    everything known before sample k: alpha .. gamma_R and q' at k-1, q' at k-2, M and F at k-1,
+    the tips at k-1, and the controller's command of sample k, which it decides at the sample's
+    start from the state at k-1 (``data["command"]``, `bipedsym.sim.run.Trajectory.command`):
+    each joint's PD target, kp and feedforward moment (`COMMAND_INPUTS`; 43 inputs).
 
 The tips: each leg tip's height above the ground beneath it and its vertical velocity at k-1
 (`tip_signals`: the generated foot kinematics and the data's terrain, ``data["terrain"]``), what
@@ -33,10 +35,19 @@ a few samples of the touch-downs (75-90 % of their squared error); with these in
 networks alone, 10 units, three initialisations, unseen seeds 1-3, walking 3-20 s / rough 20-60 s)
 the causal knees rose from 13-14x/10-12x persistence to 13-25x/9-20x (19-25x walking in five of
 six fits), and their error no longer gathers at the touch-downs (33-41 % of it within +-3 samples
-of a contact change, which hold 28 % of the rows). What limits the causal knees now is M[k]:
-given it as well, they reach 44-88x. The PD law runs inside the interval (0.5 ms) on a knee whose
+of a contact change, which hold 28 % of the rows). What limited the causal knees then was M[k]:
+given it as well, they reached 44-88x. The PD law runs inside the interval (0.5 ms) on a knee whose
 in-loop damping relaxes its velocity in ~0.7 ms (kd_knee 2 N m s/rad on ~1.4e-3 kg m^2), so
-q[k] depends on the moment the interval applies more than on q'[k-1]. In-interval, the knees
+q[k] depends on the moment the interval applies more than on q'[k-1]; and that moment is the
+command's PD law on the state inside the interval. The command is known before the sample, so
+the causal set takes it (replacing M and F at k-2, which it makes redundant). Measured (one fit
+per network, the causal sizes, unseen seeds 1-3, walking / rough): without the command, with M
+and F at k-2, alpha 28-29x/15-18x, beta_L 35-37x/19-28x, beta_R 38-39x/20-23x, gamma_L
+18-19x/13-17x, gamma_R 23x/14-18x; with the command added (51 inputs) alpha 64-68x/32-39x,
+beta_L 119-123x/50-70x, beta_R 106-112x/45-56x, gamma_L 54-61x/18-23x, gamma_R 59-69x/19-25x;
+with it in place of M and F at k-2 (43 inputs, kept) alpha 68-70x/30-36x, beta_L 113-115x/48-63x,
+beta_R 48x/27-33x, gamma_L 61-70x/34-38x, gamma_R 58-60x/29-33x. The command's PD moment at the
+sample's start and kp in its place did less (knees 31-35x). In-interval, the knees
 rose from 72-92x/44-66x (6 units) to 91-143x/39-83x (10 units; the rough ratio still varies with
 the initialisation).
 
@@ -149,7 +160,8 @@ ANGLES = COORDINATES[2:]
 OUTPUTS = tuple(f"q.{c}" for c in COORDINATES) + tuple(f"qd.{c}" for c in COORDINATES)
 _STATE = ("q", "qd")
 _SIGNAL_ORDER = ("q", "qd", "M", "F")
-_OFFSET = {"q": 0, "qd": 7, "M": 14, "F": 18}  # column of each signal in the stacked (N, 22) data
+_OFFSET = {"q": 0, "qd": 7, "M": 14, "F": 18, "command": 22}  # column of each signal in the stacked data
+_WIDTH = 22  # the stacked data's columns without the command (with it: 42)
 
 
 def _inputs(spec: Sequence[tuple[str, Sequence[str], int]]) -> tuple[Input, ...]:
@@ -179,14 +191,18 @@ def _sizes(v) -> bool:
 
 
 _JTF_ANGLES = tuple(f"JtF_{c}" for c in ANGLES)
+#: The command's columns the causal variant takes: each joint's PD target, stiffness and
+#: feedforward moment. The walking controller's kd and limit are constants (2-3 N m s/rad, 400 N m),
+#: which carry nothing a network could use.
+COMMAND_INPUTS = tuple(c for c in SIGNALS["command"] if c.startswith(("target_", "kp_", "feedforward_")))
 #: The input sets, by variant name.
 VARIANTS: dict[str, tuple[Input, ...]] = {
     "in_interval": _inputs([("q", ANGLES, 1), ("qd", SIGNALS["qd"], 1), ("M", SIGNALS["M"], 0),
                             ("M", SIGNALS["M"], 1), ("JtF", _JTF_ANGLES, 0), ("JtF", _JTF_ANGLES, 1),
                             ("tip", SIGNALS["tip"], 1)]),
     "causal": _inputs([("q", ANGLES, 1), ("qd", SIGNALS["qd"], 1), ("qd", SIGNALS["qd"], 2),
-                       ("M", SIGNALS["M"], 1), ("M", SIGNALS["M"], 2), ("F", SIGNALS["F"], 1),
-                       ("F", SIGNALS["F"], 2), ("tip", SIGNALS["tip"], 1)]),
+                       ("M", SIGNALS["M"], 1), ("F", SIGNALS["F"], 1), ("tip", SIGNALS["tip"], 1),
+                       ("command", COMMAND_INPUTS, 0)]),
 }
 #: Candidate hidden sizes of the q networks by variant and coordinate (`StateModel`'s default): the
 #: larger networks only where the one-step targets needed them, one candidate where the validation's
@@ -282,9 +298,24 @@ def terrain_points(data, who: str = "this model") -> np.ndarray:
         raise ValueError(f"data['terrain']: {exc}") from None
 
 
-def _stacked(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
-    """[q, qd, M, F] side by side, (N, 22)."""
-    return np.concatenate([arrays[s] for s in _SIGNAL_ORDER], axis=1)
+def _stacked(arrays: Mapping[str, np.ndarray], rows: slice = slice(None)) -> np.ndarray:
+    """[q, qd, M, F] side by side, (N, 22), and the command after them where `arrays` has it
+    (N, 42); `rows` of each."""
+    return np.concatenate([arrays[s][rows] for s in (*_SIGNAL_ORDER, "command") if s in arrays], axis=1)
+
+
+def command_array(data, who: str = "this model") -> np.ndarray:
+    """A data set's commands (N, 20), ``data["command"]`` (`bipedsym.sim.run.Trajectory.command`),
+    checked. Raises ValueError when absent, naming where it comes from."""
+    from bipedsym.learn.evaluation import has_array, walk_arrays
+
+    if not has_array(data, "command"):
+        have = sorted(data.keys()) if hasattr(data, "keys") else type(data).__name__
+        raise ValueError(f"data has no command (has {have}): {who} takes the controller's command of each "
+                         f"sample as inputs, data['command'] (N, 20), as `make dataset` records it (a data/walk.npz "
+                         f"written before data sets recorded it lacks it: run `make dataset` again); for a "
+                         f"simulated run pass dict(..., command=run.command)")
+    return walk_arrays(data, ("command",))["command"]
 
 
 def joint_weights(nets: Sequence[dict]) -> dict[str, np.ndarray]:
@@ -402,13 +433,19 @@ class _StepModel:
         return _Layout(pos, cols, lags, jtf, tip)
 
     @property
+    def needs_command(self) -> bool:
+        """Whether the inputs include the controller's command (the data must then carry it,
+        ``data["command"]``)."""
+        return any(i.signal == "command" for i in self.inputs)
+
+    @property
     def needs_terrain(self) -> bool:
         """Whether the inputs include the tips' heights above the ground (the data must then carry
         its terrain, ``data["terrain"]``)."""
         return any(i.signal == "tip" for i in self.inputs)
 
     def _features(self, S: np.ndarray, k: np.ndarray, layout=None, ground: np.ndarray | None = None) -> np.ndarray:
-        """Inputs X (n, F) of the target rows k (n,) of the stacked data S (N, 22), `ground` the
+        """Inputs X (n, F) of the target rows k (n,) of the stacked data S (N, 22 or 42), `ground` the
         terrain's points (m, 2) for the tip inputs; trusts its inputs."""
         pos, cols, lags, jtf, tip = layout or self._layout()
         X = np.empty((len(k), len(self.inputs)))
@@ -435,11 +472,16 @@ class _StepModel:
         return X, Y
 
     def _arrays(self, data, check_dt: bool = True) -> tuple[dict[str, np.ndarray], float]:
-        """The data's arrays (t, q, qd, M, F, and the terrain's points when the inputs need them),
-        checked, and its sample interval, s."""
+        """The data's arrays (t, q, qd, M, F, and the terrain's points and the commands when the
+        inputs need them), checked, and its sample interval, s."""
         arrays = walk_arrays(data, ("t", "q", "qd", "M", "F"))
         if self.needs_terrain:
             arrays["terrain"] = terrain_points(data, f"the {self.variant} state model")
+        if self.needs_command:
+            arrays["command"] = command_array(data, f"the {self.variant} state model")
+            if len(arrays["command"]) != len(arrays["t"]):
+                raise ValueError(f"data['command'] has {len(arrays['command'])} samples, data['t'] has "
+                                 f"{len(arrays['t'])}")
         n = len(arrays["t"])
         if n <= self.max_lag:
             raise ValueError(f"data has {n} samples; the {self.variant} state model needs more than {self.max_lag}")
@@ -512,7 +554,7 @@ class _StepModel:
         if not starts:
             return np.empty((0, steps, 14))
         lo, hi = min(starts) + 1 - self.max_lag, max(starts) + steps + 1  # the rows the rollouts read
-        S = np.concatenate([arrays[s][lo:hi] for s in _SIGNAL_ORDER], axis=1)
+        S = _stacked(arrays, slice(lo, hi))
         ground = arrays.get("terrain")
         if compiled:
             return self._compiled_rollout().run(S, [start - lo for start in starts], steps, ground)
@@ -520,7 +562,7 @@ class _StepModel:
                                              self.max_lag - 1, steps, ground) for start in starts])
 
     def _rollout_numpy(self, S: np.ndarray, start: int, steps: int, ground: np.ndarray | None = None) -> np.ndarray:
-        """The rollout as a Python loop over `step` (the reference of the compiled one): S (N, 22) the
+        """The rollout as a Python loop over `step` (the reference of the compiled one): S (N, 22/42) the
         stacked rows, overwritten after `start` by the predicted state; `ground` the terrain's points."""
         layout = self._layout()
         out = np.empty((steps, 14))
@@ -546,7 +588,8 @@ class _StepModel:
             coords = [c for lag in jtf for c in jtf[lag][1]]
             jlags = [lag for lag in jtf for _ in jtf[lag][0]]
             kernel = CompiledRollout(f.W1, f.b1, f.W2, f.b2, n_state=14, mode="increment", plain=(pos, cols, lags),
-                                     width=22, jtf=(where, coords, jlags), tip=tip, f_col=_OFFSET["F"],
+                                     width=_WIDTH + self.needs_command * len(SIGNALS["command"]),
+                                     jtf=(where, coords, jlags), tip=tip, f_col=_OFFSET["F"],
                                      robot=self.robot_, dt=self.dt_)
             cached = _KERNELS[f] = (key, kernel)
         return cached[1]

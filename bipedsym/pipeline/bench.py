@@ -318,7 +318,8 @@ def _walk_arrays(p: Params, data_path: Path | None) -> tuple[Any, str]:
     terrain = Terrain.flat()
     q0, qd0 = start_state(p, terrain)
     traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
-    return ({**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")}, "terrain": terrain.points},
+    return ({**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact", "command")},
+             "terrain": terrain.points},
             "a 3 s walk on flat ground")
 
 
@@ -333,7 +334,7 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
     `bench_compiled` calls it). Each figure is the best of max(3 repeats, 5) rounds, every round
     timing everything once, so that a busy spell of the machine does not tilt the ratios."""
     from bipedsym.learn import rollout_kernel
-    from bipedsym.learn.state_model import _stacked, terrain_points
+    from bipedsym.learn.state_model import _stacked
     from bipedsym.learn.surrogate import load_surrogate
 
     walk, source = _walk_arrays(p, data_path)
@@ -355,8 +356,8 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
         model = load_surrogate(Path(models) / folder)
         kernel = model._compiled_rollout()
         if hasattr(model, "_fused"):  # a state model: inputs (1, F) and the state at k0 - 1
-            S = _stacked({"q": q, "qd": arr("qd"), "M": M, "F": arr("F")})
-            ground = terrain_points(walk) if model.needs_terrain else None
+            arrays, _ = model._arrays(walk)  # the rows it reads (with the commands where it takes them)
+            S, ground = _stacked(arrays), arrays.get("terrain")
             step = partial(model.step, model._features(S, np.array([k0]), ground=ground), q[k0 - 1:k0],
                            arr("qd")[k0 - 1:k0])
             # the NumPy loop itself (rollout's data checks left out): it rewrites only rows after k0

@@ -30,7 +30,15 @@ from typing import Any
 
 import numpy as np
 
-from bipedsym.learn.evaluation import COORDINATES, WINDOWS, persistence, touchdowns, walk_arrays, window_rows
+from bipedsym.learn.evaluation import (
+    COORDINATES,
+    WINDOWS,
+    has_array,
+    persistence,
+    touchdowns,
+    walk_arrays,
+    window_rows,
+)
 from bipedsym.learn.state_model import raw_terrain
 from bipedsym.pipeline import figures as plots
 
@@ -67,9 +75,10 @@ def colour(name: str, names: Sequence[str]) -> str:
 
 
 def _head(data, stop: int) -> dict:
-    """The first `stop` rows of a data set's arrays (and its terrain and meta, for the models that read
-    them)."""
-    arrays = walk_arrays(data, ("t", "q", "qd", "M", "F", "contact"))
+    """The first `stop` rows of a data set's arrays (and its commands, terrain and meta, for the
+    models that read them)."""
+    keys = ("t", "q", "qd", "M", "F", "contact", *(("command",) if has_array(data, "command") else ()))
+    arrays = walk_arrays(data, keys)
     out: dict[str, Any] = {k: v[:stop] for k, v in arrays.items()}
     terrain = raw_terrain(data)
     if terrain is not None:

@@ -39,7 +39,7 @@ import numpy as np
 
 from bipedsym import __version__, _io
 from bipedsym.learn.metrics import indices
-from bipedsym.learn.networks import COORDINATES, NARXNetwork, fit_restart, lagged_inputs
+from bipedsym.learn.networks import COORDINATES, NARXNetwork, fit_restart, job_key, lagged_inputs
 from bipedsym.learn.surrogate import Surrogate, _load_surrogate_once, save_models
 from bipedsym.pipeline.train_settings import TrainSettings
 
@@ -76,9 +76,12 @@ def split_rows(k: np.ndarray, n_test: int = N_TEST):
 
 
 def fit_many(M, q, specs, *, n_test=N_TEST, seed=0, n_restarts=3, max_epochs=1000, workers=1, desc=None,
-             backend="auto"):
+             backend="auto", cache: dict | None = None):
     """Train one network per spec (j, moment_lags, output_lags), all restarts of all networks spread over
     `workers` processes (longest first: x0's restarts run the full epoch budget, the others stop early).
+    `cache` ({`job_key`: result}), if given, holds LM runs made before and receives these: a run of
+    the same key (seed, settings, data) is not made again. The input-set study's paper set and the
+    best set's first restart are such runs: restart r of n_restarts takes the same seed for any n.
 
     Returns a list, in spec order, of (j, network, test actual, test prediction, test rows' k).
     """
@@ -94,10 +97,15 @@ def fit_many(M, q, specs, *, n_test=N_TEST, seed=0, n_restarts=3, max_epochs=100
         tests.append((X[test], y[test], k[test]))
         all_jobs += jobs
         owner += [i] * len(jobs)
-    order = sorted(range(len(all_jobs)), key=lambda r: specs[owner[r]][0] != 0)  # x0 first, stable otherwise
-    results = [None] * len(all_jobs)
-    for r, res in zip(order, _pool_map([all_jobs[r] for r in order], workers, desc), strict=True):
-        results[r] = res
+    cache = {} if cache is None else cache
+    keys = [job_key(job) for job in all_jobs]
+    todo: dict[tuple, int] = {}  # key -> its first job, each key once
+    for r in sorted(range(len(all_jobs)), key=lambda r: specs[owner[r]][0] != 0):  # x0 first, stable otherwise
+        if keys[r] not in cache:
+            todo.setdefault(keys[r], r)
+    for key, res in zip(todo, _pool_map([all_jobs[r] for r in todo.values()], workers, desc), strict=True):
+        cache[key] = res
+    results = [cache[key] for key in keys]
     out = []
     for i, (net, (x_test, y_test, k_test)) in enumerate(zip(nets, tests, strict=True)):
         mine = [r for r in range(len(all_jobs)) if owner[r] == i]
@@ -271,8 +279,10 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     M, q, t = data.M, data.q, data.t
     skipped = None
     if state_models:  # checked before any training: a data set too short for them says so at once
-        from bipedsym.learn.state_model import StateModel
+        from bipedsym.learn.state_model import StateModel, command_array
 
+        # an error, not a skip: a data set written before they were recorded is re-made in seconds
+        command_array(data, "the causal state model (`--no-state-models` trains without the state models)")
         try:
             StateModel("in_interval", seed=seed).restart_jobs(data)
         except ValueError as exc:
@@ -281,7 +291,7 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     n_test = min(n_test, len(q) // 3)
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
-    fit = {"n_test": n_test, "seed": seed, "max_epochs": max_epochs, "workers": workers}
+    fit: dict[str, Any] = {"n_test": n_test, "seed": seed, "max_epochs": max_epochs, "workers": workers, "cache": {}}
     results = fit_many(M, q, [(j, (0,), (1,)) for j in range(7)], n_restarts=n_restarts, desc="train", **fit)
     train_time = time.perf_counter() - t0
     progress(f"trained 7 networks in {train_time:.1f} s ({workers} processes)")
@@ -627,7 +637,7 @@ def generalisation(surrogate: Surrogate, data, seeds, progress=print, walks: dic
             out[str(s)] = {"walk": f"{traj.outcome} after {traj.t[-1]:.1f} s: too short to evaluate"}
             continue
         if walks is not None:
-            walks[str(s)] = {**{k: getattr(traj, k)[:n] for k in ("t", "q", "qd", "M", "F", "contact")},
+            walks[str(s)] = {**{k: getattr(traj, k)[:n] for k in ("t", "q", "qd", "M", "F", "contact", "command")},
                              "terrain": terrain.points}
         one = surrogate.step(traj.M[1:n], traj.q[: n - 1])
         row: dict[str, Any] = {c: indices(traj.q[1:n, j], one[:, j]) for j, c in enumerate(COORDINATES)}
