@@ -615,7 +615,9 @@ class _StepModel:
     def to_casadi(self, terrain=None):
         """The step as a CasADi function ``state_model_step``: named inputs, one per (signal, lag)
         the model uses (``q_km1`` (7), ``qd_km1`` (7), ``M_k`` (4), ``M_km1``, ``F_k``, ...; the
-        state at k-1 is always among them), outputs ``q_k`` (7), ``qd_k`` (7).
+        state at k-1 is always among them; the causal model's ``command_k`` (20), the whole command
+        layout of `bipedsym.sim.vector_field.COMMAND`, of which it reads `COMMAND_INPUTS`: a gait
+        optimiser's decision variable), outputs ``q_k`` (7), ``qd_k`` (7).
 
         With tip inputs the ground's height under the tips enters as well: from `terrain` (its
         points (m, 2) or a `bipedsym.sim.ground.Terrain`), as the piecewise-linear ``pw_lin`` of the
