@@ -474,6 +474,13 @@ def cmd_train(args) -> int:
                 f"run `make dataset` (or `bipedsym dataset --out {args.data}`)", sidecar=".json")
     _output_dir(args.out_dir, "--out-dir")
     data = _read_input(dataset.load, args.data)  # refuses, by name, an npz without its json, or the other way round
+    if settings.state_models and data.command is None:  # a file written before data sets recorded the commands
+        from bipedsym.sim.vector_field import N_COMMAND
+
+        raise ValueError(f"--data {args.data}: the data set has no array 'command' (N, {N_COMMAND}), each sample's "
+                         f"controller command, which the causal state model takes; re-make it with `bipedsym "
+                         f"dataset --out {args.data}` (`make dataset` for data/walk.npz), or train without the "
+                         f"state models (--no-state-models)")
     if args.dry_run:
         return _dry_run(args, sections)
     from bipedsym.pipeline import train

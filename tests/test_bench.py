@@ -91,3 +91,24 @@ def test_mujoco_batched_rollout_of_the_walks_steps():
     wb = m["rk4_0.5ms_walk_batch"]
     assert wb["steps"] == 600 and wb["robots"] == 2
     assert wb["steps_per_s"] == pytest.approx(600 / wb["wall_s"])
+
+
+def test_a_data_set_the_models_cannot_take_is_refused_before_timing(tmp_path, monkeypatch):
+    """A data set without the commands (written before data sets recorded them): `bench` names the
+    model folder and the missing array before it times anything."""
+    import numpy as np
+
+    from bipedsym.pipeline import dataset
+    from bipedsym.sim.run import Trajectory
+
+    traj, terrain, meta = dataset.make_walk(dataset.DatasetSettings(duration=0.5))
+    plain = Trajectory(**{k: getattr(traj, k) for k in ("t", "q", "qd", "M", "F", "contact")})
+    old = dataset.write(tmp_path / "old.npz", plain, terrain, meta)
+    assert "command" not in np.load(old).files
+    timed = []
+    monkeypatch.setattr(bench, "bench_simulate", lambda *a, **k: timed.append(a))
+    with pytest.raises(ValueError, match=r"results/state_model_causal cannot be timed on .*old.npz: data has no "
+                                         r"command"):
+        bench.run(tmp_path / "bench.json", data=old)
+    assert not timed and not (tmp_path / "bench.json").exists()
+    bench._check_model_folders(data=dataset.write(tmp_path / "new.npz", traj, terrain, meta))  # with them: fine

@@ -69,8 +69,10 @@ def test_portable_kernels_give_the_same_bits_for_every_instruction_set(portable)
 @pytest.mark.skipif(not X86, reason="instruction-set variants are x86-64's")
 def test_portable_gram_gives_the_same_bits_for_every_block_size(portable):
     """gram's blocks differ by instruction set (4 x 2 rows with SSE2, 6 x 2 AVX2, 8 x 4 AVX-512):
-    every row count around those blocks and every sample tail (N mod 4), one copy per set."""
+    every row count around those blocks and every sample tail (N mod 4), one copy per set; the
+    8 x 4 block also from plain vector types, so that CPUs without AVX-512 check its arithmetic."""
     variants = {"sse2": ("-DBIPEDSYM_NO_CLONES",), "avx2": ("-DBIPEDSYM_NO_CLONES", "-mavx2"),
+                "8 x 4, plain vectors": ("-DBIPEDSYM_NO_CLONES", "-DBIPEDSYM_GRAM_8X4"),
                 "dispatched": (), "this cpu": ("-DBIPEDSYM_NO_CLONES", "-march=native")}
     libs = {name: mlp_kernel.library(extra_flags=flags) for name, flags in variants.items()}
     rng = np.random.default_rng(3)

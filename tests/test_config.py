@@ -29,7 +29,8 @@ def data(tmp_path):
     n = 50
     t = np.arange(n) * 0.005
     arrays = {"t": t, "q": np.zeros((n, 7)), "qd": np.zeros((n, 7)), "M": np.zeros((n, 4)), "F": np.zeros((n, 4)),
-              "contact": np.ones((n, 2), bool), "terrain": np.array([[-5.0, 0.0], [10.0, 0.0]])}
+              "contact": np.ones((n, 2), bool), "terrain": np.array([[-5.0, 0.0], [10.0, 0.0]]),
+              "command": np.zeros((n, 20))}
     path = tmp_path / "walk.npz"
     _io.write_pair(path, arrays, {"seed": 0})
     return path

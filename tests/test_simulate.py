@@ -318,6 +318,16 @@ def test_row_sampler_checks_its_arrays_and_rows():
         cs.rows(x[:, ::2].copy(), *args[1:])
     with pytest.raises(ValueError, match="RowSampler info must be"):
         cs.rows(*args[:-1], np.zeros((n, 6))[:, :5])
+    with pytest.raises(ValueError, match=r"RowSampler commands must be .* shape \(2, 20\) \(writeable\)"):
+        cs.rows(*args, np.zeros((n, 19)))
+    read_only = np.zeros((n, 20))
+    read_only.flags.writeable = False
+    with pytest.raises(ValueError, match=r"RowSampler commands must be .* \(writeable\)"):
+        cs.rows(*args, read_only)
+    recorded = np.full((n, 20), np.nan)
+    both = cs.rows(*[a.copy() for a in args], recorded)
+    assert both.step() == 0 and np.isnan(recorded[1]).all()  # row k written by sample k only
+    np.testing.assert_array_equal(recorded[0], args[2])
     sampler = cs.rows(*args)
     assert sampler.step() == 0 and sampler.step() == 0 and sampler.k == 2
     assert x[2, 1] < x[0, 1] and np.isfinite(x).all()  # dropped towards the ground
@@ -342,11 +352,29 @@ def test_each_samples_command_is_recorded_as_the_controller_gave_it():
     by_python = simulate(w.p, w.terrain, python_loop, w.q0, w.qd0, 1.0, **w.options)
     fresh = WalkSetup(settings)
     compiled = simulate(fresh.p, fresh.terrain, fresh.controller, fresh.q0, fresh.qd0, 1.0, **fresh.options)
-    (batch, _, _), = make_walks([WalkSetup(settings)])
     assert by_python.command.shape == (200, 20)
     np.testing.assert_array_equal(by_python.command, np.array(logged))
     np.testing.assert_array_equal(compiled.command, by_python.command)
-    np.testing.assert_array_equal(batch.command, by_python.command)
+    # batches of two: the compiled controllers' loop, plain callables in the compiled sample, NumPy
+    other = DatasetSettings(seed=2, duration=1.0)
+    (looped, _, _), (looped_2, _, _) = make_walks([WalkSetup(settings), WalkSetup(other)])
+    np.testing.assert_array_equal(looped.command, by_python.command)
+    s2 = WalkSetup(other)
+    alone_2 = simulate(s2.p, s2.terrain, s2.controller, s2.q0, s2.qd0, 1.0, **s2.options)
+    np.testing.assert_array_equal(looped_2.command, alone_2.command)
+    for backend in ("compiled", "numpy"):
+        a, b = WalkSetup(settings), WalkSetup(other)
+        calls = [lambda t, q, qd, c=s.controller: c(t, q, qd) for s in (a, b)]  # plain callables
+        pair = simulate_batch([a.p, b.p], [a.terrain, b.terrain], calls, np.stack([a.q0, b.q0]),
+                              np.stack([a.qd0, b.qd0]), 0.2, backend=backend, **a.options)
+        for traj, ref in zip(pair, (by_python, looped_2), strict=True):
+            assert traj.command.shape == (40, 20)
+            # the NumPy backend integrates in another order: its states, and so its later commands,
+            # differ in the last bits; the first command is the controller's at the same start
+            if backend == "compiled":
+                np.testing.assert_array_equal(traj.command, ref.command[:40])
+            else:
+                np.testing.assert_allclose(traj.command, ref.command[:40], rtol=1e-6, atol=1e-9)
     assert len(np.unique(by_python.command[:, 0])) > 100  # the hip target moves: rows are per sample
 
     def moments(t, q, qd):

@@ -156,8 +156,15 @@ def test_a_data_set_without_commands_is_refused_before_training(tiny, capsys):
     out = root / "old_results"
     assert main(["train", "--data", str(old), "--out-dir", str(out), "--workers", "1"]) == 2
     err = capsys.readouterr().err
-    assert "data has no command" in err and "make dataset" in err and "--no-state-models" in err
+    assert f"--data {old}: the data set has no array 'command' (N, 20)" in err
+    assert f"bipedsym dataset --out {old}" in err and "--no-state-models" in err
     assert "trained" not in err and not out.exists()
+    # train.run refuses it as well, before any training (a caller of the API)
+    with pytest.raises(ValueError, match=r"data has no command \(has arrays \['F', 'M', 'contact', 'q', 'qd', 't', "
+                                         r"'terrain'\]\)"):
+        from bipedsym.pipeline import train
+
+        train.run(dataset.load(old), out, workers=1, study=False, compare=False, generalisation_seeds=())
 
 
 def test_fit_many_makes_each_lm_run_once(tiny, monkeypatch):

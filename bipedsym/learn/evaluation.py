@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from bipedsym.sim.vector_field import COMMAND_FIELDS
+from bipedsym.sim.vector_field import COMMAND_FIELDS, N_COMMAND
 
 #: Coordinates of q, in column order (as `bipedsym.learn.networks.COORDINATES`, which needs torch).
 COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
@@ -69,7 +69,7 @@ SIGNALS = {"q": COORDINATES, "qd": tuple(f"{c}_dot" for c in COORDINATES), "M": 
 DATA_SHAPES = {"t": (), "q": (7,), "qd": (7,), "M": (4,), "F": (4,), "contact": (2,)}
 #: Arrays a data set may carry beside those, for the models that take them (`walk_arrays` checks
 #: them when asked for).
-OPTIONAL_SHAPES = {"command": (len(SIGNALS["command"]),)}
+OPTIONAL_SHAPES = {"command": (N_COMMAND,)}
 #: Evaluation windows (lo, hi] in seconds.
 WINDOWS = {"paper": (0.0, 20.0), "walking": (3.0, 20.0), "rough": (20.0, 60.0)}
 _T_TOL = 1e-6  # s: t is (k + 1) dt in floating point

@@ -220,24 +220,39 @@ void KNAME(mlp_jacobian_rows)(int I, int H, long N, const double* th, const doub
    fma would run in software on CPUs without FMA units); unlike a BLAS syrk, whose kernel, and so
    its rounding, OpenBLAS picks by CPU. Blocks of GRAM_U x GRAM_V rows, accumulators in registers:
    the block size only decides which entries share a pass over the samples, never an entry's
-   operations, so every copy gives the same bits. J^T J is ~90 % of an LM epoch of the state models'
-   networks (P ~ 360-500), and the loop is bound by the arithmetic units, hence a block as large as
-   the registers hold: 4 x 2 in SSE2's 16 registers of 2 lanes, 6 x 2 with AVX2 (1.3x faster than
-   4 x 2, measured), and with AVX-512 8 x 4, two entries' four lanes in one 8-lane register (2.1x). */
+   operations, so every copy gives the same bits. With 4 x 2 blocks J^T J was ~90 % of an LM epoch of
+   the state models' networks (P ~ 360-500); the loop is bound by the arithmetic units, hence a block
+   as large as the registers hold: 4 x 2 in SSE2's 16 registers of 2 lanes, 6 x 2 with AVX2, and
+   with AVX-512 8 x 4, two entries' four lanes in one 8-lane register (docs/performance.md has the
+   measured speeds). */
 VINLINE v4d muladd4(v4d a, v4d b, v4d c) { return a * b + c; }
 VINLINE double total4(v4d s) { return (s[0] + s[2]) + (s[1] + s[3]); }
-#if defined(__AVX512F__)
+#if defined(__AVX512F__) || defined(BIPEDSYM_GRAM_8X4)
 #define GRAM_U 8
 #define GRAM_V 4
 typedef double v8d __attribute__((vector_size(64)));
-/* [p[0..3] | q[0..3]]: the four lanes of two entries side by side; [p[0..3] | p[0..3]] */
+/* [p[0..3] | q[0..3]]: the four lanes of two entries side by side; [p[0..3] | p[0..3]]; the halves.
+   With AVX-512 by its intrinsics (any GCC or clang); BIPEDSYM_GRAM_8X4 (tests) builds the same
+   block from plain vector types on any CPU, so the 8 x 4 arithmetic is checked where AVX-512 is not. */
+#if defined(__AVX512F__)
+#include <immintrin.h>
 VINLINE v8d load44(const double* p, const double* q) {
-  return __builtin_shufflevector(load4(p), load4(q), 0, 1, 2, 3, 4, 5, 6, 7);
+  return (v8d)_mm512_insertf64x4(_mm512_castpd256_pd512(_mm256_loadu_pd(p)), _mm256_loadu_pd(q), 1);
 }
-VINLINE v8d dup4(const double* p) {
-  const v4d x = load4(p);
-  return __builtin_shufflevector(x, x, 0, 1, 2, 3, 0, 1, 2, 3);
+VINLINE v8d dup4(const double* p) { return (v8d)_mm512_broadcast_f64x4(_mm256_loadu_pd(p)); }
+VINLINE v4d half8(v8d s, int hi) {
+  return hi ? (v4d)_mm512_extractf64x4_pd((__m512d)s, 1) : (v4d)_mm512_castpd512_pd256((__m512d)s);
 }
+#else
+VINLINE v8d load44(const double* p, const double* q) {
+  v8d v;
+  memcpy(&v, p, 32);
+  memcpy((double*)&v + 4, q, 32);
+  return v;
+}
+VINLINE v8d dup4(const double* p) { return load44(p, p); }
+VINLINE v4d half8(v8d s, int hi) { v4d h; memcpy(&h, (double*)&s + 4 * hi, 32); return h; }
+#endif
 #define GRAM_BLOCK(s, a, b, N4)                                                            \
   do {                                                                                     \
     v8d s8[GRAM_U][GRAM_V / 2] = {{{0}}};                                                  \
@@ -251,8 +266,8 @@ VINLINE v8d dup4(const double* p) {
     }                                                                                      \
     for (int u = 0; u < GRAM_U; ++u)                                                       \
       for (int w = 0; w < GRAM_V / 2; ++w) {                                               \
-        (s)[u][2 * w] = __builtin_shufflevector(s8[u][w], s8[u][w], 0, 1, 2, 3);           \
-        (s)[u][2 * w + 1] = __builtin_shufflevector(s8[u][w], s8[u][w], 4, 5, 6, 7);       \
+        (s)[u][2 * w] = half8(s8[u][w], 0);                                                \
+        (s)[u][2 * w + 1] = half8(s8[u][w], 1);                                            \
       }                                                                                    \
   } while (0)
 #else
@@ -304,10 +319,10 @@ void KNAME(gram)(int R, long N, const double* A, double* G) {
    every CPU, unlike LAPACK's blocked, CPU-dispatched potrf). L (P, P) is workspace: the factor by
    columns, L[k P + i] = L_ik, so that the update of column j by each earlier column k runs along
    contiguous rows i, vectorised across i; every entry still takes its products in the order
-   k = 0, 1, ..., j - 1, as a row-by-row loop would (~5x faster for P ~ 500, where the solve was a
-   quarter of an LM epoch). Returns 0, or j + 1 when pivot j is not positive; *lmin the smallest
-   diagonal of L, *dmax the largest diagonal of A + mu I (the caller's test for a pivot at rounding
-   level). */
+   k = 0, 1, ..., j - 1, as a row-by-row loop would (1.8x faster for P ~ 500, where, with the faster
+   J^T J, the solve had become a quarter of an LM epoch). Returns 0, or j + 1 when pivot j is not
+   positive; *lmin the smallest diagonal of L, *dmax the largest diagonal of A + mu I (the caller's
+   test for a pivot at rounding level). */
 int KNAME(chol_solve)(int P, const double* A, double mu, const double* b, double* L, double* x,
                double* lmin, double* dmax) {
   double dm = -INFINITY, lm = INFINITY;

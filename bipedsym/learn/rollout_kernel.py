@@ -35,9 +35,9 @@ sums to FMA and give the same bits (measured on the committed models); the gener
 differs from them in the last bits, and is ~4x slower. libm's sin and cos in ``foot_jacobian``
 may also differ in their last bit between CPUs and glibc versions, as in the simulator, so a rollout
 is reproducible to rounding across machines, not to the bit. Cost on this project's 2-core machine
-(AVX-512; `make bench`, results/bench.md): ~0.45-0.57 us per step of the state models (34 or 39
-inputs with the tips', 104-116 hidden units, 14 outputs), ~0.12 us of the paper's seven 5-7-1
-networks; the AVX2 copy 1.2-1.3x that, the generic copy ~4-5x.
+(AVX-512; `make bench`, results/bench.md): ~0.43-0.61 us per step of the state models (34 or 43
+inputs, 104-116 hidden units, 14 outputs), ~0.13 us of the paper's seven 5-7-1 networks; the AVX2
+copy 1.2-1.3x that, the generic copy ~4-5x.
 
 Against the NumPy reference (`backend="numpy"`: np.tanh, BLAS's order of the sums) each step
 differs by rounding, ~1e-15 of a coordinate's range, which a rollout then carries: the joint

@@ -144,13 +144,16 @@ import numpy as np
 from bipedsym import __version__, _io
 from bipedsym.learn.evaluation import (
     COORDINATES,
+    DATA_SHAPES,
     SIGNALS,
     Input,
     check_span,
     check_spans,
     describe_inputs,
+    has_array,
     walk_arrays,
 )
+from bipedsym.sim.vector_field import N_COMMAND
 
 if TYPE_CHECKING:
     from bipedsym.learn.lm import LMResult
@@ -161,7 +164,7 @@ OUTPUTS = tuple(f"q.{c}" for c in COORDINATES) + tuple(f"qd.{c}" for c in COORDI
 _STATE = ("q", "qd")
 _SIGNAL_ORDER = ("q", "qd", "M", "F")
 _OFFSET = {"q": 0, "qd": 7, "M": 14, "F": 18, "command": 22}  # column of each signal in the stacked data
-_WIDTH = 22  # the stacked data's columns without the command (with it: 42)
+_WIDTH = _OFFSET["command"]  # the stacked data's columns without the command (with it, N_COMMAND more)
 
 
 def _inputs(spec: Sequence[tuple[str, Sequence[str], int]]) -> tuple[Input, ...]:
@@ -300,21 +303,20 @@ def terrain_points(data, who: str = "this model") -> np.ndarray:
 
 def _stacked(arrays: Mapping[str, np.ndarray], rows: slice = slice(None)) -> np.ndarray:
     """[q, qd, M, F] side by side, (N, 22), and the command after them where `arrays` has it
-    (N, 42); `rows` of each."""
+    (N, 22 + N_COMMAND); `rows` of each."""
     return np.concatenate([arrays[s][rows] for s in (*_SIGNAL_ORDER, "command") if s in arrays], axis=1)
 
 
 def command_array(data, who: str = "this model") -> np.ndarray:
     """A data set's commands (N, 20), ``data["command"]`` (`bipedsym.sim.run.Trajectory.command`),
     checked. Raises ValueError when absent, naming where it comes from."""
-    from bipedsym.learn.evaluation import has_array, walk_arrays
-
     if not has_array(data, "command"):
-        have = sorted(data.keys()) if hasattr(data, "keys") else type(data).__name__
-        raise ValueError(f"data has no command (has {have}): {who} takes the controller's command of each "
-                         f"sample as inputs, data['command'] (N, 20), as `make dataset` records it (a data/walk.npz "
-                         f"written before data sets recorded it lacks it: run `make dataset` again); for a "
-                         f"simulated run pass dict(..., command=run.command)")
+        have = sorted(data.keys()) if hasattr(data, "keys") else \
+            sorted(a for a in (*DATA_SHAPES, "terrain") if has_array(data, a))
+        raise ValueError(f"data has no command (has arrays {have}): {who} takes the controller's command of each "
+                         f"sample as inputs, data['command'] (N, {N_COMMAND}), as `bipedsym dataset` records it (a "
+                         f"data set written before data sets recorded it lacks it: re-make it, `make dataset` for "
+                         f"data/walk.npz); for a simulated run pass dict(..., command=run.command)")
     return walk_arrays(data, ("command",))["command"]
 
 
@@ -588,7 +590,7 @@ class _StepModel:
             coords = [c for lag in jtf for c in jtf[lag][1]]
             jlags = [lag for lag in jtf for _ in jtf[lag][0]]
             kernel = CompiledRollout(f.W1, f.b1, f.W2, f.b2, n_state=14, mode="increment", plain=(pos, cols, lags),
-                                     width=_WIDTH + self.needs_command * len(SIGNALS["command"]),
+                                     width=_WIDTH + self.needs_command * N_COMMAND,
                                      jtf=(where, coords, jlags), tip=tip, f_col=_OFFSET["F"],
                                      robot=self.robot_, dt=self.dt_)
             cached = _KERNELS[f] = (key, kernel)

@@ -407,20 +407,30 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
     return out
 
 
-def _check_model_folders(models: Path = Path("results")) -> None:
+def _check_model_folders(models: Path = Path("results"), data: Path | None = None) -> None:
     """Load each learned model's folder of `SURROGATES` that is present (what `bench_surrogates`
-    times); raises its ValueError, naming the file."""
+    times) and check that it takes the walk it will be timed on (a data set without the commands
+    the causal model reads, say); raises its ValueError, naming the file or the array."""
     from bipedsym.learn.surrogate import load_surrogate
 
+    walk = None
     for folder in SURROGATES:
         if (Path(models) / folder).exists():
-            load_surrogate(Path(models) / folder)
+            model = load_surrogate(Path(models) / folder)
+            if hasattr(model, "_arrays"):
+                walk = walk if walk is not None else _walk_arrays(Params(), data)[0]
+                try:
+                    model._arrays(walk)
+                except ValueError as exc:
+                    raise ValueError(f"{Path(models) / folder} cannot be timed on {data or 'its walk'}: {exc}") \
+                        from None
 
 
 def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.repeats, batch: int = BenchSettings.batch,
         data: Path | None = Path("data/walk.npz")) -> dict:
     p = Params()
-    _check_model_folders()  # a folder that will not load is refused before minutes of timing, not after
+    # a folder that will not load, or data it cannot take, is refused before minutes of timing, not after
+    _check_model_folders(data=data)
     result: dict[str, Any] = {
         "bipedsym": __version__,
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count()},

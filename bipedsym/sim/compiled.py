@@ -442,8 +442,9 @@ class RowSampler:
         self._w = (ctypes.c_double * max(n_w, 1))()
         self._arrays = arrays  # the struct holds bare addresses: keep the arrays alive with it
         work = [ctypes.addressof(b) for b in (self._arg, self._res, self._iw, self._w)]
-        addresses = [a.ctypes.data for a in arrays.values()] + ([] if commands is not None else [None])
-        self._rows = _Rows(0, n, *addresses, *work)
+        # by name, as the C struct's fields (a NULL commands: not recorded)
+        addresses = {name: a.ctypes.data for name, a in arrays.items()}
+        self._rows = _Rows(k=0, n=n, **addresses, **dict(zip(("arg", "res", "iw", "w"), work, strict=True)))
         # `raw()`: `step` without its checks (1: the generated code failed, 3: no rows left), a C-level
         # partial, for a loop where every 100 ns of Python per sample shows.
         self.raw = partial(cs._next_fn, ctypes.byref(self._rows))

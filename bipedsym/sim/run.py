@@ -266,7 +266,6 @@ class Trajectory:
     M: np.ndarray
     F: np.ndarray
     contact: np.ndarray
-    command: np.ndarray | None = None
     sliding: np.ndarray | None = None
     anchor: np.ndarray | None = None
     penetration: np.ndarray | None = None
@@ -274,6 +273,7 @@ class Trajectory:
     q0: np.ndarray | None = None
     qd0: np.ndarray | None = None
     settings: dict = field(default_factory=dict)
+    command: np.ndarray | None = None  # last: positional construction keeps its meaning
 
     def __len__(self) -> int:
         return len(self.t)
