@@ -260,7 +260,9 @@ def bench_training(data_path: Path, repeats: int) -> dict | None:
         return None
     data = dataset.load(data_path)
     specs = [(j, (0,), (1,)) for j in range(7)]
-    workers = os.cpu_count() or 1
+    from bipedsym.sim.compiled import cpus
+
+    workers = cpus()
     # (row, backend, build): the compiled kernels in the default portable build and in the native
     # one, and the torch path (which the build does not change).
     variants = [("c", "c", "portable"), ("c_native", "c", "native"), ("torch", "torch", "portable")]

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import time
 import uuid
@@ -289,7 +288,10 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
             skipped, state_models = f"state models skipped: {exc}", False
             progress(skipped)
     n_test = min(n_test, len(q) // 3)
-    workers = workers or os.cpu_count() or 1
+    if not workers:
+        from bipedsym.sim.compiled import cpus
+
+        workers = cpus()  # the CPUs this process may run on (taskset, a container's or SLURM's cpuset)
     t0 = time.perf_counter()
     fit: dict[str, Any] = {"n_test": n_test, "seed": seed, "max_epochs": max_epochs, "workers": workers, "cache": {}}
     results = fit_many(M, q, [(j, (0,), (1,)) for j in range(7)], n_restarts=n_restarts, desc="train", **fit)
