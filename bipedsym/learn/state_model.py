@@ -307,9 +307,9 @@ def _stacked(arrays: Mapping[str, np.ndarray], rows: slice = slice(None)) -> np.
     return np.concatenate([arrays[s][rows] for s in (*_SIGNAL_ORDER, "command") if s in arrays], axis=1)
 
 
-def command_array(data, who: str = "this model") -> np.ndarray:
-    """A data set's commands (N, 20), ``data["command"]`` (`bipedsym.sim.run.Trajectory.command`),
-    checked. Raises ValueError when absent, naming where it comes from."""
+def require_command(data, who: str = "this model") -> None:
+    """Raise ValueError, naming where it comes from, when a data set lacks its commands (N, 20),
+    ``data["command"]`` (`bipedsym.sim.run.Trajectory.command`); `walk_arrays` checks them."""
     if not has_array(data, "command"):
         have = sorted(data.keys()) if hasattr(data, "keys") else \
             sorted(a for a in (*DATA_SHAPES, "terrain") if has_array(data, a))
@@ -317,7 +317,6 @@ def command_array(data, who: str = "this model") -> np.ndarray:
                          f"sample as inputs, data['command'] (N, {N_COMMAND}), as `bipedsym dataset` records it (a "
                          f"data set written before data sets recorded it lacks it: re-make it, `make dataset` for "
                          f"data/walk.npz); for a simulated run pass dict(..., command=run.command)")
-    return walk_arrays(data, ("command",))["command"]
 
 
 def joint_weights(nets: Sequence[dict]) -> dict[str, np.ndarray]:
@@ -476,14 +475,11 @@ class _StepModel:
     def _arrays(self, data, check_dt: bool = True) -> tuple[dict[str, np.ndarray], float]:
         """The data's arrays (t, q, qd, M, F, and the terrain's points and the commands when the
         inputs need them), checked, and its sample interval, s."""
-        arrays = walk_arrays(data, ("t", "q", "qd", "M", "F"))
+        if self.needs_command:
+            require_command(data, f"the {self.variant} state model")
+        arrays = walk_arrays(data, ("t", "q", "qd", "M", "F", *(("command",) if self.needs_command else ())))
         if self.needs_terrain:
             arrays["terrain"] = terrain_points(data, f"the {self.variant} state model")
-        if self.needs_command:
-            arrays["command"] = command_array(data, f"the {self.variant} state model")
-            if len(arrays["command"]) != len(arrays["t"]):
-                raise ValueError(f"data['command'] has {len(arrays['command'])} samples, data['t'] has "
-                                 f"{len(arrays['t'])}")
         n = len(arrays["t"])
         if n <= self.max_lag:
             raise ValueError(f"data has {n} samples; the {self.variant} state model needs more than {self.max_lag}")

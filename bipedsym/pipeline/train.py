@@ -278,10 +278,10 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     M, q, t = data.M, data.q, data.t
     skipped = None
     if state_models:  # checked before any training: a data set too short for them says so at once
-        from bipedsym.learn.state_model import StateModel, command_array
+        from bipedsym.learn.state_model import StateModel, require_command
 
         # an error, not a skip: a data set written before they were recorded is re-made in seconds
-        command_array(data, "the causal state model (`--no-state-models` trains without the state models)")
+        require_command(data, "the causal state model (`--no-state-models` trains without the state models)")
         try:
             StateModel("in_interval", seed=seed).restart_jobs(data)
         except ValueError as exc:
