@@ -35,6 +35,7 @@ nav:
   - Optimal control: ocp.md
   - Using the model in other tools: export.md
   - Settings and the command line: settings.md
+  - The native layer: native.md
   - Performance: performance.md
   - Reliability and reproducibility: reliability.md
   - Changes: changes.md

@@ -10,11 +10,9 @@ symbolically, simulated on rough ground, learned by small networks, reused in op
 
 from importlib.metadata import PackageNotFoundError, version
 
-from bipedsym import _compat, model
+from bipedsym import model
 from bipedsym.model import Params
 from bipedsym.sim import ContactParams, FallLimits, JointCommand, Outcome, Terrain, Trajectory, simulate, simulate_batch
-
-_compat.install()  # the 0.1 module paths (bipedsym.simulate, bipedsym.dataset, ...) as deprecated aliases
 
 try:
     __version__ = version("bipedsym")

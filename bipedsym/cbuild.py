@@ -1,7 +1,12 @@
 """Compile C sources with the system compiler into a cached shared library, and load it (ctypes).
 
-Both compiled paths of bipedsym use it: the simulator's sample function (`bipedsym.sim.compiled`,
-CasADi-generated code) and the network kernels of LM training (`bipedsym.learn.mlp_kernel`).
+Every compiled path of bipedsym uses it: the simulator's sample loop (`bipedsym.sim.compiled`,
+around CasADi-generated code), the walking controller (`bipedsym.control.compiled_walking`), the
+LM kernels (`bipedsym.learn.mlp_kernel`) and the rollout kernel (`bipedsym.learn.rollout_kernel`).
+Their C lives in the package folder ``bipedsym/csrc`` (`SOURCE_DIR`; docs/native.md), compiled on
+first use: each build copies the folder into a fresh temporary folder, adds the headers it
+generates from the Python layouts (`write_c_sources`) and what CasADi generates, and hashes all of
+it into the library's key (`source_key`), so an edited source rebuilds.
 
 Builds (``$BIPEDSYM_BUILD``, see `build_mode`):
 
@@ -37,11 +42,46 @@ import stat
 import subprocess
 import tempfile
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from functools import cache
 from pathlib import Path
 
 BUILDS = ("portable", "native")
+
+#: The package's C sources (``.c``, ``.h``): every line of C bipedsym compiles but what CasADi and the
+#: layout headers generate.
+SOURCE_DIR = Path(__file__).resolve().parent / "csrc"
+#: Warnings every build turns on; the package's own sources compile clean with them
+#: (tests/test_csrc.py builds each with -Werror).
+WARNINGS = ("-Wall", "-Wextra")
+
+
+@cache
+def _source_files() -> tuple[tuple[str, bytes], ...]:
+    files = sorted(p for p in SOURCE_DIR.iterdir() if p.suffix in (".c", ".h"))
+    return tuple((p.name, p.read_bytes()) for p in files)
+
+
+def source_key(generated: Mapping[str, str] = {}) -> list[bytes | str]:  # noqa: B006  (read only)
+    """The key parts of the package's C sources and of the headers a build generates (name -> text):
+    every file's name and bytes."""
+    parts: list[bytes | str] = []
+    for name, data in _source_files():
+        parts += [name, data]
+    for name, text in sorted(generated.items()):
+        parts += [name, text]
+    return parts
+
+
+def write_c_sources(folder: Path, generated: Mapping[str, str] = {}) -> None:  # noqa: B006  (read only)
+    """Copy the package's C sources (`SOURCE_DIR`) into `folder` and write the generated headers
+    there (name -> text); a generated header may not shadow a source."""
+    for name, data in _source_files():
+        (folder / name).write_bytes(data)
+    for name, text in generated.items():
+        if (SOURCE_DIR / name).exists():
+            raise ValueError(f"the generated header {name!r} would replace the source {SOURCE_DIR / name}")
+        (folder / name).write_text(text)
 
 
 def build_mode() -> str:

@@ -1,28 +1,28 @@
-"""The walking controller compiled to C (bipedsym.control.compiled_walking) and simulate's C loop
-(bipedsym.sim.compiled.SampleLoop) against the Python reference (WalkingController.__call__ once
-per sample in simulate's Python loop).
+"""simulate's C loop (bipedsym.sim.compiled.SampleLoop: the walking controller's C code, the sample,
+the stop checks and the recording, no Python between samples) against simulate's Python loop
+calling the same controller once per sample (`compiled=False`).
 
-The tolerance is zero: the C code performs the Python controller's operations in the same order
-with the same C library functions (and CPython's own hypot), so commands, states, touch-down
-samples, step counts and outcomes are the same bits. Walks on rough ground are chaotic, so any
-difference would grow into different touch-downs within seconds; equal arrays over 20 s walks on
-several seeds are the strong form of "the same decisions"."""
+The tolerance is zero: both run the one controller implementation (bipedsym/csrc/walking.c) on the
+same struct and the same sample function, so commands, states, touch-down samples, step counts and
+outcomes are the same bits, unless the loops differ in what they record, check or hand over.
+Walks on rough ground are chaotic, so any difference would grow into different touch-downs within
+seconds; equal arrays over 20 s walks on several seeds are the strong form of "the same decisions"."""
 
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import pytest
 
 from bipedsym import FallLimits, Params, Terrain, simulate
-from bipedsym.control.compiled_walking import CompiledWalking, py_hypot
+from bipedsym.control.compiled_walking import py_hypot
 from bipedsym.control.walking import WalkingController, start_state
 from bipedsym.sim.compiled import compiled_sample
 
 P = Params()
 FIELDS = ("t", "q", "qd", "M", "F", "contact", "sliding", "anchor", "penetration")
-STATE = ("stance", "steps", "t_switch", "_prev", "_prev2", "_step", "_v_filtered", "_last_targets")
 
 
 def rough(seed, amplitude=0.02):
@@ -52,44 +52,23 @@ def assert_same_run(a, b):
         np.testing.assert_array_equal(getattr(ta, name), getattr(tb, name), err_msg=name)
     for side_a, side_b in zip(touch_downs(ta), touch_downs(tb), strict=True):
         np.testing.assert_array_equal(side_a, side_b)
-    for name in STATE:
-        assert getattr(ca, name) == getattr(cb, name), name
+    assert ca.machine_state() == cb.machine_state()
 
 
-def test_hypot_is_cpythons_math_hypot_bit_for_bit():
-    """math.hypot is not the C library's hypot: the port of CPython's vector_norm must give its bits."""
+def test_hypot_is_cpythons_math_hypot():
+    """The controller's hypot is CPython 3.11's vector_norm (not the C library's hypot): the bits of
+    math.hypot on 3.11, and within an ulp of any later CPython's (3.12 squares by fma)."""
     rng = np.random.default_rng(0)
     scales = rng.choice([1e-300, 1e-310, 1e-3, 0.3, 1.0, 7.0, 1e8, 1e300], size=(200_000, 2))
     pairs = rng.standard_normal((200_000, 2)) * scales
     pairs[:100] = 0.0
     pairs[100:200, 0] = 0.0
-    mismatches = [(a, b) for a, b in pairs.tolist() if py_hypot(a, b) != math.hypot(a, b)]
+    exact = sys.version_info[:2] == (3, 11)
+    mismatches = [(a, b) for a, b in pairs.tolist()
+                  if py_hypot(a, b) != math.hypot(a, b) and (exact or abs(py_hypot(a, b) - math.hypot(a, b))
+                                                              > math.ulp(math.hypot(a, b)))]
     assert not mismatches, mismatches[:5]
     assert py_hypot(math.inf, math.nan) == math.inf and math.isnan(py_hypot(1.0, math.nan))
-
-
-def test_compiled_controller_gives_the_python_controllers_commands_bit_for_bit():
-    """Driven on the same states (the Python walk's), the C controller commands what the Python one
-    does at every sample, and its state machine ends where the Python one does."""
-    terrain = rough(3)
-    c = WalkingController(P, terrain, compiled=False)
-    twin = WalkingController(P, terrain, compiled=False)
-    cw = CompiledWalking(twin)
-    differ = []
-
-    def both(t, q, qd):
-        out = c(t, q, qd)
-        if not np.array_equal(np.frombuffer(out._packed), cw(t, q, qd)):
-            differ.append(t)
-        return out
-
-    q0, qd0 = start_state(P, terrain)
-    traj = simulate(P, terrain, both, q0, qd0, 15.0)
-    assert traj.outcome == "ok" and c.steps > 40
-    assert not differ, differ[:5]
-    cw.store(twin)
-    for name in STATE:
-        assert getattr(twin, name) == getattr(c, name), name
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 5])
@@ -132,8 +111,8 @@ def test_compiled_loop_stops_by_the_same_conditions(limits):
 
 
 def test_compiled_walk_is_the_same_in_pieces_and_continued():
-    """With a progress bar the loop runs in pieces; the state machine is copied back after a run and
-    in again before the next, so a walk continued by either path goes on as the other's does."""
+    """With a progress bar the loop runs in pieces; the state machine lives in the controller's own
+    struct, so a walk continued by either path goes on as the other's does."""
     terrain = rough(2)
     q0, qd0 = start_state(P, terrain)
     a = WalkingController(P, terrain)
@@ -177,7 +156,7 @@ def test_a_non_finite_command_is_refused_as_the_python_path_refuses_it():
     q0, qd0 = start_state(P, terrain)
     for compiled in (True, False):
         c = WalkingController(P, terrain, compiled=compiled)
-        object.__setattr__(c.gains, "alpha_d", math.nan)
+        c._state.g.alpha_d = math.nan
         with pytest.raises(ValueError, match=r"JointCommand.target .* must be finite"):
             simulate(P, terrain, c, q0, qd0, 0.1)
 

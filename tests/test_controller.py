@@ -19,7 +19,7 @@ def test_swing_path_clears_a_bump_and_lands_beyond_it():
     c = WalkingController(p, bump, g)
     tips = [-0.1, 0.0, 0.0, 0.0]  # swing (left) tip at lift-off, stance (right) tip
     c.stance = 1
-    c._step = [tips[0], tips[1], None, 0.2]
+    c.begin_step((tips[0], tips[1]), 0.2)
     path = []
     for ph in np.linspace(0, 1.2 * g.swing_time, 200):
         path.append(c.swing_path(ph, (0.15, 0.98), tips, 0.15, 0.9))

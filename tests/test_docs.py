@@ -42,17 +42,20 @@ def test_readme_python_block_runs(index, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == [], "a README example wrote files"
 
 
-def test_readme_examples_use_the_current_module_paths():
-    """No example imports a 0.1 module path (a deprecated alias, `bipedsym._compat.MOVED`)."""
+def test_readme_examples_import_modules_that_exist():
+    """Every module a README example imports is importable (no path of an unreleased layout)."""
+    import importlib
+
     import bipedsym
-    from bipedsym._compat import MOVED
 
     modules = set()
     for block in python_blocks(README.read_text(encoding="utf-8")):
         modules |= set(re.findall(r"^\s*(?:from|import)\s+(bipedsym[\w.]*)", block, re.MULTILINE))
         for names in re.findall(r"^\s*from\s+bipedsym\s+import\s+(.+)$", block, re.MULTILINE):
-            modules |= {f"bipedsym.{n}" for n in re.findall(r"\w+", names) if n not in bipedsym.__all__}
-    assert not modules & set(MOVED), sorted(modules & set(MOVED))
+            modules |= {f"bipedsym.{n}" for n in re.findall(r"\w+", names)
+                        if n not in bipedsym.__all__ and not hasattr(bipedsym, n)}
+    for name in sorted(modules):
+        importlib.import_module(name)
 
 
 def test_readme_is_a_front_page():

@@ -146,7 +146,7 @@ def _abscissae(terrain, n=3000, seed=5):
 
 def test_every_terrain_height_is_the_same_bits():
     """The terrain's height is one formula (`line_height`): Terrain.height on arrays, height_at, the
-    run's fall check (`_Stopper.ground`) and the walking controller's cached lookup agree to the bit,
+    run's fall check (`_Stopper.ground`) and the walking controller's cached lookup in C agree to the bit,
     vertices and the extended end segments included."""
     from bipedsym import Params
     from bipedsym.control.walking import WalkingController
@@ -161,7 +161,7 @@ def test_every_terrain_height_is_the_same_bits():
     for v, h in zip(x.tolist(), at.tolist(), strict=True):
         lo, hi, *segment = stop.ground(v)
         assert lo <= v < hi and line_height(v, *segment) == h
-        assert walker._height(v) == h
+        assert walker._lib.walk_terrain_height(walker._address, v) == h  # the C lookup (csrc/terrain.h)
 
 
 def test_window_segments_are_the_terrains_own():

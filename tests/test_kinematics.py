@@ -1,6 +1,6 @@
 """The scalar kinematics of `bipedsym.model.kinematics` against the generated forward kinematics: the
-leg's inverse kinematics (used by the walking controller and the gait's initial guess) and the tips,
-hip and centre of mass the controller computes every sample."""
+leg's inverse kinematics (the gait's initial guess; the walking controller's C copy of it) and the
+tips, hip and centre of mass the controller's C code computes every sample."""
 
 from __future__ import annotations
 
@@ -11,8 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bipedsym import Params, model
-from bipedsym.model.kinematics import MAX_REACH, SampleKinematics, leg_ik
+from bipedsym import Params, Terrain, model
+from bipedsym.control import compiled_walking
+from bipedsym.control.walking import WalkingController
+from bipedsym.model.kinematics import MAX_REACH, leg_ik
 from bipedsym.ocp.gait import GaitSettings, initial_guess
 
 P = Params()
@@ -65,19 +67,39 @@ def test_gait_guess_pins_the_left_tip_and_swings_the_right_along_its_parabola():
     assert np.all(guess[:, 5:7] > 0)  # knees in front
 
 
+def _controller_kinematics(p, q, qd):
+    """The tips, hip, centre of mass and its rate the walking controller's C code computes."""
+    c = WalkingController(p, Terrain.flat())
+    lib, out = compiled_walking.library(), np.empty(8)
+    rows = []
+    for a, b in zip(q, qd, strict=True):
+        a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+        lib.walk_kinematics(c._address, a.ctypes.data, b.ctypes.data, out.ctypes.data)
+        rows.append(out.copy())
+    return np.array(rows)
+
+
 @pytest.mark.parametrize("p", ROBOTS)
-def test_sample_kinematics_agree_with_the_generated_functions(p):
-    """The controller's per-sample tips, hip and centre of mass against model.foot_positions,
+def test_the_controllers_kinematics_agree_with_the_generated_functions(p):
+    """The controller's per-sample tips, hip and centre of mass (C) against model.foot_positions,
     joint_positions, center_of_mass and center_of_mass_velocity, over random states."""
     rng = np.random.default_rng(7)
     q = rng.uniform([-2, 0.5, -0.6, -1.2, -1.2, 0.0, 0.0], [2, 1.5, 0.6, 1.2, 1.2, 2.0, 2.0], size=(200, 7))
     qd = rng.normal(0.0, 2.0, size=(200, 7))
-    kin = SampleKinematics(p)
-    got = [kin(a.tolist(), b.tolist()) for a, b in zip(q, qd, strict=True)]
-    tips = np.array([g[0] for g in got])
-    hips = np.array([g[1] for g in got])
-    com = np.array([[g[2], g[3]] for g in got])
-    np.testing.assert_allclose(tips, model.foot_positions(q, p), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(hips, model.joint_positions(q, p)[:, 1], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(com[:, 0], model.center_of_mass(q, p)[:, 0], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(com[:, 1], model.center_of_mass_velocity(q, qd, p)[:, 0], rtol=0, atol=1e-12)
+    got = _controller_kinematics(p, q, qd)
+    np.testing.assert_allclose(got[:, :4], model.foot_positions(q, p), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[:, 4:6], model.joint_positions(q, p)[:, 1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[:, 6], model.center_of_mass(q, p)[:, 0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[:, 7], model.center_of_mass_velocity(q, qd, p)[:, 0], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("p", ROBOTS)
+def test_the_controllers_leg_ik_is_leg_ik(p):
+    """The C inverse kinematics of the controller against `leg_ik` (which the gait's guess uses), over
+    reachable and unreachable tips: equal to rounding (the same operations; CPython 3.11's hypot)."""
+    c = WalkingController(p, Terrain.flat())
+    lib, out = compiled_walking.library(), np.empty(2)
+    rng = np.random.default_rng(3)
+    for dx, dy in rng.uniform([-1.5, -1.5], [1.5, 0.2], size=(500, 2)).tolist():
+        lib.walk_leg_ik(c._address, dx, dy, out.ctypes.data)
+        np.testing.assert_allclose(out, leg_ik(dx, dy, p.l1, p.l2), rtol=0, atol=1e-15)

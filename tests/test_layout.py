@@ -1,5 +1,4 @@
-"""The package layout: one subpackage per stage, the public API at the top, and the 0.1 module
-paths kept as deprecated aliases of the modules that replaced them."""
+"""The package layout: one subpackage per stage, the public API at the top."""
 
 from __future__ import annotations
 
@@ -8,7 +7,6 @@ import subprocess
 import sys
 
 import bipedsym
-from bipedsym import _compat
 
 
 def test_public_api_is_importable_from_the_top():
@@ -16,23 +14,22 @@ def test_public_api_is_importable_from_the_top():
         assert getattr(bipedsym, name) is not None, name
 
 
-def test_old_module_paths_are_the_new_modules_with_a_deprecation_warning():
-    code = ("import importlib, warnings\n"
-            "import bipedsym\n"
-            "from bipedsym._compat import MOVED\n"
-            "for old, new in MOVED.items():\n"
-            "    with warnings.catch_warnings(record=True) as w:\n"
-            "        warnings.simplefilter('always')\n"
-            "        module = importlib.import_module(old)\n"
-            "    assert module is importlib.import_module(new), (old, module)\n"
-            "    assert module.__spec__.name == new, module.__spec__.name\n"
-            "    assert any(issubclass(x.category, DeprecationWarning) and new in str(x.message) for x in w), old\n"
-            "from bipedsym.simulate import FallLimits\n"
-            "from bipedsym.sim.run import FallLimits as same\n"
-            "assert FallLimits is same\n")
+def test_the_top_level_names_are_what_they_were_and_no_old_module_path_imports():
+    """`bipedsym.simulate` is the function (no alias module of a version never released replaces it),
+    and the module paths of that version are gone."""
+    code = ("import importlib, bipedsym\n"
+            "from bipedsym.sim.run import simulate\n"
+            "assert bipedsym.simulate is simulate\n"
+            "for old in ('bipedsym.dataset', 'bipedsym.controller', 'bipedsym.params', 'bipedsym.lm'):\n"
+            "    try:\n"
+            "        importlib.import_module(old)\n"
+            "    except ModuleNotFoundError:\n"
+            "        pass\n"
+            "    else:\n"
+            "        raise AssertionError(old)\n"
+            "assert bipedsym.simulate is simulate\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)  # a fresh interpreter
     assert r.returncode == 0, r.stderr
-    assert len(_compat.MOVED) == 18
 
 
 def test_library_modules_do_not_import_sympy():

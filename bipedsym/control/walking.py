@@ -26,12 +26,14 @@ a PD law that the simulator evaluates at every integration step (`JointCommand`)
 
 Angles: the thigh's world-frame forward angle is beta - alpha (paper's Fig. 1: beta is relative to
 the torso, alpha the torso lean); the knee flexion gamma puts the knee in front of the hip-tip line.
+
+The algorithm is implemented once, in C (``bipedsym/csrc/walking.c``); `WalkingController` holds
+its state and calls it. This module holds its gains (`WalkGains`) and the standing start.
 """
 
 from __future__ import annotations
 
-import bisect
-import math
+import ctypes
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, TypedDict
@@ -39,10 +41,12 @@ from typing import Any, TypedDict
 import numpy as np
 
 from bipedsym._settings import Interval, Settings, quantity
-from bipedsym.model.kinematics import SampleKinematics, leg_ik
+from bipedsym.control import compiled_walking
+from bipedsym.model.kinematics import MAX_REACH, MIN_REACH_MARGIN
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import Terrain
 from bipedsym.sim.run import SAMPLE_DT, JointCommand
+from bipedsym.sim.vector_field import N_COMMAND, N_Q
 
 
 # Ranges of the gains: wide enough for any tuning of this controller (a search multiplies the
@@ -68,8 +72,8 @@ _KD_SLOW: _Bounds = {"ge": 0, "le": 1.0e3}
 
 #: The stance knee's target moves from its touch-down angle to `WalkGains.stance_knee` over this many
 #: seconds of the step, s: 10 s, so within a step (at most t_max + t_air) it keeps about the angle it
-#: landed with. It was the gain `knee_ramp`, 0.45 s from the search, set to 10 s by hand (f9856e2);
-#: straightening the knee that fast made the body hop in mid-stance on rough ground.
+#: landed with. It was the gain `knee_ramp`, 0.45 s from the search, set to 10 s by hand: straightening
+#: the knee that fast made the body hop in mid-stance on rough ground (docs/walking.md).
 KNEE_DRIFT_S = 10.0
 
 #: Gains earlier versions had, now fixed: name -> the value they are fixed at (`WalkGains.from_mapping`).
@@ -90,18 +94,10 @@ class WalkGains(Settings):
     [0, 1e3] N m s/rad, the swing's rise and descent fractions in (0, 1], t_min <= t_max; the
     comments above the class say why.
 
-    Where the defaults come from: the values with 16 digits are the best candidate of the random
-    search of scripts/search_gains.py, committed with them and the controller in c5e5859 (each
-    candidate multiplies 1-3 gains by a log-normal factor, sigma 0.15; score: the share of 60 s
-    walked minus half the speed error): a stage on flat ground, then the data-set terrain of seeds
-    100-107 at 2 cm final roughness (``--seeds 100-107 --amplitude 0.02``); the flat stage's
-    settings, the random seeds and the budgets were not recorded. Then by hand (f9856e2): k0 0.58 ->
-    0.545, and the stance-knee drift that is now KNEE_DRIFT_S. The round values are the search's
-    hand-set starting values: speed, limit, air_tol, t_air and the in-loop kd_hip, kd_torso, kd_knee
-    are not searched (the script's FIXED); clearance, descend_fraction, landing_zone, alpha_d were,
-    and the search kept them. A later stage at 2.5 cm over seeds 100-111 improved its own seeds, not
-    held-out ones, and was not kept. Rounded, the 16-digit values would change the walk: they stay
-    as found.
+    The defaults with 16 digits are the best candidate of the random search of
+    scripts/search_gains.py, kept as found (rounded, they would change the walk); the round values
+    were set by hand and not searched, or searched and kept. docs/walking.md ("Where the gains come
+    from") gives the search's stages, seeds and what was tried and measured.
     """
 
     speed: float = quantity(0.9, "m/s", "target walking speed", ge=0, le=5.0)
@@ -179,17 +175,17 @@ _SAMPLE_PERIOD = Interval(gt=0, le=1.0)
 class WalkingController:
     """Callable controller(t, q, qd) -> JointCommand, with its finite-state machine as attributes.
 
-    `stance` is 0 (left) or 1 (right); `steps` counts stance switches. `sample_dt` must be the
-    simulation's sample period, s (the held damping differentiates over it; default
-    `bipedsym.sim.run.SAMPLE_DT`, simulate's default). The terrain is read (the swing path clears
-    it); the state is the simulator's (q, qd), nothing is estimated.
+    `stance` is 0 (left) or 1 (right); `steps` counts stance switches; `t_switch` is the time of
+    the last switch, s. `sample_dt` must be the simulation's sample period, s (the held damping
+    differentiates over it; default `bipedsym.sim.run.SAMPLE_DT`, simulate's default). The terrain
+    is read (the swing path clears it); the state is the simulator's (q, qd), nothing is estimated.
 
-    This class is the readable reference. `simulate` (compiled backend, one robot) runs the same
-    logic compiled to C instead (`bipedsym.control.compiled_walking`, the same operations in the
-    same order: the same bits, tests/test_compiled_controller.py), controller and samples in one C
-    loop; the state machine is copied in before the run and back after it, so the attributes read
-    the same either way. `compiled=False` keeps the Python path (this `__call__`, once per sample);
-    so does a subclass, whose methods the C code would not know.
+    The algorithm (the module docstring) is written once, in C (``bipedsym/csrc/walking.c``); this
+    object holds its state, a C struct, and calling it runs one sample of that code. `simulate`
+    (compiled backend) runs the same function on the same struct inside its C loop, with no Python
+    between samples; `compiled=False` makes simulate call this object once per sample instead (the
+    same commands, slower). A subclass is always called from Python: its methods may differ.
+    Needs a C compiler on first use, as the compiled simulator does (docs/native.md).
     """
 
     name = "simbicon-point-foot-swing-path"
@@ -201,167 +197,115 @@ class WalkingController:
             if not isinstance(value, kind):
                 how = " (WalkGains.from_mapping builds one from a dict)" if name == "gains" else ""
                 raise TypeError(f"{name} must be a bipedsym {kind.__name__}{how}, got {type(value).__name__}")
-        if isinstance(stance, bool) or not isinstance(stance, int | np.integer) or stance not in (0, 1):
-            raise ValueError(f"stance == {stance!r}, must be 0 (left) or 1 (right)")
         self.p, self.terrain, self.gains = p, terrain, gains
         self.sample_dt = _SAMPLE_PERIOD.check("sample_dt", sample_dt, "s", "the simulation's sample period")
         if not isinstance(compiled, bool | np.bool_):
             raise TypeError(f"compiled must be True or False, got {compiled!r}")
         self.compiled = bool(compiled)
-        self.stance = int(stance)
-        self.t_switch = 0.0
-        self.steps = 0
-        self._prev: list[float] | None = None  # q one and two samples ago
-        self._prev2: list[float] | None = None
-        # per step: swing tip at lift-off (x, y), frozen landing point (None until frozen), stance knee at touch-down
-        self._step: list[Any] | None = None
-        self._v_filtered: float | None = None
-        self._last_targets: tuple[float, float] | None = None  # swing (phi, gamma) of the previous sample
-        pts = terrain.points
-        self._tx, self._ty = pts[:, 0].tolist(), pts[:, 1].tolist()
-        self._segment = 0
-        # Tips, hip and centre of mass in float math (the generated functions cost ~80 us a sample);
-        # the bound method, which calls faster than the instance.
-        self._kinematics = SampleKinematics(p).__call__
+        self._lib = compiled_walking.library()
+        s = self._state = compiled_walking.state_type()()
+        for name in WalkGains.names():
+            setattr(s.g, name, float(getattr(gains, name)))
+        m = p.total_mass
+        s.r0, s.l1, s.l2, s.r1, s.r2 = p.r0, p.l1, p.l2, p.r1, p.r2
+        s.w0, s.w1, s.w2 = p.m0 / m, p.m1 / m, p.m2 / m  # mass fractions: torso, each thigh, each shank
+        s.min_reach_margin, s.max_reach, s.knee_drift_s = MIN_REACH_MARGIN, MAX_REACH, KNEE_DRIFT_S
+        s.sample_dt = self.sample_dt
+        self._terrain = np.ascontiguousarray(terrain.points, dtype=float)  # the struct holds its address
+        s.terrain, s.n_points = self._terrain.ctypes.data, len(self._terrain)
+        self.stance = stance
+        self._address = ctypes.addressof(s)
+        self._command = np.zeros(N_COMMAND)
+        self._out = np.zeros(8)
 
-    def _height(self, x: float) -> float:
-        """Terrain height at x, m: Terrain.height_at's bits (tests/test_ground.py), from cached lists
-        and the last segment used."""
-        tx, ty = self._tx, self._ty
-        i = self._segment
-        if not (tx[i] <= x < tx[i + 1]):  # the tips stay on a segment for many samples
-            i = self._segment = self.terrain.segment_index(x)
-        x0, y0 = tx[i], ty[i]
-        # `bipedsym.sim.ground.line_height` written out: called 4 times a sample, a call costs ~1 % of a walk
-        return y0 + (ty[i + 1] - y0) * (x - x0) / (tx[i + 1] - x0)
+    @property
+    def stance(self) -> int:
+        """The stance leg: 0 (left) or 1 (right)."""
+        return int(self._state.stance)
 
-    def _max_height(self, a: float, b: float) -> float:
-        """Highest terrain point over [a, b] (the polyline's maximum: its ends or the vertices inside)."""
-        tx, ty = self._tx, self._ty
-        h = max(self._height(a), self._height(b))
-        i = bisect.bisect_right(tx, a)
-        j = bisect.bisect_left(tx, b)
-        for k in range(i, min(j, len(ty))):
-            if ty[k] > h:
-                h = ty[k]
-        return h
+    @stance.setter
+    def stance(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value not in (0, 1):
+            raise ValueError(f"stance == {value!r}, must be 0 (left) or 1 (right)")
+        self._state.stance = int(value)
+
+    @property
+    def steps(self) -> int:
+        """Stance switches so far."""
+        return int(self._state.steps)
+
+    @property
+    def t_switch(self) -> float:
+        """Time of the last stance switch, s (0 before the first); shift it to continue a walk in a run
+        whose clock starts at 0 again."""
+        return float(self._state.t_switch)
+
+    @t_switch.setter
+    def t_switch(self, value: float) -> None:
+        self._state.t_switch = Interval().check("t_switch", value, "s")
+
+    def machine_state(self) -> dict[str, Any]:
+        """The finite-state machine, JSON-ready: stance, steps, t_switch; `step` the current step's
+        swing tip at lift-off (x, y) m, its frozen landing point x m (None until frozen) and the
+        stance knee at touch-down rad (None before the first sample); the filtered speed m/s, the
+        last swing targets (phi, gamma) rad, the terrain segment last looked up, and q (7,) one and
+        two samples ago (None until seen). Equal machines give equal commands from equal states."""
+        s = self._state
+        return {
+            "stance": self.stance, "steps": self.steps, "t_switch": self.t_switch,
+            "step": [s.step_x, s.step_y, s.frozen if s.frozen_set else None, s.step_knee] if s.has_step else None,
+            "v_filtered": s.vf if s.has_vf else None,
+            "last_targets": [s.last_phi, s.last_gamma] if s.has_last else None,
+            "segment": int(s.segment),
+            "prev": list(s.prev) if s.n_prev >= 1 else None, "prev2": list(s.prev2) if s.n_prev >= 2 else None,
+        }
+
+    def begin_step(self, lift_off: tuple[float, float], stance_knee: float) -> None:
+        """Start a step as a stance switch does: the swing tip lifts off at `lift_off` (x, y) m, the
+        stance knee landed at `stance_knee` rad; the landing point is not frozen yet."""
+        s = self._state
+        s.has_step, s.frozen_set, s.frozen, s.has_last = 1, 0, 0.0, 0
+        s.step_x, s.step_y = (float(v) for v in lift_off)
+        s.step_knee = float(stance_knee)
 
     def swing_path(self, phase: float, hip: tuple, tips: list, com: float, v: float) -> tuple[float, float, float]:
         """The swing tip's planned point (x, y) at this phase of the step and the landing point x, m.
 
         phase: s since the step began; hip: (x, y) m; tips: [xL, yL, xR, yR] m; com: x m; v: filtered
         COM speed m/s. Not pure: once the descent begins the landing point is frozen for the rest of
-        the step (so call it once per sample, as `__call__` does)."""
-        g = self.gains
-        s, w = self.stance, 1 - self.stance
-        x_tip = tips[2 * w]
-        u = min(phase / g.swing_time, 1.0)
-        assert self._step is not None  # set at every stance switch, before the first swing sample
-        x_lo, y_lo, frozen, _ = self._step
-        if frozen is not None:
-            x_land = frozen
-        else:
-            # Below the capture point (k < 1) the body passes over the new stance tip; 0.45 m ahead of
-            # the hip is about what a 1 m leg reaches from ~0.95 m height.
-            k = min(max(g.k0 + g.k_s * (v - g.speed), 0.0), 0.9)
-            x_land = min(com + g.t_c * v * k, hip[0] + 0.45)
-            if x_land < tips[2 * s] + g.min_step:
-                u = min(u, g.descend_fraction)  # too slow to vault over this step: hover, the body comes forward
-                x_land = tips[2 * s] + g.min_step
-            elif u >= g.descend_fraction:
-                self._step[2] = x_land
-        su = u * u * (3 - 2 * u)
-        x_d = x_lo + (x_land - x_lo) * su
-        y_land = self._height(x_land)
-        a, b = min(x_tip, x_d), x_land - g.landing_zone
-        obstacle = self._max_height(a, b) if b > a else -math.inf
-        top = max(obstacle, y_land, y_lo) + g.clearance
-        r = min(u / g.rise_fraction, 1.0)
-        y_d = y_lo + (top - y_lo) * r * r * (3 - 2 * r)
-        if u > g.descend_fraction:
-            f = (u - g.descend_fraction) / (1 - g.descend_fraction)
-            y_d += (y_land - g.press - y_d) * f * f * (3 - 2 * f)
-        if obstacle > -math.inf:
-            y_d = max(y_d, obstacle + g.min_clearance)
-        return x_d, y_d, x_land
+        the step, as within a sample. Needs a step begun (a sample taken, or `begin_step`)."""
+        if not self._state.has_step:
+            raise RuntimeError("swing_path needs a step: call the controller once, or begin_step")
+        hip_a, tips_a = np.array(hip, dtype=float), np.array(tips, dtype=float)
+        if hip_a.shape != (2,) or tips_a.shape != (4,):
+            raise ValueError(f"swing_path needs hip (2,) and tips (4,), got {hip_a.shape} and {tips_a.shape}")
+        out = self._out
+        self._lib.walk_swing_path(self._address, float(phase), hip_a.ctypes.data, tips_a.ctypes.data, float(com),
+                                  float(v), out.ctypes.data)
+        return float(out[0]), float(out[1]), float(out[2])
 
     def __call__(self, t: float, q: np.ndarray, qd: np.ndarray) -> JointCommand:
-        g = self.gains
-        qv: list[float] = q.tolist()
-        qdv: list[float] = qd.tolist()
-        # Rates for the held (slow) damping: a difference over the last two samples, which has no
-        # gain at the sample rate's Nyquist frequency, so the light joint directions (which settle
-        # within a sample to the held moment) cannot feed a period-2 oscillation.
-        prev = self._prev2 or self._prev
-        if prev is None:
-            rate = qdv
-        else:
-            inv = 1.0 / (self.sample_dt * (2 if self._prev2 else 1))
-            rate = [(a - b) * inv for a, b in zip(qv, prev, strict=True)]
-        self._prev2, self._prev = self._prev, qv
-        tips, hip, com, v = self._kinematics(qv, qdv)
-        vf = self._v_filtered
-        vf = v if vf is None else vf + (v - vf) * min(self.sample_dt / g.tau_v, 1.0)
-        self._v_filtered = vf
-        phase = t - self.t_switch
-        s = self.stance
-        w = 1 - s
-        # Stance switch: the swing tip is on the ground, ahead of the stance tip, after t_min.
-        swing_x = tips[2 * w]
-        gap = tips[2 * w + 1] - self._height(swing_x)
-        landed = phase > g.t_min and swing_x > tips[2 * s] and gap <= 0.0
-        late = phase > g.t_max and (gap <= g.air_tol or phase > g.t_max + g.t_air)
-        if landed or late:
-            s, w = w, s
-            self.stance = s
-            self.t_switch, phase = t, 0.0
-            self.steps += 1
-        if landed or late or self._step is None:
-            self._step = [tips[2 * w], tips[2 * w + 1], None, qv[5 + s]]
-            self._last_targets = None
-        alpha, alpha_rate = qv[2], rate[2]
-        hs, hw, ks, kw = 3 + s, 3 + w, 5 + s, 5 + w  # indices in q
-        lim = g.limit
-        target = [0.0] * 4
-        kp = [0.0] * 4
-        kd = [0.0] * 4
-        ff = [0.0] * 4
-
-        # Swing leg: hip and knee targets that put the tip on its planned path, the targets'
-        # rates (differenced over the sample) fed forward to the held damping.
-        x_d, y_d, _ = self.swing_path(phase, hip, tips, com, vf)
-        phi, gamma = leg_ik(x_d - hip[0], y_d - hip[1], self.p.l1, self.p.l2)
-        last = self._last_targets
-        phi_rate, gamma_rate = (0.0, 0.0) if last is None else ((phi - last[0]) / self.sample_dt,
-                                                                 (gamma - last[1]) / self.sample_dt)
-        self._last_targets = (phi, gamma)
-        target[w], kp[w], kd[w] = phi + alpha, g.kp_swing_hip, g.kd_hip
-        ff[w] = -g.kd_swing_hip_slow * (rate[hw] - alpha_rate - g.rate_feedforward * phi_rate)
-        m_swing = g.kp_swing_hip * (target[w] - qv[hw]) - g.kd_hip * qdv[hw] + ff[w]
-        target[2 + w], kp[2 + w], kd[2 + w] = gamma, g.kp_swing_knee, g.kd_knee
-        ff[2 + w] = -g.kd_swing_knee_slow * (rate[kw] - g.rate_feedforward * gamma_rate)
-        # Stance hip carries the torso: PD on its world pitch, minus the swing hip's reaction.
-        alpha_t = g.alpha_d + g.c_a * (g.speed - v)
-        target[s], kp[s], kd[s] = qv[hs] - alpha + alpha_t, g.kp_torso, g.kd_torso
-        ff[s] = -g.kd_torso_slow * alpha_rate - min(max(m_swing, -lim), lim)
-        # Stance knee: held near its touch-down angle (drifting to stance_knee over KNEE_DRIFT_S).
-        ramp = max(0.0, 1.0 - phase / KNEE_DRIFT_S)
-        target[2 + s] = g.stance_knee + (self._step[3] - g.stance_knee) * ramp
-        kp[2 + s], kd[2 + s] = g.kp_knee, g.kd_knee
-        ff[2 + s] = -g.kd_knee_slow * rate[ks]
-        return JointCommand(target, kp, kd, ff, lim)
+        qa = np.ascontiguousarray(q, dtype=float)
+        qda = np.ascontiguousarray(qd, dtype=float)
+        if qa.shape != (N_Q,) or qda.shape != (N_Q,):
+            raise ValueError(f"WalkingController needs q and qd of shape ({N_Q},), got {qa.shape} and {qda.shape}")
+        c = self._command
+        self._lib.walk_control(self._address, float(t), qa.ctypes.data, qda.ctypes.data, c.ctypes.data)
+        v = c.tolist()
+        # A non-finite target or feedforward (the C code's nonzero return) is refused here, by name.
+        return JointCommand(v[0:4], v[4:8], v[8:12], v[12:16], self.gains.limit)
 
     def compiled_controller(self):
-        """This controller as C code for simulate's compiled loop, with its current state (a
-        `bipedsym.sim.compiled.CompiledController`, whose `finish()` copies the state back), or None
-        for the Python path: `compiled=False`, or a subclass."""
+        """This controller for simulate's compiled loop (a `bipedsym.sim.compiled.CompiledController`
+        on this object's own state), or None for the per-sample Python path: `compiled=False`, or a
+        subclass."""
         if not self.compiled or type(self) is not WalkingController:
             return None
-        from bipedsym.control.compiled_walking import CompiledWalking
         from bipedsym.sim.compiled import CompiledController
 
-        c = CompiledWalking(self)
-        return CompiledController(c.function, c.state, lambda: c.store(self), keep=c)
+        function = ctypes.cast(self._lib.walk_control, ctypes.c_void_p).value
+        assert function is not None
+        return CompiledController(function, self._address, lambda: None, keep=self)
 
     def describe(self) -> dict:
         """Name and gains, JSON-ready (recorded in a data set's metadata)."""

@@ -46,10 +46,10 @@ from typing import Any
 
 import numpy as np
 
+from bipedsym.model.equations import COORDINATES
 from bipedsym.sim.vector_field import COMMAND_FIELDS, N_COMMAND
 
 #: Coordinates of q, in column order (as `bipedsym.learn.networks.COORDINATES`, which needs torch).
-COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
 #: Joint moments M (N, 4), N m, and tip forces F (N, 4), N, in column order (`bipedsym.model.equations`).
 MOMENTS = ("M_L1", "M_R1", "M_L2", "M_R2")
 FORCES = ("F_Lx", "F_Ly", "F_Rx", "F_Ry")

@@ -40,9 +40,9 @@ from bipedsym._validate import finite_array
 from bipedsym.learn import mlp_kernel
 from bipedsym.learn.lm import LMResult, lm_minimize
 from bipedsym.learn.mlp_layout import MLPLayout
+from bipedsym.model.equations import COORDINATES
 
 #: Coordinates of q, in column order (bipedsym.model).
-COORDINATES = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
 
 
 def _coordinate_index(j, n_coords: int) -> int:

@@ -45,6 +45,7 @@ from bipedsym.model import backends
 from bipedsym.model.ops import CasadiOps, NumpyOps
 from bipedsym.model.params import Params
 from bipedsym.sim.integrators import RK4
+from bipedsym.sim.run import SAMPLE_DT
 
 ANGLES = COORDINATES[2:]
 #: The input lag of M and F per variant (the state always enters at lag 1).
@@ -223,7 +224,7 @@ class PhysicsModel:
 
     # -- CasADi -------------------------------------------------------------------------------------
 
-    def to_casadi(self, *, dt: float = 0.005, n_sub: int | None = None, params=None):
+    def to_casadi(self, *, dt: float = SAMPLE_DT, n_sub: int | None = None, params=None):
         """The step as a CasADi function ``physics_model_step``: inputs ``q_km1`` (7), ``qd_km1`` (7),
         ``M_k``, ``F_k`` (4; ``M_km1``, ``F_km1`` for "causal"), outputs ``q_k``, ``qd_k`` (7): the
         same RK4 on the generated CasADi functions (`bipedsym.model.backends.casadi_function`),

@@ -23,6 +23,8 @@ from bipedsym.model import backends
 from bipedsym.model.params import Params
 
 N_PARAMS = len(Params.names())
+#: The generalised coordinates' names, q's order (the paper's symbols; emitted by the derivation).
+COORDINATES: tuple[str, ...] = tuple(backends.numpy_model.COORDINATES)
 
 
 def _params(p) -> np.ndarray:

@@ -41,7 +41,7 @@ from bipedsym.cbuild import BUILDS
 from bipedsym.model.mjcf import mjcf
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import ContactParams, Terrain
-from bipedsym.sim.run import JointCommand, simulate
+from bipedsym.sim.run import STEP_DT, JointCommand, simulate
 
 SPREAD = 0.25
 KP, KD = 2000.0, 3.0
@@ -82,7 +82,7 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
     terrain = Terrain.rough(0)
     simulate(p, terrain, lambda t, q, qd: command, q0, np.zeros(7), 0.1)  # compile / warm the cache
     out = {}
-    for integrator, step_dt in (("rk4", 0.0005), ("euler", 0.0005)):
+    for integrator, step_dt in (("rk4", STEP_DT), ("euler", STEP_DT)):
         args = (p, terrain, lambda t, q, qd: command, q0, np.zeros(7))
         simulate(*args, 0.1, integrator=integrator)
         wall = _best(repeats, simulate, *args, duration, integrator=integrator, step_dt=step_dt)
@@ -112,7 +112,7 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
     for key, (mode, compiled) in variants.items():
         traj, digest = runs[key]
         how = "compiled to C" if compiled else "in Python, once per sample"
-        out[key] = {"wall_s": min(walls[key]), "duration_s": duration, "step_dt": 0.0005, "outcome": str(traj.outcome),
+        out[key] = {"wall_s": min(walls[key]), "duration_s": duration, "step_dt": STEP_DT, "outcome": str(traj.outcome),
                     "simulated_s": float(traj.t[-1]), "build": mode, "sha256_q_qd": digest,
                     "controller": f"walking controller (the data set's) {how}, {mode} build"}
     digests = {key: digest for key, (_, digest) in runs.items()}
@@ -173,7 +173,7 @@ def _sample(p: Params, integrator: str, b: int):
     from bipedsym.sim.compiled import compiled_sample
 
     q0 = _stance(p)
-    cs = compiled_sample(10, integrator, 0.0005, b)
+    cs = compiled_sample(10, integrator, STEP_DT, b)
     inp = cs.inputs
     inp["x"][...] = np.concatenate([q0, np.zeros(7)])
     inp["command"][...] = JointCommand(q0[3:], kp=KP, kd=KD).as_vector()
@@ -207,7 +207,7 @@ def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000, walk_s
 
     out = {"version": mujoco.__version__}
     q0 = _stance(p)
-    for integrator, step_dt in (("RK4", 0.0005), ("Euler", 0.0005), ("Euler", 0.001)):
+    for integrator, step_dt in (("RK4", STEP_DT), ("Euler", STEP_DT), ("Euler", 0.001)):
         model = mujoco.MjModel.from_xml_string(mjcf(p, integrator, step_dt))
         data = mujoco.MjData(model)
         # A MuJoCo hinge about +y swings a hanging link backward, like the paper's absolute angles:
@@ -228,7 +228,7 @@ def bench_mujoco(p: Params, repeats: int, batch: int, nstep: int = 20000, walk_s
             wall = _best(repeats, rollout.rollout, model, datas, init, control, nstep=n)
             key = f"{integrator.lower()}_{step_dt * 1e3:g}ms_batch{b}"
             out[key] = {"steps_per_s": n * b / wall, "us_per_step": wall / (n * b) * 1e6}
-        if integrator == "RK4" and step_dt == 0.0005:  # as many steps as the walk takes
+        if integrator == "RK4" and step_dt == STEP_DT:  # as many steps as the walk takes
             control = np.tile(ctrl, (1, walk_steps, 1))
             wall = _best(repeats, rollout.rollout, model, data, state[None], control, nstep=walk_steps)
             out["rk4_0.5ms_walk"] = {"steps_per_s": walk_steps / wall, "us_per_step": wall / walk_steps * 1e6,

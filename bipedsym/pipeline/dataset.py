@@ -52,7 +52,7 @@ from bipedsym._settings import Interval, Settings, integer, number_list, one_of,
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import ContactParams, Terrain
 from bipedsym.sim.integrators import INTEGRATORS
-from bipedsym.sim.run import FallLimits, Outcome, Trajectory, simulate, simulate_batch
+from bipedsym.sim.run import SAMPLE_DT, STEP_DT, FallLimits, Outcome, Trajectory, simulate, simulate_batch
 from bipedsym.sim.vector_field import N_COMMAND
 
 if TYPE_CHECKING:
@@ -98,8 +98,8 @@ class DatasetSettings(Settings):
 
     seed: int = integer(0, "terrain seed", ge=0)
     duration: float = quantity(60.0, "s", "walk duration", gt=0, le=MAX_DURATION)
-    sample_dt: float = quantity(0.005, "s", "sample period of the data set", gt=0, le=1.0)
-    step_dt: float = quantity(0.0005, "s", "integration step", gt=0, le=1.0)
+    sample_dt: float = quantity(SAMPLE_DT, "s", "sample period of the data set", gt=0, le=1.0)
+    step_dt: float = quantity(STEP_DT, "s", "integration step", gt=0, le=1.0)
     integrator: str = one_of("rk4", INTEGRATORS, "integration scheme")
     amplitude: float = quantity(0.02, "m", "final roughness: height standard deviation of the ground", ge=0, lt=0.2)
     flat_until: float = quantity(3.0, "m", "flat ground before the roughness starts to grow", ge=0, le=1000.0)

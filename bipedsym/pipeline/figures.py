@@ -15,10 +15,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bipedsym import _io, model  # noqa: E402
+from bipedsym.model.equations import COORDINATES
 from bipedsym.model.params import Params  # noqa: E402
 from bipedsym.sim.run import SAMPLE_DT  # noqa: E402
 
-COORDS = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
+COORDS = COORDINATES
 LABELS = {"x0": "$x_0$ [m]", "y0": "$y_0$ [m]", "alpha": r"$\alpha$ [rad]", "beta_L": r"$\beta_L$ [rad]",
           "beta_R": r"$\beta_R$ [rad]", "gamma_L": r"$\gamma_L$ [rad]", "gamma_R": r"$\gamma_R$ [rad]"}
 #: Half the width of the animation's view, m, either side of the hip.

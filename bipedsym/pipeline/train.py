@@ -319,10 +319,12 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     free = surrogate.free_run(M[1:n_test], q[0])
     actual = q[1:n_test]
     metrics["free_run"] = {c: indices(actual[:, j], free[:, j]) for j, c in enumerate(COORDINATES)}
+    after = {name: min(round(seconds / manifest["sample_dt"]) - 1, len(actual) - 1)  # the sample `seconds` in
+             for name, seconds in (("error_after_1s", 1.0), ("error_after_10s", 10.0))}
     for j, c in enumerate(COORDINATES):
         err = np.abs(free[:, j] - actual[:, j])
-        metrics["free_run"][c]["error_after_1s"] = float(err[min(199, len(err) - 1)])
-        metrics["free_run"][c]["error_after_10s"] = float(err[min(1999, len(err) - 1)])
+        for name, i in after.items():
+            metrics["free_run"][c][name] = float(err[i])
     # Cost of one step: seven networks against the physics.
     metrics["cost"] = step_cost(surrogate, data)
     if study:

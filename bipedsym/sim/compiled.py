@@ -33,13 +33,16 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from bipedsym.cbuild import arch_flags, build_mode, load_library
+from bipedsym.cbuild import WARNINGS, arch_flags, build_mode, load_library, source_key, write_c_sources
 from bipedsym.model import backends
 from bipedsym.model.equations import N_PARAMS
 from bipedsym.model.ops import CasadiOps
 from bipedsym.sim.ground import WINDOW, ContactParams
 from bipedsym.sim.integrators import INTEGRATORS
 from bipedsym.sim.vector_field import (
+    COMMAND,
+    COMMAND_FIELDS,
+    LIMIT_BOUND,
     N_COMMAND,
     N_CONTACT,
     N_FORCES,
@@ -112,199 +115,29 @@ def sample_function(n_sub: int, integrator: str, dt: float) -> ca.Function:
     return ca.Function("sample", [x, contact, command, windows, p, cp], outs, list(NAMES_IN), list(NAMES_OUT))
 
 
-# Our own entry points around the generated single-robot function: a batch of robots split across
-# threads with OpenMP (each thread with its own work arrays; the generated code is otherwise pure),
-# and one robot stepped in place in its run's arrays.
-_BATCH_C = r"""
-#include <math.h>
-#include <stdlib.h>
-#include <string.h>
-typedef long long int casadi_int;
-int sample(const double** arg, double** res, casadi_int* iw, double* w, int mem);
-int sample_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
-
-int sample_batch(int n, int nthreads, const double** in, double** out) {
-  static const int size_in[6] = {%(sizes_in)s};
-  static const int size_out[5] = {%(sizes_out)s};
-  casadi_int n_arg, n_res, n_iw, n_w;
-  sample_work(&n_arg, &n_res, &n_iw, &n_w);
-  int err = 0;
-  #pragma omp parallel num_threads(nthreads) reduction(|:err)
-  {
-    casadi_int* iw = malloc(sizeof(casadi_int) * (n_iw > 0 ? n_iw : 1));
-    double* w = malloc(sizeof(double) * (n_w > 0 ? n_w : 1));
-    /* the generated function uses arg[] and res[] beyond its own inputs as scratch for nested calls */
-    const double** arg = malloc(sizeof(double*) * (n_arg > 6 ? n_arg : 6));
-    double** res = malloc(sizeof(double*) * (n_res > 5 ? n_res : 5));
-    #pragma omp for schedule(static)
-    for (int i = 0; i < n; ++i) {
-      for (int k = 0; k < 6; ++k) arg[k] = in[k] + (casadi_int)size_in[k] * i;
-      for (int k = 0; k < 5; ++k) res[k] = out[k] + (casadi_int)size_out[k] * i;
-      err |= sample(arg, res, iw, w, 0);
+def layout_header() -> str:
+    """The C header ``layout.h``: the sizes and offsets of the flat vectors (`bipedsym.sim.vector_field`'s
+    names, the sample function's inputs and outputs) for the package's C sources (``bipedsym/csrc``),
+    generated from the Python names at every build so the two cannot drift."""
+    defines = {
+        "N_Q": N_Q, "N_STATE": N_STATE, "N_CONTACT": N_CONTACT, "N_JOINTS": N_JOINTS, "N_FORCES": N_FORCES,
+        "N_COMMAND": N_COMMAND, **{f"COMMAND_{name.upper()}": COMMAND[name].start for name in COMMAND_FIELDS},
+        "LIMIT_BOUND": repr(LIMIT_BOUND), "WINDOW": WINDOW, "N_WINDOWS": N_WINDOWS, "N_INFO": N_INFO,
+        "INFO_PENETRATION_L": PENETRATION[0], "INFO_PENETRATION_R": PENETRATION[1], "INFO_TIP_X_L": TIP_X[0],
+        "INFO_TIP_X_R": TIP_X[1], "N_PARAMS": N_PARAMS, "N_CP": N_CP,
+        "SAMPLE_SIZES_IN": "{" + ", ".join(map(str, SIZES_IN)) + "}",
+        "SAMPLE_SIZES_OUT": "{" + ", ".join(map(str, SIZES_OUT)) + "}",
     }
-    free(iw);
-    free(w);
-    free(arg);
-    free(res);
-  }
-  return err;
-}
-
-/* One robot, in place in a run's arrays: sample k = r->k reads rows k of x (n + 1, 14) and
-   contact (n + 1, 6), writes their rows k + 1 and rows k of F, M (n, 4) and info (n, 6), then
-   advances r->k (and, if r->commands, copies the command into its row k). The sample index
-   lives here, not in an argument: each argument ctypes converts costs about as much as the rest
-   of a sample's Python bookkeeping.
-   Returns 0; 2 if the new state has a non-finite entry (the sample is still counted); 1 if the
-   generated code failed, 3 if k is outside [0, n) (neither counted). */
-typedef struct {
-  casadi_int k, n;
-  double *x, *contact;
-  const double *command, *windows, *p, *cp;
-  double *F, *M, *info;
-  double* commands; /* (n, 20) the command of every sample taken, or NULL: not recorded */
-  const double** arg;
-  double** res;
-  casadi_int* iw;
-  double* w;
-} sample_rows_t;
-
-int sample_next(sample_rows_t* r) {
-  const casadi_int k = r->k;
-  if (k < 0 || k >= r->n) return 3;
-  const double** arg = r->arg;
-  double** res = r->res;
-  arg[0] = r->x + %(n_state)d * k;
-  arg[1] = r->contact + %(n_contact)d * k;
-  arg[2] = r->command;
-  arg[3] = r->windows;
-  arg[4] = r->p;
-  arg[5] = r->cp;
-  res[0] = r->x + %(n_state)d * (k + 1);
-  res[1] = r->contact + %(n_contact)d * (k + 1);
-  res[2] = r->F + %(n_forces)d * k;
-  res[3] = r->M + %(n_joints)d * k;
-  res[4] = r->info + %(n_info)d * k;
-  if (sample(arg, res, r->iw, r->w, 0)) return 1;
-  if (r->commands) memcpy(r->commands + %(n_command)d * k, r->command, sizeof(double) * %(n_command)d);
-  r->k = k + 1;
-  for (int i = 0; i < %(n_state)d; ++i)
-    if (!isfinite(res[0][i])) return 2;
-  return 0;
-}
-
-/* A controller compiled to C: writes the command (20,) for time t and the state (q, qd); returns 0,
-   or nonzero when it has no valid command (the loop stops before the sample). */
-typedef int (*control_fn)(void* state, double t, const double* q, const double* qd, double* command);
-
-/* simulate's loop for one robot and a compiled controller (`SampleLoop`): per sample k, the
-   controller at t = k sample_dt on row k, `sample_next`, the stop conditions of _Stopper.check in
-   its order, and the terrain windows of the tips' new positions, until rows->k == k_end or a stop. */
-typedef struct {
-  sample_rows_t* rows;
-  control_fn control;
-  void* control_state;
-  double* command;        /* rows->command, written */
-  double* windows;        /* rows->windows, written */
-  const double* terrain;  /* (n_points, 2) */
-  casadi_int n_points;
-  casadi_int iL, iR;      /* the starts of the windows in `windows` (Terrain.window_start) */
-  casadi_int k_end;
-  double sample_dt, min_height, max_penetration, max_tilt;
-} sample_loop_t;
-
-/* bisect.bisect_right over the terrain's x. */
-static casadi_int terrain_bisect(const double* pts, casadi_int n, double x) {
-  casadi_int lo = 0, hi = n;
-  while (lo < hi) {
-    casadi_int mid = (lo + hi) / 2;
-    if (x < pts[2 * mid]) hi = mid; else lo = mid + 1;
-  }
-  return lo;
-}
-
-/* Terrain.window_start */
-static casadi_int window_start(const sample_loop_t* L, double x) {
-  casadi_int i = terrain_bisect(L->terrain, L->n_points, x) - 2;
-  i = i < 0 ? 0 : i;
-  return i > L->n_points - %(window)d ? L->n_points - %(window)d : i;
-}
-
-/* Whether _Stopper.check ends the run after the sample whose new state is x and info row info. */
-static int stops(const sample_loop_t* L, const double* x, const double* info) {
-  const double* xs = L->terrain;
-  const casadi_int last = L->n_points - %(window)d, iL = L->iL, iR = L->iR;
-  const double tip_L = info[%(tip_L)d], tip_R = info[%(tip_R)d];
-  if (info[%(pen_L)d] > L->max_penetration || info[%(pen_R)d] > L->max_penetration) return 1;
-  if (0 < iL && iL < last && !(xs[2 * iL] <= tip_L && tip_L <= xs[2 * (iL + %(window)d - 1)])) return 1;
-  if (0 < iR && iR < last && !(xs[2 * iR] <= tip_R && tip_R <= xs[2 * (iR + %(window)d - 1)])) return 1;
-  casadi_int i = terrain_bisect(xs, L->n_points, x[0]) - 1; /* Terrain.segment_index */
-  i = i < 0 ? 0 : i;
-  i = i > L->n_points - 2 ? L->n_points - 2 : i;
-  const double x0 = xs[2 * i], y0 = xs[2 * i + 1], x1 = xs[2 * i + 2], y1 = xs[2 * i + 3];
-  const double height = x[1] - (y0 + (y1 - y0) * (x[0] - x0) / (x1 - x0)); /* line_height */
-  if (height < L->min_height) return 1;
-  if (fabs(x[2]) > L->max_tilt) return 1;
-  return 0;
-}
-
-/* Returns 0 at k_end; 1 if the generated code failed or the rows ran out; 2 if the run stops after
-   sample rows->k - 1 (rows->k rows taken: _Stopper.check says how); 4 if the controller gave no
-   command for sample rows->k (not taken). */
-int sample_loop(sample_loop_t* L) {
-  sample_rows_t* r = L->rows;
-  while (r->k < L->k_end) {
-    const casadi_int k = r->k;
-    const double* x = r->x + %(n_state)d * k;
-    if (L->control(L->control_state, (double)k * L->sample_dt, x, x + %(n_q)d, L->command)) return 4;
-    const int err = sample_next(r);
-    if (err == 1 || err == 3) return 1;
-    if (err == 2 || stops(L, x + %(n_state)d, r->info + %(n_info)d * k)) return 2;
-    const double* info = r->info + %(n_info)d * k;
-    const casadi_int jL = window_start(L, info[%(tip_L)d]), jR = window_start(L, info[%(tip_R)d]);
-    if (jL != L->iL || jR != L->iR) {
-      memcpy(L->windows, L->terrain + 2 * jL, sizeof(double) * 2 * %(window)d);
-      memcpy(L->windows + 2 * %(window)d, L->terrain + 2 * jR, sizeof(double) * 2 * %(window)d);
-      L->iL = jL;
-      L->iR = jR;
-    }
-  }
-  return 0;
-}
-
-/* Many robots' loops side by side (`LoopBatch`): robot i's `sample_loop` on one of `nthreads`
-   OpenMP threads, its return in codes[i]. Each loop has its own rows, work arrays and controller
-   state, so a robot's samples are the same bits as when it runs alone. Dynamic scheduling: robots
-   that stop early leave their thread to the others. */
-void sample_loop_batch(int n, int nthreads, sample_loop_t** loops, int* codes) {
-  #pragma omp parallel for num_threads(nthreads) schedule(dynamic, 1)
-  for (int i = 0; i < n; ++i) codes[i] = sample_loop(loops[i]);
-}
-"""
-
-
-# The generated code compiled through this file: CasADi's fmin and fmax calls become inline code
-# (about 50 library calls per substep otherwise, ~8 % of a sample). For ordered operands they are
-# what x86-64 glibc's fmin and fmax compute, the minsd and maxsd instructions (x < y ? x : y, and
-# y when both are zeros), so the same bits as the library calls there; a NaN goes to the library.
-_SAMPLE_C = r"""
-#include <math.h>
-static inline double bipedsym_fmin(double x, double y) {
-  return !isnan(x) && !isnan(y) ? (x < y ? x : y) : (fmin)(x, y);
-}
-static inline double bipedsym_fmax(double x, double y) {
-  return !isnan(x) && !isnan(y) ? (x > y ? x : y) : (fmax)(x, y);
-}
-#define fmin(x, y) bipedsym_fmin(x, y)
-#define fmax(x, y) bipedsym_fmax(x, y)
-#include "sample.c"
-"""
+    lines = [f"#define {name} {value}" for name, value in defines.items()]
+    return ("/* Generated by bipedsym.sim.compiled.layout_header from bipedsym.sim.vector_field -- DO NOT EDIT. */\n"
+            "#ifndef BIPEDSYM_LAYOUT_H\n#define BIPEDSYM_LAYOUT_H\n" + "\n".join(lines) + "\n#endif\n")
 
 
 def _key_parts(n_sub: int, integrator: str, dt: float) -> list[bytes | str]:
     here = Path(__file__).resolve().parent
     sources = ("sim/compiled.py", "sim/vector_field.py", "sim/ground.py", "sim/integrators.py", "model/ops.py")
     parts: list[bytes | str] = [(here.parent / name).read_bytes() for name in sources]
+    parts += source_key({"layout.h": layout_header()})
     parts.append(backends.casadi_path("rhs").parent.parent.joinpath("manifest.json").read_bytes())
     version = ca.__version__  # type: ignore[attr-defined]  # set at run time; casadi's stubs omit it
     return [*parts, f"{version}|{n_sub}|{integrator}|{dt!r}"]
@@ -317,16 +150,8 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
         cg = ca.CodeGenerator("sample.c", {"with_header": False, "casadi_real": "double"})
         cg.add(sample_function(n_sub, integrator, dt))
         cg.generate(str(tmp) + os.sep)
-        batch_c = tmp / "batch.c"
-        batch_c.write_text(_BATCH_C % {"sizes_in": ", ".join(map(str, SIZES_IN)),
-                                       "sizes_out": ", ".join(map(str, SIZES_OUT)), "n_state": N_STATE,
-                                       "n_contact": N_CONTACT, "n_forces": N_FORCES, "n_joints": N_JOINTS,
-                                       "n_info": N_INFO, "n_q": N_Q, "n_command": N_COMMAND, "window": WINDOW,
-                                       "tip_L": TIP_X[0], "tip_R": TIP_X[1], "pen_L": PENETRATION[0],
-                                       "pen_R": PENETRATION[1]})
-        sample_c = tmp / "sample_inline.c"
-        sample_c.write_text(_SAMPLE_C)
-        return [sample_c, batch_c]
+        write_c_sources(tmp, {"layout.h": layout_header()})
+        return [tmp / "sample_inline.c", tmp / "sample_loop.c"]
 
     # -fno-semantic-interposition: CasADi emits its helpers (casadi_sq, casadi_fmax, ...) as global
     # functions, which -fPIC alone must call through the PLT, one call per x*x; inlined, a sample
@@ -334,7 +159,7 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
     # -fno-math-errno: sqrt without its errno branch; -fno-plt: sin and cos called through the GOT,
     # not a PLT stub; together ~5 % of a sample, the same results (no operation changes).
     flags = ["-O3", *arch_flags(), "-ffp-contract=off", "-fno-semantic-interposition", "-fno-math-errno", "-fno-plt",
-             "-fopenmp"]
+             "-fopenmp", *WARNINGS]
     return load_library(f"sample_{integrator}_{n_sub}", _key_parts(n_sub, integrator, dt), write_sources, flags,
                         hint=", or simulate with backend='numpy' (no compiler needed, ~50x slower)")
 

@@ -41,6 +41,7 @@ from bipedsym.sim.vector_field import (
     ANCHOR,
     COMMAND,
     COMMAND_FIELDS,
+    LIMIT_BOUND,
     N_COMMAND,
     N_CONTACT,
     N_FORCES,
@@ -70,10 +71,9 @@ SAMPLE_DT, STEP_DT = 0.005, 0.0005
 
 _FIELDS = COMMAND_FIELDS
 _PACK = struct.Struct(f"{N_COMMAND}d")  # the command layout, native float64
-_BIG = 1e300  # compiled code needs a finite bound
 _PACK_MOMENTS = struct.Struct(f"{N_JOINTS}d")
 _NO_PD = bytes(8 * COMMAND["feedforward"].start)  # moments alone: target, kp, kd all zero (0.0 is all zero bits)...
-_NO_LIMIT = _PACK_MOMENTS.pack(*(_BIG,) * N_JOINTS)  # ...and no limit
+_NO_LIMIT = _PACK_MOMENTS.pack(*(LIMIT_BOUND,) * N_JOINTS)  # ...and no limit
 _GAINS = slice(COMMAND["kp"].start, COMMAND["kd"].stop)  # kp and kd, adjacent in the command layout
 # The byte of each packed kp, kd that holds its sign bit: all < 0x80 iff no gain has its sign bit set,
 # one C-level test where min() over 8 floats costs more than the rest of the validation.
@@ -129,7 +129,7 @@ class JointCommand:
             else:
                 parts += _four(value, _FIELDS[len(parts) // 4])
         if type(limit) is float and limit > 0:  # NaN fails the test
-            limits: Sequence[float] = (limit if limit < _BIG else _BIG,) * 4
+            limits: Sequence[float] = (limit if limit < LIMIT_BOUND else LIMIT_BOUND,) * 4
         else:
             limits = self._limits()
         try:
@@ -152,7 +152,7 @@ class JointCommand:
             raise ValueError(f"JointCommand fields must be numbers, got {self!r}") from None
         if not ok:
             raise ValueError(f"JointCommand.limit == {self.limit!r}, must be > 0 (N m)")
-        return [v if v < _BIG else _BIG for v in limits]
+        return [v if v < LIMIT_BOUND else LIMIT_BOUND for v in limits]
 
     def _explain(self, parts) -> None:
         """Raise naming the bad field of `parts` (the first 16 entries); return if there is none."""
@@ -205,7 +205,7 @@ def command_vector(out, t: float) -> np.ndarray:
         raise ValueError(f"controller returned non-finite moments {M.tolist()} at t = {t:.4f} s")
     cmd = np.zeros(N_COMMAND)
     cmd[COMMAND["feedforward"]] = M
-    cmd[COMMAND["limit"]] = _BIG
+    cmd[COMMAND["limit"]] = LIMIT_BOUND
     return cmd
 
 

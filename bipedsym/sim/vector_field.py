@@ -2,13 +2,15 @@
 
 Written against `bipedsym.model.ops` so the same formulas serve the NumPy reference path and the
 compiled CasADi path. The flat vectors' layouts are named here, once, for everything that packs or
-unpacks them (this module, `bipedsym.sim.compiled`, `bipedsym.sim.run`):
+unpacks them (this module, `bipedsym.sim.compiled`, `bipedsym.sim.run`; the C sources read them
+from the header `bipedsym.sim.compiled.layout_header` writes from these names):
 
 - state   (14,) [q (7), q' (7)]: slices Q, QD; JOINTS the joint angles within q
 - contact (6,)  [touching_L, anchor_xL, anchor_yL, touching_R, anchor_xR, anchor_yR]: per tip
   side (0 left, 1 right) TOUCHING[side] and the anchor ANCHOR[side] (a slice of 2)
 - command (20,) [target (4), kp (4), kd (4), feedforward (4), limit (4)], joint order beta_L,
-  beta_R, gamma_L, gamma_R (the order of M): COMMAND[field] a slice of 4 per COMMAND_FIELDS entry
+  beta_R, gamma_L, gamma_R (the order of M): COMMAND[field] a slice of 4 per COMMAND_FIELDS entry;
+  an infinite limit is held as LIMIT_BOUND
 - windows (2 * 2 * WINDOW,) terrain windows of the left then the right tip: WINDOWS[side]
 - info    (6,)  what a sample reports: PENETRATION[side] (deepest during the sample, m),
   SLIDING[side] (1.0 if it slid), TIP_X[side] (the tip's x at the sample's end, m)
@@ -32,6 +34,7 @@ N_FORCES = 4  # tip forces F (4,) [F_Lx, F_Ly, F_Rx, F_Ry]
 COMMAND_FIELDS = ("target", "kp", "kd", "feedforward", "limit")
 N_COMMAND = N_JOINTS * len(COMMAND_FIELDS)
 COMMAND = {name: slice(N_JOINTS * k, N_JOINTS * (k + 1)) for k, name in enumerate(COMMAND_FIELDS)}
+LIMIT_BOUND = 1e300  # an infinite moment limit, as the command vector holds it (compiled code needs a finite bound)
 
 N_WINDOWS = 4 * WINDOW
 WINDOWS = (slice(0, 2 * WINDOW), slice(2 * WINDOW, N_WINDOWS))

@@ -1,0 +1,15 @@
+/* The CasADi-generated sample function (sample.c, written by bipedsym.sim.compiled at build time)
+   compiled through this file: CasADi's fmin and fmax calls become inline code (about 50 library
+   calls per substep otherwise, ~8 % of a sample). For ordered operands they are what x86-64
+   glibc's fmin and fmax compute, the minsd and maxsd instructions (x < y ? x : y, and y when both
+   are zeros), so the same bits as the library calls there; a NaN goes to the library. */
+#include <math.h>
+static inline double bipedsym_fmin(double x, double y) {
+  return !isnan(x) && !isnan(y) ? (x < y ? x : y) : (fmin)(x, y);
+}
+static inline double bipedsym_fmax(double x, double y) {
+  return !isnan(x) && !isnan(y) ? (x > y ? x : y) : (fmax)(x, y);
+}
+#define fmin(x, y) bipedsym_fmin(x, y)
+#define fmax(x, y) bipedsym_fmax(x, y)
+#include "sample.c"

@@ -1,0 +1,157 @@
+/* simulate's compiled sample loop (bipedsym.sim.compiled), around the CasADi-generated sample function
+   `sample` (one sample period: every substep, the contact switching; sample_inline.c):
+   sample_batch (B robots' samples side by side on OpenMP threads), sample_next (one robot stepped in
+   place in its run's arrays) and sample_loop / sample_loop_batch (a controller compiled to C, the
+   sample, the stop checks and the terrain windows, many samples per call, one robot or many). */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "layout.h"
+#include "terrain.h"
+
+typedef long long int casadi_int;
+int sample(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int sample_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
+
+int sample_batch(int n, int nthreads, const double** in, double** out) {
+  static const int size_in[6] = SAMPLE_SIZES_IN;
+  static const int size_out[5] = SAMPLE_SIZES_OUT;
+  casadi_int n_arg, n_res, n_iw, n_w;
+  sample_work(&n_arg, &n_res, &n_iw, &n_w);
+  int err = 0;
+  #pragma omp parallel num_threads(nthreads) reduction(|:err)
+  {
+    casadi_int* iw = malloc(sizeof(casadi_int) * (n_iw > 0 ? n_iw : 1));
+    double* w = malloc(sizeof(double) * (n_w > 0 ? n_w : 1));
+    /* the generated function uses arg[] and res[] beyond its own inputs as scratch for nested calls */
+    const double** arg = malloc(sizeof(double*) * (n_arg > 6 ? n_arg : 6));
+    double** res = malloc(sizeof(double*) * (n_res > 5 ? n_res : 5));
+    #pragma omp for schedule(static)
+    for (int i = 0; i < n; ++i) {
+      for (int k = 0; k < 6; ++k) arg[k] = in[k] + (casadi_int)size_in[k] * i;
+      for (int k = 0; k < 5; ++k) res[k] = out[k] + (casadi_int)size_out[k] * i;
+      err |= sample(arg, res, iw, w, 0);
+    }
+    free(iw);
+    free(w);
+    free(arg);
+    free(res);
+  }
+  return err;
+}
+
+/* One robot, in place in a run's arrays: sample k = r->k reads rows k of x (n + 1, 14) and
+   contact (n + 1, 6), writes their rows k + 1 and rows k of F, M (n, 4) and info (n, 6), then
+   advances r->k (and, if r->commands, copies the command into its row k). The sample index
+   lives here, not in an argument: each argument ctypes converts costs about as much as the rest
+   of a sample's Python bookkeeping.
+   Returns 0; 2 if the new state has a non-finite entry (the sample is still counted); 1 if the
+   generated code failed, 3 if k is outside [0, n) (neither counted). */
+typedef struct {
+  casadi_int k, n;
+  double *x, *contact;
+  const double *command, *windows, *p, *cp;
+  double *F, *M, *info;
+  double* commands; /* (n, 20) the command of every sample taken, or NULL: not recorded */
+  const double** arg;
+  double** res;
+  casadi_int* iw;
+  double* w;
+} sample_rows_t;
+
+int sample_next(sample_rows_t* r) {
+  const casadi_int k = r->k;
+  if (k < 0 || k >= r->n) return 3;
+  const double** arg = r->arg;
+  double** res = r->res;
+  arg[0] = r->x + N_STATE * k;
+  arg[1] = r->contact + N_CONTACT * k;
+  arg[2] = r->command;
+  arg[3] = r->windows;
+  arg[4] = r->p;
+  arg[5] = r->cp;
+  res[0] = r->x + N_STATE * (k + 1);
+  res[1] = r->contact + N_CONTACT * (k + 1);
+  res[2] = r->F + N_FORCES * k;
+  res[3] = r->M + N_JOINTS * k;
+  res[4] = r->info + N_INFO * k;
+  if (sample(arg, res, r->iw, r->w, 0)) return 1;
+  if (r->commands) memcpy(r->commands + N_COMMAND * k, r->command, sizeof(double) * N_COMMAND);
+  r->k = k + 1;
+  for (int i = 0; i < N_STATE; ++i)
+    if (!isfinite(res[0][i])) return 2;
+  return 0;
+}
+
+/* A controller compiled to C: writes the command (20,) for time t and the state (q, qd); returns 0,
+   or nonzero when it has no valid command (the loop stops before the sample). */
+typedef int (*control_fn)(void* state, double t, const double* q, const double* qd, double* command);
+
+/* simulate's loop for one robot and a compiled controller (`SampleLoop`): per sample k, the
+   controller at t = k sample_dt on row k, `sample_next`, the stop conditions of _Stopper.check in
+   its order, and the terrain windows of the tips' new positions, until rows->k == k_end or a stop. */
+typedef struct {
+  sample_rows_t* rows;
+  control_fn control;
+  void* control_state;
+  double* command;        /* rows->command, written */
+  double* windows;        /* rows->windows, written */
+  const double* terrain;  /* (n_points, 2) */
+  casadi_int n_points;
+  casadi_int iL, iR;      /* the starts of the windows in `windows` (Terrain.window_start) */
+  casadi_int k_end;
+  double sample_dt, min_height, max_penetration, max_tilt;
+} sample_loop_t;
+
+/* Terrain.window_start */
+static casadi_int window_start(const sample_loop_t* L, double x) {
+  return terrain_window_start(L->terrain, L->n_points, WINDOW, x);
+}
+
+/* Whether _Stopper.check ends the run after the sample whose new state is x and info row info. */
+static int stops(const sample_loop_t* L, const double* x, const double* info) {
+  const double* xs = L->terrain;
+  const casadi_int last = L->n_points - WINDOW, iL = L->iL, iR = L->iR;
+  const double tip_L = info[INFO_TIP_X_L], tip_R = info[INFO_TIP_X_R];
+  if (info[INFO_PENETRATION_L] > L->max_penetration || info[INFO_PENETRATION_R] > L->max_penetration) return 1;
+  if (0 < iL && iL < last && !(xs[2 * iL] <= tip_L && tip_L <= xs[2 * (iL + WINDOW - 1)])) return 1;
+  if (0 < iR && iR < last && !(xs[2 * iR] <= tip_R && tip_R <= xs[2 * (iR + WINDOW - 1)])) return 1;
+  const double height = x[1] - terrain_height(xs, L->n_points, x[0]);
+  if (height < L->min_height) return 1;
+  if (fabs(x[2]) > L->max_tilt) return 1;
+  return 0;
+}
+
+/* Returns 0 at k_end; 1 if the generated code failed or the rows ran out; 2 if the run stops after
+   sample rows->k - 1 (rows->k rows taken: _Stopper.check says how); 4 if the controller gave no
+   command for sample rows->k (not taken). */
+int sample_loop(sample_loop_t* L) {
+  sample_rows_t* r = L->rows;
+  while (r->k < L->k_end) {
+    const casadi_int k = r->k;
+    const double* x = r->x + N_STATE * k;
+    if (L->control(L->control_state, (double)k * L->sample_dt, x, x + N_Q, L->command)) return 4;
+    const int err = sample_next(r);
+    if (err == 1 || err == 3) return 1;
+    if (err == 2 || stops(L, x + N_STATE, r->info + N_INFO * k)) return 2;
+    const double* info = r->info + N_INFO * k;
+    const casadi_int jL = window_start(L, info[INFO_TIP_X_L]), jR = window_start(L, info[INFO_TIP_X_R]);
+    if (jL != L->iL || jR != L->iR) {
+      memcpy(L->windows, L->terrain + 2 * jL, sizeof(double) * 2 * WINDOW);
+      memcpy(L->windows + 2 * WINDOW, L->terrain + 2 * jR, sizeof(double) * 2 * WINDOW);
+      L->iL = jL;
+      L->iR = jR;
+    }
+  }
+  return 0;
+}
+
+/* Many robots' loops side by side (`LoopBatch`): robot i's `sample_loop` on one of `nthreads`
+   OpenMP threads, its return in codes[i]. Each loop has its own rows, work arrays and controller
+   state, so a robot's samples are the same bits as when it runs alone. Dynamic scheduling: robots
+   that stop early leave their thread to the others. */
+void sample_loop_batch(int n, int nthreads, sample_loop_t** loops, int* codes) {
+  #pragma omp parallel for num_threads(nthreads) schedule(dynamic, 1)
+  for (int i = 0; i < n; ++i) codes[i] = sample_loop(loops[i]);
+}

@@ -1,0 +1,236 @@
+/* The walking controller of bipedsym (bipedsym.control.walking, whose module docstring describes the
+   algorithm): its one implementation. WalkingController.__call__ calls `walk_control` once per
+   sample; simulate's compiled loop (sample_loop.c) calls it between samples with no Python between.
+
+   Its state, a walk_t (walk_state.h, generated from the Python binding's field lists, so the two
+   cannot drift), holds the gains, the body's constants, the terrain and the finite-state machine.
+   Compiled with -ffp-contract=off and -fno-builtin: every rounding as written, sin, cos, atan2 and
+   acos the C library's (never folded or fused into sincos), so the commands are reproducible to the
+   bit for a given C library. */
+#include <math.h>
+#include <string.h>
+
+#include "layout.h"
+#include "pymath.h"
+#include "terrain.h"
+#include "walk_state.h"
+
+/* The terrain's height at x, the segment under the last lookup tried first (the tips stay on a
+   segment for many samples). */
+static double height(walk_t* c, double x) {
+  const double* p = c->terrain;
+  long long i = c->segment;
+  if (!(p[2 * i] <= x && x < p[2 * i + 2])) i = c->segment = terrain_segment(p, c->n_points, x);
+  return terrain_line_height(p, i, x);
+}
+
+/* The highest terrain point over [a, b]: the polyline's maximum, its ends or the vertices inside. */
+static double max_height(walk_t* c, double a, double b) {
+  double h = py_max(height(c, a), height(c, b));
+  const long long i = terrain_bisect_right(c->terrain, c->n_points, a);
+  const long long j = terrain_bisect_left(c->terrain, c->n_points, b);
+  const long long end = j < c->n_points ? j : c->n_points;
+  for (long long k = i; k < end; ++k)
+    if (c->terrain[2 * k + 1] > h) h = c->terrain[2 * k + 1];
+  return h;
+}
+
+/* The tips [xL, yL, xR, yR], the hip (x, y), the centre of mass's x and its rate, m and m/s, of the
+   point-mass links (the body constants r0 .. w2 of walk_t). */
+static void kinematics(const walk_t* c, const double* q, const double* qd, double* tips, double* hip, double* com,
+                       double* comd) {
+  const double r0 = c->r0, l1 = c->l1, l2 = c->l2, r1 = c->r1, r2 = c->r2;
+  const double w0 = c->w0, w1 = c->w1, w2 = c->w2;
+  const double x0 = q[0], y0 = q[1], a = q[2], xd0 = qd[0], ad = qd[2];
+  const double sa = sin(a), ca = cos(a);
+  const double hx = x0 - r0 * sa, hy = y0 - r0 * ca;
+  const double hxd = xd0 - r0 * ca * ad;
+  double m = w0 * x0, md = w0 * xd0;
+  for (int j = 0; j < 2; ++j) {
+    const double th = a - q[3 + j];
+    const double ts = th + q[5 + j];
+    const double thd = ad - qd[3 + j];
+    const double tsd = thd + qd[5 + j];
+    const double st = sin(th), ct = cos(th), ss = sin(ts), cs = cos(ts);
+    const double kx = hx - l1 * st, ky = hy - l1 * ct;
+    const double kxd = hxd - l1 * ct * thd;
+    tips[2 * j] = kx - l2 * ss;
+    tips[2 * j + 1] = ky - l2 * cs;
+    m += w1 * (hx - r1 * st) + w2 * (kx - r2 * ss);
+    md += w1 * (hxd - r1 * ct * thd) + w2 * (kxd - r2 * cs * tsd);
+  }
+  hip[0] = hx;
+  hip[1] = hy;
+  *com = m;
+  *comd = md;
+}
+
+/* Two-link inverse kinematics (bipedsym.model.kinematics.leg_ik): the thigh's forward angle from
+   the downward vertical and the knee flexion, rad, that put the tip at (dx, dy) from the hip, the
+   reach clipped to what the leg can do. */
+static void leg_ik(const walk_t* c, double dx, double dy, double* phi, double* gamma) {
+  const double l1 = c->l1, l2 = c->l2;
+  const double reach = py_min(py_max(py_hypot(dx, dy), fabs(l1 - l2) + c->min_reach_margin), c->max_reach * (l1 + l2));
+  const double cc = (reach * reach - l1 * l1 - l2 * l2) / (2 * l1 * l2);
+  *gamma = acos(py_min(py_max(cc, -1.0), 1.0));
+  *phi = atan2(dx, -dy) + atan2(l2 * sin(*gamma), l1 + l2 * cos(*gamma));
+}
+
+/* The swing tip's planned point (x_d, y_d), m, at `phase` s into the step; freezes the landing
+   point once the descent begins (so once per sample). */
+static void swing_path(walk_t* c, double phase, const double* hip, const double* tips, double com, double v,
+                       double* x_out, double* y_out, double* x_land_out) {
+  const walk_gains_t* g = &c->g;
+  const long long s = c->stance, w = 1 - c->stance;
+  const double x_tip = tips[2 * w];
+  double u = py_min(phase / g->swing_time, 1.0);
+  const double x_lo = c->step_x, y_lo = c->step_y;
+  double x_land;
+  if (c->frozen_set) {
+    x_land = c->frozen;
+  } else {
+    const double k = py_min(py_max(g->k0 + g->k_s * (v - g->speed), 0.0), 0.9);
+    x_land = py_min(com + g->t_c * v * k, hip[0] + 0.45);
+    if (x_land < tips[2 * s] + g->min_step) {
+      u = py_min(u, g->descend_fraction);
+      x_land = tips[2 * s] + g->min_step;
+    } else if (u >= g->descend_fraction) {
+      c->frozen_set = 1;
+      c->frozen = x_land;
+    }
+  }
+  const double su = u * u * (3 - 2 * u);
+  const double x_d = x_lo + (x_land - x_lo) * su;
+  const double y_land = height(c, x_land);
+  const double a = py_min(x_tip, x_d), b = x_land - g->landing_zone;
+  const double obstacle = b > a ? max_height(c, a, b) : -INFINITY;
+  const double top = py_max(py_max(obstacle, y_land), y_lo) + g->clearance;
+  const double r = py_min(u / g->rise_fraction, 1.0);
+  double y_d = y_lo + (top - y_lo) * r * r * (3 - 2 * r);
+  if (u > g->descend_fraction) {
+    const double f = (u - g->descend_fraction) / (1 - g->descend_fraction);
+    y_d += (y_land - g->press - y_d) * f * f * (3 - 2 * f);
+  }
+  if (obstacle > -INFINITY) y_d = py_max(y_d, obstacle + g->min_clearance);
+  *x_out = x_d;
+  *y_out = y_d;
+  *x_land_out = x_land;
+}
+
+/* The walking controller, one sample: the command (20,) [target, kp, kd, feedforward, limit] for the
+   state q (7,), qd (7,) at time t, s (control_fn of sample_loop.c). Returns 0, or 1 if a target or
+   feedforward is not finite (JointCommand would refuse it). */
+int walk_control(void* state, double t, const double* q, const double* qd, double* cmd) {
+  walk_t* c = (walk_t*)state;
+  const walk_gains_t* g = &c->g;
+  double rate[N_Q];
+  if (c->n_prev == 0) {
+    for (int i = 0; i < N_Q; ++i) rate[i] = qd[i];
+  } else {
+    const double* prev = c->n_prev == 2 ? c->prev2 : c->prev;
+    const double inv = 1.0 / (c->sample_dt * (c->n_prev == 2 ? 2 : 1));
+    for (int i = 0; i < N_Q; ++i) rate[i] = (q[i] - prev[i]) * inv;
+  }
+  if (c->n_prev > 0) memcpy(c->prev2, c->prev, sizeof c->prev);
+  memcpy(c->prev, q, sizeof c->prev);
+  c->n_prev = c->n_prev > 0 ? 2 : 1;
+  double tips[4], hip[2], com, v;
+  kinematics(c, q, qd, tips, hip, &com, &v);
+  double vf = c->has_vf ? c->vf + (v - c->vf) * py_min(c->sample_dt / g->tau_v, 1.0) : v;
+  c->vf = vf;
+  c->has_vf = 1;
+  double phase = t - c->t_switch;
+  long long s = c->stance, w = 1 - s;
+  /* stance switch */
+  const double swing_x = tips[2 * w];
+  const double gap = tips[2 * w + 1] - height(c, swing_x);
+  const int landed = phase > g->t_min && swing_x > tips[2 * s] && gap <= 0.0;
+  const int late = phase > g->t_max && (gap <= g->air_tol || phase > g->t_max + g->t_air);
+  if (landed || late) {
+    const long long tmp = s;
+    s = w;
+    w = tmp;
+    c->stance = s;
+    c->t_switch = t;
+    phase = 0.0;
+    c->steps += 1;
+  }
+  if (landed || late || !c->has_step) {
+    c->has_step = 1;
+    c->step_x = tips[2 * w];
+    c->step_y = tips[2 * w + 1];
+    c->frozen_set = 0;
+    c->frozen = 0.0;
+    c->step_knee = q[5 + s];
+    c->has_last = 0;
+  }
+  const double alpha = q[2], alpha_rate = rate[2];
+  const long long hs = 3 + s, hw = 3 + w, ks = 5 + s, kw = 5 + w;
+  const double lim = g->limit;
+  double* target = cmd + COMMAND_TARGET;
+  double* kp = cmd + COMMAND_KP;
+  double* kd = cmd + COMMAND_KD;
+  double* ff = cmd + COMMAND_FEEDFORWARD;
+  /* swing leg */
+  double x_d, y_d, x_land, phi, gamma, phi_rate = 0.0, gamma_rate = 0.0;
+  swing_path(c, phase, hip, tips, com, vf, &x_d, &y_d, &x_land);
+  leg_ik(c, x_d - hip[0], y_d - hip[1], &phi, &gamma);
+  if (c->has_last) {
+    phi_rate = (phi - c->last_phi) / c->sample_dt;
+    gamma_rate = (gamma - c->last_gamma) / c->sample_dt;
+  }
+  c->has_last = 1;
+  c->last_phi = phi;
+  c->last_gamma = gamma;
+  target[w] = phi + alpha;
+  kp[w] = g->kp_swing_hip;
+  kd[w] = g->kd_hip;
+  ff[w] = -g->kd_swing_hip_slow * (rate[hw] - alpha_rate - g->rate_feedforward * phi_rate);
+  const double m_swing = g->kp_swing_hip * (target[w] - q[hw]) - g->kd_hip * qd[hw] + ff[w];
+  target[2 + w] = gamma;
+  kp[2 + w] = g->kp_swing_knee;
+  kd[2 + w] = g->kd_knee;
+  ff[2 + w] = -g->kd_swing_knee_slow * (rate[kw] - g->rate_feedforward * gamma_rate);
+  /* stance hip: the torso */
+  const double alpha_t = g->alpha_d + g->c_a * (g->speed - v);
+  target[s] = q[hs] - alpha + alpha_t;
+  kp[s] = g->kp_torso;
+  kd[s] = g->kd_torso;
+  ff[s] = -g->kd_torso_slow * alpha_rate - py_min(py_max(m_swing, -lim), lim);
+  /* stance knee */
+  const double ramp = py_max(0.0, 1.0 - phase / c->knee_drift_s);
+  target[2 + s] = g->stance_knee + (c->step_knee - g->stance_knee) * ramp;
+  kp[2 + s] = g->kp_knee;
+  kd[2 + s] = g->kd_knee;
+  ff[2 + s] = -g->kd_knee_slow * rate[ks];
+  for (int j = 0; j < N_JOINTS; ++j) cmd[COMMAND_LIMIT + j] = lim < LIMIT_BOUND ? lim : LIMIT_BOUND;
+  for (int j = 0; j < N_JOINTS; ++j)
+    if (!isfinite(target[j]) || !isfinite(ff[j])) return 1;
+  return 0;
+}
+
+/* The swing path alone (WalkingController.swing_path): out = [x_d, y_d, x_land], m, for the
+   stance and step in c; freezes the landing point as a sample would. */
+void walk_swing_path(void* state, double phase, const double* hip, const double* tips, double com, double v,
+                     double* out) {
+  swing_path((walk_t*)state, phase, hip, tips, com, v, out, out + 1, out + 2);
+}
+
+/* The kinematics the controller reads (for the tests): out = [tips (4), hip (2), com x, its rate]. */
+void walk_kinematics(const void* state, const double* q, const double* qd, double* out) {
+  kinematics((const walk_t*)state, q, qd, out, out + 4, out + 6, out + 7);
+}
+
+/* Two-link inverse kinematics as the controller computes it (for the tests): out = [phi, gamma]. */
+void walk_leg_ik(const void* state, double dx, double dy, double* out) {
+  leg_ik((const walk_t*)state, dx, dy, out, out + 1);
+}
+
+/* The terrain's height at x as the controller looks it up (for the tests: Terrain.height_at's bits). */
+double walk_terrain_height(void* state, double x) { return height((walk_t*)state, x); }
+
+/* py_hypot as compiled here (for the tests: CPython 3.11's math.hypot). */
+double walk_py_hypot(double a, double b) { return py_hypot(a, b); }
+
+/* sizeof(walk_t), which the Python binding's ctypes type must equal (for the tests). */
+long long walk_state_size(void) { return (long long)sizeof(walk_t); }

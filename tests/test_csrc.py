@@ -1,0 +1,89 @@
+"""The native layer's sources (bipedsym/csrc): C in C files, clean under -Wall -Wextra, one layout.
+
+Each translation unit is compiled here on its own with the package's warnings as errors, in every
+variant a build compiles it in (the portable build's per-instruction-set copies, the one-copy
+builds), against the headers the builds generate from the Python layouts."""
+
+from __future__ import annotations
+
+import ast
+import ctypes
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from bipedsym import cbuild
+from bipedsym.control import compiled_walking
+
+ROOT = Path(cbuild.__file__).resolve().parent
+
+# (translation unit, extra flags): what the builds compile (cbuild's callers), -Werror on top
+UNITS = [
+    ("sample_loop.c", ("-O3", "-fopenmp", "-ffp-contract=off")),
+    ("walking.c", ("-O2", "-ffp-contract=off", "-fno-builtin")),
+    *((f"mlp_{isa}.c", ("-O3", "-ffp-contract=off", "-fopenmp-simd", "-Wno-psabi", "-DBIPEDSYM_PORTABLE"))
+      for isa in ("base", "avx2", "avx512", "dispatch")),
+    ("mlp_single.c", ("-O3", "-ffp-contract=off", "-fopenmp-simd", "-Wno-psabi")),
+    ("mlp_single.c", ("-O3", "-ffp-contract=off", "-fopenmp-simd", "-Wno-psabi", "-DBIPEDSYM_SCALAR_EXP")),
+    *((f"rollout_{isa}.c", ("-O3", "-Wno-psabi")) for isa in ("base", "avx2", "avx512", "dispatch", "single")),
+]
+
+
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("csrc")
+    cbuild.write_c_sources(folder, compiled_walking.headers())
+    return folder
+
+
+@pytest.mark.skipif(shutil.which(cbuild.compiler()) is None, reason="no C compiler")
+@pytest.mark.parametrize(("unit", "flags"), UNITS, ids=[f"{u}{'-scalar' if 'SCALAR' in str(f) else ''}"
+                                                        for u, f in UNITS])
+def test_each_c_source_compiles_clean_with_warnings_as_errors(sources, unit, flags):
+    cmd = [cbuild.compiler(), "-c", *cbuild.arch_flags(), *flags, *cbuild.WARNINGS, "-Werror", "-fPIC", unit,
+           "-o", "unit.o"]
+    r = subprocess.run(cmd, cwd=sources, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_every_source_is_compiled_by_some_build():
+    """No orphan C file: each .c is a unit above (or the wrapper of CasADi's sample.c), each .h included."""
+    units = {u for u, _ in UNITS} | {"sample_inline.c"}
+    files = {p.name for p in cbuild.SOURCE_DIR.iterdir()}
+    assert {f for f in files if f.endswith(".c")} == units
+    text = "".join((cbuild.SOURCE_DIR / f).read_text() for f in files)
+    for header in (f for f in files if f.endswith(".h")):
+        assert f'#include "{header}"' in text, header
+    assert files <= {f for f in files if f.endswith((".c", ".h"))}, "only C sources in csrc/"
+
+
+def test_no_c_lives_in_python_strings():
+    """C lives in .c/.h files: no string constant of the package holds a C include or struct."""
+    found = []
+    for path in ROOT.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and (
+                    "#include" in node.value or "typedef struct {\n" in node.value and "/*" in node.value):
+                found.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not found, found
+
+
+def test_the_controllers_struct_is_the_same_in_c_and_python():
+    """walk_t (generated header) and the binding's ctypes type, from the same field lists: one size."""
+    lib = compiled_walking.library()
+    lib.walk_state_size.restype = ctypes.c_longlong
+    assert lib.walk_state_size() == ctypes.sizeof(compiled_walking.state_type())
+
+
+def test_generated_headers_may_not_shadow_a_source(tmp_path):
+    with pytest.raises(ValueError, match="would replace the source"):
+        cbuild.write_c_sources(tmp_path, {"terrain.h": "/* not the terrain */"})
+
+
+def test_an_edited_source_changes_every_librarys_key(monkeypatch):
+    before = cbuild.source_key()
+    edited = tuple((n, d + b"\n") if n == "terrain.h" else (n, d) for n, d in cbuild._source_files())
+    monkeypatch.setattr(cbuild, "_source_files", lambda: edited)
+    assert cbuild.source_key() != before
