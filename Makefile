@@ -14,7 +14,7 @@ test:               ## lint, type-check, check generated/ is current, run the te
 	$(PY) -m ruff check .
 	$(PY) -m mypy bipedsym
 	$(PY) -m pytest -q
-	$(PY) -m mkdocs build --strict --quiet --site-dir build/site
+	$(PY) -m mkdocs build --strict --site-dir build/site  # not --quiet: it hides the warnings that strict mode fails on
 
 # test-lowest: a fresh venv in build/lowest with every floor of pyproject.toml as `==` (setuptools, the core
 # dependencies, the plots and cluster extras), the wheel built from the sdist and installed, a smoke test run from

@@ -50,7 +50,7 @@ def test_each_robot_of_a_batch_of_walks_is_the_bits_it_is_alone(walks):
     for (a, ca), cb, tb in zip(alone, cs, batch, strict=True):
         assert _same(a, tb)
         assert a.outcome.message == tb.outcome.message
-        # the controller's state machine copied back after the batch, as after a walk alone
+        # the controller's state machine (its own C struct) where it is after a walk alone
         assert (ca.steps, ca.stance, ca.t_switch) == (cb.steps, cb.stance, cb.t_switch)
 
 

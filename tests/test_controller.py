@@ -59,3 +59,47 @@ def test_walks_forward_on_flat_ground_from_small_pushes():
 def test_unknown_gain_is_refused_by_name():
     with pytest.raises(ValueError, match="kp_hip_typo"):
         WalkGains.from_mapping({"kp_hip_typo": 1.0})
+
+
+def test_a_copy_or_pickle_is_an_independent_controller_with_the_same_machine():
+    """The controller's state is a C struct holding addresses: copies and pickles rebuild it, with the
+    same finite-state machine, and then command what the original commands, independently of it."""
+    import copy
+    import pickle
+
+    p = Params()
+    terrain = Terrain.rough(3, length=20.0, flat_until=1.0, amplitude=0.02, amplitude_at=6.0)
+    c = WalkingController(p, terrain)
+    q0, qd0 = start_state(p, terrain)
+    traj = simulate(p, terrain, c, q0, qd0, 3.0)
+    copies = [copy.copy(c), copy.deepcopy(c), pickle.loads(pickle.dumps(c))]
+    for d in copies:
+        assert d.machine_state() == c.machine_state() and d._address != c._address
+    q, qd = traj.q[-1], traj.qd[-1]
+    commands = [x(3.0, q, qd).as_vector() for x in (c, *copies)]
+    for other in commands[1:]:
+        np.testing.assert_array_equal(other, commands[0])
+    before = c.machine_state()
+    copies[0](3.005, traj.q[-2], qd)  # advancing a copy leaves the original where it was
+    assert c.machine_state() == before and copies[0].machine_state() != before
+
+
+def test_settings_are_read_only_and_the_machine_checked():
+    """The gains, body and terrain live in the C struct, filled once: reassigning them is refused (it
+    would leave the C code on the old values); the machine's settable fields are checked."""
+    p = Params()
+    c = WalkingController(p, Terrain.flat())
+    for name, value in (("gains", WalkGains()), ("p", p), ("terrain", Terrain.flat()), ("sample_dt", 0.01)):
+        with pytest.raises(AttributeError):
+            setattr(c, name, value)
+    for name, value in (("stance", 2), ("steps", -1), ("steps", 1.5), ("t_switch", float("nan"))):
+        with pytest.raises(ValueError, match=name):
+            setattr(c, name, value)
+    with pytest.raises(ValueError, match="lift_off"):
+        c.begin_step((0.0, 0.0, 0.0), 0.2)
+    with pytest.raises(ValueError, match="stance_knee"):
+        c.begin_step((0.0, 0.0), float("nan"))
+    with pytest.raises(ValueError, match=r"shape \(7,\)"):
+        c(0.0, np.zeros(6), np.zeros(7))
+    c.steps, c.t_switch = 3, 1.5
+    assert (c.steps, c.t_switch) == (3, 1.5)

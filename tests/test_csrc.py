@@ -19,15 +19,19 @@ from bipedsym.control import compiled_walking
 
 ROOT = Path(cbuild.__file__).resolve().parent
 
-# (translation unit, extra flags): what the builds compile (cbuild's callers), -Werror on top
+# (translation unit, flags): the flags each build compiles it with (the callers of bipedsym.cbuild; the
+# architecture flags and the warnings are added below), -Werror on top. sample_inline.c only wraps
+# CasADi's generated sample.c, which is not ours to keep clean.
+_MLP = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd", "-Wno-psabi")
+_ROLLOUT = ("-O3", "-fno-math-errno", "-Wno-psabi")
 UNITS = [
-    ("sample_loop.c", ("-O3", "-fopenmp", "-ffp-contract=off")),
+    ("sample_loop.c", ("-O3", "-ffp-contract=off", "-fno-semantic-interposition", "-fno-math-errno", "-fno-plt",
+                       "-fopenmp")),
     ("walking.c", ("-O2", "-ffp-contract=off", "-fno-builtin")),
-    *((f"mlp_{isa}.c", ("-O3", "-ffp-contract=off", "-fopenmp-simd", "-Wno-psabi", "-DBIPEDSYM_PORTABLE"))
-      for isa in ("base", "avx2", "avx512", "dispatch")),
-    ("mlp_single.c", ("-O3", "-ffp-contract=off", "-fopenmp-simd", "-Wno-psabi")),
-    ("mlp_single.c", ("-O3", "-ffp-contract=off", "-fopenmp-simd", "-Wno-psabi", "-DBIPEDSYM_SCALAR_EXP")),
-    *((f"rollout_{isa}.c", ("-O3", "-Wno-psabi")) for isa in ("base", "avx2", "avx512", "dispatch", "single")),
+    *((f"mlp_{isa}.c", (*_MLP, "-DBIPEDSYM_PORTABLE")) for isa in ("base", "avx2", "avx512", "dispatch")),
+    ("mlp_single.c", _MLP),
+    ("mlp_single.c", (*_MLP, "-DBIPEDSYM_SCALAR_EXP")),
+    *((f"rollout_{isa}.c", _ROLLOUT) for isa in ("base", "avx2", "avx512", "dispatch", "single")),
 ]
 
 

@@ -67,9 +67,11 @@ def test_documentation_site_builds_strictly(tmp_path):
     if importlib.util.find_spec("mkdocs") is None:
         pytest.skip("mkdocs is not installed (pip install -e '.[docs]')")
     site = tmp_path / "site"
-    r = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--quiet", "--site-dir", str(site)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    # not --quiet: it silences the warnings that --strict turns into a failure
+    r = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
+    assert "WARNING" not in r.stderr, r.stderr
     for page in ("index.html", "model/index.html", "api/index.html", "figures/fig6_prediction.png"):
         assert (site / page).is_file(), page
     # the included result files are on their pages, not copies

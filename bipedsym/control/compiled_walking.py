@@ -4,7 +4,7 @@ struct, generated into a header from the field lists here, and the compiled libr
 The controller is written once, in C. `bipedsym.control.walking.WalkingController` holds a `walk_t`
 (`state_type`) and calls ``walk_control`` once per sample when called from Python; simulate's
 compiled loop calls the same function on the same struct between samples. The struct's C
-declaration is generated from `GAIN_FIELDS` (`WalkGains`' fields), `BODY_FIELDS`, `INT_FIELDS` and
+declaration is generated from `gain_fields()` (`WalkGains`' fields), `BODY_FIELDS`, `INT_FIELDS` and
 `STATE_FIELDS` (`walk_state_header`), and the ctypes type from the same lists, so Python and C
 cannot disagree on a field's place.
 """

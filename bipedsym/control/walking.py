@@ -46,7 +46,7 @@ from bipedsym.model.kinematics import MAX_REACH, MIN_REACH_MARGIN
 from bipedsym.model.params import Params
 from bipedsym.sim.ground import Terrain
 from bipedsym.sim.run import SAMPLE_DT, JointCommand
-from bipedsym.sim.vector_field import N_COMMAND, N_Q
+from bipedsym.sim.vector_field import COMMAND, N_COMMAND, N_Q
 
 
 # Ranges of the gains: wide enough for any tuning of this controller (a search multiplies the
@@ -170,6 +170,9 @@ class WalkGains(Settings):
 
 
 _SAMPLE_PERIOD = Interval(gt=0, le=1.0)
+# WalkingController's own attributes (what `__reduce__` rebuilds rather than copies)
+_OWN = frozenset({"_p", "_terrain", "_gains", "_sample_dt", "compiled", "_lib", "_state", "_points", "_address",
+                  "_command", "_out"})
 
 
 class WalkingController:
@@ -197,8 +200,9 @@ class WalkingController:
             if not isinstance(value, kind):
                 how = " (WalkGains.from_mapping builds one from a dict)" if name == "gains" else ""
                 raise TypeError(f"{name} must be a bipedsym {kind.__name__}{how}, got {type(value).__name__}")
-        self.p, self.terrain, self.gains = p, terrain, gains
-        self.sample_dt = _SAMPLE_PERIOD.check("sample_dt", sample_dt, "s", "the simulation's sample period")
+        # Read-only once built (properties below): the C struct holds them, filled here once.
+        self._p, self._terrain, self._gains = p, terrain, gains
+        self._sample_dt = _SAMPLE_PERIOD.check("sample_dt", sample_dt, "s", "the simulation's sample period")
         if not isinstance(compiled, bool | np.bool_):
             raise TypeError(f"compiled must be True or False, got {compiled!r}")
         self.compiled = bool(compiled)
@@ -210,13 +214,56 @@ class WalkingController:
         s.r0, s.l1, s.l2, s.r1, s.r2 = p.r0, p.l1, p.l2, p.r1, p.r2
         s.w0, s.w1, s.w2 = p.m0 / m, p.m1 / m, p.m2 / m  # mass fractions: torso, each thigh, each shank
         s.min_reach_margin, s.max_reach, s.knee_drift_s = MIN_REACH_MARGIN, MAX_REACH, KNEE_DRIFT_S
-        s.sample_dt = self.sample_dt
-        self._terrain = np.ascontiguousarray(terrain.points, dtype=float)  # the struct holds its address
-        s.terrain, s.n_points = self._terrain.ctypes.data, len(self._terrain)
+        s.sample_dt = self._sample_dt
+        self._points = np.ascontiguousarray(terrain.points, dtype=float)  # the struct holds its address
+        s.terrain, s.n_points = self._points.ctypes.data, len(self._points)
         self.stance = stance
         self._address = ctypes.addressof(s)
         self._command = np.zeros(N_COMMAND)
         self._out = np.zeros(8)
+
+    @property
+    def p(self) -> Params:
+        """The robot's parameters (fixed when built: the controller's C state holds them)."""
+        return self._p
+
+    @property
+    def terrain(self) -> Terrain:
+        """The ground the swing path clears (fixed when built)."""
+        return self._terrain
+
+    @property
+    def gains(self) -> WalkGains:
+        """The gains (fixed when built: a new `WalkGains` needs a new controller)."""
+        return self._gains
+
+    @property
+    def sample_dt(self) -> float:
+        """The sample period the held damping differentiates over, s (fixed when built)."""
+        return self._sample_dt
+
+    def __reduce__(self):
+        # The C struct holds addresses: a copy or a pickle is a new controller with the same machine.
+        args = (self._p, self._terrain, self._gains)
+        kwargs = {"stance": self.stance, "sample_dt": self._sample_dt, "compiled": self.compiled}
+        extra = {k: v for k, v in self.__dict__.items() if k not in _OWN}  # a subclass's own attributes
+        return _rebuilt, (type(self), args, kwargs, self.machine_state()), extra or None
+
+    def _set_machine(self, m: dict[str, Any]) -> None:
+        """Restore `machine_state()`'s values into the struct (copies and pickles)."""
+        s = self._state
+        s.stance, s.steps, s.t_switch, s.segment = m["stance"], m["steps"], m["t_switch"], m["segment"]
+        step = m["step"]
+        s.has_step = step is not None
+        s.step_x, s.step_y, frozen, s.step_knee = step or (0.0, 0.0, None, 0.0)
+        s.frozen_set, s.frozen = frozen is not None, 0.0 if frozen is None else frozen
+        s.has_vf, s.vf = m["v_filtered"] is not None, m["v_filtered"] or 0.0
+        last = m["last_targets"]
+        s.has_last = last is not None
+        s.last_phi, s.last_gamma = last or (0.0, 0.0)
+        s.n_prev = 0 if m["prev"] is None else 1 if m["prev2"] is None else 2
+        s.prev[:] = m["prev"] or [0.0] * N_Q
+        s.prev2[:] = m["prev2"] or [0.0] * N_Q
 
     @property
     def stance(self) -> int:
@@ -231,8 +278,14 @@ class WalkingController:
 
     @property
     def steps(self) -> int:
-        """Stance switches so far."""
+        """Stance switches so far (settable, e.g. to 0 to count a continued walk's own)."""
         return int(self._state.steps)
+
+    @steps.setter
+    def steps(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+            raise ValueError(f"steps == {value!r}, must be an integer >= 0")
+        self._state.steps = int(value)
 
     @property
     def t_switch(self) -> float:
@@ -247,9 +300,10 @@ class WalkingController:
     def machine_state(self) -> dict[str, Any]:
         """The finite-state machine, JSON-ready: stance, steps, t_switch; `step` the current step's
         swing tip at lift-off (x, y) m, its frozen landing point x m (None until frozen) and the
-        stance knee at touch-down rad (None before the first sample); the filtered speed m/s, the
+        stance knee at touch-down rad; the filtered speed m/s, the
         last swing targets (phi, gamma) rad, the terrain segment last looked up, and q (7,) one and
-        two samples ago (None until seen). Equal machines give equal commands from equal states."""
+        two samples ago (None until seen). Equal machines give equal commands from equal states.
+        `step` is None before the first sample."""
         s = self._state
         return {
             "stance": self.stance, "steps": self.steps, "t_switch": self.t_switch,
@@ -263,10 +317,14 @@ class WalkingController:
     def begin_step(self, lift_off: tuple[float, float], stance_knee: float) -> None:
         """Start a step as a stance switch does: the swing tip lifts off at `lift_off` (x, y) m, the
         stance knee landed at `stance_knee` rad; the landing point is not frozen yet."""
+        point = np.asarray(lift_off, dtype=float)
+        if point.shape != (2,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"lift_off == {lift_off!r}, must be a finite point (x, y), m")
+        knee = Interval().check("stance_knee", stance_knee, "rad")
         s = self._state
         s.has_step, s.frozen_set, s.frozen, s.has_last = 1, 0, 0.0, 0
-        s.step_x, s.step_y = (float(v) for v in lift_off)
-        s.step_knee = float(stance_knee)
+        s.step_x, s.step_y = point.tolist()
+        s.step_knee = knee
 
     def swing_path(self, phase: float, hip: tuple, tips: list, com: float, v: float) -> tuple[float, float, float]:
         """The swing tip's planned point (x, y) at this phase of the step and the landing point x, m.
@@ -293,7 +351,8 @@ class WalkingController:
         self._lib.walk_control(self._address, float(t), qa.ctypes.data, qda.ctypes.data, c.ctypes.data)
         v = c.tolist()
         # A non-finite target or feedforward (the C code's nonzero return) is refused here, by name.
-        return JointCommand(v[0:4], v[4:8], v[8:12], v[12:16], self.gains.limit)
+        return JointCommand(v[COMMAND["target"]], v[COMMAND["kp"]], v[COMMAND["kd"]], v[COMMAND["feedforward"]],
+                            self._gains.limit)
 
     def compiled_controller(self):
         """This controller for simulate's compiled loop (a `bipedsym.sim.compiled.CompiledController`
@@ -310,6 +369,13 @@ class WalkingController:
     def describe(self) -> dict:
         """Name and gains, JSON-ready (recorded in a data set's metadata)."""
         return {"name": self.name, "gains": self.gains.as_dict()}
+
+
+def _rebuilt(kind: type, args: tuple, kwargs: dict, machine: dict) -> WalkingController:
+    """A controller like the one `__reduce__` was called on: the same settings and machine."""
+    c = kind(*args, **kwargs)
+    c._set_machine(machine)
+    return c
 
 
 def start_state(p: Params, terrain: Terrain, *, lead: float = 0.04, alpha: float = 0.05, back: float = 0.35,

@@ -252,7 +252,7 @@ class CompiledRollout:
     f_col : int
         First of the four tip-force columns (after the state's), for the JtF inputs.
     tip : (positions, which), optional
-        x[positions[j]] = the leg tips' [h_L, h_R, yd_L, yd_R][which[j]] at k-1 (`SIGNALS["tip"]` of
+        ``x[positions[j]]`` = the leg tips' ``[h_L, h_R, yd_L, yd_R][which[j]]`` at k-1 (`SIGNALS["tip"]` of
         `bipedsym.learn.evaluation`: heights above the ground, from ``foot_positions`` at q[k-1] and
         the terrain handed to `run`, and vertical velocities J(q[k-1]) q'[k-1]); needs `robot` and a
         state of (q, q') (n_state 14).

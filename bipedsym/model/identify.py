@@ -245,11 +245,16 @@ def identify(data, *, window: slice = slice(None), noise: float | None = None, s
         form this is the same equation over a longer interval (the momenta telescope), so noise on
         q' enters once per `intervals` samples: with noisy data use 8 (measured below)
 
-    Refused with a ValueError naming the reason: a window that holds too few samples; data that
-    do not identify the base parameters (the weighted, scaled regressor's condition number above
-    `MAX_CONDITION`: a robot standing still; or a standard error above `MAX_RELATIVE_STD` of its
-    estimate: noise fitted as motion); estimates that describe no valid `Params`.
+    Raises
+    ------
+    ValueError
+        Naming the reason: a window that holds too few samples; data that do not identify the base
+        parameters (the weighted, scaled regressor's condition number above `MAX_CONDITION`: a
+        robot standing still; or a standard error above `MAX_RELATIVE_STD` of its estimate: noise
+        fitted as motion); estimates that describe no valid `Params`.
 
+    Notes
+    -----
     Measured on a 3-5 s simulated walk of the default robot (5 ms samples, RK4 at 0.5 ms):
     noise-free, the momentum form recovers m0, m1, m2, r0, r1, r2 to 2e-4 relative (condition
     number 12-18), the midpoint form to 5e-3, the central form to 1e-2; with 1 % noise on q, q', M

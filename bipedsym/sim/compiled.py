@@ -161,7 +161,8 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
     flags = ["-O3", *arch_flags(), "-ffp-contract=off", "-fno-semantic-interposition", "-fno-math-errno", "-fno-plt",
              "-fopenmp", *WARNINGS]
     return load_library(f"sample_{integrator}_{n_sub}", _key_parts(n_sub, integrator, dt), write_sources, flags,
-                        hint=", or simulate with backend='numpy' (no compiler needed, ~50x slower)")
+                        hint=", or simulate with backend='numpy' (no compiler needed for controllers written in "
+                             "Python, ~50x slower)")
 
 
 @cache
@@ -303,8 +304,8 @@ class CompiledController:
     `function`: the address of ``int f(void* state, double t, const double* q, const double* qd,
     double* command)``, which writes the (20,) command layout for the state (q (7,), qd (7,)) at
     time t, s, and returns 0, or nonzero when it has no valid command; `state`: the address it is
-    handed; `finish()`: called once after the loop, also when it raised (a controller copies its
-    state back into its Python object there); `keep`: what must stay alive while C holds the
+    handed; `finish()`: called once after the loop, also when it raised (a controller whose state
+    lives elsewhere copies it back there); `keep`: what must stay alive while C holds the
     addresses.
     """
 
