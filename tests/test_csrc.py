@@ -16,6 +16,7 @@ import pytest
 
 from bipedsym import cbuild
 from bipedsym.control import compiled_walking
+from bipedsym.sim import compiled
 
 ROOT = Path(cbuild.__file__).resolve().parent
 
@@ -38,7 +39,7 @@ UNITS = [
 @pytest.fixture(scope="module")
 def sources(tmp_path_factory):
     folder = tmp_path_factory.mktemp("csrc")
-    cbuild.write_c_sources(folder, compiled_walking.headers())
+    cbuild.write_c_sources(folder, {**compiled.headers(), **compiled_walking.headers()})
     return folder
 
 
@@ -72,6 +73,18 @@ def test_no_c_lives_in_python_strings():
                     "#include" in node.value or "typedef struct {\n" in node.value and "/*" in node.value):
                 found.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert not found, found
+
+
+def test_the_loops_structs_are_declared_from_the_python_field_lists():
+    """sample_rows_t, sample_loop_t and physics_work_t: the generated header and the ctypes types come
+    from the same lists, field for field, and the library built from that header runs a sample."""
+    header = compiled.loop_state_header()
+    for c_name, fields, ctype in (("sample_rows_t", compiled.ROWS_FIELDS, compiled._Rows),
+                                  ("sample_loop_t", compiled.LOOP_FIELDS, compiled._Loop),
+                                  ("physics_work_t", compiled.PHYSICS_FIELDS, compiled._PhysicsWork)):
+        block = header[:header.index(f"}} {c_name};")].rsplit("typedef struct {", 1)[1]
+        assert [line.strip().rstrip(";").split()[-1] for line in block.strip().splitlines()] == \
+            [name for name, _ in fields] == [name for name, _ in ctype._fields_]
 
 
 def test_the_controllers_struct_is_the_same_in_c_and_python():

@@ -7,10 +7,9 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include "layout.h"
+#include "sample_loop.h"
 #include "terrain.h"
 
-typedef long long int casadi_int;
 int sample(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 int sample_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
 
@@ -41,68 +40,52 @@ int sample_batch(int n, int nthreads, const double** in, double** out) {
   return err;
 }
 
-/* One robot, in place in a run's arrays: sample k = r->k reads rows k of x (n + 1, 14) and
-   contact (n + 1, 6), writes their rows k + 1 and rows k of F, M (n, 4) and info (n, 6), then
-   advances r->k (and, if r->commands, copies the command into its row k). The sample index
-   lives here, not in an argument: each argument ctypes converts costs about as much as the rest
-   of a sample's Python bookkeeping.
-   Returns 0; 2 if the new state has a non-finite entry (the sample is still counted); 1 if the
-   generated code failed, 3 if k is outside [0, n) (neither counted). */
-typedef struct {
-  casadi_int k, n;
-  double *x, *contact;
-  const double *command, *windows, *p, *cp;
-  double *F, *M, *info;
-  double* commands; /* (n, 20) the command of every sample taken, or NULL: not recorded */
-  const double** arg;
-  double** res;
-  casadi_int* iw;
-  double* w;
-} sample_rows_t;
+int physics_sample(void* self, const double* x, const double* contact, const double* command,
+                   const double* windows, const double* p, const double* cp, double* x_next,
+                   double* contact_next, double* F, double* M, double* info) {
+  const physics_work_t* s = (const physics_work_t*)self;
+  const double** arg = s->arg;
+  double** res = s->res;
+  arg[0] = x;
+  arg[1] = contact;
+  arg[2] = command;
+  arg[3] = windows;
+  arg[4] = p;
+  arg[5] = cp;
+  res[0] = x_next;
+  res[1] = contact_next;
+  res[2] = F;
+  res[3] = M;
+  res[4] = info;
+  return sample(arg, res, s->iw, s->w, 0);
+}
 
+/* One robot, in place in a run's arrays: sample k = r->k by r's dynamics reads rows k of x (n + 1,
+   N_STATE) and contact (n + 1, N_CONTACT), writes their rows k + 1 and rows k of F, M (n, 4) and
+   info (n, N_INFO), then advances r->k (and, if r->commands, copies the command into its row k).
+   The sample index lives here, not in an argument: each argument ctypes converts costs about as
+   much as the rest of a sample's Python bookkeeping.
+   Returns 0; 2 if the new state has a non-finite entry (the sample is still counted); 1 if the
+   dynamics failed, 3 if k is outside [0, n) (neither counted). */
 int sample_next(sample_rows_t* r) {
   const casadi_int k = r->k;
   if (k < 0 || k >= r->n) return 3;
-  const double** arg = r->arg;
-  double** res = r->res;
-  arg[0] = r->x + N_STATE * k;
-  arg[1] = r->contact + N_CONTACT * k;
-  arg[2] = r->command;
-  arg[3] = r->windows;
-  arg[4] = r->p;
-  arg[5] = r->cp;
-  res[0] = r->x + N_STATE * (k + 1);
-  res[1] = r->contact + N_CONTACT * (k + 1);
-  res[2] = r->F + N_FORCES * k;
-  res[3] = r->M + N_JOINTS * k;
-  res[4] = r->info + N_INFO * k;
-  if (sample(arg, res, r->iw, r->w, 0)) return 1;
+  double* x_next = r->x + N_STATE * (k + 1);
+  if (r->dynamics(r->dynamics_state, r->x + N_STATE * k, r->contact + N_CONTACT * k, r->command, r->windows, r->p,
+                  r->cp, x_next, r->contact + N_CONTACT * (k + 1), r->F + N_FORCES * k, r->M + N_JOINTS * k,
+                  r->info + N_INFO * k))
+    return 1;
   if (r->commands) memcpy(r->commands + N_COMMAND * k, r->command, sizeof(double) * N_COMMAND);
   r->k = k + 1;
   for (int i = 0; i < N_STATE; ++i)
-    if (!isfinite(res[0][i])) return 2;
+    if (!isfinite(x_next[i])) return 2;
   return 0;
 }
 
-/* A controller compiled to C: writes the command (20,) for time t and the state (q, qd); returns 0,
-   or nonzero when it has no valid command (the loop stops before the sample). */
-typedef int (*control_fn)(void* state, double t, const double* q, const double* qd, double* command);
-
-/* simulate's loop for one robot and a compiled controller (`SampleLoop`): per sample k, the
-   controller at t = k sample_dt on row k, `sample_next`, the stop conditions of _Stopper.check in
-   its order, and the terrain windows of the tips' new positions, until rows->k == k_end or a stop. */
-typedef struct {
-  sample_rows_t* rows;
-  control_fn control;
-  void* control_state;
-  double* command;        /* rows->command, written */
-  double* windows;        /* rows->windows, written */
-  const double* terrain;  /* (n_points, 2) */
-  casadi_int n_points;
-  casadi_int iL, iR;      /* the starts of the windows in `windows` (Terrain.window_start) */
-  casadi_int k_end;
-  double sample_dt, min_height, max_penetration, max_tilt;
-} sample_loop_t;
+/* simulate's loop for one robot and a compiled controller (`SampleLoop`, a sample_loop_t): per
+   sample k, the controller at t = k sample_dt on row k, `sample_next`, the stop conditions of
+   _Stopper.check in its order, and the terrain windows of the tips' new positions, until
+   rows->k == k_end or a stop. */
 
 /* Terrain.window_start */
 static casadi_int window_start(const sample_loop_t* L, double x) {
