@@ -59,6 +59,10 @@ nav:
           - bipedsym.learn.networks: api/bipedsym.learn.networks.md
           - bipedsym.learn.mlp_kernel: api/bipedsym.learn.mlp_kernel.md
           - bipedsym.learn.surrogate: api/bipedsym.learn.surrogate.md
+          - bipedsym.learn.features: api/bipedsym.learn.features.md
+          - bipedsym.learn.fused: api/bipedsym.learn.fused.md
+          - bipedsym.learn.training: api/bipedsym.learn.training.md
+          - bipedsym.learn.folders: api/bipedsym.learn.folders.md
           - bipedsym.learn.state_model: api/bipedsym.learn.state_model.md
           - bipedsym.learn.rollout_model: api/bipedsym.learn.rollout_model.md
           - bipedsym.learn.rollout_kernel: api/bipedsym.learn.rollout_kernel.md

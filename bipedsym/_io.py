@@ -264,16 +264,17 @@ class SwapFailed(OSError):
 
 
 @contextlib.contextmanager
-def _locked(folder: Path, *, shared: bool = False) -> Iterator[None]:
-    """An advisory lock on a folder (POSIX flock on the folder itself, no lock file): exclusive for
-    moving a result set in, shared for reading one."""
+def locked(folder: str | Path, *, shared: bool = False) -> Iterator[None]:
+    """An advisory lock on a folder, held for the block: POSIX flock on the folder itself, no lock
+    file. Exclusive for a writer (moving a result set in, updating a sweep's summary), shared for
+    reading one (`reading`). The project's one lock."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
         yield
         return
     try:
-        fd = os.open(folder, os.O_RDONLY)
+        fd = os.open(Path(folder), os.O_RDONLY)
     except OSError:  # no such folder (the reader reports what is missing) or not ours to open
         yield
         return
@@ -287,7 +288,7 @@ def _locked(folder: Path, *, shared: bool = False) -> Iterator[None]:
 def reading(folder: str | Path):
     """Hold off `result_set` from moving files into `folder` while the block reads them (a shared
     lock; writers that do not take it, such as a copy by hand, are not held off)."""
-    return _locked(Path(folder), shared=True)
+    return locked(folder, shared=True)
 
 
 def _move_aside(src: Path, dst: Path) -> None:
@@ -349,7 +350,7 @@ def result_set(target: str | Path, names: Iterable[str], *, tag: str = "run") ->
     keep = False
     try:
         yield stage
-        with _locked(target):
+        with locked(target):
             _swap_in(stage, target, names)
         for parent in {(target / n).parent for n in names}:
             _sync_dir(parent)

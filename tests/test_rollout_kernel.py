@@ -24,8 +24,8 @@ import pytest
 
 from bipedsym import Params, load_surrogate
 from bipedsym.learn import rollout_kernel as rk
+from bipedsym.learn.features import stacked
 from bipedsym.learn.rollout_model import MODEL_FOLDERS
-from bipedsym.learn.state_model import _stacked
 from bipedsym.model import foot_jacobian, foot_positions, foot_velocities, standing_state
 from bipedsym.sim.ground import Terrain
 
@@ -69,7 +69,7 @@ def test_each_compiled_step_is_the_numpy_step_of_its_own_state(folder, walk):
         c = _rollout(model, walk, start, "c")
         k = np.arange(start + 1, start + 1 + STEPS)
         if c.shape[1] == 14:
-            S = _stacked(walk).copy()
+            S = stacked(walk).copy()
             S[k, :14] = c  # the rows the compiled rollout predicted, in place of the recorded ones
             q, qd = model.step(model._features(S, k, ground=walk["terrain"]), S[k - 1, :7], S[k - 1, 7:14])
             local = np.concatenate([q, qd], axis=1)

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from bipedsym.learn.evaluation import evaluate_rollout, touchdowns
+from bipedsym.learn.folders import MANIFEST
 from bipedsym.learn.rollout_model import FORMAT, RolloutModel
-from bipedsym.learn.state_model import MANIFEST, StateModel
+from bipedsym.learn.state_model import StateModel
 from bipedsym.pipeline import dataset
 
 
@@ -63,13 +64,13 @@ def test_lm_normal_equations_give_the_rollout_loss_gradient(walk, model):
     included) is half the gradient back-propagation gives, times the residuals' count."""
     import torch
 
+    from bipedsym.learn.features import stacked
     from bipedsym.learn.rollout_model import _JOINT, _TRAINED, LM_ROWS
-    from bipedsym.learn.state_model import _stacked
 
     arrays, _ = model._arrays(walk)
     starts, _, scale = model._starts(walk, arrays)
     starts = starts[:12]
-    S, scale = torch.from_numpy(_stacked(arrays)), torch.from_numpy(scale)
+    S, scale = torch.from_numpy(stacked(arrays)), torch.from_numpy(scale)
     fixed = {k: torch.from_numpy(model.joint_[k]) for k in _JOINT if k not in _TRAINED}
     w = {k: torch.from_numpy(model.joint_[k].copy()).requires_grad_(True) for k in _TRAINED}
     layout, ground, steps = model._layout(), arrays["terrain"], 8

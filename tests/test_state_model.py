@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from bipedsym.learn.evaluation import COORDINATES, evaluate_model
-from bipedsym.learn.state_model import FORMAT, HIDDEN, MANIFEST, OUTPUTS, VARIANTS, WEIGHTS, StateModel, _stacked
+from bipedsym.learn.features import stacked
+from bipedsym.learn.folders import MANIFEST, WEIGHTS
+from bipedsym.learn.state_model import FORMAT, HIDDEN, OUTPUTS, VARIANTS, StateModel
 from bipedsym.model import Params, foot_positions, foot_velocities
 from bipedsym.pipeline import dataset
 from bipedsym.sim.ground import Terrain
@@ -184,7 +186,7 @@ def test_tip_inputs_are_the_tips_height_above_the_ground_and_vertical_velocity(m
     """The "tip" inputs against the generated kinematics and the terrain, on the rough part."""
     data, _ = walk
     k = np.arange(700, 1200)  # 3.5-6 s: the tips over rough ground
-    X = model._features(_stacked(data), k, ground=Terrain(data["terrain"]).points)
+    X = model._features(stacked(data), k, ground=Terrain(data["terrain"]).points)
     tips, vel = foot_positions(data["q"][k - 1], Params()), foot_velocities(data["q"][k - 1], data["qd"][k - 1],
                                                                            Params())
     ground = Terrain(data["terrain"])
@@ -201,14 +203,14 @@ def test_tip_inputs_are_the_tips_height_above_the_ground_and_vertical_velocity(m
 def test_tip_signals_gradient_is_their_derivative(walk):
     """`tip_signals(..., gradient=True)` against central differences: heights by q, velocities by q'
     (exact: linear in q'); the velocities' dJ/dq q' term is left out, so not compared."""
-    from bipedsym.learn.state_model import _foot_jacobian, tip_signals
+    from bipedsym.learn.features import foot_jacobians, tip_signals
 
     data, _ = walk
     ground = Terrain(data["terrain"]).points
     robot = Params().as_array()
     k = np.arange(800, 1200, 37)
     q, qd = data["q"][k], data["qd"][k]
-    values, G = tip_signals(q, qd, _foot_jacobian(q, robot), robot, ground, gradient=True)
+    values, G = tip_signals(q, qd, foot_jacobians(q, robot), robot, ground, gradient=True)
     h = 1e-7
     for j in range(14):
         dq, dqd = np.zeros(7), np.zeros(7)
@@ -216,7 +218,7 @@ def test_tip_signals_gradient_is_their_derivative(walk):
 
         def at(sign, dq=dq, dqd=dqd):
             q2, qd2 = q + sign * dq, qd + sign * dqd
-            return tip_signals(q2, qd2, _foot_jacobian(q2, robot), robot, ground)
+            return tip_signals(q2, qd2, foot_jacobians(q2, robot), robot, ground)
 
         numeric = (at(1) - at(-1)) / (2 * h)
         rows = slice(0, 2) if j < 7 else slice(0, 4)

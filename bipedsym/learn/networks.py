@@ -427,7 +427,7 @@ def fit_restart(job: RestartJob) -> LMResult:
                                                             backend=backend)
     net = MLP(job.x_train.shape[1], h, seed=job.seed, init=st["init"])
     theta0 = torch.cat([p.detach().reshape(-1) for p in net.parameters()])
-    with _single_thread(st["n_threads"]):
+    with single_thread(st["n_threads"]):
         return lm_minimize(normal_equations.residual, theta0, normal_equations=normal_equations,
                            trial_loss=normal_equations.loss,
                            val_residual=None if val is None else val.residual,
@@ -436,7 +436,7 @@ def fit_restart(job: RestartJob) -> LMResult:
 
 
 @contextmanager
-def _single_thread(n_threads: int | None):
+def single_thread(n_threads: int | None):
     if n_threads is None:
         yield
         return

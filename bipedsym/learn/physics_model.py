@@ -40,7 +40,11 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, check_spans, walk_arrays
-from bipedsym.learn.state_model import _SCALER, OUTPUTS, _Fused, _group_name, joint_weights, run_jobs
+from bipedsym.learn.features import group_name
+from bipedsym.learn.folders import SCALER_FIELDS
+from bipedsym.learn.fused import FusedNetwork, joint_weights
+from bipedsym.learn.state_model import OUTPUTS
+from bipedsym.learn.training import run_jobs
 from bipedsym.model import backends
 from bipedsym.model.ops import CasadiOps, NumpyOps
 from bipedsym.model.params import Params
@@ -245,7 +249,7 @@ class PhysicsModel:
             x, _ = RK4.step(CasadiOps, f, x, float(dt) / n_sub)  # the same tableau as integrate's
         q, qd = x[:7], x[7:]
         lag = self.input_lag
-        names = ["q_km1", "qd_km1", _group_name("M", lag), _group_name("F", lag)]
+        names = ["q_km1", "qd_km1", group_name("M", lag), group_name("F", lag)]
         return ca.Function("physics_model_step", [q0, v0, M, F], [q, qd], names, ["q_k", "qd_k"])
 
 
@@ -339,10 +343,10 @@ class GreyBoxModel(PhysicsModel):
             net = {"name": name, "hidden": int(self.hidden), "theta": theta, "val_loss": est.result_.val_loss,
                    "epochs": est.result_.n_epochs, "stop_reason": est.result_.stop_reason}
             for side, sc in (("x", est.x_scaler_), ("y", est.y_scaler_)):
-                for attr in _SCALER:
+                for attr in SCALER_FIELDS:
                     net[f"{side}_{attr}"] = np.asarray(getattr(sc, attr), dtype=float)
             self.nets_.append(net)
-        self._fused = _Fused(joint_weights(self.nets_))
+        self._fused = FusedNetwork(joint_weights(self.nets_))
         self.dt_, self.n_sub_, self.robot_ = dt, n_sub, robot
         self.n_train_rows_ = int(len(k))
         self.fit_time_s_ = time.perf_counter() - t0

@@ -1,6 +1,6 @@
 """Compiled rollouts of the learned models: a whole rollout of a fused network in one C call.
 
-A rollout feeds a one-step model its own predictions (`bipedsym.learn.state_model._StepModel.rollout_state`,
+A rollout feeds a one-step model its own predictions (`bipedsym.learn.state_model.StepModel.rollout_state`,
 `bipedsym.learn.surrogate.Surrogate.free_run`). In NumPy each step is a few array operations on a
 few hundred numbers, each costing more in the interpreter than in arithmetic (~100 us per step of
 the state models' Python loop); here the loop, the inputs, the network and the state update are C.
@@ -16,7 +16,7 @@ Per step k = start+1 .. start+steps, for every start:
    subexpressions once), the ground's height by a binary search of the
    terrain's points handed to the call;
 2. the fused network d = W2 tanh(W1 x + b1) + b2, the normalisation folded into the weights
-   (`bipedsym.learn.state_model._Fused`): W1 stored input-major (I, H), the hidden units' sums
+   (`bipedsym.learn.state_model.FusedNetwork`): W1 stored input-major (I, H), the hidden units' sums
    (up to 128 at once) kept in vector registers through one pass over the inputs, each sum in input
    order; W2 (O, H) row-major, each output's dot product in eight interleaved partial sums added in
    a fixed order;
@@ -236,7 +236,7 @@ class CompiledRollout:
     Parameters
     ----------
     W1, b1, W2, b2 : arrays (H, I), (H,), (O, H), (O,)
-        The network, normalisation folded in (`bipedsym.learn.state_model._Fused`); O <= 16.
+        The network, normalisation folded in (`bipedsym.learn.state_model.FusedNetwork`); O <= 16.
     n_state : int
         Width of the state: the first n_state columns of the stacked rows, fed back.
     mode : {"increment", "direct"}

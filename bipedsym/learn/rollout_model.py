@@ -28,16 +28,8 @@ precision, as J^T J, P^2 per residual), and `lm_iterations` LM steps (Marquardt'
 scaling, each accepted only when it lowers the training loss, computed in double precision; the
 weights of the lowest validation loss kept) follow the Adam run at ~1.3 s each.
 
-Measured on unseen seeds 1-3 (worst seed), the rollout RMSE in % of each angle's range, from the
-starts of state-model seeds 0, 1, 2, 3 (400 Adam iterations, then 5 LM steps): the knees 4.5, 7.2,
-3.9, 5.2 % after Adam alone (the other angles up to 2.9, 5.6, 2.4, 3.5 %); LM on the knees' four
-rows alone 3.2, 4.0, 2.9, 5.2 % (on seed 3 the validation loss rose: Adam's weights kept; the
-others up to 4.4 %); on the seven rows 2.7, 3.3, 2.4, 3.5 % (the others up to 2.6, 3.1, 1.5,
-2.4 %), for 6.0-6.8 s of LM. Fewer steps on the seven rows missed 4 % on some start (3 steps:
-4.3, 4.5, 2.9, 3.5 %; 4: 2.9, 3.8, 2.6, 4.1 %), as did the five angles' q rows alone (3.3, 4.9,
-2.9, 3.6 %) and the knees' four rows after Adam at lr 1.5e-3 (seeds 1, 3: 3.5, 4.3 %). Without the
-tips' inputs (six starts) Adam alone gave 4.0-7.4 %, with 5 LM steps on the knees' rows 3.3-5.1 %;
-weighting the knees 2x in the loss instead, 3.7-4.9 % (four starts).
+Why these rows, steps and learning rates: docs/state-models.md ("How the inputs and sizes were
+chosen", the rollout model).
 
 The tip forces' generalised forces J(q[k-1])^T F[k] and the tips' heights above the ground and
 vertical velocities use the model's own state at k-1 in the rollout. During training J is
@@ -61,18 +53,10 @@ import numpy as np
 
 from bipedsym import __version__
 from bipedsym.learn.evaluation import COORDINATES, describe_inputs, touchdowns
-from bipedsym.learn.state_model import (
-    OUTPUTS,
-    StateModel,
-    _foot_jacobian,
-    _Fused,
-    _stacked,
-    _StepModel,
-    joint_weights,
-    read_folder,
-    tip_signals,
-    write_folder,
-)
+from bipedsym.learn.features import foot_jacobians, stacked, tip_signals
+from bipedsym.learn.folders import read_folder, write_folder
+from bipedsym.learn.fused import FusedNetwork, joint_weights
+from bipedsym.learn.state_model import OUTPUTS, StateModel, StepModel
 
 FORMAT = "bipedsym.RolloutModel/2"  # /2: the tips' inputs, the LM phase
 _JOINT = ("W1", "b1", "W2", "b2", "x_gain", "x_offset", "y_gain", "y_offset")
@@ -97,7 +81,7 @@ START_HIDDEN = {"x0": (6,), "y0": (10,), "alpha": (10,), "beta_L": (10,), "beta_
                 "gamma_R": (10,)}
 
 
-class RolloutModel(_StepModel):
+class RolloutModel(StepModel):
     """The joint model of the state, trained by Adam on the rollout loss, then by LM on seven
     output rows (`LM_ROWS`, module docstring).
 
@@ -208,7 +192,7 @@ class RolloutModel(_StepModel):
         joint = {k: np.array(v, dtype=float) for k, v in joint_weights(init.nets_).items()}
         starts, val_starts, scale = self._starts(data, arrays)
         steps = max(1, int(round(self.horizon_s / self.dt_)))
-        S = torch.from_numpy(_stacked(arrays))
+        S = torch.from_numpy(stacked(arrays))
         fixed = {k: torch.from_numpy(joint[k]) for k in _JOINT if k not in _TRAINED}
         weights = {k: torch.from_numpy(joint[k].copy()).requires_grad_(True) for k in _TRAINED}
         scale_t = torch.from_numpy(scale)
@@ -259,7 +243,7 @@ class RolloutModel(_StepModel):
         self.init_val_loss_ = self.history_["val_loss"][0]
         self.n_starts_ = (len(starts), len(val_starts))
         self.horizon_steps_ = steps
-        self._fused = _Fused(self.joint_)
+        self._fused = FusedNetwork(self.joint_)
         self.fit_time_s_ = time.perf_counter() - t0
         return self
 
@@ -321,7 +305,7 @@ class RolloutModel(_StepModel):
             prev = history[-1]
             J_np = J = None
             if jtf or tip[0]:
-                J_np = _foot_jacobian(prev[:, :7].detach().numpy(), self.robot_)
+                J_np = foot_jacobians(prev[:, :7].detach().numpy(), self.robot_)
                 J = torch.from_numpy(J_np)
             parts = []
             for source, lag, columns in blocks:
@@ -385,7 +369,7 @@ class RolloutModel(_StepModel):
         x = torch.empty(n, len(self.inputs), dtype=S.dtype)
         for i in range(horizon):
             k = idx + 1 + i
-            J_np = _foot_jacobian(state[:, :7].numpy(), self.robot_)
+            J_np = foot_jacobians(state[:, :7].numpy(), self.robot_)
             for p_, c_, l_, st in zip(pos.tolist(), cols.tolist(), lags.tolist(), state_mask.tolist(), strict=True):
                 x[:, p_] = state[:, c_] if st else S[k - l_, c_]
             J = torch.from_numpy(J_np)
@@ -527,7 +511,7 @@ class RolloutModel(_StepModel):
                              f"{model.joint_['W2'].shape}; expected (H, {len(model.inputs)}), ({len(OUTPUTS)}, H)")
         model.dt_, model.robot_ = float(meta["dt"]), np.asarray(meta["robot"], dtype=float)
         model.meta_ = meta
-        model._fused = _Fused(model.joint_)
+        model._fused = FusedNetwork(model.joint_)
         return model
 
 
@@ -539,14 +523,14 @@ MODEL_FOLDERS = ("state_model", "state_model_causal", "rollout_model")
 
 
 def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
-               beside: Callable[[], object] | None = None) -> dict[str, _StepModel]:
+               beside: Callable[[], object] | None = None) -> dict[str, StepModel]:
     """The three models of `MODEL_FOLDERS` trained on `data`: both state models' LM runs in one
     pool of `workers` processes (with the networks of the rollout model's start, `START_HIDDEN`, that differ),
     then the rollout model from that start. `beside`, if
     given, is called when the LM runs are done, just before the rollout model's training, which
     runs on one thread: a caller starts other work there for the CPUs it leaves idle."""
     from bipedsym.learn.networks import job_key
-    from bipedsym.learn.state_model import run_jobs
+    from bipedsym.learn.training import run_jobs
 
     t0 = time.perf_counter()
     state = StateModel("in_interval", seed=seed)
@@ -571,7 +555,7 @@ def fit_models(data, *, workers: int = 1, seed: int = 0, progress=print,
     return {"state_model": state, "state_model_causal": causal, "rollout_model": rollout}
 
 
-def report(models: Mapping[str, _StepModel], data, unseen: Mapping[str, object]) -> dict:
+def report(models: Mapping[str, StepModel], data, unseen: Mapping[str, object]) -> dict:
     """Everything `make train` says about the models: per model its inputs and their causality,
     `evaluate` on the training data set (paper and walking windows: not seen in training, as the
     training rows are 20-60 s) and on each unseen walk (all windows), and on each unseen walk the

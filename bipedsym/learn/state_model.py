@@ -29,76 +29,20 @@ Two input sets (`VARIANTS`), labelled as `bipedsym.learn.evaluation.Input`:
     each joint's PD target, kp and feedforward moment (`COMMAND_INPUTS`; 43 inputs).
 
 The tips: each leg tip's height above the ground beneath it and its vertical velocity at k-1
-(`tip_signals`: the generated foot kinematics and the data's terrain, ``data["terrain"]``), what
-says whether and how hard a tip lands within the interval. The knees' one-step errors lay within
-a few samples of the touch-downs (75-90 % of their squared error); with these inputs (knee
-networks alone, 10 units, three initialisations, unseen seeds 1-3, walking 3-20 s / rough 20-60 s)
-the causal knees rose from 13-14x/10-12x persistence to 13-25x/9-20x (19-25x walking in five of
-six fits), and their error no longer gathers at the touch-downs (33-41 % of it within +-3 samples
-of a contact change, which hold 28 % of the rows). What limited the causal knees then was M[k]:
-given it as well, they reached 44-88x. The PD law runs inside the interval (0.5 ms) on a knee whose
-in-loop damping relaxes its velocity in ~0.7 ms (kd_knee 2 N m s/rad on ~1.4e-3 kg m^2), so
-q[k] depends on the moment the interval applies more than on q'[k-1]; and that moment is the
-command's PD law on the state inside the interval. The command is known before the sample, so
-the causal set takes it (replacing M and F at k-2, which it makes redundant). Measured (one fit
-per network, the causal sizes, unseen seeds 1-3, walking / rough): without the command, with M
-and F at k-2, alpha 28-29x/15-18x, beta_L 35-37x/19-28x, beta_R 38-39x/20-23x, gamma_L
-18-19x/13-17x, gamma_R 23x/14-18x; with the command added (51 inputs) alpha 64-68x/32-39x,
-beta_L 119-123x/50-70x, beta_R 106-112x/45-56x, gamma_L 54-61x/18-23x, gamma_R 59-69x/19-25x;
-with it in place of M and F at k-2 (43 inputs, kept) alpha 68-70x/30-36x, beta_L 113-115x/48-63x,
-beta_R 48x/27-33x, gamma_L 61-70x/34-38x, gamma_R 58-60x/29-33x. The command's PD moment at the
-sample's start and kp in its place did less (knees 31-35x). In-interval, the knees
-rose from 72-92x/44-66x (6 units) to 91-143x/39-83x (10 units; the rough ratio still varies with
-the initialisation).
-
-Why J^T F and not F: a touch-down's force acts on the angles through the leg's geometry, a
-product of F and functions of q that a 10-neuron tanh network approximates poorly over the range
-of impact forces; with the product formed in advance, alpha's walking-window ratio to persistence
-rose from 123-199x to 204-232x and gamma_R's from 63-107x to 91-117x (three initialisations
-each, unseen seed 1). In the causal set the same change made rare rows worse (alpha's rough-part
-ratio fell to 4x), so it keeps F.
+(`bipedsym.learn.features.tip_signals`: the generated foot kinematics and the data's terrain,
+``data["terrain"]``), what says whether and how hard a tip lands within the interval. The
+in-interval set takes the tip forces as generalised forces J^T F (a touch-down's force acts on
+the angles through the leg's geometry, a product a small tanh network approximates poorly); the
+causal set keeps F, and takes the controller's command of sample k, which decides the moment the
+PD law applies inside the interval.
 
 The hidden size of every network is chosen by validation (15 % of the training rows held out,
 at random as MATLAB's dividerand, `split="random"`; "last" holds out the final block) among
-`hidden` (q networks, per coordinate) and `hidden_qd` (q' networks). Training uses the rows whose target lies in
+`hidden` (q networks, per coordinate; default `HIDDEN`) and `hidden_qd` (q' networks), with
+`RESTARTS` initialisations where one is not enough. Training uses the rows whose target lies in
 `train_window` (default 20-60 s: the paper's split, the first 20 s being its test window).
-
-Hidden sizes (`HIDDEN`). A q network's size decides its coordinate's one-step error alone (the
-one-step prediction of q uses the recorded q'), so each coordinate was sized on its own: one LM run
-per size, the ratio to persistence on unseen seeds 1-3 (worst seed; walking 3-20 s / rough 20-60 s)
-and the run's time on one core:
-
-- alpha (in-interval): 10 units 88x/37x (3.5 s), 14: 230x/73x (7.9 s), 16: 230x/81x (19 s),
-  20: 231x/86x (11 s). Other initialisations (seeds 100, 200): 14 units 198x, 215x; 16: 43x, 285x;
-  20: 212x, 185x; the best of three restarts at 16 units 235x and 228x, at 45-48 s. More epochs do
-  not rescue a poor start (16 units, 300 epochs, max_fail 30: 43x -> 54x, 87 s); at 10 units they
-  help (158x/56x) at 23 s. Kept: 14.
-- beta_R (in-interval): 10 units 176x/76x (4.8 s; three restarts or 300 epochs: the same), 14:
-  241x/100x (12 s; seeds 100, 200: 200x, 200x), 16: 175x, 20: 223x/96x (26 s). Kept: 14. beta_L at
-  10 units 210x/97x (14: 178x): kept.
-- the knees (in-interval, before the tip inputs): more units raise the walking ratio and lower
-  the rough one (gamma_R 10: 79x/52x, 12: 86x/32x, 14: 87x/46x, 16: 117x/37x; gamma_L 6: 82x/48x,
-  10: 81x/45x, 12: 95x/40x, 16: 101x/48x). With the tips (three initialisations): gamma_L 6 units
-  79-107x/48-66x, 10: 91-143x/39-83x; gamma_R 6: 100-124x/46-76x, 10: 84-131x/45-74x. Kept: 10
-  for both.
-- alpha (in-interval) with the tips, 14 units: 67x/32x, 230x/69x, 239x/69x over three
-  initialisations; the best of three by validation loss (`RESTARTS`) 245x/83x. 20 units: 82x/32x
-  and 165x/65x (two initialisations).
-- the causal knees, before the tip inputs, stayed at 13-15x walking / 9-10x rough whatever the size
-  (10 or 16 units) or the tip forces' form (J^T F at k-1 and k-2 instead of F, both, or F plus
-  J^T F at k-1); with the tips 13-25x at 10 units, 22-27x at 14 (three restarts, 3x the time), and
-  other additions did not help (q at k-2, M at k-3, the contact flags, the heights extrapolated
-  to k, the share of the interval after a touch-down).
-- elsewhere too the size the validation chose between 6 and 10 units is now the only candidate
-  (x0 6, y0 10, and in the causal set alpha 6, the others 10; causal x0 had picked 10 by 0.5 % of
-  validation loss: 6 now). y0 at 6 units would do (664x/412x, 0.7 s instead of 9 s) but the rollout
-  model's start needs the 10-unit one anyway.
-
-With these the LM phase of `make train` runs 30 networks instead of 42 (28, and the two of the rollout
-model's start, `bipedsym.learn.rollout_model.START_HIDDEN`, that differ): 93 instead of 98 s of one
-core's time, 47 instead of 49 s on the 2 shared cores (measured back to back; whole `fit_models`
-runs of either scatter by ~10 s): the larger alpha and beta_R networks are paid for by the
-candidates dropped.
+docs/state-models.md ("How the inputs and sizes were chosen") gives the measurements behind each
+of these choices.
 
 One API for every model of `make train`:
 
@@ -113,7 +57,7 @@ One API for every model of `make train`:
 ``inputs``
     the `Input` list (names, lags, causality); ``to_casadi()`` the step as a CasADi function.
 
-The fourteen networks are evaluated as one fused step (`joint_weights`, `_Fused`): the input normalisation folded
+The fourteen networks are evaluated as one fused step (`joint_weights`, `FusedNetwork`): the input normalisation folded
 into the first layer, the output's into the second, the networks' hidden layers side by side, so
 a step is two small matrix products (NumPy `step` on one row: ~4 us, the state update folded into
 the second product).
@@ -129,9 +73,7 @@ for the tips' inputs, terrain (m, 2) m, the ground's points (``np.load("data/wal
 
 from __future__ import annotations
 
-import functools
 import io
-import json
 import math
 import time
 import weakref
@@ -141,30 +83,40 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from bipedsym import __version__, _io
+from bipedsym import __version__
 from bipedsym.learn.evaluation import (
     COORDINATES,
-    DATA_SHAPES,
     SIGNALS,
     Input,
     check_span,
     check_spans,
     describe_inputs,
-    has_array,
     walk_arrays,
 )
+from bipedsym.learn.features import (
+    COLUMN,
+    WIDTH,
+    foot_jacobians,
+    group_name,
+    recorded_robot,
+    require_command,
+    robot_vector,
+    stacked,
+    terrain_points,
+    tip_signals,
+)
+from bipedsym.learn.folders import MANIFEST, SCALER_FIELDS, WEIGHTS, read_folder, write_folder
+from bipedsym.learn.fused import FusedNetwork, joint_weights
+from bipedsym.learn.training import run_jobs
 from bipedsym.sim.vector_field import N_COMMAND
 
 if TYPE_CHECKING:
-    from bipedsym.learn.lm import LMResult
+    pass
 
 ANGLES = COORDINATES[2:]
 #: Output networks, in the order of the fused step's outputs: the q increments, then the q' ones.
 OUTPUTS = tuple(f"q.{c}" for c in COORDINATES) + tuple(f"qd.{c}" for c in COORDINATES)
 _STATE = ("q", "qd")
-_SIGNAL_ORDER = ("q", "qd", "M", "F")
-_OFFSET = {"q": 0, "qd": 7, "M": 14, "F": 18, "command": 22}  # column of each signal in the stacked data
-_WIDTH = _OFFSET["command"]  # the stacked data's columns without the command (with it, N_COMMAND more)
 
 
 def _inputs(spec: Sequence[tuple[str, Sequence[str], int]]) -> tuple[Input, ...]:
@@ -209,7 +161,8 @@ VARIANTS: dict[str, tuple[Input, ...]] = {
 }
 #: Candidate hidden sizes of the q networks by variant and coordinate (`StateModel`'s default): the
 #: larger networks only where the one-step targets needed them, one candidate where the validation's
-#: choice between 6 and 10 was always the same (module docstring, "Hidden sizes").
+#: choice between 6 and 10 was always the same (docs/state-models.md, "How the inputs and sizes were
+#: chosen").
 HIDDEN: dict[str, dict[str, tuple[int, ...]]] = {
     "in_interval": {"x0": (6,), "y0": (10,), "alpha": (14,), "beta_L": (10,), "beta_R": (14,),
                     "gamma_L": (10,), "gamma_R": (10,)},
@@ -218,16 +171,13 @@ HIDDEN: dict[str, dict[str, tuple[int, ...]]] = {
 }
 #: Initialisations of the q networks by variant and coordinate (`StateModel`'s default; the others
 #: take `n_restarts`, 1): alpha's 14-unit in-interval network lands far from its best in one
-#: initialisation of three (module docstring, "Hidden sizes"), and the validation loss picks it out.
+#: initialisation of three (docs/state-models.md, "How the inputs and sizes were chosen"), and the
+#: validation loss picks it out.
 RESTARTS: dict[str, dict[str, int]] = {"in_interval": {"alpha": 3}, "causal": {}}
 FORMAT = "bipedsym.StateModel/2"  # /2: the tips' inputs (/1 folders, without them, are refused)
-MANIFEST = "state_model.json"
-WEIGHTS = "networks.npz"
-_SCALER = ("xmin_", "xmax_", "gain_", "offset_")
-_ONE = np.ones(1)
-#: The compiled rollout of each fused network (`_StepModel._compiled_rollout`), kept beside the model,
+#: The compiled rollout of each fused network (`StepModel._compiled_rollout`), kept beside the model,
 #: which stays picklable: (dt and robot it was built for, kernel).
-_KERNELS: weakref.WeakKeyDictionary[_Fused, tuple[tuple, Any]] = weakref.WeakKeyDictionary()
+_KERNELS: weakref.WeakKeyDictionary[FusedNetwork, tuple[tuple, Any]] = weakref.WeakKeyDictionary()
 
 
 class _Layout(NamedTuple):
@@ -242,165 +192,14 @@ class _Layout(NamedTuple):
     tip: tuple[list, list]
 
 
-def tip_signals(q: np.ndarray, qd: np.ndarray, J: np.ndarray, robot: np.ndarray, ground: np.ndarray, *,
-                gradient: bool = False):
-    """The leg tips' [h_L, h_R, yd_L, yd_R], (n, 4): heights above the ground beneath them, m (the
-    tip's y less the terrain's height at its x), and vertical velocities, m/s (rows y_L, y_R of
-    J q'), of the states q, qd (n, 7), J (n, 4, 7) the tips' Jacobian at q, `robot` (13,) the
-    parameters (`bipedsym.model.params.Params.as_array`), `ground` the terrain's points (m, 2)
-    (`terrain_points`). The compiled rollout computes the same (`bipedsym.learn.rollout_kernel`).
-
-    With `gradient`, also their derivatives by (q, q'), (n, 4, 14): the heights' by q exactly,
-    J_y - slope J_x (the ground's slope under the tip; within a segment), the velocities' by q'
-    exactly, J_y, and the velocities' by q, the term dJ/dq q', left out (zero); what the rollout
-    model's training back-propagates through."""
-    from bipedsym.model import backends
-    from bipedsym.sim.ground import line_height
-
-    P = backends.numpy_function("foot_positions")(q, robot)  # (n, 4): x_L, y_L, x_R, y_R
-    x = P[:, [0, 2]]
-    i = np.clip(np.searchsorted(ground[:, 0], x, side="right") - 1, 0, len(ground) - 2)
-    x0, y0, x1, y1 = ground[i, 0], ground[i, 1], ground[i + 1, 0], ground[i + 1, 1]
-    out = np.empty((len(q), 4))
-    out[:, :2] = P[:, [1, 3]] - line_height(x, x0, y0, x1, y1)
-    out[:, 2:] = np.einsum("nij,nj->ni", J[:, [1, 3], :], qd)
-    if not gradient:
-        return out
-    slope = (y1 - y0) / (x1 - x0)  # (n, 2)
-    G = np.zeros((len(q), 4, 14))
-    G[:, :2, :7] = J[:, [1, 3], :] - slope[:, :, None] * J[:, [0, 2], :]
-    G[:, 2:, 7:] = J[:, [1, 3], :]
-    return out, G
-
-
-def raw_terrain(data):
-    """A data set's terrain as stored, unchecked: ``data["terrain"]`` or ``data.terrain``, else None."""
-    if hasattr(data, "keys") and "terrain" in data.keys():
-        return data["terrain"]
-    return getattr(data, "terrain", None)
-
-
-def terrain_points(data, who: str = "this model") -> np.ndarray:
-    """The terrain's points (m, 2), m, of a data set: ``data["terrain"]`` or ``data.terrain``
-    (points, or a `bipedsym.sim.ground.Terrain`), as the polyline `bipedsym.sim.ground.Terrain`
-    makes of them (validated: finite, x strictly increasing). Raises ValueError when absent."""
-    from bipedsym.sim.ground import Terrain
-
-    raw = raw_terrain(data)
-    if raw is None:
-        have = sorted(data.keys()) if hasattr(data, "keys") else type(data).__name__
-        raise ValueError(f"data has no terrain (has {have}): {who} takes the leg tips' heights above the ground "
-                         f"as inputs, so it needs the ground's points, data['terrain'] (m, 2), as a walking data "
-                         f"set stores them (np.load('data/walk.npz')); for a simulated run pass "
-                         f"dict(t=run.t, q=run.q, qd=run.qd, M=run.M, F=run.F, terrain=terrain.points)")
-    if isinstance(raw, Terrain):
-        return raw.points
-    try:
-        return Terrain(raw).points
-    except ValueError as exc:
-        raise ValueError(f"data['terrain']: {exc}") from None
-
-
-def _stacked(arrays: Mapping[str, np.ndarray], rows: slice = slice(None)) -> np.ndarray:
-    """[q, qd, M, F] side by side, (N, 22), and the command after them where `arrays` has it
-    (N, 22 + N_COMMAND); `rows` of each."""
-    return np.concatenate([arrays[s][rows] for s in (*_SIGNAL_ORDER, "command") if s in arrays], axis=1)
-
-
-def require_command(data, who: str = "this model") -> None:
-    """Raise ValueError, naming where it comes from, when a data set lacks its commands (N, 20),
-    ``data["command"]`` (`bipedsym.sim.run.Trajectory.command`); `walk_arrays` checks them."""
-    if not has_array(data, "command"):
-        have = sorted(data.keys()) if hasattr(data, "keys") else \
-            sorted(a for a in (*DATA_SHAPES, "terrain") if has_array(data, a))
-        raise ValueError(f"data has no command (has arrays {have}): {who} takes the controller's command of each "
-                         f"sample as inputs, data['command'] (N, {N_COMMAND}), as `bipedsym dataset` records it (a "
-                         f"data set written before data sets recorded it lacks it: re-make it, `make dataset` for "
-                         f"data/walk.npz); for a simulated run pass dict(..., command=run.command)")
-
-
-def joint_weights(nets: Sequence[dict]) -> dict[str, np.ndarray]:
-    """The output networks as one network on normalised values, side by side.
-
-    All networks are fitted on the same inputs, so they share one input normaliser
-    x_n = (x - o) g - 1 (MapMinMax); their hidden layers are stacked (sum of the hidden sizes rows)
-    and the output layer is block-diagonal: y_n = W2 tanh(W1 x_n + b1) + b2, (14,), with each
-    output's own de-normalisation y = (y_n + 1) / g_y + o_y. The joint rollout model starts from
-    this and lets every weight move.
-    """
-    x_gain, x_offset = nets[0]["x_gain_"], nets[0]["x_offset_"]
-    for net in nets[1:]:
-        if not (np.array_equal(net["x_gain_"], x_gain) and np.array_equal(net["x_offset_"], x_offset)):
-            raise ValueError(f"network {net['name']} has its own input normaliser; the networks must share one")
-    n_in = x_gain.size
-    w1s, b1s, w2s, b2 = [], [], [], []
-    for net in nets:
-        h, theta = int(net["hidden"]), net["theta"]
-        w1s.append(theta[:h * n_in].reshape(h, n_in))
-        b1s.append(theta[h * n_in:h * n_in + h])
-        w2s.append(theta[h * n_in + h:h * n_in + 2 * h])
-        b2.append(float(theta[-1]))
-    W2 = np.zeros((len(nets), sum(w.size for w in w2s)))
-    at = 0
-    for n, w2 in enumerate(w2s):
-        W2[n, at:at + w2.size] = w2
-        at += w2.size
-    return {"W1": np.concatenate(w1s), "b1": np.concatenate(b1s), "W2": W2, "b2": np.array(b2),
-            "x_gain": np.array(x_gain, dtype=float), "x_offset": np.array(x_offset, dtype=float),
-            "y_gain": np.array([float(net["y_gain_"][0]) for net in nets]),
-            "y_offset": np.array([float(net["y_offset_"][0]) for net in nets])}
-
-
-class _Fused:
-    """A joint network (`joint_weights`) as one step on raw values, d = W2 tanh(W1 x + b1) + b2,
-    normalisation folded in: W1' = W1 diag(g), b1' = b1 + W1 (-1 - g o), W2' = diag(1 / g_y) W2,
-    b2' = (b2 + 1) / g_y + o_y (MapMinMax's ymin is -1)."""
-
-    def __init__(self, joint: Mapping[str, np.ndarray]):
-        W1, g, o = joint["W1"], joint["x_gain"], joint["x_offset"]
-        self.W1 = W1 * g
-        self.b1 = joint["b1"] + W1 @ (-1.0 - g * o)
-        self.W2 = joint["W2"] / joint["y_gain"][:, None]
-        self.b2 = (joint["b2"] + 1.0) / joint["y_gain"] + joint["y_offset"]
-        self.W1T, self.W2T = self.W1.T.copy(), self.W2.T.copy()
-        self._one: tuple[float, np.ndarray] | None = None  # (dt, the one-row step's second layer)
-
-    def __call__(self, X: np.ndarray) -> np.ndarray:
-        """Increments (n, 14) of inputs X (n, F)."""
-        return np.tanh(X @ self.W1T + self.b1) @ self.W2T + self.b2
-
-    def state_step(self, X: np.ndarray, q_prev: np.ndarray, qd_prev: np.ndarray, dt: float
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """q[k], q'[k] (n, 7) = q_prev + dt qd_prev + d[:, :7], qd_prev + d[:, 7:] of the increments d.
-
-        One row (n = 1, a rollout's step) costs the interpreter's overhead per array operation, not
-        arithmetic: there the state update is folded into the second layer, one product of
-        [tanh(W1 x + b1), q_prev, qd_prev, 1] (H + 15) with [[W2^T], [I, 0], [dt I, I], [b2]]: five
-        NumPy calls in all, ~4 us (its sums in BLAS's order, so its last bits may differ from the
-        batched rows')."""
-        if len(X) != 1:
-            d = self(X)
-            return q_prev + dt * qd_prev + d[:, :7], qd_prev + d[:, 7:]
-        one = self._one
-        if one is None or one[0] != dt:
-            eye = np.eye(7)
-            aug = np.vstack([self.W2T, np.hstack([eye, 0 * eye]), np.hstack([dt * eye, eye]), self.b2[None]])
-            one = self._one = (dt, aug)
-        z = np.dot(X[0], self.W1T)
-        z += self.b1
-        np.tanh(z, out=z)
-        out = np.dot(np.concatenate((z, q_prev[0], qd_prev[0], _ONE)), one[1])
-        return out[None, :7], out[None, 7:]
-
-
-class _StepModel:
+class StepModel:
     """What every state model shares: inputs, the fused step, predict, rollout, to_casadi.
     A subclass sets `variant`, and when fitted `dt_` (s), `robot_` (13,) and `_fused`."""
 
     variant: str
     dt_: float
     robot_: np.ndarray
-    _fused: _Fused
+    _fused: FusedNetwork
     meta_: dict  # the manifest, when loaded
 
     # -- inputs -------------------------------------------------------------------------------------
@@ -417,7 +216,7 @@ class _StepModel:
 
     def _layout(self) -> _Layout:
         """Where each input comes from (`_Layout`)."""
-        plain = [(n, _OFFSET[i.signal] + i.index, i.lag) for n, i in enumerate(self.inputs)
+        plain = [(n, COLUMN[i.signal] + i.index, i.lag) for n, i in enumerate(self.inputs)
                  if i.signal not in ("JtF", "tip")]
         pos, cols, lags = (np.array(v, dtype=int) for v in zip(*plain, strict=True))
         jtf: dict[int, tuple[list, list]] = {}
@@ -452,7 +251,7 @@ class _StepModel:
         X = np.empty((len(k), len(self.inputs)))
         X[:, pos] = S[k[:, None] - lags[None, :], cols[None, :]]
         if jtf or tip[0]:
-            J = _foot_jacobian(S[k - 1, 0:7], self.robot_)  # (n, 4, 7) at q[k-1]
+            J = foot_jacobians(S[k - 1, 0:7], self.robot_)  # (n, 4, 7) at q[k-1]
             for lag, (where, coords) in jtf.items():
                 X[:, where] = np.einsum("nij,ni->nj", J[:, :, coords], S[k - lag, 18:22])
             if tip[0]:
@@ -465,7 +264,7 @@ class _StepModel:
         """Inputs X (n, F) of the target rows k (default: every row from `max_lag` on) and the
         increments Y (n, 14) the networks learn: q[k] - q[k-1] - dt q'[k-1], q'[k] - q'[k-1]."""
         arrays, dt = self._arrays(data, check_dt=hasattr(self, "dt_"))
-        S = _stacked(arrays)
+        S = stacked(arrays)
         k = np.arange(self.max_lag, len(S)) if rows is None else np.asarray(rows)
         X = self._features(S, k, ground=arrays.get("terrain"))
         q, qd = arrays["q"], arrays["qd"]
@@ -502,14 +301,14 @@ class _StepModel:
     def _same_robot(self, data) -> None:
         meta = getattr(data, "meta", None)
         recorded = meta.get("params") if isinstance(meta, Mapping) else None
-        if recorded and not np.allclose(_recorded_robot(recorded), self.robot_, rtol=1e-12, atol=0):
+        if recorded and not np.allclose(recorded_robot(recorded), self.robot_, rtol=1e-12, atol=0):
             raise ValueError(f"data records a robot {recorded} other than the one the model was trained for "
                              f"({self.robot_.tolist()}); the tip-force inputs J^T F depend on it")
 
     def step(self, X, q_prev, qd_prev) -> tuple[np.ndarray, np.ndarray]:
         """One fused step for rows of inputs X (n, F) and the state at k-1, q_prev, qd_prev (n, 7):
         returns q[k], q'[k] (n, 7). Inputs are not checked (the inner step of `predict`/`rollout`);
-        one fused evaluation (`_Fused.state_step`)."""
+        one fused evaluation (`FusedNetwork.state_step`)."""
         return self._fused.state_step(X, q_prev, qd_prev, self.dt_)
 
     def predict_state(self, data) -> np.ndarray:
@@ -518,7 +317,7 @@ class _StepModel:
         arrays, _ = self._arrays(data)
         self._same_robot(data)
         k = np.arange(self.max_lag, len(arrays["t"]))
-        X = self._features(_stacked(arrays), k, ground=arrays.get("terrain"))
+        X = self._features(stacked(arrays), k, ground=arrays.get("terrain"))
         out = np.full((len(arrays["t"]), 14), np.nan)
         q, qd = self.step(X, arrays["q"][k - 1], arrays["qd"][k - 1])
         out[k, :7], out[k, 7:] = q, qd
@@ -552,7 +351,7 @@ class _StepModel:
         if not starts:
             return np.empty((0, steps, 14))
         lo, hi = min(starts) + 1 - self.max_lag, max(starts) + steps + 1  # the rows the rollouts read
-        S = _stacked(arrays, slice(lo, hi))
+        S = stacked(arrays, slice(lo, hi))
         ground = arrays.get("terrain")
         if compiled:
             return self._compiled_rollout().run(S, [start - lo for start in starts], steps, ground)
@@ -586,8 +385,8 @@ class _StepModel:
             coords = [c for lag in jtf for c in jtf[lag][1]]
             jlags = [lag for lag in jtf for _ in jtf[lag][0]]
             kernel = CompiledRollout(f.W1, f.b1, f.W2, f.b2, n_state=14, mode="increment", plain=(pos, cols, lags),
-                                     width=_WIDTH + self.needs_command * N_COMMAND,
-                                     jtf=(where, coords, jlags), tip=tip, f_col=_OFFSET["F"],
+                                     width=WIDTH + self.needs_command * N_COMMAND,
+                                     jtf=(where, coords, jlags), tip=tip, f_col=COLUMN["F"],
                                      robot=self.robot_, dt=self.dt_)
             cached = _KERNELS[f] = (key, kernel)
         return cached[1]
@@ -633,7 +432,7 @@ class _StepModel:
                 groups.append((i.signal, i.lag))
         groups = [("F" if s == "JtF" else "ground" if s == "tip" else s, lag) for s, lag in groups]
         groups = [g for g in dict.fromkeys(groups) if not (g[0] == "ground" and points is not None)]
-        syms = {g: ca.SX.sym(_group_name(*g), 2 if g[0] == "ground" else len(SIGNALS[g[0]])) for g in groups}
+        syms = {g: ca.SX.sym(group_name(*g), 2 if g[0] == "ground" else len(SIGNALS[g[0]])) for g in groups}
         J = tips = None
         if any(i.signal in ("JtF", "tip") for i in self.inputs):
             from bipedsym.model import backends
@@ -663,10 +462,10 @@ class _StepModel:
         q_prev, qd_prev = syms[("q", 1)], syms[("qd", 1)]
         q = q_prev + self.dt_ * qd_prev + d[:7]
         qd = qd_prev + d[7:]
-        return ca.Function("state_model_step", [syms[g] for g in groups], [q, qd], [_group_name(*g) for g in groups],
+        return ca.Function("state_model_step", [syms[g] for g in groups], [q, qd], [group_name(*g) for g in groups],
                            ["q_k", "qd_k"])
 
-class StateModel(_StepModel):
+class StateModel(StepModel):
     """Per-coordinate LM networks for the state (q, q') of the biped, one step ahead.
 
     Parameters
@@ -787,7 +586,7 @@ class StateModel(_StepModel):
 
         self._check_hyper()
         self._t0 = time.perf_counter()
-        self.robot_ = _robot(data, params)
+        self.robot_ = robot_vector(data, params)
         arrays, self.dt_ = self._arrays(data, check_dt=False)
         X, Y = self.regressors(data)
         k = np.arange(self.max_lag, len(arrays["t"]))
@@ -834,12 +633,12 @@ class StateModel(_StepModel):
                    "val_loss": {str(c[0]): c[1] for c in best[name]},
                    "epochs": est.result_.n_epochs, "stop_reason": est.result_.stop_reason}
             for side, sc in (("x", est.x_scaler_), ("y", est.y_scaler_)):
-                for attr in _SCALER:
+                for attr in SCALER_FIELDS:
                     net[f"{side}_{attr}"] = np.asarray(getattr(sc, attr), dtype=float)
             self.nets_.append(net)
         del self._candidates
         self.fit_time_s_ = time.perf_counter() - getattr(self, "_t0", time.perf_counter())
-        self._fused = _Fused(joint_weights(self.nets_))
+        self._fused = FusedNetwork(joint_weights(self.nets_))
         return self
 
     def fit(self, data, *, workers: int = 1, params=None) -> StateModel:
@@ -888,7 +687,7 @@ class StateModel(_StepModel):
             nets = []
             for info in meta["networks"]:
                 net = dict(info)
-                for key in ["theta"] + [f"{s}_{a}" for s in "xy" for a in _SCALER]:
+                for key in ["theta"] + [f"{s}_{a}" for s in "xy" for a in SCALER_FIELDS]:
                     net[key] = f[f"{info['name']}/{key}"]
                 if net["theta"].size != (len(model.inputs) + 2) * int(net["hidden"]) + 1:
                     raise ValueError(f"{wpath}: network {info['name']} has {net['theta'].size} weights, not those of "
@@ -900,106 +699,7 @@ class StateModel(_StepModel):
         model.robot_ = np.asarray(meta["robot"], dtype=float)
         model.fit_time_s_, model.n_train_rows_ = meta.get("fit_time_s"), meta.get("n_train_rows")
         model.meta_ = meta
-        model._fused = _Fused(joint_weights(nets))
+        model._fused = FusedNetwork(joint_weights(nets))
         return model
 
 
-def write_folder(folder, arrays: Mapping[str, np.ndarray], manifest: Mapping) -> Path:
-    """networks.npz and state_model.json into `folder`, the json recording the npz's SHA-256,
-    written as a pair (`bipedsym._io.write_files`: both to temporaries, then renamed, json last)."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    weights = _io.npz_bytes(**arrays)
-    manifest = {**manifest, "files": {WEIGHTS: _io.sha256(weights)}}
-    _io.write_files({folder / WEIGHTS: weights, folder / MANIFEST: _io.json_bytes(_io.json_safe(manifest))})
-    return folder
-
-
-def read_folder(folder, fmt: str, what: str) -> tuple[dict, bytes]:
-    """The manifest and the weights' bytes of a model folder written by `write_folder`, checked:
-    the manifest exists, is JSON of format `fmt`, and the weights are the ones it lists."""
-    folder = Path(folder)
-    path = folder / MANIFEST
-    if not path.exists():
-        raise FileNotFoundError(f"no {what} at {str(folder)!r} (missing {MANIFEST}); run `make train`")
-    try:
-        meta = json.loads(path.read_bytes())
-    except ValueError as exc:
-        raise ValueError(f"{path} is not valid JSON ({exc}); run `make train` again") from None
-    found = meta.get("format") if isinstance(meta, dict) else None
-    if isinstance(found, str) and found.split("/")[0] == fmt.split("/")[0] and found != fmt:
-        raise ValueError(f"{path} is a {what} of format {found!r}, written by another version of bipedsym (this "
-                         f"one reads {fmt!r}; /2 added the leg tips' inputs); retrain it with `make train`")
-    if found != fmt:
-        raise ValueError(f"{path} is not a saved {what} (format {found!r}, expected {fmt!r})")
-    wpath = folder / WEIGHTS
-    if not wpath.exists():
-        raise ValueError(f"{wpath} is missing: the {what} folder is incomplete; run `make train` again")
-    raw = wpath.read_bytes()
-    if _io.sha256(raw) != meta.get("files", {}).get(WEIGHTS):
-        raise ValueError(f"{wpath} does not match {path} (its SHA-256 differs from the recorded one): written by "
-                         f"another run or changed; run `make train` again")
-    return meta, raw
-
-
-def _robot(data, params=None) -> np.ndarray:
-    """The robot's parameter vector (13,): `params`, else the data's recorded one, else `Params()`."""
-    from bipedsym.model.params import Params
-
-    if params is None:
-        meta = getattr(data, "meta", None)
-        if meta is None and hasattr(data, "keys") and "meta" in data.keys():
-            meta = data["meta"]
-        recorded = meta.get("params") if isinstance(meta, Mapping) else None
-        params = Params(**recorded) if recorded else Params()
-    return params.as_array() if isinstance(params, Params) else np.asarray(params, dtype=float)
-
-
-def _recorded_robot(recorded: Mapping) -> np.ndarray:
-    """`Params(**recorded).as_array()`, remembered for the last few records (a rollout checks the
-    data's robot on every call, and building `Params` validates every field: ~0.2 ms)."""
-    try:
-        key = tuple(sorted((str(k), float(v)) for k, v in recorded.items()))
-    except (TypeError, ValueError):
-        key = None
-    if key is None:
-        return _robot(None, _params(recorded))
-    return _robot_of(key).copy()
-
-
-@functools.lru_cache(maxsize=8)
-def _robot_of(key: tuple) -> np.ndarray:
-    return _robot(None, _params(dict(key)))
-
-
-def _params(recorded: Mapping):
-    from bipedsym.model.params import Params
-
-    return Params(**recorded)
-
-
-def _foot_jacobian(q: np.ndarray, robot: np.ndarray) -> np.ndarray:
-    from bipedsym.model import backends
-
-    return backends.numpy_function("foot_jacobian")(q, robot)
-
-
-def _group_name(signal: str, lag: int) -> str:
-    return f"{signal}_k" if lag == 0 else f"{signal}_km{lag}"
-
-
-def run_jobs(jobs: list, workers: int = 1) -> list:
-    """`fit_restart` of each job, in order; over `workers` processes when workers > 1, the largest
-    networks first (they take longest)."""
-    from bipedsym.learn.networks import fit_restart
-
-    if workers <= 1 or len(jobs) <= 1:
-        return [fit_restart(job) for job in jobs]
-    from concurrent.futures import ProcessPoolExecutor
-
-    order = sorted(range(len(jobs)), key=lambda r: -int(jobs[r].settings["n_hidden"]))
-    results: list[LMResult | None] = [None] * len(jobs)
-    with ProcessPoolExecutor(max_workers=int(workers)) as pool:
-        for r, res in zip(order, pool.map(fit_restart, [jobs[r] for r in order]), strict=True):
-            results[r] = res
-    return results

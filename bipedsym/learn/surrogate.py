@@ -346,7 +346,7 @@ def load_surrogate(path: str | Path):
         return _load_model_folder(manifest)
     for _ in range(3):
         with _io.reading(path.parent):  # `make train` moving a new set in waits for this read
-            surrogate = _load_surrogate_once(path)
+            surrogate = load_surrogate_once(path)
         if surrogate is not None:
             return surrogate
     raise ValueError(f"{path / 'surrogate.json'} kept changing while the networks were read (something other "
@@ -372,7 +372,7 @@ def _load_model_folder(manifest: Path):
                      f"folder")
 
 
-def _load_surrogate_once(path: Path) -> Surrogate | None:
+def load_surrogate_once(path: Path) -> Surrogate | None:
     """The surrogate under path, or None when surrogate.json changed while the networks were read."""
     manifest = path / "surrogate.json"
 

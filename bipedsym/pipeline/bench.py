@@ -336,7 +336,7 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
     `bench_compiled` calls it). Each figure is the best of max(3 repeats, 5) rounds, every round
     timing everything once, so that a busy spell of the machine does not tilt the ratios."""
     from bipedsym.learn import rollout_kernel
-    from bipedsym.learn.state_model import _stacked
+    from bipedsym.learn.features import stacked
     from bipedsym.learn.surrogate import load_surrogate
 
     walk, source = _walk_arrays(p, data_path)
@@ -359,7 +359,7 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
         kernel = model._compiled_rollout()
         if hasattr(model, "_fused"):  # a state model: inputs (1, F) and the state at k0 - 1
             arrays, _ = model._arrays(walk)  # the rows it reads (with the commands where it takes them)
-            S, ground = _stacked(arrays), arrays.get("terrain")
+            S, ground = stacked(arrays), arrays.get("terrain")
             step = partial(model.step, model._features(S, np.array([k0]), ground=ground), q[k0 - 1:k0],
                            arr("qd")[k0 - 1:k0])
             # the NumPy loop itself (rollout's data checks left out): it rewrites only rows after k0

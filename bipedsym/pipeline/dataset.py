@@ -15,7 +15,7 @@ included, is walked and written again, and the stale file of a seed whose new wa
 removed, so the folder never holds a walk of other settings under a seed of the sweep. Each
 summary row says what happened to the file (``file``: new, skipped, rewritten, removed, none) and
 why (``reason``). `write_summary` merges the rows into the folder's
-``summary.json`` under a lock (``.summary.lock``), so sweeps into one folder at the same time
+``summary.json`` under a lock (`bipedsym._io.locked` on the folder), so sweeps into one folder at the same time
 keep each other's rows.
 
 On a Dask cluster (`sweep`'s `scheduler`, ``bipedsym dataset --scheduler``) the out-dir is
@@ -40,7 +40,7 @@ import json
 import os
 import re
 import tempfile
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -68,7 +68,6 @@ MAX_SEEDS = 100_000
 #: Seconds a sweep waits for a Dask scheduler to answer before giving up (an OSError naming it).
 CONNECT_TIMEOUT_S = 5.0
 SUMMARY = "summary.json"
-SUMMARY_LOCK = ".summary.lock"
 #: Longest walk a data set may ask for, s (a day; a longer one is a slip of unit).
 MAX_DURATION = 1.0e5
 #: What a sweep compares before it reuses a seed's file: these entries of its .json.
@@ -813,22 +812,6 @@ def summary_table(rows: list[dict], *, most: int = 10) -> str:
     return "\n".join(lines)
 
 
-@contextlib.contextmanager
-def _summary_lock(folder: Path) -> Iterator[None]:
-    """An exclusive `flock` on ``folder/.summary.lock`` (created if need be), held for the block."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
-        yield
-        return
-    fd = os.open(folder / SUMMARY_LOCK, os.O_RDWR | os.O_CREAT, _io.file_mode())
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)  # releases the lock
-
-
 def read_summary(out_dir: str | Path) -> list[dict]:
     """The rows of ``out_dir/summary.json`` ([] when there is none); a ValueError naming the file
     when it is not a JSON list of rows with integer seeds."""
@@ -847,13 +830,13 @@ def read_summary(out_dir: str | Path) -> list[dict]:
 def write_summary(out_dir: str | Path, rows: list[dict]) -> tuple[Path, list[dict]]:
     """Merge `rows` into ``out_dir/summary.json`` by seed (a new row replaces the old one of its
     seed, rows of other seeds stay) and write it atomically, all under an exclusive lock on
-    ``out_dir/.summary.lock``, so sweeps finishing at the same time keep each other's rows.
+    the folder (`bipedsym._io.locked`), so sweeps finishing at the same time keep each other's rows.
     Returns (path, merged rows, sorted by seed). An unreadable summary is not merged but kept
     beside it as ``summary.json.unreadable`` (it would otherwise be lost)."""
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / SUMMARY
-    with _summary_lock(folder):
+    with _io.locked(folder):
         try:
             old = read_summary(folder)
         except ValueError:

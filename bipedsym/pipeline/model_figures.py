@@ -39,7 +39,7 @@ from bipedsym.learn.evaluation import (
     walk_arrays,
     window_rows,
 )
-from bipedsym.learn.state_model import raw_terrain
+from bipedsym.learn.features import raw_terrain
 from bipedsym.pipeline import figures as plots
 
 #: Coordinates the figures show: y0 and the five angles (x0 only grows; its error is the distance walked).

@@ -39,7 +39,7 @@ import numpy as np
 from bipedsym import __version__, _io
 from bipedsym.learn.metrics import indices
 from bipedsym.learn.networks import COORDINATES, NARXNetwork, fit_restart, job_key, lagged_inputs
-from bipedsym.learn.surrogate import Surrogate, _load_surrogate_once, save_models
+from bipedsym.learn.surrogate import Surrogate, load_surrogate_once, save_models
 from bipedsym.pipeline.train_settings import TrainSettings
 
 _DEFAULT = TrainSettings()  # the defaults of `run` (and of ``bipedsym train``)
@@ -154,7 +154,7 @@ def check_results(out_dir: str | Path) -> dict:
                 raise ValueError(f"{file} is missing: {path} lists it; run `make train` again")
             if _io.file_sha256(file) != digest:
                 raise ValueError(f"{file} does not match {path} (its SHA-256 differs): it comes from another run")
-        surrogate = _load_surrogate_once(out_dir / "models")
+        surrogate = load_surrogate_once(out_dir / "models")
     if surrogate is None:
         raise ValueError(f"{out_dir / 'models'} changed while it was checked (something other than `make train` "
                          f"writing it?); check again")
@@ -278,7 +278,8 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
     M, q, t = data.M, data.q, data.t
     skipped = None
     if state_models:  # checked before any training: a data set too short for them says so at once
-        from bipedsym.learn.state_model import StateModel, require_command
+        from bipedsym.learn.features import require_command
+        from bipedsym.learn.state_model import StateModel
 
         # an error, not a skip: a data set written before they were recorded is re-made in seconds
         require_command(data, "the causal state model (`--no-state-models` trains without the state models)")
@@ -417,11 +418,11 @@ def run(data, out_dir: str | Path = "results", *, seed: int = _DEFAULT.seed, n_r
 def _physics_beside(data, walks: dict, *, seed: int) -> tuple[dict, dict, list[str]]:
     """`physics_report` on one CPU in the side process: the report, the fitted models and what it
     said (`progress` lines, printed by the caller: a caller's `progress` need not pickle)."""
-    from bipedsym.learn.networks import _single_thread
+    from bipedsym.learn.networks import single_thread
 
     said: list[str] = []
     fitted: dict = {}
-    with _single_thread(1):  # the other CPU is the rollout model's
+    with single_thread(1):  # the other CPU is the rollout model's
         rep = physics_report(data, walks, workers=1, seed=seed, progress=said.append, models=fitted)
     return rep, fitted, said
 

@@ -54,6 +54,13 @@ def line_height(x, x0, y0, x1, y1):
     return y0 + (y1 - y0) * (x - x0) / (x1 - x0)
 
 
+def segment_indices(points: np.ndarray, x) -> np.ndarray:
+    """The segment under each abscissa of `x` (any shape, m) of the polyline `points` (m, 2): the last
+    i with points[i, 0] <= x, clipped to the segments there are (`Terrain.segment_index` for arrays;
+    `Terrain.height` and the learned models' tip inputs look up the ground through it)."""
+    return np.clip(np.searchsorted(points[:, 0], x, side="right") - 1, 0, len(points) - 2)
+
+
 #: Stiffer or more damped ground than this is a unit slip (N/mm for N/m), not a ground: a steel
 #: contact carrying the 52 kg robot is about 1e8-1e9 N/m. A friction coefficient of 10 never slides.
 MAX_STIFFNESS, MAX_DAMPING, MAX_FRICTION = 1.0e9, 1.0e6, 10.0
@@ -275,7 +282,7 @@ class Terrain:
         """Surface height y(x), m, for an array of abscissae x of any shape, m (`line_height` on the segment under
         each; the end segments extend): the same bits as `height_at` at every x."""
         x = np.asarray(x, dtype=float)
-        i = np.clip(np.searchsorted(self.points[:, 0], x, side="right") - 1, 0, len(self.points) - 2)
+        i = segment_indices(self.points, x)
         return line_height(x, self.points[i, 0], self.points[i, 1], self.points[i + 1, 0], self.points[i + 1, 1])
 
     def window_start(self, x: float) -> int:
