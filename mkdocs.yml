@@ -49,6 +49,7 @@ nav:
       - simulation:
           - bipedsym.sim.ground: api/bipedsym.sim.ground.md
           - bipedsym.sim.run: api/bipedsym.sim.run.md
+          - bipedsym.sim.command: api/bipedsym.sim.command.md
           - bipedsym.sim.integrators: api/bipedsym.sim.integrators.md
       - control:
           - bipedsym.control.walking: api/bipedsym.control.walking.md

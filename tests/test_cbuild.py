@@ -91,7 +91,7 @@ def test_without_a_compiler_training_falls_back_to_torch_and_simulate_says_what_
     from bipedsym import Params, Terrain, simulate
     from bipedsym.learn import mlp_kernel
     from bipedsym.sim import compiled
-    from bipedsym.sim.run import JointCommand
+    from bipedsym.sim.command import JointCommand
 
     monkeypatch.setenv("CC", str(cache.parent / "no-such-cc"))
     mlp_kernel._available.cache_clear()

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bipedsym.sim.run import JointCommand
+from bipedsym.sim.command import JointCommand
 
 _SWAP_JOINTS = [1, 0, 3, 2]  # beta_L, beta_R, gamma_L, gamma_R with the legs exchanged
 

@@ -44,8 +44,9 @@ from bipedsym._settings import Interval, Settings, quantity
 from bipedsym.control import compiled_walking
 from bipedsym.model.kinematics import MAX_REACH, MIN_REACH_MARGIN
 from bipedsym.model.params import Params
+from bipedsym.sim.command import JointCommand
 from bipedsym.sim.ground import Terrain
-from bipedsym.sim.run import SAMPLE_DT, JointCommand
+from bipedsym.sim.run import SAMPLE_DT
 from bipedsym.sim.vector_field import COMMAND, N_COMMAND, N_Q
 
 

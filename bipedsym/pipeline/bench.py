@@ -40,8 +40,9 @@ from bipedsym._settings import Settings, integer
 from bipedsym.cbuild import BUILDS
 from bipedsym.model.mjcf import mjcf
 from bipedsym.model.params import Params
+from bipedsym.sim.command import JointCommand
 from bipedsym.sim.ground import ContactParams, Terrain
-from bipedsym.sim.run import STEP_DT, JointCommand, simulate
+from bipedsym.sim.run import STEP_DT, simulate
 
 SPREAD = 0.25
 KP, KD = 2000.0, 3.0
