@@ -322,6 +322,11 @@ class RowSampler:
         """Samples taken so far (the next one's index)."""
         return self._rows.k
 
+    @property
+    def rows_state(self) -> ctypes.Structure:
+        """The rows' C struct (sample_rows_t): its ``k`` is the sample C is at, read without a call."""
+        return self._rows
+
     def step(self) -> int:
         err = self.raw()
         if err == 1:
@@ -329,6 +334,11 @@ class RowSampler:
         if err == 3:
             raise RuntimeError(f"all {self._rows.n} rows of this run are used")
         return err
+
+
+#: The C type of a controller (`control_fn` of sample_loop.h), for a Python function called back from C.
+CONTROL_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p, ctypes.c_void_p,
+                              ctypes.c_void_p)
 
 
 @dataclass(frozen=True)

@@ -13,15 +13,18 @@ evaluated at every integration step (inside the compiled path). With the paper's
 some joint directions have a tiny inertia (about 1.4e-3 kg m^2), so a PD law held for 5 ms is
 unstable at the gains needed to carry the body; evaluated every 0.5 ms it stands the robot up.
 
-A controller that also has a form compiled to C (`compiled_controller()`, as
-`bipedsym.control.walking.WalkingController` has) runs inside the compiled loop instead, with the
-same results: one robot's samples, stop checks and recording in C, no Python between samples.
+One robot runs in the compiled loop (`bipedsym.sim.compiled.SampleLoop`: the samples, stop checks,
+terrain windows and recording in C). A controller that has a form compiled to C
+(`compiled_controller()`, as `bipedsym.control.walking.WalkingController` has) runs inside it with
+no Python between samples; any other controller is called back from C once per sample. A batch
+of robots runs in C loops side by side when every controller is compiled, else sample by sample
+with the controllers called from Python in robot order; the NumPy backend is the Python reference.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
-import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -442,70 +445,52 @@ class _Run:
         )
 
 
-_BASE = struct.Struct("3d")  # x0, y0, alpha: the first entries of a state row (of q)
-# What `_Stopper.check` reads of an info row, (pen_L, pen_R, tip_L, tip_R), in one unpack: the other
-# entries are pad bytes, and a struct reads in the row's order, which the assert checks is this one.
-_STOP_ENTRIES = (*PENETRATION, *TIP_X)
-assert list(_STOP_ENTRIES) == sorted(_STOP_ENTRIES)
-_STOP_INFO = struct.Struct("".join("d" if i in _STOP_ENTRIES else "8x" for i in range(N_INFO)))
-
-
 def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
-    """`simulate`'s loop: one robot, the compiled sample integrating in place in the run's arrays.
-
-    A controller with a compiled form (`compiled_controller()` returns one, as `WalkingController`'s
-    does) runs with the samples in C, many per call (`_run_one_looped`). Otherwise, per sample,
-    besides the controller and the C call, only scalar work: the state goes to the controller as two
-    fresh (7,) copies, a `JointCommand` is copied as its 160 bytes, the stop conditions
-    (`_Stopper.check`) are judged on floats unpacked from the rows C just wrote, and the terrain
-    windows are looked up again only when a tip leaves the interval its last lookup holds for.
-    """
+    """`simulate`'s loop for one robot: the compiled loop (`_run_one_looped`), with the controller's
+    compiled form (`compiled_controller()`, as `WalkingController`'s) or, for a controller in Python,
+    the controller called back from C once per sample (`_python_form`)."""
     from bipedsym.sim.compiled import compiled_sample
 
-    n = len(r.F)
     sampler = compiled_sample(n_sub, integrator, step_dt).rows(
         r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info, r.U)
     form = getattr(r.controller, "compiled_controller", None)
     compiled = form() if callable(form) else None
-    if compiled is not None:
-        _run_one_looped(r, sampler, compiled, sample_dt, bar)
-        return
-    step = sampler.raw
-    Xf = r.X.reshape(-1)
-    x_bytes, info_bytes = memoryview(r.X).cast("B"), memoryview(r.info).cast("B")
-    base, stop_info, row_bytes, info_bytes_per_row = _BASE.unpack_from, _STOP_INFO.unpack_from, 8 * N_STATE, \
-        8 * N_INFO
-    n_q, n_state = N_Q, N_STATE
-    controller, cmd_bytes, stop = r.controller, r.cmd_bytes, r.stop
-    check, window_at = stop.check, stop.window_at
-    iL, iR = r.iL, r.iR
-    keep_L0 = keep_L1 = keep_R0 = keep_R1 = math.nan  # (first sample: look the windows up)
-    for k in range(n):
-        t = k * sample_dt
-        o = n_state * k
-        out = controller(t, Xf[o : o + n_q].copy(), Xf[o + n_q : o + n_state].copy())
-        if type(out) is JointCommand:
-            cmd_bytes[:] = out._packed
-        else:
-            write_command(out, t, cmd_bytes)
-        err = step()
-        if err == 1 or err == 3:
-            raise RuntimeError(f"compiled sample function reported an error ({err}) at sample {k}")
-        x0, y0, alpha = base(x_bytes, row_bytes * (k + 1))
-        pen_L, pen_R, tip_L, tip_R = stop_info(info_bytes, info_bytes_per_row * k)
-        bad = check(err != 2, x0, y0, alpha, pen_L, pen_R, tip_L, tip_R, iL, iR, t + sample_dt)  # 2: non-finite
-        if bad is not None:
-            r.finish(k, bad)
-            break
-        if not (keep_L0 <= tip_L < keep_L1 and keep_R0 <= tip_R < keep_R1):
-            (jL, keep_L0, keep_L1), (jR, keep_R0, keep_R1) = window_at(tip_L), window_at(tip_R)
-            if jL != iL or jR != iR:
-                r.set_windows(jL, jR)
-                iL, iR = jL, jR
-        if bar is not None:
-            bar.update(1)
-    else:
-        r.k = n
+    _run_one_looped(r, sampler, compiled if compiled is not None else _python_form(r, sampler), sample_dt, bar)
+
+
+def _python_form(r: _Run, sampler):
+    """Robot r's Python controller as the compiled loop's controller (a `CompiledController` whose
+    function is a ctypes callback): per sample, the controller gets two fresh (7,) copies of the
+    state row C is at and its command is packed into the run's command buffer, which the loop reads
+    (a `JointCommand` as its 160 bytes). Anything the controller raises (an interrupt too) ends the
+    loop before the sample and is raised again by `finish`."""
+    from bipedsym.sim.compiled import CONTROL_FN, CompiledController
+
+    X, n_q, n_state = r.X.reshape(-1), N_Q, N_STATE
+    controller, cmd_bytes, rows = r.controller, r.cmd_bytes, sampler.rows_state
+    raised: list[BaseException] = []
+
+    def control(_state, t, _q, _qd, _command) -> int:
+        try:
+            o = n_state * rows.k
+            out = controller(t, X[o : o + n_q].copy(), X[o + n_q : o + n_state].copy())
+            if type(out) is JointCommand:
+                cmd_bytes[:] = out._packed
+            else:
+                write_command(out, t, cmd_bytes)
+            return 0
+        except BaseException as exc:  # noqa: BLE001 - C cannot unwind: carried out, raised by finish
+            raised.append(exc)
+            return 1
+
+    def finish() -> None:
+        if raised:
+            raise raised[0]
+
+    callback = CONTROL_FN(control)
+    address = ctypes.cast(callback, ctypes.c_void_p).value
+    assert address is not None
+    return CompiledController(address, 0, finish, keep=callback)
 
 
 #: Samples per call of the compiled loop (about 0.15 s of a walk).
