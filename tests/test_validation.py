@@ -324,3 +324,59 @@ def test_a_data_set_with_a_bad_schema_is_refused_naming_the_file_and_array(tmp_p
         dataset.load(bad)
     assert "bad.npz" in str(info.value)
     assert dataset.load(good).q.shape == traj.q.shape
+
+
+# --- one rule for command values: real numbers, as model inputs (issue #25) ---------------------
+
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+@pytest.mark.parametrize(("out", "match"), [
+    (lambda: [1j, 0.0, 0.0, 0.0], "complex"),
+    (lambda: np.array([1.0 + 2j, 0, 0, 0]), "complex"),
+    (lambda: [True, True, False, False], "bool"),
+    (lambda: np.array([True, False, True, False]), "bool"),
+    (lambda: None, "returned None"),
+    (lambda: JointCommand(np.array([True, False, True, False]), 300.0, 3.0), "bool entry"),
+    (lambda: JointCommand([0.1, 0.1, 0.0, 0.0], [300.0, 300.0, 300.0, True], 3.0), "bool entry"),
+    (lambda: JointCommand(0.1, 300.0, 3.0, feedforward=1j), "complex entry"),
+    (lambda: JointCommand(0.1, 300.0, 3.0, limit=True), "bool entry"),
+])
+def test_controller_outputs_that_numpy_would_cast_are_refused(backend, out, match):
+    """Complex moments (imaginary part dropped), bools (taken as 1.0/0.0) and None are refused with a
+    clear message on both backends, as model inputs are, before the sample runs."""
+    p = Params()
+    q0 = np.array([0.0, 1.3, 0.0, 0.2, -0.2, 0.0, 0.0])
+    with pytest.raises(ValueError, match=match):
+        simulate(p, Terrain.flat(), lambda t, q, qd: out(), q0, np.zeros(7), 0.02, backend=backend)
+
+
+def test_model_functions_refuse_an_overflowing_result_and_standing_state_checks_its_angles():
+    from bipedsym import model
+
+    p = Params()
+    q, qd = model.standing_state(p)
+    assert np.isfinite(model.energy(q, qd, p))
+    with pytest.raises(ValueError, match="energy overflows"):
+        model.energy(q, qd + 1e160, p)
+    for kwargs, name in (({"knee": math.nan}, "knee"), ({"knee": -0.1}, "knee"), ({"spread": math.inf}, "spread"),
+                         ({"y_clearance": math.nan}, "y_clearance")):
+        with pytest.raises(ValueError, match=name):
+            model.standing_state(p, **kwargs)
+
+
+def test_lm_refuses_a_nan_start_and_does_not_call_overflow_convergence():
+    import torch
+
+    from bipedsym.learn.lm import lm_minimize
+
+    x = torch.linspace(0, 1, 20, dtype=torch.float64)
+    y = 2 * x + 1
+
+    def residual(th):
+        return th[0] * x + th[1] - y
+
+    with pytest.raises(ValueError, match="theta0 has 1 non-finite"):
+        lm_minimize(residual, [math.nan, 0.0])
+    with pytest.raises(ValueError, match="residual at theta0 holds NaN"):
+        lm_minimize(lambda th: residual(th) * math.nan, [0.0, 0.0])
+    res = lm_minimize(lambda th: residual(th) * 1e300 * th[0], [1e10, 1.0], max_epochs=5)  # overflows to inf
+    assert not math.isfinite(res.history["grad_norm"][-1]) and res.stop_reason == "non_finite"

@@ -51,7 +51,10 @@ MU_MIN = 1e-20
 
 _EPS64 = float(np.finfo(np.float64).eps)
 
-STOP_REASONS = ("goal", "max_epochs", "mu_max", "min_grad", "max_fail")
+#: Why `lm_minimize` stopped: the loss reached the goal; the epoch budget; the damping ran above
+#: mu_max; ||J^T e|| fell below min_grad (converged); the validation loss failed to improve max_fail
+#: times; the gradient became non-finite (overflow: not convergence); the callback asked.
+STOP_REASONS = ("goal", "max_epochs", "mu_max", "min_grad", "max_fail", "non_finite", "callback")
 
 
 @dataclass
@@ -252,9 +255,15 @@ def lm_minimize(
     """
     _check_hyper(mu, mu_dec, mu_inc, mu_max, min_grad, max_epochs, max_fail, goal)
     theta = torch.as_tensor(theta0, dtype=torch.float64).detach().clone().reshape(-1)
+    if not bool(torch.isfinite(theta).all()):
+        bad = int((~torch.isfinite(theta)).sum())
+        raise ValueError(f"theta0 has {bad} non-finite entries of {theta.numel()}: LM needs a finite start")
     e = residual(theta).detach()
     if e.ndim != 1:
         raise ValueError(f"residual must return a 1-D tensor (N,), got shape {tuple(e.shape)}")
+    if bool(torch.isnan(e).any()):
+        raise ValueError(f"the residual at theta0 holds NaN ({int(torch.isnan(e).sum())} of {e.numel()} entries): "
+                         f"LM cannot start there (non-finite data or targets?)")
     if normal_equations is None:
         if jacobian is None:
             jacobian = _auto_jacobian(residual, theta.numel(), e.numel())
@@ -299,8 +308,10 @@ def lm_minimize(
             stop = "max_epochs"
         elif mu > mu_max:
             stop = "mu_max"
-        elif grad_norm < min_grad or not math.isfinite(grad_norm):
+        elif grad_norm < min_grad:
             stop = "min_grad"
+        elif not math.isfinite(grad_norm):
+            stop = "non_finite"
         elif val_fail >= max_fail:
             stop = "max_fail"
         if stop is not None:

@@ -16,8 +16,11 @@ to rounding.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from bipedsym._settings import Interval
 from bipedsym._validate import choice, finite_array
 from bipedsym.model import backends
 from bipedsym.model.params import Params
@@ -44,7 +47,12 @@ def _call(name: str, backend: str, **arrays) -> np.ndarray:
     choice(backend, "backend", backends.BACKENDS)
     sizes = {"q": 7, "qd": 7, "M": 4, "F": 4}
     args = [finite_array(v, k, sizes[k]) if k != "p" else _params(v) for k, v in arrays.items()]
-    return backends.evaluate(name, backend, *args)
+    with np.errstate(all="ignore"):  # an overflow is refused below, by name, not warned of
+        out = backends.evaluate(name, backend, *args)
+    if not np.all(np.isfinite(out)):  # finite inputs too large for float64 (|q'| ~ 1e154 squares to inf)
+        raise ValueError(f"{name} overflows for these inputs: they are finite, but the result is not (values this "
+                         f"large describe no motion of the robot)")
+    return out
 
 
 def mass_matrix(q, p, *, backend: str = "numpy") -> np.ndarray:
@@ -128,6 +136,11 @@ def standing_state(p: Params, *, knee: float = 0.2, spread: float = 0.0,
     spread = 0 the tips meet under the hip (the robot balances on a point); spread > 0 gives it a
     base to stand on.
     """
+    if not isinstance(p, Params):
+        raise TypeError(f"p must be a bipedsym Params, got {type(p).__name__}")
+    knee = Interval(ge=0.0, lt=math.pi).check("knee", knee, "rad", "knee flexion")
+    spread = Interval(gt=-math.pi / 2, lt=math.pi / 2).check("spread", spread, "rad")
+    y_clearance = Interval().check("y_clearance", y_clearance, "m")
     half = knee / 2
     q = np.array([0.0, 0.0, 0.0, spread + half, -spread + half, knee, knee])
     # Height of each tip below the hip: thigh at -(beta), shank at -(beta) + knee from the vertical.

@@ -6,6 +6,7 @@ same way (`write_command`, `command_vector`)."""
 from __future__ import annotations
 
 import math
+import numbers
 import struct
 import sys
 from collections.abc import Sequence
@@ -29,8 +30,29 @@ _SIGN_BYTE = 7 if sys.byteorder == "little" else 0
 _GAIN_SIGNS = slice(8 * _GAINS.start + _SIGN_BYTE, 8 * _GAINS.stop, 8)
 
 
+#: Entry types a command takes as they are; anything else goes through `_real_entries`.
+_PLAIN = frozenset({float, int, np.float64, np.float32, np.int64, np.int32})
+
+
+def _real_entries(values, what: str) -> None:
+    """Refuse entries NumPy or struct would convert silently, as model inputs are refused
+    (`bipedsym._settings.real_array`): bools (taken as 1.0/0.0), complex numbers (imaginary part
+    dropped), strings and other non-numbers."""
+    for v in values:
+        if type(v) in _PLAIN:
+            continue
+        if isinstance(v, bool | np.bool_):
+            raise ValueError(f"{what} must be real numbers, got a bool entry ({v!r})")
+        if isinstance(v, complex | np.complexfloating):
+            raise ValueError(f"{what} must be real numbers, got a complex entry ({v!r})")
+        if not isinstance(v, numbers.Real):
+            raise ValueError(f"{what} must be real numbers, got {type(v).__name__} {v!r}")
+
+
 def _four(value, name: str):
     """A field as 4 values (a list or tuple of 4 as it is); numbers are checked by the caller."""
+    if isinstance(value, bool | np.bool_ | complex | np.complexfloating):
+        _real_entries([value], f"JointCommand.{name}")
     if isinstance(value, list | tuple):
         if len(value) == 4:
             return value
@@ -38,7 +60,12 @@ def _four(value, name: str):
         return (value,) * 4
     elif isinstance(value, np.ndarray) and value.shape == (4,):
         return value.tolist()
-    a = np.asarray(value, dtype=float) if not isinstance(value, str) else None
+    if isinstance(value, np.ndarray) and value.dtype.kind not in "iuf":
+        _real_entries(value.ravel().tolist()[:1] or [value], f"JointCommand.{name}")
+    try:
+        a = np.asarray(value, dtype=float) if not isinstance(value, str) else None
+    except (TypeError, ValueError):
+        a = None
     if a is None or a.shape not in ((), (4,)):
         raise ValueError(f"JointCommand.{name} must be a number or 4 numbers, got {value!r}")
     return np.broadcast_to(a, (4,)).tolist()
@@ -80,6 +107,8 @@ class JointCommand:
             limits: Sequence[float] = (limit if limit < LIMIT_BOUND else LIMIT_BOUND,) * 4
         else:
             limits = self._limits()
+        if not _PLAIN.issuperset(map(type, parts)):  # ~1 us: bools would pack as 1.0 and 0.0
+            _real_entries(parts, "JointCommand fields")
         try:
             packed = _PACK.pack(*parts, *limits)
             # A non-finite entry makes the sum non-finite; a sum that merely overflows, or a gain of
@@ -94,6 +123,7 @@ class JointCommand:
     def _limits(self) -> list:
         """The 4 limits, checked > 0 and clipped to the finite bound compiled code needs."""
         limits = _four(self.limit, "limit")
+        _real_entries(limits, "JointCommand.limit")
         try:
             ok = all(v > 0 for v in limits)  # written so that NaN fails too
         except TypeError:
@@ -129,7 +159,8 @@ def write_command(out, t: float, buf: memoryview, offset: int = 0) -> None:
     if (type(m) is list or type(m) is tuple) and len(m) == 4:
         # Shortcut for 4 plain numbers; anything it does not take goes through NumPy below, as before.
         try:
-            if math.isfinite(sum(m)):  # a non-finite entry makes the sum non-finite
+            # a non-finite entry makes the sum non-finite; bools, complex numbers: `command_vector` refuses them
+            if math.isfinite(sum(m)) and _PLAIN.issuperset(map(type, m)):
                 buf[offset : offset + _PACK.size] = _NO_PD + _PACK_MOMENTS.pack(*m) + _NO_LIMIT
                 return
         except (TypeError, struct.error):
@@ -141,6 +172,17 @@ def command_vector(out, t: float) -> np.ndarray:
     """Normalise a controller's return value to the (20,) command layout, or say what is wrong."""
     if isinstance(out, JointCommand):
         return out.as_vector()
+    if out is None:
+        raise ValueError(f"controller returned None at t = {t:.4f} s; expected 4 moments or a bipedsym.JointCommand "
+                         f"(a missing return statement?)")
+    try:
+        kind = np.asarray(out).dtype.kind
+    except (TypeError, ValueError):
+        kind = "f"  # ragged and the like: the conversion below says what is wrong
+    if kind not in "iuf":
+        what = {"c": "complex", "b": "bool", "U": "str", "S": "bytes", "O": "object"}.get(kind, kind)
+        raise ValueError(f"controller returned {out!r} at t = {t:.4f} s: moments must be real numbers, got {what} "
+                         f"entries")
     try:
         M = np.asarray(out, dtype=float)
     except (TypeError, ValueError):
