@@ -37,6 +37,7 @@ import json
 import math
 import os
 import shutil
+import stat
 import tempfile
 import threading
 from collections.abc import Iterable, Iterator, Mapping
@@ -67,6 +68,36 @@ def umask() -> int:
 def file_mode() -> int:
     """Permissions of a new file under the current umask, as `open(path, "w")` would give it."""
     return 0o666 & ~umask()
+
+
+class NotAFileOutput(ValueError):
+    """An output path names something that is not a regular file (a device, a pipe, a folder, a link)."""
+
+
+def check_output(path: str | Path) -> None:
+    """Refuse an existing output that is not a regular file, before anything is written.
+
+    Files are written by renaming a new file over the name (`replacing`), which would replace a
+    device node (``/dev/null``), a named pipe or a socket with a regular file, and a symbolic link
+    with a file of its own (not the file the link points to); so each of those is refused, naming
+    what it is: give the real path instead. A missing path or a regular file is fine.
+    """
+    path = Path(path)
+    try:
+        st = path.lstat()
+    except OSError:  # missing, or under a file or a folder we may not search: the write itself says so
+        return
+    if stat.S_ISREG(st.st_mode):
+        return
+    if stat.S_ISLNK(st.st_mode):
+        target = os.path.realpath(path)
+        raise NotAFileOutput(f"{path} is a symbolic link (to {target}): bipedsym replaces outputs by renaming a new "
+                             f"file over the name, which would replace the link, not its target; give the real path")
+    kind = ("a folder" if stat.S_ISDIR(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode) or
+            stat.S_ISBLK(st.st_mode) else "a named pipe" if stat.S_ISFIFO(st.st_mode) else
+            "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+    raise NotAFileOutput(f"{path} is {kind}, not a regular file: bipedsym writes an output by replacing the file "
+                         f"there, and will not replace {kind}")
 
 
 def _temp_beside(path: Path) -> Path:
@@ -108,6 +139,7 @@ def replacing(path: str | Path) -> Iterator[Path]:
     Pillow, np.savez); when the block ends normally it becomes `path`, on an exception it is removed.
     The temporary name keeps the target's suffix, for writers that choose the format by it."""
     path = Path(path)
+    check_output(path)
     tmp = _temp_beside(path)
     try:
         yield tmp
@@ -168,6 +200,8 @@ def write_files(contents: Mapping[str | Path, bytes]) -> list[Path]:
     """Write several files that belong together: every one to its temporary file first, then all
     renamed, in the order given (put the file that vouches for the others last). Nothing is renamed
     unless every file was written."""
+    for path in contents:
+        check_output(path)  # every target, before any is written
     temps: list[tuple[Path, Path]] = []
     try:
         for path, data in contents.items():

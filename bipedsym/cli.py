@@ -161,6 +161,10 @@ def _output_file(path: Path, option: str, *, suffix: str | None = None, sidecar:
     for target in (path, *([path.with_suffix(sidecar)] if sidecar else [])):
         if target.is_dir():
             raise UsageError(f"{option} {_q(path)}: {_q(target)} is a folder; expected a file path")
+        try:
+            _io.check_output(target)
+        except _io.NotAFileOutput as exc:
+            raise UsageError(f"{option} {_q(path)}: {exc}") from None
     _writable_folder(path.parent, option, path)
 
 

@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -42,6 +43,10 @@ CASES = [
     ("out-is-a-folder", "dataset --out {t}/folder.npz", 2, "'{t}/folder.npz' is a folder", ()),
     ("out-sidecar-is-a-folder", "dataset --out {t}/side.npz", 2, "'{t}/side.json' is a folder", ()),
     ("out-suffix", "dataset --out {t}/walk.txt", 2, "'{t}/walk.txt' must end in .npz", ()),
+    ("out-is-a-pipe", "ocp --out {t}/pipe.npz", 2, "pipe.npz is a named pipe, not a regular file", ()),
+    ("out-sidecar-is-a-pipe", "dataset --out {t}/piped.npz", 2, "piped.json is a named pipe", ()),
+    ("out-is-a-link", "robustness --out {t}/link.json", 2, "link.json is a symbolic link", ()),
+    ("bench-out-is-a-link", "bench --out {t}/link.json --data {t}/none.npz", 2, "is a symbolic link", ()),
     ("out-dir-is-a-file", "dataset --seeds 0 --out-dir {t}/file", 2, "--out-dir '{t}/file' is a file", ()),
     ("out-dir-under-a-file", "dataset --seeds 0 --out-dir {t}/file/sweep", 2, "'{t}/file' is a file", ()),
     ("figures-under-a-file", "dataset --out {t}/w.npz --figures {t}/file/figs", 2, "--figures '{t}/file/figs'", ()),
@@ -130,6 +135,10 @@ def folder(tmp_path, monkeypatch):
     _io.write_pair(tmp_path / "mismatch.npz", {"t": [0.0]}, {"seed": 0})
     (tmp_path / "mismatch.npz").write_bytes(_io.npz_bytes(t=[1.0]))  # the json vouches for other bytes
     (tmp_path / "orphan.npz").write_bytes(_io.npz_bytes(t=[1.0]))
+    for name in ("pipe.npz", "piped.json"):
+        os.mkfifo(tmp_path / name)  # opening one to write would block: the refusal must come first
+    (tmp_path / "real.json").write_text("{}\n")
+    (tmp_path / "link.json").symlink_to(tmp_path / "real.json")
     monkeypatch.chdir(tmp_path / "cwd")
     return tmp_path
 
@@ -269,3 +278,19 @@ def test_ctrl_c_stops_a_sweep_soon_and_leaves_whole_files(tmp_path):
     for path in written:
         _io.pair_meta(path)
     assert not (out / "summary.json").exists()
+
+
+def test_writers_refuse_outputs_that_are_not_regular_files(tmp_path):
+    """The library's writers (not only the command line) refuse a device, a pipe or a link before
+    writing anything: renaming a file over the name would replace it."""
+    os.mkfifo(tmp_path / "pipe.npz")
+    (tmp_path / "real.json").write_text("{}")
+    (tmp_path / "link.json").symlink_to(tmp_path / "real.json")
+    for path in (tmp_path / "pipe.npz", tmp_path / "link.json", Path("/dev/null")):
+        with pytest.raises(_io.NotAFileOutput):
+            _io.write_bytes(path, b"x")
+        with pytest.raises(_io.NotAFileOutput):
+            _io.write_files({tmp_path / "fine.bin": b"x", path: b"y"})
+        assert not (tmp_path / "fine.bin").exists()
+    assert (tmp_path / "real.json").read_text() == "{}" and Path("/dev/null").is_char_device()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.json", "pipe.npz", "real.json"]
