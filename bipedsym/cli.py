@@ -268,6 +268,12 @@ def _scheduler(address: str) -> None:
         reason = exc.strerror or str(exc) or type(exc).__name__
         raise RunFailed(f"no Dask scheduler answers at {address!r} ({reason}; waited at most {CONNECT_TIMEOUT_S:g} s): "
                         f"start one (`dask scheduler`) or check --scheduler") from None
+    from bipedsym.pipeline.dataset import check_scheduler
+
+    try:
+        check_scheduler(address)  # something listens there: is it a Dask scheduler? (bounded)
+    except OSError as exc:
+        raise RunFailed(str(exc)) from None
 
 
 # -- settings: declared defaults < --config FILE < options ---------------------------------------

@@ -294,3 +294,46 @@ def test_writers_refuse_outputs_that_are_not_regular_files(tmp_path):
         assert not (tmp_path / "fine.bin").exists()
     assert (tmp_path / "real.json").read_text() == "{}" and Path("/dev/null").is_char_device()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link.json", "pipe.npz", "real.json"]
+
+
+@pytest.mark.parametrize("reply", [b"", b"\xff" * 64], ids=["silent", "garbage"])
+def test_a_port_that_is_not_a_dask_scheduler_is_refused_in_bounded_time(tmp_path, capsys, monkeypatch, reply):
+    """Something listens at --scheduler but is not Dask: silent (the client would wait for its
+    handshake for ever) or sending other bytes (read as a frame length, "Unable to allocate 3.07 EiB").
+    Either is one line naming the address, exit 1, within the probe's bound, nothing written."""
+    import socket
+    import threading
+
+    pytest.importorskip("distributed")
+    monkeypatch.setattr(dataset, "CONNECT_TIMEOUT_S", 1.0)  # the probe's bound: 2 x 1 + 1 = 3 s
+    server = socket.create_server(("127.0.0.1", 0))
+    server.settimeout(0.1)
+    port, conns, stop = server.getsockname()[1], [], threading.Event()
+
+    def serve():
+        while not stop.is_set():
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                continue
+            conns.append(conn)
+            if reply:
+                conn.sendall(reply)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        t0 = time.monotonic()
+        status = main(["dataset", "--seeds", "0-1", "--out-dir", str(tmp_path / "s"), "--scheduler",
+                       f"tcp://127.0.0.1:{port}"])
+        elapsed = time.monotonic() - t0
+    finally:
+        stop.set()
+        thread.join()
+        server.close()
+        for conn in conns:
+            conn.close()
+    err = capsys.readouterr().err
+    assert status == 1 and len(err.splitlines()) == 1 and f"127.0.0.1:{port}" in err and "Dask" in err, err
+    assert elapsed < 60, elapsed  # bounded: the probe gives up after 3 s (no hang)
+    assert not (tmp_path / "s").exists()

@@ -526,8 +526,8 @@ def markdown(r: dict) -> str:
         rows.append(f"| (MuJoCo Euler at 1 ms, one robot) | | {m['euler_1ms_batch1']['steps_per_s'] / 1e3:.0f} k/s | |")
     if "rk4_0.5ms_walk" in m:
         mj, steps = m["rk4_0.5ms_walk"]["wall_s"], m["rk4_0.5ms_walk"]["steps"]
-        for key, what in (("walk", "walking controller compiled to C"),
-                          ("walk_python_controller", "walking controller in Python")):
+        for key, what in (("walk", "walking controller in the C loop"),
+                          ("walk_python_controller", "walking controller called from Python once per sample")):
             if key in s:
                 w = s[key]
                 rows.append(f"| {w['duration_s']:g} s walk ({what}, contact, {steps:,} RK4 steps) against MuJoCo's "

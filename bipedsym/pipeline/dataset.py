@@ -702,6 +702,42 @@ def run_seed_on_worker(seed: int, identity: dict, libs: dict, *job) -> dict:  # 
     return run_seed(seed, *job)
 
 
+def check_scheduler(address: str, timeout: float | None = None) -> None:
+    """Raise OSError, naming `address`, unless a Dask scheduler completes a handshake there within
+    `timeout` s (default `CONNECT_TIMEOUT_S`). A port that accepts connections but does not speak
+    Dask's protocol would otherwise hang the client (it waits for a handshake that never comes) or
+    fail on the stranger's bytes (read as a frame length: "Unable to allocate 3.07 EiB"). The probe
+    runs in a daemon thread, abandoned when it overruns."""
+    import threading
+
+    timeout = CONNECT_TIMEOUT_S if timeout is None else float(timeout)
+    outcome: dict[str, BaseException | bool] = {}
+
+    def probe() -> None:
+        try:
+            from distributed import Client
+
+            with Client(address, timeout=timeout) as client:
+                client.scheduler_info()
+            outcome["ok"] = True
+        except BaseException as exc:  # noqa: BLE001 - carried to the caller's thread
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=probe, name="bipedsym-scheduler-probe", daemon=True)
+    thread.start()
+    thread.join(2 * timeout + 1.0)
+    if "ok" in outcome:
+        return
+    if thread.is_alive():
+        raise OSError(f"the server at {address!r} accepts connections but did not answer as a Dask scheduler "
+                      f"within {2 * timeout + 1.0:g} s (another service on that port?): check --scheduler")
+    error = outcome.get("error")
+    why = "it sent data that is not Dask's protocol" if isinstance(error, MemoryError) else \
+        f"the Dask handshake failed ({str(error) or type(error).__name__})"
+    raise OSError(f"no Dask scheduler answers at {address!r}: {why}; start one (`dask scheduler`) or check "
+                  f"--scheduler") from None
+
+
 def _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits, progress) -> list[dict]:
     """`sweep` on the Dask cluster at `scheduler`: the workers' identities checked (`check_identity`),
     the compiled libraries built here and shipped once to every worker (`compiled_libraries`), one
@@ -710,6 +746,7 @@ def _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits
         from distributed import Client, as_completed
     except ImportError:
         raise ValueError("--scheduler needs dask.distributed: pip install 'bipedsym[cluster]'") from None
+    check_scheduler(scheduler)  # a bounded handshake first: Client itself may wait for ever on a stranger
     identity = worker_identity()
     libs = compiled_libraries(settings, p, contact, gains, limits)
     with Client(scheduler, timeout=CONNECT_TIMEOUT_S) as client:
