@@ -238,6 +238,63 @@ def file_sha256(path: str | Path) -> str:
 PAIR_HASH = "npz_sha256"
 
 
+#: The key of a model folder's manifest that lists its files, name -> SHA-256 (`write_folder`).
+FOLDER_FILES = "files"
+
+
+def write_folder(folder: str | Path, files: Mapping[str, bytes], manifest_name: str, manifest: Mapping) -> Path:
+    """A model folder: `files` (name -> bytes) and the JSON manifest `manifest_name`, which holds
+    `manifest` plus ``files``, each file's SHA-256; all written together (`write_files`), the
+    manifest last, so a manifest always vouches for the files beside it. Returns the manifest's path."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    listed = {**manifest, FOLDER_FILES: {name: sha256(data) for name, data in files.items()}}
+    contents: dict[str | Path, bytes] = {folder / name: data for name, data in files.items()}
+    contents[folder / manifest_name] = json_bytes(json_safe(listed))
+    write_files(contents)
+    return folder / manifest_name
+
+
+def read_manifest(folder: str | Path, manifest_name: str, *, what: str, remedy: str = "run `make train` again"
+                  ) -> tuple[bytes, dict]:
+    """The raw bytes and the parsed JSON object of a model folder's manifest (`write_folder`).
+    FileNotFoundError when it is missing; ValueError, naming the file, when it is not a JSON object
+    or lists no files."""
+    path = Path(folder) / manifest_name
+    if not path.exists():
+        raise FileNotFoundError(f"no {what} at {str(Path(folder))!r} (missing {manifest_name}); {remedy}")
+    raw = path.read_bytes()
+    try:
+        meta = json.loads(raw)
+    except ValueError as exc:
+        raise ValueError(f"{path} is not valid JSON ({exc}); {remedy}") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path} holds {type(meta).__name__}, expected a JSON object; {remedy}")
+    files = meta.get(FOLDER_FILES)
+    if not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
+        raise ValueError(f"{path} lists no files with their SHA-256 (key {FOLDER_FILES!r}): not a complete {what} "
+                         f"manifest; {remedy}")
+    return raw, meta
+
+
+def read_listed(folder: str | Path, manifest_name: str, meta: Mapping, name: str, *, what: str,
+                remedy: str = "run `make train` again") -> bytes:
+    """The bytes of file `name` of a model folder, checked against its manifest `meta`
+    (`read_manifest`): listed there, present, and of the recorded SHA-256."""
+    folder = Path(folder)
+    path, manifest = folder / name, folder / manifest_name
+    recorded = meta[FOLDER_FILES].get(name)
+    if recorded is None:
+        raise ValueError(f"{path} is not listed in {manifest}: the folder mixes two runs; {remedy}")
+    if not path.exists():
+        raise ValueError(f"{path} is missing: the {what} folder is incomplete; {remedy}")
+    raw = path.read_bytes()
+    if sha256(raw) != recorded:
+        raise ValueError(f"{path} does not match {manifest} (its SHA-256 differs from the recorded one): written by "
+                         f"another run or changed; {remedy}")
+    return raw
+
+
 def write_pair(path: str | Path, arrays: Mapping[str, np.ndarray], meta: Mapping, **json_kwargs) -> Path:
     """PATH (.npz) and PATH.json written as a pair (see the module docstring); `meta` is not
     changed, the json holds it plus ``npz_sha256``."""

@@ -7,6 +7,7 @@ refuse what is incomplete or mixed, naming the file, and a failed optimisation w
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -459,7 +460,18 @@ def test_load_surrogate_refuses_an_incomplete_or_mixed_models_folder(results, tm
         load_surrogate(models)
     fresh()
     (models / "alpha.npz").write_bytes((models / "alpha.npz").read_bytes()[:200])
+    with pytest.raises(ValueError, match=r"alpha.npz does not match .*surrogate.json"):  # checked before it is read
+        load_surrogate(models)
+    meta = json.loads((models / "surrogate.json").read_text())  # truncated, and the hash updated to match
+    meta["files"]["alpha.npz"] = hashlib.sha256((models / "alpha.npz").read_bytes()).hexdigest()
+    (models / "surrogate.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match=r"alpha.npz is not a readable network"):
+        load_surrogate(models)
+    fresh()  # a manifest without its list of files: refused, not read unchecked
+    meta = json.loads((models / "surrogate.json").read_text())
+    del meta["files"]
+    (models / "surrogate.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"surrogate.json lists no files"):
         load_surrogate(models)
     fresh()  # a network that is not the one this folder's manifest records
     shutil.copy(models / "x0.npz", models / "y0.npz")

@@ -19,14 +19,10 @@ SCALER_FIELDS = ("xmin_", "xmax_", "gain_", "offset_")
 
 
 def write_folder(folder, arrays: Mapping[str, np.ndarray], manifest: Mapping) -> Path:
-    """networks.npz and state_model.json into `folder`, the json recording the npz's SHA-256,
-    written as a pair (`bipedsym._io.write_files`: both to temporaries, then renamed, json last)."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    weights = _io.npz_bytes(**arrays)
-    manifest = {**manifest, "files": {WEIGHTS: _io.sha256(weights)}}
-    _io.write_files({folder / WEIGHTS: weights, folder / MANIFEST: _io.json_bytes(_io.json_safe(manifest))})
-    return folder
+    """networks.npz and state_model.json into `folder`, the json recording the npz's SHA-256
+    (`bipedsym._io.write_folder`: both to temporaries, then renamed, json last)."""
+    _io.write_folder(folder, {WEIGHTS: _io.npz_bytes(**arrays)}, MANIFEST, manifest)
+    return Path(folder)
 
 
 def read_folder(folder, fmt: str, what: str) -> tuple[dict, bytes]:
@@ -46,11 +42,5 @@ def read_folder(folder, fmt: str, what: str) -> tuple[dict, bytes]:
                          f"one reads {fmt!r}; /2 added the leg tips' inputs); retrain it with `make train`")
     if found != fmt:
         raise ValueError(f"{path} is not a saved {what} (format {found!r}, expected {fmt!r})")
-    wpath = folder / WEIGHTS
-    if not wpath.exists():
-        raise ValueError(f"{wpath} is missing: the {what} folder is incomplete; run `make train` again")
-    raw = wpath.read_bytes()
-    if _io.sha256(raw) != meta.get("files", {}).get(WEIGHTS):
-        raise ValueError(f"{wpath} does not match {path} (its SHA-256 differs from the recorded one): written by "
-                         f"another run or changed; run `make train` again")
-    return meta, raw
+    _, meta = _io.read_manifest(folder, MANIFEST, what=what)
+    return meta, _io.read_listed(folder, MANIFEST, meta, WEIGHTS, what=what)

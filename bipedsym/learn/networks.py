@@ -615,9 +615,14 @@ class NARXNetwork:
 
     def save(self, path) -> Path:
         """Write weights, normalisers and metadata to one .npz (suffix added if missing); returns the path."""
+        path = Path(path).with_suffix(".npz")
+        _io.write_bytes(path, self.to_npz())
+        return path
+
+    def to_npz(self) -> bytes:
+        """The .npz `save` writes, as bytes: weights, normalisers and metadata."""
         if not hasattr(self, "model_"):
             raise RuntimeError("NARXNetwork is not fitted yet; call fit(X, y) before save")
-        path = Path(path).with_suffix(".npz")
         theta = torch.nn.utils.parameters_to_vector(self.model_.parameters()).detach().numpy()
         meta = {"format": "bipedsym.NARXNetwork/1", "params": self.get_params(), "n_features_in": self.n_features_in_,
                 "restarts": self.restarts_, "fit_time_s": self.fit_time_s_,
@@ -627,8 +632,7 @@ class NARXNetwork:
         for name, sc in (("x", self.x_scaler_), ("y", self.y_scaler_)):
             for attr in ("xmin_", "xmax_", "gain_", "offset_"):
                 arrays[f"{name}_{attr}"] = getattr(sc, attr)
-        _io.savez(path, **arrays)
-        return path
+        return _io.npz_bytes(**arrays)
 
     @classmethod
     def load(cls, path) -> NARXNetwork:

@@ -12,6 +12,7 @@ something asks for more than the forward pass (`bipedsym export --models`, `pred
 
 from __future__ import annotations
 
+import io
 import json
 import weakref
 import zipfile
@@ -79,10 +80,11 @@ class SavedNetwork:
             for name in ("x", "y"))
 
     @classmethod
-    def read(cls, path) -> SavedNetwork:
-        """The network in the .npz at path (as `NARXNetwork.load` reads it, without torch)."""
-        with np.load(Path(path), allow_pickle=False) as f:
-            return cls({k: f[k] for k in f.files}, source=str(path))
+    def read(cls, path, source: str | None = None) -> SavedNetwork:
+        """The network in the .npz at path, or in an open binary file (as `NARXNetwork.load` reads
+        it, without torch); `source` names it in messages (default the path)."""
+        with np.load(path if hasattr(path, "read") else Path(path), allow_pickle=False) as f:
+            return cls({k: f[k] for k in f.files}, source=source or str(path))
 
     def to_network(self) -> NARXNetwork:
         """The `NARXNetwork` of these arrays (needs torch), bit-identical to `NARXNetwork.load` of the file."""
@@ -275,50 +277,33 @@ def _weights(net: NARXNetwork | SavedNetwork):
     return net.x_scaler_, W1, b1, w2, b2, net.y_scaler_
 
 
+MANIFEST = "surrogate.json"
+
+
 def save_models(folder: Path, networks: dict[str, NARXNetwork], meta: dict) -> Path:
-    """The networks (one .npz each) and surrogate.json, which lists each file's SHA-256, under folder."""
-    folder.mkdir(parents=True, exist_ok=True)
-    files = {}
-    for name in COORDINATES:
-        target = folder / f"{name}.npz"
-        with _io.replacing(target) as tmp:
-            networks[name].save(tmp)
-        files[target.name] = _io.file_sha256(target)
-    return _io.write_json(folder / "surrogate.json", {**meta, "files": files})
+    """The networks (one .npz each) and surrogate.json, which lists each file's SHA-256, under folder
+    (`bipedsym._io.write_folder`: the model-folder format of the state models too)."""
+    files = {f"{name}.npz": networks[name].to_npz() for name in COORDINATES}
+    return _io.write_folder(folder, files, MANIFEST, meta)
 
 
-def _read_manifest(manifest: Path) -> tuple[bytes, dict]:
-    if not manifest.exists():
-        raise FileNotFoundError(f"no surrogate at {str(manifest.parent)!r} (missing surrogate.json); run `make train`")
-    raw = manifest.read_bytes()
-    try:
-        meta = json.loads(raw)
-    except ValueError as exc:
-        raise ValueError(f"{manifest} is not valid JSON ({exc}); run `make train` again") from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{manifest} holds {type(meta).__name__}, expected a JSON object; run `make train` again")
+def _read_manifest(folder: Path) -> tuple[bytes, dict]:
+    raw, meta = _io.read_manifest(folder, MANIFEST, what="surrogate")
     if list(meta.get("coordinates", COORDINATES)) != list(COORDINATES):
-        raise ValueError(f"{manifest} lists coordinates {meta['coordinates']}, expected {list(COORDINATES)}")
+        raise ValueError(f"{folder / MANIFEST} lists coordinates {meta['coordinates']}, expected {list(COORDINATES)}")
     return raw, meta
 
 
-def _load_network(file: Path, manifest: Path, meta: dict) -> SavedNetwork:
+def _load_network(folder: Path, name: str, meta: dict) -> SavedNetwork:
     """One network of a models folder, checked against the folder's manifest."""
-    if not file.exists():
-        raise ValueError(f"{file} is missing: the models folder is incomplete; run `make train` again")
+    file = folder / name
+    raw = _io.read_listed(folder, MANIFEST, meta, name, what="models")
     try:
-        net = SavedNetwork.read(file)
+        net = SavedNetwork.read(io.BytesIO(raw), source=str(file))
     except (ValueError, KeyError, TypeError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{file} is not a readable network ({exc}); run `make train` again") from None
-    files = meta.get("files")  # absent in folders written before the hashes were recorded
-    if files is not None:
-        if file.name not in files:
-            raise ValueError(f"{file} is not listed in {manifest}: the folder mixes two runs; run `make train` again")
-        if _io.file_sha256(file) != files[file.name]:
-            raise ValueError(f"{file} does not match {manifest} (its SHA-256 differs from the recorded one): "
-                             f"written by another run or changed; run `make train` again")
     if net.n_features_in_ != 5 or int(net.n_hidden) != int(meta.get("hidden", net.n_hidden)):
-        raise ValueError(f"{file} is a {net.n_features_in_}-{net.n_hidden}-1 network; {manifest} describes "
+        raise ValueError(f"{file} is a {net.n_features_in_}-{net.n_hidden}-1 network; {folder / MANIFEST} describes "
                          f"5-{meta.get('hidden')}-1 networks")
     return net
 
@@ -374,7 +359,7 @@ def _load_model_folder(manifest: Path):
 
 def load_surrogate_once(path: Path) -> Surrogate | None:
     """The surrogate under path, or None when surrogate.json changed while the networks were read."""
-    manifest = path / "surrogate.json"
+    manifest = path / MANIFEST
 
     def unchanged(raw: bytes) -> bool:
         try:
@@ -382,9 +367,9 @@ def load_surrogate_once(path: Path) -> Surrogate | None:
         except FileNotFoundError:  # models/ is being replaced this instant
             return False
 
-    raw, meta = _read_manifest(manifest)
+    raw, meta = _read_manifest(path)
     try:
-        nets = {c: _load_network(path / f"{c}.npz", manifest, meta) for c in COORDINATES}
+        nets = {c: _load_network(path, f"{c}.npz", meta) for c in COORDINATES}
     except ValueError:
         if not unchanged(raw):
             return None
