@@ -42,11 +42,11 @@ def _real_entries(values, what: str) -> None:
         if type(v) in _PLAIN:
             continue
         if isinstance(v, bool | np.bool_):
-            raise ValueError(f"{what} must be real numbers, got a bool entry ({v!r})")
+            raise ValueError(f"{what} must be numbers, real ones: got a bool entry ({v!r})")
         if isinstance(v, complex | np.complexfloating):
-            raise ValueError(f"{what} must be real numbers, got a complex entry ({v!r})")
+            raise ValueError(f"{what} must be numbers, real ones: got a complex entry ({v!r})")
         if not isinstance(v, numbers.Real):
-            raise ValueError(f"{what} must be real numbers, got {type(v).__name__} {v!r}")
+            raise ValueError(f"{what} must be numbers, real ones: got {type(v).__name__} {v!r}")
 
 
 def _four(value, name: str):
@@ -179,10 +179,13 @@ def command_vector(out, t: float) -> np.ndarray:
         kind = np.asarray(out).dtype.kind
     except (TypeError, ValueError):
         kind = "f"  # ragged and the like: the conversion below says what is wrong
-    if kind not in "iuf":
-        what = {"c": "complex", "b": "bool", "U": "str", "S": "bytes", "O": "object"}.get(kind, kind)
+    if kind in "bc":  # NumPy would take them as 1.0/0.0, or drop the imaginary part
+        what = "complex" if kind == "c" else "bool"
         raise ValueError(f"controller returned {out!r} at t = {t:.4f} s: moments must be real numbers, got {what} "
                          f"entries")
+    if kind not in "iuf":
+        raise ValueError(f"controller returned {out!r} at t = {t:.4f} s; expected 4 moments or a "
+                         f"bipedsym.JointCommand")
     try:
         M = np.asarray(out, dtype=float)
     except (TypeError, ValueError):
