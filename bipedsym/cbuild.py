@@ -24,10 +24,11 @@ Builds (``$BIPEDSYM_BUILD``, see `build_mode`):
     results may move in the last bits, and chaotic LM paths in their third digit, between CPUs.
 
 Libraries live under ``$BIPEDSYM_CACHE`` (default ``~/.cache/bipedsym``, created private to the
-user), named by a key the caller derives from everything that shapes the code, with the compiler
-and its version and the build added here. Each library has a ``.sha256`` record beside it; a
-library that does not match its record (truncated, overwritten, foreign), that is a link or
-another user's file, or that does not load is rebuilt. A cache folder that cannot be used
+user), named by a key the caller derives from everything that shapes the code, with the flags and
+the build added here, but not the compiler: a warm cache serves a machine without one. Each library
+has a ``.sha256`` record beside it (its digest, then the compiler that built it); a library that
+does not match its record (truncated, overwritten, foreign), that is a link or another user's
+file, that does not load or lacks a function its caller binds is rebuilt. A cache folder that cannot be used
 (read-only, not a folder, owned by someone else, writable by group or others) is replaced by a
 private temporary folder, with a warning.
 """
@@ -38,9 +39,11 @@ import ctypes
 import hashlib
 import os
 import platform
+import shlex
 import stat
 import subprocess
 import tempfile
+import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from functools import cache
@@ -148,16 +151,25 @@ def usable_cache_dir() -> Path:
 
 
 def compiler() -> str:
-    """The C compiler command: ``$CC`` or ``gcc``."""
-    return os.environ.get("CC", "gcc")
+    """The C compiler command: ``$CC`` or ``gcc`` (split as a shell would: ``CC='ccache gcc'``)."""
+    return os.environ.get("CC", "").strip() or "gcc"
+
+
+def compiler_command() -> list[str]:
+    """`compiler` as the words of a command (`shlex.split`)."""
+    try:
+        words = shlex.split(compiler())
+    except ValueError as exc:  # an unbalanced quote
+        raise RuntimeError(f"CC == {compiler()!r} cannot be split into a command ({exc})") from None
+    return words or ["gcc"]
 
 
 @cache
 def _compiler_version(cc: str) -> str:
     try:
-        r = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
+        r = subprocess.run([*shlex.split(cc), "--version"], capture_output=True, text=True, timeout=30)
         first = r.stdout.splitlines()[0] if r.stdout else ""
-    except (OSError, subprocess.SubprocessError):
+    except (OSError, subprocess.SubprocessError, ValueError):
         first = ""
     return f"{cc}|{first}"
 
@@ -190,12 +202,23 @@ def _own_file(path: Path) -> bool:
 
 
 def _recorded(lib: Path) -> bool:
-    """Whether `lib` and its ``.sha256`` record are this user's regular files and match."""
+    """Whether `lib` and its ``.sha256`` record are this user's regular files and match (the record's
+    first line is the digest; the compiler that built it follows)."""
     record = lib.with_suffix(".sha256")
     try:
-        return _own_file(lib) and _own_file(record) and record.read_text().strip() == _digest(lib)
+        lines = record.read_text().splitlines() if _own_file(lib) and _own_file(record) else []
+        return bool(lines) and lines[0].strip() == _digest(lib)
     except OSError:
         return False
+
+
+def recorded_compiler(lib: Path) -> str:
+    """The compiler and its version that built a cached library, as its record says ("" if unknown)."""
+    try:
+        lines = lib.with_suffix(".sha256").read_text().splitlines()
+    except OSError:
+        return ""
+    return next((line.split(":", 1)[1].strip() for line in lines[1:] if line.startswith("compiler:")), "")
 
 
 def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: Callable[[Path], list[Path]],
@@ -210,7 +233,9 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
         File name prefix.
     key_parts : sequence of bytes or str
         Everything the code depends on (sources, versions, sizes); hashed with this module's source,
-        the flags, the compiler and its version, the build, and in the native build `cpu_tag`.
+        the flags, the build, and in the native build `cpu_tag`. Not the compiler: a cache filled
+        where a compiler runs serves a machine without one (a container image, a cluster node); the
+        compiler and its version are recorded beside each library (`recorded_compiler`).
     write_sources : callable(folder) -> list of Path
         Writes the C sources into a fresh temporary folder and returns their paths.
     flags, libs : sequence of str
@@ -229,7 +254,7 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
     mode = build_mode()
     h = hashlib.sha256()
     tag = cpu_tag() if mode == "native" else platform.machine()
-    for part in (*key_parts, Path(__file__).read_bytes(), compiler_version(), mode, *flags, *libs, tag):
+    for part in (*key_parts, Path(__file__).read_bytes(), mode, *flags, *libs, tag):
         h.update(part if isinstance(part, bytes) else part.encode())
         h.update(b"\0")
     folder = usable_cache_dir()
@@ -239,7 +264,7 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
     with tempfile.TemporaryDirectory(dir=folder, prefix=f".build-{stem}-") as tmp:
         sources = write_sources(Path(tmp))
         out = Path(tmp) / f"{stem}.so"
-        cmd = [compiler(), *flags, "-fPIC", "-shared", *map(str, sources), "-o", str(out), *libs]
+        cmd = [*compiler_command(), *flags, "-fPIC", "-shared", *map(str, sources), "-o", str(out), *libs]
         try:
             r = subprocess.run(cmd, capture_output=True, text=True)
         except OSError as exc:
@@ -248,7 +273,7 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
         if r.returncode != 0:
             raise RuntimeError(f"compiling {stem} failed ({' '.join(cmd)}):\n{r.stderr[-2000:]}")
         record = Path(tmp) / "record"
-        record.write_text(_digest(out) + "\n")
+        record.write_text(f"{_digest(out)}\ncompiler: {compiler_version()}\n")
         # Library first, then its record: a reader that sees the new record sees the new library;
         # an interrupted build leaves at worst a library without a matching record (rebuilt).
         os.replace(out, lib)
@@ -256,19 +281,46 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
     return lib
 
 
-def load_library(stem: str, key_parts: Sequence[bytes | str], write_sources: Callable[[Path], list[Path]],
-                 flags: Sequence[str], libs: Sequence[str] = ("-lm",), *, hint: str = "") -> ctypes.CDLL:
-    """`shared_library`, loaded; a cached library that fails to load is rebuilt once."""
-    args = (stem, key_parts, write_sources, flags, libs)
+def _load_fresh(lib: Path) -> ctypes.CDLL:
+    """`lib` loaded as the file now under that name: the dynamic loader hands back a library it
+    already loaded from a path, so a rebuilt one is loaded through a hard link of its own name
+    (removed at once; the mapping stays)."""
+    link = lib.with_name(f".{lib.stem}.{os.getpid()}.{time.monotonic_ns()}{lib.suffix}")
     try:
-        return ctypes.CDLL(str(shared_library(*args, hint=hint)))
+        os.link(lib, link)
+    except OSError:  # no hard links here: the name itself
+        return ctypes.CDLL(str(lib))
+    try:
+        return ctypes.CDLL(str(link))
+    finally:
+        link.unlink(missing_ok=True)
+
+
+def load_library(stem: str, key_parts: Sequence[bytes | str], write_sources: Callable[[Path], list[Path]],
+                 flags: Sequence[str], libs: Sequence[str] = ("-lm",), *, hint: str = "",
+                 symbols: Sequence[str] = ()) -> ctypes.CDLL:
+    """`shared_library`, loaded; a cached library that fails to load, or lacks one of `symbols` (the
+    functions its caller binds), is rebuilt once."""
+    args = (stem, key_parts, write_sources, flags, libs)
+
+    def missing(dll: ctypes.CDLL) -> list[str]:
+        return [name for name in symbols if not hasattr(dll, name)]
+
+    try:
+        dll = ctypes.CDLL(str(shared_library(*args, hint=hint)))
+        if not missing(dll):
+            return dll
     except OSError:
-        lib = shared_library(*args, hint=hint, rebuild=True)
-        try:
-            return ctypes.CDLL(str(lib))
-        except OSError as exc:  # e.g. a cache on a noexec file system
-            raise RuntimeError(f"cannot load the compiled library {lib} ({exc}); set BIPEDSYM_CACHE to a folder "
-                               f"on a file system that allows running code{hint}") from exc
+        pass
+    lib = shared_library(*args, hint=hint, rebuild=True)
+    try:
+        dll = _load_fresh(lib)
+    except OSError as exc:  # e.g. a cache on a noexec file system
+        raise RuntimeError(f"cannot load the compiled library {lib} ({exc}); set BIPEDSYM_CACHE to a folder "
+                           f"on a file system that allows running code{hint}") from exc
+    if missing(dll):
+        raise RuntimeError(f"the compiled library {lib} lacks {', '.join(missing(dll))} even when rebuilt{hint}")
+    return dll
 
 
 def loads_or_warns(load: Callable[[], object], fallback: str, *, stacklevel: int = 2) -> bool:

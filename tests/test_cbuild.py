@@ -31,7 +31,8 @@ def cache(tmp_path, monkeypatch):
 def test_cache_folder_is_created_private_to_the_user(cache):
     lib = cbuild.shared_library("ok", ["v1"], _sources(), ["-O2"])
     assert lib.parent == cache and stat.S_IMODE(cache.stat().st_mode) == 0o700
-    assert lib.with_suffix(".sha256").read_text().strip() == cbuild._digest(lib)
+    digest, compiler = lib.with_suffix(".sha256").read_text().splitlines()
+    assert digest == cbuild._digest(lib) and compiler == f"compiler: {cbuild.compiler_version()}"
 
 
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "foreign", "record lost"])
@@ -145,3 +146,40 @@ def test_a_library_that_is_a_link_or_not_this_users_is_rebuilt(cache, monkeypatc
 def test_an_empty_cache_variable_means_the_default(monkeypatch):
     monkeypatch.setenv("BIPEDSYM_CACHE", "")
     assert cbuild.cache_dir() == cbuild.Path.home() / ".cache" / "bipedsym"
+
+
+def test_a_warm_cache_serves_a_machine_without_a_compiler(cache, monkeypatch):
+    """The key does not hash the compiler: a library built where gcc runs loads where none does (a
+    container image, a cluster node), and its record says which compiler built it."""
+    lib = cbuild.shared_library("warm", ["v1"], _sources(), ["-O2"])
+    assert cbuild.recorded_compiler(lib) == cbuild.compiler_version() and "|" in cbuild.recorded_compiler(lib)
+    monkeypatch.setenv("CC", str(cache.parent / "no-such-cc"))
+    dll = cbuild.load_library("warm", ["v1"], _sources(), ["-O2"], symbols=("f",))
+    dll.f.restype = ctypes.c_int
+    assert dll.f() == 3
+    with pytest.raises(RuntimeError, match="cannot run the C compiler"):  # what is not cached still needs one
+        cbuild.shared_library("cold", ["v1"], _sources(), ["-O2"])
+
+
+def test_cc_is_split_as_a_shell_would(cache, monkeypatch):
+    """CC='env gcc' (as CC='ccache gcc' would be) runs `env` with `gcc` as its first argument."""
+    monkeypatch.setenv("CC", "env  gcc")
+    assert cbuild.compiler_command() == ["env", "gcc"]
+    dll = cbuild.load_library("split", ["v1"], _sources(), ["-O2"], symbols=("f",))
+    dll.f.restype = ctypes.c_int
+    assert dll.f() == 3
+    monkeypatch.setenv("CC", "gcc 'unbalanced")
+    with pytest.raises(RuntimeError, match="cannot be split"):
+        cbuild.shared_library("split2", ["v1"], _sources(), ["-O2"])
+
+
+def test_a_cached_library_without_the_callers_functions_is_rebuilt(cache):
+    """A library that loads but lacks a function its caller binds (a stale build under this key) is
+    rebuilt, not an AttributeError later."""
+    lib = cbuild.shared_library("syms", ["v1"], _sources(), ["-O2"])
+    other = cbuild.shared_library("nosyms", ["v1"], _sources("int g(void) { return 4; }\n"), ["-O2"])
+    lib.write_bytes(other.read_bytes())  # loads, and matches a record made for it
+    lib.with_suffix(".sha256").write_text(cbuild._digest(lib) + "\n")
+    dll = cbuild.load_library("syms", ["v1"], _sources(), ["-O2"], symbols=("f",))
+    dll.f.restype = ctypes.c_int
+    assert dll.f() == 3

@@ -70,7 +70,9 @@ def _library(mode: str) -> ctypes.CDLL:
         return [tmp / "walking.c"]
 
     lib = load_library("walking_control", source_key(generated), write_sources, (*_FLAGS, *arch_flags()),
-                       hint="; the walking controller is compiled C (docs/native.md)")
+                       hint="; the walking controller is compiled C (docs/native.md)",
+                       symbols=("walk_control", "walk_swing_path", "walk_kinematics", "walk_leg_ik",
+                                "walk_terrain_height", "walk_py_hypot", "walk_state_size"))
     ptr = ctypes.c_void_p
     lib.walk_control.argtypes = [ptr, ctypes.c_double, ptr, ptr, ptr]
     lib.walk_control.restype = ctypes.c_int

@@ -59,6 +59,7 @@ if platform.machine() in ("x86_64", "AMD64"):
     # gcc's znver1 tuning splits vectors to 128 bits; 4-wide exp is ~1.4x faster there (measured).
     _FLAGS += ("-mprefer-vector-width=256",)
 _HINT = "; training falls back to its torch path (~1.35x slower)"
+_SYMBOLS = ("mlp_residual", "mlp_jacobian_rows", "gram", "chol_solve")
 
 
 def portable() -> bool:
@@ -88,15 +89,18 @@ def build(vector_exp: bool = True, extra_flags: tuple[str, ...] = ()) -> ctypes.
         # (tests) builds the one copy the flags ask for.
         single = platform.machine() not in ("x86_64", "AMD64") or "-DBIPEDSYM_NO_CLONES" in extra_flags
         sources = write_sources if single else write_dispatched
-        return load_library("mlp_kernel_portable", source_key(), sources, (*flags, "-DBIPEDSYM_PORTABLE"), hint=_HINT)
+        return load_library("mlp_kernel_portable", source_key(), sources, (*flags, "-DBIPEDSYM_PORTABLE"), hint=_HINT,
+                            symbols=_SYMBOLS)
     if vector_exp:
         try:
-            return load_library("mlp_kernel", source_key(), write_sources, flags, ("-lm", "-lmvec"), hint=_HINT)
+            return load_library("mlp_kernel", source_key(), write_sources, flags, ("-lm", "-lmvec"), hint=_HINT,
+                                symbols=_SYMBOLS)
         except RuntimeError as exc:
             if "cannot run the C compiler" in str(exc):
                 raise
             # not glibc x86-64, or a toolchain without libmvec: the scalar exp below
-    return load_library("mlp_kernel_scalar", source_key(), write_sources, (*flags, "-DBIPEDSYM_SCALAR_EXP"), hint=_HINT)
+    return load_library("mlp_kernel_scalar", source_key(), write_sources, (*flags, "-DBIPEDSYM_SCALAR_EXP"),
+                        hint=_HINT, symbols=_SYMBOLS)
 
 
 @cache

@@ -120,7 +120,8 @@ def build() -> ctypes.CDLL:
     manifest = backends.casadi_path("foot_jacobian").parent.parent / "manifest.json"
     version = ca.__version__  # type: ignore[attr-defined]  # set at run time; casadi's stubs omit it
     key = [*source_key(), manifest.read_bytes(), version, str(dispatched), both.serialize()]
-    return load_library("rollout_kernel", key, write_sources, (*_FLAGS, *arch_flags()), hint=_HINT)
+    return load_library("rollout_kernel", key, write_sources, (*_FLAGS, *arch_flags()), hint=_HINT,
+                        symbols=("rollout", "tanh_array", "rollout_isa", "rollout_set_isa"))
 
 
 @cache

@@ -202,7 +202,12 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
              "-fopenmp", *WARNINGS]
     return load_library(f"sample_{integrator}_{n_sub}", _key_parts(n_sub, integrator, dt), write_sources, flags,
                         hint=", or simulate with backend='numpy' (no compiler needed for controllers written in "
-                             "Python, ~50x slower)")
+                             "Python, ~50x slower)", symbols=_SYMBOLS)
+
+
+#: The functions of the sample library that `CompiledSample` binds.
+_SYMBOLS = ("sample", "sample_work", "sample_incref", "sample_batch", "sample_next", "sample_loop", "sample_loop_batch",
+            "physics_sample")
 
 
 @cache
