@@ -36,10 +36,12 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 import stat
 import tempfile
 import threading
+import time
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
@@ -423,6 +425,52 @@ def _swap_in(stage: Path, target: Path, names: Iterable[str]) -> None:
         raise
 
 
+#: A temporary this module names (`_temp_beside`: ".NAME.PID.RANDOM.tmp[.SUFFIX]"; a result set's
+#: staging folder: ".TAG.PID.RANDOM.tmp"), with the process id of its writer.
+_TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.[^.]+\.tmp(\.[^.]+)?$")
+#: `sweep_stale` leaves a temporary of a dead process alone until it is this old, s: a writer on
+#: another machine sharing the folder (a cluster's workers) has a process id this one cannot see.
+STALE_AFTER_S = 3600.0
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # exists, another user's
+        return True
+    return True
+
+
+def sweep_stale(folder: str | Path, *, older_than_s: float = STALE_AFTER_S) -> list[Path]:
+    """Remove the temporaries that writers killed outright (SIGKILL, a power loss) left in `folder`:
+    files and staging folders named as this module names them, whose process is no longer alive on
+    this machine and which were last changed more than `older_than_s` ago. Returns what was removed;
+    anything else, and anything that cannot be removed, is left as it is."""
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    now = time.time()
+    for entry in entries:
+        m = _TEMPORARY.match(entry.name)
+        if m is None or int(m["pid"]) == os.getpid() or _alive(int(m["pid"])):
+            continue
+        try:
+            if now - entry.stat(follow_symlinks=False).st_mtime < older_than_s:
+                continue
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(entry.path)
+            else:
+                os.unlink(entry.path)
+        except OSError:
+            continue
+        removed.append(Path(entry.path))
+    return removed
+
+
 @contextlib.contextmanager
 def result_set(target: str | Path, names: Iterable[str], *, tag: str = "run") -> Iterator[Path]:
     """Build a run's files in a staging folder and move them into `target` as a whole.
@@ -437,6 +485,7 @@ def result_set(target: str | Path, names: Iterable[str], *, tag: str = "run") ->
     target = Path(target)
     names = list(names)
     target.mkdir(parents=True, exist_ok=True)
+    sweep_stale(target)  # what runs killed outright left behind
     stage = Path(tempfile.mkdtemp(dir=target, prefix=f".{tag}.{os.getpid()}.", suffix=".tmp"))
     keep = False
     try:

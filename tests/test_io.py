@@ -513,3 +513,37 @@ def test_load_surrogate_never_returns_a_mix_while_models_are_replaced(results, w
     reader.join()
     assert not errors, errors[:3]
     assert got and "mix" not in got, got
+
+
+def test_stale_temporaries_of_dead_writers_are_swept_and_nothing_else(tmp_path):
+    """A writer killed outright leaves its temporary file or staging folder behind: the next result
+    set (or sweep) into the folder removes those of processes that are gone, once they are an hour
+    old; a live process's, a young one (a writer on another machine may own it) and other files stay."""
+    import subprocess
+    import sys
+    import time
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)  # exited: no such process now (pid reuse within the test is not expected)
+    live = os.getppid()
+    old = time.time() - 2 * _io.STALE_AFTER_S
+    entries = {
+        f".walk.{pid}.ab12cd34.tmp.npz": ("file", old, True),
+        f".train.{pid}.x_y9z.tmp": ("dir", old, True),
+        f".walk.{pid}.young123.tmp.npz": ("file", time.time(), False),
+        f".walk.{live}.alive123.tmp.npz": ("file", old, False),
+        "walk.npz": ("file", old, False),
+        f".notours.{pid}": ("file", old, False),
+    }
+    for name, (kind, mtime, _) in entries.items():
+        path = tmp_path / name
+        if kind == "dir":
+            path.mkdir()
+            (path / "metrics.json").write_text("{}")
+        else:
+            path.write_text("x")
+        os.utime(path, (mtime, mtime))
+    with _io.result_set(tmp_path, ["out.txt"], tag="train") as stage:
+        (stage / "out.txt").write_text("new")
+    left = {p.name for p in tmp_path.iterdir()}
+    assert left == {name for name, (_, _, swept) in entries.items() if not swept} | {"out.txt"}

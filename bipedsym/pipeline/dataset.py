@@ -523,6 +523,7 @@ def sweep(seeds: Iterable[int], out_dir: str | Path | None, *, settings: Dataset
            (limits or FallLimits()).as_dict())
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
+        _io.sweep_stale(out_dir)  # temporaries of sweeps killed outright
     if scheduler:
         job = (None if out_dir is None else str(Path(out_dir).resolve()), *job[1:])  # the workers' cwd is not ours
         return _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits, progress)
