@@ -357,17 +357,19 @@ class SwapFailed(OSError):
 
 
 @contextlib.contextmanager
-def locked(folder: str | Path, *, shared: bool = False) -> Iterator[None]:
-    """An advisory lock on a folder, held for the block: POSIX flock on the folder itself, no lock
-    file. Exclusive for a writer (moving a result set in, updating a sweep's summary), shared for
-    reading one (`reading`). The project's one lock."""
+def locked(folder: str | Path, *, shared: bool = False, lock_file: str | None = None) -> Iterator[None]:
+    """An advisory lock on a folder, held for the block: POSIX flock on the folder itself, or, with
+    `lock_file`, on that file in it (created, opened for writing: what an exclusive flock needs over
+    NFS, where a cluster's sweep folder lives). Exclusive for a writer (moving a result set in,
+    updating a sweep's summary), shared for reading one (`reading`). The project's one lock."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
         yield
         return
     try:
-        fd = os.open(Path(folder), os.O_RDONLY)
+        fd = os.open(Path(folder) / lock_file, os.O_RDWR | os.O_CREAT, file_mode()) if lock_file else \
+            os.open(Path(folder), os.O_RDONLY)
     except OSError:  # no such folder (the reader reports what is missing) or not ours to open
         yield
         return
@@ -434,11 +436,12 @@ STALE_AFTER_S = 3600.0
 
 
 def _alive(pid: int) -> bool:
+    """Whether process `pid` exists here (an impossible pid counts as alive: such a file is not ours)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except OSError:  # exists, another user's
+    except (OSError, OverflowError, ValueError):  # exists, another user's; or no pid at all
         return True
     return True
 

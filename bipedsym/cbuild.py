@@ -24,8 +24,9 @@ Builds (``$BIPEDSYM_BUILD``, see `build_mode`):
     results may move in the last bits, and chaotic LM paths in their third digit, between CPUs.
 
 Libraries live under ``$BIPEDSYM_CACHE`` (default ``~/.cache/bipedsym``, created private to the
-user), named by a key the caller derives from everything that shapes the code, with the flags and
-the build added here, but not the compiler: a warm cache serves a machine without one. Each library
+user), named by a key the caller derives from everything that shapes the code, with the flags, the
+compiler command (``$CC``) and the build added here, but not the compiler's version: a warm cache
+serves a machine without a compiler. Each library
 has a ``.sha256`` record beside it (its digest, then the compiler that built it); a library that
 does not match its record (truncated, overwritten, foreign), that is a link or another user's
 file, that does not load or lacks a function its caller binds is rebuilt. A cache folder that cannot be used
@@ -233,9 +234,10 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
         File name prefix.
     key_parts : sequence of bytes or str
         Everything the code depends on (sources, versions, sizes); hashed with this module's source,
-        the flags, the build, and in the native build `cpu_tag`. Not the compiler: a cache filled
-        where a compiler runs serves a machine without one (a container image, a cluster node); the
-        compiler and its version are recorded beside each library (`recorded_compiler`).
+        the flags, the compiler command (``$CC``'s words), the build, and in the native build
+        `cpu_tag`. Not the compiler's version: a cache filled where a compiler runs serves a
+        machine without one (a container image, a cluster node); the compiler and its version are
+        recorded beside each library (`recorded_compiler`).
     write_sources : callable(folder) -> list of Path
         Writes the C sources into a fresh temporary folder and returns their paths.
     flags, libs : sequence of str
@@ -254,7 +256,9 @@ def shared_library(stem: str, key_parts: Sequence[bytes | str], write_sources: C
     mode = build_mode()
     h = hashlib.sha256()
     tag = cpu_tag() if mode == "native" else platform.machine()
-    for part in (*key_parts, Path(__file__).read_bytes(), mode, *flags, *libs, tag):
+    # The compiler command (CC's words: a wrapper, the compiler, flags in CC) but not its version, so a
+    # warm cache serves a machine without a compiler, and CC='gcc -O0' or clang build their own.
+    for part in (*key_parts, Path(__file__).read_bytes(), " ".join(compiler_command()), mode, *flags, *libs, tag):
         h.update(part if isinstance(part, bytes) else part.encode())
         h.update(b"\0")
     folder = usable_cache_dir()

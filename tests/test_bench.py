@@ -33,7 +33,7 @@ def test_markdown_has_the_walk_against_mujoco_rows():
     rows = [line for line in text.splitlines() if "against MuJoCo's rollout of 120,000 RK4 steps" in line]
     assert len(rows) == 2
     assert "in the C loop" in rows[0] and "| 0.160 s | 1.800 s | **11.2×** |" in rows[0]
-    assert "called from Python once per sample" in rows[1] and "**5.1×**" in rows[1]
+    assert "called through Python once per sample" in rows[1] and "**5.1×**" in rows[1]
     assert "walk_60s_vs_mujoco_rk4_steps: 11.2x" in bench.report(_result())
 
 

@@ -149,11 +149,18 @@ def test_an_empty_cache_variable_means_the_default(monkeypatch):
 
 
 def test_a_warm_cache_serves_a_machine_without_a_compiler(cache, monkeypatch):
-    """The key does not hash the compiler: a library built where gcc runs loads where none does (a
-    container image, a cluster node), and its record says which compiler built it."""
+    """The key hashes the compiler command, not its version: a library built where gcc runs loads
+    where no gcc is found (a container image, a cluster node), and its record says which compiler
+    built it. Another CC (clang, flags in CC) is another key."""
+    monkeypatch.delenv("CC", raising=False)
     lib = cbuild.shared_library("warm", ["v1"], _sources(), ["-O2"])
     assert cbuild.recorded_compiler(lib) == cbuild.compiler_version() and "|" in cbuild.recorded_compiler(lib)
-    monkeypatch.setenv("CC", str(cache.parent / "no-such-cc"))
+    monkeypatch.setenv("CC", "gcc -O0")
+    assert cbuild.shared_library("warm", ["v1"], _sources(), ["-O2"]) != lib
+    monkeypatch.delenv("CC")
+    empty = cache.parent / "empty-path"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))  # no gcc on this "machine"
     dll = cbuild.load_library("warm", ["v1"], _sources(), ["-O2"], symbols=("f",))
     dll.f.restype = ctypes.c_int
     assert dll.f() == 3

@@ -77,7 +77,14 @@ def test_no_c_lives_in_python_strings():
 
 def test_the_loops_structs_are_declared_from_the_python_field_lists():
     """sample_rows_t, sample_loop_t and physics_work_t: the generated header and the ctypes types come
-    from the same lists, field for field, and the library built from that header runs a sample."""
+    from the same lists, field for field, and C's sizeof of each equals the ctypes type's."""
+    lib = compiled.compiled_sample(10, "rk4", 0.0005)._lib
+    for fn, ctype in (("sample_rows_size", compiled._Rows), ("sample_loop_size", compiled._Loop),
+                      ("physics_work_size", compiled._PhysicsWork)):
+        getattr(lib, fn).restype = ctypes.c_longlong
+        assert getattr(lib, fn)() == ctypes.sizeof(ctype), fn
+    with pytest.raises(ValueError, match="has no ctypes type"):
+        compiled._ctypes_struct("Bad", (("n", "int"),))
     header = compiled.loop_state_header()
     for c_name, fields, ctype in (("sample_rows_t", compiled.ROWS_FIELDS, compiled._Rows),
                                   ("sample_loop_t", compiled.LOOP_FIELDS, compiled._Loop),

@@ -383,3 +383,54 @@ def test_each_samples_command_is_recorded_as_the_controller_gave_it():
     held = simulate(w.p, w.terrain, moments, w.q0, w.qd0, 0.02, **w.options)
     np.testing.assert_array_equal(held.command[:, 4:12], 0.0)  # kp, kd
     np.testing.assert_array_equal(held.command[:, 12:16], [[1.0, -2.0, 3.0, -4.0 + k * 0.005] for k in range(4)])
+
+
+def test_a_python_controller_in_the_c_loop_raises_nests_and_is_interrupted():
+    """A Python controller runs as a callback of the compiled loop: what it raises comes out of
+    simulate as it is; it may itself simulate; and Ctrl-C (SIGINT, the default handler set by the
+    test) ends the run with KeyboardInterrupt, not lost inside the callback."""
+    import os
+    import signal
+
+    q0, qd0 = splayed_stance()
+    hold0 = hold(q0)
+
+    class Boom(Exception):
+        pass
+
+    def boom(t, q, qd):
+        if t > 0.05:
+            raise Boom("at 0.05 s")
+        return hold0(t, q, qd)
+
+    with pytest.raises(Boom, match="at 0.05 s"):
+        simulate(P, Terrain.flat(), boom, q0, qd0, 0.5)
+
+    inner = []
+
+    def nested(t, q, qd):
+        if not inner:
+            inner.append(simulate(P, Terrain.flat(), hold0, q0, qd0, 0.1))
+        return hold0(t, q, qd)
+
+    a = simulate(P, Terrain.flat(), nested, q0, qd0, 0.3)
+    b = simulate(P, Terrain.flat(), hold0, q0, qd0, 0.3)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(inner[0].q, b.q[:20])
+
+    calls = []
+
+    def interrupt(t, q, qd):
+        calls.append(t)
+        if len(calls) == 10:
+            os.kill(os.getpid(), signal.SIGINT)  # delivered while C runs the next sample
+        return hold0(t, q, qd)
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            simulate(P, Terrain.flat(), interrupt, q0, qd0, 5.0)
+        assert len(calls) < 1000  # ended soon after, not at the end of the 5 s (1,000 samples)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -138,3 +138,8 @@ void sample_loop_batch(int n, int nthreads, sample_loop_t** loops, int* codes) {
   #pragma omp parallel for num_threads(nthreads) schedule(dynamic, 1)
   for (int i = 0; i < n; ++i) codes[i] = sample_loop(loops[i]);
 }
+
+/* sizeof of the loop's structs (for the tests: the Python binding's ctypes types must equal them). */
+long long sample_rows_size(void) { return (long long)sizeof(sample_rows_t); }
+long long sample_loop_size(void) { return (long long)sizeof(sample_loop_t); }
+long long physics_work_size(void) { return (long long)sizeof(physics_work_t); }

@@ -4,7 +4,7 @@ Measures (wall clock, best of `repeats`):
 
 1. the paper's 60 s at 5 ms samples through `simulate`: a PD posture controller, and the data
    set's walk with the walking controller included (in simulate's C loop, in both builds, and
-   called from Python once per sample, `WalkingController(..., compiled=False)`: the same C code);
+   called through Python once per sample, `WalkingController(..., compiled=False)`: the same C code);
 2. substeps per second of the compiled sample function, one robot and a batch;
 3. the same 7-DOF point-mass robot in MuJoCo (an MJCF built to match: planar slide-slide-hinge
    base, hinge hips and knees, tiny rotational inertia since MuJoCo needs some, sphere tips against
@@ -90,7 +90,7 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
         out[integrator] = {"wall_s": wall, "duration_s": duration, "step_dt": step_dt,
                            "controller": "PD posture controller"}
     # The paper's walk on the data set's terrain: the walking controller (C) run with the samples in
-    # simulate's C loop, in both builds; and called from Python once per sample.
+    # simulate's C loop, in both builds; and called through Python once per sample.
     from bipedsym.control.walking import WalkingController, start_state
     from bipedsym.pipeline import dataset
 
@@ -112,7 +112,7 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
                 runs[key] = traj, hashlib.sha256(traj.q.tobytes() + traj.qd.tobytes()).hexdigest()
     for key, (mode, compiled) in variants.items():
         traj, digest = runs[key]
-        how = "in the C loop" if compiled else "called from Python once per sample"
+        how = "in the C loop" if compiled else "called through Python once per sample"
         out[key] = {"wall_s": min(walls[key]), "duration_s": duration, "step_dt": STEP_DT, "outcome": str(traj.outcome),
                     "simulated_s": float(traj.t[-1]), "build": mode, "sha256_q_qd": digest,
                     "controller": f"walking controller (the data set's) {how}, {mode} build"}
@@ -527,7 +527,7 @@ def markdown(r: dict) -> str:
     if "rk4_0.5ms_walk" in m:
         mj, steps = m["rk4_0.5ms_walk"]["wall_s"], m["rk4_0.5ms_walk"]["steps"]
         for key, what in (("walk", "walking controller in the C loop"),
-                          ("walk_python_controller", "walking controller called from Python once per sample")):
+                          ("walk_python_controller", "walking controller called through Python once per sample")):
             if key in s:
                 w = s[key]
                 rows.append(f"| {w['duration_s']:g} s walk ({what}, contact, {steps:,} RK4 steps) against MuJoCo's "

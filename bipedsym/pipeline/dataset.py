@@ -68,6 +68,7 @@ MAX_SEEDS = 100_000
 #: Seconds a sweep waits for a Dask scheduler to answer before giving up (an OSError naming it).
 CONNECT_TIMEOUT_S = 5.0
 SUMMARY = "summary.json"
+SUMMARY_LOCK = ".summary.lock"  # `write_summary`'s lock file (an flock over NFS needs one)
 #: Longest walk a data set may ask for, s (a day; a longer one is a slip of unit).
 MAX_DURATION = 1.0e5
 #: What a sweep compares before it reuses a seed's file: these entries of its .json.
@@ -874,7 +875,7 @@ def write_summary(out_dir: str | Path, rows: list[dict]) -> tuple[Path, list[dic
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / SUMMARY
-    with _io.locked(folder):
+    with _io.locked(folder, lock_file=SUMMARY_LOCK):
         try:
             old = read_summary(folder)
         except ValueError:

@@ -175,15 +175,19 @@ def command_vector(out, t: float) -> np.ndarray:
     if out is None:
         raise ValueError(f"controller returned None at t = {t:.4f} s; expected 4 moments or a bipedsym.JointCommand "
                          f"(a missing return statement?)")
-    try:
-        kind = np.asarray(out).dtype.kind
-    except (TypeError, ValueError):
-        kind = "f"  # ragged and the like: the conversion below says what is wrong
-    if kind in "bc":  # NumPy would take them as 1.0/0.0, or drop the imaginary part
-        what = "complex" if kind == "c" else "bool"
-        raise ValueError(f"controller returned {out!r} at t = {t:.4f} s: moments must be real numbers, got {what} "
-                         f"entries")
-    if kind not in "iuf":
+    entries = (out.ravel().tolist() if out.dtype.kind not in "iuf" else []) if isinstance(out, np.ndarray) else out
+    if isinstance(entries, list | tuple):  # bools and complex numbers, also mixed with floats
+        for v in entries:  # (NumPy would take them as 1.0/0.0, or drop the imaginary part)
+            if isinstance(v, list | tuple | np.ndarray):  # nested: the shape check below says what is wrong
+                continue
+            if isinstance(v, bool | np.bool_ | complex | np.complexfloating):
+                what = "bool" if isinstance(v, bool | np.bool_) else "complex"
+                raise ValueError(f"controller returned {out!r} at t = {t:.4f} s: moments must be real numbers, got "
+                                 f"{what} entries")
+            if not isinstance(v, numbers.Real):
+                raise ValueError(f"controller returned {out!r} at t = {t:.4f} s; expected 4 moments or a "
+                                 f"bipedsym.JointCommand")
+    elif isinstance(out, str | bytes):
         raise ValueError(f"controller returned {out!r} at t = {t:.4f} s; expected 4 moments or a "
                          f"bipedsym.JointCommand")
     try:

@@ -159,8 +159,17 @@ def loop_state_header() -> str:
 
 
 def _ctypes_struct(name: str, fields) -> type[ctypes.Structure]:
+    """The ctypes type of a struct of `fields` (name, C type): integers, doubles, pointers only."""
     kinds = {"casadi_int": ctypes.c_longlong, "double": ctypes.c_double}
-    return type(name, (ctypes.Structure,), {"_fields_": [(f, kinds.get(c, ctypes.c_void_p)) for f, c in fields]})
+
+    def kind(ctype: str):
+        if ctype in kinds:
+            return kinds[ctype]
+        if ctype.endswith(("*", "_fn")):  # a pointer, a function pointer
+            return ctypes.c_void_p
+        raise ValueError(f"{name}: C type {ctype!r} has no ctypes type here (add it to _ctypes_struct)")
+
+    return type(name, (ctypes.Structure,), {"_fields_": [(f, kind(c)) for f, c in fields]})
 
 
 _Rows = _ctypes_struct("SampleRows", ROWS_FIELDS)
@@ -207,7 +216,7 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
 
 #: The functions of the sample library that `CompiledSample` binds.
 _SYMBOLS = ("sample", "sample_work", "sample_incref", "sample_batch", "sample_next", "sample_loop", "sample_loop_batch",
-            "physics_sample")
+            "physics_sample", "sample_rows_size", "sample_loop_size", "physics_work_size")
 
 
 @cache

@@ -23,9 +23,12 @@ with the controllers called from Python in robot order; the NumPy backend is the
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import math
-from collections.abc import Callable, Sequence
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -455,10 +458,36 @@ def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
         r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info, r.U)
     form = getattr(r.controller, "compiled_controller", None)
     compiled = form() if callable(form) else None
-    _run_one_looped(r, sampler, compiled if compiled is not None else _python_form(r, sampler), sample_dt, bar)
+    if compiled is not None:
+        _run_one_looped(r, sampler, compiled, sample_dt, bar)
+        return
+    interrupted: list[bool] = []
+    with _deferred_interrupt(interrupted):
+        _run_one_looped(r, sampler, _python_form(r, sampler, interrupted), sample_dt, bar)
 
 
-def _python_form(r: _Run, sampler):
+@contextlib.contextmanager
+def _deferred_interrupt(flag: list[bool]) -> Iterator[None]:
+    """While C runs a Python controller, Ctrl-C sets `flag` instead of raising: raised on entering a
+    ctypes callback, before its `try`, a KeyboardInterrupt is printed and lost by ctypes. The
+    controller's callback raises it inside its `try` instead, which ends the loop. Only the main
+    thread's default handler is replaced (an ignored SIGINT, or an own handler, is left alone); the
+    handler is restored after the block, and an interrupt that came too late for a callback is
+    raised then."""
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    signal.signal(signal.SIGINT, lambda signum, frame: flag.append(True))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if flag:
+        raise KeyboardInterrupt
+
+
+def _python_form(r: _Run, sampler, interrupted: list[bool] | None = None):
     """Robot r's Python controller as the compiled loop's controller (a `CompiledController` whose
     function is a ctypes callback): per sample, the controller gets two fresh (7,) copies of the
     state row C is at and its command is packed into the run's command buffer, which the loop reads
@@ -470,8 +499,13 @@ def _python_form(r: _Run, sampler):
     controller, cmd_bytes, rows = r.controller, r.cmd_bytes, sampler.rows_state
     raised: list[BaseException] = []
 
+    flag = interrupted if interrupted is not None else []
+
     def control(_state, t, _q, _qd, _command) -> int:
         try:
+            if flag:  # Ctrl-C while C ran (`_deferred_interrupt`)
+                flag.clear()
+                raise KeyboardInterrupt
             o = n_state * rows.k
             out = controller(t, X[o : o + n_q].copy(), X[o + n_q : o + n_state].copy())
             if type(out) is JointCommand:
@@ -485,6 +519,7 @@ def _python_form(r: _Run, sampler):
 
     def finish() -> None:
         if raised:
+            flag.clear()  # raised here, not again by `_deferred_interrupt`
             raise raised[0]
 
     callback = CONTROL_FN(control)
