@@ -431,11 +431,9 @@ def cmd_dataset(args) -> int:
         data = dataset.load(out)
         for path in plots.walk_figures(data, p, args.figures):
             print(f"figure {path}")
-        means = dataset.first_seconds_means(data)
-        lines = ["| coordinate | mean over the first 20 s | paper (Table 1: MAE / Modified MAPE) |", "|---|---|---|"]
-        lines += [f"| {k} | {v:.4f} | {dataset.PAPER_MEANS[k]:.4f} |" for k, v in means.items()]
-        _io.write_text(Path(args.figures) / "walk_means.md", "\n".join(lines) + "\n")
-        print("\n".join(lines))
+        text = dataset.gait_markdown(dataset.gait_summary(data))
+        _io.write_text(Path(args.figures) / "walk_means.md", text)
+        print(text, end="")
     return 0
 
 

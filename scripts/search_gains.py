@@ -1,106 +1,203 @@
-"""Random search of the walking controller's gains (`bipedsym.control.walking.WalkGains`) for rough ground.
+"""CMA-ES search of the walking controller's gains (`bipedsym.control.walking.WalkGains`) for rough ground.
 
-    python scripts/search_gains.py --seeds 100-107 --amplitude 0.02 --minutes 30 --out gains.json
+    python scripts/search_gains.py --seeds 1000-1023 --amplitudes-cm 2.5,3 --minutes 40 --out gains.json
 
-Each candidate changes 1-3 gains by a log-normal factor (sigma `--step`) and is kept when it scores
-better: the mean share of the `--duration` walked over the seeds (data-set terrain, roughness
-`--amplitude` reached at 80 % of the target-speed distance) minus half the mean speed error per
-m/s. `--out` holds the best gains so far (from the start on), as JSON for `--start` or
-`WalkGains.from_mapping`. The search seeds (100 and up) are not the ones the robustness table
-reports (0-49).
+Each candidate is a vector x of log-factors: gain = start gain x exp(sigma x_i) (additive steps of
+`ADDITIVE` for the signed torso lean). It is scored on batched walks (`simulate_batch`: whole walks
+in C), one per seed, the amplitudes assigned to the seeds in turn, on a search terrain: flat for 3 m,
+full roughness from `--full-at` m on (harsher than the data set's, whose roughness reaches full only
+at 80 % of the walk, so that each second walked tests the gait). `cost` is minimised: the share of
+time not walked and of walks that fell, plus the posture's excess over `POSTURE` and the speed's
+distance from the target (the upright gait's targets of issue #23), each in units of its tolerance.
 
-The defaults of WalkGains came from a stage on flat ground (settings not recorded; ``--amplitude 0``
-walks the flat data-set terrain), then 8 seeds, 100-107, at 2 cm (the command above; its budget and
-random seed were not recorded), then two changes by hand (k0, and the stance-knee hold that is now
-`bipedsym.control.walking.KNEE_DRIFT_S`).
-A further stage at 2.5 cm over seeds 100-111 improved its own seeds but not held-out ones and was
-not kept. tests/test_search_gains.py runs the script on a tiny budget.
+`--out` is written whenever a candidate beats the best so far: the best gains (loadable with
+`WalkGains.from_mapping(json["gains"])`), their cost terms, and the search's settings (seeds,
+amplitudes, duration, sigma, random seed, start, generations so far), so each stage is reproducible.
+The search seeds (1000 and up) are not the ones of the robustness table (0-49) nor its held-out
+check (200-249). docs/walking.md ("Where the gains come from") gives the stages that made the
+defaults. tests/test_search_gains.py runs the script on a tiny budget.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 
-FIXED = ("speed", "limit", "air_tol", "t_air", "kd_hip", "kd_torso", "kd_knee")  # not searched
+#: Gains never searched: the target speed, the moment limit, the switching tolerances and the in-loop dampings.
+FIXED = ("speed", "limit", "air_tol", "t_air", "kd_hip", "kd_torso", "kd_knee", "landing_zone")
+#: Gains searched by additive steps (signed), rad per unit of x.
+ADDITIVE = {"alpha_d": 0.03}
+#: Posture targets over the walk after 3 s: mean knee and hip flexion (both legs), |mean torso lean|,
+#: rad; mean torso height, m; speed band around the target, m/s. Each excess is divided by its
+#: tolerance (`TOLERANCE`). The knee's is looser than issue #23's 0.35 rad: the swing knee bends to
+#: clear the ground (docs/walking.md, "The gait against the paper's").
+POSTURE = {"knee": 0.45, "hip": 0.33, "alpha": 0.09, "y0": 1.26, "speed_band": 0.05}
+TOLERANCE = {"knee": 0.1, "hip": 0.05, "alpha": 0.03, "y0": 0.03, "speed_band": 0.05}
+#: Weights of the share of time not walked and of the share of walks that fell.
+W_TIME, W_FELL = 10.0, 10.0
 
 
-def walked(args) -> tuple[float, float]:
-    """(time walked, distance) of one seed with the given gains."""
-    gains, seed, amplitude, duration = args
-    from bipedsym import Params, simulate
-    from bipedsym.control.walking import WalkGains, WalkingController, start_state
+def search_terrain(seed: int, amplitude: float, duration: float, speed: float, full_at: float):
+    """The search's ground: flat 3 m, then roughness `amplitude` (m) reached at `full_at` m."""
+    from bipedsym.sim.ground import Terrain
+
+    length = 1.25 * speed * duration + 5.0
+    return Terrain.rough(seed, length=length, flat_until=3.0, amplitude=amplitude, amplitude_at=full_at,
+                         segment=(0.1, 0.3))
+
+
+def walks(gains, seeds, amplitudes, duration: float, full_at: float | None, threads: int | None = None):
+    """(share of `duration` each walk lasted (B,), posture means [y0, |alpha|, hip, knee, speed]).
+
+    `full_at` None: the data set's ground (`bipedsym.pipeline.dataset.make_terrain`), where a walk
+    slower than its `min_speed_fraction` of the target speed counts as lasting half its time."""
+    from bipedsym import Params, simulate_batch
+    from bipedsym.control.walking import WalkingController, start_state
     from bipedsym.pipeline import dataset
 
     p = Params()
-    terrain = dataset.make_terrain(dataset.DatasetSettings(seed=seed, amplitude=amplitude), gains["speed"])
-    q0, qd0 = start_state(p, terrain)
-    traj = simulate(p, terrain, WalkingController(p, terrain, WalkGains(**gains)), q0, qd0, duration)
-    return (float(traj.t[-1]), float(traj.q[-1, 0] - q0[0])) if len(traj) else (0.0, 0.0)
+    pairs = list(zip(seeds, amplitudes, strict=True))
+    if full_at is None:
+        settings = [dataset.DatasetSettings(seed=s, amplitude=a, duration=duration) for s, a in pairs]
+        terrains = [dataset.make_terrain(st, gains.speed) for st in settings]
+    else:
+        terrains = [search_terrain(s, a, duration, gains.speed, full_at) for s, a in pairs]
+    ctrls = [WalkingController(p, t, gains) for t in terrains]
+    q0 = np.stack([start_state(p, t)[0] for t in terrains])
+    trajs = simulate_batch(p, terrains, ctrls, q0, np.zeros_like(q0), duration, threads=threads)
+    walked = np.array([tr.t[-1] if len(tr) else 0.0 for tr in trajs]) / duration
+    if full_at is None:
+        slow = dataset.DatasetSettings().min_speed_fraction * gains.speed
+        for i, tr in enumerate(trajs):
+            if walked[i] >= 1 and (tr.q[-1, 0] - q0[i, 0]) / tr.t[-1] < slow:
+                walked[i] = 0.5  # the data set's "did not walk"
+    rows = []
+    for tr in trajs:
+        after = tr.t >= 3.0
+        if after.sum() < 50:
+            continue
+        q, t = tr.q[after], tr.t[after]
+        rows.append([q[:, 1].mean(), abs(q[:, 2].mean()), q[:, 3:5].mean(), q[:, 5:7].mean(),
+                     (q[-1, 0] - q[0, 0]) / max(t[-1] - t[0], 1e-9)])
+    posture = np.mean(rows, 0) if rows else np.array([1.0, 0.5, 1.0, 1.0, 0.0])
+    return walked, posture
 
 
-def score(pool, gains, seeds, amplitude, duration) -> tuple[float, float, float]:
-    """(score, share of seeds that walked the whole duration, mean speed)."""
-    res = np.array(list(pool.map(walked, [(gains, s, amplitude, duration) for s in seeds])))
-    t, x = res[:, 0], res[:, 1]
-    v = x / np.maximum(t, 1e-9)
-    share = t / duration
-    return (float(np.mean(share) - 0.5 * np.mean(np.abs(v - gains["speed"]) * share)),
-            float(np.mean(share >= 1)), float(np.mean(v)))
+def cost(walked: np.ndarray, posture: np.ndarray, speed: float) -> dict[str, float]:
+    """The cost terms of one candidate and their sum ("cost")."""
+    y0, alpha, hip, knee, v = (float(x) for x in posture)
+    terms = {
+        "time_lost": W_TIME * float(1 - walked.mean()),
+        "fell": W_FELL * float(np.mean(walked < 1)),
+        "knee": max(knee - POSTURE["knee"], 0.0) / TOLERANCE["knee"],
+        "hip": max(hip - POSTURE["hip"], 0.0) / TOLERANCE["hip"],
+        "alpha": max(alpha - POSTURE["alpha"], 0.0) / TOLERANCE["alpha"],
+        "y0": max(POSTURE["y0"] - y0, 0.0) / TOLERANCE["y0"],
+        "speed": max(abs(v - speed) - POSTURE["speed_band"], 0.0) / TOLERANCE["speed_band"],
+    }
+    terms["cost"] = sum(terms.values())
+    return terms
+
+
+def candidate(x: np.ndarray, start: dict, names: list[str], sigma: float):
+    """The gains of search vector x, or None when they break a rule of WalkGains."""
+    from bipedsym.control.walking import WalkGains
+
+    g = dict(start)
+    for xi, n in zip(x, names, strict=True):
+        g[n] = g[n] + ADDITIVE[n] * xi if n in ADDITIVE else g[n] * math.exp(sigma * xi)
+    g["rise_fraction"] = min(g["rise_fraction"], 1.0)
+    g["descend_fraction"] = min(g["descend_fraction"], 0.95)
+    g["height_share"] = min(g["height_share"], 1.0)
+    try:
+        return WalkGains.from_mapping(g)
+    except ValueError:
+        return None
+
+
+def _write(path: Path, record: dict) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(record, f, indent=1)
+    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> None:
+    import cma
+
     from bipedsym.control.walking import WalkGains
     from bipedsym.pipeline.dataset import parse_seeds
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="100-111", help="terrain seeds, e.g. 100-111 (inclusive)")
-    ap.add_argument("--amplitude", type=float, default=0.025, help="final roughness (height std), m")
-    ap.add_argument("--duration", type=float, default=60.0, help="s")
-    ap.add_argument("--minutes", type=float, default=30.0, help="search budget")
-    ap.add_argument("--start", default=None, help="JSON file of gains to start from (default: WalkGains())")
-    ap.add_argument("--step", type=float, default=0.15, help="sigma of the log-normal change")
-    ap.add_argument("--random-seed", type=int, default=3)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", default="gains.json")
+    ap.add_argument("--seeds", default="1000-1047", help="terrain seeds, e.g. 1000-1023 (inclusive)")
+    ap.add_argument("--amplitudes-cm", default="2.5,3", help="final roughnesses, cm, given to the seeds in turn")
+    ap.add_argument("--duration", type=float, default=20.0, help="s")
+    ap.add_argument("--full-at", type=float, default=4.0, help="distance where the roughness is full, m")
+    ap.add_argument("--terrain", choices=("search", "dataset"), default="search",
+                    help="the search's ground (--full-at) or the data set's (the robustness table's)")
+    ap.add_argument("--gains", default=None, help="comma-separated gains to search (default: all but FIXED)")
+    ap.add_argument("--minutes", type=float, default=40.0, help="search budget")
+    ap.add_argument("--start", default=None, help="JSON of gains to start from, or of a search's --out (its 'gains')")
+    ap.add_argument("--sigma", type=float, default=0.25, help="log-factor per unit of the search vector")
+    ap.add_argument("--random-seed", type=int, default=7)
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--out", type=Path, default=Path("gains.json"))
     args = ap.parse_args(argv)
-    rng = np.random.default_rng(args.random_seed)
     seeds = parse_seeds(args.seeds)
+    amps_cm = [float(a) for a in args.amplitudes_cm.split(",")]
+    amplitudes = [amps_cm[i % len(amps_cm)] / 100 for i in range(len(seeds))]
+    start = WalkGains()
     if args.start:
-        with open(args.start) as f:
-            gains = WalkGains.from_mapping(json.load(f)).as_dict()
-    else:
-        gains = WalkGains().as_dict()
-    keys = [k for k in gains if k not in FIXED]
-    def keep(candidate):
-        with open(args.out, "w") as f:
-            json.dump(candidate, f, indent=1)
+        loaded = json.loads(Path(args.start).read_text())
+        start = WalkGains.from_mapping(loaded.get("gains", loaded))
+    names = [n for n in WalkGains.names() if n not in FIXED] if args.gains is None else args.gains.split(",")
+    unknown = sorted(set(names) - set(WalkGains.names()))
+    if unknown:
+        ap.error(f"--gains: unknown gains {unknown}")
+    full_at = None if args.terrain == "dataset" else args.full_at
+    settings = dict(seeds=args.seeds, amplitudes_cm=amps_cm, duration=args.duration, terrain=args.terrain,
+                    full_at=full_at,
+                    sigma=args.sigma, random_seed=args.random_seed, searched=names, start=start.as_dict(),
+                    posture=POSTURE, tolerance=TOLERANCE, weights={"time": W_TIME, "fell": W_FELL})
 
-    with ProcessPoolExecutor(args.workers) as pool:
-        best = (score(pool, gains, seeds, args.amplitude, args.duration), gains)
-        print("start", best[0], flush=True)
-        keep(gains)
-        t0, it = time.time(), 0
-        while time.time() - t0 < 60 * args.minutes:
-            it += 1
-            cand = dict(best[1])
-            for k in rng.choice(keys, size=rng.integers(1, 4), replace=False):
-                cand[k] = float(cand[k] * np.exp(rng.normal(0, args.step)))
-            cand["rise_fraction"] = min(cand["rise_fraction"], 0.9)
-            cand["descend_fraction"] = min(cand["descend_fraction"], 0.95)
-            if cand["t_max"] <= cand["t_min"] + 0.05:
+    def score(gains) -> dict[str, float]:
+        walked, posture = walks(gains, seeds, amplitudes, args.duration, full_at, args.threads)
+        terms = cost(walked, posture, gains.speed)
+        terms.update(walked=float(walked.mean()), walked_whole=float(np.mean(walked >= 1)),
+                     **dict(zip(("mean_y0", "mean_abs_alpha", "mean_hip", "mean_knee", "mean_speed"),
+                                map(float, posture), strict=True)))
+        return terms
+
+    best = score(start)
+    print(f"start: cost {best['cost']:.3f}, walked {best['walked']:.0%}", flush=True)
+    _write(args.out, dict(best=best, gains=start.as_dict(), generations=0, settings=settings))
+    es = cma.CMAEvolutionStrategy(np.zeros(len(names)), 1.0, {"seed": args.random_seed, "verbose": -9})
+    t0, generation = time.time(), 0
+    while time.time() - t0 < 60 * args.minutes:
+        xs = es.ask()
+        costs = []
+        for x in xs:
+            gains = candidate(np.asarray(x), start.as_dict(), names, args.sigma)
+            if gains is None:
+                costs.append(1e3)  # outside WalkGains' rules: ranked last
                 continue
-            sc = score(pool, cand, seeds, args.amplitude, args.duration)
-            if sc[0] > best[0][0]:
-                best = (sc, cand)
-                print(f"iteration {it} after {time.time() - t0:.0f} s: score {sc[0]:.4f}, walked {sc[1]:.0%}, "
-                      f"speed {sc[2]:.3f} m/s", flush=True)
-                keep(cand)
-        print("done", it, best[0])
+            terms = score(gains)
+            costs.append(terms["cost"])
+            if terms["cost"] < best["cost"]:
+                best = terms
+                _write(args.out, dict(best=best, gains=gains.as_dict(), generations=generation, settings=settings))
+        es.tell(xs, costs)
+        generation += 1
+        print(f"generation {generation} after {time.time() - t0:.0f} s: best {best['cost']:.3f} "
+              f"(walked {best['walked']:.0%}, knee {best['mean_knee']:.3f} rad)", flush=True)
+    print("done", generation, f"{best['cost']:.3f}")
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bipedsym import Params, Terrain, simulate
-from bipedsym.control.walking import WalkGains, WalkingController, start_state
+from bipedsym.control.walking import CROUCHED, GAITS, WalkGains, WalkingController, start_state
 
 
 def test_swing_path_clears_a_bump_and_lands_beyond_it():
@@ -31,9 +31,9 @@ def test_swing_path_clears_a_bump_and_lands_beyond_it():
     np.testing.assert_allclose(y[-1], bump.height_at(x_land[-1]) - g.press, atol=1e-12)
 
 
-def _walk(terrain, qd0_push=0.0, duration=12.0):
+def _walk(terrain, qd0_push=0.0, duration=12.0, gait=None):
     p = Params()
-    c = WalkingController(p, terrain)
+    c = WalkingController(p, terrain, WalkGains() if gait is None else WalkGains.of_gait(gait))
     q0, qd0 = start_state(p, terrain)
     qd0 = qd0 + np.eye(7)[0] * qd0_push
     traj = simulate(p, terrain, c, q0, qd0, duration)
@@ -45,15 +45,59 @@ def _walk(terrain, qd0_push=0.0, duration=12.0):
 
 # A walk is chaotic on rough ground (rounding on another CPU can move a touch-down by a sample and
 # the rest of the walk with it), so it is judged as a rate over terrains, not on one seed.
-def test_walks_forward_at_about_the_target_speed_on_rough_ground():
-    runs = [_walk(Terrain.rough(seed, length=20.0, flat_until=1.0, amplitude=0.02, amplitude_at=6.0))
+@pytest.mark.parametrize("gait", [None, *sorted(set(GAITS) - {WalkGains().gait()})])
+def test_walks_forward_at_about_the_target_speed_on_rough_ground(gait):
+    runs = [_walk(Terrain.rough(seed, length=20.0, flat_until=1.0, amplitude=0.02, amplitude_at=6.0), gait=gait)
             for seed in range(6)]
-    assert sum(w for w, _ in runs) >= 5, runs  # target 0.9 m/s; 100 % of 50 seeds walk at 2 cm (README)
+    assert sum(w for w, _ in runs) >= 5, runs  # target 0.9 m/s; >= 95 % of 50 seeds walk at 2 cm (README)
 
 
-def test_walks_forward_on_flat_ground_from_small_pushes():
-    runs = [_walk(Terrain.flat(), push) for push in (0.0, 0.02, 0.05, 0.1)]
+@pytest.mark.parametrize("gait", [None, *sorted(set(GAITS) - {WalkGains().gait()})])
+def test_walks_forward_on_flat_ground_from_small_pushes(gait):
+    runs = [_walk(Terrain.flat(), push, gait=gait) for push in (0.0, 0.02, 0.05, 0.1)]
     assert sum(w for w, _ in runs) >= 3, runs
+
+
+def test_named_gaits_are_their_gains_and_a_settings_table_names_one():
+    crouched = WalkGains.of_gait("crouched")
+    assert crouched.as_dict() == CROUCHED and crouched.gait() == "crouched"
+    assert WalkGains.from_mapping({"gait": "crouched", "speed": 0.8}) == crouched.replace(speed=0.8)
+    assert WalkGains.from_mapping({"speed": 0.8}) == WalkGains(speed=0.8)  # without a gait: the defaults
+    assert WalkGains(speed=0.8, height_share=0.5).gait() is None
+    for bad in ("sideways", 3, ["crouched"]):
+        with pytest.raises(ValueError, match=r"gait == .*must be one of \['crouched'"):
+            WalkGains.from_mapping({"gait": bad})
+    with pytest.raises(ValueError, match="gait == 'hop'"):
+        WalkGains.of_gait("hop")
+    c = WalkingController(Params(), Terrain.flat(), crouched)
+    assert c.describe()["gait"] == "crouched" and c.describe()["gains"] == CROUCHED
+
+
+def _knee_goal(terrain, **gains):
+    """The stance knee's goal of the first step from the standing start on `terrain`."""
+    p = Params()
+    c = WalkingController(p, terrain, WalkGains(**gains))
+    q0, qd0 = start_state(p, terrain)
+    c(0.0, q0, qd0)
+    return c.machine_state()["step"][4]
+
+
+def test_stance_knee_goal_keeps_the_hip_above_the_mean_ground():
+    flat = Terrain.flat()
+    assert _knee_goal(flat, height_share=0.0, stance_knee=0.3) == 0.3  # no share: the gain itself
+    # On flat ground (the start puts the tip 1 mm up) the leg whose hip-tip distance is hip_height - 1 mm.
+    reach = 0.97 - 0.001
+    expected = np.arccos((reach**2 - 0.5) / 0.5)
+    np.testing.assert_allclose(_knee_goal(flat, height_share=1.0, hip_height=0.97), expected, rtol=1e-12)
+    half = _knee_goal(flat, height_share=0.5, hip_height=0.97, stance_knee=0.1)
+    np.testing.assert_allclose(half, 0.1 + 0.5 * (expected - 0.1), rtol=1e-12)
+    # The left (stance) tip of the start stands at x = -0.08 m: on a 4 cm bump there the knee bends
+    # more, in a 4 cm dip it straightens.
+    def ground(dy):
+        return Terrain.from_points([[-5.0, 0.0], [-0.13, 0.0], [-0.08, dy], [-0.03, 0.0], [5.0, 0.0]])
+
+    bump, dip = (_knee_goal(ground(dy), height_share=1.0, hip_height=0.97) for dy in (0.04, -0.04))
+    assert bump > expected + 0.1 and dip < expected - 0.1
 
 
 def test_unknown_gain_is_refused_by_name():

@@ -241,3 +241,22 @@ def test_parse_seeds_keeps_order_and_drops_repeats():
     assert dataset.parse_seeds("3, 1-2,2,0") == [3, 1, 2, 0]
     with pytest.raises(ValueError, match=r"holds more than MAX_SEEDS"):
         dataset.parse_seeds(f"0-{dataset.MAX_SEEDS}")
+
+
+def test_gait_summary_reads_the_walk_it_summarises(tmp_path):
+    traj, terrain, meta = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
+    data = dataset.load(dataset.write(tmp_path / "walk.npz", traj, terrain, meta))
+    summary = dataset.gait_summary(data)
+    after = traj.t >= 3.0
+    y0 = summary["coordinates"]["y0"]
+    np.testing.assert_allclose(y0["mean"], traj.q[after, 1].mean(), rtol=1e-12)
+    assert y0["min"] <= y0["mean"] <= y0["max"] and y0["paper_mean"] == dataset.PAPER_MEANS["y0"]
+    assert summary["coordinates"]["beta_R"]["paper_mean"] is None  # the paper gives only the left leg
+    distance = traj.q[after][-1, 0] - traj.q[after][0, 0]
+    span = traj.t[after][-1] - traj.t[after][0]
+    np.testing.assert_allclose(summary["speed"], distance / span, rtol=1e-12)
+    np.testing.assert_allclose(summary["step_length"] * summary["cadence"], summary["speed"], rtol=1e-12)
+    text = dataset.gait_markdown(summary)
+    assert text.count("\n| ") == 6 and "step length" in text
+    with pytest.raises(ValueError, match="not past start == 10.0 s"):
+        dataset.gait_summary(data, start=10.0)

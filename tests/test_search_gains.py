@@ -1,19 +1,48 @@
-"""scripts/search_gains.py, the walking controller's gain search, on a tiny budget."""
+"""scripts/search_gains.py, the walking controller's CMA-ES gain search, on a tiny budget."""
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
+import pytest
+
 from bipedsym.control.walking import WalkGains
 from scripts import search_gains
 
+pytest.importorskip("cma")
 
-def test_gain_search_keeps_the_best_gains_it_found(tmp_path, capsys):
+
+def test_gain_search_records_the_best_gains_and_its_settings(tmp_path, capsys):
     out = tmp_path / "gains.json"
-    search_gains.main(["--seeds", "100", "--duration", "0.2", "--minutes", "0.01", "--workers", "1",
+    search_gains.main(["--seeds", "1000-1001", "--duration", "0.5", "--minutes", "0.02", "--threads", "1",
                        "--out", str(out)])
     printed = capsys.readouterr().out
     assert printed.startswith("start") and "done" in printed
-    found = WalkGains.from_mapping(json.loads(out.read_text()))  # the best so far, loadable as gains
-    assert set(found.as_dict()) == set(WalkGains().as_dict())
+    record = json.loads(out.read_text())
+    found = WalkGains.from_mapping(record["gains"])  # the best so far, loadable as gains
     assert all(getattr(found, k) == getattr(WalkGains(), k) for k in search_gains.FIXED)  # never searched
+    assert record["settings"]["seeds"] == "1000-1001" and record["settings"]["start"] == WalkGains().as_dict()
+    terms = record["best"]
+    parts = sum(v for k, v in terms.items() if k in ("time_lost", "fell", "knee", "hip", "alpha", "y0", "speed"))
+    assert terms["cost"] == pytest.approx(parts)
+
+
+def test_cost_charges_falls_and_each_posture_excess_in_its_tolerance():
+    upright = np.array([1.29, 0.05, 0.2, 0.25, 0.9])  # y0, |alpha|, hip, knee, speed: inside every target
+    assert search_gains.cost(np.ones(4), upright, 0.9)["cost"] == 0.0
+    fell = search_gains.cost(np.array([1.0, 1.0, 0.5, 1.0]), upright, 0.9)
+    assert fell["time_lost"] == pytest.approx(search_gains.W_TIME * 0.125)
+    assert fell["fell"] == pytest.approx(search_gains.W_FELL * 0.25)
+    crouched = upright.copy()
+    crouched[3] = search_gains.POSTURE["knee"] + 2 * search_gains.TOLERANCE["knee"]
+    assert search_gains.cost(np.ones(4), crouched, 0.9)["knee"] == pytest.approx(2.0)
+
+
+def test_candidate_outside_the_rules_of_the_gains_is_none():
+    names = [n for n in WalkGains.names() if n not in search_gains.FIXED]
+    start = WalkGains().as_dict()
+    assert search_gains.candidate(np.zeros(len(names)), start, names, 0.25) == WalkGains()
+    x = np.zeros(len(names))
+    x[names.index("t_min")] = 10.0  # t_min x e^2.5 > t_max
+    assert search_gains.candidate(x, start, names, 0.25) is None

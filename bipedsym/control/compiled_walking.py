@@ -20,12 +20,11 @@ from bipedsym.sim.compiled import layout_header
 from bipedsym.sim.vector_field import N_Q
 
 #: walk_t's fields after the gains, in the C declaration's order: the body's constants (lengths m,
-#: mass fractions, the inverse kinematics' reach limits, the stance knee's drift time s, the sample
-#: period s), the finite-state machine's integers and its reals.
-BODY_FIELDS = ("r0", "l1", "l2", "r1", "r2", "w0", "w1", "w2", "min_reach_margin", "max_reach", "knee_drift_s",
-               "sample_dt")
+#: mass fractions, the inverse kinematics' reach limits, the sample period s), the finite-state
+#: machine's integers and its reals.
+BODY_FIELDS = ("r0", "l1", "l2", "r1", "r2", "w0", "w1", "w2", "min_reach_margin", "max_reach", "sample_dt")
 INT_FIELDS = ("stance", "steps", "n_prev", "has_step", "frozen_set", "has_vf", "has_last", "segment", "n_points")
-STATE_FIELDS = ("t_switch", "step_x", "step_y", "frozen", "step_knee", "vf", "last_phi", "last_gamma")
+STATE_FIELDS = ("t_switch", "step_x", "step_y", "frozen", "step_knee", "knee_goal", "vf", "last_phi", "last_gamma")
 
 
 def gain_fields() -> tuple[str, ...]:

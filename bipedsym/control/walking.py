@@ -71,16 +71,6 @@ _KP: _Bounds = {"gt": 0, "le": 1.0e5}
 _KD: _Bounds = {"ge": 0, "le": 100.0}
 _KD_SLOW: _Bounds = {"ge": 0, "le": 1.0e3}
 
-#: The stance knee's target moves from its touch-down angle to `WalkGains.stance_knee` over this many
-#: seconds of the step, s: 10 s, so within a step (at most t_max + t_air) it keeps about the angle it
-#: landed with. It was the gain `knee_ramp`, 0.45 s from the search, set to 10 s by hand: straightening
-#: the knee that fast made the body hop in mid-stance on rough ground (docs/walking.md).
-KNEE_DRIFT_S = 10.0
-
-#: Gains earlier versions had, now fixed: name -> the value they are fixed at (`WalkGains.from_mapping`).
-RETIRED = {"knee_ramp": KNEE_DRIFT_S}
-
-
 @dataclass(frozen=True, kw_only=True)
 class WalkGains(Settings):
     """Gains of `WalkingController` (SI units: rad, N m/rad, N m s/rad, s, m, m/s).
@@ -140,8 +130,16 @@ class WalkGains(Settings):
     kp_knee: float = quantity(1356.7472989148712, "N m/rad", "stance knee stiffness", **_KP)
     kd_knee: float = quantity(2.0, "N m s/rad", "knee in-loop damping (stance and swing)", **_KD)
     kd_knee_slow: float = quantity(13.758368442405587, "N m s/rad", "stance knee held damping", **_KD_SLOW)
-    stance_knee: float = quantity(0.21267318614408523, "rad", "stance knee flexion it drifts to (KNEE_DRIFT_S)",
+    stance_knee: float = quantity(0.21267318614408523, "rad", "stance knee flexion it moves to over knee_ramp",
                                   ge=0, le=2.0)
+    knee_ramp: float = quantity(10.0, "s", "time the stance knee's target takes from its touch-down angle to "
+                                "its goal", **_TIME)
+    height_share: float = quantity(0.0, "-", "share of the stance knee's goal that keeps the hip hip_height above "
+                                   "the ground (0: the goal is stance_knee)", ge=0, le=1.0)
+    hip_height: float = quantity(0.99, "m", "hip height above the ground around the stance tip (height_share)",
+                                 **_DISTANCE)
+    ground_window: float = quantity(0.3, "m", "the ground's height is averaged over the stance tip +- this",
+                                    **_DISTANCE)
     kd_hip: float = quantity(3.0, "N m s/rad", "in-loop damping of the swing hip", **_KD)
     # stance switching
     air_tol: float = quantity(0.005, "m", "at t_max, switch only if the swing tip is within this height of the "
@@ -156,18 +154,52 @@ class WalkGains(Settings):
     order = (("t_min", "t_max", "the minimum step time cannot exceed the maximum"),)
 
     @classmethod
+    def of_gait(cls, name: str, **changes: float) -> WalkGains:
+        """The gains of the named gait (`GAITS`), with `changes` applied; an unknown name is refused,
+        listing the names."""
+        if name not in GAITS:
+            raise ValueError(f"gait == {name!r}, must be one of {sorted(GAITS)}")
+        return cls(**{**GAITS[name], **changes})
+
+    @classmethod
     def from_mapping(cls, values: Mapping) -> WalkGains:
         """Build from a mapping (a settings table, a walk.json's recorded gains), refusing unknown
-        keys by name. A retired gain (`RETIRED`) is accepted at the value it was fixed at, so gains
-        that earlier versions recorded still load; at any other value it is refused."""
+        keys by name. A key ``gait`` names the gait (`GAITS`) the other keys change (a settings
+        file's ``[controller] gait = "crouched"``); without it they change the defaults."""
         values = dict(values)
-        for name, fixed in RETIRED.items():
-            if name in values:
-                value = values.pop(name)
-                if value != fixed:
-                    raise ValueError(f"WalkGains.{name} == {value!r} is no longer a gain: it is fixed at {fixed!r} "
-                                     f"(bipedsym.control.walking.RETIRED)")
-        return super().from_mapping(values)
+        gait = values.pop("gait", None)
+        if gait is not None and (not isinstance(gait, str) or gait not in GAITS):
+            raise ValueError(f"gait == {gait!r}, must be one of {sorted(GAITS)}")
+        unknown = sorted(set(values) - set(cls.names()))
+        if unknown:
+            raise ValueError(f"unknown {cls.what}(s) {unknown}; allowed: {['gait', *cls.names()]}")
+        return cls(**values) if gait is None else cls.of_gait(gait, **values)
+
+    def gait(self) -> str | None:
+        """The name of the gait (`GAITS`) these gains are exactly, or None when they differ from each."""
+        return next((name for name, values in GAITS.items() if self == WalkGains(**values)), None)
+
+
+#: The crouched gait: the data set's walk of bipedsym 0.1 and today's defaults (the stance knee held at
+#: its touch-down angle, about 0.9 rad; torso 1.19 m high), every gain, so that its results can be
+#: reproduced whatever the defaults become (`WalkGains.of_gait("crouched")`, ``[controller] gait =
+#: "crouched"``). The paper's upright gait (issue #23) is searched for (docs/walking.md).
+CROUCHED: dict[str, float] = {
+    "speed": 0.9, "t_c": 0.2867030134487327, "k0": 0.545, "k_s": 0.23382966424461443, "tau_v": 0.08819615178733958,
+    "min_step": 0.1083669401909857, "swing_time": 0.31349562178262214, "clearance": 0.06,
+    "min_clearance": 0.019295647216705233, "rise_fraction": 0.23923801867008887, "descend_fraction": 0.6,
+    "landing_zone": 0.04, "press": 0.013420444284413857, "kp_swing_hip": 479.44963764840924,
+    "kd_swing_hip_slow": 31.15404331222759, "kp_swing_knee": 299.652765901152,
+    "kd_swing_knee_slow": 9.263286457919492, "rate_feedforward": 0.8132572757566491, "alpha_d": 0.124,
+    "c_a": 0.07167911201635167, "kp_torso": 1434.7583597065905, "kd_torso": 3.0, "kd_torso_slow": 9.967214876576575,
+    "kp_knee": 1356.7472989148712, "kd_knee": 2.0, "kd_knee_slow": 13.758368442405587,
+    "stance_knee": 0.21267318614408523, "knee_ramp": 10.0, "height_share": 0.0, "hip_height": 0.99,
+    "ground_window": 0.3, "kd_hip": 3.0, "air_tol": 0.005, "t_air": 0.3,
+    "t_min": 0.26045728851253563, "t_max": 0.38667206549307886, "limit": 400.0,
+}
+
+#: Named gaits: name -> every gain's value.
+GAITS: dict[str, dict[str, float]] = {"crouched": CROUCHED}
 
 
 _SAMPLE_PERIOD = Interval(gt=0, le=1.0)
@@ -214,7 +246,7 @@ class WalkingController:
         m = p.total_mass
         s.r0, s.l1, s.l2, s.r1, s.r2 = p.r0, p.l1, p.l2, p.r1, p.r2
         s.w0, s.w1, s.w2 = p.m0 / m, p.m1 / m, p.m2 / m  # mass fractions: torso, each thigh, each shank
-        s.min_reach_margin, s.max_reach, s.knee_drift_s = MIN_REACH_MARGIN, MAX_REACH, KNEE_DRIFT_S
+        s.min_reach_margin, s.max_reach = MIN_REACH_MARGIN, MAX_REACH
         s.sample_dt = self._sample_dt
         self._points = np.ascontiguousarray(terrain.points, dtype=float)  # the struct holds its address
         s.terrain, s.n_points = self._points.ctypes.data, len(self._points)
@@ -256,7 +288,7 @@ class WalkingController:
         s.stance, s.steps, s.t_switch, s.segment = m["stance"], m["steps"], m["t_switch"], m["segment"]
         step = m["step"]
         s.has_step = step is not None
-        s.step_x, s.step_y, frozen, s.step_knee = step or (0.0, 0.0, None, 0.0)
+        s.step_x, s.step_y, frozen, s.step_knee, s.knee_goal = step or (0.0, 0.0, None, 0.0, 0.0)
         s.frozen_set, s.frozen = frozen is not None, 0.0 if frozen is None else frozen
         s.has_vf, s.vf = m["v_filtered"] is not None, m["v_filtered"] or 0.0
         last = m["last_targets"]
@@ -300,15 +332,16 @@ class WalkingController:
 
     def machine_state(self) -> dict[str, Any]:
         """The finite-state machine, JSON-ready: stance, steps, t_switch; `step` the current step's
-        swing tip at lift-off (x, y) m, its frozen landing point x m (None until frozen) and the
-        stance knee at touch-down rad; the filtered speed m/s, the
+        swing tip at lift-off (x, y) m, its frozen landing point x m (None until frozen), the
+        stance knee at touch-down and its goal for the step, rad; the filtered speed m/s, the
         last swing targets (phi, gamma) rad, the terrain segment last looked up, and q (7,) one and
         two samples ago (None until seen). Equal machines give equal commands from equal states.
         `step` is None before the first sample."""
         s = self._state
         return {
             "stance": self.stance, "steps": self.steps, "t_switch": self.t_switch,
-            "step": [s.step_x, s.step_y, s.frozen if s.frozen_set else None, s.step_knee] if s.has_step else None,
+            "step": [s.step_x, s.step_y, s.frozen if s.frozen_set else None, s.step_knee, s.knee_goal]
+            if s.has_step else None,
             "v_filtered": s.vf if s.has_vf else None,
             "last_targets": [s.last_phi, s.last_gamma] if s.has_last else None,
             "segment": int(s.segment),
@@ -317,7 +350,8 @@ class WalkingController:
 
     def begin_step(self, lift_off: tuple[float, float], stance_knee: float) -> None:
         """Start a step as a stance switch does: the swing tip lifts off at `lift_off` (x, y) m, the
-        stance knee landed at `stance_knee` rad; the landing point is not frozen yet."""
+        stance knee landed at `stance_knee` rad and moves to the gain stance_knee; the landing point is
+        not frozen yet."""
         point = np.asarray(lift_off, dtype=float)
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"lift_off == {lift_off!r}, must be a finite point (x, y), m")
@@ -325,7 +359,7 @@ class WalkingController:
         s = self._state
         s.has_step, s.frozen_set, s.frozen, s.has_last = 1, 0, 0.0, 0
         s.step_x, s.step_y = point.tolist()
-        s.step_knee = knee
+        s.step_knee, s.knee_goal = knee, self._gains.stance_knee
 
     def swing_path(self, phase: float, hip: tuple, tips: list, com: float, v: float) -> tuple[float, float, float]:
         """The swing tip's planned point (x, y) at this phase of the step and the landing point x, m.
@@ -368,8 +402,9 @@ class WalkingController:
         return CompiledController(function, self._address, lambda: None, keep=self)
 
     def describe(self) -> dict:
-        """Name and gains, JSON-ready (recorded in a data set's metadata)."""
-        return {"name": self.name, "gains": self.gains.as_dict()}
+        """Name, the named gait its gains are (`WalkGains.gait`, or None) and the gains, JSON-ready
+        (recorded in a data set's metadata)."""
+        return {"name": self.name, "gait": self.gains.gait(), "gains": self.gains.as_dict()}
 
 
 def _rebuilt(kind: type, args: tuple, kwargs: dict, machine: dict) -> WalkingController:

@@ -76,6 +76,23 @@ static void leg_ik(const walk_t* c, double dx, double dy, double* phi, double* g
   *phi = atan2(dx, -dy) + atan2(l2 * sin(*gamma), l1 + l2 * cos(*gamma));
 }
 
+/* The stance knee's goal for a step whose stance tip touched down at (x, y), m: stance_knee, moved by
+   height_share towards the flexion that puts the hip hip_height above the ground around the tip (the
+   mean height at x - ground_window, x, x + ground_window) with the leg vertical. A tip on a bump
+   bends the knee, one in a dip straightens it, so the hip follows the ground's mean, not each
+   foothold (a straight leg vaulting over every bump stalls the body on rough ground). */
+static double knee_goal(walk_t* c, double x, double y) {
+  const walk_gains_t* g = &c->g;
+  if (g->height_share == 0.0) return g->stance_knee;
+  const double w = g->ground_window;
+  const double ground = (height(c, x - w) + height(c, x) + height(c, x + w)) / 3.0;
+  const double l1 = c->l1, l2 = c->l2;
+  const double reach = py_min(py_max(g->hip_height + ground - y, fabs(l1 - l2) + c->min_reach_margin),
+                              c->max_reach * (l1 + l2));
+  const double knee = acos(py_min(py_max((reach * reach - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0), 1.0));
+  return g->stance_knee + g->height_share * (knee - g->stance_knee);
+}
+
 /* The swing tip's planned point (x_d, y_d), m, at `phase` s into the step; freezes the landing
    point once the descent begins (so once per sample). */
 static void swing_path(walk_t* c, double phase, const double* hip, const double* tips, double com, double v,
@@ -162,6 +179,7 @@ int walk_control(void* state, double t, const double* q, const double* qd, doubl
     c->frozen_set = 0;
     c->frozen = 0.0;
     c->step_knee = q[5 + s];
+    c->knee_goal = knee_goal(c, tips[2 * s], tips[2 * s + 1]);
     c->has_last = 0;
   }
   const double alpha = q[2], alpha_rate = rate[2];
@@ -198,8 +216,8 @@ int walk_control(void* state, double t, const double* q, const double* qd, doubl
   kd[s] = g->kd_torso;
   ff[s] = -g->kd_torso_slow * alpha_rate - py_min(py_max(m_swing, -lim), lim);
   /* stance knee */
-  const double ramp = py_max(0.0, 1.0 - phase / c->knee_drift_s);
-  target[2 + s] = g->stance_knee + (c->step_knee - g->stance_knee) * ramp;
+  const double ramp = py_max(0.0, 1.0 - phase / g->knee_ramp);
+  target[2 + s] = c->knee_goal + (c->step_knee - c->knee_goal) * ramp;
   kp[2 + s] = g->kp_knee;
   kd[2 + s] = g->kd_knee;
   ff[2 + s] = -g->kd_knee_slow * rate[ks];

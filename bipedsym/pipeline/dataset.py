@@ -306,12 +306,56 @@ def check_arrays(arrays, path) -> None:
         raise ValueError(f"{path}: t must hold at least 2 strictly increasing times, got {n} samples")
 
 
-def first_seconds_means(data, seconds: float = 20.0) -> dict[str, float]:
-    """Means of y0, alpha, beta_L, gamma_L over the first `seconds` (the paper's test window)."""
+def first_seconds_means(data, seconds: float = 20.0,
+                        coordinates: tuple[str, ...] = ("y0", "alpha", "beta_L", "gamma_L")) -> dict[str, float]:
+    """Means of `coordinates` (names of q's entries; default those of the paper's Table 1) over the
+    first `seconds` (the paper's test window), m or rad."""
+    from bipedsym.model.equations import COORDINATES
+
     n = int(round(seconds / (data.t[1] - data.t[0])))
     q = data.q[:n]
-    return {"y0": float(q[:, 1].mean()), "alpha": float(q[:, 2].mean()),
-            "beta_L": float(q[:, 3].mean()), "gamma_L": float(q[:, 5].mean())}
+    return {c: float(q[:, COORDINATES.index(c)].mean()) for c in coordinates}
+
+
+def gait_summary(data, *, start: float = 3.0) -> dict[str, Any]:
+    """The gait of a walk (a `WalkData`) against the paper's: per coordinate y0, alpha, beta_L/R,
+    gamma_L/R its mean over the paper's test window (the first 20 s) and its mean, minimum and
+    maximum after the start-up (`start` s on), m or rad; the mean speed m/s, the steps, the step
+    length m and the cadence steps/s after the start-up (steps counted by the recorded stance
+    switches, spread evenly over the walk)."""
+    t, q = data.t, data.q
+    after = t >= start
+    if after.sum() < 2:
+        raise ValueError(f"gait_summary: the walk lasts {t[-1]:g} s, not past start == {start!r} s")
+    names = ("y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
+    first = first_seconds_means(data, coordinates=names)
+    coordinates = {n: {"mean_first_20s": first[n], "mean": float(q[after, 1 + i].mean()),
+                       "min": float(q[after, 1 + i].min()), "max": float(q[after, 1 + i].max()),
+                       "paper_mean": PAPER_MEANS.get(n)} for i, n in enumerate(names)}
+    span = float(t[after][-1] - t[after][0])
+    distance = float(q[after][-1, 0] - q[after][0, 0])
+    steps = data.meta.get("steps")
+    steps_after = None if steps is None else steps * span / float(t[-1])
+    return {"window_s": [float(t[after][0]), float(t[after][-1])], "coordinates": coordinates,
+            "speed": distance / span, "steps": steps,
+            "step_length": None if not steps_after else distance / steps_after,
+            "cadence": None if steps_after is None else steps_after / span}
+
+
+def gait_markdown(summary: dict) -> str:
+    """`gait_summary` as the Markdown of ``walk_means.md``."""
+    a, b = summary["window_s"]
+    lines = [f"| coordinate | mean, first 20 s | mean, {a:g}-{b:g} s | range, {a:g}-{b:g} s | paper's mean "
+             "(Table 1: MAE / Modified MAPE) |", "|---|---|---|---|---|"]
+    for n, c in summary["coordinates"].items():
+        paper = "—" if c["paper_mean"] is None else f"{c['paper_mean']:.4f}"
+        lines.append(f"| {n} | {c['mean_first_20s']:.4f} | {c['mean']:.4f} | {c['min']:.3f} to {c['max']:.3f} | "
+                     f"{paper} |")
+    lines += ["", f"Speed {summary['speed']:.3f} m/s over {a:g}-{b:g} s"]
+    if summary["step_length"] is not None:
+        lines[-1] += (f", {summary['steps']} steps in all: step length {summary['step_length']:.3f} m, "
+                      f"cadence {summary['cadence']:.2f} steps/s")
+    return "\n".join(lines) + "\n"
 
 
 #: Means implied by the paper's Table 1 (Modified MAPE = MAE / mean).
@@ -363,6 +407,10 @@ def settings_id(record: dict) -> str:
     return hashlib.sha256(json.dumps(plain, sort_keys=True).encode()).hexdigest()[:12]
 
 
+#: Recorded entries derived from others that are compared (the gait's name, from the gains).
+DERIVED = frozenset({"controller.gait"})
+
+
 def recorded_differences(meta: dict, requested: dict, *, most: int = 3) -> list[str]:
     """What a seed file's metadata records differently from `requested` (a `requested_record`), as
     phrases such as "contact.k_y == 200000.0, requested 100000.0"; empty when the file may be reused."""
@@ -371,6 +419,8 @@ def recorded_differences(meta: dict, requested: dict, *, most: int = 3) -> list[
     def walk(path: str, have, want):
         if isinstance(want, dict) and isinstance(have, dict):
             for key in sorted(set(want) | set(have)):
+                if f"{path}{key}" in DERIVED:
+                    continue
                 if key not in have:
                     out.append(f"{path}{key} not recorded, requested {want[key]!r}")
                 elif key not in want:

@@ -669,10 +669,17 @@ def table1(metrics: dict) -> str:
                        ("linear_extrapolation", "RMSE ratio: linear extrapolation / network")):
         ref = metrics["baselines"][key]
         lines.append(f"| {label} | " + " | ".join(fmt(ref[c]["RMSE"] / m[c]["RMSE"]) for c in cols) + " |")
-    lines += ["", "The paper's published values (y0, alpha, beta_L, gamma_L only):", "",
-              "| index | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    lines += ["", "Side by side with the paper's published values (it gives y0, alpha, beta_L and gamma_L only, and no "
+              "baseline): ours, the paper's, ours / paper's; then our persistence baseline's value on our test set "
+              "and our network's ratio to it (the paper's networks cannot be judged against persistence).", "",
+              "| index | coordinate | ours | paper | ours / paper | persistence (ours) | persistence / ours |",
+              "|---|---|---|---|---|---|---|"]
     for key, label in (("MAE", "MAE"), ("RMSE", "RMSE"), ("ModifiedMAPE", "Modified MAPE (%)")):
-        lines.append(f"| {label} (paper) | " + " | ".join(fmt(PAPER_TABLE1.get(c, {}).get(key)) for c in cols) + " |")
+        for c in PAPER_TABLE1:
+            ours, paper = m[c][key], PAPER_TABLE1[c][key]
+            persistence = base[c].get(key)
+            lines.append(f"| {label} | {c} | {fmt(ours)} | {fmt(paper)} | {fmt(ours / paper)} | {fmt(persistence)} | "
+                         f"{fmt(None if persistence is None else persistence / ours)} |")
     if "best_input_set" in metrics:
         b = metrics["best_input_set"]
         lines += ["", f"Best input set of the study, **{b['name']}**, trained like the paper's:", "",
