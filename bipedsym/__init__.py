@@ -12,7 +12,17 @@ from importlib.metadata import PackageNotFoundError, version
 
 from bipedsym import model
 from bipedsym.model import Params
-from bipedsym.sim import ContactParams, FallLimits, JointCommand, Outcome, Terrain, Trajectory, simulate, simulate_batch
+from bipedsym.sim import (
+    ContactParams,
+    FallLimits,
+    JointCommand,
+    Outcome,
+    Simulator,
+    Terrain,
+    Trajectory,
+    simulate,
+    simulate_batch,
+)
 
 try:
     __version__ = version("bipedsym")
@@ -36,6 +46,7 @@ __all__ = [
     "JointCommand",
     "Outcome",
     "Params",
+    "Simulator",
     "Terrain",
     "Trajectory",
     "__version__",

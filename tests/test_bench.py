@@ -112,3 +112,11 @@ def test_a_data_set_the_models_cannot_take_is_refused_before_timing(tmp_path, mo
         bench.run(tmp_path / "bench.json", data=old)
     assert not timed and not (tmp_path / "bench.json").exists()
     bench._check_model_folders(data=dataset.write(tmp_path / "new.npz", traj, terrain, meta))  # with them: fine
+
+
+def test_stepping_bench_times_both_ways_on_a_walk_that_stays_up():
+    st = bench.bench_stepping(Params(), 1, duration=0.2)
+    assert st["samples"] == 40 and st["ratio"] == pytest.approx(
+        st["s_per_sample_one_per_call"] / st["s_per_sample_in_one_call"])
+    row = next(line for line in bench.markdown({**_result(), "stepping": st}).splitlines() if "Simulator.step" in line)
+    assert f"| {st['ratio']:.2f}× |" in row

@@ -130,6 +130,16 @@ int sample_loop(sample_loop_t* L) {
   return 0;
 }
 
+/* A controller that holds one command (`bipedsym.sim.simulator.Simulator`): `state` points at the
+   (N_COMMAND,) command, copied for every sample; the time and the state are not read. */
+int hold_control(void* state, double t, const double* q, const double* qd, double* cmd) {
+  (void)t;
+  (void)q;
+  (void)qd;
+  memcpy(cmd, state, sizeof(double) * N_COMMAND);
+  return 0;
+}
+
 /* Many robots' loops side by side (`LoopBatch`): robot i's `sample_loop` on one of `nthreads`
    OpenMP threads, its return in codes[i]. Each loop has its own rows, work arrays and controller
    state, so a robot's samples are the same bits as when it runs alone. Dynamic scheduling: robots

@@ -32,4 +32,7 @@ int physics_sample(void* self, const double* x, const double* contact, const dou
                    const double* windows, const double* p, const double* cp, double* x_next,
                    double* contact_next, double* F, double* M, double* info);
 
+/* A control_fn that holds the (N_COMMAND,) command `state` points at (sample_loop.c). */
+int hold_control(void* state, double t, const double* q, const double* qd, double* cmd);
+
 #endif

@@ -42,7 +42,7 @@ from bipedsym.model.mjcf import mjcf
 from bipedsym.model.params import Params
 from bipedsym.sim.command import JointCommand
 from bipedsym.sim.ground import ContactParams, Terrain
-from bipedsym.sim.run import STEP_DT, simulate
+from bipedsym.sim.run import SAMPLE_DT, STEP_DT, Simulator, simulate
 
 SPREAD = 0.25
 KP, KD = 2000.0, 3.0
@@ -120,6 +120,37 @@ def bench_simulate(p: Params, repeats: int, duration: float = 60.0) -> dict:
     out["walk_native"]["same_trajectory_as_portable"] = digests["walk_native"] == digests["walk"]
     out["walk_python_controller"]["same_trajectory_as_compiled"] = digests["walk_python_controller"] == digests["walk"]
     return out
+
+
+def bench_stepping(p: Params, repeats: int, duration: float = 10.0) -> dict:
+    """`Simulator.step`, one sample per call, against the same samples taken in one call (the
+    in-loop sample), the PD posture command held: wall time per sample, s, and their ratio."""
+    q0 = _stance(p)
+    command = JointCommand(q0[3:], kp=KP, kd=KD)
+    sim = Simulator(p, Terrain.rough(0), q0, np.zeros(7))
+    n = round(duration / SAMPLE_DT)
+
+    def per_call() -> None:
+        sim.reset(q0, np.zeros(7))
+        for _ in range(n):
+            sim.step(command)
+
+    def one_call() -> None:
+        sim.reset(q0, np.zeros(7))
+        sim.step(command, n)
+
+    walls: dict[str, list[float]] = {"per_call": [], "one_call": []}
+    for _ in range(repeats):  # interleaved, so that a loaded machine slows both alike
+        for key, fn in (("per_call", per_call), ("one_call", one_call)):
+            t0 = time.perf_counter()
+            fn()
+            walls[key].append(time.perf_counter() - t0)
+    if sim.done:
+        raise RuntimeError(f"bench_stepping: the standing robot fell ({sim.outcome.message})")
+    per_sample = {key: min(w) / n for key, w in walls.items()}
+    return {"samples": n, "s_per_sample_one_per_call": per_sample["per_call"],
+            "s_per_sample_in_one_call": per_sample["one_call"],
+            "ratio": per_sample["per_call"] / per_sample["one_call"], "controller": "PD posture command, held"}
 
 
 #: Each walk of the batched-walks row, s (20,000 RK4 steps: MuJoCo's side of the row takes ~10 s at 64 robots).
@@ -440,6 +471,7 @@ def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.rep
         "simulate_60s": bench_simulate(p, repeats),
         "compiled": bench_compiled(p, repeats, batch),
     }
+    result["stepping"] = bench_stepping(p, repeats)
     walk = result["simulate_60s"]["walk"]
     result["walk_batch"] = bench_walk_batch(p, repeats, batch)
     wb = result["walk_batch"]
@@ -543,6 +575,11 @@ def markdown(r: dict) -> str:
                     f"controller compiled to C, contact, {wb['robots']} × {each:,} RK4 steps on {wb['threads']} "
                     f"threads{fell}) against MuJoCo's batched rollout of as many steps of the standing robot "
                     f"| {wb['wall_s']:.2f} s | {mb['wall_s']:.2f} s | **{ratio:.1f}×** |")
+    st = r.get("stepping")
+    if st:
+        rows.append(f"| `Simulator.step`, one 5 ms sample per call ({st['controller']}) against the same samples in "
+                    f"one call | {1e6 * st['s_per_sample_one_per_call']:.1f} µs | "
+                    f"{1e6 * st['s_per_sample_in_one_call']:.1f} µs in one call | {st['ratio']:.2f}× |")
     for k, v in s.items():
         note = "" if v.get("outcome", "ok") == "ok" else f", {v['outcome']} after {v['simulated_s']:.1f} s"
         rows.append(f"| {v['duration_s']:g} s at 5 ms samples through `simulate` ({k}, {v['controller']}{note}) "

@@ -216,7 +216,7 @@ def build(n_sub: int, integrator: str, dt: float) -> ctypes.CDLL:
 
 #: The functions of the sample library that `CompiledSample` binds.
 _SYMBOLS = ("sample", "sample_work", "sample_incref", "sample_batch", "sample_next", "sample_loop", "sample_loop_batch",
-            "physics_sample", "sample_rows_size", "sample_loop_size", "physics_work_size")
+            "physics_sample", "hold_control", "sample_rows_size", "sample_loop_size", "physics_work_size")
 
 
 @cache
@@ -264,6 +264,8 @@ class CompiledSample:
         self._work = (n_arg, n_res, n_iw, n_w)
         #: the address of ``physics_sample``, the physics as the loop's dynamics_fn (sample_loop.h)
         self.physics_address = ctypes.cast(self._lib.physics_sample, ctypes.c_void_p).value
+        #: the address of ``hold_control``, a controller holding the command its state points at
+        self.hold_address: int = ctypes.cast(self._lib.hold_control, ctypes.c_void_p).value  # type: ignore[assignment]
         self._lib.sample_incref()
 
     def rows(self, x, contact, command, windows, p, cp, F, M, info, commands=None) -> RowSampler:

@@ -559,20 +559,20 @@ def _run_one_looped(r: _Run, sampler, compiled, sample_dt, bar):
     _loop_ended(r, loop, code, sample_dt)
 
 
-def _loop_ended(r: _Run, loop, code: int, sample_dt: float) -> None:
+def _loop_ended(r: _Run, loop, code: int, sample_dt: float, t0: float = 0.0) -> None:
     """Record how robot r's compiled loop ended (a LOOP_ code of `SampleLoop.run`, after which it
     takes no more samples): done, stopped (`_Stopper.check` names the outcome), or an error raised."""
     from bipedsym.sim.compiled import LOOP_DONE, LOOP_NO_COMMAND, LOOP_STOPPED
 
-    n, stop, k = len(r.F), r.stop, loop.sampler.k
+    stop, k = r.stop, loop.sampler.k
     if code == LOOP_DONE:
-        r.k = n
+        r.k = k
     elif code == LOOP_STOPPED:
         k -= 1
         x, row = r.X[k + 1].tolist(), r.info[k].tolist()
         iL, iR = loop.window_starts
         bad = stop.check(all(map(math.isfinite, x)), x[0], x[1], x[2], row[PENETRATION[0]], row[PENETRATION[1]],
-                         row[TIP_X[0]], row[TIP_X[1]], iL, iR, k * sample_dt + sample_dt)
+                         row[TIP_X[0]], row[TIP_X[1]], iL, iR, t0 + k * sample_dt + sample_dt)
         if bad is None:
             raise RuntimeError(f"the compiled loop stopped after sample {k}, where _Stopper.check finds nothing wrong")
         r.finish(k, bad)
@@ -770,3 +770,161 @@ def _progress(n, enabled):
 
 
 __all__ = ["FallLimits", "JointCommand", "Outcome", "Trajectory", "simulate", "simulate_batch"]
+
+
+# -- stepping a sample at a time ------------------------------------------------------------------
+
+#: Rows of recorded state a `Simulator` holds before it starts again at row 0 (its own bookkeeping;
+#: any number of samples can be stepped).
+CAPACITY = 4096
+
+
+def _no_controller(t, q, qd):  # pragma: no cover - the loop's hold_control commands every sample
+    raise RuntimeError("a Simulator is stepped with commands (Simulator.step), it has no controller")
+
+
+class Simulator:
+    """One robot on its terrain, advanced by `step` with a command held over each sample: the
+    stepping form of `simulate`, for control loops that live outside it (reinforcement learning,
+    model-predictive control, an interactive session)::
+
+        sim = Simulator(p, terrain, q0, qd0)
+        while not sim.done and sim.t < 10.0:
+            sim.step(moments)          # (4,) N m, or a JointCommand, held over the sample
+            q, qd = sim.q, sim.qd
+
+    Each `step(command, n)` is one call into simulate's compiled loop (``csrc/sample_loop.c``):
+    the same sample function, stop checks and terrain windows, with a controller that holds the
+    command (``hold_control``), so a run stepped sample by sample is the same bits as `simulate`
+    with a controller returning the same commands. The state stays in the loop's rows between calls.
+
+    Arguments as `simulate`'s: `p` body parameters; `terrain` the ground; `q0`, `qd0` (7,) the
+    initial state; `contact0` (6,) the initial contact state (default: penetrating tips anchored
+    where they are); `sample_dt`, `step_dt` s; `integrator` "rk4" or "euler"; `contact` the ground
+    constants; `limits` when the run ends as fallen or diverged. Refused at once (ValueError) as
+    `simulate` refuses them: a start below the ground, steps the ground springs cannot take.
+    Needs a C compiler on first use, as the compiled simulator does.
+    """
+
+    def __init__(self, p: Params, terrain: Terrain, q0, qd0, *, contact0=None, sample_dt: float = SAMPLE_DT,
+                 step_dt: float = STEP_DT, integrator: str = "rk4", contact: ContactParams | None = None,
+                 limits: FallLimits | None = None):
+        from bipedsym.sim.compiled import compiled_sample
+
+        self._n_sub, _, _, self.sample_dt, self.step_dt = _check_settings(
+            CAPACITY * sample_dt, sample_dt, step_dt, integrator, "compiled")
+        self.integrator = integrator
+        self.p, self.terrain = p, terrain
+        self.contact_params = contact or ContactParams()
+        self.limits = limits or FallLimits()
+        for name, value, kind in (("contact", self.contact_params, ContactParams), ("limits", self.limits, FallLimits)):
+            if not isinstance(value, kind):
+                raise TypeError(f"{name} must be a bipedsym.{kind.__name__}, got {type(value).__name__}")
+        self._cs = compiled_sample(self._n_sub, integrator, self.step_dt)
+        self._held = np.zeros(N_COMMAND)  # the command hold_control copies, read by C through its address
+        self._held_bytes = self._held.data.cast("B")
+        self.reset(q0, qd0, contact0=contact0)
+
+    def reset(self, q0, qd0, *, contact0=None) -> None:
+        """Start again from (q0, qd0) (7,) at t = 0, with `contact0` as in the constructor."""
+        from bipedsym.sim.compiled import CompiledController
+
+        q0, qd0 = real_array(q0, "q0", 7), real_array(qd0, "qd0", 7)
+        if q0.shape != (7,) or qd0.shape != (7,):
+            raise ValueError(f"q0 and qd0 must have shape (7,), got {q0.shape} and {qd0.shape}")
+        r = _Run(self.p, self.terrain, _no_controller, q0.copy(), qd0.copy(), contact0, self.contact_params,
+                 self.limits, CAPACITY)
+        _check_start(r, "")
+        check_step(self.contact_params, self.p, self.integrator, self.step_dt, self.sample_dt)
+        sampler = self._cs.rows(r.X, r.C, r.cmd, r.win, self.p.as_array(), r.cp, r.F, r.M, r.info, r.U)
+        hold = CompiledController(self._cs.hold_address, self._held.ctypes.data, lambda: None, self._held)
+        stop = r.stop
+        self._loop = sampler.loop(hold, self.terrain.points, r.iL, r.iR, self.sample_dt, stop.min_height,
+                                  stop.max_penetration, stop.max_tilt)
+        self._run, self._sampler = r, sampler
+        self._rows = sampler.rows_state
+        self._k0 = 0  # the sample row 0 holds the state after (time k sample_dt, as in simulate)
+        self.outcome = Outcome("ok", "not stepped yet")
+
+    @property
+    def done(self) -> bool:
+        """Whether the run has ended (fallen or diverged: `outcome` says how); `reset` starts again."""
+        return self.outcome != "ok"
+
+    @property
+    def t(self) -> float:
+        """Time of the current state, s."""
+        return (self._k0 + self._rows.k) * self.sample_dt
+
+    @property
+    def q(self) -> np.ndarray:
+        """The current coordinates (7,) (a copy)."""
+        return self._run.X[self._rows.k, Q].copy()
+
+    @property
+    def qd(self) -> np.ndarray:
+        """The current rates (7,) (a copy)."""
+        return self._run.X[self._rows.k, QD].copy()
+
+    @property
+    def contact(self) -> np.ndarray:
+        """The current contact state (6,) [touching_L, anchor_xL, anchor_yL, touching_R, ...] (a copy):
+        what `simulate(..., contact0=)` continues from."""
+        return self._run.C[self._rows.k].copy()
+
+    @property
+    def touching(self) -> np.ndarray:
+        """Whether each tip (L, R) touches the ground now, (2,) bool."""
+        return self._run.C[self._rows.k, list(TOUCHING)] > 0.5
+
+    @property
+    def forces(self) -> np.ndarray:
+        """The last sample's mean tip forces (4,) [F_Lx, F_Ly, F_Rx, F_Ry], N (zeros before the first)."""
+        k = self._rows.k
+        return self._run.F[k - 1].copy() if k else np.zeros(4)
+
+    @property
+    def moments(self) -> np.ndarray:
+        """The last sample's mean joint moments (4,), N m (zeros before the first)."""
+        k = self._rows.k
+        return self._run.M[k - 1].copy() if k else np.zeros(4)
+
+    def step(self, command, n: int = 1) -> int:
+        """Advance by `n` samples holding `command`: 4 joint moments, N m (held over each sample,
+        `simulate`'s controller return), or a `bipedsym.JointCommand` (a PD law evaluated at every
+        integration step). Returns the samples taken: `n`, or fewer when the run ends (`done`,
+        `outcome`). Refused: a command `simulate` would refuse, n not a positive integer, a run that
+        has ended (RuntimeError: `reset` first)."""
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+            raise ValueError(f"n == {n!r}, must be an integer >= 1")
+        if self.done:
+            raise RuntimeError(f"the run has ended ({self.outcome}: {self.outcome.message}): reset() first")
+        write_command(command, self.t, self._held_bytes)
+        taken, n = 0, int(n)
+        while n:
+            k = self._rows.k
+            if k == CAPACITY:
+                self._wrap()
+                k = 0
+            piece = min(n, CAPACITY - k)
+            code = self._loop.run(k + piece)
+            taken += self._rows.k - k
+            n -= piece
+            if code:
+                r = self._run
+                _loop_ended(r, self._loop, code, self.sample_dt, self._k0 * self.sample_dt)
+                self.outcome = r.outcome
+                if r.k < self._rows.k:  # a diverged sample is not kept: the state stays at the last good one
+                    self._rows.k = r.k
+                    taken -= 1
+                break
+        if not self.done:
+            self.outcome = Outcome("ok", f"simulated {self.t:g} s")
+        return taken
+
+    def _wrap(self) -> None:
+        """Move the current state to row 0 (the rows are full)."""
+        r, k = self._run, self._rows.k
+        r.X[0], r.C[0] = r.X[k], r.C[k]
+        self._rows.k = 0
+        self._k0 += k

@@ -1,0 +1,91 @@
+"""`Simulator`, simulate's stepping form: the same bits as simulate, sample by sample."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bipedsym import Params, Simulator, Terrain, simulate
+from bipedsym.control.walking import WalkingController, start_state
+from bipedsym.sim import run
+
+
+def _setup():
+    p = Params()
+    terrain = Terrain.rough(3, length=20.0, flat_until=1.0, amplitude=0.02, amplitude_at=6.0)
+    q0, qd0 = start_state(p, terrain)
+    return p, terrain, q0, qd0
+
+
+@pytest.mark.parametrize("capacity", [run.CAPACITY, 64])  # 64: the rows start again at row 0 many times
+def test_stepping_sample_by_sample_is_simulate_bit_for_bit(monkeypatch, capacity):
+    monkeypatch.setattr(run, "CAPACITY", capacity)
+    p, terrain, q0, qd0 = _setup()
+    traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 3.0)
+    walker = WalkingController(p, terrain)
+    sim = Simulator(p, terrain, q0, qd0)
+    rows = []
+    for _ in range(len(traj)):
+        sim.step(walker(sim.t, sim.q, sim.qd))
+        rows.append(np.r_[sim.q, sim.qd, sim.forces, sim.moments])
+    assert sim.outcome == "ok" and not sim.done
+    np.testing.assert_array_equal(np.array(rows), np.c_[traj.q, traj.qd, traj.F, traj.M])
+    np.testing.assert_array_equal(sim.touching, traj.contact[-1])
+    assert sim.t == pytest.approx(traj.t[-1], abs=1e-12)
+    # n samples of one held command are n steps of it
+    a, b = Simulator(p, terrain, q0, qd0), Simulator(p, terrain, q0, qd0)
+    m = [5.0, -3.0, 1.0, 2.0]
+    assert a.step(m, 50) == 50
+    for _ in range(50):
+        b.step(m)
+    np.testing.assert_array_equal(np.r_[a.q, a.qd, a.contact], np.r_[b.q, b.qd, b.contact])
+
+
+def test_a_fall_ends_the_run_until_reset():
+    p, terrain, q0, qd0 = _setup()
+    sim = Simulator(p, terrain, q0, qd0)
+    taken = sim.step([0.0, 0.0, 0.0, 0.0], 2000)  # no moments: the robot collapses
+    assert sim.done and sim.outcome == "fell" and taken < 2000
+    traj = simulate(p, terrain, lambda t, q, qd: np.zeros(4), q0, qd0, 10.0)
+    assert taken == len(traj) and sim.outcome.message == traj.outcome.message
+    np.testing.assert_array_equal(sim.q, traj.q[-1])
+    with pytest.raises(RuntimeError, match="the run has ended .*fell.*reset"):
+        sim.step(np.zeros(4))
+    sim.reset(q0, qd0)
+    assert not sim.done and sim.t == 0.0 and np.array_equal(sim.q, q0)
+
+
+def test_a_continued_run_starts_from_the_simulators_contact_state():
+    p, terrain, q0, qd0 = _setup()
+    m = [2.0, -1.0, 0.5, 0.5]
+    whole = simulate(p, terrain, lambda t, q, qd: m, q0, qd0, 0.4)
+    sim = Simulator(p, terrain, q0, qd0)
+    sim.step(m, 40)
+    again = Simulator(p, terrain, sim.q, sim.qd, contact0=sim.contact)
+    again.step(m, 40)
+    np.testing.assert_array_equal(np.r_[again.q, again.qd], np.r_[whole.q[-1], whole.qd[-1]])
+
+
+@pytest.mark.parametrize(("command", "n", "message"), [
+    (None, 1, "controller returned None"),
+    ([1.0, 2.0, np.nan, 0.0], 1, "finite"),
+    (np.zeros(4), 0, r"n == 0, must be an integer >= 1"),
+    (np.zeros(4), 1.5, r"n == 1.5, must be an integer >= 1"),
+    (np.zeros(4), True, r"n == True"),
+])
+def test_bad_steps_are_refused_before_any_sample(command, n, message):
+    p, terrain, q0, qd0 = _setup()
+    sim = Simulator(p, terrain, q0, qd0)
+    with pytest.raises(ValueError, match=message):
+        sim.step(command, n)
+    assert sim.t == 0.0 and not sim.done
+
+
+def test_a_start_below_the_ground_is_refused():
+    p, terrain, q0, qd0 = _setup()
+    low = q0.copy()
+    low[1] -= 0.5
+    with pytest.raises(ValueError, match="below the ground"):
+        Simulator(p, terrain, low, qd0)
+    with pytest.raises(ValueError, match=r"q0 must be 7"):
+        Simulator(p, terrain, q0[:6], qd0)
