@@ -75,6 +75,8 @@ nav:
           - bipedsym.pipeline.train: api/bipedsym.pipeline.train.md
           - bipedsym.pipeline.model_figures: api/bipedsym.pipeline.model_figures.md
           - bipedsym.pipeline.export: api/bipedsym.pipeline.export.md
+      - environments:
+          - bipedsym.envs: api/bipedsym.envs.md
       - compiled code:
           - bipedsym.cbuild: api/bipedsym.cbuild.md
 plugins:

@@ -1,0 +1,152 @@
+"""Gymnasium environments (the ``gym`` extra: ``pip install 'bipedsym[gym]'``).
+
+    import gymnasium as gym
+    import bipedsym.envs  # registers bipedsym/Walk-v0
+
+    env = gym.make("bipedsym/Walk-v0", amplitude=0.02)
+    obs, info = env.reset(seed=0)             # a new rough terrain per reset, drawn from the seed
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+
+`WalkEnv` is the data set's walk as a control problem: the robot on the data set's rough ground
+(`bipedsym.pipeline.dataset.make_terrain`), standing at the walking controller's start, driven by the
+four joint moments. It steps `bipedsym.Simulator` (simulate's compiled loop), so an episode is the
+same bits as `simulate` with the same moments.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from bipedsym._settings import Interval
+from bipedsym.model.params import Params
+from bipedsym.sim.ground import ContactParams, Terrain
+from bipedsym.sim.run import SAMPLE_DT, FallLimits, Simulator
+
+#: The observation's entries, in order (SI units: m, rad, m/s, rad/s; touching 0 or 1; the ground's
+#: height under the torso centre, m).
+OBSERVATION = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R",
+               "x0_dot", "y0_dot", "alpha_dot", "beta_L_dot", "beta_R_dot", "gamma_L_dot", "gamma_R_dot",
+               "touching_L", "touching_R", "ground_height")
+#: The action's entries: the joint moments, N m (the paper's M_L1, M_R1, M_L2, M_R2: hips, then knees).
+ACTION = ("M_L1", "M_R1", "M_L2", "M_R2")
+
+
+class WalkEnv(gym.Env):
+    """Walk forward on rough ground by the four joint moments (``bipedsym/Walk-v0``).
+
+    - **Action** (4,) float64: the joint moments `ACTION`, N m, each in [-max_moment, max_moment]
+      (clipped to it), held over `samples_per_step` samples of 5 ms.
+    - **Observation** (17,) float64: `OBSERVATION` — q (7,), q̇ (7,), whether each tip touches the
+      ground, and the ground's height under the torso centre.
+    - **Reward** per step: forward_weight × the torso centre's mean forward speed over the step (m/s)
+      + healthy_reward while the robot has not fallen − ctrl_cost_weight × Σ M² (N² m²), as in
+      MuJoCo's Walker2d.
+    - **Terminated** when the run ends as `simulate` ends it (a fall: torso centre too low or tilted
+      too far, `limits`; or diverged). **Truncated** at `duration` s (the terrain is built for a
+      walk of that long at the walking controller's target speed, and 25 % more).
+    - **reset(seed=)** draws a terrain seed from the environment's generator (`info["terrain_seed"]`)
+      and starts standing at rest (`bipedsym.control.walking.start_state`); ``options={"terrain_seed":
+      s}`` picks the terrain.
+    - **render** (``render_mode="rgb_array"``): the stick figure of the data set's animation.
+
+    Arguments: `amplitude` the final roughness, m (height standard deviation; 0 is flat); `p`,
+    `contact`, `limits` as for `simulate`.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, *, amplitude: float = 0.02, duration: float = 20.0, samples_per_step: int = 1,
+                 max_moment: float = 150.0, forward_weight: float = 1.0, healthy_reward: float = 1.0,
+                 ctrl_cost_weight: float = 1e-4, p: Params | None = None, contact: ContactParams | None = None,
+                 limits: FallLimits | None = None, render_mode: str | None = None):
+        from bipedsym.pipeline.dataset import DatasetSettings
+
+        self._settings = DatasetSettings(amplitude=amplitude, duration=duration)  # checks both, naming them
+        if isinstance(samples_per_step, bool) or not isinstance(samples_per_step, int | np.integer) \
+                or not 1 <= samples_per_step <= 1000:
+            raise ValueError(f"samples_per_step == {samples_per_step!r}, must be an integer from 1 to 1000")
+        self.max_moment = Interval(gt=0, le=1e4).check("max_moment", max_moment, "N m")
+        weights = {"forward_weight": forward_weight, "healthy_reward": healthy_reward,
+                   "ctrl_cost_weight": ctrl_cost_weight}
+        for name, value in weights.items():
+            weights[name] = Interval().check(name, value)
+        self.forward_weight, self.healthy_reward, self.ctrl_cost_weight = weights.values()
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode == {render_mode!r}, must be None or one of {self.metadata['render_modes']}")
+        self.render_mode = render_mode
+        self.samples_per_step = int(samples_per_step)
+        self.p, self.contact, self.limits = p or Params(), contact or ContactParams(), limits or FallLimits()
+        self.action_space = spaces.Box(-self.max_moment, self.max_moment, shape=(4,), dtype=np.float64)
+        low = np.full(len(OBSERVATION), -np.inf)
+        high = np.full(len(OBSERVATION), np.inf)
+        low[14:16], high[14:16] = 0.0, 1.0
+        self.observation_space = spaces.Box(low, high, dtype=np.float64)
+        self.sim: Simulator | None = None
+        self.terrain: Terrain | None = None
+
+    def _observation(self) -> np.ndarray:
+        sim = self.sim
+        assert sim is not None and self.terrain is not None
+        q = sim.q
+        return np.concatenate([q, sim.qd, sim.touching.astype(float), [self.terrain.height_at(float(q[0]))]])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        from bipedsym.control.walking import WalkGains, start_state
+        from bipedsym.pipeline.dataset import make_terrain
+
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = sorted(set(options) - {"terrain_seed"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; allowed: ['terrain_seed']")
+        terrain_seed = int(options.get("terrain_seed", self.np_random.integers(2**31 - 1)))
+        settings = self._settings.replace(seed=terrain_seed)
+        self.terrain = terrain = make_terrain(settings, WalkGains().speed)  # the walk it is built for
+        q0, qd0 = start_state(self.p, terrain)
+        self.sim = Simulator(self.p, terrain, q0, qd0, contact=self.contact, limits=self.limits)
+        return self._observation(), {"terrain_seed": terrain_seed, "t": 0.0}
+
+    def step(self, action):
+        if self.sim is None:
+            raise RuntimeError("WalkEnv.step before reset(): call env.reset() first")
+        if self.sim.done:
+            raise RuntimeError(f"WalkEnv.step after the episode ended ({self.sim.outcome}): call env.reset() first")
+        a = np.asarray(action, dtype=float)
+        if a.shape != (4,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 4 finite joint moments (N m), got {action!r}")
+        a = np.clip(a, -self.max_moment, self.max_moment)
+        x_before, t_before = float(self.sim.q[0]), self.sim.t
+        self.sim.step(a, self.samples_per_step)
+        sim = self.sim
+        elapsed = sim.t - t_before
+        speed = (float(sim.q[0]) - x_before) / elapsed if elapsed > 0 else 0.0
+        terminated = sim.done
+        reward = (self.forward_weight * speed + (0.0 if terminated else self.healthy_reward)
+                  - self.ctrl_cost_weight * float(a @ a))
+        truncated = not terminated and sim.t >= self._settings.duration - 0.5 * SAMPLE_DT
+        info = {"t": sim.t, "forward_speed": speed, "outcome": str(sim.outcome), "message": sim.outcome.message}
+        return self._observation(), reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("WalkEnv.render without a render_mode: make the environment with render_mode='rgb_array'")
+            return None
+        if self.sim is None or self.terrain is None:
+            raise RuntimeError("WalkEnv.render before reset(): call env.reset() first")
+        from bipedsym.pipeline.figures import animation_frames, plt
+
+        fig, draw, _ = animation_frames(self.sim.q[None], self.terrain.points, self.p, clips=[("", 0, 1)], every=1,
+                                        t=np.array([self.sim.t]))
+        try:
+            draw(0)
+            fig.canvas.draw()
+            return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+        finally:
+            plt.close(fig)
+
+
+gym.register(id="bipedsym/Walk-v0", entry_point="bipedsym.envs:WalkEnv")
