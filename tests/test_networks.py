@@ -68,7 +68,7 @@ def test_mapminmax_constant_feature_and_1d():
 def test_mapminmax_errors():
     with pytest.raises(RuntimeError, match="not fitted yet; call fit"):
         MapMinMax().transform(np.zeros((2, 2)))
-    with pytest.raises(ValueError, match="3 features, the normaliser was fitted on 2"):
+    with pytest.raises(ValueError, match="X has 3 features, but MapMinMax is expecting 2"):
         MapMinMax().fit(np.zeros((2, 2))).transform(np.zeros((2, 3)))
     with pytest.raises(ValueError, match="ymin == 1.0, ymax == -1.0"):
         MapMinMax(1.0, -1.0).fit(np.zeros(3))
@@ -264,9 +264,9 @@ def test_narx_errors_say_how_to_fix():
         NARXNetwork().predict(np.zeros((3, 5)))
     with pytest.raises(ValueError, match="val_fraction == 1.0, must be in"):
         NARXNetwork(val_fraction=1.0).fit(np.zeros((10, 5)), np.zeros(10))
-    with pytest.raises(ValueError, match="X must be"):
+    with pytest.raises(ValueError, match=r"inconsistent numbers of samples: \[10, 9\]"):
         NARXNetwork().fit(np.zeros((10, 5)), np.zeros(9))
-    with pytest.raises(ValueError, match="unknown parameter 'lr'"):
+    with pytest.raises(ValueError, match="Invalid parameter 'lr'"):
         NARXNetwork().set_params(lr=0.1)
     with pytest.raises(ValueError, match="backend == 'gpu', must be one of"):
         NARXNetwork(backend="gpu").fit(np.zeros((10, 5)), np.zeros(10))
@@ -302,3 +302,35 @@ def test_a_loaded_network_saves_again_with_its_recorded_summary(tmp_path):
     third = NARXNetwork.load(again.save(tmp_path / "b"))
     assert np.array_equal(third.predict(X), est.predict(X))
     assert third._loaded_result == {"stop_reason": est.result_.stop_reason, "n_epochs": est.result_.n_epochs}
+
+
+# -- scikit-learn ------------------------------------------------------------------------------
+
+
+def test_narx_network_and_mapminmax_pass_scikit_learns_estimator_checks():
+    from sklearn.utils.estimator_checks import check_estimator
+
+    for est, expected in ((NARXNetwork(n_restarts=1, max_epochs=50), {}),
+                          # MapMinMax takes a vector (N,) as one feature, as MATLAB's mapminmax does
+                          (MapMinMax(), {"check_fit1d": "a vector (N,) is one feature"})):
+        results = check_estimator(est, on_fail=None, expected_failed_checks=expected)
+        failed = [(r["check_name"], str(r["exception"])[:200]) for r in results if r["status"] == "failed"]
+        assert not failed, failed
+        assert sum(r["status"] == "passed" for r in results) >= 40
+
+
+def test_narx_network_in_scikit_learns_tools():
+    from sklearn.base import clone, is_regressor
+    from sklearn.model_selection import GridSearchCV, cross_val_score
+    from sklearn.pipeline import make_pipeline
+
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, size=(200, 3))
+    y = np.sin(X[:, 0]) + X[:, 1] * X[:, 2]
+    est = NARXNetwork(n_hidden=5, n_restarts=1, max_epochs=60)
+    assert is_regressor(est) and clone(est).get_params() == est.get_params()
+    assert cross_val_score(est, X, y, cv=3).min() > 0.9  # R^2 of a smooth target
+    grid = GridSearchCV(est, {"n_hidden": [2, 6]}, cv=3).fit(X, y)
+    assert grid.best_params_ == {"n_hidden": 6}
+    pipe = make_pipeline(MapMinMax(), NARXNetwork(n_hidden=5, n_restarts=1, max_epochs=60)).fit(X, y)
+    assert pipe.score(X, y) > 0.9

@@ -33,6 +33,9 @@ from typing import cast
 
 import numpy as np
 import torch
+from sklearn.base import BaseEstimator, OneToOneFeatureMixin, RegressorMixin, TransformerMixin
+from sklearn.exceptions import NotFittedError
+from sklearn.utils.validation import validate_data
 from threadpoolctl import threadpool_limits
 
 from bipedsym import _io
@@ -105,8 +108,16 @@ def paper_inputs(M, q, j) -> tuple[np.ndarray, np.ndarray]:
     return lagged_inputs(M, q, j, moment_lags=(0,), output_lags=(1,))
 
 
-class MapMinMax:
+class NotFitted(NotFittedError, RuntimeError):
+    """A model used before it is fitted: scikit-learn's NotFittedError (so its tools recognise it),
+    and a RuntimeError as bipedsym raised before."""
+
+
+class MapMinMax(OneToOneFeatureMixin, TransformerMixin, BaseEstimator):
     """Map each feature's training [min, max] onto [ymin, ymax] = [-1, 1], like MATLAB's mapminmax.
+
+    A scikit-learn transformer (pipelines, `clone`). It is `sklearn.preprocessing.MinMaxScaler(
+    feature_range=(ymin, ymax))` but for constant features, which MinMaxScaler maps to ymin.
 
     A constant training feature (max == min) gets gain 1 and is centred on (ymin + ymax) / 2, so it
     neither divides by zero nor carries a large offset into the network. (MATLAB keeps gain 1 too
@@ -129,14 +140,13 @@ class MapMinMax:
         self.ymin = ymin
         self.ymax = ymax
 
-    def fit(self, X) -> MapMinMax:
-        """Learn per-feature ranges of X (N, F) or (N,)."""
+    def fit(self, X, y=None) -> MapMinMax:
+        """Learn per-feature ranges of X (N, F) or (N,); `y` is ignored (pipelines pass it)."""
         if not self.ymin < self.ymax:
             raise ValueError(f"ymin == {self.ymin!r}, ymax == {self.ymax!r}: must satisfy ymin < ymax")
-        X = self._as_2d(X, "X")
-        if X.shape[0] == 0:
-            raise ValueError("X has 0 samples, need at least 1 to fit")
+        X = self._as_2d(X, reset=True)
         self.xmin_, self.xmax_ = X.min(axis=0), X.max(axis=0)
+        self.n_features_in_ = X.shape[1]
         span = self.xmax_ - self.xmin_
         const = span == 0
         self.gain_ = np.where(const, 1.0, (self.ymax - self.ymin) / np.where(const, 1.0, span))
@@ -147,33 +157,34 @@ class MapMinMax:
     def transform(self, X) -> np.ndarray:
         """Normalised X, same shape as X."""
         X2 = self._checked(X)
-        return ((X2 - self.offset_) * self.gain_ + self.ymin).reshape(np.shape(X))
+        return ((X2 - self.offset_) * self.gain_ + self.ymin).reshape(np.asarray(X).shape)
 
     def inverse_transform(self, Y) -> np.ndarray:
         """Original units from normalised Y, same shape as Y."""
         Y2 = self._checked(Y)
-        return ((Y2 - self.ymin) / self.gain_ + self.offset_).reshape(np.shape(Y))
+        return ((Y2 - self.ymin) / self.gain_ + self.offset_).reshape(np.asarray(Y).shape)
 
-    def fit_transform(self, X) -> np.ndarray:
+    def fit_transform(self, X, y=None) -> np.ndarray:
         """`fit` on X, then `transform` it."""
         return self.fit(X).transform(X)
 
     def _checked(self, X) -> np.ndarray:
         if not hasattr(self, "gain_"):
-            raise RuntimeError("MapMinMax is not fitted yet; call fit(X) with the training data first")
-        X2 = self._as_2d(X, "X")
-        if X2.shape[1] != self.gain_.size:
-            raise ValueError(f"X has {X2.shape[1]} features, the normaliser was fitted on {self.gain_.size}")
-        return X2
+            raise NotFitted("MapMinMax is not fitted yet; call fit(X) with the training data first")
+        return self._as_2d(X, reset=False)
 
-    @staticmethod
-    def _as_2d(X, name) -> np.ndarray:
-        X = finite_array(X, name)
-        if X.ndim == 1:
-            return X[:, None]
-        if X.ndim != 2:
-            raise ValueError(f"{name} must be (N,) or (N, F), got shape {X.shape}")
-        return X
+    def _as_2d(self, X, reset: bool) -> np.ndarray:
+        """X (N, F) as scikit-learn checks it (finite, real, dense, at least one sample, F as fitted),
+        or X (N,) as one feature (MATLAB's mapminmax takes vectors; bipedsym normalises y so)."""
+        if np.asarray(X).ndim == 1:
+            X = finite_array(X, "X")[:, None]
+            if len(X) == 0:
+                raise ValueError("X has 0 samples, need at least 1")
+            if not reset and self.gain_.size != 1:
+                raise ValueError(f"X (N,) is 1 feature, the normaliser was fitted on {self.gain_.size}: Reshape your "
+                                 f"data to (N, {self.gain_.size})")
+            return X
+        return validate_data(self, X, dtype=np.float64, reset=reset)
 
 
 class MLP(torch.nn.Module):
@@ -449,8 +460,11 @@ def single_thread(n_threads: int | None):
         torch.set_num_threads(previous)
 
 
-class NARXNetwork:
+class NARXNetwork(RegressorMixin, BaseEstimator):
     """One-step predictor y[k] = f(x[k]) by a 1-hidden-layer tanh network trained with LM.
+
+    A scikit-learn regressor (`get_params`, `set_params`, `clone`, `score` as R², pipelines, grid
+    searches, `sklearn.utils.estimator_checks.check_estimator`).
 
     Parameters
     ----------
@@ -494,8 +508,6 @@ class NARXNetwork:
     """
 
     _loaded_result: dict | None = None  # a loaded network's recorded stop reason and epochs
-    _HYPER = ("n_hidden", "n_restarts", "seed", "max_epochs", "max_fail", "mu", "min_grad", "val_fraction",
-              "split", "init", "n_threads", "backend")
 
     def __init__(self, n_hidden: int = 7, n_restarts: int = 3, seed: int = 0, max_epochs: int = 1000,
                  max_fail: int = 6, mu: float = 1e-3, min_grad: float = 1e-7, val_fraction: float = 0.15,
@@ -513,18 +525,6 @@ class NARXNetwork:
         self.init = init
         self.n_threads = n_threads
         self.backend = backend
-
-    def get_params(self, deep: bool = True) -> dict:
-        """Hyper-parameters as a dict (scikit-learn convention)."""
-        return {k: getattr(self, k) for k in self._HYPER}
-
-    def set_params(self, **params) -> NARXNetwork:
-        """Set hyper-parameters by name (scikit-learn style); unknown names are refused. Returns self."""
-        for k, v in params.items():
-            if k not in self._HYPER:
-                raise ValueError(f"unknown parameter {k!r}, must be one of {list(self._HYPER)}")
-            setattr(self, k, v)
-        return self
 
     def _check_hyper(self) -> None:
         if int(self.n_restarts) != self.n_restarts or self.n_restarts < 1:
@@ -548,10 +548,8 @@ class NARXNetwork:
         """Normalise, split and seed the restarts of `fit` on X (N, F), y (N,): one picklable
         `RestartJob` per initialisation, to run by `fit_restart` anywhere (this process or a worker)."""
         self._check_hyper()
-        X = finite_array(X, "X")
-        y = finite_array(y, "y")
-        if X.ndim != 2 or y.ndim != 1 or X.shape[0] != y.shape[0]:
-            raise ValueError(f"X must be (N, F) and y (N,) with the same N, got shapes {X.shape} and {y.shape}")
+        # scikit-learn's checks: 2-D finite X, y of as many samples (a column y raveled, with a warning)
+        X, y = validate_data(self, X, y, dtype=np.float64, y_numeric=True)
         self._t0 = time.perf_counter()
         n = X.shape[0]
         self.x_scaler_ = MapMinMax().fit(X)
@@ -567,7 +565,6 @@ class NARXNetwork:
         else:
             order = np.arange(n)
         tr, va = torch.from_numpy(np.sort(order[:n - n_val])), torch.from_numpy(np.sort(order[n - n_val:]))
-        self.n_features_in_ = X.shape[1]
         settings = {k: getattr(self, k) for k in ("n_hidden", "init", "mu", "min_grad", "max_epochs", "max_fail",
                                                   "n_threads")}
         # "auto" is decided (and the kernels compiled) here, in the calling process, not in every worker;
@@ -598,10 +595,8 @@ class NARXNetwork:
     def predict(self, X) -> np.ndarray:
         """One-step predictions (N,) in the units of y from X (N, F)."""
         if not hasattr(self, "model_"):
-            raise RuntimeError("NARXNetwork is not fitted yet; call fit(X, y) first or NARXNetwork.load(path)")
-        X = finite_array(X, "X")
-        if X.ndim != 2 or X.shape[1] != self.n_features_in_:
-            raise ValueError(f"X must be (N, {self.n_features_in_}), got shape {X.shape}")
+            raise NotFitted("NARXNetwork is not fitted yet; call fit(X, y) first or NARXNetwork.load(path)")
+        X = validate_data(self, X, dtype=np.float64, reset=False)
         xn = self.x_scaler_.transform(X)
         if mlp_kernel.portable() and mlp_kernel.available() and len(xn):
             # the kernels' forward pass: the same bits on every CPU (torch's tanh and matmul are not)
@@ -653,6 +648,7 @@ class NARXNetwork:
             sc = MapMinMax()
             for attr in ("xmin_", "xmax_", "gain_", "offset_"):
                 setattr(sc, attr, arrays[f"{name}_{attr}"])
+            sc.n_features_in_ = sc.gain_.size
             setattr(est, f"{name}_scaler_", sc)
         est.n_features_in_ = int(meta["n_features_in"])
         est.model_ = est._model_from(torch.from_numpy(arrays["theta"]), est.n_features_in_)
