@@ -55,12 +55,14 @@ same one-line form, ``bipedsym COMMAND: internal error: ...``, and the exit stat
 ``--debug`` (before or after the subcommand) or ``BIPEDSYM_DEBUG=1`` lets every exception
 propagate with its full traceback, the expected ones too (and into a debugger under
 ``python -m pdb``). Warnings are printed as one line each, ``bipedsym COMMAND: warning: ...``.
-Progress bars are drawn only when stderr is a terminal.
+Progress bars are drawn only when stderr is a terminal. ``--quiet`` (before or after the
+subcommand) prints nothing but errors and warnings: no progress, no summary, no IPOPT log.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import inspect
 import os
@@ -68,6 +70,7 @@ import subprocess
 import sys
 import traceback
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 from bipedsym import __version__, _io, _settings, config
@@ -237,8 +240,13 @@ def _seeds(text: str, option: str = "--seeds") -> list[int]:
         raise UsageError(str(exc).replace("--seeds", option, 1)) from None
 
 
+#: Set by ``--quiet``: no progress bars, no summaries on stdout (errors and warnings still on stderr).
+_QUIET = False
+
+
 def _progress() -> bool:
-    return sys.stderr.isatty()
+    """Whether a long command shows a progress bar: on a terminal, unless ``--quiet``."""
+    return sys.stderr.isatty() and not _QUIET
 
 
 def _scheduler(address: str) -> None:
@@ -447,7 +455,7 @@ def cmd_ocp(args) -> int:
     _figures(args.figures, "--figures")
     if args.dry_run:
         return _dry_run(args, sections)
-    gait = ocp.solve(p, settings)
+    gait = ocp.solve(p, settings.replace(print_level=0) if _QUIET else settings)
     if not gait.success:
         raise RunFailed(f"IPOPT did not converge ({gait.status} after {gait.iterations} iterations); nothing written")
     residual = ocp.dynamics_residual(gait, p).max()
@@ -614,6 +622,8 @@ def parser() -> argparse.ArgumentParser:
     top.add_argument("--version", action="version", version=f"bipedsym {__version__}")
     top.add_argument("--debug", action="store_true",
                      help=f"let errors propagate with their full traceback (also: {DEBUG_ENV}=1)")
+    top.add_argument("--quiet", action="store_true",
+                     help="print nothing but errors and warnings (no progress, no summary)")
     sub = top.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def add(name, func, help, *, dry_run=True):
@@ -626,6 +636,8 @@ def parser() -> argparse.ArgumentParser:
                                 "effect as TOML; run nothing")
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="let errors propagate with their full traceback")
+        p.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS,
+                       help="print nothing but errors and warnings (no progress, no summary)")
         p.set_defaults(func=func, setting_options=[])
         return p
 
@@ -726,6 +738,25 @@ def _show_warning(command: str):
     return show
 
 
+@contextlib.contextmanager
+def _quieted(quiet: bool) -> Iterator[None]:
+    """``--quiet``: stdout to the null device and tqdm's bars off (TQDM_DISABLE, which worker
+    processes inherit) for the command; restored after."""
+    if not quiet:
+        yield
+        return
+    before = os.environ.get("TQDM_DISABLE")
+    os.environ["TQDM_DISABLE"] = "1"
+    try:
+        with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+            yield
+    finally:
+        if before is None:
+            os.environ.pop("TQDM_DISABLE", None)
+        else:
+            os.environ["TQDM_DISABLE"] = before
+
+
 def main(argv: list[str] | None = None) -> int:
     debug = os.environ.get(DEBUG_ENV, "").strip().lower() not in ("", "0", "false", "no", "off")
     try:
@@ -734,7 +765,9 @@ def main(argv: list[str] | None = None) -> int:
         print(_one_line(str(exc)), file=sys.stderr)
         return 2
     debug = debug or getattr(args, "debug", False)
-    with warnings.catch_warnings():
+    global _QUIET
+    _QUIET = bool(getattr(args, "quiet", False))
+    with warnings.catch_warnings(), _quieted(_QUIET):
         if not debug:
             warnings.showwarning = _show_warning(args.command)
         try:

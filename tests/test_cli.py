@@ -50,3 +50,15 @@ def test_every_subcommand_has_help():
     for name in sub.choices:
         r = subprocess.run([sys.executable, "-m", "bipedsym", name, "--help"], capture_output=True, text=True)
         assert r.returncode == 0 and "usage" in r.stdout
+
+
+def test_quiet_prints_only_errors_and_warnings(tmp_path, capsys):
+    out = tmp_path / "walk.npz"
+    assert main(["dataset", "--quiet", "--duration", "0.2", "--out", str(out)]) == 0
+    printed = capsys.readouterr()
+    assert printed.out == "" and printed.err == "" and out.is_file()
+    assert main(["--quiet", "dataset", "--duration", "-1", "--out", str(out)]) == 2
+    printed = capsys.readouterr()
+    assert printed.out == "" and "duration" in printed.err  # the error still says what is wrong
+    assert main(["dataset", "--duration", "0.2", "--out", str(out)]) == 0  # the next command prints again
+    assert "wrote" in capsys.readouterr().out

@@ -66,7 +66,7 @@ class GaitSettings(Settings):
                                    ge=0, le=1.0)
     max_iter: int = integer(1000, "IPOPT iterations at most", ge=1, le=1_000_000)
     tol: float = quantity(1e-6, "-", "IPOPT's convergence tolerance", gt=0, le=1.0)
-    print_level: int = integer(5, "IPOPT's output verbosity (0: silent)", ge=0, le=12)
+    print_level: int = integer(0, "IPOPT's output verbosity (0: silent; 5: its iteration log)", ge=0, le=12)
 
     what = "gait setting"
 

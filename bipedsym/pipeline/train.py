@@ -116,7 +116,8 @@ def fit_many(M, q, specs, *, n_test=N_TEST, seed=0, n_restarts=3, max_epochs=100
 def _pool_map(jobs, workers, desc=None):
     from tqdm import tqdm
 
-    bar = tqdm(total=len(jobs), desc=desc, unit="restart", disable=desc is None, leave=False)
+    # disable=None: no bar when stderr is not a terminal (a log file), nor without a description
+    bar = tqdm(total=len(jobs), desc=desc, unit="restart", disable=None if desc is not None else True, leave=False)
     try:
         if workers == 1:
             out = []
