@@ -111,6 +111,12 @@ class WalkEnv(gym.Env):
         return self._observation(), {"terrain_seed": terrain_seed, "t": 0.0}
 
     def step(self, action):
+        a, before = self._act(action)
+        self.sim.step(a, self.samples_per_step)  # type: ignore[union-attr]  # (_act checked it)
+        return self._outcome(a, before)
+
+    def _act(self, action) -> tuple[np.ndarray, tuple[float, float]]:
+        """The checked, clipped action and (x0, t) before the step."""
         if self.sim is None:
             raise RuntimeError("WalkEnv.step before reset(): call env.reset() first")
         if self.sim.done:
@@ -118,10 +124,13 @@ class WalkEnv(gym.Env):
         a = np.asarray(action, dtype=float)
         if a.shape != (4,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be 4 finite joint moments (N m), got {action!r}")
-        a = np.clip(a, -self.max_moment, self.max_moment)
-        x_before, t_before = float(self.sim.q[0]), self.sim.t
-        self.sim.step(a, self.samples_per_step)
+        return np.clip(a, -self.max_moment, self.max_moment), (float(self.sim.q[0]), self.sim.t)
+
+    def _outcome(self, a: np.ndarray, before: tuple[float, float]):
+        """(observation, reward, terminated, truncated, info) of the step taken with action a."""
         sim = self.sim
+        assert sim is not None
+        x_before, t_before = before
         elapsed = sim.t - t_before
         speed = (float(sim.q[0]) - x_before) / elapsed if elapsed > 0 else 0.0
         terminated = sim.done
@@ -149,4 +158,72 @@ class WalkEnv(gym.Env):
             plt.close(fig)
 
 
-gym.register(id="bipedsym/Walk-v0", entry_point="bipedsym.envs:WalkEnv")
+class WalkVectorEnv(gym.vector.VectorEnv):
+    """`num_envs` `WalkEnv`s stepped side by side in one C call per step (`step_simulators`: OpenMP
+    threads, `threads` at most), each the same bits as its `WalkEnv` alone. The keywords are
+    `WalkEnv`'s. Observations (num_envs, 17), actions (num_envs, 4), rewards, terminations and
+    truncations (num_envs,); infos {"t", "forward_speed"} arrays with their "_t" masks.
+
+    Autoreset as Gymnasium's default (NEXT_STEP): the step after an episode ends resets that
+    environment (a new terrain from its generator) and ignores its action. ``reset(seed=s)`` seeds
+    environment i with s + i (a list gives each its own).
+    """
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 8, *, threads: int | None = None, **kwargs):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or not 1 <= num_envs <= 100_000:
+            raise ValueError(f"num_envs == {num_envs!r}, must be an integer from 1 to 100000")
+        self.envs = [WalkEnv(**kwargs) for _ in range(int(num_envs))]
+        self.num_envs, self.threads = int(num_envs), threads
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self._ended = np.zeros(self.num_envs, dtype=bool)
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        seeds = [None] * self.num_envs if seed is None else \
+            [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"reset: {len(seeds)} seeds for {self.num_envs} environments")
+        results = [env.reset(seed=s, options=options) for env, s in zip(self.envs, seeds, strict=True)]
+        self._ended[:] = False
+        return np.stack([obs for obs, _ in results]), self._infos([info for _, info in results])
+
+    def step(self, actions):
+        from bipedsym.sim.run import step_simulators
+
+        actions = np.asarray(actions, dtype=float)
+        if actions.shape != (self.num_envs, 4):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 4), got {actions.shape}")
+        out: list[Any] = [None] * self.num_envs
+        stepping, acted = [], []
+        for i, env in enumerate(self.envs):
+            if self._ended[i]:  # NEXT_STEP autoreset: this step resets it, its action is ignored
+                obs, info = env.reset()
+                out[i] = (obs, 0.0, False, False, info)
+            else:
+                stepping.append(i)
+                acted.append(env._act(actions[i]))
+        step_simulators([self.envs[i].sim for i in stepping], [a for a, _ in acted],  # type: ignore[misc]
+                        self.envs[0].samples_per_step, self.threads)
+        for i, (a, before) in zip(stepping, acted, strict=True):
+            out[i] = self.envs[i]._outcome(a, before)
+        obs, rewards, terminated, truncated, infos = zip(*out, strict=True)
+        self._ended = np.logical_or(terminated, truncated)
+        return (np.stack(obs), np.array(rewards, dtype=float), np.array(terminated, dtype=bool),
+                np.array(truncated, dtype=bool), self._infos(infos))
+
+    def _infos(self, infos) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        for key in ("t", "forward_speed", "terrain_seed"):
+            have = np.array([key in info for info in infos])
+            if have.any():
+                out[key] = np.array([info.get(key, 0) for info in infos])
+                out[f"_{key}"] = have
+        return out
+
+
+gym.register(id="bipedsym/Walk-v0", entry_point="bipedsym.envs:WalkEnv",
+             vector_entry_point="bipedsym.envs:WalkVectorEnv")

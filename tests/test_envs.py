@@ -85,3 +85,30 @@ def test_bad_actions_and_order_are_refused():
             env.step(bad)
     with pytest.raises(ValueError, match="unknown reset option"):
         env.reset(options={"terrain": 1})
+
+
+def test_the_vector_env_is_its_envs_side_by_side_with_next_step_autoreset():
+    vec = gym.make_vec("bipedsym/Walk-v0", num_envs=3, vectorization_mode="vector_entry_point", duration=0.3)
+    singles = [bipedsym.envs.WalkEnv(duration=0.3) for _ in range(3)]
+    obs, infos = vec.reset(seed=10)
+    for i, env in enumerate(singles):
+        single_obs, info = env.reset(seed=10 + i)
+        np.testing.assert_array_equal(obs[i], single_obs)
+        assert infos["terrain_seed"][i] == info["terrain_seed"]
+    actions = np.random.default_rng(2).normal(0.0, 40.0, size=(150, 3, 4))
+    ended = [False] * 3
+    resets = 0
+    for k in range(150):
+        obs, rewards, terminated, truncated, _ = vec.step(actions[k])
+        for i, env in enumerate(singles):
+            if ended[i]:
+                expected = (env.reset()[0], 0.0, False, False)
+                resets += 1
+            else:
+                expected = env.step(actions[k, i])[:4]
+            np.testing.assert_array_equal(obs[i], expected[0])
+            assert (rewards[i], terminated[i], truncated[i]) == tuple(expected[1:])
+            ended[i] = bool(terminated[i] or truncated[i])
+    assert resets >= 3  # every environment ended (a fall or the 0.3 s) and was reset at least once
+    with pytest.raises(ValueError, match=r"actions must have shape \(3, 4\)"):
+        vec.step(np.zeros((2, 4)))

@@ -89,3 +89,28 @@ def test_a_start_below_the_ground_is_refused():
         Simulator(p, terrain, low, qd0)
     with pytest.raises(ValueError, match=r"q0 must be 7"):
         Simulator(p, terrain, q0[:6], qd0)
+
+
+def test_simulators_stepped_side_by_side_are_each_their_own_bits(monkeypatch):
+    from bipedsym.sim.run import step_simulators
+
+    monkeypatch.setattr(run, "CAPACITY", 32)  # the robots' rows wrap at different samples
+    p = Params()
+    terrains = [Terrain.rough(s, length=20.0, flat_until=1.0, amplitude=0.02, amplitude_at=6.0) for s in range(3)]
+    starts = [start_state(p, t) for t in terrains]
+    rng = np.random.default_rng(1)
+    moments = rng.normal(0.0, 15.0, size=(60, 3, 4))
+    alone = [Simulator(p, t, *s) for t, s in zip(terrains, starts, strict=True)]
+    together = [Simulator(p, t, *s) for t, s in zip(terrains, starts, strict=True)]
+    together[1].step(moments[0, 1], 5)  # out of step with the others from the start
+    alone[1].step(moments[0, 1], 5)
+    for k in range(60):
+        live = [i for i in range(3) if not together[i].done]
+        taken = step_simulators([together[i] for i in live], [moments[k, i] for i in live], 3)
+        for i, n in zip(live, taken, strict=True):
+            assert alone[i].step(moments[k, i], 3) == n
+    for a, b in zip(alone, together, strict=True):
+        np.testing.assert_array_equal(np.r_[a.q, a.qd, a.contact], np.r_[b.q, b.qd, b.contact])
+        assert a.t == b.t and a.outcome == b.outcome and a.outcome.message == b.outcome.message
+    with pytest.raises(ValueError, match="given twice"):
+        step_simulators([alone[0], alone[0]], [np.zeros(4)] * 2)

@@ -455,16 +455,20 @@ class LoopBatch:
         self._fn = loops[0].sampler._cs._loop_batch_fn if loops else (lambda *_: None)
         self._ptrs = [ctypes.addressof(loop._loop) for loop in loops]
 
-    def run(self, k_end: int, which: list[int] | None = None) -> list[int]:
-        """Advance the loops `which` (default all) to `k_end` samples each; their LOOP_ codes."""
+    def run(self, k_end: int | list[int], which: list[int] | None = None) -> list[int]:
+        """Advance the loops `which` (default all) to `k_end` samples each (or k_end[j] for the j-th
+        of them); their LOOP_ codes."""
         which = list(range(len(self.loops))) if which is None else [int(i) for i in which]
         if len(set(which)) < len(which) or not all(0 <= i < len(self.loops) for i in which):
             # one loop on two threads at once would write the same rows
             raise ValueError(f"LoopBatch.run: which == {which!r}, must be distinct indices in [0, {len(self.loops)})")
         if not which:
             return []
-        for i in which:
-            self.loops[i]._loop.k_end = k_end
+        ends = [k_end] * len(which) if isinstance(k_end, int | np.integer) else [int(k) for k in k_end]
+        if len(ends) != len(which):
+            raise ValueError(f"LoopBatch.run: {len(ends)} ends for {len(which)} loops")
+        for i, end in zip(which, ends, strict=True):
+            self.loops[i]._loop.k_end = end
         ptrs = (ctypes.c_void_p * len(which))(*(self._ptrs[i] for i in which))
         codes = (ctypes.c_int * len(which))()
         self._fn(len(which), min(self.threads, len(which)), ptrs, codes)  # ctypes releases the GIL meanwhile

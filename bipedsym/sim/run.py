@@ -895,32 +895,46 @@ class Simulator:
         integration step). Returns the samples taken: `n`, or fewer when the run ends (`done`,
         `outcome`). Refused: a command `simulate` would refuse, n not a positive integer, a run that
         has ended (RuntimeError: `reset` first)."""
+        n = self._begin(command, n)
+        taken = 0
+        while n and not self.done:
+            k_end = self._piece_end(n)
+            k = self._rows.k
+            taken += self._after(self._loop.run(k_end), k)
+            n -= k_end - k
+        self._settle()
+        return taken
+
+    def _begin(self, command, n) -> int:
+        """Check a step's n and the run, and hold `command`; returns n as an int."""
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise ValueError(f"n == {n!r}, must be an integer >= 1")
         if self.done:
             raise RuntimeError(f"the run has ended ({self.outcome}: {self.outcome.message}): reset() first")
         write_command(command, self.t, self._held_bytes)
-        taken, n = 0, int(n)
-        while n:
-            k = self._rows.k
-            if k == CAPACITY:
-                self._wrap()
-                k = 0
-            piece = min(n, CAPACITY - k)
-            code = self._loop.run(k + piece)
-            taken += self._rows.k - k
-            n -= piece
-            if code:
-                r = self._run
-                _loop_ended(r, self._loop, code, self.sample_dt, self._k0 * self.sample_dt)
-                self.outcome = r.outcome
-                if r.k < self._rows.k:  # a diverged sample is not kept: the state stays at the last good one
-                    self._rows.k = r.k
-                    taken -= 1
-                break
+        return int(n)
+
+    def _piece_end(self, n: int) -> int:
+        """The row the loop may run to for the next (at most n) samples, the rows wrapped if full."""
+        if self._rows.k == CAPACITY:
+            self._wrap()
+        return self._rows.k + min(n, CAPACITY - self._rows.k)
+
+    def _after(self, code: int, k: int) -> int:
+        """The samples a piece from row k took, the run's end recorded when its LOOP_ code says so."""
+        taken = self._rows.k - k
+        if code:
+            r = self._run
+            _loop_ended(r, self._loop, code, self.sample_dt, self._k0 * self.sample_dt)
+            self.outcome = r.outcome
+            if r.k < self._rows.k:  # a diverged sample is not kept: the state stays at the last good one
+                self._rows.k = r.k
+                taken -= 1
+        return taken
+
+    def _settle(self) -> None:
         if not self.done:
             self.outcome = Outcome("ok", f"simulated {self.t:g} s")
-        return taken
 
     def _wrap(self) -> None:
         """Move the current state to row 0 (the rows are full)."""
@@ -928,3 +942,31 @@ class Simulator:
         r.X[0], r.C[0] = r.X[k], r.C[k]
         self._rows.k = 0
         self._k0 += k
+
+
+def step_simulators(sims: Sequence[Simulator], commands: Sequence, n: int = 1, threads: int | None = None) -> list[int]:
+    """Advance many `Simulator`s by `n` samples each, commands[i] held for sims[i], side by side in
+    one C call per piece (OpenMP threads, `threads` at most; default every CPU): each robot the same
+    bits as its own `Simulator.step`. Returns the samples each took. Refused as `step` refuses (a
+    run that has ended included), and two entries that are one simulator."""
+    from bipedsym.sim.compiled import LoopBatch
+
+    if len({id(s) for s in sims}) < len(sims):
+        raise ValueError("step_simulators: a simulator is given twice; each robot needs its own")
+    if len(commands) != len(sims):
+        raise ValueError(f"step_simulators: {len(commands)} commands for {len(sims)} simulators")
+    remaining = [s._begin(c, n) for s, c in zip(sims, commands, strict=True)]
+    taken = [0] * len(sims)
+    batch = LoopBatch([s._loop for s in sims], threads)
+    live = [i for i, s in enumerate(sims) if remaining[i]]
+    while live:
+        ends = [sims[i]._piece_end(remaining[i]) for i in live]
+        starts = [sims[i]._rows.k for i in live]
+        codes = batch.run(ends, live)
+        for i, end, start, code in zip(live, ends, starts, codes, strict=True):
+            taken[i] += sims[i]._after(code, start)
+            remaining[i] -= end - start
+        live = [i for i in live if remaining[i] and not sims[i].done]
+    for s in sims:
+        s._settle()
+    return taken
