@@ -29,6 +29,7 @@ import math
 import signal
 import time
 import uuid
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from functools import partial
 from pathlib import Path
@@ -600,17 +601,22 @@ def step_cost(surrogate: Surrogate, data, repeats: int = 2000) -> dict:
 
     sample_dt, step_dt = float(data.t[1] - data.t[0]), float(data.meta.get("step_dt", STEP_DT))
     n_sub, integrator = round(sample_dt / step_dt), data.meta.get("integrator", "rk4")
-    cs = compiled_sample(n_sub, integrator, step_dt)
-    cs.inputs["x"][:] = np.concatenate([data.q[100], data.qd[100]])
-    cs.inputs["p"][:] = p.as_array()
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        cs.run()
-    physics = (time.perf_counter() - t0) / repeats
-    return {"networks_step_us": nets * 1e6, "physics_compiled_sample_us": physics * 1e6,
-            "physics_numpy_accelerations_us": accel * 1e6,
-            "note": f"one {sample_dt * 1e3:g} ms step: seven 5-7-1 networks vs the compiled {n_sub}-substep "
-                    f"{integrator.upper()} sample with contact"}
+    note = (f"one {sample_dt * 1e3:g} ms step: seven 5-7-1 networks vs the compiled {n_sub}-substep "
+            f"{integrator.upper()} sample with contact")
+    try:
+        cs = compiled_sample(n_sub, integrator, step_dt)
+    except RuntimeError as exc:  # no C compiler (and no cached build): the rest of the results stand
+        warnings.warn(f"the compiled sample's cost is not measured: {exc}", stacklevel=2)
+        physics, note = None, f"{note}: not measured, the compiled sample is unavailable ({exc})"
+    else:
+        cs.inputs["x"][:] = np.concatenate([data.q[100], data.qd[100]])
+        cs.inputs["p"][:] = p.as_array()
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            cs.run()
+        physics = (time.perf_counter() - t0) / repeats
+    return {"networks_step_us": nets * 1e6, "physics_compiled_sample_us": None if physics is None else physics * 1e6,
+            "physics_numpy_accelerations_us": accel * 1e6, "note": note}
 
 
 def generalisation(surrogate: Surrogate, data, seeds, progress=print, walks: dict | None = None) -> dict:
