@@ -8,7 +8,11 @@ symbolically, simulated on rough ground, learned by small networks, reused in op
     (7, 7)
 """
 
+from __future__ import annotations
+
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bipedsym import model
 from bipedsym.model import Params
@@ -24,6 +28,9 @@ from bipedsym.sim import (
     simulate_batch,
 )
 
+if TYPE_CHECKING:
+    from bipedsym.learn.surrogate import TrainedModel
+
 try:
     __version__ = version("bipedsym")
 except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
@@ -31,7 +38,7 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree wi
 
 
 
-def load_surrogate(path):
+def load_surrogate(path: str | Path) -> TrainedModel:
     """Any model folder `make train` writes (results/models, results/state_model,
     results/state_model_causal, results/rollout_model), each with ``predict(data)``,
     ``rollout(data, start, steps)``, ``inputs`` and ``to_casadi()`` (`bipedsym.learn.surrogate`)."""

@@ -18,7 +18,7 @@ import weakref
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -308,7 +308,19 @@ def _load_network(folder: Path, name: str, meta: dict) -> SavedNetwork:
     return net
 
 
-def load_surrogate(path: str | Path):
+class TrainedModel(Protocol):
+    """What every model folder `load_surrogate` reads offers (the paper's networks, the state and
+    rollout models): one-step predictions of q (N, 7) and rollouts (steps, 7) over a data set, and
+    the map as a CasADi function."""
+
+    def predict(self, data) -> np.ndarray: ...
+
+    def rollout(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray: ...
+
+    def to_casadi(self) -> Any: ...
+
+
+def load_surrogate(path: str | Path) -> TrainedModel:
     """Any model folder `make train` writes, loaded: results/models (the paper's seven networks,
     a `Surrogate`), results/state_model and results/state_model_causal
     (`bipedsym.learn.state_model.StateModel`) or results/rollout_model

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym._settings import Interval
 from bipedsym._validate import choice, finite_array
@@ -28,6 +29,10 @@ from bipedsym.model.params import Params
 N_PARAMS = len(Params.names())
 #: The generalised coordinates' names, q's order (the paper's symbols; emitted by the derivation).
 COORDINATES: tuple[str, ...] = tuple(backends.numpy_model.COORDINATES)
+
+
+#: Body parameters as the model functions take them: a `Params`, or its vector (13,) in `Params.names()` order.
+ParamsLike = Params | ArrayLike
 
 
 def _params(p) -> np.ndarray:
@@ -55,17 +60,19 @@ def _call(name: str, backend: str, **arrays) -> np.ndarray:
     return out
 
 
-def mass_matrix(q, p, *, backend: str = "numpy") -> np.ndarray:
+def mass_matrix(q: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """Inertia matrix A(q), (..., 7, 7), symmetric positive definite; kg, kg m, kg m^2."""
     return _call("mass_matrix", backend, q=q, p=p)
 
 
-def rhs(q, qd, M, F, p, *, backend: str = "numpy") -> np.ndarray:
+def rhs(q: ArrayLike, qd: ArrayLike, M: ArrayLike, F: ArrayLike, p: ParamsLike, *,
+        backend: str = "numpy") -> np.ndarray:
     """Right-hand side b(q, q', M, F) of A q'' = b, (..., 7); N and N m."""
     return _call("rhs", backend, q=q, qd=qd, M=M, F=F, p=p)
 
 
-def accelerations(q, qd, M, F, p, *, backend: str = "numpy") -> np.ndarray:
+def accelerations(q: ArrayLike, qd: ArrayLike, M: ArrayLike, F: ArrayLike, p: ParamsLike, *,
+                  backend: str = "numpy") -> np.ndarray:
     """q'' solving A(q) q'' = b(q, q', M, F), (..., 7); m/s^2 and rad/s^2."""
     A = mass_matrix(q, p, backend=backend)
     b = rhs(q, qd, M, F, p, backend=backend)
@@ -73,53 +80,53 @@ def accelerations(q, qd, M, F, p, *, backend: str = "numpy") -> np.ndarray:
     return np.linalg.solve(A, b)[..., 0]
 
 
-def foot_positions(q, p, *, backend: str = "numpy") -> np.ndarray:
+def foot_positions(q: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """Leg-tip positions [x_L, y_L, x_R, y_R], (..., 4), m; same order as F."""
     return _call("foot_positions", backend, q=q, p=p)
 
 
-def foot_velocities(q, qd, p, *, backend: str = "numpy") -> np.ndarray:
+def foot_velocities(q: ArrayLike, qd: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """Leg-tip velocities [xd_L, yd_L, xd_R, yd_R], (..., 4), m/s."""
     return _call("foot_velocities", backend, q=q, qd=qd, p=p)
 
 
-def foot_jacobian(q, p, *, backend: str = "numpy") -> np.ndarray:
+def foot_jacobian(q: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """d[x_L, y_L, x_R, y_R]/dq, (..., 4, 7); the tip forces enter b as J^T F."""
     return _call("foot_jacobian", backend, q=q, p=p)
 
 
-def joint_positions(q, p, *, backend: str = "numpy") -> np.ndarray:
+def joint_positions(q: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """[torso top, hip, knee L, tip L, knee R, tip R] as (x, y) rows, (..., 6, 2), m."""
     flat = _call("joint_positions", backend, q=q, p=p)
     return flat.reshape(flat.shape[:-1] + (6, 2))
 
 
-def center_of_mass(q, p, *, backend: str = "numpy") -> np.ndarray:
+def center_of_mass(q: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """Centre of mass of the whole robot (x, y), (..., 2), m."""
     return _call("center_of_mass", backend, q=q, p=p)
 
 
-def center_of_mass_velocity(q, qd, p, *, backend: str = "numpy") -> np.ndarray:
+def center_of_mass_velocity(q: ArrayLike, qd: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """Velocity of the whole robot's centre of mass, (..., 2), m/s."""
     return _call("center_of_mass_velocity", backend, q=q, qd=qd, p=p)
 
 
-def kinetic_energy(q, qd, p, *, backend: str = "numpy") -> np.ndarray:
+def kinetic_energy(q: ArrayLike, qd: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """T = 1/2 q'^T A q', (...), J."""
     return _call("kinetic_energy", backend, q=q, qd=qd, p=p)
 
 
-def potential_energy(q, p, *, backend: str = "numpy") -> np.ndarray:
+def potential_energy(q: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """V = g sum m_i y_i, (...), J (zero at y = 0)."""
     return _call("potential_energy", backend, q=q, p=p)
 
 
-def energy(q, qd, p, *, backend: str = "numpy") -> np.ndarray:
+def energy(q: ArrayLike, qd: ArrayLike, p: ParamsLike, *, backend: str = "numpy") -> np.ndarray:
     """Total mechanical energy T + V, (...), J."""
     return _call("energy", backend, q=q, qd=qd, p=p)
 
 
-def generalized_moments(M) -> np.ndarray:
+def generalized_moments(M: ArrayLike) -> np.ndarray:
     """Generalised force of the joint moments, (..., 7): M_L1, M_R1 on beta_L, beta_R, M_L2, M_R2 on gamma."""
     M = finite_array(M, "M", 4)
     return np.concatenate([np.zeros(M.shape[:-1] + (3,)), M], axis=-1)

@@ -387,7 +387,7 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
     for folder in SURROGATES:
         if not (Path(models) / folder).exists():
             continue
-        model = load_surrogate(Path(models) / folder)
+        model: Any = load_surrogate(Path(models) / folder)  # its compiled internals are timed too
         kernel = model._compiled_rollout()
         if hasattr(model, "_fused"):  # a state model: inputs (1, F) and the state at k0 - 1
             arrays, _ = model._arrays(walk)  # the rows it reads (with the commands where it takes them)
