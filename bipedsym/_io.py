@@ -42,6 +42,7 @@ import stat
 import tempfile
 import threading
 import time
+import zipfile
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
@@ -325,7 +326,11 @@ def _read_pair_bytes(path: Path, what: str, remedy: str) -> tuple[bytes, dict]:
         raise ValueError(f"{sidecar} holds {type(meta).__name__}, expected a JSON object; {remedy}")
     data = path.read_bytes()
     expected = meta.get(PAIR_HASH)
-    if expected is not None and sha256(data) != expected:
+    if not isinstance(expected, str):
+        # without the hash nothing ties the two files together: refused, not read unchecked
+        raise ValueError(f"{sidecar} records no {PAIR_HASH} (got {expected!r}): it was not written with {path} by "
+                         f"bipedsym, or was edited; {remedy}")
+    if sha256(data) != expected:
         raise ValueError(f"{path} does not match {sidecar} (its SHA-256 differs from the recorded {PAIR_HASH}): "
                          f"the two files come from different runs or the npz was changed; {remedy}")
     return data, meta
@@ -344,7 +349,7 @@ def read_pair(path: str | Path, *, what: str = "file", remedy: str = "write it a
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (ValueError, OSError, EOFError) as exc:
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{path} is not a readable .npz ({exc}); {remedy}") from None
     return arrays, meta
 

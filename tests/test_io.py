@@ -203,12 +203,52 @@ def test_data_set_orphans_and_mixed_pairs_are_refused_by_name(tmp_path):
     assert not leftovers(tmp_path)
 
 
-def test_a_data_set_json_written_before_the_hash_still_loads(tmp_path):
+@pytest.mark.parametrize("hash_value", [None, 12, "missing"])
+def test_a_data_set_json_without_its_hash_is_refused(tmp_path, hash_value):
+    """Without npz_sha256 nothing ties the npz to its json: deleting it must not turn the check off."""
     path = dataset.write(tmp_path / "walk.npz", *fake_walk(1.0))
     meta = json.loads(path.with_suffix(".json").read_text())
-    del meta["npz_sha256"]
+    if hash_value == "missing":
+        del meta["npz_sha256"]
+    else:
+        meta["npz_sha256"] = hash_value
     path.with_suffix(".json").write_text(json.dumps(meta))
-    assert dataset.load(path).meta == meta
+    with pytest.raises(ValueError, match=r"walk.json records no npz_sha256 .*bipedsym dataset"):
+        dataset.load(path)
+
+
+def test_a_truncated_npz_whose_hash_was_updated_is_refused_by_name(tmp_path):
+    path = dataset.write(tmp_path / "walk.npz", *fake_walk(1.0))
+    path.write_bytes(path.read_bytes()[:200])
+    meta = json.loads(path.with_suffix(".json").read_text())
+    meta["npz_sha256"] = _io.sha256(path.read_bytes())
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"walk.npz is not a readable .npz"):
+        dataset.load(path)
+
+
+@pytest.mark.parametrize(("entry", "value", "message"), [
+    (("params", "m0"), float("nan"), r"params: Params.m0 == nan"),
+    (("params", "mass"), 1.0, r"params: unknown parameter"),
+    (("settings", "integrator"), "../../x", r"settings: DatasetSettings.integrator == '../../x'"),
+    (("settings", "sample_dt"), 0.01, r"settings.sample_dt == 0.01, but the samples of t are 0.005 s apart"),
+    (("sample_dt",), 0.01, r"sample_dt == 0.01, but the samples of t are 0.005 s apart"),
+    (("contact",), [1, 2], r"contact: expected a table, got list"),
+])
+def test_a_data_set_whose_metadata_breaks_its_rules_is_refused_at_load(tmp_path, entry, value, message):
+    traj, terrain, meta = fake_walk(1.0)
+    meta = {**meta, "params": Params().as_dict(), "settings": dataset.DatasetSettings().as_dict(),
+            "contact": dataset.ContactParams().as_dict(), "sample_dt": 0.005}
+    path = dataset.write(tmp_path / "walk.npz", traj, terrain, meta)
+    assert dataset.load(path).meta["params"] == Params().as_dict()  # whole, it loads
+    meta = json.loads(path.with_suffix(".json").read_text())
+    target = meta
+    for key in entry[:-1]:
+        target = target[key]
+    target[entry[-1]] = value
+    path.with_suffix(".json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=message):
+        dataset.load(path)
 
 
 def test_an_interrupted_pair_write_leaves_the_old_pair_whole(tmp_path, monkeypatch):

@@ -37,6 +37,7 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import re
 import tempfile
@@ -272,6 +273,7 @@ def load(path: str | Path) -> WalkData:
     if missing:
         raise ValueError(f"{path} lacks arrays {missing}")
     check_arrays(arrays, path)
+    check_meta(meta, arrays, path)
     return WalkData(**{a: arrays[a] for a in ARRAYS}, **{a: arrays[a] for a in OPTIONAL_ARRAYS if a in arrays},
                     meta=meta,
                     outcome=Outcome(meta.get("outcome", "ok"), meta.get("outcome_message", "")))
@@ -304,6 +306,43 @@ def check_arrays(arrays, path) -> None:
     t = np.asarray(arrays["t"])
     if n < 2 or not np.all(np.diff(t) > 0):
         raise ValueError(f"{path}: t must hold at least 2 strictly increasing times, got {n} samples")
+
+
+def check_meta(meta: dict, arrays, path) -> None:
+    """Refuse, naming the file and the entry, a data set whose metadata does not parse into the
+    settings it records (the `settings`, `params`, `contact`, `fall_limits` and the controller's
+    gains, each by its settings type's rules: NaN, a wrong type, an unknown name), or whose
+    sample period disagrees with its times. What is absent is not checked (older data sets, a
+    recorded gait)."""
+    from bipedsym.control.walking import WalkGains
+
+    sidecar = Path(path).with_suffix(".json")
+    kinds: dict[str, Any] = {"settings": DatasetSettings, "params": Params, "contact": ContactParams,
+                             "fall_limits": FallLimits}
+    for key, kind in kinds.items():
+        if key in meta:
+            try:
+                if not isinstance(meta[key], dict):
+                    raise ValueError(f"expected a table, got {type(meta[key]).__name__}")
+                kind.from_mapping(meta[key])
+            except (ValueError, TypeError) as exc:
+                raise ValueError(f"{sidecar}: {key}: {exc}") from None
+    controller: dict = meta["controller"] if isinstance(meta.get("controller"), dict) else {}
+    gains = controller.get("gains")
+    if gains is not None and controller.get("name") == "simbicon-point-foot-swing-path":
+        try:
+            WalkGains.from_mapping(gains)
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"{sidecar}: controller.gains: {exc}") from None
+    t = np.asarray(arrays["t"], dtype=float)
+    period = float(np.median(np.diff(t)))
+    settings: dict = meta["settings"] if isinstance(meta.get("settings"), dict) else {}
+    for key, value in (("sample_dt", meta.get("sample_dt")), ("settings.sample_dt", settings.get("sample_dt"))):
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) \
+                or abs(value - period) > 1e-6 * period:
+            raise ValueError(f"{sidecar}: {key} == {value!r}, but the samples of t are {period:g} s apart")
 
 
 def first_seconds_means(data, seconds: float = 20.0,
