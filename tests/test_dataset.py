@@ -244,7 +244,7 @@ def test_parse_seeds_keeps_order_and_drops_repeats():
 
 
 def test_gait_summary_reads_the_walk_it_summarises(tmp_path):
-    traj, terrain, meta = dataset.make_walk(dataset.DatasetSettings(duration=6.0))
+    traj, terrain, meta = dataset.make_walk(dataset.DatasetSettings(duration=8.0))
     data = dataset.load(dataset.write(tmp_path / "walk.npz", traj, terrain, meta))
     summary = dataset.gait_summary(data)
     after = traj.t >= 3.0
@@ -260,3 +260,5 @@ def test_gait_summary_reads_the_walk_it_summarises(tmp_path):
     assert text.count("\n| ") == 6 and "step length" in text
     with pytest.raises(ValueError, match="not past start == 10.0 s"):
         dataset.gait_summary(data, start=10.0)
+    short = dataset.load(dataset.write(tmp_path / "short.npz", *dataset.make_walk(dataset.DatasetSettings(duration=3))))
+    assert dataset.gait_summary(short)["window_s"][0] == short.t[0]  # a short walk: summarised whole

@@ -356,13 +356,20 @@ def first_seconds_means(data, seconds: float = 20.0,
     return {c: float(q[:, COORDINATES.index(c)].mean()) for c in coordinates}
 
 
-def gait_summary(data, *, start: float = 3.0) -> dict[str, Any]:
+#: The start-up a gait summary leaves out, s (walks shorter than twice it are summarised whole).
+START_UP_S = 3.0
+
+
+def gait_summary(data, *, start: float | None = None) -> dict[str, Any]:
     """The gait of a walk (a `WalkData`) against the paper's: per coordinate y0, alpha, beta_L/R,
     gamma_L/R its mean over the paper's test window (the first 20 s) and its mean, minimum and
     maximum after the start-up (`start` s on), m or rad; the mean speed m/s, the steps, the step
     length m and the cadence steps/s after the start-up (steps counted by the recorded stance
-    switches, spread evenly over the walk)."""
+    switches, spread evenly over the walk). `start` None: `START_UP_S`, or 0 for a walk shorter
+    than twice that."""
     t, q = data.t, data.q
+    if start is None:
+        start = START_UP_S if t[-1] > 2 * START_UP_S else 0.0
     after = t >= start
     if after.sum() < 2:
         raise ValueError(f"gait_summary: the walk lasts {t[-1]:g} s, not past start == {start!r} s")
