@@ -50,6 +50,20 @@ def test_core_and_loading_the_surrogate_import_no_training_dependency(tmp_path):
     assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
 
 
+def test_exporting_the_paper_networks_needs_no_torch(tmp_path):
+    """`bipedsym export --models` reads the weights stored as NumPy: ONNX written, torch never imported."""
+    pytest.importorskip("onnx")
+    script = textwrap.dedent(f"""
+        import sys
+        from bipedsym.cli import main
+        assert main(["export", "--models", {str(MODELS)!r}, "--out", {str(tmp_path / "out")!r}]) == 0
+        print("torch" in sys.modules)
+        """)
+    r = _run([sys.executable, "-c", script], cwd=tmp_path, timeout=300)
+    assert r.stdout.strip().splitlines()[-1] == "False", r.stdout
+    assert (tmp_path / "out" / "surrogate.onnx").is_file()
+
+
 def test_the_torch_free_reader_gives_the_networks_bits():
     """`SavedNetwork` (NumPy) and `NARXNetwork.load` (torch) read the same file to the same step and
     predictions; the coordinates' names are the same tuple in both modules."""

@@ -214,12 +214,14 @@ class _NetworkArrays(TypedDict):
 def _network_arrays(surrogate) -> list[_NetworkArrays]:
     """Per coordinate: the input normaliser (offset, gain, ymin), W1, b1, w2, b2, the output normaliser."""
     from bipedsym.learn.mlp_layout import MLPLayout
-    from bipedsym.learn.networks import COORDINATES
+    from bipedsym.model.equations import COORDINATES  # torch-free (networks.py imports torch)
 
     out: list[_NetworkArrays] = []
     for c in COORDINATES:
         net = surrogate.networks[c]
-        theta = np.concatenate([t.detach().numpy().ravel() for t in net.model_.parameters()])
+        # a loaded network's saved vector (`SavedNetwork.theta`: no torch); a trained one's parameters
+        theta = np.asarray(net.theta, float) if hasattr(net, "theta") else \
+            np.concatenate([t.detach().numpy().ravel() for t in net.model_.parameters()])
         W1, b1, w2, b2 = MLPLayout(net.n_features_in_, int(net.n_hidden)).split(theta)
         xs, ys = net.x_scaler_, net.y_scaler_
         out.append({"x_offset": np.asarray(xs.offset_, float), "x_gain": np.asarray(xs.gain_, float),
@@ -237,7 +239,7 @@ def onnx_model(surrogate):
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
-    from bipedsym.learn.networks import COORDINATES
+    from bipedsym.model.equations import COORDINATES  # torch-free (networks.py imports torch)
 
     nets = _network_arrays(surrogate)
     n, h = len(nets), nets[0]["W1"].shape[0]
@@ -341,7 +343,7 @@ def check_onnx(model_bytes: bytes, surrogate, n: int = ONNX_CHECK_SAMPLES) -> fl
 
 
 def _onnx_entry(surrogate, error: float, models: Path | None) -> dict:
-    from bipedsym.learn.networks import COORDINATES
+    from bipedsym.model.equations import COORDINATES  # torch-free (networks.py imports torch)
 
     coords = arguments()["q"]["elements"]
     return {"file": "surrogate.onnx", "opset": ONNX_OPSET, "ir_version": ONNX_IR_VERSION, "dtype": "float64",
