@@ -44,7 +44,7 @@ import threading
 import time
 import zipfile
 from collections.abc import Iterable, Iterator, Mapping
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import numpy as np
 
@@ -258,6 +258,17 @@ def write_folder(folder: str | Path, files: Mapping[str, bytes], manifest_name: 
     return folder / manifest_name
 
 
+def listed_path(folder: str | Path, name, manifest: str | Path) -> Path:
+    """folder / name for a file that `manifest` lists; ValueError, naming both, when the name is not
+    a relative path inside the folder (absolute, with "..", empty, not a string): a manifest is
+    never followed out of its folder."""
+    parts = PurePosixPath(name).parts if isinstance(name, str) else ()
+    if not parts or name.startswith("/") or "\\" in name or ".." in parts or any(":" in part for part in parts):
+        raise ValueError(f"{manifest} lists {name!r}, which is not a file inside {folder}: the manifest was "
+                         f"edited or damaged; refused")
+    return Path(folder).joinpath(*parts)
+
+
 def read_manifest(folder: str | Path, manifest_name: str, *, what: str, remedy: str = "run `make train` again"
                   ) -> tuple[bytes, dict]:
     """The raw bytes and the parsed JSON object of a model folder's manifest (`write_folder`).
@@ -277,6 +288,8 @@ def read_manifest(folder: str | Path, manifest_name: str, *, what: str, remedy: 
     if not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
         raise ValueError(f"{path} lists no files with their SHA-256 (key {FOLDER_FILES!r}): not a complete {what} "
                          f"manifest; {remedy}")
+    for name in files:
+        listed_path(folder, name, path)
     return raw, meta
 
 

@@ -587,3 +587,27 @@ def test_stale_temporaries_of_dead_writers_are_swept_and_nothing_else(tmp_path):
         (stage / "out.txt").write_text("new")
     left = {p.name for p in tmp_path.iterdir()}
     assert left == {name for name, (_, _, swept) in entries.items() if not swept} | {"out.txt"}
+
+
+@pytest.mark.parametrize("name", ["../outside.json", "/etc/hostname", "models/../../x", "", "a\\\\b", "c:d"])
+def test_a_manifest_naming_a_file_outside_its_folder_is_refused(tmp_path, name):
+    (tmp_path / "outside.json").write_text("{}")
+    folder = tmp_path / "set"
+    folder.mkdir()
+    (folder / "metrics.json").write_text(json.dumps({"meta": {"files": {name: "0" * 64}}}))
+    from bipedsym.pipeline.train import check_results
+
+    with pytest.raises(ValueError, match=r"which is not a file inside .*refused"):
+        check_results(folder)
+    (folder / "state_model.json").write_text(json.dumps({"files": {name: "0" * 64}}))
+    with pytest.raises(ValueError, match=r"which is not a file inside"):
+        _io.read_manifest(folder, "state_model.json", what="state model")
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", "not json", '{"meta": {"files": {"a": 1}}}', '{"meta": 3}'])
+def test_a_damaged_metrics_json_is_refused_by_name(tmp_path, text):
+    (tmp_path / "metrics.json").write_text(text)
+    from bipedsym.pipeline.train import check_results
+
+    with pytest.raises(ValueError, match=r"metrics.json"):
+        check_results(tmp_path)

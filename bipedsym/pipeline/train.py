@@ -146,12 +146,18 @@ def check_results(out_dir: str | Path) -> dict:
         if not path.exists():
             raise FileNotFoundError(f"no training results at {str(out_dir)!r} (missing metrics.json); "
                                     f"run `make train`")
-        metrics = json.loads(path.read_text())
-        meta = metrics.get("meta", {})
-        if "files" not in meta:
-            raise ValueError(f"{path} records no file hashes (written before this version); run `make train` again")
-        for name, digest in meta["files"].items():
-            file = out_dir / name
+        try:
+            metrics = json.loads(path.read_text())
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{path} is not valid JSON ({exc}); run `make train` again") from None
+        recorded = metrics.get("meta") if isinstance(metrics, dict) else None
+        meta: dict = recorded if isinstance(recorded, dict) else {}
+        files = meta.get("files")
+        if not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
+            raise ValueError(f"{path} records no file hashes (written before this version, or damaged); run "
+                             f"`make train` again")
+        for name, digest in files.items():
+            file = _io.listed_path(out_dir, name, path)
             if not file.exists():
                 raise ValueError(f"{file} is missing: {path} lists it; run `make train` again")
             if _io.file_sha256(file) != digest:
