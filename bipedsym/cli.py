@@ -522,7 +522,7 @@ def cmd_robustness(args) -> int:
     if args.dry_run:
         return _dry_run(args, sections)
     table = dataset.robustness(list(rob.seeds), list(rob.amplitudes), settings=settings, p=p, contact=contact,
-                               gains=gains, workers=rob.workers, limits=limits)
+                               gains=gains, workers=rob.workers, limits=limits, progress=_progress())
     md = dataset.robustness_markdown(table, settings.duration)
     print(md)
     _io.write_files({args.out: _io.json_bytes(table), args.out.with_suffix(".md"): md.encode()})

@@ -890,12 +890,13 @@ class RobustnessSettings(Settings):
 
 
 def robustness(seeds, amplitudes, *, settings: DatasetSettings, p: Params, contact: ContactParams, gains,
-               workers: int | None = None, limits: FallLimits | None = None) -> dict:
-    """Success rate, mean speed and worst pitch per final roughness, over `seeds` (nothing written)."""
+               workers: int | None = None, limits: FallLimits | None = None, progress: bool = False) -> dict:
+    """Success rate, mean speed and worst pitch per final roughness, over `seeds` (nothing written);
+    `progress`: a bar of the seeds per roughness."""
     table = {}
     for a in amplitudes:
         rows = sweep(seeds, None, settings=settings.replace(amplitude=float(a)), p=p, contact=contact, gains=gains,
-                     workers=workers, progress=False, limits=limits)
+                     workers=workers, progress=progress, limits=limits)
         ok = [r for r in rows if r["outcome"] == "ok"]
         table[f"{a:g}"] = {
             "amplitude_m": float(a), "seeds": len(rows), "success_rate": len(ok) / len(rows),
