@@ -158,6 +158,10 @@ class WalkEnv(gym.Env):
             plt.close(fig)
 
 
+#: Most environments one `WalkVectorEnv` holds (each robot's rows take about 100 kB).
+MAX_ENVS = 10_000
+
+
 class WalkVectorEnv(gym.vector.VectorEnv):
     """`num_envs` `WalkEnv`s stepped side by side in one C call per step (`step_simulators`: OpenMP
     threads, `threads` at most), each the same bits as its `WalkEnv` alone. The keywords are
@@ -172,8 +176,8 @@ class WalkVectorEnv(gym.vector.VectorEnv):
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 8, *, threads: int | None = None, **kwargs):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or not 1 <= num_envs <= 100_000:
-            raise ValueError(f"num_envs == {num_envs!r}, must be an integer from 1 to 100000")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or not 1 <= num_envs <= MAX_ENVS:
+            raise ValueError(f"num_envs == {num_envs!r}, must be an integer from 1 to {MAX_ENVS}")
         self.envs = [WalkEnv(**kwargs) for _ in range(int(num_envs))]
         self.num_envs, self.threads = int(num_envs), threads
         self.single_observation_space = self.envs[0].observation_space
@@ -183,10 +187,14 @@ class WalkVectorEnv(gym.vector.VectorEnv):
         self._ended = np.zeros(self.num_envs, dtype=bool)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
-        seeds = [None] * self.num_envs if seed is None else \
-            [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
-        if len(seeds) != self.num_envs:
-            raise ValueError(f"reset: {len(seeds)} seeds for {self.num_envs} environments")
+        if seed is None:
+            seeds: list = [None] * self.num_envs
+        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        elif isinstance(seed, list | tuple | np.ndarray) and len(seed) == self.num_envs:
+            seeds = [int(s) for s in seed]
+        else:
+            raise ValueError(f"reset: seed == {seed!r}, must be None, an integer or {self.num_envs} integers")
         results = [env.reset(seed=s, options=options) for env, s in zip(self.envs, seeds, strict=True)]
         self._ended[:] = False
         return np.stack([obs for obs, _ in results]), self._infos([info for _, info in results])
@@ -198,14 +206,11 @@ class WalkVectorEnv(gym.vector.VectorEnv):
         if actions.shape != (self.num_envs, 4):
             raise ValueError(f"actions must have shape ({self.num_envs}, 4), got {actions.shape}")
         out: list[Any] = [None] * self.num_envs
-        stepping, acted = [], []
-        for i, env in enumerate(self.envs):
-            if self._ended[i]:  # NEXT_STEP autoreset: this step resets it, its action is ignored
-                obs, info = env.reset()
-                out[i] = (obs, 0.0, False, False, info)
-            else:
-                stepping.append(i)
-                acted.append(env._act(actions[i]))
+        stepping = [i for i in range(self.num_envs) if not self._ended[i]]
+        acted = [self.envs[i]._act(actions[i]) for i in stepping]  # every action checked before anything changes
+        for i in np.flatnonzero(self._ended):  # NEXT_STEP autoreset: this step resets it, its action is ignored
+            obs, info = self.envs[i].reset()
+            out[i] = (obs, 0.0, False, False, info)
         step_simulators([self.envs[i].sim for i in stepping], [a for a, _ in acted],  # type: ignore[misc]
                         self.envs[0].samples_per_step, self.threads)
         for i, (a, before) in zip(stepping, acted, strict=True):

@@ -49,7 +49,7 @@ def _walk(terrain, qd0_push=0.0, duration=12.0, gait=None):
 def test_walks_forward_at_about_the_target_speed_on_rough_ground(gait):
     runs = [_walk(Terrain.rough(seed, length=20.0, flat_until=1.0, amplitude=0.02, amplitude_at=6.0), gait=gait)
             for seed in range(6)]
-    assert sum(w for w, _ in runs) >= 5, runs  # target 0.9 m/s; >= 95 % of 50 seeds walk at 2 cm (README)
+    assert sum(w for w, _ in runs) >= 5, runs  # target 0.9 m/s; 100 % of 50 seeds walk at 2 cm (README)
 
 
 @pytest.mark.parametrize("gait", [None, *sorted(set(GAITS) - {WalkGains().gait()})])
@@ -61,11 +61,14 @@ def test_walks_forward_on_flat_ground_from_small_pushes(gait):
 def test_named_gaits_are_their_gains_and_a_settings_table_names_one():
     crouched = WalkGains.of_gait("crouched")
     assert crouched.as_dict() == CROUCHED and crouched.gait() == "crouched"
+    assert WalkGains() == crouched  # today's defaults are the crouched gait (docs/walking.md)
+    with pytest.raises(ValueError, match=r"unknown controller gain\(s\) \['kp_typo'\]"):
+        WalkGains.of_gait("crouched", kp_typo=1.0)
     assert WalkGains.from_mapping({"gait": "crouched", "speed": 0.8}) == crouched.replace(speed=0.8)
     assert WalkGains.from_mapping({"speed": 0.8}) == WalkGains(speed=0.8)  # without a gait: the defaults
     assert WalkGains(speed=0.8, height_share=0.5).gait() is None
     for bad in ("sideways", 3, ["crouched"]):
-        with pytest.raises(ValueError, match=r"gait == .*must be one of \['crouched'"):
+        with pytest.raises(ValueError, match=r"gait == .*must be one of \['crouched', 'upright'\]"):
             WalkGains.from_mapping({"gait": bad})
     with pytest.raises(ValueError, match="gait == 'hop'"):
         WalkGains.of_gait("hop")
@@ -147,3 +150,45 @@ def test_settings_are_read_only_and_the_machine_checked():
         c(0.0, np.zeros(6), np.zeros(7))
     c.steps, c.t_switch = 3, 1.5
     assert (c.steps, c.t_switch) == (3, 1.5)
+
+
+def test_the_knee_goal_of_each_step_follows_the_ground_under_its_stance_tip():
+    """A walk with height_share 1: at every stance switch the goal is the flexion that puts the hip
+    hip_height above the mean ground around the new stance tip (computed here from the terrain)."""
+    p = Params()
+    terrain = Terrain.rough(5, length=20.0, flat_until=1.0, amplitude=0.02, amplitude_at=3.0)
+    gains = WalkGains(height_share=1.0, hip_height=0.98, knee_ramp=0.5)
+    seen = []
+
+    class Watch(WalkingController):  # a subclass is called from Python each sample
+        def __call__(self, t, q, qd):
+            out = super().__call__(t, q, qd)
+            m = self.machine_state()
+            if not seen or m["steps"] != seen[-1][0]:
+                seen.append((m["steps"], m["step"][4], self.stance, q.copy()))
+            return out
+
+    walker = Watch(p, terrain, gains)
+    q0, qd0 = start_state(p, terrain)
+    simulate(p, terrain, walker, q0, qd0, 3.0)
+    assert len(seen) >= 6
+    from bipedsym import model
+
+    goals = []
+    for _, goal, stance, q in seen[1:]:
+        tips = model.foot_positions(q, p)
+        x, y = tips[2 * stance], tips[2 * stance + 1]
+        ground = np.mean([terrain.height_at(x + d) for d in (-gains.ground_window, 0.0, gains.ground_window)])
+        reach = np.clip(gains.hip_height + ground - y, 0.05, 0.995)
+        np.testing.assert_allclose(goal, np.arccos(np.clip((reach**2 - 0.5) / 0.5, -1, 1)), rtol=1e-9, atol=1e-12)
+        goals.append(goal)
+    assert np.ptp(goals) > 0.01  # rough ground: the goal changes from step to step
+    # begin_step computes the same goal, given the stance tip; without it, with a share, it refuses
+    fresh = WalkingController(p, terrain, gains)
+    with pytest.raises(ValueError, match="give stance_tip"):
+        fresh.begin_step((0.0, 0.0), 0.3)
+    _, goal, stance, q = seen[-1]
+    tips = model.foot_positions(q, p)
+    fresh.begin_step((tips[2 * (1 - stance)], tips[2 * (1 - stance) + 1]), 0.3,
+                     stance_tip=(tips[2 * stance], tips[2 * stance + 1]))
+    assert fresh.machine_state()["step"][4] == goal

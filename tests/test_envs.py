@@ -97,18 +97,39 @@ def test_the_vector_env_is_its_envs_side_by_side_with_next_step_autoreset():
         assert infos["terrain_seed"][i] == info["terrain_seed"]
     actions = np.random.default_rng(2).normal(0.0, 40.0, size=(150, 3, 4))
     ended = [False] * 3
-    resets = 0
+    resets = [0, 0, 0]
     for k in range(150):
         obs, rewards, terminated, truncated, _ = vec.step(actions[k])
         for i, env in enumerate(singles):
             if ended[i]:
                 expected = (env.reset()[0], 0.0, False, False)
-                resets += 1
+                resets[i] += 1
             else:
                 expected = env.step(actions[k, i])[:4]
             np.testing.assert_array_equal(obs[i], expected[0])
             assert (rewards[i], terminated[i], truncated[i]) == tuple(expected[1:])
             ended[i] = bool(terminated[i] or truncated[i])
-    assert resets >= 3  # every environment ended (a fall or the 0.3 s) and was reset at least once
+    assert min(resets) >= 1  # every environment ended (a fall or the 0.3 s) and was reset at least once
     with pytest.raises(ValueError, match=r"actions must have shape \(3, 4\)"):
         vec.step(np.zeros((2, 4)))
+    # a bad action anywhere changes nothing: no environment is reset or stepped
+    before = [(env.sim.t, env.sim.q.copy()) for env in vec.unwrapped.envs]
+    bad = np.zeros((3, 4))
+    bad[2, 1] = np.nan
+    with pytest.raises(ValueError, match="4 finite joint moments"):
+        vec.step(bad)
+    envs = vec.unwrapped.envs
+    assert all(env.sim.t == t and np.array_equal(env.sim.q, q) for env, (t, q) in zip(envs, before, strict=True))
+
+
+def test_actions_beyond_the_limit_are_clipped_and_the_reward_spans_the_step():
+    a, b = bipedsym.envs.WalkEnv(samples_per_step=4), bipedsym.envs.WalkEnv(samples_per_step=4)
+    start, _ = a.reset(seed=1)
+    b.reset(seed=1)
+    obs_a, reward_a, terminated, *_ = a.step([1e4, -1e4, 0.0, 0.0])
+    obs_b, reward_b, *_ = b.step([150.0, -150.0, 0.0, 0.0])  # the limit, max_moment
+    np.testing.assert_array_equal(obs_a, obs_b)
+    assert not terminated and reward_a == reward_b and b.sim.t == pytest.approx(0.02)
+    expected = (obs_b[0] - start[0]) / 0.02 + 1.0 - 1e-4 * 2 * 150.0**2  # speed over the 4 samples + alive - cost
+    assert reward_b == pytest.approx(expected, rel=1e-12)
+

@@ -114,3 +114,34 @@ def test_simulators_stepped_side_by_side_are_each_their_own_bits(monkeypatch):
         assert a.t == b.t and a.outcome == b.outcome and a.outcome.message == b.outcome.message
     with pytest.raises(ValueError, match="given twice"):
         step_simulators([alone[0], alone[0]], [np.zeros(4)] * 2)
+
+
+def test_a_diverged_sample_is_not_kept_and_a_fall_after_a_wrap_names_simulates_time(monkeypatch):
+    p, terrain, q0, qd0 = _setup()
+    up = q0.copy()
+    up[1] += 0.3
+    hurled = qd0.copy()
+    hurled[1] = -40.0  # slammed into the ground: the springs' forces blow the sample up
+    traj = simulate(p, terrain, lambda t, q, qd: np.zeros(4), up, hurled, 1.0)
+    assert traj.outcome == "diverged"  # the case under test (the second sample diverges)
+    sim = Simulator(p, terrain, up, hurled)
+    taken = sim.step(np.zeros(4), 200)
+    assert sim.outcome == traj.outcome and sim.outcome.message == traj.outcome.message
+    assert taken == len(traj) and np.isfinite(sim.q).all()
+    if len(traj):
+        np.testing.assert_array_equal(sim.q, traj.q[-1])
+    monkeypatch.setattr(run, "CAPACITY", 16)  # the fall comes after many wraps
+    whole = simulate(p, terrain, lambda t, q, qd: np.zeros(4), q0, qd0, 10.0)
+    wrapped = Simulator(p, terrain, q0, qd0)
+    assert wrapped.step(np.zeros(4), 2000) == len(whole)
+    assert wrapped.outcome.message == whole.outcome.message and wrapped.t == pytest.approx(whole.t[-1], abs=1e-12)
+
+
+def test_bad_settings_are_refused_before_anything_is_built():
+    p, terrain, q0, qd0 = _setup()
+    for kwargs, message in (({"sample_dt": "0.005"}, "sample_dt"), ({"sample_dt": None}, "sample_dt"),
+                            ({"step_dt": -1.0}, "step_dt")):
+        with pytest.raises(ValueError, match=message):
+            Simulator(p, terrain, q0, qd0, **kwargs)
+    with pytest.raises(TypeError, match="terrain must be a bipedsym.Terrain"):
+        Simulator(p, "flat", q0, qd0)

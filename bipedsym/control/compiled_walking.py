@@ -70,13 +70,15 @@ def _library(mode: str) -> ctypes.CDLL:
 
     lib = load_library("walking_control", source_key(generated), write_sources, (*_FLAGS, *arch_flags()),
                        hint="; the walking controller is compiled C (docs/native.md)",
-                       symbols=("walk_control", "walk_swing_path", "walk_kinematics", "walk_leg_ik",
+                       symbols=("walk_control", "walk_swing_path", "walk_knee_goal", "walk_kinematics", "walk_leg_ik",
                                 "walk_terrain_height", "walk_py_hypot", "walk_state_size"))
     ptr = ctypes.c_void_p
     lib.walk_control.argtypes = [ptr, ctypes.c_double, ptr, ptr, ptr]
     lib.walk_control.restype = ctypes.c_int
     lib.walk_swing_path.argtypes = [ptr, ctypes.c_double, ptr, ptr, ctypes.c_double, ctypes.c_double, ptr]
     lib.walk_swing_path.restype = None
+    lib.walk_knee_goal.argtypes = [ptr, ctypes.c_double, ctypes.c_double]
+    lib.walk_knee_goal.restype = ctypes.c_double
     lib.walk_kinematics.argtypes = [ptr, ptr, ptr, ptr]
     lib.walk_kinematics.restype = None
     lib.walk_leg_ik.argtypes = [ptr, ctypes.c_double, ctypes.c_double, ptr]

@@ -19,9 +19,11 @@ a PD law that the simulator evaluates at every integration step (`JointCommand`)
   swing hip and knee targets, with the targets' rates fed forward to the held damping;
 * stance hip: PD that holds the torso's world pitch alpha at alpha_d + c_a (speed - v) (leaning
   forward when too slow); the swing hip's moment on the torso is subtracted, as in SIMBICON;
-* stance knee: held near its touch-down angle, drifting towards `stance_knee` by a tenth of the gap
-  per second of the step (KNEE_DRIFT_S); straightening it within the step, let alone a step change,
-  pushes the body off the ground in mid-stance, the main cause of falls on rough ground;
+* stance knee: moves from its touch-down angle to its goal over `knee_ramp` s; the goal is
+  `stance_knee`, or with `height_share` > 0 partly the flexion that keeps the hip `hip_height` above
+  the ground's mean around the stance tip. The defaults (10 s, share 0) hold it near its touch-down
+  angle: straightening it within the step, let alone a step change, pushes the body off the ground
+  in mid-stance, the main cause of falls on rough ground (docs/walking.md);
 * moment limits on every joint.
 
 Angles: the thigh's world-frame forward angle is beta - alpha (paper's Fig. 1: beta is relative to
@@ -159,6 +161,9 @@ class WalkGains(Settings):
         listing the names."""
         if name not in GAITS:
             raise ValueError(f"gait == {name!r}, must be one of {sorted(GAITS)}")
+        unknown = sorted(set(changes) - set(cls.names()))
+        if unknown:
+            raise ValueError(f"unknown {cls.what}(s) {unknown}; allowed: {list(cls.names())}")
         return cls(**{**GAITS[name], **changes})
 
     @classmethod
@@ -183,7 +188,7 @@ class WalkGains(Settings):
 #: The crouched gait: the data set's walk of bipedsym 0.1 and today's defaults (the stance knee held at
 #: its touch-down angle, about 0.9 rad; torso 1.19 m high), every gain, so that its results can be
 #: reproduced whatever the defaults become (`WalkGains.of_gait("crouched")`, ``[controller] gait =
-#: "crouched"``). The paper's upright gait (issue #23) is searched for (docs/walking.md).
+#: "crouched"``).
 CROUCHED: dict[str, float] = {
     "speed": 0.9, "t_c": 0.2867030134487327, "k0": 0.545, "k_s": 0.23382966424461443, "tau_v": 0.08819615178733958,
     "min_step": 0.1083669401909857, "swing_time": 0.31349562178262214, "clearance": 0.06,
@@ -198,8 +203,27 @@ CROUCHED: dict[str, float] = {
     "t_min": 0.26045728851253563, "t_max": 0.38667206549307886, "limit": 400.0,
 }
 
+#: The most upright gait found so far (issue #23), not yet the default: the CMA-ES search's best of
+#: results/gait_search/upright.json (60 s walks at 3 cm on seeds 1000-1023, started from stage 1's
+#: gains with the hip-height goal). On unseen seeds 200-249 it walks 60 s on 92 % at 2 cm, 72 % at
+#: 3 cm, 20 % at 4 cm, with means y0 1.28 m, |alpha| 0.07, beta 0.30, gamma 0.45 rad, 0.82 m/s
+#: (docs/walking.md); the crouched gait walks 100 % and 72 % there.
+UPRIGHT: dict[str, float] = {
+    "speed": 0.9, "t_c": 0.24874589554853088, "k0": 0.45035322191449756, "k_s": 0.22418911740742728,
+    "tau_v": 0.11606955269845975, "min_step": 0.1395379692044431, "swing_time": 0.12261754602775352,
+    "clearance": 0.02802439385674992, "min_clearance": 0.006824542269697302, "rise_fraction": 0.16317167550844905,
+    "descend_fraction": 0.8127213238851669, "landing_zone": 0.04, "press": 0.025779030422349823,
+    "kp_swing_hip": 385.2009877015379, "kd_swing_hip_slow": 20.854911866416884, "kp_swing_knee": 237.3859275922326,
+    "kd_swing_knee_slow": 7.332715689568322, "rate_feedforward": 0.5756502639247868, "alpha_d": 0.05004078918887455,
+    "c_a": 0.12510574136384484, "kp_torso": 1647.0623567011949, "kd_torso": 3.0, "kd_torso_slow": 7.323959714080492,
+    "kp_knee": 858.3373665659694, "kd_knee": 2.0, "kd_knee_slow": 6.931198423222573,
+    "stance_knee": 0.11256785301837441, "knee_ramp": 0.5550818074022745, "height_share": 0.5582792665293614,
+    "hip_height": 0.9801054139857199, "ground_window": 0.3, "kd_hip": 3.0, "air_tol": 0.005, "t_air": 0.3,
+    "t_min": 0.1690620970023201, "t_max": 0.5311233198044966, "limit": 400.0,
+}
+
 #: Named gaits: name -> every gain's value.
-GAITS: dict[str, dict[str, float]] = {"crouched": CROUCHED}
+GAITS: dict[str, dict[str, float]] = {"crouched": CROUCHED, "upright": UPRIGHT}
 
 
 _SAMPLE_PERIOD = Interval(gt=0, le=1.0)
@@ -348,10 +372,13 @@ class WalkingController:
             "prev": list(s.prev) if s.n_prev >= 1 else None, "prev2": list(s.prev2) if s.n_prev >= 2 else None,
         }
 
-    def begin_step(self, lift_off: tuple[float, float], stance_knee: float) -> None:
+    def begin_step(self, lift_off: tuple[float, float], stance_knee: float,
+                   stance_tip: tuple[float, float] | None = None) -> None:
         """Start a step as a stance switch does: the swing tip lifts off at `lift_off` (x, y) m, the
-        stance knee landed at `stance_knee` rad and moves to the gain stance_knee; the landing point is
-        not frozen yet."""
+        stance knee landed at `stance_knee` rad, the stance tip stands at `stance_tip` (x, y) m, from
+        which the stance knee's goal is computed as a switch computes it (needed when the gains'
+        height_share > 0; otherwise the goal is the gain stance_knee); the landing point is not
+        frozen yet."""
         point = np.asarray(lift_off, dtype=float)
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"lift_off == {lift_off!r}, must be a finite point (x, y), m")
@@ -359,7 +386,17 @@ class WalkingController:
         s = self._state
         s.has_step, s.frozen_set, s.frozen, s.has_last = 1, 0, 0.0, 0
         s.step_x, s.step_y = point.tolist()
-        s.step_knee, s.knee_goal = knee, self._gains.stance_knee
+        if stance_tip is None:
+            if self._gains.height_share > 0:
+                raise ValueError("begin_step: with height_share > 0 the stance knee's goal follows the ground: give "
+                                 "stance_tip (x, y), m")
+            goal = self._gains.stance_knee
+        else:
+            tip = np.asarray(stance_tip, dtype=float)
+            if tip.shape != (2,) or not np.all(np.isfinite(tip)):
+                raise ValueError(f"stance_tip == {stance_tip!r}, must be a finite point (x, y), m")
+            goal = self._lib.walk_knee_goal(self._address, *tip.tolist())
+        s.step_knee, s.knee_goal = knee, goal
 
     def swing_path(self, phase: float, hip: tuple, tips: list, com: float, v: float) -> tuple[float, float, float]:
         """The swing tip's planned point (x, y) at this phase of the step and the landing point x, m.

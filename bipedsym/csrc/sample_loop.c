@@ -130,7 +130,7 @@ int sample_loop(sample_loop_t* L) {
   return 0;
 }
 
-/* A controller that holds one command (`bipedsym.sim.simulator.Simulator`): `state` points at the
+/* A controller that holds one command (`bipedsym.sim.run.Simulator`): `state` points at the
    (N_COMMAND,) command, copied for every sample; the time and the state are not read. */
 int hold_control(void* state, double t, const double* q, const double* qd, double* cmd) {
   (void)t;

@@ -234,6 +234,10 @@ void walk_swing_path(void* state, double phase, const double* hip, const double*
   swing_path((walk_t*)state, phase, hip, tips, com, v, out, out + 1, out + 2);
 }
 
+/* The stance knee's goal for a stance tip at (x, y), m, as a stance switch computes it
+   (WalkingController.begin_step). */
+double walk_knee_goal(void* state, double x, double y) { return knee_goal((walk_t*)state, x, y); }
+
 /* The kinematics the controller reads (for the tests): out = [tips (4), hip (2), com x, its rate]. */
 void walk_kinematics(const void* state, const double* q, const double* qd, double* out) {
   kinematics((const walk_t*)state, q, qd, out, out + 4, out + 6, out + 7);

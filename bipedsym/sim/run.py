@@ -775,8 +775,8 @@ __all__ = ["FallLimits", "JointCommand", "Outcome", "Trajectory", "simulate", "s
 # -- stepping a sample at a time ------------------------------------------------------------------
 
 #: Rows of recorded state a `Simulator` holds before it starts again at row 0 (its own bookkeeping;
-#: any number of samples can be stepped).
-CAPACITY = 4096
+#: any number of samples can be stepped): about 100 kB a robot.
+CAPACITY = 512
 
 
 def _no_controller(t, q, qd):  # pragma: no cover - the loop's hold_control commands every sample
@@ -811,15 +811,22 @@ class Simulator:
                  limits: FallLimits | None = None):
         from bipedsym.sim.compiled import compiled_sample
 
+        # everything checked before the compiled sample is built (which may take a compiler's seconds)
+        sample_dt, step_dt = (_PERIOD.check(name, v, "s") for name, v in (("sample_dt", sample_dt),
+                                                                           ("step_dt", step_dt)))
         self._n_sub, _, _, self.sample_dt, self.step_dt = _check_settings(
             CAPACITY * sample_dt, sample_dt, step_dt, integrator, "compiled")
         self.integrator = integrator
         self.p, self.terrain = p, terrain
         self.contact_params = contact or ContactParams()
         self.limits = limits or FallLimits()
-        for name, value, kind in (("contact", self.contact_params, ContactParams), ("limits", self.limits, FallLimits)):
+        checks: tuple[tuple[str, object, type], ...] = (
+            ("p", p, Params), ("terrain", terrain, Terrain), ("contact", self.contact_params, ContactParams),
+            ("limits", self.limits, FallLimits))
+        for name, value, kind in checks:
             if not isinstance(value, kind):
                 raise TypeError(f"{name} must be a bipedsym.{kind.__name__}, got {type(value).__name__}")
+        check_step(self.contact_params, self.p, self.integrator, self.step_dt, self.sample_dt)
         self._cs = compiled_sample(self._n_sub, integrator, self.step_dt)
         self._held = np.zeros(N_COMMAND)  # the command hold_control copies, read by C through its address
         self._held_bytes = self._held.data.cast("B")
@@ -835,8 +842,7 @@ class Simulator:
         r = _Run(self.p, self.terrain, _no_controller, q0.copy(), qd0.copy(), contact0, self.contact_params,
                  self.limits, CAPACITY)
         _check_start(r, "")
-        check_step(self.contact_params, self.p, self.integrator, self.step_dt, self.sample_dt)
-        sampler = self._cs.rows(r.X, r.C, r.cmd, r.win, self.p.as_array(), r.cp, r.F, r.M, r.info, r.U)
+        sampler = self._cs.rows(r.X, r.C, r.cmd, r.win, self.p.as_array(), r.cp, r.F, r.M, r.info)  # no command record
         hold = CompiledController(self._cs.hold_address, self._held.ctypes.data, lambda: None, self._held)
         stop = r.stop
         self._loop = sampler.loop(hold, self.terrain.points, r.iL, r.iR, self.sample_dt, stop.min_height,
