@@ -191,7 +191,7 @@ def test_fit_many_makes_each_lm_run_once(tiny, monkeypatch):
     np.testing.assert_array_equal(again[0][3], again[2][3])  # the same spec twice: the same network
 
 
-def test_the_step_cost_without_the_compiled_sample_says_so_and_keeps_the_rest(monkeypatch):
+def test_the_step_cost_without_the_compiled_sample_says_so_and_keeps_the_rest(monkeypatch, tmp_path):
     from pathlib import Path
 
     from bipedsym.pipeline.train import step_cost
@@ -200,9 +200,9 @@ def test_the_step_cost_without_the_compiled_sample_says_so_and_keeps_the_rest(mo
     def no_compiler(*args, **kwargs):
         raise RuntimeError("no C compiler found (tried 'cc')")
 
-    monkeypatch.setattr(compiled, "compiled_sample", no_compiler)
     root = Path(__file__).resolve().parents[1]
-    data = dataset.load(root / "data" / "walk.npz")
+    data = dataset.load(dataset.write(tmp_path / "walk.npz", *dataset.make_walk(dataset.DatasetSettings(duration=1.0))))
+    monkeypatch.setattr(compiled, "compiled_sample", no_compiler)
     with pytest.warns(UserWarning, match="not measured: no C compiler"):
         cost = step_cost(load_surrogate(root / "results" / "models"), data, repeats=8)
     assert cost["physics_compiled_sample_us"] is None and "not measured" in cost["note"]
