@@ -611,3 +611,41 @@ def test_a_damaged_metrics_json_is_refused_by_name(tmp_path, text):
 
     with pytest.raises(ValueError, match=r"metrics.json"):
         check_results(tmp_path)
+
+
+@pytest.mark.parametrize("folder", ["state_model", "rollout_model"])
+@pytest.mark.parametrize(("change", "message"), [
+    ({"dt": float("nan")}, r"dt == nan, must be the sample period"),
+    ({"dt": "0.005"}, r"dt == '0.005'"),
+    ({"robot": [1.0, None]}, r"robot == \[1.0, None\]"),
+    ({"params": "x"}, r"is damaged"),
+])
+def test_a_model_folder_whose_manifest_was_edited_is_refused(tmp_path, folder, change, message):
+    """Fields of a manifest whose hashes still match (edited by hand) are checked like data."""
+    pytest.importorskip("torch")
+    src = Path(__file__).resolve().parents[1] / "results" / folder
+    dst = tmp_path / folder
+    shutil.copytree(src, dst)
+    manifest = dst / "state_model.json"
+    meta = json.loads(manifest.read_text())
+    meta.update(change)
+    manifest.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=message):
+        load_surrogate(dst)
+
+
+def test_a_model_folder_with_non_finite_weights_is_refused(tmp_path):
+    pytest.importorskip("torch")
+    src = Path(__file__).resolve().parents[1] / "results" / "rollout_model"
+    dst = tmp_path / "rollout_model"
+    shutil.copytree(src, dst)
+    with np.load(dst / "networks.npz") as f:
+        arrays = {k: f[k].copy() for k in f.files}
+    arrays["W1"][0, 0] = np.nan
+    data = _io.npz_bytes(**arrays)
+    (dst / "networks.npz").write_bytes(data)
+    meta = json.loads((dst / "state_model.json").read_text())
+    meta["files"]["networks.npz"] = _io.sha256(data)  # the hash updated too: only the values betray it
+    (dst / "state_model.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"networks.npz: W1 holds non-finite"):
+        load_surrogate(dst)

@@ -44,3 +44,36 @@ def read_folder(folder, fmt: str, what: str) -> tuple[dict, bytes]:
         raise ValueError(f"{path} is not a saved {what} (format {found!r}, expected {fmt!r})")
     _, meta = _io.read_manifest(folder, MANIFEST, what=what)
     return meta, _io.read_listed(folder, MANIFEST, meta, WEIGHTS, what=what)
+
+
+def checked_contents(folder, meta: Mapping, arrays: Mapping[str, np.ndarray], what: str) -> tuple[float, np.ndarray]:
+    """(dt, robot) of a model folder's manifest, refused (ValueError naming the file) unless dt is a
+    finite number > 0 s and robot finite numbers; and every weight array finite. A damaged or edited
+    folder whose hashes were updated would otherwise load and predict NaN."""
+    path, wpath = Path(folder) / MANIFEST, Path(folder) / WEIGHTS
+    dt = meta.get("dt")
+    if isinstance(dt, bool) or not isinstance(dt, int | float) or not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"{path}: dt == {dt!r}, must be the sample period, a finite number > 0 s; retrain the {what} "
+                         f"with `make train`")
+    try:
+        robot = np.asarray(meta.get("robot"), dtype=float)
+    except (TypeError, ValueError):
+        robot = np.array([np.nan])
+    if robot.ndim != 1 or robot.size == 0 or not np.isfinite(robot).all():
+        raise ValueError(f"{path}: robot == {meta.get('robot')!r}, must be a list of finite numbers; retrain the "
+                         f"{what} with `make train`")
+    for name, a in arrays.items():
+        a = np.asarray(a)
+        if a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and not np.isfinite(a).all()):
+            raise ValueError(f"{wpath}: {name} holds non-finite or non-numeric entries; retrain the {what} with "
+                             f"`make train`")
+    return float(dt), robot
+
+
+def manifest_params(folder, meta: Mapping, what: str) -> dict:
+    """The hyper-parameters a model folder's manifest records (its ``params`` table), or ValueError."""
+    params = meta.get("params")
+    if not isinstance(params, dict):
+        raise ValueError(f"{Path(folder) / MANIFEST} is damaged: params == {params!r}, expected a table; retrain the "
+                         f"{what} with `make train`")
+    return params

@@ -54,7 +54,7 @@ import numpy as np
 from bipedsym import __version__
 from bipedsym.learn.evaluation import COORDINATES, describe_inputs, touchdowns
 from bipedsym.learn.features import foot_jacobians, stacked, tip_signals
-from bipedsym.learn.folders import read_folder, write_folder
+from bipedsym.learn.folders import checked_contents, manifest_params, read_folder, write_folder
 from bipedsym.learn.fused import FusedNetwork, joint_weights
 from bipedsym.learn.state_model import OUTPUTS, StateModel, StepModel
 
@@ -499,17 +499,26 @@ class RolloutModel(StepModel):
     def load(cls, folder) -> RolloutModel:
         """Read a model written by `save`; it predicts bit-identically."""
         meta, raw = read_folder(folder, FORMAT, "RolloutModel")
-        model = cls(**meta["params"])
+        try:
+            return cls._loaded(folder, meta, raw)
+        except (KeyError, TypeError, AttributeError) as exc:  # a manifest field missing or of the wrong type
+            path = Path(folder) / "state_model.json"
+            raise ValueError(f"{path} is damaged ({type(exc).__name__}: {exc}); retrain it with `make train`") from None
+
+    @classmethod
+    def _loaded(cls, folder, meta: dict, raw: bytes) -> RolloutModel:
+        model = cls(**manifest_params(folder, meta, "RolloutModel"))
         if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
             raise ValueError(f"{Path(folder) / 'state_model.json'} lists inputs that differ from this version's; "
                              f"retrain it with `make train`")
         with np.load(io.BytesIO(raw), allow_pickle=False) as f:
             model.joint_ = {k: f[k] for k in _JOINT}
+        dt, robot = checked_contents(folder, meta, model.joint_, "RolloutModel")
         n_h, n_in = model.joint_["W1"].shape
         if n_in != len(model.inputs) or model.joint_["W2"].shape != (len(OUTPUTS), n_h):
             raise ValueError(f"{Path(folder) / 'networks.npz'} holds weights of shape {model.joint_['W1'].shape}, "
                              f"{model.joint_['W2'].shape}; expected (H, {len(model.inputs)}), ({len(OUTPUTS)}, H)")
-        model.dt_, model.robot_ = float(meta["dt"]), np.asarray(meta["robot"], dtype=float)
+        model.dt_, model.robot_ = dt, robot
         model.meta_ = meta
         model._fused = FusedNetwork(model.joint_)
         return model

@@ -105,7 +105,15 @@ from bipedsym.learn.features import (
     terrain_points,
     tip_signals,
 )
-from bipedsym.learn.folders import MANIFEST, SCALER_FIELDS, WEIGHTS, read_folder, write_folder
+from bipedsym.learn.folders import (
+    MANIFEST,
+    SCALER_FIELDS,
+    WEIGHTS,
+    checked_contents,
+    manifest_params,
+    read_folder,
+    write_folder,
+)
 from bipedsym.learn.fused import FusedNetwork, joint_weights
 from bipedsym.learn.training import run_jobs
 from bipedsym.sim.vector_field import N_COMMAND
@@ -677,13 +685,20 @@ class StateModel(StepModel):
         """Read a model written by `save`; it predicts bit-identically. Refuses, naming the file, a
         folder without its manifest or weights, or whose weights are not the ones the manifest lists."""
         meta, raw = read_folder(folder, FORMAT, "StateModel")
-        params = dict(meta["params"])
-        model = cls(**params)
         path, wpath = Path(folder) / MANIFEST, Path(folder) / WEIGHTS
+        try:
+            return cls._loaded(folder, meta, raw, path, wpath)
+        except (KeyError, TypeError, AttributeError) as exc:  # a manifest field missing or of the wrong type
+            raise ValueError(f"{path} is damaged ({type(exc).__name__}: {exc}); retrain it with `make train`") from None
+
+    @classmethod
+    def _loaded(cls, folder, meta: dict, raw: bytes, path: Path, wpath: Path) -> StateModel:
+        model = cls(**manifest_params(folder, meta, "StateModel"))
         if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
             raise ValueError(f"{path} lists inputs that differ from this version's {model.variant!r} variant; "
                              f"retrain it with `make train`")
         with np.load(io.BytesIO(raw), allow_pickle=False) as f:
+            dt, robot = checked_contents(folder, meta, {k: f[k] for k in f.files}, "StateModel")
             nets = []
             for info in meta["networks"]:
                 net = dict(info)
@@ -695,8 +710,7 @@ class StateModel(StepModel):
                 nets.append(net)
         if [n["name"] for n in nets] != list(OUTPUTS):
             raise ValueError(f"{path} lists networks {[n['name'] for n in nets]}, expected {list(OUTPUTS)}")
-        model.nets_, model.dt_ = nets, float(meta["dt"])
-        model.robot_ = np.asarray(meta["robot"], dtype=float)
+        model.nets_, model.dt_, model.robot_ = nets, dt, robot
         model.fit_time_s_, model.n_train_rows_ = meta.get("fit_time_s"), meta.get("n_train_rows")
         model.meta_ = meta
         model._fused = FusedNetwork(joint_weights(nets))
