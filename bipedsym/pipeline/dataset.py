@@ -314,7 +314,7 @@ def check_meta(meta: dict, arrays, path) -> None:
     gains, each by its settings type's rules: NaN, a wrong type, an unknown name), or whose
     sample period disagrees with its times. What is absent is not checked (older data sets, a
     recorded gait)."""
-    from bipedsym.control.walking import WalkGains
+    from bipedsym.control.walking import WalkGains, WalkingController
 
     sidecar = Path(path).with_suffix(".json")
     kinds: dict[str, Any] = {"settings": DatasetSettings, "params": Params, "contact": ContactParams,
@@ -329,7 +329,7 @@ def check_meta(meta: dict, arrays, path) -> None:
                 raise ValueError(f"{sidecar}: {key}: {exc}") from None
     controller: dict = meta["controller"] if isinstance(meta.get("controller"), dict) else {}
     gains = controller.get("gains")
-    if gains is not None and controller.get("name") == "simbicon-point-foot-swing-path":
+    if gains is not None and controller.get("name") == WalkingController.name:
         try:
             WalkGains.from_mapping(gains)
         except (ValueError, TypeError) as exc:
@@ -373,11 +373,13 @@ def gait_summary(data, *, start: float | None = None) -> dict[str, Any]:
     after = t >= start
     if after.sum() < 2:
         raise ValueError(f"gait_summary: the walk lasts {t[-1]:g} s, not past start == {start!r} s")
-    names = ("y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R")
+    from bipedsym.model.equations import COORDINATES
+
+    names = COORDINATES[1:]  # all but x0, which only grows
     first = first_seconds_means(data, coordinates=names)
-    coordinates = {n: {"mean_first_20s": first[n], "mean": float(q[after, 1 + i].mean()),
-                       "min": float(q[after, 1 + i].min()), "max": float(q[after, 1 + i].max()),
-                       "paper_mean": PAPER_MEANS.get(n)} for i, n in enumerate(names)}
+    columns = {n: q[after, COORDINATES.index(n)] for n in names}
+    coordinates = {n: {"mean_first_20s": first[n], "mean": float(c.mean()), "min": float(c.min()),
+                       "max": float(c.max()), "paper_mean": PAPER_MEANS.get(n)} for n, c in columns.items()}
     span = float(t[after][-1] - t[after][0])
     distance = float(q[after][-1, 0] - q[after][0, 0])
     steps = data.meta.get("steps")

@@ -847,7 +847,7 @@ class Simulator:
         stop = r.stop
         self._loop = sampler.loop(hold, self.terrain.points, r.iL, r.iR, self.sample_dt, stop.min_height,
                                   stop.max_penetration, stop.max_tilt)
-        self._run, self._sampler = r, sampler
+        self._run = r  # the loop keeps its sampler, and the sampler these rows
         self._rows = sampler.rows_state
         self._k0 = 0  # the sample row 0 holds the state after (time k sample_dt, as in simulate)
         self.outcome = Outcome("ok", "not stepped yet")
