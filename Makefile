@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export PYTHONHASHSEED := 0
 
-.PHONY: install test test-lowest lint derive derive-check dataset robustness train ocp bench paper docs clean
+.PHONY: install test test-lowest lint derive derive-check dataset robustness train neural ocp bench paper docs clean
 
 install:            ## create .venv and install bipedsym with its test extras (torch pinned to CPU)
 	python3 -m venv $(VENV)
@@ -41,6 +41,9 @@ data/walk.npz:
 
 train: data/walk.npz  ## seven networks by LM -> results/metrics.json, table1.md, predictions.npz, models/, figures/
 	$(VENV)/bin/bipedsym train --data data/walk.npz --out-dir results
+
+neural:             ## the neural simulator: train, judge in closed loop on unseen ground -> results/neural_sim/, .json, .md
+	$(VENV)/bin/bipedsym neural --out results/neural_sim --identified results/identified.json
 
 ocp:                ## optimise a periodic step with IPOPT -> results/gait.{npz,json}, figures
 	$(VENV)/bin/bipedsym ocp --out results/gait.npz --figures results/figures

@@ -507,6 +507,28 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_neural(args) -> int:
+    """Train the neural simulator (a learned dynamics step: physics walks with perturbed commands, then
+    rounds of closed-loop visits relabelled by the physics) and judge it in closed loop, the walking
+    controller reading its own state, on unseen terrain seeds; write the model folder and its
+    judgement (results/neural_sim, .json, .md)."""
+    sections = settings_in_effect(args)
+    p, contact, settings = sections["params"], sections["contact"], sections["neural"]
+    _needs(("torch",), "train", "bipedsym neural")
+    _output_dir(args.out, "--out")
+    for name in (f"{args.out.name}.json", f"{args.out.name}.md"):
+        _output_file(args.out.parent / name, "--out")
+    if args.dry_run:
+        return _dry_run(args, sections)
+    from bipedsym.pipeline import neural
+
+    baselines = neural.identified_bodies(args.identified) if args.identified is not None else {}
+    result = neural.run(args.out, settings, p=p, cp=contact, baselines=baselines)
+    print(neural.markdown(result), end="")
+    print(f"wrote {args.out}/, {args.out}.json, {args.out}.md")
+    return 0
+
+
 def cmd_robustness(args) -> int:
     """Success rate of the walking controller against final roughness, over many terrain seeds."""
     from bipedsym.pipeline import dataset
@@ -687,6 +709,15 @@ def parser() -> argparse.ArgumentParser:
     _setting(tr, "--compare", "train", "compare", help="LM vs Adam vs MINPACK (--no-compare skips it)")
     _setting(tr, "--state-models", "train", "state_models",
              help="the state and rollout models (--no-state-models skips them)")
+    nn = add("neural", cmd_neural, "train the neural simulator and judge it in closed loop on unseen ground")
+    nn.add_argument("--out", type=Path, default=Path("results/neural_sim"),
+                    help="model folder (the judgement beside it: OUT.json, OUT.md)")
+    nn.add_argument("--identified", type=Path, default=None,
+                    help="also walk the bodies `make train` identified (results/identified.json) as baselines")
+    _setting(nn, "--seed", "neural", "seed")
+    _setting(nn, "--rounds", "neural", "rounds")
+    _setting(nn, "--epochs", "neural", "epochs")
+    _setting(nn, "--eval-seeds", "neural", "eval_seeds")
     b = add("bench", cmd_bench, "measure simulation speed against MuJoCo, and training speed")
     b.add_argument("--out", type=Path, default=Path("results/bench.json"), help="result file (+ .md)")
     _setting(b, "--repeats", "bench", "repeats")

@@ -3,13 +3,14 @@
 Sections, in pipeline order; the type that declares each one's keys, defaults and rules; and the
 commands that read it (`USES`)::
 
-    [params]       bipedsym.Params                                 params, dataset, robustness, ocp
-    [contact]      bipedsym.ContactParams                          dataset, robustness
+    [params]       bipedsym.Params                                 params, dataset, robustness, ocp, neural
+    [contact]      bipedsym.ContactParams                          dataset, robustness, neural
     [controller]   bipedsym.control.walking.WalkGains              dataset, robustness
     [fall_limits]  bipedsym.FallLimits                             dataset, robustness
     [dataset]      bipedsym.pipeline.dataset.DatasetSettings       dataset, robustness
     [robustness]   bipedsym.pipeline.dataset.RobustnessSettings    robustness
     [train]        bipedsym.pipeline.train.TrainSettings           train
+    [neural]       bipedsym.pipeline.neural_settings.NeuralSettings  neural
     [ocp]          bipedsym.ocp.gait.GaitSettings                  ocp
     [bench]        bipedsym.pipeline.bench.BenchSettings           bench
 
@@ -82,6 +83,7 @@ TYPES: dict[str, tuple[str, str]] = {
     "dataset": ("bipedsym.pipeline.dataset", "DatasetSettings"),
     "robustness": ("bipedsym.pipeline.dataset", "RobustnessSettings"),
     "train": ("bipedsym.pipeline.train_settings", "TrainSettings"),
+    "neural": ("bipedsym.pipeline.neural_settings", "NeuralSettings"),
     "ocp": ("bipedsym.ocp.gait", "GaitSettings"),
     "bench": ("bipedsym.pipeline.bench", "BenchSettings"),
 }
@@ -95,6 +97,7 @@ TITLES: dict[str, str] = {
     "dataset": "the walk: duration, steps, integrator, terrain",
     "robustness": "the robustness table: seeds, roughnesses and walk duration (the [dataset] settings otherwise)",
     "train": "training and evaluating the networks",
+    "neural": "training and judging the neural simulator (a learned dynamics step that runs a controller)",
     "ocp": "the gait optimisation (IPOPT)",
     "bench": "the benchmark",
 }
@@ -107,6 +110,7 @@ USES: dict[str, tuple[str, ...]] = {
     "ocp": ("params", "ocp"),
     "robustness": ("params", "contact", "controller", "fall_limits", "dataset", "robustness"),
     "train": ("train",),
+    "neural": ("params", "contact", "neural"),
     "bench": ("bench",),
     "export": (),  # C, MJCF and ONNX: the robot of the benchmark, Params() (the C functions take p as an input)
     "config": tuple(TYPES),

@@ -16,6 +16,7 @@ import pytest
 
 from bipedsym import cbuild
 from bipedsym.control import compiled_walking
+from bipedsym.learn import neural_sim
 from bipedsym.sim import compiled
 
 ROOT = Path(cbuild.__file__).resolve().parent
@@ -33,13 +34,15 @@ UNITS = [
     ("mlp_single.c", _MLP),
     ("mlp_single.c", (*_MLP, "-DBIPEDSYM_SCALAR_EXP")),
     *((f"rollout_{isa}.c", _ROLLOUT) for isa in ("base", "avx2", "avx512", "dispatch", "single")),
+    ("neural_step.c", ("-O3", "-ffp-contract=off", "-fno-math-errno")),
 ]
 
 
 @pytest.fixture(scope="module")
 def sources(tmp_path_factory):
     folder = tmp_path_factory.mktemp("csrc")
-    cbuild.write_c_sources(folder, {**compiled.headers(), **compiled_walking.headers()})
+    cbuild.write_c_sources(folder, {**compiled.headers(), **compiled_walking.headers(),
+                                    "neural_state.h": neural_sim.state_header()})
     return folder
 
 
@@ -84,7 +87,7 @@ def test_the_loops_structs_are_declared_from_the_python_field_lists():
         getattr(lib, fn).restype = ctypes.c_longlong
         assert getattr(lib, fn)() == ctypes.sizeof(ctype), fn
     with pytest.raises(ValueError, match="has no ctypes type"):
-        compiled._ctypes_struct("Bad", (("n", "int"),))
+        compiled.ctypes_struct("Bad", (("n", "int"),))
     header = compiled.loop_state_header()
     for c_name, fields, ctype in (("sample_rows_t", compiled.ROWS_FIELDS, compiled._Rows),
                                   ("sample_loop_t", compiled.LOOP_FIELDS, compiled._Loop),

@@ -324,7 +324,9 @@ def load_surrogate(path: str | Path) -> TrainedModel:
     """Any model folder `make train` writes, loaded: results/models (the paper's seven networks,
     a `Surrogate`), results/state_model and results/state_model_causal
     (`bipedsym.learn.state_model.StateModel`) or results/rollout_model
-    (`bipedsym.learn.rollout_model.RolloutModel`). Every one offers ``predict(data) -> (N, 7)``,
+    (`bipedsym.learn.rollout_model.RolloutModel`), or results/neural_sim (a
+    `bipedsym.learn.neural_sim.NeuralSimulator`: no predict; it is a simulator's dynamics,
+    ``simulate(..., dynamics=model)``). Every other one offers ``predict(data) -> (N, 7)``,
     ``rollout(data, start, steps) -> (steps, 7)``, ``inputs`` and ``to_casadi()``; ``data`` a
     walking data set (``np.load("data/walk.npz")``: t, q, qd, M, F, contact, and the terrain's
     points, which the state and rollout models read for the tips' heights above the ground). Only
@@ -341,6 +343,10 @@ def load_surrogate(path: str | Path) -> TrainedModel:
     manifest = path / "state_model.json"
     if manifest.is_file():
         return _load_model_folder(manifest)
+    if (path / "neural_sim.json").is_file():  # results/neural_sim: a dynamics step, not a predictor
+        from bipedsym.learn.neural_sim import NeuralSimulator
+
+        return NeuralSimulator.load(path)  # type: ignore[return-value]
     for _ in range(3):
         with _io.reading(path.parent):  # `make train` moving a new set in waits for this read
             surrogate = load_surrogate_once(path)

@@ -249,6 +249,7 @@ def simulate(
     limits: FallLimits | None = None,
     contact0=None,
     progress: bool = False,
+    dynamics="physics",
 ) -> Trajectory:
     """Simulate one robot for `duration` s; see the module docstring for what each sample holds.
 
@@ -257,7 +258,11 @@ def simulate(
     `backend` "compiled" (C, the fast path) or "numpy" (the readable reference); `contact` the ground
     constants (default `ContactParams()`); `limits` when to stop as fallen or diverged; `contact0`
     the initial contact state (6,) [touching_L, anchor_xL, anchor_yL, touching_R, ...] to continue
-    a run (default: penetrating tips anchored where they are).
+    a run (default: penetrating tips anchored where they are); `dynamics` what steps a sample:
+    "physics" (the equations of motion and the ground law, integrated) or a learned model that
+    stands in for them (`bipedsym.load_surrogate("results/neural_sim")`, a
+    `bipedsym.learn.neural_sim.NeuralSimulator`: the same controllers, stop checks and
+    `Trajectory`; compiled backend only; step_dt and integrator are the physics' and unused then).
 
     Refused before the run (ValueError naming the cause): a start with the torso centre or hip
     below the ground, or a tip deeper than `limits.max_penetration`; more than MAX_SAMPLES samples
@@ -268,6 +273,7 @@ def simulate(
         [p], [terrain], [controller], real_array(q0, "q0", 7)[None], real_array(qd0, "qd0", 7)[None],
         duration, sample_dt=sample_dt, step_dt=step_dt, integrator=integrator, backend=backend,
         contact=contact, limits=limits, contact0=None if contact0 is None else [contact0], progress=progress,
+        dynamics=dynamics,
     )[0]
 
 
@@ -288,6 +294,7 @@ def simulate_batch(
     contact0=None,
     progress: bool = False,
     threads: int | None = None,
+    dynamics="physics",
 ) -> list[Trajectory]:
     """Simulate B robots side by side in compiled code, split across `threads` OpenMP threads
     (default: every CPU this process may use; ignored for one robot and for backend "numpy").
@@ -304,8 +311,12 @@ def simulate_batch(
     compiled ones included, is called from Python once per sample and robot, and one compiled call
     per sample steps all robots. A controller that keeps state (`WalkingController`) is one object
     per robot: passing the same one for two robots is refused.
+
+    `dynamics` (see `simulate`): a learned model runs compiled, one step per robot; robots with
+    Python controllers then run one after another.
     """
     n_sub, n, duration, sample_dt, step_dt = _check_settings(duration, sample_dt, step_dt, integrator, backend)
+    learned = _check_dynamics(dynamics, backend, sample_dt)
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int | np.integer)
                                 or not 1 <= threads <= MAX_WORKERS):
         raise ValueError(f"threads == {threads!r}, must be an integer from 1 to {MAX_WORKERS} (or None: every CPU)")
@@ -348,8 +359,19 @@ def simulate_batch(
     T = (np.arange(n) + 1) * sample_dt
     bar = _progress(n * B, progress)
     forms = _compiled_forms(runs) if backend == "compiled" and B > 1 else None
-    if backend == "compiled" and B == 1:
-        _run_one_compiled(runs[0], n_sub, integrator, step_dt, sample_dt, bar)
+    for r in runs:
+        r.dynamics = None if learned is None else learned.compiled_dynamics(sample_dt)
+    if backend == "compiled" and (B == 1 or (learned is not None and forms is None)):
+        failed = None
+        for i, r in enumerate(runs):
+            try:
+                _run_one_compiled(r, n_sub, integrator, step_dt, sample_dt, bar)
+            except (ValueError, TypeError, RuntimeError) as exc:
+                if B == 1:
+                    raise
+                failed = failed or _robot_error(exc, i)
+        if failed is not None:
+            raise failed
     elif forms is not None:
         _run_batch_looped(runs, forms, n_sub, integrator, step_dt, sample_dt, bar, threads)
     elif backend == "compiled":
@@ -359,7 +381,24 @@ def simulate_batch(
     if bar is not None:
         bar.close()
     base = dict(sample_dt=sample_dt, step_dt=step_dt, integrator=integrator, backend=backend, contact=cp.as_dict())
+    if learned is not None:  # (a physics run's settings stay as they were: the data set's bytes)
+        base["dynamics"] = learned.describe()
     return [r.trajectory(T, base) for r in runs]
+
+
+def _check_dynamics(dynamics, backend: str, sample_dt: float):
+    """The learned model `dynamics` stands for, or None for the physics; refused: anything else, the
+    NumPy backend with a learned model, a sample period the model was not trained for."""
+    if isinstance(dynamics, str) and dynamics == "physics":
+        return None
+    if not callable(getattr(dynamics, "compiled_dynamics", None)):
+        raise ValueError(f"dynamics == {dynamics!r}, must be 'physics' or a learned model with compiled_dynamics() "
+                         "(bipedsym.load_surrogate('results/neural_sim'))")
+    if backend != "compiled":
+        raise ValueError(f"a learned dynamics runs compiled only, got backend == {backend!r}")
+    if abs(dynamics.sample_dt - sample_dt) > 1e-12 * sample_dt:
+        raise ValueError(f"sample_dt == {sample_dt} s, but the learned dynamics steps {dynamics.sample_dt} s samples")
+    return dynamics
 
 
 class _Run:
@@ -401,6 +440,7 @@ class _Run:
         self.k = 0
         self.active = True
         self.outcome = Outcome("ok", f"simulated {n} samples")
+        self.dynamics = None  # a learned model's `CompiledDynamics`, or None: the physics
 
     def command(self, t: float) -> None:
         """Ask the controller at time t (s), with the current state, and write its command into `cmd`."""
@@ -455,7 +495,7 @@ def _run_one_compiled(r: _Run, n_sub, integrator, step_dt, sample_dt, bar):
     from bipedsym.sim.compiled import compiled_sample
 
     sampler = compiled_sample(n_sub, integrator, step_dt).rows(
-        r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info, r.U)
+        r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info, r.U, r.dynamics)
     form = getattr(r.controller, "compiled_controller", None)
     compiled = form() if callable(form) else None
     if compiled is not None:
@@ -595,7 +635,7 @@ def _run_batch_looped(runs: list[_Run], forms: list, n_sub, integrator, step_dt,
     n = len(runs[0].F)
     loops = []
     for r, compiled in zip(runs, forms, strict=True):
-        sampler = cs.rows(r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info, r.U)
+        sampler = cs.rows(r.X, r.C, r.cmd, r.win, r.p.as_array(), r.cp, r.F, r.M, r.info, r.U, r.dynamics)
         stop = r.stop
         loops.append(sampler.loop(compiled, r.terrain.points, r.iL, r.iR, sample_dt, stop.min_height,
                                   stop.max_penetration, stop.max_tilt))

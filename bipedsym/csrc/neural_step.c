@@ -1,0 +1,101 @@
+/* A learned dynamics step for the compiled sample loop (bipedsym.learn.neural_sim): one sample of the
+   robot predicted by a multilayer perceptron in place of the physics sample, behind the loop's
+   dynamics_fn interface (sample_loop.h).
+
+   Per sample: the inputs z = neural_inputs(x, contact, command, windows, p, cp) (CasADi-generated from
+   bipedsym.learn.neural_sim: the robot-centric state, the command's PD terms and each tip's contact
+   geometry, written once in Python on the ground law's own formulas); the network on (z - z_mean) /
+   z_scale in float32 (ReLU hidden layers, a linear output); its outputs y * y_scale + y_mean; and
+   the sample's results from them, neural_outputs(x, contact, command, windows, p, cp, y) (the next
+   state, the contact state by the ground law's rules at the sample's end, the forces, the moments,
+   the info row). The network's sizes and weights are data (neural_t), so one library runs any
+   trained network; its work arrays are per robot (neural_work_t), so robots may run on threads. */
+#include <string.h>
+
+#include "neural_step.h"
+
+int neural_inputs(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int neural_outputs(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+
+/* On x86-64 the network is compiled twice, for generic x86-64 and for AVX2 (eight floats a
+   vector), and the loader picks the copy the CPU runs (GCC's target_clones). Every operation is
+   elementwise, one multiply and one add (no FMA contraction), so both copies give the same bits. */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define NEURAL_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define NEURAL_CLONES
+#endif
+
+/* The network on z (n_in,), into y (n_out,): hidden layers relu(h W + b), then h W + b; W of each
+   layer stored (n_in_l, n_out_l) row-major, then b (n_out_l,), layer after layer in `weights`. The
+   inner loop runs along a layer's outputs, so it vectorises without reordering any sum. */
+NEURAL_CLONES void neural_mlp(const neural_t* net, float* h0, float* h1, const double* z, double* y) {
+  const casadi_int L = net->n_layers;
+  const casadi_int* sizes = net->sizes;
+  const float* w = net->weights;
+  for (casadi_int i = 0; i < sizes[0]; ++i) h0[i] = (float)((z[i] - net->z_mean[i]) / net->z_scale[i]);
+  float* in = h0;
+  float* out = h1;
+  for (casadi_int l = 0; l < L; ++l) {
+    const casadi_int n_in = sizes[l], n_out = sizes[l + 1];
+    const float* W = w;
+    const float* b = w + n_in * n_out;
+    memcpy(out, b, sizeof(float) * (size_t)n_out);
+    for (casadi_int i = 0; i < n_in; ++i) {
+      const float a = in[i];
+      const float* row = W + i * n_out;
+      for (casadi_int j = 0; j < n_out; ++j) out[j] += a * row[j];
+    }
+    if (l + 1 < L)
+      for (casadi_int j = 0; j < n_out; ++j) out[j] = out[j] > 0.0f ? out[j] : 0.0f;
+    w = b + n_out;
+    float* t = in;
+    in = out;
+    out = t;
+  }
+  for (casadi_int j = 0; j < sizes[L]; ++j) y[j] = (double)in[j] * net->y_scale[j] + net->y_mean[j];
+}
+
+/* The inputs of many rows at once (training data; the same code as a step's): row i of x (N_STATE),
+   contact (N_CONTACT), command (N_COMMAND) and windows (N_WINDOWS), one p and cp for all, into row i
+   of z (N_NEURAL_IN). Returns 0, or nonzero if the generated code failed. */
+int neural_inputs_rows(neural_work_t* s, casadi_int n, const double* x, const double* contact,
+                       const double* command, const double* windows, const double* p, const double* cp,
+                       double* z) {
+  for (casadi_int i = 0; i < n; ++i) {
+    s->arg[0] = x + N_STATE * i;
+    s->arg[1] = contact + N_CONTACT * i;
+    s->arg[2] = command + N_COMMAND * i;
+    s->arg[3] = windows + N_WINDOWS * i;
+    s->arg[4] = p;
+    s->arg[5] = cp;
+    s->res[0] = z + N_NEURAL_IN * i;
+    if (neural_inputs(s->arg, s->res, s->iw, s->w, 0)) return 1;
+  }
+  return 0;
+}
+
+int neural_sample(void* self, const double* x, const double* contact, const double* command,
+                  const double* windows, const double* p, const double* cp, double* x_next,
+                  double* contact_next, double* F, double* M, double* info) {
+  neural_work_t* s = (neural_work_t*)self;
+  s->arg[0] = x;
+  s->arg[1] = contact;
+  s->arg[2] = command;
+  s->arg[3] = windows;
+  s->arg[4] = p;
+  s->arg[5] = cp;
+  s->res[0] = s->z;
+  if (neural_inputs(s->arg, s->res, s->iw, s->w, 0)) return 1;
+  neural_mlp(s->net, s->h0, s->h1, s->z, s->y);
+  s->arg[6] = s->y;
+  s->res[0] = x_next;
+  s->res[1] = contact_next;
+  s->res[2] = F;
+  s->res[3] = M;
+  s->res[4] = info;
+  return neural_outputs(s->arg, s->res, s->iw, s->w, 0);
+}
+
+long long neural_work_size(void) { return (long long)sizeof(neural_work_t); }
+long long neural_net_size(void) { return (long long)sizeof(neural_t); }

@@ -1,0 +1,165 @@
+"""Training the neural simulator (`bipedsym.learn.neural_sim`) for the closed loop (needs torch).
+
+`train_neural_simulator(settings)`:
+
+1. physics walks on several training terrains (`NeuralSettings.train_seeds`, roughness drawn from
+   `amplitudes`), from perturbed standing starts, at drawn target speeds, most with the walking
+   controller's commands perturbed (`bipedsym.learn.neural_data.PerturbedController`); falls kept;
+2. a perceptron fitted one sample ahead (Adam, a one-cycle learning-rate schedule, mean squared
+   error of the normalised outputs);
+3. `rounds` of data aggregation: the model runs the controller in closed loop (the compiled loop,
+   `simulate_batch(..., dynamics=model)`) from standing starts on the training terrains; every
+   state it visits is relabelled by one physics sample (`bipedsym.learn.neural_data.physics_labels`)
+   and added to the data, and the network is fitted again on all of it.
+
+Every draw comes from `settings.seed`: the same settings give the same data and (on one machine,
+with torch's deterministic CPU kernels) the same network.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from bipedsym.control.walking import WalkGains, WalkingController, start_state
+from bipedsym.learn import neural_data
+from bipedsym.learn.neural_sim import N_IN, N_OUT, Y_DQ, Y_DQD, Y_F, Network, NeuralSimulator, NeuralStep
+from bipedsym.model.params import Params
+from bipedsym.pipeline.dataset import DatasetSettings, WalkSetup
+from bipedsym.pipeline.neural_settings import NeuralSettings
+from bipedsym.sim.ground import ContactParams
+from bipedsym.sim.run import SAMPLE_DT, simulate_batch
+from bipedsym.sim.vector_field import N_Q
+
+
+def _fit(Z: np.ndarray, Y: np.ndarray, s: NeuralSettings, generator: torch.Generator,
+         log: Callable[[str], None]) -> Network:
+    """A perceptron fitted to Y (n, N_OUT) from Z (n, N_IN) (`NeuralSettings`: width, depth,
+    epochs, batch, learning_rate); normalisation from the rows' mean and standard deviation."""
+    z_mean, z_scale = Z.mean(0), Z.std(0)
+    z_scale[z_scale < 1e-9] = 1.0  # an input constant in the data (kd) passes as it is
+    y_mean, y_scale = Y.mean(0), Y.std(0)
+    y_scale[y_scale < 1e-12] = 1.0
+    Zt = torch.tensor((Z - z_mean) / z_scale, dtype=torch.float32)
+    Yt = torch.tensor((Y - y_mean) / y_scale, dtype=torch.float32)
+    sizes = [N_IN, *([s.width] * s.depth), N_OUT]
+    layers: list[torch.nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+        layers += [torch.nn.Linear(a, b), torch.nn.ReLU()]
+    with torch.random.fork_rng():
+        torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
+        model = torch.nn.Sequential(*layers[:-1])
+    n = len(Zt)
+    per_epoch = max(1, n // s.batch)
+    opt = torch.optim.Adam(model.parameters(), lr=s.learning_rate)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=s.learning_rate, total_steps=s.epochs * per_epoch)
+    t0 = time.perf_counter()
+    for epoch in range(s.epochs):
+        order = torch.randperm(n, generator=generator)
+        total = 0.0
+        for i in range(per_epoch):
+            idx = order[i * s.batch : (i + 1) * s.batch]
+            loss = ((model(Zt[idx]) - Yt[idx]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            schedule.step()
+            total += float(loss)
+        if epoch == s.epochs - 1 or epoch % 5 == 0:
+            log(f"  epoch {epoch + 1}/{s.epochs}: loss {total / per_epoch:.4g} ({time.perf_counter() - t0:.0f} s)")
+    linear = [m for m in model if isinstance(m, torch.nn.Linear)]
+    weights = tuple((m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy())
+                    for m in linear)
+    return Network(weights, z_mean, z_scale, y_mean, y_scale)
+
+
+def targets(rows: dict[str, np.ndarray], sample_dt: float = SAMPLE_DT) -> np.ndarray:
+    """The network's outputs (n, N_OUT) for rows (`bipedsym.learn.neural_sim.OUTPUT_NAMES`)."""
+    x, x_next = rows["x"], rows["x_next"]
+    Y = np.empty((len(x), N_OUT))
+    Y[:, Y_DQ] = x_next[:, :N_Q] - x[:, :N_Q] - sample_dt * x[:, N_Q:]
+    Y[:, Y_DQD] = x_next[:, N_Q:] - x[:, N_Q:]
+    Y[:, Y_F] = rows["F"]
+    return Y
+
+
+def _starts(s: NeuralSettings, rng: np.random.Generator, n: int, p: Params, cp: ContactParams):
+    """n (terrain, gains, q0, qd0) of training walks: the data set's ground (`WalkSetup`) of the
+    training seeds in turn, drawn roughness and target speed, a perturbed standing start (every
+    fourth the data set's own)."""
+    out = []
+    for i in range(n):
+        settings = DatasetSettings(seed=int(s.train_seeds[i % len(s.train_seeds)]),
+                                   amplitude=float(rng.choice(s.amplitudes)),
+                                   duration=max(s.duration, s.visit_duration))
+        gains = WalkGains(speed=float(rng.uniform(s.speed_min, s.speed_max)))
+        setup = WalkSetup(settings, p, cp, gains)
+        q0, qd0 = setup.q0, setup.qd0
+        if i % 4:
+            q0, qd0 = start_state(p, setup.terrain, lead=float(rng.uniform(0.02, 0.06)),
+                                  alpha=float(rng.uniform(0.03, 0.07)), back=float(rng.uniform(0.3, 0.4)))
+            qd0 = qd0 + 0.02 * rng.standard_normal(N_Q)
+        out.append((setup.terrain, gains, q0, qd0))
+    return out
+
+
+def _walks(s: NeuralSettings, rng: np.random.Generator, starts, p: Params, cp: ContactParams, dynamics,
+           duration: float) -> list[dict[str, np.ndarray]]:
+    """The rows of one batch of walks from `starts` (`_starts`) under `dynamics`."""
+    controllers: list[Callable] = []
+    for terrain, gains, _, _ in starts:
+        c: Callable = WalkingController(p, terrain, gains)
+        if rng.uniform() < s.perturbed_share:
+            c = neural_data.PerturbedController(c, np.random.default_rng(rng.integers(2**63)), SAMPLE_DT,
+                                                target_sd=s.target_sd, feedforward_sd=s.feedforward_sd,
+                                                gain_sd=s.gain_sd)
+        controllers.append(c)
+    runs = simulate_batch(p, [t for t, *_ in starts], controllers, np.array([q for *_, q, _ in starts]),
+                          np.array([v for *_, v in starts]), duration, contact=cp, dynamics=dynamics)
+    return [neural_data.walk_rows(tr, t, p, cp) for tr, (t, *_) in zip(runs, starts, strict=True) if len(tr.t)]
+
+
+def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params | None = None,
+                           cp: ContactParams | None = None, log: Callable[[str], None] = print
+                           ) -> tuple[NeuralSimulator, dict]:
+    """The neural simulator trained as the module docstring says, and a record of the training
+    (rows per round, the closed-loop visits' lengths, times), JSON-ready."""
+    s = settings or NeuralSettings()
+    p, cp = p or Params(), cp or ContactParams()
+    rng = np.random.default_rng(s.seed)
+    generator = torch.Generator().manual_seed(s.seed)
+    probe = NeuralStep(Network(((np.zeros((N_IN, 1)), np.zeros(1)), (np.zeros((1, N_OUT)), np.zeros(N_OUT))),
+                               np.zeros(N_IN), np.ones(N_IN), np.zeros(N_OUT), np.ones(N_OUT)), SAMPLE_DT)
+
+    def features(rows):
+        return probe.inputs(rows["x"], rows["contact"], rows["command"], rows["windows"], p.as_array(), cp.as_array())
+
+    t0 = time.perf_counter()
+    rows = neural_data.concatenated(_walks(s, rng, _starts(s, rng, len(s.train_seeds), p, cp), p, cp, "physics",
+                                           s.duration))
+    Zs, Ys = [features(rows)], [targets(rows)]
+    record: dict = {"physics_rows": len(rows["x"]), "rounds": []}
+    log(f"neural: {len(rows['x'])} physics rows from {len(s.train_seeds)} walks ({time.perf_counter() - t0:.0f} s)")
+    network = _fit(Zs[0], Ys[0], s, generator, log)
+    meta = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict()}
+    model = NeuralSimulator(network, SAMPLE_DT, meta)
+    for r in range(s.rounds):
+        t1 = time.perf_counter()
+        visits = _walks(s, rng, _starts(s, rng, s.visit_robots, p, cp), p, cp, model, s.visit_duration)
+        lengths = [len(v["x"]) for v in visits]
+        labelled = neural_data.physics_labels(neural_data.concatenated(visits), p, cp)
+        Zs.append(features(labelled))
+        Ys.append(targets(labelled))
+        log(f"neural: round {r + 1}/{s.rounds}: {len(labelled['x'])} visited rows relabelled (closed-loop runs "
+            f"{min(lengths)}-{max(lengths)} samples, median {int(np.median(lengths))})")
+        network = _fit(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)
+        model = NeuralSimulator(network, SAMPLE_DT, meta)
+        record["rounds"].append({"visited_rows": len(labelled["x"]), "run_lengths": lengths,
+                                 "seconds": round(time.perf_counter() - t1, 1)})
+    record["rows"] = int(sum(len(z) for z in Zs))
+    record["seconds"] = round(time.perf_counter() - t0, 1)
+    model.meta["training"] = {k: v for k, v in record.items() if k != "rounds"}
+    return model, record

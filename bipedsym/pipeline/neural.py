@@ -1,0 +1,265 @@
+"""`make neural`: train the neural simulator and judge it in closed loop on unseen ground.
+
+The judgement (`evaluate`): on terrain seeds never used in training or tuning, the data set's walk
+(`bipedsym.pipeline.dataset.WalkSetup`: its terrain, controller and standing start) is simulated
+twice, by the physics and by the neural simulator, each with the walking controller reading that
+simulator's own state at every sample. Per seed: whether each walks the whole duration; speed, step
+count, step length, the mean and range of y0 and the angles; the differences. `touchdown_errors`:
+from every touch-down of the physics walk, the controller (its state then) drives the model to the
+next touch-down, with the model's own contact and forces; the state there against the physics', as
+a percentage of each coordinate's range over the walk.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bipedsym import __version__, _io
+from bipedsym.control.walking import WalkGains, WalkingController
+from bipedsym.learn.neural_sim import NeuralSimulator
+from bipedsym.model.equations import COORDINATES
+from bipedsym.model.params import Params
+from bipedsym.pipeline.dataset import DatasetSettings, WalkSetup
+from bipedsym.sim.ground import ContactParams
+from bipedsym.sim.run import SAMPLE_DT, Trajectory, simulate, simulate_batch
+
+#: The coordinates whose means and ranges are compared (x0 only grows).
+COMPARED = COORDINATES[1:]
+
+
+def gait_stats(traj: Trajectory, steps: int, q0: np.ndarray) -> dict[str, Any]:
+    """A walk's gait: walked s, speed m/s, steps, step length m, per coordinate (`COMPARED`) its mean
+    and range (max - min), m or rad."""
+    if len(traj) == 0:
+        return {"walked_s": 0.0, "speed": 0.0, "steps": steps, "step_length": None, "coordinates": {}}
+    distance = float(traj.q[-1, 0] - q0[0])
+    coords = {n: {"mean": float(traj.q[:, i].mean()), "range": float(np.ptp(traj.q[:, i]))}
+              for n, i in ((n, COORDINATES.index(n)) for n in COMPARED)}
+    return {"walked_s": float(traj.t[-1]), "speed": distance / float(traj.t[-1]), "steps": steps,
+            "step_length": distance / steps if steps else None, "coordinates": coords}
+
+
+def _setups(seeds, amplitude: float, duration: float, p: Params, cp: ContactParams, gains: WalkGains):
+    settings = DatasetSettings(amplitude=amplitude, duration=duration)
+    return [WalkSetup(settings.replace(seed=int(s)), p, cp, gains) for s in seeds]
+
+
+def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration: float = 60.0,
+             p: Params | None = None, cp: ContactParams | None = None, gains: WalkGains | None = None,
+             baselines: dict[str, Params] | None = None) -> dict[str, Any]:
+    """The module docstring's closed-loop comparison on `seeds` (JSON-ready): per seed the physics'
+    and the model's `gait_stats` and their differences, and a summary. `baselines`: other bodies
+    (name -> Params, e.g. the identified parameters) simulated by the physics as further rows."""
+    p, cp, gains = p or Params(), cp or ContactParams(), gains or WalkGains()
+    n = len(seeds)
+    walks: dict[str, list] = {}
+    seconds: dict[str, float] = {}
+    for name, body, dynamics in [("physics", p, "physics"), ("neural", p, model),
+                                 *((k, v, "physics") for k, v in (baselines or {}).items())]:
+        setups = _setups(seeds, amplitude, duration, body, cp, gains)
+        t0 = time.perf_counter()
+        runs = simulate_batch(body, [s.terrain for s in setups], [s.controller for s in setups],
+                              np.array([s.q0 for s in setups]), np.array([s.qd0 for s in setups]), duration,
+                              contact=cp, dynamics=dynamics)
+        seconds[name] = time.perf_counter() - t0
+        walks[name] = [gait_stats(tr, s.controller.steps, s.q0) for tr, s in zip(runs, setups, strict=True)]
+    per_seed = []
+    for i, seed in enumerate(seeds):
+        row: dict[str, Any] = {"seed": int(seed), **{name: w[i] for name, w in walks.items()}}
+        row["difference"] = _difference(walks["physics"][i], walks["neural"][i], duration)
+        per_seed.append(row)
+    full = [r for r in per_seed if r["physics"]["walked_s"] >= duration - SAMPLE_DT / 2]
+    both = [r for r in full if r["neural"]["walked_s"] >= duration - SAMPLE_DT / 2]
+    summary: dict[str, Any] = {
+        "seeds": n, "physics_walked": len(full), "neural_walked_where_physics_did": len(both),
+        "share": len(both) / len(full) if full else None,
+        "neural_walked": sum(r["neural"]["walked_s"] >= duration - SAMPLE_DT / 2 for r in per_seed),
+        "neural_fell_after_s": sorted(r["neural"]["walked_s"] for r in full if r not in both),
+    }
+    for key in ("speed_pct", "steps_pct", "step_length_pct", "y0_mean_m", "hip_mean_rad", "knee_mean_rad"):
+        values = [abs(r["difference"][key]) for r in both if r["difference"].get(key) is not None]
+        summary[key] = {"median": float(np.median(values)), "max": float(np.max(values))} if values else None
+    for name, w in walks.items():
+        if name in ("physics", "neural"):
+            continue
+        summary[f"{name}_walked"] = sum(x["walked_s"] >= duration - SAMPLE_DT / 2 for x in w)
+    return {"seeds": [int(s) for s in seeds], "amplitude_m": amplitude, "duration_s": duration,
+            "summary": summary, "seconds": seconds, "per_seed": per_seed}
+
+
+def _difference(a: dict, b: dict, duration: float) -> dict[str, float | None]:
+    """The model's walk b against the physics' a: speed, steps and step length in % of a's; the mean
+    y0 (m), the largest of the hips' and of the knees' mean differences (rad)."""
+    if not b["coordinates"] or not a["coordinates"]:
+        return {}
+
+    def pct(x, y):
+        return None if x in (None, 0) or y is None else 100.0 * (y - x) / x
+
+    ca, cb = a["coordinates"], b["coordinates"]
+    return {"speed_pct": pct(a["speed"], b["speed"]), "steps_pct": pct(a["steps"], b["steps"]),
+            "step_length_pct": pct(a["step_length"], b["step_length"]),
+            "y0_mean_m": cb["y0"]["mean"] - ca["y0"]["mean"],
+            "hip_mean_rad": max((cb[j]["mean"] - ca[j]["mean"] for j in ("beta_L", "beta_R")), key=abs),
+            "knee_mean_rad": max((cb[j]["mean"] - ca[j]["mean"] for j in ("gamma_L", "gamma_R")), key=abs)}
+
+
+class _StepRecorder:
+    """A controller wrapper that keeps a copy of the controller after every sample at which it
+    switched stance (the copy is what the controller holds before the next sample)."""
+
+    def __init__(self, controller: WalkingController):
+        self.controller, self.k = controller, 0
+        self.switches: list[tuple[int, WalkingController]] = []
+
+    def __call__(self, t, q, qd):
+        before = self.controller.steps
+        out = self.controller(t, q, qd)
+        self.k += 1
+        if self.controller.steps != before:
+            self.switches.append((self.k, copy.copy(self.controller)))
+        return out
+
+
+def touchdown_errors(model: NeuralSimulator, seed: int, *, amplitude: float = 0.02, duration: float = 60.0,
+                     p: Params | None = None, cp: ContactParams | None = None, gains: WalkGains | None = None,
+                     dynamics_name: str = "neural") -> dict[str, Any]:
+    """Touch-down to touch-down in closed loop (module docstring) on one seed: per coordinate the
+    median and 90th percentile of |error| / range over the walk, in %, over every step of the
+    physics walk but the last; and how many segments fell."""
+    p, cp, gains = p or Params(), cp or ContactParams(), gains or WalkGains()
+    (setup,) = _setups([seed], amplitude, duration, p, cp, gains)
+    recorder = _StepRecorder(setup.controller)
+    ref = simulate(p, setup.terrain, recorder, setup.q0, setup.qd0, duration, contact=cp)
+    X = np.concatenate([np.r_[setup.q0, setup.qd0][None], np.c_[ref.q, ref.qd]])
+    anchors = np.concatenate([np.zeros((1, 2, 2)), ref.anchor])
+    touching = np.concatenate([np.zeros((1, 2), bool), ref.contact])
+    spans = np.ptp(ref.q, axis=0)
+    errors, fell = [], 0
+    for (k, c), (k_next, _) in zip(recorder.switches[:-1], recorder.switches[1:], strict=True):
+        contact0 = np.array([touching[k, 0], *anchors[k, 0], touching[k, 1], *anchors[k, 1]], dtype=float)
+        c = copy.copy(c)
+        c.t_switch -= k * SAMPLE_DT  # the run's clock starts at 0 again
+        seg = _StepRecorder(c)
+        horizon = 3 * (k_next - k) * SAMPLE_DT
+        out = simulate(p, setup.terrain, seg, X[k, :7], X[k, 7:], horizon, contact=cp, contact0=contact0,
+                       dynamics=model)
+        if not seg.switches or out.outcome != "ok" and len(out) < seg.switches[0][0]:
+            fell += 1
+            continue
+        j = seg.switches[0][0]  # the model's next touch-down, samples after the segment's start
+        errors.append(np.abs(out.q[j - 1] - X[k_next, :7]) / spans * 100.0)
+    e = np.array(errors)
+    per = {n: {"median_pct": float(np.median(e[:, i])), "p90_pct": float(np.percentile(e[:, i], 90))}
+           for i, n in enumerate(COORDINATES) if n != "x0"} if len(e) else {}
+    return {"seed": seed, "segments": len(recorder.switches) - 1, "fell": fell, "coordinates": per}
+
+
+def write(folder: str | Path, model: NeuralSimulator, result: dict[str, Any]) -> list[Path]:
+    """The model folder `folder` and the judgement beside it (``<folder>.md``, ``<folder>.json``),
+    moved in as one set (`bipedsym._io.result_set`): either all three are the new run's or none."""
+    folder = Path(folder)
+    result = {"version": __version__, **result}
+    names = [folder.name, f"{folder.name}.md", f"{folder.name}.json"]
+    with _io.result_set(folder.parent, names, tag="neural") as stage:
+        model.save(stage / folder.name)
+        _io.write_files({stage / names[1]: markdown(result).encode(),
+                         stage / names[2]: _io.json_bytes(_io.json_safe(result))})
+    return [folder.parent / n for n in names]
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """The judgement as Markdown (``results/neural_sim.md``)."""
+    ev = result["evaluation"]
+    s = ev["summary"]
+    share = "—" if s["share"] is None else f"{100 * s['share']:.0f} %"
+    lines = [f"# Neural simulator in closed loop: {len(ev['seeds'])} unseen seeds, {100 * ev['amplitude_m']:g} cm, "
+             f"{ev['duration_s']:g} s", "",
+             "The walking controller reads each simulator's own state; same terrain, same standing start.", "",
+             f"- physics walks the whole time on {s['physics_walked']} of {s['seeds']} seeds; the neural simulator "
+             f"on {s['neural_walked_where_physics_did']} of those ({share})"]
+    if s["neural_fell_after_s"]:
+        lines.append(f"- the neural walks that fell: after {', '.join(f'{x:.2f}' for x in s['neural_fell_after_s'])} s")
+    for key, label in (("speed_pct", "speed, %"), ("steps_pct", "steps, %"), ("step_length_pct", "step length, %"),
+                       ("y0_mean_m", "mean y0, m"), ("hip_mean_rad", "mean hip angle, rad"),
+                       ("knee_mean_rad", "mean knee angle, rad")):
+        v = s.get(key)
+        if v is not None:
+            lines.append(f"- |difference| in {label}: median {v['median']:.3g}, largest {v['max']:.3g}")
+    td = result.get("touchdown")
+    if td:
+        lines += ["", "Touch-down to touch-down in closed loop (error at the next touch-down, % of the walk's range):",
+                  "", "| coordinate | " + " | ".join(f"seed {t['seed']}: median / p90" for t in td) + " |",
+                  "|---|" + "---|" * len(td)]
+        for n in td[0]["coordinates"]:
+            cells = [f"{t['coordinates'][n]['median_pct']:.2f} / {t['coordinates'][n]['p90_pct']:.2f}" for t in td]
+            lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    cost = result.get("cost")
+    if cost:
+        lines += ["", f"Cost: a {cost['duration_s']:g} s walk, controller included, one robot: physics "
+                      f"{cost['physics_s']:.3f} s, neural {cost['neural_s']:.3f} s ({cost['speedup']:.1f}x)"]
+    return "\n".join(lines) + "\n"
+
+
+def walk_cost(model: NeuralSimulator, *, seed: int = 0, duration: float = 60.0, repeats: int = 3,
+              p: Params | None = None) -> dict[str, float]:
+    """Seconds of one robot's walk (the data set's, controller compiled in the loop) under the physics
+    and under the model, side by side, best of `repeats`."""
+    p = p or Params()
+    best = {"physics": math.inf, "neural": math.inf}
+    for _ in range(repeats):
+        for name, dynamics in (("physics", "physics"), ("neural", model)):
+            (setup,) = _setups([seed], 0.02, duration, p, ContactParams(), WalkGains())
+            t0 = time.perf_counter()
+            simulate(p, setup.terrain, setup.controller, setup.q0, setup.qd0, duration, dynamics=dynamics)
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return {"duration_s": duration, "physics_s": best["physics"], "neural_s": best["neural"],
+            "speedup": best["physics"] / best["neural"]}
+
+
+def identified_bodies(path: str | Path = "results/identified.json") -> dict[str, Params]:
+    """The bodies `make train` identified (results/identified.json: from noise-free and from noisy
+    measurements), as baselines of the judgement; none when the file is missing."""
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except ValueError as exc:
+        raise ValueError(f"{path} is not valid JSON ({exc}); run `make train` again") from None
+    out = {}
+    for key in ("noise_free", "noisy"):
+        params = data.get(key, {}).get("params")
+        if isinstance(params, dict):
+            out[f"identified_{key}"] = Params(**params)
+    return out
+
+
+def run(out: str | Path, settings=None, *, p: Params | None = None, cp: ContactParams | None = None,
+        baselines: dict[str, Params] | None = None, log=print) -> dict[str, Any]:
+    """`make neural`: train (`bipedsym.learn.neural_training.train_neural_simulator`), judge on the
+    settings' unseen seeds (`evaluate`, `touchdown_errors`, `walk_cost`) and write the model folder
+    `out` with ``<out>.json`` and ``<out>.md`` beside it (`write`). Returns the judgement."""
+    from bipedsym.learn.neural_training import train_neural_simulator
+    from bipedsym.pipeline.neural_settings import NeuralSettings
+
+    s = settings or NeuralSettings()
+    p, cp = p or Params(), cp or ContactParams()
+    model, record = train_neural_simulator(s, p=p, cp=cp, log=log)
+    log(f"neural: judging on {len(s.eval_seeds)} unseen seeds ({100 * s.eval_amplitude:g} cm, {s.eval_duration:g} s)")
+    evaluation = evaluate(model, list(s.eval_seeds), amplitude=s.eval_amplitude, duration=s.eval_duration, p=p, cp=cp,
+                          baselines=baselines)
+    touchdown = [touchdown_errors(model, seed, amplitude=s.eval_amplitude, duration=s.eval_duration, p=p, cp=cp)
+                 for seed in list(s.eval_seeds)[: s.touchdown_seeds]]
+    cost = walk_cost(model, seed=int(s.eval_seeds[0]), duration=s.eval_duration, p=p)
+    result = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict(), "training": record,
+              "evaluation": evaluation, "touchdown": touchdown, "cost": cost}
+    write(out, model, result)
+    return result

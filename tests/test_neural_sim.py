@@ -1,0 +1,208 @@
+"""The neural simulator's parts that hold whatever the network: the inputs and the sample's results
+computed from the network's outputs (the contact state by the ground law's rules), the compiled
+network against NumPy, the step in the compiled loop (`simulate(..., dynamics=model)`), its refusals,
+the model folder."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import bipedsym as bs
+from bipedsym.control.walking import WalkingController, start_state
+from bipedsym.learn import neural_data
+from bipedsym.learn import neural_sim as ns
+from bipedsym.sim.ground import ContactParams, Terrain
+from bipedsym.sim.run import SAMPLE_DT
+
+P, CP = bs.Params(), ContactParams()
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """A 4 s physics walk on rough ground and its rows."""
+    terrain = Terrain.rough(7, amplitude=0.03, length=20.0, flat_until=1.0)
+    q0, qd0 = start_state(P, terrain)
+    traj = bs.simulate(P, terrain, WalkingController(P, terrain), q0, qd0, 4.0)
+    assert traj.outcome == "ok"
+    return traj, terrain, neural_data.walk_rows(traj, terrain, P, CP)
+
+
+def _network(rng, sizes=(ns.N_IN, 16, 16, ns.N_OUT), y_mean=None, y_scale=None):
+    weights = tuple((rng.standard_normal((a, b)) / np.sqrt(a), 0.1 * rng.standard_normal(b))
+                    for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+    return ns.Network(weights, rng.standard_normal(ns.N_IN), rng.uniform(0.5, 2.0, ns.N_IN),
+                      np.zeros(ns.N_OUT) if y_mean is None else y_mean,
+                      np.full(ns.N_OUT, 1e-3) if y_scale is None else y_scale)
+
+
+def _zero_network(y):
+    """A network whose output is y whatever its input (all weights zero)."""
+    return _network(np.random.default_rng(0), y_mean=y, y_scale=np.ones(ns.N_OUT)).__class__(
+        tuple((np.zeros_like(W), np.zeros_like(b)) for W, b in _network(np.random.default_rng(0)).weights),
+        np.zeros(ns.N_IN), np.ones(ns.N_IN), y, np.ones(ns.N_OUT))
+
+
+def test_the_exact_outputs_give_back_the_physics_sample(walk):
+    """With the physics' own increments as the network's outputs, the step's next state is the
+    physics' to rounding, and the contact state it carries by the ground law's rules (evaluated at the
+    sample's end, where the physics evaluates them at each substep) agrees: the same touching flags;
+    anchors within 1 mm at the 99th percentile, and further apart only where the tip slid during the
+    sample (the physics' anchor follows it substep by substep, and stays where the slide stopped)."""
+    traj, terrain, rows = walk
+    Y = ns_targets(rows)
+    worst_x, anchors, flags = 0.0, [], 0
+    for k in range(0, len(Y) - 1, 3):
+        step = ns.NeuralStep(_zero_network(Y[k]), SAMPLE_DT)
+        x, c, F, M, info = step.sample(rows["x"][k], rows["contact"][k], rows["command"][k], rows["windows"][k],
+                                       P.as_array(), CP.as_array())
+        scale = np.abs(rows["x_next"][k]) + 1.0
+        worst_x = max(worst_x, float(np.max(np.abs(x - rows["x_next"][k]) / scale)))
+        c_ref = rows["contact"][k + 1]
+        flags += int(np.any(c[[0, 3]] != c_ref[[0, 3]]))
+        both = (c[[0, 3]] > 0.5) & (c_ref[[0, 3]] > 0.5)
+        for side in np.flatnonzero(both):
+            gap = float(np.abs(c[3 * side + 1 : 3 * side + 3] - c_ref[3 * side + 1 : 3 * side + 3]).max())
+            anchors.append(gap)
+            assert gap < 2e-4 or traj.sliding[k, side], (k, side, gap)
+        assert np.all(np.isfinite(M)) and np.all(np.isfinite(info))
+        np.testing.assert_allclose(info[4:], [x_tip for x_tip in bs.model.foot_positions(x[:7], P)[[0, 2]]],
+                                   rtol=0, atol=1e-12)
+    assert worst_x < 1e-13
+    assert np.percentile(anchors, 99) < 1e-3 and max(anchors) < 1e-2
+    # A touch-down within a sample's last substeps is not seen at its end (penetration > 0 there decides):
+    # a few samples may flip; the walk has about 8 touch-downs and lift-offs a second.
+    assert flags <= 0.02 * (len(Y) // 3)
+
+
+def ns_targets(rows):
+    x, x_next = rows["x"], rows["x_next"]
+    return np.concatenate([x_next[:, :7] - x[:, :7] - SAMPLE_DT * x[:, 7:], x_next[:, 7:] - x[:, 7:], rows["F"]],
+                          axis=1)
+
+
+def test_forces_of_a_tip_off_the_ground_are_zero_and_the_ground_never_pulls(walk):
+    _, _, rows = walk
+    y = np.zeros(ns.N_OUT)
+    y[ns.Y_F] = [50.0, -30.0, 20.0, -40.0]  # pulling on both tips
+    step = ns.NeuralStep(_zero_network(y), SAMPLE_DT)
+    for k in range(0, len(rows["x"]), 11):
+        _, c, F, _, _ = step.sample(rows["x"][k], rows["contact"][k], rows["command"][k], rows["windows"][k],
+                                    P.as_array(), CP.as_array())
+        for side in (0, 1):
+            on = rows["contact"][k][3 * side] > 0.5 or c[3 * side] > 0.5
+            assert F[2 * side] == (50.0 if side == 0 else 20.0) * on
+            assert F[2 * side + 1] == 0.0
+
+
+def test_the_compiled_network_is_the_float32_perceptron(walk):
+    """neural_mlp in C against the same ReLU perceptron in NumPy float32 (the CPU's copy, AVX2 or
+    generic, gives the same bits; against NumPy's own summation order, float32 rounding)."""
+    _, _, rows = walk
+    rng = np.random.default_rng(3)
+    net = _network(rng, sizes=(ns.N_IN, 40, 24, ns.N_OUT), y_mean=rng.standard_normal(ns.N_OUT),
+                   y_scale=rng.uniform(0.5, 2, ns.N_OUT))
+    step = ns.NeuralStep(net, SAMPLE_DT)
+    z = step.inputs(rows["x"][:200], rows["contact"][:200], rows["command"][:200], rows["windows"][:200],
+                    P.as_array(), CP.as_array())
+    h = ((z - net.z_mean) / net.z_scale).astype(np.float32)
+    for i, (W, b) in enumerate(net.weights):
+        h = h @ W.astype(np.float32) + b.astype(np.float32)
+        if i + 1 < len(net.weights):
+            h = np.maximum(h, 0)
+    expected = h.astype(float) * net.y_scale + net.y_mean
+    got = step.predict(z)
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+
+
+def test_inputs_are_robot_centric(walk):
+    """Shifting the robot and its ground by the same (dx, dy) changes no input."""
+    _, terrain, rows = walk
+    step = ns.NeuralStep(_network(np.random.default_rng(1)), SAMPLE_DT)
+    args = [rows[k][::50] for k in ("x", "contact", "command", "windows")]
+    z = step.inputs(*args, P.as_array(), CP.as_array())
+    x, contact, command, windows = (a.copy() for a in args)
+    x[:, 0] += 3.0
+    x[:, 1] += 0.5
+    contact[:, [1, 4]] += 3.0 * (contact[:, [0, 3]] > 0.5)
+    contact[:, [2, 5]] += 0.5 * (contact[:, [0, 3]] > 0.5)
+    windows[:, 0::2] += 3.0
+    windows[:, 1::2] += 0.5
+    z2 = step.inputs(x, contact, command, windows, P.as_array(), CP.as_array())
+    np.testing.assert_allclose(z2, z, rtol=1e-9, atol=1e-9)
+    assert z.shape == (len(args[0]), ns.N_IN) and len(ns.INPUT_NAMES) == ns.N_IN
+
+
+class _Model(ns.NeuralSimulator):
+    pass
+
+
+def test_a_network_runs_the_controller_in_the_compiled_loop_and_batches_give_the_bits_of_one(walk):
+    """Whatever it predicts, a model runs in simulate's loop: the Trajectory has every field, the
+    stop checks apply, a robot of a batch is the bits it is alone, and the settings name the dynamics."""
+    _, terrain, _ = walk
+    rng = np.random.default_rng(5)
+    y_mean = np.zeros(ns.N_OUT)
+    model = ns.NeuralSimulator(_network(rng, y_mean=y_mean, y_scale=np.full(ns.N_OUT, 1e-4)), SAMPLE_DT)
+    q0, qd0 = start_state(P, terrain)
+    one = bs.simulate(P, terrain, WalkingController(P, terrain), q0, qd0, 0.5, dynamics=model)
+    assert one.settings["dynamics"]["name"] == "neural"
+    assert len(one) > 0 and one.command.shape == (len(one), 20) and np.all(np.isfinite(one.q))
+    batch = bs.simulate_batch(P, [terrain] * 3, [WalkingController(P, terrain) for _ in range(3)], q0, qd0, 0.5,
+                              dynamics=model)
+    for traj in batch:
+        assert np.array_equal(traj.q, one.q) and np.array_equal(traj.F, one.F)
+        assert traj.outcome == one.outcome
+    # a Python controller is called back from the same loop
+    python = bs.simulate(P, terrain, lambda t, q, qd: WalkingController(P, terrain)(t, q, qd) if t < 0 else
+                         bs.JointCommand(q[3:], 500.0, 5.0), q0, qd0, 0.2, dynamics=model)
+    assert len(python) > 0
+
+
+def test_dynamics_refusals(walk):
+    _, terrain, _ = walk
+    q0, qd0 = start_state(P, terrain)
+    c = WalkingController(P, terrain)
+    model = ns.NeuralSimulator(_network(np.random.default_rng(2)), SAMPLE_DT)
+    with pytest.raises(ValueError, match="must be 'physics' or a learned model"):
+        bs.simulate(P, terrain, c, q0, qd0, 0.1, dynamics="neural")
+    with pytest.raises(ValueError, match="compiled only"):
+        bs.simulate(P, terrain, c, q0, qd0, 0.1, dynamics=model, backend="numpy")
+    with pytest.raises(ValueError, match="steps 0.005 s samples"):
+        bs.simulate(P, terrain, c, q0, qd0, 0.1, dynamics=model, sample_dt=0.01, step_dt=0.0005)
+    with pytest.raises(ValueError, match="maps 49 inputs"):
+        ns.Network(((np.zeros((3, 4)), np.zeros(4)),), np.zeros(3), np.ones(3), np.zeros(4), np.ones(4))
+
+
+def test_the_model_folder_round_trips_and_refuses_a_changed_file(tmp_path, walk):
+    _, terrain, _ = walk
+    model = ns.NeuralSimulator(_network(np.random.default_rng(4)), SAMPLE_DT, {"note": "test"})
+    model.save(tmp_path / "m")
+    back = bs.load_surrogate(tmp_path / "m")
+    assert isinstance(back, ns.NeuralSimulator) and back.meta == {"note": "test"}
+    for (W, b), (W2, b2) in zip(model.network.weights, back.network.weights, strict=True):
+        assert np.array_equal(W, W2) and np.array_equal(b, b2)
+    q0, qd0 = start_state(P, terrain)
+    a = bs.simulate(P, terrain, WalkingController(P, terrain), q0, qd0, 0.3, dynamics=model)
+    b = bs.simulate(P, terrain, WalkingController(P, terrain), q0, qd0, 0.3, dynamics=back)
+    assert np.array_equal(a.q, b.q)
+    raw = (tmp_path / "m" / "network.npz").read_bytes()
+    (tmp_path / "m" / "network.npz").write_bytes(raw[:-10] + bytes(10))
+    with pytest.raises(ValueError, match="does not match"):
+        ns.NeuralSimulator.load(tmp_path / "m")
+    manifest = json.loads((tmp_path / "m" / "neural_sim.json").read_text())
+    manifest["inputs"] = manifest["inputs"][:-1]
+    (tmp_path / "m" / "neural_sim.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="other inputs"):
+        ns.NeuralSimulator.load(tmp_path / "m")
+
+
+def test_physics_labels_are_the_physics_sample(walk):
+    """Relabelling a walk's own rows gives back its recorded next states and forces, bit for bit."""
+    _, _, rows = walk
+    part = {k: v[:300] for k, v in rows.items()}
+    labelled = neural_data.physics_labels(part, P, CP)
+    assert np.array_equal(labelled["x_next"], part["x_next"])
+    assert np.array_equal(labelled["F"], part["F"])
