@@ -206,3 +206,48 @@ def test_physics_labels_are_the_physics_sample(walk):
     labelled = neural_data.physics_labels(part, P, CP)
     assert np.array_equal(labelled["x_next"], part["x_next"])
     assert np.array_equal(labelled["F"], part["F"])
+
+
+def test_the_stepping_simulator_steps_a_learned_dynamics_as_simulate_does(walk):
+    """`Simulator(..., dynamics=model)` stepped with each sample's command gives the bits of the
+    closed-loop run that decided them."""
+    from bipedsym.sim.vector_field import COMMAND, COMMAND_FIELDS
+
+    _, terrain, _ = walk
+    model = ns.NeuralSimulator(_network(np.random.default_rng(6), y_scale=np.full(ns.N_OUT, 1e-4)), SAMPLE_DT)
+    q0, qd0 = start_state(P, terrain)
+    run = bs.simulate(P, terrain, WalkingController(P, terrain), q0, qd0, 0.3, dynamics=model)
+    sim = bs.Simulator(P, terrain, q0, qd0, dynamics=model)
+    for k in range(len(run)):
+        sim.step(bs.JointCommand(*(run.command[k, COMMAND[f]].tolist() for f in COMMAND_FIELDS)))
+        assert np.array_equal(sim.q, run.q[k]) and np.array_equal(sim.qd, run.qd[k])
+
+
+QUICK = dict(train_seeds=(1000, 1001), duration=2.0, startup_runs=6, startup_duration=0.2, noise_rows=400, width=16,
+             depth=2, epochs=2, batch=256, rounds=1, visit_robots=2, visit_duration=0.5, validation_seeds=(900,),
+             validation_duration=0.5, eval_seeds=(5000, 5001), eval_duration=1.5, touchdown_seeds=1)
+
+
+def test_make_neural_end_to_end_on_a_quick_config_writes_a_whole_set(tmp_path):
+    """The pipeline on a minute's config: the model folder and its judgement written together, the
+    judgement's numbers from closed-loop walks, the same settings giving the same network."""
+    pytest.importorskip("torch")
+    from bipedsym.pipeline import neural
+    from bipedsym.pipeline.neural_settings import NeuralSettings
+
+    settings = NeuralSettings(**QUICK)
+    result = neural.run(tmp_path / "neural_sim", settings, log=lambda _: None)
+    model = bs.load_surrogate(tmp_path / "neural_sim")
+    assert isinstance(model, ns.NeuralSimulator) and model.network.sizes == [ns.N_IN, 16, 16, ns.N_OUT]
+    saved = json.loads((tmp_path / "neural_sim.json").read_text())
+    assert NeuralSettings.from_mapping(saved["settings"]) == settings and saved["version"] == bs.__version__
+    ev = saved["evaluation"]
+    assert ev["seeds"] == [5000, 5001] and len(ev["per_seed"]) == 2
+    for row in ev["per_seed"]:
+        assert 0 < row["neural"]["walked_s"] <= 1.5 and row["physics"]["walked_s"] == pytest.approx(1.5)
+    assert (tmp_path / "neural_sim.md").read_text().startswith("# Neural simulator in closed loop")
+    assert result["cost"]["physics_s"] > 0 and result["training"]["kept_fit"] in (0, 1)
+    again, _ = __import__("bipedsym.learn.neural_training", fromlist=["x"]).train_neural_simulator(
+        settings, log=lambda _: None)
+    for (W, b), (W2, b2) in zip(model.network.weights, again.network.weights, strict=True):
+        assert np.array_equal(W, W2) and np.array_equal(b, b2)

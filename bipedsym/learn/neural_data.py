@@ -100,6 +100,19 @@ def physics_labels(rows: dict[str, np.ndarray], p: Params, cp: ContactParams, *,
     return out
 
 
+def perturbed_states(rows: dict[str, np.ndarray], n: int, scale: float, rng: np.random.Generator
+                     ) -> dict[str, np.ndarray]:
+    """n of the rows (drawn without repeats; all of them if fewer) with their state perturbed:
+    q' by normal deviates of `scale` times each rate's spread over the rows, q (but x0) by a
+    twentieth of that; the labels (x_next, F) are stale, for `physics_labels` to replace."""
+    idx = rng.choice(len(rows["x"]), min(n, len(rows["x"])), replace=False)
+    out = {k: v[idx].copy() for k, v in rows.items()}
+    spread = rows["x"].std(axis=0) * np.concatenate([np.full(N_STATE // 2, 0.05), np.ones(N_STATE // 2)])
+    spread[0] = 0.0  # x0: the model is robot-centric, and the windows belong to the tips where they are
+    out["x"] = out["x"] + scale * spread * rng.standard_normal(out["x"].shape)
+    return out
+
+
 def concatenated(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """Sets of rows joined into one."""
     return {k: np.concatenate([part[k] for part in parts]) for k in ROW_FIELDS}

@@ -2,15 +2,24 @@
 
 `train_neural_simulator(settings)`:
 
-1. physics walks on several training terrains (`NeuralSettings.train_seeds`, roughness drawn from
-   `amplitudes`), from perturbed standing starts, at drawn target speeds, most with the walking
-   controller's commands perturbed (`bipedsym.learn.neural_data.PerturbedController`); falls kept;
-2. a perceptron fitted one sample ahead (Adam, a one-cycle learning-rate schedule, mean squared
+1. physics walks on several training terrains (`NeuralSettings.train_seeds`, the data set's ground
+   with its roughness drawn from `amplitudes`), from perturbed standing starts, at drawn target
+   speeds, most with the walking controller's commands perturbed
+   (`bipedsym.learn.neural_data.PerturbedController`); falls kept;
+2. many short runs from perturbed standing starts (`startup_runs`): the drop onto the ground and the
+   first impacts, a sliver of a long walk, are what every closed-loop walk has to get through first;
+3. rows of the walks repeated from perturbed states, relabelled by the physics (`noise_rows`): the
+   states just off the walks' own, where a model's own errors take it;
+4. a perceptron fitted one sample ahead (Adam, a one-cycle learning-rate schedule, mean squared
    error of the normalised outputs);
-3. `rounds` of data aggregation: the model runs the controller in closed loop (the compiled loop,
+5. `rounds` of data aggregation: the model runs the controller in closed loop (the compiled loop,
    `simulate_batch(..., dynamics=model)`) from standing starts on the training terrains; every
    state it visits is relabelled by one physics sample (`bipedsym.learn.neural_data.physics_labels`)
    and added to the data, and the network is fitted again on all of it.
+
+Each round's model walks the validation seeds (neither training nor judgement seeds) in closed loop
+from the data set's standing start; the model that walks longest in all is kept (a later one on a
+tie): fits differ from round to round, and a model is judged by what it does in the loop.
 
 Every draw comes from `settings.seed`: the same settings give the same data and (on one machine,
 with torch's deterministic CPU kernels) the same network.
@@ -47,11 +56,11 @@ def _fit(Z: np.ndarray, Y: np.ndarray, s: NeuralSettings, generator: torch.Gener
     Yt = torch.tensor((Y - y_mean) / y_scale, dtype=torch.float32)
     sizes = [N_IN, *([s.width] * s.depth), N_OUT]
     layers: list[torch.nn.Module] = []
-    for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-        layers += [torch.nn.Linear(a, b), torch.nn.ReLU()]
-    with torch.random.fork_rng():
+    with torch.random.fork_rng():  # the layers' initial weights from `generator`, the global state untouched
         torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
-        model = torch.nn.Sequential(*layers[:-1])
+        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+            layers += [torch.nn.Linear(a, b), torch.nn.ReLU()]
+    model = torch.nn.Sequential(*layers[:-1])
     n = len(Zt)
     per_epoch = max(1, n // s.batch)
     opt = torch.optim.Adam(model.parameters(), lr=s.learning_rate)
@@ -67,7 +76,7 @@ def _fit(Z: np.ndarray, Y: np.ndarray, s: NeuralSettings, generator: torch.Gener
             loss.backward()
             opt.step()
             schedule.step()
-            total += float(loss)
+            total += float(loss.detach())
         if epoch == s.epochs - 1 or epoch % 5 == 0:
             log(f"  epoch {epoch + 1}/{s.epochs}: loss {total / per_epoch:.4g} ({time.perf_counter() - t0:.0f} s)")
     linear = [m for m in model if isinstance(m, torch.nn.Linear)]
@@ -140,12 +149,25 @@ def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params 
     t0 = time.perf_counter()
     rows = neural_data.concatenated(_walks(s, rng, _starts(s, rng, len(s.train_seeds), p, cp), p, cp, "physics",
                                            s.duration))
-    Zs, Ys = [features(rows)], [targets(rows)]
-    record: dict = {"physics_rows": len(rows["x"]), "rounds": []}
-    log(f"neural: {len(rows['x'])} physics rows from {len(s.train_seeds)} walks ({time.perf_counter() - t0:.0f} s)")
-    network = _fit(Zs[0], Ys[0], s, generator, log)
+    parts = [rows]
+    if s.startup_runs:
+        parts.append(neural_data.concatenated(_walks(s, rng, _starts(s, rng, s.startup_runs, p, cp), p, cp,
+                                                     "physics", s.startup_duration)))
+    if s.noise_rows:
+        parts.append(neural_data.physics_labels(neural_data.perturbed_states(rows, s.noise_rows, s.noise_scale, rng),
+                                                p, cp))
+    Zs, Ys = [features(part) for part in parts], [targets(part) for part in parts]
+    record: dict = {"physics_rows": [len(part["x"]) for part in parts], "rounds": []}
+    log(f"neural: {' + '.join(str(len(part['x'])) for part in parts)} physics rows (walks, start-ups, perturbed "
+        f"states; {time.perf_counter() - t0:.0f} s)")
+    network = _fit(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)
     meta = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict()}
     model = NeuralSimulator(network, SAMPLE_DT, meta)
+    score = _validation(model, s, p, cp)
+    best = (sum(score), 0, model)
+    record["validation"] = [score]
+    most = len(score) * round(s.validation_duration / SAMPLE_DT)
+    log(f"neural: fit 0 walks {sum(score)} validation samples of {most}")
     for r in range(s.rounds):
         t1 = time.perf_counter()
         visits = _walks(s, rng, _starts(s, rng, s.visit_robots, p, cp), p, cp, model, s.visit_duration)
@@ -157,9 +179,28 @@ def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params 
             f"{min(lengths)}-{max(lengths)} samples, median {int(np.median(lengths))})")
         network = _fit(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)
         model = NeuralSimulator(network, SAMPLE_DT, meta)
+        score = _validation(model, s, p, cp)
+        record["validation"].append(score)
+        log(f"neural: fit {r + 1} walks {sum(score)} validation samples of {most}")
+        if sum(score) >= best[0]:
+            best = (sum(score), r + 1, model)
         record["rounds"].append({"visited_rows": len(labelled["x"]), "run_lengths": lengths,
                                  "seconds": round(time.perf_counter() - t1, 1)})
+    model = best[2]
+    record["kept_fit"] = best[1]
     record["rows"] = int(sum(len(z) for z in Zs))
     record["seconds"] = round(time.perf_counter() - t0, 1)
-    model.meta["training"] = {k: v for k, v in record.items() if k != "rounds"}
+    model.meta["training"] = {k: v for k, v in record.items() if k not in ("rounds", "validation")}
     return model, record
+
+
+def _validation(model: NeuralSimulator, s: NeuralSettings, p: Params, cp: ContactParams) -> list[int]:
+    """Samples walked in closed loop on each validation seed, from the data set's standing start."""
+    if not s.validation_seeds:
+        return []
+    setups = [WalkSetup(DatasetSettings(seed=int(seed), amplitude=s.eval_amplitude,
+                                        duration=s.validation_duration), p, cp) for seed in s.validation_seeds]
+    runs = simulate_batch(p, [w.terrain for w in setups], [w.controller for w in setups],
+                          np.array([w.q0 for w in setups]), np.array([w.qd0 for w in setups]),
+                          s.validation_duration, contact=cp, dynamics=model)
+    return [len(tr.t) for tr in runs]

@@ -26,6 +26,14 @@ class NeuralSettings(Settings):
     gain_sd: float = quantity(0.1, "-", "log-normal spread of the kp and kd factors", ge=0, le=1)
     speed_min: float = quantity(0.75, "m/s", "slowest target speed drawn for a walk", ge=0, le=2)
     speed_max: float = quantity(1.0, "m/s", "fastest target speed drawn for a walk", ge=0, le=2)
+    startup_runs: int = integer(512, "extra short physics runs from perturbed standing starts (the drop onto the "
+                                "ground and the first steps, which every closed-loop walk must get through)",
+                                ge=0, le=100_000)
+    startup_duration: float = quantity(0.4, "s", "length of each start-up run", gt=0, le=10)
+    noise_rows: int = integer(100_000, "rows of the physics walks repeated with their state perturbed and "
+                              "relabelled by the physics (states just off the walks' own)", ge=0, le=10_000_000)
+    noise_scale: float = quantity(0.1, "-", "the perturbation of q' as a fraction of each rate's spread over the "
+                                  "walks (q: a twentieth of that)", ge=0, le=1)
     width: int = integer(128, "hidden units per layer", ge=1, le=4096)
     depth: int = integer(3, "hidden layers", ge=1, le=16)
     epochs: int = integer(20, "Adam epochs per fit", ge=1, le=10_000)
@@ -35,6 +43,10 @@ class NeuralSettings(Settings):
                           le=100)
     visit_robots: int = integer(32, "closed-loop runs of the model per round", ge=1, le=10_000)
     visit_duration: float = quantity(20.0, "s", "length of each closed-loop run", gt=0, le=600)
+    validation_seeds: tuple[int, ...] = seed_list(tuple(range(900, 908)), "terrain seeds on which each round's "
+                                                  "model walks in closed loop; the one that walks longest is kept",
+                                                  parse=parse_seeds, most=10_000)
+    validation_duration: float = quantity(20.0, "s", "length of the validation walks", gt=0, le=600)
     eval_seeds: tuple[int, ...] = seed_list(tuple(range(5000, 5050)), "unseen terrain seeds of the judgement "
                                             "(never used in training or tuning)", parse=parse_seeds, most=10_000,
                                             empty=False)

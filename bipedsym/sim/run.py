@@ -841,14 +841,15 @@ class Simulator:
     Arguments as `simulate`'s: `p` body parameters; `terrain` the ground; `q0`, `qd0` (7,) the
     initial state; `contact0` (6,) the initial contact state (default: penetrating tips anchored
     where they are); `sample_dt`, `step_dt` s; `integrator` "rk4" or "euler"; `contact` the ground
-    constants; `limits` when the run ends as fallen or diverged. Refused at once (ValueError) as
-    `simulate` refuses them: a start below the ground, steps the ground springs cannot take.
+    constants; `limits` when the run ends as fallen or diverged; `dynamics` "physics" or a learned
+    model (`simulate`'s): the stepping form of the neural simulator. Refused at once (ValueError)
+    as `simulate` refuses them: a start below the ground, steps the ground springs cannot take.
     Needs a C compiler on first use, as the compiled simulator does.
     """
 
     def __init__(self, p: Params, terrain: Terrain, q0, qd0, *, contact0=None, sample_dt: float = SAMPLE_DT,
                  step_dt: float = STEP_DT, integrator: str = "rk4", contact: ContactParams | None = None,
-                 limits: FallLimits | None = None):
+                 limits: FallLimits | None = None, dynamics="physics"):
         from bipedsym.sim.compiled import compiled_sample
 
         # everything checked before the compiled sample is built (which may take a compiler's seconds)
@@ -857,6 +858,7 @@ class Simulator:
         self._n_sub, _, _, self.sample_dt, self.step_dt = _check_settings(
             CAPACITY * sample_dt, sample_dt, step_dt, integrator, "compiled")
         self.integrator = integrator
+        self._learned = _check_dynamics(dynamics, "compiled", self.sample_dt)
         self.p, self.terrain = p, terrain
         self.contact_params = contact or ContactParams()
         self.limits = limits or FallLimits()
@@ -882,7 +884,9 @@ class Simulator:
         r = _Run(self.p, self.terrain, _no_controller, q0.copy(), qd0.copy(), contact0, self.contact_params,
                  self.limits, CAPACITY)
         _check_start(r, "")
-        sampler = self._cs.rows(r.X, r.C, r.cmd, r.win, self.p.as_array(), r.cp, r.F, r.M, r.info)  # no command record
+        dynamics = None if self._learned is None else self._learned.compiled_dynamics(self.sample_dt)
+        sampler = self._cs.rows(r.X, r.C, r.cmd, r.win, self.p.as_array(), r.cp, r.F, r.M, r.info,  # no command record
+                                dynamics=dynamics)
         hold = CompiledController(self._cs.hold_address, self._held.ctypes.data, lambda: None, self._held)
         stop = r.stop
         self._loop = sampler.loop(hold, self.terrain.points, r.iL, r.iR, self.sample_dt, stop.min_height,
