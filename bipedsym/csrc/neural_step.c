@@ -10,7 +10,6 @@
    state, the contact state by the ground law's rules at the sample's end, the forces, the moments,
    the info row). The network's sizes and weights are data (neural_t), so one library runs any
    trained network; its work arrays are per robot (neural_work_t), so robots may run on threads. */
-#include <string.h>
 
 #include "neural_step.h"
 
@@ -19,16 +18,42 @@ int neural_outputs(const double** arg, double** res, casadi_int* iw, double* w, 
 
 /* On x86-64 the network is compiled twice, for generic x86-64 and for AVX2 (eight floats a
    vector), and the loader picks the copy the CPU runs (GCC's target_clones). Every operation is
-   elementwise, one multiply and one add (no FMA contraction), so both copies give the same bits. */
+   elementwise, one multiply and one add (no FMA contraction), so both copies give the same bits.
+   (neural_layer is inlined into each copy.) */
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 #define NEURAL_CLONES __attribute__((target_clones("avx2", "default")))
 #else
 #define NEURAL_CLONES
 #endif
 
+/* out (n_out,) = b + sum_i in[i] W[i, :], the sum in the order of i for every output. Outputs go in
+   blocks of NEURAL_BLOCK held in registers over the whole sum (one pass over W, none over out per
+   input); the rest side by side in memory, with the same operations. */
+#define NEURAL_BLOCK 32
+static inline void neural_layer(casadi_int n_in, casadi_int n_out, const float* restrict W, const float* restrict b,
+                                const float* restrict in, float* restrict out) {
+  casadi_int j0 = 0;
+  for (; j0 + NEURAL_BLOCK <= n_out; j0 += NEURAL_BLOCK) {
+    float acc[NEURAL_BLOCK];
+    for (int k = 0; k < NEURAL_BLOCK; ++k) acc[k] = b[j0 + k];
+    for (casadi_int i = 0; i < n_in; ++i) {
+      const float a = in[i];
+      const float* restrict row = W + i * n_out + j0;
+      for (int k = 0; k < NEURAL_BLOCK; ++k) acc[k] += a * row[k];
+    }
+    for (int k = 0; k < NEURAL_BLOCK; ++k) out[j0 + k] = acc[k];
+  }
+  if (j0 == n_out) return;
+  for (casadi_int j = j0; j < n_out; ++j) out[j] = b[j];
+  for (casadi_int i = 0; i < n_in; ++i) {  /* along the outputs: the sums side by side, not one after another */
+    const float a = in[i];
+    const float* restrict row = W + i * n_out;
+    for (casadi_int j = j0; j < n_out; ++j) out[j] += a * row[j];
+  }
+}
+
 /* The network on z (n_in,), into y (n_out,): hidden layers relu(h W + b), then h W + b; W of each
-   layer stored (n_in_l, n_out_l) row-major, then b (n_out_l,), layer after layer in `weights`. The
-   inner loop runs along a layer's outputs, so it vectorises without reordering any sum. */
+   layer stored (n_in_l, n_out_l) row-major, then b (n_out_l,), layer after layer in `weights`. */
 NEURAL_CLONES void neural_mlp(const neural_t* net, float* h0, float* h1, const double* z, double* y) {
   const casadi_int L = net->n_layers;
   const casadi_int* sizes = net->sizes;
@@ -38,22 +63,20 @@ NEURAL_CLONES void neural_mlp(const neural_t* net, float* h0, float* h1, const d
   float* out = h1;
   for (casadi_int l = 0; l < L; ++l) {
     const casadi_int n_in = sizes[l], n_out = sizes[l + 1];
-    const float* W = w;
-    const float* b = w + n_in * n_out;
-    memcpy(out, b, sizeof(float) * (size_t)n_out);
-    for (casadi_int i = 0; i < n_in; ++i) {
-      const float a = in[i];
-      const float* row = W + i * n_out;
-      for (casadi_int j = 0; j < n_out; ++j) out[j] += a * row[j];
-    }
+    neural_layer(n_in, n_out, w, w + n_in * n_out, in, out);
     if (l + 1 < L)
       for (casadi_int j = 0; j < n_out; ++j) out[j] = out[j] > 0.0f ? out[j] : 0.0f;
-    w = b + n_out;
+    w += n_in * n_out + n_out;
     float* t = in;
     in = out;
     out = t;
   }
   for (casadi_int j = 0; j < sizes[L]; ++j) y[j] = (double)in[j] * net->y_scale[j] + net->y_mean[j];
+}
+
+/* The network on n rows of z (n, N_NEURAL_IN) into y (n, N_NEURAL_OUT). */
+void neural_mlp_rows(const neural_t* net, float* h0, float* h1, casadi_int n, const double* z, double* y) {
+  for (casadi_int i = 0; i < n; ++i) neural_mlp(net, h0, h1, z + N_NEURAL_IN * i, y + N_NEURAL_OUT * i);
 }
 
 /* The inputs of many rows at once (training data; the same code as a step's): row i of x (N_STATE),

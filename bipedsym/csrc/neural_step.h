@@ -11,6 +11,9 @@
    buffers h0, h1 (each the widest layer). */
 void neural_mlp(const neural_t* net, float* h0, float* h1, const double* z, double* y);
 
+/* The network on n rows of z (n, N_NEURAL_IN) into y (n, N_NEURAL_OUT). */
+void neural_mlp_rows(const neural_t* net, float* h0, float* h1, casadi_int n, const double* z, double* y);
+
 /* The learned step as a dynamics_fn (sample_loop.h); `self` is a neural_work_t. */
 int neural_sample(void* self, const double* x, const double* contact, const double* command,
                   const double* windows, const double* p, const double* cp, double* x_next,

@@ -176,7 +176,7 @@ def _headers() -> dict[str, str]:
     return {**compiled.headers(), "neural_state.h": state_header()}
 
 
-_SYMBOLS = ("neural_sample", "neural_mlp", "neural_inputs_rows", "neural_work_size", "neural_net_size")
+_SYMBOLS = ("neural_sample", "neural_mlp", "neural_mlp_rows", "neural_inputs_rows", "neural_work_size", "neural_net_size")
 
 
 @cache
@@ -293,11 +293,12 @@ class NeuralStep:
     def predict(self, z: np.ndarray) -> np.ndarray:
         """The network's outputs (n, N_OUT) for inputs z (n, N_IN), through the compiled network."""
         z = np.ascontiguousarray(z, dtype=float)
+        if z.ndim != 2 or z.shape[1] != N_IN:
+            raise ValueError(f"z must have shape (n, {N_IN}), got {z.shape}")
         y = np.empty((len(z), N_OUT))
         h0, h1 = (self._keep[n].ctypes.data_as(ctypes.c_void_p) for n in ("h0", "h1"))
-        for i in range(len(z)):
-            self._lib.neural_mlp(ctypes.byref(self._net), h0, h1, z[i].ctypes.data_as(ctypes.c_void_p),
-                                 y[i].ctypes.data_as(ctypes.c_void_p))
+        self._lib.neural_mlp_rows(ctypes.byref(self._net), h0, h1, ctypes.c_longlong(len(z)),
+                                  z.ctypes.data_as(ctypes.c_void_p), y.ctypes.data_as(ctypes.c_void_p))
         return y
 
     def sample(self, x, contact, command, windows, p, cp):
