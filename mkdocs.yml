@@ -32,6 +32,7 @@ nav:
   - Sweeps on a cluster: cluster.md
   - The networks: networks.md
   - State models: state-models.md
+  - The neural simulator: neural-simulator.md
   - Optimal control: ocp.md
   - Using the model in other tools: export.md
   - Settings and the command line: settings.md
@@ -68,6 +69,9 @@ nav:
           - bipedsym.learn.rollout_model: api/bipedsym.learn.rollout_model.md
           - bipedsym.learn.rollout_kernel: api/bipedsym.learn.rollout_kernel.md
           - bipedsym.learn.evaluation: api/bipedsym.learn.evaluation.md
+          - bipedsym.learn.neural_sim: api/bipedsym.learn.neural_sim.md
+          - bipedsym.learn.neural_data: api/bipedsym.learn.neural_data.md
+          - bipedsym.learn.neural_training: api/bipedsym.learn.neural_training.md
       - optimal control:
           - bipedsym.ocp.gait: api/bipedsym.ocp.gait.md
       - pipeline:
@@ -75,6 +79,8 @@ nav:
           - bipedsym.pipeline.train: api/bipedsym.pipeline.train.md
           - bipedsym.pipeline.model_figures: api/bipedsym.pipeline.model_figures.md
           - bipedsym.pipeline.export: api/bipedsym.pipeline.export.md
+          - bipedsym.pipeline.neural: api/bipedsym.pipeline.neural.md
+          - bipedsym.pipeline.neural_settings: api/bipedsym.pipeline.neural_settings.md
       - environments:
           - bipedsym.envs: api/bipedsym.envs.md
       - compiled code:

@@ -251,3 +251,19 @@ def test_make_neural_end_to_end_on_a_quick_config_writes_a_whole_set(tmp_path):
         settings, log=lambda _: None)
     for (W, b), (W2, b2) in zip(model.network.weights, again.network.weights, strict=True):
         assert np.array_equal(W, W2) and np.array_equal(b, b2)
+
+
+def test_bench_times_the_neural_walk_beside_the_physics(tmp_path):
+    """`make bench`'s neural rows: the same walk under both dynamics, best of repeats, and the table's
+    row; nothing without a model folder."""
+    from bipedsym.pipeline import bench
+
+    assert bench.bench_neural(P, 1, 2, folder=tmp_path / "none") is None
+    ns.NeuralSimulator(_network(np.random.default_rng(8), y_scale=np.full(ns.N_OUT, 1e-4)), SAMPLE_DT).save(
+        tmp_path / "neural_sim")
+    r = bench.bench_neural(P, 1, 2, folder=tmp_path / "neural_sim", duration=1.0)
+    assert r is not None and r["samples"]["physics"] == 200 and r["ratio_one"] > 0
+    assert set(r["us_per_sample"]) == {"physics", "neural", "physics_batch", "neural_batch"}
+    speeds = {k: {"substeps_per_s": 1.0} for k in ("rk4_batch1", "rk4_batch2", "euler_batch1", "euler_batch2")}
+    rows = bench.markdown({"compiled": speeds, "simulate_60s": {}, "neural": r})
+    assert "neural simulator (49-16-16-18)" in rows and "one robot" in rows

@@ -176,7 +176,8 @@ def _headers() -> dict[str, str]:
     return {**compiled.headers(), "neural_state.h": state_header()}
 
 
-_SYMBOLS = ("neural_sample", "neural_mlp", "neural_mlp_rows", "neural_inputs_rows", "neural_work_size", "neural_net_size")
+_SYMBOLS = ("neural_sample", "neural_mlp", "neural_mlp_rows", "neural_inputs_rows", "neural_work_size",
+            "neural_net_size")
 
 
 @cache

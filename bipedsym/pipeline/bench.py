@@ -185,6 +185,49 @@ def bench_walk_batch(p: Params, repeats: int, batch: int, duration: float = WALK
             "controller": "walking controller (the data set's) compiled to C"}
 
 
+def bench_neural(p: Params, repeats: int, batch: int, folder: Path = Path("results/neural_sim"),
+                 duration: float = 60.0) -> dict | None:
+    """The data set's walk (walking controller compiled in the loop) under the physics and under the
+    neural simulator of `folder`, side by side, interleaved: one robot `duration` s, and `batch`
+    robots of WALK_BATCH_S s on their own seeds (`simulate_batch`, every CPU's thread); wall times
+    (best of `repeats`) and their ratios. None without the folder (`make neural` writes it)."""
+    if not (folder / "neural_sim.json").is_file():
+        return None
+    from bipedsym.control.walking import WalkGains, WalkingController, start_state
+    from bipedsym.learn.neural_sim import NeuralSimulator
+    from bipedsym.pipeline import dataset
+    from bipedsym.sim.run import simulate_batch
+
+    model = NeuralSimulator.load(folder)
+    settings = dataset.DatasetSettings(duration=duration)
+    one = dataset.make_terrain(settings, WalkGains().speed)
+    short = dataset.DatasetSettings(duration=WALK_BATCH_S)
+    many = [dataset.make_terrain(short.replace(seed=s), WalkGains().speed) for s in range(batch)]
+    q0, q0s = start_state(p, one)[0], np.stack([start_state(p, t)[0] for t in many])
+    walls: dict[str, list[float]] = {k: [] for k in ("physics", "neural", "physics_batch", "neural_batch")}
+    walked: dict[str, int] = {}
+    for _ in range(repeats):
+        for name, dynamics in (("physics", "physics"), ("neural", model)):
+            simulate(p, one, WalkingController(p, one), q0, np.zeros(7), 0.1, dynamics=dynamics)  # warm
+            controller = WalkingController(p, one)
+            t0 = time.perf_counter()
+            traj = simulate(p, one, controller, q0, np.zeros(7), duration, dynamics=dynamics)
+            walls[name].append(time.perf_counter() - t0)
+            walked[name] = len(traj)
+            controllers = [WalkingController(p, t) for t in many]
+            t0 = time.perf_counter()
+            trajs = simulate_batch(p, many, controllers, q0s, np.zeros(7), WALK_BATCH_S, dynamics=dynamics)
+            walls[f"{name}_batch"].append(time.perf_counter() - t0)
+            walked[f"{name}_batch"] = sum(len(t) for t in trajs)
+    best = {k: min(v) for k, v in walls.items()}
+    return {"duration_s": duration, "batch": batch, "batch_duration_s": WALK_BATCH_S, "wall_s": best,
+            "samples": walked, "us_per_sample": {k: 1e6 * best[k] / walked[k] for k in best},
+            "ratio_one": best["physics"] / best["neural"],
+            "ratio_batch_per_sample": (best["physics_batch"] / walked["physics_batch"])
+            / (best["neural_batch"] / walked["neural_batch"]),
+            "network": model.network.sizes}
+
+
 @contextmanager
 def _build(mode: str):
     """Run the enclosed code (and the worker processes it starts) with $BIPEDSYM_BUILD = mode."""
@@ -482,6 +525,7 @@ def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.rep
         result["mujoco"] = None
     result["training"] = None if data is None else bench_training(data, repeats)
     result["surrogates"] = bench_surrogates(p, repeats, data)
+    result["neural"] = bench_neural(p, repeats, batch)
     c, m = result["compiled"], result["mujoco"]
     if m:
         result["ratios"] = {
@@ -525,6 +569,11 @@ def report(r: dict) -> str:
         lines.append(f"ratio torch / compiled kernels, training: {tr['ratio_torch_over_c']:.2f}x")
         lines.append(f"ratio portable / native build, training: {tr['ratio_portable_over_native']:.2f}x "
                      f"({tr['ratio_portable_over_native_per_epoch']:.2f}x per epoch)")
+    ne = r.get("neural")
+    if ne:
+        lines.append(f"neural simulator: 60 s walk {ne['wall_s']['neural']:.3f} s against the physics' "
+                     f"{ne['wall_s']['physics']:.3f} s ({ne['ratio_one']:.1f}x); batch of {ne['batch']}: "
+                     f"{ne['ratio_batch_per_sample']:.1f}x per sample")
     su = r.get("surrogates") or {}
     for name, v in su.get("models", {}).items():
         lines.append(f"{name} ({v['network']}): compiled rollout {v['compiled_rollout_us_per_step']:.3f} us/step, "
@@ -596,6 +645,16 @@ def markdown(r: dict) -> str:
                  f"| the same, per LM epoch and process | {c_['ms_per_epoch_per_process']:.2f} ms "
                  f"| {n_['ms_per_epoch_per_process']:.2f} ms | {t_['ms_per_epoch_per_process']:.2f} ms | |"]
     rows += surrogates_markdown(r.get("surrogates"))
+    ne = r.get("neural")
+    if ne:
+        us, w = ne["us_per_sample"], ne["wall_s"]
+        rows += ["", "| measured in one run (`make bench`), walking controller compiled in the loop | physics | "
+                 f"neural simulator ({'-'.join(map(str, ne['network']))}) | physics / neural |", "|---|---|---|---|",
+                 f"| the data set's {ne['duration_s']:g} s walk, one robot | {w['physics']:.3f} s | "
+                 f"{w['neural']:.3f} s | **{ne['ratio_one']:.1f}×** |",
+                 f"| {ne['batch']} walks of {ne['batch_duration_s']:g} s side by side, per sample | "
+                 f"{us['physics_batch']:.2f} µs | {us['neural_batch']:.2f} µs | "
+                 f"**{ne['ratio_batch_per_sample']:.1f}×** |"]
     return "\n".join(rows) + "\n"
 
 
