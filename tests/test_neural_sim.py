@@ -267,3 +267,40 @@ def test_bench_times_the_neural_walk_beside_the_physics(tmp_path):
     speeds = {k: {"substeps_per_s": 1.0} for k in ("rk4_batch1", "rk4_batch2", "euler_batch1", "euler_batch2")}
     rows = bench.markdown({"compiled": speeds, "simulate_60s": {}, "neural": r})
     assert "neural simulator (49-16-16-18)" in rows and "one robot" in rows
+
+
+def test_a_state_outside_the_models_domain_ends_the_run_naming_the_input(walk):
+    """The model refuses to extrapolate: a command beyond the range its training inputs span ends the
+    run as diverged before that sample, the message naming the input, its value and the domain; in
+    `simulate` and in the stepping `Simulator`; one step through `NeuralStep.sample` raises."""
+    _, terrain, rows = walk
+    net = _network(np.random.default_rng(9), y_scale=np.full(ns.N_OUT, 1e-4))
+    z = ns.NeuralStep(net, SAMPLE_DT).inputs(rows["x"], rows["contact"], rows["command"], rows["windows"],
+                                             P.as_array(), CP.as_array())
+    lo, hi = ns.Network.domain(z)
+    kp = ns.INPUT_NAMES.index("kp_beta_L")
+    keep = np.arange(ns.N_IN) == kp  # only the hip's kp bounded: this network's own states drift anywhere
+    lo, hi = np.where(keep, lo, -np.inf), np.where(keep, hi, np.inf)
+    assert lo[kp] < 800.0 < 1200 < hi[kp] < 1e4
+    model = ns.NeuralSimulator(ns.Network(net.weights, net.z_mean, net.z_scale, net.y_mean, net.y_scale, lo, hi),
+                               SAMPLE_DT)
+    q0, qd0 = start_state(P, terrain)
+    walking = WalkingController(P, terrain)
+
+    def stiff(t, q, qd):  # the walking controller's commands, then a hip stiffness it never uses
+        c = walking(t, q, qd)
+        return c if t < 0.1 else bs.JointCommand(c.target, [1e4, *c.kp[1:]], c.kd, c.feedforward, c.limit)
+
+    run = bs.simulate(P, terrain, stiff, q0, qd0, 0.5, dynamics=model)
+    assert run.outcome == "diverged" and len(run) == 20, run.outcome.message
+    assert "input kp_beta_L == 1e+04 lies outside its domain" in run.outcome.message
+    assert "at t = 0.100 s" in run.outcome.message
+    sim = bs.Simulator(P, terrain, q0, qd0, dynamics=model)
+    command = WalkingController(P, terrain)(0.0, q0, qd0)
+    assert sim.step(command, 5) == 5
+    assert sim.step(bs.JointCommand(command.target, 1e4, command.kd, command.feedforward, command.limit)) == 0
+    assert sim.done and "kp_beta_L" in sim.outcome.message
+    with pytest.raises(ValueError, match="kp_beta_L"):
+        stiff_row = np.r_[rows["command"][0][:4], [1e4] * 4, rows["command"][0][8:]]
+        ns.NeuralStep(model.network, SAMPLE_DT).sample(rows["x"][0], rows["contact"][0], stiff_row,
+                                                        rows["windows"][0], P.as_array(), CP.as_array())

@@ -66,15 +66,17 @@ int physics_sample(void* self, const double* x, const double* contact, const dou
    The sample index lives here, not in an argument: each argument ctypes converts costs about as
    much as the rest of a sample's Python bookkeeping.
    Returns 0; 2 if the new state has a non-finite entry (the sample is still counted); 1 if the
-   dynamics failed, 3 if k is outside [0, n) (neither counted). */
+   dynamics failed, 3 if k is outside [0, n), 4 if the dynamics refused the sample's start as outside
+   its domain (none of these counted). */
 int sample_next(sample_rows_t* r) {
   const casadi_int k = r->k;
   if (k < 0 || k >= r->n) return 3;
   double* x_next = r->x + N_STATE * (k + 1);
-  if (r->dynamics(r->dynamics_state, r->x + N_STATE * k, r->contact + N_CONTACT * k, r->command, r->windows, r->p,
-                  r->cp, x_next, r->contact + N_CONTACT * (k + 1), r->F + N_FORCES * k, r->M + N_JOINTS * k,
-                  r->info + N_INFO * k))
-    return 1;
+  const int e = r->dynamics(r->dynamics_state, r->x + N_STATE * k, r->contact + N_CONTACT * k, r->command, r->windows,
+                            r->p, r->cp, x_next, r->contact + N_CONTACT * (k + 1), r->F + N_FORCES * k,
+                            r->M + N_JOINTS * k, r->info + N_INFO * k);
+  if (e == 2) return 4;
+  if (e) return 1;
   if (r->commands) memcpy(r->commands + N_COMMAND * k, r->command, sizeof(double) * N_COMMAND);
   r->k = k + 1;
   for (int i = 0; i < N_STATE; ++i)
@@ -108,7 +110,8 @@ static int stops(const sample_loop_t* L, const double* x, const double* info) {
 
 /* Returns 0 at k_end; 1 if the generated code failed or the rows ran out; 2 if the run stops after
    sample rows->k - 1 (rows->k rows taken: _Stopper.check says how); 4 if the controller gave no
-   command for sample rows->k (not taken). */
+   command for sample rows->k (not taken); 5 if the dynamics refused sample rows->k's start as
+   outside its domain (not taken). */
 int sample_loop(sample_loop_t* L) {
   sample_rows_t* r = L->rows;
   while (r->k < L->k_end) {
@@ -116,6 +119,7 @@ int sample_loop(sample_loop_t* L) {
     const double* x = r->x + N_STATE * k;
     if (L->control(L->control_state, (double)k * L->sample_dt, x, x + N_Q, L->command)) return 4;
     const int err = sample_next(r);
+    if (err == 4) return 5;
     if (err == 1 || err == 3) return 1;
     if (err == 2 || stops(L, x + N_STATE, r->info + N_INFO * k)) return 2;
     const double* info = r->info + N_INFO * k;

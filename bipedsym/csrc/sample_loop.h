@@ -18,8 +18,10 @@ typedef int (*control_fn)(void* state, double t, const double* q, const double* 
    (N_CONTACT,), the command (N_COMMAND,), the terrain windows (N_WINDOWS,), the robot's parameters
    p (N_PARAMS,) and the ground's cp (N_CP,) to the next state and contact state, the interval's mean
    tip forces F (N_FORCES,) and joint moments M (N_JOINTS,), and the info row (N_INFO,: the deepest
-   penetration and sliding per tip, the tips' x at the end). Returns 0, or nonzero if it failed.
-   `physics_sample` (the generated sample function) is one; a learned step implements the same. */
+   penetration and sliding per tip, the tips' x at the end). Returns 0; 1 if it failed; 2 if the
+   state, contact or command lies outside what it can step (a learned step's domain: the sample is
+   not taken, and the run ends there). `physics_sample` (the generated sample function) is one; a
+   learned step (neural_step.c) implements the same. */
 typedef int (*dynamics_fn)(void* self, const double* x, const double* contact, const double* command,
                            const double* windows, const double* p, const double* cp, double* x_next,
                            double* contact_next, double* F, double* M, double* info);

@@ -26,7 +26,7 @@ from __future__ import annotations
 import ctypes
 import io
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -79,6 +79,8 @@ INPUT_NAMES: tuple[str, ...] = (
 OUTPUT_NAMES: tuple[str, ...] = (*(f"dq_{c}" for c in _COORDINATES), *(f"dqd_{c}" for c in _COORDINATES),
                                  "F_Lx", "F_Ly", "F_Rx", "F_Ry")
 N_IN, N_OUT = len(INPUT_NAMES), len(OUTPUT_NAMES)
+#: How far beyond the training inputs' range the domain reaches, as a fraction of the range (`Network.domain`).
+DOMAIN_MARGIN = 0.5
 Y_DQ, Y_DQD, Y_F = slice(0, N_Q), slice(N_Q, N_STATE), slice(N_STATE, N_STATE + N_FORCES)
 
 
@@ -158,9 +160,10 @@ def outputs_function(sample_dt: float) -> ca.Function:
 # The step's structs, field by field (name, C type): neural_state.h and the ctypes types are made from these.
 NET_FIELDS = (("n_layers", "casadi_int"), ("sizes", "const casadi_int*"), ("weights", "const float*"),
               ("z_mean", "const double*"), ("z_scale", "const double*"), ("y_mean", "const double*"),
-              ("y_scale", "const double*"))
+              ("y_scale", "const double*"), ("z_low", "const double*"), ("z_high", "const double*"))
 WORK_FIELDS = (("net", "const neural_t*"), ("h0", "float*"), ("h1", "float*"), ("z", "double*"), ("y", "double*"),
-               ("arg", "const double**"), ("res", "double**"), ("iw", "casadi_int*"), ("w", "double*"))
+               ("arg", "const double**"), ("res", "double**"), ("iw", "casadi_int*"), ("w", "double*"),
+               ("refused", "casadi_int"))
 _STRUCTS = (("neural_t", NET_FIELDS), ("neural_work_t", WORK_FIELDS))
 _Net = compiled.ctypes_struct("NeuralNet", NET_FIELDS)
 _Work = compiled.ctypes_struct("NeuralWork", WORK_FIELDS)
@@ -211,13 +214,16 @@ def _library(sample_dt: float) -> tuple[ctypes.CDLL, tuple[int, int, int, int]]:
 class Network:
     """A trained perceptron's numbers: `weights` a list of (W (n_in, n_out), b (n_out,)) per layer,
     ReLU between layers, a linear output; the inputs normalised as (z - z_mean) / z_scale, the
-    outputs y = out * y_scale + y_mean."""
+    outputs y = out * y_scale + y_mean; its domain: every input within [z_low, z_high] (default
+    everything; `domain` makes one from training inputs)."""
 
     weights: tuple[tuple[np.ndarray, np.ndarray], ...]
     z_mean: np.ndarray
     z_scale: np.ndarray
     y_mean: np.ndarray
     y_scale: np.ndarray
+    z_low: np.ndarray = field(default_factory=lambda: np.full(N_IN, -np.inf))
+    z_high: np.ndarray = field(default_factory=lambda: np.full(N_IN, np.inf))
 
     def __post_init__(self):
         sizes = [self.weights[0][0].shape[0]] + [W.shape[1] for W, _ in self.weights]
@@ -233,6 +239,21 @@ class Network:
                 raise ValueError(f"{name} must be {n} finite numbers, got shape {a.shape}")
         if np.any(self.z_scale <= 0) or np.any(self.y_scale <= 0):
             raise ValueError("z_scale and y_scale must be positive")
+        for name in ("z_low", "z_high"):
+            a = getattr(self, name)
+            if a.shape != (N_IN,) or np.any(np.isnan(a)):
+                raise ValueError(f"{name} must be {N_IN} numbers (infinite allowed), got shape {a.shape}")
+        if np.any(self.z_low > self.z_high):
+            raise ValueError("the domain's z_low exceeds z_high")
+
+    @staticmethod
+    def domain(Z: np.ndarray, margin: float = DOMAIN_MARGIN) -> tuple[np.ndarray, np.ndarray]:
+        """(z_low, z_high) (N_IN,): the range of each input over the rows Z (n, N_IN), widened on each
+        side by `margin` times the range plus a tenth of the margin times the input's magnitude (so
+        that an input constant in the data, such as kd, keeps a little room)."""
+        lo, hi = Z.min(axis=0), Z.max(axis=0)
+        pad = margin * (hi - lo) + 0.1 * margin * np.maximum(np.abs(lo), np.abs(hi)) + 1e-9
+        return lo - pad, hi + pad
 
     @property
     def sizes(self) -> list[int]:
@@ -255,21 +276,33 @@ class NeuralStep:
             "z_scale": np.ascontiguousarray(network.z_scale, dtype=float),
             "y_mean": np.ascontiguousarray(network.y_mean, dtype=float),
             "y_scale": np.ascontiguousarray(network.y_scale, dtype=float),
+            "z_low": np.ascontiguousarray(network.z_low, dtype=float),
+            "z_high": np.ascontiguousarray(network.z_high, dtype=float),
             "h0": np.zeros(max(sizes), dtype=np.float32), "h1": np.zeros(max(sizes), dtype=np.float32),
             "z": np.zeros(N_IN), "y": np.zeros(N_OUT),
         }
         k = self._keep
         self._net = _Net(len(sizes) - 1, *(k[n].ctypes.data for n in ("sizes", "weights", "z_mean", "z_scale",
-                                                                       "y_mean", "y_scale")))
+                                                                       "y_mean", "y_scale", "z_low", "z_high")))
         self._arg = (ctypes.c_void_p * max(n_arg, 7))()
         self._res = (ctypes.c_void_p * max(n_res, 5))()
         self._iw = (ctypes.c_longlong * max(n_iw, 1))()
         self._w = (ctypes.c_double * max(n_w, 1))()
         self._work = _Work(ctypes.addressof(self._net), *(k[n].ctypes.data for n in ("h0", "h1", "z", "y")),
-                           *(ctypes.addressof(b) for b in (self._arg, self._res, self._iw, self._w)))
+                           *(ctypes.addressof(b) for b in (self._arg, self._res, self._iw, self._w)), -1)
         #: the dynamics_fn `neural_sample` and its state, for the compiled loop (`sample_rows_t.dynamics`)
         self.address: int = ctypes.cast(self._lib.neural_sample, ctypes.c_void_p).value  # type: ignore[assignment]
         self.state: int = ctypes.addressof(self._work)
+
+    def refusal(self) -> str:
+        """Why the last sample was refused (the input outside the domain), or "" if none was."""
+        i = self._work.refused
+        if i < 0:
+            return ""
+        z, lo, hi = self._keep["z"][i], self.network.z_low[i], self.network.z_high[i]
+        return (f"the neural simulator's input {INPUT_NAMES[i]} == {z:.4g} lies outside its domain [{lo:.4g}, "
+                f"{hi:.4g}] (the range of its training inputs, widened): the state or the command is one it has not "
+                f"learned")
 
     def inputs(self, x, contact, command, windows, p, cp) -> np.ndarray:
         """The network's inputs (n, N_IN) of n rows of x (n, 14), contact (n, 6), command (n, 20),
@@ -307,7 +340,10 @@ class NeuralStep:
         args = [np.ascontiguousarray(a, dtype=float) for a in (x, contact, command, windows, p, cp)]
         outs = [np.empty(n) for n in (N_STATE, N_CONTACT, N_FORCES, N_JOINTS, 6)]
         fn = ctypes.cast(self.address, ctypes.CFUNCTYPE(ctypes.c_int, *([ctypes.c_void_p] * 12)))
-        if fn(self.state, *(a.ctypes.data for a in args), *(o.ctypes.data for o in outs)):
+        code = fn(self.state, *(a.ctypes.data for a in args), *(o.ctypes.data for o in outs))
+        if code == 2:
+            raise ValueError(self.refusal())
+        if code:
             raise RuntimeError("the neural step's generated code reported an error")
         return tuple(outs)
 
@@ -326,7 +362,7 @@ class NeuralSimulator:
         from bipedsym.sim.compiled import CompiledDynamics
 
         step = NeuralStep(self.network, sample_dt)
-        return CompiledDynamics(step.address, step.state, keep=step)
+        return CompiledDynamics(step.address, step.state, keep=step, refusal=step.refusal)
 
     def describe(self) -> dict:
         """What a trajectory's settings record of the dynamics that made it."""
@@ -340,7 +376,7 @@ class NeuralSimulator:
         arrays: dict[str, np.ndarray] = {}
         for i, (W, b) in enumerate(self.network.weights):
             arrays[f"W{i}"], arrays[f"b{i}"] = W, b
-        for name in ("z_mean", "z_scale", "y_mean", "y_scale"):
+        for name in ("z_mean", "z_scale", "y_mean", "y_scale", "z_low", "z_high"):
             arrays[name] = getattr(self.network, name)
         manifest = {"format": FORMAT, "sizes": self.network.sizes, "activation": "relu", "precision": "float32",
                     "inputs": list(INPUT_NAMES), "outputs": list(OUTPUT_NAMES), "sample_dt": self.sample_dt,
@@ -370,7 +406,8 @@ class NeuralSimulator:
             with np.load(io.BytesIO(raw), allow_pickle=False) as f:
                 arrays = {k: np.asarray(f[k], dtype=float) for k in f.files}
             weights = tuple((arrays[f"W{i}"], arrays[f"b{i}"]) for i in range(len(sizes) - 1))
-            network = Network(weights, *(arrays[k] for k in ("z_mean", "z_scale", "y_mean", "y_scale")))
+            network = Network(weights, *(arrays[k] for k in ("z_mean", "z_scale", "y_mean", "y_scale", "z_low",
+                                                              "z_high")))
         except (KeyError, ValueError, OSError) as exc:
             raise ValueError(f"{Path(folder) / 'network.npz'} does not hold the network {where} describes ({exc}); "
                              f"{remedy}") from None

@@ -82,7 +82,7 @@ def _fit(Z: np.ndarray, Y: np.ndarray, s: NeuralSettings, generator: torch.Gener
     linear = [m for m in model if isinstance(m, torch.nn.Linear)]
     weights = tuple((m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy())
                     for m in linear)
-    return Network(weights, z_mean, z_scale, y_mean, y_scale)
+    return Network(weights, z_mean, z_scale, y_mean, y_scale, *Network.domain(Z))
 
 
 def targets(rows: dict[str, np.ndarray], sample_dt: float = SAMPLE_DT) -> np.ndarray:

@@ -132,7 +132,7 @@ def touchdown_errors(model: NeuralSimulator, seed: int, *, amplitude: float = 0.
                      p: Params | None = None, cp: ContactParams | None = None, gains: WalkGains | None = None,
                      dynamics_name: str = "neural") -> dict[str, Any]:
     """Touch-down to touch-down in closed loop (module docstring) on one seed: per coordinate the
-    median and 90th percentile of |error| / range over the walk, in %, over every step of the
+    median, 90th percentile and RMS of |error| / range over the walk, in %, over every step of the
     physics walk but the last; and how many segments fell."""
     p, cp, gains = p or Params(), cp or ContactParams(), gains or WalkGains()
     (setup,) = _setups([seed], amplitude, duration, p, cp, gains)
@@ -157,7 +157,8 @@ def touchdown_errors(model: NeuralSimulator, seed: int, *, amplitude: float = 0.
         j = seg.switches[0][0]  # the model's next touch-down, samples after the segment's start
         errors.append(np.abs(out.q[j - 1] - X[k_next, :7]) / spans * 100.0)
     e = np.array(errors)
-    per = {n: {"median_pct": float(np.median(e[:, i])), "p90_pct": float(np.percentile(e[:, i], 90))}
+    per = {n: {"median_pct": float(np.median(e[:, i])), "p90_pct": float(np.percentile(e[:, i], 90)),
+               "rms_pct": float(np.sqrt(np.mean(e[:, i] ** 2)))}
            for i, n in enumerate(COORDINATES) if n != "x0"} if len(e) else {}
     return {"seed": seed, "segments": len(recorder.switches) - 1, "fell": fell, "coordinates": per}
 
@@ -196,10 +197,11 @@ def markdown(result: dict[str, Any]) -> str:
     td = result.get("touchdown")
     if td:
         lines += ["", "Touch-down to touch-down in closed loop (error at the next touch-down, % of the walk's range):",
-                  "", "| coordinate | " + " | ".join(f"seed {t['seed']}: median / p90" for t in td) + " |",
+                  "", "| coordinate | " + " | ".join(f"seed {t['seed']}: median / p90 / RMS" for t in td) + " |",
                   "|---|" + "---|" * len(td)]
         for n in td[0]["coordinates"]:
-            cells = [f"{t['coordinates'][n]['median_pct']:.2f} / {t['coordinates'][n]['p90_pct']:.2f}" for t in td]
+            cells = [" / ".join(f"{t['coordinates'][n][k]:.2f}" for k in ("median_pct", "p90_pct", "rms_pct"))
+                     for t in td]
             lines.append(f"| {n} | " + " | ".join(cells) + " |")
     cost = result.get("cost")
     if cost:

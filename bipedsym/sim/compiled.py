@@ -401,11 +401,14 @@ class CompiledDynamics:
     function: int
     state: int
     keep: object = None
+    #: why the dynamics refused a sample (its return 2: the state outside its domain), for the outcome
+    refusal: Callable[[], str] = lambda: "the learned dynamics refused the state"
 
 
 #: What `SampleLoop.run` returns: the end was reached; the generated code failed (or the rows ran out);
-#: the run stops after the last sample taken (`_Stopper.check` says how); the controller gave no command.
-LOOP_DONE, LOOP_FAILED, LOOP_STOPPED, LOOP_NO_COMMAND = 0, 1, 2, 4
+#: the run stops after the last sample taken (`_Stopper.check` says how); the controller gave no command;
+#: the dynamics refused the next sample's start as outside its domain (`CompiledDynamics.refusal` says why).
+LOOP_DONE, LOOP_FAILED, LOOP_STOPPED, LOOP_NO_COMMAND, LOOP_OUT_OF_DOMAIN = 0, 1, 2, 4, 5
 
 
 class SampleLoop:

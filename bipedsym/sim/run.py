@@ -602,7 +602,7 @@ def _run_one_looped(r: _Run, sampler, compiled, sample_dt, bar):
 def _loop_ended(r: _Run, loop, code: int, sample_dt: float, t0: float = 0.0) -> None:
     """Record how robot r's compiled loop ended (a LOOP_ code of `SampleLoop.run`, after which it
     takes no more samples): done, stopped (`_Stopper.check` names the outcome), or an error raised."""
-    from bipedsym.sim.compiled import LOOP_DONE, LOOP_NO_COMMAND, LOOP_STOPPED
+    from bipedsym.sim.compiled import LOOP_DONE, LOOP_NO_COMMAND, LOOP_OUT_OF_DOMAIN, LOOP_STOPPED
 
     stop, k = r.stop, loop.sampler.k
     if code == LOOP_DONE:
@@ -616,6 +616,8 @@ def _loop_ended(r: _Run, loop, code: int, sample_dt: float, t0: float = 0.0) -> 
         if bad is None:
             raise RuntimeError(f"the compiled loop stopped after sample {k}, where _Stopper.check finds nothing wrong")
         r.finish(k, bad)
+    elif code == LOOP_OUT_OF_DOMAIN:
+        r.finish(k, Outcome("diverged", f"{r.dynamics.refusal()} at t = {t0 + k * sample_dt:.3f} s"))
     elif code == LOOP_NO_COMMAND:
         cmd = r.cmd
         JointCommand(*(cmd[COMMAND[name]].tolist() for name in COMMAND_FIELDS))  # raises, naming the bad field
@@ -885,6 +887,7 @@ class Simulator:
                  self.limits, CAPACITY)
         _check_start(r, "")
         dynamics = None if self._learned is None else self._learned.compiled_dynamics(self.sample_dt)
+        r.dynamics = dynamics
         sampler = self._cs.rows(r.X, r.C, r.cmd, r.win, self.p.as_array(), r.cp, r.F, r.M, r.info,  # no command record
                                 dynamics=dynamics)
         hold = CompiledController(self._cs.hold_address, self._held.ctypes.data, lambda: None, self._held)
