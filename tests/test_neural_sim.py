@@ -246,6 +246,7 @@ def test_make_neural_end_to_end_on_a_quick_config_writes_a_whole_set(tmp_path):
     for row in ev["per_seed"]:
         assert 0 < row["neural"]["walked_s"] <= 1.5 and row["physics"]["walked_s"] == pytest.approx(1.5)
     assert (tmp_path / "neural_sim.md").read_text().startswith("# Neural simulator in closed loop")
+    assert (tmp_path / "figures" / "neural_walk.png").read_bytes()[:4] == b"\x89PNG"
     assert result["cost"]["physics_s"] > 0 and result["training"]["kept_fit"] in (0, 1)
     again, _ = __import__("bipedsym.learn.neural_training", fromlist=["x"]).train_neural_simulator(
         settings, log=lambda _: None)

@@ -163,16 +163,71 @@ def touchdown_errors(model: NeuralSimulator, seed: int, *, amplitude: float = 0.
     return {"seed": seed, "segments": len(recorder.switches) - 1, "fell": fell, "coordinates": per}
 
 
-def write(folder: str | Path, model: NeuralSimulator, result: dict[str, Any]) -> list[Path]:
-    """The model folder `folder` and the judgement beside it (``<folder>.md``, ``<folder>.json``),
-    moved in as one set (`bipedsym._io.result_set`): either all three are the new run's or none."""
+def walk_figure(model: NeuralSimulator, seed: int, path: str | Path, *, amplitude: float = 0.02,
+                duration: float = 60.0, p: Params | None = None, cp: ContactParams | None = None) -> Path:
+    """The physics' and the model's walks on one terrain seed, side by side (the walking controller
+    reading each one's own state, from the same standing start): y0 above the ground, the torso, the
+    left hip and knee over the first 10 s and the last 5 s, the distance walked and the model's lead
+    over the physics (PNG)."""
+    from bipedsym.pipeline.figures import plt, save
+
+    p, cp = p or Params(), cp or ContactParams()
+    runs = {}
+    for name, dynamics in (("physics", "physics"), ("neural simulator", model)):
+        (setup,) = _setups([seed], amplitude, duration, p, cp, WalkGains())
+        runs[name] = (simulate(p, setup.terrain, setup.controller, setup.q0, setup.qd0, duration, contact=cp,
+                               dynamics=dynamics), setup.terrain)
+    rows = (("y0 above ground [m]", None), ("alpha [rad]", "alpha"), ("beta_L [rad]", "beta_L"),
+            ("gamma_L [rad]", "gamma_L"))
+    fig, axes = plt.subplots(len(rows) + 1, 2, figsize=(11, 9), layout="constrained",
+                             gridspec_kw={"width_ratios": [2, 1]})
+    end = min(tr.t[-1] for tr, _ in runs.values())
+    for name, (tr, terrain) in runs.items():
+        style = {"lw": 0.7, "color": "tab:blue" if name == "physics" else "tab:orange", "label": name}
+        for r, (label, coord) in enumerate(rows):
+            y = tr.q[:, 1] - terrain.height(tr.q[:, 0]) if coord is None else tr.q[:, COORDINATES.index(coord)]
+            for c, (a, b) in enumerate(((0.0, 10.0), (max(0.0, end - 5.0), end))):
+                keep = (tr.t >= a) & (tr.t <= b)
+                axes[r, c].plot(tr.t[keep], y[keep], **style)
+                axes[r, c].set_ylabel(label if c == 0 else "")
+                axes[r, c].grid(alpha=0.3)
+        axes[-1, 0].plot(tr.t, tr.q[:, 0], **style)
+    (a, _), (b, _) = runs.values()
+    n = min(len(a), len(b))
+    axes[-1, 1].plot(a.t[:n], b.q[:n, 0] - a.q[:n, 0], lw=0.7, color="tab:orange")
+    for c in (0, 1):
+        axes[-1, c].grid(alpha=0.3)
+    axes[-1, 0].set_ylabel("x0 [m]")
+    axes[-1, 1].set_ylabel("x0, neural - physics [m]")
+    for c in (0, 1):
+        axes[-1, c].set_xlabel("t [s]")
+    axes[0, 0].legend(fontsize=8, loc="upper right")
+    fig.suptitle(f"The walking controller on terrain seed {seed} ({100 * amplitude:g} cm, unseen), each simulator "
+                 "driven by its own state:\nphysics against the neural simulator (first 10 s; last 5 s; distance; "
+                 "its difference)",
+                 fontsize=10)
+    return save(fig, path)
+
+
+def write(folder: str | Path, model: NeuralSimulator, result: dict[str, Any], *,
+          figure_seed: int | None = None) -> list[Path]:
+    """The model folder `folder` and the judgement beside it (``<folder>.md``, ``<folder>.json`` and,
+    with `figure_seed`, ``figures/neural_walk.png``: `walk_figure`), moved in as one set
+    (`bipedsym._io.result_set`): either all are the new run's or none."""
     folder = Path(folder)
     result = {"version": __version__, **result}
     names = [folder.name, f"{folder.name}.md", f"{folder.name}.json"]
+    if figure_seed is not None:
+        names.insert(0, "figures/neural_walk.png")
     with _io.result_set(folder.parent, names, tag="neural") as stage:
+        if figure_seed is not None:
+            (stage / "figures").mkdir()
+            ev = result["evaluation"]
+            walk_figure(model, figure_seed, stage / "figures" / "neural_walk.png", amplitude=ev["amplitude_m"],
+                        duration=ev["duration_s"], p=Params(**result["params"]), cp=ContactParams(**result["contact"]))
         model.save(stage / folder.name)
-        _io.write_files({stage / names[1]: markdown(result).encode(),
-                         stage / names[2]: _io.json_bytes(_io.json_safe(result))})
+        _io.write_files({stage / f"{folder.name}.md": markdown(result).encode(),
+                         stage / f"{folder.name}.json": _io.json_bytes(_io.json_safe(result))})
     return [folder.parent / n for n in names]
 
 
@@ -263,5 +318,5 @@ def run(out: str | Path, settings=None, *, p: Params | None = None, cp: ContactP
     cost = walk_cost(model, seed=int(s.eval_seeds[0]), duration=s.eval_duration, p=p)
     result = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict(), "training": record,
               "evaluation": evaluation, "touchdown": touchdown, "cost": cost}
-    write(out, model, result)
+    write(out, model, result, figure_seed=int(s.eval_seeds[0]))
     return result
