@@ -48,6 +48,7 @@ def _argv(command: str, tmp: Path, data: Path) -> list[str]:
         "train": ["--dry-run", "--data", str(data), "--out-dir", str(tmp / "out" / "results")],
         "bench": ["--dry-run", "--out", str(tmp / "out" / "bench.json"), "--data", str(tmp / "none.npz")],
         "export": ["--dry-run", "--out", str(tmp / "out" / "export")],
+        "neural": ["--dry-run", "--out", str(tmp / "out" / "neural_sim")],
     }[command]
 
 
@@ -284,7 +285,8 @@ def test_a_command_leaves_the_sections_of_others_alone(tmp_path, data, capsys):
     assert main(["train", "--config", str(path), *_argv("train", tmp_path, data)]) == 0
     out = capsys.readouterr().out
     assert list(config.parse(out)) == ["train"] and config.parse(out)["train"].restarts == 1
-    assert "it does not read [params], [contact], [controller], [fall_limits], [dataset], [robustness], [ocp]" in out
+    assert ("it does not read [params], [contact], [controller], [fall_limits], [dataset], [robustness], [neural], "
+            "[ocp]") in out
     assert main(["ocp", "--config", str(path), *_argv("ocp", tmp_path, data)]) == 0
     assert config.parse(capsys.readouterr().out)["ocp"].nodes == 8
 
