@@ -133,6 +133,8 @@ def test_the_examples_say_what_they_change():
     assert config.load(EXAMPLES / "rough_3cm.toml")["dataset"].amplitude == 0.03
     quick = config.load(EXAMPLES / "quick_train.toml")["train"]
     assert (quick.restarts, quick.study, quick.compare, quick.generalisation_seeds) == (1, False, False, (1,))
+    neural = config.load(EXAMPLES / "quick_neural.toml")["neural"]
+    assert (neural.width, neural.rounds, len(neural.train_seeds), len(neural.eval_seeds)) == (64, 1, 8, 10)
 
 
 # -- precedence: option > file > default ----------------------------------------------------------
