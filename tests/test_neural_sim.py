@@ -305,3 +305,38 @@ def test_a_state_outside_the_models_domain_ends_the_run_naming_the_input(walk):
         stiff_row = np.r_[rows["command"][0][:4], [1e4] * 4, rows["command"][0][8:]]
         ns.NeuralStep(model.network, SAMPLE_DT).sample(rows["x"][0], rows["contact"][0], stiff_row,
                                                         rows["windows"][0], P.as_array(), CP.as_array())
+
+
+def test_the_inputs_jacobian_is_their_derivative(walk):
+    """dz/dx from the generated Jacobian against central differences of the inputs, on walk rows
+    away from a contact switch (where the inputs are smooth)."""
+    _, _, rows = walk
+    step = ns.NeuralStep(_network(np.random.default_rng(10)), SAMPLE_DT)
+    args = [rows[k][5::97] for k in ("x", "contact", "command", "windows")]
+    J = step.inputs_jacobian(*args, P.as_array(), CP.as_array())
+    assert J.shape == (len(args[0]), ns.N_IN, 14)
+    h = 1e-6
+    for j in range(14):
+        up, down = args[0].copy(), args[0].copy()
+        up[:, j] += h
+        down[:, j] -= h
+        fd = (step.inputs(up, *args[1:], P.as_array(), CP.as_array())
+              - step.inputs(down, *args[1:], P.as_array(), CP.as_array())) / (2 * h)
+        smooth = np.abs(fd - J[:, :, j]) < 1e-3 * (1 + np.abs(J[:, :, j]))
+        assert smooth.mean() > 0.99, (j, np.argwhere(~smooth)[:5])
+
+
+def test_the_multi_step_fit_trains_through_the_models_own_states():
+    """With rollout_epochs, the best fit is trained further on rollouts of its own state (the gradient
+    through the compiled inputs' Jacobian) and kept when it walks the validation seeds as far."""
+    pytest.importorskip("torch")
+    from bipedsym.learn.neural_training import train_neural_simulator
+    from bipedsym.pipeline.neural_settings import NeuralSettings
+
+    base = NeuralSettings(**{**QUICK, "rounds": 0})
+    plain, _ = train_neural_simulator(base, log=lambda _: None)
+    tuned, record = train_neural_simulator(base.replace(rollout_epochs=1, rollout_horizon=3), log=lambda _: None)
+    assert record["rollout_fit"]["seconds"] > 0 and len(record["validation"]) == 2
+    moved = any(not np.array_equal(W, W2) for (W, _), (W2, _) in zip(plain.network.weights, tuned.network.weights,
+                                                                       strict=True))
+    assert moved == (record["kept_fit"] == "rollout")

@@ -14,6 +14,7 @@
 #include "neural_step.h"
 
 int neural_inputs(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int neural_inputs_jacobian(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 int neural_outputs(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 
 /* On x86-64 the network is compiled twice, for generic x86-64 and for AVX2 (eight floats a
@@ -94,6 +95,24 @@ int neural_inputs_rows(neural_work_t* s, casadi_int n, const double* x, const do
     s->arg[5] = cp;
     s->res[0] = z + N_NEURAL_IN * i;
     if (neural_inputs(s->arg, s->res, s->iw, s->w, 0)) return 1;
+  }
+  return 0;
+}
+
+/* dz/dx of many rows (arguments as neural_inputs_rows), row i's (N_NEURAL_IN, N_STATE) column-major
+   into J + N_NEURAL_IN * N_STATE * i. Returns 0, or nonzero if the generated code failed. */
+int neural_inputs_jacobian_rows(neural_work_t* s, casadi_int n, const double* x, const double* contact,
+                                const double* command, const double* windows, const double* p, const double* cp,
+                                double* J) {
+  for (casadi_int i = 0; i < n; ++i) {
+    s->arg[0] = x + N_STATE * i;
+    s->arg[1] = contact + N_CONTACT * i;
+    s->arg[2] = command + N_COMMAND * i;
+    s->arg[3] = windows + N_WINDOWS * i;
+    s->arg[4] = p;
+    s->arg[5] = cp;
+    s->res[0] = J + N_NEURAL_IN * N_STATE * i;
+    if (neural_inputs_jacobian(s->arg, s->res, s->iw, s->w, 0)) return 1;
   }
   return 0;
 }

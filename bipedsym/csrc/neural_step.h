@@ -23,4 +23,8 @@ int neural_inputs_rows(neural_work_t* s, casadi_int n, const double* x, const do
                        const double* command, const double* windows, const double* p, const double* cp,
                        double* z);
 
+int neural_inputs_jacobian_rows(neural_work_t* s, casadi_int n, const double* x, const double* contact,
+                                const double* command, const double* windows, const double* p, const double* cp,
+                                double* J);
+
 #endif

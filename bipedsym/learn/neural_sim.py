@@ -132,6 +132,16 @@ def inputs_function() -> ca.Function:
                        ["x", "contact", "command", "windows", "p", "cp"], ["z"])
 
 
+def inputs_jacobian_function() -> ca.Function:
+    """neural_inputs_jacobian(x, contact, command, windows, p, cp) -> dz/dx (N_IN, N_STATE), dense,
+    column-major as CasADi writes it: the inputs' sensitivity to the state, with the contact state, the
+    command and the windows held (what a loss through several samples needs to reach the inputs)."""
+    x, contact, command, windows, p, cp = _symbols()
+    z = inputs_function()(x, contact, command, windows, p, cp)
+    return ca.Function("neural_inputs_jacobian", [x, contact, command, windows, p, cp],
+                       [ca.densify(ca.jacobian(z, x))], ["x", "contact", "command", "windows", "p", "cp"], ["dz_dx"])
+
+
 def outputs_function(sample_dt: float) -> ca.Function:
     """neural_outputs(x, contact, command, windows, p, cp, y) -> (x_next, contact_next, F_mean, M_mean,
     info): a sample's results, as the physics sample returns them, from the network's outputs y."""
@@ -179,15 +189,15 @@ def _headers() -> dict[str, str]:
     return {**compiled.headers(), "neural_state.h": state_header()}
 
 
-_SYMBOLS = ("neural_sample", "neural_mlp", "neural_mlp_rows", "neural_inputs_rows", "neural_work_size",
-            "neural_net_size")
+_SYMBOLS = ("neural_sample", "neural_mlp", "neural_mlp_rows", "neural_inputs_rows", "neural_inputs_jacobian_rows",
+            "neural_work_size", "neural_net_size")
 
 
 @cache
 def _library(sample_dt: float) -> tuple[ctypes.CDLL, tuple[int, int, int, int]]:
     """The compiled step for samples of `sample_dt` s, and its generated code's work sizes
     (n_arg, n_res, n_iw, n_w)."""
-    functions = (inputs_function(), outputs_function(sample_dt))
+    functions = (inputs_function(), outputs_function(sample_dt), inputs_jacobian_function())
 
     def write_sources(tmp: Path) -> list[Path]:
         cg = ca.CodeGenerator("neural_gen.c", {"with_header": False, "casadi_real": "double"})
@@ -307,6 +317,17 @@ class NeuralStep:
     def inputs(self, x, contact, command, windows, p, cp) -> np.ndarray:
         """The network's inputs (n, N_IN) of n rows of x (n, 14), contact (n, 6), command (n, 20),
         windows (n, 32), with one p (13,) and cp (6,)."""
+        rows, pv, cpv = self._rows(x, contact, command, windows, p, cp)
+        z = np.empty((len(rows[0]), N_IN))
+        err = self._lib.neural_inputs_rows(ctypes.byref(self._work), ctypes.c_longlong(len(rows[0])),
+                                           *(a.ctypes.data_as(ctypes.c_void_p) for a in (*rows, pv, cpv)),
+                                           z.ctypes.data_as(ctypes.c_void_p))
+        if err:
+            raise RuntimeError("the neural step's generated input code reported an error")
+        return z
+
+    @staticmethod
+    def _rows(x, contact, command, windows, p, cp):
         rows = [np.ascontiguousarray(a, dtype=float) for a in (x, contact, command, windows)]
         n = len(rows[0])
         for a, width, name in zip(rows, (N_STATE, N_CONTACT, N_COMMAND, N_WINDOWS),
@@ -316,13 +337,19 @@ class NeuralStep:
         pv, cpv = (np.ascontiguousarray(a, dtype=float) for a in (p, cp))
         if pv.shape != (N_PARAMS,) or cpv.shape != (N_CP,):
             raise ValueError(f"p and cp must have shapes ({N_PARAMS},) and ({N_CP},), got {pv.shape}, {cpv.shape}")
-        z = np.empty((n, N_IN))
-        err = self._lib.neural_inputs_rows(ctypes.byref(self._work), ctypes.c_longlong(n),
-                                           *(a.ctypes.data_as(ctypes.c_void_p) for a in (*rows, pv, cpv)),
-                                           z.ctypes.data_as(ctypes.c_void_p))
+        return rows, pv, cpv
+
+    def inputs_jacobian(self, x, contact, command, windows, p, cp) -> np.ndarray:
+        """dz/dx (n, N_IN, N_STATE) of n rows (arguments as `inputs`): each input's sensitivity to the
+        state, the contact state, command and windows held."""
+        rows, pv, cpv = self._rows(x, contact, command, windows, p, cp)
+        J = np.empty((len(rows[0]), N_STATE, N_IN))  # CasADi's column-major (N_IN, N_STATE)
+        err = self._lib.neural_inputs_jacobian_rows(ctypes.byref(self._work), ctypes.c_longlong(len(rows[0])),
+                                                    *(a.ctypes.data_as(ctypes.c_void_p) for a in (*rows, pv, cpv)),
+                                                    J.ctypes.data_as(ctypes.c_void_p))
         if err:
-            raise RuntimeError("the neural step's generated input code reported an error")
-        return z
+            raise RuntimeError("the neural step's generated Jacobian code reported an error")
+        return J.transpose(0, 2, 1)
 
     def predict(self, z: np.ndarray) -> np.ndarray:
         """The network's outputs (n, N_OUT) for inputs z (n, N_IN), through the compiled network."""

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -83,6 +84,75 @@ def _fit(Z: np.ndarray, Y: np.ndarray, s: NeuralSettings, generator: torch.Gener
     weights = tuple((m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy())
                     for m in linear)
     return Network(weights, z_mean, z_scale, y_mean, y_scale, *Network.domain(Z))
+
+
+class _ThroughInputs(torch.autograd.Function):
+    """The inputs z of states x, computed by the compiled code, with the gradient through them: z and
+    dz/dx (`NeuralStep.inputs_jacobian`) come in from C, and the backward pass is J^T g."""
+
+    @staticmethod
+    def forward(ctx, x, z, J):  # noqa: D102 - torch's interface
+        ctx.save_for_backward(J)
+        return z
+
+    @staticmethod
+    def backward(ctx, g):  # noqa: D102
+        (J,) = ctx.saved_tensors
+        return torch.einsum("nij,ni->nj", J, g), None, None
+
+
+def _rollout_fit(network: Network, walks: list[dict[str, np.ndarray]], s: NeuralSettings, probe: NeuralStep,
+                 p: Params, cp: ContactParams, generator: torch.Generator, log: Callable[[str], None]) -> Network:
+    """`network` trained further on a multi-step loss: from starts every half horizon along the physics
+    walks, the model rolls `rollout_horizon` samples forward on its own state (the recorded commands,
+    contact states and windows held: the discrete parts teacher-forced), and the loss is the mean
+    squared error of every predicted state and force, each normalised by its one-sample spread, the
+    gradient flowing through the inputs of the model's own states (`_ThroughInputs`)."""
+    H = s.rollout_horizon
+    starts = [(w, k) for w in walks for k in range(0, len(w["x"]) - H, max(1, H // 2))]
+    X = np.stack([np.concatenate([w["x"][k : k + H], w["x_next"][k + H - 1 : k + H]]) for w, k in starts])
+    C, U, W, F = (np.stack([w[name][k : k + H] for w, k in starts]) for name in ("contact", "command", "windows", "F"))
+    layers: list[torch.nn.Module] = []
+    for i, (Wl, bl) in enumerate(network.weights):
+        lin = torch.nn.Linear(*Wl.shape)
+        with torch.no_grad():
+            lin.weight.copy_(torch.tensor(Wl.T))
+            lin.bias.copy_(torch.tensor(bl))
+        layers += [lin] + ([torch.nn.ReLU()] if i + 1 < len(network.weights) else [])
+    model = torch.nn.Sequential(*layers)
+    zm, zs, ym, ys = (torch.tensor(getattr(network, n)) for n in ("z_mean", "z_scale", "y_mean", "y_scale"))
+    x_scale = torch.tensor(np.concatenate([network.y_scale[Y_DQ], network.y_scale[Y_DQD]]))
+    opt = torch.optim.Adam(model.parameters(), lr=s.rollout_learning_rate)
+    pv, cpv = p.as_array(), cp.as_array()
+    n, batch = len(starts), min(s.batch, len(starts))
+    t0 = time.perf_counter()
+    for epoch in range(s.rollout_epochs):
+        order = torch.randperm(n, generator=generator).numpy()
+        total = 0.0
+        for b in range(max(1, n // batch)):
+            idx = order[b * batch : (b + 1) * batch]
+            x = torch.tensor(X[idx, 0])
+            loss = torch.zeros((), dtype=torch.float64)
+            for h in range(H):
+                args = (C[idx, h], U[idx, h], W[idx, h], pv, cpv)
+                xn = x.detach().numpy()
+                z = _ThroughInputs.apply(x, torch.tensor(probe.inputs(xn, *args)),
+                                         torch.tensor(probe.inputs_jacobian(xn, *args)))
+                y = model(((z - zm) / zs).float()).double() * ys + ym
+                x = torch.cat([x[:, :N_Q] + SAMPLE_DT * x[:, N_Q:] + y[:, Y_DQ], x[:, N_Q:] + y[:, Y_DQD]], dim=1)
+                loss = loss + (((x - torch.tensor(X[idx, h + 1])) / x_scale) ** 2).mean() \
+                    + (((y[:, Y_F] - torch.tensor(F[idx, h])) / ys[Y_F]) ** 2).mean()
+            opt.zero_grad()
+            (loss / H).backward()
+            opt.step()
+            total += float(loss.detach()) / H
+        log(f"  rollout epoch {epoch + 1}/{s.rollout_epochs}: loss {total / max(1, n // batch):.4g} "
+            f"({time.perf_counter() - t0:.0f} s, {n} starts, horizon {H})")
+    linear = [m for m in model if isinstance(m, torch.nn.Linear)]
+    weights = tuple((m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy())
+                    for m in linear)
+    return Network(weights, network.z_mean, network.z_scale, network.y_mean, network.y_scale, network.z_low,
+                   network.z_high)
 
 
 def targets(rows: dict[str, np.ndarray], sample_dt: float = SAMPLE_DT) -> np.ndarray:
@@ -147,8 +217,8 @@ def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params 
         return probe.inputs(rows["x"], rows["contact"], rows["command"], rows["windows"], p.as_array(), cp.as_array())
 
     t0 = time.perf_counter()
-    rows = neural_data.concatenated(_walks(s, rng, _starts(s, rng, len(s.train_seeds), p, cp), p, cp, "physics",
-                                           s.duration))
+    walks = _walks(s, rng, _starts(s, rng, len(s.train_seeds), p, cp), p, cp, "physics", s.duration)
+    rows = neural_data.concatenated(walks)
     parts = [rows]
     if s.startup_runs:
         parts.append(neural_data.concatenated(_walks(s, rng, _starts(s, rng, s.startup_runs, p, cp), p, cp,
@@ -157,14 +227,14 @@ def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params 
         parts.append(neural_data.physics_labels(neural_data.perturbed_states(rows, s.noise_rows, s.noise_scale, rng),
                                                 p, cp))
     Zs, Ys = [features(part) for part in parts], [targets(part) for part in parts]
-    record: dict = {"physics_rows": [len(part["x"]) for part in parts], "rounds": []}
+    record: dict[str, Any] = {"physics_rows": [len(part["x"]) for part in parts], "rounds": []}
     log(f"neural: {' + '.join(str(len(part['x'])) for part in parts)} physics rows (walks, start-ups, perturbed "
         f"states; {time.perf_counter() - t0:.0f} s)")
     network = _fit(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)
     meta = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict()}
     model = NeuralSimulator(network, SAMPLE_DT, meta)
     score = _validation(model, s, p, cp)
-    best = (sum(score), 0, model)
+    best: tuple[int, int | str, NeuralSimulator] = (sum(score), 0, model)
     record["validation"] = [score]
     most = len(score) * round(s.validation_duration / SAMPLE_DT)
     log(f"neural: fit 0 walks {sum(score)} validation samples of {most}")
@@ -186,6 +256,16 @@ def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params 
             best = (sum(score), r + 1, model)
         record["rounds"].append({"visited_rows": len(labelled["x"]), "run_lengths": lengths,
                                  "seconds": round(time.perf_counter() - t1, 1)})
+    if s.rollout_epochs:
+        t1 = time.perf_counter()
+        tuned = NeuralSimulator(_rollout_fit(best[2].network, walks, s, probe, p, cp, generator, log), SAMPLE_DT,
+                                meta)
+        score = _validation(tuned, s, p, cp)
+        record["validation"].append(score)
+        record["rollout_fit"] = {"validation": sum(score), "seconds": round(time.perf_counter() - t1, 1)}
+        log(f"neural: the multi-step fit walks {sum(score)} validation samples of {most}")
+        if sum(score) >= best[0]:
+            best = (sum(score), "rollout", tuned)
     model = best[2]
     record["kept_fit"] = best[1]
     record["rows"] = int(sum(len(z) for z in Zs))

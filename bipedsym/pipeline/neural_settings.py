@@ -43,6 +43,9 @@ class NeuralSettings(Settings):
                           le=100)
     visit_robots: int = integer(32, "closed-loop runs of the model per round", ge=1, le=10_000)
     visit_duration: float = quantity(20.0, "s", "length of each closed-loop run", gt=0, le=600)
+    rollout_epochs: int = integer(0, "epochs of the multi-step fit after the rounds (0: none)", ge=0, le=1000)
+    rollout_horizon: int = integer(10, "samples the multi-step fit rolls the model forward", ge=1, le=1000)
+    rollout_learning_rate: float = quantity(1e-4, "-", "Adam's learning rate in the multi-step fit", gt=0, le=1)
     validation_seeds: tuple[int, ...] = seed_list(tuple(range(900, 908)), "terrain seeds on which each round's "
                                                   "model walks in closed loop; the one that walks longest is kept",
                                                   parse=parse_seeds, most=10_000)
