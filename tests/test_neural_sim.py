@@ -6,6 +6,7 @@ the model folder."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from bipedsym.sim.ground import ContactParams, Terrain
 from bipedsym.sim.run import SAMPLE_DT
 
 P, CP = bs.Params(), ContactParams()
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +54,7 @@ def test_the_exact_outputs_give_back_the_physics_sample(walk):
     anchors within 1 mm at the 99th percentile, and further apart only where the tip slid during the
     sample (the physics' anchor follows it substep by substep, and stays where the slide stopped)."""
     traj, terrain, rows = walk
-    Y = ns_targets(rows)
+    Y = ns.targets(rows, SAMPLE_DT)
     worst_x, anchors, flags = 0.0, [], 0
     for k in range(0, len(Y) - 1, 3):
         step = ns.NeuralStep(_zero_network(Y[k]), SAMPLE_DT)
@@ -75,12 +77,6 @@ def test_the_exact_outputs_give_back_the_physics_sample(walk):
     # A touch-down within a sample's last substeps is not seen at its end (penetration > 0 there decides):
     # a few samples may flip; the walk has about 8 touch-downs and lift-offs a second.
     assert flags <= 0.02 * (len(Y) // 3)
-
-
-def ns_targets(rows):
-    x, x_next = rows["x"], rows["x_next"]
-    return np.concatenate([x_next[:, :7] - x[:, :7] - SAMPLE_DT * x[:, 7:], x_next[:, 7:] - x[:, 7:], rows["F"]],
-                          axis=1)
 
 
 def test_forces_of_a_tip_off_the_ground_are_zero_and_the_ground_never_pulls(walk):
@@ -155,10 +151,10 @@ def test_a_network_runs_the_controller_in_the_compiled_loop_and_batches_give_the
     for traj in batch:
         assert np.array_equal(traj.q, one.q) and np.array_equal(traj.F, one.F)
         assert traj.outcome == one.outcome
-    # a Python controller is called back from the same loop
-    python = bs.simulate(P, terrain, lambda t, q, qd: WalkingController(P, terrain)(t, q, qd) if t < 0 else
-                         bs.JointCommand(q[3:], 500.0, 5.0), q0, qd0, 0.2, dynamics=model)
-    assert len(python) > 0
+    # a Python controller is called back from the same loop: the same commands, the same bits
+    walking = WalkingController(P, terrain)
+    python = bs.simulate(P, terrain, lambda t, q, qd: walking(t, q, qd), q0, qd0, 0.5, dynamics=model)
+    assert python.outcome == one.outcome and np.array_equal(python.q, one.q)
 
 
 def test_dynamics_refusals(walk):
@@ -182,8 +178,7 @@ def test_the_model_folder_round_trips_and_refuses_a_changed_file(tmp_path, walk)
     model.save(tmp_path / "m")
     back = bs.load_surrogate(tmp_path / "m")
     assert isinstance(back, ns.NeuralSimulator) and back.meta == {"note": "test"}
-    for (W, b), (W2, b2) in zip(model.network.weights, back.network.weights, strict=True):
-        assert np.array_equal(W, W2) and np.array_equal(b, b2)
+    assert back.network.digest() == model.network.digest()  # every weight, the normalisation and the domain
     q0, qd0 = start_state(P, terrain)
     a = bs.simulate(P, terrain, WalkingController(P, terrain), q0, qd0, 0.3, dynamics=model)
     b = bs.simulate(P, terrain, WalkingController(P, terrain), q0, qd0, 0.3, dynamics=back)
@@ -340,3 +335,86 @@ def test_the_multi_step_fit_trains_through_the_models_own_states():
     moved = any(not np.array_equal(W, W2) for (W, _), (W2, _) in zip(plain.network.weights, tuned.network.weights,
                                                                        strict=True))
     assert moved == (record["kept_fit"] == "rollout")
+
+
+def test_the_committed_neural_simulator_walks_unseen_ground():
+    """results/neural_sim (what `make neural` wrote) runs the walking controller in closed loop on
+    unseen terrain seeds from the standing start: most walks go the distance (a rate over seeds: the
+    walk is chaotic, and libm's last bits differ between CPUs), with the physics' posture."""
+    from bipedsym.pipeline.dataset import DatasetSettings, WalkSetup
+
+    model = bs.load_surrogate(ROOT / "results" / "neural_sim")
+    runs = {}
+    for name, dynamics in (("neural", model), ("physics", "physics")):  # the data set's ground, 15 s of it
+        setups = [WalkSetup(DatasetSettings(seed=s)) for s in range(6000, 6016)]  # fresh controllers
+        runs[name] = bs.simulate_batch(P, [w.terrain for w in setups], [w.controller for w in setups],
+                                       np.array([w.q0 for w in setups]), np.zeros(7), 15.0, dynamics=dynamics)
+    assert all(len(t) == 3000 for t in runs["physics"])
+    walked = [len(t) == 3000 for t in runs["neural"]]
+    assert sum(walked) >= 12  # the judgement's rate is 90 % over 60 s; 12 of 16 over 15 s is far below it
+    for a, b, ok in zip(runs["physics"], runs["neural"], walked, strict=True):
+        if ok:
+            assert abs(b.q[:, 1].mean() - a.q[:, 1].mean()) < 0.02
+            assert abs(b.q[-1, 0] - a.q[-1, 0]) < 0.1 * a.q[-1, 0]
+
+
+def test_the_neural_structs_are_the_same_in_c_and_python():
+    lib, _ = ns._library(SAMPLE_DT)
+    for fn, ctype in (("neural_net_size", ns._Net), ("neural_work_size", ns._Work)):
+        getattr(lib, fn).restype = __import__("ctypes").c_longlong
+        assert getattr(lib, fn)() == __import__("ctypes").sizeof(ctype), fn
+
+
+def _slope_bounded(rng):
+    """A model whose domain bounds only the slope under the left tip, to +-0.01."""
+    net = _network(rng, y_scale=np.full(ns.N_OUT, 1e-5))
+    i = ns.INPUT_NAMES.index("slope_L")
+    lo, hi = np.full(ns.N_IN, -np.inf), np.full(ns.N_IN, np.inf)
+    lo[i], hi[i] = -0.01, 0.01
+    return ns.NeuralSimulator(ns.Network(net.weights, net.z_mean, net.z_scale, net.y_mean, net.y_scale, lo, hi),
+                              SAMPLE_DT)
+
+
+def test_a_robot_outside_the_domain_ends_alone_in_a_threaded_batch():
+    """Compiled controllers, robots on OpenMP threads: the one on a slope leaves the domain at once and
+    ends as diverged naming the input; the others take every sample, the bits each has alone."""
+    model = _slope_bounded(np.random.default_rng(11))
+    terrains = [Terrain.flat(), Terrain.slope(0.05), Terrain.flat()]
+    starts = [start_state(P, t) for t in terrains]
+    runs = bs.simulate_batch(P, terrains, [WalkingController(P, t) for t in terrains], np.array([q for q, _ in starts]),
+                             np.zeros(7), 0.2, dynamics=model, threads=2)
+    assert runs[1].outcome == "diverged" and len(runs[1]) == 0 and "slope_L" in runs[1].outcome.message
+    alone = bs.simulate(P, terrains[0], WalkingController(P, terrains[0]), starts[0][0], np.zeros(7), 0.2,
+                        dynamics=model)
+    for i in (0, 2):
+        assert len(runs[i]) == 40 and np.array_equal(runs[i].q, alone.q)
+
+
+def test_python_controllers_with_a_learned_dynamics_run_one_after_another_and_name_the_robot():
+    model = _slope_bounded(np.random.default_rng(12))
+    terrain = Terrain.flat()
+    q0, _ = start_state(P, terrain)
+    walking = [WalkingController(P, terrain) for _ in range(2)]
+
+    def bad(t, q, qd):
+        if t > 0.05:
+            raise ValueError("a controller's own error")
+        return walking[1](t, q, qd)
+
+    with pytest.raises(ValueError, match="robot 1: a controller's own error"):
+        bs.simulate_batch(P, terrain, [lambda t, q, qd: walking[0](t, q, qd), bad], q0, np.zeros(7), 0.2,
+                          dynamics=model)
+
+
+def test_a_model_refuses_a_body_or_ground_it_did_not_learn(walk):
+    _, terrain, _ = walk
+    model = ns.NeuralSimulator(_network(np.random.default_rng(13)), SAMPLE_DT,
+                               {"params": P.as_dict(), "contact": CP.as_dict()})
+    q0, qd0 = start_state(P, terrain)
+    heavy = bs.Params(m0=40.0)
+    with pytest.raises(ValueError, match=r"trained on other params \(m0 30.0\); this run has m0 40.0"):
+        bs.simulate(heavy, terrain, WalkingController(heavy, terrain), q0, qd0, 0.1, dynamics=model)
+    with pytest.raises(ValueError, match="trained on other contact"):
+        bs.Simulator(P, terrain, q0, qd0, contact=ContactParams(mu_s=0.8), dynamics=model)
+    with pytest.raises(ValueError, match="steps 0.005 s samples"):
+        model.compiled_dynamics(0.01)

@@ -121,6 +121,7 @@ int neural_sample(void* self, const double* x, const double* contact, const doub
                   const double* windows, const double* p, const double* cp, double* x_next,
                   double* contact_next, double* F, double* M, double* info) {
   neural_work_t* s = (neural_work_t*)self;
+  s->refused = -1;
   s->arg[0] = x;
   s->arg[1] = contact;
   s->arg[2] = command;

@@ -57,7 +57,7 @@ int physics_sample(void* self, const double* x, const double* contact, const dou
   res[2] = F;
   res[3] = M;
   res[4] = info;
-  return sample(arg, res, s->iw, s->w, 0);
+  return sample(arg, res, s->iw, s->w, 0) ? 1 : 0; /* only 0 or 1: 2 is a learned step's "outside my domain" */
 }
 
 /* One robot, in place in a run's arrays: sample k = r->k by r's dynamics reads rows k of x (n + 1,

@@ -52,11 +52,8 @@ def terrain_windows(terrain: Terrain, x: np.ndarray, p: Params) -> np.ndarray:
     """The terrain windows (n, 32) a sample from each state of x (n, 14) runs on: per tip the WINDOW
     points from `Terrain.window_start` of its abscissa (as the simulator hands them over)."""
     tips = backends.numpy_function("foot_positions")(x[:, Q], p.as_array())
-    points = terrain.points
-    flat, idx = points.ravel(), np.arange(2 * WINDOW)
-    # Terrain.window_start, for arrays: two points before the first point beyond the tip, clipped
-    starts = [np.clip(np.searchsorted(points[:, 0], tips[:, i], side="right") - 2, 0, len(points) - WINDOW)
-              for i in (0, 2)]
+    flat, idx = terrain.points.ravel(), np.arange(2 * WINDOW)
+    starts = [terrain.window_starts(tips[:, i]) for i in (0, 2)]
     return np.concatenate([flat[2 * s[:, None] + idx] for s in starts], axis=1)
 
 

@@ -87,6 +87,17 @@ Y_DQ, Y_DQD, Y_F = slice(0, N_Q), slice(N_Q, N_STATE), slice(N_STATE, N_STATE + 
 _where: Any = CasadiOps.where  # casadi's stubs type if_else's branches as numbers only
 
 
+def targets(rows: dict[str, np.ndarray], sample_dt: float) -> np.ndarray:
+    """The network's outputs (n, N_OUT) of rows (`bipedsym.learn.neural_data.ROW_FIELDS`: x, x_next (n, 14),
+    F (n, 4)): `OUTPUT_NAMES`, what a sample of `sample_dt` s made of each row's start."""
+    x, x_next = rows["x"], rows["x_next"]
+    Y = np.empty((len(x), N_OUT))
+    Y[:, Y_DQ] = x_next[:, :N_Q] - x[:, :N_Q] - sample_dt * x[:, N_Q:]
+    Y[:, Y_DQD] = x_next[:, N_Q:] - x[:, N_Q:]
+    Y[:, Y_F] = rows["F"]
+    return Y
+
+
 class _CasadiModel:
     def __getattr__(self, name):
         return backends.casadi_function(name)
@@ -265,6 +276,12 @@ class Network:
         pad = margin * (hi - lo) + 0.1 * margin * np.maximum(np.abs(lo), np.abs(hi)) + 1e-9
         return lo - pad, hi + pad
 
+    def digest(self) -> str:
+        """SHA-256 of the weights, the normalisation and the domain (float64 bytes, in order)."""
+        arrays = [a for W, b in self.weights for a in (W, b)]
+        arrays += [self.z_mean, self.z_scale, self.y_mean, self.y_scale, self.z_low, self.z_high]
+        return _io.sha256(b"".join(np.ascontiguousarray(a, dtype=float).tobytes() for a in arrays))
+
     @property
     def sizes(self) -> list[int]:
         return [self.weights[0][0].shape[0]] + [W.shape[1] for W, _ in self.weights]
@@ -310,9 +327,10 @@ class NeuralStep:
         if i < 0:
             return ""
         z, lo, hi = self._keep["z"][i], self.network.z_low[i], self.network.z_high[i]
+        if not np.isfinite(z):
+            return f"the neural simulator's input {INPUT_NAMES[i]} is {z} (a non-finite state or command)"
         return (f"the neural simulator's input {INPUT_NAMES[i]} == {z:.4g} lies outside its domain [{lo:.4g}, "
-                f"{hi:.4g}] (the range of its training inputs, widened): the state or the command is one it has not "
-                f"learned")
+                f"{hi:.4g}] (each input's training range, widened): no training state or command was like it")
 
     def inputs(self, x, contact, command, windows, p, cp) -> np.ndarray:
         """The network's inputs (n, N_IN) of n rows of x (n, 14), contact (n, 6), command (n, 20),
@@ -363,8 +381,14 @@ class NeuralStep:
         return y
 
     def sample(self, x, contact, command, windows, p, cp):
-        """One learned sample: (x_next (14,), contact_next (6,), F (4,), M (4,), info (6,))."""
-        args = [np.ascontiguousarray(a, dtype=float) for a in (x, contact, command, windows, p, cp)]
+        """One learned sample: (x_next (14,), contact_next (6,), F (4,), M (4,), info (6,)) from x (14,),
+        contact (6,), command (20,), windows (32,), p (13,), cp (6,); ValueError for a sample's start
+        outside the model's domain (`refusal`)."""
+        rows, pv, cpv = self._rows(*(np.atleast_2d(np.asarray(a, dtype=float)) for a in (x, contact, command, windows)),
+                                   p, cp)
+        if len(rows[0]) != 1:
+            raise ValueError(f"sample takes one state, got {len(rows[0])} rows")
+        args = [*(r[0] for r in rows), pv, cpv]
         outs = [np.empty(n) for n in (N_STATE, N_CONTACT, N_FORCES, N_JOINTS, 6)]
         fn = ctypes.cast(self.address, ctypes.CFUNCTYPE(ctypes.c_int, *([ctypes.c_void_p] * 12)))
         code = fn(self.state, *(a.ctypes.data for a in args), *(o.ctypes.data for o in outs))
@@ -385,16 +409,26 @@ class NeuralSimulator:
         self.network, self.sample_dt, self.meta = network, float(sample_dt), dict(meta or {})
 
     def compiled_dynamics(self, sample_dt: float):
-        """A fresh step (its own work arrays) as the loop's `bipedsym.sim.compiled.CompiledDynamics`."""
+        """A fresh step (its own work arrays) as the loop's `bipedsym.sim.compiled.CompiledDynamics`;
+        `sample_dt` s must be the model's own."""
         from bipedsym.sim.compiled import CompiledDynamics
 
-        step = NeuralStep(self.network, sample_dt)
+        if abs(sample_dt - self.sample_dt) > 1e-12 * self.sample_dt:
+            raise ValueError(f"sample_dt == {sample_dt} s, but this model steps {self.sample_dt} s samples")
+        step = NeuralStep(self.network, self.sample_dt)
         return CompiledDynamics(step.address, step.state, keep=step, refusal=step.refusal)
 
+    def trained_on(self) -> dict:
+        """The body and ground the model learned ({"params": ..., "contact": ...} as their as_dict(), or
+        {} for a model without that record): a run on others is refused (`simulate`)."""
+        return {k: self.meta[k] for k in ("params", "contact") if isinstance(self.meta.get(k), dict)}
+
     def describe(self) -> dict:
-        """What a trajectory's settings record of the dynamics that made it."""
+        """What a trajectory's settings record of the dynamics that made it: the model's sizes, sample
+        period, the SHA-256 of its weights, the version that trained it (its integrator and step_dt
+        entries are the physics', unused by it)."""
         return {"name": "neural", "sizes": self.network.sizes, "sample_dt": self.sample_dt,
-                **{k: self.meta[k] for k in ("version", "training") if k in self.meta}}
+                "network_sha256": self.network.digest(), **{k: self.meta[k] for k in ("version",) if k in self.meta}}
 
     def save(self, folder: str | Path) -> Path:
         """Write the model folder: ``network.npz`` (float64 W0, b0, W1, ... and the normalisation) and

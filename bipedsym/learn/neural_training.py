@@ -34,9 +34,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from bipedsym import __version__
 from bipedsym.control.walking import WalkGains, WalkingController, start_state
 from bipedsym.learn import neural_data
-from bipedsym.learn.neural_sim import N_IN, N_OUT, Y_DQ, Y_DQD, Y_F, Network, NeuralSimulator, NeuralStep
+from bipedsym.learn.neural_sim import N_IN, N_OUT, Y_DQ, Y_DQD, Y_F, Network, NeuralSimulator, NeuralStep, targets
 from bipedsym.model.params import Params
 from bipedsym.pipeline.dataset import DatasetSettings, WalkSetup
 from bipedsym.pipeline.neural_settings import NeuralSettings
@@ -155,16 +156,6 @@ def _rollout_fit(network: Network, walks: list[dict[str, np.ndarray]], s: Neural
                    network.z_high)
 
 
-def targets(rows: dict[str, np.ndarray], sample_dt: float = SAMPLE_DT) -> np.ndarray:
-    """The network's outputs (n, N_OUT) for rows (`bipedsym.learn.neural_sim.OUTPUT_NAMES`)."""
-    x, x_next = rows["x"], rows["x_next"]
-    Y = np.empty((len(x), N_OUT))
-    Y[:, Y_DQ] = x_next[:, :N_Q] - x[:, :N_Q] - sample_dt * x[:, N_Q:]
-    Y[:, Y_DQD] = x_next[:, N_Q:] - x[:, N_Q:]
-    Y[:, Y_F] = rows["F"]
-    return Y
-
-
 def _starts(s: NeuralSettings, rng: np.random.Generator, n: int, p: Params, cp: ContactParams):
     """n (terrain, gains, q0, qd0) of training walks: the data set's ground (`WalkSetup`) of the
     training seeds in turn, drawn roughness and target speed, a perturbed standing start (every
@@ -226,12 +217,12 @@ def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params 
     if s.noise_rows:
         parts.append(neural_data.physics_labels(neural_data.perturbed_states(rows, s.noise_rows, s.noise_scale, rng),
                                                 p, cp))
-    Zs, Ys = [features(part) for part in parts], [targets(part) for part in parts]
+    Zs, Ys = [features(part) for part in parts], [targets(part, SAMPLE_DT) for part in parts]
     record: dict[str, Any] = {"physics_rows": [len(part["x"]) for part in parts], "rounds": []}
     log(f"neural: {' + '.join(str(len(part['x'])) for part in parts)} physics rows (walks, start-ups, perturbed "
         f"states; {time.perf_counter() - t0:.0f} s)")
     network = _fit(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)
-    meta = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict()}
+    meta = {"version": __version__, "settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict()}
     model = NeuralSimulator(network, SAMPLE_DT, meta)
     score = _validation(model, s, p, cp)
     best: tuple[int, int | str, NeuralSimulator] = (sum(score), 0, model)
@@ -244,7 +235,7 @@ def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params 
         lengths = [len(v["x"]) for v in visits]
         labelled = neural_data.physics_labels(neural_data.concatenated(visits), p, cp)
         Zs.append(features(labelled))
-        Ys.append(targets(labelled))
+        Ys.append(targets(labelled, SAMPLE_DT))
         log(f"neural: round {r + 1}/{s.rounds}: {len(labelled['x'])} visited rows relabelled (closed-loop runs "
             f"{min(lengths)}-{max(lengths)} samples, median {int(np.median(lengths))})")
         network = _fit(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)

@@ -190,7 +190,8 @@ def bench_neural(p: Params, repeats: int, batch: int, folder: Path = Path("resul
     """The data set's walk (walking controller compiled in the loop) under the physics and under the
     neural simulator of `folder`, side by side, interleaved: one robot `duration` s, and `batch`
     robots of WALK_BATCH_S s on their own seeds (`simulate_batch`, every CPU's thread); wall times
-    (best of `repeats`) and their ratios. None without the folder (`make neural` writes it)."""
+    (best of `repeats`), the samples taken and the ratios per sample (a walk that ends early takes
+    fewer samples). None without the folder (`make neural` writes it)."""
     if not (folder / "neural_sim.json").is_file():
         return None
     from bipedsym.control.walking import WalkGains, WalkingController, start_state
@@ -222,7 +223,7 @@ def bench_neural(p: Params, repeats: int, batch: int, folder: Path = Path("resul
     best = {k: min(v) for k, v in walls.items()}
     return {"duration_s": duration, "batch": batch, "batch_duration_s": WALK_BATCH_S, "wall_s": best,
             "samples": walked, "us_per_sample": {k: 1e6 * best[k] / walked[k] for k in best},
-            "ratio_one": best["physics"] / best["neural"],
+            "ratio_one": (best["physics"] / walked["physics"]) / (best["neural"] / walked["neural"]),
             "ratio_batch_per_sample": (best["physics_batch"] / walked["physics_batch"])
             / (best["neural_batch"] / walked["neural_batch"]),
             "network": model.network.sizes}
@@ -571,8 +572,9 @@ def report(r: dict) -> str:
                      f"({tr['ratio_portable_over_native_per_epoch']:.2f}x per epoch)")
     ne = r.get("neural")
     if ne:
-        lines.append(f"neural simulator: 60 s walk {ne['wall_s']['neural']:.3f} s against the physics' "
-                     f"{ne['wall_s']['physics']:.3f} s ({ne['ratio_one']:.1f}x); batch of {ne['batch']}: "
+        lines.append(f"neural simulator: {ne['duration_s']:g} s walk {ne['wall_s']['neural']:.3f} s against the "
+                     f"physics' "
+                     f"{ne['wall_s']['physics']:.3f} s ({ne['ratio_one']:.1f}x per sample); batch of {ne['batch']}: "
                      f"{ne['ratio_batch_per_sample']:.1f}x per sample")
     su = r.get("surrogates") or {}
     for name, v in su.get("models", {}).items():

@@ -36,14 +36,15 @@ COMPARED = COORDINATES[1:]
 
 def gait_stats(traj: Trajectory, steps: int, q0: np.ndarray) -> dict[str, Any]:
     """A walk's gait: walked s, speed m/s, steps, step length m, per coordinate (`COMPARED`) its mean
-    and range (max - min), m or rad."""
+    and range (max - min), m or rad; how it ended (outcome, message)."""
+    ended = {"outcome": str(traj.outcome), "message": traj.outcome.message}
     if len(traj) == 0:
-        return {"walked_s": 0.0, "speed": 0.0, "steps": steps, "step_length": None, "coordinates": {}}
+        return {"walked_s": 0.0, "speed": 0.0, "steps": steps, "step_length": None, "coordinates": {}, **ended}
     distance = float(traj.q[-1, 0] - q0[0])
     coords = {n: {"mean": float(traj.q[:, i].mean()), "range": float(np.ptp(traj.q[:, i]))}
               for n, i in ((n, COORDINATES.index(n)) for n in COMPARED)}
     return {"walked_s": float(traj.t[-1]), "speed": distance / float(traj.t[-1]), "steps": steps,
-            "step_length": distance / steps if steps else None, "coordinates": coords}
+            "step_length": distance / steps if steps else None, "coordinates": coords, **ended}
 
 
 def _setups(seeds, amplitude: float, duration: float, p: Params, cp: ContactParams, gains: WalkGains):
@@ -81,7 +82,9 @@ def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration
         "seeds": n, "physics_walked": len(full), "neural_walked_where_physics_did": len(both),
         "share": len(both) / len(full) if full else None,
         "neural_walked": sum(r["neural"]["walked_s"] >= duration - SAMPLE_DT / 2 for r in per_seed),
-        "neural_fell_after_s": sorted(r["neural"]["walked_s"] for r in full if r not in both),
+        "neural_ended_early": sorted(({"seed": r["seed"], "after_s": r["neural"]["walked_s"],
+                                       "outcome": r["neural"]["outcome"], "message": r["neural"]["message"]}
+                                      for r in full if r not in both), key=lambda e: e["after_s"]),
     }
     for key in ("speed_pct", "steps_pct", "step_length_pct", "y0_mean_m", "hip_mean_rad", "knee_mean_rad"):
         values = [abs(r["difference"][key]) for r in both if r["difference"].get(key) is not None]
@@ -241,14 +244,20 @@ def markdown(result: dict[str, Any]) -> str:
              "The walking controller reads each simulator's own state; same terrain, same standing start.", "",
              f"- physics walks the whole time on {s['physics_walked']} of {s['seeds']} seeds; the neural simulator "
              f"on {s['neural_walked_where_physics_did']} of those ({share})"]
-    if s["neural_fell_after_s"]:
-        lines.append(f"- the neural walks that fell: after {', '.join(f'{x:.2f}' for x in s['neural_fell_after_s'])} s")
+    early = s.get("neural_ended_early") or []
+    for kind, what in (("fell", "fell"), ("diverged", "left the model's domain (ended as diverged)")):
+        ends = [e for e in early if e["outcome"] == kind]
+        if ends:
+            lines.append(f"- {len(ends)} neural walk(s) {what}: " + "; ".join(
+                f"seed {e['seed']} after {e['after_s']:.2f} s" + (f" ({e['message'].split(' at t =')[0]})"
+                                                                 if kind == "diverged" else "") for e in ends))
     for key, label in (("speed_pct", "speed, %"), ("steps_pct", "steps, %"), ("step_length_pct", "step length, %"),
                        ("y0_mean_m", "mean y0, m"), ("hip_mean_rad", "mean hip angle, rad"),
                        ("knee_mean_rad", "mean knee angle, rad")):
         v = s.get(key)
         if v is not None:
             lines.append(f"- |difference| in {label}: median {v['median']:.3g}, largest {v['max']:.3g}")
+    lines += ["", *_targets(result)]
     td = result.get("touchdown")
     if td:
         lines += ["", "Touch-down to touch-down in closed loop (error at the next touch-down, % of the walk's range):",
@@ -260,25 +269,67 @@ def markdown(result: dict[str, Any]) -> str:
             lines.append(f"| {n} | " + " | ".join(cells) + " |")
     cost = result.get("cost")
     if cost:
+        per = (f" ({cost['physics_us_per_sample']:.1f} and {cost['neural_us_per_sample']:.1f} µs a sample)"
+               if "neural_us_per_sample" in cost else "")
         lines += ["", f"Cost: a {cost['duration_s']:g} s walk, controller included, one robot: physics "
-                      f"{cost['physics_s']:.3f} s, neural {cost['neural_s']:.3f} s ({cost['speedup']:.1f}x)"]
+                      f"{cost['physics_s']:.3f} s, neural {cost['neural_s']:.3f} s{per}: {cost['speedup']:.1f}x per "
+                      f"sample (measured side by side in the run that wrote this; `make bench` re-measures it)"]
     return "\n".join(lines) + "\n"
 
 
+def _targets(result: dict[str, Any]) -> list[str]:
+    """The judgement against issue #22's targets, as a Markdown table."""
+    ev, s = result["evaluation"], result["evaluation"]["summary"]
+    both = [r for r in ev["per_seed"] if r["neural"]["walked_s"] >= ev["duration_s"] - SAMPLE_DT / 2
+            and r["physics"]["walked_s"] >= ev["duration_s"] - SAMPLE_DT / 2]
+
+    def within(key, limit):
+        values = [abs(r["difference"][key]) for r in both if r["difference"].get(key) is not None]
+        if not values:
+            return "—"
+        return (f"{sum(v <= limit for v in values)} of {len(values)} within; median {np.median(values):.3g}, "
+                f"largest {max(values):.3g}")
+
+    share = "—" if s["share"] is None else f"{100 * s['share']:.0f} % ({s['neural_walked_where_physics_did']} of " \
+                                           f"{s['physics_walked']})"
+    rows = [("≥ 95 % of the seeds the physics walks also walk the whole time", share),
+            ("speed within 3 %", within("speed_pct", 3.0)), ("step count within 3 %", within("steps_pct", 3.0)),
+            ("mean y0 within 1 cm", within("y0_mean_m", 0.01)),
+            ("mean hip angles within 0.05 rad", within("hip_mean_rad", 0.05)),
+            ("mean knee angles within 0.05 rad", within("knee_mean_rad", 0.05))]
+    td = result.get("touchdown") or []
+    rms = [c["rms_pct"] for t in td for c in t["coordinates"].values()]
+    if rms:
+        rows.append(("touch-down to touch-down error ≤ 5 % of each coordinate's range",
+                     f"RMS at most {max(rms):.2f} % (every coordinate, {len(td)} seeds)"))
+    cost = result.get("cost")
+    if cost:
+        rows.append(("a walk ≥ 5× faster than the physics walk, controller included",
+                     f"{cost['speedup']:.1f}× per sample, one robot"))
+    return ["| issue #22's target | measured |", "|---|---|", *(f"| {a} | {b} |" for a, b in rows)]
+
+
 def walk_cost(model: NeuralSimulator, *, seed: int = 0, duration: float = 60.0, repeats: int = 3,
-              p: Params | None = None) -> dict[str, float]:
+              p: Params | None = None, cp: ContactParams | None = None, amplitude: float = 0.02) -> dict[str, float]:
     """Seconds of one robot's walk (the data set's, controller compiled in the loop) under the physics
-    and under the model, side by side, best of `repeats`."""
-    p = p or Params()
+    and under the model, side by side, interleaved, best of `repeats`; the samples each took and the
+    ratio per sample (a walk that ends early takes fewer samples, not less time per sample)."""
+    p, cp = p or Params(), cp or ContactParams()
     best = {"physics": math.inf, "neural": math.inf}
+    samples = {}
     for _ in range(repeats):
         for name, dynamics in (("physics", "physics"), ("neural", model)):
-            (setup,) = _setups([seed], 0.02, duration, p, ContactParams(), WalkGains())
+            (setup,) = _setups([seed], amplitude, duration, p, cp, WalkGains())
             t0 = time.perf_counter()
-            simulate(p, setup.terrain, setup.controller, setup.q0, setup.qd0, duration, dynamics=dynamics)
+            traj = simulate(p, setup.terrain, setup.controller, setup.q0, setup.qd0, duration, contact=cp,
+                            dynamics=dynamics)
             best[name] = min(best[name], time.perf_counter() - t0)
+            samples[name] = len(traj)
+    per = {k: best[k] / max(1, samples[k]) for k in best}
     return {"duration_s": duration, "physics_s": best["physics"], "neural_s": best["neural"],
-            "speedup": best["physics"] / best["neural"]}
+            "physics_samples": samples["physics"], "neural_samples": samples["neural"],
+            "physics_us_per_sample": 1e6 * per["physics"], "neural_us_per_sample": 1e6 * per["neural"],
+            "speedup": per["physics"] / per["neural"]}
 
 
 def identified_bodies(path: str | Path = "results/identified.json") -> dict[str, Params]:
@@ -289,13 +340,13 @@ def identified_bodies(path: str | Path = "results/identified.json") -> dict[str,
         return {}
     try:
         data = json.loads(path.read_text())
-    except ValueError as exc:
-        raise ValueError(f"{path} is not valid JSON ({exc}); run `make train` again") from None
-    out = {}
-    for key in ("noise_free", "noisy"):
-        params = data.get(key, {}).get("params")
-        if isinstance(params, dict):
-            out[f"identified_{key}"] = Params(**params)
+        out = {}
+        for key in ("noise_free", "noisy"):
+            params = data.get(key, {}).get("params")
+            if isinstance(params, dict):
+                out[f"identified_{key}"] = Params.from_mapping(params)
+    except (ValueError, AttributeError, TypeError) as exc:
+        raise ValueError(f"{path} does not hold identified parameters ({exc}); run `make train` again") from None
     return out
 
 
@@ -315,7 +366,8 @@ def run(out: str | Path, settings=None, *, p: Params | None = None, cp: ContactP
                           baselines=baselines)
     touchdown = [touchdown_errors(model, seed, amplitude=s.eval_amplitude, duration=s.eval_duration, p=p, cp=cp)
                  for seed in list(s.eval_seeds)[: s.touchdown_seeds]]
-    cost = walk_cost(model, seed=int(s.eval_seeds[0]), duration=s.eval_duration, p=p)
+    cost = walk_cost(model, seed=int(s.eval_seeds[0]), duration=s.eval_duration, p=p, cp=cp,
+                     amplitude=s.eval_amplitude)
     result = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict(), "training": record,
               "evaluation": evaluation, "touchdown": touchdown, "cost": cost}
     write(out, model, result, figure_seed=int(s.eval_seeds[0]))

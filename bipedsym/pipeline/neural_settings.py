@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from bipedsym._settings import Settings, integer, number_list, quantity, seed_list
 from bipedsym.pipeline.dataset import parse_seeds
+from bipedsym.sim.run import SAMPLE_DT
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -34,7 +35,7 @@ class NeuralSettings(Settings):
                               "relabelled by the physics (states just off the walks' own)", ge=0, le=10_000_000)
     noise_scale: float = quantity(0.1, "-", "the perturbation of q' as a fraction of each rate's spread over the "
                                   "walks (q: a twentieth of that)", ge=0, le=1)
-    width: int = integer(128, "hidden units per layer", ge=1, le=4096)
+    width: int = integer(96, "hidden units per layer", ge=1, le=4096)
     depth: int = integer(3, "hidden layers", ge=1, le=16)
     epochs: int = integer(20, "Adam epochs per fit", ge=1, le=10_000)
     batch: int = integer(1024, "rows per Adam step", ge=1, le=1_000_000)
@@ -49,7 +50,7 @@ class NeuralSettings(Settings):
     validation_seeds: tuple[int, ...] = seed_list(tuple(range(900, 908)), "terrain seeds on which each round's "
                                                   "model walks in closed loop; the one that walks longest is kept",
                                                   parse=parse_seeds, most=10_000)
-    validation_duration: float = quantity(20.0, "s", "length of the validation walks", gt=0, le=600)
+    validation_duration: float = quantity(60.0, "s", "length of the validation walks", gt=0, le=600)
     eval_seeds: tuple[int, ...] = seed_list(tuple(range(5000, 5050)), "unseen terrain seeds of the judgement "
                                             "(never used in training or tuning)", parse=parse_seeds, most=10_000,
                                             empty=False)
@@ -60,3 +61,21 @@ class NeuralSettings(Settings):
 
     what = "neural setting"
     order = (("speed_min", "speed_max", "the slowest speed cannot exceed the fastest"),)
+
+    def validate(self) -> None:
+        """The fields' rules, and across them: the judgement's seeds unseen (in neither the training nor
+        the validation seeds), at most as many touch-down seeds as judgement seeds, a multi-step horizon
+        shorter than the training walks."""
+        super().validate()
+        for name in ("train_seeds", "validation_seeds"):
+            shared = sorted(set(self.eval_seeds) & set(getattr(self, name)))
+            if shared:
+                raise ValueError(f"NeuralSettings.eval_seeds and {name} share {shared[:10]}: the judgement's "
+                                 "seeds must be unseen in training and validation")
+        if self.touchdown_seeds > len(self.eval_seeds):
+            raise ValueError(f"NeuralSettings.touchdown_seeds == {self.touchdown_seeds} exceeds the "
+                             f"{len(self.eval_seeds)} eval_seeds")
+        samples = round(self.duration / SAMPLE_DT)
+        if self.rollout_epochs and self.rollout_horizon >= samples:
+            raise ValueError(f"NeuralSettings.rollout_horizon == {self.rollout_horizon} samples must be shorter "
+                             f"than a training walk ({samples} samples of duration == {self.duration} s)")

@@ -335,7 +335,8 @@ class RowSampler:
         else:
             self._rows = _Rows(k=0, n=n, **addresses, dynamics=dynamics.function, dynamics_state=dynamics.state)
         self._dynamics = dynamics  # kept alive with the struct
-        # `raw()`: `step` without its checks (1: the generated code failed, 3: no rows left), a C-level
+        # `raw()`: `step` without its checks (1: the generated code failed, 3: no rows left, 4: the
+        # dynamics refused the sample's start as outside its domain), a C-level
         # partial, for a loop where every 100 ns of Python per sample shows.
         self.raw = partial(cs._next_fn, ctypes.byref(self._rows))
         self._cs = cs
@@ -359,6 +360,9 @@ class RowSampler:
 
     def step(self) -> int:
         err = self.raw()
+        if err == 4:
+            refusal = self._dynamics.refusal() if self._dynamics is not None else "the dynamics refused the state"
+            raise ValueError(f"sample {self._rows.k}: {refusal}")
         if err == 1:
             raise RuntimeError("compiled sample function reported an error")
         if err == 3:
@@ -474,7 +478,8 @@ class LoopBatch:
     def __init__(self, loops: list[SampleLoop], threads: int | None = None):
         for what, keys in (("loop", [id(loop) for loop in loops]),
                            ("sampler (its rows and work arrays)", [id(loop.sampler) for loop in loops]),
-                           ("controller state", [loop.controller.state for loop in loops])):
+                           ("controller state", [loop.controller.state for loop in loops]),
+                           ("dynamics state", [loop.sampler._rows.dynamics_state for loop in loops])):
             if len(set(keys)) < len(keys):
                 raise ValueError(f"LoopBatch: two loops share one {what}; each robot needs its own")
         if len({id(loop.sampler._cs._lib) for loop in loops}) > 1:

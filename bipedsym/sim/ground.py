@@ -290,6 +290,11 @@ class Terrain:
         i = bisect.bisect_right(self._xs, x) - 2
         return min(max(i, 0), len(self._xs) - WINDOW)
 
+    def window_starts(self, x) -> np.ndarray:
+        """`window_start` of every abscissa of the array x (any shape, m), as integers of its shape."""
+        xs = self.points[:, 0]
+        return np.clip(np.searchsorted(xs, np.asarray(x, dtype=float), side="right") - 2, 0, len(xs) - WINDOW)
+
     def window(self, x: float) -> np.ndarray:
         """The WINDOW consecutive points around x, (WINDOW, 2), the segment under x second."""
         i = self.window_start(x)

@@ -316,7 +316,9 @@ def simulate_batch(
     Python controllers then run one after another.
     """
     n_sub, n, duration, sample_dt, step_dt = _check_settings(duration, sample_dt, step_dt, integrator, backend)
-    learned = _check_dynamics(dynamics, backend, sample_dt)
+    bodies = list(p) if isinstance(p, Sequence) else [p]
+    learned = _check_dynamics(dynamics, backend, sample_dt, [b for b in bodies if isinstance(b, Params)],
+                              contact if isinstance(contact, ContactParams) else ContactParams())
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int | np.integer)
                                 or not 1 <= threads <= MAX_WORKERS):
         raise ValueError(f"threads == {threads!r}, must be an integer from 1 to {MAX_WORKERS} (or None: every CPU)")
@@ -386,9 +388,11 @@ def simulate_batch(
     return [r.trajectory(T, base) for r in runs]
 
 
-def _check_dynamics(dynamics, backend: str, sample_dt: float):
+def _check_dynamics(dynamics, backend: str, sample_dt: float, bodies=(), cp: ContactParams | None = None):
     """The learned model `dynamics` stands for, or None for the physics; refused: anything else, the
-    NumPy backend with a learned model, a sample period the model was not trained for."""
+    NumPy backend with a learned model, a sample period the model was not trained for, a body (one
+    of `bodies`, Params) or ground (`cp`) other than the one it learned (`trained_on()`: neither is
+    an input of the model, so the domain check cannot see them)."""
     if isinstance(dynamics, str) and dynamics == "physics":
         return None
     if not callable(getattr(dynamics, "compiled_dynamics", None)):
@@ -398,6 +402,18 @@ def _check_dynamics(dynamics, backend: str, sample_dt: float):
         raise ValueError(f"a learned dynamics runs compiled only, got backend == {backend!r}")
     if abs(dynamics.sample_dt - sample_dt) > 1e-12 * sample_dt:
         raise ValueError(f"sample_dt == {sample_dt} s, but the learned dynamics steps {dynamics.sample_dt} s samples")
+    trained = dynamics.trained_on() if callable(getattr(dynamics, "trained_on", None)) else {}
+    for what, want, given in [*(("params", trained.get("params"), p.as_dict()) for p in bodies),
+                              ("contact", trained.get("contact"), None if cp is None else cp.as_dict())]:
+        if want is None or given is None:
+            continue
+        changed = sorted(k for k in set(want) | set(given) if want.get(k) != given.get(k))
+        if changed:
+            learned = ", ".join(f"{k} {want.get(k)}" for k in changed)
+            here = ", ".join(f"{k} {given.get(k)}" for k in changed)
+            raise ValueError(f"the learned dynamics was trained on other {what} ({learned}); this run has {here}: "
+                             f"train a model for them (`bipedsym neural --config` with the [{what}] section) or use "
+                             f"dynamics='physics'")
     return dynamics
 
 
@@ -860,9 +876,10 @@ class Simulator:
         self._n_sub, _, _, self.sample_dt, self.step_dt = _check_settings(
             CAPACITY * sample_dt, sample_dt, step_dt, integrator, "compiled")
         self.integrator = integrator
-        self._learned = _check_dynamics(dynamics, "compiled", self.sample_dt)
         self.p, self.terrain = p, terrain
         self.contact_params = contact or ContactParams()
+        self._learned = _check_dynamics(dynamics, "compiled", self.sample_dt, [p] if isinstance(p, Params) else [],
+                                        self.contact_params if isinstance(self.contact_params, ContactParams) else None)
         self.limits = limits or FallLimits()
         checks: tuple[tuple[str, object, type], ...] = (
             ("p", p, Params), ("terrain", terrain, Terrain), ("contact", self.contact_params, ContactParams),
