@@ -288,29 +288,33 @@ class Network:
 
 
 class NeuralStep:
-    """The compiled learned step for one robot (its own work arrays): `sample(x, contact, command,
-    windows, p, cp)` returns what the physics sample returns; `inputs(...)` the network's inputs of
-    many rows; `address` and `state` the loop's dynamics_fn and its argument (`sample_loop.h`)."""
+    """The compiled learned step for one robot (its own work arrays; the network's numbers those of
+    `weights_of`, a step of the same network, when given): `sample(x, contact, command, windows, p,
+    cp)` returns what the physics sample returns; `inputs(...)` the network's inputs of many rows;
+    `address` and `state` the loop's dynamics_fn and its argument (`sample_loop.h`)."""
 
-    def __init__(self, network: Network, sample_dt: float):
+    def __init__(self, network: Network, sample_dt: float, *, weights_of: NeuralStep | None = None):
         self.network, self.sample_dt = network, sample_dt
         self._lib, (n_arg, n_res, n_iw, n_w) = _library(sample_dt)
         sizes = network.sizes
-        flat = np.concatenate([np.concatenate([W.ravel(), b]) for W, b in network.weights]).astype(np.float32)
-        self._keep: dict[str, np.ndarray] = {
-            "sizes": np.array(sizes, dtype=np.int64), "weights": np.ascontiguousarray(flat),
-            "z_mean": np.ascontiguousarray(network.z_mean, dtype=float),
-            "z_scale": np.ascontiguousarray(network.z_scale, dtype=float),
-            "y_mean": np.ascontiguousarray(network.y_mean, dtype=float),
-            "y_scale": np.ascontiguousarray(network.y_scale, dtype=float),
-            "z_low": np.ascontiguousarray(network.z_low, dtype=float),
-            "z_high": np.ascontiguousarray(network.z_high, dtype=float),
+        self._shared: dict[str, np.ndarray]
+        self._net: ctypes.Structure
+        if weights_of is not None and weights_of.network is network and weights_of.sample_dt == sample_dt:
+            # robots of one model share its read-only numbers (one copy in the cache, not one per robot)
+            self._shared, self._net = weights_of._shared, weights_of._net
+        else:
+            flat = np.concatenate([np.concatenate([W.ravel(), b]) for W, b in network.weights]).astype(np.float32)
+            self._shared = {"sizes": np.array(sizes, dtype=np.int64), "weights": np.ascontiguousarray(flat),
+                            **{n: np.ascontiguousarray(getattr(network, n), dtype=float)
+                               for n in ("z_mean", "z_scale", "y_mean", "y_scale", "z_low", "z_high")}}
+            k = self._shared
+            self._net = _Net(len(sizes) - 1, *(k[n].ctypes.data for n in ("sizes", "weights", "z_mean", "z_scale",
+                                                                           "y_mean", "y_scale", "z_low", "z_high")))
+        self._keep: dict[str, np.ndarray] = {  # this robot's own work arrays
             "h0": np.zeros(max(sizes), dtype=np.float32), "h1": np.zeros(max(sizes), dtype=np.float32),
             "z": np.zeros(N_IN), "y": np.zeros(N_OUT),
         }
         k = self._keep
-        self._net = _Net(len(sizes) - 1, *(k[n].ctypes.data for n in ("sizes", "weights", "z_mean", "z_scale",
-                                                                       "y_mean", "y_scale", "z_low", "z_high")))
         self._arg = (ctypes.c_void_p * max(n_arg, 7))()
         self._res = (ctypes.c_void_p * max(n_res, 5))()
         self._iw = (ctypes.c_longlong * max(n_iw, 1))()
@@ -407,6 +411,7 @@ class NeuralSimulator:
 
     def __init__(self, network: Network, sample_dt: float, meta: dict | None = None):
         self.network, self.sample_dt, self.meta = network, float(sample_dt), dict(meta or {})
+        self._first: NeuralStep | None = None  # the step whose weights the others share
 
     def compiled_dynamics(self, sample_dt: float):
         """A fresh step (its own work arrays) as the loop's `bipedsym.sim.compiled.CompiledDynamics`;
@@ -415,7 +420,8 @@ class NeuralSimulator:
 
         if abs(sample_dt - self.sample_dt) > 1e-12 * self.sample_dt:
             raise ValueError(f"sample_dt == {sample_dt} s, but this model steps {self.sample_dt} s samples")
-        step = NeuralStep(self.network, self.sample_dt)
+        step = NeuralStep(self.network, self.sample_dt, weights_of=self._first)
+        self._first = self._first or step
         return CompiledDynamics(step.address, step.state, keep=step, refusal=step.refusal)
 
     def trained_on(self) -> dict:
