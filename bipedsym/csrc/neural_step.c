@@ -80,12 +80,14 @@ void neural_mlp_rows(const neural_t* net, float* h0, float* h1, casadi_int n, co
   for (casadi_int i = 0; i < n; ++i) neural_mlp(net, h0, h1, z + N_NEURAL_IN * i, y + N_NEURAL_OUT * i);
 }
 
-/* The inputs of many rows at once (training data; the same code as a step's): row i of x (N_STATE),
-   contact (N_CONTACT), command (N_COMMAND) and windows (N_WINDOWS), one p and cp for all, into row i
-   of z (N_NEURAL_IN). Returns 0, or nonzero if the generated code failed. */
-int neural_inputs_rows(neural_work_t* s, casadi_int n, const double* x, const double* contact,
-                       const double* command, const double* windows, const double* p, const double* cp,
-                       double* z) {
+typedef int (*generated_fn)(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+
+/* A generated function of (x, contact, command, windows, p, cp) on n rows: row i of x (N_STATE),
+   contact (N_CONTACT), command (N_COMMAND) and windows (N_WINDOWS), one p and cp for all, its output
+   (`width` numbers) into out + width * i. Returns 0, or nonzero if the generated code failed. */
+static int rows_of(generated_fn f, casadi_int width, neural_work_t* s, casadi_int n, const double* x,
+                   const double* contact, const double* command, const double* windows, const double* p,
+                   const double* cp, double* out) {
   for (casadi_int i = 0; i < n; ++i) {
     s->arg[0] = x + N_STATE * i;
     s->arg[1] = contact + N_CONTACT * i;
@@ -93,28 +95,24 @@ int neural_inputs_rows(neural_work_t* s, casadi_int n, const double* x, const do
     s->arg[3] = windows + N_WINDOWS * i;
     s->arg[4] = p;
     s->arg[5] = cp;
-    s->res[0] = z + N_NEURAL_IN * i;
-    if (neural_inputs(s->arg, s->res, s->iw, s->w, 0)) return 1;
+    s->res[0] = out + width * i;
+    if (f(s->arg, s->res, s->iw, s->w, 0)) return 1;
   }
   return 0;
 }
 
-/* dz/dx of many rows (arguments as neural_inputs_rows), row i's (N_NEURAL_IN, N_STATE) column-major
-   into J + N_NEURAL_IN * N_STATE * i. Returns 0, or nonzero if the generated code failed. */
+/* The inputs of many rows at once (training data; the same code as a step's): z (n, N_NEURAL_IN). */
+int neural_inputs_rows(neural_work_t* s, casadi_int n, const double* x, const double* contact,
+                       const double* command, const double* windows, const double* p, const double* cp,
+                       double* z) {
+  return rows_of(neural_inputs, N_NEURAL_IN, s, n, x, contact, command, windows, p, cp, z);
+}
+
+/* dz/dx of many rows, row i's (N_NEURAL_IN, N_STATE) column-major into J + N_NEURAL_IN * N_STATE * i. */
 int neural_inputs_jacobian_rows(neural_work_t* s, casadi_int n, const double* x, const double* contact,
                                 const double* command, const double* windows, const double* p, const double* cp,
                                 double* J) {
-  for (casadi_int i = 0; i < n; ++i) {
-    s->arg[0] = x + N_STATE * i;
-    s->arg[1] = contact + N_CONTACT * i;
-    s->arg[2] = command + N_COMMAND * i;
-    s->arg[3] = windows + N_WINDOWS * i;
-    s->arg[4] = p;
-    s->arg[5] = cp;
-    s->res[0] = J + N_NEURAL_IN * N_STATE * i;
-    if (neural_inputs_jacobian(s->arg, s->res, s->iw, s->w, 0)) return 1;
-  }
-  return 0;
+  return rows_of(neural_inputs_jacobian, N_NEURAL_IN * N_STATE, s, n, x, contact, command, windows, p, cp, J);
 }
 
 int neural_sample(void* self, const double* x, const double* contact, const double* command,
