@@ -51,8 +51,9 @@ def test_the_exact_outputs_give_back_the_physics_sample(walk):
     """With the physics' own increments as the network's outputs, the step's next state is the
     physics' to rounding, and the contact state it carries by the ground law's rules (evaluated at the
     sample's end, where the physics evaluates them at each substep) agrees: the same touching flags;
-    anchors within 1 mm at the 99th percentile, and further apart only where the tip slid during the
-    sample (the physics' anchor follows it substep by substep, and stays where the slide stopped)."""
+    anchors within 1 mm at the 99th percentile, and the same where a tip stood all sample without
+    sliding (where it slid, the physics' anchor follows it substep by substep and stays where the
+    slide stopped)."""
     traj, terrain, rows = walk
     Y = ns.targets(rows, SAMPLE_DT)
     worst_x, anchors, flags = 0.0, [], 0
@@ -68,7 +69,10 @@ def test_the_exact_outputs_give_back_the_physics_sample(walk):
         for side in np.flatnonzero(both):
             gap = float(np.abs(c[3 * side + 1 : 3 * side + 3] - c_ref[3 * side + 1 : 3 * side + 3]).max())
             anchors.append(gap)
-            assert gap < 2e-4 or traj.sliding[k, side], (k, side, gap)
+            # a tip that stood all sample without sliding keeps its anchor in both (a touch-down within the
+            # sample anchors where the physics' substep found it, the step where the sample ends)
+            if rows["contact"][k][3 * side] > 0.5 and not traj.sliding[k, side]:
+                assert gap < 1e-9, (k, side, gap)
         assert np.all(np.isfinite(M)) and np.all(np.isfinite(info))
         np.testing.assert_allclose(info[4:], [x_tip for x_tip in bs.model.foot_positions(x[:7], P)[[0, 2]]],
                                    rtol=0, atol=1e-12)
