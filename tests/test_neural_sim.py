@@ -5,6 +5,7 @@ the model folder."""
 
 from __future__ import annotations
 
+import ctypes
 import json
 from pathlib import Path
 
@@ -135,10 +136,6 @@ def test_inputs_are_robot_centric(walk):
     assert z.shape == (len(args[0]), ns.N_IN) and len(ns.INPUT_NAMES) == ns.N_IN
 
 
-class _Model(ns.NeuralSimulator):
-    pass
-
-
 def test_a_network_runs_the_controller_in_the_compiled_loop_and_batches_give_the_bits_of_one(walk):
     """Whatever it predicts, a model runs in simulate's loop: the Trajectory has every field, the
     stop checks apply, a robot of a batch is the bits it is alone, and the settings name the dynamics."""
@@ -247,8 +244,9 @@ def test_make_neural_end_to_end_on_a_quick_config_writes_a_whole_set(tmp_path):
     assert (tmp_path / "neural_sim.md").read_text().startswith("# Neural simulator in closed loop")
     assert (tmp_path / "figures" / "neural_walk.png").read_bytes()[:4] == b"\x89PNG"
     assert result["cost"]["physics_s"] > 0 and result["training"]["kept_fit"] in (0, 1)
-    again, _ = __import__("bipedsym.learn.neural_training", fromlist=["x"]).train_neural_simulator(
-        settings, log=lambda _: None)
+    from bipedsym.learn.neural_training import train_neural_simulator
+
+    again, _ = train_neural_simulator(settings, log=lambda _: None)
     for (W, b), (W2, b2) in zip(model.network.weights, again.network.weights, strict=True):
         assert np.array_equal(W, W2) and np.array_equal(b, b2)
 
@@ -365,8 +363,8 @@ def test_the_committed_neural_simulator_walks_unseen_ground():
 def test_the_neural_structs_are_the_same_in_c_and_python():
     lib, _ = ns._library(SAMPLE_DT)
     for fn, ctype in (("neural_net_size", ns._Net), ("neural_work_size", ns._Work)):
-        getattr(lib, fn).restype = __import__("ctypes").c_longlong
-        assert getattr(lib, fn)() == __import__("ctypes").sizeof(ctype), fn
+        getattr(lib, fn).restype = ctypes.c_longlong
+        assert getattr(lib, fn)() == ctypes.sizeof(ctype), fn
 
 
 def _slope_bounded(rng):

@@ -196,34 +196,27 @@ def bench_neural(p: Params, repeats: int, batch: int, folder: Path = Path("resul
         return None
     from bipedsym.control.walking import WalkGains, WalkingController, start_state
     from bipedsym.learn.neural_sim import NeuralSimulator
-    from bipedsym.pipeline import dataset
+    from bipedsym.pipeline import dataset, neural
     from bipedsym.sim.run import simulate_batch
 
     model = NeuralSimulator.load(folder)
-    settings = dataset.DatasetSettings(duration=duration)
-    one = dataset.make_terrain(settings, WalkGains().speed)
+    one = neural.walk_cost(model, seed=0, duration=duration, repeats=repeats, p=p)  # the data set's walk, seed 0
     short = dataset.DatasetSettings(duration=WALK_BATCH_S)
     many = [dataset.make_terrain(short.replace(seed=s), WalkGains().speed) for s in range(batch)]
-    q0, q0s = start_state(p, one)[0], np.stack([start_state(p, t)[0] for t in many])
-    walls: dict[str, list[float]] = {k: [] for k in ("physics", "neural", "physics_batch", "neural_batch")}
-    walked: dict[str, int] = {}
+    q0s = np.stack([start_state(p, t)[0] for t in many])
+    walls: dict[str, list[float]] = {"physics_batch": [], "neural_batch": []}
+    walked: dict[str, int] = {"physics": int(one["physics_samples"]), "neural": int(one["neural_samples"])}
     for _ in range(repeats):
         for name, dynamics in (("physics", "physics"), ("neural", model)):
-            simulate(p, one, WalkingController(p, one), q0, np.zeros(7), 0.1, dynamics=dynamics)  # warm
-            controller = WalkingController(p, one)
-            t0 = time.perf_counter()
-            traj = simulate(p, one, controller, q0, np.zeros(7), duration, dynamics=dynamics)
-            walls[name].append(time.perf_counter() - t0)
-            walked[name] = len(traj)
             controllers = [WalkingController(p, t) for t in many]
             t0 = time.perf_counter()
             trajs = simulate_batch(p, many, controllers, q0s, np.zeros(7), WALK_BATCH_S, dynamics=dynamics)
             walls[f"{name}_batch"].append(time.perf_counter() - t0)
             walked[f"{name}_batch"] = sum(len(t) for t in trajs)
-    best = {k: min(v) for k, v in walls.items()}
+    best = {"physics": one["physics_s"], "neural": one["neural_s"], **{k: min(v) for k, v in walls.items()}}
     return {"duration_s": duration, "batch": batch, "batch_duration_s": WALK_BATCH_S, "wall_s": best,
             "samples": walked, "us_per_sample": {k: 1e6 * best[k] / walked[k] for k in best},
-            "ratio_one": (best["physics"] / walked["physics"]) / (best["neural"] / walked["neural"]),
+            "ratio_one": one["speedup"],
             "ratio_batch_per_sample": (best["physics_batch"] / walked["physics_batch"])
             / (best["neural_batch"] / walked["neural_batch"]),
             "network": model.network.sizes}

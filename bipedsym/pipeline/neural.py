@@ -74,7 +74,7 @@ def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration
     per_seed = []
     for i, seed in enumerate(seeds):
         row: dict[str, Any] = {"seed": int(seed), **{name: w[i] for name, w in walks.items()}}
-        row["difference"] = _difference(walks["physics"][i], walks["neural"][i], duration)
+        row["difference"] = _difference(walks["physics"][i], walks["neural"][i])
         per_seed.append(row)
     full = [r for r in per_seed if r["physics"]["walked_s"] >= duration - SAMPLE_DT / 2]
     both = [r for r in full if r["neural"]["walked_s"] >= duration - SAMPLE_DT / 2]
@@ -97,7 +97,7 @@ def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration
             "summary": summary, "seconds": seconds, "per_seed": per_seed}
 
 
-def _difference(a: dict, b: dict, duration: float) -> dict[str, float | None]:
+def _difference(a: dict, b: dict) -> dict[str, float | None]:
     """The model's walk b against the physics' a: speed, steps and step length in % of a's; the mean
     y0 (m), the largest of the hips' and of the knees' mean differences (rad)."""
     if not b["coordinates"] or not a["coordinates"]:
@@ -132,8 +132,8 @@ class _StepRecorder:
 
 
 def touchdown_errors(model: NeuralSimulator, seed: int, *, amplitude: float = 0.02, duration: float = 60.0,
-                     p: Params | None = None, cp: ContactParams | None = None, gains: WalkGains | None = None,
-                     dynamics_name: str = "neural") -> dict[str, Any]:
+                     p: Params | None = None, cp: ContactParams | None = None, gains: WalkGains | None = None
+                     ) -> dict[str, Any]:
     """Touch-down to touch-down in closed loop (module docstring) on one seed: per coordinate the
     median, 90th percentile and RMS of |error| / range over the walk, in %, over every step of the
     physics walk but the last; and how many segments fell."""
@@ -317,6 +317,9 @@ def walk_cost(model: NeuralSimulator, *, seed: int = 0, duration: float = 60.0, 
     p, cp = p or Params(), cp or ContactParams()
     best = {"physics": math.inf, "neural": math.inf}
     samples = {}
+    for dynamics in ("physics", model):  # compiled and loaded before the clock starts
+        (setup,) = _setups([seed], amplitude, duration, p, cp, WalkGains())
+        simulate(p, setup.terrain, setup.controller, setup.q0, setup.qd0, 0.1, contact=cp, dynamics=dynamics)
     for _ in range(repeats):
         for name, dynamics in (("physics", "physics"), ("neural", model)):
             (setup,) = _setups([seed], amplitude, duration, p, cp, WalkGains())
