@@ -44,7 +44,8 @@ the value and what is allowed, and no traceback. Exit status:
 1      the run failed: a walk that fell, IPOPT that did not converge, an input file that is damaged
        or incomplete (an npz without its json, a pair from two runs), an unreachable scheduler, a
        compiled-code build that failed, an OS error while writing, out of memory, a package found
-       missing only while running
+       missing only while running, a value refused (a ValueError) once every option and input had
+       passed the up-front checks: a damaged input found late, or a bug (``--debug`` shows where)
 2      usage: an unknown option or a bad value, options that do not go together, a bad ``--config``,
        a missing input file, an output that cannot be written, a missing optional package
 130    interrupted (Ctrl-C); files bipedsym writes are never left half-written
@@ -242,6 +243,9 @@ def _seeds(text: str, option: str = "--seeds") -> list[int]:
 
 #: Set by ``--quiet``: no progress bars, no summaries on stdout (errors and warnings still on stderr).
 _QUIET = False
+#: Set by `_checked` once a command's up-front checks have passed and its run has begun: a
+#: ValueError from then on is a failed run (exit 1), not a usage error (exit 2).
+_RUNNING = False
 
 
 def _progress() -> bool:
@@ -334,6 +338,19 @@ def settings_in_effect(args) -> dict:
     return sections
 
 
+def _checked(args, sections: dict) -> bool:
+    """The end of a command's up-front checks. With --dry-run, print the settings in effect
+    (`_dry_run`) and return True: the command stops there. Otherwise mark the run as started and
+    return False: from here on every input has passed its checks, so a ValueError is not the user's
+    usage error but a failure of the run (exit status 1, `_describe`)."""
+    global _RUNNING
+    if args.dry_run:
+        _dry_run(args, sections)
+        return True
+    _RUNNING = True
+    return False
+
+
 def _dry_run(args, sections: dict) -> int:
     """--dry-run: everything has been checked; print the settings in effect and stop."""
     source = f"defaults, then {_q(args.config)}" if args.config is not None else "defaults"
@@ -366,8 +383,8 @@ def cmd_derive(args) -> int:
                          f"(no {_q(SOURCE_ROOT / 'derive')})")
     sections = settings_in_effect(args)  # derive reads no section, but the file is checked
     _needs(("sympy",), "derive", "bipedsym derive")
-    if args.dry_run:
-        return _dry_run(args, sections)
+    if _checked(args, sections):
+        return 0
     extra = ["--check"] if args.check else []
     return subprocess.call([sys.executable, "-m", "derive", *extra], cwd=SOURCE_ROOT)
 
@@ -402,8 +419,8 @@ def cmd_dataset(args) -> int:
         dataset.check(settings, p, contact, gains)
         if args.scheduler is not None:
             _scheduler(args.scheduler)
-        if args.dry_run:
-            return _dry_run(args, sections)
+        if _checked(args, sections):
+            return 0
         rows = dataset.sweep(seeds, out_dir, settings=settings, p=p, contact=contact, gains=gains,
                              workers=workers, scheduler=args.scheduler, progress=_progress(), limits=limits)
         print(dataset.summary_table(rows))
@@ -422,9 +439,9 @@ def cmd_dataset(args) -> int:
         _input_file(args.gait, "--gait", "a gait file (.npz, from `make ocp`)", "create it with `make ocp`",
                     sidecar=".json")
         gait = _read_input(load_gait, args.gait)
-    if args.dry_run:
-        dataset.check(settings, p, contact, gains)  # what the walk would refuse as it starts
-        return _dry_run(args, sections)
+    dataset.check(settings, p, contact, gains)  # what the walk would refuse as it starts
+    if _checked(args, sections):
+        return 0
     try:
         traj, terrain, meta = dataset.make_walk(settings, p, contact, gains, limits=limits, gait=gait,
                                                 progress=_progress())
@@ -453,8 +470,8 @@ def cmd_ocp(args) -> int:
     p, settings = sections["params"], sections["ocp"]
     _output_file(args.out, "--out", sidecar=".json")
     _figures(args.figures, "--figures")
-    if args.dry_run:
-        return _dry_run(args, sections)
+    if _checked(args, sections):
+        return 0
     gait = ocp.solve(p, settings.replace(print_level=0) if _QUIET else settings)
     if not gait.success:
         raise RunFailed(f"IPOPT did not converge ({gait.status} after {gait.iterations} iterations); nothing written")
@@ -497,8 +514,8 @@ def cmd_train(args) -> int:
                          f"controller command, which the causal state model takes; re-make it with `bipedsym "
                          f"dataset --out {args.data}` (`make dataset` for data/walk.npz), or train without the "
                          f"state models (--no-state-models)")
-    if args.dry_run:
-        return _dry_run(args, sections)
+    if _checked(args, sections):
+        return 0
     from bipedsym.pipeline import train
 
     metrics = train.run(data, args.out_dir, **settings.run_kwargs())
@@ -518,8 +535,8 @@ def cmd_neural(args) -> int:
     _output_dir(args.out, "--out")
     for name in (f"{args.out.name}.json", f"{args.out.name}.md"):
         _output_file(args.out.parent / name, "--out")
-    if args.dry_run:
-        return _dry_run(args, sections)
+    if _checked(args, sections):
+        return 0
     from bipedsym.pipeline import neural
 
     baselines = neural.identified_bodies(args.identified) if args.identified is not None else {}
@@ -541,8 +558,8 @@ def cmd_robustness(args) -> int:
     _figure_file(args.figure, "--figure")
     for a in rob.amplitudes:
         dataset.check(settings.replace(amplitude=a), p, contact, gains)
-    if args.dry_run:
-        return _dry_run(args, sections)
+    if _checked(args, sections):
+        return 0
     table = dataset.robustness(list(rob.seeds), list(rob.amplitudes), settings=settings, p=p, contact=contact,
                                gains=gains, workers=rob.workers, limits=limits, progress=_progress())
     md = dataset.robustness_markdown(table, settings.duration)
@@ -565,8 +582,8 @@ def cmd_bench(args) -> int:
     if args.data.exists():
         _needs(("torch", "threadpoolctl"), "train", f"the training measurement on --data {_q(args.data)}")
     _output_file(args.out, "--out", sidecar=".md")
-    if args.dry_run:
-        return _dry_run(args, {"bench": settings})
+    if _checked(args, {"bench": settings}):
+        return 0
     from bipedsym.pipeline import bench
 
     result = bench.run(out=args.out, repeats=settings.repeats, batch=settings.batch, data=args.data)
@@ -596,8 +613,8 @@ def cmd_export(args) -> int:
             raise UsageError(f"--models {_q(args.models)} holds no surrogate.json: not a models folder of "
                              f"`make train`")
     _output_dir(args.out, "--out")
-    if args.dry_run:
-        return _dry_run(args, sections)
+    if _checked(args, sections):
+        return 0
     from bipedsym.pipeline import export
 
     surrogate = None
@@ -755,7 +772,11 @@ def _describe(exc: BaseException) -> tuple[int, str]:
         if exc.filename is not None:
             return 1, f"{exc.strerror or exc}: {exc.filename!r}"
         return 1, str(exc) or type(exc).__name__
-    if isinstance(exc, ValueError):  # the library's validation: a value that is not allowed
+    if isinstance(exc, ValueError) and _RUNNING:  # after the up-front checks: not the user's usage error
+        return 1, (f"{exc} (raised while running, after every option and input had passed its checks; "
+                   f"`--debug` shows where: if it is not a damaged input, it is a bug in bipedsym, please "
+                   f"report it)")
+    if isinstance(exc, ValueError):  # the library's validation, in the up-front checks: a value that is not allowed
         return 2, str(exc)
     if isinstance(exc, RuntimeError):  # a compiled-code build that failed, a broken worker pool, ...
         return 1, str(exc) or type(exc).__name__
@@ -796,8 +817,8 @@ def main(argv: list[str] | None = None) -> int:
         print(_one_line(str(exc)), file=sys.stderr)
         return 2
     debug = debug or getattr(args, "debug", False)
-    global _QUIET
-    _QUIET = bool(getattr(args, "quiet", False))
+    global _QUIET, _RUNNING
+    _QUIET, _RUNNING = bool(getattr(args, "quiet", False)), False
     with warnings.catch_warnings(), _quieted(_QUIET):
         if not debug:
             warnings.showwarning = _show_warning(args.command)

@@ -62,3 +62,25 @@ def test_quiet_prints_only_errors_and_warnings(tmp_path, capsys):
     assert printed.out == "" and "duration" in printed.err  # the error still says what is wrong
     assert main(["dataset", "--duration", "0.2", "--out", str(out)]) == 0  # the next command prints again
     assert "wrote" in capsys.readouterr().out
+
+
+def test_a_value_error_once_the_run_has_begun_is_a_failed_run_not_a_usage_error(tmp_path, capsys, monkeypatch):
+    """A ValueError in the up-front checks is the user's (exit 2); the same exception raised after
+    every option and input passed them is a failed run (exit 1) pointing to --debug, so a bug does
+    not read as a user mistake; --debug lets it propagate."""
+    from bipedsym import ocp
+
+    def refuses(*args, **kwargs):
+        raise ValueError("a value refused deep inside the run")
+
+    monkeypatch.setattr(ocp, "solve", refuses)
+    out = tmp_path / "gait.npz"
+    assert main(["ocp", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "a value refused deep inside the run" in err and "--debug" in err and "Traceback" not in err
+    assert not out.exists()
+    with pytest.raises(ValueError, match="refused deep inside"):
+        main(["ocp", "--debug", "--out", str(out)])
+    assert main(["ocp", "--nodes", "2", "--out", str(out)]) == 2  # refused up front: usage
+    assert "--nodes" in capsys.readouterr().err
+    assert main(["ocp", "--dry-run", "--out", str(out)]) == 0  # the dry run stops before the run
