@@ -79,6 +79,7 @@ nav:
           - bipedsym.pipeline.train: api/bipedsym.pipeline.train.md
           - bipedsym.pipeline.model_figures: api/bipedsym.pipeline.model_figures.md
           - bipedsym.pipeline.export: api/bipedsym.pipeline.export.md
+          - bipedsym.pipeline.onnx_graph: api/bipedsym.pipeline.onnx_graph.md
           - bipedsym.pipeline.neural: api/bipedsym.pipeline.neural.md
           - bipedsym.pipeline.neural_settings: api/bipedsym.pipeline.neural_settings.md
       - environments:

@@ -12,20 +12,27 @@ Three levels, each built on the one before:
   (metadata). Both are written to temporaries before either is renamed, the npz first; the json,
   renamed last, records the SHA-256 of the npz bytes (``npz_sha256``), so `read_pair` refuses an
   npz without its json, a json without its npz, and a pair from two different runs, naming the
-  file. The npz's own format is unchanged; a json from before the hash was recorded is accepted
-  as it is.
+  file. The npz's own format is unchanged; a json that records no hash is refused. The two renames
+  happen under an exclusive lock (`PAIR_LOCK`, one lock file per folder), so two writers of one
+  path end with one writer's pair, never one's npz beside the other's json.
 * **A result set** (`result_set`): the files of one run of a pipeline stage (`make train`: metrics,
-  table, predictions, models/, figures) are built in a hidden staging folder inside the output
-  folder, ``.{tag}.{pid}.{random}.tmp``, and only moved in when the whole set is written. The move
-  replaces the run's own files one by one (each rename atomic; a folder such as models/ is moved
-  aside, then the new one in) and leaves every other file of the output folder alone: results/
-  also holds the gait, the benchmark and the data set's figures. An own file the new run did not
-  write (figures skipped) is removed, as it belongs to the run before. Runs that finish at the same
-  time take turns (an exclusive `flock` on the output folder), and a reader that holds the shared
-  lock (`reading`) never sees a set half moved in; a failure while moving in puts the previous
-  files back. Why not one rename of a whole folder: it would have to replace results/
-  itself and with it the files of the other stages. A run killed outright (SIGKILL, power loss)
-  may leave its staging folder behind, hidden; it is safe to delete.
+  table, predictions, models/, figures; `bipedsym dataset --figures`: the data set pair and its
+  figures) are built in a hidden staging folder inside the output folder, ``.{tag}.{pid}.{random}.tmp``,
+  and only moved in when the whole set is written. The move replaces the run's own files one by
+  one (each rename atomic; a folder such as models/ is moved aside, then the new one in) and leaves
+  every other file of the output folder alone: results/ also holds the gait, the benchmark and the
+  data set's figures. An own file the new run did not write (figures skipped) is removed, as it
+  belongs to the run before. Before the first rename a **journal** (`JOURNAL`, naming the staging
+  folder and every move) is written into the output folder, and it is removed after the last: a
+  move-in that a kill cut short (SIGKILL, a power loss) leaves the journal behind, and the next
+  reader (`reading`, `read_pair`) or writer (`result_set`) of the folder finishes it from the staging
+  folder before it reads or writes anything (`recover`: rolled forward, so the folder holds the
+  new set whole). Runs that finish at the same time take turns (an exclusive `flock` on the output
+  folder), and a reader that holds the shared lock (`reading`) never sees a set half moved in; a
+  failure while moving in (an exception, not a kill) puts the previous files back. Why not one
+  rename of a whole folder: it would have to replace results/ itself and with it the files of the
+  other stages. A staging folder of a run killed before its journal was written is left behind,
+  hidden, and swept (`sweep_stale`).
 """
 
 from __future__ import annotations
@@ -183,6 +190,18 @@ def json_bytes(obj, **kwargs) -> bytes:
     return (json.dumps(obj, indent=1, **kwargs) + "\n").encode()
 
 
+def _not_a_number(constant: str):
+    raise ValueError(f"{constant} is not a number JSON allows (bipedsym writes no NaN or Infinity: an edited "
+                     f"or foreign file)")
+
+
+def loads(raw: bytes | str):
+    """`json.loads` that refuses NaN, Infinity and -Infinity, which Python's json reads by default
+    although JSON has no such numbers (a ValueError naming the constant): for files bipedsym wrote,
+    whose non-finite floats are None (`json_safe`)."""
+    return json.loads(raw, parse_constant=_not_a_number)
+
+
 def write_json(path: str | Path, obj, **kwargs) -> Path:
     return write_bytes(path, json_bytes(obj, **kwargs))
 
@@ -199,10 +218,11 @@ def savez(path: str | Path, **arrays) -> Path:
     return write_bytes(path, npz_bytes(**arrays))
 
 
-def write_files(contents: Mapping[str | Path, bytes]) -> list[Path]:
+def write_files(contents: Mapping[str | Path, bytes], *, lock: str | Path | None = None) -> list[Path]:
     """Write several files that belong together: every one to its temporary file first, then all
     renamed, in the order given (put the file that vouches for the others last). Nothing is renamed
-    unless every file was written."""
+    unless every file was written. `lock`, a lock file's path: the renames (not the writing) happen
+    under an exclusive lock on it (`locked`), so writers of the same files take turns there."""
     for path in contents:
         check_output(path)  # every target, before any is written
     temps: list[tuple[Path, Path]] = []
@@ -213,8 +233,10 @@ def write_files(contents: Mapping[str | Path, bytes]) -> list[Path]:
             temps.append((tmp, path))
             tmp.write_bytes(data)
             _finish(tmp)
-        for tmp, path in temps:
-            os.replace(tmp, path)
+        lock_path = None if lock is None else Path(lock)
+        with contextlib.nullcontext() if lock_path is None else locked(lock_path.parent, lock_file=lock_path.name):
+            for tmp, path in temps:
+                os.replace(tmp, path)
     except BaseException:
         for tmp, _ in temps:
             tmp.unlink(missing_ok=True)
@@ -222,6 +244,18 @@ def write_files(contents: Mapping[str | Path, bytes]) -> list[Path]:
     for parent in {path.parent for _, path in temps}:
         _sync_dir(parent)
     return [path for _, path in temps]
+
+
+def same_file_system(a: str | Path, b: str | Path) -> bool:
+    """Whether paths `a` and `b` (or, where one does not exist yet, its nearest existing folder)
+    lie on one file system, so that a rename can move a file from one to the other."""
+    def device(path: Path) -> int:
+        path = Path(os.path.abspath(path))
+        while not os.path.exists(path) and path.parent != path:
+            path = path.parent
+        return os.stat(path).st_dev
+
+    return device(Path(a)) == device(Path(b))
 
 
 def sha256(data: bytes) -> str:
@@ -279,8 +313,8 @@ def read_manifest(folder: str | Path, manifest_name: str, *, what: str, remedy: 
         raise FileNotFoundError(f"no {what} at {str(Path(folder))!r} (missing {manifest_name}); {remedy}")
     raw = path.read_bytes()
     try:
-        meta = json.loads(raw)
-    except ValueError as exc:
+        meta = loads(raw)
+    except ValueError as exc:  # UnicodeDecodeError included
         raise ValueError(f"{path} is not valid JSON ({exc}); {remedy}") from None
     if not isinstance(meta, dict):
         raise ValueError(f"{path} holds {type(meta).__name__}, expected a JSON object; {remedy}")
@@ -311,17 +345,40 @@ def read_listed(folder: str | Path, manifest_name: str, meta: Mapping, name: str
     return raw
 
 
+#: The lock file, one per folder, under which a folder's pairs are renamed in (exclusive: `write_pair`,
+#: `remove_pair`) and read (shared: `read_pair`, where the file exists): a lock file, not the folder,
+#: because an exclusive flock over NFS (a cluster's sweep folder) needs a file open for writing.
+PAIR_LOCK = ".pairs.lock"
+
+
 def write_pair(path: str | Path, arrays: Mapping[str, np.ndarray], meta: Mapping, **json_kwargs) -> Path:
     """PATH (.npz) and PATH.json written as a pair (see the module docstring); `meta` is not
-    changed, the json holds it plus ``npz_sha256``."""
+    changed, the json holds it plus ``npz_sha256``. Both renames happen under `PAIR_LOCK`."""
     path = Path(path)
     data = npz_bytes(**arrays)
     sidecar = json_bytes({**meta, PAIR_HASH: sha256(data)}, **json_kwargs)
-    write_files({path: data, path.with_suffix(".json"): sidecar})
+    write_files({path: data, path.with_suffix(".json"): sidecar}, lock=path.parent / PAIR_LOCK)
     return path
 
 
+def remove_pair(path: str | Path) -> None:
+    """Remove the pair PATH (.npz) and PATH.json, the json first (an npz alone is never read as a
+    pair), under `PAIR_LOCK`."""
+    path = Path(path)
+    with locked(path.parent, lock_file=PAIR_LOCK):
+        path.with_suffix(".json").unlink(missing_ok=True)
+        path.unlink(missing_ok=True)
+
+
 def _read_pair_bytes(path: Path, what: str, remedy: str) -> tuple[bytes, dict]:
+    recover(path.parent)  # a set holding this pair (`result_set`) whose move-in a kill cut short
+    # A writer's two renames (under PAIR_LOCK) wait for this read; a folder no writer has locked
+    # yet (no lock file: a copied or committed data set) is read without one, creating nothing.
+    with locked(path.parent, shared=True, lock_file=PAIR_LOCK, create=False):
+        return _read_pair_locked(path, what, remedy)
+
+
+def _read_pair_locked(path: Path, what: str, remedy: str) -> tuple[bytes, dict]:
     sidecar = path.with_suffix(".json")
     has_npz, has_json = path.exists(), sidecar.exists()
     if not has_npz and not has_json:
@@ -375,19 +432,22 @@ class SwapFailed(OSError):
 
 
 @contextlib.contextmanager
-def locked(folder: str | Path, *, shared: bool = False, lock_file: str | None = None) -> Iterator[None]:
+def locked(folder: str | Path, *, shared: bool = False, lock_file: str | None = None,
+           create: bool = True) -> Iterator[None]:
     """An advisory lock on a folder, held for the block: POSIX flock on the folder itself, or, with
-    `lock_file`, on that file in it (created, opened for writing: what an exclusive flock needs over
-    NFS, where a cluster's sweep folder lives). Exclusive for a writer (moving a result set in,
-    updating a sweep's summary), shared for reading one (`reading`). The project's one lock."""
+    `lock_file`, on that file in it (created unless `create` is False, opened for writing: what an
+    exclusive flock needs over NFS, where a cluster's sweep folder lives). Exclusive for a writer
+    (moving a result set in, renaming a pair in, updating a sweep's summary), shared for reading
+    one (`reading`). Where the folder or the lock file cannot be opened the block runs unlocked.
+    The project's one lock."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
         yield
         return
     try:
-        fd = os.open(Path(folder) / lock_file, os.O_RDWR | os.O_CREAT, file_mode()) if lock_file else \
-            os.open(Path(folder), os.O_RDONLY)
+        fd = os.open(Path(folder) / lock_file, os.O_RDWR | (os.O_CREAT if create else 0), file_mode()) \
+            if lock_file else os.open(Path(folder), os.O_RDONLY)
     except OSError:  # no such folder (the reader reports what is missing) or not ours to open
         yield
         return
@@ -398,10 +458,14 @@ def locked(folder: str | Path, *, shared: bool = False, lock_file: str | None = 
         os.close(fd)  # releases the lock
 
 
-def reading(folder: str | Path):
+@contextlib.contextmanager
+def reading(folder: str | Path) -> Iterator[None]:
     """Hold off `result_set` from moving files into `folder` while the block reads them (a shared
-    lock; writers that do not take it, such as a copy by hand, are not held off)."""
-    return locked(folder, shared=True)
+    lock; writers that do not take it, such as a copy by hand, are not held off). A move-in that a
+    kill cut short is finished first (`recover`)."""
+    recover(folder)
+    with locked(folder, shared=True):
+        yield
 
 
 def _move_aside(src: Path, dst: Path) -> None:
@@ -416,12 +480,15 @@ def _move_aside(src: Path, dst: Path) -> None:
         os.rename(src, dst)
 
 
-def _swap_in(stage: Path, target: Path, names: Iterable[str]) -> None:
+def _swap_in(stage: Path, target: Path, moves: list[tuple[str, Path]]) -> None:
+    """Move each staged `stage / name` to its destination (a name the run did not write: the
+    destination, an own file of an earlier run, is removed), in order; on an exception every move
+    made is undone (SwapFailed when that fails too)."""
     backup = stage / ".previous"
     undo: list[tuple[Path, Path]] = []  # renames that put things back, in the order they are undone last-first
     try:
-        for name in names:
-            new, dst, old = stage / name, target / name, backup / name
+        for name, dst in moves:
+            new, old = stage / name, backup / name
             if os.path.lexists(dst):
                 old.parent.mkdir(parents=True, exist_ok=True)
                 _move_aside(dst, old)
@@ -431,10 +498,7 @@ def _swap_in(stage: Path, target: Path, names: Iterable[str]) -> None:
                 os.replace(new, dst)
                 undo.append((dst, new))
             elif os.path.lexists(dst):  # an own file of an earlier run that this run did not write
-                if dst.is_dir() and not dst.is_symlink():
-                    shutil.rmtree(dst)
-                else:
-                    dst.unlink()
+                _remove(dst)
     except BaseException as exc:
         try:
             for src, dst in reversed(undo):
@@ -443,6 +507,105 @@ def _swap_in(stage: Path, target: Path, names: Iterable[str]) -> None:
             raise SwapFailed(f"moving the new files into {target} failed ({exc!r}) and so did putting the "
                              f"previous ones back ({again!r}): they are kept in {backup}") from exc
         raise
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+
+
+#: The journal of a result set being moved in (`result_set`), in the folder it moves into: written
+#: under the folder's exclusive lock before the first rename and removed after the last, so a
+#: move-in cut short by a kill is found and finished by the next reader or writer (`recover`).
+JOURNAL = ".result_set.journal.json"
+JOURNAL_FORMAT = "bipedsym.result_set_journal/1"
+
+
+def _journal_bytes(stage: Path, target: Path, moves: list[tuple[str, Path]]) -> bytes:
+    """The journal: the staging folder (a name in `target`) and each move, (staged name, destination
+    relative to `target` when inside it, else absolute, whether the run wrote it)."""
+    rows = []
+    for name, dst in moves:
+        try:
+            to = dst.relative_to(target).as_posix()
+        except ValueError:
+            to = str(dst.absolute())
+        rows.append({"name": name, "to": to, "written": os.path.lexists(stage / name)})
+    return json_bytes({"format": JOURNAL_FORMAT, "stage": stage.name, "moves": rows})
+
+
+def _read_journal(folder: Path) -> tuple[Path, list[tuple[Path, Path, bool]]] | None:
+    """(staging folder, [(staged path, destination, written)]) of `folder`'s journal, None when there
+    is none; a ValueError naming it when it is damaged (never followed out of its staging folder)."""
+    path = folder / JOURNAL
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        return None
+    try:
+        journal = loads(raw)
+        if not (isinstance(journal, dict) and journal.get("format") == JOURNAL_FORMAT
+                and isinstance(journal.get("stage"), str) and _TEMPORARY.match(journal["stage"])
+                and isinstance(journal.get("moves"), list)):
+            raise ValueError("not a result-set journal of this version")
+        stage = folder / journal["stage"]
+        moves = []
+        for row in journal["moves"]:
+            name, to, written = row["name"], row["to"], row["written"]
+            if not (isinstance(to, str) and to and isinstance(written, bool)):
+                raise ValueError(f"a damaged move {row!r}")
+            dst = Path(to) if os.path.isabs(to) else listed_path(folder, to, path)
+            moves.append((listed_path(stage, name, path), dst, written))
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ValueError(f"{path} is damaged ({exc}): a result set's move-in into {folder} was cut short and "
+                         f"cannot be finished; check the folder's files, then delete {path}") from None
+    return stage, moves
+
+
+def recover(folder: str | Path) -> bool:
+    """Finish a result set's move-in into `folder` that a kill cut short (its `JOURNAL` is there):
+    under the folder's exclusive lock, every staged file still in the staging folder is moved to
+    its destination and every own file the run did not write is removed, in the journal's order
+    (each step is idempotent, so a kill during this is finished by the next call too); then the
+    journal and the staging folder go. Returns whether there was one to finish. Costs one
+    `lstat` when there is none."""
+    folder = Path(folder)
+    if not os.path.lexists(folder / JOURNAL):
+        return False
+    with locked(folder):
+        return _roll_forward(folder)
+
+
+def _roll_forward(folder: Path) -> bool:
+    """`recover`'s work, with the folder's exclusive lock held."""
+    try:
+        found = _read_journal(folder)  # read under the lock: another reader may have finished it
+        if found is None:
+            return False
+        stage, moves = found
+        for src, dst, written in moves:
+            if written and os.path.lexists(src):
+                if os.path.lexists(dst) and dst.is_dir() and not dst.is_symlink():
+                    aside = stage / ".previous" / src.relative_to(stage)
+                    if os.path.lexists(aside):
+                        _remove(aside)
+                    aside.parent.mkdir(parents=True, exist_ok=True)
+                    os.rename(dst, aside)
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(src, dst)
+            elif not written and os.path.lexists(dst):
+                _remove(dst)
+        for parent in {dst.parent for _, dst, _ in moves}:
+            _sync_dir(parent)
+        (folder / JOURNAL).unlink()
+        _sync_dir(folder)
+        shutil.rmtree(stage, ignore_errors=True)
+    except OSError as exc:
+        raise OSError(f"{folder} holds a result set whose move-in was cut short ({JOURNAL}), and finishing it "
+                      f"failed: {exc}") from exc
+    return True
 
 
 #: A temporary this module names (`_temp_beside`: ".NAME.PID.RANDOM.tmp[.SUFFIX]"; a result set's
@@ -475,9 +638,14 @@ def sweep_stale(folder: str | Path, *, older_than_s: float = STALE_AFTER_S) -> l
     except OSError:
         return removed
     now = time.time()
+    try:  # a staging folder a journal names holds a set to be moved in (`recover`), not litter
+        journal = loads((Path(folder) / JOURNAL).read_bytes())
+        pending = journal.get("stage") if isinstance(journal, dict) else None
+    except (OSError, ValueError):
+        pending = None
     for entry in entries:
         m = _TEMPORARY.match(entry.name)
-        if m is None or int(m["pid"]) == os.getpid() or _alive(int(m["pid"])):
+        if m is None or entry.name == pending or int(m["pid"]) == os.getpid() or _alive(int(m["pid"])):
             continue
         try:
             if now - entry.stat(follow_symlinks=False).st_mtime < older_than_s:
@@ -493,31 +661,45 @@ def sweep_stale(folder: str | Path, *, older_than_s: float = STALE_AFTER_S) -> l
 
 
 @contextlib.contextmanager
-def result_set(target: str | Path, names: Iterable[str], *, tag: str = "run") -> Iterator[Path]:
+def result_set(target: str | Path, names: Iterable[str], *, tag: str = "run",
+               elsewhere: Mapping[str, str | Path] | None = None) -> Iterator[Path]:
     """Build a run's files in a staging folder and move them into `target` as a whole.
 
     Yields the staging folder; write every file of the set under it with the relative names in
     `names` (files or folders; "figures/fig6.png" moves one file into target/figures/). When the
     block ends normally, the staged names replace those in `target`, in the order given (put the
     file that vouches for the others last) and an own name the run did not write is removed from
-    `target`; other files in `target` are not touched. On an exception nothing in `target` changes.
-    The staging folder is removed either way.
+    `target`; other files in `target` are not touched. `elsewhere` maps a name to a destination
+    outside `target` (on the same file system: each move is a rename), for a set that spans two
+    folders (a data set and its figures); the journal and the lock stay in `target`. On an
+    exception nothing in `target` changes. The staging folder is removed either way. The moves
+    are journaled (`JOURNAL`): a kill while they run leaves the journal, and the next `recover` of
+    `target` (every reader and writer calls it) finishes them.
     """
     target = Path(target)
     names = list(names)
+    moves = [(n, Path((elsewhere or {}).get(n, target / n))) for n in names]
     target.mkdir(parents=True, exist_ok=True)
+    recover(target)  # a move-in a kill cut short, before this one
     sweep_stale(target)  # what runs killed outright left behind
     stage = Path(tempfile.mkdtemp(dir=target, prefix=f".{tag}.{os.getpid()}.", suffix=".tmp"))
     keep = False
     try:
         yield stage
         with locked(target):
-            _swap_in(stage, target, names)
-        for parent in {(target / n).parent for n in names}:
-            _sync_dir(parent)
-    except SwapFailed:
-        keep = True
-        raise
+            _roll_forward(target)  # one a kill cut short while this run waited for the lock
+            write_bytes(target / JOURNAL, _journal_bytes(stage, target, moves))
+            try:
+                _swap_in(stage, target, moves)
+            except SwapFailed:
+                keep = True  # the journal stays too: `recover` finishes the move from the staging folder
+                raise
+            except BaseException:
+                os.unlink(target / JOURNAL)  # the previous files are back, under the same lock
+                raise
+            for parent in {dst.parent for _, dst in moves}:
+                _sync_dir(parent)
+            os.unlink(target / JOURNAL)  # the set is whole: nothing to finish
     finally:
         if not keep:
             shutil.rmtree(stage, ignore_errors=True)

@@ -421,8 +421,10 @@ def cmd_dataset(args) -> int:
             _scheduler(args.scheduler)
         if _checked(args, sections):
             return 0
+        # the finished seeds' rows go into the summary as they finish, so an interrupted sweep keeps them
         rows = dataset.sweep(seeds, out_dir, settings=settings, p=p, contact=contact, gains=gains,
-                             workers=workers, scheduler=args.scheduler, progress=_progress(), limits=limits)
+                             workers=workers, scheduler=args.scheduler, progress=_progress(), limits=limits,
+                             on_rows=lambda finished: dataset.write_summary(out_dir, finished))
         print(dataset.summary_table(rows))
         summary, merged = dataset.write_summary(out_dir, rows)
         ids = sorted({r["settings_id"] for r in merged if "settings_id" in r})
@@ -439,6 +441,13 @@ def cmd_dataset(args) -> int:
         _input_file(args.gait, "--gait", "a gait file (.npz, from `make ocp`)", "create it with `make ocp`",
                     sidecar=".json")
         gait = _read_input(load_gait, args.gait)
+    if args.figures is not None:  # the pair and the figures are moved in as one set, by renames
+        for name in dataset.FIGURE_FILES:
+            _output_file(args.figures / name, "--figures")
+        try:
+            dataset.check_figures_folder(out, args.figures)
+        except ValueError as exc:
+            raise UsageError(f"--out {_q(out)} and --figures {_q(args.figures)}: {exc}") from None
     dataset.check(settings, p, contact, gains)  # what the walk would refuse as it starts
     if _checked(args, sections):
         return 0
@@ -447,18 +456,17 @@ def cmd_dataset(args) -> int:
                                                 progress=_progress())
     except dataset.WalkFailed as exc:
         raise RunFailed(f"walk failed, nothing written: {exc}") from exc
-    dataset.write(out, traj, terrain, meta)
+    if args.figures is None:
+        dataset.write(out, traj, terrain, meta)
+        written: list[Path] = []
+    else:  # the figures drawn first, in memory; then the pair and the figures moved in together
+        _, written = dataset.write_with_figures(out, traj, terrain, meta, args.figures, p)
     print(f"wrote {out} and {out.with_suffix('.json')}: {len(traj)} samples, {meta['steps'] or '?'} steps, "
           f"mean speed {meta['mean_speed']:.3f} m/s")
+    for path in written[:len(dataset.FIGURE_FILES)]:
+        print(f"figure {path}")
     if args.figures is not None:
-        from bipedsym.pipeline import figures as plots
-
-        data = dataset.load(out)
-        for path in plots.walk_figures(data, p, args.figures):
-            print(f"figure {path}")
-        text = dataset.gait_markdown(dataset.gait_summary(data))
-        _io.write_text(Path(args.figures) / "walk_means.md", text)
-        print(text, end="")
+        print((args.figures / "walk_means.md").read_text(), end="")
     return 0
 
 
@@ -579,8 +587,10 @@ def cmd_bench(args) -> int:
     _needs(("mujoco",), "bench", "bipedsym bench (simulation speed side by side with MuJoCo)")
     if args.data.is_dir():
         raise UsageError(f"--data {_q(args.data)} is a folder; expected a data set file (.npz)")
-    if args.data.exists():
-        _needs(("torch", "threadpoolctl"), "train", f"the training measurement on --data {_q(args.data)}")
+    if args.data.exists() or args.data.with_suffix(".json").exists():  # damaged: refused now, not after the timing
+        from bipedsym.pipeline import dataset
+
+        _read_input(dataset.load, args.data)
     _output_file(args.out, "--out", sidecar=".md")
     if _checked(args, {"bench": settings}):
         return 0
@@ -595,34 +605,48 @@ def cmd_bench(args) -> int:
 def cmd_export(args) -> int:
     """Write what other tools load into one folder, as a whole: every generated function as a C
     source and header (c/NAME.c, c/NAME.h, CasADi's code generator; the parameter order in each
-    header), the robot for MuJoCo (biped.xml, the benchmark's MJCF), with --models the seven trained
+    header), the robot for MuJoCo (biped.xml: the settings' [params], servos and torque motors,
+    keyframes, contact matched to bipedsym's ground), with --models the seven trained
     networks as one ONNX model (surrogate.onnx, checked against the networks with onnxruntime before
-    it is written), and manifest.json naming every file, input and output with its shape and unit.
-    Other files in the folder are left alone."""
-    sections = settings_in_effect(args)  # export reads no section, but the file is checked
-    if args.models is not None:
-        _needs(("onnx", "onnxruntime"), "export", f"--models {_q(args.models)} (the networks as ONNX)")
-        _needs(("torch", "threadpoolctl"), "train", f"reading the networks of --models {_q(args.models)}")
-        if not args.models.exists():
-            raise UsageError(f"--models {_q(args.models)} does not exist; give the models folder `make train` "
-                             f"writes (results/models)")
-        if not args.models.is_dir():
-            raise UsageError(f"--models {_q(args.models)} is a file; expected the models folder `make train` "
-                             f"writes (results/models)")
-        if not (args.models / "surrogate.json").exists():
-            raise UsageError(f"--models {_q(args.models)} holds no surrogate.json: not a models folder of "
-                             f"`make train`")
+    it is written) and every model given as ONNX (float32, float64; the physics C only) and C of its
+    step under models/<name>/, and manifest.json naming every file, input and output with its shape
+    and unit. Other files in the folder are left alone."""
+    sections = settings_in_effect(args)  # [params] and [contact]: the MJCF's robot and its ground
+    models = list(args.models or [])
+    if models:
+        from bipedsym.pipeline.export import MODEL_FOLDERS, model_kind
+
+        shown = " ".join(_q(m) for m in models)
+        _needs(("onnx", "onnxruntime"), "export", f"--models {shown} (the models as ONNX)")
+        allowed = "; ".join(MODEL_FOLDERS)
+        for folder in models:
+            if not folder.exists():
+                raise UsageError(f"--models {_q(folder)} does not exist; give model folders `make train` or `make "
+                                 f"neural` write ({allowed})")
+            if folder.is_file() and folder.suffix != ".json":
+                raise UsageError(f"--models {_q(folder)} is a file; expected the models folder `make train` writes "
+                                 f"(results/models) or another model folder ({allowed})")
+            if model_kind(folder) is None:
+                raise UsageError(f"--models {_q(folder)} holds no surrogate.json, state_model.json, neural_sim.json, "
+                                 f"physics_model.json or grey_box.json: not a model folder; allowed: {allowed}")
     _output_dir(args.out, "--out")
     if _checked(args, sections):
         return 0
     from bipedsym.pipeline import export
 
-    surrogate = None
-    if args.models is not None:
-        from bipedsym.learn.surrogate import load_surrogate
-
-        surrogate = _read_input(load_surrogate, args.models)
-    print(export.report(export.write(args.out, surrogate=surrogate, models=args.models)))
+    surrogate, surrogate_folder, trained = None, None, []
+    for folder in models:
+        model = _read_input(export.load_model, folder)
+        if export.model_name(model) == "surrogate" and surrogate is None:
+            surrogate, surrogate_folder = model, folder
+        else:
+            trained.append((model, folder))
+    try:
+        result = export.write(args.out, sections["params"], surrogate=surrogate, models=surrogate_folder,
+                              trained=trained, cp=sections["contact"])
+    except ValueError as exc:  # two folders of one kind
+        raise UsageError(str(exc)) from None
+    print(export.report(result))
     return 0
 
 
@@ -743,9 +767,11 @@ def parser() -> argparse.ArgumentParser:
                    help="data set for the training measurement (skipped when the file is missing)")
     ex = add("export", cmd_export, "write the generated functions as C, the robot as MJCF and the networks as ONNX")
     ex.add_argument("--out", type=Path, default=Path("results/export"), help="output folder, written as a whole")
-    ex.add_argument("--models", type=Path, default=None,
-                    help="also write the networks of this models folder (`make train` writes results/models) as "
-                         "surrogate.onnx; needs pip install 'bipedsym[export]' (default: no ONNX)")
+    ex.add_argument("--models", type=Path, nargs="+", default=None, metavar="FOLDER",
+                    help="also write these trained models as ONNX (float32, float64) and C under models/<name>/: "
+                         "results/models (also as surrogate.onnx), results/state_model, results/state_model_causal, "
+                         "results/rollout_model, results/neural_sim, results/identified.json, a saved physics or "
+                         "grey box; needs pip install 'bipedsym[export]' (default: none)")
     return top
 
 

@@ -112,7 +112,7 @@ USES: dict[str, tuple[str, ...]] = {
     "train": ("train",),
     "neural": ("params", "contact", "neural"),
     "bench": ("bench",),
-    "export": (),  # C, MJCF and ONNX: the robot of the benchmark, Params() (the C functions take p as an input)
+    "export": ("params", "contact"),  # the MJCF's robot and ground (the C functions take p and cp as inputs)
     "config": tuple(TYPES),
 }
 

@@ -46,8 +46,10 @@ def write_all(out: Path) -> list[str]:
     ).encode()
 
     (out / "casadi").mkdir()
-    for name, function in emit.casadi_functions(outs).items():
+    casadi_functions = emit.casadi_functions(outs)
+    for name, function in casadi_functions.items():
         function.save(str(out / "casadi" / f"{name}.casadi"))
+    files["casadi_model.py"] = emit.casadi_module(casadi_functions, digest).encode()
     for rel, data in files.items():
         (out / rel).write_bytes(data)
 

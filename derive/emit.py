@@ -312,3 +312,62 @@ def _to_casadi(expr: sp.Expr, env: dict):
     if expr.func in _CASADI_FUNCS:
         return _CASADI_FUNCS[expr.func](_to_casadi(expr.args[0], env))
     raise TypeError(f"no CasADi translation for {expr.func} in {expr}")
+
+
+# -- the CasADi functions as Python source ----------------------------------------------------------------
+
+#: How each SX operation of the functions is written back in Python: CasADi folds ``x + x`` into
+#: OP_TWICE and ``x * x`` into OP_SQ when it builds them, so writing them so rebuilds the same operation.
+_SX_BINARY = {ca.OP_ADD: "{} + {}", ca.OP_SUB: "{} - {}", ca.OP_MUL: "{} * {}", ca.OP_DIV: "{} / {}"}
+_SX_UNARY = {ca.OP_TWICE: "{0} + {0}", ca.OP_SQ: "{0} * {0}", ca.OP_NEG: "-{0}", ca.OP_SIN: "ca.sin({0})",
+             ca.OP_COS: "ca.cos({0})", ca.OP_SQRT: "ca.sqrt({0})"}
+
+
+def _sx_function_source(f: ca.Function) -> list[str]:
+    """The lines of one Python function that rebuilds the SX function `f` operation by operation, in
+    `f`'s own order (its instruction list): the rebuilt function is `f`'s algorithm, so CasADi
+    generates the same C from it and it computes the same bits."""
+    names_in, names_out = f.name_in(), f.name_out()
+    lines = [f"def {f.name()}() -> ca.Function:",
+             f'    """{f.name()}({", ".join(names_in)}) -> {", ".join(names_out)}, as an SX function."""']
+    lines.append("    a = [" + ", ".join(f"ca.SX.sym({n!r}, {f.size1_in(i)})" for i, n in enumerate(names_in)) + "]")
+    outs = [ca.SX.zeros(f.sparsity_out(i)).shape for i in range(f.n_out())]
+    lines += [f"    o{i} = ca.SX.zeros({r}, {c})" for i, (r, c) in enumerate(outs)]
+    for k in range(f.n_instructions()):
+        op, i, o = f.instruction_id(k), f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            lines.append(f"    w{o[0]} = a[{i[0]}][{i[1]}]")
+        elif op == ca.OP_OUTPUT:
+            rows, cols = f.sparsity_out(o[0]).get_triplet()
+            lines.append(f"    o{o[0]}[{rows[o[1]]}, {cols[o[1]]}] = w{i[0]}")
+        elif op == ca.OP_CONST:
+            lines.append(f"    w{o[0]} = ca.SX({f.instruction_constant(k)!r})")
+        elif op in _SX_BINARY:
+            lines.append(f"    w{o[0]} = " + _SX_BINARY[op].format(f"w{i[0]}", f"w{i[1]}"))
+        elif op in _SX_UNARY:
+            lines.append(f"    w{o[0]} = " + _SX_UNARY[op].format(f"w{i[0]}"))
+        else:  # pragma: no cover - an operation the derivation does not produce today
+            raise TypeError(f"{f.name()}: no Python form for the CasADi operation {op}")
+    outputs = ", ".join(f"o{i}" for i in range(f.n_out()))
+    lines.append(f"    return ca.Function({f.name()!r}, a, [{outputs}], {names_in!r}, {names_out!r})")
+    return lines
+
+
+def casadi_module(functions: dict[str, ca.Function], digest: str) -> str:
+    """Source of `generated/casadi_model.py`: each CasADi function of `casadi_functions` as a Python
+    function that rebuilds it from CasADi's SX operations, so that any CasADi release with SX loads
+    them (the binary ``.casadi`` files of generated/casadi/ need the release that wrote them)."""
+    lines = [
+        header("#", digest).rstrip("\n"),
+        '"""The CasADi functions of the five-link biped, rebuilt from their SX operations (no SymPy, and',
+        "no binary file, at run time): `bipedsym.model.backends.casadi_function` calls these. Each is",
+        "operation for operation the function serialized in generated/casadi/NAME.casadi.",
+        '"""',
+        "",
+        "import casadi as ca",
+        "",
+        f"FUNCTIONS = {tuple(functions)!r}",
+    ]
+    for f in functions.values():
+        lines += ["", "", *_sx_function_source(f)]
+    return "\n".join(lines) + "\n"

@@ -120,3 +120,23 @@ def test_stepping_bench_times_both_ways_on_a_walk_that_stays_up():
         st["s_per_sample_one_per_call"] / st["s_per_sample_in_one_call"])
     row = next(line for line in bench.markdown({**_result(), "stepping": st}).splitlines() if "Simulator.step" in line)
     assert f"| {st['ratio']:.2f}× |" in row
+
+
+def test_without_torch_the_training_row_is_left_out_and_said_so(monkeypatch, tmp_path, capsys):
+    """The [bench] extra alone: `bipedsym bench` is not refused for want of torch; the training
+    measurement (the [train] extra's) is recorded as not measured, naming what it needs."""
+    import importlib.util
+
+    from bipedsym.cli import main
+
+    found = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "torch" else found(name, *a))
+    assert bench.training_missing() == ["torch"]
+    data = tmp_path / "walk.npz"  # a --data that exists: before, torch was demanded up front for it
+    assert main(["dataset", "--quiet", "--duration", "0.2", "--out", str(data)]) == 0
+    assert main(["bench", "--dry-run", "--data", str(data), "--out", str(tmp_path / "bench.json")]) == 0
+    capsys.readouterr()
+    r = _result()
+    r["training"] = {"not_measured": "needs torch: pip install 'bipedsym[train]'"}
+    assert "train 7 networks: not measured (needs torch: pip install 'bipedsym[train]')" in bench.report(r)
+    assert "seven 5-7-1 networks" not in bench.markdown(r)

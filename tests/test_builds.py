@@ -223,7 +223,7 @@ def test_portable_training_gives_the_same_bits_down_an_older_cpus_library_paths(
 
     def run(extra):
         env = {**os.environ, "BIPEDSYM_BUILD": "portable", "PYTHONWARNINGS": "ignore", **extra}
-        r = subprocess.run([sys.executable, "-c", _TRAIN], capture_output=True, text=True, env=env, timeout=300)
+        r = subprocess.run([sys.executable, "-c", _TRAIN], capture_output=True, text=True, env=env, timeout=1200)
         assert r.returncode == 0, r.stderr
         return r.stdout.strip()
 

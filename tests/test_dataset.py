@@ -262,3 +262,21 @@ def test_gait_summary_reads_the_walk_it_summarises(tmp_path):
         dataset.gait_summary(data, start=10.0)
     short = dataset.load(dataset.write(tmp_path / "short.npz", *dataset.make_walk(dataset.DatasetSettings(duration=3))))
     assert dataset.gait_summary(short)["window_s"][0] == short.t[0]  # a short walk: summarised whole
+
+
+def test_figures_drawn_in_memory_are_the_bytes_written_to_a_file(tmp_path):
+    """`dataset --figures` draws its figures into memory (nothing on disk while they are drawn, so a
+    kill leaves no temporary GIF): the same bytes as drawn into a file."""
+    import io
+
+    from bipedsym import Params, Terrain
+    from bipedsym.pipeline import figures
+
+    p, terrain = Params(), Terrain.flat()
+    q = np.tile([0.0, 1.2, 0.0, 0.2, -0.2, 0.1, 0.1], (40, 1))
+    q[:, 0] = np.linspace(0, 0.2, 40)
+    buf = io.BytesIO()
+    figures.animation(q, terrain.points, p, buf, every=10, seconds=None)
+    figures.animation(q, terrain.points, p, tmp_path / "walk.gif", every=10, seconds=None)
+    assert buf.getvalue()[:6] == b"GIF89a" and buf.getvalue() == (tmp_path / "walk.gif").read_bytes()
+    assert [f.name for f in tmp_path.iterdir()] == ["walk.gif"]

@@ -8,6 +8,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +24,11 @@ ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "results" / "models"
 GCC = shutil.which("gcc")
 needs_gcc = pytest.mark.skipif(GCC is None, reason="no gcc")
-EXPECTED = {f"c/{n}{ext}" for n in backends.FUNCTIONS for ext in (".c", ".h")} | {
+EXPECTED = {f"c/{n}{ext}" for n in export.C_FUNCTIONS for ext in (".c", ".h")} | {
     "biped.xml", "surrogate.onnx", "manifest.json"}
+#: What --models results/models adds beside surrogate.onnx (`export.model_files`).
+SURROGATE_FILES = {"models/surrogate/surrogate.f64.onnx", "models/surrogate/surrogate.f32.onnx",
+                   "models/surrogate/c/bipedsym_surrogate_step.c", "models/surrogate/c/bipedsym_surrogate_step.h"}
 
 
 @pytest.fixture(scope="module")
@@ -57,23 +61,27 @@ def _files(folder: Path) -> set[str]:
 
 
 def test_the_folder_holds_every_file_and_the_manifest_vouches_for_them(out, manifest):
-    assert _files(out) == EXPECTED
+    assert _files(out) == EXPECTED | SURROGATE_FILES
     assert manifest["format"] == export.FORMAT
-    assert set(manifest["files"]) == EXPECTED - {"manifest.json"}
+    assert set(manifest["files"]) == (EXPECTED | SURROGATE_FILES) - {"manifest.json"}
     for rel, digest in manifest["files"].items():
         assert _io.file_sha256(out / rel) == digest, rel
 
 
 def test_the_manifest_names_every_input_and_output_with_units(manifest):
     functions = manifest["c"]["functions"]
-    assert list(functions) == list(backends.FUNCTIONS)
+    assert list(functions) == [*backends.FUNCTIONS, "forward_dynamics", "sample"]
     for name, entry in functions.items():
-        f = backends.casadi_function(name)
+        f = export.exported_function(name)
+        assert entry["symbol"] == f.name() == f"bipedsym_{name}"
         assert [i["name"] for i in entry["inputs"]] == f.name_in(), name
         for i, inp in enumerate(entry["inputs"]):
             assert inp["shape"] == [f.size_in(i)[0]] and len(inp["units"]) == len(inp["elements"]) == f.size_in(i)[0]
-        (output,) = entry["outputs"]
-        assert output["name"] == f.name_out(0) and output["unit"] and int(np.prod(output["shape"])) == f.numel_out(0)
+        assert [o["name"] for o in entry["outputs"]] == f.name_out(), name
+        for i, output in enumerate(entry["outputs"]):
+            assert output["unit"] and int(np.prod(output["shape"])) == f.numel_out(i), (name, i)
+    assert [o["name"] for o in functions["sample"]["outputs"]] == ["x_next", "contact_next", "F_mean", "M_mean",
+                                                                   "info"]
     units = {n: [e["unit"] for e in manifest["arguments"][n]["elements"]] for n in manifest["arguments"]}
     assert units["q"] == ["m", "m", "rad", "rad", "rad", "rad", "rad"]
     assert units["qd"] == ["m/s", "m/s", "rad/s", "rad/s", "rad/s", "rad/s", "rad/s"]
@@ -120,7 +128,7 @@ def test_without_models_no_onnx_and_an_old_one_is_removed(tmp_path):
 
 
 @needs_gcc
-@pytest.mark.parametrize("name", backends.FUNCTIONS)
+@pytest.mark.parametrize("name", export.C_FUNCTIONS)
 def test_each_source_compiles_on_its_own(out, name, tmp_path):
     for file in (f"{name}.c", f"{name}.h"):
         cmd = [GCC, "-std=c99", "-Wall", "-pedantic", "-Werror", "-c", "-x", "c", str(out / "c" / file),
@@ -130,12 +138,12 @@ def test_each_source_compiles_on_its_own(out, name, tmp_path):
 
 
 def test_each_header_documents_the_calling_convention_and_the_parameter_order(out):
-    for name in backends.FUNCTIONS:
+    for name in export.C_FUNCTIONS:
         header = (out / "c" / f"{name}.h").read_text()
-        assert f"int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);" \
-            in header
+        assert f"int bipedsym_{name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, " \
+            f"int mem);" in header
         assert "column-major" in header and f"BIPEDSYM_{name.upper()}_H" in header
-        if "p" not in backends.casadi_function(name).name_in():
+        if "p" not in export.exported_function(name).name_in():
             continue
         lines = header.splitlines()
         start = next(i for i, line in enumerate(lines) if f"] p[{len(Params.names())}]: " in line)
@@ -151,14 +159,15 @@ DRIVER = r"""
 /* Reads q (7) and p (13) per line from stdin; prints A (49, column-major), then J (28, column-major). */
 int main(void) {
     double q[7], p[13], A[49], J[28];
-    double w_A[mass_matrix_SZ_W + 1], w_J[foot_jacobian_SZ_W + 1];
+    double w_A[bipedsym_mass_matrix_SZ_W + 1], w_J[bipedsym_foot_jacobian_SZ_W + 1];
     const casadi_real *arg[2] = {q, p};
     casadi_real *res_A[1] = {A}, *res_J[1] = {J};
     int k;
     for (;;) {
         for (k = 0; k < 7; ++k) if (scanf("%lf", &q[k]) != 1) return 0;
         for (k = 0; k < 13; ++k) if (scanf("%lf", &p[k]) != 1) return 1;
-        if (mass_matrix(arg, res_A, NULL, w_A, 0) || foot_jacobian(arg, res_J, NULL, w_J, 0)) return 2;
+        if (bipedsym_mass_matrix(arg, res_A, NULL, w_A, 0) || bipedsym_foot_jacobian(arg, res_J, NULL, w_J, 0))
+            return 2;
         for (k = 0; k < 49; ++k) printf("%.17g\n", A[k]);
         for (k = 0; k < 28; ++k) printf("%.17g\n", J[k]);
     }
@@ -189,6 +198,84 @@ def test_a_c_program_computes_what_the_model_computes(out, tmp_path):
         np.testing.assert_allclose(row[49:].reshape(4, 7, order="F"), J, rtol=1e-13, atol=1e-13)
 
 
+STEP_DRIVER = r"""
+#include <stdio.h>
+#include "forward_dynamics.h"
+#include "sample.h"
+
+/* Per line of stdin: q (7), qd (7), M (4), F (4), p (13), then the sample's x (14), contact (6),
+   command (20), windows (32), p (13), cp (6); prints qdd (7), then x_next (14), contact_next (6),
+   F_mean (4), M_mean (4), info (6). */
+int main(void) {
+    double in[35 + 91], qdd[7], out[34];
+    casadi_int iw_f[bipedsym_forward_dynamics_SZ_IW + 1], iw_s[bipedsym_sample_SZ_IW + 1];
+    double w_f[bipedsym_forward_dynamics_SZ_W + 1], w_s[bipedsym_sample_SZ_W + 1];
+    /* arg and res as long as SZ_ARG and SZ_RES: the sample uses the entries past its inputs and outputs */
+    const casadi_real *arg_f[bipedsym_forward_dynamics_SZ_ARG] = {in, in + 7, in + 14, in + 18, in + 22};
+    const casadi_real *arg_s[bipedsym_sample_SZ_ARG] = {in + 35, in + 49, in + 55, in + 75, in + 107, in + 120};
+    casadi_real *res_f[bipedsym_forward_dynamics_SZ_RES] = {qdd};
+    casadi_real *res_s[bipedsym_sample_SZ_RES] = {out, out + 14, out + 20, out + 24, out + 28};
+    int k;
+    for (;;) {
+        for (k = 0; k < 35 + 91; ++k) if (scanf("%lf", &in[k]) != 1) return k == 0 ? 0 : 1;
+        if (bipedsym_forward_dynamics(arg_f, res_f, iw_f, w_f, 0) || bipedsym_sample(arg_s, res_s, iw_s, w_s, 0))
+            return 2;
+        for (k = 0; k < 7; ++k) printf("%.17g\n", qdd[k]);
+        for (k = 0; k < 34; ++k) printf("%.17g\n", out[k]);
+    }
+}
+"""
+
+
+@needs_gcc
+def test_the_c_forward_dynamics_and_sample_are_the_models_and_the_simulators(out, tmp_path):
+    """bipedsym_forward_dynamics gives `model.accelerations`; bipedsym_sample, fed a walk's recorded
+    state, contact, command and terrain windows, gives the walk's next recorded state, contact and
+    mean forces and moments: it is the simulator's own sample, callable from C."""
+    from bipedsym.control import WalkingController, start_state
+    from bipedsym.sim.ground import ContactParams
+
+    (tmp_path / "driver.c").write_text(STEP_DRIVER)
+    exe = tmp_path / "driver"
+    c = out / "c"
+    r = subprocess.run([GCC, "-std=c99", "-Wall", "-Werror", "-O1", "-I", str(c), str(tmp_path / "driver.c"),
+                        str(c / "forward_dynamics.c"), str(c / "sample.c"), "-lm", "-o", str(exe)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    p, cp = Params(), ContactParams()
+    terrain = Terrain.rough(seed=4, length=20.0, flat_until=0.0, amplitude=0.02, amplitude_at=1.0)
+    q0, qd0 = start_state(p, terrain)
+    traj = simulate(p, terrain, WalkingController(p, terrain), q0, qd0, 0.6)
+    assert traj.outcome == "ok" and traj.contact.any()
+    rng = np.random.default_rng(5)
+    rows = []
+    for k in range(1, len(traj), 7):  # sample k starts from row k - 1
+        q, qd = traj.q[k - 1], traj.qd[k - 1]
+        contact = np.concatenate([[traj.contact[k - 1, s], *traj.anchor[k - 1, s]] for s in (0, 1)])
+        tips = model.foot_positions(q, p)
+        windows = np.concatenate([terrain.window(tips[0]).ravel(), terrain.window(tips[2]).ravel()])
+        M, F = rng.normal(0, 50, 4), rng.normal(0, 300, 4)
+        rows.append((k, np.concatenate([q, qd, M, F, p.as_array(), q, qd, contact, traj.command[k], windows,
+                                        p.as_array(), cp.as_array()])))
+    stdin = "".join(" ".join(repr(float(v)) for v in row) + "\n" for _, row in rows)
+    run = subprocess.run([str(exe)], input=stdin, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    values = np.array(run.stdout.split(), dtype=float).reshape(len(rows), 41)
+    touched = 0
+    for (k, row), got in zip(rows, values, strict=True):
+        q, qd, M, F = row[:7], row[7:14], row[14:18], row[18:22]
+        qdd = model.accelerations(q, qd, M, F, p)
+        np.testing.assert_allclose(got[:7], qdd, rtol=1e-10, atol=1e-10 * np.abs(qdd).max())
+        x_next, contact_next, F_mean, M_mean = got[7:21], got[21:27], got[27:31], got[31:35]
+        np.testing.assert_allclose(x_next, np.concatenate([traj.q[k], traj.qd[k]]), rtol=1e-10, atol=1e-10)
+        np.testing.assert_array_equal(contact_next[[0, 3]], traj.contact[k])
+        np.testing.assert_allclose(contact_next[[1, 2, 4, 5]], traj.anchor[k].ravel(), atol=1e-12)
+        np.testing.assert_allclose(F_mean, traj.F[k], rtol=1e-9, atol=1e-8 * np.abs(traj.F).max())
+        np.testing.assert_allclose(M_mean, traj.M[k], rtol=1e-9, atol=1e-8 * np.abs(traj.M).max())
+        touched += int(traj.contact[k].any())
+    assert touched >= len(rows) // 2  # the samples checked include the ground's forces
+
+
 # -- MJCF ---------------------------------------------------------------------------------------------
 
 
@@ -197,14 +284,16 @@ def test_the_benchmark_uses_the_moved_mjcf():
     assert (bench.KP, bench.KD) == (mjcf_module.KP, mjcf_module.KD)  # the bench's PD gains, its MJCF's servos
 
 
-def test_mjcf_is_the_benchmarks_and_loads_in_mujoco(out):
+def test_mjcf_is_the_benchmarks_with_motors_and_loads_in_mujoco(out):
     mujoco = pytest.importorskip("mujoco")
+    from bipedsym.sim.ground import ContactParams
+
     text = (out / "biped.xml").read_text()
-    assert text.endswith(bench.mjcf(Params(), "RK4", 0.0005) + "\n")
+    assert text.endswith(mjcf_module.mjcf(Params(), "RK4", 0.0005, motors=True, contact=ContactParams()))
     m = mujoco.MjModel.from_xml_path(str(out / "biped.xml"))
-    assert (m.nq, m.nv, m.nu) == (7, 7, 4)
+    assert (m.nq, m.nv, m.nu) == (7, 7, 8)
     assert [m.joint(i).name for i in range(m.njnt)] == list(mjcf_module.JOINTS)
-    assert [m.joint(m.actuator_trnid[i, 0]).name for i in range(m.nu)] == list(mjcf_module.ACTUATORS)
+    assert [m.joint(m.actuator_trnid[i, 0]).name for i in range(m.nu)] == list(mjcf_module.ACTUATORS) * 2
     assert m.opt.timestep == 0.0005
     assert np.isclose(m.body_mass.sum(), Params().total_mass)
 
@@ -219,14 +308,15 @@ def test_qpos_mapping_is_the_one_test_mujoco_uses():
 
 def test_mjcf_with_link_inertias_flies_like_the_model():
     """A link inertia I > 0 goes to MuJoCo as the link's inertia about y: 0.3 s of free flight agree to
-    1e-9 (4e-15 measured; with point masses MuJoCo's 1e-6 kg m^2 leaves 2e-4, tests/test_mujoco.py)."""
+    1e-9 (4e-15 measured; with point masses MuJoCo's 1e-6 kg m^2 leaves 2e-4, tests/test_mujoco.py). The
+    compiled spec: its XML keeps 6 digits (I1 = 0.145833), which moves the flight by about 1e-6."""
     mujoco = pytest.importorskip("mujoco")
     p = Params().with_link_inertias()
     q0 = np.array([0.0, 3.0, 0.2, 0.5, -0.3, 0.6, 0.4])
     qd0 = np.array([0.3, 1.0, 0.5, -1.0, 1.0, 1.5, -0.5])
     ours = simulate(p, Terrain.flat(height=-50.0), lambda t, q, qd: np.zeros(4), q0, qd0, 0.3,
                     limits=FallLimits(min_height=-np.inf, max_tilt=np.inf))
-    m = mujoco.MjModel.from_xml_string(mjcf_module.mjcf(p, "RK4", 0.0005))
+    m = mjcf_module.spec(p, "RK4", 0.0005).compile()
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = mjcf_module.to_qpos(q0), mjcf_module.to_qpos(qd0)
     m.actuator_gainprm[:, 0] = 0  # motors off
@@ -300,4 +390,218 @@ def test_a_damaged_models_folder_is_a_failed_run(tmp_path, capsys):
     (broken / "x0.npz").write_bytes(b"not a network")
     assert main(["export", "--out", str(tmp_path / "out"), "--models", str(broken)]) == 1
     assert "x0.npz" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+# -- every trained model: ONNX (float32, float64) and C of its step, checked against the model's own step ------
+
+RESULTS = ROOT / "results"
+#: The committed model folders and files, by the name their export takes (`export.model_name`).
+TRAINED = {"surrogate": MODELS, "state_model": RESULTS / "state_model",
+           "state_model_causal": RESULTS / "state_model_causal", "rollout_model": RESULTS / "rollout_model",
+           "neural_sim": RESULTS / "neural_sim", "identified_physics": RESULTS / "identified.json"}
+WITH_ONNX = ("surrogate", "state_model", "state_model_causal", "rollout_model", "neural_sim")
+
+
+def tiny_grey_box(variant: str = "causal"):
+    """A grey box with 3-unit residual networks of random weights, made without torch or training."""
+    from bipedsym.learn.fused import FusedNetwork, joint_weights
+    from bipedsym.learn.physics_model import GreyBoxModel
+    from bipedsym.learn.state_model import OUTPUTS
+
+    model = GreyBoxModel(None, variant=variant, n_sub=4, hidden=3)
+    rng = np.random.default_rng(1)
+    lo = np.r_[np.full(5, -1.0), np.full(7, -5.0), np.full(4, -100.0), np.full(4, -300.0)]
+    hi = -lo + np.r_[np.zeros(16), np.full(4, 500.0)]
+    nets = []
+    for name in OUTPUTS:
+        y_range = 1e-4 if name.startswith("q.") else 1e-2
+        nets.append({"name": name, "hidden": 3, "theta": rng.normal(size=(20 + 2) * 3 + 1), "val_loss": 0.1,
+                     "epochs": 1, "stop_reason": "made by hand", "x_xmin_": lo, "x_xmax_": hi,
+                     "x_gain_": 2 / (hi - lo), "x_offset_": lo, "y_xmin_": np.array([-y_range]),
+                     "y_xmax_": np.array([y_range]), "y_gain_": np.array([1 / y_range]),
+                     "y_offset_": np.array([-y_range])})
+    model.nets_, model.dt_, model.n_sub_, model.robot_ = nets, 0.005, 4, Params().as_array()
+    model._fused = FusedNetwork(joint_weights(nets))
+    return model
+
+
+@pytest.fixture(scope="module")
+def grey_box_folder(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("grey") / "grey_box_causal"
+    tiny_grey_box().save(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def every(tmp_path_factory, grey_box_folder):
+    """One export of every committed model and a saved grey box, through the command line."""
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    folder = tmp_path_factory.mktemp("every") / "out"
+    sources = [*TRAINED.values(), grey_box_folder]
+    assert main(["export", "--out", str(folder), "--models", *map(str, sources)]) == 0
+    return folder, json.loads((folder / "manifest.json").read_text())
+
+
+def test_grey_box_and_physics_save_and_load_to_the_same_predictions(tmp_path, grey_box_folder):
+    from bipedsym.learn.physics_model import GreyBoxModel, PhysicsModel, load
+
+    rows = export.check_rows(Params(), n=40)
+    model = tiny_grey_box()
+    again = load(grey_box_folder)
+    assert isinstance(again, GreyBoxModel) and again.variant == "causal" and again.n_sub_ == 4
+    np.testing.assert_array_equal(again.predict_state(rows), model.predict_state(rows))
+    physics = PhysicsModel(Params(m0=25.0), variant="causal", n_sub=5)
+    back = load(physics.save(tmp_path / "physics").parent)
+    assert (back.variant, back.n_sub) == ("causal", 5)
+    np.testing.assert_array_equal(back.predict_state(rows), physics.predict_state(rows))
+    identified = PhysicsModel.from_identified(RESULTS / "identified.json")
+    recorded = json.loads((RESULTS / "identified.json").read_text())["noise_free"]["params"]
+    np.testing.assert_array_equal(identified.robot(), Params(**recorded).as_array())
+    with pytest.raises(ValueError, match="fit == 'clean', must be one of"):
+        PhysicsModel.from_identified(RESULTS / "identified.json", fit="clean")
+    (tmp_path / "bad.json").write_text('{"noise_free": {"error": "too few samples"}}')
+    with pytest.raises(ValueError, match=r"bad\.json holds no identified parameters .*too few samples"):
+        PhysicsModel.from_identified(tmp_path / "bad.json")
+
+
+def test_every_model_is_exported_beside_the_papers_networks(every, grey_box_folder):
+    folder, manifest = every
+    names = {*TRAINED, "grey_box_causal"}
+    assert set(manifest["models"]) == names
+    assert (folder / "surrogate.onnx").is_file()  # today's file stays
+    for name in names:
+        entry = manifest["models"][name]
+        symbol = f"bipedsym_{name}_step"
+        want = {f"models/{name}/c/{symbol}.c", f"models/{name}/c/{symbol}.h"}
+        if name in WITH_ONNX:
+            want |= {f"models/{name}/{name}.f64.onnx", f"models/{name}/{name}.f32.onnx"}
+            for dtype in ("float64", "float32"):
+                checked = entry["onnx"][dtype]["checked"]
+                assert checked["max_error_of_range"] <= export.MODEL_TOLERANCE[dtype] == checked["tolerance"]
+        else:
+            assert "ONNX has no linear-solve operator" in entry["onnx"]["none"]
+        assert {f for f in manifest["files"] if f.startswith(f"models/{name}/")} == want, name
+        for rel in want:
+            assert _io.file_sha256(folder / rel) == manifest["files"][rel], rel
+        assert entry["c"]["function"] == symbol and entry["files_sha256"], name
+    assert manifest["models"]["grey_box_causal"]["from"] == str(grey_box_folder)
+
+
+def _model(name, grey_box_folder):
+    return export.load_model(grey_box_folder if name == "grey_box_causal" else TRAINED[name])
+
+
+@pytest.mark.parametrize("name", WITH_ONNX)
+def test_each_onnx_model_computes_the_models_step_in_both_dtypes(every, name):
+    """Fresh inputs (seed 7, not the export's own): float64 within 1e-12 of each output's range,
+    float32 within `MODEL_TOLERANCE`; the outputs' names and dtypes are the manifest's."""
+    from bipedsym.pipeline.onnx_graph import run
+
+    folder, manifest = every
+    model = export.load_model(TRAINED[name])
+    step = export.model_step(model, n=200, seed=7)
+    outputs = [o["name"] for o in manifest["models"][name]["outputs"]]
+    assert outputs == list(step["reference"])
+    span = export.output_span(step["reference"])
+    for dtype, tag in (("float64", "f64"), ("float32", "f32")):
+        got = run((folder / "models" / name / f"{name}.{tag}.onnx").read_bytes(), step["inputs"], outputs, dtype)
+        for out_name, value in zip(outputs, got, strict=True):
+            assert value.dtype == np.dtype(dtype)
+            error = np.max(np.abs(value - step["reference"][out_name]) / span[out_name])
+            assert error <= export.MODEL_TOLERANCE[dtype], (name, dtype, out_name, error)
+
+
+def test_the_onnx_graphs_are_plain_operators_of_one_dtype(every):
+    onnx = pytest.importorskip("onnx")
+    folder, _ = every
+    for name in WITH_ONNX:
+        for tag, elem in (("f64", onnx.TensorProto.DOUBLE), ("f32", onnx.TensorProto.FLOAT)):
+            m = onnx.load(str(folder / "models" / name / f"{name}.{tag}.onnx"))
+            assert {i.type.tensor_type.elem_type for i in (*m.graph.input, *m.graph.output)} == {elem}
+            assert {t.data_type for t in m.graph.initializer} <= {elem, onnx.TensorProto.INT64}
+            assert m.opset_import[0].version == export.ONNX_OPSET
+
+
+def _call_c(lib, symbol: str, work: dict, inputs: list[np.ndarray], widths: list[int]) -> list[np.ndarray]:
+    """Rows of the exported C function `symbol` of a shared library, called through ctypes."""
+    import ctypes
+
+    fn = getattr(lib, symbol)
+    fn.restype = ctypes.c_int
+    n = len(inputs[0])
+    outs = [np.zeros((n, w)) for w in widths]
+    iw = (ctypes.c_longlong * max(work["sz_iw"], 1))()
+    w = (ctypes.c_double * max(work["sz_w"], 1))()
+    arg = (ctypes.c_void_p * max(work["sz_arg"], len(inputs)))()
+    res = (ctypes.c_void_p * max(work["sz_res"], len(widths)))()
+    rows_in = [np.ascontiguousarray(a, dtype=float) for a in inputs]
+    for k in range(n):
+        for i, a in enumerate(rows_in):
+            arg[i] = a[k].ctypes.data
+        row_out = [np.zeros(wd) for wd in widths]
+        for i, o in enumerate(row_out):
+            res[i] = o.ctypes.data
+        assert fn(arg, res, iw, w, 0) == 0
+        for o, r in zip(outs, row_out, strict=True):
+            o[k] = r
+    return outs
+
+
+@needs_gcc
+def test_each_models_c_compiles_alone_links_together_and_computes_its_step(every, grey_box_folder, tmp_path):
+    """Every model's C compiles on its own (-std=c99 -Wall -pedantic -Werror), all link into one library
+    (prefixed symbols), and called through ctypes on fresh inputs each gives the model's own step:
+    within 1e-10 of each output's range (the physics' C solves by CasADi's QR, NumPy's by LU)."""
+    import ctypes
+
+    folder, manifest = every
+    sources = sorted((folder / "models").glob("*/c/*.c"))
+    assert len(sources) == len(manifest["models"])
+    for source in sources:
+        r = subprocess.run([GCC, "-std=c99", "-Wall", "-pedantic", "-Werror", "-fsyntax-only", str(source)],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    lib_path = tmp_path / "libmodels.so"
+    r = subprocess.run([GCC, "-shared", "-fPIC", "-O0", *map(str, sources), "-lm", "-o", str(lib_path)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    lib = ctypes.CDLL(str(lib_path))
+    for name, entry in manifest["models"].items():
+        step = export.model_step(_model(name, grey_box_folder), n=48, seed=11)
+        f = step["function"]
+        got = _call_c(lib, entry["c"]["function"], entry["c"]["work"], [step["inputs"][k] for k in f.name_in()],
+                      [f.size1_out(i) for i in range(f.n_out())])
+        span = export.output_span(step["reference"])
+        for out_name, value in zip(f.name_out(), got, strict=True):
+            error = np.max(np.abs(value - step["reference"][out_name]) / span[out_name])
+            assert error <= 1e-10, (name, out_name, error)
+
+
+def test_exporting_every_kind_needs_no_torch(tmp_path, grey_box_folder):
+    """Every model folder loads and exports with torch made unimportable."""
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    sources = [str(p) for p in (*TRAINED.values(), grey_box_folder)]
+    script = (f"import sys\nsys.modules['torch'] = None\nfrom bipedsym.cli import main\n"
+              f"assert main(['export', '--out', {str(tmp_path / 'out')!r}, '--models', *{sources!r}]) == 0\n")
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert len(json.loads((tmp_path / "out" / "manifest.json").read_text())["models"]) == len(sources)
+
+
+def test_a_folder_that_is_no_model_is_named_with_what_is_allowed(tmp_path, capsys):
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "weights.npz").write_bytes(b"x")
+    for bad, fragment in ((tmp_path / "notes", "not a model folder; allowed: results/models (surrogate.json)"),
+                          (tmp_path / "weights.npz", "is a file; expected the models folder")):
+        assert main(["export", "--out", str(tmp_path / "out"), "--models", str(MODELS), str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert str(bad) in err and fragment in err and "results/neural_sim" in err
+    with pytest.raises(ValueError, match="not a model folder; allowed"):
+        export.load_model(tmp_path / "notes")
+    assert main(["export", "--out", str(tmp_path / "out"), "--models", str(RESULTS / "state_model"),
+                 str(RESULTS / "state_model")]) == 2
+    assert "are both 'state_model'" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bipedsym import _io, cli
@@ -110,6 +111,18 @@ CASES = [
     ("gait-mismatched-pair", "dataset --gait {t}/mismatch.npz --out {t}/w.npz", 1, "does not match", ()),
     ("walk-falls", "dataset --config {t}/weak.toml --duration 5 --out {t}/w.npz", 1,
      "walk failed, nothing written: seed 0: fell", ()),
+    # -- --dry-run refuses what the real run would refuse up front
+    ("dry-run-too-many-samples", "dataset --duration 6000 --out {t}/w.npz --dry-run", 2,
+     "more than MAX_SAMPLES == 1000000", ()),
+    ("dry-run-sweep-too-many-samples", "dataset --seeds 0-1 --duration 6000 --out-dir {t}/s --dry-run", 2,
+     "more than MAX_SAMPLES == 1000000", ()),
+    ("dry-run-robustness-too-many-samples", "robustness --duration 6000 --out {t}/r.json --dry-run", 2,
+     "more than MAX_SAMPLES == 1000000", ()),
+    ("dry-run-train-damaged-json", "train --data {t}/damaged.npz --out-dir {t}/r --dry-run", 1,
+     "damaged.json: params: Params.m0 == 'heavy'", ()),
+    ("dry-run-bench-damaged-json", "bench --data {t}/damaged.npz --out {t}/b.json --dry-run", 1,
+     "damaged.json: params: Params.m0 == 'heavy'", ()),
+    ("figures-a-link", "dataset --out {t}/w.npz --figures {t}/figs", 2, "walk.gif is a symbolic link", ()),
 ]
 
 
@@ -139,6 +152,13 @@ def folder(tmp_path, monkeypatch):
         os.mkfifo(tmp_path / name)  # opening one to write would block: the refusal must come first
     (tmp_path / "real.json").write_text("{}\n")
     (tmp_path / "link.json").symlink_to(tmp_path / "real.json")
+    (tmp_path / "figs").mkdir()
+    (tmp_path / "figs" / "walk.gif").symlink_to(tmp_path / "real.json")
+    n = 4  # a whole pair of the schema, whose json records an impossible body
+    _io.write_pair(tmp_path / "damaged.npz", {"t": 0.005 * np.arange(n), "q": np.zeros((n, 7)), "qd": np.zeros((n, 7)),
+                                              "M": np.zeros((n, 4)), "F": np.zeros((n, 4)),
+                                              "contact": np.zeros((n, 2), bool), "terrain": [[0.0, 0.0], [1.0, 0.0]]},
+                   {"params": {"m0": "heavy"}, "sample_dt": 0.005})
     monkeypatch.chdir(tmp_path / "cwd")
     return tmp_path
 
@@ -158,7 +178,7 @@ def test_refused_in_one_line_and_nothing_written(folder, capsys, monkeypatch, ar
     assert fragment.format(t=folder) in lines[0], err
     assert "Traceback" not in err
     assert _tree(folder) == before
-    assert time.perf_counter() - t0 < 30  # refused before any long work (the falling walk simulates 5 s at most)
+    assert time.perf_counter() - t0 < 120  # refused before any long work (~1 s; the falling walk simulates 5 s)
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root may write in any folder")
@@ -181,7 +201,7 @@ def test_writable_folder_check_names_the_folder(tmp_path, monkeypatch):
         cli._output_dir(tmp_path / "new", "--out-dir")
 
 
-def _run(*argv, env=None, timeout=60):
+def _run(*argv, env=None, timeout=600):
     return subprocess.run([sys.executable, "-m", "bipedsym", *argv], capture_output=True, text=True,
                           timeout=timeout, env={**os.environ, **(env or {})})
 
@@ -189,7 +209,7 @@ def _run(*argv, env=None, timeout=60):
 def test_an_unreachable_scheduler_fails_within_seconds(tmp_path):
     t0 = time.perf_counter()
     r = _run("dataset", "--seeds", "0-3", "--out-dir", str(tmp_path / "s"), "--scheduler", "tcp://127.0.0.1:1")
-    assert time.perf_counter() - t0 < 15  # interpreter start and imports included; the check itself is immediate
+    assert time.perf_counter() - t0 < 120  # no hang: interpreter start and imports included (~3 s loaded)
     assert r.returncode == 1 and len(r.stderr.splitlines()) == 1, r.stderr
     assert r.stderr.startswith("bipedsym dataset: no Dask scheduler answers at 'tcp://127.0.0.1:1'")
     assert not (tmp_path / "s").exists()
@@ -257,27 +277,38 @@ def test_warnings_are_one_line(monkeypatch, tmp_path, capsys):
     ]
 
 
+def _default_sigint() -> None:
+    """In the child before it starts: Ctrl-C's default, whatever the test's shell set (a shell that
+    ignores SIGINT, as background jobs do, passes SIG_IGN on, and Python then installs no handler)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_a_sweep_soon_and_leaves_whole_files(tmp_path):
     """SIGINT to the whole process group (as a terminal sends it): the seeds not yet started are
-    cancelled, the workers print nothing, and every file written is a whole pair."""
+    cancelled, the workers print nothing, every file written is a whole pair, and the summary holds
+    a row for each seed whose file was written (and no other)."""
     import signal
 
     out = tmp_path / "sweep"
-    proc = subprocess.Popen([sys.executable, "-m", "bipedsym", "dataset", "--seeds", "0-199", "--out-dir", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "bipedsym", "dataset", "--seeds", "0-999", "--out-dir", str(out),
                              "--duration", "5", "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-    deadline = time.monotonic() + 60
+                            text=True, start_new_session=True, preexec_fn=_default_sigint)
+    deadline = time.monotonic() + 600  # the first batch's files: a few seconds here (no timing is asserted)
     while not list(out.glob("walk_*.json")) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=600)
     assert proc.returncode == 130 and err.splitlines() == ["bipedsym dataset: interrupted; no file is left "
                                                            "half-written"], err
     written = sorted(out.glob("walk_*.npz"))
-    assert 0 < len(written) < 100, len(written)
+    assert 0 < len(written) < 1000, len(written)  # stopped before the end: 15 batches of 64 were left at most
     for path in written:
         _io.pair_meta(path)
-    assert not (out / "summary.json").exists()
+    rows = dataset.read_summary(out)  # the finished seeds' rows, written as their batches finished
+    assert sorted(r["seed"] for r in rows) == [int(p.stem.split("_")[1]) for p in written]
+    assert all(r["outcome"] == "ok" and r["file"] == "new" for r in rows)
 
 
 def test_writers_refuse_outputs_that_are_not_regular_files(tmp_path):

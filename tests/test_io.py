@@ -615,7 +615,8 @@ def test_a_damaged_metrics_json_is_refused_by_name(tmp_path, text):
 
 @pytest.mark.parametrize("folder", ["state_model", "rollout_model"])
 @pytest.mark.parametrize(("change", "message"), [
-    ({"dt": float("nan")}, r"dt == nan, must be the sample period"),
+    ({"dt": float("nan")}, r"state_model.json is not valid JSON \(NaN is not a number JSON allows"),  # at parse time
+    ({"dt": -1.0}, r"dt == -1.0, must be the sample period"),
     ({"dt": "0.005"}, r"dt == '0.005'"),
     ({"robot": [1.0, None]}, r"robot == \[1.0, None\]"),
     ({"params": "x"}, r"is damaged"),
@@ -649,3 +650,214 @@ def test_a_model_folder_with_non_finite_weights_is_refused(tmp_path):
     (dst / "state_model.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match=r"networks.npz: W1 holds non-finite"):
         load_surrogate(dst)
+
+
+# -- sets that stay whole: kills while moving in, mixed sets, pairs under their lock --------------
+
+_KILLED_SWAP = """
+import os, sys
+from pathlib import Path
+from bipedsym import _io
+out, after = Path(sys.argv[1]), int(sys.argv[2])
+calls = [0]
+def dying(real):
+    def call(*args, **kwargs):
+        calls[0] += 1
+        if calls[0] == after:
+            os._exit(9)  # as SIGKILL: no handler, no clean-up, no roll-back
+        return real(*args, **kwargs)
+    return call
+with _io.result_set(out, {names!r}) as stage:
+    for name in {files!r}:
+        _io.write_bytes(stage / name, bytes([2]) * {size})
+    _io.os.replace, _io.os.rename = dying(os.replace), dying(os.rename)  # the moving in, from here
+"""
+
+
+@pytest.mark.skipif(os.name != "posix", reason="flock and rename semantics are POSIX")
+def test_a_move_in_killed_at_any_point_leaves_a_set_the_next_reader_finishes(tmp_path):
+    """A writer killed before, between or after any of its renames (the journal's included): the next
+    reader (`reading`, which `load_surrogate` and `check_results` take) finds the previous set
+    whole or finishes the new one, and leaves no journal."""
+    script = _KILLED_SWAP.format(names=list(NAMES), files=list(FILES), size=SIZE)
+    seen = set()
+    for after in range(1, 9):  # 1: the journal's own rename; 2-6: the set's renames; 7, 8: none (it completes)
+        out = tmp_path / f"killed_{after}" / "results"
+        with _io.result_set(out, NAMES) as stage:
+            write_set(stage, 1)
+        r = subprocess.run([sys.executable, "-c", script, str(out), str(after)], capture_output=True, text=True,
+                           timeout=600)
+        assert r.returncode in (0, 9), r.stderr
+        with _io.reading(out):
+            versions = set_versions(out)
+        assert versions in ({1}, {2}), (after, versions)
+        assert not (out / _io.JOURNAL).exists()
+        if after > 1:  # the journal was in place: the set was finished, and its staging folder is gone
+            assert versions == {2} and not leftovers(out), (after, leftovers(out))
+        seen |= versions
+    assert seen == {1, 2}  # kills before the journal keep the old set; kills after it give the new one
+
+
+def test_a_damaged_journal_is_refused_by_name(tmp_path):
+    out = tmp_path / "results"
+    with _io.result_set(out, NAMES) as stage:
+        write_set(stage, 1)
+    for text in ("not json", '{"format": "bipedsym.result_set_journal/1", "stage": "../../etc", "moves": []}',
+                 '{"format": "bipedsym.result_set_journal/1", "stage": ".run.1.ab.tmp", "moves": '
+                 '[{"name": "../x", "to": "models", "written": true}]}'):
+        (out / _io.JOURNAL).write_text(text)
+        with pytest.raises(ValueError, match=r"result_set.journal.json is damaged"):
+            _io.recover(out)
+    assert set_versions(out) == {1}
+
+
+def _committed_set(tmp_path: Path) -> Path:
+    """results/models and results/metrics.json of the checkout, as a set of their own."""
+    src = Path(__file__).resolve().parents[1] / "results"
+    out = tmp_path / "results"
+    shutil.copytree(src / "models", out / "models")
+    shutil.copy(src / "metrics.json", out / "metrics.json")
+    return out
+
+
+def test_models_beside_another_runs_metrics_are_refused_by_load_surrogate_and_export(tmp_path, capsys):
+    out = _committed_set(tmp_path)
+    load_surrogate(out / "models")  # the committed set is whole
+    manifest = out / "models" / "surrogate.json"
+    meta = json.loads(manifest.read_text())
+    manifest.write_text(json.dumps({**meta, "run_id": "another run"}))  # its networks' hashes still match
+    with pytest.raises(ValueError, match=r"surrogate.json is not the one .*metrics.json records .*different runs"):
+        load_surrogate(out / "models")
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    assert main(["export", "--models", str(out / "models"), "--out", str(tmp_path / "export")]) == 1
+    assert "different runs" in capsys.readouterr().err
+    assert not (tmp_path / "export").exists()
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('"hidden": "7"', r"hidden == '7', must be an integer >= 1"),
+    ('"hidden": 7.0', r"hidden == 7.0, must be an integer"),
+    ('"hidden": [7]', r"hidden == \[7\]"),
+    ('"coordinates": 3', r"coordinates == 3, must be a list of the coordinates' names"),
+    ('"coordinates": ["y0", "x0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R"]', r"coordinates == \['y0'"),
+    ('"run_id": 5', r"run_id == 5, must be a string"),
+    ('"sample_dt": "0.005"', r"sample_dt == '0.005', must be a number > 0"),
+    ('"sample_dt": NaN', r"not valid JSON \(NaN is not a number JSON allows"),
+    ('"hidden": Infinity', r"not valid JSON \(Infinity is not a number JSON allows"),
+    ('"data": -Infinity', r"not valid JSON \(-Infinity is not a number JSON allows"),
+])
+def test_a_surrogate_manifest_field_of_the_wrong_type_is_refused_naming_file_and_key(tmp_path, text, message):
+    """surrogate.json edited by hand (its files' hashes still match): a ValueError naming the file and
+    the key, never a TypeError, and NaN or Infinity refused as the JSON is parsed."""
+    folder = tmp_path / "models"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "results" / "models", folder)
+    manifest = folder / "surrogate.json"
+    key = text.split(":")[0].strip('"')
+    raw = manifest.read_text()
+    start = raw.index(f'"{key}":')
+    end = raw.index("\n", start) if key != "coordinates" else raw.index("]", start) + 1
+    manifest.write_text(raw[:start] + text + ("," if raw[start:end + 1].rstrip().endswith(",") else "") + raw[end + 1:]
+                        if key != "coordinates" else raw[:start] + text + raw[end:])
+    with pytest.raises(ValueError, match=r"surrogate.json") as info:
+        load_surrogate(folder)
+    assert info.type is ValueError or issubclass(info.type, ValueError)
+    assert __import__("re").search(message, str(info.value)), str(info.value)
+
+
+def test_two_writers_of_one_pair_end_with_one_writers_pair_and_a_reader_never_sees_a_mix(tmp_path):
+    """Two writers rename their npz and json in under the pair's lock, and a reader reads under it:
+    every read gives one writer's arrays with that writer's json, and the last pair is whole."""
+    path = tmp_path / "walk.npz"
+    _io.write_pair(path, {"x": np.zeros(1000)}, {"writer": 0})
+    errors, mixes, done = [], [], threading.Event()
+
+    def write(tag):
+        for i in range(60):
+            _io.write_pair(path, {"x": np.full(1000, 10 * tag + i % 10)}, {"writer": tag, "i": i % 10})
+
+    def read():
+        while not done.is_set():
+            try:
+                arrays, meta = _io.read_pair(path)
+            except ValueError as exc:
+                errors.append(exc)
+                continue
+            if meta["writer"] and arrays["x"][0] != 10 * meta["writer"] + meta["i"]:
+                mixes.append(meta)
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    writers = [threading.Thread(target=write, args=(tag,)) for tag in (1, 2)]
+    for t in writers:
+        t.start()
+    for t in writers:
+        t.join()
+    done.set()
+    reader.join()
+    assert not errors and not mixes, (errors[:3], mixes[:3])
+    arrays, meta = _io.read_pair(path)
+    assert arrays["x"][0] == 10 * meta["writer"] + meta["i"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [_io.PAIR_LOCK, "walk.json", "walk.npz"]
+
+
+def _figures_run(monkeypatch, tag: int):
+    """Stand-ins for the slow drawing: each figure's bytes name the run."""
+    from bipedsym.pipeline import figures
+
+    monkeypatch.setattr(figures, "walk_figure_bytes",
+                        lambda data, p: {name: f"{name} of run {tag}".encode() for name in figures.WALK_FIGURES})
+    monkeypatch.setattr(dataset, "gait_summary", lambda data: {})
+    monkeypatch.setattr(dataset, "gait_markdown", lambda summary: f"means of run {tag}\n")
+
+
+def _figures_set(out: Path, figs: Path) -> set[int]:
+    """Which runs the pair and the four figures come from."""
+    runs = {int(dataset.load(out).meta["run"])}
+    for name in dataset.FIGURE_FILES:
+        runs.add(int((figs / name).read_text().split()[-1]))
+    return runs
+
+
+def test_a_data_set_with_figures_is_one_set_a_failure_or_ctrl_c_keeps_the_previous(walk, tmp_path, monkeypatch):
+    """`dataset --figures`: the pair and its four figures move in together; Ctrl-C while the figures
+    are drawn, or a failure while the set moves in, leaves the previous six files and no temporary."""
+    data = walk
+    terrain = SimpleNamespace(points=data.terrain)
+    out, figs = tmp_path / "data" / "walk.npz", tmp_path / "results" / "figures"
+    for tag in (1, 2):
+        _figures_run(monkeypatch, tag)
+        dataset.write_with_figures(out, data, terrain, {**data.meta, "run": tag}, figs, Params())
+        assert _figures_set(out, figs) == {tag}
+
+    def interrupted(data, p):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(__import__("bipedsym.pipeline.figures", fromlist=["x"]), "walk_figure_bytes", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        dataset.write_with_figures(out, data, terrain, {**data.meta, "run": 3}, figs, Params())
+    assert _figures_set(out, figs) == {2} and not leftovers(tmp_path)
+    _figures_run(monkeypatch, 4)
+    real, calls = _io.os.replace, []
+
+    def replace(src, dst):
+        if ".tmp" not in str(dst):  # a move into the folders, not a write into the staging folder
+            calls.append(dst)
+            if len(calls) == 5:  # the journal, three figures in, then the means table's move fails
+                raise OSError("no space left on device")
+        real(src, dst)
+
+    monkeypatch.setattr(_io.os, "replace", replace)
+    with pytest.raises(OSError, match="no space"):
+        dataset.write_with_figures(out, data, terrain, {**data.meta, "run": 4}, figs, Params())
+    monkeypatch.setattr(_io.os, "replace", real)
+    assert len(calls) > 5  # the three figures were moved in, and back
+    assert _figures_set(out, figs) == {2} and not leftovers(tmp_path)
+
+
+def test_a_figures_folder_on_another_file_system_is_refused_before_the_walk(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(_io, "same_file_system", lambda a, b: False)
+    assert main(["dataset", "--out", str(tmp_path / "w.npz"), "--figures", str(tmp_path / "figs")]) == 2
+    err = capsys.readouterr().err
+    assert "lie on different file systems" in err and len(err.splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []

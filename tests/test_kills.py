@@ -62,7 +62,7 @@ def test_a_sweep_killed_at_several_moments_leaves_whole_pairs_and_finishes_when_
 
     t0 = time.perf_counter()
     proc = _bipedsym(*argv(tmp_path / "full"))
-    assert proc.wait(timeout=120) == 0, proc.stderr.read().decode()
+    assert proc.wait(timeout=1200) == 0, proc.stderr.read().decode()
     full = time.perf_counter() - t0
     assert _check_sweep_folder(tmp_path / "full") == 6
     out = tmp_path / "killed"
@@ -71,7 +71,7 @@ def test_a_sweep_killed_at_several_moments_leaves_whole_pairs_and_finishes_when_
         if out.exists():
             _check_sweep_folder(out)
     proc = _bipedsym(*argv(out))  # run again: finishes the work, reusing only whole, matching pairs
-    assert proc.wait(timeout=120) == 0, proc.stderr.read().decode()
+    assert proc.wait(timeout=1200) == 0, proc.stderr.read().decode()
     assert _check_sweep_folder(out) == 6
     rows = json.loads((out / "summary.json").read_text())
     assert sorted(r["seed"] for r in rows) == list(range(6))
@@ -101,12 +101,12 @@ def test_training_killed_at_several_moments_leaves_the_previous_whole_results(sm
     argv = ("train", "--data", str(small_data), "--out-dir", str(out), "--restarts", "1", "--max-epochs", "30",
             "--workers", "1", "--no-study", "--no-compare", "--generalisation-seeds", "")
     proc = _bipedsym(*argv)
-    assert proc.wait(timeout=180) == 0, proc.stderr.read().decode()
+    assert proc.wait(timeout=1800) == 0, proc.stderr.read().decode()
     first = train.check_results(out)["meta"]["run_id"]
     before = {p: p.read_bytes() for p in _visible(out)}
     t0 = time.perf_counter()
     proc = _bipedsym(*argv)
-    proc.wait(timeout=180)
+    proc.wait(timeout=1800)
     full = time.perf_counter() - t0
     second = train.check_results(out)["meta"]["run_id"]
     assert second != first

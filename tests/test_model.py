@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bipedsym import Params, model
+from bipedsym.model import backends
 from tests.conftest import robots, states
 
 FUNCTIONS = {
@@ -199,3 +200,27 @@ def test_bad_arrays_are_refused_by_name(p):
         model.energy(q, qd, p, backend="jax")
     with pytest.raises(ValueError, match="p must hold lengths"):
         model.mass_matrix(q, -p.as_array())
+
+
+@pytest.mark.parametrize("name", backends.FUNCTIONS)
+def test_the_casadi_functions_built_from_python_are_the_serialized_ones(name, tmp_path):
+    """generated/casadi_model.py (what `casadi_function` builds: loads in any CasADi with SX) and
+    generated/casadi/NAME.casadi (CasADi >= 3.8.2) are one function: CasADi generates the same C
+    from both, so they compute the same bits."""
+    import casadi as ca
+
+    try:
+        serialized = ca.Function.load(str(backends.casadi_path(name)))
+    except RuntimeError:  # an older CasADi, which cannot read the serialization
+        pytest.skip(f"CasADi {ca.__version__} cannot read the serialized functions")
+    built = backends.casadi_function(name)
+    assert built.name_in() == serialized.name_in() and built.name_out() == serialized.name_out()
+
+    def c_of(f, folder):
+        folder.mkdir()
+        generator = ca.CodeGenerator("f.c")
+        generator.add(f)
+        generator.generate(str(folder) + "/")
+        return (folder / "f.c").read_text()
+
+    assert c_of(built, tmp_path / "built") == c_of(serialized, tmp_path / "serialized")

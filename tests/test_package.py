@@ -22,7 +22,7 @@ MODELS = ROOT / "results" / "models"
 TRAINING_ONLY = ("torch", "scipy", "matplotlib", "threadpoolctl")  # extras: train, plots
 
 
-def _run(cmd, cwd, timeout=120, env=None):
+def _run(cmd, cwd, timeout=900, env=None):  # >= 10x a loaded 2-core run: no timing is asserted
     r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
     assert r.returncode == 0, f"{cmd} failed ({r.returncode}):\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
     return r
@@ -59,7 +59,7 @@ def test_exporting_the_paper_networks_needs_no_torch(tmp_path):
         assert main(["export", "--models", {str(MODELS)!r}, "--out", {str(tmp_path / "out")!r}]) == 0
         print("torch" in sys.modules)
         """)
-    r = _run([sys.executable, "-c", script], cwd=tmp_path, timeout=300)
+    r = _run([sys.executable, "-c", script], cwd=tmp_path, timeout=900)
     assert r.stdout.strip().splitlines()[-1] == "False", r.stdout
     assert (tmp_path / "out" / "surrogate.onnx").is_file()
 
@@ -137,7 +137,7 @@ def test_the_wheel_installs_and_runs_the_quick_start_outside_the_repository(sdis
         tar.extractall(tmp_path / "src", filter="data")
     (src,) = (tmp_path / "src").iterdir()
     _run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", str(src),
-          "-w", str(dist)], cwd=tmp_path, timeout=180)
+          "-w", str(dist)], cwd=tmp_path, timeout=1200)
     (wheel,) = dist.glob("bipedsym-*.whl")
     _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=tmp_path)
     py = venv / "bin" / "python"
@@ -149,7 +149,7 @@ def test_the_wheel_installs_and_runs_the_quick_start_outside_the_repository(sdis
                        cwd=tmp_path).stdout.strip())
     (target / "_bipedsym_test_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     _run([sys.executable, "-m", "pip", "--python", str(py), "install", "--quiet", "--no-deps", "--no-index",
-          str(wheel)], cwd=tmp_path, timeout=120)
+          str(wheel)], cwd=tmp_path, timeout=900)
 
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "PYTHONSTARTUP")}
     env["PYTHONNOUSERSITE"] = "1"

@@ -29,16 +29,28 @@ Both follow the model API of `bipedsym.learn.state_model` (``predict``, ``predic
 ``rollout``, ``rollout_state``, ``inputs``, ``to_casadi``); ``data`` is any mapping or object
 with t (N,) s, q, qd (N, 7), M (N, 4) N m, F (N, 4) N, and optionally ``meta`` (its "params" and
 "step_dt" are used when the model is not told them).
+
+Saved forms (`bipedsym._io.write_folder`, the project's model-folder format): `PhysicsModel.save`
+writes ``physics_model.json`` (format `PHYSICS_FORMAT`, the robot by name, variant, substeps);
+`GreyBoxModel.save` writes ``networks.npz`` (each residual network's theta and normalisers) and
+``grey_box.json`` (format `GREY_BOX_FORMAT`, settings, dt, substeps, robot, the SHA-256 of the
+weights); `load` reads either folder back (`PhysicsModel.load`, `GreyBoxModel.load`, or `load` for
+both), and `PhysicsModel.from_identified` makes the physics of the parameters `make train`
+identified (``results/identified.json``).
 """
 
 from __future__ import annotations
 
+import io
+import json
 import math
 import time
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 
+from bipedsym import __version__, _io
 from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, check_spans, walk_arrays
 from bipedsym.learn.features import group_name
 from bipedsym.learn.folders import SCALER_FIELDS
@@ -55,6 +67,11 @@ ANGLES = COORDINATES[2:]
 #: The input lag of M and F per variant (the state always enters at lag 1).
 VARIANTS = {"in_interval": 0, "causal": 1}
 _DEFAULT_SUBSTEPS = 10
+#: The saved forms' manifests and formats (`PhysicsModel.save`, `GreyBoxModel.save`).
+PHYSICS_MANIFEST, PHYSICS_FORMAT = "physics_model.json", "bipedsym.PhysicsModel/1"
+GREY_BOX_MANIFEST, GREY_BOX_FORMAT, GREY_BOX_WEIGHTS = "grey_box.json", "bipedsym.GreyBoxModel/1", "networks.npz"
+#: The estimates of results/identified.json that `PhysicsModel.from_identified` reads.
+IDENTIFIED_FITS = ("noise_free", "noisy")
 
 
 def _physics_inputs(lag: int) -> tuple[Input, ...]:
@@ -104,6 +121,7 @@ class PhysicsModel:
         self.params = params
         self.variant = variant
         self.n_sub = n_sub
+        self.source_: dict = {}  # where the parameters came from (`from_identified`), as `save` records it
 
     # -- inputs -------------------------------------------------------------------------------------
 
@@ -225,6 +243,55 @@ class PhysicsModel:
     def rollouts(self, data, starts, steps: int) -> np.ndarray:
         """`rollout` from many starts at once, (len(starts), steps, 7) (see `rollouts_state`)."""
         return self.rollouts_state(data, starts, steps)[:, :, :7]
+
+    # -- files --------------------------------------------------------------------------------------
+
+    def manifest(self) -> dict:
+        """What `save` writes as physics_model.json (less its files' hashes): format, the robot by name
+        (None: the data's), variant, substeps."""
+        robot = None if self.params is None else dict(zip(Params.names(), self.robot().tolist(), strict=True))
+        return {"format": PHYSICS_FORMAT, "version": __version__, "variant": self.variant, "n_sub": self.n_sub,
+                "params": robot, **self.source_}
+
+    def save(self, folder) -> Path:
+        """Write the model into `folder` as physics_model.json (`bipedsym._io.write_folder`); returns its path."""
+        return _io.write_folder(folder, {}, PHYSICS_MANIFEST, self.manifest())
+
+    @classmethod
+    def load(cls, folder) -> PhysicsModel:
+        """The model `save` wrote; a ValueError naming the file for another format or a damaged entry."""
+        meta = _manifest(folder, PHYSICS_MANIFEST, PHYSICS_FORMAT, "physics model")
+        where = Path(folder) / PHYSICS_MANIFEST
+        params = None if meta.get("params") is None else _robot(meta["params"], where)
+        model = cls(params, variant=_variant(meta, where),
+                    n_sub=_substeps(meta.get("n_sub"), where, allow_none=True))
+        model.source_ = {k: meta[k] for k in ("identified_from", "fit") if k in meta}
+        return model
+
+    @classmethod
+    def from_identified(cls, path, *, fit: str = "noise_free", variant: str = "in_interval",
+                        n_sub: int | None = _DEFAULT_SUBSTEPS) -> PhysicsModel:
+        """The physics of the body parameters `make train` identified: results/identified.json (`path`,
+        `bipedsym.model.identify.report`), its `fit` ("noise_free" or "noisy") estimates, the
+        parameters it did not identify at their known values (the file's own "params" table)."""
+        path = Path(path)
+        if fit not in IDENTIFIED_FITS:
+            raise ValueError(f"fit == {fit!r}, must be one of {list(IDENTIFIED_FITS)}")
+        try:
+            report = json.loads(path.read_bytes())
+        except FileNotFoundError:
+            raise FileNotFoundError(f"no identified parameters at {str(path)!r}; run `make train`") from None
+        except ValueError as exc:
+            raise ValueError(f"{path} is not valid JSON ({exc}); run `make train` again") from None
+        entry = report.get(fit) if isinstance(report, dict) else None
+        params = entry.get("params") if isinstance(entry, dict) else None
+        if not isinstance(params, dict):
+            error = entry.get("error") if isinstance(entry, dict) else None
+            raise ValueError(f"{path} holds no identified parameters for {fit!r}"
+                             + (f" ({error})" if error else "") + "; run `make train` again")
+        model = cls(_robot(params, path), variant=variant, n_sub=n_sub)
+        model.source_ = {"identified_from": path.name, "fit": fit}
+        return model
 
     # -- CasADi -------------------------------------------------------------------------------------
 
@@ -396,6 +463,78 @@ class GreyBoxModel(PhysicsModel):
         d = self._fused(x)
         return qn + d[:, :7], qdn + d[:, 7:]
 
+    # -- files --------------------------------------------------------------------------------------
+
+    def get_params(self) -> dict:
+        """The settings `__init__` takes (the robot aside), as `save` records them."""
+        return {"variant": self.variant, "n_sub": self.n_sub, "hidden": self.hidden, "n_restarts": self.n_restarts,
+                "max_epochs": self.max_epochs, "max_fail": self.max_fail, "val_fraction": self.val_fraction,
+                "split": self.split, "train_window": None if self.train_window is None else list(self.train_window),
+                "seed": self.seed, "backend": self.backend}
+
+    def save(self, folder) -> Path:
+        """Write the fitted model into `folder`: networks.npz (each residual network's theta and
+        normalisers, float64) and grey_box.json (settings, dt, substeps, robot, per-network hidden
+        size and validation loss, the weights' SHA-256), manifest last (`bipedsym._io.write_folder`)."""
+        self._fitted()
+        arrays = {f"{net['name']}/{key}": np.asarray(v, dtype=float) for net in self.nets_ for key, v in net.items()
+                  if key == "theta" or key.startswith(("x_", "y_"))}
+        networks = [{k: v for k, v in net.items() if k != "theta" and not k.startswith(("x_", "y_"))}
+                    for net in self.nets_]
+        manifest = {"format": GREY_BOX_FORMAT, "version": __version__, "params": self.get_params(),
+                    "inputs": [i.as_dict() for i in self.network_inputs], "outputs": list(OUTPUTS), "dt": self.dt_,
+                    "substeps": self.n_sub_, "robot": dict(zip(Params.names(), self.robot_.tolist(), strict=True)),
+                    "networks": networks, "n_train_rows": getattr(self, "n_train_rows_", None),
+                    "fit_time_s": getattr(self, "fit_time_s_", None)}
+        return _io.write_folder(folder, {GREY_BOX_WEIGHTS: _io.npz_bytes(**arrays)}, GREY_BOX_MANIFEST, manifest)
+
+    @classmethod
+    def load(cls, folder) -> GreyBoxModel:
+        """The model `save` wrote; it predicts bit-identically. A ValueError naming the file for another
+        format, damaged entries, or weights other than those the manifest lists."""
+        meta = _manifest(folder, GREY_BOX_MANIFEST, GREY_BOX_FORMAT, "grey box")
+        where, wpath = Path(folder) / GREY_BOX_MANIFEST, Path(folder) / GREY_BOX_WEIGHTS
+        settings = meta.get("params")
+        if not isinstance(settings, dict):
+            raise ValueError(f"{where}: params == {settings!r}, expected a table; {_REMEDY}")
+        try:
+            model = cls(None, **settings)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where} records settings this version refuses ({exc}); {_REMEDY}") from None
+        if meta.get("inputs") != [i.as_dict() for i in model.network_inputs] or meta.get("outputs") != list(OUTPUTS):
+            raise ValueError(f"{where} lists inputs or outputs other than this version's; {_REMEDY}")
+        dt = meta.get("dt")
+        if isinstance(dt, bool) or not isinstance(dt, int | float) or not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"{where}: dt == {dt!r}, must be the sample period, a finite number > 0 s; {_REMEDY}")
+        robot = _robot(meta.get("robot"), where).as_array()
+        n_sub = _substeps(meta.get("substeps"), where)
+        raw = _io.read_listed(folder, GREY_BOX_MANIFEST, meta, GREY_BOX_WEIGHTS, what="grey box", remedy=_REMEDY)
+        n_in = len(model.network_inputs)
+        try:
+            with np.load(io.BytesIO(raw), allow_pickle=False) as f:
+                nets = []
+                for info in meta["networks"]:
+                    net = dict(info)
+                    for key in ["theta"] + [f"{s}_{a}" for s in "xy" for a in SCALER_FIELDS]:
+                        net[key] = np.asarray(f[f"{info['name']}/{key}"], dtype=float)
+                    nets.append(net)
+        except (KeyError, TypeError, ValueError, OSError) as exc:
+            raise ValueError(f"{wpath} does not hold the networks {where} lists ({exc}); {_REMEDY}") from None
+        if [n["name"] for n in nets] != list(OUTPUTS):
+            raise ValueError(f"{where} lists networks {[n['name'] for n in nets]}, expected {list(OUTPUTS)}; {_REMEDY}")
+        for net in nets:
+            if net["theta"].shape != ((n_in + 2) * int(net["hidden"]) + 1,) or not all(
+                    np.isfinite(v).all() for k, v in net.items() if isinstance(v, np.ndarray)):
+                raise ValueError(f"{wpath}: network {net['name']} is not a finite {n_in}-{net['hidden']}-1 network; "
+                                 f"{_REMEDY}")
+        model.nets_, model.dt_, model.n_sub_, model.robot_ = nets, float(dt), n_sub, robot
+        if isinstance(meta.get("n_train_rows"), int):
+            model.n_train_rows_ = meta["n_train_rows"]
+        if isinstance(meta.get("fit_time_s"), int | float):
+            model.fit_time_s_ = float(meta["fit_time_s"])
+        model._fused = FusedNetwork(joint_weights(nets))
+        return model
+
     def to_casadi(self, **kwargs):
         """The grey-box step ``grey_box_step`` (the physics' inputs and outputs, `PhysicsModel.to_casadi`)
         with the residual networks added; the trained robot, sample interval and substeps built in."""
@@ -410,6 +549,52 @@ class GreyBoxModel(PhysicsModel):
         d = ca.DM(f.W2) @ ca.tanh(ca.DM(f.W1) @ x + ca.DM(f.b1)) + ca.DM(f.b2)
         return ca.Function("grey_box_step", syms, [q + d[:7], qd + d[7:]], [phys.name_in(i) for i in range(4)],
                            ["q_k", "qd_k"])
+
+
+_REMEDY = "save the model again (PhysicsModel.save, GreyBoxModel.save)"
+
+
+def _manifest(folder, name: str, fmt: str, what: str) -> dict:
+    """The manifest `name` of a saved model folder, checked to be of format `fmt`."""
+    _, meta = _io.read_manifest(folder, name, what=what, remedy=_REMEDY)
+    if meta.get("format") != fmt:
+        raise ValueError(f"{Path(folder) / name} has format {meta.get('format')!r}; this version reads {fmt!r}; "
+                         f"{_REMEDY}")
+    return meta
+
+
+def _robot(values, where) -> Params:
+    """The `Params` of a manifest's table of parameters by name."""
+    try:
+        return Params(**values)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: params == {values!r} is not a robot ({exc}); {_REMEDY}") from None
+
+
+def _variant(meta: Mapping, where) -> str:
+    variant = meta.get("variant")
+    if variant not in VARIANTS:
+        raise ValueError(f"{where}: variant == {variant!r}, must be one of {list(VARIANTS)}; {_REMEDY}")
+    return variant
+
+
+def _substeps(v, where, *, allow_none: bool = False) -> int | None:
+    if v is None and allow_none:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise ValueError(f"{where}: n_sub == {v!r}, must be an integer >= 1; {_REMEDY}")
+    return v
+
+
+def load(path) -> PhysicsModel:
+    """The physics or grey box saved at `path` (a folder of `PhysicsModel.save` or `GreyBoxModel.save`),
+    or the identified physics of results/identified.json (`PhysicsModel.from_identified`, noise-free fit)."""
+    path = Path(path)
+    if path.is_file():
+        return PhysicsModel.from_identified(path)
+    if (path / GREY_BOX_MANIFEST).is_file():
+        return GreyBoxModel.load(path)
+    return PhysicsModel.load(path)
 
 
 def fit_models(data, *, workers: int = 1, seed: int = 0, progress=None, **grey_box) -> dict[str, PhysicsModel]:
@@ -445,4 +630,4 @@ def evaluate_models(data, models: Mapping[str, PhysicsModel]) -> dict[str, dict]
     return out
 
 
-__all__: Sequence[str] = ("GreyBoxModel", "PhysicsModel", "VARIANTS", "evaluate_models", "fit_models")
+__all__: Sequence[str] = ("GreyBoxModel", "PhysicsModel", "VARIANTS", "evaluate_models", "fit_models", "load")

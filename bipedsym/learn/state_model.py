@@ -428,7 +428,24 @@ class StepModel:
         points (m, 2) or a `bipedsym.sim.ground.Terrain`), as the piecewise-linear ``pw_lin`` of the
         tips' x at q_km1, end segments extended (so its slope is part of the derivatives an optimiser
         sees); or, with `terrain` None, as the input ``ground_km1`` (2), m, the ground's height at the
-        left and right tips' x at q_km1 (`bipedsym.model.foot_positions`), which the caller computes."""
+        left and right tips' x at q_km1 (`bipedsym.model.foot_positions`), which the caller computes.
+
+        The step is `casadi_parts`' two functions around the fused network (`FusedNetwork`)."""
+        import casadi as ca
+
+        features, update = self.casadi_parts(terrain)
+        syms = features.sx_in()
+        f = self._fused
+        d = ca.DM(f.W2) @ ca.tanh(ca.DM(f.W1) @ features(*syms) + ca.DM(f.b1)) + ca.DM(f.b2)
+        q, qd = update(syms[0], syms[1], d)
+        return ca.Function("state_model_step", syms, [q, qd], features.name_in(), ["q_k", "qd_k"])
+
+    def casadi_parts(self, terrain=None):
+        """The analytic parts of `to_casadi`'s step, as two CasADi SX functions: ``state_model_features``
+        of the named inputs (as `to_casadi`'s, `terrain` as there) -> x (F,), the fused network's inputs in
+        the order of `inputs`; and ``state_model_update(q_km1, qd_km1, d (14,)) -> (q_k, qd_k)``, the state
+        update q_k = q_km1 + dt qd_km1 + d[:7], qd_k = qd_km1 + d[7:] from the network's increments d.
+        `bipedsym export --models` puts the network between them as dense layers."""
         import casadi as ca
 
         self._fitted()
@@ -465,13 +482,13 @@ class StepModel:
             return syms[(i.signal, i.lag)][i.index]
 
         x = ca.vertcat(*[value(i) for i in self.inputs])
-        f = self._fused
-        d = ca.DM(f.W2) @ ca.tanh(ca.DM(f.W1) @ x + ca.DM(f.b1)) + ca.DM(f.b2)
-        q_prev, qd_prev = syms[("q", 1)], syms[("qd", 1)]
-        q = q_prev + self.dt_ * qd_prev + d[:7]
-        qd = qd_prev + d[7:]
-        return ca.Function("state_model_step", [syms[g] for g in groups], [q, qd], [group_name(*g) for g in groups],
-                           ["q_k", "qd_k"])
+        names = [group_name(*g) for g in groups]
+        features = ca.Function("state_model_features", [syms[g] for g in groups], [x], names, ["x"])
+        q_prev, qd_prev, d = ca.SX.sym("q_km1", 7), ca.SX.sym("qd_km1", 7), ca.SX.sym("d", 14)
+        update = ca.Function("state_model_update", [q_prev, qd_prev, d],
+                             [q_prev + self.dt_ * qd_prev + d[:7], qd_prev + d[7:]], ["q_km1", "qd_km1", "d"],
+                             ["q_k", "qd_k"])
+        return features, update
 
 class StateModel(StepModel):
     """Per-coordinate LM networks for the state (q, q') of the biped, one step ahead.

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import weakref
 import zipfile
 from collections.abc import Mapping
@@ -287,10 +288,29 @@ def save_models(folder: Path, networks: dict[str, NARXNetwork], meta: dict) -> P
     return _io.write_folder(folder, files, MANIFEST, meta)
 
 
+#: The fields of surrogate.json that readers use, and what each must be where present (`save_models`'s
+#: `meta`, from `bipedsym.pipeline.train`): a wrong type is a ValueError naming the file and the key.
+MANIFEST_FIELDS = {
+    "coordinates": ("a list of the coordinates' names", lambda v: v == list(COORDINATES)),
+    "hidden": ("an integer >= 1 (hidden units per network)", lambda v: type(v) is int and v >= 1),
+    "run_id": ("a string (the run's id)", lambda v: isinstance(v, str)),
+    "sample_dt": ("a number > 0 (s)", lambda v: type(v) in (int, float) and 0 < v < math.inf),
+    "version": ("a string", lambda v: isinstance(v, str)),
+    "data": ("an integer or null (the data set's seed)", lambda v: v is None or type(v) is int),
+    "train_samples": ("an integer >= 0", lambda v: type(v) is int and v >= 0),
+    "test_samples": ("an integer >= 0", lambda v: type(v) is int and v >= 0),
+}
+
+
 def _read_manifest(folder: Path) -> tuple[bytes, dict]:
+    """surrogate.json's bytes and fields, each field of `MANIFEST_FIELDS` checked (NaN and Infinity
+    are refused when the JSON is parsed, `bipedsym._io.loads`)."""
     raw, meta = _io.read_manifest(folder, MANIFEST, what="surrogate")
-    if list(meta.get("coordinates", COORDINATES)) != list(COORDINATES):
-        raise ValueError(f"{folder / MANIFEST} lists coordinates {meta['coordinates']}, expected {list(COORDINATES)}")
+    for key, (allowed, ok) in MANIFEST_FIELDS.items():
+        if key in meta and not ok(meta[key]):
+            expected = f" {list(COORDINATES)}" if key == "coordinates" else ""
+            raise ValueError(f"{folder / MANIFEST}: {key} == {meta[key]!r}, must be {allowed}{expected}; the "
+                             f"manifest was edited or damaged; run `make train` again")
     return raw, meta
 
 
@@ -302,7 +322,7 @@ def _load_network(folder: Path, name: str, meta: dict) -> SavedNetwork:
         net = SavedNetwork.read(io.BytesIO(raw), source=str(file))
     except (ValueError, KeyError, TypeError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(f"{file} is not a readable network ({exc}); run `make train` again") from None
-    if net.n_features_in_ != 5 or int(net.n_hidden) != int(meta.get("hidden", net.n_hidden)):
+    if net.n_features_in_ != 5 or int(net.n_hidden) != meta.get("hidden", net.n_hidden):
         raise ValueError(f"{file} is a {net.n_features_in_}-{net.n_hidden}-1 network; {folder / MANIFEST} describes "
                          f"5-{meta.get('hidden')}-1 networks")
     return net
@@ -342,6 +362,7 @@ def load_surrogate(path: str | Path) -> TrainedModel:
     path = Path(path)
     manifest = path / "state_model.json"
     if manifest.is_file():
+        check_in_set(path, manifest.name)
         return _load_model_folder(manifest)
     if (path / "neural_sim.json").is_file():  # results/neural_sim: a dynamics step, not a predictor
         from bipedsym.learn.neural_sim import NeuralSimulator
@@ -350,10 +371,47 @@ def load_surrogate(path: str | Path) -> TrainedModel:
     for _ in range(3):
         with _io.reading(path.parent):  # `make train` moving a new set in waits for this read
             surrogate = load_surrogate_once(path)
+            if surrogate is not None:
+                check_in_set(path, MANIFEST)
         if surrogate is not None:
             return surrogate
     raise ValueError(f"{path / 'surrogate.json'} kept changing while the networks were read (something other "
                      f"than `make train` writing {path}?); try again")
+
+
+#: The file of a `make train` result set that records the SHA-256 of the set's other files, the
+#: models folders' manifests among them (`bipedsym.pipeline.train.write_results`), beside them.
+SET_RECORD = "metrics.json"
+
+
+def check_in_set(folder: Path, manifest: str) -> None:
+    """Refuse a model folder of a result set whose manifest is not the one the set records: where
+    folder/../metrics.json lists ``{folder name}/{manifest}``, the manifest's SHA-256 must be the one
+    listed (a ValueError naming both files: models of one run beside the metrics of another). A
+    folder no set record lists (saved on its own, or renamed) is not checked here."""
+    record = folder.parent / SET_RECORD
+    try:
+        text = record.read_bytes()
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    try:
+        metrics = _io.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"{record} is not valid JSON ({exc}): the result set {folder} belongs to is damaged; "
+                         f"run `make train` again") from None
+    meta = metrics.get("meta") if isinstance(metrics, dict) else None
+    files = meta.get(_io.FOLDER_FILES) if isinstance(meta, dict) else None
+    key = f"{folder.name}/{manifest}"
+    if not isinstance(files, dict) or key not in files:
+        return
+    try:
+        digest = _io.file_sha256(folder / manifest)
+    except FileNotFoundError:
+        return  # the folder's own reader reports it
+    if digest != files[key]:
+        raise ValueError(f"{folder / manifest} is not the one {record} records (its SHA-256 differs): {folder.name}/ "
+                         f"and {SET_RECORD} come from different runs (a copy by hand, or a move-in cut short by "
+                         f"another tool); run `make train` again")
 
 
 def _load_model_folder(manifest: Path):

@@ -1,11 +1,14 @@
-"""The two generated backends of the model: plain NumPy, and serialized CasADi functions.
+"""The two generated backends of the model: plain NumPy, and CasADi functions.
 
 Both are emitted by `make derive` from the same SymPy expressions (generated/, never edited).
 The CasADi functions take the body parameters as an input, so one artefact serves every
 parameter set and can be embedded in users' own optimal-control problems::
 
-    import casadi
-    A = casadi.Function.load(str(casadi_path("mass_matrix")))   # A(q[7], p[13]) -> A[7x7]
+    A = casadi_function("mass_matrix")   # A(q[7], p[13]) -> A[7x7], a casadi.Function
+
+They are built from generated/casadi_model.py (their SX operations as Python: any CasADi
+release with SX builds them) and are also serialized in generated/casadi/NAME.casadi
+(`casadi_path`; ``casadi.Function.load`` reads those with CasADi 3.8.2 or later).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from bipedsym._generated import numpy_model
+from bipedsym._generated import casadi_model, numpy_model
 
 FUNCTIONS = (
     "mass_matrix",
@@ -50,8 +53,13 @@ def casadi_path(name: str) -> Path:
 
 @cache
 def casadi_function(name: str) -> ca.Function:
-    """The generated CasADi function `name`, loaded once."""
-    return ca.Function.load(str(casadi_path(name)))
+    """The generated CasADi function `name`, built once from generated/casadi_model.py: its SX
+    operations written out as Python, so any CasADi release with SX builds it (the serialized file of
+    `casadi_path` loads only in the CasADi release that wrote it or a later one). Operation for
+    operation the serialized function (tested): the same C, the same bits."""
+    if name not in FUNCTIONS:
+        raise ValueError(f"no generated function {name!r}; available: {list(FUNCTIONS)}")
+    return getattr(casadi_model, name)()
 
 
 def numpy_function(name: str):

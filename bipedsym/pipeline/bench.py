@@ -367,6 +367,18 @@ SURROGATES = {"models": "the paper's seven 5-7-1 networks", "state_model": "stat
               "state_model_causal": "state model, causal inputs", "rollout_model": "joint rollout model"}
 
 
+#: What the training measurement (`bench_training`) imports beyond the [bench] extra: the [train] extra's.
+TRAINING_NEEDS = ("torch", "threadpoolctl")
+
+
+def training_missing() -> list[str]:
+    """The packages of `TRAINING_NEEDS` not installed: the training measurement is left out (and
+    said so in the report) where any is missing, so that the [bench] extra alone measures the rest."""
+    import importlib.util
+
+    return [name for name in TRAINING_NEEDS if importlib.util.find_spec(name) is None]
+
+
 def _per_call(repeats: int, fn, n: int) -> float:
     """Smallest mean wall time of one call fn(), of `repeats` runs of n calls each, s."""
     best = np.inf
@@ -517,7 +529,13 @@ def run(out: Path = Path("results/bench.json"), repeats: int = BenchSettings.rep
                                         walk_batch_steps=wb["steps_each"])
     except ImportError:
         result["mujoco"] = None
-    result["training"] = None if data is None else bench_training(data, repeats)
+    missing = training_missing()
+    if data is None:
+        result["training"] = None
+    elif missing:  # the [bench] extra alone: everything but training is measured
+        result["training"] = {"not_measured": f"needs {', '.join(missing)}: pip install 'bipedsym[train]'"}
+    else:
+        result["training"] = bench_training(data, repeats)
     result["surrogates"] = bench_surrogates(p, repeats, data)
     result["neural"] = bench_neural(p, repeats, batch)
     c, m = result["compiled"], result["mujoco"]
@@ -559,6 +577,8 @@ def report(r: dict) -> str:
             lines.append(f"train 7 networks ({labels[b]}, {tr['workers']} processes): {tr[b]['wall_s']:.2f} s "
                          f"(runs {runs} s; {tr[b]['epochs']} epochs, "
                          f"{tr[b]['ms_per_epoch_per_process']:.2f} ms per epoch per process)")
+    if tr and "not_measured" in tr:
+        lines.append(f"train 7 networks: not measured ({tr['not_measured']})")
     if tr and "ratio_torch_over_c" in tr:
         lines.append(f"ratio torch / compiled kernels, training: {tr['ratio_torch_over_c']:.2f}x")
         lines.append(f"ratio portable / native build, training: {tr['ratio_portable_over_native']:.2f}x "

@@ -41,7 +41,7 @@ import math
 import os
 import re
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -243,15 +243,63 @@ class WalkSetup:
 def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> Path:
     """Write PATH (.npz) and its .json sidecar as a pair: never one without the other, and the json
     records the npz's SHA-256 (``npz_sha256``), so `load` can tell a pair from two runs."""
+    path = _pair_path(path)
+    return _io.write_pair(path, _arrays(traj, terrain), meta, sort_keys=True)
+
+
+def _pair_path(path: str | Path) -> Path:
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"data set path {str(path)!r} must end in .npz")
+    return path
+
+
+def _arrays(traj: Trajectory, terrain: Terrain) -> dict[str, np.ndarray]:
     arrays = {"t": traj.t, "q": traj.q, "qd": traj.qd, "M": traj.M, "F": traj.F, "contact": traj.contact,
               "terrain": terrain.points}
     command = getattr(traj, "command", None)  # any object with the Trajectory's arrays will do
     if command is not None:
         arrays["command"] = command
-    return _io.write_pair(path, arrays, meta, sort_keys=True)
+    return arrays
+
+
+#: What `write_with_figures` writes into the figures folder, besides the pair.
+FIGURE_FILES = ("fig4_moments.png", "fig5_coordinates.png", "walk.gif", "walk_means.md")
+
+
+def write_with_figures(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict, figures: str | Path,
+                       p: Params) -> tuple[WalkData, list[Path]]:
+    """The data set pair (`write`) and its figures in the folder `figures` (`FIGURE_FILES`: Figs. 4,
+    5, the GIF, the gait's means as Markdown) written as one set (`bipedsym._io.result_set`, the
+    pair's folder the set's home): every figure is drawn in memory first (nothing is on disk while
+    they are drawn, a minute or so), then all six files are moved in together, the pair's json
+    last, so an interrupted run leaves the previous pair and figures or the new ones. The two
+    folders must lie on one file system (`check_figures_folder`). Returns the data and the paths
+    written, figures first."""
+    from bipedsym.pipeline import figures as plots
+
+    path, figures = _pair_path(path), Path(figures)
+    arrays = _arrays(traj, terrain)
+    data = _walk_data(arrays, meta)
+    drawn = {**plots.walk_figure_bytes(data, p), "walk_means.md": gait_markdown(gait_summary(data)).encode()}
+    staged = {f"figures/{name}": figures / name for name in FIGURE_FILES}
+    names = [*staged, path.name, path.with_suffix(".json").name]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with _io.locked(path.parent, lock_file=_io.PAIR_LOCK), \
+            _io.result_set(path.parent, names, tag="dataset", elsewhere=staged) as stage:
+        for name in FIGURE_FILES:
+            _io.write_bytes(stage / "figures" / name, drawn[name])
+        _io.write_pair(stage / path.name, arrays, meta, sort_keys=True)
+    return data, [*staged.values(), path, path.with_suffix(".json")]
+
+
+def check_figures_folder(path: str | Path, figures: str | Path) -> None:
+    """Refuse (ValueError) a figures folder on another file system than the data set's folder:
+    `write_with_figures` moves the set in by renames, which cannot cross file systems."""
+    if not _io.same_file_system(Path(path).parent, Path(figures)):
+        raise ValueError(f"the data set {str(path)!r} and the figures folder {str(figures)!r} lie on different "
+                         f"file systems, and are written as one set by renames, which cannot cross them: put the "
+                         f"figures folder on the data set's file system")
 
 
 @dataclass
@@ -274,6 +322,10 @@ def load(path: str | Path) -> WalkData:
         raise ValueError(f"{path} lacks arrays {missing}")
     check_arrays(arrays, path)
     check_meta(meta, arrays, path)
+    return _walk_data(arrays, meta)
+
+
+def _walk_data(arrays, meta: dict) -> WalkData:
     return WalkData(**{a: arrays[a] for a in ARRAYS}, **{a: arrays[a] for a in OPTIONAL_ARRAYS if a in arrays},
                     meta=meta,
                     outcome=Outcome(meta.get("outcome", "ok"), meta.get("outcome_message", "")))
@@ -491,8 +543,7 @@ def recorded_differences(meta: dict, requested: dict, *, most: int = 3) -> list[
 
 def _remove_pair(path: Path) -> None:
     """Remove a seed file's pair, its json first (an npz left alone is never reused)."""
-    path.with_suffix(".json").unlink(missing_ok=True)
-    path.unlink(missing_ok=True)
+    _io.remove_pair(path)
 
 
 def run_seed(seed: int, out_dir: str | None, settings: dict, params: dict, contact: dict, gains: dict,
@@ -597,24 +648,33 @@ def _seed_row(seed: int, out_dir: str | None, s: DatasetSettings, result, extra:
 
 
 def check(settings: DatasetSettings, p: Params, contact: ContactParams, gains) -> None:
-    """Refuse, before any walk starts, what every walk of these settings would refuse: the ground
-    springs against the integration step, and the terrain's shape (a ValueError naming the value)."""
+    """Refuse, before any walk starts, what every walk of these settings would refuse: more samples
+    or steps per sample than a run takes, the ground springs against the integration step, and the
+    terrain's shape (a ValueError naming the value)."""
     from bipedsym.sim.ground import check_step
+    from bipedsym.sim.run import _check_settings
 
+    # duration, steps and samples (MAX_SAMPLES, MAX_SUBSTEPS) as `simulate` checks them
+    _check_settings(settings.duration, settings.sample_dt, settings.step_dt, settings.integrator, "compiled")
     check_step(contact, p, settings.integrator, settings.step_dt, settings.sample_dt)
     make_terrain(settings, gains.speed)
 
 
 def sweep(seeds: Iterable[int], out_dir: str | Path | None, *, settings: DatasetSettings, p: Params,
           contact: ContactParams, gains, workers: int | None = None, scheduler: str | None = None,
-          progress: bool = True, limits: FallLimits | None = None) -> list[dict]:
+          progress: bool = True, limits: FallLimits | None = None,
+          on_rows: Callable[[list[dict]], object] | None = None) -> list[dict]:
     """Run many seeds in parallel (locally: batches of walks side by side in C on `workers` OpenMP
     threads, default every CPU; or on a Dask cluster at `scheduler`); a failing seed does not stop
     the sweep, and seeds already written with the same settings are skipped (others are rewritten:
     see the module docstring). Settings every walk would refuse are refused first, with nothing
     started. Ctrl-C stops the sweep; every file written is whole (locally, those of the batches
     walked before it; on a cluster, the seeds under way finish first). One row per seed, sorted
-    by seed."""
+    by seed. `on_rows` receives the rows of the seeds finished so far, as they finish (locally each
+    batch's once its files are written, on a cluster every `BATCH_WALKS` seeds), and, when the sweep
+    is interrupted, those not yet given: ``bipedsym dataset --seeds`` merges them into the
+    summary (`write_summary`), so a sweep stopped by Ctrl-C or killed keeps the rows of its
+    finished seeds."""
     seeds = list(dict.fromkeys(seeds))
     check(settings, p, contact, gains)
     common = {k: v for k, v in dataclasses.asdict(settings).items() if k != "seed"}
@@ -625,8 +685,8 @@ def sweep(seeds: Iterable[int], out_dir: str | Path | None, *, settings: Dataset
         _io.sweep_stale(out_dir)  # temporaries of sweeps killed outright
     if scheduler:
         job = (None if out_dir is None else str(Path(out_dir).resolve()), *job[1:])  # the workers' cwd is not ours
-        return _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits, progress)
-    return sorted(_sweep_local(seeds, job, settings, workers, progress), key=lambda r: r["seed"])
+        return _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits, progress, on_rows)
+    return sorted(_sweep_local(seeds, job, settings, workers, progress, on_rows), key=lambda r: r["seed"])
 
 
 #: Most walks one batch of a local sweep walks side by side.
@@ -638,7 +698,7 @@ BATCH_SAMPLES = BATCH_WALKS * 12_000
 
 
 def _sweep_local(seeds: list[int], job: tuple, settings: DatasetSettings, threads: int | None,
-                 progress: bool) -> list[dict]:
+                 progress: bool, on_rows: Callable[[list[dict]], object] | None = None) -> list[dict]:
     """`sweep` on this machine: the seeds in batches of up to `BATCH_WALKS` walks (`make_walks`:
     whole walks in C, side by side on `threads` OpenMP threads, default every CPU). While C walks
     one batch (it releases the GIL), a Python thread writes the previous batch's files and sets up
@@ -664,12 +724,14 @@ def _sweep_local(seeds: list[int], job: tuple, settings: DatasetSettings, thread
             counts[key] = counts.get(key, 0) + 1
         bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in sorted(counts.items())), refresh=False)
         bar.update(len(new_rows))
+        if on_rows is not None:
+            on_rows(new_rows)
 
     side = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bipedsym-sweep")
+    written = None  # the batch whose files the side thread writes, its rows not yet tallied
     try:
         with tqdm(total=len(seeds), disable=not progress, desc="seeds") as bar:
             upcoming = side.submit(_SeedBatch, pieces[0], *job) if pieces else None
-            written = None
             for i in range(len(pieces)):
                 assert upcoming is not None
                 batch = upcoming.result()
@@ -677,30 +739,45 @@ def _sweep_local(seeds: list[int], job: tuple, settings: DatasetSettings, thread
                 results = make_walks(batch.walks, threads=threads)
                 if written is not None:
                     tally(written.result())
+                    written = None
                 written = side.submit(batch.finish, results)
             if written is not None:
                 tally(written.result())
+                written = None
     except BaseException:
         side.shutdown(wait=True, cancel_futures=True)  # the file being written is finished, nothing else starts
+        if written is not None and written.done() and not written.cancelled() and written.exception() is None \
+                and on_rows is not None:
+            on_rows(written.result())  # that batch's files are written: its rows count
         raise
     side.shutdown()
     return rows
 
 
-def _collect(completed: Iterable, total: int, progress: bool) -> list[dict]:
+def _collect(completed: Iterable, total: int, progress: bool,
+             on_rows: Callable[[list[dict]], object] | None = None) -> list[dict]:
     """The rows of `completed` (futures, in the order they finish), with a progress bar counting
-    what happened to each seed's file."""
+    what happened to each seed's file; `on_rows` as `sweep`'s, every `BATCH_WALKS` rows and at the
+    end (an interruption's included)."""
     from tqdm import tqdm
 
     rows: list[dict] = []
     counts: dict[str, int] = {}
-    with tqdm(completed, total=total, disable=not progress, desc="seeds") as bar:
-        for f in bar:
-            row = f.result()
-            rows.append(row)
-            key = row.get("file", row["outcome"])
-            counts[key] = counts.get(key, 0) + 1
-            bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in sorted(counts.items())), refresh=False)
+    given = 0
+    try:
+        with tqdm(completed, total=total, disable=not progress, desc="seeds") as bar:
+            for f in bar:
+                row = f.result()
+                rows.append(row)
+                key = row.get("file", row["outcome"])
+                counts[key] = counts.get(key, 0) + 1
+                bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in sorted(counts.items())), refresh=False)
+                if on_rows is not None and len(rows) - given >= BATCH_WALKS:
+                    on_rows(rows[given:])
+                    given = len(rows)
+    finally:
+        if on_rows is not None and len(rows) > given:
+            on_rows(rows[given:])
     return rows
 
 
@@ -838,7 +915,8 @@ def check_scheduler(address: str, timeout: float | None = None) -> None:
                   f"--scheduler") from None
 
 
-def _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits, progress) -> list[dict]:
+def _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits, progress,
+                      on_rows=None) -> list[dict]:
     """`sweep` on the Dask cluster at `scheduler`: the workers' identities checked (`check_identity`),
     the compiled libraries built here and shipped once to every worker (`compiled_libraries`), one
     task per seed, the rows collected as the tasks finish."""
@@ -855,7 +933,7 @@ def _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits
         [shipped] = client.scatter([libs], broadcast=True) if libs else [{}]  # once per worker, not per seed
         futures = [client.submit(run_seed_on_worker, s, identity, shipped, *job, pure=False) for s in seeds]
         try:
-            rows = _collect(as_completed(futures), len(futures), progress)
+            rows = _collect(as_completed(futures), len(futures), progress, on_rows)
         except BaseException:
             client.cancel(futures)
             raise

@@ -5,8 +5,12 @@ were written; other files in the folder are left alone)::
 
     OUT/
       c/NAME.c, c/NAME.h   every generated function (`bipedsym.model.backends.FUNCTIONS`) in C
-      biped.xml            the robot for MuJoCo (MJCF): the benchmark's, RK4 at 0.5 ms
-      surrogate.onnx       the seven trained networks as one ONNX model (only with --models)
+      biped.xml            the robot for MuJoCo (MJCF): servos and torque motors, RK4 at 0.5 ms
+      surrogate.onnx       the seven trained networks as one ONNX model (only with --models results/models)
+      models/<name>/       with --models, each model given (`model_name`: surrogate, state_model[_causal],
+        <name>.f64.onnx    rollout_model, neural_sim, identified_physics, physics[_causal], grey_box[_causal]):
+        <name>.f32.onnx    its step as ONNX in float64 and float32 (not for the physics and grey box),
+        c/bipedsym_<name>_step.c, .h   and as C (CasADi's code generator, symbols prefixed)
       manifest.json        every file with its SHA-256; every input and output with shape and unit
 
 C
@@ -17,9 +21,10 @@ C
     with the calling convention and every input's elements in order, with units: the parameter
     vector p is `bipedsym.Params.as_array()`, l0, l1, l2, m0, m1, m2, r0, r1, r2, g, I0, I1, I2.
 MJCF
-    `bipedsym.model.mjcf.mjcf` of the benchmark's robot, `Params()` (its values are in the manifest;
-    `build` takes others), with the integrator and step of the benchmark's first measurement and of
-    the data set (RK4, `bipedsym.sim.run.STEP_DT`). The C functions and the networks need no
+    `bipedsym.model.mjcf.mjcf` of the robot `p` (`bipedsym export`: the settings' [params]; the values
+    are in the manifest), with the torque motors beside the benchmark's servos and the contact matched
+    to bipedsym's default ground, with the integrator and step of the benchmark's first measurement
+    and of the data set (RK4, `bipedsym.sim.run.STEP_DT`). The C functions and the networks need no
     parameter values: p is an input of every C function, the networks learnt one robot.
 ONNX
     `onnx_model`: the `bipedsym.learn.surrogate.Surrogate.step` of the networks in a models folder,
@@ -29,15 +34,32 @@ ONNX
     the seven networks side by side in block-diagonal weight matrices. Before it is written, it
     is run with onnxruntime on inputs spread over the training ranges and compared with `step`
     (`check_onnx`: within `ONNX_TOLERANCE` of each coordinate's range).
+Every trained model (`load_model`: the folders `make train` and `make neural` write, a saved physics
+or grey box, results/identified.json)
+    `model_step`: the model's step as a CasADi function named bipedsym_<name>_step -- its
+    `to_casadi()` (named inputs q_km1, qd_km1, M_k, ..., outputs q_k, qd_k), for the neural simulator
+    neural_outputs of its network on neural_inputs (x, contact, command, windows, p, cp -> x_next,
+    contact_next, F_mean, M_mean, info) -- and the model's own step on check inputs: rows of a short
+    walk of the model's robot (`check_rows`, `CHECK_WALK`), each signal moved by up to a tenth of its
+    spread. ONNX (`model_onnx`): the analytic parts (kinematics, contact geometry, the state update)
+    translated from CasADi SX by `bipedsym.pipeline.onnx_graph`, the network as MatMul/Add/Tanh (Relu
+    for the neural simulator) on (N, k) tensors, every tensor of one dtype; checked with onnxruntime
+    against the model's own step (`check_model_onnx`, within `MODEL_TOLERANCE` of each output's range;
+    the neural simulator in float32 also against its compiled step). The physics and the grey box
+    are C only (`NO_ONNX_PHYSICS`: ONNX has no linear solve, and the RK4 step written out is too
+    large). C (`model_c_sources`): CasADi's code of the step's function, CodeGenerator's ``prefix``
+    the function's name, so every model's C links with every other.
 """
 
 from __future__ import annotations
 
 import json
 import tempfile
+from collections.abc import Sequence
+from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import TypedDict
+from typing import Any, TypedDict
 
 import casadi as ca
 import numpy as np
@@ -45,15 +67,36 @@ import numpy as np
 from bipedsym import __version__, _io
 from bipedsym._generated import numpy_model
 from bipedsym.model import backends, mjcf
+from bipedsym.model.equations import N_PARAMS
+from bipedsym.model.ops import cholesky_solve
 from bipedsym.model.params import Params
-from bipedsym.sim.run import STEP_DT
+from bipedsym.sim import compiled
+from bipedsym.sim.ground import WINDOW, ContactParams
+from bipedsym.sim.run import SAMPLE_DT, STEP_DT
+from bipedsym.sim.vector_field import (
+    COMMAND_FIELDS,
+    N_COMMAND,
+    N_CONTACT,
+    N_FORCES,
+    N_INFO,
+    N_JOINTS,
+    N_Q,
+    N_STATE,
+    N_WINDOWS,
+)
 
 #: The files of an export, in the order they are moved in (the manifest, which vouches for the others, last).
-NAMES = ("c", "biped.xml", "surrogate.onnx", "manifest.json")
+NAMES = ("c", "biped.xml", "surrogate.onnx", "models", "manifest.json")
 FORMAT = "bipedsym.export/1"
 #: CasADi's code-generator options, all in one place.
 CODEGEN: dict[str, bool | str] = {"with_header": True, "casadi_real": "double", "casadi_int": "long long int",
                                   "main": False, "mex": False}
+#: Every exported C function's name begins with it (``bipedsym_rhs``, ``bipedsym_rhs_work``, ...), so that
+#: the functions link beside a user's own ``rhs`` or ``energy``.
+C_PREFIX = "bipedsym_"
+#: The exported sample's integration: the data set's (`bipedsym.simulate`'s defaults).
+SAMPLE_INTEGRATOR, SUBSTEPS = "rk4", round(SAMPLE_DT / STEP_DT)
+N_CP = compiled.N_CP
 #: The MJCF's integrator and step: the benchmark's first measurement, the data set's default.
 MJCF_INTEGRATOR, MJCF_STEP_DT = "RK4", STEP_DT
 #: The ONNX model's operator set and IR version: what ONNX 1.12 (2022) and later read.
@@ -82,25 +125,137 @@ def parameters() -> list[dict]:
     return out
 
 
-def arguments() -> dict[str, dict]:
-    """{input name: its doc, size and elements (name, unit, meaning)}, p's from `Params`."""
+def _base_arguments() -> dict[str, dict]:
     args = generated_manifest()["arguments"]
     return {**args, "p": {**args["p"], "elements": parameters()}}
 
 
+def arguments() -> dict[str, dict]:
+    """{input or output name: its doc, size and elements (name, unit, meaning)}: the generated
+    functions' inputs (p's from `Params`), then the sample's inputs and outputs."""
+    return {**_base_arguments(), **_sample_arguments()}
+
+
 def function_io(name: str) -> dict:
-    """Inputs and outputs of the generated function `name`: names, shapes, units, work sizes."""
-    f = backends.casadi_function(name)
-    entry = generated_manifest()["functions"][name]
+    """Inputs and outputs of the exported function `name` (`C_FUNCTIONS`): names, shapes, units, work sizes."""
+    f = exported_function(name)
+    entry = _function_entry(name)
     args = arguments()
     inputs = [{"name": n, "shape": [args[n]["size"]], "elements": [e["name"] for e in args[n]["elements"]],
                "units": [e["unit"] for e in args[n]["elements"]]} for n in f.name_in()]
-    rows, cols = f.size_out(0)
-    outputs = [{"name": f.name_out(0), "shape": entry["shape"], "unit": entry["unit"],
-                "layout": f"dense {rows}x{cols}, column-major" if cols > 1 else
-                "one value" if rows == 1 else f"dense, {rows} entries"}]
+    outputs = []
+    for i in range(f.n_out()):
+        rows, cols = f.size_out(i)
+        out = entry["outputs"][i] if "outputs" in entry else {"shape": entry["shape"], "unit": entry["unit"]}
+        outputs.append({"name": f.name_out(i), "shape": out["shape"], "unit": out["unit"],
+                        "layout": f"dense {rows}x{cols}, column-major" if cols > 1 else
+                        "one value" if rows == 1 else f"dense, {rows} entries"})
     work = {"sz_arg": int(f.sz_arg()), "sz_res": int(f.sz_res()), "sz_iw": int(f.sz_iw()), "sz_w": int(f.sz_w())}
-    return {"doc": entry["doc"], "inputs": inputs, "outputs": outputs, "work": work}
+    return {"doc": entry["doc"], "symbol": f.name(), "inputs": inputs, "outputs": outputs, "work": work}
+
+
+# -- the functions beyond generated/: forward dynamics and the simulator's sample -----------------------
+
+
+def forward_dynamics() -> ca.Function:
+    """``forward_dynamics(q, qd, M, F, p) -> qdd``: q'' solving A(q) q'' = b(q, q', M, F), the generated
+    `mass_matrix` and `rhs` with A solved as the simulator solves it (`bipedsym.model.ops.cholesky_solve`,
+    straight-line code: A is symmetric positive definite)."""
+    mass, rhs = backends.casadi_function("mass_matrix"), backends.casadi_function("rhs")
+    q, qd, M, F, p = (ca.SX.sym(n, k) for n, k in (("q", N_Q), ("qd", N_Q), ("M", N_JOINTS), ("F", N_FORCES),
+                                                     ("p", N_PARAMS)))
+    qdd = cholesky_solve(mass(q, p), rhs(q, qd, M, F, p))
+    return ca.Function(C_PREFIX + "forward_dynamics", [q, qd, M, F, p], [qdd], ["q", "qd", "M", "F", "p"], ["qdd"])
+
+
+def sample() -> ca.Function:
+    """``sample(x, contact, command, windows, p, cp) -> (x_next, contact_next, F_mean, M_mean, info)``:
+    one sample period of `bipedsym.simulate` (`SAMPLE_DT`: `SUBSTEPS` RK4 steps of `STEP_DT`, the
+    contact law and the PD law included), the very function the compiled loop runs
+    (`bipedsym.sim.compiled.sample_function`)."""
+    return compiled.sample_function(SUBSTEPS, SAMPLE_INTEGRATOR, STEP_DT, name=C_PREFIX + "sample")
+
+
+def _sample_arguments() -> dict[str, dict]:
+    """The sample's inputs and outputs beyond `arguments`, element by element (the layouts of
+    `bipedsym.sim.vector_field`)."""
+    args = _base_arguments()
+    state = [*args["q"]["elements"], *args["qd"]["elements"]]
+    contact = []
+    for side in ("L", "R"):
+        contact += [{"name": f"touching_{side}", "unit": "1", "meaning": f"1 while the {side} tip touches, else 0"},
+                    {"name": f"anchor_x{side}", "unit": "m", "meaning": f"x of the {side} tip's friction anchor"},
+                    {"name": f"anchor_y{side}", "unit": "m", "meaning": f"y of the {side} tip's friction anchor"}]
+    joints = [e["name"] for e in args["q"]["elements"][N_Q - N_JOINTS:]]
+    units = {"target": "rad", "kp": "N m/rad", "kd": "N m s/rad", "feedforward": "N m", "limit": "N m"}
+    meaning = {"target": "PD target of", "kp": "PD stiffness of", "kd": "PD damping of",
+               "feedforward": "moment added to the PD law at", "limit": "largest |moment| (1e300: none) at"}
+    command = [{"name": f"{field}_{j}", "unit": units[field], "meaning": f"{meaning[field]} {j}"}
+               for field in COMMAND_FIELDS for j in joints]
+    windows = [{"name": f"{side}_{xy}{i}", "unit": "m", "meaning": f"{xy} of the {side} tip's terrain point {i}"}
+               for side in ("L", "R") for i in range(WINDOW) for xy in ("x", "y")]
+    cp = [{"name": n, "unit": ContactParams.declared(n)[1], "meaning": ContactParams.declared(n)[2]}
+          for n in ContactParams.names()]
+    info = []
+    for side in ("L", "R"):
+        info += [{"name": f"penetration_{side}", "unit": "m", "meaning": f"deepest penetration of the {side} tip"},
+                 {"name": f"sliding_{side}", "unit": "1", "meaning": f"1 if the {side} tip slid"}]
+    info += [{"name": "tip_xL", "unit": "m", "meaning": "x of the left tip at the end"},
+             {"name": "tip_xR", "unit": "m", "meaning": "x of the right tip at the end"}]
+
+    def arg(doc, elements):
+        return {"doc": doc, "size": len(elements), "elements": elements}
+
+    return {"x": arg(f"({N_STATE},) the state [q, qd], m, rad, m/s, rad/s", state),
+            "contact": arg(f"({N_CONTACT},) the contact state, per tip [touching, anchor x, anchor y]", contact),
+            "command": arg(f"({N_COMMAND},) the joint command [target, kp, kd, feedforward, limit] x "
+                           f"[beta_L, beta_R, gamma_L, gamma_R]: moments are the PD law, clipped to limit", command),
+            "windows": arg(f"({N_WINDOWS},) per tip the {WINDOW} terrain points from Terrain.window_start(x "
+                           f"of the tip), x and y point by point, the segment under the tip second (the "
+                           f"simulator moves the window as the tip moves)", windows),
+            "cp": arg(f"({N_CP},) the ground's constants, `bipedsym.sim.ground.ContactParams.as_array()`", cp),
+            "x_next": arg(f"({N_STATE},) the state at the sample's end", state),
+            "contact_next": arg(f"({N_CONTACT},) the contact state at the sample's end", contact),
+            "F_mean": arg(f"({N_FORCES},) the tip forces, mean over the sample, N", args["F"]["elements"]),
+            "M_mean": arg(f"({N_JOINTS},) the joint moments, mean over the sample, N m", args["M"]["elements"]),
+            "info": arg(f"({N_INFO},) what the sample reports", info)}
+
+
+#: What the manifest says of the functions beyond generated/'s.
+_EXTRA_ENTRIES = {
+    "forward_dynamics": {"doc": "q'' solving A(q) q'' = b(q, q', M, F), shape (..., 7), m/s^2 and rad/s^2",
+                         "outputs": [{"shape": [N_Q], "unit": "m/s^2 in the rows of x0, y0; rad/s^2 in the rows "
+                                                             "of the angles"}]},
+    "sample": {"doc": f"one {SAMPLE_DT * 1e3:g} ms sample of bipedsym.simulate ({SUBSTEPS} RK4 steps of "
+                      f"{STEP_DT * 1e3:g} ms, the compliant ground, the PD law): the data set's simulator",
+               "outputs": [{"shape": [n], "unit": u} for n, u in
+                           ((N_STATE, "m, rad, m/s, rad/s"), (N_CONTACT, "1 and m"), (N_FORCES, "N"),
+                            (N_JOINTS, "N m"), (N_INFO, "m and 1"))]},
+}
+#: Every function the C export writes: generated/'s, then forward dynamics and the sample.
+C_FUNCTIONS = (*backends.FUNCTIONS, *_EXTRA_ENTRIES)
+
+
+def _function_entry(name: str) -> dict:
+    if name in _EXTRA_ENTRIES:
+        return _EXTRA_ENTRIES[name]
+    return generated_manifest()["functions"][name]
+
+
+@cache
+def exported_function(name: str) -> ca.Function:
+    """The CasADi function `name` of `C_FUNCTIONS` as the C export writes it, its symbol prefixed
+    (``bipedsym_rhs``): a generated function re-wrapped under the new name (the same operations, in
+    the same order), or `forward_dynamics` / `sample`."""
+    if name == "forward_dynamics":
+        return forward_dynamics()
+    if name == "sample":
+        return sample()
+    if name not in backends.FUNCTIONS:
+        raise ValueError(f"no exported function {name!r}; expected one of {', '.join(C_FUNCTIONS)}")
+    f = backends.casadi_function(name)
+    args = f.sx_in()
+    return ca.Function(C_PREFIX + name, args, f.call(args), f.name_in(), f.name_out())
 
 
 # -- C ------------------------------------------------------------------------------------------------
@@ -109,31 +264,42 @@ def function_io(name: str) -> dict:
 def _c_comment(name: str) -> str:
     io = function_io(name)
     args = arguments()
+    symbol = io["symbol"]
+    origin = (f"the generated function {name}" if name in backends.FUNCTIONS else
+              f"bipedsym.pipeline.export.{name}()")
     lines = [
-        f"bipedsym: {name} -- {io['doc']}.",
+        f"bipedsym: {symbol} -- {io['doc']}.",
         "",
         f"GENERATED FILE - DO NOT EDIT. Written by `bipedsym export` (bipedsym {__version__}, CasADi "
         f"{ca.__version__})",  # type: ignore[attr-defined]  # casadi's stubs omit __version__, set at import
-        f"with CasADi's code generator from the generated function {name}; regenerate with",
+        f"with CasADi's code generator from {origin}; regenerate with",
         "`bipedsym export --out DIR`. Plain C, needs only <math.h> (link with -lm).",
         "",
-        f"  int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);",
+        f"  int {symbol}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);",
         "",
         "arg[i] and res[i] point to dense arrays of casadi_real (double); a matrix is stored column-major,",
         "entry (i, j) of an R x C matrix at [i + j*R]. A null arg[i] counts as zeros, a null res[i] is not",
-        f"written. iw and w are work arrays of {name}_SZ_IW and {name}_SZ_W entries (NULL where 0); mem is 0.",
-        "Returns 0.",
+        f"written. arg and res hold {symbol}_SZ_ARG and {symbol}_SZ_RES pointers (the entries past the",
+        "inputs and outputs are the function's own work space); iw and w are work arrays of",
+        f"{symbol}_SZ_IW and {symbol}_SZ_W entries (NULL where 0); mem is 0. Returns 0.",
         "",
         "Inputs:",
     ]
+
+    def elements(arg) -> list[str]:
+        width = max(len(e["name"]) for e in arg["elements"])
+        return [f"      [{k:2d}] {e['name']:<{width}} {e['unit']:<9} {e['meaning']}"
+                for k, e in enumerate(arg["elements"])]
+
     for i, inp in enumerate(io["inputs"]):
         arg = args[inp["name"]]
-        width = max(len(e["name"]) for e in arg["elements"])
         lines.append(f"  arg[{i}] {inp['name']}[{arg['size']}]: {arg['doc'].split(') ', 1)[-1]}")
-        for k, e in enumerate(arg["elements"]):
-            lines.append(f"      [{k:2d}] {e['name']:<{width}} {e['unit']:<8} {e['meaning']}")
-    out = io["outputs"][0]
-    lines += ["Output:", f"  res[0] {out['name']}: {out['layout']}; {out['unit']}"]
+        lines += elements(arg)
+    lines.append("Outputs:" if len(io["outputs"]) > 1 else "Output:")
+    for i, out in enumerate(io["outputs"]):
+        lines.append(f"  res[{i}] {out['name']}: {out['layout']}; {out['unit']}")
+        if len(io["outputs"]) > 1 and out["name"] in args:
+            lines += elements(args[out["name"]])
     body = "\n".join(f" * {line}".rstrip() for line in lines)
     if "*/" in body:  # pragma: no cover - a meaning that would end the comment
         raise ValueError(f"the documentation of {name} contains '*/'")
@@ -141,9 +307,10 @@ def _c_comment(name: str) -> str:
 
 
 def c_sources(name: str) -> tuple[str, str]:
-    """(NAME.c, NAME.h) of the generated function `name`: CasADi's code with bipedsym's comment on top
-    (the calling convention, every input's elements with units), the header with an include guard."""
-    function = backends.casadi_function(name)
+    """(NAME.c, NAME.h) of the exported function `name` (`C_FUNCTIONS`): CasADi's code, symbols
+    prefixed (`C_PREFIX`), with bipedsym's comment on top (the calling convention, every input's
+    elements with units), the header with an include guard."""
+    function = exported_function(name)
     with tempfile.TemporaryDirectory(prefix="bipedsym-export-") as tmp:
         generator = ca.CodeGenerator(f"{name}.c", CODEGEN)
         generator.add(function)
@@ -158,16 +325,20 @@ def c_sources(name: str) -> tuple[str, str]:
 # -- MJCF -----------------------------------------------------------------------------------------------
 
 
-def mjcf_file(p: Params) -> str:
-    """biped.xml: `bipedsym.model.mjcf.mjcf` of p (RK4, 0.5 ms) under a comment naming its joints."""
-    text = mjcf.mjcf(p, MJCF_INTEGRATOR, MJCF_STEP_DT)
+def mjcf_file(p: Params, cp: ContactParams | None = None) -> str:
+    """biped.xml: `bipedsym.model.mjcf.mjcf` of p (RK4, 0.5 ms) with the torque motors and the contact
+    matched to bipedsym's ground `cp` (default `ContactParams()`), under a comment naming its joints and
+    actuators."""
+    text = mjcf.mjcf(p, MJCF_INTEGRATOR, MJCF_STEP_DT, motors=True, contact=ContactParams() if cp is None else cp)
     qpos = ", ".join(_from_q(i, s) for i, s in zip(mjcf.QPOS_FROM_Q, mjcf.QPOS_SIGN, strict=True))
     ctrl = ", ".join(_from_q(i, s) for i, s in zip(mjcf.CTRL_FROM_Q, mjcf.CTRL_SIGN, strict=True))
     comment = (f"<!-- bipedsym five-link biped for MuJoCo, written by `bipedsym export` (bipedsym {__version__}); "
                f"the parameters are in manifest.json.\n     The robot moves in the x-z plane. qpos = qvel order: "
-               f"{', '.join(mjcf.JOINTS)} = {qpos} of bipedsym's q;\n     ctrl ({', '.join(mjcf.ACTUATORS)}, "
-               f"position targets, rad) = {ctrl}. -->")
-    return comment + text + "\n"
+               f"{', '.join(mjcf.JOINTS)} = {qpos} of bipedsym's q;\n     ctrl: {', '.join(mjcf.SERVOS)} "
+               f"(position targets, rad) = {ctrl}; {', '.join(mjcf.MOTORS)} (N m) = {', '.join(MOMENTS)}, the "
+               f"paper's moments\n     (switch the servos off with opt.disableactuator = "
+               f"{1 << mjcf.SERVO_GROUP} to drive the motors alone). -->\n")
+    return comment + text
 
 
 def _from_q(index: int, sign: float) -> str:
@@ -175,19 +346,28 @@ def _from_q(index: int, sign: float) -> str:
     return ("-" if sign < 0 else "") + numpy_model.COORDINATES[index]
 
 
-def _mjcf_entry(p: Params) -> dict:
+def _mjcf_entry(p: Params, cp: ContactParams | None = None) -> dict:
     units = [e["unit"] for e in arguments()["q"]["elements"]]
     joints = [{"joint": j, "type": "slide" if units[i] == "m" else "hinge", "unit": units[i], "equals": _from_q(i, s)}
               for j, i, s in zip(mjcf.JOINTS, mjcf.QPOS_FROM_Q, mjcf.QPOS_SIGN, strict=True)]
-    actuators = [{"actuator": a, "kind": "position", "unit": "rad", "target_of": _from_q(i, s),
-                  "kp_N_m_per_rad": mjcf.KP, "kv_N_m_s_per_rad": mjcf.KD}
-                 for a, i, s in zip(mjcf.ACTUATORS, mjcf.CTRL_FROM_Q, mjcf.CTRL_SIGN, strict=True)]
+    actuators = [{"actuator": n, "joint": j, "kind": "position", "group": mjcf.SERVO_GROUP, "unit": "rad",
+                  "target_of": _from_q(i, s), "kp_N_m_per_rad": mjcf.KP, "kv_N_m_s_per_rad": mjcf.KD}
+                 for n, j, i, s in zip(mjcf.SERVOS, mjcf.ACTUATORS, mjcf.CTRL_FROM_Q, mjcf.CTRL_SIGN, strict=True)]
+    actuators += [{"actuator": n, "joint": j, "kind": "motor", "group": mjcf.MOTOR_GROUP, "unit": "N m",
+                   "moment": m, "gear": s}
+                  for n, j, m, s in zip(mjcf.MOTORS, mjcf.ACTUATORS, MOMENTS, mjcf.CTRL_SIGN, strict=True)]
+    cp = ContactParams() if cp is None else cp
     return {"file": "biped.xml", "integrator": MJCF_INTEGRATOR, "timestep_s": MJCF_STEP_DT,
             "plane": "x-z (bipedsym's y is MuJoCo's z)", "coordinates": list(numpy_model.COORDINATES),
             "params": {f["name"]: {"value": getattr(p, f["name"]), "unit": f["unit"]} for f in parameters()},
             "qpos": joints, "qvel": "as qpos, the time derivatives (m/s, rad/s)", "ctrl": actuators,
-            "note": "point-mass links with 1e-6 kg m^2 inertias where Params has I = 0; MuJoCo's own contact "
-                    "(5 mm spheres at the tips against the floor plane), not bipedsym's spring-damper ground"}
+            "sites": list(mjcf.SITES), "keyframes": list(mjcf.KEYFRAMES),
+            "contact": {"matched_to": {n: getattr(cp, n) for n in cp.names()},
+                        "tip_radius_m": mjcf.MATCHED_TIP_RADIUS, "floor_below_z0_m": mjcf.MATCHED_TIP_RADIUS},
+            "note": "point-mass links with 1e-6 kg m^2 inertias where Params has I = 0; visual geoms weigh nothing; "
+                    "MuJoCo's soft contact set to bipedsym's spring-damper ground "
+                    "(bipedsym.model.mjcf.contact_constants; the floor a tip sphere's radius low); MuJoCo's XML "
+                    "writer keeps 6 significant digits"}
 
 
 # -- ONNX -------------------------------------------------------------------------------------------------
@@ -233,14 +413,17 @@ def _network_arrays(surrogate) -> list[_NetworkArrays]:
     return out
 
 
-def onnx_model(surrogate):
+def onnx_model(surrogate, dtype: str = "float64"):
     """The seven networks' one-step model as an `onnx.ModelProto`: M (N, 4), q_prev (N, 7) -> q (N, 7),
-    float64, what `Surrogate.step` computes (see the module docstring)."""
+    float64 (or `dtype` "float32": every tensor but the gather index), what `Surrogate.step` computes
+    (see the module docstring)."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     from bipedsym.model.equations import COORDINATES  # torch-free (networks.py imports torch)
 
+    if dtype not in ("float32", "float64"):
+        raise ValueError(f"dtype == {dtype!r}, must be 'float32' or 'float64'")
     nets = _network_arrays(surrogate)
     n, h = len(nets), nets[0]["W1"].shape[0]
     # Network j reads columns [M_L1, M_R1, M_L2, M_R2, q_prev_j] of [M, q_prev] (N, 4 + 7).
@@ -281,7 +464,8 @@ def onnx_model(surrogate):
         node("Div", ["y_shifted", "y_gain"], ["y_scaled"], name="denormalise_div"),
         node("Add", ["y_scaled", "y_offset"], ["q"], name="denormalise_add"),
     ]
-    f64 = TensorProto.DOUBLE
+    f64 = TensorProto.DOUBLE if dtype == "float64" else TensorProto.FLOAT
+    constants = {k: v if k == "gather_index" else v.astype(dtype) for k, v in constants.items()}
     graph = helper.make_graph(
         nodes, "surrogate_step",
         [helper.make_tensor_value_info("M", f64, ["N", 4]), helper.make_tensor_value_info("q_prev", f64, ["N", 7])],
@@ -362,26 +546,480 @@ def _onnx_entry(surrogate, error: float, models: Path | None) -> dict:
                         "samples": ONNX_CHECK_SAMPLES, "max_error_of_range": error, "tolerance": ONNX_TOLERANCE}}
 
 
+# -- every trained model: ONNX (float32, float64) and C of its step -----------------------------------
+
+#: The folder of each exported model: OUT/models/<name>/.
+MODELS_DIR = "models"
+#: Largest difference allowed between a model's ONNX and its own step, as a fraction of each output's
+#: range over the check's inputs, by the ONNX model's dtype (measured: float64 within 5e-14, float32 within 3.3e-5,
+#: the neural simulator's mean forces; the state models within 1e-5).
+MODEL_TOLERANCE = {"float64": 1e-12, "float32": 1e-4}
+#: Rows of the check: samples of a short walk of the model's robot (`check_rows`).
+MODEL_CHECK_SAMPLES = 512
+#: The walk the checks' inputs come from: seconds, flat metres before the rough ground, its roughness (m).
+CHECK_WALK = {"duration": 6.0, "flat_until": 0.5, "amplitude": 0.02}
+#: Why the physics and the grey box have no ONNX (measured on the physics' RK4: 10 substeps, a 7x7
+#: solve per stage, written out as scalar operations).
+NO_ONNX_PHYSICS = ("C only: ONNX has no linear-solve operator, and the RK4 step written out in scalar operations "
+                   "(10 substeps x 4 stages, each with a 7x7 solve) is 51,800 ONNX nodes, a 2.8 MB model that "
+                   "onnxruntime takes 12 s to load and run once; the C code of the same step is 95 kB")
+
+
+def model_name(model) -> str:
+    """The name of a loaded model in an export (OUT/models/<name>/, the C symbol bipedsym_<name>_step):
+    surrogate, state_model, rollout_model, neural_sim, physics, identified_physics or grey_box, with
+    "_causal" for a causal variant."""
+    from bipedsym.learn.neural_sim import NeuralSimulator
+    from bipedsym.learn.physics_model import GreyBoxModel, PhysicsModel
+    from bipedsym.learn.rollout_model import RolloutModel
+    from bipedsym.learn.state_model import StateModel
+    from bipedsym.learn.surrogate import Surrogate
+
+    if isinstance(model, Surrogate):
+        return "surrogate"
+    if isinstance(model, NeuralSimulator):
+        return "neural_sim"
+    if isinstance(model, RolloutModel | StateModel | PhysicsModel):
+        base = ("rollout_model" if isinstance(model, RolloutModel) else "state_model" if isinstance(model, StateModel)
+                else "grey_box" if isinstance(model, GreyBoxModel)
+                else "identified_physics" if getattr(model, "source_", {}).get("identified_from") else "physics")
+        return base + ("_causal" if model.variant == "causal" else "")
+    raise TypeError(f"{type(model).__name__} is not a model bipedsym exports")
+
+
+#: What `load_model` reads, for its message: the file or manifest that marks each kind.
+MODEL_FOLDERS = ("results/models (surrogate.json)", "results/state_model, results/state_model_causal, "
+                 "results/rollout_model (state_model.json)", "results/neural_sim (neural_sim.json)",
+                 "a saved PhysicsModel (physics_model.json) or GreyBoxModel (grey_box.json)",
+                 "results/identified.json (the identified physics)")
+
+
+def model_kind(path: str | Path) -> str | None:
+    """Which loader reads `path` ("surrogate", "trained", "physics"), or None if it is no model."""
+    path = Path(path)
+    if path.is_file():
+        return "physics" if path.suffix == ".json" else None
+    if any((path / m).is_file() for m in ("state_model.json", "neural_sim.json")):
+        return "trained"
+    if (path / "surrogate.json").is_file():
+        return "surrogate"
+    if any((path / m).is_file() for m in ("physics_model.json", "grey_box.json")):
+        return "physics"
+    return None
+
+
+def load_model(path: str | Path):
+    """The model at `path`: any folder `make train`/`make neural` write (`bipedsym.load_surrogate`), a
+    saved physics or grey box, or results/identified.json (`bipedsym.learn.physics_model.load`); a
+    ValueError naming the path and what is allowed for anything else. Needs no torch."""
+    kind = model_kind(path)
+    if kind is None:
+        raise ValueError(f"{str(path)!r} is not a model folder; allowed: {'; '.join(MODEL_FOLDERS)}")
+    if kind == "physics":
+        from bipedsym.learn.physics_model import load
+
+        return load(path)
+    from bipedsym.learn.surrogate import load_surrogate
+
+    return load_surrogate(path)
+
+
+# The inputs a check runs on: rows of a short walk of the model's robot, each signal moved a little.
+
+def _walk(p: Params, contact=None) -> tuple:
+    """(trajectory, terrain) of `CHECK_WALK` for robot p (the data set's walking controller), cached per robot."""
+    key = (tuple(p.as_array().tolist()), None if contact is None else tuple(contact.as_array().tolist()))
+    if key not in _WALKS:
+        from bipedsym.pipeline.dataset import DatasetSettings, make_walk
+
+        settings = DatasetSettings(duration=CHECK_WALK["duration"], flat_until=CHECK_WALK["flat_until"],
+                                   amplitude=CHECK_WALK["amplitude"])
+        traj, terrain, _ = make_walk(settings, p, contact)
+        _WALKS.clear()
+        _WALKS[key] = (traj, terrain)
+    return _WALKS[key]
+
+
+_WALKS: dict = {}
+
+
+def check_rows(p: Params, n: int = MODEL_CHECK_SAMPLES, seed: int = 0, contact=None) -> dict[str, np.ndarray]:
+    """A walk's arrays (t, q, qd, M, F, command (N', ...) and the terrain's points) with every entry of
+    q, qd, M, F and command moved by up to a tenth of its spread over the walk (uniform, `seed`), so
+    that the check sees states near, not on, the data; N' = n + 2 rows from a random start."""
+    traj, terrain = _walk(p, contact)
+    rng = np.random.default_rng(seed)
+    start = int(rng.integers(0, len(traj.t) - n - 2))
+    rows = slice(start, start + n + 2)
+    out: dict[str, np.ndarray] = {"t": traj.t[rows], "terrain": terrain.points}
+    for name in ("q", "qd", "M", "F", "command"):
+        a = np.asarray(getattr(traj, name), dtype=float)
+        out[name] = a[rows] + 0.1 * a.std(axis=0) * rng.uniform(-1, 1, size=a[rows].shape)
+    return out
+
+
+def _ground(rows, robot) -> np.ndarray:
+    """The ground's height (N', 2) m under the left and right tips at each row's q."""
+    from bipedsym.sim.ground import Terrain
+
+    tips = backends.numpy_function("foot_positions")(rows["q"], robot)
+    return Terrain(rows["terrain"]).height(tips[:, [0, 2]])
+
+
+def _named(rows, names: list[str], robot) -> dict[str, np.ndarray]:
+    """The step's named inputs (q_km1, M_k, ground_km1, ...) for the target rows 2 .. N'-1 of `rows`."""
+    values = {**{k: rows[k] for k in ("q", "qd", "M", "F", "command")}, "ground": _ground(rows, robot)}
+    out = {}
+    for name in names:
+        signal, lag = name.split("_k")
+        back = int(lag[1:]) if lag else 0
+        out[name] = values[signal][2 - back:len(rows["t"]) - back]
+    return out
+
+
+class _Step(TypedDict):
+    """One model's step as the export sees it (`model_step`)."""
+
+    name: str
+    function: ca.Function  # the C export's CasADi function, named bipedsym_<name>_step
+    inputs: dict[str, np.ndarray]  # the check's named inputs (n, width)
+    reference: dict[str, np.ndarray]  # the model's own step on them (n, width), float64
+    against: str
+
+
+def model_step(model, n: int = MODEL_CHECK_SAMPLES, seed: int = 0) -> _Step:
+    """The model's step for the export: its CasADi function (`to_casadi`, for the neural simulator its
+    inputs and outputs functions around the network) and the model's own step on check inputs."""
+    from bipedsym.learn.neural_sim import NeuralSimulator
+    from bipedsym.learn.physics_model import GreyBoxModel, PhysicsModel
+    from bipedsym.learn.surrogate import Surrogate
+
+    name = model_name(model)
+    if isinstance(model, Surrogate):
+        f = model.to_casadi()
+        M, q_prev = onnx_check_inputs(model, n, seed)
+        inputs, reference = {"M": M, "q_prev": q_prev}, {"q": model.step(M, q_prev)}
+        against = "bipedsym.learn.surrogate.Surrogate.step"
+    elif isinstance(model, NeuralSimulator):
+        f = _neural_function(model)
+        inputs, reference = _neural_check(model, n, seed)
+        against = ("the neural step in float64 (neural_inputs, the network on its float32 weights, neural_outputs); "
+                   "float32 also against the compiled NeuralStep.sample")
+    elif isinstance(model, PhysicsModel):
+        robot = model.robot()
+        n_sub = int(getattr(model, "n_sub_", None) or model.n_sub or 10)
+        dt = float(getattr(model, "dt_", SAMPLE_DT))
+        f = model.to_casadi() if isinstance(model, GreyBoxModel) else model.to_casadi(dt=dt, n_sub=n_sub)
+        rows = check_rows(Params(**dict(zip(Params.names(), robot.tolist(), strict=True))), n, seed)
+        inputs = _named(rows, f.name_in(), robot)
+        q_km1, qd_km1, M, F = (inputs[k] for k in f.name_in())
+        q, qd = PhysicsModel.integrate(q_km1, qd_km1, M, F, robot, dt, n_sub)
+        if isinstance(model, GreyBoxModel):
+            d = model._fused(model._features(q_km1, qd_km1, M, F))
+            q, qd = q + d[:, :7], qd + d[:, 7:]
+        reference = {"q_k": q, "qd_k": qd}
+        extra = " and the residual networks" if isinstance(model, GreyBoxModel) else ""
+        against = f"bipedsym.learn.physics_model.{type(model).__name__}'s step (NumPy RK4{extra})"
+    else:  # StateModel, RolloutModel
+        f = model.to_casadi()
+        robot = np.asarray(model.robot_, dtype=float)
+        rows = check_rows(Params(**dict(zip(Params.names(), robot.tolist(), strict=True))), n, seed)
+        inputs = _named(rows, f.name_in(), robot)
+        state = model.predict_state(rows)[2:]
+        reference = {"q_k": state[:, :7], "qd_k": state[:, 7:]}
+        against = f"bipedsym.learn.{type(model).__module__.rsplit('.', 1)[-1]}.{type(model).__name__}.predict_state"
+    named = f"bipedsym_{name}_step"
+    if f.is_a("SXFunction"):
+        sx = f.sx_in()
+        f = ca.Function(named, sx, f.call(sx), f.name_in(), f.name_out())
+    else:
+        mx = f.mx_in()
+        f = ca.Function(named, mx, f.call(mx), f.name_in(), f.name_out())
+    return {"name": name, "function": f, "inputs": inputs, "reference": reference, "against": against}
+
+
+def _neural_parts(model):
+    """(neural_inputs, neural_outputs, the network's layers as float64 of its float32 weights)."""
+    from bipedsym.learn import neural_sim
+
+    layers = [(np.asarray(W, np.float32).astype(float), np.asarray(b, np.float32).astype(float))
+              for W, b in model.network.weights]
+    return neural_sim.inputs_function(), neural_sim.outputs_function(model.sample_dt), layers
+
+
+def _neural_function(model) -> ca.Function:
+    """The neural step as one CasADi function (MX: the network as matrix products, not scalar code):
+    neural_outputs(x, ..., y) of y = the network (ReLU) on neural_inputs(x, ...), normalised as the
+    compiled step normalises (`bipedsym/csrc/neural_step.c`), without its domain check."""
+    inputs_f, outputs_f, layers = _neural_parts(model)
+    net = model.network
+    args = inputs_f.mx_in()
+    h = (inputs_f(*args) - ca.DM(net.z_mean)) / ca.DM(net.z_scale)
+    for i, (W, b) in enumerate(layers):
+        h = ca.mtimes(ca.DM(W.T), h) + ca.DM(b)
+        if i + 1 < len(layers):
+            h = ca.fmax(h, 0.0)
+    y = h * ca.DM(net.y_scale) + ca.DM(net.y_mean)
+    return ca.Function("neural_sim_step", args, outputs_f(*args, y), inputs_f.name_in(), outputs_f.name_out())
+
+
+def _neural_rows(model, n: int, seed: int) -> dict[str, np.ndarray]:
+    """x, contact, command, windows (n, ...) of a walk of the model's robot and ground, q' moved a little."""
+    from bipedsym.learn.neural_data import walk_rows
+    from bipedsym.sim.ground import ContactParams
+
+    trained = model.trained_on()
+    p = Params(**trained["params"]) if "params" in trained else Params()
+    cp = ContactParams(**trained["contact"]) if "contact" in trained else ContactParams()
+    traj, terrain = _walk(p, cp)
+    rows = walk_rows(traj, terrain, p, cp)
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(rows["x"]), n, replace=False)
+    out = {k: rows[k][pick].copy() for k in ("x", "contact", "command", "windows")}
+    out["x"][:, 7:] += 0.1 * rows["x"][:, 7:].std(axis=0) * rng.uniform(-1, 1, size=(n, 7))
+    out["p"], out["cp"] = np.tile(p.as_array(), (n, 1)), np.tile(cp.as_array(), (n, 1))
+    return out
+
+
+def _neural_check(model, n: int, seed: int) -> tuple[dict, dict]:
+    """The check's inputs and the neural step on them in float64 (`_neural_parts`, row by row by CasADi)."""
+    inputs_f, outputs_f, layers = _neural_parts(model)
+    inputs = _neural_rows(model, n, seed)
+    args = [inputs[k].T for k in inputs_f.name_in()]
+    z = np.asarray(inputs_f.map(n)(*args)).T
+    net = model.network
+    h = (z - net.z_mean) / net.z_scale
+    for i, (W, b) in enumerate(layers):
+        h = h @ W + b
+        h = np.maximum(h, 0.0) if i + 1 < len(layers) else h
+    y = h * net.y_scale + net.y_mean
+    outs = outputs_f.map(n)(*args, y.T)
+    return inputs, {name: np.asarray(o).T for name, o in zip(outputs_f.name_out(), outs, strict=True)}
+
+
+def model_onnx(model, step: _Step, dtype: str):
+    """The model's step as an `onnx.ModelProto` of `dtype` ("float32" or "float64"), or None for the
+    physics and the grey box (`NO_ONNX_PHYSICS`): named inputs and outputs of the step's function, the
+    analytic parts by `bipedsym.pipeline.onnx_graph.Graph.function`, the network as dense layers."""
+    from bipedsym.learn.neural_sim import NeuralSimulator
+    from bipedsym.learn.physics_model import PhysicsModel
+    from bipedsym.learn.surrogate import Surrogate
+    from bipedsym.pipeline.onnx_graph import Graph
+
+    if isinstance(model, PhysicsModel):
+        return None
+    if isinstance(model, Surrogate):
+        return onnx_model(model, dtype)
+    f, name = step["function"], step["name"]
+    g = Graph(dtype)
+    ins = {f.name_in(i): g.input(f.name_in(i), f.size1_in(i), _input_doc(f.name_in(i))) for i in range(f.n_in())}
+    if isinstance(model, NeuralSimulator):
+        inputs_f, outputs_f, layers = _neural_parts(model)
+        (z,) = g.function(inputs_f, [ins[k] for k in inputs_f.name_in()], "inputs")
+        net = model.network
+        h = g.node("Div", [g.node("Sub", [z, g.constant(net.z_mean)], "z_sub"), g.constant(net.z_scale)], "z_div")
+        for i, (W, b) in enumerate(layers):
+            h = g.dense(h, W, b, "relu" if i + 1 < len(layers) else None, f"layer{i}")
+        y = g.node("Add", [g.node("Mul", [h, g.constant(net.y_scale)], "y_mul"), g.constant(net.y_mean)], "y")
+        outs = g.function(outputs_f, [*(ins[k] for k in outputs_f.name_in()[:-1]), y], "outputs")
+        doc = "One sample of the neural simulator (bipedsym.learn.neural_sim): the next state, contact state, " \
+              "mean forces and moments and the info row, as neural_outputs of the network on neural_inputs"
+    else:
+        features, update = model.casadi_parts()
+        (x,) = g.function(features, [ins[k] for k in features.name_in()], "features")
+        fused = model._fused
+        d = g.dense(g.dense(x, fused.W1.T, fused.b1, "tanh", "hidden"), fused.W2.T, fused.b2, None, "increments")
+        outs = g.function(update, [ins["q_km1"], ins["qd_km1"], d], "update")
+        doc = f"One step of the {name.replace('_', ' ')} ({step['against']}): q_k, qd_k from the named inputs"
+    for i, out in enumerate(outs):
+        g.output(f.name_out(i), out, f.size1_out(i))
+    meta = {"model": name, "inputs": ",".join(f.name_in()), "outputs": ",".join(f.name_out()), "dtype": dtype}
+    return g.model(f"{name}_step", doc, meta, __version__)
+
+
+def _input_doc(name: str) -> str:
+    """An input's meaning for the ONNX model's doc strings: 'q_km1' -> 'q at sample k-1'."""
+    signal, _, lag = name.partition("_k")
+    return f"{signal} at sample k{'-' + lag[1:] if lag else ''}"
+
+
+def check_model_onnx(model_bytes: bytes, step: _Step, dtype: str, model=None) -> dict:
+    """The ONNX model run with onnxruntime on the step's check inputs against the model's own step:
+    the largest difference as a fraction of each output's range there; a RuntimeError beyond
+    `MODEL_TOLERANCE`. For the neural simulator in float32, also against its compiled step."""
+    from bipedsym.pipeline.onnx_graph import run
+
+    names = list(step["reference"])
+    got = run(model_bytes, step["inputs"], names, dtype)
+    error = _worst(dict(zip(names, got, strict=True)), step["reference"])
+    out: dict[str, Any] = {"against": step["against"], "by": "onnxruntime",
+                           "samples": len(next(iter(step["inputs"].values()))), "max_error_of_range": error,
+                           "tolerance": MODEL_TOLERANCE[dtype]}
+    from bipedsym.learn.neural_sim import NeuralSimulator
+
+    worst = error
+    if isinstance(model, NeuralSimulator) and dtype == "float32":
+        compiled, ok = neural_compiled(model, step["inputs"])
+        vs = _worst({k: v[ok] for k, v in zip(names, got, strict=True)}, {k: v[ok] for k, v in compiled.items()},
+                    step["reference"])
+        out["max_error_of_range_vs_compiled"], out["compiled_rows"] = vs, int(ok.sum())
+        worst = max(worst, vs)
+    if not worst <= MODEL_TOLERANCE[dtype]:
+        raise RuntimeError(f"the {dtype} ONNX model of {step['name']} differs from its step by {out} of an output's "
+                           f"range (allowed {MODEL_TOLERANCE[dtype]:g}); this is a bug in bipedsym.pipeline.export")
+    return out
+
+
+def output_span(reference: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Each output entry's range over the check (ptp), at least 1e-6 of its magnitude and 1e-12: the scale
+    of the checks' tolerances (a constant entry, such as a flag that never changed, keeps a floor)."""
+    return {k: np.maximum(np.ptp(v, axis=0), np.maximum(1e-6 * np.abs(v).max(axis=0), 1e-12))
+            for k, v in reference.items()}
+
+
+def _worst(got: dict, want: dict, scale: dict | None = None) -> float:
+    span = output_span(scale or want)
+    return float(max(np.max(np.abs(np.asarray(got[k], float) - want[k]) / span[k]) for k in want))
+
+
+def neural_compiled(model, inputs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The compiled neural step (`NeuralStep.sample`, float32 network) on the check's rows: its outputs
+    by name and which rows it took (a row outside the model's domain is refused)."""
+    from bipedsym.learn.neural_sim import NeuralStep
+
+    step = NeuralStep(model.network, model.sample_dt)
+    names = ("x_next", "contact_next", "F_mean", "M_mean", "info")
+    n = len(inputs["x"])
+    outs = {k: np.zeros((n, w)) for k, w in zip(names, (14, 6, 4, 4, 6), strict=True)}
+    ok = np.ones(n, bool)
+    for i in range(n):
+        try:
+            row = step.sample(inputs["x"][i], inputs["contact"][i], inputs["command"][i], inputs["windows"][i],
+                              inputs["p"][i], inputs["cp"][i])
+        except ValueError:
+            ok[i] = False
+            continue
+        for k, v in zip(names, row, strict=True):
+            outs[k][i] = v
+    return outs, ok
+
+
+def model_c_sources(step: _Step) -> tuple[str, str]:
+    """(C source, header) of the step's CasADi function bipedsym_<name>_step: CasADi's code, every other
+    symbol prefixed by the function's name (CodeGenerator's "prefix"), under a comment with the calling
+    convention and the inputs and outputs."""
+    f = step["function"]
+    name = f.name()
+    with tempfile.TemporaryDirectory(prefix="bipedsym-export-") as tmp:
+        generator = ca.CodeGenerator(f"{name}.c", {**CODEGEN, "prefix": f"{name}_"})
+        generator.add(f)
+        generator.generate(str(Path(tmp)) + "/")
+        source = (Path(tmp) / f"{name}.c").read_text()
+        header = (Path(tmp) / f"{name}.h").read_text()
+    lines = [f"bipedsym: {name} -- one step of the exported model {step['name']} ({step['against']}).", "",
+             f"GENERATED FILE - DO NOT EDIT. Written by `bipedsym export --models` (bipedsym {__version__}, CasADi "
+             f"{ca.__version__}) with CasADi's code",  # type: ignore[attr-defined]  # casadi's stubs omit __version__
+             "generator; regenerate with `bipedsym export --out DIR --models FOLDER`. Plain C, <math.h> (-lm).", "",
+             f"  int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);", "",
+             "arg[i] and res[i] point to dense arrays of double; iw and w are work arrays of",
+             f"{name}_SZ_IW and {name}_SZ_W entries; mem is 0. Returns 0. Every symbol begins with {name}.", "",
+             "Inputs:"]
+    lines += [f"  arg[{i}] {f.name_in(i)}[{f.size1_in(i)}]" for i in range(f.n_in())]
+    lines += ["Outputs:"] + [f"  res[{i}] {f.name_out(i)}[{f.size1_out(i)}]" for i in range(f.n_out())]
+    lines += ["(elements and units: manifest.json, models/<name>)"]
+    comment = "/*\n" + "\n".join(f" * {line}".rstrip() for line in lines) + "\n */\n"
+    guard = f"{name.upper()}_H"
+    return comment + source, f"{comment}#ifndef {guard}\n#define {guard}\n\n{header}\n#endif /* {guard} */\n"
+
+
+def model_files(model, source: Path | None = None) -> tuple[dict[str, bytes], dict]:
+    """{relative path under OUT: bytes} of one model's export (models/<name>/: <name>.f64.onnx,
+    <name>.f32.onnx, c/bipedsym_<name>_step.c and .h) and its manifest entry (files, inputs and
+    outputs, the checks, the SHA-256 of the model's own files)."""
+    step = model_step(model)
+    name, f = step["name"], step["function"]
+    base = f"{MODELS_DIR}/{name}"
+    files: dict[str, bytes] = {}
+    onnx_entry: dict[str, dict | str] = {}
+    for dtype, tag in (("float64", "f64"), ("float32", "f32")):
+        proto = model_onnx(model, step, dtype)
+        if proto is None:
+            onnx_entry = {"none": NO_ONNX_PHYSICS}
+            break
+        data = proto.SerializeToString()
+        files[f"{base}/{name}.{tag}.onnx"] = data
+        onnx_entry[dtype] = {"file": f"{base}/{name}.{tag}.onnx", "opset": ONNX_OPSET, "ir_version": ONNX_IR_VERSION,
+                             "nodes": len(proto.graph.node), "checked": check_model_onnx(data, step, dtype, model)}
+    source_c, header = model_c_sources(step)
+    files[f"{base}/c/{f.name()}.c"], files[f"{base}/c/{f.name()}.h"] = source_c.encode(), header.encode()
+    entry: dict[str, Any] = {
+        "model": type(model).__name__, "name": name, "step": step["against"],
+        "inputs": [{"name": f.name_in(i), "shape": ["N", f.size1_in(i)]} for i in range(f.n_in())],
+        "outputs": [{"name": f.name_out(i), "shape": ["N", f.size1_out(i)]} for i in range(f.n_out())],
+        "onnx": onnx_entry,
+        "c": {"function": f.name(), "source": f"{base}/c/{f.name()}.c", "header": f"{base}/c/{f.name()}.h",
+              "codegen_options": {**CODEGEN, "prefix": f"{f.name()}_"},
+              "work": {"sz_arg": int(f.sz_arg()), "sz_res": int(f.sz_res()), "sz_iw": int(f.sz_iw()),
+                       "sz_w": int(f.sz_w())}},
+        "from": None if source is None else str(source),
+        "files_sha256": None if source is None else _source_hashes(Path(source)),
+    }
+    from bipedsym.learn.neural_sim import NeuralSimulator
+
+    if isinstance(model, NeuralSimulator):
+        entry["domain"] = {"note": "the compiled step refuses a sample whose inputs z (neural_inputs) leave "
+                                   "[z_low, z_high]; the ONNX and C exports do not check it",
+                           "z": [{"name": n, "low": float(lo), "high": float(hi)} for n, lo, hi in
+                                 zip(_neural_input_names(), model.network.z_low, model.network.z_high, strict=True)]}
+    return files, entry
+
+
+def _neural_input_names() -> tuple[str, ...]:
+    from bipedsym.learn.neural_sim import INPUT_NAMES
+
+    return INPUT_NAMES
+
+
+def _source_hashes(path: Path) -> dict[str, str]:
+    if path.is_file():
+        return {path.name: _io.file_sha256(path)}
+    return {f.name: _io.file_sha256(f) for f in sorted(path.iterdir()) if f.is_file() and f.suffix in (".json", ".npz")}
+
+
 # -- the whole folder -----------------------------------------------------------------------------------
 
 
-def build(p: Params | None = None, surrogate=None, models: str | Path | None = None) -> dict[str, bytes]:
+def build(p: Params | None = None, surrogate=None, models: str | Path | None = None, *,
+          trained: Sequence[tuple[Any, str | Path | None]] = (), cp: ContactParams | None = None) -> dict[str, bytes]:
     """{relative path: bytes} of every file of an export, manifest.json last: the robot `p` (default
-    `Params()`) in biped.xml; the `Surrogate` (None: no ONNX) loaded from the folder `models`, whose
-    files' SHA-256 the manifest records."""
+    `Params()`) on the ground `cp` (default `ContactParams()`) in biped.xml; the `Surrogate` (None: no
+    ONNX) loaded from the folder `models`, whose files' SHA-256 the manifest records, as
+    surrogate.onnx and under models/surrogate/; every other model of `trained` ((model, the folder
+    or file it was loaded from) pairs, `load_model`) under models/<name>/ (`model_files`)."""
     p = Params() if p is None else p
+    exported = ([(surrogate, models)] if surrogate is not None else []) + list(trained)
+    names = [model_name(m) for m, _ in exported]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        sources = [str(src) for (_, src), n in zip(exported, names, strict=True) if n == twice[0]]
+        raise ValueError(f"the models {sources} are both {twice[0]!r}; export one of each kind at a time")
     files: dict[str, bytes] = {}
     functions = {}
-    for name in backends.FUNCTIONS:
+    for name in C_FUNCTIONS:
         source, header = c_sources(name)
         files[f"c/{name}.c"], files[f"c/{name}.h"] = source.encode(), header.encode()
         functions[name] = {"source": f"c/{name}.c", "header": f"c/{name}.h", **function_io(name)}
-    files["biped.xml"] = mjcf_file(p).encode()
+    files["biped.xml"] = mjcf_file(p, cp).encode()
     onnx_entry = None
     if surrogate is not None:
         data = onnx_model(surrogate).SerializeToString()
         onnx_entry = _onnx_entry(surrogate, check_onnx(data, surrogate), None if models is None else Path(models))
         files["surrogate.onnx"] = data
+    model_entries = {}
+    for model, origin in exported:
+        mine, entry = model_files(model, None if origin is None else Path(origin))
+        files.update(mine)
+        model_entries[entry["name"]] = entry
     generated = generated_manifest()
     manifest = {
         "format": FORMAT,
@@ -394,24 +1032,26 @@ def build(p: Params | None = None, surrogate=None, models: str | Path | None = N
               "double, matrices column-major", "functions": functions},
         "base_parameters": [{"name": n, "unit": u} for n, u in
                             zip(generated["base_parameters"], generated["base_parameter_units"], strict=True)],
-        "mjcf": _mjcf_entry(p),
+        "mjcf": _mjcf_entry(p, cp),
         "onnx": onnx_entry,
+        "models": model_entries,
         "files": {rel: _io.sha256(data) for rel, data in sorted(files.items())},
     }
     files["manifest.json"] = _io.json_bytes(manifest)
     return files
 
 
-def write(out: str | Path, p: Params | None = None, surrogate=None, models: str | Path | None = None) -> dict:
+def write(out: str | Path, p: Params | None = None, surrogate=None, models: str | Path | None = None, *,
+          trained: Sequence[tuple[Any, str | Path | None]] = (), cp: ContactParams | None = None) -> dict:
     """Write the export (`build`) into the folder `out` as a whole; returns a summary (folder, files,
-    the manifest's ONNX entry)."""
+    the manifest's ONNX entry and its entries of the models)."""
     out = Path(out)
-    files = build(p, surrogate, models)
+    files = build(p, surrogate, models, trained=trained, cp=cp)
     with _io.result_set(out, NAMES, tag="export") as stage:
         for rel, data in files.items():
             _io.write_bytes(stage / rel, data)
     manifest = json.loads(files["manifest.json"])
-    return {"out": str(out), "files": list(files), "onnx": manifest["onnx"]}
+    return {"out": str(out), "files": list(files), "onnx": manifest["onnx"], "models": manifest["models"]}
 
 
 def report(result: dict) -> str:
@@ -423,5 +1063,12 @@ def report(result: dict) -> str:
     if result["onnx"] is not None:
         lines.append(f"ONNX checked against Surrogate.step with onnxruntime: largest difference "
                      f"{result['onnx']['checked']['max_error_of_range']:.2g} of a coordinate's range")
+    for name, entry in result.get("models", {}).items():
+        onnx = entry["onnx"]
+        said = "C only (no ONNX: see manifest.json)" if "none" in onnx else ", ".join(
+            f"{dtype} ONNX within {e['checked']['max_error_of_range']:.2g}" for dtype, e in onnx.items())
+        lines.append(f"{MODELS_DIR}/{name}/: {entry['c']['function']} in C; {said} of each output's range "
+                     f"(onnxruntime against {entry['step'].split(' (')[0]})" if "none" not in onnx else
+                     f"{MODELS_DIR}/{name}/: {entry['c']['function']} in C; {said}")
     return "\n".join(lines)
 

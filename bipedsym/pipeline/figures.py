@@ -26,10 +26,14 @@ LABELS = {"x0": "$x_0$ [m]", "y0": "$y_0$ [m]", "alpha": r"$\alpha$ [rad]", "bet
 HALF_WIDTH = 2.0
 
 
-def save(fig, path: str | Path, **kwargs) -> Path:
-    """Write `fig` to `path` (format from its suffix) and close it."""
-    path = Path(path)
+def save(fig, path, **kwargs):
+    """Write `fig` to `path` (format from its suffix) and close it; `path` may also be a binary file
+    object (a BytesIO: PNG), which is returned as given."""
     try:
+        if hasattr(path, "write"):
+            fig.savefig(path, dpi=110, format="png", **kwargs)
+            return path
+        path = Path(path)
         with _io.replacing(path) as tmp:
             fig.savefig(tmp, dpi=110, **kwargs)
     finally:
@@ -209,13 +213,31 @@ def animation(q, terrain_points, p: Params, path, *, every: int = 10, seconds: f
     fig, draw, n_frames = animation_frames(q, terrain_points, p, clips=clips, every=every, t=t, sample_dt=sample_dt,
                                            title=title)
     anim = FuncAnimation(fig, draw, frames=n_frames, blit=False)
-    path = Path(path)
     try:
+        if hasattr(path, "write"):  # into memory: nothing on disk while the frames are drawn
+            anim.save("walk.gif", writer=_gif_writer(path, fps))
+            return path
+        path = Path(path)
         with _io.replacing(path) as tmp:
             anim.save(tmp, writer=PillowWriter(fps=fps))
     finally:
         plt.close(fig)
     return path
+
+
+def _gif_writer(out, fps: int):
+    """matplotlib's PillowWriter, its GIF written to the binary file object `out`, not to a file name."""
+    from matplotlib.animation import PillowWriter
+
+    class ToMemory(PillowWriter):
+        def setup(self, fig, outfile, dpi=None):  # matplotlib checks the name's folder; nothing goes there
+            super().setup(fig, ".", dpi=dpi)
+
+        def finish(self):  # PillowWriter.finish, into `out`
+            self._frames[0].save(out, format="GIF", save_all=True, append_images=self._frames[1:],
+                                 duration=int(1000 / self.fps), loop=0)
+
+    return ToMemory(fps=fps)
 
 
 def robustness_curve(table: dict, path, duration: float = 60.0) -> Path:
@@ -234,21 +256,32 @@ def robustness_curve(table: dict, path, duration: float = 60.0) -> Path:
     return save(fig, path)
 
 
-def walk_figures(data, p: Params, out_dir: str | Path) -> list[Path]:
+#: The files `walk_figures` writes.
+WALK_FIGURES = ("fig4_moments.png", "fig5_coordinates.png", "walk.gif")
+
+
+def walk_figure_bytes(data, p: Params) -> dict[str, bytes]:
     """Figs. 4 and 5 and the animation (the start and a stretch on the full roughness) of a data
-    set (`bipedsym.pipeline.dataset.WalkData`) under out_dir."""
-    out_dir = Path(out_dir)
+    set (`bipedsym.pipeline.dataset.WalkData`), drawn in memory: {`WALK_FIGURES` name: bytes}."""
+    import io
+
     meta = data.meta or {}
     terrain = meta.get("terrain", {})
     marks = _terrain_marks(data.t, data.q, terrain)
     clips = walk_clips(data.q, data.t, terrain)
-    return [
-        fig4_moments(data.t, data.M, out_dir / "fig4_moments.png", marks=marks, subtitle=walk_title(meta)),
-        fig5_coordinates(data.t, data.q, out_dir / "fig5_coordinates.png", marks=marks, subtitle=walk_title(meta)),
-        # Every 12th sample at 5 ms, 17 frames a second: in about real time, two 5 s clips < 3 MB.
-        animation(data.q, data.terrain, p, out_dir / "walk.gif", sample_dt=float(data.t[1] - data.t[0]),
-                  clips=clips, t=data.t, title=walk_title(meta), every=12, fps=17),
-    ]
+    bufs = {name: io.BytesIO() for name in WALK_FIGURES}
+    fig4_moments(data.t, data.M, bufs["fig4_moments.png"], marks=marks, subtitle=walk_title(meta))
+    fig5_coordinates(data.t, data.q, bufs["fig5_coordinates.png"], marks=marks, subtitle=walk_title(meta))
+    # Every 12th sample at 5 ms, 17 frames a second: in about real time, two 5 s clips < 3 MB.
+    animation(data.q, data.terrain, p, bufs["walk.gif"], sample_dt=float(data.t[1] - data.t[0]), clips=clips,
+              t=data.t, title=walk_title(meta), every=12, fps=17)
+    return {name: buf.getvalue() for name, buf in bufs.items()}
+
+
+def walk_figures(data, p: Params, out_dir: str | Path) -> list[Path]:
+    """`walk_figure_bytes` written under out_dir, together (`bipedsym._io.write_files`)."""
+    drawn = walk_figure_bytes(data, p)
+    return _io.write_files({Path(out_dir) / name: b for name, b in drawn.items()})
 
 
 def _terrain_marks(t, q, terrain_meta: dict) -> dict[str, float]:

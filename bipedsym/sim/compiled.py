@@ -101,8 +101,9 @@ def substep_function(integrator: str, dt: float) -> ca.Function:
     return ca.Function("substep", [s, command, windows, p, cp], [s_next])
 
 
-def sample_function(n_sub: int, integrator: str, dt: float) -> ca.Function:
-    """The sample function (module docstring)."""
+def sample_function(n_sub: int, integrator: str, dt: float, name: str = "sample") -> ca.Function:
+    """The sample function (module docstring), named `name` (`bipedsym export` writes it as
+    ``bipedsym_sample``)."""
     step = substep_function(integrator, dt)
     loop = step.mapaccum("loop", n_sub, [0], [0])
     x, contact, command, windows, p, cp = (ca.MX.sym(n, k) for n, k in zip(NAMES_IN, SIZES_IN, strict=True))
@@ -112,7 +113,7 @@ def sample_function(n_sub: int, integrator: str, dt: float) -> ca.Function:
     model_tips = backends.casadi_function("foot_positions")(s[_S_X][Q], p)
     info = ca.vertcat(s[_S_WORST], model_tips[0], model_tips[2])  # then TIP_X: x_L, x_R at the end
     outs = [s[_S_X], s[_S_CONTACT], s[_S_F] / n_sub, s[_S_M] / n_sub, info]
-    return ca.Function("sample", [x, contact, command, windows, p, cp], outs, list(NAMES_IN), list(NAMES_OUT))
+    return ca.Function(name, [x, contact, command, windows, p, cp], outs, list(NAMES_IN), list(NAMES_OUT))
 
 
 def layout_header() -> str:
