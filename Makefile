@@ -3,12 +3,12 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export PYTHONHASHSEED := 0
 
-.PHONY: install test test-lowest lint derive derive-check dataset robustness train neural ocp bench paper docs clean
+.PHONY: install test test-lowest lint derive derive-check dataset robustness train neural ocp bench export-numbers paper docs clean
 
-install:            ## create .venv and install bipedsym with its test extras (torch pinned to CPU)
+install:            ## create .venv and install bipedsym with every extra and the checkout's tools (torch pinned to CPU)
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -c constraints.txt -e ".[test]"
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[all]" --group dev
 
 test:               ## lint, type-check, check generated/ is current, run the test suite, build the docs strictly
 	$(PY) -m ruff check .
@@ -50,6 +50,9 @@ ocp:                ## optimise a periodic step with IPOPT -> results/gait.{npz,
 
 bench: data/walk.npz  ## simulation speed against MuJoCo, training speed -> results/bench.{json,md}
 	$(VENV)/bin/bipedsym bench
+
+export-numbers:     ## MuJoCo against bipedsym and the exports' ONNX checks -> results/export_numbers.{json,md}
+	$(PY) scripts/export_numbers.py
 
 paper: dataset train ocp  ## the whole paper pipeline end to end
 

@@ -23,21 +23,29 @@ Three levels, each built on the one before:
   every other file of the output folder alone: results/ also holds the gait, the benchmark and the
   data set's figures. An own file the new run did not write (figures skipped) is removed, as it
   belongs to the run before. Before the first rename a **journal** (`JOURNAL`, naming the staging
-  folder and every move) is written into the output folder, and it is removed after the last: a
-  move-in that a kill cut short (SIGKILL, a power loss) leaves the journal behind, and the next
-  reader (`reading`, `read_pair`) or writer (`result_set`) of the folder finishes it from the staging
-  folder before it reads or writes anything (`recover`: rolled forward, so the folder holds the
-  new set whole). Runs that finish at the same time take turns (an exclusive `flock` on the output
-  folder), and a reader that holds the shared lock (`reading`) never sees a set half moved in; a
-  failure while moving in (an exception, not a kill) puts the previous files back. Why not one
-  rename of a whole folder: it would have to replace results/ itself and with it the files of the
-  other stages. A staging folder of a run killed before its journal was written is left behind,
-  hidden, and swept (`sweep_stale`).
+  folder and every move, with what each destination holds before and after it) is written into
+  the output folder, and it is removed after the last: a move-in that a kill cut short (SIGKILL, a
+  power loss) leaves the journal behind, and the next reader (`reading`, `read_pair`) or writer
+  (`result_set`, `write_files` and so `write_pair` and `write_folder`, `remove_pair`) of the folder
+  finishes it from the staging folder before it reads or renames anything (`recover`: rolled
+  forward, so the folder holds the new set whole). The roll-forward follows nothing out of the
+  folder but the destinations its writer names again (`elsewhere`), removes nothing but the staging
+  folder, and refuses a destination that holds neither what the journal recorded nor the new file
+  (changed since by a writer that does not recover, such as a copy by hand), so a journal never
+  puts a killed run's file over a newer one. Runs that finish at the same time take turns (an
+  exclusive `flock` on the output folder), and a reader that holds the shared lock (`reading`,
+  which looks for a journal again under it) never sees a set half moved in; a failure while moving
+  in (an exception, not a kill) puts the previous files back, or, where that fails too, keeps them
+  in a `PREVIOUS` folder (`SwapFailed`). Locks are taken in one order, a folder's lock before its
+  `PAIR_LOCK` (`locked`). Why not one rename of a whole folder: it would have to replace results/
+  itself and with it the files of the other stages. A staging folder of a run killed before its
+  journal was written is left behind, hidden, and swept (`sweep_stale`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import io
 import json
@@ -222,7 +230,9 @@ def write_files(contents: Mapping[str | Path, bytes], *, lock: str | Path | None
     """Write several files that belong together: every one to its temporary file first, then all
     renamed, in the order given (put the file that vouches for the others last). Nothing is renamed
     unless every file was written. `lock`, a lock file's path: the renames (not the writing) happen
-    under an exclusive lock on it (`locked`), so writers of the same files take turns there."""
+    under an exclusive lock on it (`locked`), so writers of the same files take turns there. A result
+    set's move-in into a target's folder that a kill cut short is finished first (`recover`), so that
+    its journal never later puts the killed run's file over one of these."""
     for path in contents:
         check_output(path)  # every target, before any is written
     temps: list[tuple[Path, Path]] = []
@@ -233,6 +243,8 @@ def write_files(contents: Mapping[str | Path, bytes], *, lock: str | Path | None
             temps.append((tmp, path))
             tmp.write_bytes(data)
             _finish(tmp)
+        for parent in dict.fromkeys(path.parent for _, path in temps):
+            recover(parent)  # before `lock` is taken: a folder's lock comes before its PAIR_LOCK (`locked`)
         lock_path = None if lock is None else Path(lock)
         with contextlib.nullcontext() if lock_path is None else locked(lock_path.parent, lock_file=lock_path.name):
             for tmp, path in temps:
@@ -282,9 +294,12 @@ FOLDER_FILES = "files"
 def write_folder(folder: str | Path, files: Mapping[str, bytes], manifest_name: str, manifest: Mapping) -> Path:
     """A model folder: `files` (name -> bytes) and the JSON manifest `manifest_name`, which holds
     `manifest` plus ``files``, each file's SHA-256; all written together (`write_files`), the
-    manifest last, so a manifest always vouches for the files beside it. Returns the manifest's path."""
+    manifest last, so a manifest always vouches for the files beside it. Returns the manifest's path.
+    A result set holding the folder (`result_set` into its parent) whose move-in a kill cut short is
+    finished first (`recover`)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    recover(folder.parent)
     listed = {**manifest, FOLDER_FILES: {name: sha256(data) for name, data in files.items()}}
     contents: dict[str | Path, bytes] = {folder / name: data for name, data in files.items()}
     contents[folder / manifest_name] = json_bytes(json_safe(listed))
@@ -346,8 +361,9 @@ def read_listed(folder: str | Path, manifest_name: str, meta: Mapping, name: str
 
 
 #: The lock file, one per folder, under which a folder's pairs are renamed in (exclusive: `write_pair`,
-#: `remove_pair`) and read (shared: `read_pair`, where the file exists): a lock file, not the folder,
-#: because an exclusive flock over NFS (a cluster's sweep folder) needs a file open for writing.
+#: `remove_pair`, a `result_set` with ``pair_lock``, `recover`) and read (shared: `read_pair`, where the
+#: file exists): a lock file, not the folder, because an exclusive flock over NFS (a cluster's sweep
+#: folder) needs a file open for writing. Taken after the folder's own lock, never before (`locked`).
 PAIR_LOCK = ".pairs.lock"
 
 
@@ -363,18 +379,20 @@ def write_pair(path: str | Path, arrays: Mapping[str, np.ndarray], meta: Mapping
 
 def remove_pair(path: str | Path) -> None:
     """Remove the pair PATH (.npz) and PATH.json, the json first (an npz alone is never read as a
-    pair), under `PAIR_LOCK`."""
+    pair), under `PAIR_LOCK`, once a result set's move-in a kill cut short there is finished (`recover`)."""
     path = Path(path)
+    recover(path.parent)
     with locked(path.parent, lock_file=PAIR_LOCK):
         path.with_suffix(".json").unlink(missing_ok=True)
         path.unlink(missing_ok=True)
 
 
 def _read_pair_bytes(path: Path, what: str, remedy: str) -> tuple[bytes, dict]:
-    recover(path.parent)  # a set holding this pair (`result_set`) whose move-in a kill cut short
-    # A writer's two renames (under PAIR_LOCK) wait for this read; a folder no writer has locked
-    # yet (no lock file: a copied or committed data set) is read without one, creating nothing.
-    with locked(path.parent, shared=True, lock_file=PAIR_LOCK, create=False):
+    # A set holding this pair (`result_set`) whose move-in a kill cut short is finished first, and
+    # looked for again under the lock (`_settled`). A writer's two renames (under PAIR_LOCK) wait for
+    # this read; a folder no writer has locked yet (no lock file: a copied or committed data set)
+    # is read without one, creating nothing.
+    with _settled(path.parent, lambda: locked(path.parent, shared=True, lock_file=PAIR_LOCK, create=False)):
         return _read_pair_locked(path, what, remedy)
 
 
@@ -431,6 +449,10 @@ class SwapFailed(OSError):
     """Moving a result set in failed and putting the previous files back failed too."""
 
 
+#: The locks this thread holds, [(real path of the folder, lock file or None, shared)] (`locked`).
+_HELD = threading.local()
+
+
 @contextlib.contextmanager
 def locked(folder: str | Path, *, shared: bool = False, lock_file: str | None = None,
            create: bool = True) -> Iterator[None]:
@@ -439,32 +461,72 @@ def locked(folder: str | Path, *, shared: bool = False, lock_file: str | None = 
     exclusive flock needs over NFS, where a cluster's sweep folder lives). Exclusive for a writer
     (moving a result set in, renaming a pair in, updating a sweep's summary), shared for reading
     one (`reading`). Where the folder or the lock file cannot be opened the block runs unlocked.
-    The project's one lock."""
+    The project's one lock.
+
+    Locks are taken in one order: a folder's own lock (`result_set`, `recover`, `reading`) before
+    its `PAIR_LOCK` (`write_pair`, `read_pair`, a set moved in with ``pair_lock``), never the other
+    way round, so that no reader and writer each hold the lock the other waits for. A thread that
+    asks for a folder's lock while it holds that folder's PAIR_LOCK, or again for a lock it holds
+    (unless both are shared), would wait for itself: it gets a RuntimeError naming the lock instead.
+    """
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
         yield
         return
+    key = os.path.realpath(folder)
+    held: list[tuple[str, str | None, bool]] = _HELD.__dict__.setdefault("locks", [])
+    for other, name, other_shared in held:
+        if other == key and lock_file is None and name == PAIR_LOCK:
+            raise RuntimeError(f"lock order: the lock of {folder} asked for while its {PAIR_LOCK} is held; a "
+                               f"folder's lock is taken before its {PAIR_LOCK}, or readers and writers deadlock")
+        if other == key and name == lock_file and not (shared and other_shared):
+            raise RuntimeError(f"lock order: the lock {lock_file or 'on the folder'} of {folder} asked for again "
+                               f"while this thread holds it: it would wait for itself")
     try:
         fd = os.open(Path(folder) / lock_file, os.O_RDWR | (os.O_CREAT if create else 0), file_mode()) \
             if lock_file else os.open(Path(folder), os.O_RDONLY)
     except OSError:  # no such folder (the reader reports what is missing) or not ours to open
         yield
         return
+    entry = (key, lock_file, shared)
     try:
         fcntl.flock(fd, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
+        held.append(entry)
         yield
     finally:
+        if entry in held:
+            held.remove(entry)
         os.close(fd)  # releases the lock
+
+
+#: How often `reading` and `read_pair` finish a cut-short move-in and look again before giving up.
+_SETTLE_TRIES = 5
+
+
+@contextlib.contextmanager
+def _settled(folder: Path, lock) -> Iterator[None]:
+    """Run the block under `lock()` (a shared lock) with no journal in `folder`. A move-in a kill cut
+    short is finished first (`recover`); a journal found under the lock (a writer that started and
+    was killed after that check) is finished too, with the lock released (a folder's lock comes
+    before its PAIR_LOCK), and the lock taken again."""
+    for _ in range(_SETTLE_TRIES):
+        recover(folder)
+        with lock():
+            if not os.path.lexists(folder / JOURNAL):
+                yield
+                return
+    raise OSError(f"{folder / JOURNAL} came back {_SETTLE_TRIES} times while {folder} waited to be read: writers "
+                  f"moving sets into it keep being killed; try again")
 
 
 @contextlib.contextmanager
 def reading(folder: str | Path) -> Iterator[None]:
     """Hold off `result_set` from moving files into `folder` while the block reads them (a shared
     lock; writers that do not take it, such as a copy by hand, are not held off). A move-in that a
-    kill cut short is finished first (`recover`)."""
-    recover(folder)
-    with locked(folder, shared=True):
+    kill cut short is finished first (`recover`), and looked for again under the lock."""
+    folder = Path(folder)
+    with _settled(folder, lambda: locked(folder, shared=True)):
         yield
 
 
@@ -480,10 +542,15 @@ def _move_aside(src: Path, dst: Path) -> None:
         os.rename(src, dst)
 
 
+#: Where `result_set` keeps the previous files when a failed move-in could not put them back
+#: (`SwapFailed`): ``{PREVIOUS}.{YYYYmmddTHHMMSS}.{pid}`` in the output folder, left for the user.
+PREVIOUS = ".result_set.previous"
+
+
 def _swap_in(stage: Path, target: Path, moves: list[tuple[str, Path]]) -> None:
     """Move each staged `stage / name` to its destination (a name the run did not write: the
     destination, an own file of an earlier run, is removed), in order; on an exception every move
-    made is undone (SwapFailed when that fails too)."""
+    made is undone (SwapFailed when that fails too, the previous files kept in a `PREVIOUS` folder)."""
     backup = stage / ".previous"
     undo: list[tuple[Path, Path]] = []  # renames that put things back, in the order they are undone last-first
     try:
@@ -504,8 +571,18 @@ def _swap_in(stage: Path, target: Path, moves: list[tuple[str, Path]]) -> None:
             for src, dst in reversed(undo):
                 os.replace(src, dst)
         except BaseException as again:
+            # The journal stays, and the next `recover` removes the staging folder: the previous
+            # files leave it first.
+            kept = target / f"{PREVIOUS}.{time.strftime('%Y%m%dT%H%M%S')}.{os.getpid()}"
+            try:
+                os.rename(backup, kept)
+                where = f"the previous files are kept in {kept}"
+            except OSError:
+                where = (f"the previous files are in {backup}, which the next reader removes once it has "
+                         f"finished: copy them out first")
             raise SwapFailed(f"moving the new files into {target} failed ({exc!r}) and so did putting the "
-                             f"previous ones back ({again!r}): they are kept in {backup}") from exc
+                             f"previous ones back ({again!r}); the next reader of {target} finishes moving the "
+                             f"new set in, and {where}") from exc
         raise
 
 
@@ -520,92 +597,186 @@ def _remove(path: Path) -> None:
 #: under the folder's exclusive lock before the first rename and removed after the last, so a
 #: move-in cut short by a kill is found and finished by the next reader or writer (`recover`).
 JOURNAL = ".result_set.journal.json"
-JOURNAL_FORMAT = "bipedsym.result_set_journal/1"
+JOURNAL_FORMAT = "bipedsym.result_set_journal/2"
+
+
+def _identity(path: Path) -> str | None:
+    """What is at `path` now, as a journal records it: None for nothing; else its kind and inode,
+    and for a file (or link) its size and modification time (ns), for a folder those of everything
+    below it. A rename keeps all of these; a writer that replaces or changes the file changes them."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return None
+    if not stat.S_ISDIR(st.st_mode):
+        kind = "link" if stat.S_ISLNK(st.st_mode) else "file"
+        return f"{kind}:{st.st_ino}:{st.st_size}:{st.st_mtime_ns}"
+    h = hashlib.sha256()
+    for root, dirs, files in os.walk(path):  # links are not followed
+        dirs.sort()
+        for name in sorted(dirs + files):
+            entry = os.path.join(root, name)
+            e = os.lstat(entry)
+            h.update(f"{os.path.relpath(entry, path)}\0{e.st_ino}\0{e.st_size}\0{e.st_mtime_ns}\n".encode())
+    return f"folder:{st.st_ino}:{h.hexdigest()[:32]}"
+
+
+def _inside(path: str | Path, folder: str | Path) -> bool:
+    """Whether `path`, its links resolved, lies in `folder` (its links resolved) or is it."""
+    inner, outer = os.path.realpath(path), os.path.realpath(folder)
+    return inner == outer or inner.startswith(outer.rstrip(os.sep) + os.sep)
 
 
 def _journal_bytes(stage: Path, target: Path, moves: list[tuple[str, Path]]) -> bytes:
-    """The journal: the staging folder (a name in `target`) and each move, (staged name, destination
-    relative to `target` when inside it, else absolute, whether the run wrote it)."""
+    """The journal: the staging folder (a name in `target`) and each move: the staged name, the
+    destination relative to `target` (with "..", for a destination elsewhere), whether the run wrote
+    it, and what the destination holds now and what the run puts there (`_identity`)."""
     rows = []
     for name, dst in moves:
-        try:
-            to = dst.relative_to(target).as_posix()
-        except ValueError:
-            to = str(dst.absolute())
-        rows.append({"name": name, "to": to, "written": os.path.lexists(stage / name)})
+        to = Path(os.path.relpath(os.path.abspath(dst), os.path.abspath(target))).as_posix()
+        rows.append({"name": name, "to": to, "written": os.path.lexists(stage / name), "old": _identity(dst),
+                     "new": _identity(stage / name)})
     return json_bytes({"format": JOURNAL_FORMAT, "stage": stage.name, "moves": rows})
 
 
-def _read_journal(folder: Path) -> tuple[Path, list[tuple[Path, Path, bool]]] | None:
-    """(staging folder, [(staged path, destination, written)]) of `folder`'s journal, None when there
-    is none; a ValueError naming it when it is damaged (never followed out of its staging folder)."""
+#: One move of a journal: (staged path, destination, whether the run wrote it, the destination's
+#: identity before the move, after it), `_identity`'s.
+_Move = tuple[Path, Path, bool, str | None, str | None]
+
+
+def _read_journal(folder: Path, elsewhere: Iterable[str | Path] = ()) -> tuple[Path, list[_Move]] | None:
+    """(staging folder, moves) of `folder`'s journal, None when there is none. A ValueError naming
+    it when it is damaged: not of this format, a staging folder or a name that leads out of its
+    folder (by "..", an absolute path or a link), or a destination outside `folder` that is not
+    one of `elsewhere` (the paths its writer passes again)."""
     path = folder / JOURNAL
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
         return None
+    vouched = {os.path.realpath(p) for p in elsewhere}
+
+    def damaged(why: str) -> ValueError:
+        return ValueError(f"{path} is damaged ({why}): a result set's move-in into {folder} was cut short and "
+                          f"cannot be finished; check the folder's files, then delete {path}")
+
     try:
         journal = loads(raw)
-        if not (isinstance(journal, dict) and journal.get("format") == JOURNAL_FORMAT
-                and isinstance(journal.get("stage"), str) and _TEMPORARY.match(journal["stage"])
-                and isinstance(journal.get("moves"), list)):
-            raise ValueError("not a result-set journal of this version")
-        stage = folder / journal["stage"]
-        moves = []
-        for row in journal["moves"]:
-            name, to, written = row["name"], row["to"], row["written"]
-            if not (isinstance(to, str) and to and isinstance(written, bool)):
-                raise ValueError(f"a damaged move {row!r}")
-            dst = Path(to) if os.path.isabs(to) else listed_path(folder, to, path)
-            moves.append((listed_path(stage, name, path), dst, written))
-    except (ValueError, TypeError, KeyError) as exc:
-        raise ValueError(f"{path} is damaged ({exc}): a result set's move-in into {folder} was cut short and "
-                         f"cannot be finished; check the folder's files, then delete {path}") from None
+    except ValueError as exc:
+        raise damaged(str(exc)) from None
+    if not (isinstance(journal, dict) and journal.get("format") == JOURNAL_FORMAT):
+        raise damaged(f"not a result-set journal of this version, {JOURNAL_FORMAT!r}")
+    name = journal.get("stage")
+    if not (isinstance(name, str) and os.path.basename(name) == name and _TEMPORARY.match(name)
+            and isinstance(journal.get("moves"), list)):
+        raise damaged(f"its staging folder {name!r} is not a staging folder's name")
+    stage = folder / name
+    if os.path.lexists(stage) and not (stage.is_dir() and not stage.is_symlink()):
+        raise damaged(f"{stage} is not a folder")
+    moves: list[_Move] = []
+    for row in journal["moves"]:
+        try:
+            to, written, old, new = row["to"], row["written"], row["old"], row["new"]
+            src = listed_path(stage, row["name"], path)
+        except (ValueError, TypeError, KeyError) as exc:
+            raise damaged(f"a damaged move {row!r}: {exc}") from None
+        if not (isinstance(to, str) and to and isinstance(written, bool)
+                and all(v is None or isinstance(v, str) for v in (old, new))):
+            raise damaged(f"a damaged move {row!r}")
+        if os.path.isabs(to) or "\\" in to:
+            raise damaged(f"the destination {to!r} is not relative to the folder")
+        if ".." in PurePosixPath(to).parts:
+            dst = Path(os.path.normpath(os.path.join(os.path.abspath(folder), to)))
+            if os.path.realpath(dst) not in vouched:
+                raise ValueError(f"{path} names {dst}, outside {folder}: the move-in of a set that spans two "
+                                 f"folders (such as `bipedsym dataset --figures`) was cut short, and only its "
+                                 f"writer, which names that path again, may finish it: run the same command again, "
+                                 f"or check the files and delete {path}")
+        else:
+            try:
+                dst = listed_path(folder, to, path)
+            except ValueError as exc:
+                raise damaged(str(exc)) from None
+            if not _inside(dst.parent, folder):
+                raise damaged(f"the destination {to!r} leads out of {folder} through a link")
+        if not (_inside(src.parent, stage) and _inside((stage / ".previous" / row["name"]).parent, stage)):
+            raise damaged(f"the staged {row['name']!r} leads out of {stage} through a link")
+        moves.append((src, dst, written, old, new))
     return stage, moves
 
 
-def recover(folder: str | Path) -> bool:
+def recover(folder: str | Path, *, elsewhere: Iterable[str | Path] = ()) -> bool:
     """Finish a result set's move-in into `folder` that a kill cut short (its `JOURNAL` is there):
-    under the folder's exclusive lock, every staged file still in the staging folder is moved to
-    its destination and every own file the run did not write is removed, in the journal's order
-    (each step is idempotent, so a kill during this is finished by the next call too); then the
-    journal and the staging folder go. Returns whether there was one to finish. Costs one
-    `lstat` when there is none."""
+    under the folder's exclusive lock (and its PAIR_LOCK, where one exists), every staged file still
+    in the staging folder is moved to its destination and every own file the run did not write is
+    moved into the staging folder, in the journal's order (each step is idempotent, so a kill during
+    this is finished by the next call too); then the journal and the staging folder go. Returns
+    whether there was one to finish. Costs one `lstat` when there is none.
+
+    Nothing outside `folder` is followed but the destinations in `elsewhere` (the paths a set
+    spanning two folders names again: `result_set`'s ``elsewhere``), and nothing is removed but the
+    staging folder; a journal naming anything else is refused (a ValueError naming it). So is one
+    whose destination holds neither what the journal recorded there nor what the run put there: a
+    writer that did not finish the journal first (a copy by hand) changed it since, and it is not
+    replaced. A folder that cannot be written is an OSError saying so."""
     folder = Path(folder)
     if not os.path.lexists(folder / JOURNAL):
         return False
     with locked(folder):
-        return _roll_forward(folder)
+        return _roll_forward(folder, elsewhere)
 
 
-def _roll_forward(folder: Path) -> bool:
+def _roll_forward(folder: Path, elsewhere: Iterable[str | Path] = ()) -> bool:
     """`recover`'s work, with the folder's exclusive lock held."""
+    found = _read_journal(folder, elsewhere)  # read under the lock: another reader may have finished it
+    if found is None:
+        return False
+    stage, moves = found
+    journal = folder / JOURNAL
+
+    def refused(why: str) -> ValueError:
+        return ValueError(f"{journal} cannot be finished: {why}; finishing it would replace the newer file: check "
+                          f"the folder's files, then delete {journal}")
+
+    for src, dst, written, old, new in moves:  # all checked before anything moves
+        now = _identity(dst)
+        if now not in (old, new, None):
+            raise refused(f"{dst} changed since that move-in was cut short (written by a writer that did not "
+                          f"finish it first, such as a copy by hand)")
+        if written and (_identity(src) != new if os.path.lexists(src) else now != new):
+            raise refused(f"the staged {src} is missing or changed")
     try:
-        found = _read_journal(folder)  # read under the lock: another reader may have finished it
-        if found is None:
-            return False
-        stage, moves = found
-        for src, dst, written in moves:
-            if written and os.path.lexists(src):
-                if os.path.lexists(dst) and dst.is_dir() and not dst.is_symlink():
-                    aside = stage / ".previous" / src.relative_to(stage)
-                    if os.path.lexists(aside):
-                        _remove(aside)
-                    aside.parent.mkdir(parents=True, exist_ok=True)
-                    os.rename(dst, aside)
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(src, dst)
-            elif not written and os.path.lexists(dst):
-                _remove(dst)
-        for parent in {dst.parent for _, dst, _ in moves}:
-            _sync_dir(parent)
-        (folder / JOURNAL).unlink()
-        _sync_dir(folder)
-        shutil.rmtree(stage, ignore_errors=True)
+        with locked(folder, lock_file=PAIR_LOCK, create=False):  # pairs among the files: their readers wait
+            for src, dst, written, _, _ in moves:
+                aside = stage / ".previous" / src.relative_to(stage)
+                if written and os.path.lexists(src):
+                    if os.path.lexists(dst) and dst.is_dir() and not dst.is_symlink():
+                        _set_aside(dst, aside)
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(src, dst)
+                elif not written and os.path.lexists(dst):
+                    _set_aside(dst, aside)
+            for parent in {dst.parent for _, dst, *_ in moves}:
+                _sync_dir(parent)
+            journal.unlink()
+            _sync_dir(folder)
     except OSError as exc:
+        if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+            raise OSError(exc.errno, f"{folder} holds a result set whose move-in was cut short ({JOURNAL}), and it "
+                                     f"cannot be finished here ({exc}): read it once where it can be written "
+                                     f"(that finishes it), or ask the folder's owner to") from exc
         raise OSError(f"{folder} holds a result set whose move-in was cut short ({JOURNAL}), and finishing it "
                       f"failed: {exc}") from exc
+    shutil.rmtree(stage, ignore_errors=True)  # the staging folder `_read_journal` checked: in `folder`, no link
     return True
+
+
+def _set_aside(path: Path, aside: Path) -> None:
+    """Move `path` (a destination the journal vouched for) to `aside`, in the staging folder."""
+    if os.path.lexists(aside):  # the same, kept by the killed move-in for its roll-back
+        _remove(aside)
+    aside.parent.mkdir(parents=True, exist_ok=True)
+    os.rename(path, aside)
 
 
 #: A temporary this module names (`_temp_beside`: ".NAME.PID.RANDOM.tmp[.SUFFIX]"; a result set's
@@ -662,7 +833,7 @@ def sweep_stale(folder: str | Path, *, older_than_s: float = STALE_AFTER_S) -> l
 
 @contextlib.contextmanager
 def result_set(target: str | Path, names: Iterable[str], *, tag: str = "run",
-               elsewhere: Mapping[str, str | Path] | None = None) -> Iterator[Path]:
+               elsewhere: Mapping[str, str | Path] | None = None, pair_lock: bool = False) -> Iterator[Path]:
     """Build a run's files in a staging folder and move them into `target` as a whole.
 
     Yields the staging folder; write every file of the set under it with the relative names in
@@ -671,35 +842,41 @@ def result_set(target: str | Path, names: Iterable[str], *, tag: str = "run",
     file that vouches for the others last) and an own name the run did not write is removed from
     `target`; other files in `target` are not touched. `elsewhere` maps a name to a destination
     outside `target` (on the same file system: each move is a rename), for a set that spans two
-    folders (a data set and its figures); the journal and the lock stay in `target`. On an
-    exception nothing in `target` changes. The staging folder is removed either way. The moves
-    are journaled (`JOURNAL`): a kill while they run leaves the journal, and the next `recover` of
-    `target` (every reader and writer calls it) finishes them.
+    folders (a data set and its figures); the journal and the lock stay in `target`, and only a
+    writer that names those destinations again finishes a move-in of theirs (`recover`).
+    `pair_lock`: the set holds data-set pairs (`write_pair`) in `target`, so the moves also happen
+    under its `PAIR_LOCK` (taken after the folder's lock, `locked`), and `read_pair` and
+    `write_pair` never meet half of one. On an exception nothing in `target` changes. The staging
+    folder is removed either way. The moves are journaled (`JOURNAL`): a kill while they run
+    leaves the journal, and the next `recover` of `target` (every reader and writer calls it)
+    finishes them.
     """
     target = Path(target)
     names = list(names)
     moves = [(n, Path((elsewhere or {}).get(n, target / n))) for n in names]
+    vouched = list((elsewhere or {}).values())
     target.mkdir(parents=True, exist_ok=True)
-    recover(target)  # a move-in a kill cut short, before this one
+    recover(target, elsewhere=vouched)  # a move-in a kill cut short, before this one
     sweep_stale(target)  # what runs killed outright left behind
     stage = Path(tempfile.mkdtemp(dir=target, prefix=f".{tag}.{os.getpid()}.", suffix=".tmp"))
     keep = False
     try:
         yield stage
         with locked(target):
-            _roll_forward(target)  # one a kill cut short while this run waited for the lock
-            write_bytes(target / JOURNAL, _journal_bytes(stage, target, moves))
-            try:
-                _swap_in(stage, target, moves)
-            except SwapFailed:
-                keep = True  # the journal stays too: `recover` finishes the move from the staging folder
-                raise
-            except BaseException:
-                os.unlink(target / JOURNAL)  # the previous files are back, under the same lock
-                raise
-            for parent in {dst.parent for _, dst in moves}:
-                _sync_dir(parent)
-            os.unlink(target / JOURNAL)  # the set is whole: nothing to finish
+            _roll_forward(target, vouched)  # one a kill cut short while this run waited for the lock
+            with locked(target, lock_file=PAIR_LOCK) if pair_lock else contextlib.nullcontext():
+                write_bytes(target / JOURNAL, _journal_bytes(stage, target, moves))
+                try:
+                    _swap_in(stage, target, moves)
+                except SwapFailed:
+                    keep = True  # the journal stays too: `recover` finishes the move from the staging folder
+                    raise
+                except BaseException:
+                    os.unlink(target / JOURNAL)  # the previous files are back, under the same lock
+                    raise
+                for parent in {dst.parent for _, dst in moves}:
+                    _sync_dir(parent)
+                os.unlink(target / JOURNAL)  # the set is whole: nothing to finish
     finally:
         if not keep:
             shutil.rmtree(stage, ignore_errors=True)

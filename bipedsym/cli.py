@@ -131,11 +131,19 @@ def _installed(module: str) -> bool:
         return False
 
 
+#: The features a source checkout installs as a dependency group (pyproject.toml), not as an extra of the wheel.
+CHECKOUT_GROUPS = ("derive", "docs", "search")
+
+
 def _needs(modules: tuple[str, ...], extra: str, why: str) -> None:
+    """Refuse, naming what to install, when a module of `modules` is missing: the wheel's extra
+    `extra`, or in a checkout the dependency group of that name (`CHECKOUT_GROUPS`)."""
     missing = [m for m in modules if not _installed(m)]
     if missing:
+        how = (f"pip install --group {extra} -e . (in the source checkout)" if extra in CHECKOUT_GROUPS else
+               f"pip install 'bipedsym[{extra}]'")
         raise UsageError(f"{why} needs {', '.join(missing)}, which {'is' if len(missing) == 1 else 'are'} not "
-                         f"installed: pip install 'bipedsym[{extra}]'")
+                         f"installed: {how}")
 
 
 def _q(path: Path) -> str:
@@ -563,16 +571,28 @@ def cmd_robustness(args) -> int:
                                                             "robustness"))
     settings = sections["dataset"].replace(duration=rob.duration)  # its seed and amplitude: rob's, below
     _output_file(args.out, "--out", sidecar=".md")
+    partial = dataset.robustness_partial_path(args.out)  # the finished walks, while it runs: never --out itself
+    _output_file(partial, "--out")
     _figure_file(args.figure, "--figure")
     for a in rob.amplitudes:
         dataset.check(settings.replace(amplitude=a), p, contact, gains)
     if _checked(args, sections):
         return 0
-    table = dataset.robustness(list(rob.seeds), list(rob.amplitudes), settings=settings, p=p, contact=contact,
-                               gains=gains, workers=rob.workers, limits=limits, progress=_progress())
+    try:
+        table = dataset.robustness(list(rob.seeds), list(rob.amplitudes), settings=settings, p=p, contact=contact,
+                                   gains=gains, workers=rob.workers, limits=limits, progress=_progress(),
+                                   partial=partial, report=print)
+    except KeyboardInterrupt:
+        kept, _ = dataset.read_robustness_partial(partial, dataset.robustness_record(settings, p, contact, gains,
+                                                                                     limits))
+        if kept:
+            print(f"{sum(map(len, kept.values()))} finished walks kept in {partial} (not a table; {args.out} is "
+                  f"unchanged): run the same command again to walk only the others")
+        raise
     md = dataset.robustness_markdown(table, settings.duration)
     print(md)
     _io.write_files({args.out: _io.json_bytes(table), args.out.with_suffix(".md"): md.encode()})
+    partial.unlink(missing_ok=True)  # after the table: a kill in between leaves every walk to reuse
     print(f"written to {args.out} and {args.out.with_suffix('.md')}")
     if args.figure is not None:
         from bipedsym.pipeline import figures as plots
@@ -626,26 +646,30 @@ def cmd_export(args) -> int:
             if folder.is_file() and folder.suffix != ".json":
                 raise UsageError(f"--models {_q(folder)} is a file; expected the models folder `make train` writes "
                                  f"(results/models) or another model folder ({allowed})")
+            if model_kind(folder) is None and folder.is_file():
+                raise UsageError(f"--models {_q(folder)} is a JSON file without identified parameters (no "
+                                 f"'noise_free' or 'noisy' fit): not results/identified.json; allowed: {allowed}")
             if model_kind(folder) is None:
                 raise UsageError(f"--models {_q(folder)} holds no surrogate.json, state_model.json, neural_sim.json, "
                                  f"physics_model.json or grey_box.json: not a model folder; allowed: {allowed}")
     _output_dir(args.out, "--out")
-    if _checked(args, sections):
-        return 0
     from bipedsym.pipeline import export
 
     surrogate, surrogate_folder, trained = None, None, []
-    for folder in models:
+    for folder in models:  # loaded before the dry-run point: two of one kind are a usage error
         model = _read_input(export.load_model, folder)
         if export.model_name(model) == "surrogate" and surrogate is None:
             surrogate, surrogate_folder = model, folder
         else:
             trained.append((model, folder))
     try:
-        result = export.write(args.out, sections["params"], surrogate=surrogate, models=surrogate_folder,
-                              trained=trained, cp=sections["contact"])
-    except ValueError as exc:  # two folders of one kind
+        export.check_models(([(surrogate, surrogate_folder)] if surrogate is not None else []) + trained)
+    except ValueError as exc:  # two folders of one kind, a physics model without a sample period
         raise UsageError(str(exc)) from None
+    if _checked(args, sections):
+        return 0
+    result = export.write(args.out, sections["params"], surrogate=surrogate, models=surrogate_folder,
+                          trained=trained, cp=sections["contact"])
     print(export.report(result))
     return 0
 
@@ -793,7 +817,8 @@ def _describe(exc: BaseException) -> tuple[int, str]:
     if isinstance(exc, MemoryError):
         return 1, f"out of memory{': ' + str(exc) if str(exc) else ''}; try a shorter run or fewer workers"
     if isinstance(exc, ModuleNotFoundError):
-        return 1, f"{exc}: a package bipedsym needs is missing; reinstall it (pip install 'bipedsym[test]' for all)"
+        return 1, (f"{exc}: a package bipedsym needs is missing; reinstall it (pip install 'bipedsym[all]' for every "
+                   f"feature)")
     if isinstance(exc, OSError):
         if exc.filename is not None:
             return 1, f"{exc.strerror or exc}: {exc.filename!r}"

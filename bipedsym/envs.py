@@ -10,11 +10,15 @@
 `WalkEnv` is the data set's walk as a control problem: the robot on the data set's rough ground
 (`bipedsym.pipeline.dataset.make_terrain`), standing at the walking controller's start, driven by the
 four joint moments. It steps `bipedsym.Simulator` (simulate's compiled loop), so an episode is the
-same bits as `simulate` with the same moments.
+same bits as `simulate` with the same moments. ``dynamics=`` puts the neural simulator of `make
+neural` in place of the physics (``gym.make("bipedsym/Walk-v0", dynamics="results/neural_sim",
+joint_damping=2.0)``): the same spaces, observations and rewards, the same bits as `simulate(...,
+dynamics=model)` with the same commands; docs/simulation.md says what that model is and is not.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -23,8 +27,10 @@ from gymnasium import spaces
 
 from bipedsym._settings import Interval
 from bipedsym.model.params import Params
+from bipedsym.sim.command import JointCommand
 from bipedsym.sim.ground import ContactParams, Terrain
 from bipedsym.sim.run import SAMPLE_DT, FallLimits, Simulator
+from bipedsym.sim.vector_field import JOINTS
 
 #: The observation's entries, in order (SI units: m, rad, m/s, rad/s; touching 0 or 1; the ground's
 #: height under the torso centre, m).
@@ -35,26 +41,61 @@ OBSERVATION = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R",
 ACTION = ("M_L1", "M_R1", "M_L2", "M_R2")
 
 
+def _resolve_dynamics(dynamics):
+    """What `WalkEnv`'s ``dynamics=`` stands for: "physics" as it is, a learned model (a
+    `bipedsym.learn.neural_sim.NeuralSimulator`) as it is, a folder (str or Path) the model loaded
+    from it (`bipedsym.load_surrogate`). A folder without a neural simulator's manifest is refused,
+    naming it; anything else is refused by `bipedsym.Simulator` as `simulate` refuses it."""
+    if isinstance(dynamics, str) and dynamics == "physics":
+        return dynamics
+    if isinstance(dynamics, str | Path):
+        manifest = Path(dynamics) / "neural_sim.json"
+        if not manifest.is_file():
+            raise ValueError(f"dynamics == {str(dynamics)!r}: no neural simulator there (no {manifest}); must be "
+                             "'physics', a NeuralSimulator or the folder `make neural` writes (results/neural_sim)")
+        from bipedsym import load_surrogate
+
+        return load_surrogate(dynamics)
+    return dynamics
+
+
 class WalkEnv(gym.Env):
     """Walk forward on rough ground by the four joint moments (``bipedsym/Walk-v0``).
 
     - **Action** (4,) float64: the joint moments `ACTION`, N m, each in [-max_moment, max_moment]
-      (clipped to it), held over `samples_per_step` samples of 5 ms.
+      (clipped to it), held over `samples_per_step` samples of 5 ms. With `joint_damping` kd > 0
+      the joints feel M = a − kd q̇_joint (the `JointCommand` with kp = 0, kd, feedforward a, limit
+      max_moment and the step's starting angles as targets: the physics evaluates it at every
+      integration step, a learned model reads its terms as inputs).
     - **Observation** (17,) float64: `OBSERVATION` — q (7,), q̇ (7,), whether each tip touches the
       ground, and the ground's height under the torso centre.
     - **Reward** per step: forward_weight × the torso centre's mean forward speed over the step (m/s)
       + healthy_reward while the robot has not fallen − ctrl_cost_weight × Σ M² (N² m²), as in
       MuJoCo's Walker2d.
     - **Terminated** when the run ends as `simulate` ends it (a fall: torso centre too low or tilted
-      too far, `limits`; or diverged). **Truncated** at `duration` s (the terrain is built for a
-      walk of that long at the walking controller's target speed, and 25 % more).
+      too far, `limits`; or diverged), `info["outcome"]` "fell" or "diverged" and `info["message"]`
+      why. On a learned dynamics a sample whose start lies outside the model's domain is not taken
+      and ends the episode the same way: terminated, "diverged", `info["out_of_domain"]` True, the
+      message naming the input, its value and the domain (the step's reward counts the samples
+      before it; a learner that would rather bootstrap there reads it as a truncation).
+      **Truncated** at `duration` s (the terrain is built for a walk of that long at the walking
+      controller's target speed, and 25 % more).
     - **reset(seed=)** draws a terrain seed from the environment's generator (`info["terrain_seed"]`)
       and starts standing at rest (`bipedsym.control.walking.start_state`); ``options={"terrain_seed":
       s}`` picks the terrain.
     - **render** (``render_mode="rgb_array"``): the stick figure of the data set's animation.
 
     Arguments: `amplitude` the final roughness, m (height standard deviation; 0 is flat); `p`,
-    `contact`, `limits` as for `simulate`.
+    `contact`, `limits` as for `simulate`; `dynamics` "physics" (default), a learned model
+    (`bipedsym.load_surrogate("results/neural_sim")`) or its folder; `joint_damping` kd, N m s/rad
+    (0: the moments alone).
+
+    A learned dynamics is checked when the environment is made, by the model itself: its body and
+    ground must be `p` and `contact` (`trained_on`), and the action's command at the standing start
+    must lie in its domain. The neural simulator never saw plain moments (kp = kd = 0: every
+    training command was the walking controller's PD law), so it refuses ``joint_damping=0``,
+    naming kd's domain; 2 N m s/rad lies in it. Give the same `joint_damping` to both dynamics to
+    compare them.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -62,7 +103,8 @@ class WalkEnv(gym.Env):
     def __init__(self, *, amplitude: float = 0.02, duration: float = 20.0, samples_per_step: int = 1,
                  max_moment: float = 150.0, forward_weight: float = 1.0, healthy_reward: float = 1.0,
                  ctrl_cost_weight: float = 1e-4, p: Params | None = None, contact: ContactParams | None = None,
-                 limits: FallLimits | None = None, render_mode: str | None = None):
+                 limits: FallLimits | None = None, dynamics="physics", joint_damping: float = 0.0,
+                 render_mode: str | None = None):
         from bipedsym.pipeline.dataset import DatasetSettings
 
         self._settings = DatasetSettings(amplitude=amplitude, duration=duration)  # checks both, naming them
@@ -70,6 +112,8 @@ class WalkEnv(gym.Env):
                 or not 1 <= samples_per_step <= 1000:
             raise ValueError(f"samples_per_step == {samples_per_step!r}, must be an integer from 1 to 1000")
         self.max_moment = Interval(gt=0, le=1e4).check("max_moment", max_moment, "N m")
+        # the in-loop kd range of the walking controller's gains (WalkGains)
+        self.joint_damping = Interval(ge=0, le=100.0).check("joint_damping", joint_damping, "N m s/rad")
         weights = {"forward_weight": forward_weight, "healthy_reward": healthy_reward,
                    "ctrl_cost_weight": ctrl_cost_weight}
         for name, value in weights.items():
@@ -87,6 +131,34 @@ class WalkEnv(gym.Env):
         self.observation_space = spaces.Box(low, high, dtype=np.float64)
         self.sim: Simulator | None = None
         self.terrain: Terrain | None = None
+        self.dynamics = _resolve_dynamics(dynamics)
+        if not (isinstance(self.dynamics, str) and self.dynamics == "physics"):
+            self._check_learned()
+
+    def _check_learned(self) -> None:
+        """Refuse (ValueError) a learned dynamics that cannot run this environment, by its own checks:
+        `Simulator` refuses another body or ground, and one sample from the standing start on level
+        ground with the zero action finds the command outside the model's domain, if it is."""
+        from bipedsym.control.walking import start_state
+
+        flat = Terrain.flat()
+        q0, qd0 = start_state(self.p, flat)
+        sim = Simulator(self.p, flat, q0, qd0, contact=self.contact, limits=self.limits, dynamics=self.dynamics)
+        sim.step(self._command(sim, np.zeros(4)))
+        if sim.out_of_domain:
+            hint = (" Plain moments are kp = kd = 0, which it never saw: give joint_damping (N m s/rad) within its "
+                    "kd domain, e.g. joint_damping=2.0 (the walking controller's in-loop knee damping), and the "
+                    "same to the physics to compare." if self.joint_damping == 0 else "")
+            raise ValueError(f"dynamics: the learned model refuses this environment's action at the standing start: "
+                             f"{sim.outcome.message}.{hint}")
+
+    def _command(self, sim: Simulator, a: np.ndarray):
+        """What `sim` holds over the step for the clipped action a (4,) N m: the moments themselves,
+        or with `joint_damping` the PD law with kp = 0 (its targets, the current joint angles, matter
+        only to a learned model, as its PD-error inputs)."""
+        if self.joint_damping == 0:
+            return a
+        return JointCommand(sim.q[JOINTS].tolist(), 0.0, self.joint_damping, a.tolist(), self.max_moment)
 
     def _observation(self) -> np.ndarray:
         sim = self.sim
@@ -107,12 +179,15 @@ class WalkEnv(gym.Env):
         settings = self._settings.replace(seed=terrain_seed)
         self.terrain = terrain = make_terrain(settings, WalkGains().speed)  # the walk it is built for
         q0, qd0 = start_state(self.p, terrain)
-        self.sim = Simulator(self.p, terrain, q0, qd0, contact=self.contact, limits=self.limits)
+        self.sim = Simulator(self.p, terrain, q0, qd0, contact=self.contact, limits=self.limits,
+                             dynamics=self.dynamics)
         return self._observation(), {"terrain_seed": terrain_seed, "t": 0.0}
 
     def step(self, action):
         a, before = self._act(action)
-        self.sim.step(a, self.samples_per_step)  # type: ignore[union-attr]  # (_act checked it)
+        sim = self.sim
+        assert sim is not None  # (_act checked it)
+        sim.step(self._command(sim, a), self.samples_per_step)
         return self._outcome(a, before)
 
     def _act(self, action) -> tuple[np.ndarray, tuple[float, float]]:
@@ -137,7 +212,8 @@ class WalkEnv(gym.Env):
         reward = (self.forward_weight * speed + (0.0 if terminated else self.healthy_reward)
                   - self.ctrl_cost_weight * float(a @ a))
         truncated = not terminated and sim.t >= self._settings.duration - 0.5 * SAMPLE_DT
-        info = {"t": sim.t, "forward_speed": speed, "outcome": str(sim.outcome), "message": sim.outcome.message}
+        info = {"t": sim.t, "forward_speed": speed, "outcome": str(sim.outcome), "message": sim.outcome.message,
+                "out_of_domain": sim.out_of_domain}
         return self._observation(), reward, terminated, truncated, info
 
     def render(self):
@@ -166,7 +242,9 @@ class WalkVectorEnv(gym.vector.VectorEnv):
     """`num_envs` `WalkEnv`s stepped side by side in one C call per step (`step_simulators`: OpenMP
     threads, `threads` at most), each the same bits as its `WalkEnv` alone. The keywords are
     `WalkEnv`'s. Observations (num_envs, 17), actions (num_envs, 4), rewards, terminations and
-    truncations (num_envs,); infos {"t", "forward_speed"} arrays with their "_t" masks.
+    truncations (num_envs,); infos {"t", "forward_speed", "out_of_domain"} arrays with their "_t"
+    masks. On a learned dynamics (``dynamics=``, a model or its folder, loaded once for all) the
+    model's step runs in the same C call, one work area per robot.
 
     Autoreset as Gymnasium's default (NEXT_STEP): the step after an episode ends resets that
     environment (a new terrain from its generator) and ignores its action. ``reset(seed=s)`` seeds
@@ -178,6 +256,8 @@ class WalkVectorEnv(gym.vector.VectorEnv):
     def __init__(self, num_envs: int = 8, *, threads: int | None = None, **kwargs):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or not 1 <= num_envs <= MAX_ENVS:
             raise ValueError(f"num_envs == {num_envs!r}, must be an integer from 1 to {MAX_ENVS}")
+        if "dynamics" in kwargs:  # a folder loaded once: every robot steps the one model
+            kwargs["dynamics"] = _resolve_dynamics(kwargs["dynamics"])
         self.envs = [WalkEnv(**kwargs) for _ in range(int(num_envs))]
         self.num_envs, self.threads = int(num_envs), threads
         self.single_observation_space = self.envs[0].observation_space
@@ -211,8 +291,9 @@ class WalkVectorEnv(gym.vector.VectorEnv):
         for i in np.flatnonzero(self._ended):  # NEXT_STEP autoreset: this step resets it, its action is ignored
             obs, info = self.envs[i].reset()
             out[i] = (obs, 0.0, False, False, info)
-        step_simulators([self.envs[i].sim for i in stepping], [a for a, _ in acted],  # type: ignore[misc]
-                        self.envs[0].samples_per_step, self.threads)
+        sims = [self.envs[i].sim for i in stepping]  # (_act checked them)
+        commands = [self.envs[i]._command(sim, a) for i, sim, (a, _) in zip(stepping, sims, acted, strict=True)]
+        step_simulators(sims, commands, self.envs[0].samples_per_step, self.threads)
         for i, (a, before) in zip(stepping, acted, strict=True):
             out[i] = self.envs[i]._outcome(a, before)
         obs, rewards, terminated, truncated, infos = zip(*out, strict=True)
@@ -222,10 +303,11 @@ class WalkVectorEnv(gym.vector.VectorEnv):
 
     def _infos(self, infos) -> dict[str, np.ndarray]:
         out: dict[str, np.ndarray] = {}
-        for key in ("t", "forward_speed", "terrain_seed"):
+        for key in ("t", "forward_speed", "terrain_seed", "out_of_domain"):
             have = np.array([key in info for info in infos])
             if have.any():
-                out[key] = np.array([info.get(key, 0) for info in infos])
+                out[key] = np.array([info.get(key, 0) for info in infos],
+                                    dtype=bool if key == "out_of_domain" else None)
                 out[f"_{key}"] = have
         return out
 

@@ -21,7 +21,9 @@ from bipedsym.pipeline import dataset
 
 distributed = pytest.importorskip("distributed")
 
-START_TIMEOUT_S = 30.0
+#: Seconds the scheduler and worker processes may take to start: a hang bound, >= 10x a loaded start (the scheduler
+#: file appears after 1.5 s, the worker joins within 4 s on 2 loaded cores).
+START_TIMEOUT_S = 120.0
 SWEEP = ["dataset", "--seeds", "0,3", "--duration", "0.3"]
 
 

@@ -65,7 +65,7 @@ def test_readme_is_a_front_page():
 
 def test_documentation_site_builds_strictly(tmp_path):
     if importlib.util.find_spec("mkdocs") is None:
-        pytest.skip("mkdocs is not installed (pip install -e '.[docs]')")
+        pytest.skip("mkdocs is not installed (pip install --group docs -e .)")
     site = tmp_path / "site"
     # not --quiet: it silences the warnings that --strict turns into a failure
     r = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],

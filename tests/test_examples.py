@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-#: Seconds each example may take (all of them together are meant to stay under 20 s).
-TIMEOUT_S = 20
+#: Seconds each example may take before it counts as hung: a bound, not a speed target (all of them together are
+#: meant to stay under 20 s; the crouch takes 1.7 s on 2 loaded cores), >= 10x a loaded run.
+TIMEOUT_S = 120
 #: What an example's output must say, beyond running: the crouch solves and ends 8 cm lower.
 EXPECT = {"casadi_opti_crouch.py": ("Solve_Succeeded", "torso 1.264 -> 1.184 m")}
 

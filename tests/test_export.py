@@ -605,3 +605,137 @@ def test_a_folder_that_is_no_model_is_named_with_what_is_allowed(tmp_path, capsy
                  str(RESULTS / "state_model")]) == 2
     assert "are both 'state_model'" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+# -- review 2: the translator's sparse outputs, the float32 check's scale, the command line's exits -------------
+
+
+def test_a_sparse_outputs_entries_land_in_their_rows():
+    """An output with a structural zero first: each nonzero goes to its own row (the sparsity's), the zero
+    where it is, as CasADi computes it."""
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    import casadi as ca
+
+    from bipedsym.pipeline.onnx_graph import Graph, run
+
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("f", [x], [ca.vertcat(ca.SX(1, 1), 2 * x[0], x[1] + 1)], ["x"], ["y"])
+    assert f.sparsity_out(0).nnz() == 2  # the first entry is a structural zero
+    g = Graph("float64")
+    (y,) = g.function(f, [g.input("x", 2)], "f")
+    g.output("y", y, 3)
+    rows = np.array([[3.0, 5.0], [-1.0, 2.0]])
+    got = run(g.model("sparse", "", {}, "test").SerializeToString(), {"x": rows}, ["y"], "float64")[0]
+    np.testing.assert_array_equal(got, [np.asarray(f(r)).ravel() for r in rows])
+    np.testing.assert_array_equal(got[0], [0.0, 6.0, 6.0])
+
+
+def test_a_float32_export_without_a_networks_x0_increment_fails_its_check():
+    """The check scales each output's error by the range of its increment (q_k - q_km1 - dt qd_km1, qd_k -
+    qd_km1), not of q_k (dominated by q_km1): a float32 export whose network gives x0 no increment is off by
+    about half of that range and is refused, where the correct one passes, also 50 m along x."""
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxruntime")
+    import copy
+
+    model = export.load_model(TRAINED["state_model"])
+    step = export.model_step(model, n=64)
+    assert step["inputs"]["q_km1"][32:, 0].min() > export.CHECK_SHIFT  # half of the rows far along x
+    good = export.check_model_onnx(export.model_onnx(model, step, "float32").SerializeToString(), step, "float32")
+    assert good["max_error_of_range"] <= export.MODEL_TOLERANCE["float32"]
+    assert 0 < good["spacing_of_range"] < 1  # float32 at 50 m: coarse beside the increments, said in the manifest
+    broken = copy.copy(model)
+    fused = broken._fused = copy.copy(model._fused)
+    fused.W2, fused.b2 = fused.W2.copy(), fused.b2.copy()
+    fused.W2[0], fused.b2[0] = 0.0, 0.0  # the network's increment of x0
+    data = export.model_onnx(broken, step, "float32").SerializeToString()
+    with pytest.raises(RuntimeError, match="float32 ONNX model of state_model differs from its step"):
+        export.check_model_onnx(data, step, "float32")
+
+
+def test_the_samples_layouts_are_the_simulators():
+    """The manifest's elements of the sample's vectors sit where `bipedsym.sim.vector_field` puts them."""
+    from bipedsym.sim import vector_field as vf
+
+    args = export.arguments()
+    for name, size in (("x", vf.N_STATE), ("contact", vf.N_CONTACT), ("command", vf.N_COMMAND),
+                       ("windows", vf.N_WINDOWS), ("info", vf.N_INFO)):
+        assert args[name]["size"] == size == len(args[name]["elements"]), name
+    names = {k: [e["name"] for e in args[k]["elements"]] for k in ("contact", "command", "windows", "info")}
+    for side, tag in enumerate(export.SIDES):
+        assert names["contact"][vf.TOUCHING[side]] == f"touching_{tag}"
+        assert names["contact"][vf.ANCHOR[side]] == [f"anchor_x{tag}", f"anchor_y{tag}"]
+        assert names["info"][vf.PENETRATION[side]] == f"penetration_{tag}"
+        assert names["info"][vf.SLIDING[side]] == f"sliding_{tag}"
+        assert names["info"][vf.TIP_X[side]] == f"tip_x{tag}"
+        assert names["windows"][vf.WINDOWS[side]][:2] == [f"{tag}_x0", f"{tag}_y0"]
+    for field in vf.COMMAND_FIELDS:
+        assert all(n.startswith(f"{field}_") for n in names["command"][vf.COMMAND[field]])
+    assert f"{vf.LIMIT_BOUND:g}" in args["command"]["elements"][vf.COMMAND["limit"].start]["meaning"]
+
+
+def test_check_rows_refuses_more_rows_than_the_walk_has():
+    with pytest.raises(ValueError, match=r"n == 100000, must be an integer from 1 to \d+"):
+        export.check_rows(Params(), n=100000)
+    with pytest.raises(ValueError, match=r"n == 1, must be an integer >= 2"):
+        export.model_step(export.load_model(TRAINED["state_model"]), n=1)
+
+
+def test_two_models_of_one_kind_are_refused_by_a_dry_run(tmp_path, capsys):
+    folder = str(RESULTS / "state_model")
+    assert main(["export", "--dry-run", "--out", str(tmp_path / "out"), "--models", folder, folder]) == 2
+    assert "are both 'state_model'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_value_error_while_building_is_a_failed_run(tmp_path, capsys, monkeypatch):
+    """Once the up-front checks have passed, a ValueError in the build (a damaged input found late, a bug) is
+    exit status 1, not a usage error."""
+    def broken(*args, **kwargs):
+        raise ValueError("a value found wrong while building")
+
+    monkeypatch.setattr(export, "mjcf_file", broken)
+    assert main(["export", "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    assert "a value found wrong while building" in err and "raised while running" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_physics_model_without_a_sample_period_is_refused_up_front(tmp_path, capsys):
+    from bipedsym.learn.physics_model import PhysicsModel
+
+    folder = PhysicsModel(Params()).save(tmp_path / "physics").parent
+    assert main(["export", "--dry-run", "--out", str(tmp_path / "out"), "--models", str(folder)]) == 2
+    assert "no sample period" in capsys.readouterr().err
+
+
+def test_a_json_file_that_is_no_identified_json_is_a_usage_error(tmp_path, capsys):
+    """--models results/metrics.json (valid JSON, no fits) is named with what is allowed (exit 2); a damaged
+    identified.json is a failed run (exit 1)."""
+    assert main(["export", "--out", str(tmp_path / "out"), "--models", str(RESULTS / "metrics.json")]) == 2
+    err = capsys.readouterr().err
+    assert "metrics.json" in err and "not results/identified.json" in err and "results/neural_sim" in err
+    (tmp_path / "identified.json").write_text("{not json")
+    assert main(["export", "--out", str(tmp_path / "out"), "--models", str(tmp_path / "identified.json")]) == 1
+    assert "not valid JSON" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_docs_show_the_numbers_of_the_committed_result_file():
+    """docs/export.md's MuJoCo comparison and the physics' ONNX size are results/export_numbers.md, which is
+    scripts/export_numbers.py's rendering of results/export_numbers.json; no number of an earlier run stays."""
+    from scripts import export_numbers
+
+    numbers = _io.loads((RESULTS / "export_numbers.json").read_bytes())
+    assert numbers["format"] == export_numbers.FORMAT
+    assert (RESULTS / "export_numbers.md").read_text() == export_numbers.markdown(numbers)
+    doc = (ROOT / "docs" / "export.md").read_text()
+    assert '--8<-- "results/export_numbers.md"' in doc
+    for stale in ("51,800", "2.8 MB", "95 kB", "12 s", "0.926", "3.2.7 give the same", "5e-14", "3.3e-5",
+                  "holds them with margins"):
+        assert stale not in doc and stale not in export.NO_ONNX_PHYSICS, stale
+    physics = numbers["physics_onnx"]
+    assert physics["float64"]["nodes"] > 10_000 and physics["float64"]["bytes"] > 10 * physics["c_bytes"]["source"]
+    checks = numbers["onnx_checks"]
+    assert checks["tolerance"] == export.MODEL_TOLERANCE and checks["shift_m"] == export.CHECK_SHIFT

@@ -8,6 +8,7 @@ as results/ would show up too).
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -47,6 +48,8 @@ CASES = [
     ("out-is-a-pipe", "ocp --out {t}/pipe.npz", 2, "pipe.npz is a named pipe, not a regular file", ()),
     ("out-sidecar-is-a-pipe", "dataset --out {t}/piped.npz", 2, "piped.json is a named pipe", ()),
     ("out-is-a-link", "robustness --out {t}/link.json", 2, "link.json is a symbolic link", ()),
+    ("robustness-partial-is-a-link", "robustness --out {t}/plink.json", 2, "plink.partial.json is a symbolic link",
+     ()),
     ("bench-out-is-a-link", "bench --out {t}/link.json --data {t}/none.npz", 2, "is a symbolic link", ()),
     ("out-dir-is-a-file", "dataset --seeds 0 --out-dir {t}/file", 2, "--out-dir '{t}/file' is a file", ()),
     ("out-dir-under-a-file", "dataset --seeds 0 --out-dir {t}/file/sweep", 2, "'{t}/file' is a file", ()),
@@ -102,7 +105,7 @@ CASES = [
      "bipedsym train needs torch, which is not installed: pip install 'bipedsym[train]'", ("torch",)),
     ("bench-without-mujoco", "bench --out {t}/b.json", 2, "needs mujoco, which is not installed: "
      "pip install 'bipedsym[bench]'", ("mujoco",)),
-    ("derive-without-sympy", "derive --check", 2, "pip install 'bipedsym[derive]'", ("sympy",)),
+    ("derive-without-sympy", "derive --check", 2, "pip install --group derive -e .", ("sympy",)),
     # -- runs that fail (exit 1)
     ("scheduler-unreachable", "dataset --seeds 0-1 --out-dir {t}/s --scheduler tcp://127.0.0.1:1", 1,
      "no Dask scheduler answers at 'tcp://127.0.0.1:1'", ()),
@@ -152,6 +155,7 @@ def folder(tmp_path, monkeypatch):
         os.mkfifo(tmp_path / name)  # opening one to write would block: the refusal must come first
     (tmp_path / "real.json").write_text("{}\n")
     (tmp_path / "link.json").symlink_to(tmp_path / "real.json")
+    (tmp_path / "plink.partial.json").symlink_to(tmp_path / "real.json")  # where robustness keeps its walks
     (tmp_path / "figs").mkdir()
     (tmp_path / "figs" / "walk.gif").symlink_to(tmp_path / "real.json")
     n = 4  # a whole pair of the schema, whose json records an impossible body
@@ -309,6 +313,33 @@ def test_ctrl_c_stops_a_sweep_soon_and_leaves_whole_files(tmp_path):
     rows = dataset.read_summary(out)  # the finished seeds' rows, written as their batches finished
     assert sorted(r["seed"] for r in rows) == [int(p.stem.split("_")[1]) for p in written]
     assert all(r["outcome"] == "ok" and r["file"] == "new" for r in rows)
+
+
+def test_ctrl_c_stops_a_robustness_table_and_keeps_its_finished_walks_beside_the_table(tmp_path):
+    """SIGINT to the whole process group once the first batch of walks is done: status 130, the
+    one line, the table in place unchanged (no .md written), and the walks finished so far in
+    OUT.partial.json, marked partial and counted (a rerun reusing them: tests/test_io.py)."""
+    import signal
+
+    out = tmp_path / "rob.json"
+    out.write_text("the previous table\n")
+    partial = dataset.robustness_partial_path(out)
+    proc = subprocess.Popen([sys.executable, "-m", "bipedsym", "robustness", "--seeds", "0-999", "--amplitudes-cm",
+                             "1,2", "--duration", "5", "--workers", "2", "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=_default_sigint)
+    deadline = time.monotonic() + 600  # the first batch: a few seconds here (no timing is asserted)
+    while not partial.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    out_text, err = proc.communicate(timeout=600)
+    assert proc.returncode == 130 and err.splitlines() == ["bipedsym robustness: interrupted; no file is left "
+                                                           "half-written"], err
+    assert out.read_text() == "the previous table\n" and not out.with_suffix(".md").exists()
+    doc = json.loads(partial.read_text())
+    rows = [row for rows in doc["rows"].values() for row in rows]
+    assert doc["partial"] is True and doc["walks_requested"] == 2000
+    assert 0 < doc["walks_done"] == len(rows) < 2000, doc["walks_done"]  # stopped before the end
+    assert f"{len(rows)} finished walks kept in {partial}" in out_text
 
 
 def test_writers_refuse_outputs_that_are_not_regular_files(tmp_path):

@@ -7,9 +7,11 @@ refuse what is incomplete or mixed, naming the file, and a failed optimisation w
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -233,6 +235,8 @@ def test_a_truncated_npz_whose_hash_was_updated_is_refused_by_name(tmp_path):
     (("settings", "integrator"), "../../x", r"settings: DatasetSettings.integrator == '../../x'"),
     (("settings", "sample_dt"), 0.01, r"settings.sample_dt == 0.01, but the samples of t are 0.005 s apart"),
     (("sample_dt",), 0.01, r"sample_dt == 0.01, but the samples of t are 0.005 s apart"),
+    (("integrator",), "../../x", r"walk.json: DatasetSettings.integrator == '../../x'"),  # train names a library by it
+    (("step_dt",), 0.01, r"walk.json: DatasetSettings.step_dt == 0.01 exceeds DatasetSettings.sample_dt"),
     (("contact",), [1, 2], r"contact: expected a table, got list"),
 ])
 def test_a_data_set_whose_metadata_breaks_its_rules_is_refused_at_load(tmp_path, entry, value, message):
@@ -652,6 +656,23 @@ def test_a_model_folder_with_non_finite_weights_is_refused(tmp_path):
         load_surrogate(dst)
 
 
+def test_a_models_folder_with_a_non_finite_network_is_refused(tmp_path):
+    """The paper's networks (results/models), read without torch: a NaN in one network's theta,
+    its hash updated in surrogate.json, is refused naming the file, not predicted as NaN."""
+    dst = tmp_path / "models"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "results" / "models", dst)
+    with np.load(dst / "alpha.npz") as f:
+        arrays = {k: f[k].copy() for k in f.files}
+    arrays["theta"][3] = np.inf
+    data = _io.npz_bytes(**arrays)
+    (dst / "alpha.npz").write_bytes(data)
+    meta = json.loads((dst / "surrogate.json").read_text())
+    meta["files"]["alpha.npz"] = _io.sha256(data)
+    (dst / "surrogate.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"alpha.npz: theta holds non-finite"):
+        load_surrogate(dst)
+
+
 # -- sets that stay whole: kills while moving in, mixed sets, pairs under their lock --------------
 
 _KILLED_SWAP = """
@@ -702,13 +723,160 @@ def test_a_damaged_journal_is_refused_by_name(tmp_path):
     out = tmp_path / "results"
     with _io.result_set(out, NAMES) as stage:
         write_set(stage, 1)
-    for text in ("not json", '{"format": "bipedsym.result_set_journal/1", "stage": "../../etc", "moves": []}',
-                 '{"format": "bipedsym.result_set_journal/1", "stage": ".run.1.ab.tmp", "moves": '
-                 '[{"name": "../x", "to": "models", "written": true}]}'):
+    fmt = _io.JOURNAL_FORMAT
+    for text in ("not json", f'{{"format": "{fmt}", "stage": "../../etc", "moves": []}}',
+                 f'{{"format": "{fmt}", "stage": ".run.1.ab.tmp", "moves": '
+                 '[{"name": "../x", "to": "models", "written": true, "old": null, "new": null}]}',
+                 '{"format": "bipedsym.result_set_journal/1", "stage": ".run.1.ab.tmp", "moves": []}'):
         (out / _io.JOURNAL).write_text(text)
         with pytest.raises(ValueError, match=r"result_set.journal.json is damaged"):
             _io.recover(out)
     assert set_versions(out) == {1}
+
+
+@pytest.mark.parametrize("case", ["absolute", "parent", "through-a-link", "stage-outside"])
+def test_a_journal_never_reaches_outside_its_folder(tmp_path, case):
+    """A planted or foreign journal (an unpacked tarball) naming a path outside its folder, by an
+    absolute path, "..", a link out of the folder or its staging folder's name, is refused by name,
+    and nothing outside the folder is touched."""
+    folder, victim = tmp_path / "set", tmp_path / "victim"
+    victim.mkdir()
+    (victim / "keep.txt").write_text("the user's")
+    folder.mkdir()
+    stage, to = ".run.1.ab.tmp", {"absolute": str(victim), "parent": "../victim", "through-a-link": "link/keep.txt",
+                                  "stage-outside": "x"}[case]
+    if case == "through-a-link":
+        (folder / "link").symlink_to(victim)
+    if case == "stage-outside":
+        stage = "./../.victim.1.ab.tmp"  # matches the staging folders' pattern, and names a folder beside the set
+        shutil.copytree(victim, tmp_path / ".victim.1.ab.tmp")
+    journal = {"format": _io.JOURNAL_FORMAT, "stage": stage,
+               "moves": [{"name": "x", "to": to, "written": False, "old": None, "new": None}]}
+    (folder / _io.JOURNAL).write_text(json.dumps(journal))
+    with pytest.raises(ValueError, match=r"result_set.journal.json"):
+        _io.recover(folder)
+    assert (victim / "keep.txt").read_text() == "the user's"
+    if case == "stage-outside":
+        assert (tmp_path / ".victim.1.ab.tmp" / "keep.txt").read_text() == "the user's"
+
+
+def _swap_fails_and_so_does_the_undo(monkeypatch) -> None:
+    """`os.replace` fails from the third move of a set on, its roll-back's renames included."""
+    real, calls = _io.os.replace, [0]
+
+    def replace(src, dst):
+        if ".tmp" not in str(dst) or ".previous" in str(src):  # a move into the folder, or one putting back
+            calls[0] += 1
+            if calls[0] >= 3:
+                raise OSError("I/O error")
+        real(src, dst)
+
+    monkeypatch.setattr(_io.os, "replace", replace)
+
+
+def test_previous_files_a_failed_roll_back_keeps_survive_the_next_reader(tmp_path, monkeypatch):
+    """SwapFailed says where the previous files are kept; the next reader finishes the new set and
+    leaves them there."""
+    out = tmp_path / "results"
+    with _io.result_set(out, NAMES) as stage:
+        write_set(stage, 1)
+    with pytest.raises(_io.SwapFailed, match=r"kept in") as info:
+        with _io.result_set(out, NAMES) as stage:
+            write_set(stage, 2)
+            _swap_fails_and_so_does_the_undo(monkeypatch)
+    monkeypatch.undo()
+    kept = Path(re.search(r"kept in (\S+)$", str(info.value)).group(1))
+    with _io.reading(out):
+        assert set_versions(out) == {2}
+    assert kept.is_dir() and kept.parent == out
+    assert {str(p.relative_to(kept)): p.read_bytes()[0] for p in kept.rglob("*") if p.is_file()} == {
+        "models/a.bin": 1, "models/b.bin": 1, "data.npz": 1}  # moved or linked aside before the failure
+
+
+def test_a_reader_never_sees_a_set_a_writer_killed_between_its_check_and_its_lock(tmp_path, monkeypatch):
+    """A writer that starts and is killed while a reader is between looking for a journal and taking
+    the shared lock: the reader looks again under the lock, and finishes the set before it reads."""
+    out = tmp_path / "results"
+    with _io.result_set(out, NAMES) as stage:
+        write_set(stage, 1)
+    script = _KILLED_SWAP.format(names=list(NAMES), files=list(FILES), size=SIZE)
+    real, killed = _io.locked, []
+
+    @contextmanager
+    def locked(folder, *, shared=False, **kwargs):
+        if shared and not killed:  # in the gap: a writer moves models/ in, then is killed
+            killed.append(subprocess.run([sys.executable, "-c", script, str(out), "4"], timeout=600).returncode)
+        with real(folder, shared=shared, **kwargs):
+            yield
+
+    monkeypatch.setattr(_io, "locked", locked)
+    with _io.reading(out):
+        versions = set_versions(out)
+    assert killed == [9] and versions == {2} and not (out / _io.JOURNAL).exists()
+
+
+def test_a_cut_short_set_on_a_folder_that_cannot_be_written_says_what_to_do(tmp_path, monkeypatch):
+    out = tmp_path / "results"
+    with _io.result_set(out, NAMES) as stage:
+        write_set(stage, 1)
+    script = _KILLED_SWAP.format(names=list(NAMES), files=list(FILES), size=SIZE)
+    assert subprocess.run([sys.executable, "-c", script, str(out), "4"], timeout=600).returncode == 9
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(_io.os, "replace", read_only)
+    monkeypatch.setattr(_io.os, "rename", read_only)
+    with pytest.raises(OSError, match=r"result_set.journal.json.*cannot be finished here.*Read-only file system.*"
+                                      r"read it once where it can be written"):
+        with _io.reading(out):
+            pass
+
+
+def test_locks_are_taken_in_one_order_a_folders_lock_before_its_pair_lock(walk, tmp_path, monkeypatch):
+    """`dataset --figures`, `dataset.load` inside `reading`, `write_pair` and `read_pair`: none takes
+    a folder's lock while it holds that folder's PAIR_LOCK (the order that would deadlock against
+    readers), and trying to is a RuntimeError, not a hang."""
+    real, held, wrong = _io.locked, [], []
+
+    @contextmanager
+    def locked(folder, *, lock_file=None, **kwargs):
+        key = os.path.realpath(folder)
+        if lock_file is None and (key, _io.PAIR_LOCK) in held:
+            wrong.append(folder)
+        held.append((key, lock_file))
+        try:
+            with real(folder, lock_file=lock_file, **kwargs):
+                yield
+        finally:
+            held.pop()
+
+    monkeypatch.setattr(_io, "locked", locked)
+    _figures_run(monkeypatch, 1)
+    out, figs = tmp_path / "data" / "walk.npz", tmp_path / "results" / "figures"
+    dataset.write_with_figures(out, walk, SimpleNamespace(points=walk.terrain), {**walk.meta, "run": 1}, figs,
+                               Params())
+    with _io.reading(out.parent):
+        assert dataset.load(out).meta["run"] == 1
+    _io.write_pair(out, {"x": np.ones(3)}, {"run": 2})
+    assert _io.read_pair(out)[1]["run"] == 2
+    assert not wrong and not held
+    monkeypatch.undo()
+    with _io.locked(out.parent, lock_file=_io.PAIR_LOCK), pytest.raises(RuntimeError, match=r"lock order"):
+        with _io.locked(out.parent):
+            pass
+
+
+def test_the_locks_journals_and_temporaries_are_ignored_by_git():
+    root = Path(__file__).resolve().parents[1]
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    names = ["results/.pairs.lock", "results/.result_set.journal.json", "results/.summary.lock",
+             "results/.gait.123.k_2x.tmp.npz", "results/.train.123.k_2x.tmp", "data/sweep/.walk.1.ab.tmp.json",
+             "results/.result_set.previous.20261224T000000.123"]
+    r = subprocess.run(["git", "-C", str(root), "check-ignore", "--no-index", *names], capture_output=True,
+                       text=True, timeout=60)
+    assert sorted(r.stdout.split()) == sorted(names), r.stderr
 
 
 def _committed_set(tmp_path: Path) -> Path:
@@ -861,3 +1029,91 @@ def test_a_figures_folder_on_another_file_system_is_refused_before_the_walk(tmp_
     err = capsys.readouterr().err
     assert "lie on different file systems" in err and len(err.splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
+
+
+# -- the robustness table -------------------------------------------------------------------------
+
+ROBUSTNESS = ["robustness", "--seeds", "0-3", "--amplitudes-cm", "1,2", "--duration", "0.5", "--workers", "1"]
+
+
+def _counted_walks(monkeypatch, interrupt_at: int | None = None) -> SimpleNamespace:
+    """`dataset.make_walks` recording each batch's (amplitude, seed)s in `.calls`, and raising
+    KeyboardInterrupt (Ctrl-C) at call number `.interrupt_at` instead of walking."""
+    real, state = dataset.make_walks, SimpleNamespace(calls=[], interrupt_at=interrupt_at)
+
+    def counted(walks, **kwargs):
+        state.calls.append([(w.settings.amplitude, w.settings.seed) for w in walks])
+        if len(state.calls) == state.interrupt_at:
+            raise KeyboardInterrupt
+        return real(walks, **kwargs)
+
+    monkeypatch.setattr(dataset, "make_walks", counted)
+    return state
+
+
+def test_an_interrupted_robustness_table_keeps_its_walks_beside_the_table_and_a_rerun_reuses_them(
+        tmp_path, monkeypatch, capsys):
+    """Ctrl-C while the second roughness walks: the table in place stays as it was, the first
+    roughness's walks are in OUT.partial.json, marked partial; the same command again walks only
+    the second roughness and writes the table an uninterrupted run writes, then removes the partial."""
+    reference = tmp_path / "reference" / "rob.json"
+    assert main([*ROBUSTNESS, "--out", str(reference)]) == 0
+    out = tmp_path / "rob.json"
+    _io.write_text(out, "the previous table\n")
+    walks = _counted_walks(monkeypatch, interrupt_at=2)
+    capsys.readouterr()
+    assert main([*ROBUSTNESS, "--out", str(out)]) == 130
+    assert "4 finished walks kept in" in capsys.readouterr().out
+    assert out.read_text() == "the previous table\n" and not out.with_suffix(".md").exists()
+    partial = json.loads(dataset.robustness_partial_path(out).read_text())
+    assert partial["format"] == dataset.PARTIAL_FORMAT and partial["partial"] is True
+    assert (partial["walks_done"], partial["walks_requested"]) == (4, 8)
+    assert {key: [r["seed"] for r in rows] for key, rows in partial["rows"].items()} == {"0.01": [0, 1, 2, 3]}
+    walks.calls.clear()
+    assert main([*ROBUSTNESS, "--out", str(out)]) == 0  # the same command again
+    assert walks.calls == [[(0.02, seed) for seed in range(4)]]  # only the walks it lacked
+    assert "reusing 4 of 8 walks from" in capsys.readouterr().out
+    assert out.read_bytes() == reference.read_bytes()
+    assert out.with_suffix(".md").read_bytes() == reference.with_suffix(".md").read_bytes()
+    assert not dataset.robustness_partial_path(out).exists() and not leftovers(tmp_path)
+
+
+def test_a_partial_robustness_table_written_seldom_still_holds_every_walk_finished_before_ctrl_c(
+        tmp_path, monkeypatch):
+    """Writes of the partial file are spaced (`PARTIAL_EVERY_S`: the whole file each time), but the
+    first batch's, an interruption's and the last are made at once."""
+    monkeypatch.setattr(dataset, "PARTIAL_EVERY_S", 1.0e9)
+    out = tmp_path / "rob.json"
+    _counted_walks(monkeypatch, interrupt_at=3)  # Ctrl-C while the 3 cm walks run
+    assert main([*ROBUSTNESS[:4], "1,2,3", *ROBUSTNESS[5:], "--out", str(out)]) == 130
+    doc = json.loads(dataset.robustness_partial_path(out).read_text())
+    assert {key: len(rows) for key, rows in doc["rows"].items()} == {"0.01": 4, "0.02": 4}
+    assert (doc["walks_done"], doc["walks_requested"]) == (8, 12)
+
+
+@pytest.mark.parametrize(("damage", "reason"), [
+    (lambda doc: doc["contact"].update(k_y=2.0e5), "it records contact.k_y == 200000.0, requested 100000.0"),
+    (lambda doc: doc.update(version="0.0.1"), "it records version == '0.0.1'"),
+    (lambda doc: doc["rows"]["0.01"][0].update(speed="fast"), "its rows of '0.01' are not walk rows"),
+    (lambda doc: doc.update(format="something else"), "not a partial robustness table"),
+    ("NaN", "unreadable (NaN is not a number JSON allows"),
+], ids=["other-contact", "other-version", "bad-row", "other-format", "nan"])
+def test_a_partial_robustness_table_of_other_settings_or_damaged_is_not_reused_but_replaced(
+        tmp_path, monkeypatch, capsys, damage, reason):
+    out = tmp_path / "rob.json"
+    walks = _counted_walks(monkeypatch, interrupt_at=2)
+    assert main([*ROBUSTNESS, "--out", str(out)]) == 130
+    path = dataset.robustness_partial_path(out)
+    if damage == "NaN":
+        path.write_text(path.read_text().replace('"walks_done": 4', '"walks_done": NaN'))
+    else:
+        doc = json.loads(path.read_text())
+        damage(doc)
+        path.write_text(json.dumps(doc))
+    walks.calls.clear()
+    walks.interrupt_at = None
+    capsys.readouterr()
+    assert main([*ROBUSTNESS, "--out", str(out)]) == 0
+    assert f"{path} not reused: {reason}" in capsys.readouterr().out
+    assert sorted(walk for batch in walks.calls for walk in batch) == [(a, s) for a in (0.01, 0.02) for s in range(4)]
+    assert [row["seeds"] for row in json.loads(out.read_text()).values()] == [4, 4] and not path.exists()

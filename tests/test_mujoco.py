@@ -150,19 +150,40 @@ def test_the_benchmarks_robot_is_unchanged_by_default():
 
 
 def test_keyframes_are_the_standing_and_walking_starts():
+    """With MuJoCo's default contact the keyframes stand a tip radius up (the spheres on the floor)."""
     p = Params()
     m = mujoco.MjModel.from_xml_string(mj.mjcf(p, "RK4", 0.0005, motors=True))
     stand, _ = model.standing_state(p, spread=mj.STAND_SPREAD)
     walk, _ = start_state(p, Terrain.flat())
+    up = np.eye(7)[1] * mj.TIP_RADIUS
     for name, q in (("standing", stand), ("walk_start", walk)):
         key = m.key(name)
-        np.testing.assert_allclose(mj.from_qpos(key.qpos), q, atol=1e-5)  # 6 digits in the XML
+        np.testing.assert_allclose(mj.from_qpos(key.qpos), q + up, atol=1e-5)  # 6 digits in the XML
         np.testing.assert_allclose(key.ctrl, np.r_[mj.servo_targets(q), np.zeros(4)], atol=1e-5)
         np.testing.assert_array_equal(key.qvel, np.zeros(7))
     assert model.foot_positions(stand, p)[[1, 3]].min() == pytest.approx(0.0, abs=1e-12)
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("standing").id)
     np.testing.assert_array_equal(d.qpos, m.key("standing").qpos)
+
+
+@pytest.mark.parametrize("contact", [None, ContactParams()], ids=["default", "matched"])
+def test_keyframes_put_the_tip_spheres_on_the_ground_not_in_it(contact):
+    """At each keyframe the lower tip sphere's bottom is as high above the floor as bipedsym's point tip
+    (standing: on it; walk_start: start_state's 1 mm), to rounding: with MuJoCo's default contact (floor at
+    0, 5 mm spheres) and with the matched ground (1 cm spheres, the floor 1 cm low)."""
+    p = Params()
+    m = mj.spec(p, motors=True, contact=contact).compile()
+    d = mujoco.MjData(m)
+    floor = m.geom("floor")
+    stand, _ = model.standing_state(p, spread=mj.STAND_SPREAD)
+    walk, _ = start_state(p, Terrain.flat())
+    for name, q in (("standing", stand), ("walk_start", walk)):
+        mujoco.mj_resetDataKeyframe(m, d, m.key(name).id)
+        mujoco.mj_kinematics(m, d)
+        bottoms = [d.geom(f"tip_{side}").xpos[2] - m.geom(f"tip_{side}").size[0] for side in ("L", "R")]
+        clearance = model.foot_positions(q, p)[[1, 3]].min()
+        assert min(bottoms) - floor.pos[2] == pytest.approx(clearance, abs=1e-12), name
 
 
 def _ground_height(m, d, x: float) -> float:

@@ -4,6 +4,7 @@ README's quick start run from a folder outside the repository)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -175,3 +176,28 @@ def test_the_wheel_installs_and_runs_the_quick_start_outside_the_repository(sdis
     assert out["version"] != "0.0.0+unknown", out  # the wheel's metadata
     assert [p for p in out["paths"] if not p.startswith(str(ROOT / ".venv"))] == [], out  # no path into the checkout
     _run([venv / "bin" / "bipedsym", "--help"], cwd=elsewhere, env=env)  # the console script
+
+
+def test_every_extra_is_a_feature_of_the_wheel_and_the_checkouts_tools_are_groups():
+    """An extra of the wheel's metadata must deliver its feature from the wheel: each names a
+    module the wheel ships. The checkout's tools (the derivation, the docs site, the gains search,
+    the tests), which a wheel cannot run, are PEP 735 dependency groups instead, and the messages
+    that name them say so."""
+    import tomllib
+
+    from bipedsym import cli
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    packaged = set(project["tool"]["setuptools"]["packages"])
+    feature = {"plots": "bipedsym.pipeline.figures", "train": "bipedsym.pipeline.train",
+               "bench": "bipedsym.pipeline.bench", "cluster": "bipedsym.pipeline.dataset",
+               "export": "bipedsym.pipeline.export", "gym": "bipedsym.envs"}
+    extras = project["project"]["optional-dependencies"]
+    assert set(extras) == {*feature, "all"}
+    assert extras["all"] == [f"bipedsym[{','.join(feature)}]"]
+    for extra, module in feature.items():
+        assert module.rsplit(".", 1)[0] in packaged and importlib.util.find_spec(module) is not None, extra
+    groups = project["dependency-groups"]
+    assert set(cli.CHECKOUT_GROUPS) | {"dev"} == set(groups)
+    assert not {"derive", "scripts"} & packaged and (ROOT / "mkdocs.yml").is_file()
+    assert {g["include-group"] for g in groups["dev"] if isinstance(g, dict)} == set(cli.CHECKOUT_GROUPS)

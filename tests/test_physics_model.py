@@ -118,8 +118,10 @@ def test_speed():
     import time
 
     t0 = time.perf_counter()
-    PhysicsModel(n_sub=10).predict(data)
-    assert time.perf_counter() - t0 < 4.0  # < 1 s measured on 2 shared cores
+    state = PhysicsModel(n_sub=10).predict(data)
+    assert state.shape == (n, 7) and np.isfinite(state[1:]).all()  # row 0 has no sample before it
+    # a hang bound, not a speed target (speed is `make bench`'s): 1 s idle, 2.4 s on 2 loaded cores
+    assert time.perf_counter() - t0 < 60.0
 
 
 def test_bad_data_refused(walk):
@@ -183,3 +185,37 @@ def test_fit_models_report_in_the_state_models_table(walk):
     text = markdown(rep)
     assert "| physics | in-interval" in text and "| grey_box_causal | causal" in text
     np.testing.assert_array_equal(models["physics"].predict(unseen["1"]), models["physics"].predict(walk))
+
+
+def test_the_sample_period_is_recorded_checked_and_the_exported_steps(tmp_path, walk):
+    """PhysicsModel(dt=...) refuses data of another period, save records dt and load reads it back, and
+    the step it exports (`step_settings`, `to_casadi`) integrates over that dt; without a dt (any data's
+    period) it has no step of its own and says how to make one."""
+    from bipedsym.learn.physics_model import load
+
+    model = PhysicsModel(P, n_sub=4, dt=0.01)
+    with pytest.raises(ValueError, match=r"sampled every 0\.005 s, the model is for dt == 0\.01 s"):
+        model.predict(walk)
+    back = load(model.save(tmp_path / "physics").parent)
+    assert (back.dt, back.n_sub) == (0.01, 4) and back.step_settings() == (0.01, 4)
+    f = back.to_casadi()
+    q, qd = walk["q"][100], walk["qd"][100]
+    M, F = walk["M"][101], walk["F"][101]
+    want = PhysicsModel.integrate(q[None], qd[None], M[None], F[None], P.as_array(), 0.01, 4)
+    got = f(q, qd, M, F)
+    np.testing.assert_allclose(np.asarray(got[0]).ravel(), want[0][0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(got[1]).ravel(), want[1][0], rtol=0, atol=1e-9)
+    assert PhysicsModel(P).predict(walk).shape == walk["q"].shape  # no dt: any period
+    with pytest.raises(ValueError, match=r"no sample period .*PhysicsModel\(\.\.\., dt=\.\.\.\)"):
+        PhysicsModel(P).step_settings()
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="dt == .*must be None or the sample period"):
+            PhysicsModel(dt=bad)
+
+
+def test_identified_parameters_with_nan_are_refused(tmp_path):
+    """results/identified.json is read as bipedsym writes JSON: a NaN (which Python's json takes) is refused."""
+    path = tmp_path / "identified.json"
+    path.write_text('{"noise_free": {"params": {"m0": NaN}}}')
+    with pytest.raises(ValueError, match=r"identified\.json is not valid JSON .*NaN"):
+        PhysicsModel.from_identified(path)

@@ -11,8 +11,9 @@ import pytest
 
 from bipedsym.learn.evaluation import evaluate_rollout, touchdowns
 from bipedsym.learn.folders import MANIFEST
+from bipedsym.learn.networks import NotFitted
 from bipedsym.learn.rollout_model import FORMAT, RolloutModel
-from bipedsym.learn.state_model import StateModel
+from bipedsym.learn.state_model import StateModel, WalkRows
 from bipedsym.pipeline import dataset
 
 
@@ -56,7 +57,7 @@ def test_lm_phase_trains_the_knees_rows_only_and_lowers_the_validation_loss(walk
     assert model.adam_val_loss_ == adam.best_val_loss_ and model.best_val_loss_ < adam.best_val_loss_
     assert model.lm_log_ and all(step["loss"] < step["loss_before"] for step in model.lm_log_)
     with pytest.raises(ValueError, match=r"lm_iterations == 2.0, must be an integer >= 0"):
-        RolloutModel(lm_iterations=2.0)
+        RolloutModel(lm_iterations=2.0).fit(walk, init=init)
 
 
 def test_lm_normal_equations_give_the_rollout_loss_gradient(walk, model):
@@ -118,16 +119,19 @@ def test_touchdown_segments_are_evaluated(model, walk):
 
 
 def test_bad_settings_and_data(walk, init):
-    with pytest.raises(ValueError, match="horizon_s == 0"):
-        RolloutModel(horizon_s=0)
-    with pytest.raises(ValueError, match="iterations"):
-        RolloutModel(iterations=0)
+    for kwargs, message in (({"horizon_s": 0}, "horizon_s == 0"), ({"iterations": 0}, "iterations == 0"),
+                            ({"iterations": 20.5}, "iterations == 20.5"), ({"seed": -2}, "seed == -2"),
+                            ({"train_window": (3.0, 3.0)}, r"train_window == \(3.0, 3.0\)")):
+        m = RolloutModel(**kwargs)  # stored as given, refused by fit before any work
+        assert all(m.get_params()[k] is v for k, v in kwargs.items())
+        with pytest.raises(ValueError, match=message):
+            m.fit(walk, init=init)
     causal = StateModel("causal", hidden=(2,), hidden_qd=(2,), max_epochs=2, max_epochs_qd=2, train_window=None)
     with pytest.raises(ValueError, match="in_interval"):
         RolloutModel(iterations=1, train_window=None).fit(walk, init=causal.fit(walk))
     with pytest.raises(ValueError, match="rollout starts"):
         RolloutModel(iterations=1, train_window=(0.0, 0.5)).fit(walk, init=init)
-    with pytest.raises(RuntimeError, match="RolloutModel is not fitted"):
+    with pytest.raises(NotFitted, match="RolloutModel is not fitted"):
         RolloutModel().rollout(walk, 10, 5)
 
 
@@ -149,3 +153,41 @@ def test_models_share_identical_lm_runs(walk):
     keys = {job_key(j) for j in state}
     assert sum(job_key(j) not in keys for j in start) == len(differ)
     assert not keys & {job_key(j) for j in causal}
+
+
+def test_a_clone_fits_to_the_same_bits_and_the_estimator_protocol(walk, init, model):
+    """`clone` gives an equal unfitted model whose fit from the same start gives the same weights to
+    the bit; a regressor to scikit-learn, with its repr and `score`."""
+    from sklearn.base import BaseEstimator, clone, is_regressor
+    from sklearn.exceptions import NotFittedError
+    from sklearn.utils.validation import check_is_fitted
+
+    twin = clone(model)
+    assert twin.get_params() == model.get_params() and list(twin.get_params()) == sorted(twin.get_params())
+    with pytest.raises(NotFittedError):
+        check_is_fitted(twin)
+    twin.fit(walk, init=init)
+    check_is_fitted(twin)
+    for key, v in model.joint_.items():
+        assert np.array_equal(twin.joint_[key], v), key
+    assert is_regressor(model) and twin.variant == "in_interval"
+    scikit = type("RolloutModel", (BaseEstimator,), {"__init__": RolloutModel.__init__})
+    kwargs = {"horizon_s": 0.05, "iterations": 20, "train_window": None, "lr": 1e-3, "clip": 0.5, "min_air_s": 0.2}
+    assert repr(RolloutModel(**kwargs)) == repr(scikit(**kwargs)) and "\n" in repr(RolloutModel(**kwargs))
+    assert repr(model) == "RolloutModel(horizon_s=0.05, iterations=20, train_window=None)"
+    assert 0 < model.score(walk) < 1 and model.score(walk) == model.score(WalkRows(walk))
+    other = clone(model)
+    assert other.set_params(lr=1e-3) is other and other.lr == 1e-3 and model.lr == 3e-3
+
+
+def test_a_view_limits_the_rollout_starts(walk, model):
+    """Of a `WalkRows` view, the training starts are those whose every rolled-out row is in the view."""
+    arrays, _ = model._arrays(walk)
+    steps = model.horizon_steps_
+    every, every_val, _ = model._starts(walk, arrays)
+    rows = np.arange(0, 700)
+    starts, val, scale = model._starts(walk, arrays, rows)
+    mine = np.concatenate([starts, val])
+    assert 4 <= len(mine) < len(every) + len(every_val)
+    assert set(mine) <= set(np.concatenate([every, every_val])) and mine.max() + steps < 700
+    assert scale.shape == (6,) and np.all(scale > 0)

@@ -12,7 +12,8 @@ import pytest
 from bipedsym.learn.evaluation import COORDINATES, evaluate_model
 from bipedsym.learn.features import stacked
 from bipedsym.learn.folders import MANIFEST, WEIGHTS
-from bipedsym.learn.state_model import FORMAT, HIDDEN, OUTPUTS, VARIANTS, StateModel
+from bipedsym.learn.networks import NotFitted
+from bipedsym.learn.state_model import FORMAT, HIDDEN, OUTPUTS, VARIANTS, StateModel, WalkRows
 from bipedsym.model import Params, foot_positions, foot_velocities
 from bipedsym.pipeline import dataset
 from bipedsym.sim.ground import Terrain
@@ -106,7 +107,7 @@ def test_saved_model_reloads_and_predicts_identically(model, walk, tmp_path):
     again = StateModel.load(folder)
     assert np.array_equal(again.predict_state(data), model.predict_state(data), equal_nan=True)
     assert np.array_equal(again.rollout_state(data, 200, 30), model.rollout_state(data, 200, 30))
-    assert again.get_params() == model.get_params()
+    assert again.resolved_params() == model.resolved_params() == manifest["params"]
 
 
 def test_load_refuses_incomplete_or_changed_folders(model, tmp_path):
@@ -272,36 +273,43 @@ def test_hidden_sizes_per_coordinate(walk):
     mapping must name every coordinate; the sizes survive save and load."""
     data, _ = walk
     for variant in VARIANTS:
-        assert StateModel(variant).hidden == HIDDEN[variant]
+        assert StateModel(variant).hidden is None
+        assert StateModel(variant).resolved_params()["hidden"] == {c: list(h) for c, h in HIDDEN[variant].items()}
     sizes = {c: (2,) for c in COORDINATES} | {"alpha": (3, 4)}
     m = StateModel("in_interval", **{**TINY, "hidden": sizes}).fit(data)
     assert {n["name"]: int(n["hidden"]) for n in m.nets_}["q.beta_L"] == 2
     alpha = next(n for n in m.nets_ if n["name"] == "q.alpha")
     assert set(alpha["val_loss"]) == {"3", "4"} and alpha["hidden"] in (3, 4)
-    assert m.get_params()["hidden"] == {c: list(h) for c, h in sizes.items()}
+    assert m.resolved_params()["hidden"] == {c: list(h) for c, h in sizes.items()}
+    assert m.get_params()["hidden"] is sizes  # as given (scikit-learn's convention)
     with pytest.raises(ValueError, match="every coordinate"):
-        StateModel(hidden={"alpha": (3,)})
+        StateModel(hidden={"alpha": (3,)}).fit(data)
     with pytest.raises(ValueError, match=r"hidden\['alpha'\] == \(\)"):
-        StateModel(hidden={c: (2,) for c in COORDINATES} | {"alpha": ()})
+        StateModel(hidden={c: (2,) for c in COORDINATES} | {"alpha": ()}).fit(data)
 
 
 def test_unfitted_and_bad_settings():
-    with pytest.raises(RuntimeError, match="not fitted"):
+    """The constructor stores its arguments; fit refuses bad ones, naming the value, before it reads
+    any data (here none: {})."""
+    with pytest.raises(NotFitted, match="StateModel is not fitted yet; call fit"):
         StateModel().predict({})
-    with pytest.raises(ValueError, match="variant == 'free'"):
-        StateModel("free")
-    with pytest.raises(ValueError, match="hidden == \\(\\)"):
-        StateModel(hidden=())
-    with pytest.raises(ValueError, match="train_window"):
-        StateModel(train_window=(5.0, 1.0))
-    with pytest.raises(ValueError, match=r"restarts\['alpha'\] == 0, must be an integer >= 1"):
-        StateModel(restarts={"alpha": 0})
-    with pytest.raises(ValueError, match=r"restarts == \{'knee': 2\}, must be None or map coordinates"):
-        StateModel(restarts={"knee": 2})
-    with pytest.raises(ValueError, match=r"restarts\['alpha'\] == 'three'"):
-        StateModel(restarts={"alpha": "three"})
-    with pytest.raises(ValueError, match=r"restarts == 3, must be None or map coordinates"):
-        StateModel(restarts=3)
+    bad = [({"variant": "free"}, "variant == 'free'"), ({"hidden": ()}, "hidden == \\(\\)"),
+           ({"train_window": (5.0, 1.0)}, "train_window"), ({"train_window": "20-60"}, "train_window == '20-60'"),
+           ({"restarts": {"alpha": 0}}, r"restarts\['alpha'\] == 0, must be an integer >= 1"),
+           ({"restarts": {"knee": 2}}, r"restarts == \{'knee': 2\}, must be None or map coordinates"),
+           ({"restarts": {"alpha": "three"}}, r"restarts\['alpha'\] == 'three'"),
+           ({"restarts": 3}, r"restarts == 3, must be None or map coordinates"),
+           ({"hidden_qd": 6}, r"hidden_qd == 6, must be a non-empty sequence"),
+           ({"val_fraction": 1.5}, r"val_fraction == 1.5, must be in \(0, 1\)"),
+           ({"backend": "gpu"}, r"backend == 'gpu', must be one of"), ({"seed": -1}, r"seed == -1")]
+    for kwargs, message in bad:
+        m = StateModel(**kwargs)  # stored as given
+        assert all(m.get_params()[k] is v for k, v in kwargs.items())
+        with pytest.raises(ValueError, match=message):
+            m.fit({})
+        if "backend" not in kwargs:  # (its names live in networks, which needs torch: checked by fit)
+            with pytest.raises(ValueError, match=message):
+                m.resolved_params()
     # the variant's RESTARTS where it asks for more than n_restarts; an explicit mapping as given
     assert [StateModel()._tries(c) for c in ("alpha", "beta_L")] == [3, 1]
     assert [StateModel(n_restarts=5)._tries(c) for c in ("alpha", "beta_L")] == [5, 5]
@@ -322,3 +330,131 @@ def test_npz_mapping_is_accepted(model, walk, tmp_path):
     np.savez(tmp_path / "walk.npz", **data)
     with np.load(tmp_path / "walk.npz") as f:
         assert np.array_equal(model.predict(f), model.predict(data), equal_nan=True)
+
+
+# -- scikit-learn ----------------------------------------------------------------------------------
+
+
+def test_a_clone_is_unfitted_and_fits_to_the_same_bits(model, walk):
+    """`clone` gives an equal unfitted model (the constructor keeps its arguments), and fitting it
+    on the same data gives the same weights to the bit: training is a function of the parameters."""
+    from sklearn.base import clone
+
+    data, _ = walk
+    twin = clone(model)
+    assert type(twin) is StateModel and twin.get_params() == model.get_params()
+    assert not twin.__sklearn_is_fitted__() and not hasattr(twin, "nets_")
+    twin.fit(data)
+    for mine, theirs in zip(twin.nets_, model.nets_, strict=True):
+        assert mine["name"] == theirs["name"] and mine["hidden"] == theirs["hidden"]
+        for key in ("theta", *(k for k in mine if k.startswith(("x_", "y_")))):
+            assert np.array_equal(mine[key], theirs[key]), (mine["name"], key)
+    assert np.array_equal(twin.predict_state(data), model.predict_state(data), equal_nan=True)
+
+
+def test_params_round_trip_and_the_estimator_tags(model):
+    from sklearn.base import is_regressor
+    from sklearn.exceptions import NotFittedError
+    from sklearn.utils import get_tags
+    from sklearn.utils.validation import check_is_fitted
+
+    params = model.get_params(deep=True)
+    assert params == model.get_params(deep=False) and list(params) == sorted(params)
+    fresh = StateModel().set_params(**params)
+    assert all(fresh.get_params()[k] is v for k, v in params.items())
+    with pytest.raises(ValueError, match=r"Invalid parameter 'hiden' for estimator StateModel. Valid parameters"):
+        StateModel().set_params(hiden=(3,))
+    assert is_regressor(model) and get_tags(model).input_tags.dict and not get_tags(model).input_tags.two_d_array
+    check_is_fitted(model)
+    with pytest.raises(NotFittedError):
+        check_is_fitted(StateModel())
+    for call in (lambda m: m.predict({}), lambda m: m.rollout({}, 1, 1), lambda m: m.save("nowhere")):
+        with pytest.raises(NotFitted, match="not fitted"):
+            call(StateModel())
+
+
+def test_repr_is_scikit_learns():
+    """The repr is scikit-learn's for an estimator of the same constructor: changed parameters,
+    sorted, wrapped at 80 columns."""
+    from sklearn.base import BaseEstimator
+
+    twin = type("StateModel", (BaseEstimator,), {"__init__": StateModel.__init__})
+    for kwargs in ({}, {"variant": "causal", "max_epochs": 4}, {"hidden": {"x0": (3,)}},
+                   {**TINY, "seed": 3, "split": "last", "val_fraction": 0.2, "backend": "torch"}):
+        assert repr(StateModel(**kwargs)) == repr(twin(**kwargs))
+    assert repr(StateModel(max_epochs=4, variant="causal")) == "StateModel(max_epochs=4, variant='causal')"
+
+
+def test_score_is_the_r2_of_the_one_step_change(model, walk):
+    data, _ = walk
+    q, p = data["q"], model.predict(data)
+    k = np.arange(model.max_lag, len(q))
+    change, predicted = q[k] - q[k - 1], p[k] - q[k - 1]
+    r2 = 1 - ((change - predicted) ** 2).sum(0) / ((change - change.mean(0)) ** 2).sum(0)
+    assert model.score(data) == pytest.approx(r2.mean(), rel=1e-12)
+    assert 0 < model.score(data) < 1
+    rows = np.arange(300, 700)
+    assert np.array_equal(model.predict(WalkRows(data, rows)), p[rows])
+    assert model.score(WalkRows(data)) == model.score(data)
+    with pytest.raises(ValueError, match="pass y=None"):
+        model.score(data, q)
+    with pytest.raises(ValueError, match="no target row"):
+        model.score(WalkRows(data, [0]))
+
+
+def test_a_view_trains_on_its_rows(walk):
+    """`fit(WalkRows(data, rows))` trains on those rows: the same bits as the training window that
+    selects the same rows."""
+    data, _ = walk
+    t = data["t"]
+    window = (0.5, 4.0)
+    by_window = StateModel("causal", **{**TINY, "hidden": (2,), "train_window": window}).fit(data)
+    rows = np.flatnonzero((t > window[0] + 1e-6) & (t <= window[1] + 1e-6))
+    by_view = StateModel("causal", **{**TINY, "hidden": (2,)}).fit(WalkRows(data, rows))
+    assert by_view.n_train_rows_ == by_window.n_train_rows_ == len(rows)
+    for mine, theirs in zip(by_view.nets_, by_window.nets_, strict=True):
+        assert np.array_equal(mine["theta"], theirs["theta"]), mine["name"]
+    view = WalkRows(data)
+    assert len(view) == view.shape[0] == len(t) and len(view[10:20]) == 10
+    assert np.array_equal(view[np.array([5, 7]), ...].rows, [5, 7])
+    with pytest.raises(ValueError, match=r"rows must be a 1-D array of integers in \[0, 1199\]"):
+        WalkRows(data, [1200])
+    with pytest.raises(TypeError, match="not a WalkRows view"):
+        by_view.rollout(view, 100, 5)
+
+
+def test_cross_validation_and_grid_search_split_the_walk_in_time(walk):
+    """`cross_val_score` and `GridSearchCV` on a `WalkRows` view: folds of time, each fit on its
+    rows; the refitted best model is the one fitted on the whole data set, to the bit."""
+    from sklearn.model_selection import GridSearchCV, KFold, TimeSeriesSplit, cross_val_score
+
+    data, _ = walk
+    small = {**TINY, "hidden": (2,), "max_epochs": 3}
+    scores = cross_val_score(StateModel("causal", **small), WalkRows(data), cv=KFold(3), error_score="raise")
+    assert scores.shape == (3,) and np.isfinite(scores).all() and (scores < 1).all()
+    search = GridSearchCV(StateModel("in_interval", **small), {"max_epochs": [1, 3]}, cv=TimeSeriesSplit(2),
+                          error_score="raise").fit(WalkRows(data))
+    best = search.best_estimator_
+    direct = StateModel("in_interval", **{**small, **search.best_params_}).fit(data)
+    for mine, theirs in zip(best.nets_, direct.nets_, strict=True):
+        assert np.array_equal(mine["theta"], theirs["theta"]), mine["name"]
+
+
+def test_committed_folders_keep_their_params():
+    """The committed model folders load; their manifests' params are the loaded models'
+    `resolved_params`, and a clone of one is unfitted with the same parameters."""
+    from pathlib import Path
+
+    from sklearn.base import clone
+
+    from bipedsym.learn.rollout_model import RolloutModel
+
+    root = Path(__file__).resolve().parents[1] / "results"
+    for name, cls in (("state_model", StateModel), ("state_model_causal", StateModel),
+                      ("rollout_model", RolloutModel)):
+        if not (root / name / MANIFEST).exists():
+            pytest.skip(f"no {name} folder (make train)")
+        m = cls.load(root / name)
+        assert m.resolved_params() == json.loads((root / name / MANIFEST).read_text())["params"]
+        twin = clone(m)
+        assert twin.get_params() == m.get_params() and not twin.__sklearn_is_fitted__()

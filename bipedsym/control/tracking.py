@@ -12,9 +12,17 @@ within three steps; with these two feedbacks it walks several (see `bipedsym ocp
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from bipedsym.sim.command import JointCommand
+
+if TYPE_CHECKING:
+    from bipedsym.model.params import Params
+    from bipedsym.ocp.gait import Gait
+    from bipedsym.sim.ground import Terrain
+    from bipedsym.sim.run import Trajectory
 
 _SWAP_JOINTS = [1, 0, 3, 2]  # beta_L, beta_R, gamma_L, gamma_R with the legs exchanged
 
@@ -24,8 +32,8 @@ class GaitTracker:
 
     name = "gait-tracker"
 
-    def __init__(self, gait, *, kp: float = 300.0, kd: float = 3.0, limit: float = 300.0, p=None, terrain=None,
-                 c_d: float = 0.5, c_v: float = 0.3):
+    def __init__(self, gait: Gait, *, kp: float = 300.0, kd: float = 3.0, limit: float = 300.0, p: Params | None = None,
+                 terrain: Terrain | None = None, c_d: float = 0.5, c_v: float = 0.3) -> None:
         self.p, self.terrain = p, terrain
         self.c_d, self.c_v = c_d, c_v
         if p is not None:
@@ -48,7 +56,7 @@ class GaitTracker:
 
         With `p` and `terrain` given, a step ends when its swing tip lands (after 70 % of the step
         time) rather than by the clock: the phase follows the robot, not the other way round."""
-        if self.p is None or q is None:
+        if self.p is None or self.terrain is None or q is None:
             step, tau = divmod(t, self.t_step)
         else:
             from bipedsym._generated import numpy_model
@@ -90,7 +98,8 @@ class GaitTracker:
                 "c_d": self.c_d, "c_v": self.c_v}
 
 
-def check_in_simulator(gait, p, *, duration: float = 10.0, terrain=None):
+def check_in_simulator(gait: Gait, p: Params, *, duration: float = 10.0,
+                       terrain: Terrain | None = None) -> tuple[Trajectory, float]:
     """Simulate the gait tracked on flat ground from its initial state; returns (trajectory, steps walked)."""
     from bipedsym.sim.ground import Terrain
     from bipedsym.sim.run import simulate

@@ -38,7 +38,7 @@ from __future__ import annotations
 import ctypes
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, TypedDict
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
@@ -50,6 +50,9 @@ from bipedsym.sim.command import JointCommand
 from bipedsym.sim.ground import Terrain
 from bipedsym.sim.run import SAMPLE_DT
 from bipedsym.sim.vector_field import COMMAND, N_COMMAND, N_Q
+
+if TYPE_CHECKING:
+    from bipedsym.sim.compiled import CompiledController
 
 
 # Ranges of the gains: wide enough for any tuning of this controller (a search multiplies the
@@ -426,7 +429,7 @@ class WalkingController:
         return JointCommand(v[COMMAND["target"]], v[COMMAND["kp"]], v[COMMAND["kd"]], v[COMMAND["feedforward"]],
                             self._gains.limit)
 
-    def compiled_controller(self):
+    def compiled_controller(self) -> CompiledController | None:
         """This controller for simulate's compiled loop (a `bipedsym.sim.compiled.CompiledController`
         on this object's own state), or None for the per-sample Python path: `compiled=False`, or a
         subclass."""

@@ -42,12 +42,21 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym.model.equations import COORDINATES
 from bipedsym.sim.vector_field import COMMAND_FIELDS, N_COMMAND
+
+if TYPE_CHECKING:
+    from bipedsym.pipeline.dataset import WalkData
+    from bipedsym.sim.run import Trajectory
+
+#: A walking data set as the learned models read it: ``np.load("data/walk.npz")`` or a dict (a mapping of
+#: arrays by name), a `bipedsym.pipeline.dataset.WalkData`, or a `bipedsym.sim.run.Trajectory`.
+WalkLike: TypeAlias = "Mapping[str, ArrayLike] | WalkData | Trajectory"
 
 #: Coordinates of q, in column order (as `bipedsym.learn.networks.COORDINATES`, which needs torch).
 #: Joint moments M (N, 4), N m, and tip forces F (N, 4), N, in column order (`bipedsym.model.equations`).
@@ -170,7 +179,8 @@ def check_spans(n: int, starts, steps, *, first: int = 0, why: str = "") -> list
     return out
 
 
-def walk_arrays(data, keys: Sequence[str] = tuple(DATA_SHAPES), *, finite: bool = True) -> dict[str, np.ndarray]:
+def walk_arrays(data: WalkLike, keys: Sequence[str] = tuple(DATA_SHAPES), *,
+                finite: bool = True) -> dict[str, np.ndarray]:
     """The arrays `keys` of a data set as float64 (contact as bool), shapes checked.
 
     Parameters
@@ -196,7 +206,7 @@ def walk_arrays(data, keys: Sequence[str] = tuple(DATA_SHAPES), *, finite: bool 
     for k in keys:
         if k not in shapes:
             raise ValueError(f"unknown array {k!r}, must be one of {list(shapes)}")
-        raw = data[k] if hasattr(data, "keys") else getattr(data, k)
+        raw = data[k] if hasattr(data, "keys") else getattr(data, k)  # type: ignore[index]  # a mapping, by its keys
         try:
             a = np.asarray(raw, dtype=bool if k == "contact" else float)
         except (TypeError, ValueError) as exc:

@@ -19,6 +19,7 @@ only across models of the same coordinate.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym._validate import finite_array
 
@@ -35,19 +36,19 @@ def _pair(actual, predicted) -> tuple[np.ndarray, np.ndarray]:
     return a, p
 
 
-def rmse(actual, predicted) -> float:
+def rmse(actual: ArrayLike, predicted: ArrayLike) -> float:
     """Root mean squared error (Eq. 14), units of `actual`; arrays of any equal shape."""
     a, p = _pair(actual, predicted)
     return float(np.sqrt(np.mean((p - a) ** 2)))
 
 
-def mae(actual, predicted) -> float:
+def mae(actual: ArrayLike, predicted: ArrayLike) -> float:
     """Mean absolute error (Eq. 15), units of `actual`."""
     a, p = _pair(actual, predicted)
     return float(np.mean(np.abs(p - a)))
 
 
-def mape(actual, predicted) -> float:
+def mape(actual: ArrayLike, predicted: ArrayLike) -> float:
     """Mean absolute percentage error (Eq. 16), %: mean(|P - A| / |A|) * 100; inf if some A == 0."""
     a, p = _pair(actual, predicted)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -57,7 +58,7 @@ def mape(actual, predicted) -> float:
     return float(np.mean(ratio) * 100.0)
 
 
-def modified_mape(actual, predicted) -> float:
+def modified_mape(actual: ArrayLike, predicted: ArrayLike) -> float:
     """Modified MAPE (Eq. 17), %: mean(|P - A|) / |mean(A)| * 100; inf if mean(A) == 0."""
     a, p = _pair(actual, predicted)
     err = float(np.mean(np.abs(p - a)))
@@ -67,7 +68,7 @@ def modified_mape(actual, predicted) -> float:
     return err / av * 100.0
 
 
-def indices(actual, predicted) -> dict[str, float]:
+def indices(actual: ArrayLike, predicted: ArrayLike) -> dict[str, float]:
     """All four indices of the paper: keys "RMSE", "MAE", "MAPE" (%), "ModifiedMAPE" (%).
 
     Parameters

@@ -25,6 +25,7 @@ import hashlib
 import json
 import math
 import time
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from decimal import Decimal
@@ -33,6 +34,7 @@ from typing import cast
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 from sklearn.base import BaseEstimator, OneToOneFeatureMixin, RegressorMixin, TransformerMixin
 from sklearn.exceptions import NotFittedError
 from sklearn.utils.validation import validate_data
@@ -58,7 +60,8 @@ def _coordinate_index(j, n_coords: int) -> int:
     return int(j)
 
 
-def lagged_inputs(M, q, j, moment_lags=(0,), output_lags=(1,)) -> tuple[np.ndarray, np.ndarray]:
+def lagged_inputs(M: ArrayLike, q: ArrayLike, j: int, moment_lags: Sequence[int] = (0,),
+                  output_lags: Sequence[int] = (1,)) -> tuple[np.ndarray, np.ndarray]:
     """Regressors and target of coordinate j from lagged moments and lagged outputs.
 
     Parameters
@@ -103,7 +106,7 @@ def lagged_inputs(M, q, j, moment_lags=(0,), output_lags=(1,)) -> tuple[np.ndarr
     return np.concatenate(cols, axis=1), q[k, j].copy()
 
 
-def paper_inputs(M, q, j) -> tuple[np.ndarray, np.ndarray]:
+def paper_inputs(M: ArrayLike, q: ArrayLike, j: int) -> tuple[np.ndarray, np.ndarray]:
     """The paper's inputs: X (N-1, 5) = [M[k] (4 moments, N m), q[k-1, j]], y (N-1,) = q[k, j], k = 1..N-1."""
     return lagged_inputs(M, q, j, moment_lags=(0,), output_lags=(1,))
 
@@ -140,7 +143,7 @@ class MapMinMax(OneToOneFeatureMixin, TransformerMixin, BaseEstimator):
         self.ymin = ymin
         self.ymax = ymax
 
-    def fit(self, X, y=None) -> MapMinMax:
+    def fit(self, X: ArrayLike, y: None = None) -> MapMinMax:
         """Learn per-feature ranges of X (N, F) or (N,); `y` is ignored (pipelines pass it)."""
         if not self.ymin < self.ymax:
             raise ValueError(f"ymin == {self.ymin!r}, ymax == {self.ymax!r}: must satisfy ymin < ymax")
@@ -154,17 +157,17 @@ class MapMinMax(OneToOneFeatureMixin, TransformerMixin, BaseEstimator):
         self.offset_ = np.where(const, self.xmin_ - 0.5 * (self.ymax - self.ymin), self.xmin_)
         return self
 
-    def transform(self, X) -> np.ndarray:
+    def transform(self, X: ArrayLike) -> np.ndarray:
         """Normalised X, same shape as X."""
         X2 = self._checked(X)
         return ((X2 - self.offset_) * self.gain_ + self.ymin).reshape(np.asarray(X).shape)
 
-    def inverse_transform(self, Y) -> np.ndarray:
+    def inverse_transform(self, Y: ArrayLike) -> np.ndarray:
         """Original units from normalised Y, same shape as Y."""
         Y2 = self._checked(Y)
         return ((Y2 - self.ymin) / self.gain_ + self.offset_).reshape(np.asarray(Y).shape)
 
-    def fit_transform(self, X, y=None) -> np.ndarray:
+    def fit_transform(self, X: ArrayLike, y: None = None) -> np.ndarray:
         """`fit` on X, then `transform` it."""
         return self.fit(X).transform(X)
 
@@ -447,7 +450,7 @@ def fit_restart(job: RestartJob) -> LMResult:
 
 
 @contextmanager
-def single_thread(n_threads: int | None):
+def single_thread(n_threads: int | None) -> Iterator[None]:
     if n_threads is None:
         yield
         return
@@ -537,7 +540,7 @@ class NARXNetwork(RegressorMixin, BaseEstimator):
             raise ValueError(f"n_threads == {self.n_threads!r}, must be None or an integer >= 1")
         _check_backend(self.backend)
 
-    def fit(self, X, y) -> NARXNetwork:
+    def fit(self, X: ArrayLike, y: ArrayLike) -> NARXNetwork:
         """Train on X (N, F), y (N,); returns self. The restarts run one after the other here;
         `bipedsym.pipeline.train` spreads the restarts of all seven networks over worker processes through
         `restart_jobs` / `fit_restart` / `set_restarts`, with the same result."""
@@ -592,7 +595,7 @@ class NARXNetwork(RegressorMixin, BaseEstimator):
             torch.nn.utils.vector_to_parameters(torch.as_tensor(theta, dtype=torch.float64), net.parameters())
         return net
 
-    def predict(self, X) -> np.ndarray:
+    def predict(self, X: ArrayLike) -> np.ndarray:
         """One-step predictions (N,) in the units of y from X (N, F)."""
         if not hasattr(self, "model_"):
             raise NotFitted("NARXNetwork is not fitted yet; call fit(X, y) first or NARXNetwork.load(path)")

@@ -31,8 +31,8 @@ with t (N,) s, q, qd (N, 7), M (N, 4) N m, F (N, 4) N, and optionally ``meta`` (
 "step_dt" are used when the model is not told them).
 
 Saved forms (`bipedsym._io.write_folder`, the project's model-folder format): `PhysicsModel.save`
-writes ``physics_model.json`` (format `PHYSICS_FORMAT`, the robot by name, variant, substeps);
-`GreyBoxModel.save` writes ``networks.npz`` (each residual network's theta and normalisers) and
+writes ``physics_model.json`` (format `PHYSICS_FORMAT`, the robot by name, variant, substeps, sample
+period); `GreyBoxModel.save` writes ``networks.npz`` (each residual network's theta and normalisers) and
 ``grey_box.json`` (format `GREY_BOX_FORMAT`, settings, dt, substeps, robot, the SHA-256 of the
 weights); `load` reads either folder back (`PhysicsModel.load`, `GreyBoxModel.load`, or `load` for
 both), and `PhysicsModel.from_identified` makes the physics of the parameters `make train`
@@ -42,11 +42,11 @@ identified (``results/identified.json``).
 from __future__ import annotations
 
 import io
-import json
 import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -103,16 +103,25 @@ class PhysicsModel:
     variant : {"in_interval", "causal"}
         M, F held over sample k: their means M[k], F[k] ("in_interval") or M[k-1], F[k-1] ("causal").
     n_sub : int or None
-        RK4 substeps per sample; None: sample_dt / ``meta["step_dt"]`` of the data, else 10.
+        RK4 substeps per sample; None: sample_dt / ``meta["step_dt"]`` of the data, else
+        `_DEFAULT_SUBSTEPS` (10).
+    dt : float or None
+        The sample period the model is for, s: data sampled otherwise is refused, and `save`
+        records it (the step `bipedsym export` writes); None: any data's own period.
 
-    Nothing is fitted: the model predicts from any evenly sampled data set.
+    Nothing is fitted: the model predicts from any evenly sampled data set (of period `dt` if given).
     """
 
-    def __init__(self, params=None, *, variant: str = "in_interval", n_sub: int | None = None):
+    def __init__(self, params=None, *, variant: str = "in_interval", n_sub: int | None = None,
+                 dt: float | None = None):
         if variant not in VARIANTS:
             raise ValueError(f"variant == {variant!r}, must be one of {list(VARIANTS)}")
         if n_sub is not None:
             _check_int("n_sub", n_sub)
+        if dt is not None and (isinstance(dt, bool) or not isinstance(dt, int | float | np.floating)
+                               or not (math.isfinite(dt) and dt > 0)):
+            raise ValueError(f"dt == {dt!r}, must be None or the sample period, a finite number > 0 s")
+        self.dt = None if dt is None else float(dt)
         if params is not None and not isinstance(params, Params):
             a = np.asarray(params, dtype=float)
             if a.shape != (len(Params.names()),) or not np.all(np.isfinite(a)):
@@ -160,6 +169,8 @@ class PhysicsModel:
         if not dt > 0 or np.max(np.abs(steps - dt)) > 1e-6 * dt + 1e-12:
             raise ValueError(f"data['t'] must be evenly spaced and increasing, got steps from {steps.min()!r} to "
                              f"{steps.max()!r} s")
+        if self.dt is not None and abs(dt - self.dt) > 1e-9:
+            raise ValueError(f"data is sampled every {dt:.6g} s, the model is for dt == {self.dt!r} s")
         n_sub = self.n_sub
         if n_sub is None:
             step_dt = _meta(data).get("step_dt")
@@ -248,10 +259,20 @@ class PhysicsModel:
 
     def manifest(self) -> dict:
         """What `save` writes as physics_model.json (less its files' hashes): format, the robot by name
-        (None: the data's), variant, substeps."""
+        (None: the data's), variant, substeps, sample period dt (s; None: the data's)."""
         robot = None if self.params is None else dict(zip(Params.names(), self.robot().tolist(), strict=True))
         return {"format": PHYSICS_FORMAT, "version": __version__, "variant": self.variant, "n_sub": self.n_sub,
-                "params": robot, **self.source_}
+                "dt": self.dt, "params": robot, **self.source_}
+
+    def step_settings(self) -> tuple[float, int]:
+        """(dt s, substeps) of the model's one step without data, as `bipedsym export` writes it: the
+        model's `dt` and `n_sub` (None: `_DEFAULT_SUBSTEPS`). A ValueError when the model has no dt
+        (it predicts at any data's period; no step of its own): make it with PhysicsModel(..., dt=...)."""
+        if self.dt is None:
+            raise ValueError(f"this {type(self).__name__} has no sample period (dt == None: it takes the data's), "
+                             f"so it has no step of its own to export; make it with PhysicsModel(..., dt=...) and "
+                             f"save it again")
+        return self.dt, int(self.n_sub or _DEFAULT_SUBSTEPS)
 
     def save(self, folder) -> Path:
         """Write the model into `folder` as physics_model.json (`bipedsym._io.write_folder`); returns its path."""
@@ -264,21 +285,22 @@ class PhysicsModel:
         where = Path(folder) / PHYSICS_MANIFEST
         params = None if meta.get("params") is None else _robot(meta["params"], where)
         model = cls(params, variant=_variant(meta, where),
-                    n_sub=_substeps(meta.get("n_sub"), where, allow_none=True))
+                    n_sub=_substeps(meta.get("n_sub"), where, allow_none=True), dt=_sample_dt(meta.get("dt"), where))
         model.source_ = {k: meta[k] for k in ("identified_from", "fit") if k in meta}
         return model
 
     @classmethod
     def from_identified(cls, path, *, fit: str = "noise_free", variant: str = "in_interval",
-                        n_sub: int | None = _DEFAULT_SUBSTEPS) -> PhysicsModel:
+                        n_sub: int | None = _DEFAULT_SUBSTEPS, dt: float | None = SAMPLE_DT) -> PhysicsModel:
         """The physics of the body parameters `make train` identified: results/identified.json (`path`,
         `bipedsym.model.identify.report`), its `fit` ("noise_free" or "noisy") estimates, the
-        parameters it did not identify at their known values (the file's own "params" table)."""
+        parameters it did not identify at their known values (the file's own "params" table); its sample
+        period `dt` s (default the data set's, `bipedsym.sim.run.SAMPLE_DT`: the file records none)."""
         path = Path(path)
         if fit not in IDENTIFIED_FITS:
             raise ValueError(f"fit == {fit!r}, must be one of {list(IDENTIFIED_FITS)}")
         try:
-            report = json.loads(path.read_bytes())
+            report = _io.loads(path.read_bytes())
         except FileNotFoundError:
             raise FileNotFoundError(f"no identified parameters at {str(path)!r}; run `make train`") from None
         except ValueError as exc:
@@ -289,24 +311,29 @@ class PhysicsModel:
             error = entry.get("error") if isinstance(entry, dict) else None
             raise ValueError(f"{path} holds no identified parameters for {fit!r}"
                              + (f" ({error})" if error else "") + "; run `make train` again")
-        model = cls(_robot(params, path), variant=variant, n_sub=n_sub)
+        model = cls(_robot(params, path), variant=variant, n_sub=n_sub, dt=dt)
         model.source_ = {"identified_from": path.name, "fit": fit}
         return model
 
     # -- CasADi -------------------------------------------------------------------------------------
 
-    def to_casadi(self, *, dt: float = SAMPLE_DT, n_sub: int | None = None, params=None):
+    def to_casadi(self, *, dt: float | None = None, n_sub: int | None = None, params=None, sx: bool = False):
         """The step as a CasADi function ``physics_model_step``: inputs ``q_km1`` (7), ``qd_km1`` (7),
         ``M_k``, ``F_k`` (4; ``M_km1``, ``F_km1`` for "causal"), outputs ``q_k``, ``qd_k`` (7): the
-        same RK4 on the generated CasADi functions (`bipedsym.model.backends.casadi_function`),
-        the robot's parameters `params` (default the model's, else `Params()`) built in."""
+        same RK4 on the generated CasADi functions (`bipedsym.model.backends.casadi_function`) over
+        `dt` s (None: the model's `dt`, else `bipedsym.sim.run.SAMPLE_DT`) in `n_sub` substeps (None:
+        the model's, else `_DEFAULT_SUBSTEPS`), the robot's parameters `params` (default the model's,
+        else `Params()`) built in. sx=True: an SX function, each solve written out in scalar operations
+        by CasADi's SX solve (what `bipedsym.pipeline.onnx_graph` translates; large), else MX."""
         import casadi as ca
 
+        dt = float(dt or self.dt or SAMPLE_DT)
         n_sub = int(n_sub or self.n_sub or _DEFAULT_SUBSTEPS)
         robot = ca.DM(self.robot() if params is None else PhysicsModel(params).robot())
         A_of, b_of = backends.casadi_function("mass_matrix"), backends.casadi_function("rhs")
-        q0, v0 = ca.MX.sym("q", 7), ca.MX.sym("qd", 7)
-        M, F = ca.MX.sym("M", 4), ca.MX.sym("F", 4)
+        sym: Any = ca.SX.sym if sx else ca.MX.sym  # SX or MX throughout (casadi's stubs type the two apart)
+        q0, v0 = sym("q", 7), sym("qd", 7)
+        M, F = sym("M", 4), sym("F", 4)
 
         def f(x):
             return ca.vertcat(x[7:], ca.solve(A_of(x[:7], robot), b_of(x[:7], x[7:], M, F, robot))), 0.0
@@ -535,6 +562,11 @@ class GreyBoxModel(PhysicsModel):
         model._fused = FusedNetwork(joint_weights(nets))
         return model
 
+    def step_settings(self) -> tuple[float, int]:
+        """(dt_, n_sub_): the sample period (s) and substeps the model was trained at."""
+        self._fitted()
+        return self.dt_, self.n_sub_
+
     def to_casadi(self, **kwargs):
         """The grey-box step ``grey_box_step`` (the physics' inputs and outputs, `PhysicsModel.to_casadi`)
         with the residual networks added; the trained robot, sample interval and substeps built in."""
@@ -576,6 +608,13 @@ def _variant(meta: Mapping, where) -> str:
     if variant not in VARIANTS:
         raise ValueError(f"{where}: variant == {variant!r}, must be one of {list(VARIANTS)}; {_REMEDY}")
     return variant
+
+
+def _sample_dt(v, where) -> float | None:
+    """A manifest's sample period: None (a file of a version that recorded none: the data's) or > 0 s."""
+    if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0)):
+        raise ValueError(f"{where}: dt == {v!r}, must be null or the sample period, a finite number > 0 s; {_REMEDY}")
+    return None if v is None else float(v)
 
 
 def _substeps(v, where, *, allow_none: bool = False) -> int | None:

@@ -55,7 +55,7 @@ from __future__ import annotations
 import ctypes
 import os
 import platform
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from functools import cache
 from pathlib import Path
@@ -196,7 +196,7 @@ def isa() -> str:
 
 
 @contextmanager
-def forced_isa(name: str):
+def forced_isa(name: str) -> Iterator[None]:
     """Run the copy `name` (one of `ISAS`, at most what the CPU has) inside the block (tests: every
     copy on one machine). Process-wide, so not for threads rolling out meanwhile."""
     lib = library()

@@ -56,7 +56,7 @@ from bipedsym.learn.evaluation import COORDINATES, describe_inputs, touchdowns
 from bipedsym.learn.features import foot_jacobians, stacked, tip_signals
 from bipedsym.learn.folders import checked_contents, manifest_params, read_folder, write_folder
 from bipedsym.learn.fused import FusedNetwork, joint_weights
-from bipedsym.learn.state_model import OUTPUTS, StateModel, StepModel
+from bipedsym.learn.state_model import OUTPUTS, StateModel, StepModel, _data_and_rows, _window
 
 FORMAT = "bipedsym.RolloutModel/2"  # /2: the tips' inputs, the LM phase
 _JOINT = ("W1", "b1", "W2", "b2", "x_gain", "x_offset", "y_gain", "y_offset")
@@ -122,11 +122,20 @@ class RolloutModel(StepModel):
         The lowest validation loss of the Adam run, and after the LM steps.
     fit_time_s_, lm_epoch_estimate_s_, adam_iteration_s_, lm_phase_s_ : float
         s: the whole fit, an estimated LM epoch on every weight, an Adam iteration, the LM steps.
+
+    Notes
+    -----
+    A scikit-learn regressor in its protocol, as `StateModel` (`StepModel`): arguments stored as
+    given and checked by `fit`, `clone`, `get_params`/`set_params`, `score`, `check_is_fitted`;
+    `fit(WalkRows(...))` trains on the starts whose rollouts lie in the view's rows.
     """
+
+    variant = "in_interval"  # the inputs (`VARIANTS`): those of the state model it starts from
 
     def __init__(self, *, horizon_s: float = 0.3, iterations: int = 400, lr: float = 3e-3, clip: float = 1.0,
                  lm_iterations: int = 5, lm_mu: float = 1e-2, val_fraction: float = 0.15,
                  train_window: tuple[float, float] | None = (20.0, 60.0), min_air_s: float = 0.15, seed: int = 0):
+        # stored as given (scikit-learn's convention, `StepModel`); checked by fit (`_check_hyper`)
         self.horizon_s = horizon_s
         self.iterations = iterations
         self.lm_iterations = lm_iterations
@@ -134,16 +143,18 @@ class RolloutModel(StepModel):
         self.lr = lr
         self.clip = clip
         self.val_fraction = val_fraction
-        self.train_window = None if train_window is None else tuple(float(v) for v in train_window)
+        self.train_window = train_window
         self.min_air_s = min_air_s
         self.seed = seed
-        self.variant = "in_interval"
-        self._check_hyper()
 
-    def get_params(self) -> dict:
+    def resolved_params(self) -> dict:
+        """The hyper-parameters as `fit` uses them, checked (ValueError naming the bad one),
+        `train_window` as a list of floats: the manifest's "params" (`save`)."""
+        self._check_hyper()
+        window = _window(self.train_window)
         return {"horizon_s": self.horizon_s, "iterations": self.iterations, "lr": self.lr, "clip": self.clip,
                 "lm_iterations": self.lm_iterations, "lm_mu": self.lm_mu, "val_fraction": self.val_fraction,
-                "train_window": None if self.train_window is None else list(self.train_window),
+                "train_window": None if window is None else list(window),
                 "min_air_s": self.min_air_s, "seed": self.seed}
 
     def _check_hyper(self) -> None:
@@ -151,13 +162,18 @@ class RolloutModel(StepModel):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} == {v!r}, must be a finite number > 0")
-        if isinstance(self.iterations, bool) or int(self.iterations) != self.iterations or self.iterations < 1:
+        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int | np.integer) or \
+                self.iterations < 1:
             raise ValueError(f"iterations == {self.iterations!r}, must be an integer >= 1")
         if isinstance(self.lm_iterations, bool) or not isinstance(self.lm_iterations, int | np.integer) or \
                 self.lm_iterations < 0:
             raise ValueError(f"lm_iterations == {self.lm_iterations!r}, must be an integer >= 0")
-        if not 0 <= self.val_fraction < 1:
+        if isinstance(self.val_fraction, bool) or not isinstance(self.val_fraction, int | float) or \
+                not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in [0, 1)")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
+            raise ValueError(f"seed == {self.seed!r}, must be an integer >= 0")
+        _window(self.train_window)
 
     # -- training -----------------------------------------------------------------------------------
 
@@ -180,9 +196,10 @@ class RolloutModel(StepModel):
 
         self._check_hyper()
         t0 = time.perf_counter()
+        view, (data, chosen) = data, _data_and_rows(data)
         if init is None:
             start = StateModel("in_interval", hidden=START_HIDDEN, restarts={}, seed=self.seed)
-            init = start.fit(data, workers=workers, params=params)
+            init = start.fit(view, workers=workers, params=params)
         if init.variant != self.variant or not hasattr(init, "nets_"):
             raise ValueError(f"init must be a fitted StateModel of the {self.variant!r} variant, got "
                              f"{type(init).__name__} {getattr(init, 'variant', None)!r}")
@@ -190,7 +207,7 @@ class RolloutModel(StepModel):
         arrays, _ = self._arrays(data)
         self._same_robot(data)
         joint = {k: np.array(v, dtype=float) for k, v in joint_weights(init.nets_).items()}
-        starts, val_starts, scale = self._starts(data, arrays)
+        starts, val_starts, scale = self._starts(data, arrays, chosen)
         steps = max(1, int(round(self.horizon_s / self.dt_)))
         S = torch.from_numpy(stacked(arrays))
         fixed = {k: torch.from_numpy(joint[k]) for k in _JOINT if k not in _TRAINED}
@@ -247,22 +264,28 @@ class RolloutModel(StepModel):
         self.fit_time_s_ = time.perf_counter() - t0
         return self
 
-    def _starts(self, data, arrays) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Training and validation start samples, and the loss's per-coordinate ranges (6,)."""
+    def _starts(self, data, arrays, chosen=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Training and validation start samples, and the loss's per-coordinate ranges (6,); with
+        `chosen` (a `WalkRows` view's rows) the starts whose every rolled-out row is among them,
+        and the ranges over them."""
         t, q = arrays["t"], arrays["q"]
         steps = max(1, int(round(self.horizon_s / self.dt_)))
-        lo, hi = self.train_window if self.train_window is not None else (-math.inf, math.inf)
+        lo, hi = _window(self.train_window) or (-math.inf, math.inf)
         td = touchdowns(data, min_air_s=self.min_air_s)
         mids = (td[:-1] + td[1:]) // 2
         cand = np.unique(np.concatenate([td, mids]))
         ok = (cand >= self.max_lag - 1) & (cand + steps <= len(t) - 1)
         cand = cand[ok]
         cand = cand[(t[cand] > lo) & (t[np.minimum(cand + steps, len(t) - 1)] <= hi + 1e-6)]
+        inside = np.ones(len(t), bool)
+        if chosen is not None:
+            inside = np.isin(np.arange(len(t)), chosen)
+            cand = cand[np.all(inside[cand[:, None] + np.arange(1, steps + 1)[None, :]], axis=1)]
         if len(cand) < 4:
             raise ValueError(f"only {len(cand)} rollout starts (touch-downs and mid-steps) inside train_window == "
                              f"{self.train_window!r}; need at least 4")
         n_val = int(round(self.val_fraction * len(cand)))
-        rows = (t > lo) & (t <= hi + 1e-6)
+        rows = (t > lo) & (t <= hi + 1e-6) & inside
         cols = [COORDINATES.index(c) for c in LOSS_COORDINATES]
         span = q[rows][:, cols].max(axis=0) - q[rows][:, cols].min(axis=0)
         return cand[:len(cand) - n_val], cand[len(cand) - n_val:], np.where(span > 0, span, 1.0)
@@ -472,7 +495,7 @@ class RolloutModel(StepModel):
 
     def manifest(self) -> dict:
         self._fitted()
-        return {"format": FORMAT, "version": __version__, "params": self.get_params(), "variant": self.variant,
+        return {"format": FORMAT, "version": __version__, "params": self.resolved_params(), "variant": self.variant,
                 **describe_inputs(self.inputs), "outputs": list(OUTPUTS), "coordinates": list(COORDINATES),
                 "dt": self.dt_, "max_lag": self.max_lag, "robot": self.robot_.tolist(),
                 "hidden_total": int(self.joint_["W1"].shape[0]), "optimiser": "Adam, back-propagation through the "
@@ -508,6 +531,7 @@ class RolloutModel(StepModel):
     @classmethod
     def _loaded(cls, folder, meta: dict, raw: bytes) -> RolloutModel:
         model = cls(**manifest_params(folder, meta, "RolloutModel"))
+        model._check_hyper()
         if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
             raise ValueError(f"{Path(folder) / 'state_model.json'} lists inputs that differ from this version's; "
                              f"retrain it with `make train`")

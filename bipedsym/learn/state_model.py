@@ -73,6 +73,7 @@ for the tips' inputs, terrain (m, 2) m, the ground's points (``np.load("data/wal
 
 from __future__ import annotations
 
+import inspect
 import io
 import math
 import time
@@ -119,7 +120,7 @@ from bipedsym.learn.training import run_jobs
 from bipedsym.sim.vector_field import N_COMMAND
 
 if TYPE_CHECKING:
-    pass
+    from typing import Self
 
 ANGLES = COORDINATES[2:]
 #: Output networks, in the order of the fused step's outputs: the q increments, then the q' ones.
@@ -143,6 +144,20 @@ def _per_coordinate(hidden) -> dict[str, tuple[int, ...]]:
         raise ValueError(f"hidden == {hidden!r}, must be a non-empty sequence of integers >= 1 or a mapping of such "
                          f"sequences by coordinate")
     return {c: tuple(hidden) for c in COORDINATES}
+
+
+def _window(window) -> tuple[float, float] | None:
+    """A training window (lo, hi) s as floats, or None; ValueError unless finite with lo < hi."""
+    if window is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in window)
+        ok = math.isfinite(lo) and math.isfinite(hi) and lo < hi
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"train_window == {window!r}, must be None or (lo, hi) s with lo < hi")
+    return lo, hi
 
 
 def _sizes(v) -> bool:
@@ -200,15 +215,190 @@ class _Layout(NamedTuple):
     tip: tuple[list, list]
 
 
+class WalkRows:
+    """The rows of one walking data set as scikit-learn's samples: the adapter that lets
+    `sklearn.model_selection` (`cross_val_score`, `GridSearchCV`, `KFold`, `TimeSeriesSplit`) split
+    a walk in time for the state models, whose `fit` takes a data set, not (X, y).
+
+    Sample i is target row ``rows[i]`` of `data`: q and q' there, predicted from the rows before
+    it (which the view keeps, whatever the split). ``view[idx]`` (what scikit-learn's splitters
+    take) is the view of those samples; ``len(view)`` and ``view.shape`` (n,) count them.
+    `fit` trains on the view's rows (those also in `train_window`), `predict` returns (n, 7), one
+    row per sample, and `score` scores those rows. Use splitters that keep time's order (KFold
+    without shuffling, `TimeSeriesSplit`): rows next to each other share their inputs' lags, so
+    shuffled folds leak.
+
+    Parameters
+    ----------
+    data : mapping or object
+        A walking data set (t (N,) s, q, qd (N, 7), M, F (N, 4), terrain, command: see the module).
+    rows : array of int (n,), or None
+        Target rows, in [0, N); None: every row.
+    """
+
+    def __init__(self, data, rows=None):
+        if isinstance(data, WalkRows):
+            raise TypeError("data is already a WalkRows view; index it (view[rows]) instead of wrapping it")
+        n = len(walk_arrays(data, ("t",), finite=False)["t"])
+        rows = np.arange(n) if rows is None else np.asarray(rows)
+        if rows.ndim != 1 or (rows.size and (rows.dtype.kind not in "iu" or rows.min() < 0 or rows.max() >= n)):
+            raise ValueError(f"rows must be a 1-D array of integers in [0, {n - 1}], got {rows!r:.80}")
+        self.data, self.rows = data, rows.astype(np.int64)
+
+    @property
+    def shape(self) -> tuple[int]:
+        return (len(self.rows),)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, index) -> WalkRows:
+        # scikit-learn indexes array-likes as view[idx, ...] (`sklearn.utils._safe_indexing`)
+        if isinstance(index, tuple):
+            if len(index) != 2 or index[1] is not Ellipsis:
+                raise IndexError(f"a WalkRows view takes one index (of samples), got {index!r:.80}")
+            index = index[0]
+        picked = self.rows[index]
+        return WalkRows(self.data, np.atleast_1d(picked))
+
+    def __repr__(self) -> str:
+        return f"WalkRows({len(self)} of {len(walk_arrays(self.data, ('t',), finite=False)['t'])} rows)"
+
+
+def _data_and_rows(data) -> tuple[Any, np.ndarray | None]:
+    """A data set and its chosen target rows: (data, None) for a plain data set, the view's for a `WalkRows`."""
+    return (data.data, data.rows) if isinstance(data, WalkRows) else (data, None)
+
+
+def _not_fitted(name: str) -> RuntimeError:
+    """The error of a model used before it is fitted: `bipedsym.learn.networks.NotFitted` (scikit-learn's
+    NotFittedError and a RuntimeError), or a plain RuntimeError on an install without the training
+    extra (which NotFitted needs: torch, scikit-learn), imported only here, on the error's path."""
+    message = f"{name} is not fitted yet; call fit(data) first or {name}.load(folder)"
+    try:
+        from bipedsym.learn.networks import NotFitted
+    except ImportError:
+        return RuntimeError(message)
+    return NotFitted(message)
+
+
+def _param_repr(v) -> str:
+    """A parameter's value as scikit-learn's estimator repr prints it: dicts by sorted keys."""
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_param_repr(k)}: {_param_repr(x)}" for k, x in sorted(v.items())) + "}"
+    if isinstance(v, list | tuple):
+        inner = ", ".join(_param_repr(x) for x in v)
+        return f"[{inner}]" if isinstance(v, list) else f"({inner},)" if len(v) == 1 else f"({inner})"
+    return repr(v)
+
+
 class StepModel:
-    """What every state model shares: inputs, the fused step, predict, rollout, to_casadi.
-    A subclass sets `variant`, and when fitted `dt_` (s), `robot_` (13,) and `_fused`."""
+    """What every state model shares: inputs, the fused step, predict, rollout, to_casadi, and
+    scikit-learn's estimator protocol. A subclass sets `variant`, and when fitted `dt_` (s),
+    `robot_` (13,) and `_fused`.
+
+    The protocol (`get_params(deep=)`, `set_params`, `clone`, `__sklearn_tags__` as a regressor,
+    `__sklearn_is_fitted__` for `check_is_fitted`, `score`, the repr) is written here rather than
+    inherited from `sklearn.base.BaseEstimator`/`RegressorMixin`: a saved model loads and
+    predicts on the core install, which has no scikit-learn (and importing it takes SciPy,
+    ~2 s). scikit-learn's tools duck-type estimators, so `clone`, `is_regressor`,
+    `check_is_fitted`, `cross_val_score` and `GridSearchCV` (with `WalkRows`) treat these as
+    theirs. `sklearn.utils.estimator_checks.check_estimator` does not apply: its checks feed
+    (X, y) arrays, and `fit` takes a walking data set.
+    """
 
     variant: str
     dt_: float
     robot_: np.ndarray
     _fused: FusedNetwork
     meta_: dict  # the manifest, when loaded
+
+    # -- scikit-learn's estimator protocol -----------------------------------------------------------
+
+    @classmethod
+    def _get_param_names(cls) -> list[str]:
+        """The hyper-parameters: the constructor's arguments, sorted (as scikit-learn's)."""
+        return sorted(p.name for p in inspect.signature(cls.__init__).parameters.values() if p.name != "self")
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """The hyper-parameters as given to the constructor (or `set_params`), by name; `deep` is
+        accepted for scikit-learn (no parameter is an estimator). `resolved_params` gives them as
+        `fit` uses them."""
+        return {name: getattr(self, name) for name in self._get_param_names()}
+
+    def set_params(self, **params) -> Self:
+        """Set hyper-parameters by name (checked by the next `fit`); returns self."""
+        valid = self._get_param_names()
+        for name, value in params.items():
+            if name not in valid:
+                raise ValueError(f"Invalid parameter {name!r} for estimator {type(self).__name__}. Valid parameters "
+                                 f"are: {valid!r}.")
+            setattr(self, name, value)
+        return self
+
+    def __repr__(self) -> str:
+        """As scikit-learn prints an estimator: the parameters that differ from the defaults,
+        sorted, wrapped at 80 columns under the opening parenthesis (a value longer than a line
+        stays on one line, where scikit-learn would break it)."""
+        name = type(self).__name__
+        defaults = {p.name: p.default for p in inspect.signature(type(self).__init__).parameters.values()}
+        items = [f"{k}={_param_repr(v)}" for k, v in self.get_params(deep=False).items()
+                 if defaults[k] is inspect.Parameter.empty or repr(v) != repr(defaults[k])]
+        one_line = f"{name}({', '.join(items)})"
+        if len(one_line) <= 80:
+            return one_line
+        # pprint's compact layout, as sklearn.utils._pprint's: items fill lines of 80 - indent + 1
+        # columns, the last one leaving room for the ")"
+        indent = len(name) + 1
+        newline = ",\n" + " " * indent
+        out, delim, width = [f"{name}("], "", 81 - indent
+        max_width = width
+        for n, rep in enumerate(items):
+            if n == len(items) - 1:
+                width, max_width = width - 1, max_width - 1
+            w = len(rep) + 2
+            if width < w:
+                width = max_width
+                delim = newline if delim else delim
+            if width >= w:
+                width -= w
+                out += [delim, rep]
+                delim = ", "
+            else:
+                out += [delim, rep]
+                delim = newline
+        return "".join(out) + ")"
+
+    def __sklearn_tags__(self):
+        """scikit-learn's tags: a regressor of multi-output targets, fitted before use, whose
+        input is a data set (a mapping of arrays), not a 2-D array; the targets are inside it."""
+        from sklearn.utils import InputTags, RegressorTags, Tags, TargetTags
+
+        return Tags(estimator_type="regressor",
+                    target_tags=TargetTags(required=False, two_d_labels=True, multi_output=True,
+                                           single_output=False),
+                    regressor_tags=RegressorTags(), input_tags=InputTags(two_d_array=False, dict=True))
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "_fused")
+
+    def score(self, data, y=None) -> float:
+        """R² of the one-step change of q, q[k] - q[k-1], uniform over the seven coordinates, on
+        the target rows of `data` (a data set, or a `WalkRows` view of one) from `max_lag` on.
+
+        Its errors are `predict`'s (q[k-1] is recorded); scored on q itself, R² is 1 to six
+        digits for any model (the posture's spread dwarfs one sample's change), so the baseline
+        here is the mean change: 0 is a constant velocity, 1 a perfect prediction, and
+        1 - R² ~ (model RMSE / persistence RMSE)², the ratio `evaluate_model` reports.
+        `y` must be None (the targets are in the data)."""
+        from sklearn.metrics import r2_score
+
+        if y is not None:
+            raise ValueError(f"y == {type(y).__name__}: the targets are the data's q, pass y=None")
+        base, rows = _data_and_rows(data)
+        k, pred = self._predicted_rows(base, rows)
+        q = walk_arrays(base, ("q",))["q"]
+        return float(r2_score(q[k] - q[k - 1], pred - q[k - 1]))
 
     # -- inputs -------------------------------------------------------------------------------------
 
@@ -302,9 +492,8 @@ class StepModel:
     # -- prediction ---------------------------------------------------------------------------------
 
     def _fitted(self) -> None:
-        if not hasattr(self, "_fused"):
-            raise RuntimeError(f"{type(self).__name__} is not fitted yet; call fit(data) first or "
-                               f"{type(self).__name__}.load(folder)")
+        if not self.__sklearn_is_fitted__():
+            raise _not_fitted(type(self).__name__)
 
     def _same_robot(self, data) -> None:
         meta = getattr(data, "meta", None)
@@ -332,8 +521,22 @@ class StepModel:
         return out
 
     def predict(self, data) -> np.ndarray:
-        """One-step predictions of q, (N, 7) m and rad, aligned with ``data["q"]``; NaN in rows < `max_lag`."""
-        return self.predict_state(data)[:, :7]
+        """One-step predictions of q, (N, 7) m and rad, aligned with ``data["q"]``; NaN in rows < `max_lag`.
+        Of a `WalkRows` view: (n, 7), the view's rows."""
+        base, rows = _data_and_rows(data)
+        if rows is None:
+            return self.predict_state(data)[:, :7]
+        return self.predict_state(base)[rows, :7]
+
+    def _predicted_rows(self, data, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The rows k >= `max_lag` among `rows` (None: all) and the one-step q predicted there (n, 7)."""
+        pred = self.predict_state(data)[:, :7]
+        k = np.arange(len(pred)) if rows is None else rows
+        k = k[k >= self.max_lag]
+        if not len(k):
+            raise ValueError(f"no target row from sample {self.max_lag} on to score (the inputs reach "
+                             f"{self.max_lag} samples back)")
+        return k, pred[k]
 
     def rollout_state(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
         """(q, q') of samples start+1 .. start+steps, (steps, 14), fed back (see `rollout`)."""
@@ -343,6 +546,8 @@ class StepModel:
 
     def _rollout_arrays(self, data) -> dict[str, np.ndarray]:
         self._fitted()
+        if isinstance(data, WalkRows):
+            raise TypeError("rollouts take the data set itself (their starts are its rows), not a WalkRows view")
         arrays, _ = self._arrays(data)
         self._same_robot(data)
         return arrays
@@ -528,6 +733,15 @@ class StateModel(StepModel):
     dt_ : float
         Sample interval of the training data, s.
     fit_time_s_ : float
+
+    Notes
+    -----
+    A scikit-learn regressor in its protocol (`StepModel`): the constructor stores its arguments
+    as given, `fit` checks them (`resolved_params`), so `sklearn.base.clone` gives an equal
+    unfitted model, which fits to the same bits; `set_params`, `is_regressor`, `check_is_fitted`,
+    `score` (R² of the one-step change of q) and the repr are scikit-learn's. `fit` takes a
+    walking data set, not (X, y): `check_estimator` does not apply, and cross-validation splits a
+    walk in time through `WalkRows` (docs/state-models.md, "scikit-learn").
     """
 
     fit_time_s_: float | None  # None when loaded from a manifest that does not record it
@@ -539,59 +753,72 @@ class StateModel(StepModel):
                  max_epochs: int = 150,
                  max_epochs_qd: int = 60, max_fail: int = 12, val_fraction: float = 0.15, split: str = "random",
                  train_window: tuple[float, float] | None = (20.0, 60.0), seed: int = 0, backend: str = "auto"):
+        # scikit-learn's convention: the arguments stored as given (`clone` checks it), checked and
+        # resolved by fit (`_check_hyper`, `resolved_params`)
         self.variant = variant
-        self.hidden = _per_coordinate(HIDDEN.get(variant, HIDDEN["in_interval"]) if hidden is None else hidden)
-        self.hidden_qd = tuple(hidden_qd)
+        self.hidden = hidden
+        self.hidden_qd = hidden_qd
         self.n_restarts = n_restarts
-        self.restarts = None if restarts is None else restarts  # resolved per coordinate by `_tries`
+        self.restarts = restarts
         self.max_epochs = max_epochs
         self.max_epochs_qd = max_epochs_qd
         self.max_fail = max_fail
         self.val_fraction = val_fraction
         self.split = split
-        self.train_window = None if train_window is None else tuple(float(v) for v in train_window)
+        self.train_window = train_window
         self.seed = seed
         self.backend = backend
-        self._check_hyper()
 
     # -- hyper-parameters ---------------------------------------------------------------------------
 
-    def get_params(self) -> dict:
-        return {"variant": self.variant, "hidden": {c: list(h) for c, h in self.hidden.items()},
+    def resolved_params(self) -> dict:
+        """The hyper-parameters as `fit` uses them, checked (ValueError naming the bad one):
+        `hidden` per coordinate (None: the variant's `HIDDEN`), sequences as lists, `train_window`
+        as floats; the manifest's "params" (`save`), from which `load` rebuilds the model."""
+        self._check_hyper()
+        window = self._window()
+        return {"variant": self.variant, "hidden": {c: list(h) for c, h in self._hidden().items()},
                 "hidden_qd": list(self.hidden_qd),
                 "n_restarts": self.n_restarts, "restarts": None if self.restarts is None else dict(self.restarts),
                 "max_epochs": self.max_epochs,
                 "max_epochs_qd": self.max_epochs_qd,
                 "max_fail": self.max_fail, "val_fraction": self.val_fraction, "split": self.split,
-                "train_window": None if self.train_window is None else list(self.train_window), "seed": self.seed,
+                "train_window": None if window is None else list(window), "seed": self.seed,
                 "backend": self.backend}
+
+    def _hidden(self) -> dict[str, tuple[int, ...]]:
+        """Candidate hidden sizes of the q networks by coordinate (`hidden` resolved)."""
+        return _per_coordinate(HIDDEN.get(self.variant, HIDDEN["in_interval"]) if self.hidden is None else self.hidden)
+
+    def _window(self) -> tuple[float, float] | None:
+        """`train_window` as (lo, hi) floats, s, or None."""
+        return _window(self.train_window)
 
     def _check_hyper(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"variant == {self.variant!r}, must be one of {list(VARIANTS)}")
-        for name, v in [*((f"hidden[{c!r}]", h) for c, h in self.hidden.items()), ("hidden_qd", self.hidden_qd)]:
-            if not _sizes(v):
+        for name, v in [*((f"hidden[{c!r}]", h) for c, h in self._hidden().items()), ("hidden_qd", self.hidden_qd)]:
+            if isinstance(v, str | bytes) or not _sizes(v):
                 raise ValueError(f"{name} == {v!r}, must be a non-empty sequence of integers >= 1")
         if self.split not in ("random", "last"):
             raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
-        checked = [(name, getattr(self, name)) for name in ("n_restarts", "max_epochs", "max_epochs_qd", "max_fail")]
+        checked = [(name, getattr(self, name)) for name in ("n_restarts", "max_epochs", "max_epochs_qd", "max_fail",
+                                                             "seed")]
         if self.restarts is not None and (not isinstance(self.restarts, Mapping) or
                                           set(self.restarts) - set(COORDINATES)):
             raise ValueError(f"restarts == {self.restarts!r}, must be None or map coordinates of {list(COORDINATES)} "
                              f"to integers >= 1")
         for name, v in [*checked, *((f"restarts[{c!r}]", v) for c, v in (self.restarts or {}).items())]:
             try:
-                ok = not isinstance(v, bool) and int(v) == v and v >= 1
+                ok = not isinstance(v, bool) and int(v) == v and v >= (0 if name == "seed" else 1)
             except (TypeError, ValueError):
                 ok = False
             if not ok:
-                raise ValueError(f"{name} == {v!r}, must be an integer >= 1")
-        if not 0 < self.val_fraction < 1:
+                raise ValueError(f"{name} == {v!r}, must be an integer >= {0 if name == 'seed' else 1}")
+        if isinstance(self.val_fraction, bool) or not isinstance(self.val_fraction, int | float) or \
+                not 0 < self.val_fraction < 1:
             raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in (0, 1)")
-        if self.train_window is not None:
-            lo, hi = self.train_window
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise ValueError(f"train_window == {self.train_window!r}, must be None or (lo, hi) s with lo < hi")
+        self._window()  # (backend is checked by restart_jobs: its names live in networks, which needs torch)
 
     def _tries(self, coordinate: str) -> int:
         """Initialisations of the coordinate's q network: `restarts`' entry, else `n_restarts`; with
@@ -607,25 +834,31 @@ class StateModel(StepModel):
         output network, hidden size and initialisation, for a pool shared with other models
         (`make train`); hand their results to `set_restarts`. `params`: the robot (`Params`), by
         default the one the data records (``data.meta["params"]``), else `Params()`."""
-        from bipedsym.learn.networks import NARXNetwork
+        from bipedsym.learn.networks import NARXNetwork, _check_backend
 
         self._check_hyper()
+        _check_backend(self.backend)
+        hidden, window = self._hidden(), self._window()
+        data, chosen = _data_and_rows(data)
         self._t0 = time.perf_counter()
         self.robot_ = robot_vector(data, params)
         arrays, self.dt_ = self._arrays(data, check_dt=False)
         X, Y = self.regressors(data)
         k = np.arange(self.max_lag, len(arrays["t"]))
         rows = np.ones(len(k), bool)
-        if self.train_window is not None:
+        if window is not None:
             t = arrays["t"][k]
-            rows = (t > self.train_window[0] + 1e-6) & (t <= self.train_window[1] + 1e-6)
+            rows = (t > window[0] + 1e-6) & (t <= window[1] + 1e-6)
+        if chosen is not None:  # a WalkRows view: its rows only
+            rows &= np.isin(k, chosen)
         if rows.sum() < 10 * X.shape[1]:
-            raise ValueError(f"train_window == {self.train_window!r} holds {int(rows.sum())} rows of the data; need "
-                             f"at least {10 * X.shape[1]} for {X.shape[1]} inputs")
+            raise ValueError(f"train_window == {self.train_window!r} holds {int(rows.sum())} rows of the data"
+                             f"{'' if chosen is None else ' in the view'}; need at least {10 * X.shape[1]} for "
+                             f"{X.shape[1]} inputs")
         self._candidates, jobs = [], []
         for n, name in enumerate(OUTPUTS):
             velocity = name.startswith("qd.")
-            for h in self.hidden_qd if velocity else self.hidden[name[2:]]:
+            for h in tuple(self.hidden_qd) if velocity else hidden[name[2:]]:
                 tries = self.n_restarts if velocity else self._tries(name[2:])
                 est = NARXNetwork(n_hidden=int(h), n_restarts=int(tries), seed=self.seed + n,
                                   max_epochs=int(self.max_epochs_qd if velocity else self.max_epochs),
@@ -667,8 +900,8 @@ class StateModel(StepModel):
         return self
 
     def fit(self, data, *, workers: int = 1, params=None) -> StateModel:
-        """Train on `data` (rows in `train_window`), the LM runs spread over `workers` processes;
-        `params` as for `restart_jobs`."""
+        """Train on `data` (rows in `train_window`; of a `WalkRows` view, its rows among those), the
+        LM runs spread over `workers` processes; `params` as for `restart_jobs`. Returns self."""
         jobs = self.restart_jobs(data, params=params)
         return self.set_restarts(jobs, run_jobs(jobs, workers))
 
@@ -677,7 +910,7 @@ class StateModel(StepModel):
     def manifest(self) -> dict:
         """What `save` writes as state_model.json (less the weights file's hash)."""
         self._fitted()
-        return {"format": FORMAT, "version": __version__, "params": self.get_params(),
+        return {"format": FORMAT, "version": __version__, "params": self.resolved_params(),
                 **describe_inputs(self.inputs), "outputs": list(OUTPUTS), "coordinates": list(COORDINATES),
                 "dt": self.dt_, "max_lag": self.max_lag, "robot": self.robot_.tolist(),
                 "targets": "q[k] - q[k-1] - dt q'[k-1] (q.*), q'[k] - q'[k-1] (qd.*)",
@@ -711,6 +944,7 @@ class StateModel(StepModel):
     @classmethod
     def _loaded(cls, folder, meta: dict, raw: bytes, path: Path, wpath: Path) -> StateModel:
         model = cls(**manifest_params(folder, meta, "StateModel"))
+        model._check_hyper()
         if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
             raise ValueError(f"{path} lists inputs that differ from this version's {model.variant!r} variant; "
                              f"retrain it with `make train`")

@@ -22,9 +22,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym import _io
-from bipedsym.learn.evaluation import COORDINATES  # the same tuple as bipedsym.learn.networks's (tested)
+from bipedsym.learn.evaluation import COORDINATES, WalkLike  # the same tuple as bipedsym.learn.networks's (tested)
 from bipedsym.learn.mlp_layout import MLPLayout
 
 if TYPE_CHECKING:
@@ -41,7 +42,7 @@ class SavedScaler:
 
     ymin, ymax = -1.0, 1.0  # MapMinMax's defaults, which `NARXNetwork.fit` uses and `save` does not record
 
-    def __init__(self, xmin_, xmax_, gain_, offset_):
+    def __init__(self, xmin_: np.ndarray, xmax_: np.ndarray, gain_: np.ndarray, offset_: np.ndarray) -> None:
         self.xmin_, self.xmax_, self.gain_, self.offset_ = xmin_, xmax_, gain_, offset_
 
 
@@ -76,6 +77,10 @@ class SavedNetwork:
         if self.theta.shape != (size,):
             raise ValueError(f"{source} holds theta of shape {self.theta.shape}, a {self.n_features_in_}-"
                              f"{self.n_hidden}-1 network has ({size},)")
+        for key, a in arrays.items():  # a file whose hash was updated would otherwise load and predict NaN
+            a = np.asarray(a)
+            if key != "meta" and (a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and not np.isfinite(a).all())):
+                raise ValueError(f"{source}: {key} holds non-finite or non-numeric entries")
         self.x_scaler_, self.y_scaler_ = (
             SavedScaler(*(arrays[f"{name}_{attr}"] for attr in ("xmin_", "xmax_", "gain_", "offset_")))
             for name in ("x", "y"))
@@ -121,7 +126,7 @@ class Surrogate:
         self.W1, self.b1, self.W2, self.b2 = _fused(self._weights)
         self._W1T, self._W2T = self.W1.T.copy(), self.W2.T.copy()
 
-    def step(self, M, q_prev) -> np.ndarray:
+    def step(self, M: ArrayLike, q_prev: ArrayLike) -> np.ndarray:
         """One step ahead: moments M (N, 4) N m and the previous coordinates q_prev (N, 7) -> q (N, 7).
 
         One fused evaluation of the seven networks: q = W2 tanh(W1 [M, q_prev] + b1) + b2 (`W1`, ...),
@@ -143,7 +148,7 @@ class Surrogate:
             raise ValueError(f"step needs M (N, 4) and q_prev (N, 7), got {M.shape} and {q_prev.shape}")
         return np.tanh(np.concatenate((M, q_prev), axis=1) @ self._W1T + self.b1) @ self._W2T + self.b2
 
-    def to_casadi(self):
+    def to_casadi(self) -> Any:
         """The one-step model as a CasADi function surrogate_step(M[4], q_prev[7]) -> q[7] (SX,
         normalisation included), for optimal-control problems that use the networks in place of the
         physics."""
@@ -159,7 +164,7 @@ class Surrogate:
             outs.append((yn - ys.ymin) / float(ys.gain_[0]) + float(ys.offset_[0]))  # inverse_transform
         return ca.Function("surrogate_step", [M, q_prev], [ca.vertcat(*outs)], ["M", "q_prev"], ["q"])
 
-    def free_run(self, M, q0, *, backend: str = "auto") -> np.ndarray:
+    def free_run(self, M: ArrayLike, q0: ArrayLike, *, backend: str = "auto") -> np.ndarray:
         """Feed the predictions back: q[k] = step(M[k], q[k-1]) from q0 (7,), for M (N, 4) -> (N, 7).
 
         `backend`: ``"auto"`` the whole run in one compiled call (`bipedsym.learn.rollout_kernel`; the
@@ -211,7 +216,7 @@ class Surrogate:
 
     max_lag = 1
 
-    def predict(self, data) -> np.ndarray:
+    def predict(self, data: WalkLike) -> np.ndarray:
         """One-step predictions (N, 7) aligned with ``data["q"]``: row k from M[k] and q[k-1]; row 0,
         which has no q[-1], NaN. `data`: any mapping or object with q and M (e.g. np.load of a data set)."""
         from bipedsym.learn.evaluation import walk_arrays
@@ -221,7 +226,7 @@ class Surrogate:
         out[1:] = self.step(a["M"][1:], a["q"][:-1])
         return out
 
-    def rollout(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
+    def rollout(self, data: WalkLike, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
         """q[start+1 .. start+steps] (steps, 7) from the recorded q[start], each step fed the model's
         own prediction and the recorded M (`free_run`, `backend` as there)."""
         from bipedsym.learn.evaluation import check_span, walk_arrays
@@ -230,7 +235,7 @@ class Surrogate:
         check_span(len(a["q"]), start, steps)
         return self.free_run(a["M"][start + 1:start + 1 + steps], a["q"][start], backend=backend)
 
-    def rollouts(self, data, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
+    def rollouts(self, data: WalkLike, starts: ArrayLike, steps: int, *, backend: str = "auto") -> np.ndarray:
         """`rollout` from many starts at once, (len(starts), steps, 7): the data checked once and,
         compiled, every rollout in one C call (each the bits of its rollout alone)."""
         from bipedsym.learn.evaluation import check_spans, walk_arrays
@@ -333,9 +338,9 @@ class TrainedModel(Protocol):
     rollout models): one-step predictions of q (N, 7) and rollouts (steps, 7) over a data set, and
     the map as a CasADi function."""
 
-    def predict(self, data) -> np.ndarray: ...
+    def predict(self, data: WalkLike) -> np.ndarray: ...
 
-    def rollout(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray: ...
+    def rollout(self, data: WalkLike, start: int, steps: int, *, backend: str = "auto") -> np.ndarray: ...
 
     def to_casadi(self) -> Any: ...
 

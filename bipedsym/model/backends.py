@@ -13,6 +13,7 @@ release with SX builds them) and are also serialized in generated/casadi/NAME.ca
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import cache
 from importlib import resources
 from pathlib import Path
@@ -62,7 +63,7 @@ def casadi_function(name: str) -> ca.Function:
     return getattr(casadi_model, name)()
 
 
-def numpy_function(name: str):
+def numpy_function(name: str) -> Callable[..., np.ndarray]:
     """The generated NumPy function `name` (generated/numpy_model.py)."""
     return getattr(numpy_model, name)
 

@@ -46,14 +46,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym._generated import numpy_model
 from bipedsym._validate import choice, finite_array
 from bipedsym.model import backends
 from bipedsym.model.params import Params
+
+if TYPE_CHECKING:
+    from bipedsym.pipeline.dataset import WalkData
+    from bipedsym.sim.run import Trajectory
 
 BASE_PARAMETERS: tuple[str, ...] = numpy_model.BASE_PARAMETERS
 KNOWN: tuple[str, ...] = numpy_model.KNOWN  # ('l1', 'l2', 'g'): the regressor's known constants
@@ -82,7 +87,8 @@ def _known(known) -> np.ndarray:
     return finite_array(known, "known", len(KNOWN))
 
 
-def regressor(q, qd, qdd, M, F, known, *, backend: str = "numpy") -> tuple[np.ndarray, np.ndarray]:
+def regressor(q: ArrayLike, qd: ArrayLike, qdd: ArrayLike, M: ArrayLike, F: ArrayLike, known: ArrayLike, *,
+              backend: str = "numpy") -> tuple[np.ndarray, np.ndarray]:
     """(Y, y0) with A(q) q'' - b(q, q', M, F) = Y theta - y0 for theta = `base_parameters(p)`.
 
     Parameters
@@ -101,7 +107,7 @@ def regressor(q, qd, qdd, M, F, known, *, backend: str = "numpy") -> tuple[np.nd
     return _evaluate("regressor", backend, q, qd, qdd, F, k), _evaluate("regressor_known", backend, q, M, F, k)
 
 
-def base_parameters(p, *, backend: str = "numpy") -> np.ndarray:
+def base_parameters(p: Params | ArrayLike, *, backend: str = "numpy") -> np.ndarray:
     """theta(p), (..., 10): the base parameters of a `Params` (or of arrays (..., 13) of them)."""
     a = p.as_array() if isinstance(p, Params) else finite_array(p, "p", len(Params.names()))
     return _evaluate("base_parameters", backend, a)
@@ -225,7 +231,7 @@ def _solve(G, h):
     return theta, cov, condition, r, s, vt
 
 
-def identify(data, *, window: slice = slice(None), noise: float | None = None, seed: int = 0,
+def identify(data: WalkData | Trajectory, *, window: slice = slice(None), noise: float | None = None, seed: int = 0,
              known: Params | None = None, inertias: bool = False, estimator: str = "momentum",
              intervals: int = 1) -> Identified:
     """Estimate the body parameters from a recorded run by least squares (see the module docstring).
@@ -428,7 +434,7 @@ def _inertia_model(theta, cov) -> dict[str, float]:
     return dict(zip(INERTIA_ESTIMATES, x.tolist(), strict=True))
 
 
-def report(data, *, noise: float = 0.01, seed: int = 0, noisy_intervals: int = 8) -> dict:
+def report(data: WalkData | Trajectory, *, noise: float = 0.01, seed: int = 0, noisy_intervals: int = 8) -> dict:
     """The identified physics of a data set, JSON-ready, in one call (``results/identified.json``).
 
     ``noise_free``: `identify` on the data as recorded; ``noisy``: with `noise` x each channel's

@@ -27,8 +27,9 @@ and `drive` runs a bipedsym controller (a `JointCommand` per sample, evaluated e
 `simulate` does) through them. Capsules along the links and spheres at the masses are visual only
 (group `VISUAL_GROUP`, no contact, no mass: the bodies' inertias are given, not taken from geoms).
 Keyframes (`KEYFRAMES`): ``standing``, `bipedsym.model.standing_state` with the legs spread
-`STAND_SPREAD` rad, and ``walk_start``, `bipedsym.control.walking.start_state` on the ground; the
-servos' targets hold each posture.
+`STAND_SPREAD` rad, and ``walk_start``, `bipedsym.control.walking.start_state` on the ground (with
+MuJoCo's default contact raised `TIP_RADIUS`, so that the tip spheres rest on it rather than in it);
+the servos' targets hold each posture.
 
 Ground: a plane at height 0, or `terrain` as a height field (`hfield_heights`: the terrain's heights
 on a grid of `HFIELD_DX` m from its first to its last point; MuJoCo interpolates linearly between
@@ -52,6 +53,7 @@ import warnings
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym._settings import Interval
 from bipedsym._validate import choice
@@ -88,8 +90,9 @@ TINY_INERTIA = "1e-6"
 TIP_RADIUS, MATCHED_TIP_RADIUS = 0.005, 0.01
 #: The height field's grid step, m, its half width across the plane of motion, m, and its base's depth, m.
 #: MuJoCo collides a sphere with each grid triangle it reaches, so that a tip near a grid line touches
-#: two and the matched ground is twice as stiff there: 5 cm keeps that to a fifth of the tip positions
-#: (the data set's terrain, segments of 0.1-0.3 m, walks as in bipedsym; a 1 cm grid does not).
+#: two and the matched ground is twice as stiff there: on the data set's terrain (segments of 0.1-0.3 m)
+#: the robot walks on a 5 cm grid and falls on a 1 cm one (scripts/export_numbers.py measures both, and
+#: how often a touching tip is on two triangles: results/export_numbers.md).
 HFIELD_DX, HFIELD_HALF_WIDTH, HFIELD_BASE = 0.05, 0.5, 0.1
 #: The plane of motion lies this far inside the height field's edge (m), where each grid cell's diagonal
 #: crosses it within dx / 20 of a grid line: a tip between grid lines touches one triangle, not two.
@@ -108,13 +111,13 @@ INTEGRATORS = ("RK4", "Euler", "implicit", "implicitfast")
 _STEP = Interval(gt=0.0, le=0.1)
 
 
-def to_qpos(q) -> np.ndarray:
+def to_qpos(q: ArrayLike) -> np.ndarray:
     """MuJoCo's qpos (or qvel) of bipedsym's q (or q'), q : (..., 7) -> (..., 7) in `JOINTS` order."""
     q = np.asarray(q, dtype=float)
     return q[..., list(QPOS_FROM_Q)] * np.array(QPOS_SIGN)
 
 
-def from_qpos(qpos) -> np.ndarray:
+def from_qpos(qpos: ArrayLike) -> np.ndarray:
     """bipedsym's q of MuJoCo's qpos (or q' of qvel), (..., 7) -> (..., 7); the inverse of `to_qpos`."""
     qpos = np.asarray(qpos, dtype=float)
     q = np.empty_like(qpos)
@@ -122,7 +125,7 @@ def from_qpos(qpos) -> np.ndarray:
     return q
 
 
-def servo_targets(q) -> np.ndarray:
+def servo_targets(q: ArrayLike) -> np.ndarray:
     """The servos' ctrl (..., 4), rad, that hold the joints of q (..., 7) where they are."""
     q = np.asarray(q, dtype=float)
     return q[..., list(CTRL_FROM_Q)] * np.array(CTRL_SIGN)
@@ -268,7 +271,9 @@ def spec(p: Params, integrator: str = "RK4", step_dt: float = STEP_DT, *, contac
             a.gainprm[0], a.gear[0] = 1.0, sign  # joint torque = sign * ctrl: M as it enters b
 
     flat = Terrain.flat() if terrain is None else terrain
-    _add_keyframes(s, p, flat, motors)
+    # MuJoCo's default contact touches the tip spheres' surface: the keyframes stand a radius up, the
+    # spheres on the ground (the matched ground already lies a radius low)
+    _add_keyframes(s, p, flat, motors, lift=TIP_RADIUS if contact is None else 0.0)
     model = s.compile()  # MuJoCo's validation; the inverse weights the matched contact needs
     if contact is not None:
         geom = "floor" if columns is None else "terrain"
@@ -280,8 +285,9 @@ def spec(p: Params, integrator: str = "RK4", step_dt: float = STEP_DT, *, contac
     return s
 
 
-def _add_keyframes(s: mujoco.MjSpec, p: Params, terrain: Terrain, motors: bool) -> None:
-    """The `KEYFRAMES`, at rest on `terrain`, the servos' targets holding each posture, the motors at 0."""
+def _add_keyframes(s: mujoco.MjSpec, p: Params, terrain: Terrain, motors: bool, lift: float = 0.0) -> None:
+    """The `KEYFRAMES`, at rest on `terrain` (raised by `lift` m: the tips' spheres on it), the servos'
+    targets holding each posture, the motors at 0."""
     from bipedsym.control.walking import start_state
     from bipedsym.model import equations
 
@@ -289,6 +295,7 @@ def _add_keyframes(s: mujoco.MjSpec, p: Params, terrain: Terrain, motors: bool) 
     tips = equations.foot_positions(q, p)
     q[1] += max(terrain.height_at(tips[0]) - tips[1], terrain.height_at(tips[2]) - tips[3])  # the lower tip on it
     for name, (qk, qdk) in zip(KEYFRAMES, ((q, np.zeros(7)), start_state(p, terrain)), strict=True):
+        qk = qk + np.eye(7)[1] * lift  # y0
         ctrl = servo_targets(qk).tolist() + ([0.0] * 4 if motors else [])
         s.add_key(name=name, qpos=to_qpos(qk).tolist(), qvel=to_qpos(qdk).tolist(), ctrl=ctrl)
 
@@ -317,14 +324,15 @@ def motors_only(model: mujoco.MjModel) -> mujoco.MjModel:
 
 
 def drive(model: mujoco.MjModel, controller, q0, qd0, duration: float,
-          sample_dt: float = SAMPLE_DT) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+          sample_dt: float = SAMPLE_DT, *, observe=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run a bipedsym controller on the MuJoCo robot through its motors, servos off.
 
     `controller(t, q, qd)` is called every `sample_dt` s with bipedsym's coordinates, as `simulate`
     calls it, and returns 4 moments (N m) or a `JointCommand`, whose PD law is evaluated from
     MuJoCo's state at every step of `model.opt.timestep` (held over a step's RK4 stages, where
-    `simulate` evaluates it at each stage). From q0, qd0 (7,) for `duration` s. Returns t (n,) s,
-    q (n, 7), qd (n, 7) at the samples, the start included."""
+    `simulate` evaluates it at each stage). From q0, qd0 (7,) for `duration` s. `observe(data)`, if
+    given, is called with MuJoCo's `MjData` at the end of each sample (its contacts, forces, ...).
+    Returns t (n,) s, q (n, 7), qd (n, 7) at the samples, the start included."""
     import mujoco
 
     from bipedsym.sim.command import command_vector
@@ -349,4 +357,6 @@ def drive(model: mujoco.MjModel, controller, q0, qd0, duration: float,
             data.ctrl[motors] = np.clip(ff + kp * (target - q[3:]) - kd * qd[3:], -limit, limit)
             mujoco.mj_step(model, data)
         qs[k + 1], qds[k + 1] = from_qpos(data.qpos), from_qpos(data.qvel)
+        if observe is not None:
+            observe(data)
     return ts, qs, qds

@@ -35,12 +35,14 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import json
 import math
 import os
 import re
 import tempfile
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -273,9 +275,11 @@ def write_with_figures(path: str | Path, traj: Trajectory, terrain: Terrain, met
     5, the GIF, the gait's means as Markdown) written as one set (`bipedsym._io.result_set`, the
     pair's folder the set's home): every figure is drawn in memory first (nothing is on disk while
     they are drawn, a minute or so), then all six files are moved in together, the pair's json
-    last, so an interrupted run leaves the previous pair and figures or the new ones. The two
-    folders must lie on one file system (`check_figures_folder`). Returns the data and the paths
-    written, figures first."""
+    last, so an interrupted run leaves the previous pair and figures or the new ones; a kill while
+    they move in is finished by the next call with the same two folders (the journal in the pair's
+    folder names the figures outside it, which only this writer names again). The two folders must
+    lie on one file system (`check_figures_folder`). Returns the data and the paths written,
+    figures first."""
     from bipedsym.pipeline import figures as plots
 
     path, figures = _pair_path(path), Path(figures)
@@ -285,8 +289,8 @@ def write_with_figures(path: str | Path, traj: Trajectory, terrain: Terrain, met
     staged = {f"figures/{name}": figures / name for name in FIGURE_FILES}
     names = [*staged, path.name, path.with_suffix(".json").name]
     path.parent.mkdir(parents=True, exist_ok=True)
-    with _io.locked(path.parent, lock_file=_io.PAIR_LOCK), \
-            _io.result_set(path.parent, names, tag="dataset", elsewhere=staged) as stage:
+    # pair_lock: `write_pair` and `read_pair` of the pair wait for the moves (under the folder's lock)
+    with _io.result_set(path.parent, names, tag="dataset", elsewhere=staged, pair_lock=True) as stage:
         for name in FIGURE_FILES:
             _io.write_bytes(stage / "figures" / name, drawn[name])
         _io.write_pair(stage / path.name, arrays, meta, sort_keys=True)
@@ -388,6 +392,13 @@ def check_meta(meta: dict, arrays, path) -> None:
             raise ValueError(f"{sidecar}: controller.gains: {exc}") from None
     t = np.asarray(arrays["t"], dtype=float)
     period = float(np.median(np.diff(t)))
+    # the top-level copies train reads (the integrator names a compiled library's file): the settings' rules
+    top = {key: meta[key] for key in ("integrator", "step_dt") if key in meta}
+    if top:
+        try:
+            DatasetSettings.from_mapping({"sample_dt": period, **top})
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"{sidecar}: {exc}") from None
     settings: dict = meta["settings"] if isinstance(meta.get("settings"), dict) else {}
     for key, value in (("sample_dt", meta.get("sample_dt")), ("settings.sample_dt", settings.get("sample_dt"))):
         if value is None:
@@ -969,22 +980,164 @@ class RobustnessSettings(Settings):
         return tuple(a / 100 for a in self.amplitudes_cm)
 
 
+#: The format of a partial robustness table (`robustness`'s `partial` file), recorded in it as "format".
+PARTIAL_FORMAT = "bipedsym.robustness_partial/1"
+#: What `robustness_partial_path` puts in place of the table's suffix.
+PARTIAL_SUFFIX = ".partial.json"
+
+
+def robustness_partial_path(out: str | Path) -> Path:
+    """Where ``bipedsym robustness --out OUT`` keeps the walks it has finished while it runs: beside
+    OUT, its suffix replaced by `PARTIAL_SUFFIX` (results/robustness.json ->
+    results/robustness.partial.json), never OUT itself."""
+    return Path(out).with_suffix(PARTIAL_SUFFIX)
+
+
+def robustness_record(settings: DatasetSettings, p: Params, contact: ContactParams, gains,
+                      limits: FallLimits | None = None) -> dict:
+    """What every walk of a robustness table depends on but its seed and final roughness: the
+    entries of `IDENTITY` as `requested_record` gives them, the data set's settings without their
+    seed and amplitude. A partial table's walks are reused only where it records these."""
+    common = {k: v for k, v in dataclasses.asdict(settings).items() if k not in ("seed", "amplitude")}
+    record = requested_record(0, common, p.as_dict(), contact.as_dict(), gains.as_dict(),
+                              None if limits is None else limits.as_dict())
+    del record["settings"]["seed"]
+    return record
+
+
+def _walk_row(row) -> bool:
+    """Whether `row` is a sweep row a robustness table can count: a seed, its final roughness, and
+    the speed and pitch of a walk that finished ("ok") or a failure ("failed")."""
+    def number(x) -> bool:
+        return isinstance(x, int | float) and not isinstance(x, bool)
+
+    if not (isinstance(row, dict) and type(row.get("seed")) is int and row["seed"] >= 0
+            and number(row.get("final_amplitude"))):
+        return False
+    if row.get("outcome") == "ok":
+        return number(row.get("speed")) and number(row.get("max_pitch"))
+    return row.get("outcome") == "failed"
+
+
+def read_robustness_partial(path: str | Path, record: dict) -> tuple[dict[str, dict[int, dict]], str | None]:
+    """The walks a partial robustness table at `path` holds for `record` (a `robustness_record`):
+    ({roughness key, as the table's: {seed: row}}, None); nothing and None where no file is there;
+    nothing and the reason, one line naming the file, where it is not reused: not a partial table
+    of this format (unreadable, edited), or one of other settings (what differs, as
+    `recorded_differences` says it)."""
+    path = Path(path)
+    try:
+        doc = _io.loads(path.read_bytes())
+    except FileNotFoundError:
+        return {}, None
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        return {}, f"{path} not reused: unreadable ({exc})"
+    if not (isinstance(doc, dict) and doc.get("format") == PARTIAL_FORMAT and isinstance(doc.get("rows"), dict)):
+        return {}, f"{path} not reused: not a partial robustness table (format {PARTIAL_FORMAT!r})"
+    differs = recorded_differences(doc, record)
+    if differs:
+        return {}, f"{path} not reused: it records " + "; ".join(differs)
+    done: dict[str, dict[int, dict]] = {}
+    for key, rows in doc["rows"].items():
+        if not (isinstance(rows, list) and all(_walk_row(r) for r in rows)):
+            return {}, f"{path} not reused: its rows of {key!r} are not walk rows (seed, outcome, speed, ...)"
+        done[key] = {r["seed"]: r for r in rows}
+    return done, None
+
+
+#: Least seconds between two writes of a partial robustness table while walks finish (each write is the
+#: whole file, ~0.15 kB a walk: a large table written after every batch would cost more than its walks); the
+#: first batch's write, an interruption's and the last are made at once.
+PARTIAL_EVERY_S = 10.0
+
+
+class _PartialTable:
+    """A partial robustness table being filled: the finished walks' rows by roughness key and
+    seed (`done`, those read back included), written to `path` (atomically) by `save`."""
+
+    def __init__(self, path: Path | None, record: dict, seeds: list[int], amplitudes: list[float],
+                 done: dict[str, dict[int, dict]]):
+        self.path, self.record, self.seeds, self.amplitudes, self.done = path, record, seeds, amplitudes, done
+        self.written_at: float | None = None  # time.monotonic() of the last write; None: not yet written
+        self.unsaved = False
+
+    def add(self, key: str, rows: list[dict]) -> None:
+        """A batch of walks finished (`sweep`'s on_rows): its rows kept, and the file written
+        unless it was written less than `PARTIAL_EVERY_S` ago."""
+        self.done.setdefault(key, {}).update({r["seed"]: r for r in rows})
+        self.unsaved = True
+        if self.written_at is None or time.monotonic() - self.written_at >= PARTIAL_EVERY_S:
+            self.save()
+
+    def save(self) -> None:
+        """Write the file now, if there is one and rows it does not hold yet: marked as partial
+        (format, "partial": true, a note), what was asked for, how many of those walks are done,
+        what they depend on (the `robustness_record`) and each finished walk's row."""
+        if self.path is None or not self.unsaved:
+            return
+        walked = sum(s in self.done.get(f"{a:g}", {}) for a in self.amplitudes for s in self.seeds)
+        doc = {"format": PARTIAL_FORMAT, "partial": True,
+               "note": "not a robustness table: the walks an unfinished `bipedsym robustness` had finished; the "
+                       "same command (same settings) walks only the others, then writes the table and removes "
+                       "this file",
+               "walks_done": walked, "walks_requested": len(self.seeds) * len(self.amplitudes),
+               "seeds": self.seeds, "amplitudes_m": self.amplitudes, **self.record,
+               "rows": {key: [rows[s] for s in sorted(rows)] for key, rows in self.done.items()}}
+        _io.write_bytes(self.path, _io.json_bytes(_io.json_safe(doc)))
+        self.written_at, self.unsaved = time.monotonic(), False
+
+
+def _robustness_entry(amplitude: float, rows: list[dict]) -> dict:
+    """One roughness's row of the robustness table from its walks' rows."""
+    ok = [r for r in rows if r["outcome"] == "ok"]
+    return {
+        "amplitude_m": amplitude, "seeds": len(rows), "success_rate": len(ok) / len(rows),
+        "mean_speed": float(np.mean([r["speed"] for r in ok])) if ok else None,
+        "worst_pitch": float(np.max([r["max_pitch"] for r in ok])) if ok else None,
+        "failures": [{"seed": r["seed"], "walked_s": r.get("walked_s"), "message": r.get("message")}
+                     for r in rows if r["outcome"] != "ok"],
+    }
+
+
 def robustness(seeds, amplitudes, *, settings: DatasetSettings, p: Params, contact: ContactParams, gains,
-               workers: int | None = None, limits: FallLimits | None = None, progress: bool = False) -> dict:
-    """Success rate, mean speed and worst pitch per final roughness, over `seeds` (nothing written);
-    `progress`: a bar of the seeds per roughness."""
+               workers: int | None = None, limits: FallLimits | None = None, progress: bool = False,
+               partial: str | Path | None = None, report: Callable[[str], object] | None = None) -> dict:
+    """Success rate, mean speed and worst pitch per final roughness (m), over `seeds`; `progress`: a
+    bar of the seeds per roughness. No table is written here.
+
+    `partial`, a file path (``bipedsym robustness`` gives `robustness_partial_path` of its --out):
+    the rows of the walks finished so far are written there, atomically, as batches of walks
+    finish (`sweep`'s `on_rows`; at most every `PARTIAL_EVERY_S`, and at once when interrupted
+    and at the end), so Ctrl-C or a kill keeps them; a later call with the same settings
+    (`robustness_record`) reads them back and walks only the seeds and roughnesses it lacks. A
+    walk is deterministic, so the table is the one an uninterrupted call gives. A file of other
+    settings, or one that is not a partial table, is not reused (`report` says why) and is
+    replaced by this call's rows as they come. The file is left in place: the caller removes it
+    once the table is written. `report`: called with one line saying how many walks were
+    reused, or why none were."""
+    seeds = sorted(dict.fromkeys(seeds))
+    amplitudes = [float(a) for a in amplitudes]
+    record = robustness_record(settings, p, contact, gains, limits)
+    done, why_not = ({}, None) if partial is None else read_robustness_partial(partial, record)
+    # a row counts for its roughness only at that exact value (keys are rounded to 6 digits)
+    have = {a: {s: r for s, r in done.get(f"{a:g}", {}).items() if r["final_amplitude"] == a} for a in amplitudes}
+    if report is not None and (why_not or any(have.values())):
+        reused = sum(s in have[a] for a in amplitudes for s in seeds)
+        report(why_not or f"reusing {reused} of {len(seeds) * len(amplitudes)} walks from {partial} (same settings)")
+    kept = _PartialTable(None if partial is None else Path(partial), record, seeds, amplitudes, done)
     table = {}
-    for a in amplitudes:
-        rows = sweep(seeds, None, settings=settings.replace(amplitude=float(a)), p=p, contact=contact, gains=gains,
-                     workers=workers, progress=progress, limits=limits)
-        ok = [r for r in rows if r["outcome"] == "ok"]
-        table[f"{a:g}"] = {
-            "amplitude_m": float(a), "seeds": len(rows), "success_rate": len(ok) / len(rows),
-            "mean_speed": float(np.mean([r["speed"] for r in ok])) if ok else None,
-            "worst_pitch": float(np.max([r["max_pitch"] for r in ok])) if ok else None,
-            "failures": [{"seed": r["seed"], "walked_s": r.get("walked_s"), "message": r.get("message")}
-                         for r in rows if r["outcome"] != "ok"],
-        }
+    try:
+        for a in amplitudes:
+            key = f"{a:g}"
+            todo = [s for s in seeds if s not in have[a]]
+            if todo:
+                new = sweep(todo, None, settings=settings.replace(amplitude=a), p=p, contact=contact, gains=gains,
+                            workers=workers, progress=progress, limits=limits,
+                            on_rows=None if partial is None else functools.partial(kept.add, key))
+                have[a].update({r["seed"]: r for r in new})
+            table[key] = _robustness_entry(a, [have[a][s] for s in seeds])
+    finally:  # Ctrl-C, a failure or the end: what finished is on disk
+        kept.save()
     return table
 
 

@@ -41,13 +41,15 @@ or grey box, results/identified.json)
     neural_outputs of its network on neural_inputs (x, contact, command, windows, p, cp -> x_next,
     contact_next, F_mean, M_mean, info) -- and the model's own step on check inputs: rows of a short
     walk of the model's robot (`check_rows`, `CHECK_WALK`), each signal moved by up to a tenth of its
-    spread. ONNX (`model_onnx`): the analytic parts (kinematics, contact geometry, the state update)
-    translated from CasADi SX by `bipedsym.pipeline.onnx_graph`, the network as MatMul/Add/Tanh (Relu
-    for the neural simulator) on (N, k) tensors, every tensor of one dtype; checked with onnxruntime
-    against the model's own step (`check_model_onnx`, within `MODEL_TOLERANCE` of each output's range;
-    the neural simulator in float32 also against its compiled step). The physics and the grey box
-    are C only (`NO_ONNX_PHYSICS`: ONNX has no linear solve, and the RK4 step written out is too
-    large). C (`model_c_sources`): CasADi's code of the step's function, CodeGenerator's ``prefix``
+    spread, half of them `CHECK_SHIFT` m along x. ONNX (`model_onnx`): the analytic parts
+    (kinematics, contact geometry, the state update) translated from CasADi SX by
+    `bipedsym.pipeline.onnx_graph`, the network as MatMul/Add/Tanh (Relu for the neural simulator) on
+    (N, k) tensors, every tensor of one dtype; checked with onnxruntime against the model's own step
+    (`check_model_onnx`: `step_error` within `MODEL_TOLERANCE` of the range of each output's
+    increment, beyond the dtype's rounding; the neural simulator in float32 also against its compiled
+    step). The physics and the grey box are C only (`NO_ONNX_PHYSICS`: ONNX has no linear solve, and
+    the RK4 step written out is too large). C (`model_c_sources`): CasADi's code of the step's
+    function, CodeGenerator's ``prefix``
     the function's name, so every model's C links with every other.
 """
 
@@ -74,7 +76,11 @@ from bipedsym.sim import compiled
 from bipedsym.sim.ground import WINDOW, ContactParams
 from bipedsym.sim.run import SAMPLE_DT, STEP_DT
 from bipedsym.sim.vector_field import (
+    ANCHOR,
+    COMMAND,
     COMMAND_FIELDS,
+    JOINTS,
+    LIMIT_BOUND,
     N_COMMAND,
     N_CONTACT,
     N_FORCES,
@@ -83,6 +89,13 @@ from bipedsym.sim.vector_field import (
     N_Q,
     N_STATE,
     N_WINDOWS,
+    PENETRATION,
+    QD,
+    SLIDING,
+    TIP_X,
+    TOUCHING,
+    WINDOWS,
+    Q,
 )
 
 #: The files of an export, in the order they are moved in (the manifest, which vouches for the others, last).
@@ -106,6 +119,8 @@ ONNX_TOLERANCE = 1e-12
 #: Inputs `check_onnx` runs the ONNX model on.
 ONNX_CHECK_SAMPLES = 512
 MOMENTS = numpy_model.MOMENTS
+#: The tips in the order of the simulator's layouts (side 0, side 1: `bipedsym.sim.vector_field`).
+SIDES = ("L", "R")
 
 
 # -- what the generated functions take and give --------------------------------------------------
@@ -180,30 +195,37 @@ def _sample_arguments() -> dict[str, dict]:
     """The sample's inputs and outputs beyond `arguments`, element by element (the layouts of
     `bipedsym.sim.vector_field`)."""
     args = _base_arguments()
-    state = [*args["q"]["elements"], *args["qd"]["elements"]]
-    contact = []
-    for side in ("L", "R"):
-        contact += [{"name": f"touching_{side}", "unit": "1", "meaning": f"1 while the {side} tip touches, else 0"},
-                    {"name": f"anchor_x{side}", "unit": "m", "meaning": f"x of the {side} tip's friction anchor"},
-                    {"name": f"anchor_y{side}", "unit": "m", "meaning": f"y of the {side} tip's friction anchor"}]
-    joints = [e["name"] for e in args["q"]["elements"][N_Q - N_JOINTS:]]
+    state: list[dict | None] = [None] * N_STATE
+    state[Q], state[QD] = args["q"]["elements"], args["qd"]["elements"]
+    contact: list[dict | None] = [None] * N_CONTACT
+    command: list[dict | None] = [None] * N_COMMAND
+    windows: list[dict | None] = [None] * N_WINDOWS
+    info: list[dict | None] = [None] * N_INFO
+    for k, side in enumerate(SIDES):
+        contact[TOUCHING[k]] = {"name": f"touching_{side}", "unit": "1",
+                                "meaning": f"1 while the {side} tip touches, else 0"}
+        contact[ANCHOR[k]] = [{"name": f"anchor_{xy}{side}", "unit": "m",
+                               "meaning": f"{xy} of the {side} tip's friction anchor"} for xy in ("x", "y")]
+        windows[WINDOWS[k]] = [{"name": f"{side}_{xy}{i}", "unit": "m",
+                                "meaning": f"{xy} of the {side} tip's terrain point {i}"}
+                               for i in range(WINDOW) for xy in ("x", "y")]  # x and y point by point
+        info[PENETRATION[k]] = {"name": f"penetration_{side}", "unit": "m",
+                                "meaning": f"deepest penetration of the {side} tip"}
+        info[SLIDING[k]] = {"name": f"sliding_{side}", "unit": "1", "meaning": f"1 if the {side} tip slid"}
+        info[TIP_X[k]] = {"name": f"tip_x{side}", "unit": "m", "meaning": f"x of the {side} tip at the end"}
+    joints = [e["name"] for e in args["q"]["elements"][JOINTS]]
     units = {"target": "rad", "kp": "N m/rad", "kd": "N m s/rad", "feedforward": "N m", "limit": "N m"}
     meaning = {"target": "PD target of", "kp": "PD stiffness of", "kd": "PD damping of",
-               "feedforward": "moment added to the PD law at", "limit": "largest |moment| (1e300: none) at"}
-    command = [{"name": f"{field}_{j}", "unit": units[field], "meaning": f"{meaning[field]} {j}"}
-               for field in COMMAND_FIELDS for j in joints]
-    windows = [{"name": f"{side}_{xy}{i}", "unit": "m", "meaning": f"{xy} of the {side} tip's terrain point {i}"}
-               for side in ("L", "R") for i in range(WINDOW) for xy in ("x", "y")]
+               "feedforward": "moment added to the PD law at",
+               "limit": f"largest |moment| ({LIMIT_BOUND:g}: none) at"}
+    for field in COMMAND_FIELDS:
+        command[COMMAND[field]] = [{"name": f"{field}_{j}", "unit": units[field], "meaning": f"{meaning[field]} {j}"}
+                                   for j in joints]
     cp = [{"name": n, "unit": ContactParams.declared(n)[1], "meaning": ContactParams.declared(n)[2]}
           for n in ContactParams.names()]
-    info = []
-    for side in ("L", "R"):
-        info += [{"name": f"penetration_{side}", "unit": "m", "meaning": f"deepest penetration of the {side} tip"},
-                 {"name": f"sliding_{side}", "unit": "1", "meaning": f"1 if the {side} tip slid"}]
-    info += [{"name": "tip_xL", "unit": "m", "meaning": "x of the left tip at the end"},
-             {"name": "tip_xR", "unit": "m", "meaning": "x of the right tip at the end"}]
 
     def arg(doc, elements):
+        assert all(e is not None for e in elements), doc  # every entry of the layout is named
         return {"doc": doc, "size": len(elements), "elements": elements}
 
     return {"x": arg(f"({N_STATE},) the state [q, qd], m, rad, m/s, rad/s", state),
@@ -550,19 +572,27 @@ def _onnx_entry(surrogate, error: float, models: Path | None) -> dict:
 
 #: The folder of each exported model: OUT/models/<name>/.
 MODELS_DIR = "models"
-#: Largest difference allowed between a model's ONNX and its own step, as a fraction of each output's
-#: range over the check's inputs, by the ONNX model's dtype (measured: float64 within 5e-14, float32 within 3.3e-5,
-#: the neural simulator's mean forces; the state models within 1e-5).
-MODEL_TOLERANCE = {"float64": 1e-12, "float32": 1e-4}
-#: Rows of the check: samples of a short walk of the model's robot (`check_rows`).
+#: Largest difference allowed between a model's ONNX and its own step (`step_error`: beyond
+#: `ROUNDING_SPACINGS` of the dtype's spacing at the value, as a fraction of the range of each output's
+#: increment over the check's inputs), by the ONNX model's dtype. The manifest records what each export gives.
+MODEL_TOLERANCE = {"float64": 1e-12, "float32": 1e-3}
+#: What an output may differ by beyond its tolerance, in spacings of its dtype at its value: the step rounds
+#: its inputs and, in a few operations (q_km1 + dt qd_km1 + d), its outputs to the dtype, which no
+#: translation avoids (float32's spacing is 3.8e-6 m at 50 m).
+ROUNDING_SPACINGS = 4
+#: Rows of the check: samples of a short walk of the model's robot (`check_rows`), half of them moved
+#: `CHECK_SHIFT` m along x.
 MODEL_CHECK_SAMPLES = 512
 #: The walk the checks' inputs come from: seconds, flat metres before the rough ground, its roughness (m).
 CHECK_WALK = {"duration": 6.0, "flat_until": 0.5, "amplitude": 0.02}
-#: Why the physics and the grey box have no ONNX (measured on the physics' RK4: 10 substeps, a 7x7
-#: solve per stage, written out as scalar operations).
+#: How far along x (m) the check's second half of rows lies (x0, the terrain, the tips' anchors and windows
+#: moved): as far as the data sets' walks go (about 53 m in 60 s), where a float32 position is coarsest.
+CHECK_SHIFT = 50.0
+#: Why the physics and the grey box have no ONNX (the size of the physics' step written out:
+#: scripts/export_numbers.py, results/export_numbers.md, docs/export.md).
 NO_ONNX_PHYSICS = ("C only: ONNX has no linear-solve operator, and the RK4 step written out in scalar operations "
-                   "(10 substeps x 4 stages, each with a 7x7 solve) is 51,800 ONNX nodes, a 2.8 MB model that "
-                   "onnxruntime takes 12 s to load and run once; the C code of the same step is 95 kB")
+                   "(substeps x 4 stages, each with a 7x7 solve) is an ONNX model of tens of thousands of nodes "
+                   "that onnxruntime takes seconds to load; its C code is small (docs/export.md gives the sizes)")
 
 
 def model_name(model) -> str:
@@ -595,10 +625,20 @@ MODEL_FOLDERS = ("results/models (surrogate.json)", "results/state_model, result
 
 
 def model_kind(path: str | Path) -> str | None:
-    """Which loader reads `path` ("surrogate", "trained", "physics"), or None if it is no model."""
+    """Which loader reads `path` ("surrogate", "trained", "physics"), or None if it is no model: a
+    .json file is the identified physics when it holds the fits of results/identified.json (one that
+    cannot be read or parsed is left to the loader, which names what is wrong with it)."""
+    from bipedsym.learn.physics_model import IDENTIFIED_FITS
+
     path = Path(path)
     if path.is_file():
-        return "physics" if path.suffix == ".json" else None
+        if path.suffix != ".json":
+            return None
+        try:
+            report = _io.loads(path.read_bytes())
+        except (OSError, ValueError):  # a damaged identified.json: `load_model` reports it
+            return "physics"
+        return "physics" if isinstance(report, dict) and any(f in report for f in IDENTIFIED_FITS) else None
     if any((path / m).is_file() for m in ("state_model.json", "neural_sim.json")):
         return "trained"
     if (path / "surrogate.json").is_file():
@@ -643,19 +683,34 @@ def _walk(p: Params, contact=None) -> tuple:
 _WALKS: dict = {}
 
 
-def check_rows(p: Params, n: int = MODEL_CHECK_SAMPLES, seed: int = 0, contact=None) -> dict[str, np.ndarray]:
+def check_rows(p: Params, n: int = MODEL_CHECK_SAMPLES, seed: int = 0, contact=None,
+               shift: float = 0.0) -> dict[str, np.ndarray]:
     """A walk's arrays (t, q, qd, M, F, command (N', ...) and the terrain's points) with every entry of
     q, qd, M, F and command moved by up to a tenth of its spread over the walk (uniform, `seed`), so
-    that the check sees states near, not on, the data; N' = n + 2 rows from a random start."""
+    that the check sees states near, not on, the data; N' = n + 2 rows from a random start; x0 and the
+    terrain moved `shift` m along x. n: at most the walk's samples less 3."""
     traj, terrain = _walk(p, contact)
+    most = len(traj.t) - 3
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or not 1 <= n <= most:
+        raise ValueError(f"n == {n!r}, must be an integer from 1 to {most} (the {CHECK_WALK['duration']:g} s check "
+                         f"walk's samples less 3)")
     rng = np.random.default_rng(seed)
     start = int(rng.integers(0, len(traj.t) - n - 2))
     rows = slice(start, start + n + 2)
-    out: dict[str, np.ndarray] = {"t": traj.t[rows], "terrain": terrain.points}
+    out: dict[str, np.ndarray] = {"t": traj.t[rows], "terrain": terrain.points + [float(shift), 0.0]}
     for name in ("q", "qd", "M", "F", "command"):
         a = np.asarray(getattr(traj, name), dtype=float)
         out[name] = a[rows] + 0.1 * a.std(axis=0) * rng.uniform(-1, 1, size=a[rows].shape)
+    out["q"][:, 0] += shift
     return out
+
+
+def _check_parts(n: int) -> tuple[tuple[int, float], ...]:
+    """(rows, shift m) of the check's two halves: at the walk, and `CHECK_SHIFT` along x."""
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 2:
+        raise ValueError(f"n == {n!r}, must be an integer >= 2 (half of the check's rows at the walk, half "
+                         f"{CHECK_SHIFT:g} m along)")
+    return (n - n // 2, 0.0), (n // 2, CHECK_SHIFT)
 
 
 def _ground(rows, robot) -> np.ndarray:
@@ -684,18 +739,33 @@ class _Step(TypedDict):
     function: ca.Function  # the C export's CasADi function, named bipedsym_<name>_step
     inputs: dict[str, np.ndarray]  # the check's named inputs (n, width)
     reference: dict[str, np.ndarray]  # the model's own step on them (n, width), float64
+    baseline: dict[str, np.ndarray]  # per output with one, the state carried on (q_km1 + dt qd_km1, qd_km1)
     against: str
+
+
+def _carried(q: np.ndarray, qd: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The state a step carries on without its model: q + dt q', q' (n, 7) each; what the network adds to it
+    is the step's increment, the scale of the check (`output_span`)."""
+    return q + dt * qd, qd
+
+
+def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def model_step(model, n: int = MODEL_CHECK_SAMPLES, seed: int = 0) -> _Step:
     """The model's step for the export: its CasADi function (`to_casadi`, for the neural simulator its
-    inputs and outputs functions around the network) and the model's own step on check inputs."""
+    inputs and outputs functions around the network) and the model's own step on n check inputs (n >= 2:
+    half of them at a short walk, half moved `CHECK_SHIFT` m along x; the surrogate's spread over its
+    training ranges, `onnx_check_inputs`)."""
     from bipedsym.learn.neural_sim import NeuralSimulator
     from bipedsym.learn.physics_model import GreyBoxModel, PhysicsModel
     from bipedsym.learn.surrogate import Surrogate
 
     name = model_name(model)
-    if isinstance(model, Surrogate):
+    parts = _check_parts(n)
+    baseline: dict[str, np.ndarray] = {}
+    if isinstance(model, Surrogate):  # the networks predict q itself, not an increment: the whole q is theirs
         f = model.to_casadi()
         M, q_prev = onnx_check_inputs(model, n, seed)
         inputs, reference = {"M": M, "q_prev": q_prev}, {"q": model.step(M, q_prev)}
@@ -703,30 +773,35 @@ def model_step(model, n: int = MODEL_CHECK_SAMPLES, seed: int = 0) -> _Step:
     elif isinstance(model, NeuralSimulator):
         f = _neural_function(model)
         inputs, reference = _neural_check(model, n, seed)
+        x = inputs["x"]
+        baseline["x_next"] = np.concatenate(_carried(x[:, Q], x[:, QD], model.sample_dt), axis=1)
         against = ("the neural step in float64 (neural_inputs, the network on its float32 weights, neural_outputs); "
                    "float32 also against the compiled NeuralStep.sample")
     elif isinstance(model, PhysicsModel):
         robot = model.robot()
-        n_sub = int(getattr(model, "n_sub_", None) or model.n_sub or 10)
-        dt = float(getattr(model, "dt_", SAMPLE_DT))
-        f = model.to_casadi() if isinstance(model, GreyBoxModel) else model.to_casadi(dt=dt, n_sub=n_sub)
-        rows = check_rows(Params(**dict(zip(Params.names(), robot.tolist(), strict=True))), n, seed)
-        inputs = _named(rows, f.name_in(), robot)
+        dt, n_sub = model.step_settings()
+        f = model.to_casadi(dt=dt, n_sub=n_sub)
+        p = Params(**dict(zip(Params.names(), robot.tolist(), strict=True)))
+        inputs = _concat([_named(check_rows(p, k, seed + i, shift=shift), f.name_in(), robot)
+                          for i, (k, shift) in enumerate(parts)])
         q_km1, qd_km1, M, F = (inputs[k] for k in f.name_in())
         q, qd = PhysicsModel.integrate(q_km1, qd_km1, M, F, robot, dt, n_sub)
         if isinstance(model, GreyBoxModel):
             d = model._fused(model._features(q_km1, qd_km1, M, F))
             q, qd = q + d[:, :7], qd + d[:, 7:]
         reference = {"q_k": q, "qd_k": qd}
+        baseline["q_k"], baseline["qd_k"] = _carried(q_km1, qd_km1, dt)
         extra = " and the residual networks" if isinstance(model, GreyBoxModel) else ""
         against = f"bipedsym.learn.physics_model.{type(model).__name__}'s step (NumPy RK4{extra})"
     else:  # StateModel, RolloutModel
         f = model.to_casadi()
         robot = np.asarray(model.robot_, dtype=float)
-        rows = check_rows(Params(**dict(zip(Params.names(), robot.tolist(), strict=True))), n, seed)
-        inputs = _named(rows, f.name_in(), robot)
-        state = model.predict_state(rows)[2:]
+        p = Params(**dict(zip(Params.names(), robot.tolist(), strict=True)))
+        rows = [check_rows(p, k, seed + i, shift=shift) for i, (k, shift) in enumerate(parts)]
+        inputs = _concat([_named(r, f.name_in(), robot) for r in rows])
+        state = np.concatenate([model.predict_state(r)[2:] for r in rows])
         reference = {"q_k": state[:, :7], "qd_k": state[:, 7:]}
+        baseline["q_k"], baseline["qd_k"] = _carried(inputs["q_km1"], inputs["qd_km1"], model.dt_)
         against = f"bipedsym.learn.{type(model).__module__.rsplit('.', 1)[-1]}.{type(model).__name__}.predict_state"
     named = f"bipedsym_{name}_step"
     if f.is_a("SXFunction"):
@@ -735,7 +810,8 @@ def model_step(model, n: int = MODEL_CHECK_SAMPLES, seed: int = 0) -> _Step:
     else:
         mx = f.mx_in()
         f = ca.Function(named, mx, f.call(mx), f.name_in(), f.name_out())
-    return {"name": name, "function": f, "inputs": inputs, "reference": reference, "against": against}
+    return {"name": name, "function": f, "inputs": inputs, "reference": reference, "baseline": baseline,
+            "against": against}
 
 
 def _neural_parts(model):
@@ -764,7 +840,8 @@ def _neural_function(model) -> ca.Function:
 
 
 def _neural_rows(model, n: int, seed: int) -> dict[str, np.ndarray]:
-    """x, contact, command, windows (n, ...) of a walk of the model's robot and ground, q' moved a little."""
+    """x, contact, command, windows (n, ...) of a walk of the model's robot and ground, q' moved a little;
+    the last n // 2 rows moved `CHECK_SHIFT` m along x (x0, the tips' anchors, the windows' points)."""
     from bipedsym.learn.neural_data import walk_rows
     from bipedsym.sim.ground import ContactParams
 
@@ -777,6 +854,11 @@ def _neural_rows(model, n: int, seed: int) -> dict[str, np.ndarray]:
     pick = rng.choice(len(rows["x"]), n, replace=False)
     out = {k: rows[k][pick].copy() for k in ("x", "contact", "command", "windows")}
     out["x"][:, 7:] += 0.1 * rows["x"][:, 7:].std(axis=0) * rng.uniform(-1, 1, size=(n, 7))
+    far = np.arange(n) >= n - n // 2
+    out["x"][far, 0] += CHECK_SHIFT
+    for side in range(len(SIDES)):
+        out["contact"][far, ANCHOR[side].start] += CHECK_SHIFT
+        out["windows"][far, WINDOWS[side].start:WINDOWS[side].stop:2] += CHECK_SHIFT  # the points' x
     out["p"], out["cp"] = np.tile(p.as_array(), (n, 1)), np.tile(cp.as_array(), (n, 1))
     return out
 
@@ -850,18 +932,18 @@ def check_model_onnx(model_bytes: bytes, step: _Step, dtype: str, model=None) ->
     from bipedsym.pipeline.onnx_graph import run
 
     names = list(step["reference"])
-    got = run(model_bytes, step["inputs"], names, dtype)
-    error = _worst(dict(zip(names, got, strict=True)), step["reference"])
+    got = dict(zip(names, run(model_bytes, step["inputs"], names, dtype), strict=True))
+    error = step_error(got, step, dtype)
     out: dict[str, Any] = {"against": step["against"], "by": "onnxruntime",
-                           "samples": len(next(iter(step["inputs"].values()))), "max_error_of_range": error,
-                           "tolerance": MODEL_TOLERANCE[dtype]}
+                           "samples": len(next(iter(step["inputs"].values()))), "shifted_by_m": CHECK_SHIFT,
+                           "max_error_of_range": error, "tolerance": MODEL_TOLERANCE[dtype],
+                           "rounding_spacings": ROUNDING_SPACINGS, "spacing_of_range": dtype_spacing(step, dtype)}
     from bipedsym.learn.neural_sim import NeuralSimulator
 
     worst = error
     if isinstance(model, NeuralSimulator) and dtype == "float32":
         compiled, ok = neural_compiled(model, step["inputs"])
-        vs = _worst({k: v[ok] for k, v in zip(names, got, strict=True)}, {k: v[ok] for k, v in compiled.items()},
-                    step["reference"])
+        vs = step_error({k: v[ok] for k, v in got.items()}, step, dtype, {k: v[ok] for k, v in compiled.items()})
         out["max_error_of_range_vs_compiled"], out["compiled_rows"] = vs, int(ok.sum())
         worst = max(worst, vs)
     if not worst <= MODEL_TOLERANCE[dtype]:
@@ -870,16 +952,46 @@ def check_model_onnx(model_bytes: bytes, step: _Step, dtype: str, model=None) ->
     return out
 
 
-def output_span(reference: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def output_span(reference: dict[str, np.ndarray],
+                baseline: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """Each output entry's range over the check (ptp), at least 1e-6 of its magnitude and 1e-12: the scale
-    of the checks' tolerances (a constant entry, such as a flag that never changed, keeps a floor)."""
-    return {k: np.maximum(np.ptp(v, axis=0), np.maximum(1e-6 * np.abs(v).max(axis=0), 1e-12))
-            for k, v in reference.items()}
+    of the checks' tolerances (a constant entry, such as a flag that never changed, keeps a floor). With
+    `baseline` (`model_step`'s), the range of the output less its baseline where it has one: of the
+    increment the model adds to the state it carries on, so that a model's part, small beside a position
+    of 50 m, is checked at its own scale."""
+    base = baseline or {}
+    out = {}
+    for k, v in reference.items():
+        v = v - base[k] if k in base else v
+        out[k] = np.maximum(np.ptp(v, axis=0), np.maximum(1e-6 * np.abs(v).max(axis=0), 1e-12))
+    return out
 
 
-def _worst(got: dict, want: dict, scale: dict | None = None) -> float:
-    span = output_span(scale or want)
-    return float(max(np.max(np.abs(np.asarray(got[k], float) - want[k]) / span[k]) for k in want))
+def _spacing(values: np.ndarray, dtype: str) -> np.ndarray:
+    """The spacing of `dtype` at each of `values`, as float64."""
+    return np.spacing(np.abs(np.asarray(values, dtype=dtype))).astype(float)
+
+
+def step_error(got: dict[str, np.ndarray], step: _Step, dtype: str, want: dict[str, np.ndarray] | None = None) -> float:
+    """The largest difference of the outputs `got` from `want` (default the step's reference), beyond
+    `ROUNDING_SPACINGS` spacings of `dtype` at the value, as a fraction of each output entry's increment
+    range (`output_span` of the step's reference less its baseline): what `MODEL_TOLERANCE` bounds."""
+    want = step["reference"] if want is None else want
+    span = output_span(step["reference"], step["baseline"])
+    worst = 0.0
+    for k, w in want.items():
+        w = np.asarray(w, float)
+        beyond = np.abs(np.asarray(got[k], float) - w) - ROUNDING_SPACINGS * _spacing(w, dtype)
+        worst = max(worst, float(np.max(np.maximum(beyond, 0.0) / span[k], initial=0.0)))
+    return worst
+
+
+def dtype_spacing(step: _Step, dtype: str) -> float:
+    """The coarsest spacing of `dtype` at the step's outputs over the check, as a fraction of the output
+    entry's increment range (`output_span`): the finest part of an increment the dtype can show (float32
+    at the check's x0 of 50 m: a few per cent of the networks' x0 increments)."""
+    span = output_span(step["reference"], step["baseline"])
+    return float(max(np.max(_spacing(np.abs(v).max(axis=0), dtype) / span[k]) for k, v in step["reference"].items()))
 
 
 def neural_compiled(model, inputs: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -989,6 +1101,25 @@ def _source_hashes(path: Path) -> dict[str, str]:
 # -- the whole folder -----------------------------------------------------------------------------------
 
 
+def check_models(exported: Sequence[tuple[Any, str | Path | None]]) -> None:
+    """A ValueError, before any work, for models that cannot be exported together: two of one kind
+    (`model_name`: they would share models/<name>/), or a physics model without a step of its own
+    (`bipedsym.learn.physics_model.PhysicsModel.step_settings`). `exported`: (model, source) pairs."""
+    from bipedsym.learn.physics_model import PhysicsModel
+
+    names = [model_name(m) for m, _ in exported]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        sources = [str(src) for (_, src), n in zip(exported, names, strict=True) if n == twice[0]]
+        raise ValueError(f"the models {sources} are both {twice[0]!r}; export one of each kind at a time")
+    for model, source in exported:
+        if isinstance(model, PhysicsModel):
+            try:
+                model.step_settings()
+            except ValueError as exc:
+                raise ValueError(f"{str(source)!r}: {exc}") from None
+
+
 def build(p: Params | None = None, surrogate=None, models: str | Path | None = None, *,
           trained: Sequence[tuple[Any, str | Path | None]] = (), cp: ContactParams | None = None) -> dict[str, bytes]:
     """{relative path: bytes} of every file of an export, manifest.json last: the robot `p` (default
@@ -998,11 +1129,7 @@ def build(p: Params | None = None, surrogate=None, models: str | Path | None = N
     or file it was loaded from) pairs, `load_model`) under models/<name>/ (`model_files`)."""
     p = Params() if p is None else p
     exported = ([(surrogate, models)] if surrogate is not None else []) + list(trained)
-    names = [model_name(m) for m, _ in exported]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        sources = [str(src) for (_, src), n in zip(exported, names, strict=True) if n == twice[0]]
-        raise ValueError(f"the models {sources} are both {twice[0]!r}; export one of each kind at a time")
+    check_models(exported)
     files: dict[str, bytes] = {}
     functions = {}
     for name in C_FUNCTIONS:

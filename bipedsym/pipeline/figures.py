@@ -7,6 +7,7 @@ matplotlib with the Agg backend; every figure is written through `bipedsym._io.r
 from __future__ import annotations
 
 from pathlib import Path
+from typing import IO, TypeAlias
 
 import matplotlib
 
@@ -18,6 +19,9 @@ from bipedsym import _io, model  # noqa: E402
 from bipedsym.model.equations import COORDINATES
 from bipedsym.model.params import Params  # noqa: E402
 from bipedsym.sim.run import SAMPLE_DT  # noqa: E402
+
+#: Where a figure goes: a file path (its suffix gives the format), or a binary file object (PNG).
+PathOrFile: TypeAlias = "str | Path | IO[bytes]"
 
 COORDS = COORDINATES
 LABELS = {"x0": "$x_0$ [m]", "y0": "$y_0$ [m]", "alpha": r"$\alpha$ [rad]", "beta_L": r"$\beta_L$ [rad]",
@@ -59,7 +63,8 @@ def _time_series(t, columns, labels, title, path, *, marks=None, subtitle=None):
     return save(fig, path)
 
 
-def fig4_moments(t, M, path, *, marks: dict[str, float] | None = None, subtitle: str | None = None):
+def fig4_moments(t: np.ndarray, M: np.ndarray, path: PathOrFile, *, marks: dict[str, float] | None = None,
+                 subtitle: str | None = None) -> PathOrFile:
     """Fig. 4: the applied moments M_L1, M_R1, M_L2, M_R2 over time (t : (n,) s, M : (n, 4) N m);
     `marks` {label: time (s)} drawn as vertical lines (where the ground roughens)."""
     names = ("$M_{L1}$ (left hip)", "$M_{R1}$ (right hip)", "$M_{L2}$ (left knee)", "$M_{R2}$ (right knee)")
@@ -67,7 +72,8 @@ def fig4_moments(t, M, path, *, marks: dict[str, float] | None = None, subtitle:
                         subtitle=subtitle)
 
 
-def fig5_coordinates(t, q, path, *, marks: dict[str, float] | None = None, subtitle: str | None = None):
+def fig5_coordinates(t: np.ndarray, q: np.ndarray, path: PathOrFile, *, marks: dict[str, float] | None = None,
+                     subtitle: str | None = None) -> PathOrFile:
     """Fig. 5: y0, alpha, beta_L, gamma_L over time (t : (n,) s, q : (n, 7) [m, m, rad, ...]);
     `marks` as in `fig4_moments`."""
     names = ("y0", "alpha", "beta_L", "gamma_L")

@@ -28,7 +28,7 @@ from bipedsym.model.equations import COORDINATES
 from bipedsym.model.params import Params
 from bipedsym.pipeline.dataset import DatasetSettings, WalkSetup
 from bipedsym.sim.ground import ContactParams
-from bipedsym.sim.run import SAMPLE_DT, Trajectory, simulate, simulate_batch
+from bipedsym.sim.run import SAMPLE_DT, Dynamics, Trajectory, simulate, simulate_batch
 
 #: The coordinates whose means and ranges are compared (x0 only grows).
 COMPARED = COORDINATES[1:]
@@ -62,7 +62,8 @@ def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration
     n = len(seeds)
     walks: dict[str, list] = {}
     seconds: dict[str, float] = {}
-    for name, body, dynamics in [("physics", p, "physics"), ("neural", p, model),
+    runs_of: list[tuple[str, Params, Dynamics]] = [("physics", p, "physics"), ("neural", p, model)]
+    for name, body, dynamics in [*runs_of,
                                  *((k, v, "physics") for k, v in (baselines or {}).items())]:
         setups = _setups(seeds, amplitude, duration, body, cp, gains)
         t0 = time.perf_counter()

@@ -4,11 +4,12 @@ every trained model's ONNX file with.
 Every model of bipedsym is (analytic features: kinematics, contact geometry) -> dense network ->
 (analytic output step). `Graph` holds one ONNX graph under construction, batched over N rows:
 
-- `Graph.function` adds a CasADi SX function (`casadi.Function`, dense inputs and outputs) by walking
-  its instructions (`instruction_id`, `instruction_input`, `instruction_output`, `instruction_constant`):
-  each scalar work variable becomes one (N, 1) tensor and each operation one ONNX node (`_UNARY`,
-  `_BINARY`; comparisons and CasADi's logic as 0/1 numbers, as CasADi has them), so the analytic parts
-  are translated once, by one piece of code, for every model;
+- `Graph.function` adds a CasADi SX function (`casadi.Function`: dense column inputs, column outputs,
+  a structural zero a zero) by walking its instructions (`instruction_id`, `instruction_input`,
+  `instruction_output`, `instruction_constant`): each scalar work variable becomes one (N, 1) tensor
+  and each operation one ONNX node (`_UNARY`, `_BINARY`; comparisons and CasADi's logic as 0/1
+  numbers, as CasADi has them), so the analytic parts are translated once, by one piece of code, for
+  every model;
 - `Graph.dense` adds a layer x W + b on (N, k) tensors (MatMul, Add, and Tanh or Relu);
 - `Graph.model` closes the graph into an `onnx.ModelProto` of float32 or float64 throughout.
 
@@ -127,8 +128,8 @@ class Graph:
     def function(self, f: ca.Function, args: list[str], tag: str) -> list[str]:
         """The outputs (N, size_out(i)) of the SX function `f` on the (N, size_in(i)) tensors `args`.
 
-        Every input and output of f must be dense vectors; an operation with no ONNX counterpart here
-        is refused, naming it."""
+        Every input of f must be a dense column vector, every output a column vector (a structural zero
+        is a zero); an operation with no ONNX counterpart here is refused, naming it."""
         if not f.is_a("SXFunction"):
             raise ValueError(f"{f.name()} is a {f.class_name()}; only SX functions are translated (expand it)")
         if len(args) != f.n_in():
@@ -142,6 +143,8 @@ class Graph:
         cols: dict[int, list[str]] = {}
         work: dict[int, str] = {}
         out: list[list[str | None]] = [[None] * f.size1_out(i) for i in range(f.n_out())]
+        # an output instruction names a nonzero of the output's sparsity; its row is where that nonzero lies
+        rows = [f.sparsity_out(i).row() for i in range(f.n_out())]
         for k in range(f.n_instructions()):
             op, i_in, i_out = f.instruction_id(k), f.instruction_input(k), f.instruction_output(k)
             if op == ca.OP_INPUT:
@@ -149,7 +152,7 @@ class Graph:
                     cols[i_in[0]] = self.columns(args[i_in[0]], f.size1_in(i_in[0]), f"{tag}_{f.name_in(i_in[0])}")
                 work[i_out[0]] = cols[i_in[0]][i_in[1]]
             elif op == ca.OP_OUTPUT:
-                out[i_out[0]][i_out[1]] = work[i_in[0]]
+                out[i_out[0]][rows[i_out[0]][i_out[1]]] = work[i_in[0]]
             elif op == ca.OP_CONST:
                 work[i_out[0]] = self.constant(f.instruction_constant(k))
             elif op == ca.OP_ASSIGN:
@@ -172,7 +175,7 @@ class Graph:
                                  f"translation in bipedsym.pipeline.onnx_graph")
         result = []
         for i, column in enumerate(out):
-            # structural zeros (an output entry no instruction writes) are zeros
+            # structural zeros (the rows outside the output's sparsity, which no instruction writes) are zeros
             filled = [c if c is not None else self._zeros_like(args[0] if args else None, tag) for c in column]
             result.append(self.concat(filled, f"{tag}_{f.name_out(i)}"))
         return result

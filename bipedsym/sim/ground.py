@@ -37,6 +37,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym._settings import Interval, Settings, quantity, real_array
 from bipedsym.model.params import Params
@@ -54,7 +55,7 @@ def line_height(x, x0, y0, x1, y1):
     return y0 + (y1 - y0) * (x - x0) / (x1 - x0)
 
 
-def segment_indices(points: np.ndarray, x) -> np.ndarray:
+def segment_indices(points: np.ndarray, x: ArrayLike) -> np.ndarray:
     """The segment under each abscissa of `x` (any shape, m) of the polyline `points` (m, 2): the last
     i with points[i, 0] <= x, clipped to the segments there are (`Terrain.segment_index` for arrays;
     `Terrain.height` and the learned models' tip inputs look up the ground through it)."""
@@ -278,7 +279,7 @@ class Terrain:
                 "amplitude": amplitude, "amplitude_at": end, "segment": list(segment)}
         return cls(np.column_stack([x, y]), meta=meta)
 
-    def height(self, x) -> np.ndarray:
+    def height(self, x: ArrayLike) -> np.ndarray:
         """Surface height y(x), m, for an array of abscissae x of any shape, m (`line_height` on the segment under
         each; the end segments extend): the same bits as `height_at` at every x."""
         x = np.asarray(x, dtype=float)
@@ -290,7 +291,7 @@ class Terrain:
         i = bisect.bisect_right(self._xs, x) - 2
         return min(max(i, 0), len(self._xs) - WINDOW)
 
-    def window_starts(self, x) -> np.ndarray:
+    def window_starts(self, x: ArrayLike) -> np.ndarray:
         """`window_start` of every abscissa of the array x (any shape, m), as integers of its shape."""
         xs = self.points[:, 0]
         return np.clip(np.searchsorted(xs, np.asarray(x, dtype=float), side="right") - 2, 0, len(xs) - WINDOW)

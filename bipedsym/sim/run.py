@@ -30,8 +30,10 @@ import signal
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any, Protocol, TypeAlias
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym._settings import MAX_WORKERS, Interval, Settings, quantity, real_array
 from bipedsym._validate import choice
@@ -233,12 +235,28 @@ def _check_start(run: _Run, robot: str) -> None:
                              f"deeper than FallLimits.max_penetration == {limit:g} m: {fix}")
 
 
+class LearnedDynamics(Protocol):
+    """What ``dynamics=`` takes besides "physics": a learned step the compiled loop runs in place of
+    the physics sample, such as `bipedsym.learn.neural_sim.NeuralSimulator`."""
+
+    sample_dt: float  # s, the sample period the model steps
+
+    def compiled_dynamics(self, sample_dt: float) -> Any: ...  # a `bipedsym.sim.compiled.CompiledDynamics`
+
+
+#: A controller: called at each sample's start as ``controller(t, q, qd)`` (s, (7,), (7,)), returning four
+#: joint moments (N m, `M`'s order) or a `JointCommand`.
+Controller: TypeAlias = Callable[[float, np.ndarray, np.ndarray], Any]
+#: The dynamics a run steps: "physics" (the only string allowed), or a learned model.
+Dynamics: TypeAlias = "str | LearnedDynamics"
+
+
 def simulate(
     p: Params,
     terrain: Terrain,
-    controller: Callable,
-    q0,
-    qd0,
+    controller: Controller,
+    q0: ArrayLike,
+    qd0: ArrayLike,
     duration: float,
     *,
     sample_dt: float = SAMPLE_DT,
@@ -247,9 +265,9 @@ def simulate(
     backend: str = "compiled",
     contact: ContactParams | None = None,
     limits: FallLimits | None = None,
-    contact0=None,
+    contact0: ArrayLike | None = None,
     progress: bool = False,
-    dynamics="physics",
+    dynamics: Dynamics = "physics",
 ) -> Trajectory:
     """Simulate one robot for `duration` s; see the module docstring for what each sample holds.
 
@@ -280,9 +298,9 @@ def simulate(
 def simulate_batch(
     p: Params | Sequence[Params],
     terrain: Terrain | Sequence[Terrain],
-    controller: Callable | Sequence[Callable],
-    q0,
-    qd0,
+    controller: Controller | Sequence[Controller],
+    q0: ArrayLike,
+    qd0: ArrayLike,
     duration: float,
     *,
     sample_dt: float = SAMPLE_DT,
@@ -291,10 +309,10 @@ def simulate_batch(
     backend: str = "compiled",
     contact: ContactParams | None = None,
     limits: FallLimits | None = None,
-    contact0=None,
+    contact0: Sequence[ArrayLike | None] | None = None,
     progress: bool = False,
     threads: int | None = None,
-    dynamics="physics",
+    dynamics: Dynamics = "physics",
 ) -> list[Trajectory]:
     """Simulate B robots side by side in compiled code, split across `threads` OpenMP threads
     (default: every CPU this process may use; ignored for one robot and for backend "numpy").
@@ -863,11 +881,16 @@ class Simulator:
     model (`simulate`'s): the stepping form of the neural simulator. Refused at once (ValueError)
     as `simulate` refuses them: a start below the ground, steps the ground springs cannot take.
     Needs a C compiler on first use, as the compiled simulator does.
+
+    `out_of_domain` is True once a learned dynamics has refused a sample's start as outside its
+    domain (the run then ends as "diverged", `outcome.message` naming the input), False otherwise:
+    what tells that end from the physics' own "diverged" (a non-finite state, deep penetration).
     """
 
-    def __init__(self, p: Params, terrain: Terrain, q0, qd0, *, contact0=None, sample_dt: float = SAMPLE_DT,
-                 step_dt: float = STEP_DT, integrator: str = "rk4", contact: ContactParams | None = None,
-                 limits: FallLimits | None = None, dynamics="physics"):
+    def __init__(self, p: Params, terrain: Terrain, q0: ArrayLike, qd0: ArrayLike, *,
+                 contact0: ArrayLike | None = None, sample_dt: float = SAMPLE_DT, step_dt: float = STEP_DT,
+                 integrator: str = "rk4", contact: ContactParams | None = None, limits: FallLimits | None = None,
+                 dynamics: Dynamics = "physics") -> None:
         from bipedsym.sim.compiled import compiled_sample
 
         # everything checked before the compiled sample is built (which may take a compiler's seconds)
@@ -893,7 +916,7 @@ class Simulator:
         self._held_bytes = self._held.data.cast("B")
         self.reset(q0, qd0, contact0=contact0)
 
-    def reset(self, q0, qd0, *, contact0=None) -> None:
+    def reset(self, q0: ArrayLike, qd0: ArrayLike, *, contact0: ArrayLike | None = None) -> None:
         """Start again from (q0, qd0) (7,) at t = 0, with `contact0` as in the constructor."""
         from bipedsym.sim.compiled import CompiledController
 
@@ -915,6 +938,7 @@ class Simulator:
         self._rows = sampler.rows_state
         self._k0 = 0  # the sample row 0 holds the state after (time k sample_dt, as in simulate)
         self.outcome = Outcome("ok", "not stepped yet")
+        self.out_of_domain = False
 
     @property
     def done(self) -> bool:
@@ -959,7 +983,7 @@ class Simulator:
         k = self._rows.k
         return self._run.M[k - 1].copy() if k else np.zeros(4)
 
-    def step(self, command, n: int = 1) -> int:
+    def step(self, command: ArrayLike | JointCommand, n: int = 1) -> int:
         """Advance by `n` samples holding `command`: 4 joint moments, N m (held over each sample,
         `simulate`'s controller return), or a `bipedsym.JointCommand` (a PD law evaluated at every
         integration step). Returns the samples taken: `n`, or fewer when the run ends (`done`,
@@ -997,6 +1021,9 @@ class Simulator:
             r = self._run
             _loop_ended(r, self._loop, code, self.sample_dt, self._k0 * self.sample_dt)
             self.outcome = r.outcome
+            from bipedsym.sim.compiled import LOOP_OUT_OF_DOMAIN
+
+            self.out_of_domain = code == LOOP_OUT_OF_DOMAIN
             if r.k < self._rows.k:  # a diverged sample is not kept: the state stays at the last good one
                 self._rows.k = r.k
                 taken -= 1
