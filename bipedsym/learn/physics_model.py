@@ -49,9 +49,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from bipedsym import __version__, _io
-from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, check_spans, walk_arrays
+from bipedsym.learn.evaluation import COORDINATES, SIGNALS, Input, WalkLike, check_spans, walk_arrays
 from bipedsym.learn.features import group_name
 from bipedsym.learn.folders import SCALER_FIELDS
 from bipedsym.learn.fused import FusedNetwork, joint_weights
@@ -112,8 +113,8 @@ class PhysicsModel:
     Nothing is fitted: the model predicts from any evenly sampled data set (of period `dt` if given).
     """
 
-    def __init__(self, params=None, *, variant: str = "in_interval", n_sub: int | None = None,
-                 dt: float | None = None):
+    def __init__(self, params: Params | ArrayLike | None = None, *, variant: str = "in_interval",
+                 n_sub: int | None = None, dt: float | None = None):
         if variant not in VARIANTS:
             raise ValueError(f"variant == {variant!r}, must be one of {list(VARIANTS)}")
         if n_sub is not None:
@@ -151,7 +152,7 @@ class PhysicsModel:
 
     # -- data ---------------------------------------------------------------------------------------
 
-    def robot(self, data=None) -> np.ndarray:
+    def robot(self, data: WalkLike | None = None) -> np.ndarray:
         """The parameter vector (13,) used on `data`."""
         p = self.params
         if p is None:
@@ -203,7 +204,7 @@ class PhysicsModel:
 
     # -- prediction ---------------------------------------------------------------------------------
 
-    def predict_state(self, data) -> np.ndarray:
+    def predict_state(self, data: WalkLike) -> np.ndarray:
         """One-step predictions of (q, q'), (N, 14), aligned with the data's rows; NaN in row 0."""
         arrays, dt, n_sub = self._arrays(data)
         k = np.arange(1, len(arrays["t"]))
@@ -212,17 +213,17 @@ class PhysicsModel:
         out[k, :7], out[k, 7:] = q, qd
         return out
 
-    def predict(self, data) -> np.ndarray:
+    def predict(self, data: WalkLike) -> np.ndarray:
         """One-step predictions of q, (N, 7) m and rad, aligned with ``data["q"]``; NaN in row 0."""
         return self.predict_state(data)[:, :7]
 
-    def rollout_state(self, data, start: int, steps: int) -> np.ndarray:
+    def rollout_state(self, data: WalkLike, start: int, steps: int) -> np.ndarray:
         """(q, q') of samples start+1 .. start+steps, (steps, 14): from the recorded state at
         `start`, each step fed the model's own state and the recorded M and F; NaN from the step
         on which it diverges (a non-finite state)."""
         return self.rollouts_state(data, [start], steps)[0]
 
-    def rollouts_state(self, data, starts, steps: int) -> np.ndarray:
+    def rollouts_state(self, data: WalkLike, starts: ArrayLike, steps: int) -> np.ndarray:
         """`rollout_state` from many starts at once, (len(starts), steps, 14): the rollouts advanced
         side by side, one batched RK4 per step (the same operations, row by row, as one rollout: the
         same bits for the physics; the grey box's residual networks to rounding, BLAS summing a batch
@@ -247,11 +248,11 @@ class PhysicsModel:
         """The state after the samples k (n,) from q, qd (n, 7), driven by the recorded inputs."""
         return self.integrate(q, qd, arrays["M"][k - lag], arrays["F"][k - lag], robot, dt, n_sub)
 
-    def rollout(self, data, start: int, steps: int) -> np.ndarray:
+    def rollout(self, data: WalkLike, start: int, steps: int) -> np.ndarray:
         """q[start+1 .. start+steps], (steps, 7), fed back (see `rollout_state`)."""
         return self.rollout_state(data, start, steps)[:, :7]
 
-    def rollouts(self, data, starts, steps: int) -> np.ndarray:
+    def rollouts(self, data: WalkLike, starts: ArrayLike, steps: int) -> np.ndarray:
         """`rollout` from many starts at once, (len(starts), steps, 7) (see `rollouts_state`)."""
         return self.rollouts_state(data, starts, steps)[:, :, :7]
 
@@ -274,7 +275,7 @@ class PhysicsModel:
                              f"save it again")
         return self.dt, int(self.n_sub or _DEFAULT_SUBSTEPS)
 
-    def save(self, folder) -> Path:
+    def save(self, folder: str | Path) -> Path:
         """Write the model into `folder` as physics_model.json (`bipedsym._io.write_folder`); returns its path."""
         return _io.write_folder(folder, {}, PHYSICS_MANIFEST, self.manifest())
 
@@ -367,7 +368,8 @@ class GreyBoxModel(PhysicsModel):
     fit_time_s_ : float
     """
 
-    def __init__(self, params=None, *, variant: str = "in_interval", n_sub: int | None = None, hidden: int = 7,
+    def __init__(self, params: Params | ArrayLike | None = None, *, variant: str = "in_interval",
+                 n_sub: int | None = None, hidden: int = 7,
                  n_restarts: int = 1, max_epochs: int = 100, max_fail: int = 6, val_fraction: float = 0.15,
                  split: str = "random", train_window: tuple[float, float] | None = (20.0, 60.0), seed: int = 0,
                  backend: str = "auto"):
@@ -402,7 +404,7 @@ class GreyBoxModel(PhysicsModel):
 
     # -- training -----------------------------------------------------------------------------------
 
-    def fit(self, data, *, workers: int = 1) -> GreyBoxModel:
+    def fit(self, data: WalkLike, *, workers: int = 1) -> GreyBoxModel:
         """Train the 14 residual networks on the physics' one-step errors of rows in `train_window`."""
         from bipedsym.learn.networks import NARXNetwork
 
@@ -458,7 +460,7 @@ class GreyBoxModel(PhysicsModel):
             n_sub = self.n_sub_
         return arrays, dt, n_sub
 
-    def robot(self, data=None) -> np.ndarray:
+    def robot(self, data: WalkLike | None = None) -> np.ndarray:
         if hasattr(self, "robot_"):
             recorded = _meta(data).get("params") if data is not None and self.params is None else None
             if recorded and not np.allclose(Params(**recorded).as_array(), self.robot_, rtol=1e-12, atol=0):
@@ -476,11 +478,11 @@ class GreyBoxModel(PhysicsModel):
         d = self._fused(self._rows_features(arrays, k))
         return q + d[:, :7], qd + d[:, 7:]
 
-    def predict_state(self, data) -> np.ndarray:
+    def predict_state(self, data: WalkLike) -> np.ndarray:
         self._fitted()
         return super().predict_state(data)
 
-    def rollouts_state(self, data, starts, steps: int) -> np.ndarray:
+    def rollouts_state(self, data: WalkLike, starts: ArrayLike, steps: int) -> np.ndarray:
         self._fitted()
         return super().rollouts_state(data, starts, steps)
 
@@ -499,7 +501,7 @@ class GreyBoxModel(PhysicsModel):
                 "split": self.split, "train_window": None if self.train_window is None else list(self.train_window),
                 "seed": self.seed, "backend": self.backend}
 
-    def save(self, folder) -> Path:
+    def save(self, folder: str | Path) -> Path:
         """Write the fitted model into `folder`: networks.npz (each residual network's theta and
         normalisers, float64) and grey_box.json (settings, dt, substeps, robot, per-network hidden
         size and validation loss, the weights' SHA-256), manifest last (`bipedsym._io.write_folder`)."""
@@ -625,7 +627,7 @@ def _substeps(v, where, *, allow_none: bool = False) -> int | None:
     return v
 
 
-def load(path) -> PhysicsModel:
+def load(path: str | Path) -> PhysicsModel:
     """The physics or grey box saved at `path` (a folder of `PhysicsModel.save` or `GreyBoxModel.save`),
     or the identified physics of results/identified.json (`PhysicsModel.from_identified`, noise-free fit)."""
     path = Path(path)
@@ -655,7 +657,7 @@ def fit_models(data, *, workers: int = 1, seed: int = 0, progress=None, **grey_b
     return out
 
 
-def evaluate_models(data, models: Mapping[str, PhysicsModel]) -> dict[str, dict]:
+def evaluate_models(data: WalkLike, models: Mapping[str, PhysicsModel]) -> dict[str, dict]:
     """`bipedsym.learn.evaluation.evaluate_model` of each model on `data`, by name, with its
     prediction time (s) recorded as "predict_s"."""
     from bipedsym.learn.evaluation import evaluate_model

@@ -60,6 +60,8 @@ from bipedsym.sim.vector_field import N_COMMAND
 
 if TYPE_CHECKING:
     from bipedsym.control.tracking import GaitTracker
+    from bipedsym.control.walking import WalkGains
+    from bipedsym.ocp.gait import Gait
 
 ARRAYS = ("t", "q", "qd", "M", "F", "contact", "terrain")
 #: Arrays a data set may lack (files written before them): "command", each sample's controller
@@ -133,10 +135,10 @@ def make_walk(
     settings: DatasetSettings | None = None,
     p: Params | None = None,
     contact: ContactParams | None = None,
-    gains=None,
+    gains: WalkGains | None = None,
     *,
     limits: FallLimits | None = None,
-    gait=None,
+    gait: Gait | None = None,
     progress: bool = False,
 ) -> tuple[Trajectory, Terrain, dict]:
     """Walk the robot; returns (trajectory, terrain, metadata). Raises WalkFailed on a fall (as
@@ -181,7 +183,8 @@ class WalkSetup:
     after (`result`): what `make_walk` and the batched sweeps share."""
 
     def __init__(self, settings: DatasetSettings | None = None, p: Params | None = None,
-                 contact: ContactParams | None = None, gains=None, *, limits: FallLimits | None = None, gait=None):
+                 contact: ContactParams | None = None, gains: WalkGains | None = None, *,
+                 limits: FallLimits | None = None, gait: Gait | None = None) -> None:
         from bipedsym.control.walking import WalkGains, WalkingController, start_state
 
         self.settings = settings = settings or DatasetSettings()
@@ -658,7 +661,7 @@ def _seed_row(seed: int, out_dir: str | None, s: DatasetSettings, result, extra:
             "final_amplitude": s.amplitude, **extra}
 
 
-def check(settings: DatasetSettings, p: Params, contact: ContactParams, gains) -> None:
+def check(settings: DatasetSettings, p: Params, contact: ContactParams, gains: WalkGains) -> None:
     """Refuse, before any walk starts, what every walk of these settings would refuse: more samples
     or steps per sample than a run takes, the ground springs against the integration step, and the
     terrain's shape (a ValueError naming the value)."""
@@ -672,7 +675,7 @@ def check(settings: DatasetSettings, p: Params, contact: ContactParams, gains) -
 
 
 def sweep(seeds: Iterable[int], out_dir: str | Path | None, *, settings: DatasetSettings, p: Params,
-          contact: ContactParams, gains, workers: int | None = None, scheduler: str | None = None,
+          contact: ContactParams, gains: WalkGains, workers: int | None = None, scheduler: str | None = None,
           progress: bool = True, limits: FallLimits | None = None,
           on_rows: Callable[[list[dict]], object] | None = None) -> list[dict]:
     """Run many seeds in parallel (locally: batches of walks side by side in C on `workers` OpenMP
