@@ -23,23 +23,31 @@ Three levels, each built on the one before:
   every other file of the output folder alone: results/ also holds the gait, the benchmark and the
   data set's figures. An own file the new run did not write (figures skipped) is removed, as it
   belongs to the run before. Before the first rename a **journal** (`JOURNAL`, naming the staging
-  folder and every move, with what each destination holds before and after it) is written into
-  the output folder, and it is removed after the last: a move-in that a kill cut short (SIGKILL, a
-  power loss) leaves the journal behind, and the next reader (`reading`, `read_pair`) or writer
-  (`result_set`, `write_files` and so `write_pair` and `write_folder`, `remove_pair`) of the folder
-  finishes it from the staging folder before it reads or renames anything (`recover`: rolled
-  forward, so the folder holds the new set whole). The roll-forward follows nothing out of the
-  folder but the destinations its writer names again (`elsewhere`), removes nothing but the staging
-  folder, and refuses a destination that holds neither what the journal recorded nor the new file
-  (changed since by a writer that does not recover, such as a copy by hand), so a journal never
-  puts a killed run's file over a newer one. Runs that finish at the same time take turns (an
-  exclusive `flock` on the output folder), and a reader that holds the shared lock (`reading`,
-  which looks for a journal again under it) never sees a set half moved in; a failure while moving
-  in (an exception, not a kill) puts the previous files back, or, where that fails too, keeps them
-  in a `PREVIOUS` folder (`SwapFailed`). Locks are taken in one order, a folder's lock before its
-  `PAIR_LOCK` (`locked`). Why not one rename of a whole folder: it would have to replace results/
-  itself and with it the files of the other stages. A staging folder of a run killed before its
-  journal was written is left behind, hidden, and swept (`sweep_stale`).
+  folder, the command line that writes the set, and every move, with what each destination holds
+  before and after it, by content: `_identity`) is written into the output folder, and it is removed
+  after the last: a move-in that a kill cut short (SIGKILL, a power loss) leaves the journal behind,
+  and the next reader (`reading`, `read_pair`) or writer of several files (`result_set`,
+  `write_files` and so `write_pair` and `write_folder`, `remove_pair`) of the folder finishes it from
+  the staging folder before it reads or renames anything, and looks for a journal again once it
+  holds its lock (`recover`, `_settled`: rolled forward, so the folder holds the new set whole). The
+  one-file writers (`write_bytes`, `write_json`, `savez`, `replacing`) do not look for journals:
+  they write files no set names, or files inside a staging folder. The roll-forward follows nothing
+  out of the folder but the destinations its writer names again (`elsewhere`: it makes the moves
+  inside the folder and leaves the others, and the journal, to that writer, whose command the
+  message names), and removes nothing but the staging folder. A destination that holds neither what
+  the journal recorded nor the new file was replaced since by a writer that does not recover (a
+  `git checkout`, a copy by hand): that writer's files stand, and the journal is retired (moved into
+  its staging folder, with a warning naming it), so a journal never puts a killed run's file over a
+  newer one. A journal that cannot be finished (damaged, its staged files gone, a folder that cannot
+  be written) stops only the readers and writers of the files it names. Runs that finish at the same
+  time take turns (an exclusive `flock` on the output folder), and a reader that holds the shared
+  lock (`reading`) never sees a set half moved in; a failure while moving in (an exception, not a
+  kill) puts the previous files back, or, where that fails too, keeps them in a `PREVIOUS` folder
+  (`SwapFailed`). Locks of one folder are taken in one order, its own lock, then its `PAIR_LOCK`,
+  then any other lock file alone (`locked`), and a forked child holds none of its parent's. Why not
+  one rename of a whole folder: it would have to replace results/ itself and with it the files of
+  the other stages. A staging folder of a run killed before its journal was written is left
+  behind, hidden, and swept (`sweep_stale`).
 """
 
 from __future__ import annotations
@@ -52,14 +60,18 @@ import json
 import math
 import os
 import re
+import shlex
 import shutil
 import stat
+import sys
 import tempfile
 import threading
 import time
+import warnings
 import zipfile
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path, PurePosixPath
+from typing import NamedTuple
 
 import numpy as np
 
@@ -231,8 +243,10 @@ def write_files(contents: Mapping[str | Path, bytes], *, lock: str | Path | None
     renamed, in the order given (put the file that vouches for the others last). Nothing is renamed
     unless every file was written. `lock`, a lock file's path: the renames (not the writing) happen
     under an exclusive lock on it (`locked`), so writers of the same files take turns there. A result
-    set's move-in into a target's folder that a kill cut short is finished first (`recover`), so that
-    its journal never later puts the killed run's file over one of these."""
+    set's move-in into a target's folder that a kill cut short is finished first (`recover`), and
+    looked for again under `lock` (a set moved in under that lock, killed in between: `_settled`), so
+    that its journal never later puts the killed run's file over one of these; a journal that cannot
+    be finished stops the write only when it names one of the targets."""
     for path in contents:
         check_output(path)  # every target, before any is written
     temps: list[tuple[Path, Path]] = []
@@ -243,10 +257,19 @@ def write_files(contents: Mapping[str | Path, bytes], *, lock: str | Path | None
             temps.append((tmp, path))
             tmp.write_bytes(data)
             _finish(tmp)
-        for parent in dict.fromkeys(path.parent for _, path in temps):
-            recover(parent)  # before `lock` is taken: a folder's lock comes before its PAIR_LOCK (`locked`)
         lock_path = None if lock is None else Path(lock)
-        with contextlib.nullcontext() if lock_path is None else locked(lock_path.parent, lock_file=lock_path.name):
+        targets: dict[Path, list[Path]] = {}
+        for _, path in temps:
+            targets.setdefault(path.parent, []).append(path)
+        with contextlib.ExitStack() as stack:
+            # the folder of `lock` last: `_settled` recovers (the folder's lock) before it takes `lock`
+            for parent in sorted(targets, key=lambda f: lock_path is not None and f == lock_path.parent):
+                take: Callable[[], contextlib.AbstractContextManager] = contextlib.nullcontext
+                if lock_path is not None and parent == lock_path.parent:
+                    take = lambda: locked(lock_path.parent, lock_file=lock_path.name)  # noqa: E731
+                stack.enter_context(_settled(parent, take, targets[parent]))
+            if lock_path is not None and lock_path.parent not in targets:
+                stack.enter_context(locked(lock_path.parent, lock_file=lock_path.name))
             for tmp, path in temps:
                 os.replace(tmp, path)
     except BaseException:
@@ -296,10 +319,10 @@ def write_folder(folder: str | Path, files: Mapping[str, bytes], manifest_name: 
     `manifest` plus ``files``, each file's SHA-256; all written together (`write_files`), the
     manifest last, so a manifest always vouches for the files beside it. Returns the manifest's path.
     A result set holding the folder (`result_set` into its parent) whose move-in a kill cut short is
-    finished first (`recover`)."""
+    finished first (`recover`; one that cannot be finished stops this only when it names the folder)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    recover(folder.parent)
+    _recover_for(folder.parent, [folder])
     listed = {**manifest, FOLDER_FILES: {name: sha256(data) for name, data in files.items()}}
     contents: dict[str | Path, bytes] = {folder / name: data for name, data in files.items()}
     contents[folder / manifest_name] = json_bytes(json_safe(listed))
@@ -379,20 +402,22 @@ def write_pair(path: str | Path, arrays: Mapping[str, np.ndarray], meta: Mapping
 
 def remove_pair(path: str | Path) -> None:
     """Remove the pair PATH (.npz) and PATH.json, the json first (an npz alone is never read as a
-    pair), under `PAIR_LOCK`, once a result set's move-in a kill cut short there is finished (`recover`)."""
+    pair), under `PAIR_LOCK`, once a result set's move-in a kill cut short there is finished (`recover`,
+    and looked for again under the lock: `_settled`)."""
     path = Path(path)
-    recover(path.parent)
-    with locked(path.parent, lock_file=PAIR_LOCK):
+    with _settled(path.parent, lambda: locked(path.parent, lock_file=PAIR_LOCK), [path, path.with_suffix(".json")]):
         path.with_suffix(".json").unlink(missing_ok=True)
         path.unlink(missing_ok=True)
 
 
 def _read_pair_bytes(path: Path, what: str, remedy: str) -> tuple[bytes, dict]:
     # A set holding this pair (`result_set`) whose move-in a kill cut short is finished first, and
-    # looked for again under the lock (`_settled`). A writer's two renames (under PAIR_LOCK) wait for
-    # this read; a folder no writer has locked yet (no lock file: a copied or committed data set)
-    # is read without one, creating nothing.
-    with _settled(path.parent, lambda: locked(path.parent, shared=True, lock_file=PAIR_LOCK, create=False)):
+    # looked for again under the lock (`_settled`; a journal that cannot be finished stops this read
+    # only when it names the pair). A writer's two renames (under PAIR_LOCK) wait for this read; a
+    # folder no writer has locked yet (no lock file: a copied or committed data set) is read without
+    # one, creating nothing.
+    with _settled(path.parent, lambda: locked(path.parent, shared=True, lock_file=PAIR_LOCK, create=False),
+                  [path, path.with_suffix(".json")]):
         return _read_pair_locked(path, what, remedy)
 
 
@@ -449,8 +474,59 @@ class SwapFailed(OSError):
     """Moving a result set in failed and putting the previous files back failed too."""
 
 
-#: The locks this thread holds, [(real path of the folder, lock file or None, shared)] (`locked`).
+class _Held:
+    """A lock this process holds (`locked`): the folder's real path, the lock file (None: the folder
+    itself), whether shared, and the open file descriptor that holds it (None once closed)."""
+
+    __slots__ = ("key", "lock_file", "shared", "fd")
+
+    def __init__(self, key: str, lock_file: str | None, shared: bool, fd: int) -> None:
+        self.key, self.lock_file, self.shared = key, lock_file, shared
+        self.fd: int | None = fd
+
+
+#: The locks this thread holds, a list of `_Held` (`locked`), for the lock-order check.
 _HELD = threading.local()
+#: Every lock this process holds, in any thread, and the lock that guards the set (also across a
+#: `fork`, which waits for it: a lock's descriptor is never opened in the parent and missed in the child).
+_ALL_HELD: set[_Held] = set()
+_ALL_HELD_LOCK = threading.Lock()
+
+
+def _before_fork() -> None:
+    _ALL_HELD_LOCK.acquire()
+
+
+def _after_fork_in_parent() -> None:
+    _ALL_HELD_LOCK.release()
+
+
+def _after_fork_in_child() -> None:
+    """A forked child holds none of its parent's locks: it closes its copies of their descriptors (an
+    flock lasts while any copy is open, so a child's copy would hold the parent's lock for the child's
+    lifetime) and forgets them (the parent's thread's list would refuse the child's own locks as
+    asked for twice). The parent keeps its locks. A child that forks inside a `locked` block runs the
+    rest of the block without the lock: don't fork under a lock."""
+    global _ALL_HELD_LOCK
+    for held in _ALL_HELD:
+        if held.fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(held.fd)
+            held.fd = None
+    _ALL_HELD.clear()
+    _HELD.__dict__["locks"] = []
+    _ALL_HELD_LOCK = threading.Lock()  # acquired by `_before_fork` in the parent
+
+
+if hasattr(os, "register_at_fork"):  # pragma: no branch - POSIX
+    os.register_at_fork(before=_before_fork, after_in_parent=_after_fork_in_parent,
+                        after_in_child=_after_fork_in_child)
+
+
+def _lock_rank(lock_file: str | None) -> int:
+    """The place of a folder's lock in the one order (`locked`): the folder's own 0, its PAIR_LOCK 1,
+    any other lock file of it (a sweep's ``.summary.lock``) 2."""
+    return 0 if lock_file is None else 1 if lock_file == PAIR_LOCK else 2
 
 
 @contextlib.contextmanager
@@ -463,11 +539,14 @@ def locked(folder: str | Path, *, shared: bool = False, lock_file: str | None = 
     one (`reading`). Where the folder or the lock file cannot be opened the block runs unlocked.
     The project's one lock.
 
-    Locks are taken in one order: a folder's own lock (`result_set`, `recover`, `reading`) before
-    its `PAIR_LOCK` (`write_pair`, `read_pair`, a set moved in with ``pair_lock``), never the other
-    way round, so that no reader and writer each hold the lock the other waits for. A thread that
-    asks for a folder's lock while it holds that folder's PAIR_LOCK, or again for a lock it holds
-    (unless both are shared), would wait for itself: it gets a RuntimeError naming the lock instead.
+    Locks of one folder are taken in one order: the folder's own lock (`result_set`, `recover`,
+    `reading`), then its `PAIR_LOCK` (`write_pair`, `read_pair`, a set moved in with ``pair_lock``),
+    then any other lock file (a sweep's ``.summary.lock``, `dataset.write_summary`), which is taken
+    alone: nothing else of the folder under it. So no reader and writer each hold the lock the other
+    waits for. A thread that asks for a lock before one it holds in that order, for a second lock
+    file of the last kind, or again for a lock it holds (unless both are shared), would wait for
+    itself: it gets a RuntimeError naming the locks instead. A process forked while it holds locks
+    does not hand them to the child (`_after_fork_in_child`); don't fork inside the block.
     """
     try:
         import fcntl
@@ -475,21 +554,33 @@ def locked(folder: str | Path, *, shared: bool = False, lock_file: str | None = 
         yield
         return
     key = os.path.realpath(folder)
-    held: list[tuple[str, str | None, bool]] = _HELD.__dict__.setdefault("locks", [])
-    for other, name, other_shared in held:
-        if other == key and lock_file is None and name == PAIR_LOCK:
-            raise RuntimeError(f"lock order: the lock of {folder} asked for while its {PAIR_LOCK} is held; a "
-                               f"folder's lock is taken before its {PAIR_LOCK}, or readers and writers deadlock")
-        if other == key and name == lock_file and not (shared and other_shared):
+    held: list[_Held] = _HELD.__dict__.setdefault("locks", [])
+    rank = _lock_rank(lock_file)
+    for other in held:
+        if other.key != key:
+            continue
+        other_rank = _lock_rank(other.lock_file)
+        if other_rank > rank or (rank == other_rank == 2 and other.lock_file != lock_file):
+            raise RuntimeError(f"lock order: the lock {lock_file or 'on the folder'} of {folder} asked for while "
+                               f"its {other.lock_file} is held; a folder's locks are taken in one order (the "
+                               f"folder's, then {PAIR_LOCK}, then any other lock file alone), or readers and "
+                               f"writers deadlock")
+        if other.lock_file == lock_file and not (shared and other.shared):
             raise RuntimeError(f"lock order: the lock {lock_file or 'on the folder'} of {folder} asked for again "
                                f"while this thread holds it: it would wait for itself")
-    try:
-        fd = os.open(Path(folder) / lock_file, os.O_RDWR | (os.O_CREAT if create else 0), file_mode()) \
-            if lock_file else os.open(Path(folder), os.O_RDONLY)
-    except OSError:  # no such folder (the reader reports what is missing) or not ours to open
+    fd: int | None
+    with _ALL_HELD_LOCK:  # a fork waits: the child sees the descriptor in `_ALL_HELD` or not at all
+        try:
+            fd = os.open(Path(folder) / lock_file, os.O_RDWR | (os.O_CREAT if create else 0), file_mode()) \
+                if lock_file else os.open(Path(folder), os.O_RDONLY)
+        except OSError:  # no such folder (the reader reports what is missing) or not ours to open
+            fd = None
+        else:
+            entry = _Held(key, lock_file, shared, fd)
+            _ALL_HELD.add(entry)
+    if fd is None:
         yield
         return
-    entry = (key, lock_file, shared)
     try:
         fcntl.flock(fd, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
         held.append(entry)
@@ -497,27 +588,73 @@ def locked(folder: str | Path, *, shared: bool = False, lock_file: str | None = 
     finally:
         if entry in held:
             held.remove(entry)
-        os.close(fd)  # releases the lock
+        with _ALL_HELD_LOCK:
+            _ALL_HELD.discard(entry)
+            mine, entry.fd = entry.fd, None  # None: a forked child closed its copy already
+        if mine is not None:
+            os.close(mine)  # releases the lock
 
 
-#: How often `reading` and `read_pair` finish a cut-short move-in and look again before giving up.
+#: How often `reading`, `read_pair` and the pair writers finish a cut-short move-in and look again
+#: before giving up.
 _SETTLE_TRIES = 5
 
 
-@contextlib.contextmanager
-def _settled(folder: Path, lock) -> Iterator[None]:
-    """Run the block under `lock()` (a shared lock) with no journal in `folder`. A move-in a kill cut
-    short is finished first (`recover`); a journal found under the lock (a writer that started and
-    was killed after that check) is finished too, with the lock released (a folder's lock comes
-    before its PAIR_LOCK), and the lock taken again."""
-    for _ in range(_SETTLE_TRIES):
+def _journal_destinations(folder: Path) -> list[str] | None:
+    """The real paths of the destinations `folder`'s journal names: [] without a journal, None when
+    it cannot be read (then it may name anything)."""
+    try:
+        journal = loads((folder / JOURNAL).read_bytes())
+    except FileNotFoundError:
+        return []
+    except (OSError, ValueError):
+        return None
+    try:
+        return [os.path.realpath(os.path.join(os.path.abspath(folder), row["to"])) for row in journal["moves"]]
+    except (TypeError, KeyError, ValueError):  # not a list of moves with destinations
+        return None
+
+
+def _names_any(folder: Path, paths: Iterable[str | Path] | None) -> bool:
+    """Whether `folder` holds a journal that names one of `paths` (a destination that is one of them,
+    or a folder holding one, or inside one); `paths` None: any path inside `folder`."""
+    if not os.path.lexists(folder / JOURNAL):
+        return False
+    destinations = _journal_destinations(folder)
+    if destinations is None:
+        return True
+    if paths is None:
+        return any(_inside(d, folder) for d in destinations)
+    return any(_inside(p, d) or _inside(d, p) for p in paths for d in destinations)
+
+
+def _recover_for(folder: Path, paths: Iterable[str | Path] | None) -> None:
+    """`recover` for a caller that reads or writes only `paths` in `folder` (None: anything there):
+    a journal that cannot be finished (refused, or one whose destinations outside the folder only its
+    writer may move) stops the caller only when it names one of them; others go ahead."""
+    try:
         recover(folder)
+    except (ValueError, OSError):
+        if _names_any(folder, paths):
+            raise
+
+
+@contextlib.contextmanager
+def _settled(folder: Path, lock: Callable[[], contextlib.AbstractContextManager],
+             paths: Iterable[str | Path] | None = None) -> Iterator[None]:
+    """Run the block under `lock()` with no journal in `folder` that names `paths` (None: anything in
+    it). A move-in a kill cut short is finished first (`_recover_for`); a journal found under the lock
+    (a writer that started and was killed after that check) is finished too, with the lock released
+    (a folder's lock comes before its PAIR_LOCK), and the lock taken again."""
+    paths = None if paths is None else list(paths)
+    for _ in range(_SETTLE_TRIES):
+        _recover_for(folder, paths)
         with lock():
-            if not os.path.lexists(folder / JOURNAL):
+            if not _names_any(folder, paths):
                 yield
                 return
-    raise OSError(f"{folder / JOURNAL} came back {_SETTLE_TRIES} times while {folder} waited to be read: writers "
-                  f"moving sets into it keep being killed; try again")
+    raise OSError(f"{folder / JOURNAL} came back {_SETTLE_TRIES} times while {folder} waited to be read or "
+                  f"written: writers moving sets into it keep being killed; try again")
 
 
 @contextlib.contextmanager
@@ -597,28 +734,34 @@ def _remove(path: Path) -> None:
 #: under the folder's exclusive lock before the first rename and removed after the last, so a
 #: move-in cut short by a kill is found and finished by the next reader or writer (`recover`).
 JOURNAL = ".result_set.journal.json"
-JOURNAL_FORMAT = "bipedsym.result_set_journal/2"
+JOURNAL_FORMAT = "bipedsym.result_set_journal/3"
+#: Where a retired journal goes (`_roll_forward`): into its staging folder, under this name.
+RETIRED_JOURNAL = "journal.retired.json"
 
 
 def _identity(path: Path) -> str | None:
-    """What is at `path` now, as a journal records it: None for nothing; else its kind and inode,
-    and for a file (or link) its size and modification time (ns), for a folder those of everything
-    below it. A rename keeps all of these; a writer that replaces or changes the file changes them."""
+    """What is at `path` now, as a journal records it: None for nothing; else its kind and the SHA-256
+    of its content (a file's bytes, a link's target; a folder's entries, by name and identity) and,
+    for a file or a link, its modification time to the second. A rename keeps all of these on any file
+    system; inode numbers are not used, as sshfs, 9p (WSL) and some network file systems change them
+    across a remount or a reboot, and a time to the second survives the file systems that lose its
+    nanoseconds. A writer that replaces the file changes them, even with the same bytes (a `git
+    checkout` of the file as it was)."""
     try:
         st = os.lstat(path)
     except FileNotFoundError:
         return None
-    if not stat.S_ISDIR(st.st_mode):
-        kind = "link" if stat.S_ISLNK(st.st_mode) else "file"
-        return f"{kind}:{st.st_ino}:{st.st_size}:{st.st_mtime_ns}"
-    h = hashlib.sha256()
-    for root, dirs, files in os.walk(path):  # links are not followed
-        dirs.sort()
-        for name in sorted(dirs + files):
-            entry = os.path.join(root, name)
-            e = os.lstat(entry)
-            h.update(f"{os.path.relpath(entry, path)}\0{e.st_ino}\0{e.st_size}\0{e.st_mtime_ns}\n".encode())
-    return f"folder:{st.st_ino}:{h.hexdigest()[:32]}"
+    if stat.S_ISDIR(st.st_mode):
+        h = hashlib.sha256()
+        for name in sorted(os.listdir(path)):  # links are not followed
+            h.update(f"{name}\0{_identity(path / name)}\n".encode())
+        return f"folder:{h.hexdigest()}"
+    second = st.st_mtime_ns // 1_000_000_000
+    if stat.S_ISLNK(st.st_mode):
+        return f"link:{sha256(os.fsencode(os.readlink(path)))}:{second}"
+    if stat.S_ISREG(st.st_mode):
+        return f"file:{file_sha256(path)}:{second}"
+    return f"other:{stat.S_IFMT(st.st_mode):o}:{st.st_ino}"  # never a result set's: not opened
 
 
 def _inside(path: str | Path, folder: str | Path) -> bool:
@@ -627,28 +770,54 @@ def _inside(path: str | Path, folder: str | Path) -> bool:
     return inner == outer or inner.startswith(outer.rstrip(os.sep) + os.sep)
 
 
+def _command() -> tuple[str, str]:
+    """This process's command line as one would type it again (a package run as ``python -m``
+    given so), and its working folder: what a journal records for its message (`_pending`)."""
+    argv = list(sys.argv) or [sys.executable]
+    if os.path.basename(argv[0]) == "__main__.py":
+        argv[:1] = [sys.executable, "-m", os.path.basename(os.path.dirname(os.path.abspath(argv[0])))]
+    try:
+        cwd = os.getcwd()
+    except OSError:  # the working folder was removed
+        cwd = ""
+    return shlex.join(argv), cwd
+
+
 def _journal_bytes(stage: Path, target: Path, moves: list[tuple[str, Path]]) -> bytes:
-    """The journal: the staging folder (a name in `target`) and each move: the staged name, the
-    destination relative to `target` (with "..", for a destination elsewhere), whether the run wrote
-    it, and what the destination holds now and what the run puts there (`_identity`)."""
+    """The journal: the staging folder (a name in `target`), the command that writes the set and its
+    working folder (`_command`), and each move: the staged name, the destination relative to `target`
+    (with "..", for a destination elsewhere), whether the run wrote it, and what the destination holds
+    now and what the run puts there (`_identity`)."""
     rows = []
     for name, dst in moves:
         to = Path(os.path.relpath(os.path.abspath(dst), os.path.abspath(target))).as_posix()
         rows.append({"name": name, "to": to, "written": os.path.lexists(stage / name), "old": _identity(dst),
                      "new": _identity(stage / name)})
-    return json_bytes({"format": JOURNAL_FORMAT, "stage": stage.name, "moves": rows})
+    command, cwd = _command()
+    return json_bytes({"format": JOURNAL_FORMAT, "stage": stage.name, "command": command, "cwd": cwd,
+                       "moves": rows})
 
 
-#: One move of a journal: (staged path, destination, whether the run wrote it, the destination's
-#: identity before the move, after it), `_identity`'s.
-_Move = tuple[Path, Path, bool, str | None, str | None]
+class _Move(NamedTuple):
+    """One move of a journal: the staged path, the destination, whether the run wrote it, the
+    destination's identity before the move and after it (`_identity`), whether this caller may make
+    it (inside the folder, or a destination its writer names again), and the journal's row."""
+
+    src: Path
+    dst: Path
+    written: bool
+    old: str | None
+    new: str | None
+    ours: bool
+    row: dict
 
 
-def _read_journal(folder: Path, elsewhere: Iterable[str | Path] = ()) -> tuple[Path, list[_Move]] | None:
-    """(staging folder, moves) of `folder`'s journal, None when there is none. A ValueError naming
-    it when it is damaged: not of this format, a staging folder or a name that leads out of its
-    folder (by "..", an absolute path or a link), or a destination outside `folder` that is not
-    one of `elsewhere` (the paths its writer passes again)."""
+def _read_journal(folder: Path, elsewhere: Iterable[str | Path] = ()) -> tuple[Path, list[_Move], dict] | None:
+    """(staging folder, moves, the journal) of `folder`'s journal, None when there is none. A
+    ValueError naming it when it is damaged: not of this format, a staging folder or a name that
+    leads out of its folder (by "..", an absolute path or a link). A destination outside `folder`
+    (by "..") is one this caller may move only when it is one of `elsewhere` (the paths its writer
+    passes again); it is not looked at otherwise."""
     path = folder / JOURNAL
     try:
         raw = path.read_bytes()
@@ -687,11 +856,7 @@ def _read_journal(folder: Path, elsewhere: Iterable[str | Path] = ()) -> tuple[P
             raise damaged(f"the destination {to!r} is not relative to the folder")
         if ".." in PurePosixPath(to).parts:
             dst = Path(os.path.normpath(os.path.join(os.path.abspath(folder), to)))
-            if os.path.realpath(dst) not in vouched:
-                raise ValueError(f"{path} names {dst}, outside {folder}: the move-in of a set that spans two "
-                                 f"folders (such as `bipedsym dataset --figures`) was cut short, and only its "
-                                 f"writer, which names that path again, may finish it: run the same command again, "
-                                 f"or check the files and delete {path}")
+            ours = os.path.realpath(dst) in vouched
         else:
             try:
                 dst = listed_path(folder, to, path)
@@ -699,10 +864,11 @@ def _read_journal(folder: Path, elsewhere: Iterable[str | Path] = ()) -> tuple[P
                 raise damaged(str(exc)) from None
             if not _inside(dst.parent, folder):
                 raise damaged(f"the destination {to!r} leads out of {folder} through a link")
+            ours = True
         if not (_inside(src.parent, stage) and _inside((stage / ".previous" / row["name"]).parent, stage)):
             raise damaged(f"the staged {row['name']!r} leads out of {stage} through a link")
-        moves.append((src, dst, written, old, new))
-    return stage, moves
+        moves.append(_Move(src, dst, written, old, new, ours, row))
+    return stage, moves, journal
 
 
 def recover(folder: str | Path, *, elsewhere: Iterable[str | Path] = ()) -> bool:
@@ -711,14 +877,18 @@ def recover(folder: str | Path, *, elsewhere: Iterable[str | Path] = ()) -> bool
     in the staging folder is moved to its destination and every own file the run did not write is
     moved into the staging folder, in the journal's order (each step is idempotent, so a kill during
     this is finished by the next call too); then the journal and the staging folder go. Returns
-    whether there was one to finish. Costs one `lstat` when there is none.
+    whether there was one to finish (or retire). Costs one `lstat` when there is none.
 
     Nothing outside `folder` is followed but the destinations in `elsewhere` (the paths a set
-    spanning two folders names again: `result_set`'s ``elsewhere``), and nothing is removed but the
-    staging folder; a journal naming anything else is refused (a ValueError naming it). So is one
-    whose destination holds neither what the journal recorded there nor what the run put there: a
-    writer that did not finish the journal first (a copy by hand) changed it since, and it is not
-    replaced. A folder that cannot be written is an OSError saying so."""
+    spanning two folders names again: `result_set`'s ``elsewhere``): the moves inside `folder` are
+    made, the journal keeps the others, and a ValueError names them and the command that wrote the
+    set (run it again: it finishes them). Nothing is removed but the staging folder; a damaged
+    journal, or one whose staged file is missing, is refused (a ValueError naming it). A destination
+    that holds neither what the journal recorded there nor what the run put there was replaced since
+    by a writer that did not finish the journal (a `git checkout`, a copy by hand): that writer's
+    files stand, nothing is moved, and the journal is retired into its staging folder
+    (`RETIRED_JOURNAL`, with a RuntimeWarning naming it), which then goes as a stale temporary
+    (`sweep_stale`). A folder that cannot be written is an OSError saying so."""
     folder = Path(folder)
     if not os.path.lexists(folder / JOURNAL):
         return False
@@ -726,39 +896,52 @@ def recover(folder: str | Path, *, elsewhere: Iterable[str | Path] = ()) -> bool
         return _roll_forward(folder, elsewhere)
 
 
+def _pending(journal: Path, doc: dict, theirs: list[_Move]) -> ValueError:
+    """The refusal of a journal whose destinations outside its folder this caller may not move."""
+    command, cwd = doc.get("command"), doc.get("cwd")
+    again = (f"run `{command}` again" + (f" in {cwd}" if isinstance(cwd, str) and cwd else "")
+             if isinstance(command, str) and command else "run the command that wrote it again")
+    names = ", ".join(str(m.dst) for m in theirs[:2]) + (f" and {len(theirs) - 2} more" if len(theirs) > 2 else "")
+    return ValueError(f"{journal} names {names}, outside {journal.parent}: the move-in of a set that spans two "
+                      f"folders was cut short, and only its writer, which names those paths again, may finish "
+                      f"it: {again}, or check those files and delete {journal}")
+
+
 def _roll_forward(folder: Path, elsewhere: Iterable[str | Path] = ()) -> bool:
     """`recover`'s work, with the folder's exclusive lock held."""
     found = _read_journal(folder, elsewhere)  # read under the lock: another reader may have finished it
     if found is None:
         return False
-    stage, moves = found
+    stage, moves, doc = found
     journal = folder / JOURNAL
-
-    def refused(why: str) -> ValueError:
-        return ValueError(f"{journal} cannot be finished: {why}; finishing it would replace the newer file: check "
-                          f"the folder's files, then delete {journal}")
-
-    for src, dst, written, old, new in moves:  # all checked before anything moves
-        now = _identity(dst)
-        if now not in (old, new, None):
-            raise refused(f"{dst} changed since that move-in was cut short (written by a writer that did not "
-                          f"finish it first, such as a copy by hand)")
-        if written and (_identity(src) != new if os.path.lexists(src) else now != new):
-            raise refused(f"the staged {src} is missing or changed")
+    ours, theirs = [m for m in moves if m.ours], [m for m in moves if not m.ours]
+    if theirs and not ours:  # nothing this caller may move: not even the journal is rewritten
+        raise _pending(journal, doc, theirs)
     try:
+        for m in ours:  # all checked before anything moves
+            if _identity(m.dst) not in (m.old, m.new, None):
+                _retire(journal, stage, m.dst)
+                return True
+        for m in ours:
+            if m.written and (_identity(m.src) != m.new if os.path.lexists(m.src) else _identity(m.dst) != m.new):
+                raise ValueError(f"{journal} cannot be finished: the staged {m.src} is missing or changed; check "
+                                 f"the folder's files, then delete {journal}")
         with locked(folder, lock_file=PAIR_LOCK, create=False):  # pairs among the files: their readers wait
-            for src, dst, written, _, _ in moves:
-                aside = stage / ".previous" / src.relative_to(stage)
-                if written and os.path.lexists(src):
-                    if os.path.lexists(dst) and dst.is_dir() and not dst.is_symlink():
-                        _set_aside(dst, aside)
-                    dst.parent.mkdir(parents=True, exist_ok=True)
-                    os.replace(src, dst)
-                elif not written and os.path.lexists(dst):
-                    _set_aside(dst, aside)
-            for parent in {dst.parent for _, dst, *_ in moves}:
+            for m in ours:
+                aside = stage / ".previous" / m.src.relative_to(stage)
+                if m.written and os.path.lexists(m.src):
+                    if os.path.lexists(m.dst) and m.dst.is_dir() and not m.dst.is_symlink():
+                        _set_aside(m.dst, aside)
+                    m.dst.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(m.src, m.dst)
+                elif not m.written and os.path.lexists(m.dst):
+                    _set_aside(m.dst, aside)
+            for parent in {m.dst.parent for m in ours}:
                 _sync_dir(parent)
-            journal.unlink()
+            if theirs:  # left for the writer that names them again, with the staging folder
+                write_bytes(journal, json_bytes({**doc, "moves": [m.row for m in theirs]}))
+            else:
+                journal.unlink()
             _sync_dir(folder)
     except OSError as exc:
         if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
@@ -767,8 +950,25 @@ def _roll_forward(folder: Path, elsewhere: Iterable[str | Path] = ()) -> bool:
                                      f"(that finishes it), or ask the folder's owner to") from exc
         raise OSError(f"{folder} holds a result set whose move-in was cut short ({JOURNAL}), and finishing it "
                       f"failed: {exc}") from exc
+    if theirs:
+        raise _pending(journal, doc, theirs)
     shutil.rmtree(stage, ignore_errors=True)  # the staging folder `_read_journal` checked: in `folder`, no link
     return True
+
+
+def _retire(journal: Path, stage: Path, changed: Path) -> None:
+    """Move `journal` into its staging folder (`RETIRED_JOURNAL`), leaving every destination as it is:
+    `changed` was replaced since the kill by a writer that did not finish the journal (a checkout, a
+    copy by hand), whose decision stands. The staging folder, no longer named by a journal, goes as
+    a stale temporary (`sweep_stale`)."""
+    stage.mkdir(exist_ok=True)  # a name in the folder, checked by `_read_journal`
+    kept = stage / RETIRED_JOURNAL
+    os.replace(journal, kept)
+    _sync_dir(journal.parent)
+    warnings.warn(f"{journal}: a result set's move-in that a kill cut short was not finished, because {changed} was "
+                  f"replaced since (a checkout or a copy by hand, which stands); the journal is retired to {kept}, "
+                  f"with the killed run's files, removed by the next run once an hour old", RuntimeWarning,
+                  stacklevel=4)
 
 
 def _set_aside(path: Path, aside: Path) -> None:
@@ -843,13 +1043,16 @@ def result_set(target: str | Path, names: Iterable[str], *, tag: str = "run",
     `target`; other files in `target` are not touched. `elsewhere` maps a name to a destination
     outside `target` (on the same file system: each move is a rename), for a set that spans two
     folders (a data set and its figures); the journal and the lock stay in `target`, and only a
-    writer that names those destinations again finishes a move-in of theirs (`recover`).
+    writer that names those destinations again finishes their moves of a move-in a kill cut short
+    (`recover`; any reader or writer of `target` finishes the moves inside it).
     `pair_lock`: the set holds data-set pairs (`write_pair`) in `target`, so the moves also happen
     under its `PAIR_LOCK` (taken after the folder's lock, `locked`), and `read_pair` and
     `write_pair` never meet half of one. On an exception nothing in `target` changes. The staging
     folder is removed either way. The moves are journaled (`JOURNAL`): a kill while they run
-    leaves the journal, and the next `recover` of `target` (every reader and writer calls it)
-    finishes them.
+    leaves the journal, and the next `recover` of `target` (every reader and every writer of
+    several files calls it) finishes them. A journal left in `target` that this call cannot finish
+    (its writer's moves outside `target`, a damaged one) is a ValueError before the block runs,
+    saying what to do: a folder holds one journal at a time.
     """
     target = Path(target)
     names = list(names)

@@ -39,6 +39,8 @@ OBSERVATION = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R",
                "touching_L", "touching_R", "ground_height")
 #: The action's entries: the joint moments, N m (the paper's M_L1, M_R1, M_L2, M_R2: hips, then knees).
 ACTION = ("M_L1", "M_R1", "M_L2", "M_R2")
+#: What `WalkEnv`'s ``out_of_domain=`` may be: how a learned dynamics' domain exit ends the episode.
+OUT_OF_DOMAIN = ("truncate", "terminate")
 
 
 def _resolve_dynamics(dynamics):
@@ -70,16 +72,20 @@ class WalkEnv(gym.Env):
     - **Observation** (17,) float64: `OBSERVATION` — q (7,), q̇ (7,), whether each tip touches the
       ground, and the ground's height under the torso centre.
     - **Reward** per step: forward_weight × the torso centre's mean forward speed over the step (m/s)
-      + healthy_reward while the robot has not fallen − ctrl_cost_weight × Σ M² (N² m²), as in
-      MuJoCo's Walker2d.
+      + healthy_reward unless the step is terminated − ctrl_cost_weight × Σ a² (N² m²), a the
+      clipped action, as MuJoCo's Walker2d charges its controls. With `joint_damping` 0, a is the
+      applied moment; with kd > 0 the damping's part (−kd q̇, a passive joint damping, as
+      MuJoCo's) is not charged.
     - **Terminated** when the run ends as `simulate` ends it (a fall: torso centre too low or tilted
       too far, `limits`; or diverged), `info["outcome"]` "fell" or "diverged" and `info["message"]`
-      why. On a learned dynamics a sample whose start lies outside the model's domain is not taken
-      and ends the episode the same way: terminated, "diverged", `info["out_of_domain"]` True, the
-      message naming the input, its value and the domain (the step's reward counts the samples
-      before it; a learner that would rather bootstrap there reads it as a truncation).
-      **Truncated** at `duration` s (the terrain is built for a walk of that long at the walking
+      why. **Truncated** at `duration` s (the terrain is built for a walk of that long at the walking
       controller's target speed, and 25 % more).
+    - **The model's domain exit** (a learned dynamics): a sample whose start lies outside the
+      model's domain is not taken, `info["outcome"]` "diverged", `info["out_of_domain"]` True, the
+      message naming the input, its value and the domain. It is the model's limit, not a state of
+      the task, so by default (``out_of_domain="truncate"``) the episode is **truncated**: a learner
+      bootstraps from the last observation, and the step keeps its alive bonus (its reward counts
+      the samples before it). ``out_of_domain="terminate"`` ends it as a fall instead.
     - **reset(seed=)** draws a terrain seed from the environment's generator (`info["terrain_seed"]`)
       and starts standing at rest (`bipedsym.control.walking.start_state`); ``options={"terrain_seed":
       s}`` picks the terrain.
@@ -88,7 +94,7 @@ class WalkEnv(gym.Env):
     Arguments: `amplitude` the final roughness, m (height standard deviation; 0 is flat); `p`,
     `contact`, `limits` as for `simulate`; `dynamics` "physics" (default), a learned model
     (`bipedsym.load_surrogate("results/neural_sim")`) or its folder; `joint_damping` kd, N m s/rad
-    (0: the moments alone).
+    (0: the moments alone); `out_of_domain` one of `OUT_OF_DOMAIN`.
 
     A learned dynamics is checked when the environment is made, by the model itself: its body and
     ground must be `p` and `contact` (`trained_on`), and the action's command at the standing start
@@ -104,7 +110,8 @@ class WalkEnv(gym.Env):
                  max_moment: float = 150.0, forward_weight: float = 1.0, healthy_reward: float = 1.0,
                  ctrl_cost_weight: float = 1e-4, p: Params | None = None, contact: ContactParams | None = None,
                  limits: FallLimits | None = None, dynamics="physics", joint_damping: float = 0.0,
-                 render_mode: str | None = None):
+                 out_of_domain: str = "truncate", render_mode: str | None = None, _checked: bool = False):
+        from bipedsym.control.walking import WalkGains
         from bipedsym.pipeline.dataset import DatasetSettings
 
         self._settings = DatasetSettings(amplitude=amplitude, duration=duration)  # checks both, naming them
@@ -112,8 +119,11 @@ class WalkEnv(gym.Env):
                 or not 1 <= samples_per_step <= 1000:
             raise ValueError(f"samples_per_step == {samples_per_step!r}, must be an integer from 1 to 1000")
         self.max_moment = Interval(gt=0, le=1e4).check("max_moment", max_moment, "N m")
-        # the in-loop kd range of the walking controller's gains (WalkGains)
-        self.joint_damping = Interval(ge=0, le=100.0).check("joint_damping", joint_damping, "N m s/rad")
+        # the in-loop kd range of the walking controller's gains (WalkGains.kd_knee's rule): what the loop integrates
+        self.joint_damping = WalkGains.declared("kd_knee")[0].check("joint_damping", joint_damping, "N m s/rad")
+        if out_of_domain not in OUT_OF_DOMAIN:
+            raise ValueError(f"out_of_domain == {out_of_domain!r}, must be one of {list(OUT_OF_DOMAIN)}")
+        self.out_of_domain = out_of_domain
         weights = {"forward_weight": forward_weight, "healthy_reward": healthy_reward,
                    "ctrl_cost_weight": ctrl_cost_weight}
         for name, value in weights.items():
@@ -132,7 +142,8 @@ class WalkEnv(gym.Env):
         self.sim: Simulator | None = None
         self.terrain: Terrain | None = None
         self.dynamics = _resolve_dynamics(dynamics)
-        if not (isinstance(self.dynamics, str) and self.dynamics == "physics"):
+        # (`_checked`: `WalkVectorEnv`'s copies, whose first environment checked these same settings)
+        if not _checked and not (isinstance(self.dynamics, str) and self.dynamics == "physics"):
             self._check_learned()
 
     def _check_learned(self) -> None:
@@ -208,10 +219,12 @@ class WalkEnv(gym.Env):
         x_before, t_before = before
         elapsed = sim.t - t_before
         speed = (float(sim.q[0]) - x_before) / elapsed if elapsed > 0 else 0.0
-        terminated = sim.done
+        # a learned model's domain exit is its limit, not the task's end: truncated by default
+        exited = sim.out_of_domain and self.out_of_domain == "truncate"
+        terminated = sim.done and not exited
         reward = (self.forward_weight * speed + (0.0 if terminated else self.healthy_reward)
                   - self.ctrl_cost_weight * float(a @ a))
-        truncated = not terminated and sim.t >= self._settings.duration - 0.5 * SAMPLE_DT
+        truncated = not terminated and (exited or sim.t >= self._settings.duration - 0.5 * SAMPLE_DT)
         info = {"t": sim.t, "forward_speed": speed, "outcome": str(sim.outcome), "message": sim.outcome.message,
                 "out_of_domain": sim.out_of_domain}
         return self._observation(), reward, terminated, truncated, info
@@ -243,8 +256,8 @@ class WalkVectorEnv(gym.vector.VectorEnv):
     threads, `threads` at most), each the same bits as its `WalkEnv` alone. The keywords are
     `WalkEnv`'s. Observations (num_envs, 17), actions (num_envs, 4), rewards, terminations and
     truncations (num_envs,); infos {"t", "forward_speed", "out_of_domain"} arrays with their "_t"
-    masks. On a learned dynamics (``dynamics=``, a model or its folder, loaded once for all) the
-    model's step runs in the same C call, one work area per robot.
+    masks. On a learned dynamics (``dynamics=``, a model or its folder, loaded once and checked
+    once for all) the model's step runs in the same C call, one work area per robot.
 
     Autoreset as Gymnasium's default (NEXT_STEP): the step after an episode ends resets that
     environment (a new terrain from its generator) and ignores its action. ``reset(seed=s)`` seeds
@@ -258,7 +271,8 @@ class WalkVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"num_envs == {num_envs!r}, must be an integer from 1 to {MAX_ENVS}")
         if "dynamics" in kwargs:  # a folder loaded once: every robot steps the one model
             kwargs["dynamics"] = _resolve_dynamics(kwargs["dynamics"])
-        self.envs = [WalkEnv(**kwargs) for _ in range(int(num_envs))]
+        first = WalkEnv(**kwargs)  # checks a learned dynamics against these settings, once for all
+        self.envs = [first, *(WalkEnv(**kwargs, _checked=True) for _ in range(int(num_envs) - 1))]
         self.num_envs, self.threads = int(num_envs), threads
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space

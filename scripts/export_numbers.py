@@ -17,9 +17,10 @@ Three measurements, each the docs' table of it (`markdown`):
 - The ONNX checks of the committed models (`export.check_model_onnx` on `export.model_step`'s rows):
   the largest error at the walk and `export.CHECK_SHIFT` m along x, and the dtype's spacing there.
 
-Runs in about two minutes on two cores (the physics ONNX takes most); needs the `[bench]` (MuJoCo)
-and `[export]` (onnx, onnxruntime) extras. tests/test_export.py checks that the Markdown is this
-script's rendering of the JSON and that docs/export.md includes it.
+The run's time and the machine's CPU count are recorded with the numbers (the physics ONNX takes
+most of it); needs the `[bench]` (MuJoCo) and `[export]` (onnx, onnxruntime) extras. ``--render``
+measures nothing and writes the Markdown again from the JSON. tests/test_export.py checks that the
+Markdown is this script's rendering of the JSON and that docs/export.md includes it.
 """
 
 from __future__ import annotations
@@ -276,35 +277,50 @@ def markdown(n: dict) -> str:
         f"The physics' step as ONNX ({ph['substeps']} RK4 substeps of 4 stages, each 7x7 solve written out by "
         f"CasADi's SX solve): {f64['nodes']:,} nodes, {f64['bytes'] / 1e6:.1f} MB in float64 "
         f"({f32['bytes'] / 1e6:.1f} MB in float32); onnxruntime took {f64['onnxruntime_load_and_run_s']:.0f} s to "
-        f"load and run it once ({n['machine']['cpu_count']} CPUs), within {f64['max_error_of_range']:.1g} of the "
-        f"step; the C the export writes instead is {ph['c_bytes']['source'] / 1e3:.0f} kB.",
+        f"load and run it once (on the machine that wrote these numbers, {n['machine']['cpu_count']} CPUs), within "
+        f"{f64['max_error_of_range']:.1g} of the step; the C the export writes instead is "
+        f"{ph['c_bytes']['source'] / 1e3:.0f} kB.",
         "",
         f"The ONNX checks of the committed models (`check_model_onnx`: the largest error beyond "
         f"{n['onnx_checks']['rounding_spacings']} spacings of the dtype, as a fraction of each output's increment "
         f"range; rows at the walk and {n['onnx_checks']['shift_m']:g} m along x; spacing: the dtype's spacing at "
-        f"the largest output, as that fraction):",
+        f"the largest output, as that fraction; allowance: the {n['onnx_checks']['rounding_spacings']} spacings "
+        f"within which an error counts 0, as that fraction: an error below it is not seen):",
         "",
         "| model | float64 | float32 at the walk | float32 at "
-        f"{n['onnx_checks']['shift_m']:g} m | float32 spacing |",
-        "|---|---|---|---|---|",
+        f"{n['onnx_checks']['shift_m']:g} m | float32 spacing | float32 allowance |",
+        "|---|---|---|---|---|---|",
     ]
+    spacings = n["onnx_checks"]["rounding_spacings"]
     for name in CHECKED:
         e = n["onnx_checks"][name]
         d64, d32 = e["float64"], e["float32"]
         worst64 = max(v for k, v in d64.items() if k != "spacing_of_range")
         lines.append(f"| {name} | {worst64:.1g} | {d32['at_walk']:.1g} | "
                      + (f"{d32['shifted']:.1g}" if "shifted" in d32 else "(no x: inputs over the training ranges)")
-                     + f" | {d32['spacing_of_range']:.1g} |")
+                     + f" | {d32['spacing_of_range']:.1g} | {spacings * d32['spacing_of_range']:.1g} |")
+    lines += ["", f"This run took {n['run_s']:.0f} s on the machine that wrote it ({n['machine']['cpu_count']} CPUs, "
+                  f"Python {n['machine']['python']})."]
     return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "results", help="folder of the result set (results/)")
+    parser.add_argument("--render", action="store_true",
+                        help="measure nothing: render the Markdown again from the JSON in --out (after a change of "
+                             "`markdown`), the JSON kept byte for byte")
     args = parser.parse_args(argv)
-    numbers = _io.json_safe(measure())
+    if args.render:
+        raw = (args.out / NAMES[0]).read_bytes()  # (a missing file: FileNotFoundError naming it)
+        numbers = _io.loads(raw)
+        if not isinstance(numbers, dict) or numbers.get("format") != FORMAT:
+            parser.error(f"{args.out / NAMES[0]} is not a {FORMAT} file; run without --render to measure")
+    else:
+        numbers = _io.json_safe(measure())
+        raw = _io.json_bytes(numbers)
     with _io.result_set(args.out, NAMES, tag="export_numbers") as stage:
-        _io.write_bytes(stage / NAMES[0], _io.json_bytes(numbers))
+        _io.write_bytes(stage / NAMES[0], raw)
         _io.write_text(stage / NAMES[1], markdown(numbers))
     print(markdown(numbers), end="")
     return 0

@@ -280,3 +280,13 @@ def test_figures_drawn_in_memory_are_the_bytes_written_to_a_file(tmp_path):
     figures.animation(q, terrain.points, p, tmp_path / "walk.gif", every=10, seconds=None)
     assert buf.getvalue()[:6] == b"GIF89a" and buf.getvalue() == (tmp_path / "walk.gif").read_bytes()
     assert [f.name for f in tmp_path.iterdir()] == ["walk.gif"]
+
+
+def test_robustness_refuses_a_seed_given_twice_naming_it_before_any_walk(tmp_path, monkeypatch):
+    """The table counts each seed once: a repeated seed is refused up front (no walk, no partial file),
+    not silently dropped."""
+    monkeypatch.setattr(dataset, "sweep", lambda *a, **k: pytest.fail("walked before refusing the seeds"))
+    with pytest.raises(ValueError, match=r"seeds: \[3, 5\] given more than once"):
+        dataset.robustness([5, 3, 1, 3, 5], [0.01], settings=dataset.DatasetSettings(), p=Params(),
+                           contact=dataset.ContactParams(), gains=WalkGains(), partial=tmp_path / "p.json")
+    assert not any(tmp_path.iterdir())

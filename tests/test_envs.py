@@ -44,6 +44,9 @@ def test_an_episode_is_simulate_with_the_same_moments_and_ends_at_a_fall():
     np.testing.assert_array_equal(obs[1:, :7], traj.q)
     np.testing.assert_array_equal(obs[1:, 7:14], traj.qd)
     np.testing.assert_array_equal(obs[1:, 14:16], traj.contact)
+    # without joint damping the action is the applied moment (simulate's mean over each sample), so
+    # the control cost on the action is the cost on the moments
+    np.testing.assert_allclose(traj.M, actions[:len(traj.M)], rtol=1e-12, atol=0)
     # the reward: forward speed + alive bonus (not on the falling step) - the moments' cost
     speed = np.diff(obs[:, 0]) / 0.005
     alive = np.r_[np.ones(len(rewards) - 1), 0.0]
@@ -73,6 +76,7 @@ def test_the_seed_draws_the_terrain_and_truncation_comes_at_the_duration():
     ({"samples_per_step": 0}, "samples_per_step == 0"),
     ({"max_moment": np.inf}, "max_moment"),
     ({"render_mode": "human"}, "render_mode == 'human'"),
+    ({"out_of_domain": "bootstrap"}, r"out_of_domain == 'bootstrap', must be one of \['truncate', 'terminate'\]"),
 ])
 def test_bad_settings_are_refused_by_name(kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -158,11 +162,15 @@ def test_env_on_the_learned_dynamics_passes_gymnasiums_checker(model):
     check_env(env.unwrapped, skip_render_check=False)
 
 
-def test_a_learned_episode_is_simulate_with_the_model_and_ends_at_its_domain(model):
+@pytest.mark.parametrize("out_of_domain", ["truncate", "terminate"])
+def test_a_learned_episode_is_simulate_with_the_model_and_ends_at_its_domain(model, out_of_domain):
     """With falls not counted, random moments take the robot where no training state was: the step
-    that would leave the domain is not taken, and ends the episode as "diverged", naming the input."""
+    that would leave the domain is not taken, and ends the episode as "diverged", naming the input:
+    truncated by default (the model's limit, not the task's end: the alive bonus kept), terminated
+    when asked."""
     no_falls = FallLimits(min_height=-np.inf, max_tilt=np.inf)
-    env = bipedsym.envs.WalkEnv(duration=5.0, dynamics=model, joint_damping=2.0, limits=no_falls)
+    env = bipedsym.envs.WalkEnv(duration=5.0, dynamics=model, joint_damping=2.0, limits=no_falls,
+                                out_of_domain=out_of_domain)
     obs, _ = env.reset(options={"terrain_seed": 7})
     actions = np.random.default_rng(0).normal(0.0, 20.0, size=(1000, 4))
     rows, rewards = [obs], []
@@ -172,7 +180,9 @@ def test_a_learned_episode_is_simulate_with_the_model_and_ends_at_its_domain(mod
         rewards.append(reward)
         if terminated or truncated:
             break
-    assert terminated and not truncated and info["outcome"] == "diverged" and info["out_of_domain"]
+    truncating = out_of_domain == "truncate"
+    assert (truncated, terminated) == (truncating, not truncating)
+    assert info["outcome"] == "diverged" and info["out_of_domain"]
     assert info["t"] < 1.0  # (the docs say so: a policy's exploration soon leaves what the model learned)
     assert "outside its domain" in info["message"] and info["forward_speed"] == 0.0  # no sample taken
     p = Params()
@@ -189,21 +199,23 @@ def test_a_learned_episode_is_simulate_with_the_model_and_ends_at_its_domain(mod
     np.testing.assert_array_equal(obs[1:-1, 7:14], traj.qd)
     np.testing.assert_array_equal(obs[1:-1, 14:16], traj.contact)
     np.testing.assert_array_equal(obs[-1], obs[-2])
-    # the reward as on the physics: speed + alive (not on the ending step) - the moments' cost
+    # the reward as on the physics: speed + alive (not on a terminated step) - the moments' cost (the
+    # action's: the damping's part of the applied moment is passive, not charged)
     speed = np.r_[np.diff(obs[:-1, 0]) / 0.005, 0.0]
-    alive = np.r_[np.ones(len(rewards) - 1), 0.0]
+    alive = np.r_[np.ones(len(rewards) - 1), float(truncating)]
     np.testing.assert_allclose(rewards, speed + alive - 1e-4 * np.sum(actions[:len(rewards)] ** 2, axis=1),
                                rtol=1e-9, atol=1e-9)
 
 
 def test_joint_damping_on_the_physics_is_simulate_with_the_same_command():
     env = bipedsym.envs.WalkEnv(duration=0.5, joint_damping=2.0)
-    env.reset(options={"terrain_seed": 3})
+    start, _ = env.reset(options={"terrain_seed": 3})
     actions = np.random.default_rng(1).normal(0.0, 300.0, size=(100, 4))  # beyond max_moment: clipped
-    rows = []
+    rows, rewards = [], []
     for a in actions:
-        obs, _, terminated, truncated, _ = env.step(a)
+        obs, reward, terminated, truncated, _ = env.step(a)
         rows.append(obs)
+        rewards.append(reward)
         if terminated or truncated:
             break
     p = Params()
@@ -214,6 +226,13 @@ def test_joint_damping_on_the_physics_is_simulate_with_the_same_command():
                     q0, qd0, 0.5)  # (the targets do nothing without stiffness, on the physics)
     assert len(traj.q) == len(rows) > 20
     np.testing.assert_array_equal(np.array(rows)[:, :14], np.c_[traj.q, traj.qd])
+    # the control cost is on the clipped action, not on the applied moment a - kd q' (which differs)
+    n = len(rewards)
+    assert np.max(np.abs(traj.M - clipped[:n])) > 1.0
+    speed = np.diff(np.r_[start[0], traj.q[:, 0]]) / 0.005
+    alive = np.r_[np.ones(n - 1), 0.0 if terminated else 1.0]
+    np.testing.assert_allclose(rewards, speed + alive - 1e-4 * np.sum(clipped[:n] ** 2, axis=1), rtol=1e-9,
+                               atol=1e-9)
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
@@ -266,3 +285,16 @@ def test_the_learned_vector_env_is_its_envs_side_by_side_in_one_c_call_per_step(
     assert len(calls) == stepped > 100  # one C call per step: all the robots' learned steps in it
     assert vec.unwrapped.envs[0].dynamics is vec.unwrapped.envs[2].dynamics  # the folder loaded once
     assert min(resets) >= 1 and exits >= 1  # episodes ended (the 0.3 s, a fall, the model's domain), reset
+
+
+def test_the_learned_vector_env_checks_the_model_once(model, monkeypatch):
+    """The copies of a vector environment share their settings: the learned model is checked (a
+    Simulator built and stepped) by the first only; a refused one is refused by it, naming why."""
+    calls = []
+    check = bipedsym.envs.WalkEnv._check_learned
+    monkeypatch.setattr(bipedsym.envs.WalkEnv, "_check_learned", lambda self: calls.append(1) or check(self))
+    vec = bipedsym.envs.WalkVectorEnv(4, duration=0.3, dynamics=model, joint_damping=2.0)
+    assert len(calls) == 1 and len(vec.envs) == 4
+    with pytest.raises(ValueError, match="give joint_damping"):
+        bipedsym.envs.WalkVectorEnv(4, duration=0.3, dynamics=model)
+    assert len(calls) == 2

@@ -645,6 +645,18 @@ def test_a_float32_export_without_a_networks_x0_increment_fails_its_check():
     good = export.check_model_onnx(export.model_onnx(model, step, "float32").SerializeToString(), step, "float32")
     assert good["max_error_of_range"] <= export.MODEL_TOLERANCE["float32"]
     assert 0 < good["spacing_of_range"] < 1  # float32 at 50 m: coarse beside the increments, said in the manifest
+    assert good["allowance_of_range"] == export.ROUNDING_SPACINGS * good["spacing_of_range"]
+    assert good["allowance_of_range"] > export.MODEL_TOLERANCE["float32"]  # x0 at 50 m: below it, no error is seen
+    # what the allowance means: an x0 error at the farthest row within 4 float32 spacings there counts 0, one
+    # twice that counts its excess over the allowance, as a fraction of x0's increment range
+    ref = step["reference"]["q_k"]
+    far = int(np.argmax(np.abs(ref[:, 0])))
+    allowed = export.ROUNDING_SPACINGS * float(np.spacing(np.float32(abs(ref[far, 0]))))
+    span = export.output_span(step["reference"], step["baseline"])["q_k"][0]
+    for times, seen in ((0.9, 0.0), (2.0, allowed / span)):
+        got = {k: v.copy() for k, v in step["reference"].items()}
+        got["q_k"][far, 0] += times * allowed
+        assert export.step_error(got, step, "float32") == pytest.approx(seen, rel=1e-6, abs=1e-12)
     broken = copy.copy(model)
     fused = broken._fused = copy.copy(model._fused)
     fused.W2, fused.b2 = fused.W2.copy(), fused.b2.copy()
@@ -735,6 +747,13 @@ def test_the_docs_show_the_numbers_of_the_committed_result_file():
     for stale in ("51,800", "2.8 MB", "95 kB", "12 s", "0.926", "3.2.7 give the same", "5e-14", "3.3e-5",
                   "holds them with margins"):
         assert stale not in doc and stale not in export.NO_ONNX_PHYSICS, stale
+    # the prose repeats no measured number by hand: the MuJoCo section's measured millimetres (its settings, a
+    # 5 mm sphere, are whole numbers) and the run's time are the file's (the table, and its last line with the
+    # machine's CPU count)
+    mujoco = doc[doc.index("## The robot in MuJoCo"):doc.index('--8<-- "results/export_numbers.md"')]
+    assert not re.search(r"\d\.\d+\s*mm\b", mujoco) and "minute" not in mujoco
+    assert f"This run took {numbers['run_s']:.0f} s on the machine that wrote it ({numbers['machine']['cpu_count']} " \
+           "CPUs" in (RESULTS / "export_numbers.md").read_text()
     physics = numbers["physics_onnx"]
     assert physics["float64"]["nodes"] > 10_000 and physics["float64"]["bytes"] > 10 * physics["c_bytes"]["source"]
     checks = numbers["onnx_checks"]

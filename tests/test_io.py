@@ -13,6 +13,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -831,6 +832,119 @@ def test_a_cut_short_set_on_a_folder_that_cannot_be_written_says_what_to_do(tmp_
                                       r"read it once where it can be written"):
         with _io.reading(out):
             pass
+
+
+def _killed_after_models(out: Path, *, backdate: bool = False) -> None:
+    """Set 1 in `out`, then set 2 killed as it moves data.npz in: models/ moved in, the journal in
+    place. `backdate`: set 1's files written a minute before (their modification times moved back)."""
+    with _io.result_set(out, NAMES) as stage:
+        write_set(stage, 1)
+    if backdate:
+        for path in out.rglob("*"):
+            st = path.lstat()
+            os.utime(path, ns=(st.st_atime_ns - 60 * 10**9, st.st_mtime_ns - 60 * 10**9), follow_symlinks=False)
+    script = _KILLED_SWAP.format(names=list(NAMES), files=list(FILES), size=SIZE)
+    assert subprocess.run([sys.executable, "-c", script, str(out), "4"], timeout=600).returncode == 9
+    assert (out / _io.JOURNAL).exists()
+
+
+def test_a_journal_that_cannot_be_finished_stops_only_what_reads_or_writes_the_files_it_names(tmp_path):
+    """A cut-short set whose staged files are gone cannot be finished: reading the set or writing a
+    file it names is refused, naming the journal and what to do; a pair beside it that the journal
+    does not name (the gait in results/) is read and written as usual."""
+    out = tmp_path / "results"
+    _io.write_pair(out / "gait.npz", {"x": np.arange(3.0)}, {"run": 1})
+    _killed_after_models(out)
+    shutil.rmtree(out / json.loads((out / _io.JOURNAL).read_text())["stage"])
+    assert _io.read_pair(out / "gait.npz")[1]["run"] == 1
+    _io.write_pair(out / "gait.npz", {"x": np.arange(3.0)}, {"run": 2})
+    _io.remove_pair(out / "gait.npz")
+    refused = r"result_set.journal.json cannot be finished: the staged .* is missing .*then delete"
+    with pytest.raises(ValueError, match=refused):
+        with _io.reading(out):
+            pass
+    with pytest.raises(ValueError, match=refused):
+        _io.write_files({out / "data.npz": b"mine"})
+    with pytest.raises(ValueError, match=refused):
+        _io.write_folder(out / "models", {"a.bin": b"mine"}, "manifest.json", {})
+    assert (out / "data.npz").read_bytes() == version(1) and (out / _io.JOURNAL).exists()
+
+
+def test_a_checkout_after_a_killed_run_stands_and_the_journal_is_retired(tmp_path):
+    """After a kill mid move-in the user brings the previous files back, as `git checkout --
+    results/` does (each file that differs written again: the old bytes, a new inode and time): the
+    next reader keeps them, retires the journal into the staging folder with a warning naming it
+    (swept with it as a stale temporary), and the next run writes its set as usual."""
+    out = tmp_path / "results"
+    _killed_after_models(out, backdate=True)
+    for name in FILES:
+        if (out / name).read_bytes() != version(1):
+            (out / name).unlink()
+            (out / name).write_bytes(version(1))
+    with pytest.warns(RuntimeWarning, match=r"result_set.journal.json: .* not finished, because \S*models was "
+                                            r"replaced since .*retired to"):
+        with _io.reading(out):
+            assert set_versions(out) == {1}
+    retired = list(out.glob(f".run.*.tmp/{_io.RETIRED_JOURNAL}"))
+    assert len(retired) == 1 and not (out / _io.JOURNAL).exists()
+    with _io.reading(out):  # nothing more to say
+        assert set_versions(out) == {1}
+    assert _io.sweep_stale(out, older_than_s=0) == [retired[0].parent]
+    with _io.result_set(out, NAMES) as stage:
+        write_set(stage, 3)
+    assert set_versions(out) == {3} and not leftovers(out)
+
+
+@pytest.mark.filterwarnings("error")
+def test_a_cut_short_set_is_finished_where_inode_numbers_change(tmp_path):
+    """Every file, staged or in place, given a new inode with its bytes and times kept (what sshfs
+    without use_ino, 9p or a remount shows): the journal knows them by content, and the next reader
+    finishes the set."""
+    out = tmp_path / "results"
+    _killed_after_models(out)
+    for path in [p for p in out.rglob("*") if p.is_file() and p.name != _io.JOURNAL]:
+        copy = path.with_name(path.name + ".copy")
+        shutil.copy2(path, copy)
+        os.replace(copy, path)
+    with _io.reading(out):
+        assert set_versions(out) == {2}
+    assert not (out / _io.JOURNAL).exists() and not leftovers(out)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="fork is POSIX")
+def test_a_child_forked_under_a_lock_holds_none_of_its_parents_locks(tmp_path):
+    """A child forked inside `reading` (which the parent then leaves) writes a set into the folder:
+    it neither inherits the parent's record of the lock (which would refuse its own lock as asked
+    for twice) nor keeps the parent's flock held for its lifetime (it would wait for itself)."""
+    out = tmp_path / "results"
+    out.mkdir()
+    with _io.reading(out):
+        pid = os.fork()
+        if pid == 0:  # the child: always leaves by os._exit, never through pytest
+            code = 1
+            try:
+                signal.alarm(300)  # a child waiting for itself is killed, not left hanging
+                with _io.result_set(out, ["f.txt"]) as stage:
+                    (stage / "f.txt").write_text("the child's")
+                code = 0
+            finally:
+                os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert (out / "f.txt").read_text() == "the child's"
+
+
+def test_a_sweeps_summary_lock_is_taken_last_and_alone(tmp_path):
+    """`dataset.write_summary`'s lock file comes after the folder's lock and its PAIR_LOCK, and
+    nothing of the folder is locked under it: the other order is a RuntimeError, not a hang."""
+    for then in (None, _io.PAIR_LOCK, ".another.lock"):
+        with _io.locked(tmp_path, lock_file=dataset.SUMMARY_LOCK), pytest.raises(RuntimeError, match=r"lock order"):
+            with _io.locked(tmp_path, lock_file=then):
+                pass
+    with _io.locked(tmp_path), _io.locked(tmp_path, lock_file=_io.PAIR_LOCK):
+        with _io.locked(tmp_path, lock_file=dataset.SUMMARY_LOCK):
+            pass
+    assert dataset.write_summary(tmp_path, [{"seed": 1}])[1] == [{"seed": 1}]
 
 
 def test_locks_are_taken_in_one_order_a_folders_lock_before_its_pair_lock(walk, tmp_path, monkeypatch):

@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -241,11 +243,14 @@ def _walk_run(out: Path, figs: Path) -> set[int]:
     return runs | {int((figs / name).read_text().split()[-1]) for name in dataset.FIGURE_FILES}
 
 
-def test_a_data_set_with_figures_killed_while_moving_in_is_finished_by_its_writer_not_by_a_reader(tmp_path):
+def test_a_data_set_with_figures_killed_while_moving_in_is_read_at_once_and_its_figures_finished_by_its_writer(
+        tmp_path):
     """`dataset --figures` killed at each rename of its set (the figures lie outside the data set's
-    folder, where its journal is): a reader of the data set refuses, by name, to follow the journal
-    out of the folder and changes nothing; `recover` given the figures' paths (what the writer's
-    next run passes) finishes the set whole, and the writer's next run writes its own."""
+    folder, where its journal is). A reader of the data set (`make train`) finishes the pair's moves
+    and reads the new pair, touching no figure; the journal then names only the figures, and a
+    writer of another set into the folder is refused with the command that finishes them. That
+    command's next run (or `recover` given the figures' paths, which it passes) finishes the set
+    whole and writes its own."""
     def write(run: int, after: int, out: Path, figs: Path) -> int:
         env = {**os.environ, "RUN": str(run)}
         r = subprocess.run([sys.executable, "-c", _WRITE_WALK, str(after), str(out), str(figs)], capture_output=True,
@@ -255,17 +260,27 @@ def test_a_data_set_with_figures_killed_while_moving_in_is_finished_by_its_write
 
     for after in range(1, 9):  # 1: the journal; 2-5: the figures; 6, 7: the npz, the json; 8: none
         out, figs = tmp_path / f"k{after}" / "data" / "walk.npz", tmp_path / f"k{after}" / "results" / "figures"
+        journal = out.parent / _io.JOURNAL
         assert write(1, 0, out, figs) == 0
-        write(2, after, out, figs)
-        before = {p: p.read_bytes() for p in (tmp_path / f"k{after}").rglob("*") if p.is_file()}
-        if (out.parent / _io.JOURNAL).exists():
-            with pytest.raises(ValueError, match=r"result_set.journal.json names .*fig4_moments.png.*outside"):
-                dataset.load(out)
-            assert {p: p.read_bytes() for p in (tmp_path / f"k{after}").rglob("*") if p.is_file()} == before
-            _io.recover(out.parent, elsewhere=[figs / name for name in dataset.FIGURE_FILES])
-        assert _walk_run(out, figs) == ({1} if after == 1 else {2}), after
+        killed = write(2, after, out, figs) == 9
+        figures, had_journal = {p: p.read_bytes() for p in figs.iterdir()}, journal.exists()
+        if had_journal:
+            assert dataset.load(out).meta["run"] == 2 and _io.read_pair(out)[1]["run"] == 2
+            assert {p: p.read_bytes() for p in figs.iterdir()} == figures
+            assert all(row["to"].startswith("../") for row in json.loads(journal.read_text())["moves"])
+            again = re.escape(f"{after} {out} {figs}` again in {os.getcwd()}")
+            with pytest.raises(ValueError, match=rf"names .*fig4_moments.png.*outside .*run `.*{again}"):
+                with _io.result_set(out.parent, ["other.txt"]):
+                    pass
+            if after % 2:  # else the writer's next run finishes it
+                _io.recover(out.parent, elsewhere=[figs / name for name in dataset.FIGURE_FILES])
+                assert _walk_run(out, figs) == {2}, after
+        else:
+            assert _walk_run(out, figs) == ({1} if killed else {2}), after
         assert write(3, 0, out, figs) == 0
-        assert _walk_run(out, figs) == {3} and not (out.parent / _io.JOURNAL).exists()
+        assert _walk_run(out, figs) == {3} and not journal.exists()
+        if had_journal:  # its staging folder is gone (one killed before its journal stays an hour: `sweep_stale`)
+            assert not [p for p in out.parent.iterdir() if ".tmp" in p.name], after
 
 
 _WRITE_PAIR = _DIES + """
@@ -276,9 +291,9 @@ with _io.result_set(args[0], ["walk.npz", "walk.json"]) as stage:
 
 def test_a_pair_written_after_a_killed_set_is_never_replaced_by_the_killed_runs(tmp_path):
     """A set (the pair) killed while moving in, then the pair written by `write_pair` (`dataset --out`
-    without figures): the new pair stays, and the journal is gone. A writer that does not look for
-    journals (a copy by hand) leaves one the next reader refuses to finish, naming the file that
-    changed, rather than putting the killed run's file over it."""
+    without figures): the new pair stays, and the journal is gone. After a writer that does not look
+    for journals (a copy by hand), the next reader keeps the copy and retires the journal, with a
+    warning naming the file that changed, rather than putting the killed run's file over it."""
     data = tmp_path / "data"
     with _io.result_set(data, ["walk.npz", "walk.json"]) as stage:
         _io.write_pair(stage / "walk.npz", {"run": np.array(1)}, {"run": 1})
@@ -291,6 +306,36 @@ def test_a_pair_written_after_a_killed_set_is_never_replaced_by_the_killed_runs(
     _io.write_pair(by_hand, {"run": np.array(4)}, {"run": 4})
     for name in ("walk.npz", "walk.json"):
         _io.write_bytes(data / name, (by_hand.parent / name).read_bytes())
-    with pytest.raises(ValueError, match=r"walk.npz changed since"):
-        _io.read_pair(data / "walk.npz")
-    assert (data / "walk.npz").read_bytes() == by_hand.read_bytes()
+    with pytest.warns(RuntimeWarning, match=r"walk.npz was replaced since"):
+        assert _io.read_pair(data / "walk.npz")[1]["run"] == 4
+    assert (data / "walk.npz").read_bytes() == by_hand.read_bytes() and not (data / _io.JOURNAL).exists()
+
+
+_WRITE_PAIR_LOCKED = _DIES + """
+with _io.result_set(args[0], ["walk.npz", "walk.json"], pair_lock=True) as stage:
+    _io.write_pair(stage / "walk.npz", {"run": np.array(2)}, {"run": 2})
+"""
+
+
+def test_a_pair_writer_looks_for_a_journal_again_under_its_lock(tmp_path, monkeypatch):
+    """A set holding the pair (`result_set(pair_lock=True)`, as `dataset --figures`) writes its
+    journal and is killed between `write_pair`'s look for journals and its lock: `write_pair` finds
+    the journal under the lock, finishes that set first, then renames its own pair in; no journal is
+    left for a later reader to meet."""
+    data = tmp_path / "data"
+    with _io.result_set(data, ["walk.npz", "walk.json"], pair_lock=True) as stage:
+        _io.write_pair(stage / "walk.npz", {"run": np.array(1)}, {"run": 1})
+    real, killed = _io.locked, []
+
+    @contextmanager
+    def locked(folder, *, lock_file=None, shared=False, **kwargs):
+        if lock_file == _io.PAIR_LOCK and not shared and not killed:  # in the gap: the set's journal, then a kill
+            killed.append(_run(_WRITE_PAIR_LOCKED, 2, data))
+        with real(folder, lock_file=lock_file, shared=shared, **kwargs):
+            yield
+
+    monkeypatch.setattr(_io, "locked", locked)
+    _io.write_pair(data / "walk.npz", {"run": np.array(3)}, {"run": 3})
+    assert killed == [9] and not (data / _io.JOURNAL).exists()
+    monkeypatch.undo()
+    assert _io.read_pair(data / "walk.npz")[1]["run"] == 3

@@ -5,8 +5,11 @@ from __future__ import annotations
 import importlib
 import subprocess
 import sys
+from pathlib import Path
 
 import bipedsym
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_public_api_is_importable_from_the_top():
@@ -51,3 +54,19 @@ def test_every_subpackage_is_listed_for_the_wheel():
     assert found <= listed, found - listed
     for name in found:
         importlib.import_module(name)
+
+
+def test_no_private_name_is_imported_across_modules():
+    """Each module's private names (a leading underscore) are its own: another module that needs one
+    needs a public interface. The package-private modules (bipedsym._io, ._settings, ._validate,
+    ._generated) are imported whole or by their public names."""
+    import ast
+
+    borrowed = []
+    for path in sorted((ROOT / "bipedsym").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("bipedsym"):
+                borrowed += [f"{path.relative_to(ROOT)}: from {node.module} import {a.name}" for a in node.names
+                             if a.name.startswith("_") and not a.name.startswith("__")
+                             and a.name not in ("_io", "_settings", "_validate", "_generated")]
+    assert not borrowed, borrowed

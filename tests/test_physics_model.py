@@ -4,6 +4,8 @@ step is the NumPy one; the grey box trains and keeps the API; bad data is refuse
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -170,6 +172,25 @@ def test_grey_box(walk):
         GreyBoxModel(train_window=(100.0, 200.0)).fit(walk)
     with pytest.raises(ValueError, match="hidden =="):
         GreyBoxModel(hidden=0)
+
+
+def test_grey_box_params_and_its_manifest(tmp_path, walk):
+    """`get_params` as the state models' (as the constructor keeps them, sorted); grey_box.json's
+    "params" is `resolved_params`, its content as before (`train_window` a list), and it loads back to
+    the same settings."""
+    from bipedsym.learn.physics_model import load
+
+    model = GreyBoxModel(hidden=2, max_epochs=2, train_window=(0.5, 4.0))
+    params = model.get_params()
+    assert list(params) == sorted(params) and params["train_window"] == (0.5, 4.0)
+    recorded = {"variant": "in_interval", "n_sub": None, "hidden": 2, "n_restarts": 1, "max_epochs": 2,
+                "max_fail": 6, "val_fraction": 0.15, "split": "random", "train_window": [0.5, 4.0], "seed": 0,
+                "backend": "auto"}
+    assert model.resolved_params() == recorded and list(model.resolved_params()) == list(recorded)
+    path = model.fit(walk).save(tmp_path / "grey")
+    assert path.name == "grey_box.json" and json.loads(path.read_text())["params"] == recorded
+    back = load(path.parent)
+    assert back.get_params() == params and back.resolved_params() == recorded
 
 
 

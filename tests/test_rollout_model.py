@@ -103,6 +103,7 @@ def test_saved_model_reloads_and_predicts_identically(model, walk, tmp_path):
     manifest = json.loads((folder / MANIFEST).read_text())
     assert manifest["format"] == FORMAT and manifest["run_id"] == "r1" and manifest["causal"] is False
     again = RolloutModel.load(folder)
+    assert again.get_params() == model.get_params()  # the constructor's types (train_window a tuple)
     assert np.array_equal(again.predict_state(walk), model.predict_state(walk), equal_nan=True)
     assert np.array_equal(again.rollout_state(walk, 100, 50), model.rollout_state(walk, 100, 50))
     with pytest.raises(ValueError, match="not a saved StateModel"):

@@ -268,7 +268,7 @@ def test_the_causal_model_needs_the_commands(model, walk):
     assert not np.array_equal(p0[500], p1[500])
 
 
-def test_hidden_sizes_per_coordinate(walk):
+def test_hidden_sizes_per_coordinate(walk, tmp_path):
     """`hidden` by coordinate sizes each q network on its own; None is the variant's `HIDDEN`; a
     mapping must name every coordinate; the sizes survive save and load."""
     data, _ = walk
@@ -277,6 +277,8 @@ def test_hidden_sizes_per_coordinate(walk):
         assert StateModel(variant).resolved_params()["hidden"] == {c: list(h) for c, h in HIDDEN[variant].items()}
     sizes = {c: (2,) for c in COORDINATES} | {"alpha": (3, 4)}
     m = StateModel("in_interval", **{**TINY, "hidden": sizes}).fit(data)
+    back = StateModel.load(m.save(tmp_path / "sizes"))  # the constructor's types back: a mapping of tuples
+    assert back.get_params() == m.get_params() and back.resolved_params() == m.resolved_params()
     assert {n["name"]: int(n["hidden"]) for n in m.nets_}["q.beta_L"] == 2
     alpha = next(n for n in m.nets_ if n["name"] == "q.alpha")
     assert set(alpha["val_loss"]) == {"3", "4"} and alpha["hidden"] in (3, 4)
@@ -302,6 +304,8 @@ def test_unfitted_and_bad_settings():
            ({"hidden_qd": 6}, r"hidden_qd == 6, must be a non-empty sequence"),
            ({"val_fraction": 1.5}, r"val_fraction == 1.5, must be in \(0, 1\)"),
            ({"backend": "gpu"}, r"backend == 'gpu', must be one of"), ({"seed": -1}, r"seed == -1")]
+    with pytest.raises(ValueError, match=r"variant == 'free', must be one of \['in_interval', 'causal'\]"):
+        _ = StateModel("free").inputs  # what reads the variant before fit names it too
     for kwargs, message in bad:
         m = StateModel(**kwargs)  # stored as given
         assert all(m.get_params()[k] is v for k, v in kwargs.items())
@@ -393,6 +397,15 @@ def test_score_is_the_r2_of_the_one_step_change(model, walk):
     r2 = 1 - ((change - predicted) ** 2).sum(0) / ((change - change.mean(0)) ** 2).sum(0)
     assert model.score(data) == pytest.approx(r2.mean(), rel=1e-12)
     assert 0 < model.score(data) < 1
+    per = model.score(data, multioutput="raw_values")
+    assert per.shape == (7,)
+    np.testing.assert_allclose(per, r2, rtol=1e-12, atol=0)
+    # R²'s baseline is the constant mean change, not persistence (q_hat[k] = q[k-1], no change):
+    # 1 - R² is the squared RMSE ratio to persistence times mean(Δq²) / var(Δq), far from 1 for x0
+    mse, persistence = ((change - predicted) ** 2).mean(0), (change ** 2).mean(0)
+    np.testing.assert_allclose(1 - per, mse / persistence * persistence / change.var(0), rtol=1e-9, atol=0)
+    with pytest.raises(ValueError, match=r"multioutput == 'variance_weighted', must be one of"):
+        model.score(data, multioutput="variance_weighted")
     rows = np.arange(300, 700)
     assert np.array_equal(model.predict(WalkRows(data, rows)), p[rows])
     assert model.score(WalkRows(data)) == model.score(data)
@@ -442,7 +455,9 @@ def test_cross_validation_and_grid_search_split_the_walk_in_time(walk):
 
 def test_committed_folders_keep_their_params():
     """The committed model folders load; their manifests' params are the loaded models'
-    `resolved_params`, and a clone of one is unfitted with the same parameters."""
+    `resolved_params`, their `get_params` (the constructor's types) those of a fresh model of the
+    same settings (the defaults: the repr names none but the variant), and a clone of one is unfitted
+    with the same parameters."""
     from pathlib import Path
 
     from sklearn.base import clone
@@ -450,11 +465,13 @@ def test_committed_folders_keep_their_params():
     from bipedsym.learn.rollout_model import RolloutModel
 
     root = Path(__file__).resolve().parents[1] / "results"
-    for name, cls in (("state_model", StateModel), ("state_model_causal", StateModel),
-                      ("rollout_model", RolloutModel)):
+    for name, fresh, shown in (("state_model", StateModel(), "StateModel()"),
+                               ("state_model_causal", StateModel("causal"), "StateModel(variant='causal')"),
+                               ("rollout_model", RolloutModel(), "RolloutModel()")):
         if not (root / name / MANIFEST).exists():
             pytest.skip(f"no {name} folder (make train)")
-        m = cls.load(root / name)
+        m = type(fresh).load(root / name)
         assert m.resolved_params() == json.loads((root / name / MANIFEST).read_text())["params"]
+        assert m.get_params() == fresh.get_params() and repr(m) == shown
         twin = clone(m)
         assert twin.get_params() == m.get_params() and not twin.__sklearn_is_fitted__()

@@ -55,7 +55,9 @@ if TYPE_CHECKING:
     from bipedsym.sim.run import Trajectory
 
 #: A walking data set as the learned models read it: ``np.load("data/walk.npz")`` or a dict (a mapping of
-#: arrays by name), a `bipedsym.pipeline.dataset.WalkData`, or a `bipedsym.sim.run.Trajectory`.
+#: arrays by name), a `bipedsym.pipeline.dataset.WalkData`, or a `bipedsym.sim.run.Trajectory`. The state
+#: models' fit, predict and score also take a `bipedsym.learn.state_model.WalkRows` view of one
+#: (``WalkLike | WalkRows``, scikit-learn's samples), which lives beside them.
 WalkLike: TypeAlias = "Mapping[str, ArrayLike] | WalkData | Trajectory"
 
 #: Coordinates of q, in column order (as `bipedsym.learn.networks.COORDINATES`, which needs torch).

@@ -289,7 +289,8 @@ def mlp_jacobian_flat(theta: torch.Tensor, X: torch.Tensor, n_hidden: int) -> tu
 BACKENDS = ("auto", "c", "torch")
 
 
-def _check_backend(backend) -> None:
+def check_backend(backend: str) -> None:
+    """Refuse an LM backend other than `BACKENDS`, naming it."""
     if backend not in BACKENDS:
         raise ValueError(f"backend == {backend!r}, must be one of {list(BACKENDS)}")
 
@@ -326,7 +327,7 @@ class MLPNormalEquations:
     """
 
     def __init__(self, X: torch.Tensor, y: torch.Tensor, n_hidden: int, backend: str = "auto"):
-        _check_backend(backend)
+        check_backend(backend)
         self.xt = X.to(torch.float64).T.contiguous()  # (I, N)
         self.y = y.to(torch.float64).contiguous()
         self.n_hidden = int(n_hidden)
@@ -538,7 +539,7 @@ class NARXNetwork(RegressorMixin, BaseEstimator):
             raise ValueError(f"split == {self.split!r}, must be one of ['last', 'random']")
         if self.n_threads is not None and (int(self.n_threads) != self.n_threads or self.n_threads < 1):
             raise ValueError(f"n_threads == {self.n_threads!r}, must be None or an integer >= 1")
-        _check_backend(self.backend)
+        check_backend(self.backend)
 
     def fit(self, X: ArrayLike, y: ArrayLike) -> NARXNetwork:
         """Train on X (N, F), y (N,); returns self. The restarts run one after the other here;

@@ -494,8 +494,15 @@ class GreyBoxModel(PhysicsModel):
 
     # -- files --------------------------------------------------------------------------------------
 
-    def get_params(self) -> dict:
-        """The settings `__init__` takes (the robot aside), as `save` records them."""
+    def get_params(self, deep: bool = True) -> dict:
+        """The settings `__init__` takes (the robot aside) as it keeps them, by name, sorted (the
+        state models' `get_params`, scikit-learn's sense; `train_window` a tuple); `deep` is
+        accepted for scikit-learn. `resolved_params` gives them as `save` records them."""
+        return {name: getattr(self, name) for name in sorted(self.resolved_params())}
+
+    def resolved_params(self) -> dict:
+        """The settings `__init__` takes (the robot aside) as `save` records them in grey_box.json's
+        "params" (`train_window` a list) and `load` gives them back to the constructor."""
         return {"variant": self.variant, "n_sub": self.n_sub, "hidden": self.hidden, "n_restarts": self.n_restarts,
                 "max_epochs": self.max_epochs, "max_fail": self.max_fail, "val_fraction": self.val_fraction,
                 "split": self.split, "train_window": None if self.train_window is None else list(self.train_window),
@@ -510,7 +517,7 @@ class GreyBoxModel(PhysicsModel):
                   if key == "theta" or key.startswith(("x_", "y_"))}
         networks = [{k: v for k, v in net.items() if k != "theta" and not k.startswith(("x_", "y_"))}
                     for net in self.nets_]
-        manifest = {"format": GREY_BOX_FORMAT, "version": __version__, "params": self.get_params(),
+        manifest = {"format": GREY_BOX_FORMAT, "version": __version__, "params": self.resolved_params(),
                     "inputs": [i.as_dict() for i in self.network_inputs], "outputs": list(OUTPUTS), "dt": self.dt_,
                     "substeps": self.n_sub_, "robot": dict(zip(Params.names(), self.robot_.tolist(), strict=True)),
                     "networks": networks, "n_train_rows": getattr(self, "n_train_rows_", None),

@@ -52,11 +52,11 @@ from pathlib import Path
 import numpy as np
 
 from bipedsym import __version__
-from bipedsym.learn.evaluation import COORDINATES, describe_inputs, touchdowns
+from bipedsym.learn.evaluation import COORDINATES, WalkLike, describe_inputs, touchdowns
 from bipedsym.learn.features import foot_jacobians, stacked, tip_signals
 from bipedsym.learn.folders import checked_contents, manifest_params, read_folder, write_folder
 from bipedsym.learn.fused import FusedNetwork, joint_weights
-from bipedsym.learn.state_model import OUTPUTS, StateModel, StepModel, _data_and_rows, _window
+from bipedsym.learn.state_model import OUTPUTS, StateModel, StepModel, WalkRows, data_and_rows, training_window
 
 FORMAT = "bipedsym.RolloutModel/2"  # /2: the tips' inputs, the LM phase
 _JOINT = ("W1", "b1", "W2", "b2", "x_gain", "x_offset", "y_gain", "y_offset")
@@ -151,7 +151,7 @@ class RolloutModel(StepModel):
         """The hyper-parameters as `fit` uses them, checked (ValueError naming the bad one),
         `train_window` as a list of floats: the manifest's "params" (`save`)."""
         self._check_hyper()
-        window = _window(self.train_window)
+        window = training_window(self.train_window)
         return {"horizon_s": self.horizon_s, "iterations": self.iterations, "lr": self.lr, "clip": self.clip,
                 "lm_iterations": self.lm_iterations, "lm_mu": self.lm_mu, "val_fraction": self.val_fraction,
                 "train_window": None if window is None else list(window),
@@ -173,11 +173,12 @@ class RolloutModel(StepModel):
             raise ValueError(f"val_fraction == {self.val_fraction!r}, must be in [0, 1)")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
             raise ValueError(f"seed == {self.seed!r}, must be an integer >= 0")
-        _window(self.train_window)
+        training_window(self.train_window)
 
     # -- training -----------------------------------------------------------------------------------
 
-    def fit(self, data, init: StateModel | None = None, *, workers: int = 1, params=None) -> RolloutModel:
+    def fit(self, data: WalkLike | WalkRows, init: StateModel | None = None, *, workers: int = 1,
+            params=None) -> RolloutModel:
         """Train on `data`, starting from the in-interval state model `init` (trained here on the
         same data when None, `workers` processes). Torch runs on one thread meanwhile (the
         rollout's operations are small: a second thread only waits; 400 iterations took 23-34 s
@@ -196,7 +197,7 @@ class RolloutModel(StepModel):
 
         self._check_hyper()
         t0 = time.perf_counter()
-        view, (data, chosen) = data, _data_and_rows(data)
+        view, (data, chosen) = data, data_and_rows(data)
         if init is None:
             start = StateModel("in_interval", hidden=START_HIDDEN, restarts={}, seed=self.seed)
             init = start.fit(view, workers=workers, params=params)
@@ -270,7 +271,7 @@ class RolloutModel(StepModel):
         and the ranges over them."""
         t, q = arrays["t"], arrays["q"]
         steps = max(1, int(round(self.horizon_s / self.dt_)))
-        lo, hi = _window(self.train_window) or (-math.inf, math.inf)
+        lo, hi = training_window(self.train_window) or (-math.inf, math.inf)
         td = touchdowns(data, min_air_s=self.min_air_s)
         mids = (td[:-1] + td[1:]) // 2
         cand = np.unique(np.concatenate([td, mids]))
@@ -530,7 +531,7 @@ class RolloutModel(StepModel):
 
     @classmethod
     def _loaded(cls, folder, meta: dict, raw: bytes) -> RolloutModel:
-        model = cls(**manifest_params(folder, meta, "RolloutModel"))
+        model = cls(**cls._given_params(manifest_params(folder, meta, "RolloutModel")))
         model._check_hyper()
         if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
             raise ValueError(f"{Path(folder) / 'state_model.json'} lists inputs that differ from this version's; "

@@ -89,6 +89,7 @@ from bipedsym.learn.evaluation import (
     COORDINATES,
     SIGNALS,
     Input,
+    WalkLike,
     check_span,
     check_spans,
     describe_inputs,
@@ -146,7 +147,7 @@ def _per_coordinate(hidden) -> dict[str, tuple[int, ...]]:
     return {c: tuple(hidden) for c in COORDINATES}
 
 
-def _window(window) -> tuple[float, float] | None:
+def training_window(window) -> tuple[float, float] | None:
     """A training window (lo, hi) s as floats, or None; ValueError unless finite with lo < hi."""
     if window is None:
         return None
@@ -265,9 +266,15 @@ class WalkRows:
         return f"WalkRows({len(self)} of {len(walk_arrays(self.data, ('t',), finite=False)['t'])} rows)"
 
 
-def _data_and_rows(data) -> tuple[Any, np.ndarray | None]:
+def data_and_rows(data: WalkLike | WalkRows) -> tuple[Any, np.ndarray | None]:
     """A data set and its chosen target rows: (data, None) for a plain data set, the view's for a `WalkRows`."""
     return (data.data, data.rows) if isinstance(data, WalkRows) else (data, None)
+
+
+def _check_variant(variant) -> None:
+    """ValueError naming `variant` unless it is one of `VARIANTS`."""
+    if not (isinstance(variant, str) and variant in VARIANTS):
+        raise ValueError(f"variant == {variant!r}, must be one of {list(VARIANTS)}")
 
 
 def _not_fitted(name: str) -> RuntimeError:
@@ -323,8 +330,15 @@ class StepModel:
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         """The hyper-parameters as given to the constructor (or `set_params`), by name; `deep` is
         accepted for scikit-learn (no parameter is an estimator). `resolved_params` gives them as
-        `fit` uses them."""
+        `fit` uses them (and as the manifest records them). A loaded model's are the constructor's
+        types (`_given_params`): equal to those of a fresh model of the same settings."""
         return {name: getattr(self, name) for name in self._get_param_names()}
+
+    @classmethod
+    def _given_params(cls, params: Mapping[str, Any]) -> dict[str, Any]:
+        """A manifest's "params" (`resolved_params`: sequences as JSON lists) as the constructor's
+        arguments: lists as tuples, as the constructor's defaults are."""
+        return {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
 
     def set_params(self, **params) -> Self:
         """Set hyper-parameters by name (checked by the next `fit`); returns self."""
@@ -382,29 +396,41 @@ class StepModel:
     def __sklearn_is_fitted__(self) -> bool:
         return hasattr(self, "_fused")
 
-    def score(self, data, y=None) -> float:
-        """R² of the one-step change of q, q[k] - q[k-1], uniform over the seven coordinates, on
-        the target rows of `data` (a data set, or a `WalkRows` view of one) from `max_lag` on.
+    def score(self, data: WalkLike | WalkRows, y=None, *,
+              multioutput: str = "uniform_average") -> float | np.ndarray:
+        """R² of the one-step change of q, Δq = q[k] - q[k-1], on the target rows of `data` (a data
+        set, or a `WalkRows` view of one) from `max_lag` on: the mean over the seven coordinates
+        (`multioutput` "uniform_average", scikit-learn's score), or per coordinate, (7,) in
+        `COORDINATES` order ("raw_values").
 
         Its errors are `predict`'s (q[k-1] is recorded); scored on q itself, R² is 1 to six
-        digits for any model (the posture's spread dwarfs one sample's change), so the baseline
-        here is the mean change: 0 is a constant velocity, 1 a perfect prediction, and
-        1 - R² ~ (model RMSE / persistence RMSE)², the ratio `evaluate_model` reports.
-        `y` must be None (the targets are in the data)."""
+        digits for any model (the posture's spread dwarfs one sample's change). R²'s baseline is
+        the constant mean change (a constant mean velocity over the rows): 0 predicts that, 1 is
+        a perfect prediction, 1 - R² = MSE / var(Δq). It is not persistence (q_hat[k] = q[k-1],
+        `evaluate_model`'s ratio), whose MSE is mean(Δq²) = var(Δq) + mean(Δq)²: so
+        1 - R² = (model RMSE / persistence RMSE)² × mean(Δq²) / var(Δq), about the ratio² only
+        where the mean change is about 0 (the angles, y0). x0 grows as the robot walks: on
+        data/walk.npz mean(Δx0²) / var(Δx0) is about 64, and x0's 1 - R² that many times its
+        ratio². `y` must be None (the targets are in the data)."""
         from sklearn.metrics import r2_score
 
         if y is not None:
             raise ValueError(f"y == {type(y).__name__}: the targets are the data's q, pass y=None")
-        base, rows = _data_and_rows(data)
+        if multioutput not in ("uniform_average", "raw_values"):
+            raise ValueError(f"multioutput == {multioutput!r}, must be one of ['uniform_average', 'raw_values']")
+        base, rows = data_and_rows(data)
         k, pred = self._predicted_rows(base, rows)
         q = walk_arrays(base, ("q",))["q"]
-        return float(r2_score(q[k] - q[k - 1], pred - q[k - 1]))
+        r2 = r2_score(q[k] - q[k - 1], pred - q[k - 1], multioutput=multioutput)
+        return float(r2) if multioutput == "uniform_average" else np.asarray(r2, dtype=float)
 
     # -- inputs -------------------------------------------------------------------------------------
 
     @property
     def inputs(self) -> tuple[Input, ...]:
-        """The networks' inputs (all fourteen see the same), with lags and causality."""
+        """The networks' inputs (all fourteen see the same), with lags and causality; a ValueError
+        naming `variant` where it is none of `VARIANTS` (the constructor stores it unchecked)."""
+        _check_variant(self.variant)
         return VARIANTS[self.variant]
 
     @property
@@ -458,7 +484,7 @@ class StepModel:
                 X[:, tip[0]] = tip_signals(S[k - 1, 0:7], S[k - 1, 7:14], J, self.robot_, ground)[:, tip[1]]
         return X
 
-    def regressors(self, data, rows=None) -> tuple[np.ndarray, np.ndarray]:
+    def regressors(self, data: WalkLike, rows=None) -> tuple[np.ndarray, np.ndarray]:
         """Inputs X (n, F) of the target rows k (default: every row from `max_lag` on) and the
         increments Y (n, 14) the networks learn: q[k] - q[k-1] - dt q'[k-1], q'[k] - q'[k-1]."""
         arrays, dt = self._arrays(data, check_dt=hasattr(self, "dt_"))
@@ -508,7 +534,7 @@ class StepModel:
         one fused evaluation (`FusedNetwork.state_step`)."""
         return self._fused.state_step(X, q_prev, qd_prev, self.dt_)
 
-    def predict_state(self, data) -> np.ndarray:
+    def predict_state(self, data: WalkLike) -> np.ndarray:
         """One-step predictions of (q, q'), (N, 14), aligned with the data's rows; NaN in rows < `max_lag`."""
         self._fitted()
         arrays, _ = self._arrays(data)
@@ -520,12 +546,12 @@ class StepModel:
         out[k, :7], out[k, 7:] = q, qd
         return out
 
-    def predict(self, data) -> np.ndarray:
+    def predict(self, data: WalkLike | WalkRows) -> np.ndarray:
         """One-step predictions of q, (N, 7) m and rad, aligned with ``data["q"]``; NaN in rows < `max_lag`.
         Of a `WalkRows` view: (n, 7), the view's rows."""
-        base, rows = _data_and_rows(data)
+        base, rows = data_and_rows(data)
         if rows is None:
-            return self.predict_state(data)[:, :7]
+            return self.predict_state(base)[:, :7]
         return self.predict_state(base)[rows, :7]
 
     def _predicted_rows(self, data, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -538,7 +564,7 @@ class StepModel:
                              f"{self.max_lag} samples back)")
         return k, pred[k]
 
-    def rollout_state(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
+    def rollout_state(self, data: WalkLike, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
         """(q, q') of samples start+1 .. start+steps, (steps, 14), fed back (see `rollout`)."""
         arrays = self._rollout_arrays(data)
         check_span(len(arrays["t"]), start, steps, first=self.max_lag - 1, why=self._lag_note())
@@ -604,21 +630,21 @@ class StepModel:
             cached = _KERNELS[f] = (key, kernel)
         return cached[1]
 
-    def rollout(self, data, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
+    def rollout(self, data: WalkLike, start: int, steps: int, *, backend: str = "auto") -> np.ndarray:
         """q[start+1 .. start+steps], (steps, 7): from the recorded state up to `start`, each step
         fed the model's own q and q' and the recorded M and F. `backend`: ``"auto"`` the compiled
         rollout (`bipedsym.learn.rollout_kernel`; the NumPy loop, with a warning once, where no C
         compiler works), ``"c"`` only that, ``"numpy"`` the NumPy loop over `step` (the reference)."""
         return self.rollout_state(data, start, steps, backend=backend)[:, :7]
 
-    def rollouts_state(self, data, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
+    def rollouts_state(self, data: WalkLike, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
         """`rollout_state` from many starts at once, (len(starts), steps, 14): the data checked
         once and, compiled, every rollout in one C call (each the bits of its rollout alone)."""
         arrays = self._rollout_arrays(data)
         starts = check_spans(len(arrays["t"]), starts, steps, first=self.max_lag - 1, why=self._lag_note())
         return self._rollouts(arrays, starts, steps, backend)
 
-    def rollouts(self, data, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
+    def rollouts(self, data: WalkLike, starts, steps: int, *, backend: str = "auto") -> np.ndarray:
         """`rollout` from many starts at once, (len(starts), steps, 7) (see `rollouts_state`)."""
         return self.rollouts_state(data, starts, steps, backend=backend)[:, :, :7]
 
@@ -786,17 +812,33 @@ class StateModel(StepModel):
                 "train_window": None if window is None else list(window), "seed": self.seed,
                 "backend": self.backend}
 
+    @classmethod
+    def _given_params(cls, params: Mapping[str, Any]) -> dict[str, Any]:
+        """A manifest's "params" as the constructor's arguments (`StepModel._given_params`), `hidden`
+        in its shortest form that resolves to the recorded sizes: None where they are the variant's
+        `HIDDEN`, one tuple where every coordinate has the same, else a mapping of tuples."""
+        out = super()._given_params(params)
+        hidden, variant = params.get("hidden"), params.get("variant", "in_interval")
+        if isinstance(hidden, Mapping) and set(hidden) == set(COORDINATES):
+            sizes = {c: tuple(hidden[c]) for c in COORDINATES}
+            if isinstance(variant, str) and sizes == HIDDEN.get(variant):
+                out["hidden"] = None
+            elif len(set(sizes.values())) == 1:
+                out["hidden"] = sizes[COORDINATES[0]]
+            else:
+                out["hidden"] = sizes
+        return out
+
     def _hidden(self) -> dict[str, tuple[int, ...]]:
         """Candidate hidden sizes of the q networks by coordinate (`hidden` resolved)."""
         return _per_coordinate(HIDDEN.get(self.variant, HIDDEN["in_interval"]) if self.hidden is None else self.hidden)
 
     def _window(self) -> tuple[float, float] | None:
         """`train_window` as (lo, hi) floats, s, or None."""
-        return _window(self.train_window)
+        return training_window(self.train_window)
 
     def _check_hyper(self) -> None:
-        if self.variant not in VARIANTS:
-            raise ValueError(f"variant == {self.variant!r}, must be one of {list(VARIANTS)}")
+        _check_variant(self.variant)
         for name, v in [*((f"hidden[{c!r}]", h) for c, h in self._hidden().items()), ("hidden_qd", self.hidden_qd)]:
             if isinstance(v, str | bytes) or not _sizes(v):
                 raise ValueError(f"{name} == {v!r}, must be a non-empty sequence of integers >= 1")
@@ -829,21 +871,21 @@ class StateModel(StepModel):
 
     # -- training -----------------------------------------------------------------------------------
 
-    def restart_jobs(self, data, *, params=None) -> list:
+    def restart_jobs(self, data: WalkLike | WalkRows, *, params=None) -> list:
         """The LM runs of `fit` as picklable jobs (`bipedsym.learn.networks.fit_restart`), one per
         output network, hidden size and initialisation, for a pool shared with other models
         (`make train`); hand their results to `set_restarts`. `params`: the robot (`Params`), by
         default the one the data records (``data.meta["params"]``), else `Params()`."""
-        from bipedsym.learn.networks import NARXNetwork, _check_backend
+        from bipedsym.learn.networks import NARXNetwork, check_backend
 
         self._check_hyper()
-        _check_backend(self.backend)
+        check_backend(self.backend)
         hidden, window = self._hidden(), self._window()
-        data, chosen = _data_and_rows(data)
+        base, chosen = data_and_rows(data)
         self._t0 = time.perf_counter()
-        self.robot_ = robot_vector(data, params)
-        arrays, self.dt_ = self._arrays(data, check_dt=False)
-        X, Y = self.regressors(data)
+        self.robot_ = robot_vector(base, params)
+        arrays, self.dt_ = self._arrays(base, check_dt=False)
+        X, Y = self.regressors(base)
         k = np.arange(self.max_lag, len(arrays["t"]))
         rows = np.ones(len(k), bool)
         if window is not None:
@@ -899,7 +941,7 @@ class StateModel(StepModel):
         self._fused = FusedNetwork(joint_weights(self.nets_))
         return self
 
-    def fit(self, data, *, workers: int = 1, params=None) -> StateModel:
+    def fit(self, data: WalkLike | WalkRows, *, workers: int = 1, params=None) -> StateModel:
         """Train on `data` (rows in `train_window`; of a `WalkRows` view, its rows among those), the
         LM runs spread over `workers` processes; `params` as for `restart_jobs`. Returns self."""
         jobs = self.restart_jobs(data, params=params)
@@ -943,7 +985,7 @@ class StateModel(StepModel):
 
     @classmethod
     def _loaded(cls, folder, meta: dict, raw: bytes, path: Path, wpath: Path) -> StateModel:
-        model = cls(**manifest_params(folder, meta, "StateModel"))
+        model = cls(**cls._given_params(manifest_params(folder, meta, "StateModel")))
         model._check_hyper()
         if [i.as_dict() for i in model.inputs] != meta.get("inputs"):
             raise ValueError(f"{path} lists inputs that differ from this version's {model.variant!r} variant; "

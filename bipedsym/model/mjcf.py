@@ -103,7 +103,7 @@ MAX_HFIELD_COLUMNS = 1_000_000
 #: is a spring-damper on the constraint force, off by a relative 1e-4 (`contact_constants`).
 CONTACT_IMPEDANCE = 1.0e-4
 #: Friction of the matched ground: MuJoCo's elliptic cone, the friction rows made this much harder than the
-#: normal row (`impratio`), and their damping, 1/s: a standing tip creeps 0.1-0.2 mm in 3 s (1e4: 12 mm).
+#: normal row (`impratio`), and their damping, 1/s: a standing tip's creep is in results/export_numbers.md.
 IMPRATIO, FRICTION_DAMPING = 1.0e6, 1000.0
 #: MuJoCo's integrators by the names `mjcf` takes.
 INTEGRATORS = ("RK4", "Euler", "implicit", "implicitfast")

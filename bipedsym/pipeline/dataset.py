@@ -279,8 +279,9 @@ def write_with_figures(path: str | Path, traj: Trajectory, terrain: Terrain, met
     pair's folder the set's home): every figure is drawn in memory first (nothing is on disk while
     they are drawn, a minute or so), then all six files are moved in together, the pair's json
     last, so an interrupted run leaves the previous pair and figures or the new ones; a kill while
-    they move in is finished by the next call with the same two folders (the journal in the pair's
-    folder names the figures outside it, which only this writer names again). The two folders must
+    they move in is finished, for the pair, by the next reader or writer of it (`load`, `write`),
+    and for the figures, which lie outside the journal's folder, by the next call with the same
+    figures folder, which names them again (the journal records the command line). The two folders must
     lie on one file system (`check_figures_folder`). Returns the data and the paths written,
     figures first."""
     from bipedsym.pipeline import figures as plots
@@ -666,10 +667,10 @@ def check(settings: DatasetSettings, p: Params, contact: ContactParams, gains: W
     or steps per sample than a run takes, the ground springs against the integration step, and the
     terrain's shape (a ValueError naming the value)."""
     from bipedsym.sim.ground import check_step
-    from bipedsym.sim.run import _check_settings
+    from bipedsym.sim.run import check_run_settings
 
     # duration, steps and samples (MAX_SAMPLES, MAX_SUBSTEPS) as `simulate` checks them
-    _check_settings(settings.duration, settings.sample_dt, settings.step_dt, settings.integrator, "compiled")
+    check_run_settings(settings.duration, settings.sample_dt, settings.step_dt, settings.integrator, "compiled")
     check_step(contact, p, settings.integrator, settings.step_dt, settings.sample_dt)
     make_terrain(settings, gains.speed)
 
@@ -1117,8 +1118,12 @@ def robustness(seeds, amplitudes, *, settings: DatasetSettings, p: Params, conta
     settings, or one that is not a partial table, is not reused (`report` says why) and is
     replaced by this call's rows as they come. The file is left in place: the caller removes it
     once the table is written. `report`: called with one line saying how many walks were
-    reused, or why none were."""
-    seeds = sorted(dict.fromkeys(seeds))
+    reused, or why none were. `seeds` are walked and tabled in the order given; a seed given twice
+    is refused (ValueError naming it), since the table counts each seed once."""
+    seeds = list(seeds)
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise ValueError(f"seeds: {repeated} given more than once; give each seed once (the table counts seeds)")
     amplitudes = [float(a) for a in amplitudes]
     record = robustness_record(settings, p, contact, gains, limits)
     done, why_not = ({}, None) if partial is None else read_robustness_partial(partial, record)
@@ -1202,7 +1207,8 @@ def read_summary(out_dir: str | Path) -> list[dict]:
 def write_summary(out_dir: str | Path, rows: list[dict]) -> tuple[Path, list[dict]]:
     """Merge `rows` into ``out_dir/summary.json`` by seed (a new row replaces the old one of its
     seed, rows of other seeds stay) and write it atomically, all under an exclusive lock on
-    the folder (`bipedsym._io.locked`), so sweeps finishing at the same time keep each other's rows.
+    the folder (`bipedsym._io.locked` on `SUMMARY_LOCK`: last in the one lock order, taken alone),
+    so sweeps finishing at the same time keep each other's rows.
     Returns (path, merged rows, sorted by seed). An unreadable summary is not merged but kept
     beside it as ``summary.json.unreadable`` (it would otherwise be lost)."""
     folder = Path(out_dir)

@@ -578,7 +578,9 @@ MODELS_DIR = "models"
 MODEL_TOLERANCE = {"float64": 1e-12, "float32": 1e-3}
 #: What an output may differ by beyond its tolerance, in spacings of its dtype at its value: the step rounds
 #: its inputs and, in a few operations (q_km1 + dt qd_km1 + d), its outputs to the dtype, which no
-#: translation avoids (float32's spacing is 3.8e-6 m at 50 m).
+#: translation avoids (float32's spacing is 3.8e-6 m at 50 m). An error within it is not seen: the
+#: manifest records the allowance as a fraction of the increment range (`allowance_of_range`), which for
+#: float32 x0 at 50 m is far above `MODEL_TOLERANCE` (docs/export.md).
 ROUNDING_SPACINGS = 4
 #: Rows of the check: samples of a short walk of the model's robot (`check_rows`), half of them moved
 #: `CHECK_SHIFT` m along x.
@@ -934,10 +936,12 @@ def check_model_onnx(model_bytes: bytes, step: _Step, dtype: str, model=None) ->
     names = list(step["reference"])
     got = dict(zip(names, run(model_bytes, step["inputs"], names, dtype), strict=True))
     error = step_error(got, step, dtype)
+    spacing = dtype_spacing(step, dtype)
     out: dict[str, Any] = {"against": step["against"], "by": "onnxruntime",
                            "samples": len(next(iter(step["inputs"].values()))), "shifted_by_m": CHECK_SHIFT,
                            "max_error_of_range": error, "tolerance": MODEL_TOLERANCE[dtype],
-                           "rounding_spacings": ROUNDING_SPACINGS, "spacing_of_range": dtype_spacing(step, dtype)}
+                           "rounding_spacings": ROUNDING_SPACINGS, "spacing_of_range": spacing,
+                           "allowance_of_range": ROUNDING_SPACINGS * spacing}
     from bipedsym.learn.neural_sim import NeuralSimulator
 
     worst = error
@@ -957,8 +961,9 @@ def output_span(reference: dict[str, np.ndarray],
     """Each output entry's range over the check (ptp), at least 1e-6 of its magnitude and 1e-12: the scale
     of the checks' tolerances (a constant entry, such as a flag that never changed, keeps a floor). With
     `baseline` (`model_step`'s), the range of the output less its baseline where it has one: of the
-    increment the model adds to the state it carries on, so that a model's part, small beside a position
-    of 50 m, is checked at its own scale."""
+    increment the model adds to the state it carries on, so that the error is a fraction of the model's
+    part, not of a position of 50 m. (The rounding allowance at the value stays in metres: for float32 x0
+    at 50 m it is a sizeable fraction of that range, `dtype_spacing`.)"""
     base = baseline or {}
     out = {}
     for k, v in reference.items():
@@ -975,7 +980,10 @@ def _spacing(values: np.ndarray, dtype: str) -> np.ndarray:
 def step_error(got: dict[str, np.ndarray], step: _Step, dtype: str, want: dict[str, np.ndarray] | None = None) -> float:
     """The largest difference of the outputs `got` from `want` (default the step's reference), beyond
     `ROUNDING_SPACINGS` spacings of `dtype` at the value, as a fraction of each output entry's increment
-    range (`output_span` of the step's reference less its baseline): what `MODEL_TOLERANCE` bounds."""
+    range (`output_span` of the step's reference less its baseline): what `MODEL_TOLERANCE` bounds. An
+    error within the allowance counts 0: the check cannot see it (`ROUNDING_SPACINGS` × `dtype_spacing`
+    of the range: for float32 x0 at 50 m a sizeable fraction of the state models' increment range,
+    results/export_numbers.md)."""
     want = step["reference"] if want is None else want
     span = output_span(step["reference"], step["baseline"])
     worst = 0.0

@@ -193,7 +193,11 @@ MAX_SAMPLES, MAX_SUBSTEPS = 1_000_000, 1000
 _PERIOD = Interval(gt=0)
 
 
-def _check_settings(duration, sample_dt, step_dt, integrator, backend):
+def check_run_settings(duration: float, sample_dt: float, step_dt: float, integrator: str,
+                       backend: str) -> tuple[int, int, float, float, float]:
+    """A run's timing and method checked as `simulate` checks them, before any work: returns (the
+    substeps per sample, the samples, duration, sample_dt, step_dt); a ValueError naming a value and
+    what is allowed otherwise (also the duration's samples beyond MAX_SAMPLES)."""
     choice(integrator, "integrator", INTEGRATORS)
     choice(backend, "backend", BACKENDS)
     duration, sample_dt, step_dt = (_PERIOD.check(name, v, "s") for name, v in
@@ -333,7 +337,7 @@ def simulate_batch(
     `dynamics` (see `simulate`): a learned model runs compiled, one step per robot; robots with
     Python controllers then run one after another.
     """
-    n_sub, n, duration, sample_dt, step_dt = _check_settings(duration, sample_dt, step_dt, integrator, backend)
+    n_sub, n, duration, sample_dt, step_dt = check_run_settings(duration, sample_dt, step_dt, integrator, backend)
     bodies = list(p) if isinstance(p, Sequence) else [p]
     learned = _check_dynamics(dynamics, backend, sample_dt, [b for b in bodies if isinstance(b, Params)],
                               contact if isinstance(contact, ContactParams) else ContactParams())
@@ -896,7 +900,7 @@ class Simulator:
         # everything checked before the compiled sample is built (which may take a compiler's seconds)
         sample_dt, step_dt = (_PERIOD.check(name, v, "s") for name, v in (("sample_dt", sample_dt),
                                                                            ("step_dt", step_dt)))
-        self._n_sub, _, _, self.sample_dt, self.step_dt = _check_settings(
+        self._n_sub, _, _, self.sample_dt, self.step_dt = check_run_settings(
             CAPACITY * sample_dt, sample_dt, step_dt, integrator, "compiled")
         self.integrator = integrator
         self.p, self.terrain = p, terrain
