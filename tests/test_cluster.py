@@ -34,9 +34,10 @@ def _stop(proc: subprocess.Popen) -> None:
 
 
 @contextlib.contextmanager
-def dask_cluster(tmp: Path, worker_env: dict[str, str]):
-    """Yield the address of a scheduler process with one single-threaded worker process, whose
-    environment adds `worker_env` and whose working folder is ``tmp/worker`` (not the client's)."""
+def dask_cluster(tmp: Path, worker_env: dict[str, str], workers: int = 1):
+    """Yield the address of a scheduler process with `workers` (1 or 0) single-threaded worker
+    process, whose environment adds `worker_env` and whose working folder is ``tmp/worker`` (not the
+    client's)."""
     tmp.mkdir(parents=True, exist_ok=True)
     (tmp / "worker").mkdir(exist_ok=True)
     sched_file = tmp / "scheduler.json"
@@ -46,19 +47,21 @@ def dask_cluster(tmp: Path, worker_env: dict[str, str]):
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
              "--no-dashboard", "--scheduler-file", str(sched_file)], stdout=log, stderr=subprocess.STDOUT, cwd=tmp))
-        procs.append(subprocess.Popen(
-            [sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(sched_file),
-             "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
-             "--local-directory", str(tmp / "worker")],
-            stdout=log, stderr=subprocess.STDOUT, cwd=tmp / "worker", env={**os.environ, **worker_env}))
+        if workers:
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(sched_file),
+                 "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
+                 "--local-directory", str(tmp / "worker")],
+                stdout=log, stderr=subprocess.STDOUT, cwd=tmp / "worker", env={**os.environ, **worker_env}))
         deadline = time.monotonic() + START_TIMEOUT_S
         while not sched_file.exists() or not sched_file.read_text().strip():
             assert time.monotonic() < deadline, (tmp / "cluster.log").read_text()
             assert all(p.poll() is None for p in procs), (tmp / "cluster.log").read_text()
             time.sleep(0.1)
         address = json.loads(sched_file.read_text())["address"]
-        with distributed.Client(address, timeout=START_TIMEOUT_S) as client:
-            client.wait_for_workers(1, timeout=START_TIMEOUT_S)
+        if workers:
+            with distributed.Client(address, timeout=START_TIMEOUT_S) as client:
+                client.wait_for_workers(1, timeout=START_TIMEOUT_S)
         yield address
     finally:
         for proc in reversed(procs):
@@ -138,3 +141,27 @@ def test_shipped_libraries_are_checked_before_they_are_written(tmp_path, monkeyp
     assert dataset.install_libraries({"walking_control_x.so": (good, data)}) == ["walking_control_x.so"]
     assert (tmp_path / "cache" / "walking_control_x.so").read_bytes() == data
     assert (tmp_path / "cache" / "walking_control_x.sha256").read_text() == good + "\n"
+
+
+def test_a_cluster_whose_workers_do_not_answer_is_a_failed_run_naming_it(tmp_path, capsys, monkeypatch):
+    """A scheduler with no worker: the compiled libraries cannot be shipped. The wait is bounded
+    (`dataset.CLUSTER_TIMEOUT_S`, shortened here) and the failure is one line naming the cluster,
+    exit status 1, no file written."""
+    monkeypatch.setattr(dataset, "CLUSTER_TIMEOUT_S", 3.0)
+    with dask_cluster(tmp_path / "cluster", {}, workers=0) as address:
+        capsys.readouterr()
+        assert main([*SWEEP, "--out-dir", str(tmp_path / "s"), "--scheduler", address]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert f"the Dask cluster at {address!r} did not answer within 3 s" in err
+    assert not list((tmp_path / "s").glob("walk_*"))
+
+
+def test_a_bounded_call_returns_raises_or_times_out():
+    assert dataset._bounded(lambda: 3, 5.0) == 3
+    with pytest.raises(KeyError, match="x"):
+        dataset._bounded(lambda: {}["x"], 5.0)
+    start = time.monotonic()
+    with pytest.raises(TimeoutError, match="within 0.2 s"):
+        dataset._bounded(lambda: time.sleep(30), 0.2)
+    assert time.monotonic() - start < 20  # a hang bound, not a speed: the call itself takes 30 s

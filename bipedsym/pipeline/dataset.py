@@ -72,6 +72,9 @@ REMEDY = "create it with `make dataset` (or `bipedsym dataset --out PATH`)"
 MAX_SEEDS = 100_000
 #: Seconds a sweep waits for a Dask scheduler to answer before giving up (an OSError naming it).
 CONNECT_TIMEOUT_S = 5.0
+#: Longest wait, s, for a connected cluster's workers to answer (their identities) or take the compiled
+#: libraries: a cluster without workers, or one whose workers hang, is a clear failure, not a hang.
+CLUSTER_TIMEOUT_S = 60.0
 SUMMARY = "summary.json"
 SUMMARY_LOCK = ".summary.lock"  # `write_summary`'s lock file (an flock over NFS needs one)
 #: Longest walk a data set may ask for, s (a day; a longer one is a slip of unit).
@@ -894,6 +897,29 @@ def run_seed_on_worker(seed: int, identity: dict, libs: dict, *job) -> dict:  # 
     return run_seed(seed, *job)
 
 
+def _bounded(call: Callable[[], Any], timeout: float) -> Any:
+    """call() in a daemon thread, its result or its exception; TimeoutError if it has not returned
+    within `timeout` s (the thread is abandoned: Dask's calls take no timeout of their own)."""
+    import threading
+
+    outcome: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            outcome["value"] = call()
+        except BaseException as exc:  # noqa: BLE001 - carried to the caller's thread
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=run, name="bipedsym-bounded-call", daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if "value" in outcome:
+        return outcome["value"]
+    if "error" in outcome:
+        raise outcome["error"]
+    raise TimeoutError(f"no answer within {timeout:g} s")
+
+
 def check_scheduler(address: str, timeout: float | None = None) -> None:
     """Raise OSError, naming `address`, unless a Dask scheduler completes a handshake there within
     `timeout` s (default `CONNECT_TIMEOUT_S`). A port that accepts connections but does not speak
@@ -943,9 +969,16 @@ def _sweep_on_cluster(seeds, job, scheduler, settings, p, contact, gains, limits
     identity = worker_identity()
     libs = compiled_libraries(settings, p, contact, gains, limits)
     with Client(scheduler, timeout=CONNECT_TIMEOUT_S) as client:
-        for worker, have in sorted(client.run(worker_identity).items()):
+        try:  # bounded waits, each failure naming the cluster (Dask's own messages do not)
+            identities = _bounded(lambda: client.run(worker_identity), CLUSTER_TIMEOUT_S)
+            [shipped] = (client.scatter([libs], broadcast=True, timeout=CLUSTER_TIMEOUT_S)  # once per worker
+                         if libs else [{}])
+        except (TimeoutError, OSError) as exc:
+            raise OSError(f"the Dask cluster at {scheduler!r} did not answer within {CLUSTER_TIMEOUT_S:g} s "
+                          f"(asking its workers who they are, or shipping them the compiled code): "
+                          f"{str(exc) or type(exc).__name__}; check its workers (`dask worker {scheduler}`)") from exc
+        for worker, have in sorted(identities.items()):
             check_identity(worker, have, identity)
-        [shipped] = client.scatter([libs], broadcast=True) if libs else [{}]  # once per worker, not per seed
         futures = [client.submit(run_seed_on_worker, s, identity, shipped, *job, pure=False) for s in seeds]
         try:
             rows = _collect(as_completed(futures), len(futures), progress, on_rows)
