@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export PYTHONHASHSEED := 0
 
-.PHONY: install test test-lowest lint derive derive-check dataset robustness train neural ocp bench export-numbers paper docs clean
+.PHONY: install test test-lowest test-load lint derive derive-check dataset robustness train neural ocp bench export-numbers paper docs clean
 
 install:            ## create .venv and install bipedsym with every extra and the checkout's tools (torch pinned to CPU)
 	python3 -m venv $(VENV)
@@ -23,6 +23,9 @@ test:               ## lint, type-check, check generated/ is current, run the te
 # ones (download.pytorch.org) are out of reach, so no torch is installed there (nor scipy, threadpoolctl).
 test-lowest:        ## install the lowest allowed versions (not torch) in build/lowest and smoke-test them
 	$(PY) scripts/lowest_versions.py
+
+test-load:          ## the suite three times beside a CPU-bound process, from a shell that ignores SIGINT
+	bash scripts/suite_under_load.sh 3
 
 derive:             ## derive the equations, cross-check Appendix A, write generated/
 	$(PY) -m derive
