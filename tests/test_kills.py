@@ -45,7 +45,8 @@ def _visible(folder: Path) -> list[Path]:
 def _check_sweep_folder(folder: Path) -> int:
     """Every pair loads or is refused with a ValueError naming its file; returns how many loaded."""
     loaded = 0
-    for npz in folder.glob("*.npz"):
+    visible = _visible(folder)  # a hidden temporary a kill left (empty, say) is litter `sweep_stale` takes
+    for npz in (p for p in visible if p.parent == folder and p.suffix == ".npz"):
         try:
             data = dataset.load(npz)
         except (ValueError, FileNotFoundError) as exc:
@@ -53,7 +54,7 @@ def _check_sweep_folder(folder: Path) -> int:
         else:
             assert np.isfinite(data.q).all() and len(data.t) > 1
             loaded += 1
-    for js in folder.glob("*.json"):
+    for js in (p for p in visible if p.parent == folder and p.suffix == ".json"):
         json.loads(js.read_text())  # every visible JSON is whole (summary.json included)
     return loaded
 
