@@ -17,7 +17,23 @@ from sympy.printing.numpy import NumPyPrinter
 
 from . import kinematics as kin
 from . import lagrange
-from .symbols import COORDINATES, FORCES, KNOWN, MOMENTS, PARAMETERS, F, M, params, q, qd, qdd
+from .symbols import (
+    COORDINATES,
+    FORCES,
+    KNOWN,
+    LEG_TARGET,
+    MOMENTS,
+    PARAMETERS,
+    REACH,
+    F,
+    M,
+    leg_target,
+    params,
+    q,
+    qd,
+    qdd,
+    reach,
+)
 
 GENERATOR = "derive (python -m derive)"
 
@@ -30,6 +46,8 @@ INPUTS = {
     "F": (tuple(F), "(..., 4) tip forces [F_Lx, F_Ly, F_Rx, F_Ry], N"),
     "p": (tuple(params), f"(..., {len(params)}) body parameters {[e.name for e in PARAMETERS]}, SI units"),
     "k": (KNOWN, f"(..., {len(KNOWN)}) the regressor's known constants {[s.name for s in KNOWN]}, m and m/s^2"),
+    "d": (tuple(leg_target), "(..., 2) a leg tip's place relative to the hip [d_x, d_y], m (leg_ik only)"),
+    "reach": (tuple(reach), "(..., 2) the reach leg_ik clips to [reach_margin, reach_fraction], m and 1"),
 }
 
 #: The unit of each emitted function's output (the manifest's ``unit``; `bipedsym export` copies it).
@@ -47,6 +65,7 @@ OUTPUT_UNITS = {
     "kinetic_energy": "J",
     "potential_energy": "J",
     "energy": "J",
+    "leg_ik": "rad",
     "regressor": "Y[i, j] theta[j] in N (rows x0, y0) or N m (rows of the angles); "
                  "theta's units in base_parameter_units",
     "regressor_known": "N in the rows of x0, y0; N m in the rows of the angles",
@@ -60,7 +79,7 @@ def _entries_of(name: str) -> list[dict[str, str]]:
     """The elements of input `name`: each one's symbol name, unit and meaning, in order."""
     by_name = {e.name: e for e in PARAMETERS}
     entries = {"q": COORDINATES, "qd": COORDINATES, "qdd": COORDINATES, "M": MOMENTS, "F": FORCES,
-               "p": PARAMETERS, "k": tuple(by_name[s.name] for s in KNOWN)}[name]
+               "p": PARAMETERS, "k": tuple(by_name[s.name] for s in KNOWN), "d": LEG_TARGET, "reach": REACH}[name]
     suffix = {"qd": "/s", "qdd": "/s^2"}.get(name, "")
     prefix = {"qd": "rate of change of the ", "qdd": "second derivative of the "}.get(name, "")
     return [{"name": str(s), "unit": e.unit + suffix, "meaning": prefix + e.meaning}
@@ -166,6 +185,15 @@ def outputs() -> list[Output]:
         Output("kinetic_energy", ("q", "qd", "p"), sp.Matrix([lagrange.kinetic_energy()]), "T, shape (...), J", "T"),
         Output("potential_energy", ("q", "p"), sp.Matrix([lagrange.potential_energy()]), "V, shape (...), J", "V"),
         Output("energy", ("q", "qd", "p"), sp.Matrix([lagrange.energy()]), "T + V, shape (...), J", "E"),
+        Output(
+            "leg_ik",
+            ("d", "p", "reach"),
+            kin.leg_ik(),
+            "[phi, gamma] that put a leg tip at d from the hip, shape (..., 2), rad: the thigh's world-frame "
+            "forward angle (beta - alpha) and the knee flexion, the reach clipped to [|l1 - l2| + reach_margin, "
+            "reach_fraction (l1 + l2)]",
+            "phi_gamma",
+        ),
     ]
 
 
@@ -222,8 +250,10 @@ def numpy_module(outs: list[Output], digest: str, constants: dict[str, tuple[str
     lines += [
         '"""',
         "",
+        "from functools import reduce",
+        "",
         "import numpy as np",
-        "from numpy import cos, sin",
+        "from numpy import arccos, arctan2, cos, maximum, minimum, sin, sqrt",
         "",
         f"COORDINATES = {tuple(e.name for e in COORDINATES)!r}",
         f"MOMENTS = {tuple(e.name for e in MOMENTS)!r}",
@@ -282,7 +312,9 @@ def casadi_functions(outs: list[Output]) -> dict[str, ca.Function]:
     return functions
 
 
-_CASADI_FUNCS = {sp.sin: ca.sin, sp.cos: ca.cos}
+_CASADI_FUNCS = {sp.sin: ca.sin, sp.cos: ca.cos, sp.acos: ca.acos, sp.Abs: ca.fabs}
+#: n-ary SymPy functions, folded left to right into CasADi's binary ones.
+_CASADI_FOLDS = {sp.Min: ca.fmin, sp.Max: ca.fmax, sp.atan2: ca.atan2}
 
 
 def _to_casadi(expr: sp.Expr, env: dict):
@@ -311,6 +343,12 @@ def _to_casadi(expr: sp.Expr, env: dict):
         return _to_casadi(base, env) ** float(exponent)
     if expr.func in _CASADI_FUNCS:
         return _CASADI_FUNCS[expr.func](_to_casadi(expr.args[0], env))
+    if expr.func in _CASADI_FOLDS:
+        args = [_to_casadi(a, env) for a in expr.args]
+        total = args[0]
+        for a in args[1:]:
+            total = _CASADI_FOLDS[expr.func](total, a)
+        return total
     raise TypeError(f"no CasADi translation for {expr.func} in {expr}")
 
 
@@ -318,9 +356,11 @@ def _to_casadi(expr: sp.Expr, env: dict):
 
 #: How each SX operation of the functions is written back in Python: CasADi folds ``x + x`` into
 #: OP_TWICE and ``x * x`` into OP_SQ when it builds them, so writing them so rebuilds the same operation.
-_SX_BINARY = {ca.OP_ADD: "{} + {}", ca.OP_SUB: "{} - {}", ca.OP_MUL: "{} * {}", ca.OP_DIV: "{} / {}"}
+_SX_BINARY = {ca.OP_ADD: "{} + {}", ca.OP_SUB: "{} - {}", ca.OP_MUL: "{} * {}", ca.OP_DIV: "{} / {}",
+              ca.OP_FMIN: "ca.fmin({}, {})", ca.OP_FMAX: "ca.fmax({}, {})", ca.OP_ATAN2: "ca.atan2({}, {})"}
 _SX_UNARY = {ca.OP_TWICE: "{0} + {0}", ca.OP_SQ: "{0} * {0}", ca.OP_NEG: "-{0}", ca.OP_SIN: "ca.sin({0})",
-             ca.OP_COS: "ca.cos({0})", ca.OP_SQRT: "ca.sqrt({0})"}
+             ca.OP_COS: "ca.cos({0})", ca.OP_SQRT: "ca.sqrt({0})", ca.OP_INV: "1 / {0}", ca.OP_FABS: "ca.fabs({0})",
+             ca.OP_ACOS: "ca.acos({0})"}
 
 
 def _sx_function_source(f: ca.Function) -> list[str]:

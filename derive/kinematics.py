@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from .symbols import alpha, beta_L, beta_R, gamma_L, gamma_R, l1, l2, r0, r1, r2, x0, y0
+from .symbols import alpha, beta_L, beta_R, gamma_L, gamma_R, l1, l2, leg_target, r0, r1, r2, reach, x0, y0
 
 
 def down(theta: sp.Expr, length: sp.Expr) -> sp.Matrix:
@@ -50,3 +50,21 @@ tip = {s: knee[s] + down(theta_shank[s], l2) for s in "LR"}
 
 #: Leg tips in the order of the force vector F = [F_Lx, F_Ly, F_Rx, F_Ry] (Eq. 3).
 tips = sp.Matrix([tip["L"][0], tip["L"][1], tip["R"][0], tip["R"][1]])
+
+
+def leg_ik() -> sp.Matrix:
+    """The two-link inverse kinematics of a leg with the knee in front: [phi, gamma], rad, the thigh's
+    world-frame forward angle (from the downward vertical, positive forward: phi = beta - alpha) and
+    the knee flexion (>= 0) that put the tip at `leg_target` = (d_x, d_y) from the hip.
+
+    The hip-tip distance is clipped to [|l1 - l2| + reach_margin, reach_fraction (l1 + l2)]: a straight
+    or fully folded leg has no unique knee angle, and the knee's rate blows up near both; beyond the
+    reach the tip lies on the line towards the target. The cosine is clipped to [-1, 1] as well, for
+    the rounding of a reach at its bounds."""
+    d_x, d_y = leg_target
+    margin, fraction = reach
+    distance = sp.Min(sp.Max(sp.sqrt(d_x**2 + d_y**2), sp.Abs(l1 - l2) + margin), fraction * (l1 + l2))
+    cosine = (distance**2 - l1**2 - l2**2) / (2 * l1 * l2)
+    gamma = sp.acos(sp.Min(sp.Max(cosine, -1), 1))
+    phi = sp.atan2(d_x, -d_y) + sp.atan2(l2 * sp.sin(gamma), l1 + l2 * sp.cos(gamma))
+    return sp.Matrix([phi, gamma])

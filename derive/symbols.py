@@ -51,6 +51,19 @@ FORCES = (
     Entry("F_Ry", "vertical ground force on the right tip", "N", "Eq. 3"),
 )
 
+# The leg's inverse kinematics (derive/kinematics.py `leg_ik`, which the walking controller runs): the
+# tip's place relative to the hip, and the reach the solution is clipped to.
+LEG_TARGET = (
+    Entry("d_x", "forward distance of the leg tip from the hip", "m", "leg_ik"),
+    Entry("d_y", "height of the leg tip above the hip (negative below it)", "m", "leg_ik"),
+)
+REACH = (
+    Entry("reach_margin", "least hip-tip distance beyond |l1 - l2| (a fully folded leg has no unique knee)", "m",
+          "leg_ik"),
+    Entry("reach_fraction", "greatest hip-tip distance as a fraction of l1 + l2 (a straight leg has no unique "
+          "knee either)", "1", "leg_ik"),
+)
+
 # Body parameters, Fig. 1a; I0..I2 are this project's optional rotational inertias (paper: 0).
 PARAMETERS = (
     Entry("l0", "torso length (drawing only: no term of A or b depends on it)", "m", "Fig. 1a"),
@@ -79,6 +92,9 @@ qdd = sp.Matrix([sp.Symbol(f"{e.name}_dd", real=True) for e in COORDINATES])  # 
 M = sp.Matrix(_symbols(MOMENTS, real=True))
 F = sp.Matrix(_symbols(FORCES, real=True))
 params = _symbols(PARAMETERS, positive=True)
+
+leg_target = sp.Matrix(_symbols(LEG_TARGET, real=True))
+reach = sp.Matrix(_symbols(REACH, positive=True))
 
 x0, y0, alpha, beta_L, beta_R, gamma_L, gamma_R = q
 x0_d, y0_d, alpha_d, beta_L_d, beta_R_d, gamma_L_d, gamma_R_d = qd

@@ -1,5 +1,5 @@
 # GENERATED FILE - DO NOT EDIT.
-# Written by derive (python -m derive) from derive/*.py (sha256 f4353a9155a7fc19),
+# Written by derive (python -m derive) from derive/*.py (sha256 0f54cafa292e2c5a),
 # SymPy 1.14.0, CasADi 3.8.2. Regenerate with `make derive`.
 """The CasADi functions of the five-link biped, rebuilt from their SX operations (no SymPy, and
 no binary file, at run time): `bipedsym.model.backends.casadi_function` calls these. Each is
@@ -8,7 +8,7 @@ operation for operation the function serialized in generated/casadi/NAME.casadi.
 
 import casadi as ca
 
-FUNCTIONS = ('mass_matrix', 'rhs', 'foot_positions', 'foot_velocities', 'foot_jacobian', 'joint_positions', 'center_of_mass', 'center_of_mass_velocity', 'kinetic_energy', 'potential_energy', 'energy', 'regressor', 'regressor_known', 'momentum_regressor', 'force_regressor', 'base_parameters')
+FUNCTIONS = ('mass_matrix', 'rhs', 'foot_positions', 'foot_velocities', 'foot_jacobian', 'joint_positions', 'center_of_mass', 'center_of_mass_velocity', 'kinetic_energy', 'potential_energy', 'energy', 'leg_ik', 'regressor', 'regressor_known', 'momentum_regressor', 'force_regressor', 'base_parameters')
 
 
 def mass_matrix() -> ca.Function:
@@ -1961,6 +1961,61 @@ def energy() -> ca.Function:
     w4 = w4 - w43
     o0[0, 0] = w4
     return ca.Function('energy', a, [o0], ['q', 'qd', 'p'], ['E'])
+
+
+def leg_ik() -> ca.Function:
+    """leg_ik(d, p, reach) -> phi_gamma, as an SX function."""
+    a = [ca.SX.sym('d', 2), ca.SX.sym('p', 13), ca.SX.sym('reach', 2)]
+    o0 = ca.SX.zeros(2, 1)
+    w0 = a[0][0]
+    w1 = a[0][1]
+    w2 = -w1
+    w2 = ca.atan2(w0, w2)
+    w3 = a[1][2]
+    w4 = ca.SX(1.0)
+    w5 = ca.SX(-1.0)
+    w6 = a[1][1]
+    w7 = w6 * w6
+    w8 = w3 * w3
+    w7 = w7 + w8
+    w8 = a[2][1]
+    w9 = w6 + w3
+    w8 = w8 * w9
+    w9 = a[2][0]
+    w10 = w6 - w3
+    w10 = ca.fabs(w10)
+    w9 = w9 + w10
+    w0 = w0 * w0
+    w1 = w1 * w1
+    w0 = w0 + w1
+    w0 = ca.sqrt(w0)
+    w9 = ca.fmax(w9, w0)
+    w8 = ca.fmin(w8, w9)
+    w8 = w8 * w8
+    w7 = w7 - w8
+    w8 = ca.SX(0.5)
+    w8 = w8 / w6
+    w8 = w8 / w3
+    w9 = w7 * w8
+    w9 = -w9
+    w9 = ca.fmax(w5, w9)
+    w9 = ca.fmin(w4, w9)
+    w9 = w9 * w9
+    w9 = w4 - w9
+    w9 = ca.sqrt(w9)
+    w9 = w3 * w9
+    w7 = w7 * w8
+    w7 = -w7
+    w5 = ca.fmax(w5, w7)
+    w4 = ca.fmin(w4, w5)
+    w3 = w4 * w3
+    w6 = w6 + w3
+    w9 = ca.atan2(w9, w6)
+    w2 = w2 + w9
+    o0[0, 0] = w2
+    w4 = ca.acos(w4)
+    o0[1, 0] = w4
+    return ca.Function('leg_ik', a, [o0], ['d', 'p', 'reach'], ['phi_gamma'])
 
 
 def regressor() -> ca.Function:

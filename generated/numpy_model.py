@@ -1,5 +1,5 @@
 # GENERATED FILE - DO NOT EDIT.
-# Written by derive (python -m derive) from derive/*.py (sha256 f4353a9155a7fc19),
+# Written by derive (python -m derive) from derive/*.py (sha256 0f54cafa292e2c5a),
 # SymPy 1.14.0, CasADi 3.8.2. Regenerate with `make derive`.
 """Equations of motion of the five-link biped, as plain NumPy (no SymPy at run time).
 
@@ -12,10 +12,14 @@ Every function broadcasts over leading axes of its inputs. Inputs:
 - F: (..., 4) tip forces [F_Lx, F_Ly, F_Rx, F_Ry], N
 - p: (..., 13) body parameters ['l0', 'l1', 'l2', 'm0', 'm1', 'm2', 'r0', 'r1', 'r2', 'g', 'I0', 'I1', 'I2'], SI units
 - k: (..., 3) the regressor's known constants ['l1', 'l2', 'g'], m and m/s^2
+- d: (..., 2) a leg tip's place relative to the hip [d_x, d_y], m (leg_ik only)
+- reach: (..., 2) the reach leg_ik clips to [reach_margin, reach_fraction], m and 1
 """
 
+from functools import reduce
+
 import numpy as np
-from numpy import cos, sin
+from numpy import arccos, arctan2, cos, maximum, minimum, sin, sqrt
 
 COORDINATES = ('x0', 'y0', 'alpha', 'beta_L', 'beta_R', 'gamma_L', 'gamma_R')
 MOMENTS = ('M_L1', 'M_R1', 'M_L2', 'M_R2')
@@ -606,6 +610,19 @@ def energy(q, qd, p):
     _c93 = _c78*_c92
     _c94 = _c24*r2
     out[...] = (1/2)*I0*_c2 + I1*_c2 + I2*_c2 - I2*_c6 - I2*_c7 - _c0*beta_L_d - _c0*beta_R_d + _c0*gamma_L_d + _c0*gamma_R_d + _c1*m0 + _c10*_c11 + _c10*_c9 + _c11*_c12 + _c11*_c41 + _c12*_c13 + _c12*_c14 + _c12*_c9 + _c13*_c47 + _c14*_c47 + _c15*_c3 + _c15*_c4 + _c16*_c24 + _c16*_c44 + _c16*_c46 - _c17*_c6 - _c17*_c7 - _c18*beta_L_d - _c18*beta_R_d + _c18*gamma_L_d + _c18*gamma_R_d - _c20*_c22 - _c20*_c32*m2 - _c21*_c32 - _c21*g + _c23*_c24 + _c23*_c44 + _c23*_c46 + _c24*_c25 + _c25*_c26 + _c26*_c27 - _c28*_c29 - _c28*_c30 - 2*_c28*_c38 - _c28*_c91 - _c29*_c31 + _c3*m1 + _c3*m2 - _c30*_c31 + _c30*_c43 + _c30*_c45 - 2*_c31*_c41 - _c31*_c93 - _c32*_c84 - _c32*_c86 + _c34*m1 + _c34*m2 + _c35*_c51 - _c36*_c53 - _c36*_c55 - _c36*_c58 - _c36*_c61 + _c36*_c67 + _c36*_c69 + _c38*_c39 - _c38*_c6 + _c38*_c9 + _c39*_c91 + _c4*m1 + _c4*m2 + _c40*_c51 + _c41*_c42 - _c41*_c7 + _c42*_c93 + _c48*_c49 + _c48*_c50 + _c49*_c52 - _c5*beta_L_d - _c5*beta_R_d + _c50*_c52 - _c53*_c54 - _c54*_c55 - _c54*_c58 - _c54*_c61 + _c54*_c67 + _c54*_c69 - _c57*_c75 - _c57*_c76 - _c60*_c75 - _c60*_c76 + _c62*_c63 + _c62*_c65 + _c63*_c64 + _c64*_c65 + _c66*_c84 + _c68*_c86 - _c71*_c72 - _c72*_c74 + _c77*_c79 + _c79*_c80 + _c8*m1 + _c8*m2 - _c81*_c82 - _c81*_c85 - _c82*_c83 - _c83*_c85 - _c84*gamma_L_d*x0_d - _c86*gamma_R_d*x0_d - _c88*beta_L_d + _c88*gamma_L_d - _c89*beta_R_d + _c89*gamma_R_d + _c90*_c94 + _c92*_c94
+    return out
+
+def leg_ik(d, p, reach):
+    """[phi, gamma] that put a leg tip at d from the hip, shape (..., 2), rad: the thigh's world-frame forward angle (beta - alpha) and the knee flexion, the reach clipped to [|l1 - l2| + reach_margin, reach_fraction (l1 + l2)]."""
+    d_x, d_y, = _unstack(d)
+    l0, l1, l2, m0, m1, m2, r0, r1, r2, g, I0, I1, I2, = _unstack(p)
+    reach_margin, reach_fraction, = _unstack(reach)
+    out = np.zeros(np.broadcast_shapes(d.shape[:-1], p.shape[:-1], reach.shape[:-1]) + (2,))
+    _c0 = l1**2 + l2**2 - reduce(minimum, [reach_fraction*(l1 + l2), reduce(maximum, [reach_margin + abs(l1 - l2), sqrt(d_x**2 + d_y**2)])])**2
+    _c1 = (1/2)/(l1*l2)
+    _c2 = reduce(minimum, [1, reduce(maximum, [-1, -_c0*_c1])])
+    out[..., 0] = arctan2(d_x, -d_y) + arctan2(l2*sqrt(1 - reduce(minimum, [1, reduce(maximum, [-1, -_c0*_c1])])**2), _c2*l2 + l1)
+    out[..., 1] = arccos(_c2)
     return out
 
 def regressor(q, qd, qdd, F, k):

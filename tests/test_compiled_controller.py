@@ -11,13 +11,11 @@ seconds; equal arrays over 20 s walks on several seeds are the strong form of "t
 from __future__ import annotations
 
 import math
-import sys
 
 import numpy as np
 import pytest
 
 from bipedsym import FallLimits, Params, Terrain, simulate
-from bipedsym.control.compiled_walking import py_hypot
 from bipedsym.control.walking import WalkingController, start_state
 from bipedsym.sim.compiled import compiled_sample
 
@@ -53,22 +51,6 @@ def assert_same_run(a, b):
     for side_a, side_b in zip(touch_downs(ta), touch_downs(tb), strict=True):
         np.testing.assert_array_equal(side_a, side_b)
     assert ca.machine_state() == cb.machine_state()
-
-
-def test_hypot_is_cpythons_math_hypot():
-    """The controller's hypot is CPython 3.11's vector_norm (not the C library's hypot): the bits of
-    math.hypot on 3.11, and within an ulp of any later CPython's (3.12 squares by fma)."""
-    rng = np.random.default_rng(0)
-    scales = rng.choice([1e-300, 1e-310, 1e-3, 0.3, 1.0, 7.0, 1e8, 1e300], size=(200_000, 2))
-    pairs = rng.standard_normal((200_000, 2)) * scales
-    pairs[:100] = 0.0
-    pairs[100:200, 0] = 0.0
-    exact = sys.version_info[:2] == (3, 11)
-    mismatches = [(a, b) for a, b in pairs.tolist()
-                  if py_hypot(a, b) != math.hypot(a, b) and (exact or abs(py_hypot(a, b) - math.hypot(a, b))
-                                                              > math.ulp(math.hypot(a, b)))]
-    assert not mismatches, mismatches[:5]
-    assert py_hypot(math.inf, math.nan) == math.inf and math.isnan(py_hypot(1.0, math.nan))
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 5])

@@ -96,10 +96,12 @@ def test_the_controllers_kinematics_agree_with_the_generated_functions(p):
 @pytest.mark.parametrize("p", ROBOTS)
 def test_the_controllers_leg_ik_is_leg_ik(p):
     """The C inverse kinematics of the controller against `leg_ik` (which the gait's guess uses), over
-    reachable and unreachable tips: equal to rounding (the same operations; CPython 3.11's hypot)."""
+    reachable and unreachable tips: both the derivation's leg_ik (CasADi's C and the NumPy module,
+    which order some operations differently), so equal to rounding: a few ulp of the angles, up to
+    5x that where the clipped reach makes acos steep (1 / sqrt(1 - c^2) at c = 0.98)."""
     c = WalkingController(p, Terrain.flat())
     lib, out = compiled_walking.library(), np.empty(2)
     rng = np.random.default_rng(3)
     for dx, dy in rng.uniform([-1.5, -1.5], [1.5, 0.2], size=(500, 2)).tolist():
         lib.walk_leg_ik(c._address, dx, dy, out.ctypes.data)
-        np.testing.assert_allclose(out, leg_ik(dx, dy, p.l1, p.l2), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(out, leg_ik(dx, dy, p.l1, p.l2), rtol=0, atol=1e-14)

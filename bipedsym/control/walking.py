@@ -270,9 +270,7 @@ class WalkingController:
         s = self._state = compiled_walking.state_type()()
         for name in WalkGains.names():
             setattr(s.g, name, float(getattr(gains, name)))
-        m = p.total_mass
-        s.r0, s.l1, s.l2, s.r1, s.r2 = p.r0, p.l1, p.l2, p.r1, p.r2
-        s.w0, s.w1, s.w2 = p.m0 / m, p.m1 / m, p.m2 / m  # mass fractions: torso, each thigh, each shank
+        s.p[:] = p.as_array().tolist()
         s.min_reach_margin, s.max_reach = MIN_REACH_MARGIN, MAX_REACH
         s.sample_dt = self._sample_dt
         self._points = np.ascontiguousarray(terrain.points, dtype=float)  # the struct holds its address

@@ -13,6 +13,7 @@
 #include "layout.h"
 #include "pymath.h"
 #include "terrain.h"
+#include "walk_model.h"
 #include "walk_state.h"
 
 /* The terrain's height at x, the segment under the last lookup tried first (the tips stay on a
@@ -35,45 +36,44 @@ static double max_height(walk_t* c, double a, double b) {
   return h;
 }
 
-/* The tips [xL, yL, xR, yR], the hip (x, y), the centre of mass's x and its rate, m and m/s, of the
-   point-mass links (the body constants r0 .. w2 of walk_t). */
-static void kinematics(const walk_t* c, const double* q, const double* qd, double* tips, double* hip, double* com,
-                       double* comd) {
-  const double r0 = c->r0, l1 = c->l1, l2 = c->l2, r1 = c->r1, r2 = c->r2;
-  const double w0 = c->w0, w1 = c->w1, w2 = c->w2;
-  const double x0 = q[0], y0 = q[1], a = q[2], xd0 = qd[0], ad = qd[2];
-  const double sa = sin(a), ca = cos(a);
-  const double hx = x0 - r0 * sa, hy = y0 - r0 * ca;
-  const double hxd = xd0 - r0 * ca * ad;
-  double m = w0 * x0, md = w0 * xd0;
-  for (int j = 0; j < 2; ++j) {
-    const double th = a - q[3 + j];
-    const double ts = th + q[5 + j];
-    const double thd = ad - qd[3 + j];
-    const double tsd = thd + qd[5 + j];
-    const double st = sin(th), ct = cos(th), ss = sin(ts), cs = cos(ts);
-    const double kx = hx - l1 * st, ky = hy - l1 * ct;
-    const double kxd = hxd - l1 * ct * thd;
-    tips[2 * j] = kx - l2 * ss;
-    tips[2 * j + 1] = ky - l2 * cs;
-    m += w1 * (hx - r1 * st) + w2 * (kx - r2 * ss);
-    md += w1 * (hxd - r1 * ct * thd) + w2 * (kxd - r2 * cs * tsd);
-  }
-  hip[0] = hx;
-  hip[1] = hy;
-  *com = m;
-  *comd = md;
+/* One call of a generated function (walk_model.h: CasADi's C of the derivation's functions, written
+   at every build by bipedsym.control.compiled_walking), on work arrays of the sizes it needs. */
+typedef int (*model_fn)(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+
+static void call_model(model_fn f, const double* const* arg, double* out) {
+  const casadi_real* a[WALK_MODEL_SZ_ARG];
+  casadi_real* r[WALK_MODEL_SZ_RES] = {out};
+  casadi_int iw[WALK_MODEL_SZ_IW];
+  casadi_real w[WALK_MODEL_SZ_W];
+  for (int i = 0; i < WALK_MODEL_SZ_ARG; ++i) a[i] = arg[i];
+  f(a, r, iw, w, 0);
 }
 
-/* Two-link inverse kinematics (bipedsym.model.kinematics.leg_ik): the thigh's forward angle from
-   the downward vertical and the knee flexion, rad, that put the tip at (dx, dy) from the hip, the
-   reach clipped to what the leg can do. */
+/* The tips [xL, yL, xR, yR] and the hip (x, y), m, the centre of mass's x, m, and its rate, m/s
+   (walk_model_kinematics: the derivation's foot_positions, joint_positions, center_of_mass and
+   center_of_mass_velocity). */
+static void kinematics(const walk_t* c, const double* q, const double* qd, double* tips, double* hip, double* com,
+                       double* comd) {
+  const double* arg[WALK_MODEL_SZ_ARG] = {q, qd, c->p};
+  double out[8];
+  call_model(walk_model_kinematics, arg, out);
+  memcpy(tips, out, 4 * sizeof(double));
+  hip[0] = out[4];
+  hip[1] = out[5];
+  *com = out[6];
+  *comd = out[7];
+}
+
+/* Two-link inverse kinematics (the derivation's leg_ik, as bipedsym.model.kinematics.leg_ik): the
+   thigh's forward angle from the downward vertical and the knee flexion, rad, that put the tip at
+   (dx, dy) from the hip, the reach clipped to [|l1 - l2| + min_reach_margin, max_reach (l1 + l2)]. */
 static void leg_ik(const walk_t* c, double dx, double dy, double* phi, double* gamma) {
-  const double l1 = c->l1, l2 = c->l2;
-  const double reach = py_min(py_max(py_hypot(dx, dy), fabs(l1 - l2) + c->min_reach_margin), c->max_reach * (l1 + l2));
-  const double cc = (reach * reach - l1 * l1 - l2 * l2) / (2 * l1 * l2);
-  *gamma = acos(py_min(py_max(cc, -1.0), 1.0));
-  *phi = atan2(dx, -dy) + atan2(l2 * sin(*gamma), l1 + l2 * cos(*gamma));
+  const double d[2] = {dx, dy}, reach[2] = {c->min_reach_margin, c->max_reach};
+  const double* arg[WALK_MODEL_SZ_ARG] = {d, c->p, reach};
+  double out[2];
+  call_model(walk_model_leg_ik, arg, out);
+  *phi = out[0];
+  *gamma = out[1];
 }
 
 /* The stance knee's goal for a step whose stance tip touched down at (x, y), m: stance_knee, moved by
@@ -86,10 +86,8 @@ static double knee_goal(walk_t* c, double x, double y) {
   if (g->height_share == 0.0) return g->stance_knee;
   const double w = g->ground_window;
   const double ground = (height(c, x - w) + height(c, x) + height(c, x + w)) / 3.0;
-  const double l1 = c->l1, l2 = c->l2;
-  const double reach = py_min(py_max(g->hip_height + ground - y, fabs(l1 - l2) + c->min_reach_margin),
-                              c->max_reach * (l1 + l2));
-  const double knee = acos(py_min(py_max((reach * reach - l1 * l1 - l2 * l2) / (2 * l1 * l2), -1.0), 1.0));
+  double phi, knee;
+  leg_ik(c, 0.0, y - g->hip_height - ground, &phi, &knee);  /* the tip hip_height + ground - y below the hip */
   return g->stance_knee + g->height_share * (knee - g->stance_knee);
 }
 
@@ -250,9 +248,6 @@ void walk_leg_ik(const void* state, double dx, double dy, double* out) {
 
 /* The terrain's height at x as the controller looks it up (for the tests: Terrain.height_at's bits). */
 double walk_terrain_height(void* state, double x) { return height((walk_t*)state, x); }
-
-/* py_hypot as compiled here (for the tests: CPython 3.11's math.hypot). */
-double walk_py_hypot(double a, double b) { return py_hypot(a, b); }
 
 /* sizeof(walk_t), which the Python binding's ctypes type must equal (for the tests). */
 long long walk_state_size(void) { return (long long)sizeof(walk_t); }

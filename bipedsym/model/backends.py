@@ -35,6 +35,7 @@ FUNCTIONS = (
     "kinetic_energy",
     "potential_energy",
     "energy",
+    "leg_ik",  # a leg's inverse kinematics (bipedsym.model.kinematics.leg_ik, the walking controller's)
     # the regressor of the equations of motion on the base parameters (`bipedsym.model.identify`)
     "regressor",
     "regressor_known",

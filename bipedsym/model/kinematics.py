@@ -1,6 +1,6 @@
-"""The two-link inverse kinematics of a leg (`leg_ik`), in float math, for code that builds a pose
-point by point (the gait's initial guess). The walking controller computes the same in its C code
-(``bipedsym/csrc/walking.c``; tests/test_kinematics.py holds the two together).
+"""The two-link inverse kinematics of a leg (`leg_ik`), for code that builds a pose point by point
+(the gait's initial guess). It is the derivation's generated ``leg_ik`` (derive/kinematics.py), the
+function the walking controller runs as CasADi's C (``bipedsym/csrc/walking.c``).
 
 Angles as in the paper's Fig. 1: beta is the thigh relative to the torso, alpha the torso's lean,
 so the thigh's world-frame forward angle is phi = beta - alpha (from the downward vertical, positive
@@ -10,11 +10,16 @@ angle is phi - gamma.
 
 from __future__ import annotations
 
-import math
+import numpy as np
+
+from bipedsym.model import backends
+from bipedsym.model.params import Params
 
 #: `leg_ik` clips the hip-tip distance to [|l1 - l2| + MIN_REACH_MARGIN, MAX_REACH (l1 + l2)]: a
 #: straight or fully folded leg has no unique knee angle, and the knee's rate blows up near both.
 MIN_REACH_MARGIN, MAX_REACH = 0.05, 0.995
+
+_L1, _L2 = Params.names().index("l1"), Params.names().index("l2")
 
 
 def leg_ik(dx: float, dy: float, l1: float, l2: float) -> tuple[float, float]:
@@ -26,8 +31,8 @@ def leg_ik(dx: float, dy: float, l1: float, l2: float) -> tuple[float, float]:
     MAX_REACH: beyond it the tip lies on the line towards (dx, dy)). With the torso leaning by
     alpha, beta = phi + alpha.
     """
-    reach = min(max(math.hypot(dx, dy), abs(l1 - l2) + MIN_REACH_MARGIN), MAX_REACH * (l1 + l2))
-    c = (reach * reach - l1 * l1 - l2 * l2) / (2 * l1 * l2)
-    gamma = math.acos(min(max(c, -1.0), 1.0))
-    phi = math.atan2(dx, -dy) + math.atan2(l2 * math.sin(gamma), l1 + l2 * math.cos(gamma))
-    return phi, gamma
+    p = np.ones(len(Params.names()))  # only the lengths l1, l2 enter leg_ik
+    p[_L1], p[_L2] = l1, l2
+    phi, gamma = backends.numpy_function("leg_ik")(np.array([dx, dy], dtype=float), p,
+                                                   np.array([MIN_REACH_MARGIN, MAX_REACH]))
+    return float(phi), float(gamma)
