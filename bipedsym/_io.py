@@ -9,10 +9,12 @@ Three levels, each built on the one before:
   over the target. On any exception, KeyboardInterrupt included, the temporary file is removed and
   the old target is left as it was.
 * **A pair** (`write_pair`, `read_pair`): ``NAME.npz`` (arrays) with its ``NAME.json`` sidecar
-  (metadata). Both are written to temporaries before either is renamed, the npz first; the json,
-  renamed last, records the SHA-256 of the npz bytes (``npz_sha256``), so `read_pair` refuses an
-  npz without its json, a json without its npz, and a pair from two different runs, naming the
-  file. The npz's own format is unchanged; a json that records no hash is refused. The two renames
+  (metadata), the one artefact format of a model folder (`write_folder`) with one file: the json is
+  its manifest, which lists the npz with the SHA-256 of its bytes (``files``: {"NAME.npz": hash}).
+  Both are written to temporaries before either is renamed, the npz first, the json last, so
+  `read_pair` refuses an npz without its json, a json without its npz, and a pair from two
+  different runs, naming the file. The npz's own format is unchanged; a json that lists no hash of
+  the npz is refused (``npz_sha256``, the key of bipedsym before this format, included). The two renames
   happen under an exclusive lock (`PAIR_LOCK`, one lock file per folder), so two writers of one
   path end with one writer's pair, never one's npz beside the other's json.
 * **A result set** (`result_set`): the files of one run of a pipeline stage (`make train`: metrics,
@@ -305,13 +307,47 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-# -- pairs: NAME.npz with its NAME.json ------------------------------------------------------------
+# -- the artefact format: files listed with their SHA-256 in a JSON manifest ------------------------
+# (a model folder: `write_folder`; a pair NAME.npz + NAME.json: `write_pair`, a folder of one file)
 
-PAIR_HASH = "npz_sha256"
-
-
-#: The key of a model folder's manifest that lists its files, name -> SHA-256 (`write_folder`).
+#: The key of a manifest that lists its files, name -> SHA-256 (a model folder's, a pair's json).
 FOLDER_FILES = "files"
+
+
+def manifest_bytes(meta: Mapping, files: Mapping[str, bytes], **json_kwargs) -> bytes:
+    """The JSON manifest of `files` (name -> bytes): `meta` plus ``files``, each file's SHA-256."""
+    return json_bytes(json_safe({**meta, FOLDER_FILES: {name: sha256(data) for name, data in files.items()}}),
+                      **json_kwargs)
+
+
+def _parsed_manifest(path: Path, raw: bytes, what: str, remedy: str) -> dict:
+    """The manifest `path` (`raw` its bytes) as a JSON object listing files with their SHA-256, each
+    a relative path inside its folder; a ValueError naming the file otherwise."""
+    try:
+        meta = loads(raw)
+    except ValueError as exc:  # UnicodeDecodeError included
+        raise ValueError(f"{path} is not valid JSON ({exc}); {remedy}") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path} holds {type(meta).__name__}, expected a JSON object; {remedy}")
+    files = meta.get(FOLDER_FILES)
+    if not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
+        raise ValueError(f"{path} lists no files with their SHA-256 (key {FOLDER_FILES!r}): not a complete {what} "
+                         f"manifest; {remedy}")
+    for name in files:
+        listed_path(path.parent, name, path)
+    return meta
+
+
+def _checked_listed(name: str, manifest: Path, meta: Mapping, raw: bytes, remedy: str) -> bytes:
+    """`raw`, the bytes of the file `name` beside `manifest`, if they are what the manifest (parsed:
+    `meta`) records for it."""
+    path, recorded = manifest.parent / name, meta[FOLDER_FILES].get(name)
+    if recorded is None:
+        raise ValueError(f"{path} is not listed in {manifest}: the two come from different runs; {remedy}")
+    if sha256(raw) != recorded:
+        raise ValueError(f"{path} does not match {manifest} (its SHA-256 differs from the recorded one): written by "
+                         f"another run or changed; {remedy}")
+    return raw
 
 
 def write_folder(folder: str | Path, files: Mapping[str, bytes], manifest_name: str, manifest: Mapping) -> Path:
@@ -323,9 +359,8 @@ def write_folder(folder: str | Path, files: Mapping[str, bytes], manifest_name: 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     _recover_for(folder.parent, [folder])
-    listed = {**manifest, FOLDER_FILES: {name: sha256(data) for name, data in files.items()}}
     contents: dict[str | Path, bytes] = {folder / name: data for name, data in files.items()}
-    contents[folder / manifest_name] = json_bytes(json_safe(listed))
+    contents[folder / manifest_name] = manifest_bytes(manifest, files)
     write_files(contents)
     return folder / manifest_name
 
@@ -350,19 +385,7 @@ def read_manifest(folder: str | Path, manifest_name: str, *, what: str, remedy: 
     if not path.exists():
         raise FileNotFoundError(f"no {what} at {str(Path(folder))!r} (missing {manifest_name}); {remedy}")
     raw = path.read_bytes()
-    try:
-        meta = loads(raw)
-    except ValueError as exc:  # UnicodeDecodeError included
-        raise ValueError(f"{path} is not valid JSON ({exc}); {remedy}") from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{path} holds {type(meta).__name__}, expected a JSON object; {remedy}")
-    files = meta.get(FOLDER_FILES)
-    if not (isinstance(files, dict) and all(isinstance(v, str) for v in files.values())):
-        raise ValueError(f"{path} lists no files with their SHA-256 (key {FOLDER_FILES!r}): not a complete {what} "
-                         f"manifest; {remedy}")
-    for name in files:
-        listed_path(folder, name, path)
-    return raw, meta
+    return raw, _parsed_manifest(path, raw, what, remedy)
 
 
 def read_listed(folder: str | Path, manifest_name: str, meta: Mapping, name: str, *, what: str,
@@ -371,16 +394,11 @@ def read_listed(folder: str | Path, manifest_name: str, meta: Mapping, name: str
     (`read_manifest`): listed there, present, and of the recorded SHA-256."""
     folder = Path(folder)
     path, manifest = folder / name, folder / manifest_name
-    recorded = meta[FOLDER_FILES].get(name)
-    if recorded is None:
+    if name not in meta[FOLDER_FILES]:
         raise ValueError(f"{path} is not listed in {manifest}: the folder mixes two runs; {remedy}")
     if not path.exists():
         raise ValueError(f"{path} is missing: the {what} folder is incomplete; {remedy}")
-    raw = path.read_bytes()
-    if sha256(raw) != recorded:
-        raise ValueError(f"{path} does not match {manifest} (its SHA-256 differs from the recorded one): written by "
-                         f"another run or changed; {remedy}")
-    return raw
+    return _checked_listed(name, manifest, meta, path.read_bytes(), remedy)
 
 
 #: The lock file, one per folder, under which a folder's pairs are renamed in (exclusive: `write_pair`,
@@ -392,10 +410,11 @@ PAIR_LOCK = ".pairs.lock"
 
 def write_pair(path: str | Path, arrays: Mapping[str, np.ndarray], meta: Mapping, **json_kwargs) -> Path:
     """PATH (.npz) and PATH.json written as a pair (see the module docstring); `meta` is not
-    changed, the json holds it plus ``npz_sha256``. Both renames happen under `PAIR_LOCK`."""
+    changed, the json holds it plus ``files``, {PATH's name: its SHA-256} (`manifest_bytes`). Both
+    renames happen under `PAIR_LOCK`."""
     path = Path(path)
     data = npz_bytes(**arrays)
-    sidecar = json_bytes({**meta, PAIR_HASH: sha256(data)}, **json_kwargs)
+    sidecar = manifest_bytes(meta, {path.name: data}, **json_kwargs)
     write_files({path: data, path.with_suffix(".json"): sidecar}, lock=path.parent / PAIR_LOCK)
     return path
 
@@ -431,22 +450,18 @@ def _read_pair_locked(path: Path, what: str, remedy: str) -> tuple[bytes, dict]:
                          f"a partial copy); {remedy}")
     if not has_npz:
         raise ValueError(f"{path} is missing: {sidecar} is there without its arrays; {remedy}")
+    raw = sidecar.read_bytes()
     try:
-        meta = json.loads(sidecar.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{sidecar} is not valid JSON ({exc}); {remedy}") from None
-    if not isinstance(meta, dict):
-        raise ValueError(f"{sidecar} holds {type(meta).__name__}, expected a JSON object; {remedy}")
-    data = path.read_bytes()
-    expected = meta.get(PAIR_HASH)
-    if not isinstance(expected, str):
-        # without the hash nothing ties the two files together: refused, not read unchecked
-        raise ValueError(f"{sidecar} records no {PAIR_HASH} (got {expected!r}): it was not written with {path} by "
-                         f"bipedsym, or was edited; {remedy}")
-    if sha256(data) != expected:
-        raise ValueError(f"{path} does not match {sidecar} (its SHA-256 differs from the recorded {PAIR_HASH}): "
-                         f"the two files come from different runs or the npz was changed; {remedy}")
-    return data, meta
+        meta = _parsed_manifest(sidecar, raw, "pair", remedy)
+    except ValueError as exc:
+        if b'"npz_sha256"' in raw:  # the key of bipedsym before one format (say which, not only "no files")
+            raise ValueError(f"{sidecar} records npz_sha256, not files: written by an earlier bipedsym in a format "
+                             f"no longer read; {remedy}") from None
+        raise exc from None
+    if set(meta[FOLDER_FILES]) != {path.name}:
+        raise ValueError(f"{sidecar} lists {sorted(meta[FOLDER_FILES])}, not {path.name} alone: it was not written "
+                         f"with {path} by bipedsym, or was edited; {remedy}")
+    return _checked_listed(path.name, sidecar, meta, path.read_bytes(), remedy), meta
 
 
 def pair_meta(path: str | Path, *, what: str = "file", remedy: str = "write it again") -> dict:

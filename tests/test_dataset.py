@@ -21,7 +21,7 @@ def test_same_seed_same_bytes_and_another_seed_another_terrain(tmp_path):
     paths = []
     for name, seed in (("a", 0), ("b", 0), ("c", 1)):
         traj, terrain, meta = dataset.make_walk(SHORT.replace(seed=seed))
-        paths.append(dataset.write(tmp_path / f"{name}.npz", traj, terrain, meta))
+        paths.append(dataset.write(tmp_path / name / "walk.npz", traj, terrain, meta))  # the json names its npz
     a, b, c = (p.read_bytes() for p in paths)
     assert a == b and paths[0].with_suffix(".json").read_bytes() == paths[1].with_suffix(".json").read_bytes()
     assert not np.array_equal(dataset.load(paths[0]).terrain, dataset.load(paths[2]).terrain)

@@ -189,7 +189,7 @@ def test_data_set_orphans_and_mixed_pairs_are_refused_by_name(tmp_path):
     b = dataset.write(tmp_path / "b" / "walk.npz", *fake_walk(2.0))
     assert dataset.load(a).q[0, 0] == 1.0 and dataset.load(a).meta["seed"] == 1
     meta = json.loads(a.with_suffix(".json").read_text())
-    assert meta["npz_sha256"] == _io.file_sha256(a)
+    assert meta["files"] == {"walk.npz": _io.file_sha256(a)}  # the manifest of a model folder, of one file
     # a pair from two runs: b's arrays beside a's metadata
     shutil.copy(b, a)
     with pytest.raises(ValueError, match=r"a/walk.npz does not match .*a/walk.json"):
@@ -206,17 +206,28 @@ def test_data_set_orphans_and_mixed_pairs_are_refused_by_name(tmp_path):
     assert not leftovers(tmp_path)
 
 
-@pytest.mark.parametrize("hash_value", [None, 12, "missing"])
-def test_a_data_set_json_without_its_hash_is_refused(tmp_path, hash_value):
-    """Without npz_sha256 nothing ties the npz to its json: deleting it must not turn the check off."""
+@pytest.mark.parametrize(("files", "message"), [
+    (None, r"walk.json lists no files with their SHA-256 .*bipedsym dataset"),
+    ("missing", r"walk.json lists no files with their SHA-256 .*bipedsym dataset"),
+    ({"walk.npz": 12}, r"walk.json lists no files with their SHA-256"),
+    ({}, r"walk.json lists \[\], not walk.npz alone"),
+    ({"other.npz": "0" * 64}, r"walk.json lists \['other.npz'\], not walk.npz alone"),
+    ("legacy", r"walk.json records npz_sha256, not files: written by an earlier bipedsym .*bipedsym dataset"),
+])
+def test_a_data_set_json_without_its_hash_is_refused(tmp_path, files, message):
+    """Without the npz's hash in its list of files nothing ties the npz to its json: deleting or
+    damaging the list must not turn the check off, and the key of the format before (npz_sha256) is
+    named as such."""
     path = dataset.write(tmp_path / "walk.npz", *fake_walk(1.0))
     meta = json.loads(path.with_suffix(".json").read_text())
-    if hash_value == "missing":
-        del meta["npz_sha256"]
+    if files in ("missing", "legacy"):
+        del meta["files"]
+        if files == "legacy":
+            meta["npz_sha256"] = _io.file_sha256(path)
     else:
-        meta["npz_sha256"] = hash_value
+        meta["files"] = files
     path.with_suffix(".json").write_text(json.dumps(meta))
-    with pytest.raises(ValueError, match=r"walk.json records no npz_sha256 .*bipedsym dataset"):
+    with pytest.raises(ValueError, match=message):
         dataset.load(path)
 
 
@@ -224,14 +235,15 @@ def test_a_truncated_npz_whose_hash_was_updated_is_refused_by_name(tmp_path):
     path = dataset.write(tmp_path / "walk.npz", *fake_walk(1.0))
     path.write_bytes(path.read_bytes()[:200])
     meta = json.loads(path.with_suffix(".json").read_text())
-    meta["npz_sha256"] = _io.sha256(path.read_bytes())
+    meta["files"] = {"walk.npz": _io.sha256(path.read_bytes())}
     path.with_suffix(".json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match=r"walk.npz is not a readable .npz"):
         dataset.load(path)
 
 
 @pytest.mark.parametrize(("entry", "value", "message"), [
-    (("params", "m0"), float("nan"), r"params: Params.m0 == nan"),
+    (("params", "m0"), float("nan"), r"walk.json is not valid JSON \(NaN is not a number JSON allows"),  # at parse
+    (("params", "m0"), -1.0, r"params: Params.m0 == -1"),
     (("params", "mass"), 1.0, r"params: unknown parameter"),
     (("settings", "integrator"), "../../x", r"settings: DatasetSettings.integrator == '../../x'"),
     (("settings", "sample_dt"), 0.01, r"settings.sample_dt == 0.01, but the samples of t are 0.005 s apart"),

@@ -28,7 +28,8 @@ into its own cache (`compiled_libraries`, `install_libraries`; docs/cluster.md).
 terrain (n, 2) m; command (N, 20), the controller's command each sample ran under
 (`bipedsym.sim.run.Trajectory`; absent from files written before it). ``walk.json``: params,
 contact, fall_limits, controller (name, gains), terrain, seed, sample_dt, step_dt, integrator,
-duration, outcome, version, npz_sha256.
+duration, outcome, version, and files ({"walk.npz": its SHA-256}: the json is the npz's manifest,
+in the format of the model folders, `bipedsym._io.write_pair`).
 """
 
 from __future__ import annotations
@@ -250,7 +251,7 @@ class WalkSetup:
 
 def write(path: str | Path, traj: Trajectory, terrain: Terrain, meta: dict) -> Path:
     """Write PATH (.npz) and its .json sidecar as a pair: never one without the other, and the json
-    records the npz's SHA-256 (``npz_sha256``), so `load` can tell a pair from two runs."""
+    lists the npz with its SHA-256 (``files``), so `load` can tell a pair from two runs."""
     path = _pair_path(path)
     return _io.write_pair(path, _arrays(traj, terrain), meta, sort_keys=True)
 
