@@ -66,6 +66,7 @@ nav:
           - bipedsym.learn.training: api/bipedsym.learn.training.md
           - bipedsym.learn.folders: api/bipedsym.learn.folders.md
           - bipedsym.learn.state_model: api/bipedsym.learn.state_model.md
+          - bipedsym.learn.state_model_loop: api/bipedsym.learn.state_model_loop.md
           - bipedsym.learn.rollout_model: api/bipedsym.learn.rollout_model.md
           - bipedsym.learn.rollout_kernel: api/bipedsym.learn.rollout_kernel.md
           - bipedsym.learn.evaluation: api/bipedsym.learn.evaluation.md

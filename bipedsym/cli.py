@@ -544,19 +544,37 @@ def cmd_neural(args) -> int:
     """Train the neural simulator (a learned dynamics step: physics walks with perturbed commands, then
     rounds of closed-loop visits relabelled by the physics) and judge it in closed loop, the walking
     controller reading its own state, on unseen terrain seeds; write the model folder and its
-    judgement (results/neural_sim, .json, .md)."""
+    judgement (results/neural_sim, .json, .md). --judge-only judges the model saved in --out again,
+    without training (`bipedsym.pipeline.neural.judge`)."""
     sections = settings_in_effect(args)
     p, contact, settings = sections["params"], sections["contact"], sections["neural"]
-    _needs(("torch",), "train", "bipedsym neural")
+    if args.judge_only:
+        _needs(("matplotlib",), "plots", "bipedsym neural --judge-only (the judgement's figure)")
+        if not (args.out / "neural_sim.json").is_file():
+            raise UsageError(f"--out {_q(args.out)} holds no neural simulator (no neural_sim.json) to judge: train "
+                             f"one with `bipedsym neural --out {args.out}` (without --judge-only)")
+    else:
+        _needs(("torch",), "train", "bipedsym neural")
     _output_dir(args.out, "--out")
     for name in (f"{args.out.name}.json", f"{args.out.name}.md"):
         _output_file(args.out.parent / name, "--out")
+    if args.causal_model is not None:
+        from bipedsym.pipeline import neural
+
+        if not (args.causal_model / "state_model.json").is_file():
+            raise UsageError(f"--causal-model {_q(args.causal_model)} holds no state model (no state_model.json); "
+                             f"give the causal state model `make train` writes (results/state_model_causal)")
+        try:
+            neural.causal_baseline(args.causal_model)
+        except (ValueError, OSError) as exc:
+            raise UsageError(f"--causal-model {_q(args.causal_model)}: {exc}") from None
     if _checked(args, sections):
         return 0
     from bipedsym.pipeline import neural
 
     baselines = neural.identified_bodies(args.identified) if args.identified is not None else {}
-    result = neural.run(args.out, settings, p=p, cp=contact, baselines=baselines)
+    how = neural.judge if args.judge_only else neural.run
+    result = how(args.out, settings, p=p, cp=contact, baselines=baselines, causal=args.causal_model)
     print(neural.markdown(result), end="")
     print(f"wrote {args.out}/, {args.out}.json, {args.out}.md")
     return 0
@@ -779,6 +797,11 @@ def parser() -> argparse.ArgumentParser:
                     help="model folder (the judgement beside it: OUT.json, OUT.md)")
     nn.add_argument("--identified", type=Path, default=None,
                     help="also walk the bodies `make train` identified (results/identified.json) as baselines")
+    nn.add_argument("--causal-model", type=Path, default=None,
+                    help="also run this causal state model (results/state_model_causal) in closed loop as a baseline")
+    nn.add_argument("--judge-only", action="store_true",
+                    help="judge the model saved in --out again, without training: rewrite OUT.json, OUT.md and the "
+                         "figure with the folder as one set, the model's files unchanged")
     _setting(nn, "--seed", "neural", "seed")
     _setting(nn, "--rounds", "neural", "rounds")
     _setting(nn, "--epochs", "neural", "epochs")

@@ -484,6 +484,15 @@ class StepModel:
                 X[:, tip[0]] = tip_signals(S[k - 1, 0:7], S[k - 1, 7:14], J, self.robot_, ground)[:, tip[1]]
         return X
 
+    def inputs_of(self, S: np.ndarray, rows, ground: np.ndarray | None = None) -> np.ndarray:
+        """The networks' inputs X (n, F), in the order of `inputs`, of the target rows `rows` (n,) of
+        the stacked rows S (N, 22, or 42 with the command: `bipedsym.learn.features.stacked`'s
+        layout, q, q', M, F and the command side by side), `ground` the terrain's points (m, 2), m,
+        for the tip inputs. Each target row k reads only the rows k - `max_lag` .. k it needs (the
+        command at k; the state, M and F before it). Unchecked: what a loop that builds its own
+        rows calls per sample (`bipedsym.learn.state_model_loop`); `regressors` takes a data set."""
+        return self._features(S, np.asarray(rows), ground=ground)
+
     def regressors(self, data: WalkLike, rows=None) -> tuple[np.ndarray, np.ndarray]:
         """Inputs X (n, F) of the target rows k (default: every row from `max_lag` on) and the
         increments Y (n, 14) the networks learn: q[k] - q[k-1] - dt q'[k-1], q'[k] - q'[k-1]."""

@@ -8,6 +8,11 @@ count, step length, the mean and range of y0 and the angles; the differences. `t
 from every touch-down of the physics walk, the controller (its state then) drives the model to the
 next touch-down, with the model's own contact and forces; the state there against the physics', as
 a percentage of each coordinate's range over the walk.
+
+Baselines beside it: other bodies walked by the physics (`identified_bodies`), and the causal state
+model (`results/state_model_causal`) run the same way (`state_model_walks`: the walking controller
+reading the model's own state, its forces and moments from the ground and PD laws on that state,
+`bipedsym.learn.state_model_loop`). `judge` re-judges a saved model without training it again.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import numpy as np
 from bipedsym import __version__, _io
 from bipedsym.control.walking import WalkGains, WalkingController
 from bipedsym.learn.neural_sim import NeuralSimulator
+from bipedsym.learn.state_model import StepModel
 from bipedsym.model.equations import COORDINATES
 from bipedsym.model.params import Params
 from bipedsym.pipeline.dataset import DatasetSettings, WalkSetup
@@ -54,10 +60,13 @@ def _setups(seeds, amplitude: float, duration: float, p: Params, cp: ContactPara
 
 def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration: float = 60.0,
              p: Params | None = None, cp: ContactParams | None = None, gains: WalkGains | None = None,
-             baselines: dict[str, Params] | None = None) -> dict[str, Any]:
+             baselines: dict[str, Params] | None = None, causal: StepModel | None = None) -> dict[str, Any]:
     """The module docstring's closed-loop comparison on `seeds` (JSON-ready): per seed the physics'
     and the model's `gait_stats` and their differences, and a summary. `baselines`: other bodies
-    (name -> Params, e.g. the identified parameters) simulated by the physics as further rows."""
+    (name -> Params, e.g. the identified parameters) simulated by the physics as further rows.
+    `causal`: a causal state model run the same way (`state_model_walks`), per seed under
+    ``"causal_state_model"`` and summarised as ``summary["causal_state_model"]``
+    (`state_model_summary`)."""
     p, cp, gains = p or Params(), cp or ContactParams(), gains or WalkGains()
     n = len(seeds)
     walks: dict[str, list] = {}
@@ -72,6 +81,11 @@ def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration
                               contact=cp, dynamics=dynamics)
         seconds[name] = time.perf_counter() - t0
         walks[name] = [gait_stats(tr, s.controller.steps, s.q0) for tr, s in zip(runs, setups, strict=True)]
+    if causal is not None:
+        t0 = time.perf_counter()
+        walks[CAUSAL] = state_model_walks(causal, seeds, amplitude=amplitude, duration=duration, p=p, cp=cp,
+                                          gains=gains)
+        seconds[CAUSAL] = time.perf_counter() - t0
     per_seed = []
     for i, seed in enumerate(seeds):
         row: dict[str, Any] = {"seed": int(seed), **{name: w[i] for name, w in walks.items()}}
@@ -94,6 +108,8 @@ def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration
         if name in ("physics", "neural"):
             continue
         summary[f"{name}_walked"] = sum(x["walked_s"] >= duration - SAMPLE_DT / 2 for x in w)
+    if CAUSAL in walks:
+        summary[CAUSAL] = state_model_summary(walks[CAUSAL], duration)
     return {"seeds": [int(s) for s in seeds], "amplitude_m": amplitude, "duration_s": duration,
             "summary": summary, "seconds": seconds, "per_seed": per_seed}
 
@@ -113,6 +129,47 @@ def _difference(a: dict, b: dict) -> dict[str, float | None]:
             "y0_mean_m": cb["y0"]["mean"] - ca["y0"]["mean"],
             "hip_mean_rad": max((cb[j]["mean"] - ca[j]["mean"] for j in ("beta_L", "beta_R")), key=abs),
             "knee_mean_rad": max((cb[j]["mean"] - ca[j]["mean"] for j in ("gamma_L", "gamma_R")), key=abs)}
+
+
+#: The judgement's name of the causal state model's closed-loop walks (per seed, summary, seconds).
+CAUSAL = "causal_state_model"
+
+
+def state_model_walks(model: StepModel, seeds, *, amplitude: float = 0.02, duration: float = 60.0,
+                      p: Params | None = None, cp: ContactParams | None = None, gains: WalkGains | None = None
+                      ) -> list[dict[str, Any]]:
+    """A causal state model in closed loop on each of `seeds`, run the same way as the neural
+    simulator: the data set's walk (its terrain, `WalkingController` with `gains`, the standing
+    start `start_state`), the controller reading the model's own state every sample, the model's
+    forces and moments from the ground and PD laws on that state, no recorded history
+    (`bipedsym.learn.state_model_loop.StateModelDynamics`), stopped by `FallLimits` or an implausible
+    state. Per seed (JSON-ready): `gait_stats` and the samples walked. One robot at a time: each
+    sample is a Python callback (~4 ms; the committed model falls within a few dozen samples)."""
+    from bipedsym.learn.state_model_loop import StateModelDynamics
+
+    p, cp, gains = p or Params(), cp or ContactParams(), gains or WalkGains()
+    dynamics = StateModelDynamics(model)  # refuses a model that is not a fitted causal state model
+    out = []
+    for setup in _setups(seeds, amplitude, duration, p, cp, gains):
+        traj = simulate(p, setup.terrain, setup.controller, setup.q0, setup.qd0, duration, contact=cp,
+                        dynamics=dynamics)
+        out.append({**gait_stats(traj, setup.controller.steps, setup.q0), "samples": len(traj)})
+    return out
+
+
+def state_model_summary(walks: list[dict[str, Any]], duration: float) -> dict[str, Any]:
+    """The causal state model's walks (`state_model_walks`) summed up: how many walk the whole
+    `duration` (s) and their share, the median time (s) and samples walked, the shortest and
+    longest, and how many ended each way (outcome -> count)."""
+    walked = [w["walked_s"] for w in walks]
+    ended: dict[str, int] = {}
+    for w in walks:
+        ended[w["outcome"]] = ended.get(w["outcome"], 0) + 1
+    full = sum(t >= duration - SAMPLE_DT / 2 for t in walked)
+    return {"seeds": len(walks), "walked": full, "share": full / len(walks) if walks else None,
+            "median_walked_s": float(np.median(walked)) if walks else None,
+            "median_samples": float(np.median([w["samples"] for w in walks])) if walks else None,
+            "shortest_s": min(walked, default=None), "longest_s": max(walked, default=None), "ended": ended}
 
 
 class _StepRecorder:
@@ -214,10 +271,12 @@ def walk_figure(model: NeuralSimulator, seed: int, path: str | Path, *, amplitud
 
 
 def write(folder: str | Path, model: NeuralSimulator, result: dict[str, Any], *,
-          figure_seed: int | None = None) -> list[Path]:
+          figure_seed: int | None = None, model_files: dict[str, bytes] | None = None) -> list[Path]:
     """The model folder `folder` and the judgement beside it (``<folder>.md``, ``<folder>.json`` and,
     with `figure_seed`, ``figures/neural_walk.png``: `walk_figure`), moved in as one set
-    (`bipedsym._io.result_set`): either all are the new run's or none."""
+    (`bipedsym._io.result_set`): either all are the new run's or none. `model_files` (name -> bytes,
+    `saved_model_files`): the folder's files as they were read, written back as they are, in place
+    of ``model.save`` (`judge`)."""
     folder = Path(folder)
     result = {"version": __version__, **result}
     names = [folder.name, f"{folder.name}.md", f"{folder.name}.json"]
@@ -229,7 +288,11 @@ def write(folder: str | Path, model: NeuralSimulator, result: dict[str, Any], *,
             ev = result["evaluation"]
             walk_figure(model, figure_seed, stage / "figures" / "neural_walk.png", amplitude=ev["amplitude_m"],
                         duration=ev["duration_s"], p=Params(**result["params"]), cp=ContactParams(**result["contact"]))
-        model.save(stage / folder.name)
+        if model_files is None:
+            model.save(stage / folder.name)
+        else:
+            (stage / folder.name).mkdir()
+            _io.write_files({stage / folder.name / name: data for name, data in model_files.items()})
         _io.write_files({stage / f"{folder.name}.md": markdown(result).encode(),
                          stage / f"{folder.name}.json": _io.json_bytes(_io.json_safe(result))})
     return [folder.parent / n for n in names]
@@ -258,7 +321,7 @@ def markdown(result: dict[str, Any]) -> str:
         v = s.get(key)
         if v is not None:
             lines.append(f"- |difference| in {label}: median {v['median']:.3g}, largest {v['max']:.3g}")
-    lines += ["", *_targets(result)]
+    lines += ["", *_targets(result), *_baselines(result)]
     td = result.get("touchdown")
     if td:
         lines += ["", "Touch-down to touch-down in closed loop (error at the next touch-down, % of the walk's range):",
@@ -276,6 +339,34 @@ def markdown(result: dict[str, Any]) -> str:
                       f"{cost['physics_s']:.3f} s, neural {cost['neural_s']:.3f} s{per}: {cost['speedup']:.1f}x per "
                       f"sample (measured side by side in the run that wrote this; `make bench` re-measures it)"]
     return "\n".join(lines) + "\n"
+
+
+def _baselines(result: dict[str, Any]) -> list[str]:
+    """The baselines' lines (a Markdown section, none without baselines): the other bodies the physics
+    walked (`identified_bodies`), the causal state model run the same way (`state_model_walks`)."""
+    ev = result["evaluation"]
+    s, n = ev["summary"], len(ev["seeds"])
+    others = [k[: -len("_walked")] for k in s if k.endswith("_walked") and k[: -len("_walked")] not in
+              ("physics", "neural", CAUSAL)]
+    lines = [f"- {name.replace('_', ' ')} (the physics with that body): walks the whole time on {s[f'{name}_walked']} "
+             f"of {n} seeds" for name in others]
+    c = s.get(CAUSAL)
+    if c:
+        folder = f" ({c['folder']})" if c.get("folder") else ""
+        why: dict[str, int] = {}
+        for row in ev["per_seed"]:
+            w = row[CAUSAL]
+            if w["outcome"] != "ok":
+                key = f"{w['outcome']}: {w['message'].split(' at t =')[0]}"
+                why[key] = why.get(key, 0) + 1
+        ends = "; ".join(f"{count} {key}" for key, count in sorted(why.items(), key=lambda kv: -kv[1])[:3])
+        lines.append(f"- the causal state model{folder}, run the same way (its ground forces and moments from the "
+                     f"ground and PD laws on its own state): walks the whole time on {c['walked']} of {c['seeds']} "
+                     f"seeds; median {c['median_walked_s']:.3g} s walked ({c['median_samples']:g} samples), from "
+                     f"{c['shortest_s']:.3g} to {c['longest_s']:.3g} s" + (f"; ended {ends}" if ends else ""))
+    if not lines:
+        return []
+    return ["", "Baselines, walked by the same controller from the same start on the same seeds:", "", *lines]
 
 
 def _targets(result: dict[str, Any]) -> list[str]:
@@ -354,25 +445,115 @@ def identified_bodies(path: str | Path = "results/identified.json") -> dict[str,
     return out
 
 
+#: The settings of the judgement (`NeuralSettings`'s ``eval_*`` fields and `touchdown_seeds`): what
+#: `judge` takes from the settings in effect; the rest are the saved model's own.
+JUDGEMENT_SETTINGS = ("eval_seeds", "eval_amplitude", "eval_duration", "touchdown_seeds")
+
+
+def causal_baseline(folder: str | Path | None) -> StepModel | None:
+    """The causal state model saved in `folder` (``results/state_model_causal``), checked as
+    `state_model_walks` needs it (`bipedsym.learn.state_model_loop.StateModelDynamics`), or None
+    for no folder; a ValueError (FileNotFoundError) naming the folder otherwise."""
+    if folder is None:
+        return None
+    from bipedsym.learn.state_model import StateModel
+    from bipedsym.learn.state_model_loop import StateModelDynamics
+
+    model = StateModel.load(folder)
+    try:
+        StateModelDynamics(model)
+    except ValueError as exc:
+        raise ValueError(f"{folder}: {exc}") from None
+    return model
+
+
+def _judgement(model: NeuralSimulator, s, p: Params, cp: ContactParams, baselines, causal: StepModel | None,
+               causal_folder, log) -> dict[str, Any]:
+    """evaluation, touchdown and cost of `model` on the settings `s`' unseen seeds (`run`, `judge`)."""
+    log(f"neural: judging on {len(s.eval_seeds)} unseen seeds ({100 * s.eval_amplitude:g} cm, {s.eval_duration:g} s)")
+    evaluation = evaluate(model, list(s.eval_seeds), amplitude=s.eval_amplitude, duration=s.eval_duration, p=p, cp=cp,
+                          baselines=baselines, causal=causal)
+    if causal is not None and causal_folder is not None:
+        evaluation["summary"][CAUSAL]["folder"] = str(causal_folder)
+    touchdown = [touchdown_errors(model, seed, amplitude=s.eval_amplitude, duration=s.eval_duration, p=p, cp=cp)
+                 for seed in list(s.eval_seeds)[: s.touchdown_seeds]]
+    cost = walk_cost(model, seed=int(s.eval_seeds[0]), duration=s.eval_duration, p=p, cp=cp,
+                     amplitude=s.eval_amplitude)
+    return {"evaluation": evaluation, "touchdown": touchdown, "cost": cost}
+
+
 def run(out: str | Path, settings=None, *, p: Params | None = None, cp: ContactParams | None = None,
-        baselines: dict[str, Params] | None = None, log=print) -> dict[str, Any]:
+        baselines: dict[str, Params] | None = None, causal: str | Path | None = None, log=print) -> dict[str, Any]:
     """`make neural`: train (`bipedsym.learn.neural_training.train_neural_simulator`), judge on the
     settings' unseen seeds (`evaluate`, `touchdown_errors`, `walk_cost`) and write the model folder
-    `out` with ``<out>.json`` and ``<out>.md`` beside it (`write`). Returns the judgement."""
+    `out` with ``<out>.json`` and ``<out>.md`` beside it (`write`). Returns the judgement.
+    `causal`: the folder of a causal state model to walk as a baseline (`causal_baseline`, read
+    before the training starts)."""
     from bipedsym.learn.neural_training import train_neural_simulator
     from bipedsym.pipeline.neural_settings import NeuralSettings
 
     s = settings or NeuralSettings()
     p, cp = p or Params(), cp or ContactParams()
+    causal_model = causal_baseline(causal)
     model, record = train_neural_simulator(s, p=p, cp=cp, log=log)
-    log(f"neural: judging on {len(s.eval_seeds)} unseen seeds ({100 * s.eval_amplitude:g} cm, {s.eval_duration:g} s)")
-    evaluation = evaluate(model, list(s.eval_seeds), amplitude=s.eval_amplitude, duration=s.eval_duration, p=p, cp=cp,
-                          baselines=baselines)
-    touchdown = [touchdown_errors(model, seed, amplitude=s.eval_amplitude, duration=s.eval_duration, p=p, cp=cp)
-                 for seed in list(s.eval_seeds)[: s.touchdown_seeds]]
-    cost = walk_cost(model, seed=int(s.eval_seeds[0]), duration=s.eval_duration, p=p, cp=cp,
-                     amplitude=s.eval_amplitude)
     result = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict(), "training": record,
-              "evaluation": evaluation, "touchdown": touchdown, "cost": cost}
+              **_judgement(model, s, p, cp, baselines, causal_model, causal, log)}
     write(out, model, result, figure_seed=int(s.eval_seeds[0]))
+    return result
+
+
+def saved_model_files(folder: str | Path) -> dict[str, bytes]:
+    """The files of the neural simulator saved in `folder`, name -> bytes: its manifest and every file
+    the manifest lists, each checked against its SHA-256 (what `judge` writes back unchanged). A
+    FileNotFoundError naming the folder when it holds no model."""
+    from bipedsym.learn.neural_sim import MANIFEST
+
+    what, remedy = "neural simulator", "train one with `bipedsym neural` (without --judge-only)"
+    raw, meta = _io.read_manifest(folder, MANIFEST, what=what, remedy=remedy)
+    files = {name: _io.read_listed(folder, MANIFEST, meta, name, what=what, remedy=remedy)
+             for name in meta[_io.FOLDER_FILES]}
+    return {**files, MANIFEST: raw}
+
+
+def judge(out: str | Path, settings=None, *, p: Params | None = None, cp: ContactParams | None = None,
+          baselines: dict[str, Params] | None = None, causal: str | Path | None = None, log=print) -> dict[str, Any]:
+    """Judge the neural simulator saved in the folder `out` again, without training it
+    (`bipedsym neural --judge-only`): the judgement of `run` on the seeds, roughness and duration of
+    `settings` (`JUDGEMENT_SETTINGS`; its other settings are the model's own, as it records them),
+    written as `run` writes it (`write`: ``<out>.json``, ``<out>.md``, the figure and the folder as one
+    set), the model's files unchanged, byte for byte. The training record is the previous
+    ``<out>.json``'s where it is this model's (its entries agree with the model's own record), else the
+    model's. Refused before any walk (naming the folder or the value): a folder without a model, a
+    body or ground other than the model's, judgement seeds the model was trained or validated on."""
+    from bipedsym.pipeline.neural_settings import NeuralSettings
+    from bipedsym.sim.run import Simulator
+
+    out = Path(out)
+    files = saved_model_files(out)  # the bytes judged are the bytes written back
+    model = NeuralSimulator.load(out)
+    given = settings or NeuralSettings()
+    recorded = model.meta.get("settings")
+    if not isinstance(recorded, dict):  # a model that does not record its settings: the ones in effect
+        recorded = given.as_dict()
+    try:
+        s = NeuralSettings.from_mapping({**recorded, **{k: given.as_dict()[k] for k in JUDGEMENT_SETTINGS}})
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{out}: the judgement's settings with the model's own: {exc}") from None
+    p, cp = p or Params(), cp or ContactParams()
+    causal_model = causal_baseline(causal)
+    (setup,) = _setups([s.eval_seeds[0]], s.eval_amplitude, s.eval_duration, p, cp, WalkGains())
+    Simulator(p, setup.terrain, setup.q0, setup.qd0, contact=cp, dynamics=model)  # refuses another body or ground
+    training = model.meta.get("training")
+    previous = out.parent / f"{out.name}.json"
+    if previous.is_file() and isinstance(training, dict):
+        try:
+            before = json.loads(previous.read_text()).get("training")
+        except (ValueError, OSError, AttributeError):
+            before = None
+        own: dict = _io.json_safe(training)
+        if isinstance(before, dict) and all(before.get(k) == v for k, v in own.items()):
+            training = before
+    result = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict(), "training": training,
+              "judged_only": True, **_judgement(model, s, p, cp, baselines, causal_model, causal, log)}
+    write(out, model, result, figure_seed=int(s.eval_seeds[0]), model_files=files)
     return result
