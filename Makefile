@@ -46,7 +46,7 @@ train: data/walk.npz  ## seven networks by LM -> results/metrics.json, table1.md
 	$(VENV)/bin/bipedsym train --data data/walk.npz --out-dir results
 
 neural:             ## the neural simulator: train, judge in closed loop on unseen ground -> results/neural_sim/, .json, .md
-	$(VENV)/bin/bipedsym neural --out results/neural_sim --identified results/identified.json
+	$(VENV)/bin/bipedsym neural --out results/neural_sim --identified results/identified.json --causal-model results/state_model_causal
 
 ocp:                ## optimise a periodic step with IPOPT -> results/gait.{npz,json}, figures
 	$(VENV)/bin/bipedsym ocp --out results/gait.npz --figures results/figures

@@ -53,7 +53,8 @@ def kinematics_function() -> ca.Function:
     hip = f("joint_positions")(q, p)[2:4]  # [torso top, hip, knee L, ...] as (x, y) pairs
     out = ca.vertcat(f("foot_positions")(q, p), hip, f("center_of_mass")(q, p)[0],
                      f("center_of_mass_velocity")(q, qd, p)[0])
-    return ca.Function("walk_model_kinematics", [q, qd, p], [out], ["q", "qd", "p"], ["out"])
+    # cse: the four functions share their sines and cosines (5 of each, not 11, once merged)
+    return ca.Function("walk_model_kinematics", [q, qd, p], [out], ["q", "qd", "p"], ["out"], {"cse": True})
 
 
 def leg_ik_function() -> ca.Function:
@@ -61,7 +62,8 @@ def leg_ik_function() -> ca.Function:
     (`bipedsym.model.kinematics.leg_ik`), under the name walking.c calls."""
     ik = backends.casadi_function("leg_ik")
     d, p, reach = ca.SX.sym("d", 2), ca.SX.sym("p", N_PARAMS), ca.SX.sym("reach", 2)
-    return ca.Function("walk_model_leg_ik", [d, p, reach], [ik(d, p, reach)], ["d", "p", "reach"], ["phi_gamma"])
+    return ca.Function("walk_model_leg_ik", [d, p, reach], [ik(d, p, reach)], ["d", "p", "reach"], ["phi_gamma"],
+                       {"cse": True})
 
 
 @cache
