@@ -83,6 +83,7 @@ nav:
           - bipedsym.pipeline.onnx_graph: api/bipedsym.pipeline.onnx_graph.md
           - bipedsym.pipeline.neural: api/bipedsym.pipeline.neural.md
           - bipedsym.pipeline.neural_settings: api/bipedsym.pipeline.neural_settings.md
+          - bipedsym.pipeline.neural_design: api/bipedsym.pipeline.neural_design.md
       - environments:
           - bipedsym.envs: api/bipedsym.envs.md
       - compiled code:
