@@ -208,9 +208,9 @@ CROUCHED: dict[str, float] = {
 
 #: The most upright gait found so far (issue #23), not yet the default: the CMA-ES search's best of
 #: results/gait_search/upright.json (60 s walks at 3 cm on seeds 1000-1023, started from stage 1's
-#: gains with the hip-height goal). On unseen seeds 200-249 it walks 60 s on 92 % at 2 cm, 72 % at
-#: 3 cm, 20 % at 4 cm, with means y0 1.28 m, |alpha| 0.07, beta 0.30, gamma 0.45 rad, 0.82 m/s
-#: (docs/walking.md); the crouched gait walks 100 % and 72 % there.
+#: gains with the hip-height goal). On unseen seeds 200-249 it walks 60 s on 92 % at 2 cm, 68 % at
+#: 3 cm, 22 % at 4 cm, with means y0 1.28 m, |alpha| 0.07, beta 0.30, gamma 0.45 rad, 0.82 m/s
+#: (docs/walking.md); the crouched gait walks 100 %, 72 % and 24 % there.
 UPRIGHT: dict[str, float] = {
     "speed": 0.9, "t_c": 0.24874589554853088, "k0": 0.45035322191449756, "k_s": 0.22418911740742728,
     "tau_v": 0.11606955269845975, "min_step": 0.1395379692044431, "swing_time": 0.12261754602775352,
