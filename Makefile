@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export PYTHONHASHSEED := 0
 
-.PHONY: install test test-lowest test-load lint derive derive-check dataset robustness train neural neural-design ocp bench export-numbers paper docs clean
+.PHONY: install test test-lowest test-load lint derive derive-check dataset robustness train neural neural-design neural-finetune ocp bench export-numbers paper docs clean
 
 install:            ## create .venv and install bipedsym with every extra and the checkout's tools (torch pinned to CPU)
 	python3 -m venv $(VENV)
@@ -50,6 +50,9 @@ neural:             ## the neural simulator: train, judge in closed loop on unse
 
 neural-design:      ## speed and k0 chosen in the neural simulator, checked in the physics -> results/neural_design.{json,md}
 	$(PY) scripts/neural_design.py --model results/neural_sim --out results/neural_design
+
+neural-finetune:    ## the neural simulator fine-tuned on a walk of a heavier torso -> results/neural_finetune/, .{json,md}
+	$(PY) scripts/neural_finetune.py --model results/neural_sim --out results/neural_finetune
 
 ocp:                ## optimise a periodic step with IPOPT -> results/gait.{npz,json}, figures
 	$(VENV)/bin/bipedsym ocp --out results/gait.npz --figures results/figures

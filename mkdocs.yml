@@ -84,6 +84,7 @@ nav:
           - bipedsym.pipeline.neural: api/bipedsym.pipeline.neural.md
           - bipedsym.pipeline.neural_settings: api/bipedsym.pipeline.neural_settings.md
           - bipedsym.pipeline.neural_design: api/bipedsym.pipeline.neural_design.md
+          - bipedsym.pipeline.neural_finetune: api/bipedsym.pipeline.neural_finetune.md
       - environments:
           - bipedsym.envs: api/bipedsym.envs.md
       - compiled code:

@@ -46,23 +46,51 @@ from bipedsym.sim.run import SAMPLE_DT, simulate_batch
 from bipedsym.sim.vector_field import N_Q
 
 
+def _torch_model(network: Network) -> torch.nn.Sequential:
+    """`network`'s layers as a torch perceptron (float32, ReLU between layers), its weights copied."""
+    layers: list[torch.nn.Module] = []
+    for i, (Wl, bl) in enumerate(network.weights):
+        lin = torch.nn.Linear(*Wl.shape)
+        with torch.no_grad():
+            lin.weight.copy_(torch.tensor(Wl.T))
+            lin.bias.copy_(torch.tensor(bl))
+        layers += [lin] + ([torch.nn.ReLU()] if i + 1 < len(network.weights) else [])
+    return torch.nn.Sequential(*layers)
+
+
+def _weights(model: torch.nn.Sequential) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """The torch perceptron's layers as `Network.weights` (float64 W (n_in, n_out), b (n_out,))."""
+    linear = [m for m in model if isinstance(m, torch.nn.Linear)]
+    return tuple((m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy())
+                 for m in linear)
+
+
 def _fit(Z: np.ndarray, Y: np.ndarray, s: NeuralSettings, generator: torch.Generator,
-         log: Callable[[str], None]) -> Network:
+         log: Callable[[str], None], *, start: Network | None = None) -> Network:
     """A perceptron fitted to Y (n, N_OUT) from Z (n, N_IN) (`NeuralSettings`: width, depth,
-    epochs, batch, learning_rate); normalisation from the rows' mean and standard deviation."""
-    z_mean, z_scale = Z.mean(0), Z.std(0)
-    z_scale[z_scale < 1e-9] = 1.0  # an input constant in the data (kd) passes as it is
-    y_mean, y_scale = Y.mean(0), Y.std(0)
-    y_scale[y_scale < 1e-12] = 1.0
+    epochs, batch, learning_rate); normalisation from the rows' mean and standard deviation.
+    `start`: a trained network to go on from (fine-tuning, `bipedsym.pipeline.neural_finetune`): its
+    weights the first ones, its normalisation kept (so that its weights keep their meaning; width and
+    depth are its own), its domain widened to take in the rows' (`Network.domain`)."""
+    if start is None:
+        z_mean, z_scale = Z.mean(0), Z.std(0)
+        z_scale[z_scale < 1e-9] = 1.0  # an input constant in the data (kd) passes as it is
+        y_mean, y_scale = Y.mean(0), Y.std(0)
+        y_scale[y_scale < 1e-12] = 1.0
+    else:
+        z_mean, z_scale, y_mean, y_scale = start.z_mean, start.z_scale, start.y_mean, start.y_scale
     Zt = torch.tensor((Z - z_mean) / z_scale, dtype=torch.float32)
     Yt = torch.tensor((Y - y_mean) / y_scale, dtype=torch.float32)
-    sizes = [N_IN, *([s.width] * s.depth), N_OUT]
-    layers: list[torch.nn.Module] = []
-    with torch.random.fork_rng():  # the layers' initial weights from `generator`, the global state untouched
-        torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
-        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
-            layers += [torch.nn.Linear(a, b), torch.nn.ReLU()]
-    model = torch.nn.Sequential(*layers[:-1])
+    if start is None:
+        sizes = [N_IN, *([s.width] * s.depth), N_OUT]
+        layers: list[torch.nn.Module] = []
+        with torch.random.fork_rng():  # the layers' initial weights from `generator`, the global state untouched
+            torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=generator)))
+            for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+                layers += [torch.nn.Linear(a, b), torch.nn.ReLU()]
+        model = torch.nn.Sequential(*layers[:-1])
+    else:
+        model = _torch_model(start)
     n = len(Zt)
     per_epoch = max(1, n // s.batch)
     opt = torch.optim.Adam(model.parameters(), lr=s.learning_rate)
@@ -81,10 +109,10 @@ def _fit(Z: np.ndarray, Y: np.ndarray, s: NeuralSettings, generator: torch.Gener
             total += float(loss.detach())
         if epoch == s.epochs - 1 or epoch % 5 == 0:
             log(f"  epoch {epoch + 1}/{s.epochs}: loss {total / per_epoch:.4g} ({time.perf_counter() - t0:.0f} s)")
-    linear = [m for m in model if isinstance(m, torch.nn.Linear)]
-    weights = tuple((m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy())
-                    for m in linear)
-    return Network(weights, z_mean, z_scale, y_mean, y_scale, *Network.domain(Z))
+    z_low, z_high = Network.domain(Z)
+    if start is not None:  # the rows' range and the start's: what it learned before still lies inside
+        z_low, z_high = np.minimum(z_low, start.z_low), np.maximum(z_high, start.z_high)
+    return Network(_weights(model), z_mean, z_scale, y_mean, y_scale, z_low, z_high)
 
 
 class _ThroughInputs(torch.autograd.Function):
@@ -113,14 +141,7 @@ def _rollout_fit(network: Network, walks: list[dict[str, np.ndarray]], s: Neural
     starts = [(w, k) for w in walks for k in range(0, len(w["x"]) - H, max(1, H // 2))]
     X = np.stack([np.concatenate([w["x"][k : k + H], w["x_next"][k + H - 1 : k + H]]) for w, k in starts])
     C, U, W, F = (np.stack([w[name][k : k + H] for w, k in starts]) for name in ("contact", "command", "windows", "F"))
-    layers: list[torch.nn.Module] = []
-    for i, (Wl, bl) in enumerate(network.weights):
-        lin = torch.nn.Linear(*Wl.shape)
-        with torch.no_grad():
-            lin.weight.copy_(torch.tensor(Wl.T))
-            lin.bias.copy_(torch.tensor(bl))
-        layers += [lin] + ([torch.nn.ReLU()] if i + 1 < len(network.weights) else [])
-    model = torch.nn.Sequential(*layers)
+    model = _torch_model(network)
     zm, zs, ym, ys = (torch.tensor(getattr(network, n)) for n in ("z_mean", "z_scale", "y_mean", "y_scale"))
     x_scale = torch.tensor(np.concatenate([network.y_scale[Y_DQ], network.y_scale[Y_DQD]]))
     opt = torch.optim.Adam(model.parameters(), lr=s.rollout_learning_rate)
@@ -149,10 +170,7 @@ def _rollout_fit(network: Network, walks: list[dict[str, np.ndarray]], s: Neural
             total += float(loss.detach()) / H
         log(f"  rollout epoch {epoch + 1}/{s.rollout_epochs}: loss {total / max(1, n // batch):.4g} "
             f"({time.perf_counter() - t0:.0f} s, {n} starts, horizon {H})")
-    linear = [m for m in model if isinstance(m, torch.nn.Linear)]
-    weights = tuple((m.weight.detach().double().numpy().T.copy(), m.bias.detach().double().numpy().copy())
-                    for m in linear)
-    return Network(weights, network.z_mean, network.z_scale, network.y_mean, network.y_scale, network.z_low,
+    return Network(_weights(model), network.z_mean, network.z_scale, network.y_mean, network.y_scale, network.z_low,
                    network.z_high)
 
 
