@@ -14,7 +14,8 @@ Three levels, each built on the one before:
   Both are written to temporaries before either is renamed, the npz first, the json last, so
   `read_pair` refuses an npz without its json, a json without its npz, and a pair from two
   different runs, naming the file. The npz's own format is unchanged; a json that lists no hash of
-  the npz is refused (``npz_sha256``, the key of bipedsym before this format, included). The two renames
+  the npz is refused. A pair renamed as a whole still reads (the hash decides, not the listed name),
+  and so does one written before this format (``npz_sha256``, `LEGACY_PAIR_HASH`). The two renames
   happen under an exclusive lock (`PAIR_LOCK`, one lock file per folder), so two writers of one
   path end with one writer's pair, never one's npz beside the other's json.
 * **A result set** (`result_set`): the files of one run of a pipeline stage (`make train`: metrics,
@@ -217,11 +218,18 @@ def _not_a_number(constant: str):
                      f"or foreign file)")
 
 
-def loads(raw: bytes | str):
+def _infinity_only(constant: str) -> float:
+    if constant == "NaN":
+        raise ValueError("NaN is not a number JSON allows (bipedsym writes no NaN: an edited or foreign file)")
+    return float(constant)
+
+
+def loads(raw: bytes | str, *, infinity: bool = False):
     """`json.loads` that refuses NaN, Infinity and -Infinity, which Python's json reads by default
     although JSON has no such numbers (a ValueError naming the constant): for files bipedsym wrote,
-    whose non-finite floats are None (`json_safe`)."""
-    return json.loads(raw, parse_constant=_not_a_number)
+    whose non-finite floats are None (`json_safe`). With `infinity`, ±Infinity are read (a data set's
+    json records a fall check switched off as ``Infinity``, as its settings have it); NaN never."""
+    return json.loads(raw, parse_constant=_infinity_only if infinity else _not_a_number)
 
 
 def write_json(path: str | Path, obj, **kwargs) -> Path:
@@ -312,19 +320,21 @@ def file_sha256(path: str | Path) -> str:
 
 #: The key of a manifest that lists its files, name -> SHA-256 (a model folder's, a pair's json).
 FOLDER_FILES = "files"
+#: What a pair's json recorded before the one format, the npz's SHA-256: still read (`read_pair`), not written.
+LEGACY_PAIR_HASH = "npz_sha256"
 
 
 def manifest_bytes(meta: Mapping, files: Mapping[str, bytes], **json_kwargs) -> bytes:
-    """The JSON manifest of `files` (name -> bytes): `meta` plus ``files``, each file's SHA-256."""
-    return json_bytes(json_safe({**meta, FOLDER_FILES: {name: sha256(data) for name, data in files.items()}}),
-                      **json_kwargs)
+    """The JSON manifest of `files` (name -> bytes): `meta` plus ``files``, each file's SHA-256.
+    `meta` is written as it is (`json_safe` it first where non-finite floats must become None)."""
+    return json_bytes({**meta, FOLDER_FILES: {name: sha256(data) for name, data in files.items()}}, **json_kwargs)
 
 
-def _parsed_manifest(path: Path, raw: bytes, what: str, remedy: str) -> dict:
+def _parsed_manifest(path: Path, raw: bytes, what: str, remedy: str, *, infinity: bool = False) -> dict:
     """The manifest `path` (`raw` its bytes) as a JSON object listing files with their SHA-256, each
-    a relative path inside its folder; a ValueError naming the file otherwise."""
+    a relative path inside its folder; a ValueError naming the file otherwise (`loads`' `infinity`)."""
     try:
-        meta = loads(raw)
+        meta = loads(raw, infinity=infinity)
     except ValueError as exc:  # UnicodeDecodeError included
         raise ValueError(f"{path} is not valid JSON ({exc}); {remedy}") from None
     if not isinstance(meta, dict):
@@ -360,7 +370,7 @@ def write_folder(folder: str | Path, files: Mapping[str, bytes], manifest_name: 
     folder.mkdir(parents=True, exist_ok=True)
     _recover_for(folder.parent, [folder])
     contents: dict[str | Path, bytes] = {folder / name: data for name, data in files.items()}
-    contents[folder / manifest_name] = manifest_bytes(manifest, files)
+    contents[folder / manifest_name] = manifest_bytes(json_safe(manifest), files)
     write_files(contents)
     return folder / manifest_name
 
@@ -452,16 +462,31 @@ def _read_pair_locked(path: Path, what: str, remedy: str) -> tuple[bytes, dict]:
         raise ValueError(f"{path} is missing: {sidecar} is there without its arrays; {remedy}")
     raw = sidecar.read_bytes()
     try:
-        meta = _parsed_manifest(sidecar, raw, "pair", remedy)
-    except ValueError as exc:
-        if b'"npz_sha256"' in raw:  # the key of bipedsym before one format (say which, not only "no files")
-            raise ValueError(f"{sidecar} records npz_sha256, not files: written by an earlier bipedsym in a format "
-                             f"no longer read; {remedy}") from None
-        raise exc from None
-    if set(meta[FOLDER_FILES]) != {path.name}:
-        raise ValueError(f"{sidecar} lists {sorted(meta[FOLDER_FILES])}, not {path.name} alone: it was not written "
-                         f"with {path} by bipedsym, or was edited; {remedy}")
-    return _checked_listed(path.name, sidecar, meta, path.read_bytes(), remedy), meta
+        meta = loads(raw, infinity=True)
+    except ValueError as exc:  # UnicodeDecodeError included
+        raise ValueError(f"{sidecar} is not valid JSON ({exc}); {remedy}") from None
+    data = path.read_bytes()
+    if isinstance(meta, dict) and FOLDER_FILES not in meta and isinstance(meta.get(LEGACY_PAIR_HASH), str):
+        # written by bipedsym before the one format (results/gait.json of a checkout, a user's data set):
+        # the same hash under its old key, read as such
+        if sha256(data) != meta[LEGACY_PAIR_HASH]:
+            raise ValueError(f"{path} does not match {sidecar} (its SHA-256 differs from the recorded "
+                             f"{LEGACY_PAIR_HASH}): the two files come from different runs or the npz was changed; "
+                             f"{remedy}")
+        return data, meta
+    meta = _parsed_manifest(sidecar, raw, "pair", remedy, infinity=True)
+    listed = sorted(meta[FOLDER_FILES])
+    if len(listed) != 1:
+        raise ValueError(f"{sidecar} lists {listed}, not its npz alone: it was not written with {path} by "
+                         f"bipedsym, or was edited; {remedy}")
+    # a pair renamed as a whole (walk.npz and walk.json copied to run3.*) lists its first name: the hash decides
+    name = listed[0]
+    if name != path.name and sha256(data) == meta[FOLDER_FILES][name]:
+        return data, meta
+    if name != path.name:
+        raise ValueError(f"{path} does not match {sidecar}, which lists {name!r} (its SHA-256 differs from the "
+                         f"recorded one): the two files come from different runs or the npz was changed; {remedy}")
+    return _checked_listed(name, sidecar, meta, data, remedy), meta
 
 
 def pair_meta(path: str | Path, *, what: str = "file", remedy: str = "write it again") -> dict:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import json
+import math
 import os
 import re
 import shutil
@@ -210,25 +211,53 @@ def test_data_set_orphans_and_mixed_pairs_are_refused_by_name(tmp_path):
     (None, r"walk.json lists no files with their SHA-256 .*bipedsym dataset"),
     ("missing", r"walk.json lists no files with their SHA-256 .*bipedsym dataset"),
     ({"walk.npz": 12}, r"walk.json lists no files with their SHA-256"),
-    ({}, r"walk.json lists \[\], not walk.npz alone"),
-    ({"other.npz": "0" * 64}, r"walk.json lists \['other.npz'\], not walk.npz alone"),
-    ("legacy", r"walk.json records npz_sha256, not files: written by an earlier bipedsym .*bipedsym dataset"),
+    ({}, r"walk.json lists \[\], not its npz alone"),
+    ({"a.npz": "0" * 64, "b.npz": "0" * 64}, r"walk.json lists \['a.npz', 'b.npz'\], not its npz alone"),
+    ({"other.npz": "0" * 64}, r"walk.npz does not match .*walk.json, which lists 'other.npz'"),
+    ("legacy-damaged", r"walk.npz does not match .*walk.json .*recorded npz_sha256"),
 ])
 def test_a_data_set_json_without_its_hash_is_refused(tmp_path, files, message):
     """Without the npz's hash in its list of files nothing ties the npz to its json: deleting or
-    damaging the list must not turn the check off, and the key of the format before (npz_sha256) is
-    named as such."""
+    damaging the list must not turn the check off (nor a wrong hash under the key of the format
+    before, npz_sha256)."""
     path = dataset.write(tmp_path / "walk.npz", *fake_walk(1.0))
     meta = json.loads(path.with_suffix(".json").read_text())
-    if files in ("missing", "legacy"):
+    if files in ("missing", "legacy-damaged"):
         del meta["files"]
-        if files == "legacy":
-            meta["npz_sha256"] = _io.file_sha256(path)
+        if files == "legacy-damaged":
+            meta["npz_sha256"] = "0" * 64
     else:
         meta["files"] = files
     path.with_suffix(".json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match=message):
         dataset.load(path)
+
+
+def test_a_pair_renamed_whole_and_one_of_the_format_before_still_load(tmp_path):
+    """The json lists the npz under the name it was written with; a pair renamed as a whole (both files)
+    reads by its hash, and a json of the format before (npz_sha256, no files: results/gait.json of an
+    older checkout) reads by that hash."""
+    path = dataset.write(tmp_path / "walk.npz", *fake_walk(1.0))
+    for suffix in (".npz", ".json"):
+        path.with_suffix(suffix).rename(tmp_path / f"run3{suffix}")
+    assert dataset.load(tmp_path / "run3.npz").q[0, 0] == 1.0
+    meta = json.loads((tmp_path / "run3.json").read_text())
+    meta["npz_sha256"] = meta.pop("files")["walk.npz"]
+    (tmp_path / "run3.json").write_text(json.dumps(meta))
+    assert dataset.load(tmp_path / "run3.npz").q[0, 0] == 1.0
+
+
+@pytest.mark.parametrize("check", ["min_height", "max_tilt", "max_penetration"])
+def test_a_fall_check_switched_off_survives_the_round_trip(tmp_path, check):
+    """A FallLimits check switched off (inf, or -inf for the height) is written as JSON's Infinity and
+    read back as such, so the data set loads and a sweep sees the same settings again."""
+    from bipedsym import FallLimits
+
+    off = -math.inf if check == "min_height" else math.inf
+    traj, terrain, meta = fake_walk(1.0)
+    limits = FallLimits(**{check: off}).as_dict()
+    path = dataset.write(tmp_path / "walk.npz", traj, terrain, {**meta, "fall_limits": limits})
+    assert dataset.load(path).meta["fall_limits"] == limits
 
 
 def test_a_truncated_npz_whose_hash_was_updated_is_refused_by_name(tmp_path):

@@ -105,3 +105,15 @@ def test_the_controllers_leg_ik_is_leg_ik(p):
     for dx, dy in rng.uniform([-1.5, -1.5], [1.5, 0.2], size=(500, 2)).tolist():
         lib.walk_leg_ik(c._address, dx, dy, out.ctypes.data)
         np.testing.assert_allclose(out, leg_ik(dx, dy, p.l1, p.l2), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    ((math.nan, -0.8, 0.5, 0.5), r"dx == nan, must be a finite number"),
+    ((0.1, math.inf, 0.5, 0.5), r"dy == inf, must be a finite number"),
+    ((0.1, -0.8, 0.0, 0.5), r"l1 == 0.0, must be a length > 0"),
+    ((0.1, -0.8, 0.5, -1.0), r"l2 == -1.0, must be a length > 0"),
+    ((0.1, -0.8, True, 0.5), r"l1 == True, must be a finite number"),
+])
+def test_leg_ik_refuses_what_is_no_leg_by_name(args, message):
+    with pytest.raises(ValueError, match=message):
+        leg_ik(*args)

@@ -55,18 +55,20 @@ static void call_model(model_fn f, const double* const* arg, double* out) {
 static void kinematics(const walk_t* c, const double* q, const double* qd, double* tips, double* hip, double* com,
                        double* comd) {
   const double* arg[WALK_MODEL_SZ_ARG] = {q, qd, c->p};
-  double out[8];
+  double out[WALK_KIN_N];
   call_model(walk_model_kinematics, arg, out);
-  memcpy(tips, out, 4 * sizeof(double));
-  hip[0] = out[4];
-  hip[1] = out[5];
-  *com = out[6];
-  *comd = out[7];
+  memcpy(tips, out + WALK_KIN_TIPS, 4 * sizeof(double));
+  hip[0] = out[WALK_KIN_HIP];
+  hip[1] = out[WALK_KIN_HIP + 1];
+  *com = out[WALK_KIN_COM];
+  *comd = out[WALK_KIN_COMD];
 }
 
 /* Two-link inverse kinematics (the derivation's leg_ik, as bipedsym.model.kinematics.leg_ik): the
    thigh's forward angle from the downward vertical and the knee flexion, rad, that put the tip at
-   (dx, dy) from the hip, the reach clipped to [|l1 - l2| + min_reach_margin, max_reach (l1 + l2)]. */
+   (dx, dy) from the hip, the reach clipped to [|l1 - l2| + min_reach_margin, max_reach (l1 + l2)].
+   CasADi's C clips with fmin and fmax, which pass over a NaN (NumPy's minimum propagates it): the
+   controller calls it on finite states only (the loop stops a run at a non-finite one). */
 static void leg_ik(const walk_t* c, double dx, double dy, double* phi, double* gamma) {
   const double d[2] = {dx, dy}, reach[2] = {c->min_reach_margin, c->max_reach};
   const double* arg[WALK_MODEL_SZ_ARG] = {d, c->p, reach};

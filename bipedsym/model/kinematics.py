@@ -10,6 +10,8 @@ angle is phi - gamma.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from bipedsym.model import backends
@@ -31,6 +33,13 @@ def leg_ik(dx: float, dy: float, l1: float, l2: float) -> tuple[float, float]:
     MAX_REACH: beyond it the tip lies on the line towards (dx, dy)). With the torso leaning by
     alpha, beta = phi + alpha.
     """
+    for name, value in (("dx", dx), ("dy", dy), ("l1", l1), ("l2", l2)):
+        if not (isinstance(value, int | float | np.floating | np.integer) and not isinstance(value, bool)
+                and math.isfinite(value)):
+            raise ValueError(f"leg_ik: {name} == {value!r}, must be a finite number")
+    for name, value in (("l1", l1), ("l2", l2)):
+        if value <= 0:
+            raise ValueError(f"leg_ik: {name} == {value!r}, must be a length > 0 (m)")
     p = np.ones(len(Params.names()))  # only the lengths l1, l2 enter leg_ik
     p[_L1], p[_L2] = l1, l2
     phi, gamma = backends.numpy_function("leg_ik")(np.array([dx, dy], dtype=float), p,
