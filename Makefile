@@ -45,7 +45,11 @@ data/walk.npz:
 train: data/walk.npz  ## seven networks by LM -> results/metrics.json, table1.md, predictions.npz, models/, figures/
 	$(VENV)/bin/bipedsym train --data data/walk.npz --out-dir results
 
-neural:             ## the neural simulator: train, judge in closed loop on unseen ground -> results/neural_sim/, .json, .md
+# the causal state model, a baseline of the judgement, is made by `make train` (not by `bipedsym neural`)
+results/state_model_causal/state_model.json:
+	@echo "make neural: results/state_model_causal (the causal state model, a baseline of the judgement) is missing; run \`make train\` first" >&2; exit 1
+
+neural: results/state_model_causal/state_model.json  ## the neural simulator: train, judge in closed loop on unseen ground -> results/neural_sim/, .json, .md
 	$(VENV)/bin/bipedsym neural --out results/neural_sim --identified results/identified.json --causal-model results/state_model_causal
 
 neural-design:      ## speed and k0 chosen in the neural simulator, checked in the physics -> results/neural_design.{json,md}

@@ -546,12 +546,21 @@ def cmd_neural(args) -> int:
     controller reading its own state, on unseen terrain seeds; write the model folder and its
     judgement (results/neural_sim, .json, .md). --judge-only judges the model saved in --out again,
     without training (`bipedsym.pipeline.neural.judge`)."""
+    from bipedsym.learn.neural_sim import MANIFEST, NeuralSimulator
+    from bipedsym.pipeline import neural
+
     sections = settings_in_effect(args)
     p, contact, settings = sections["params"], sections["contact"], sections["neural"]
     if args.judge_only:
+        training = [flag for section, key, flag, dest in args.setting_options
+                    if section == "neural" and key not in neural.JUDGEMENT_SETTINGS and getattr(args, dest) is not None]
+        if training:
+            raise UsageError(f"--judge-only judges the saved model with the training settings it records, so "
+                             f"{', '.join(training)} would be ignored: leave {'it' if len(training) == 1 else 'them'} "
+                             f"out, or train again without --judge-only")
         _needs(("matplotlib",), "plots", "bipedsym neural --judge-only (the judgement's figure)")
-        if not (args.out / "neural_sim.json").is_file():
-            raise UsageError(f"--out {_q(args.out)} holds no neural simulator (no neural_sim.json) to judge: train "
+        if not (args.out / MANIFEST).is_file():
+            raise UsageError(f"--out {_q(args.out)} holds no neural simulator (no {MANIFEST}) to judge: train "
                              f"one with `bipedsym neural --out {args.out}` (without --judge-only)")
     else:
         _needs(("torch",), "train", "bipedsym neural")
@@ -559,18 +568,24 @@ def cmd_neural(args) -> int:
     for name in (f"{args.out.name}.json", f"{args.out.name}.md"):
         _output_file(args.out.parent / name, "--out")
     if args.causal_model is not None:
-        from bipedsym.pipeline import neural
-
         if not (args.causal_model / "state_model.json").is_file():
             raise UsageError(f"--causal-model {_q(args.causal_model)} holds no state model (no state_model.json); "
                              f"give the causal state model `make train` writes (results/state_model_causal)")
         try:
-            neural.causal_baseline(args.causal_model)
+            neural.causal_baseline(args.causal_model, p=p, cp=contact)
         except (ValueError, OSError) as exc:
             raise UsageError(f"--causal-model {_q(args.causal_model)}: {exc}") from None
+    if args.judge_only:  # the settings judge really uses: the model's own, the judgement's from the options
+        model = _read_input(NeuralSimulator.load, args.out)
+        try:
+            settings = sections["neural"] = neural.judgement_settings(model, settings, folder=args.out)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        if args.dry_run:
+            print(f"# --judge-only: [neural] is the training settings the model in {args.out} records, with the "
+                  f"judgement's ({', '.join(neural.JUDGEMENT_SETTINGS)}) in effect here.")
     if _checked(args, sections):
         return 0
-    from bipedsym.pipeline import neural
 
     baselines = neural.identified_bodies(args.identified) if args.identified is not None else {}
     how = neural.judge if args.judge_only else neural.run

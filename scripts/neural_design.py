@@ -5,8 +5,8 @@ in the physics (`bipedsym.pipeline.neural_design`), written to one pair of files
     .venv/bin/python scripts/neural_design.py --speeds 0.8,0.9 --k0s 0.5,0.55 --duration 10 --out /tmp/d
 
 Every option is a `DesignSettings` field (its rule and default in ``--help``); a bad value is refused
-before any walk, naming the option. ``--render`` walks nothing and writes the Markdown again from the
-JSON.
+before any walk, naming the option. ``--render`` walks nothing: it computes the ranking again from the
+JSON's candidates (`ranking`, a function of their numbers) and writes the pair again.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from bipedsym import load_surrogate
-from bipedsym.learn.neural_sim import NeuralSimulator
+from bipedsym.learn.neural_sim import MANIFEST, NeuralSimulator
 from bipedsym.pipeline import neural_design as nd
 
 
@@ -58,22 +58,32 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, default=Path("results/neural_sim"), help="the neural simulator's folder")
     parser.add_argument("--out", type=Path, default=Path("results/neural_design"),
                         help="writes OUT.json and OUT.md (default results/neural_design)")
-    parser.add_argument("--render", action="store_true", help="walk nothing: write OUT.md again from OUT.json")
+    parser.add_argument("--render", action="store_true",
+                        help="walk nothing: the ranking again from OUT.json's candidates, OUT.json and OUT.md written")
     names = _options(parser)
     args = parser.parse_args(argv)
     if args.render:
-        result = json.loads(args.out.with_name(args.out.name + ".json").read_text())
+        path = args.out.with_name(args.out.name + ".json")
+        try:
+            result = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            why = exc.strerror if isinstance(exc, OSError) else exc
+            print(f"neural_design: --render needs the result {path} ({why}); write it with `make neural-design`",
+                  file=sys.stderr)
+            return 2
+        if result.get("ranking") is not None:
+            result["ranking"] = nd.ranking(result["candidates"])
         nd.write(args.out, result)
         return 0
     try:
         settings = nd.DesignSettings(**{n: _value(n, getattr(args, n)) for n in names if getattr(args, n) is not None})
-        if not (args.model / "neural_sim.json").is_file():
-            raise ValueError(f"--model {args.model} holds no neural simulator (no neural_sim.json); `make neural` "
+        if not (args.model / MANIFEST).is_file():
+            raise ValueError(f"--model {args.model} holds no neural simulator (no {MANIFEST}); `make neural` "
                              "trains one")
         model = load_surrogate(args.model)
         if not isinstance(model, NeuralSimulator):
             raise ValueError(f"--model {args.model} is not a neural simulator")
-        nd.refuse_model_seeds(settings, model)
+        nd.refuse_model_seeds(settings, model, args.model)
     except ValueError as exc:
         print(f"neural_design: {exc}", file=sys.stderr)
         return 2

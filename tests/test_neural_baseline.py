@@ -4,6 +4,7 @@ training it again (`bipedsym neural --judge-only`)."""
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import pytest
 
 import bipedsym as bs
 from bipedsym.cli import main
+from bipedsym.control.walking import WalkGains
 from bipedsym.learn import neural_sim as ns
 from bipedsym.learn.state_model import StateModel
 from bipedsym.learn.state_model_loop import StateModelDynamics, ground_forces, implausible
@@ -167,6 +169,7 @@ def test_judge_only_rewrites_the_judgement_and_keeps_the_model_files_byte_for_by
         assert 0 < w["samples"] <= 40 and w["walked_s"] == pytest.approx(w["samples"] * SAMPLE_DT)
         assert w["outcome"] in ("ok", "fell", "diverged")
     c = ev["summary"]["causal_state_model"]
+    assert "causal_state_model_walked" not in ev["summary"]  # its count once: c["walked"]
     assert c["seeds"] == 2 and c["folder"] == str(CAUSAL) and sum(c["ended"].values()) == 2
     assert c["walked"] == sum(r["causal_state_model"]["walked_s"] >= 0.2 - SAMPLE_DT / 2 for r in ev["per_seed"])
     md = (tmp_path / "neural_sim.md").read_text()
@@ -198,3 +201,85 @@ def neural_settings(**kw):
     from bipedsym.pipeline.neural_settings import NeuralSettings
 
     return NeuralSettings(**kw)
+
+
+def test_an_error_inside_the_models_step_names_its_cause_and_chains_from_it(causal):
+    """C cannot unwind a Python exception: the step keeps it, the loop ends, and the run's error names
+    it (type and message) and is raised from it."""
+    broken = copy.copy(causal)
+
+    def step(*_):
+        raise ZeroDivisionError("the real cause")
+
+    broken.step = step
+    with pytest.raises(RuntimeError, match=r"at sample 0: the state model's step failed \(ZeroDivisionError: the "
+                                           r"real cause\)") as info:
+        _walk(broken, duration=0.1)
+    assert isinstance(info.value.__cause__, ZeroDivisionError) and str(info.value.__cause__) == "the real cause"
+
+
+def _config(tmp_path, text: str) -> str:
+    path = tmp_path / "settings.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_a_causal_model_of_another_body_is_refused_before_training_naming_the_remedy(causal, tmp_path, capsys):
+    from bipedsym.pipeline import neural
+
+    heavy = _config(tmp_path, "[params]\nm0 = 35.0\n")
+    # training (not --judge-only) is refused up front: a dry run stops at the same checks
+    assert main(["neural", "--out", str(tmp_path / "nn"), "--causal-model", str(CAUSAL), "--config", heavy,
+                 "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "trained on other params (m0 30.0); this judgement has m0 35.0" in err
+    assert "`make train` (`bipedsym train`" in err and "not by `bipedsym neural`" in err
+    assert not (tmp_path / "nn").exists()
+    with pytest.raises(ValueError, match=r"trained on other params \(m0 30.0\)"):
+        neural.causal_baseline(CAUSAL, p=P.replace(m0=35.0))
+    assert neural.causal_baseline(CAUSAL, p=P, cp=CP) is not None
+
+
+def test_judge_only_refuses_training_options_and_dry_runs_the_settings_it_judges_with(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "neural_sim"
+    _saved_model(out)
+    assert main(["neural", "--out", str(out), "--judge-only", "--epochs", "3", "--rounds", "1", "--seed", "9",
+                 "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "--seed, --rounds, --epochs would be ignored" in err and err.count("\n") == 1
+    assert main(["neural", "--out", str(out), "--judge-only", "--epochs", "3"]) == 2
+    assert "--epochs would be ignored: leave it out" in capsys.readouterr().err
+    # the dry run prints the model's own training settings, the judgement's from the options
+    assert main(["neural", "--out", str(out), "--judge-only", "--eval-seeds", "5000,5001", "--dry-run"]) == 0
+    printed = config_sections(capsys.readouterr().out)["neural"]
+    assert printed.train_seeds == (7777,) and printed.validation_seeds == (900,)
+    judged = neural_settings()  # the judgement's settings in effect: the defaults, the seeds given
+    assert printed.eval_seeds == (5000, 5001) and printed.eval_duration == judged.eval_duration
+    assert printed.touchdown_seeds == judged.touchdown_seeds
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["neural_sim"]
+
+
+def config_sections(text: str) -> dict:
+    """The sections of a dry run's TOML (its comment lines included), validated."""
+    from bipedsym import config
+
+    return config.parse(text, "the dry run's output")
+
+
+def test_neural_falls_walks_the_judgements_body_and_ground_and_names_a_missing_file(tmp_path, capsys):
+    from scripts import neural_falls
+
+    assert neural_falls.main(["--judgement", str(tmp_path / "none.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"neural_falls: --judgement {tmp_path / 'none.json'}: No such file") and err.count("\n") == 1
+    path = tmp_path / "judgement.json"
+    path.write_text(json.dumps({"evaluation": {}}))
+    assert neural_falls.main(["--judgement", str(path)]) == 2
+    assert "is not a neural simulator's judgement (KeyError('params'))" in capsys.readouterr().err
+    heavy, slippery = P.replace(m0=35.0), CP.replace(mu_s=0.8)
+    path.write_text(json.dumps({"params": heavy.as_dict(), "contact": slippery.as_dict(), "evaluation": {
+        "amplitude_m": 0.02, "duration_s": 60.0, "summary": {"neural_ended_early": []}}}))
+    _, _, p, cp, gains = neural_falls._inputs(str(ROOT / "results" / "neural_sim"), str(path))
+    assert (p, cp, gains) == (heavy, slippery, WalkGains())
+    assert neural_falls.main(["--judgement", str(path)]) == 0  # no falls: nothing forked

@@ -74,6 +74,7 @@ def test_the_committed_result_is_the_rendering_of_its_json_and_the_docs_include_
     numbers = _io.loads((ROOT / "results" / "neural_design.json").read_bytes())
     assert numbers["format"] == nd.FORMAT
     assert (ROOT / "results" / "neural_design.md").read_text() == nd.markdown(numbers)
+    assert numbers["ranking"] == nd.ranking(numbers["candidates"])  # the ranking is its candidates' (--render)
     assert '--8<-- "results/neural_design.md' in (ROOT / "docs" / "neural-simulator.md").read_text()
 
 
@@ -103,7 +104,8 @@ def test_seeds_the_model_has_seen_are_refused_by_name_before_any_walk(model, cha
     ({"speeds": tuple(np.linspace(0.5, 1.0, 21)), "k0s": tuple(np.linspace(0.4, 0.7, 21))},
      r"21 x 21 = 441 candidates, more than 400"),
     ({"objective": "speed"}, r"DesignSettings.objective == 'speed'"),
-    ({"measure_from": 3.0}, r"measure_from == 3.0 exceeds DesignSettings.duration == 2.0"),
+    ({"measure_from": 3.0}, r"DesignSettings.measure_from == 3.0 s, must be < duration == 2.0 s"),
+    ({"measure_from": 2.0}, r"DesignSettings.measure_from == 2.0 s, must be < duration == 2.0 s"),
 ])
 def test_bad_settings_are_refused_by_name(change, message):
     with pytest.raises(ValueError, match=message):
@@ -155,3 +157,49 @@ def test_the_script_writes_the_pair_and_refuses_a_bad_option(tmp_path, capsys):
     assert script.main([*args[:-2], "--check-seeds", "5001", "--out", str(tmp_path / "other")]) == 2
     assert "check_seeds and the model's eval_seeds share [5001]" in capsys.readouterr().err
     assert not (tmp_path / "other.json").exists()
+
+
+def _candidate(speed, k0, neural, physics):
+    """A made-up grid point that walks every seed in both, with its scores (None: not met)."""
+    walks = {"seeds": 4, "walked": 4, "shortest_s": 60.0, "speed": 0.88, "cost_of_transport": 0.6, "pitch_range": 0.1}
+    return {"speed": speed, "k0": k0, "neural": dict(walks), "physics": dict(walks), "score_neural": neural,
+            "score_physics": physics}
+
+
+def test_the_physics_best_is_over_every_candidate_the_physics_accepts():
+    """The model's choice (its best) is the physics' second; the physics' best is not met in the model;
+    the best met in both is reported under its own name; ties share their average rank in Spearman's."""
+    candidates = [_candidate(0.7, 0.5, None, 0.600), _candidate(0.7, 0.55, 0.61, 0.603),
+                  _candidate(0.8, 0.5, 0.61, 0.605), _candidate(0.8, 0.55, 0.62, 0.606),
+                  _candidate(0.9, 0.5, 0.63, None)]
+    r = nd.ranking(candidates)
+    assert r["model_best"] == {"speed": 0.7, "k0": 0.55}  # the first of two equal scores, as design chooses
+    assert r["physics_best"] == {"speed": 0.7, "k0": 0.5} and r["physics_best_score"] == 0.600
+    assert r["physics_rank_of_model_best"] == 1 and r["model_rank_of_physics_best"] is None
+    assert r["model_best_behind_physics_best_pct"] == pytest.approx(0.5, rel=1e-9)
+    assert r["physics_best_met_in_both"] == {"speed": 0.7, "k0": 0.55}
+    # model 0.61, 0.61, 0.62 against physics 0.603, 0.605, 0.606: ranks (1.5, 1.5, 3) and (1, 2, 3)
+    assert r["spearman"] == pytest.approx(np.sqrt(3) / 2, rel=1e-12)
+    result = {"ranking": r, "candidates": candidates, "settings": {"objective": "cost_of_transport"}}
+    line = nd._best_line(result)
+    assert "(speed 0.7, k0 0.55) is the physics' number 2 of the 4 it accepts, 0.50 % behind its best" in line
+    assert "the physics' best (speed 0.7, k0 0.5: cost of transport 0.60000" in line
+    assert line.endswith("is not accepted by the model.")
+
+
+def test_seeds_of_the_judgement_beside_the_model_count_as_seen(model, tmp_path):
+    folder = tmp_path / "neural_sim"  # its judgement beside it, from a later --judge-only on seed 6100
+    (tmp_path / "neural_sim.json").write_text(json.dumps({"evaluation": {"seeds": [6100, 6101]}}))
+    assert nd.model_seeds(model, folder)["judgement_seeds"] == (6100, 6101)
+    with pytest.raises(ValueError, match=r"design_seeds and the model's judgement_seeds share \[6100\]"):
+        nd.design(model, nd.DesignSettings(**TINY), folder=folder, log=pytest.fail)
+    (tmp_path / "neural_sim.json").write_text("{}")
+    with pytest.raises(ValueError, match="neural_sim.json holds no judgement's seeds"):
+        nd.refuse_model_seeds(nd.DesignSettings(**TINY), model, folder)
+    assert "judgement_seeds" not in nd.model_seeds(model, tmp_path / "other")
+
+
+def test_render_without_its_json_is_one_line(tmp_path, capsys):
+    assert script.main(["--render", "--out", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"neural_design: --render needs the result {tmp_path / 'none.json'}") and err.count("\n") == 1

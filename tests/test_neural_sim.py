@@ -420,3 +420,18 @@ def test_a_model_refuses_a_body_or_ground_it_did_not_learn(walk):
         bs.Simulator(P, terrain, q0, qd0, contact=ContactParams(mu_s=0.8), dynamics=model)
     with pytest.raises(ValueError, match="steps 0.005 s samples"):
         model.compiled_dynamics(0.01)
+
+
+def test_the_validation_tiebreak_walks_every_fit_again_on_rougher_ground_and_decides_ties():
+    """With validation_tiebreak, each fit also walks the validation seeds at that roughness; the fit kept
+    is the one with the most samples at eval_amplitude, ties decided by the rougher walks' samples."""
+    pytest.importorskip("torch")
+    from bipedsym.learn.neural_training import train_neural_simulator
+    from bipedsym.pipeline.neural_settings import NeuralSettings
+
+    settings = NeuralSettings(**{**QUICK, "rounds": 1, "validation_tiebreak": 0.03})
+    _, record = train_neural_simulator(settings, log=lambda _: None)
+    plain, harder = record["validation"], record["validation_tiebreak"]
+    assert len(plain) == len(harder) == 2 and all(len(h) == len(settings.validation_seeds) for h in harder)
+    keys = [(sum(a), sum(b)) for a, b in zip(plain, harder, strict=True)]
+    assert record["kept_fit"] == max(range(2), key=lambda i: (keys[i], i))  # the later fit on a full tie

@@ -65,8 +65,8 @@ def _weights(model: torch.nn.Sequential) -> tuple[tuple[np.ndarray, np.ndarray],
                  for m in linear)
 
 
-def _fit(Z: np.ndarray, Y: np.ndarray, s: NeuralSettings, generator: torch.Generator,
-         log: Callable[[str], None], *, start: Network | None = None) -> Network:
+def fit_network(Z: np.ndarray, Y: np.ndarray, s: NeuralSettings, generator: torch.Generator,
+                log: Callable[[str], None], *, start: Network | None = None) -> Network:
     """A perceptron fitted to Y (n, N_OUT) from Z (n, N_IN) (`NeuralSettings`: width, depth,
     epochs, batch, learning_rate); normalisation from the rows' mean and standard deviation.
     `start`: a trained network to go on from (fine-tuning, `bipedsym.pipeline.neural_finetune`): its
@@ -239,14 +239,17 @@ def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params 
     record: dict[str, Any] = {"physics_rows": [len(part["x"]) for part in parts], "rounds": []}
     log(f"neural: {' + '.join(str(len(part['x'])) for part in parts)} physics rows (walks, start-ups, perturbed "
         f"states; {time.perf_counter() - t0:.0f} s)")
-    network = _fit(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)
+    network = fit_network(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)
     meta = {"version": __version__, "settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict()}
     model = NeuralSimulator(network, SAMPLE_DT, meta)
-    score = _validation(model, s, p, cp)
-    best: tuple[int, int | str, NeuralSimulator] = (sum(score), 0, model)
+    score, harder = _validation(model, s, p, cp), _validation(model, s, p, cp, s.validation_tiebreak)
+    # the fit kept: the most validation samples, then (a tie: fits that walk every seed) the most at the tie-break
+    best: tuple[tuple[int, int], int | str, NeuralSimulator] = ((sum(score), sum(harder)), 0, model)
     record["validation"] = [score]
+    if s.validation_tiebreak:
+        record["validation_tiebreak"] = [harder]
     most = len(score) * round(s.validation_duration / SAMPLE_DT)
-    log(f"neural: fit 0 walks {sum(score)} validation samples of {most}")
+    log(f"neural: fit 0 walks {sum(score)} validation samples of {most}" + _harder(s, harder))
     for r in range(s.rounds):
         t1 = time.perf_counter()
         visits = _walks(s, rng, _starts(s, rng, s.visit_robots, p, cp), p, cp, model, s.visit_duration)
@@ -256,38 +259,49 @@ def train_neural_simulator(settings: NeuralSettings | None = None, *, p: Params 
         Ys.append(targets(labelled, SAMPLE_DT))
         log(f"neural: round {r + 1}/{s.rounds}: {len(labelled['x'])} visited rows relabelled (closed-loop runs "
             f"{min(lengths)}-{max(lengths)} samples, median {int(np.median(lengths))})")
-        network = _fit(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)
+        network = fit_network(np.concatenate(Zs), np.concatenate(Ys), s, generator, log)
         model = NeuralSimulator(network, SAMPLE_DT, meta)
-        score = _validation(model, s, p, cp)
+        score, harder = _validation(model, s, p, cp), _validation(model, s, p, cp, s.validation_tiebreak)
         record["validation"].append(score)
-        log(f"neural: fit {r + 1} walks {sum(score)} validation samples of {most}")
-        if sum(score) >= best[0]:
-            best = (sum(score), r + 1, model)
+        if s.validation_tiebreak:
+            record["validation_tiebreak"].append(harder)
+        log(f"neural: fit {r + 1} walks {sum(score)} validation samples of {most}" + _harder(s, harder))
+        if (sum(score), sum(harder)) >= best[0]:
+            best = ((sum(score), sum(harder)), r + 1, model)
         record["rounds"].append({"visited_rows": len(labelled["x"]), "run_lengths": lengths,
                                  "seconds": round(time.perf_counter() - t1, 1)})
     if s.rollout_epochs:
         t1 = time.perf_counter()
         tuned = NeuralSimulator(_rollout_fit(best[2].network, walks, s, probe, p, cp, generator, log), SAMPLE_DT,
                                 meta)
-        score = _validation(tuned, s, p, cp)
+        score, harder = _validation(tuned, s, p, cp), _validation(tuned, s, p, cp, s.validation_tiebreak)
         record["validation"].append(score)
+        if s.validation_tiebreak:
+            record["validation_tiebreak"].append(harder)
         record["rollout_fit"] = {"validation": sum(score), "seconds": round(time.perf_counter() - t1, 1)}
-        log(f"neural: the multi-step fit walks {sum(score)} validation samples of {most}")
-        if sum(score) >= best[0]:
-            best = (sum(score), "rollout", tuned)
+        log(f"neural: the multi-step fit walks {sum(score)} validation samples of {most}" + _harder(s, harder))
+        if (sum(score), sum(harder)) >= best[0]:
+            best = ((sum(score), sum(harder)), "rollout", tuned)
     model = best[2]
     record["kept_fit"] = best[1]
     record["rows"] = int(sum(len(z) for z in Zs))
     record["seconds"] = round(time.perf_counter() - t0, 1)
-    model.meta["training"] = {k: v for k, v in record.items() if k not in ("rounds", "validation")}
+    model.meta["training"] = {k: v for k, v in record.items()
+                              if k not in ("rounds", "validation", "validation_tiebreak")}
     return model, record
 
 
-def _validation(model: NeuralSimulator, s: NeuralSettings, p: Params, cp: ContactParams) -> list[int]:
-    """Samples walked in closed loop on each validation seed, from the data set's standing start."""
-    if not s.validation_seeds:
+def _harder(s: NeuralSettings, harder: list[int]) -> str:
+    return f", {sum(harder)} at {s.validation_tiebreak:g} m" if s.validation_tiebreak else ""
+
+
+def _validation(model: NeuralSimulator, s: NeuralSettings, p: Params, cp: ContactParams,
+                amplitude: float | None = None) -> list[int]:
+    """Samples walked in closed loop on each validation seed, from the data set's standing start, on
+    ground of final roughness `amplitude` (m; None: the judgement's `eval_amplitude`; 0: no walks, [])."""
+    if not s.validation_seeds or amplitude == 0:
         return []
-    setups = [WalkSetup(DatasetSettings(seed=int(seed), amplitude=s.eval_amplitude,
+    setups = [WalkSetup(DatasetSettings(seed=int(seed), amplitude=s.eval_amplitude if amplitude is None else amplitude,
                                         duration=s.validation_duration), p, cp) for seed in s.validation_seeds]
     runs = simulate_batch(p, [w.terrain for w in setups], [w.controller for w in setups],
                           np.array([w.q0 for w in setups]), np.array([w.qd0 for w in setups]),

@@ -59,16 +59,12 @@ from bipedsym import _io
 from bipedsym.model import backends
 from bipedsym.model.ops import NumpyOps
 from bipedsym.model.params import Params
+from bipedsym.sim.compiled import SIZES_IN, SIZES_OUT
 from bipedsym.sim.ground import line_height, segment_indices, tip_force
 from bipedsym.sim.vector_field import (
     ANCHOR,
     N_COMMAND,
-    N_CONTACT,
     N_FORCES,
-    N_INFO,
-    N_JOINTS,
-    N_STATE,
-    N_WINDOWS,
     QD,
     TOUCHING,
     WINDOWS,
@@ -87,8 +83,8 @@ DYNAMICS_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, *([_DOUBLES] * 11)
 PLAUSIBLE_REACH, JOINT_LIMIT = 1.1, math.pi
 _KINEMATICS = SimpleNamespace(foot_positions=backends.numpy_function("foot_positions"),
                               foot_velocities=backends.numpy_function("foot_velocities"))
-_N_PARAMS, _N_CP = len(Params.names()), 6
-_SIZES = (N_STATE, N_CONTACT, N_COMMAND, N_WINDOWS, _N_PARAMS, _N_CP, N_STATE, N_CONTACT, N_FORCES, N_JOINTS, N_INFO)
+#: The callback's arrays' lengths, in its arguments' order (the physics sample's inputs, then outputs).
+_SIZES = (*SIZES_IN, *SIZES_OUT)
 
 
 def ground_forces(x: np.ndarray, contact: np.ndarray, windows: np.ndarray, p: np.ndarray, cp) -> np.ndarray:
@@ -164,10 +160,11 @@ class StateModelDynamics:
         if abs(sample_dt - self.sample_dt) > 1e-12 * self.sample_dt:
             raise ValueError(f"sample_dt == {sample_dt} s, but this state model steps {self.sample_dt} s samples")
         step = _Sample(self)
-        callback = DYNAMICS_FN(step)
-        address = ctypes.cast(callback, ctypes.c_void_p).value
+        step.callback = DYNAMICS_FN(step)  # alive as long as the step: C holds its address
+        address = ctypes.cast(step.callback, ctypes.c_void_p).value
         assert address is not None
-        return CompiledDynamics(address, 0, keep=(step, callback), refusal=step.refusal)
+        # keep: the step, whose `error` the loop chains a failed run's RuntimeError from (sim/run.py)
+        return CompiledDynamics(address, 0, keep=step, refusal=step.refusal)
 
     def trained_on(self) -> dict:
         """The body the model learned ({"params": ...} as `Params.as_dict` names it): `simulate`
@@ -185,7 +182,9 @@ class StateModelDynamics:
 
 class _Sample:
     """One run's step: the callback the compiled loop calls once per sample, and the history the
-    model's lagged inputs need (q' at the previous sample's start, its M and F)."""
+    model's lagged inputs need (q' at the previous sample's start, its M and F). An exception inside
+    the step cannot unwind through C: it is kept as `error`, the sample reports a failure (1), and
+    the run raises a RuntimeError naming it (`refusal`), chained from it."""
 
     def __init__(self, dyn: StateModelDynamics):
         self.dyn, self.model = dyn, dyn.model
@@ -193,6 +192,7 @@ class _Sample:
         self.history: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # q'[k-2], M[k-1], F[k-1]
         self.why = ""
         self.error: BaseException | None = None
+        self.callback: object = None  # the ctypes callback into this step (`compiled_dynamics`)
 
     def refusal(self) -> str:
         return self.why or (f"the state model's step failed ({type(self.error).__name__}: {self.error})"

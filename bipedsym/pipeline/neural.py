@@ -105,7 +105,7 @@ def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration
         values = [abs(r["difference"][key]) for r in both if r["difference"].get(key) is not None]
         summary[key] = {"median": float(np.median(values)), "max": float(np.max(values))} if values else None
     for name, w in walks.items():
-        if name in ("physics", "neural"):
+        if name in ("physics", "neural", CAUSAL):  # the causal model's count is its summary's "walked"
             continue
         summary[f"{name}_walked"] = sum(x["walked_s"] >= duration - SAMPLE_DT / 2 for x in w)
     if CAUSAL in walks:
@@ -450,10 +450,14 @@ def identified_bodies(path: str | Path = "results/identified.json") -> dict[str,
 JUDGEMENT_SETTINGS = ("eval_seeds", "eval_amplitude", "eval_duration", "touchdown_seeds")
 
 
-def causal_baseline(folder: str | Path | None) -> StepModel | None:
+def causal_baseline(folder: str | Path | None, *, p: Params | None = None, cp: ContactParams | None = None
+                    ) -> StepModel | None:
     """The causal state model saved in `folder` (``results/state_model_causal``), checked as
-    `state_model_walks` needs it (`bipedsym.learn.state_model_loop.StateModelDynamics`), or None
-    for no folder; a ValueError (FileNotFoundError) naming the folder otherwise."""
+    `state_model_walks` needs it (`bipedsym.learn.state_model_loop.StateModelDynamics`) on the body
+    `p` and ground `cp` of the judgement (each where given and where the model records the one it
+    learned, `StateModelDynamics.trained_on`), or None for no folder; a ValueError
+    (FileNotFoundError) naming the folder otherwise: a body it did not learn is refused here, before
+    any training or walk, not by the first of its walks."""
     if folder is None:
         return None
     from bipedsym.learn.state_model import StateModel
@@ -461,9 +465,21 @@ def causal_baseline(folder: str | Path | None) -> StepModel | None:
 
     model = StateModel.load(folder)
     try:
-        StateModelDynamics(model)
+        trained = StateModelDynamics(model).trained_on()
     except ValueError as exc:
         raise ValueError(f"{folder}: {exc}") from None
+    for what, given in (("params", p), ("contact", cp)):
+        want, here = trained.get(what), None if given is None else given.as_dict()
+        if want is None or here is None:
+            continue
+        changed = sorted(k for k in set(want) | set(here) if want.get(k) != here.get(k))
+        if changed:
+            raise ValueError(
+                f"{folder}: the causal state model was trained on other {what} ("
+                + ", ".join(f"{k} {want.get(k)}" for k in changed) + "); this judgement has "
+                + ", ".join(f"{k} {here.get(k)}" for k in changed) + f": the causal state model is made by `make "
+                f"train` (`bipedsym train`, with this [{what}] section in its --config), not by `bipedsym neural`; "
+                "train one for this body, or leave out --causal-model")
     return model
 
 
@@ -494,7 +510,7 @@ def run(out: str | Path, settings=None, *, p: Params | None = None, cp: ContactP
 
     s = settings or NeuralSettings()
     p, cp = p or Params(), cp or ContactParams()
-    causal_model = causal_baseline(causal)
+    causal_model = causal_baseline(causal, p=p, cp=cp)
     model, record = train_neural_simulator(s, p=p, cp=cp, log=log)
     result = {"settings": s.as_dict(), "params": p.as_dict(), "contact": cp.as_dict(), "training": record,
               **_judgement(model, s, p, cp, baselines, causal_model, causal, log)}
@@ -515,6 +531,24 @@ def saved_model_files(folder: str | Path) -> dict[str, bytes]:
     return {**files, MANIFEST: raw}
 
 
+def judgement_settings(model: NeuralSimulator, settings=None, *, folder: str | Path | None = None):
+    """The `NeuralSettings` `judge` judges `model` with: the model's own, as it records them (the
+    settings given, for a model that records none), with the judgement's (`JUDGEMENT_SETTINGS`) of
+    `settings` (default: `NeuralSettings()`). A ValueError, naming `folder`, where they do not go
+    together (judgement seeds among the model's training or validation seeds)."""
+    from bipedsym.pipeline.neural_settings import NeuralSettings
+
+    given = settings or NeuralSettings()
+    recorded = model.meta.get("settings")
+    if not isinstance(recorded, dict):  # a model that does not record its settings: the ones in effect
+        recorded = given.as_dict()
+    try:
+        return NeuralSettings.from_mapping({**recorded, **{k: given.as_dict()[k] for k in JUDGEMENT_SETTINGS}})
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{folder if folder is not None else 'the model'}: the judgement's settings with the "
+                         f"model's own: {exc}") from None
+
+
 def judge(out: str | Path, settings=None, *, p: Params | None = None, cp: ContactParams | None = None,
           baselines: dict[str, Params] | None = None, causal: str | Path | None = None, log=print) -> dict[str, Any]:
     """Judge the neural simulator saved in the folder `out` again, without training it
@@ -525,22 +559,14 @@ def judge(out: str | Path, settings=None, *, p: Params | None = None, cp: Contac
     ``<out>.json``'s where it is this model's (its entries agree with the model's own record), else the
     model's. Refused before any walk (naming the folder or the value): a folder without a model, a
     body or ground other than the model's, judgement seeds the model was trained or validated on."""
-    from bipedsym.pipeline.neural_settings import NeuralSettings
     from bipedsym.sim.run import Simulator
 
     out = Path(out)
     files = saved_model_files(out)  # the bytes judged are the bytes written back
     model = NeuralSimulator.load(out)
-    given = settings or NeuralSettings()
-    recorded = model.meta.get("settings")
-    if not isinstance(recorded, dict):  # a model that does not record its settings: the ones in effect
-        recorded = given.as_dict()
-    try:
-        s = NeuralSettings.from_mapping({**recorded, **{k: given.as_dict()[k] for k in JUDGEMENT_SETTINGS}})
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"{out}: the judgement's settings with the model's own: {exc}") from None
+    s = judgement_settings(model, settings, folder=out)
     p, cp = p or Params(), cp or ContactParams()
-    causal_model = causal_baseline(causal)
+    causal_model = causal_baseline(causal, p=p, cp=cp)
     (setup,) = _setups([s.eval_seeds[0]], s.eval_amplitude, s.eval_duration, p, cp, WalkGains())
     Simulator(p, setup.terrain, setup.q0, setup.qd0, contact=cp, dynamics=model)  # refuses another body or ground
     training = model.meta.get("training")

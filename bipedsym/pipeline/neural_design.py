@@ -78,11 +78,10 @@ class DesignSettings(Settings):
     threads: int = integer(2, "threads of each batched walk", ge=1, le=256)
 
     what = "design setting"
-    order = (("measure_from", "duration", "the measures start before the walk ends"),)
 
     def validate(self) -> None:
         """The fields' rules; and across them: each grid value once, at most `MAX_CANDIDATES`
-        candidates, design and check seeds apart."""
+        candidates, design and check seeds apart, the measures starting before the walk ends."""
         super().validate()
         for name in ("speeds", "k0s"):
             values = getattr(self, name)
@@ -102,24 +101,41 @@ class DesignSettings(Settings):
                              f"{self.duration} s")
 
 
-def model_seeds(model: NeuralSimulator) -> dict[str, tuple[int, ...]]:
+def judgement_file(folder: str | Path) -> Path:
+    """The judgement written beside a model folder (``OUT.json`` of ``bipedsym neural --out OUT``)."""
+    folder = Path(folder)
+    return folder.with_name(folder.name + ".json")
+
+
+def model_seeds(model: NeuralSimulator, folder: str | Path | None = None) -> dict[str, tuple[int, ...]]:
     """The terrain seeds the model's making used, by its settings' names (train_seeds,
     validation_seeds, eval_seeds: the judgement's), as its recorded settings give them, or the
-    `NeuralSettings` defaults for a model that records none."""
+    `NeuralSettings` defaults for a model that records none; with the model's `folder`, also
+    ``judgement_seeds``, those of the judgement beside it (`judgement_file`, its evaluation's seeds)
+    where there is one: a later ``--judge-only`` may have judged the model on seeds it does not
+    record. A ValueError naming that file where it holds no judgement's seeds."""
     from bipedsym.pipeline.neural_settings import NeuralSettings
 
     recorded = model.meta.get("settings")
     defaults = NeuralSettings().as_dict()
     source = recorded if isinstance(recorded, dict) else defaults
-    return {name: tuple(int(s) for s in source.get(name, defaults[name]))
-            for name in ("train_seeds", "validation_seeds", "eval_seeds")}
+    out = {name: tuple(int(s) for s in source.get(name, defaults[name]))
+           for name in ("train_seeds", "validation_seeds", "eval_seeds")}
+    path = None if folder is None else judgement_file(folder)
+    if path is not None and path.is_file():
+        try:
+            out["judgement_seeds"] = tuple(int(s) for s in _io.loads(path.read_bytes())["evaluation"]["seeds"])
+        except (ValueError, KeyError, TypeError, OSError) as exc:
+            raise ValueError(f"{path} holds no judgement's seeds (evaluation.seeds: {exc!r}); judge the model "
+                             f"again (`bipedsym neural --judge-only --out {folder}`) or move the file away") from None
+    return out
 
 
-def refuse_model_seeds(settings: DesignSettings, model: NeuralSimulator) -> None:
+def refuse_model_seeds(settings: DesignSettings, model: NeuralSimulator, folder: str | Path | None = None) -> None:
     """A ValueError naming both sets when the design or check seeds meet the model's own
-    (`model_seeds`)."""
+    (`model_seeds`, with the judgement beside `folder` where given)."""
     for mine in ("design_seeds", "check_seeds"):
-        for theirs, seeds in model_seeds(model).items():
+        for theirs, seeds in model_seeds(model, folder).items():
             shared = sorted(set(getattr(settings, mine)) & set(seeds))
             if shared:
                 raise ValueError(f"DesignSettings.{mine} and the model's {theirs} share {shared[:10]}: design and "
@@ -193,11 +209,31 @@ def score(summary: dict[str, Any], s: DesignSettings) -> float | None:
     return summary[s.objective]
 
 
-def _ranks(values: list[float]) -> np.ndarray:
-    order = np.argsort(values, kind="stable")
-    ranks = np.empty(len(values))
-    ranks[order] = np.arange(len(values))
-    return ranks
+def _spearman(a, b) -> float | None:
+    """Spearman's rank correlation of the paired values a, b (ties share their average rank:
+    `scipy.stats.spearmanr`), or None where either side holds a single value."""
+    from scipy.stats import spearmanr
+
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if np.ptp(a) == 0 or np.ptp(b) == 0:
+        return None
+    return float(spearmanr(a, b)[0])
+
+
+def _best(candidates: list[dict[str, Any]], name: str) -> dict[str, Any] | None:
+    """The candidate with the smallest ``score_<name>`` among those that have one, the first in grid
+    order on a tie (as `design` chooses), or None."""
+    met = [c for c in candidates if c["score_" + name] is not None]
+    return min(met, key=lambda c: c["score_" + name]) if met else None
+
+
+def _rank(candidate: dict[str, Any] | None, candidates: list[dict[str, Any]], name: str) -> int | None:
+    """How many candidates meet the constraints in `name` ("neural", "physics") with a smaller score
+    there than `candidate` (0 = its best), or None where `candidate` does not meet them there."""
+    if candidate is None or candidate["score_" + name] is None:
+        return None
+    mine = candidate["score_" + name]
+    return sum(c["score_" + name] is not None and c["score_" + name] < mine for c in candidates)
 
 
 def ranking(candidates: list[dict[str, Any]]) -> dict[str, Any]:
@@ -205,10 +241,15 @@ def ranking(candidates: list[dict[str, Any]]) -> dict[str, Any]:
     ``"neural"`` and ``"physics"`` rows): how many candidates meet the constraints in each, in both,
     in one only; over those in both, the Spearman rank correlation of the objective and the largest
     difference (in % of the physics'); how many walk every seed in the model but not in the physics, and
-    the range of their shortest physics walks (s); the physics' rank of the model's choice and the model's of the
-    physics' best (0 = best, among the candidates that meet them in both). ``measures``: over the
-    candidates that walk every seed in both, per measure (speed, cost of transport, pitch range) the
-    Spearman rank correlation and the model's error against the physics (median, largest, median
+    the range of their shortest physics walks (s). The model's choice (``model_best``: its best, as
+    `design` chooses) against the physics' best over every candidate the physics accepts
+    (``physics_best``, its score ``physics_best_score``): the physics' rank of the model's choice
+    among the candidates the physics accepts, the model's rank of the physics' best among those the
+    model accepts (0 = best; None where it does not accept it), how far the model's choice lies behind
+    the physics' best in the physics (``model_best_behind_physics_best_pct``, % of the best's score);
+    and the physics' best among those met in both (``physics_best_met_in_both``). ``measures``: over
+    the candidates that walk every seed in both, per measure (speed, cost of transport, pitch range)
+    the Spearman rank correlation and the model's error against the physics (median, largest, median
     signed; % of the physics')."""
     ok = {name: [c["score_" + name] is not None for c in candidates] for name in ("neural", "physics")}
     both = [c for c, a, b in zip(candidates, ok["neural"], ok["physics"], strict=True) if a and b]
@@ -223,8 +264,7 @@ def ranking(candidates: list[dict[str, Any]]) -> dict[str, Any]:
             [min(shortest), max(shortest)] if shortest else None,
         "spearman": None, "largest_difference_pct": None}
     if len(both) >= 3:
-        a, b = (_ranks([c["score_" + n] for c in both]) for n in ("neural", "physics"))
-        out["spearman"] = float(np.corrcoef(a, b)[0, 1])
+        out["spearman"] = _spearman([c["score_neural"] for c in both], [c["score_physics"] for c in both])
         out["largest_difference_pct"] = float(max(abs(c["score_neural"] - c["score_physics"]) / c["score_physics"]
                                                   for c in both) * 100.0)
     walked = [c for c in candidates if c["neural"]["walked"] == c["neural"]["seeds"]
@@ -238,15 +278,21 @@ def ranking(candidates: list[dict[str, Any]]) -> dict[str, Any]:
             a, b = np.array(pairs).T
             error = np.abs(a / b - 1.0) * 100.0
             out["measures"][key] = {"candidates": len(pairs),
-                                    "spearman": float(np.corrcoef(_ranks(list(a)), _ranks(list(b)))[0, 1]),
+                                    "spearman": _spearman(a, b),
                                     "median_error_pct": float(np.median(error)),
                                     "largest_error_pct": float(error.max()),
                                     "median_signed_error_pct": float(np.median((a / b - 1.0) * 100.0))}
-    if both:
-        a, b = (_ranks([c["score_" + n] for c in both]) for n in ("neural", "physics"))
-        out["physics_rank_of_model_best"] = int(b[int(np.argmin(a))])
-        out["model_rank_of_physics_best"] = int(a[int(np.argmin(b))])
-        out["physics_best"] = {k: both[int(np.argmin(b))][k] for k in SEARCHED}
+    model_best, physics_best, both_best = _best(candidates, "neural"), _best(candidates, "physics"), _best(both,
+                                                                                                        "physics")
+    out["model_best"] = None if model_best is None else {k: model_best[k] for k in SEARCHED}
+    out["physics_best"] = None if physics_best is None else {k: physics_best[k] for k in SEARCHED}
+    out["physics_best_score"] = None if physics_best is None else physics_best["score_physics"]
+    out["physics_rank_of_model_best"] = _rank(model_best, candidates, "physics")
+    out["model_rank_of_physics_best"] = _rank(physics_best, candidates, "neural")
+    out["model_best_behind_physics_best_pct"] = (
+        None if model_best is None or physics_best is None or model_best["score_physics"] is None else
+        (model_best["score_physics"] / physics_best["score_physics"] - 1.0) * 100.0)
+    out["physics_best_met_in_both"] = None if both_best is None else {k: both_best[k] for k in SEARCHED}
     return out
 
 
@@ -276,7 +322,7 @@ def design(model: NeuralSimulator, settings: DesignSettings | None = None, *, ba
     trained = model.trained_on()
     p = p or (Params.from_mapping(trained["params"]) if "params" in trained else Params())
     cp = cp or (ContactParams.from_mapping(trained["contact"]) if "contact" in trained else ContactParams())
-    refuse_model_seeds(s, model)
+    refuse_model_seeds(s, model, folder)
     grid = [(v, k) for v in s.speeds for k in s.k0s]
     for v, k in grid:  # WalkGains' own rules, for every candidate, before any walk
         base.replace(speed=v, k0=k)
@@ -329,7 +375,7 @@ def design(model: NeuralSimulator, settings: DesignSettings | None = None, *, ba
     seconds["check"] = time.perf_counter() - t0
     return {"format": FORMAT, "version": __version__, "model": model_record(model, folder),
             "settings": s.as_dict(), "searched": list(SEARCHED), "params": p.as_dict(), "contact": cp.as_dict(),
-            "base_gains": base.as_dict(), "model_seeds": {k: list(v) for k, v in model_seeds(model).items()},
+            "base_gains": base.as_dict(), "model_seeds": {k: list(v) for k, v in model_seeds(model, folder).items()},
             "terrain_layout_speed": layout, "candidates": candidates,
             "base": {"neural": base_neural, "score_neural": score(base_neural, s),
                      **({} if base_physics is None else {"physics": base_physics,
@@ -360,6 +406,32 @@ def _physics_line(result: dict[str, Any]) -> list[str]:
     return [f"- in the physics on the same seeds: the chosen's {obj.replace('_', ' ')} "
             f"{_f(chosen['physics'][obj], '.4f')} at {_f(chosen['physics']['speed'])} m/s, the defaults' "
             f"{_f(result['base']['physics'][obj], '.4f')} at {_f(result['base']['physics']['speed'])} m/s"]
+
+
+def _gains_text(gains: dict[str, Any]) -> str:
+    return f"speed {gains['speed']:g}, k0 {gains['k0']:g}"
+
+
+def _best_line(result: dict[str, Any]) -> str:
+    """The model's choice against the physics' best over every candidate the physics accepts (a
+    sentence of the ranking's paragraph; "" without a physics' best or a choice)."""
+    r, obj = result["ranking"], result["settings"]["objective"].replace("_", " ")
+    model_best, physics_best = r.get("model_best"), r.get("physics_best")
+    if model_best is None or physics_best is None:
+        return ""
+    chosen = next(c for c in result["candidates"] if c["speed"] == model_best["speed"] and c["k0"] == model_best["k0"])
+    rank, back = r["physics_rank_of_model_best"], r["model_rank_of_physics_best"]
+    if model_best == physics_best:
+        return (f" The model's choice ({_gains_text(model_best)}) is also the physics' best of the "
+                f"{r['met_in_physics']} candidates the physics accepts.")
+    where = ("not accepted by the physics" if rank is None else
+             f"the physics' number {rank + 1} of the {r['met_in_physics']} it accepts, "
+             f"{r['model_best_behind_physics_best_pct']:.2f} % behind its best")
+    there = ("is not accepted by the model" if back is None else
+             f"is the model's number {back + 1} of the {r['met_in_model']} it accepts")
+    return (f" The model's choice ({_gains_text(model_best)}) is {where}; the physics' best "
+            f"({_gains_text(physics_best)}: {obj} {r['physics_best_score']:.5f} in the physics, against the choice's "
+            f"{_f(chosen['physics'][result['settings']['objective']], '.5f')}) {there}.")
 
 
 def markdown(result: dict[str, Any]) -> str:
@@ -406,12 +478,12 @@ def markdown(result: dict[str, Any]) -> str:
                       + ("" if not r.get("their_shortest_physics_walk_s") else
                          " (their shortest physics walks end after {:.2f} to {:.2f} s)".format(
                              *r["their_shortest_physics_walk_s"])) + "."]
-        if r.get("physics_best") is not None:
+        if r["met_in_both"]:
             lines[-1] += (f" Among those met in both: Spearman rank correlation of the {obj} "
-                          f"{_f(r['spearman'], '.2f')}, largest difference {_f(r['largest_difference_pct'], '.1f')} %; "
-                          f"the model's choice is the physics' number {r['physics_rank_of_model_best'] + 1}, the "
-                          f"physics' best (speed {r['physics_best']['speed']:g}, k0 {r['physics_best']['k0']:g}) "
-                          f"the model's number {r['model_rank_of_physics_best'] + 1}.")
+                          f"{_f(r['spearman'], '.2f')}, largest difference {_f(r['largest_difference_pct'], '.1f')} %"
+                          + ("" if r.get("physics_best_met_in_both") is None else
+                             f"; the physics' best of them: {_gains_text(r['physics_best_met_in_both'])}") + ".")
+        lines[-1] += _best_line(result)
         if r.get("measures"):
             lines += ["", f"Each measure, model against physics, over the {r['walked_in_both']} candidates that walk "
                           "every design seed in both:", "",

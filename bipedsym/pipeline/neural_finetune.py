@@ -2,7 +2,7 @@
 
 `fine_tune` goes on training a saved model (`bipedsym.learn.neural_sim.NeuralSimulator`) from its
 weights, a few Adam epochs on the rows (`bipedsym.learn.neural_data.ROW_FIELDS`) of another body's
-physics, with the training's own fit (`bipedsym.learn.neural_training._fit`, started from the
+physics, with the training's own fit (`bipedsym.learn.neural_training.fit_network`, started from the
 model's weights and normalisation) and inputs (`NeuralStep.inputs`). The tuned model records the
 new body, so that `simulate(..., dynamics=tuned)` accepts that robot and refuses any other by name
 (`trained_on`), and where it came from (``meta["fine_tuned"]``: the base model's manifest and
@@ -173,7 +173,7 @@ def fine_tune(model: NeuralSimulator, rows: Mapping[str, np.ndarray], p: Params,
     rows : mapping of `bipedsym.learn.neural_data.ROW_FIELDS`, n rows each: x (n, 14), contact (n, 6),
         command (n, 20), windows (n, 32), x_next (n, 14), F (n, 4) N; what the physics of `p` made of
         each sample's start (`walk_rows`, `physics_labels`).
-    epochs, learning_rate, batch : Adam over the rows (the training's fit, `neural_training._fit`,
+    epochs, learning_rate, batch : Adam over the rows (the training's fit, `neural_training.fit_network`,
         from `model`'s weights with its normalisation; a one-cycle schedule peaking at
         `learning_rate`); `seed` draws the batches.
     base_folder : the folder `model` was loaded from, so that its manifest's SHA-256 is recorded.
@@ -203,7 +203,7 @@ def fine_tune(model: NeuralSimulator, rows: Mapping[str, np.ndarray], p: Params,
     rows = _checked_rows(rows)
     import torch
 
-    from bipedsym.learn.neural_training import _fit  # the training's own Adam fit (torch, needed here only)
+    from bipedsym.learn.neural_training import fit_network  # the training's own Adam fit (torch, needed here only)
     from bipedsym.pipeline.neural_settings import NeuralSettings
 
     t0 = time.perf_counter()
@@ -215,7 +215,7 @@ def fine_tune(model: NeuralSimulator, rows: Mapping[str, np.ndarray], p: Params,
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small batches: one thread is as fast, and its sums' order is every machine's
     try:
-        network = _fit(Z, Y, fit, torch.Generator().manual_seed(seed), log, start=model.network)
+        network = fit_network(Z, Y, fit, torch.Generator().manual_seed(seed), log, start=model.network)
     finally:
         torch.set_num_threads(threads)
     before, after = (_one_step_error(net, Z, Y, model) for net in (model.network, network))

@@ -51,6 +51,9 @@ class NeuralSettings(Settings):
                                                   "model walks in closed loop; the one that walks longest is kept",
                                                   parse=parse_seeds, most=10_000)
     validation_duration: float = quantity(60.0, "s", "length of the validation walks", gt=0, le=600)
+    validation_tiebreak: float = quantity(0.0, "m", "final roughness of a second validation walk on each seed, "
+                                          "whose samples decide between fits that walk equally far at "
+                                          "eval_amplitude (0: none)", ge=0, le=0.1)
     eval_seeds: tuple[int, ...] = seed_list(tuple(range(5000, 5050)), "unseen terrain seeds of the judgement "
                                             "(never used in training or tuning)", parse=parse_seeds, most=10_000,
                                             empty=False)

@@ -661,7 +661,12 @@ def _loop_ended(r: _Run, loop, code: int, sample_dt: float, t0: float = 0.0) -> 
         JointCommand(*(cmd[COMMAND[name]].tolist() for name in COMMAND_FIELDS))  # raises, naming the bad field
         raise RuntimeError(f"the compiled controller gave no command at sample {k}: {cmd.tolist()}")
     else:
-        raise RuntimeError(f"compiled sample function reported an error at sample {k}")
+        # a learned dynamics says why its step failed (`refusal`); one written in Python keeps the
+        # exception C could not unwind as its `keep.error` (bipedsym.learn.state_model_loop)
+        why = r.dynamics.refusal() if r.dynamics is not None else ""
+        cause = getattr(r.dynamics.keep, "error", None) if r.dynamics is not None else None
+        raise RuntimeError(f"compiled sample function reported an error at sample {k}" + (f": {why}" if why else "")
+                           ) from (cause if isinstance(cause, BaseException) else None)
 
 
 def _run_batch_looped(runs: list[_Run], forms: list, n_sub, integrator, step_dt, sample_dt, bar, threads) -> None:
