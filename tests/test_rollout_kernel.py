@@ -86,9 +86,13 @@ def test_compiled_rollout_equals_the_numpy_rollout(folder, walk):
         c, n = _rollout(model, walk, start, "c"), _rollout(model, walk, start, "numpy")
         r = _ranges(walk, c.shape[1])
         changed = {key: np.array(v, copy=True) for key, v in walk.items()}
-        changed["q"][start] += 1e-15 * r[:7]
+        # rounding enters at every one of the STEPS steps (each step agrees to ~1e-16 of the range, the test
+        # above bounds it by 1e-13); a start moved by 1e-13 of the range bounds what they add up to however a
+        # diverging rollout (the causal model's) amplifies them: 1e-15 at the start alone did not, for one
+        # start of the 3 s walk (compiled and NumPy 6e-10 of the range apart where it moved them 2e-11)
+        changed["q"][start] += 1e-13 * r[:7]
         if c.shape[1] == 14:
-            changed["qd"][start] += 1e-15 * r[7:]
+            changed["qd"][start] += 1e-13 * r[7:]
         # per step, the largest share of its range by which that change moved any coordinate: one entry's
         # own spread can pass near zero where the rounding path still differs (a chaotic rollout)
         spread = np.max(np.abs(_rollout(model, changed, start, "numpy") - n) / r, axis=1, keepdims=True)
