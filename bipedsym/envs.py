@@ -26,6 +26,7 @@ import numpy as np
 from gymnasium import spaces
 
 from bipedsym._settings import Interval
+from bipedsym.model.equations import COORDINATES
 from bipedsym.model.params import Params
 from bipedsym.sim.command import JointCommand
 from bipedsym.sim.ground import ContactParams, Terrain
@@ -34,9 +35,7 @@ from bipedsym.sim.vector_field import JOINTS
 
 #: The observation's entries, in order (SI units: m, rad, m/s, rad/s; touching 0 or 1; the ground's
 #: height under the torso centre, m).
-OBSERVATION = ("x0", "y0", "alpha", "beta_L", "beta_R", "gamma_L", "gamma_R",
-               "x0_dot", "y0_dot", "alpha_dot", "beta_L_dot", "beta_R_dot", "gamma_L_dot", "gamma_R_dot",
-               "touching_L", "touching_R", "ground_height")
+OBSERVATION = (*COORDINATES, *(f"{c}_dot" for c in COORDINATES), "touching_L", "touching_R", "ground_height")
 #: The action's entries: the joint moments, N m (the paper's M_L1, M_R1, M_L2, M_R2: hips, then knees).
 ACTION = ("M_L1", "M_R1", "M_L2", "M_R2")
 #: What `WalkEnv`'s ``out_of_domain=`` may be: how a learned dynamics' domain exit ends the episode.

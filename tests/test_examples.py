@@ -13,7 +13,8 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 #: meant to stay under 20 s; the crouch takes 1.7 s on 2 loaded cores), >= 10x a loaded run.
 TIMEOUT_S = 120
 #: What an example's output must say, beyond running: the crouch solves and ends 8 cm lower.
-EXPECT = {"casadi_opti_crouch.py": ("Solve_Succeeded", "torso 1.264 -> 1.184 m")}
+EXPECT = {"casadi_opti_crouch.py": ("Solve_Succeeded", "torso 1.264 -> 1.184 m"),
+          "c_controller.py": ("same trajectory, bit for bit: True", "outcome ok")}
 
 
 @pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.glob("*.py")))

@@ -70,3 +70,74 @@ def test_no_private_name_is_imported_across_modules():
                              if a.name.startswith("_") and not a.name.startswith("__")
                              and a.name not in ("_io", "_settings", "_validate", "_generated")]
     assert not borrowed, borrowed
+
+
+#: Attributes with a leading underscore that are public by their library's convention, not private.
+PUBLIC_UNDERSCORED = {
+    "_replace", "_asdict", "_fields", "_make",  # a namedtuple's API (the underscore keeps clear of its fields)
+    "_fields_", "_as_parameter_",  # ctypes' protocol: a Structure's layout, an object's C argument
+    "_getframe",  # sys._getframe: the caller's frame (documented, CPython)
+    "_exit",  # os._exit: leave a forked child without running the parent's cleanup
+}
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def _bound_names(tree) -> tuple[set[str], set[str]]:
+    """(own, modules) of a module's syntax tree: the names it defines, assigns (attributes too, as
+    ``other._fused = ...`` of its own class does) or binds as arguments, and the names its imports bind."""
+    import ast
+
+    own, modules = set(), set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            own.add(node.name)
+        elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            own.add(node.id)
+        elif isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Store | ast.Del):
+            own.add(node.attr)
+        elif isinstance(node, ast.arg):
+            own.add(node.arg)
+        elif (isinstance(node, ast.Subscript) and isinstance(node.value, ast.Attribute)
+              and node.value.attr == "__dict__" and isinstance(node.slice, ast.Constant)):
+            own.add(node.slice.value)  # self.__dict__["_x"] = ..., a frozen class's own field
+        elif isinstance(node, ast.Import):
+            modules.update((a.asname or a.name).split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            modules.update(a.asname or a.name for a in node.names)  # `from package import module` binds one
+    return own, modules
+
+
+def _borrowed(value, name: str, own: set[str], modules: set[str]) -> bool:
+    """Whether ``value.name`` reads a private attribute another module defines."""
+    import ast
+
+    if not _private(name) or name in PUBLIC_UNDERSCORED:
+        return False
+    if isinstance(value, ast.Name) and value.id in modules:
+        return True  # another module's private name, even where this module has one of that name
+    return not (isinstance(value, ast.Name) and value.id in ("self", "cls")) and name not in own
+
+
+def test_no_private_attribute_is_used_across_modules():
+    """A private attribute (a leading underscore) belongs to the module that defines it: outside its
+    own methods (``self._x``, ``cls._x``) a module reads only the private attributes it defines itself
+    (`_bound_names`), and no module's private names (``module._x``); ``getattr``/``hasattr``/``setattr``
+    with a private name count too. Names public by convention (`PUBLIC_UNDERSCORED`) pass."""
+    import ast
+
+    used = []
+    for path in sorted((ROOT / "bipedsym").rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        own, modules = _bound_names(tree)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and _borrowed(node.value, node.attr, own, modules):
+                used.append(f"{path.relative_to(ROOT)}: {ast.unparse(node)}")
+            elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+                  and node.func.id in ("getattr", "hasattr", "setattr") and len(node.args) >= 2
+                  and isinstance(node.args[1], ast.Constant) and isinstance(node.args[1].value, str)
+                  and _borrowed(node.args[0], node.args[1].value, own, modules)):
+                used.append(f"{path.relative_to(ROOT)}: {ast.unparse(node)}")
+    assert sorted(set(used)) == []

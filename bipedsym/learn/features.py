@@ -33,18 +33,15 @@ def tip_signals(q: np.ndarray, qd: np.ndarray, J: np.ndarray, robot: np.ndarray,
     exactly, J_y, and the velocities' by q, the term dJ/dq q', left out (zero); what the rollout
     model's training back-propagates through."""
     from bipedsym.model import backends
-    from bipedsym.sim.ground import line_height, segment_indices
+    from bipedsym.sim.ground import surface_height_and_slope
 
     P = backends.numpy_function("foot_positions")(q, robot)  # (n, 4): x_L, y_L, x_R, y_R
-    x = P[:, [0, 2]]
-    i = segment_indices(ground, x)
-    x0, y0, x1, y1 = ground[i, 0], ground[i, 1], ground[i + 1, 0], ground[i + 1, 1]
+    height, slope = surface_height_and_slope(ground, P[:, [0, 2]], slope=gradient)  # (n, 2) each
     out = np.empty((len(q), 4))
-    out[:, :2] = P[:, [1, 3]] - line_height(x, x0, y0, x1, y1)
+    out[:, :2] = P[:, [1, 3]] - height
     out[:, 2:] = np.einsum("nij,nj->ni", J[:, [1, 3], :], qd)
     if not gradient:
         return out
-    slope = (y1 - y0) / (x1 - x0)  # (n, 2)
     G = np.zeros((len(q), 4, 14))
     G[:, :2, :7] = J[:, [1, 3], :] - slope[:, :, None] * J[:, [0, 2], :]
     G[:, 2:, 7:] = J[:, [1, 3], :]

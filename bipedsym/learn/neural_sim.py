@@ -37,7 +37,7 @@ import numpy as np
 from bipedsym import _io
 from bipedsym.cbuild import WARNINGS, arch_flags, load_library, source_key, write_c_sources
 from bipedsym.model import backends
-from bipedsym.model.equations import N_PARAMS
+from bipedsym.model.equations import COORDINATES, N_PARAMS
 from bipedsym.model.ops import CasadiOps
 from bipedsym.sim import compiled
 from bipedsym.sim.ground import segment_frame, tip_force
@@ -62,21 +62,20 @@ from bipedsym.sim.vector_field import (
 
 N_CP = compiled.N_CP
 FORMAT, MANIFEST = "bipedsym.NeuralSimulator/1", "neural_sim.json"
-_JOINT_NAMES = ("beta_L", "beta_R", "gamma_L", "gamma_R")
-_COORDINATES = ("x0", "y0", "alpha", *_JOINT_NAMES)
+_JOINT_NAMES = COORDINATES[JOINTS]  # beta_L, beta_R, gamma_L, gamma_R: the joints, in M's order
 _TIP_INPUTS = ("height", "xd_t", "yd_n", "slope", "touching", "stretch", "F_t", "F_n")
 
 #: The network's inputs, in order: the torso centre's height above the ground beneath it (m), the
 #: five angles (rad), q' (7), per joint the PD error, kp, kd, feedforward and start moment, per tip
 #: (L, R) its contact geometry in the ground segment's frame (m, m/s, the slope's sine, 0/1, m, N).
 INPUT_NAMES: tuple[str, ...] = (
-    "y0_above_ground", *_COORDINATES[2:], *(f"d{c}" for c in _COORDINATES),
+    "y0_above_ground", *COORDINATES[2:], *(f"d{c}" for c in COORDINATES),
     *(f"{what}_{j}" for what in ("error", "kp", "kd", "feedforward", "M_start") for j in _JOINT_NAMES),
     *(f"{what}_{side}" for side in "LR" for what in _TIP_INPUTS),
 )
 #: The network's outputs: q[k+1] - q[k] - dt q'[k] (7, m or rad), q'[k+1] - q'[k] (7), the sample's
 #: mean tip forces [F_Lx, F_Ly, F_Rx, F_Ry] (N).
-OUTPUT_NAMES: tuple[str, ...] = (*(f"dq_{c}" for c in _COORDINATES), *(f"dqd_{c}" for c in _COORDINATES),
+OUTPUT_NAMES: tuple[str, ...] = (*(f"dq_{c}" for c in COORDINATES), *(f"dqd_{c}" for c in COORDINATES),
                                  "F_Lx", "F_Ly", "F_Rx", "F_Ry")
 N_IN, N_OUT = len(INPUT_NAMES), len(OUTPUT_NAMES)
 #: How far beyond the training inputs' range the domain reaches, as a fraction of the range (`Network.domain`).

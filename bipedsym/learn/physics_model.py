@@ -452,6 +452,13 @@ class GreyBoxModel(PhysicsModel):
         if not hasattr(self, "_fused"):
             raise RuntimeError("GreyBoxModel is not fitted yet; call fit(data) first")
 
+    def residual_increments(self, q, qd, M, F) -> np.ndarray:
+        """The residual networks' correction to the physics' step, (N, 14) [of q (7), of q' (7)], for rows
+        of the step's start q, qd (N, 7), rad, m and their rates, and the interval's M (N, 4), N m, and
+        F (N, 4), N (the rows' own lag, `input_lag`): what `step` adds to `PhysicsModel.integrate`."""
+        self._fitted()
+        return self._fused(self._features(q, qd, M, F))
+
     def _arrays(self, data):
         arrays, dt, n_sub = super()._arrays(data)
         if hasattr(self, "dt_"):

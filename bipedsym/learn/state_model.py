@@ -199,7 +199,7 @@ HIDDEN: dict[str, dict[str, tuple[int, ...]]] = {
 #: validation loss picks it out.
 RESTARTS: dict[str, dict[str, int]] = {"in_interval": {"alpha": 3}, "causal": {}}
 FORMAT = "bipedsym.StateModel/2"  # /2: the tips' inputs (/1 folders, without them, are refused)
-#: The compiled rollout of each fused network (`StepModel._compiled_rollout`), kept beside the model,
+#: The compiled rollout of each fused network (`StepModel.compiled_rollout`), kept beside the model,
 #: which stays picklable: (dt and robot it was built for, kernel).
 _KERNELS: weakref.WeakKeyDictionary[FusedNetwork, tuple[tuple, Any]] = weakref.WeakKeyDictionary()
 
@@ -396,6 +396,14 @@ class StepModel:
     def __sklearn_is_fitted__(self) -> bool:
         return hasattr(self, "_fused")
 
+    @property
+    def fused_network(self) -> FusedNetwork:
+        """The fitted model's fourteen networks as one step on raw values (`FusedNetwork`): increments
+        d (n, 14) = W2 tanh(W1 x + b1) + b2 of inputs x (n, F) in the order of `inputs`; W1 (H, F),
+        b1 (H,), W2 (14, H), b2 (14,), H the hidden units of all fourteen."""
+        self._fitted()
+        return self._fused
+
     def score(self, data: WalkLike | WalkRows, y=None, *,
               multioutput: str = "uniform_average") -> float | np.ndarray:
         """R² of the one-step change of q, Δq = q[k] - q[k-1], on the target rows of `data` (a data
@@ -504,6 +512,12 @@ class StepModel:
         Y = np.concatenate([q[k] - q[k - 1] - dt * qd[k - 1], qd[k] - qd[k - 1]], axis=1)
         return X, Y
 
+    def checked_arrays(self, data: WalkLike, check_dt: bool = True) -> tuple[dict[str, np.ndarray], float]:
+        """The arrays the model reads of a data set, checked, by name: t (N,) s, q, qd (N, 7), M (N, 4),
+        F (N, 4), with ``command`` (N, 20) where `needs_command` and ``terrain``, the ground's points
+        (m, 2), m, where `needs_terrain`; and its sample interval, s (with `check_dt`, the model's)."""
+        return self._arrays(data, check_dt)
+
     def _arrays(self, data, check_dt: bool = True) -> tuple[dict[str, np.ndarray], float]:
         """The data's arrays (t, q, qd, M, F, and the terrain's points and the commands when the
         inputs need them), checked, and its sample interval, s."""
@@ -602,13 +616,15 @@ class StepModel:
         S = stacked(arrays, slice(lo, hi))
         ground = arrays.get("terrain")
         if compiled:
-            return self._compiled_rollout().run(S, [start - lo for start in starts], steps, ground)
-        return np.stack([self._rollout_numpy(S[start + 1 - self.max_lag - lo:start + steps + 1 - lo].copy(),
+            return self.compiled_rollout().run(S, [start - lo for start in starts], steps, ground)
+        return np.stack([self.numpy_rollout(S[start + 1 - self.max_lag - lo:start + steps + 1 - lo].copy(),
                                              self.max_lag - 1, steps, ground) for start in starts])
 
-    def _rollout_numpy(self, S: np.ndarray, start: int, steps: int, ground: np.ndarray | None = None) -> np.ndarray:
-        """The rollout as a Python loop over `step` (the reference of the compiled one): S (N, 22/42) the
-        stacked rows, overwritten after `start` by the predicted state; `ground` the terrain's points."""
+    def numpy_rollout(self, S: np.ndarray, start: int, steps: int, ground: np.ndarray | None = None) -> np.ndarray:
+        """(q, q') of rows start+1 .. start+steps, (steps, 14), the rollout as a Python loop over `step`
+        (the reference of the compiled one), unchecked: S (N, 22 or 42) the stacked rows
+        (`bipedsym.learn.features.stacked`), overwritten after `start` by the predicted state; `ground`
+        the terrain's points (m, 2), m, for the tip inputs."""
         layout = self._layout()
         out = np.empty((steps, 14))
         for i in range(steps):
@@ -619,9 +635,10 @@ class StepModel:
             out[i, :7], out[i, 7:] = q[0], qd[0]
         return out
 
-    def _compiled_rollout(self):
+    def compiled_rollout(self):
         """The compiled rollout (`bipedsym.learn.rollout_kernel.CompiledRollout`) of this model's fused
-        network, built once per network, sample interval and robot."""
+        network, built once per network, sample interval and robot: its ``run(S, starts, steps, ground)``
+        gives (len(starts), steps, 14) rollouts of the stacked rows S, as `numpy_rollout` per start."""
         from bipedsym.learn.rollout_kernel import CompiledRollout
 
         f = self._fused

@@ -60,7 +60,7 @@ from bipedsym.model import backends
 from bipedsym.model.ops import NumpyOps
 from bipedsym.model.params import Params
 from bipedsym.sim.compiled import SIZES_IN, SIZES_OUT
-from bipedsym.sim.ground import line_height, segment_indices, tip_force
+from bipedsym.sim.ground import surface_height, tip_force
 from bipedsym.sim.vector_field import (
     ANCHOR,
     N_COMMAND,
@@ -110,8 +110,7 @@ def implausible(x: np.ndarray, ground: np.ndarray, p: np.ndarray) -> str:
     state is the loop's own stop (diverged)."""
     robot = dict(zip(Params.names(), p.tolist(), strict=True))
     reach = PLAUSIBLE_REACH * (robot["l1"] + robot["l2"] + robot["r0"])
-    i = segment_indices(ground, x[0])
-    height = x[1] - line_height(x[0], ground[i, 0], ground[i, 1], ground[i + 1, 0], ground[i + 1, 1])
+    height = x[1] - surface_height(ground, x[0])
     if height > reach:
         return (f"the torso centre {height:.3g} m above the ground, higher than {PLAUSIBLE_REACH:g} times the legs' "
                 f"reach l1 + l2 + r0 ({reach:.3g} m): an implausible state")

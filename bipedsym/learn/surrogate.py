@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 #: The ``format`` entry of a saved network's metadata (`NARXNetwork.save`).
 NETWORK_FORMAT = "bipedsym.NARXNetwork/1"
-#: Each surrogate's compiled rollout (`Surrogate._compiled_rollout`), kept beside it so that it pickles.
+#: Each surrogate's compiled rollout (`Surrogate.compiled_rollout`), kept beside it so that it pickles.
 _KERNELS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -183,7 +183,7 @@ class Surrogate:
             S = np.zeros((len(M) + 1, 11))  # rows [q, M]: q0 in row 0, M[k] in row k + 1
             S[0, :7] = q0
             S[1:, 7:] = M
-            return self._compiled_rollout().run(S, [0], len(M))[0]
+            return self.compiled_rollout().run(S, [0], len(M))[0]
         out = np.empty((len(M), 7))
         prev = q0
         for k in range(len(M)):
@@ -191,8 +191,9 @@ class Surrogate:
             out[k] = prev
         return out
 
-    def _compiled_rollout(self):
-        """The seven fused networks as a `bipedsym.learn.rollout_kernel.CompiledRollout` on rows [q, M]."""
+    def compiled_rollout(self):
+        """The seven fused networks as a `bipedsym.learn.rollout_kernel.CompiledRollout` on rows [q, M]
+        (N, 11): built once per surrogate and kept (the compiled form `rollout` uses)."""
         kernel = _KERNELS.get(self)
         if kernel is None:
             from bipedsym.learn.rollout_kernel import CompiledRollout
@@ -247,7 +248,7 @@ class Surrogate:
         if not starts:
             return np.empty((0, steps, 7))
         if compiled:  # rows [q, M]: a rollout from s reads q[s] and M[s + 1 ..], as free_run's rows
-            return self._compiled_rollout().run(np.concatenate([a["q"], a["M"]], axis=1), starts, steps)
+            return self.compiled_rollout().run(np.concatenate([a["q"], a["M"]], axis=1), starts, steps)
         return np.stack([self.free_run(a["M"][s + 1:s + 1 + steps], a["q"][s], backend="numpy") for s in starts])
 
 

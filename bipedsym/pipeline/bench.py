@@ -418,6 +418,7 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
     timing everything once, so that a busy spell of the machine does not tilt the ratios."""
     from bipedsym.learn import rollout_kernel
     from bipedsym.learn.features import stacked
+    from bipedsym.learn.state_model import StepModel
     from bipedsym.learn.surrogate import load_surrogate
 
     walk, source = _walk_arrays(p, data_path)
@@ -437,16 +438,16 @@ def bench_surrogates(p: Params, repeats: int, data_path: Path | None = None, mod
         if not (Path(models) / folder).exists():
             continue
         model: Any = load_surrogate(Path(models) / folder)  # its compiled internals are timed too
-        kernel = model._compiled_rollout()
-        if hasattr(model, "_fused"):  # a state model: inputs (1, F) and the state at k0 - 1
-            arrays, _ = model._arrays(walk)  # the rows it reads (with the commands where it takes them)
+        if isinstance(model, StepModel):  # a state model: inputs (1, F) and the state at k0 - 1
+            kernel = model.compiled_rollout()
+            arrays, _ = model.checked_arrays(walk)  # the rows it reads (with the commands where it takes them)
             S, ground = stacked(arrays), arrays.get("terrain")
-            step = partial(model.step, model._features(S, np.array([k0]), ground=ground), q[k0 - 1:k0],
-                           arr("qd")[k0 - 1:k0])
+            step = partial(model.step, model.inputs_of(S, [k0], ground), q[k0 - 1:k0], arr("qd")[k0 - 1:k0])
             # the NumPy loop itself (rollout's data checks left out): it rewrites only rows after k0
-            loop = partial(model._rollout_numpy, S.copy(), k0, steps, ground)
-            sizes[folder] = (kernel.n_in, model._fused.W1.shape[0], kernel.n_state)
+            loop = partial(model.numpy_rollout, S.copy(), k0, steps, ground)
+            sizes[folder] = (kernel.n_in, model.fused_network.W1.shape[0], kernel.n_state)
         else:  # the paper's networks: M[k] (1, 4) and q[k-1] (1, 7)
+            kernel = model.compiled_rollout()
             S, ground = np.concatenate([q, M], axis=1), None
             step = partial(model.step, M[k0:k0 + 1], q[k0 - 1:k0])
             loop = partial(model.free_run, M[k0 + 1:k0 + 1 + steps], q[k0], backend="numpy")
@@ -494,16 +495,17 @@ def _check_model_folders(models: Path = Path("results"), data: Path | None = Non
     """Load each learned model's folder of `SURROGATES` that is present (what `bench_surrogates`
     times) and check that it takes the walk it will be timed on (a data set without the commands
     the causal model reads, say); raises its ValueError, naming the file or the array."""
+    from bipedsym.learn.state_model import StepModel
     from bipedsym.learn.surrogate import load_surrogate
 
     walk = None
     for folder in SURROGATES:
         if (Path(models) / folder).exists():
             model = load_surrogate(Path(models) / folder)
-            if hasattr(model, "_arrays"):
+            if isinstance(model, StepModel):
                 walk = walk if walk is not None else _walk_arrays(Params(), data)[0]
                 try:
-                    model._arrays(walk)
+                    model.checked_arrays(walk)
                 except ValueError as exc:
                     raise ValueError(f"{Path(models) / folder} cannot be timed on {data or 'its walk'}: {exc}") \
                         from None

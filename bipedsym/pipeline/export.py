@@ -789,7 +789,7 @@ def model_step(model, n: int = MODEL_CHECK_SAMPLES, seed: int = 0) -> _Step:
         q_km1, qd_km1, M, F = (inputs[k] for k in f.name_in())
         q, qd = PhysicsModel.integrate(q_km1, qd_km1, M, F, robot, dt, n_sub)
         if isinstance(model, GreyBoxModel):
-            d = model._fused(model._features(q_km1, qd_km1, M, F))
+            d = model.residual_increments(q_km1, qd_km1, M, F)
             q, qd = q + d[:, :7], qd + d[:, 7:]
         reference = {"q_k": q, "qd_k": qd}
         baseline["q_k"], baseline["qd_k"] = _carried(q_km1, qd_km1, dt)
@@ -911,7 +911,7 @@ def model_onnx(model, step: _Step, dtype: str):
     else:
         features, update = model.casadi_parts()
         (x,) = g.function(features, [ins[k] for k in features.name_in()], "features")
-        fused = model._fused
+        fused = model.fused_network
         d = g.dense(g.dense(x, fused.W1.T, fused.b1, "tanh", "hidden"), fused.W2.T, fused.b2, None, "increments")
         outs = g.function(update, [ins["q_km1"], ins["qd_km1"], d], "update")
         doc = f"One step of the {name.replace('_', ' ')} ({step['against']}): q_k, qd_k from the named inputs"

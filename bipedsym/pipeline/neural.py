@@ -89,7 +89,7 @@ def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration
     per_seed = []
     for i, seed in enumerate(seeds):
         row: dict[str, Any] = {"seed": int(seed), **{name: w[i] for name, w in walks.items()}}
-        row["difference"] = _difference(walks["physics"][i], walks["neural"][i])
+        row["difference"] = gait_difference(walks["physics"][i], walks["neural"][i])
         per_seed.append(row)
     full = [r for r in per_seed if r["physics"]["walked_s"] >= duration - SAMPLE_DT / 2]
     both = [r for r in full if r["neural"]["walked_s"] >= duration - SAMPLE_DT / 2]
@@ -114,9 +114,11 @@ def evaluate(model: NeuralSimulator, seeds, *, amplitude: float = 0.02, duration
             "summary": summary, "seconds": seconds, "per_seed": per_seed}
 
 
-def _difference(a: dict, b: dict) -> dict[str, float | None]:
-    """The model's walk b against the physics' a: speed, steps and step length in % of a's; the mean
-    y0 (m), the largest of the hips' and of the knees' mean differences (rad)."""
+def gait_difference(a: dict, b: dict) -> dict[str, float | None]:
+    """The model's walk b against the physics' a, both `gait_stats`: speed_pct, steps_pct and
+    step_length_pct, b's less a's in % of a's (None where either is absent or a's is 0); y0_mean_m,
+    the mean y0's difference, m; hip_mean_rad and knee_mean_rad, the larger in magnitude of the two
+    hips' (knees') mean differences, rad. Empty where either walk has no samples."""
     if not b["coordinates"] or not a["coordinates"]:
         return {}
 

@@ -53,7 +53,7 @@ SETTINGS = (("physics", "the changed robot's physics (the reference)"),
             ("base_as_unchanged", "the base model told the body is the one it learned (override)"),
             ("fine_tuned", "the fine-tuned model"),
             ("original_physics", "the original robot's physics (what the body change does)"))
-#: The differences from the changed robot's physics that the result summarises (`neural._difference`).
+#: The differences from the changed robot's physics that the result summarises (`neural.gait_difference`).
 DIFFERENCES = ("speed_pct", "steps_pct", "y0_mean_m", "hip_mean_rad", "knee_mean_rad")
 
 
@@ -339,7 +339,7 @@ def run(model: NeuralSimulator, settings: FinetuneSettings | None = None, *, fol
     per_seed = []
     for i, seed in enumerate(s.check_seeds):
         row: dict[str, Any] = {"seed": int(seed), **{name: w[i] for name, w in walks.items()}}
-        row["difference"] = {name: neural._difference(walks["physics"][i], w[i]) for name, w in walks.items()
+        row["difference"] = {name: neural.gait_difference(walks["physics"][i], w[i]) for name, w in walks.items()
                              if name != "physics"}
         per_seed.append(row)
     seconds["judgement"] = time.perf_counter() - t0

@@ -50,7 +50,7 @@ WINDOW = 8
 def line_height(x, x0, y0, x1, y1):
     """Height at abscissa x of the line through (x0, y0) and (x1, y1), m: the terrain's height,
     written once. `Terrain.height` (arrays), `Terrain.height_at` and the run's fall check evaluate it
-    on the segment under x; the walking controller writes the same operations out (its hottest
+    on the segment under x; the C code repeats its operations in csrc/terrain.h (the controller's hottest
     line); tests/test_ground.py checks that all give the same bits."""
     return y0 + (y1 - y0) * (x - x0) / (x1 - x0)
 
@@ -60,6 +60,22 @@ def segment_indices(points: np.ndarray, x: ArrayLike) -> np.ndarray:
     i with points[i, 0] <= x, clipped to the segments there are (`Terrain.segment_index` for arrays;
     `Terrain.height` and the learned models' tip inputs look up the ground through it)."""
     return np.clip(np.searchsorted(points[:, 0], x, side="right") - 1, 0, len(points) - 2)
+
+
+def surface_height(points: np.ndarray, x: ArrayLike):
+    """Height of the polyline `points` (m, 2), m, above each abscissa of `x` (any shape, m): `line_height`
+    on the segment under it (`segment_indices`; the end segments extend), of x's shape (a NumPy scalar
+    for a scalar x). `Terrain.height` for a terrain's points."""
+    return surface_height_and_slope(points, x, slope=False)[0]
+
+
+def surface_height_and_slope(points: np.ndarray, x: ArrayLike, *, slope: bool = True):
+    """(height, slope): `surface_height` of each abscissa of `x` (any shape, m) on the polyline
+    `points` (m, 2), m, and the slope dy/dx (-) of the segment under it, (y1 - y0) / (x1 - x0), both of
+    x's shape; with ``slope=False`` the slope is None (not computed)."""
+    i = segment_indices(points, x)
+    x0, y0, x1, y1 = points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1]
+    return line_height(x, x0, y0, x1, y1), (y1 - y0) / (x1 - x0) if slope else None
 
 
 #: Stiffer or more damped ground than this is a unit slip (N/mm for N/m), not a ground: a steel
@@ -282,9 +298,13 @@ class Terrain:
     def height(self, x: ArrayLike) -> np.ndarray:
         """Surface height y(x), m, for an array of abscissae x of any shape, m (`line_height` on the segment under
         each; the end segments extend): the same bits as `height_at` at every x."""
-        x = np.asarray(x, dtype=float)
-        i = segment_indices(self.points, x)
-        return line_height(x, self.points[i, 0], self.points[i, 1], self.points[i + 1, 0], self.points[i + 1, 1])
+        return surface_height(self.points, np.asarray(x, dtype=float))
+
+    @property
+    def xs(self) -> list[float]:
+        """The points' abscissae x, m, in order, as a Python list (scalar lookups by `bisect` on a list
+        beat NumPy's, once per sample); the terrain's own list: read it, do not change it."""
+        return self._xs
 
     def window_start(self, x: float) -> int:
         """Index of the first of the WINDOW points handed to a sample for a tip at x."""
@@ -311,6 +331,12 @@ class Terrain:
         segments reach to -inf and inf."""
         xs = self._xs
         return xs[i] if i > 0 else -math.inf, xs[i + 1] if i < len(xs) - 2 else math.inf
+
+    def segment_ends(self, i: int) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1), m, as floats: the points points[i] -> points[i + 1] that bound segment i
+        (`segment_index`); `line_height` of them gives the height over the segment."""
+        (x0, y0), (x1, y1) = self.points[i : i + 2].tolist()
+        return x0, y0, x1, y1
 
     def height_at(self, x: float) -> float:
         """y(x) for one abscissa, m (`line_height` on the segment under x; scalar `height`)."""

@@ -586,10 +586,7 @@ def _python_form(r: _Run, sampler, interrupted: list[bool] | None = None):
                 raise KeyboardInterrupt
             o = n_state * rows.k
             out = controller(t, X[o : o + n_q].copy(), X[o + n_q : o + n_state].copy())
-            if type(out) is JointCommand:
-                cmd_bytes[:] = out._packed
-            else:
-                write_command(out, t, cmd_bytes)
+            write_command(out, t, cmd_bytes)
             return 0
         except BaseException as exc:  # noqa: BLE001 - C cannot unwind: carried out, raised by finish
             raised.append(exc)
@@ -788,15 +785,14 @@ class _Stopper:
         self.min_height = limits.min_height * (p.l1 + p.l2 + p.r0)
         self.max_penetration, self.max_tilt = limits.max_penetration, limits.max_tilt
         self.last = len(terrain.points) - WINDOW
-        self.xs = terrain._xs
-        self._ys = terrain.points[:, 1].tolist()
+        self.xs = terrain.xs
         self._ground = (math.inf, -math.inf, 0.0, 0.0, 1.0, 0.0)  # an empty span: looked up on first use
 
     def ground(self, x: float) -> tuple[float, float, float, float, float, float]:
         """(lo, hi, x0, y0, x1, y1): the terrain segment (x0, y0) -> (x1, y1) under every abscissa in
-        [lo, hi), m (`Terrain.segment_index`, `Terrain.segment_span`)."""
+        [lo, hi), m (`Terrain.segment_index`, `Terrain.segment_span`, `Terrain.segment_ends`)."""
         i = self.terrain.segment_index(x)
-        return (*self.terrain.segment_span(i), self.xs[i], self._ys[i], self.xs[i + 1], self._ys[i + 1])
+        return (*self.terrain.segment_span(i), *self.terrain.segment_ends(i))
 
     def window_at(self, x: float) -> tuple[int, float, float]:
         """(i, lo, hi): Terrain.window_start(x), and the abscissae [lo, hi) m for which it is the same."""
