@@ -3,17 +3,19 @@
    bits (no contraction, fixed-order sums), the vector ones four at a time. */
 #include "cpu.h"
 
-double mlp_residual_base(int, int, long, const double*, const double*, const double*, double*, double*, double);
-double mlp_residual_avx2(int, int, long, const double*, const double*, const double*, double*, double*, double);
-void mlp_jacobian_rows_base(int, int, long, const double*, const double*, const double*, const double*, double*,
-                            double*);
-void mlp_jacobian_rows_avx2(int, int, long, const double*, const double*, const double*, const double*, double*,
-                           double*);
-void gram_base(int, long, const double*, double*);
-void gram_avx2(int, long, const double*, double*);
-void gram_avx512(int, long, const double*, double*);
-int chol_solve_base(int, const double*, double, const double*, double*, double*, double*, double*);
-int chol_solve_avx2(int, const double*, double, const double*, double*, double*, double*, double*);
+/* the prototypes of each copy, then of the entry points (mlp_api.h under each KNAME) */
+#define KNAME(f) f##_base
+#include "mlp_api.h"
+#undef KNAME
+#define KNAME(f) f##_avx2
+#include "mlp_api.h"
+#undef KNAME
+#define KNAME(f) f##_avx512
+#include "mlp_api.h"
+#undef KNAME
+#define KNAME(f) f
+#include "mlp_api.h"
+#undef KNAME
 
 double mlp_residual(int I, int H, long N, const double* th, const double* xt, const double* y, double* r,
                     double* e, double bound) {

@@ -8,35 +8,27 @@
 #include <string.h>
 
 #ifndef KNAME
-#define KNAME(f) f /* the portable build compiles this file twice, as f_base and f_avx2 (see build) */
+#define KNAME(f) f /* the portable build compiles this file three times: f_base, f_avx2, f_avx512 */
 #endif
+#include "mlp_api.h" /* the kernels' prototypes, under KNAME's names */
 
-/* Helpers on vector types are always inlined: each kernel clone must compile them for its own
-   instruction set (a call between clones would pass the vectors by two different ABIs). */
-#define VINLINE static inline __attribute__((always_inline))
-typedef double v4d __attribute__((vector_size(32)));
-typedef long long v4i __attribute__((vector_size(32)));
-VINLINE v4d load4(const double* p) { v4d v; memcpy(&v, p, sizeof v); return v; }
-VINLINE void store4(double* p, v4d v) { memcpy(p, &v, sizeof v); }
-VINLINE v4d splat4(double x) { return (v4d){x, x, x, x}; }
-VINLINE v4d select4(v4i mask, v4d a, v4d b) { return (v4d)(((v4i)a & mask) | ((v4i)b & ~mask)); }
+#define VW 4 /* doubles per vector (simd.h) in every copy: the fixed-order sums' four lanes */
+#include "simd.h"
 
 #if defined(BIPEDSYM_PORTABLE)
 /* exp by fixed operations (vexp.h), four at a time: +inf above 709 (exp > 8e307), 0 below -708. The
    kernels only need 1 / (exp(z) + 1), which saturates to 0 and 1 at those ends. */
-typedef v4d vd;
-typedef v4i vi;
 #include "vexp.h"
-VINLINE v4d kexp4(v4d x) {
-  const v4i hi = x > 709.0, lo = x < -708.0;
-  const v4d xc = select4(hi, splat4(709.0), select4(lo, splat4(-708.0), x));
-  return select4(hi, splat4(INFINITY), select4(lo, splat4(0.0), exp_in_range(xc)));
+VINLINE vd kexp4(vd x) {
+  const vi hi = x > 709.0, lo = x < -708.0;
+  const vd xc = selectv(hi, splatv(709.0), selectv(lo, splatv(-708.0), x));
+  return selectv(hi, splatv(INFINITY), selectv(lo, splatv(0.0), exp_in_range(xc)));
 }
 /* 1 / (exp(z) + 1) in place over z[0..n), four at a time; the tail through the same code. */
 VINLINE void logistic_neg(double* z, long n) {
   long k = 0;
-  for (; k + 4 <= n; k += 4) store4(z + k, 1.0 / (kexp4(load4(z + k)) + 1.0));
-  for (; k < n; ++k) z[k] = (1.0 / (kexp4(splat4(z[k])) + 1.0))[0];
+  for (; k + 4 <= n; k += 4) storev(z + k, 1.0 / (kexp4(loadv(z + k)) + 1.0));
+  for (; k < n; ++k) z[k] = (1.0 / (kexp4(splatv(z[k])) + 1.0))[0];
 }
 #else
 #if defined(__x86_64__) && defined(__GLIBC__) && !defined(BIPEDSYM_SCALAR_EXP)
@@ -160,8 +152,8 @@ void KNAME(mlp_jacobian_rows)(int I, int H, long N, const double* th, const doub
    as large as the registers hold: 4 x 2 in SSE2's 16 registers of 2 lanes, 6 x 2 with AVX2, and
    with AVX-512 8 x 4, two entries' four lanes in one 8-lane register (docs/performance.md has the
    measured speeds). */
-VINLINE v4d muladd4(v4d a, v4d b, v4d c) { return a * b + c; }
-VINLINE double total4(v4d s) { return (s[0] + s[2]) + (s[1] + s[3]); }
+VINLINE vd muladd4(vd a, vd b, vd c) { return a * b + c; }
+VINLINE double total4(vd s) { return (s[0] + s[2]) + (s[1] + s[3]); }
 #if defined(__AVX512F__) || defined(BIPEDSYM_GRAM_8X4)
 #define GRAM_U 8
 #define GRAM_V 4
@@ -175,8 +167,8 @@ VINLINE v8d load44(const double* p, const double* q) {
   return (v8d)_mm512_insertf64x4(_mm512_castpd256_pd512(_mm256_loadu_pd(p)), _mm256_loadu_pd(q), 1);
 }
 VINLINE v8d dup4(const double* p) { return (v8d)_mm512_broadcast_f64x4(_mm256_loadu_pd(p)); }
-VINLINE v4d half8(v8d s, int hi) {
-  return hi ? (v4d)_mm512_extractf64x4_pd((__m512d)s, 1) : (v4d)_mm512_castpd512_pd256((__m512d)s);
+VINLINE vd half8(v8d s, int hi) {
+  return hi ? (vd)_mm512_extractf64x4_pd((__m512d)s, 1) : (vd)_mm512_castpd512_pd256((__m512d)s);
 }
 #else
 VINLINE v8d load44(const double* p, const double* q) {
@@ -186,7 +178,7 @@ VINLINE v8d load44(const double* p, const double* q) {
   return v;
 }
 VINLINE v8d dup4(const double* p) { return load44(p, p); }
-VINLINE v4d half8(v8d s, int hi) { v4d h; memcpy(&h, (double*)&s + 4 * hi, 32); return h; }
+VINLINE vd half8(v8d s, int hi) { vd h; memcpy(&h, (double*)&s + 4 * hi, 32); return h; }
 #endif
 #define GRAM_BLOCK(s, a, b, N4)                                                            \
   do {                                                                                     \
@@ -215,12 +207,12 @@ VINLINE v4d half8(v8d s, int hi) { v4d h; memcpy(&h, (double*)&s + 4 * hi, 32); 
 #define GRAM_BLOCK(s, a, b, N4)                                                            \
   do {                                                                                     \
     for (int u = 0; u < GRAM_U; ++u)                                                       \
-      for (int v = 0; v < GRAM_V; ++v) (s)[u][v] = splat4(0.0);                            \
+      for (int v = 0; v < GRAM_V; ++v) (s)[u][v] = splatv(0.0);                            \
     for (long n = 0; n < (N4); n += 4) {                                                   \
-      v4d bb[GRAM_V];                                                                      \
-      for (int v = 0; v < GRAM_V; ++v) bb[v] = load4((b)[v] + n);                          \
+      vd bb[GRAM_V];                                                                       \
+      for (int v = 0; v < GRAM_V; ++v) bb[v] = loadv((b)[v] + n);                          \
       for (int u = 0; u < GRAM_U; ++u) {                                                   \
-        const v4d au = load4((a)[u] + n);                                                  \
+        const vd au = loadv((a)[u] + n);                                                   \
         for (int v = 0; v < GRAM_V; ++v) (s)[u][v] = muladd4(au, bb[v], (s)[u][v]);        \
       }                                                                                    \
     }                                                                                      \
@@ -235,7 +227,7 @@ void KNAME(gram)(int R, long N, const double* A, double* G) {
     for (int j0 = i0 - i0 % GRAM_V; j0 < R; j0 += GRAM_V) {
       const double* b[GRAM_V];
       for (int v = 0; v < GRAM_V; ++v) b[v] = A + (long)(j0 + v < R ? j0 + v : R - 1) * N;
-      v4d s[GRAM_U][GRAM_V];
+      vd s[GRAM_U][GRAM_V];
       GRAM_BLOCK(s, a, b, N4);
       for (long n = N4; n < N; ++n) /* the tail, sample n in lane n % 4 */
         for (int u = 0; u < GRAM_U; ++u)

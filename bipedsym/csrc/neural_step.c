@@ -127,13 +127,13 @@ int neural_sample(void* self, const double* x, const double* contact, const doub
   s->arg[4] = p;
   s->arg[5] = cp;
   s->res[0] = s->z;
-  if (neural_inputs(s->arg, s->res, s->iw, s->w, 0)) return 1;
+  if (neural_inputs(s->arg, s->res, s->iw, s->w, 0)) return DYNAMICS_FAILED;
   /* the model's domain: every input within the range it was trained on, widened (neural_t's z_low,
      z_high); outside it the network extrapolates, and the run ends naming the input */
   for (casadi_int i = 0; i < N_NEURAL_IN; ++i)
     if (!(s->net->z_low[i] <= s->z[i] && s->z[i] <= s->net->z_high[i])) {
       s->refused = i;
-      return 2;
+      return DYNAMICS_OUT_OF_DOMAIN;
     }
   neural_mlp(s->net, s->h0, s->h1, s->z, s->y);
   s->arg[6] = s->y;

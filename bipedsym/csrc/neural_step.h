@@ -27,4 +27,8 @@ int neural_inputs_jacobian_rows(neural_work_t* s, casadi_int n, const double* x,
                                 const double* command, const double* windows, const double* p, const double* cp,
                                 double* J);
 
+/* sizeof(neural_work_t), sizeof(neural_t): the Python binding's ctypes types must equal them (tests). */
+long long neural_work_size(void);
+long long neural_net_size(void);
+
 #endif

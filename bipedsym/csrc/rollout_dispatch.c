@@ -3,16 +3,19 @@
    sums to FMA and give the same bits; the generic one (no FMA) differs from them in the last bits. */
 #include "cpu.h"
 
-struct rollout_model;
-int rollout_base(const struct rollout_model*, const double*, long, long, const long*, long, const double*, long,
-                 double*);
-int rollout_avx2(const struct rollout_model*, const double*, long, long, const long*, long, const double*, long,
-                 double*);
-int rollout_avx512(const struct rollout_model*, const double*, long, long, const long*, long, const double*, long,
-                   double*);
-void tanh_array_base(long, const double*, double*);
-void tanh_array_avx2(long, const double*, double*);
-void tanh_array_avx512(long, const double*, double*);
+/* the prototypes of each copy, then of the entry points (rollout_api.h under each KNAME) */
+#define KNAME(f) f##_base
+#include "rollout_api.h"
+#undef KNAME
+#define KNAME(f) f##_avx2
+#include "rollout_api.h"
+#undef KNAME
+#define KNAME(f) f##_avx512
+#include "rollout_api.h"
+#undef KNAME
+#define KNAME(f) f
+#include "rollout_api.h"
+#undef KNAME
 
 static int forced = -1;
 void rollout_set_isa(int level) { forced = level; } /* tests: run a lower copy than the CPU allows */
@@ -21,8 +24,8 @@ static int level(void) {
   return forced >= 0 && forced < has ? forced : has;
 }
 int rollout_isa(void) { return level(); }
-int rollout(const struct rollout_model* m, const double* S, long n_rows, long n_starts, const long* starts,
-            long steps, const double* ground, long n_ground, double* out) {
+int rollout(const rollout_model* m, const double* S, long n_rows, long n_starts, const long* starts, long steps,
+            const double* ground, long n_ground, double* out) {
   const int l = level();
   return (l == 2 ? rollout_avx512 : l == 1 ? rollout_avx2 : rollout_base)(m, S, n_rows, n_starts, starts, steps,
                                                                           ground, n_ground, out);

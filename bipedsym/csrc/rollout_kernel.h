@@ -5,13 +5,15 @@
    builds compile it once (rollout_single.c). Products and sums contract to FMA where the copy's
    instruction set has it. */
 #include <math.h>
-#include <string.h>
 
+#include "rollout_limits.h"
 #include "terrain.h"
 
 #ifndef KNAME
 #define KNAME(f) f /* the portable x86-64 build compiles this file three times: f_base, f_avx2, f_avx512 */
 #endif
+#include "rollout_api.h" /* the kernel's prototypes, under KNAME's names */
+
 #ifndef VW /* doubles per vector: 8 where AVX-512 is on, else 4 (two SSE2 registers on generic x86-64) */
 #if defined(__AVX512F__)
 #define VW 8
@@ -19,20 +21,7 @@
 #define VW 4
 #endif
 #endif
-#define VINLINE static inline __attribute__((always_inline))
-#if VW == 8
-typedef double vd __attribute__((vector_size(64)));
-typedef long long vi __attribute__((vector_size(64)));
-#define SPLAT(x) ((vd){x, x, x, x, x, x, x, x})
-#else
-typedef double vd __attribute__((vector_size(32)));
-typedef long long vi __attribute__((vector_size(32)));
-#define SPLAT(x) ((vd){x, x, x, x})
-#endif
-VINLINE vd loadv(const double* p) { vd v; memcpy(&v, p, sizeof v); return v; }
-VINLINE void storev(double* p, vd v) { memcpy(p, &v, sizeof v); }
-VINLINE vd splatv(double x) { return SPLAT(x); }
-VINLINE vd selectv(vi mask, vd a, vd b) { return (vd)(((vi)a & mask) | ((vi)b & ~mask)); }
+#include "simd.h"
 
 /* tanh(z) = 1 - 2 / (exp(2 z) + 1), VW at a time, exp by vexp.h, its argument 2z clamped to
    [-40, 40]: there tanh is +-1 in double precision. NaN stays NaN (the comparisons are false for
@@ -75,13 +64,12 @@ VINLINE double sum_total(sum8 s) {
 #define GROUP 4
 #endif
 
-#define HMAX 1024
 /* d (O) = W2 tanh(W1 x + b1) + b2; H a multiple of 8, W1T (I, H) row-major (the first layer's
    columns), W2 (O, H) row-major. z[h] = b1[h] + x[0] W1[h, 0] + x[1] W1[h, 1] + ... in input
    order, VW hidden units at a time; d[o] = b2[o] + W2[o] . a in eight partial sums (`sum8`). */
 VINLINE void fused(int I, int H, int O, const double* w1t, const double* b1, const double* w2, const double* b2,
                    const double* x, double* d) {
-  double z[HMAX] __attribute__((aligned(64)));
+  double z[ROLLOUT_MAX_HIDDEN] __attribute__((aligned(64)));
   /* NB vectors of hidden units in registers, one pass over the inputs: NB independent sums in flight */
 #define W1_BLOCK(NB)                                                        \
   do {                                                                      \
@@ -140,27 +128,32 @@ typedef long long int casadi_int;
 int foot_jacobian(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 int foot_kinematics(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 
-typedef struct {
+struct rollout_model {
   int n_in, n_hidden, n_out, n_state, mode, width;
   int n_plain, n_jtf, f_col, n_tip;
   double dt;
   const double *w1, *b1, *w2, *b2, *robot;
   const int *plain_pos, *plain_col, *plain_lag, *jtf_pos, *jtf_coord, *jtf_lag, *tip_pos, *tip_which;
-} rollout_model;
+};
+
+/* J (ROLLOUT_N_TIP, ROLLOUT_N_Q) column-major: the tips [x_L, y_L, x_R, y_R] by q; the JtF sum and
+   the tips' four signals below are written out for these two tips in the plane. */
+_Static_assert(ROLLOUT_N_TIP == 4, "two tips in the plane: [x_L, y_L, x_R, y_R]");
 
 /* For each of n_starts starts: steps rows of the state (n_state each) into out, row i the
    prediction of sample start + 1 + i. S (n_rows, width) the recorded rows; state columns
    0 .. n_state-1 of rows after the start come from out; ground (n_ground, 2) the terrain's points
-   (for the tip inputs). Returns 0, 1 if a start leaves too few rows back for the lags or forward
-   for the steps, 2 if foot_jacobian or foot_kinematics failed. */
+   (for the tip inputs). Returns 0; 1 if a start leaves too few rows back for the lags or forward
+   for the steps, or the model exceeds the kernel's capacity (ROLLOUT_MAX_*, which the Python
+   binding checks first); 2 if foot_jacobian or foot_kinematics failed. */
 int KNAME(rollout)(const rollout_model* m, const double* S, long n_rows, long n_starts, const long* starts,
                    long steps, const double* ground, long n_ground, double* out) {
   const int I = m->n_in, H = m->n_hidden, ns = m->n_state, W = m->width;
   int max_lag = 1;
   for (int j = 0; j < m->n_plain; ++j) max_lag = m->plain_lag[j] > max_lag ? m->plain_lag[j] : max_lag;
   for (int j = 0; j < m->n_jtf; ++j) max_lag = m->jtf_lag[j] > max_lag ? m->jtf_lag[j] : max_lag;
-  double x[512], d[16], J[28], wj[64];
-  if (I > 512 || ns > 16 || H > HMAX || m->n_out > 16) return 1;
+  double x[ROLLOUT_MAX_IN], d[ROLLOUT_MAX_OUT], J[ROLLOUT_N_TIP * ROLLOUT_N_Q], wj[ROLLOUT_MAX_W];
+  if (I > ROLLOUT_MAX_IN || ns > ROLLOUT_MAX_OUT || H > ROLLOUT_MAX_HIDDEN || m->n_out > ROLLOUT_MAX_OUT) return 1;
   for (long s = 0; s < n_starts; ++s) {
     const long start = starts[s];
     if (start + 1 - max_lag < 0 || start + steps >= n_rows) return 1;
@@ -174,7 +167,7 @@ int KNAME(rollout)(const rollout_model* m, const double* S, long n_rows, long n_
         const int c = m->plain_col[j];
         x[m->plain_pos[j]] = c < ns && r > start ? o[(r - start - 1) * ns + c] : S[r * W + c];
       }
-      double P[4];
+      double P[ROLLOUT_N_TIP];
       if (m->n_tip) { /* J and the tips' positions in one call (their sines and cosines shared) */
         const double* arg[2] = {prev, m->robot};
         double* res[2] = {J, P};
@@ -185,13 +178,13 @@ int KNAME(rollout)(const rollout_model* m, const double* S, long n_rows, long n_
         if (foot_jacobian(arg, res, 0, wj, 0)) return 2;
       }
       if (m->n_tip) { /* the tips' heights above the ground and vertical velocities (J q') at k-1 */
-        double tip[4];
+        double tip[4]; /* h_L, h_R, yd_L, yd_R */
         const double* qd = prev + ns / 2;
         tip[0] = P[1] - terrain_height(ground, n_ground, P[0]);
         tip[1] = P[3] - terrain_height(ground, n_ground, P[2]);
         for (int side = 0; side < 2; ++side) {
           double v = 0.0;
-          for (int c = 0; c < 7; ++c) v += J[4 * c + 2 * side + 1] * qd[c];
+          for (int c = 0; c < ROLLOUT_N_Q; ++c) v += J[ROLLOUT_N_TIP * c + 2 * side + 1] * qd[c];
           tip[2 + side] = v;
         }
         for (int j = 0; j < m->n_tip; ++j) x[m->tip_pos[j]] = tip[m->tip_which[j]];
@@ -199,7 +192,7 @@ int KNAME(rollout)(const rollout_model* m, const double* S, long n_rows, long n_
       if (m->n_jtf) {
         for (int j = 0; j < m->n_jtf; ++j) {
           const double* F = S + (k - m->jtf_lag[j]) * W + m->f_col;
-          const double* Jc = J + 4 * m->jtf_coord[j]; /* column-major (4, 7): column c is d tips / d q_c */
+          const double* Jc = J + ROLLOUT_N_TIP * m->jtf_coord[j]; /* column c: d tips / d q_c */
           x[m->jtf_pos[j]] = ((Jc[0] * F[0] + Jc[1] * F[1]) + Jc[2] * F[2]) + Jc[3] * F[3];
         }
       }

@@ -12,4 +12,10 @@ static inline double bipedsym_fmax(double x, double y) {
 }
 #define fmin(x, y) bipedsym_fmin(x, y)
 #define fmax(x, y) bipedsym_fmax(x, y)
+/* The generated code is not ours to keep clean: its one warning under bipedsym.cbuild.WARNINGS (work
+   arguments it does not use) is silenced here, as bipedsym.cbuild compiles CasADi's other generated
+   files with -w; the lines above still warn. */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
 #include "sample.c"
+#pragma GCC diagnostic pop

@@ -14,8 +14,8 @@ int sample(const double** arg, double** res, casadi_int* iw, double* w, int mem)
 int sample_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);
 
 int sample_batch(int n, int nthreads, const double** in, double** out) {
-  static const int size_in[6] = SAMPLE_SIZES_IN;
-  static const int size_out[5] = SAMPLE_SIZES_OUT;
+  static const int size_in[SAMPLE_N_IN] = SAMPLE_SIZES_IN;
+  static const int size_out[SAMPLE_N_OUT] = SAMPLE_SIZES_OUT;
   casadi_int n_arg, n_res, n_iw, n_w;
   sample_work(&n_arg, &n_res, &n_iw, &n_w);
   int err = 0;
@@ -24,12 +24,12 @@ int sample_batch(int n, int nthreads, const double** in, double** out) {
     casadi_int* iw = malloc(sizeof(casadi_int) * (n_iw > 0 ? n_iw : 1));
     double* w = malloc(sizeof(double) * (n_w > 0 ? n_w : 1));
     /* the generated function uses arg[] and res[] beyond its own inputs as scratch for nested calls */
-    const double** arg = malloc(sizeof(double*) * (n_arg > 6 ? n_arg : 6));
-    double** res = malloc(sizeof(double*) * (n_res > 5 ? n_res : 5));
+    const double** arg = malloc(sizeof(double*) * (n_arg > SAMPLE_N_IN ? n_arg : SAMPLE_N_IN));
+    double** res = malloc(sizeof(double*) * (n_res > SAMPLE_N_OUT ? n_res : SAMPLE_N_OUT));
     #pragma omp for schedule(static)
     for (int i = 0; i < n; ++i) {
-      for (int k = 0; k < 6; ++k) arg[k] = in[k] + (casadi_int)size_in[k] * i;
-      for (int k = 0; k < 5; ++k) res[k] = out[k] + (casadi_int)size_out[k] * i;
+      for (int k = 0; k < SAMPLE_N_IN; ++k) arg[k] = in[k] + (casadi_int)size_in[k] * i;
+      for (int k = 0; k < SAMPLE_N_OUT; ++k) res[k] = out[k] + (casadi_int)size_out[k] * i;
       err |= sample(arg, res, iw, w, 0);
     }
     free(iw);
@@ -57,7 +57,8 @@ int physics_sample(void* self, const double* x, const double* contact, const dou
   res[2] = F;
   res[3] = M;
   res[4] = info;
-  return sample(arg, res, s->iw, s->w, 0) ? 1 : 0; /* only 0 or 1: 2 is a learned step's "outside my domain" */
+  /* only OK or FAILED: OUT_OF_DOMAIN is a learned step's */
+  return sample(arg, res, s->iw, s->w, 0) ? DYNAMICS_FAILED : DYNAMICS_OK;
 }
 
 /* One robot, in place in a run's arrays: sample k = r->k by r's dynamics reads rows k of x (n + 1,
@@ -65,23 +66,24 @@ int physics_sample(void* self, const double* x, const double* contact, const dou
    info (n, N_INFO), then advances r->k (and, if r->commands, copies the command into its row k).
    The sample index lives here, not in an argument: each argument ctypes converts costs about as
    much as the rest of a sample's Python bookkeeping.
-   Returns 0; 2 if the new state has a non-finite entry (the sample is still counted); 1 if the
-   dynamics failed, 3 if k is outside [0, n), 4 if the dynamics refused the sample's start as outside
-   its domain (none of these counted). */
+   Returns NEXT_OK; NEXT_NON_FINITE if the new state has a non-finite entry (the sample is still
+   counted); NEXT_FAILED if the dynamics failed, NEXT_NO_ROWS if k is outside [0, n),
+   NEXT_OUT_OF_DOMAIN if the dynamics refused the sample's start as outside its domain (none of these
+   counted). */
 int sample_next(sample_rows_t* r) {
   const casadi_int k = r->k;
-  if (k < 0 || k >= r->n) return 3;
+  if (k < 0 || k >= r->n) return NEXT_NO_ROWS;
   double* x_next = r->x + N_STATE * (k + 1);
   const int e = r->dynamics(r->dynamics_state, r->x + N_STATE * k, r->contact + N_CONTACT * k, r->command, r->windows,
                             r->p, r->cp, x_next, r->contact + N_CONTACT * (k + 1), r->F + N_FORCES * k,
                             r->M + N_JOINTS * k, r->info + N_INFO * k);
-  if (e == 2) return 4;
-  if (e) return 1;
+  if (e == DYNAMICS_OUT_OF_DOMAIN) return NEXT_OUT_OF_DOMAIN;
+  if (e) return NEXT_FAILED;
   if (r->commands) memcpy(r->commands + N_COMMAND * k, r->command, sizeof(double) * N_COMMAND);
   r->k = k + 1;
   for (int i = 0; i < N_STATE; ++i)
-    if (!isfinite(x_next[i])) return 2;
-  return 0;
+    if (!isfinite(x_next[i])) return NEXT_NON_FINITE;
+  return NEXT_OK;
 }
 
 /* simulate's loop for one robot and a compiled controller (`SampleLoop`, a sample_loop_t): per
@@ -102,26 +104,29 @@ static int stops(const sample_loop_t* L, const double* x, const double* info) {
   if (info[INFO_PENETRATION_L] > L->max_penetration || info[INFO_PENETRATION_R] > L->max_penetration) return 1;
   if (0 < iL && iL < last && !(xs[2 * iL] <= tip_L && tip_L <= xs[2 * (iL + WINDOW - 1)])) return 1;
   if (0 < iR && iR < last && !(xs[2 * iR] <= tip_R && tip_R <= xs[2 * (iR + WINDOW - 1)])) return 1;
-  const double height = x[1] - terrain_height(xs, L->n_points, x[0]);
+  const double* q = x + STATE_Q;
+  const double height = q[Q_Y0] - terrain_height(xs, L->n_points, q[Q_X0]);
   if (height < L->min_height) return 1;
-  if (fabs(x[2]) > L->max_tilt) return 1;
+  if (fabs(q[Q_ALPHA]) > L->max_tilt) return 1;
   return 0;
 }
 
-/* Returns 0 at k_end; 1 if the generated code failed or the rows ran out; 2 if the run stops after
-   sample rows->k - 1 (rows->k rows taken: _Stopper.check says how); 4 if the controller gave no
-   command for sample rows->k (not taken); 5 if the dynamics refused sample rows->k's start as
-   outside its domain (not taken). */
+/* Returns LOOP_DONE at k_end; LOOP_FAILED if the generated code failed or the rows ran out;
+   LOOP_STOPPED if the run stops after sample rows->k - 1 (rows->k rows taken: _Stopper.check says
+   how); LOOP_NO_COMMAND if the controller gave no command for sample rows->k (not taken);
+   LOOP_OUT_OF_DOMAIN if the dynamics refused sample rows->k's start as outside its domain (not
+   taken). */
 int sample_loop(sample_loop_t* L) {
   sample_rows_t* r = L->rows;
   while (r->k < L->k_end) {
     const casadi_int k = r->k;
     const double* x = r->x + N_STATE * k;
-    if (L->control(L->control_state, (double)k * L->sample_dt, x, x + N_Q, L->command)) return 4;
+    if (L->control(L->control_state, (double)k * L->sample_dt, x + STATE_Q, x + STATE_QD, L->command))
+      return LOOP_NO_COMMAND;
     const int err = sample_next(r);
-    if (err == 4) return 5;
-    if (err == 1 || err == 3) return 1;
-    if (err == 2 || stops(L, x + N_STATE, r->info + N_INFO * k)) return 2;
+    if (err == NEXT_OUT_OF_DOMAIN) return LOOP_OUT_OF_DOMAIN;
+    if (err == NEXT_FAILED || err == NEXT_NO_ROWS) return LOOP_FAILED;
+    if (err == NEXT_NON_FINITE || stops(L, x + N_STATE, r->info + N_INFO * k)) return LOOP_STOPPED;
     const double* info = r->info + N_INFO * k;
     const casadi_int jL = window_start(L, info[INFO_TIP_X_L]), jR = window_start(L, info[INFO_TIP_X_R]);
     if (jL != L->iL || jR != L->iR) {
@@ -131,7 +136,7 @@ int sample_loop(sample_loop_t* L) {
       L->iR = jR;
     }
   }
-  return 0;
+  return LOOP_DONE;
 }
 
 /* A controller that holds one command (`bipedsym.sim.run.Simulator`): `state` points at the

@@ -3,9 +3,8 @@
    it the same way). Shared by the LM kernels (mlp_kernel.h: 1 / (exp(z) + 1)) and the rollout
    kernel (rollout_kernel.h: tanh).
 
-   The includer defines `vd` (a vector of doubles) and `vi` (long longs of the same width) and
-   VINLINE (static inline, always inlined: each instruction-set copy compiles it for its own
-   registers).
+   On simd.h's vector types (`vd`, `vi`: VW doubles and long longs) and its VINLINE (always
+   inlined: each instruction-set copy compiles it for its own registers).
 
    x = k ln2 + r (Cody-Waite, ln2_hi with 21 trailing zero bits: k ln2_hi exact), |r| <= 0.347;
    exp(r) by its Taylor series to degree 13 (truncation < 5e-18), evaluated by Estrin's scheme;
@@ -13,6 +12,8 @@
    caller clamps x into that range (and decides what the ends give). NaN stays NaN. */
 #ifndef BIPEDSYM_VEXP_H
 #define BIPEDSYM_VEXP_H
+
+#include "simd.h"
 
 VINLINE vd exp_in_range(vd x) {
   const vd zero = {0};

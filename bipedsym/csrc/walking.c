@@ -15,6 +15,13 @@
 #include "terrain.h"
 #include "walk_model.h"
 #include "walk_state.h"
+#include "walking.h"
+
+/* A side's coordinate of q, and its joint in the command's order, is its left one's + the side (0
+   left, 1 right): the stance's hip is q[Q_BETA_L + stance], its target target[JOINT_BETA_L + stance]. */
+_Static_assert(Q_BETA_R == Q_BETA_L + 1 && Q_GAMMA_R == Q_GAMMA_L + 1, "q's right joints follow their left ones");
+_Static_assert(JOINT_BETA_R == JOINT_BETA_L + 1 && JOINT_GAMMA_R == JOINT_GAMMA_L + 1,
+               "the command's right joints follow their left ones");
 
 /* The terrain's height at x, the segment under the last lookup tried first (the tips stay on a
    segment for many samples). */
@@ -49,19 +56,12 @@ static void call_model(model_fn f, const double* const* arg, double* out) {
   f(a, r, iw, w, 0);
 }
 
-/* The tips [xL, yL, xR, yR] and the hip (x, y), m, the centre of mass's x, m, and its rate, m/s
-   (walk_model_kinematics: the derivation's foot_positions, joint_positions, center_of_mass and
-   center_of_mass_velocity). */
-static void kinematics(const walk_t* c, const double* q, const double* qd, double* tips, double* hip, double* com,
-                       double* comd) {
+/* out (WALK_KIN_N,): at WALK_KIN_TIPS the tips [xL, yL, xR, yR] and at WALK_KIN_HIP the hip (x, y),
+   m, at WALK_KIN_COM the centre of mass's x, m, at WALK_KIN_COMD its rate, m/s (walk_model_kinematics:
+   the derivation's foot_positions, joint_positions, center_of_mass and center_of_mass_velocity). */
+static void kinematics(const walk_t* c, const double* q, const double* qd, double* out) {
   const double* arg[WALK_MODEL_SZ_ARG] = {q, qd, c->p};
-  double out[WALK_KIN_N];
   call_model(walk_model_kinematics, arg, out);
-  memcpy(tips, out + WALK_KIN_TIPS, 4 * sizeof(double));
-  hip[0] = out[WALK_KIN_HIP];
-  hip[1] = out[WALK_KIN_HIP + 1];
-  *com = out[WALK_KIN_COM];
-  *comd = out[WALK_KIN_COMD];
 }
 
 /* Two-link inverse kinematics (the derivation's leg_ik, as bipedsym.model.kinematics.leg_ik): the
@@ -134,9 +134,9 @@ static void swing_path(walk_t* c, double phase, const double* hip, const double*
   *x_land_out = x_land;
 }
 
-/* The walking controller, one sample: the command (20,) [target, kp, kd, feedforward, limit] for the
-   state q (7,), qd (7,) at time t, s (control_fn of sample_loop.c). Returns 0, or 1 if a target or
-   feedforward is not finite (JointCommand would refuse it). */
+/* The walking controller, one sample: the command (N_COMMAND,) [target, kp, kd, feedforward, limit]
+   for the state q (N_Q,), qd (N_Q,) at time t, s (control_fn of sample_loop.h). Returns 0, or 1 if a
+   target or feedforward is not finite (JointCommand would refuse it). */
 int walk_control(void* state, double t, const double* q, const double* qd, double* cmd) {
   walk_t* c = (walk_t*)state;
   const walk_gains_t* g = &c->g;
@@ -151,8 +151,10 @@ int walk_control(void* state, double t, const double* q, const double* qd, doubl
   if (c->n_prev > 0) memcpy(c->prev2, c->prev, sizeof c->prev);
   memcpy(c->prev, q, sizeof c->prev);
   c->n_prev = c->n_prev > 0 ? 2 : 1;
-  double tips[4], hip[2], com, v;
-  kinematics(c, q, qd, tips, hip, &com, &v);
+  double kin[WALK_KIN_N];
+  kinematics(c, q, qd, kin);
+  const double *tips = kin + WALK_KIN_TIPS, *hip = kin + WALK_KIN_HIP;
+  const double com = kin[WALK_KIN_COM], v = kin[WALK_KIN_COMD];
   double vf = c->has_vf ? c->vf + (v - c->vf) * py_min(c->sample_dt / g->tau_v, 1.0) : v;
   c->vf = vf;
   c->has_vf = 1;
@@ -178,12 +180,12 @@ int walk_control(void* state, double t, const double* q, const double* qd, doubl
     c->step_y = tips[2 * w + 1];
     c->frozen_set = 0;
     c->frozen = 0.0;
-    c->step_knee = q[5 + s];
+    c->step_knee = q[Q_GAMMA_L + s];
     c->knee_goal = knee_goal(c, tips[2 * s], tips[2 * s + 1]);
     c->has_last = 0;
   }
-  const double alpha = q[2], alpha_rate = rate[2];
-  const long long hs = 3 + s, hw = 3 + w, ks = 5 + s, kw = 5 + w;
+  const double alpha = q[Q_ALPHA], alpha_rate = rate[Q_ALPHA];
+  const long long hs = Q_BETA_L + s, hw = Q_BETA_L + w, ks = Q_GAMMA_L + s, kw = Q_GAMMA_L + w;
   const double lim = g->limit;
   double* target = cmd + COMMAND_TARGET;
   double* kp = cmd + COMMAND_KP;
@@ -200,27 +202,28 @@ int walk_control(void* state, double t, const double* q, const double* qd, doubl
   c->has_last = 1;
   c->last_phi = phi;
   c->last_gamma = gamma;
-  target[w] = phi + alpha;
-  kp[w] = g->kp_swing_hip;
-  kd[w] = g->kd_hip;
-  ff[w] = -g->kd_swing_hip_slow * (rate[hw] - alpha_rate - g->rate_feedforward * phi_rate);
-  const double m_swing = g->kp_swing_hip * (target[w] - q[hw]) - g->kd_hip * qd[hw] + ff[w];
-  target[2 + w] = gamma;
-  kp[2 + w] = g->kp_swing_knee;
-  kd[2 + w] = g->kd_knee;
-  ff[2 + w] = -g->kd_swing_knee_slow * (rate[kw] - g->rate_feedforward * gamma_rate);
+  const long long jhs = JOINT_BETA_L + s, jhw = JOINT_BETA_L + w, jks = JOINT_GAMMA_L + s, jkw = JOINT_GAMMA_L + w;
+  target[jhw] = phi + alpha;
+  kp[jhw] = g->kp_swing_hip;
+  kd[jhw] = g->kd_hip;
+  ff[jhw] = -g->kd_swing_hip_slow * (rate[hw] - alpha_rate - g->rate_feedforward * phi_rate);
+  const double m_swing = g->kp_swing_hip * (target[jhw] - q[hw]) - g->kd_hip * qd[hw] + ff[jhw];
+  target[jkw] = gamma;
+  kp[jkw] = g->kp_swing_knee;
+  kd[jkw] = g->kd_knee;
+  ff[jkw] = -g->kd_swing_knee_slow * (rate[kw] - g->rate_feedforward * gamma_rate);
   /* stance hip: the torso */
   const double alpha_t = g->alpha_d + g->c_a * (g->speed - v);
-  target[s] = q[hs] - alpha + alpha_t;
-  kp[s] = g->kp_torso;
-  kd[s] = g->kd_torso;
-  ff[s] = -g->kd_torso_slow * alpha_rate - py_min(py_max(m_swing, -lim), lim);
+  target[jhs] = q[hs] - alpha + alpha_t;
+  kp[jhs] = g->kp_torso;
+  kd[jhs] = g->kd_torso;
+  ff[jhs] = -g->kd_torso_slow * alpha_rate - py_min(py_max(m_swing, -lim), lim);
   /* stance knee */
   const double ramp = py_max(0.0, 1.0 - phase / g->knee_ramp);
-  target[2 + s] = c->knee_goal + (c->step_knee - c->knee_goal) * ramp;
-  kp[2 + s] = g->kp_knee;
-  kd[2 + s] = g->kd_knee;
-  ff[2 + s] = -g->kd_knee_slow * rate[ks];
+  target[jks] = c->knee_goal + (c->step_knee - c->knee_goal) * ramp;
+  kp[jks] = g->kp_knee;
+  kd[jks] = g->kd_knee;
+  ff[jks] = -g->kd_knee_slow * rate[ks];
   for (int j = 0; j < N_JOINTS; ++j) cmd[COMMAND_LIMIT + j] = lim < LIMIT_BOUND ? lim : LIMIT_BOUND;
   for (int j = 0; j < N_JOINTS; ++j)
     if (!isfinite(target[j]) || !isfinite(ff[j])) return 1;
@@ -238,9 +241,10 @@ void walk_swing_path(void* state, double phase, const double* hip, const double*
    (WalkingController.begin_step). */
 double walk_knee_goal(void* state, double x, double y) { return knee_goal((walk_t*)state, x, y); }
 
-/* The kinematics the controller reads (for the tests): out = [tips (4), hip (2), com x, its rate]. */
+/* The kinematics the controller reads (for the tests): out (WALK_KIN_N,) = [tips (4), hip (2), com x,
+   its rate], `kinematics`' layout. */
 void walk_kinematics(const void* state, const double* q, const double* qd, double* out) {
-  kinematics((const walk_t*)state, q, qd, out, out + 4, out + 6, out + 7);
+  kinematics((const walk_t*)state, q, qd, out);
 }
 
 /* Two-link inverse kinematics as the controller computes it (for the tests): out = [phi, gamma]. */

@@ -27,6 +27,7 @@ import ctypes
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from enum import IntEnum
 from functools import cache, partial
 from pathlib import Path
 
@@ -35,13 +36,14 @@ import numpy as np
 
 from bipedsym.cbuild import WARNINGS, arch_flags, build_mode, load_library, source_key, write_c_sources
 from bipedsym.model import backends
-from bipedsym.model.equations import N_PARAMS
+from bipedsym.model.equations import COORDINATES, N_PARAMS
 from bipedsym.model.ops import CasadiOps
 from bipedsym.sim.ground import WINDOW, ContactParams
 from bipedsym.sim.integrators import INTEGRATORS
 from bipedsym.sim.vector_field import (
     COMMAND,
     COMMAND_FIELDS,
+    JOINTS,
     LIMIT_BOUND,
     N_COMMAND,
     N_CONTACT,
@@ -53,6 +55,7 @@ from bipedsym.sim.vector_field import (
     N_STEP_INFO,
     N_WINDOWS,
     PENETRATION,
+    QD,
     TIP_X,
     Q,
     contact_update,
@@ -119,13 +122,21 @@ def sample_function(n_sub: int, integrator: str, dt: float, name: str = "sample"
 def layout_header() -> str:
     """The C header ``layout.h``: the sizes and offsets of the flat vectors (`bipedsym.sim.vector_field`'s
     names, the sample function's inputs and outputs) for the package's C sources (``bipedsym/csrc``),
-    generated from the Python names at every build so the two cannot drift."""
+    generated from the Python names at every build so the two cannot drift. Each coordinate of q
+    (`bipedsym.model.equations.COORDINATES`) has its index Q_<NAME> in q, each joint its index
+    JOINT_<NAME> in the joints' order (`JOINTS`: M's and the command's)."""
+    if len(COORDINATES) != N_Q:
+        raise ValueError(f"the derivation's coordinates {COORDINATES} are not the state's {N_Q}")
     defines = {
-        "N_Q": N_Q, "N_STATE": N_STATE, "N_CONTACT": N_CONTACT, "N_JOINTS": N_JOINTS, "N_FORCES": N_FORCES,
+        "N_Q": N_Q, "N_STATE": N_STATE, "STATE_Q": Q.start, "STATE_QD": QD.start,
+        **{f"Q_{name.upper()}": i for i, name in enumerate(COORDINATES)},
+        **{f"JOINT_{name.upper()}": j for j, name in enumerate(COORDINATES[JOINTS])},
+        "N_CONTACT": N_CONTACT, "N_JOINTS": N_JOINTS, "N_FORCES": N_FORCES,
         "N_COMMAND": N_COMMAND, **{f"COMMAND_{name.upper()}": COMMAND[name].start for name in COMMAND_FIELDS},
         "LIMIT_BOUND": repr(LIMIT_BOUND), "WINDOW": WINDOW, "N_WINDOWS": N_WINDOWS, "N_INFO": N_INFO,
         "INFO_PENETRATION_L": PENETRATION[0], "INFO_PENETRATION_R": PENETRATION[1], "INFO_TIP_X_L": TIP_X[0],
         "INFO_TIP_X_R": TIP_X[1], "N_PARAMS": N_PARAMS, "N_CP": N_CP,
+        "SAMPLE_N_IN": len(SIZES_IN), "SAMPLE_N_OUT": len(SIZES_OUT),
         "SAMPLE_SIZES_IN": "{" + ", ".join(map(str, SIZES_IN)) + "}",
         "SAMPLE_SIZES_OUT": "{" + ", ".join(map(str, SIZES_OUT)) + "}",
     }
@@ -150,6 +161,51 @@ PHYSICS_FIELDS = (("arg", "const double**"), ("res", "double**"), ("iw", "casadi
 _STRUCTS = (("sample_rows_t", ROWS_FIELDS), ("sample_loop_t", LOOP_FIELDS), ("physics_work_t", PHYSICS_FIELDS))
 
 
+# The return codes of the loop's C functions, one table per function; `loop_state_header` defines each
+# member for C as <PREFIX>_<NAME> (`RETURN_CODES`), so C and Python read the same numbers.
+class DynamicsCode(IntEnum):
+    """What a sample's dynamics (a ``dynamics_fn``, sample_loop.h) returns: the sample taken; it
+    failed; the sample's start lies outside its domain (a learned step's: the sample not taken)."""
+
+    OK = 0
+    FAILED = 1
+    OUT_OF_DOMAIN = 2
+
+
+class NextCode(IntEnum):
+    """What ``sample_next`` (`RowSampler.raw`) returns: the sample taken; the dynamics failed; the
+    new state has a non-finite entry (the sample still counted); no row left (k outside [0, n));
+    the dynamics refused the sample's start as outside its domain. Only OK and NON_FINITE count
+    the sample."""
+
+    OK = 0
+    FAILED = 1
+    NON_FINITE = 2
+    NO_ROWS = 3
+    OUT_OF_DOMAIN = 4
+
+
+class LoopCode(IntEnum):
+    """What ``sample_loop`` (`SampleLoop.run`) returns: the end was reached; the generated code
+    failed (or the rows ran out); the run stops after the last sample taken (`_Stopper.check` says
+    how); the controller gave no command; the dynamics refused the next sample's start as outside
+    its domain (`CompiledDynamics.refusal` says why)."""
+
+    DONE = 0
+    FAILED = 1
+    STOPPED = 2
+    NO_COMMAND = 4
+    OUT_OF_DOMAIN = 5
+
+
+#: The return-code tables as C names them: (prefix, table), each member <PREFIX>_<NAME> in loop_state.h.
+RETURN_CODES: tuple[tuple[str, type[IntEnum]], ...] = (("DYNAMICS", DynamicsCode), ("NEXT", NextCode),
+                                                        ("LOOP", LoopCode))
+#: `SampleLoop.run`'s codes (`LoopCode`) under their C names.
+LOOP_DONE, LOOP_FAILED, LOOP_STOPPED, LOOP_NO_COMMAND, LOOP_OUT_OF_DOMAIN = (
+    LoopCode.DONE, LoopCode.FAILED, LoopCode.STOPPED, LoopCode.NO_COMMAND, LoopCode.OUT_OF_DOMAIN)
+
+
 def struct_header(name: str, guard: str, structs, defines: dict | None = None) -> str:
     """A generated C header `name` declaring `structs` ((C name, fields) with fields (name, C type) in
     declaration order) after the #defines `defines`; the ctypes side is `ctypes_struct` of the same
@@ -162,8 +218,10 @@ def struct_header(name: str, guard: str, structs, defines: dict | None = None) -
 
 
 def loop_state_header() -> str:
-    """The C header ``loop_state.h``: the loop's structs, from `ROWS_FIELDS`, `LOOP_FIELDS`, `PHYSICS_FIELDS`."""
-    return struct_header("loop_state.h", "BIPEDSYM_LOOP_STATE_H", _STRUCTS)
+    """The C header ``loop_state.h``: the loop's structs, from `ROWS_FIELDS`, `LOOP_FIELDS`, `PHYSICS_FIELDS`,
+    and its return codes (`RETURN_CODES`)."""
+    codes = {f"{prefix}_{code.name}": int(code) for prefix, table in RETURN_CODES for code in table}
+    return struct_header("loop_state.h", "BIPEDSYM_LOOP_STATE_H", _STRUCTS, codes)
 
 
 def ctypes_struct(name: str, fields) -> type[ctypes.Structure]:
@@ -299,9 +357,9 @@ class RowSampler:
 
     `step()` integrates the next sample, k = `k` (the samples taken so far, from 0): the state from
     row k of x and contact, the new state into row k + 1, the sample's F, M, info into row k of
-    theirs. Returns 0, or 2 if the new state has a non-finite entry; raises RuntimeError if the
-    generated code fails or all n rows are used. Holds its own work arrays, so samplers over one
-    library may interleave (a controller may itself simulate).
+    theirs. Returns `NextCode.OK`, or `NextCode.NON_FINITE` if the new state has a non-finite entry;
+    raises RuntimeError if the generated code fails or all n rows are used. Holds its own work
+    arrays, so samplers over one library may interleave (a controller may itself simulate).
     """
 
     def __init__(self, cs: CompiledSample, x, contact, command, windows, p, cp, F, M, info, commands=None,
@@ -336,9 +394,8 @@ class RowSampler:
         else:
             self._rows = _Rows(k=0, n=n, **addresses, dynamics=dynamics.function, dynamics_state=dynamics.state)
         self._dynamics = dynamics  # kept alive with the struct
-        # `raw()`: `step` without its checks (1: the generated code failed, 3: no rows left, 4: the
-        # dynamics refused the sample's start as outside its domain), a C-level
-        # partial, for a loop where every 100 ns of Python per sample shows.
+        # `raw()`: `step` without its checks (a `NextCode`), a C-level partial, for a loop where
+        # every 100 ns of Python per sample shows.
         self.raw = partial(cs._next_fn, ctypes.byref(self._rows))
         self._cs = cs
 
@@ -361,12 +418,12 @@ class RowSampler:
 
     def step(self) -> int:
         err = self.raw()
-        if err == 4:
+        if err == NextCode.OUT_OF_DOMAIN:
             refusal = self._dynamics.refusal() if self._dynamics is not None else "the dynamics refused the state"
             raise ValueError(f"sample {self._rows.k}: {refusal}")
-        if err == 1:
+        if err == NextCode.FAILED:
             raise RuntimeError("compiled sample function reported an error")
-        if err == 3:
+        if err == NextCode.NO_ROWS:
             raise RuntimeError(f"all {self._rows.n} rows of this run are used")
         return err
 
@@ -408,12 +465,6 @@ class CompiledDynamics:
     keep: object = None
     #: why the dynamics refused a sample (its return 2: the state outside its domain), for the outcome
     refusal: Callable[[], str] = lambda: "the learned dynamics refused the state"
-
-
-#: What `SampleLoop.run` returns: the end was reached; the generated code failed (or the rows ran out);
-#: the run stops after the last sample taken (`_Stopper.check` says how); the controller gave no command;
-#: the dynamics refused the next sample's start as outside its domain (`CompiledDynamics.refusal` says why).
-LOOP_DONE, LOOP_FAILED, LOOP_STOPPED, LOOP_NO_COMMAND, LOOP_OUT_OF_DOMAIN = 0, 1, 2, 4, 5
 
 
 class SampleLoop:
