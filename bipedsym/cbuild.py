@@ -14,15 +14,16 @@ compiler prints comes back as a `CompilerWarning`.
 Builds (``$BIPEDSYM_BUILD``, see `build_mode`):
 
 ``portable`` (the default)
-    Generic x86-64 code (``-march=x86-64 -mtune=generic``; the LM and rollout kernels add AVX2 and
-    AVX-512 copies picked at load time), no fast-math, no FMA contraction (but in the rollout
-    kernel's AVX copies), and in the LM kernels no CPU-dispatched library code at all (own exp,
-    fixed-order sums, own J^T J and Cholesky instead of BLAS/LAPACK, no libm): LM's path and Table 1
-    are the same bits on every x86-64 CPU for a given data set (tested down an older CPU's library
-    paths). The simulator's generated code and the walking controller's generated kinematics still
-    call libm's sin, cos and exp, whose last bits glibc picks by CPU (FMA or not) and version: the
-    data set is the same on CPUs with FMA (Haswell, Zen and later) under one glibc, and a CPU
-    without FMA or another glibc may move a chaotic walk. One library serves every CPU of a cluster.
+    Generic x86-64 code (``-march=x86-64 -mtune=generic``; the LM and rollout kernels add AVX2
+    copies, the rollout kernel and LM's J^T J (`gram`) AVX-512 ones, picked at load time), no
+    fast-math, no FMA contraction (but in the rollout kernel's AVX copies), and in the LM kernels no
+    CPU-dispatched library code at all (own exp, fixed-order sums, own J^T J and Cholesky instead of
+    BLAS/LAPACK, no libm): LM's path and Table 1 are the same bits on every x86-64 CPU for a given
+    data set (tested down an older CPU's library paths). The simulator's generated code and the
+    walking controller's generated kinematics still call libm's sin, cos and exp, whose last bits
+    glibc picks by CPU (FMA or not) and version: the data set is the same on CPUs with FMA (Haswell,
+    Zen and later) under one glibc, and a CPU without FMA or another glibc may move a chaotic walk.
+    One library serves every CPU of a cluster.
 ``native``
     ``-march=native`` (the key then includes the CPU), libmvec's vector exp and OpenBLAS in LM:
     results may move in the last bits, and chaotic LM paths in their third digit, between CPUs.

@@ -24,9 +24,9 @@ import numpy as np
 from bipedsym import JointCommand, Params, Terrain, simulate
 from bipedsym.cbuild import WARNINGS, arch_flags, load_library
 from bipedsym.sim.compiled import CompiledController, layout_header
+from bipedsym.sim.vector_field import N_JOINTS
 
 SOURCE = Path(__file__).resolve().parent / "c_controller" / "sway.c"
-N_JOINTS = 4
 
 
 class SwayState(ctypes.Structure):
@@ -35,6 +35,10 @@ class SwayState(ctypes.Structure):
     _fields_ = [("base", ctypes.c_double * N_JOINTS), ("amplitude", ctypes.c_double * N_JOINTS),
                 ("omega", ctypes.c_double * N_JOINTS), ("phase", ctypes.c_double * N_JOINTS),
                 ("kp", ctypes.c_double), ("kd", ctypes.c_double)]
+
+
+# sway_t is 4 arrays of N_JOINTS doubles and 2 doubles, no padding: a field added on one side only is caught here
+assert ctypes.sizeof(SwayState) == (4 * N_JOINTS + 2) * ctypes.sizeof(ctypes.c_double)
 
 
 def library() -> ctypes.CDLL:

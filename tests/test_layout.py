@@ -125,7 +125,8 @@ def test_no_private_attribute_is_used_across_modules():
     """A private attribute (a leading underscore) belongs to the module that defines it: outside its
     own methods (``self._x``, ``cls._x``) a module reads only the private attributes it defines itself
     (`_bound_names`), and no module's private names (``module._x``); ``getattr``/``hasattr``/``setattr``
-    with a private name count too. Names public by convention (`PUBLIC_UNDERSCORED`) pass."""
+    with a private name count too. Names public by convention (`PUBLIC_UNDERSCORED`) pass. The check goes by
+    name, not by class: a module that binds `_x` itself may read another object's `_x` unflagged."""
     import ast
 
     used = []

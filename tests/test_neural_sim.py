@@ -333,9 +333,9 @@ def test_the_multi_step_fit_trains_through_the_models_own_states():
     base = NeuralSettings(**{**QUICK, "rounds": 0})
     plain, _ = train_neural_simulator(base, log=lambda _: None)
     tuned, record = train_neural_simulator(base.replace(rollout_epochs=1, rollout_horizon=3), log=lambda _: None)
-    # the multi-step fit ran and was validated as a fit of its own (its time is rounded to 0.1 s: 0.0 on a fast CPU)
+    # the multi-step fit ran and was validated as a fit of its own (not by its time: 0.1 s steps, 0.0 on a fast CPU)
     fit = record["rollout_fit"]
-    assert fit["seconds"] >= 0 and len(record["validation"]) == 2 and fit["validation"] == sum(record["validation"][1])
+    assert len(record["validation"]) == 2 and fit["validation"] == sum(record["validation"][1])
     moved = any(not np.array_equal(W, W2) for (W, _), (W2, _) in zip(plain.network.weights, tuned.network.weights,
                                                                        strict=True))
     assert moved == (record["kept_fit"] == "rollout")

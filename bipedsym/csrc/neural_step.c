@@ -142,7 +142,8 @@ int neural_sample(void* self, const double* x, const double* contact, const doub
   s->res[2] = F;
   s->res[3] = M;
   s->res[4] = info;
-  return neural_outputs(s->arg, s->res, s->iw, s->w, 0);
+  /* CasADi's nonzero is a failure, never DYNAMICS_OUT_OF_DOMAIN (the domain is checked above) */
+  return neural_outputs(s->arg, s->res, s->iw, s->w, 0) ? DYNAMICS_FAILED : DYNAMICS_OK;
 }
 
 long long neural_work_size(void) { return (long long)sizeof(neural_work_t); }

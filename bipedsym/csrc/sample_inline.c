@@ -12,10 +12,16 @@ static inline double bipedsym_fmax(double x, double y) {
 }
 #define fmin(x, y) bipedsym_fmin(x, y)
 #define fmax(x, y) bipedsym_fmax(x, y)
-/* The generated code is not ours to keep clean: its one warning under bipedsym.cbuild.WARNINGS (work
-   arguments it does not use) is silenced here, as bipedsym.cbuild compiles CasADi's other generated
-   files with -w; the lines above still warn. */
+/* The generated code is not ours to keep clean: the warnings bipedsym.cbuild.WARNINGS can raise in it
+   (today only work arguments it does not use; other CasADi or gcc versions may add unused variables or
+   sign comparisons) are silenced here, as bipedsym.cbuild compiles CasADi's other generated files with
+   -w; the lines above still warn. */
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wunused-parameter"
+#pragma GCC diagnostic ignored "-Wunused-variable"
+#pragma GCC diagnostic ignored "-Wunused-but-set-variable"
+#pragma GCC diagnostic ignored "-Wunused-function"
+#pragma GCC diagnostic ignored "-Wsign-compare"
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include "sample.c"
 #pragma GCC diagnostic pop

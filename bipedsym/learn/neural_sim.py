@@ -48,6 +48,7 @@ from bipedsym.sim.vector_field import (
     N_COMMAND,
     N_CONTACT,
     N_FORCES,
+    N_INFO,
     N_JOINTS,
     N_Q,
     N_STATE,
@@ -392,10 +393,10 @@ class NeuralStep:
         if len(rows[0]) != 1:
             raise ValueError(f"sample takes one state, got {len(rows[0])} rows")
         args = [*(r[0] for r in rows), pv, cpv]
-        outs = [np.empty(n) for n in (N_STATE, N_CONTACT, N_FORCES, N_JOINTS, 6)]
+        outs = [np.empty(n) for n in (N_STATE, N_CONTACT, N_FORCES, N_JOINTS, N_INFO)]
         fn = ctypes.cast(self.address, ctypes.CFUNCTYPE(ctypes.c_int, *([ctypes.c_void_p] * 12)))
         code = fn(self.state, *(a.ctypes.data for a in args), *(o.ctypes.data for o in outs))
-        if code == 2:
+        if code == compiled.DynamicsCode.OUT_OF_DOMAIN:
             raise ValueError(self.refusal())
         if code:
             raise RuntimeError("the neural step's generated code reported an error")

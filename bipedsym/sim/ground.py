@@ -75,7 +75,7 @@ def surface_height_and_slope(points: np.ndarray, x: ArrayLike, *, slope: bool = 
     x's shape; with ``slope=False`` the slope is None (not computed)."""
     i = segment_indices(points, x)
     x0, y0, x1, y1 = points[i, 0], points[i, 1], points[i + 1, 0], points[i + 1, 1]
-    return line_height(x, x0, y0, x1, y1), (y1 - y0) / (x1 - x0) if slope else None
+    return line_height(x, x0, y0, x1, y1), ((y1 - y0) / (x1 - x0) if slope else None)
 
 
 #: Stiffer or more damped ground than this is a unit slip (N/mm for N/m), not a ground: a steel
