@@ -3,19 +3,9 @@
    bits (no contraction, fixed-order sums), the vector ones four at a time. */
 #include "cpu.h"
 
-/* the prototypes of each copy, then of the entry points (mlp_api.h under each KNAME) */
-#define KNAME(f) f##_base
-#include "mlp_api.h"
-#undef KNAME
-#define KNAME(f) f##_avx2
-#include "mlp_api.h"
-#undef KNAME
-#define KNAME(f) f##_avx512
-#include "mlp_api.h"
-#undef KNAME
-#define KNAME(f) f
-#include "mlp_api.h"
-#undef KNAME
+/* the prototypes of each copy, then of the entry points */
+#define KERNEL_API "mlp_api.h"
+#include "copies_api.h"
 
 double mlp_residual(int I, int H, long N, const double* th, const double* xt, const double* y, double* r,
                     double* e, double bound) {

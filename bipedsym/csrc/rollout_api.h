@@ -1,7 +1,8 @@
 /* The rollout kernel's exported functions (defined in rollout_kernel.h and its dispatch files, bound
    by bipedsym.learn.rollout_kernel, whose docstring gives the contract), named by KNAME:
    rollout_kernel.h includes this file under its copy's names (f_base, f_avx2, f_avx512, or f),
-   rollout_dispatch.c once per copy and once for the entry points; the rest is declared once. */
+   rollout_dispatch.c (through copies_api.h) once per copy and once for the entry points; the rest is
+   declared once. */
 #ifndef BIPEDSYM_ROLLOUT_API_H
 #define BIPEDSYM_ROLLOUT_API_H
 typedef struct rollout_model rollout_model; /* rollout_kernel.h */

@@ -3,19 +3,9 @@
    sums to FMA and give the same bits; the generic one (no FMA) differs from them in the last bits. */
 #include "cpu.h"
 
-/* the prototypes of each copy, then of the entry points (rollout_api.h under each KNAME) */
-#define KNAME(f) f##_base
-#include "rollout_api.h"
-#undef KNAME
-#define KNAME(f) f##_avx2
-#include "rollout_api.h"
-#undef KNAME
-#define KNAME(f) f##_avx512
-#include "rollout_api.h"
-#undef KNAME
-#define KNAME(f) f
-#include "rollout_api.h"
-#undef KNAME
+/* the prototypes of each copy, then of the entry points */
+#define KERNEL_API "rollout_api.h"
+#include "copies_api.h"
 
 static int forced = -1;
 void rollout_set_isa(int level) { forced = level; } /* tests: run a lower copy than the CPU allows */
