@@ -192,3 +192,18 @@ def test_the_knee_goal_of_each_step_follows_the_ground_under_its_stance_tip():
     fresh.begin_step((tips[2 * (1 - stance)], tips[2 * (1 - stance) + 1]), 0.3,
                      stance_tip=(tips[2 * stance], tips[2 * stance + 1]))
     assert fresh.machine_state()["step"][4] == goal
+
+
+def test_push_off_extends_the_stance_knee_once_the_centre_of_mass_is_past_the_stance_tip():
+    """push_torque subtracts exactly its moment from the stance knee's feedforward when the centre of
+    mass is ahead of the stance tip, and changes nothing behind it or in any other joint."""
+    p, flat = Params(), Terrain.flat()
+    for lead, pushed in ((0.04, True), (-0.04, False)):  # the centre of mass 4 cm ahead of / behind the left tip
+        q0, qd0 = start_state(p, flat, lead=lead)
+        plain, push = (WalkingController(p, flat, WalkGains(push_torque=m))(0.0, q0, qd0) for m in (0.0, 50.0))
+        ff, ff_push = np.asarray(plain.feedforward), np.asarray(push.feedforward)
+        stance_knee = 2  # gamma_L: the left leg is in stance at the start
+        assert ff_push[stance_knee] == (ff[stance_knee] - 50.0 if pushed else ff[stance_knee])
+        others = [j for j in range(4) if j != stance_knee]
+        np.testing.assert_array_equal(ff_push[others], ff[others])
+        np.testing.assert_array_equal(np.asarray(push.target), np.asarray(plain.target))

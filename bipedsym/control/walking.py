@@ -23,7 +23,8 @@ a PD law that the simulator evaluates at every integration step (`JointCommand`)
   `stance_knee`, or with `height_share` > 0 partly the flexion that keeps the hip `hip_height` above
   the ground's mean around the stance tip. The defaults (10 s, share 0) hold it near its touch-down
   angle: straightening it within the step, let alone a step change, pushes the body off the ground
-  in mid-stance, the main cause of falls on rough ground (docs/walking.md);
+  in mid-stance, the main cause of falls on rough ground (docs/walking.md); with `push_torque` > 0
+  it also pushes off (an extension moment) once the centre of mass has passed over the stance tip;
 * moment limits on every joint.
 
 Angles: the thigh's world-frame forward angle is beta - alpha (paper's Fig. 1: beta is relative to
@@ -154,6 +155,8 @@ class WalkGains(Settings):
     t_max: float = quantity(0.38667206549307886, "s", "step time after which the stance may switch in the air",
                             **_TIME)
     limit: float = quantity(400.0, "N m", "moment limit on every joint", gt=0, le=1.0e4)
+    push_torque: float = quantity(0.0, "N m", "stance knee extension moment added once the centre of mass is ahead "
+                                  "of the stance tip (a push-off; 0: none)", ge=0, le=400.0)
 
     what = "controller gain"
     order = (("t_min", "t_max", "the minimum step time cannot exceed the maximum"),)
@@ -203,7 +206,7 @@ CROUCHED: dict[str, float] = {
     "kp_knee": 1356.7472989148712, "kd_knee": 2.0, "kd_knee_slow": 13.758368442405587,
     "stance_knee": 0.21267318614408523, "knee_ramp": 10.0, "height_share": 0.0, "hip_height": 0.99,
     "ground_window": 0.3, "kd_hip": 3.0, "air_tol": 0.005, "t_air": 0.3,
-    "t_min": 0.26045728851253563, "t_max": 0.38667206549307886, "limit": 400.0,
+    "t_min": 0.26045728851253563, "t_max": 0.38667206549307886, "limit": 400.0, "push_torque": 0.0,
 }
 
 #: The most upright gait found so far (issue #23), not yet the default: the CMA-ES search's best of
@@ -222,7 +225,7 @@ UPRIGHT: dict[str, float] = {
     "kp_knee": 858.3373665659694, "kd_knee": 2.0, "kd_knee_slow": 6.931198423222573,
     "stance_knee": 0.11256785301837441, "knee_ramp": 0.5550818074022745, "height_share": 0.5582792665293614,
     "hip_height": 0.9801054139857199, "ground_window": 0.3, "kd_hip": 3.0, "air_tol": 0.005, "t_air": 0.3,
-    "t_min": 0.1690620970023201, "t_max": 0.5311233198044966, "limit": 400.0,
+    "t_min": 0.1690620970023201, "t_max": 0.5311233198044966, "limit": 400.0, "push_torque": 0.0,
 }
 
 #: Named gaits: name -> every gain's value.

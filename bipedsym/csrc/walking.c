@@ -224,6 +224,9 @@ int walk_control(void* state, double t, const double* q, const double* qd, doubl
   kp[jks] = g->kp_knee;
   kd[jks] = g->kd_knee;
   ff[jks] = -g->kd_knee_slow * rate[ks];
+  /* push-off: once the centre of mass has passed over the stance tip, the stance knee extends (the lift
+     the next foothold may ask for is paid before the swing tip lands) */
+  if (g->push_torque > 0.0 && com > tips[2 * s]) ff[jks] -= g->push_torque;
   for (int j = 0; j < N_JOINTS; ++j) cmd[COMMAND_LIMIT + j] = lim < LIMIT_BOUND ? lim : LIMIT_BOUND;
   for (int j = 0; j < N_JOINTS; ++j)
     if (!isfinite(target[j]) || !isfinite(ff[j])) return 1;
