@@ -13,6 +13,8 @@ distance from the target (the upright gait's targets of issue #23), each in unit
 `--out` is written whenever a candidate beats the best so far: the best gains (loadable with
 `WalkGains.from_mapping(json["gains"])`), their cost terms, and the search's settings (seeds,
 amplitudes, duration, sigma, random seed, start, generations so far), so each stage is reproducible.
+`OUT.mean.json` (OUT's name with `.mean.json`) holds, after every generation, the gains of CMA-ES's
+distribution mean: a choice less flattered by one lucky evaluation on the search seeds than the best.
 The search seeds (1000 and up) are not the ones of the robustness table (0-49) nor its held-out
 check (200-249). docs/walking.md ("Where the gains come from") gives the stages that made the
 defaults. tests/test_search_gains.py runs the script on a tiny budget.
@@ -195,6 +197,10 @@ def main(argv: list[str] | None = None) -> None:
                 _write(args.out, dict(best=best, gains=gains.as_dict(), generations=generation, settings=settings))
         es.tell(xs, costs)
         generation += 1
+        mean = candidate(np.asarray(es.mean), start.as_dict(), names, args.sigma)
+        if mean is not None:  # the distribution's mean: less flattered by one lucky evaluation than the best
+            _write(args.out.with_suffix(".mean.json"), dict(gains=mean.as_dict(), generations=generation,
+                                                           settings=settings))
         print(f"generation {generation} after {time.time() - t0:.0f} s: best {best['cost']:.3f} "
               f"(walked {best['walked']:.0%}, knee {best['mean_knee']:.3f} rad)", flush=True)
     print("done", generation, f"{best['cost']:.3f}")
