@@ -379,8 +379,8 @@ class RowSampler:
                 raise ValueError(f"RowSampler {name} must be a C-contiguous float64 array of shape {shapes[name]}"
                                  f"{' (writeable)' if written else ''}, got {getattr(a, 'shape', type(a).__name__)}")
         n_arg, n_res, n_iw, n_w = cs._work
-        self._arg = (ctypes.c_void_p * max(n_arg, 6))()
-        self._res = (ctypes.c_void_p * max(n_res, 5))()
+        self._arg = (ctypes.c_void_p * max(n_arg, len(NAMES_IN)))()
+        self._res = (ctypes.c_void_p * max(n_res, len(NAMES_OUT)))()
         self._iw = (ctypes.c_longlong * max(n_iw, 1))()
         self._w = (ctypes.c_double * max(n_w, 1))()
         self._arrays = arrays  # the struct holds bare addresses: keep the arrays alive with it
