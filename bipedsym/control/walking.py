@@ -209,23 +209,26 @@ CROUCHED: dict[str, float] = {
     "t_min": 0.26045728851253563, "t_max": 0.38667206549307886, "limit": 400.0, "push_torque": 0.0,
 }
 
-#: The most upright gait found so far (issue #23), not yet the default: the CMA-ES search's best of
-#: results/gait_search/upright.json (60 s walks at 3 cm on seeds 1000-1023, started from stage 1's
-#: gains with the hip-height goal). On unseen seeds 200-249 it walks 60 s on 92 % at 2 cm, 68 % at
-#: 3 cm, 22 % at 4 cm, with means y0 1.28 m, |alpha| 0.07, beta 0.30, gamma 0.45 rad, 0.82 m/s
-#: (docs/walking.md); the crouched gait walks 100 %, 72 % and 24 % there.
+#: The most upright gait found so far (issue #23), not yet the default: results/gait_search/stage4.json, the
+#: CMA-ES search's best of 60 s walks at 2 and 3 cm on seeds 3000-3047, started from stage 3
+#: (results/gait_search/stage3.json: 3 cm, from the stage-2 gait of results/gait_search/upright.json with a
+#: push-off), chosen by a rule fixed beforehand on fresh seeds 6000-6099 (docs/walking.md). There it walks
+#: 60 s on 98 % at 2 cm and 90 % at 3 cm (the crouched gait 100 % and 82 %), on seeds 200-249 98 %, 84 % and
+#: 38 % at 2, 3 and 4 cm (crouched 100, 72, 24 %), with means y0 1.28 m, alpha -0.03, beta 0.16, gamma 0.41 rad,
+#: 0.86 m/s on the data set's walk.
 UPRIGHT: dict[str, float] = {
-    "speed": 0.9, "t_c": 0.24874589554853088, "k0": 0.45035322191449756, "k_s": 0.22418911740742728,
-    "tau_v": 0.11606955269845975, "min_step": 0.1395379692044431, "swing_time": 0.12261754602775352,
-    "clearance": 0.02802439385674992, "min_clearance": 0.006824542269697302, "rise_fraction": 0.16317167550844905,
-    "descend_fraction": 0.8127213238851669, "landing_zone": 0.04, "press": 0.025779030422349823,
-    "kp_swing_hip": 385.2009877015379, "kd_swing_hip_slow": 20.854911866416884, "kp_swing_knee": 237.3859275922326,
-    "kd_swing_knee_slow": 7.332715689568322, "rate_feedforward": 0.5756502639247868, "alpha_d": 0.05004078918887455,
-    "c_a": 0.12510574136384484, "kp_torso": 1647.0623567011949, "kd_torso": 3.0, "kd_torso_slow": 7.323959714080492,
-    "kp_knee": 858.3373665659694, "kd_knee": 2.0, "kd_knee_slow": 6.931198423222573,
-    "stance_knee": 0.11256785301837441, "knee_ramp": 0.5550818074022745, "height_share": 0.5582792665293614,
-    "hip_height": 0.9801054139857199, "ground_window": 0.3, "kd_hip": 3.0, "air_tol": 0.005, "t_air": 0.3,
-    "t_min": 0.1690620970023201, "t_max": 0.5311233198044966, "limit": 400.0, "push_torque": 0.0,
+    "speed": 0.9, "t_c": 0.27192135792421723, "k0": 0.4740354335846266, "k_s": 0.1980880669113138,
+    "tau_v": 0.10465326619735768, "min_step": 0.15905405215036145, "swing_time": 0.11718783609507251,
+    "clearance": 0.030041755197307694, "min_clearance": 0.008801396314859069, "rise_fraction": 0.1591776879423069,
+    "descend_fraction": 0.7465160921899114, "landing_zone": 0.04, "press": 0.024647495669443065,
+    "kp_swing_hip": 349.2639806372586, "kd_swing_hip_slow": 24.197944559894523, "kp_swing_knee": 191.19277612181128,
+    "kd_swing_knee_slow": 7.818358717803466, "rate_feedforward": 0.6925128882389133, "alpha_d": -0.032224237314895765,
+    "c_a": 0.11298252026953372, "kp_torso": 1495.380519042073, "kd_torso": 3.0, "kd_torso_slow": 8.295397806185587,
+    "kp_knee": 1166.7118920676448, "kd_knee": 2.0, "kd_knee_slow": 7.607421755017017,
+    "stance_knee": 0.1402268309226374, "knee_ramp": 0.5478134303355839, "height_share": 0.412844426082933,
+    "hip_height": 0.9969272027450216, "ground_window": 0.3482131411383717, "kd_hip": 3.0, "air_tol": 0.005,
+    "t_air": 0.3, "t_min": 0.16675862994833646, "t_max": 0.5807221034330939, "limit": 400.0,
+    "push_torque": 20.81434549214764,
 }
 
 #: Named gaits: name -> every gain's value.
