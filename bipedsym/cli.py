@@ -602,13 +602,18 @@ def cmd_robustness(args) -> int:
     sections = settings_in_effect(args)
     p, contact, gains, limits, rob = (sections[k] for k in ("params", "contact", "controller", "fall_limits",
                                                             "robustness"))
-    settings = sections["dataset"].replace(duration=rob.duration)  # its seed and amplitude: rob's, below
+    walk = sections["dataset"]  # the data set's walk, whose gait the file records, and the soak's seed and roughness
+    soak = walk.replace(duration=rob.soak) if rob.soak > 0 else None
+    settings = walk.replace(duration=rob.duration)  # its seed and amplitude: rob's, below
     _output_file(args.out, "--out", sidecar=".md")
     partial = dataset.robustness_partial_path(args.out)  # the finished walks, while it runs: never --out itself
     _output_file(partial, "--out")
     _figure_file(args.figure, "--figure")
     for a in rob.amplitudes:
         dataset.check(settings.replace(amplitude=a), p, contact, gains)
+    for extra in (walk, soak):
+        if extra is not None:
+            dataset.check(extra, p, contact, gains)
     if _checked(args, sections):
         return 0
     try:
@@ -622,9 +627,14 @@ def cmd_robustness(args) -> int:
             print(f"{sum(map(len, kept.values()))} finished walks kept in {partial} (not a table; {args.out} is "
                   f"unchanged): run the same command again to walk only the others")
         raise
-    md = dataset.robustness_markdown(table, settings.duration)
+    record = dataset.robustness_record(settings, p, contact, gains, limits)
+    record["controller"]["gait"] = gains.gait()
+    doc = dataset.robustness_document(
+        table, rob.seeds, record, dataset.walk_record(walk, p, contact, gains, limits),
+        None if soak is None else dataset.walk_record(soak, p, contact, gains, limits))
+    md = dataset.robustness_file_markdown(doc)
     print(md)
-    _io.write_files({args.out: _io.json_bytes(table), args.out.with_suffix(".md"): md.encode()})
+    _io.write_files({args.out: _io.json_bytes(doc), args.out.with_suffix(".md"): md.encode()})
     partial.unlink(missing_ok=True)  # after the table: a kill in between leaves every walk to reuse
     print(f"written to {args.out} and {args.out.with_suffix('.md')}")
     if args.figure is not None:
@@ -792,6 +802,7 @@ def parser() -> argparse.ArgumentParser:
     _setting(rb, "--seeds", "robustness", "seeds")
     _setting(rb, "--amplitudes-cm", "robustness", "amplitudes_cm")
     _setting(rb, "--duration", "robustness", "duration")
+    _setting(rb, "--soak", "robustness", "soak")
     _setting(rb, "--workers", "robustness", "workers")
     rb.add_argument("--out", type=Path, default=Path("results/robustness.json"), help="result file (+ .md)")
     rb.add_argument("--figure", type=Path, default=None, help="also plot the success rate against roughness (PNG)")

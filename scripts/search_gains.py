@@ -8,7 +8,9 @@ in C), one per seed, the amplitudes assigned to the seeds in turn, on a search t
 full roughness from `--full-at` m on (harsher than the data set's, whose roughness reaches full only
 at 80 % of the walk, so that each second walked tests the gait). `cost` is minimised: the share of
 time not walked and of walks that fell, plus the posture's excess over `POSTURE` and the speed's
-distance from the target (the upright gait's targets of issue #23), each in units of its tolerance.
+distance from the target (the upright gait's targets of issue #23) and the share of the joint moments'
+power above 50 Hz over its bound (`bipedsym.pipeline.dataset.smoothness`: a gait that shakes at the
+sample rate), each in units of its tolerance.
 
 `--out` is written whenever a candidate beats the best so far: the best gains (loadable with
 `WalkGains.from_mapping(json["gains"])`), their cost terms, and the search's settings (seeds,
@@ -39,9 +41,10 @@ ADDITIVE = {"alpha_d": 0.03}
 #: Posture targets over the walk after 3 s: mean knee and hip flexion (both legs), |mean torso lean|,
 #: rad; mean torso height, m; speed band around the target, m/s. Each excess is divided by its
 #: tolerance (`TOLERANCE`). The knee's is looser than issue #23's 0.35 rad: the swing knee bends to
-#: clear the ground (docs/walking.md, "The gait against the paper's").
-POSTURE = {"knee": 0.45, "hip": 0.33, "alpha": 0.09, "y0": 1.26, "speed_band": 0.05}
-TOLERANCE = {"knee": 0.1, "hip": 0.05, "alpha": 0.03, "y0": 0.03, "speed_band": 0.05}
+#: clear the ground (docs/walking.md, "The gait against the paper's"). "shake": the bound on the share of
+#: the joint moments' power above 50 Hz (the crouched gait 0.007, stage 4 of the search 0.23).
+POSTURE = {"knee": 0.45, "hip": 0.33, "alpha": 0.09, "y0": 1.26, "speed_band": 0.05, "shake": 0.05}
+TOLERANCE = {"knee": 0.1, "hip": 0.05, "alpha": 0.03, "y0": 0.03, "speed_band": 0.05, "shake": 0.02}
 #: Weights of the share of time not walked and of the share of walks that fell.
 W_TIME, W_FELL = 10.0, 10.0
 
@@ -56,7 +59,8 @@ def search_terrain(seed: int, amplitude: float, duration: float, speed: float, f
 
 
 def walks(gains, seeds, amplitudes, duration: float, full_at: float | None, threads: int | None = None):
-    """(share of `duration` each walk lasted (B,), posture means [y0, |alpha|, hip, knee, speed]).
+    """(share of `duration` each walk lasted (B,), posture means [y0, |alpha|, hip, knee, speed,
+    share of the moments' power above 50 Hz]).
 
     `full_at` None: the data set's ground (`bipedsym.pipeline.dataset.make_terrain`), where a walk
     slower than its `min_speed_fraction` of the target speed counts as lasting half its time."""
@@ -86,15 +90,16 @@ def walks(gains, seeds, amplitudes, duration: float, full_at: float | None, thre
         if after.sum() < 50:
             continue
         q, t = tr.q[after], tr.t[after]
+        shake = dataset.smoothness(t, tr.qd[after], tr.M[after])["moment_power_above_50hz"]
         rows.append([q[:, 1].mean(), abs(q[:, 2].mean()), q[:, 3:5].mean(), q[:, 5:7].mean(),
-                     (q[-1, 0] - q[0, 0]) / max(t[-1] - t[0], 1e-9)])
-    posture = np.mean(rows, 0) if rows else np.array([1.0, 0.5, 1.0, 1.0, 0.0])
+                     (q[-1, 0] - q[0, 0]) / max(t[-1] - t[0], 1e-9), shake])
+    posture = np.mean(rows, 0) if rows else np.array([1.0, 0.5, 1.0, 1.0, 0.0, 1.0])
     return walked, posture
 
 
 def cost(walked: np.ndarray, posture: np.ndarray, speed: float) -> dict[str, float]:
     """The cost terms of one candidate and their sum ("cost")."""
-    y0, alpha, hip, knee, v = (float(x) for x in posture)
+    y0, alpha, hip, knee, v, shake = (float(x) for x in posture)
     terms = {
         "time_lost": W_TIME * float(1 - walked.mean()),
         "fell": W_FELL * float(np.mean(walked < 1)),
@@ -103,6 +108,7 @@ def cost(walked: np.ndarray, posture: np.ndarray, speed: float) -> dict[str, flo
         "alpha": max(alpha - POSTURE["alpha"], 0.0) / TOLERANCE["alpha"],
         "y0": max(POSTURE["y0"] - y0, 0.0) / TOLERANCE["y0"],
         "speed": max(abs(v - speed) - POSTURE["speed_band"], 0.0) / TOLERANCE["speed_band"],
+        "shake": max(shake - POSTURE["shake"], 0.0) / TOLERANCE["shake"],
     }
     terms["cost"] = sum(terms.values())
     return terms
@@ -173,7 +179,7 @@ def main(argv: list[str] | None = None) -> None:
         walked, posture = walks(gains, seeds, amplitudes, args.duration, full_at, args.threads)
         terms = cost(walked, posture, gains.speed)
         terms.update(walked=float(walked.mean()), walked_whole=float(np.mean(walked >= 1)),
-                     **dict(zip(("mean_y0", "mean_abs_alpha", "mean_hip", "mean_knee", "mean_speed"),
+                     **dict(zip(("mean_y0", "mean_abs_alpha", "mean_hip", "mean_knee", "mean_speed", "mean_shake"),
                                 map(float, posture), strict=True)))
         return terms
 
@@ -202,7 +208,8 @@ def main(argv: list[str] | None = None) -> None:
             _write(args.out.with_suffix(".mean.json"), dict(gains=mean.as_dict(), generations=generation,
                                                            settings=settings))
         print(f"generation {generation} after {time.time() - t0:.0f} s: best {best['cost']:.3f} "
-              f"(walked {best['walked']:.0%}, knee {best['mean_knee']:.3f} rad)", flush=True)
+              f"(walked {best['walked']:.0%}, knee {best['mean_knee']:.3f} rad, shake {best['mean_shake']:.3f})",
+              flush=True)
     print("done", generation, f"{best['cost']:.3f}")
 
 

@@ -130,11 +130,23 @@ def test_sweep_on_a_dask_cluster_matches_local_processes(tmp_path):
 def test_robustness_cli_writes_table_json_and_curve(tmp_path, capsys):
     out = tmp_path / "rob.json"
     assert main(["robustness", "--seeds", "0-1", "--amplitudes-cm", "1,2", "--duration", "0.5", "--workers", "1",
-                 "--out", str(out), "--figure", str(tmp_path / "rob.png")]) == 0
-    table = json.loads(out.read_text())
+                 "--soak", "12", "--out", str(out), "--figure", str(tmp_path / "rob.png")]) == 0
+    doc = json.loads(out.read_text())
+    table = doc["table"]
+    assert doc["format"] == dataset.ROBUSTNESS_FORMAT and doc["seeds"] == [0, 1]
+    assert doc["controller"]["gait"] == WalkGains().gait() and doc["controller"]["gains"] == WalkGains().as_dict()
+    assert doc["settings"]["duration"] == 0.5 and "seed" not in doc["settings"]
     assert [row["seeds"] for row in table.values()] == [2, 2]
     assert all(row["success_rate"] == 1.0 for row in table.values())  # 0.5 s: the start from rest, flat ground
-    assert (tmp_path / "rob.md").read_text().startswith("| final roughness")
+    # the data set's walk (its own 60 s) and the soak: walked, their gait against the paper's
+    walk, soak = doc["walk"], doc["soak"]
+    assert (walk["duration_s"], soak["duration_s"]) == (60.0, 12.0)
+    assert walk["outcome"] == soak["outcome"] == "ok" and walk["walked_s"] == pytest.approx(60.0)
+    # the data set itself (`make dataset`'s walk, written and read back): the same walk, the same gait
+    data = dataset.load(dataset.write(tmp_path / "walk.npz", *dataset.make_walk()))
+    assert walk["gait"] == json.loads(json.dumps(dataset.gait_summary(data)))
+    md = (tmp_path / "rob.md").read_text()
+    assert md.startswith("| final roughness") and "Seeds 0-1;" in md and "Soak: seed 0" in md
     assert (tmp_path / "rob.png").stat().st_size > 0
 
 
@@ -256,12 +268,29 @@ def test_gait_summary_reads_the_walk_it_summarises(tmp_path):
     span = traj.t[after][-1] - traj.t[after][0]
     np.testing.assert_allclose(summary["speed"], distance / span, rtol=1e-12)
     np.testing.assert_allclose(summary["step_length"] * summary["cadence"], summary["speed"], rtol=1e-12)
+    smooth = summary["smoothness"]
+    assert 0.0 <= smooth["moment_power_above_50hz"] < 0.2 and smooth["at_moment_limit"] == 0.0
+    np.testing.assert_allclose(smooth["joint_rate_p99"], np.percentile(np.abs(traj.qd[after, 3:]), 99, axis=0))
     text = dataset.gait_markdown(summary)
-    assert text.count("\n| ") == 6 and "step length" in text
+    assert text.count("\n| ") == 6 and "step length" in text and "50 Hz" in text
     with pytest.raises(ValueError, match="not past start == 10.0 s"):
         dataset.gait_summary(data, start=10.0)
     short = dataset.load(dataset.write(tmp_path / "short.npz", *dataset.make_walk(dataset.DatasetSettings(duration=3))))
     assert dataset.gait_summary(short)["window_s"][0] == short.t[0]  # a short walk: summarised whole
+
+
+def test_smoothness_tells_a_walk_that_shakes_at_the_sample_rate_from_one_that_does_not():
+    t = np.arange(4000) * 0.005
+    steps = 80.0 * np.sin(2 * np.pi * 1.7 * t)[:, None] * np.ones(4)  # moments that follow 1.7 Hz steps
+    shake = 40.0 * (-1.0) ** np.arange(4000)[:, None] * np.ones(4)  # and a 100 Hz alternation on top
+    qd = np.zeros((4000, 7))
+    calm = dataset.smoothness(t, qd, steps, limit=400.0)
+    shaking = dataset.smoothness(t, qd, steps + shake, limit=100.0)
+    assert calm["moment_power_above_50hz"] == pytest.approx(0.0, abs=1e-12)
+    # the alternation's power is (40^2) against the sine's (80^2 / 2): a third of the whole
+    assert shaking["moment_power_above_50hz"] == pytest.approx(1 / 3, rel=1e-3)
+    assert calm["at_moment_limit"] == 0.0 and shaking["at_moment_limit"] > 0.1
+    assert dataset.smoothness(t, qd, steps)["at_moment_limit"] is None
 
 
 def test_figures_drawn_in_memory_are_the_bytes_written_to_a_file(tmp_path):

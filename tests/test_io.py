@@ -1188,7 +1188,8 @@ def test_a_figures_folder_on_another_file_system_is_refused_before_the_walk(tmp_
 
 # -- the robustness table -------------------------------------------------------------------------
 
-ROBUSTNESS = ["robustness", "--seeds", "0-3", "--amplitudes-cm", "1,2", "--duration", "0.5", "--workers", "1"]
+ROBUSTNESS = ["robustness", "--seeds", "0-3", "--amplitudes-cm", "1,2", "--duration", "0.5", "--workers", "1",
+              "--soak", "0"]
 
 
 def _counted_walks(monkeypatch, interrupt_at: int | None = None) -> SimpleNamespace:
@@ -1271,4 +1272,4 @@ def test_a_partial_robustness_table_of_other_settings_or_damaged_is_not_reused_b
     assert main([*ROBUSTNESS, "--out", str(out)]) == 0
     assert f"{path} not reused: {reason}" in capsys.readouterr().out
     assert sorted(walk for batch in walks.calls for walk in batch) == [(a, s) for a in (0.01, 0.02) for s in range(4)]
-    assert [row["seeds"] for row in json.loads(out.read_text()).values()] == [4, 4] and not path.exists()
+    assert [row["seeds"] for row in json.loads(out.read_text())["table"].values()] == [4, 4] and not path.exists()

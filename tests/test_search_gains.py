@@ -24,12 +24,13 @@ def test_gain_search_records_the_best_gains_and_its_settings(tmp_path, capsys):
     assert all(getattr(found, k) == getattr(WalkGains(), k) for k in search_gains.FIXED)  # never searched
     assert record["settings"]["seeds"] == "1000-1001" and record["settings"]["start"] == WalkGains().as_dict()
     terms = record["best"]
-    parts = sum(v for k, v in terms.items() if k in ("time_lost", "fell", "knee", "hip", "alpha", "y0", "speed"))
+    named = ("time_lost", "fell", "knee", "hip", "alpha", "y0", "speed", "shake")
+    parts = sum(v for k, v in terms.items() if k in named)
     assert terms["cost"] == pytest.approx(parts)
 
 
 def test_cost_charges_falls_and_each_posture_excess_in_its_tolerance():
-    upright = np.array([1.29, 0.05, 0.2, 0.25, 0.9])  # y0, |alpha|, hip, knee, speed: inside every target
+    upright = np.array([1.29, 0.05, 0.2, 0.25, 0.9, 0.01])  # y0, |alpha|, hip, knee, speed, shake: inside each
     assert search_gains.cost(np.ones(4), upright, 0.9)["cost"] == 0.0
     fell = search_gains.cost(np.array([1.0, 1.0, 0.5, 1.0]), upright, 0.9)
     assert fell["time_lost"] == pytest.approx(search_gains.W_TIME * 0.125)
@@ -37,6 +38,9 @@ def test_cost_charges_falls_and_each_posture_excess_in_its_tolerance():
     crouched = upright.copy()
     crouched[3] = search_gains.POSTURE["knee"] + 2 * search_gains.TOLERANCE["knee"]
     assert search_gains.cost(np.ones(4), crouched, 0.9)["knee"] == pytest.approx(2.0)
+    shaking = upright.copy()
+    shaking[5] = search_gains.POSTURE["shake"] + 3 * search_gains.TOLERANCE["shake"]
+    assert search_gains.cost(np.ones(4), shaking, 0.9)["shake"] == pytest.approx(3.0)
 
 
 def test_candidate_outside_the_rules_of_the_gains_is_none():

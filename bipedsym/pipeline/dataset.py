@@ -436,8 +436,8 @@ def gait_summary(data, *, start: float | None = None) -> dict[str, Any]:
     gamma_L/R its mean over the paper's test window (the first 20 s) and its mean, minimum and
     maximum after the start-up (`start` s on), m or rad; the mean speed m/s, the steps, the step
     length m and the cadence steps/s after the start-up (steps counted by the recorded stance
-    switches, spread evenly over the walk). `start` None: `START_UP_S`, or 0 for a walk shorter
-    than twice that."""
+    switches, spread evenly over the walk); and its smoothness after the start-up (`smoothness`).
+    `start` None: `START_UP_S`, or 0 for a walk shorter than twice that."""
     t, q = data.t, data.q
     if start is None:
         start = START_UP_S if t[-1] > 2 * START_UP_S else 0.0
@@ -455,10 +455,34 @@ def gait_summary(data, *, start: float | None = None) -> dict[str, Any]:
     distance = float(q[after][-1, 0] - q[after][0, 0])
     steps = data.meta.get("steps")
     steps_after = None if steps is None else steps * span / float(t[-1])
+    limit = (data.meta.get("controller") or {}).get("gains", {}).get("limit")
     return {"window_s": [float(t[after][0]), float(t[after][-1])], "coordinates": coordinates,
             "speed": distance / span, "steps": steps,
             "step_length": None if not steps_after else distance / steps_after,
-            "cadence": None if steps_after is None else steps_after / span}
+            "cadence": None if steps_after is None else steps_after / span,
+            "smoothness": smoothness(t[after], data.qd[after], data.M[after], limit)}
+
+
+#: `smoothness`'s band: the joint moments' power above this frequency, Hz (half the 100 Hz Nyquist
+#: frequency of the 5 ms samples), is what a walk shaking at the sample rate puts there.
+HIGH_FREQUENCY_HZ = 50.0
+
+
+def smoothness(t: np.ndarray, qd: np.ndarray, M: np.ndarray, limit: float | None = None) -> dict[str, Any]:
+    """How smooth a walk is, from its samples t (N,) s, qd (N, 7) and M (N, 4): the share of the
+    joint moments' power (their means removed, the four summed) above `HIGH_FREQUENCY_HZ`
+    (``moment_power_above_50hz``; ~0.02 for a walk whose moments follow its steps, several times more
+    for one that shakes at the sample rate), the 99th percentile of each joint's |rate|
+    (``joint_rate_p99``, rad/s: beta_L, beta_R, gamma_L, gamma_R) and the share of samples with a
+    moment within 1 % of `limit` N m (``at_moment_limit``; None without a limit)."""
+    x = M - M.mean(axis=0)
+    power = (np.abs(np.fft.rfft(x, axis=0)) ** 2).sum(axis=1)
+    power[1:(len(t) + 1) // 2] *= 2  # one-sided: each bin but 0 Hz and (N even) Nyquist's stands for +-f
+    freq = np.fft.rfftfreq(len(t), float(np.median(np.diff(t))))
+    total = float(power.sum())
+    return {"moment_power_above_50hz": float(power[freq > HIGH_FREQUENCY_HZ].sum()) / total if total > 0 else 0.0,
+            "joint_rate_p99": np.percentile(np.abs(qd[:, 3:]), 99, axis=0).tolist(),
+            "at_moment_limit": None if limit is None else float((np.abs(M) >= 0.99 * limit).any(axis=1).mean())}
 
 
 def gait_markdown(summary: dict) -> str:
@@ -474,6 +498,12 @@ def gait_markdown(summary: dict) -> str:
     if summary["step_length"] is not None:
         lines[-1] += (f", {summary['steps']} steps in all: step length {summary['step_length']:.3f} m, "
                       f"cadence {summary['cadence']:.2f} steps/s")
+    smooth = summary["smoothness"]
+    lines += ["", f"Smoothness over {a:g}-{b:g} s: {100 * smooth['moment_power_above_50hz']:.1f} % of the joint "
+              f"moments' power above {HIGH_FREQUENCY_HZ:g} Hz; 99th percentile of |joint rate| "
+              + ", ".join(f"{r:.1f}" for r in smooth["joint_rate_p99"]) + " rad/s (beta_L, beta_R, gamma_L, gamma_R)"]
+    if smooth["at_moment_limit"] is not None:
+        lines[-1] += f"; {100 * smooth['at_moment_limit']:.2f} % of samples with a moment at its limit"
     return "\n".join(lines) + "\n"
 
 
@@ -1000,7 +1030,9 @@ def _amplitude_limit() -> float:
 class RobustnessSettings(Settings):
     """The robustness table (`robustness`, ``bipedsym robustness``): walks of the data set's
     settings over `seeds` at each final roughness of `amplitudes_cm`, each `duration` long. These
-    three replace the data set's seed, amplitude and duration; its other settings apply."""
+    three replace the data set's seed, amplitude and duration; its other settings apply. The file
+    also records the gait of the data set's walk `duration` long and a `soak` s walk on its seed and
+    final roughness (`walk_record`)."""
 
     seeds: tuple[int, ...] = seed_list(tuple(range(50)), "terrain seeds", parse=parse_seeds, most=MAX_SEEDS,
                                        empty=False)
@@ -1008,6 +1040,8 @@ class RobustnessSettings(Settings):
         (1.0, 2.0, 3.0, 4.0), "cm", "final roughnesses: height standard deviations of the ground",
         ge=0, lt=100 * _amplitude_limit())
     duration: float = quantity(60.0, "s", "walk duration", gt=0, le=MAX_DURATION)
+    soak: float = quantity(600.0, "s", "also one walk this long, the data set's seed and final roughness (0: none)",
+                           ge=0, le=MAX_DURATION)
     workers: int | None = workers("threads walking seeds side by side")
 
     what = "robustness setting"
@@ -1181,6 +1215,67 @@ def robustness(seeds, amplitudes, *, settings: DatasetSettings, p: Params, conta
     finally:  # Ctrl-C, a failure or the end: what finished is on disk
         kept.save()
     return table
+
+
+#: The format of a robustness file (`robustness_document`), recorded in it as "format".
+ROBUSTNESS_FORMAT = "bipedsym.robustness/2"
+
+
+def walk_record(settings: DatasetSettings, p: Params, contact: ContactParams, gains,
+                limits: FallLimits | None = None) -> dict:
+    """One walk of the data set's kind with `settings` (its seed, final roughness and duration) as
+    a robustness file records it: seed, amplitude_m, duration_s, outcome ("ok" or "failed"),
+    walked_s (s), message (the failure's; None when it walked) and gait (its `gait_summary`: means,
+    ranges against the paper's, speed, step length, cadence; None when it failed)."""
+    row: dict[str, Any] = {"seed": settings.seed, "amplitude_m": settings.amplitude, "duration_s": settings.duration}
+    try:
+        traj, _, meta = make_walk(settings, p, contact, gains, limits=limits)
+    except WalkFailed as exc:
+        return {**row, "outcome": "failed", "walked_s": exc.walked_s, "message": exc.message, "gait": None}
+    summary = gait_summary(WalkData(t=traj.t, q=traj.q, qd=traj.qd, M=traj.M, F=traj.F, contact=traj.contact,
+                                    terrain=np.zeros((0, 2)), meta=meta))
+    return {**row, "outcome": "ok", "walked_s": float(traj.t[-1]), "message": None, "gait": summary}
+
+
+def robustness_document(table: dict, seeds: Sequence[int], record: dict, walk: dict, soak: dict | None) -> dict:
+    """What ``bipedsym robustness`` writes: its format (`ROBUSTNESS_FORMAT`), what every walk
+    depends on (`record`: `robustness_record`, with the gait's name), the seeds, the table
+    (`robustness`), the data set's walk (`walk`) and the soak (`soak`; None when none was asked
+    for), each a `walk_record`."""
+    return _io.json_safe({"format": ROBUSTNESS_FORMAT, **record, "seeds": list(seeds), "table": table,
+                          "walk": walk, "soak": soak})
+
+
+def _walk_record_markdown(title: str, walk: dict) -> str:
+    """A `walk_record` as a Markdown section: its gait (`gait_markdown`), or how it failed."""
+    head = (f"{title}: seed {walk['seed']}, final roughness {100 * walk['amplitude_m']:g} cm, "
+            f"{walk['duration_s']:g} s")
+    if walk["outcome"] != "ok":
+        return f"{head}: **failed** after {walk['walked_s']:g} s ({walk['message']})\n"
+    return f"{head}: walked the whole time.\n\n{gait_markdown(walk['gait'])}"
+
+
+def robustness_file_markdown(doc: dict) -> str:
+    """A `robustness_document` as Markdown: the table, then the data set's walk and the soak."""
+    gait = doc["controller"].get("gait")
+    parts = [robustness_markdown(doc["table"], doc["settings"]["duration"]),
+             f"Seeds {_seed_ranges(doc['seeds'])}; the controller's gains: "
+             f"{'the gait ' + repr(gait) if gait else 'their own (no named gait)'}.\n",
+             _walk_record_markdown("The data set's walk", doc["walk"])]
+    if doc["soak"] is not None:
+        parts.append(_walk_record_markdown("Soak", doc["soak"]))
+    return "\n".join(parts)
+
+
+def _seed_ranges(seeds: Sequence[int]) -> str:
+    """Seeds as runs of consecutive ones: [0, 1, 2, 5] -> "0-2, 5" (what --seeds reads back)."""
+    runs: list[list[int]] = []
+    for s in seeds:
+        if runs and runs[-1][1] == s - 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
 
 
 def robustness_markdown(table: dict, duration: float) -> str:
