@@ -1,0 +1,136 @@
+"""What a gait costs the learned models: posture, smoothness and robustness of each gait beside how well
+the data set it walks can be predicted one step ahead (issue #23).
+
+    python scripts/gait_tradeoff.py --out results/gait_search/tradeoff
+
+For each gait (`--gait LABEL=SPEC`; SPEC a named gait, `crouched` or `upright`, or a JSON file of gains or
+of a gain search's output, optionally followed by `:gain=value,...` changes), the data set's walk (seed 0,
+2 cm, 60 s) is walked and written to a temporary folder, `bipedsym train --no-study --no-compare` is run on
+it, and its metrics give, on the unseen seed 1's walking window, the ratio persistence RMSE / model RMSE one
+step ahead of the physics with the true parameters (the sample's moments and forces held over the sample)
+and of the state model. Beside them: the walk's means (`gait_summary`), its smoothness
+(`bipedsym.pipeline.dataset.smoothness`) and the share of fresh seeds (`--seeds`) that walk 60 s at 2 and
+3 cm. Writes OUT.json (every number, the gains and the settings) and OUT.md (a table). A gait takes about
+two minutes on 2 cores, most of it the training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+#: The gaits compared when no --gait is given: the crouched default, its stance knee straightened by hand
+#: (goal and ramp), and the searched upright stages.
+DEFAULT_GAITS = (
+    "crouched=crouched",
+    "crouched, knee goal 0.35 rad in 0.8 s=crouched:stance_knee=0.35,knee_ramp=0.8",
+    "crouched, knee goal 0.15 rad in 0.55 s=crouched:stance_knee=0.15,knee_ramp=0.55",
+    "stage 4 (upright)=upright",
+)
+#: The coordinates reported, the paper's Table 1's.
+COORDINATES = ("y0", "alpha", "beta_L", "gamma_L")
+
+
+def gains_of(spec: str):
+    """The `WalkGains` of SPEC: NAME-or-FILE[:gain=value,...]."""
+    from bipedsym.control.walking import GAITS, WalkGains
+
+    base, _, changes = spec.partition(":")
+    if base in GAITS:
+        gains = WalkGains.of_gait(base)
+    else:
+        loaded = json.loads(Path(base).read_text())
+        gains = WalkGains.from_mapping(loaded.get("gains", loaded))
+    if changes:
+        pairs = (item.split("=") for item in changes.split(","))
+        gains = gains.replace(**{k.strip(): float(v) for k, v in pairs})
+    return gains
+
+
+def one_step_ratios(metrics: dict) -> dict[str, dict[str, float]]:
+    """{"physics" | "state_model": {coordinate: persistence RMSE / model RMSE}} on unseen seed 1's walking
+    window, from a `bipedsym train` metrics.json."""
+    def ratios(entry: dict) -> dict[str, float]:
+        coords = entry["unseen"]["1"]["one_step"]["windows"]["walking"]["coordinates"]
+        return {c: coords[c]["ratio"]["persistence"] for c in COORDINATES}
+
+    return {"physics": ratios(metrics["physics_models"]["physics"]),
+            "state_model": ratios(metrics["state_models"]["state_model"])}
+
+
+def measure(label: str, spec: str, seeds: list[int], folder: Path) -> dict:
+    """Every number of one gait (see the module docstring)."""
+    from bipedsym import Params
+    from bipedsym.pipeline import dataset
+    from bipedsym.sim.ground import ContactParams
+
+    gains = gains_of(spec)
+    traj, terrain, meta = dataset.make_walk(gains=gains)
+    path = dataset.write(folder / "walk.npz", traj, terrain, meta)
+    summary = dataset.gait_summary(dataset.load(path))
+    subprocess.run([sys.executable, "-m", "bipedsym", "train", "--data", str(path), "--out-dir",
+                    str(folder / "results"), "--no-study", "--no-compare", "--quiet"], check=True)
+    metrics = json.loads((folder / "results" / "metrics.json").read_text())
+    table = dataset.robustness(seeds, [0.02, 0.03], settings=dataset.DatasetSettings(), p=Params(),
+                               contact=ContactParams(), gains=gains)
+    return {"label": label, "spec": spec, "gains": gains.as_dict(), "gait": summary,
+            "one_step": one_step_ratios(metrics),
+            "walked_60s": {key: row["success_rate"] for key, row in table.items()}}
+
+
+def markdown(rows: list[dict], seeds: str) -> str:
+    """The comparison as a Markdown table."""
+    head = ("| gait | y0 | γ (L, R) | moment power above 50 Hz | joint-rate p99 | walked 60 s, 2 / 3 cm | "
+            "physics one step: y0, α, β_L, γ_L | state model one step: y0, α, β_L, γ_L |")
+    lines = [head, "|" + "---|" * 8]
+    for r in rows:
+        c, s = r["gait"]["coordinates"], r["gait"]["smoothness"]
+        knee = (c["gamma_L"]["mean"] + c["gamma_R"]["mean"]) / 2
+        phys = ", ".join(f"{r['one_step']['physics'][k]:.0f}×" for k in COORDINATES)
+        state = ", ".join(f"{r['one_step']['state_model'][k]:.0f}×" for k in COORDINATES)
+        rates = "–".join(f"{x:.0f}" for x in (min(s["joint_rate_p99"]), max(s["joint_rate_p99"])))
+        walked = " / ".join(f"{100 * v:.0f} %" for v in r["walked_60s"].values())
+        lines.append(f"| {r['label']} | {c['y0']['mean']:.3f} m | {knee:.2f} rad | "
+                     f"{100 * s['moment_power_above_50hz']:.1f} % | {rates} rad/s | {walked} | {phys} | {state} |")
+    return ("\n".join(lines) + "\n\nMeans and smoothness over 3-60 s of the data set's walk (seed 0, 2 cm); walked: "
+            f"fresh seeds {seeds}; one step: persistence RMSE / model RMSE on unseen seed 1's walking window "
+            "(`bipedsym train`'s metrics on that gait's data set).\n")
+
+
+def main(argv: list[str] | None = None) -> None:
+    from bipedsym import __version__, _io
+    from bipedsym.pipeline.dataset import parse_seeds
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gait", action="append", default=None, help="LABEL=SPEC (repeatable; default: DEFAULT_GAITS)")
+    ap.add_argument("--seeds", default="9100-9131", help="fresh terrain seeds for the walking shares")
+    ap.add_argument("--out", type=Path, default=Path("results/gait_search/tradeoff"), help="OUT.json and OUT.md")
+    args = ap.parse_args(argv)
+    gaits = [g.split("=", 1) for g in (args.gait or DEFAULT_GAITS)]
+    if any(len(g) != 2 for g in gaits):
+        ap.error("--gait must be LABEL=SPEC")
+    for _, spec in gaits:  # every spec checked before any walk
+        try:
+            gains_of(spec)
+        except (OSError, ValueError, TypeError) as exc:
+            ap.error(f"--gait {spec!r}: {exc}")
+    seeds = parse_seeds(args.seeds)
+    rows = []
+    for label, spec in gaits:
+        with tempfile.TemporaryDirectory(prefix="bipedsym-tradeoff-") as tmp:
+            rows.append(measure(label, spec, seeds, Path(tmp)))
+        print(f"{label}: done", flush=True)
+    doc = {"version": __version__, "seeds": args.seeds, "data_set": "seed 0, 2 cm, 60 s (DatasetSettings())",
+           "rows": rows}
+    md = markdown(rows, args.seeds)
+    _io.write_files({args.out.with_suffix(".json"): _io.json_bytes(_io.json_safe(doc)),
+                     args.out.with_suffix(".md"): md.encode()})
+    print(md, end="")
+
+
+if __name__ == "__main__":
+    main()
