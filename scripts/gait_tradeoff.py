@@ -10,8 +10,9 @@ it, and its metrics give, on the unseen seed 1's walking window, the ratio persi
 step ahead of the physics with the true parameters (the sample's moments and forces held over the sample)
 and of the state model. Beside them: the walk's means (`gait_summary`), its smoothness
 (`bipedsym.pipeline.dataset.smoothness`) and the share of fresh seeds (`--seeds`) that walk 60 s at 2 and
-3 cm. Writes OUT.json (every number, the gains and the settings) and OUT.md (a table). A gait takes about
-two minutes on 2 cores, most of it the training.
+3 cm; and where the physics' error comes from (`within_sample_ratios`: the sample's mean moments and
+forces held against those of each 0.5 ms step). Writes OUT.json (every number, the gains and the settings)
+and OUT.md (two tables). A gait takes about two minutes on 2 cores, most of it the training.
 """
 
 from __future__ import annotations
@@ -62,6 +63,51 @@ def one_step_ratios(metrics: dict) -> dict[str, dict[str, float]]:
             "state_model": ratios(metrics["state_models"]["state_model"])}
 
 
+def within_sample_ratios(gains, duration: float = 8.0, start: float = 3.0) -> dict[str, dict[str, float]]:
+    """Where the physics' one-step error comes from: the data set's walk (`duration` s) replayed from
+    its start with its recorded commands, recorded every integration step (0.5 ms), and each 5 ms sample
+    after `start` s predicted by the physics with the true body from the sample before, once with the
+    sample's mean moments and forces held ("mean": what a data set's samples carry) and once with each
+    0.5 ms step's own ("pieces"): {"mean" | "pieces": {coordinate: persistence RMSE / model RMSE}}."""
+    import numpy as np
+
+    from bipedsym import simulate
+    from bipedsym.learn.physics_model import PhysicsModel
+    from bipedsym.model.equations import COORDINATES as NAMES
+    from bipedsym.pipeline import dataset
+    from bipedsym.sim.command import JointCommand
+
+    setup = dataset.WalkSetup(dataset.DatasetSettings(duration=duration), gains=gains)
+    walk, _, _ = setup.walk()
+    sample, step = setup.settings.sample_dt, setup.settings.step_dt
+    per = int(round(sample / step))
+    rows = walk.command
+
+    def replay(t, q, qd):  # the command the walk's controller gave for the sample holding t
+        c = rows[int(np.floor(t / sample + 1e-6))]
+        return JointCommand(*(c[4 * i:4 * i + 4].tolist() for i in range(5)))
+
+    fine = simulate(setup.p, setup.terrain, replay, setup.q0, setup.qd0, duration, sample_dt=step, step_dt=step,
+                    contact=setup.contact)
+    if not np.array_equal(fine.q[per - 1::per][:len(walk.q)], walk.q[:len(fine.q[per - 1::per])]):
+        raise RuntimeError("the replay does not give the walk's samples back")
+    q, qd = fine.q[per - 1::per], fine.qd[per - 1::per]
+    n = len(q)
+    M, F = fine.M[:per * n].reshape(n, per, 4), fine.F[:per * n].reshape(n, per, 4)
+    b = np.arange(int(round(start / sample)) + 1, n)
+    robot = setup.p.as_array()
+    mean, _ = PhysicsModel.integrate(q[b - 1], qd[b - 1], M[b].mean(1), F[b].mean(1), robot, sample, per)
+    pieces, rates = q[b - 1].copy(), qd[b - 1].copy()
+    for i in range(per):
+        pieces, rates = PhysicsModel.integrate(pieces, rates, M[b, i], F[b, i], robot, step, 1)
+    persistence = ((q[b - 1] - q[b]) ** 2).mean(0)
+    out = {}
+    for name, pred in (("mean", mean), ("pieces", pieces)):
+        ratio = np.sqrt(persistence / ((pred - q[b]) ** 2).mean(0))
+        out[name] = {c: float(ratio[NAMES.index(c)]) for c in COORDINATES}
+    return out
+
+
 def measure(label: str, spec: str, seeds: list[int], folder: Path) -> dict:
     """Every number of one gait (see the module docstring)."""
     from bipedsym import Params
@@ -78,7 +124,7 @@ def measure(label: str, spec: str, seeds: list[int], folder: Path) -> dict:
     table = dataset.robustness(seeds, [0.02, 0.03], settings=dataset.DatasetSettings(), p=Params(),
                                contact=ContactParams(), gains=gains)
     return {"label": label, "spec": spec, "gains": gains.as_dict(), "gait": summary,
-            "one_step": one_step_ratios(metrics),
+            "one_step": one_step_ratios(metrics), "within_sample": within_sample_ratios(gains),
             "walked_60s": {key: row["success_rate"] for key, row in table.items()}}
 
 
@@ -96,9 +142,18 @@ def markdown(rows: list[dict], seeds: str) -> str:
         walked = " / ".join(f"{100 * v:.0f} %" for v in r["walked_60s"].values())
         lines.append(f"| {r['label']} | {c['y0']['mean']:.3f} m | {knee:.2f} rad | "
                      f"{100 * s['moment_power_above_50hz']:.1f} % | {rates} rad/s | {walked} | {phys} | {state} |")
-    return ("\n".join(lines) + "\n\nMeans and smoothness over 3-60 s of the data set's walk (seed 0, 2 cm); walked: "
-            f"fresh seeds {seeds}; one step: persistence RMSE / model RMSE on unseen seed 1's walking window "
-            "(`bipedsym train`'s metrics on that gait's data set).\n")
+    lines += ["", "Means and smoothness over 3-60 s of the data set's walk (seed 0, 2 cm); walked: fresh seeds "
+              f"{seeds}; one step: persistence RMSE / model RMSE on unseen seed 1's walking window (`bipedsym "
+              "train`'s metrics on that gait's data set).", "",
+              "| gait | physics one step, the sample's mean M and F held: y0, α, β_L, γ_L | the same, M and F of each "
+              "0.5 ms step |", "|---|---|---|"]
+    for r in rows:
+        w = r["within_sample"]
+        lines.append(f"| {r['label']} | " + " | ".join(", ".join(f"{w[kind][k]:.0f}×" for k in COORDINATES)
+                                                       for kind in ("mean", "pieces")) + " |")
+    lines += ["", "The data set's walk, 3-8 s, replayed with its recorded commands and recorded every 0.5 ms "
+              "(`within_sample_ratios`); persistence RMSE / physics RMSE."]
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -43,3 +43,11 @@ def test_the_ratios_are_read_from_the_unseen_seeds_walking_window():
     ratios = gait_tradeoff.one_step_ratios(metrics)
     assert ratios["physics"] == {"y0": 10.0, "alpha": 20.0, "beta_L": 30.0, "gamma_L": 40.0}
     assert ratios["state_model"]["gamma_L"] == 400.0
+
+
+def test_resolving_the_moments_and_forces_within_a_sample_makes_the_physics_near_exact():
+    """The replay is the walk (checked inside, bit for bit); with each 0.5 ms step's own moments and
+    forces the physics predicts a sample far better than with the sample's means."""
+    ratios = gait_tradeoff.within_sample_ratios(WalkGains.of_gait("crouched"), duration=4.0, start=1.0)
+    for c in gait_tradeoff.COORDINATES:
+        assert ratios["pieces"][c] > 20 * ratios["mean"][c] > 20.0, (c, ratios)
