@@ -18,6 +18,7 @@ and OUT.md (two tables). A gait takes about two minutes on 2 cores, most of it t
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
@@ -34,6 +35,10 @@ DEFAULT_GAITS = (
 )
 #: The coordinates reported, the paper's Table 1's.
 COORDINATES = ("y0", "alpha", "beta_L", "gamma_L")
+#: The final roughnesses the walking shares are measured at, m.
+AMPLITUDES = (0.02, 0.03)
+#: The replay of `within_sample_ratios`: the first REPLAY_S s of the data set's walk, samples from START_S s on.
+REPLAY_S, START_S = 8.0, 3.0
 
 
 def gains_of(spec: str):
@@ -45,6 +50,9 @@ def gains_of(spec: str):
         gains = WalkGains.of_gait(base)
     else:
         loaded = json.loads(Path(base).read_text())
+        if not isinstance(loaded, dict):
+            raise ValueError(f"{base}: holds {type(loaded).__name__}, not gains (a table of them, or a search's "
+                             f"output with its 'gains')")
         gains = WalkGains.from_mapping(loaded.get("gains", loaded))
     if changes:
         pairs = (item.split("=") for item in changes.split(","))
@@ -63,10 +71,10 @@ def one_step_ratios(metrics: dict) -> dict[str, dict[str, float]]:
             "state_model": ratios(metrics["state_models"]["state_model"])}
 
 
-def within_sample_ratios(gains, duration: float = 8.0, start: float = 3.0) -> dict[str, dict[str, float]]:
-    """Where the physics' one-step error comes from: the data set's walk (`duration` s) replayed from
-    its start with its recorded commands, recorded every integration step (0.5 ms), and each 5 ms sample
-    after `start` s predicted by the physics with the true body from the sample before, once with the
+def within_sample_ratios(gains, duration: float = REPLAY_S, start: float = START_S) -> dict[str, dict[str, float]]:
+    """Where the physics' one-step error comes from: the first `duration` s of the data set's walk (its
+    ground and start) replayed with its recorded commands, recorded every integration step (0.5 ms), and
+    each 5 ms sample after `start` s predicted by the physics with the true body from the sample before, once with the
     sample's mean moments and forces held ("mean": what a data set's samples carry) and once with each
     0.5 ms step's own ("pieces"): {"mean" | "pieces": {coordinate: persistence RMSE / model RMSE}}."""
     import numpy as np
@@ -77,8 +85,8 @@ def within_sample_ratios(gains, duration: float = 8.0, start: float = 3.0) -> di
     from bipedsym.pipeline import dataset
     from bipedsym.sim.command import JointCommand
 
-    setup = dataset.WalkSetup(dataset.DatasetSettings(duration=duration), gains=gains)
-    walk, _, _ = setup.walk()
+    setup = dataset.WalkSetup(dataset.DatasetSettings(), gains=gains)  # the 60 s walk's ground: its first seconds
+    walk = simulate(setup.p, setup.terrain, setup.controller, setup.q0, setup.qd0, duration, **setup.options)
     sample, step = setup.settings.sample_dt, setup.settings.step_dt
     per = int(round(sample / step))
     rows = walk.command
@@ -121,7 +129,7 @@ def measure(label: str, spec: str, seeds: list[int], folder: Path) -> dict:
     subprocess.run([sys.executable, "-m", "bipedsym", "train", "--data", str(path), "--out-dir",
                     str(folder / "results"), "--no-study", "--no-compare", "--quiet"], check=True)
     metrics = json.loads((folder / "results" / "metrics.json").read_text())
-    table = dataset.robustness(seeds, [0.02, 0.03], settings=dataset.DatasetSettings(), p=Params(),
+    table = dataset.robustness(seeds, list(AMPLITUDES), settings=dataset.DatasetSettings(), p=Params(),
                                contact=ContactParams(), gains=gains)
     return {"label": label, "spec": spec, "gains": gains.as_dict(), "gait": summary,
             "one_step": one_step_ratios(metrics), "within_sample": within_sample_ratios(gains),
@@ -130,7 +138,9 @@ def measure(label: str, spec: str, seeds: list[int], folder: Path) -> dict:
 
 def markdown(rows: list[dict], seeds: str) -> str:
     """The comparison as a Markdown table."""
-    head = ("| gait | y0 | γ (L, R) | moment power above 50 Hz | joint-rate p99 | walked 60 s, 2 / 3 cm | "
+    band = rows[0]["gait"]["smoothness"]["high_band_hz"]
+    cm = " / ".join(f"{100 * a:g}" for a in AMPLITUDES)
+    head = (f"| gait | y0 | γ (L, R) | moment power above {band:g} Hz | joint-rate p99 | walked 60 s, {cm} cm | "
             "physics one step: y0, α, β_L, γ_L | state model one step: y0, α, β_L, γ_L |")
     lines = [head, "|" + "---|" * 8]
     for r in rows:
@@ -141,7 +151,7 @@ def markdown(rows: list[dict], seeds: str) -> str:
         rates = "–".join(f"{x:.0f}" for x in (min(s["joint_rate_p99"]), max(s["joint_rate_p99"])))
         walked = " / ".join(f"{100 * v:.0f} %" for v in r["walked_60s"].values())
         lines.append(f"| {r['label']} | {c['y0']['mean']:.3f} m | {knee:.2f} rad | "
-                     f"{100 * s['moment_power_above_50hz']:.1f} % | {rates} rad/s | {walked} | {phys} | {state} |")
+                     f"{100 * s['moment_power_high']:.1f} % | {rates} rad/s | {walked} | {phys} | {state} |")
     lines += ["", "Means and smoothness over 3-60 s of the data set's walk (seed 0, 2 cm); walked: fresh seeds "
               f"{seeds}; one step: persistence RMSE / model RMSE on unseen seed 1's walking window (`bipedsym "
               "train`'s metrics on that gait's data set).", "",
@@ -151,14 +161,15 @@ def markdown(rows: list[dict], seeds: str) -> str:
         w = r["within_sample"]
         lines.append(f"| {r['label']} | " + " | ".join(", ".join(f"{w[kind][k]:.0f}×" for k in COORDINATES)
                                                        for kind in ("mean", "pieces")) + " |")
-    lines += ["", "The data set's walk, 3-8 s, replayed with its recorded commands and recorded every 0.5 ms "
-              "(`within_sample_ratios`); persistence RMSE / physics RMSE."]
+    lines += ["", f"The data set's walk, {START_S:g}-{REPLAY_S:g} s, replayed with its recorded commands and recorded "
+              "every 0.5 ms (`within_sample_ratios`); persistence RMSE / physics RMSE."]
     return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> None:
     from bipedsym import __version__, _io
-    from bipedsym.pipeline.dataset import parse_seeds
+    from bipedsym.pipeline.dataset import DatasetSettings, parse_seeds
+    from bipedsym.pipeline.train_settings import TrainSettings
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gait", action="append", default=None, help="LABEL=SPEC (repeatable; default: DEFAULT_GAITS)")
@@ -168,18 +179,30 @@ def main(argv: list[str] | None = None) -> None:
     gaits = [g.split("=", 1) for g in (args.gait or DEFAULT_GAITS)]
     if any(len(g) != 2 for g in gaits):
         ap.error("--gait must be LABEL=SPEC")
-    for _, spec in gaits:  # every spec checked before any walk
+    for _, spec in gaits:  # every spec, the seeds and the outputs checked before any walk
         try:
             gains_of(spec)
         except (OSError, ValueError, TypeError) as exc:
             ap.error(f"--gait {spec!r}: {exc}")
-    seeds = parse_seeds(args.seeds)
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        ap.error(f"--seeds {args.seeds!r}: {exc}")
+    if not args.out.parent.is_dir():
+        ap.error(f"--out {str(args.out)!r}: its folder {str(args.out.parent)!r} is not a folder that exists")
+    for path in (args.out.with_suffix(".json"), args.out.with_suffix(".md")):
+        try:
+            _io.check_output(path)
+        except (OSError, ValueError) as exc:
+            ap.error(f"--out {str(args.out)!r}: {exc}")
     rows = []
     for label, spec in gaits:
         with tempfile.TemporaryDirectory(prefix="bipedsym-tradeoff-") as tmp:
             rows.append(measure(label, spec, seeds, Path(tmp)))
         print(f"{label}: done", flush=True)
-    doc = {"version": __version__, "seeds": args.seeds, "data_set": "seed 0, 2 cm, 60 s (DatasetSettings())",
+    doc = {"version": __version__, "seeds": args.seeds, "amplitudes_m": list(AMPLITUDES),
+           "data_set": dataclasses.asdict(DatasetSettings()), "train": TrainSettings().as_dict(),
+           "train_options": ["--no-study", "--no-compare"], "within_sample": {"replay_s": REPLAY_S, "start_s": START_S},
            "rows": rows}
     md = markdown(rows, args.seeds)
     _io.write_files({args.out.with_suffix(".json"): _io.json_bytes(_io.json_safe(doc)),

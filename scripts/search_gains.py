@@ -27,8 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -90,7 +88,7 @@ def walks(gains, seeds, amplitudes, duration: float, full_at: float | None, thre
         if after.sum() < 50:
             continue
         q, t = tr.q[after], tr.t[after]
-        shake = dataset.smoothness(t, tr.qd[after], tr.M[after])["moment_power_above_50hz"]
+        shake = dataset.smoothness(t, tr.qd[after], tr.M[after])["moment_power_high"]
         rows.append([q[:, 1].mean(), abs(q[:, 2].mean()), q[:, 3:5].mean(), q[:, 5:7].mean(),
                      (q[-1, 0] - q[0, 0]) / max(t[-1] - t[0], 1e-9), shake])
     posture = np.mean(rows, 0) if rows else np.array([1.0, 0.5, 1.0, 1.0, 0.0, 1.0])
@@ -131,10 +129,10 @@ def candidate(x: np.ndarray, start: dict, names: list[str], sigma: float):
 
 
 def _write(path: Path, record: dict) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(record, f, indent=1)
-    os.replace(tmp, path)
+    """`record` and the version that wrote it, as JSON at `path`, atomically."""
+    from bipedsym import __version__, _io
+
+    _io.write_json(path, _io.json_safe({**record, "version": __version__}))
 
 
 def main(argv: list[str] | None = None) -> None:

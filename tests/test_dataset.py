@@ -269,7 +269,8 @@ def test_gait_summary_reads_the_walk_it_summarises(tmp_path):
     np.testing.assert_allclose(summary["speed"], distance / span, rtol=1e-12)
     np.testing.assert_allclose(summary["step_length"] * summary["cadence"], summary["speed"], rtol=1e-12)
     smooth = summary["smoothness"]
-    assert 0.0 <= smooth["moment_power_above_50hz"] < 0.2 and smooth["at_moment_limit"] == 0.0
+    assert 0.0 <= smooth["moment_power_high"] < 0.05 and smooth["at_moment_limit"] == 0.0  # crouched: ~0.01
+    assert smooth["high_band_hz"] == pytest.approx(50.0)  # half the 100 Hz Nyquist frequency of 5 ms samples
     np.testing.assert_allclose(smooth["joint_rate_p99"], np.percentile(np.abs(traj.qd[after, 3:]), 99, axis=0))
     text = dataset.gait_markdown(summary)
     assert text.count("\n| ") == 6 and "step length" in text and "50 Hz" in text
@@ -279,6 +280,21 @@ def test_gait_summary_reads_the_walk_it_summarises(tmp_path):
     assert dataset.gait_summary(short)["window_s"][0] == short.t[0]  # a short walk: summarised whole
 
 
+def test_a_robustness_file_records_a_walk_that_falls_and_its_seeds_as_ranges_that_read_back():
+    from bipedsym.sim.run import FallLimits
+
+    # a torso-height limit above the standing start: the walk "falls" at once, recorded, nothing raised
+    fell = dataset.walk_record(dataset.DatasetSettings(duration=1.0), Params(), dataset.ContactParams(), WalkGains(),
+                               FallLimits(min_height=0.99))
+    assert fell["outcome"] == "failed" and fell["gait"] is None and "fell" in fell["message"]
+    assert fell["walked_s"] < 1.0 and (fell["seed"], fell["duration_s"]) == (0, 1.0)
+    assert "**failed** after" in dataset._walk_record_markdown("Soak", fell)
+    for seeds in ([0, 1, 2, 5], [7], [3, 1, 2], list(range(50)) + [60, 61, 63]):
+        text = dataset._seed_ranges(seeds)
+        assert dataset.parse_seeds(text) == seeds, text
+    assert dataset._seed_ranges([0, 1, 2, 5]) == "0-2, 5"
+
+
 def test_smoothness_tells_a_walk_that_shakes_at_the_sample_rate_from_one_that_does_not():
     t = np.arange(4000) * 0.005
     steps = 80.0 * np.sin(2 * np.pi * 1.7 * t)[:, None] * np.ones(4)  # moments that follow 1.7 Hz steps
@@ -286,11 +302,15 @@ def test_smoothness_tells_a_walk_that_shakes_at_the_sample_rate_from_one_that_do
     qd = np.zeros((4000, 7))
     calm = dataset.smoothness(t, qd, steps, limit=400.0)
     shaking = dataset.smoothness(t, qd, steps + shake, limit=100.0)
-    assert calm["moment_power_above_50hz"] == pytest.approx(0.0, abs=1e-12)
+    assert calm["moment_power_high"] == pytest.approx(0.0, abs=1e-12)
     # the alternation's power is (40^2) against the sine's (80^2 / 2): a third of the whole
-    assert shaking["moment_power_above_50hz"] == pytest.approx(1 / 3, rel=1e-3)
+    assert shaking["moment_power_high"] == pytest.approx(1 / 3, rel=1e-3)
     assert calm["at_moment_limit"] == 0.0 and shaking["at_moment_limit"] > 0.1
     assert dataset.smoothness(t, qd, steps)["at_moment_limit"] is None
+    # coarser samples: the band moves with the Nyquist frequency, and the alternation is still seen there
+    coarse = dataset.smoothness(t[::2], qd[::2], steps[::2] + shake[:2000], limit=100.0)
+    assert coarse["high_band_hz"] == pytest.approx(25.0)
+    assert coarse["moment_power_high"] == pytest.approx(1 / 3, rel=1e-3)
 
 
 def test_figures_drawn_in_memory_are_the_bytes_written_to_a_file(tmp_path):

@@ -24,11 +24,21 @@ def test_a_gait_is_a_named_gait_or_a_search_file_with_changes():
 
 def test_a_bad_gait_is_refused_naming_it_before_any_walk(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(gait_tradeoff, "measure", lambda *a: pytest.fail("walked"))
-    for bad in ("x=sideways", "x=crouched:kp_typo=1", "x=crouched:stance_knee=-1", "nolabel"):
+    listed = tmp_path / "list.json"
+    listed.write_text("[1, 2]")
+    for bad in ("x=sideways", "x=crouched:kp_typo=1", "x=crouched:stance_knee=-1", "nolabel", f"x={listed}"):
         with pytest.raises(SystemExit) as exc:
             gait_tradeoff.main(["--gait", bad, "--out", str(tmp_path / "t")])
         assert exc.value.code == 2
         assert "--gait" in capsys.readouterr().err
+    for args, named in ((["--seeds", "5-x"], "--seeds '5-x'"), (["--out", str(tmp_path / "no" / "t")], "--out"),
+                        (["--out", str(listed.with_suffix(""))], "--out")):
+        (tmp_path / "list.md").mkdir(exist_ok=True)  # OUT.md a folder: refused before any walk
+        with pytest.raises(SystemExit) as exc:
+            gait_tradeoff.main(["--gait", "x=crouched", *args])
+        assert exc.value.code == 2 and named in capsys.readouterr().err
+    (tmp_path / "list.md").rmdir()
+    listed.unlink()
     assert not list(tmp_path.iterdir())
 
 
@@ -49,5 +59,6 @@ def test_resolving_the_moments_and_forces_within_a_sample_makes_the_physics_near
     """The replay is the walk (checked inside, bit for bit); with each 0.5 ms step's own moments and
     forces the physics predicts a sample far better than with the sample's means."""
     ratios = gait_tradeoff.within_sample_ratios(WalkGains.of_gait("crouched"), duration=4.0, start=1.0)
+    assert set(ratios) == {"mean", "pieces"}
     for c in gait_tradeoff.COORDINATES:
         assert ratios["pieces"][c] > 20 * ratios["mean"][c] > 20.0, (c, ratios)

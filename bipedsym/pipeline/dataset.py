@@ -463,24 +463,28 @@ def gait_summary(data, *, start: float | None = None) -> dict[str, Any]:
             "smoothness": smoothness(t[after], data.qd[after], data.M[after], limit)}
 
 
-#: `smoothness`'s band: the joint moments' power above this frequency, Hz (half the 100 Hz Nyquist
-#: frequency of the 5 ms samples), is what a walk shaking at the sample rate puts there.
-HIGH_FREQUENCY_HZ = 50.0
+#: `smoothness`'s band: the joint moments' power above this share of the Nyquist frequency (50 Hz for the
+#: 5 ms samples) is what a walk shaking at the sample rate puts there.
+HIGH_BAND = 0.5
 
 
 def smoothness(t: np.ndarray, qd: np.ndarray, M: np.ndarray, limit: float | None = None) -> dict[str, Any]:
-    """How smooth a walk is, from its samples t (N,) s, qd (N, 7) and M (N, 4): the share of the
-    joint moments' power (their means removed, the four summed) above `HIGH_FREQUENCY_HZ`
-    (``moment_power_above_50hz``; ~0.02 for a walk whose moments follow its steps, several times more
-    for one that shakes at the sample rate), the 99th percentile of each joint's |rate|
-    (``joint_rate_p99``, rad/s: beta_L, beta_R, gamma_L, gamma_R) and the share of samples with a
-    moment within 1 % of `limit` N m (``at_moment_limit``; None without a limit)."""
+    """How smooth a walk is, from its evenly spaced samples t (N,) s, qd (N, 7) and M (N, 4): the
+    share of the joint moments' power (their means removed, the four summed) above `HIGH_BAND` of
+    the Nyquist frequency (``moment_power_high``, above ``high_band_hz`` Hz: 50 Hz for 5 ms samples;
+    about 0.01 for a walk whose moments follow its steps, 0.2 for one that shakes at the sample
+    rate), the 99th percentile of each joint's |rate| (``joint_rate_p99``, rad/s: beta_L, beta_R,
+    gamma_L, gamma_R) and the share of samples with a moment within 1 % of `limit` N m
+    (``at_moment_limit``; None without a limit)."""
+    dt = float(np.median(np.diff(t)))
+    band = HIGH_BAND * 0.5 / dt
     x = M - M.mean(axis=0)
     power = (np.abs(np.fft.rfft(x, axis=0)) ** 2).sum(axis=1)
     power[1:(len(t) + 1) // 2] *= 2  # one-sided: each bin but 0 Hz and (N even) Nyquist's stands for +-f
-    freq = np.fft.rfftfreq(len(t), float(np.median(np.diff(t))))
+    freq = np.fft.rfftfreq(len(t), dt)
     total = float(power.sum())
-    return {"moment_power_above_50hz": float(power[freq > HIGH_FREQUENCY_HZ].sum()) / total if total > 0 else 0.0,
+    return {"moment_power_high": float(power[freq > band].sum()) / total if total > 0 else 0.0,
+            "high_band_hz": band,
             "joint_rate_p99": np.percentile(np.abs(qd[:, 3:]), 99, axis=0).tolist(),
             "at_moment_limit": None if limit is None else float((np.abs(M) >= 0.99 * limit).any(axis=1).mean())}
 
@@ -498,12 +502,14 @@ def gait_markdown(summary: dict) -> str:
     if summary["step_length"] is not None:
         lines[-1] += (f", {summary['steps']} steps in all: step length {summary['step_length']:.3f} m, "
                       f"cadence {summary['cadence']:.2f} steps/s")
-    smooth = summary["smoothness"]
-    lines += ["", f"Smoothness over {a:g}-{b:g} s: {100 * smooth['moment_power_above_50hz']:.1f} % of the joint "
-              f"moments' power above {HIGH_FREQUENCY_HZ:g} Hz; 99th percentile of |joint rate| "
-              + ", ".join(f"{r:.1f}" for r in smooth["joint_rate_p99"]) + " rad/s (beta_L, beta_R, gamma_L, gamma_R)"]
-    if smooth["at_moment_limit"] is not None:
-        lines[-1] += f"; {100 * smooth['at_moment_limit']:.2f} % of samples with a moment at its limit"
+    smooth = summary.get("smoothness")  # None in summaries written before it was measured
+    if smooth is not None:
+        lines += ["", f"Smoothness over {a:g}-{b:g} s: {100 * smooth['moment_power_high']:.1f} % of the joint "
+                  f"moments' power above {smooth['high_band_hz']:g} Hz; 99th percentile of |joint rate| "
+                  + ", ".join(f"{r:.1f}" for r in smooth["joint_rate_p99"])
+                  + " rad/s (beta_L, beta_R, gamma_L, gamma_R)"]
+        if smooth["at_moment_limit"] is not None:
+            lines[-1] += f"; {100 * smooth['at_moment_limit']:.2f} % of samples with a moment at its limit"
     return "\n".join(lines) + "\n"
 
 
