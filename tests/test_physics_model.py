@@ -240,3 +240,23 @@ def test_identified_parameters_with_nan_are_refused(tmp_path):
     path.write_text('{"noise_free": {"params": {"m0": NaN}}}')
     with pytest.raises(ValueError, match=r"identified\.json is not valid JSON .*NaN"):
         PhysicsModel.from_identified(path)
+
+
+def test_a_step_that_diverges_is_no_prediction_and_no_warning(walk):
+    """Held moments a state cannot bear (here 1e150 N m on one sample) blow the step up: that row is
+    NaN (never an infinity the evaluation would refuse), the others are untouched, and NumPy's
+    overflow warnings are not shown to the user (the evaluation counts the rows it scores)."""
+    import warnings
+
+    wild = {**walk, "M": walk["M"].copy()}
+    wild["M"][300] = 1e150
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pred = PhysicsModel(P).predict(wild)
+        good = PhysicsModel(P).predict(walk)
+    assert np.isnan(pred[300]).all() and np.isnan(pred[0]).all()
+    rows = np.r_[1:300, 301:len(pred)]
+    np.testing.assert_array_equal(pred[rows], good[rows])
+    n = [evaluate_model(PhysicsModel(P), d, windows={"all": (0.0, 4.0)})["windows"]["all"]["coordinates"]["y0"]["n"]
+         for d in (wild, walk)]
+    assert n[0] == n[1] - 1  # the diverged row is not scored

@@ -184,7 +184,10 @@ class PhysicsModel:
     def integrate(q, qd, M, F, robot, dt: float, n_sub: int) -> tuple[np.ndarray, np.ndarray]:
         """RK4 over dt in n_sub substeps with M (n, 4), F (n, 4) held; q, qd (n, 7); returns q, q'
         at the end, (n, 7). Batched over the rows; inputs are not checked (the inner step). The
-        simulator's own tableau (`bipedsym.sim.integrators.RK4`) on the state x = [q, q'] (n, 14)."""
+        simulator's own tableau (`bipedsym.sim.integrators.RK4`) on the state x = [q, q'] (n, 14).
+        A row that diverges within the sample (held moments and forces a state cannot bear, as at a
+        fall's end) comes back non-finite, without NumPy's overflow warnings: the callers mark it
+        (`predict_state`: NaN, no prediction; `rollout_state`: diverged from that step on)."""
         A_of, b_of = backends.numpy_function("mass_matrix"), backends.numpy_function("rhs")
 
         def f(x):
@@ -193,8 +196,9 @@ class PhysicsModel:
             return np.concatenate([qd, qdd], axis=-1), 0.0
 
         x = np.concatenate([q, qd], axis=-1)
-        for _ in range(n_sub):
-            x, _ = RK4.step(NumpyOps, f, x, dt / n_sub)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for _ in range(n_sub):
+                x, _ = RK4.step(NumpyOps, f, x, dt / n_sub)
         return x[..., :7], x[..., 7:]
 
     def _step_rows(self, arrays, k, robot, dt, n_sub):
@@ -205,12 +209,14 @@ class PhysicsModel:
     # -- prediction ---------------------------------------------------------------------------------
 
     def predict_state(self, data: WalkLike) -> np.ndarray:
-        """One-step predictions of (q, q'), (N, 14), aligned with the data's rows; NaN in row 0."""
+        """One-step predictions of (q, q'), (N, 14), aligned with the data's rows; NaN in row 0 and
+        in the rows whose step diverged (`integrate`; the evaluation counts the rows it scores)."""
         arrays, dt, n_sub = self._arrays(data)
         k = np.arange(1, len(arrays["t"]))
         q, qd = self._step_rows(arrays, k, self.robot(data), dt, n_sub)
         out = np.full((len(arrays["t"]), 14), np.nan)
         out[k, :7], out[k, 7:] = q, qd
+        out[~np.all(np.isfinite(out), axis=1)] = np.nan  # diverged: no prediction, never an infinity
         return out
 
     def predict(self, data: WalkLike) -> np.ndarray:
