@@ -87,6 +87,9 @@ def within_sample_ratios(gains, duration: float = REPLAY_S, start: float = START
 
     setup = dataset.WalkSetup(dataset.DatasetSettings(), gains=gains)  # the 60 s walk's ground: its first seconds
     walk = simulate(setup.p, setup.terrain, setup.controller, setup.q0, setup.qd0, duration, **setup.options)
+    if walk.outcome != "ok":
+        raise RuntimeError(f"within_sample_ratios: the walk ended ({walk.outcome}: {walk.outcome.message}) before the "
+                           f"replay's {duration:g} s")
     sample, step = setup.settings.sample_dt, setup.settings.step_dt
     per = int(round(sample / step))
     rows = walk.command

@@ -62,3 +62,8 @@ def test_resolving_the_moments_and_forces_within_a_sample_makes_the_physics_near
     assert set(ratios) == {"mean", "pieces"}
     for c in gait_tradeoff.COORDINATES:
         assert ratios["pieces"][c] > 20 * ratios["mean"][c] > 20.0, (c, ratios)
+
+
+def test_a_walk_that_ends_before_the_replay_is_refused_naming_why():
+    with pytest.raises(RuntimeError, match=r"the walk ended \(fell: .*\) before the replay's 8 s"):
+        gait_tradeoff.within_sample_ratios(WalkGains.of_gait("crouched").replace(kp_torso=1.0))
