@@ -10,7 +10,8 @@ at 80 % of the walk, so that each second walked tests the gait). `cost` is minim
 time not walked and of walks that fell, plus the posture's excess over `POSTURE` and the speed's
 distance from the target (the upright gait's targets of issue #23) and the share of the joint moments'
 power above 50 Hz over its bound (`bipedsym.pipeline.dataset.smoothness`: a gait that shakes at the
-sample rate), each in units of its tolerance.
+sample rate), each in units of its tolerance; with `--predictable R` also the physics' one-step ratio of alpha on
+the data set's walk below R (`predictability`: how well the walk's samples can be predicted at all).
 
 `--out` is written whenever a candidate beats the best so far: the best gains (loadable with
 `WalkGains.from_mapping(json["gains"])`), their cost terms, and the search's settings (seeds,
@@ -45,6 +46,25 @@ POSTURE = {"knee": 0.45, "hip": 0.33, "alpha": 0.09, "y0": 1.26, "speed_band": 0
 TOLERANCE = {"knee": 0.1, "hip": 0.05, "alpha": 0.03, "y0": 0.03, "speed_band": 0.05, "shake": 0.02}
 #: Weights of the share of time not walked and of the share of walks that fell.
 W_TIME, W_FELL = 10.0, 10.0
+#: `--predictable R`: the cost charges each unit of tolerance the physics' one-step ratio of alpha on the data set's
+#: walk falls below R (`gait_tradeoff.within_sample_ratios`, the sample's mean moments and forces held; the
+#: crouched gait 25, stage 4 1.7).
+PREDICTABLE_TOLERANCE = 2.0
+
+
+def predictability(gains) -> float:
+    """The physics' one-step persistence/model RMSE ratio of alpha on the data set's walk's first seconds
+    (scripts/gait_tradeoff.py's `within_sample_ratios`, "mean"); 0 when that walk ends before them."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("gait_tradeoff", Path(__file__).with_name("gait_tradeoff.py"))
+    assert spec is not None and spec.loader is not None
+    tradeoff = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tradeoff)
+    try:
+        return tradeoff.within_sample_ratios(gains)["mean"]["alpha"]
+    except RuntimeError:  # the walk ended before the replay's seconds
+        return 0.0
 
 
 def search_terrain(seed: int, amplitude: float, duration: float, speed: float, full_at: float):
@@ -154,6 +174,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--sigma", type=float, default=0.25, help="log-factor per unit of the search vector")
     ap.add_argument("--random-seed", type=int, default=7)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--predictable", type=float, default=None,
+                    help="also charge an alpha one-step ratio of the physics below this (PREDICTABLE_TOLERANCE)")
     ap.add_argument("--out", type=Path, default=Path("gains.json"))
     args = ap.parse_args(argv)
     seeds = parse_seeds(args.seeds)
@@ -171,7 +193,8 @@ def main(argv: list[str] | None = None) -> None:
     settings = dict(seeds=args.seeds, amplitudes_cm=amps_cm, duration=args.duration, terrain=args.terrain,
                     full_at=full_at,
                     sigma=args.sigma, random_seed=args.random_seed, searched=names, start=start.as_dict(),
-                    posture=POSTURE, tolerance=TOLERANCE, weights={"time": W_TIME, "fell": W_FELL})
+                    posture=POSTURE, tolerance=TOLERANCE, weights={"time": W_TIME, "fell": W_FELL},
+                    predictable=args.predictable, predictable_tolerance=PREDICTABLE_TOLERANCE)
 
     def score(gains) -> dict[str, float]:
         walked, posture = walks(gains, seeds, amplitudes, args.duration, full_at, args.threads)
@@ -179,6 +202,11 @@ def main(argv: list[str] | None = None) -> None:
         terms.update(walked=float(walked.mean()), walked_whole=float(np.mean(walked >= 1)),
                      **dict(zip(("mean_y0", "mean_abs_alpha", "mean_hip", "mean_knee", "mean_speed", "mean_shake"),
                                 map(float, posture), strict=True)))
+        if args.predictable is not None:
+            ratio = predictability(gains)
+            terms["predictable"] = max(args.predictable - ratio, 0.0) / PREDICTABLE_TOLERANCE
+            terms["cost"] += terms["predictable"]
+            terms["alpha_ratio"] = ratio
         return terms
 
     best = score(start)

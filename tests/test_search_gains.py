@@ -50,3 +50,16 @@ def test_candidate_outside_the_rules_of_the_gains_is_none():
     x = np.zeros(len(names))
     x[names.index("t_min")] = 10.0  # t_min x e^2.5 > t_max
     assert search_gains.candidate(x, start, names, 0.25) is None
+
+
+def test_the_predictability_charge_is_the_physics_alpha_ratio_below_its_bound(tmp_path):
+    out = tmp_path / "gains.json"
+    search_gains.main(["--seeds", "1000-1001", "--duration", "0.5", "--minutes", "0.0", "--threads", "1",
+                       "--predictable", "30", "--out", str(out)])
+    record = json.loads(out.read_text())
+    terms = record["best"]  # the start, the defaults: the crouched gait, whose ratio is about 25
+    assert 10.0 < terms["alpha_ratio"] < 30.0
+    assert terms["predictable"] == pytest.approx((30.0 - terms["alpha_ratio"]) / search_gains.PREDICTABLE_TOLERANCE)
+    named = ("time_lost", "fell", "knee", "hip", "alpha", "y0", "speed", "shake", "predictable")
+    assert terms["cost"] == pytest.approx(sum(v for k, v in terms.items() if k in named))
+    assert record["settings"]["predictable"] == 30.0 and "version" in record
