@@ -26,6 +26,7 @@ defaults. tests/test_search_gains.py runs the script on a tiny budget.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import time
@@ -52,17 +53,23 @@ W_TIME, W_FELL = 10.0, 10.0
 PREDICTABLE_TOLERANCE = 2.0
 
 
-def predictability(gains) -> float:
-    """The physics' one-step persistence/model RMSE ratio of alpha on the data set's walk's first seconds
-    (scripts/gait_tradeoff.py's `within_sample_ratios`, "mean"); 0 when that walk ends before them."""
+@functools.cache
+def _gait_tradeoff():
+    """scripts/gait_tradeoff.py as a module, loaded once (this script runs with or without `scripts` a package)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("gait_tradeoff", Path(__file__).with_name("gait_tradeoff.py"))
     assert spec is not None and spec.loader is not None
-    tradeoff = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tradeoff)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def predictability(gains) -> float:
+    """The physics' one-step persistence/model RMSE ratio of alpha on the data set's walk's first seconds
+    (scripts/gait_tradeoff.py's `within_sample_ratios`, "mean"); 0 when that walk ends before them."""
     try:
-        return tradeoff.within_sample_ratios(gains)["mean"]["alpha"]
+        return _gait_tradeoff().within_sample_ratios(gains)["mean"]["alpha"]
     except RuntimeError:  # the walk ended before the replay's seconds
         return 0.0
 

@@ -1037,8 +1037,8 @@ class RobustnessSettings(Settings):
     """The robustness table (`robustness`, ``bipedsym robustness``): walks of the data set's
     settings over `seeds` at each final roughness of `amplitudes_cm`, each `duration` long. These
     three replace the data set's seed, amplitude and duration; its other settings apply. The file
-    also records the gait of the data set's walk `duration` long and a `soak` s walk on its seed and
-    final roughness (`walk_record`)."""
+    also records the gait of the data set's own walk (its settings as they are) and a `soak` s walk
+    on its seed and final roughness (`walk_record`)."""
 
     seeds: tuple[int, ...] = seed_list(tuple(range(50)), "terrain seeds", parse=parse_seeds, most=MAX_SEEDS,
                                        empty=False)
